@@ -1,0 +1,66 @@
+"""``ballcal`` command line: a thin layer over typed commands returning exit codes.
+
+Each module in ``replay/commands/`` defines ``register(subparsers)``, adding
+one or more subcommands whose handler takes the parsed arguments and returns
+an exit code. Known errors (any ``BallcalError``) become one line on stderr.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import pkgutil
+import sys
+from collections.abc import Sequence
+
+from schemas.errors import BallcalError
+
+EXIT_OK = 0
+EXIT_ERROR = 1
+EXIT_USAGE = 2
+EXIT_INTERRUPTED = 130
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The full argument parser, with every command module's subcommands."""
+    import replay.commands as commands_pkg
+
+    parser = argparse.ArgumentParser(
+        prog="ballcal",
+        description=(
+            "Extrinsic calibration of multi-sensor rigs (RGB, mono, IR and depth cameras) "
+            "from a ball moved through the sensors' common view. Logs are MCAP; every "
+            "stage can write a Rerun recording."
+        ),
+        epilog="Run 'ballcal COMMAND --help' for the options of a command.",
+    )
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    for info in sorted(pkgutil.iter_modules(commands_pkg.__path__), key=lambda m: m.name):
+        if info.name.startswith("_"):
+            continue
+        module = importlib.import_module(f"replay.commands.{info.name}")
+        module.register(sub)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of the ``ballcal`` console script; returns the exit code."""
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    handler = getattr(args, "handler", None)
+    if handler is None:
+        parser.print_help()
+        return EXIT_USAGE
+    try:
+        code = handler(args)
+    except BallcalError as exc:
+        print(f"ballcal {args.command}: error: {exc}", file=sys.stderr)
+        return EXIT_ERROR
+    except KeyboardInterrupt:
+        print(f"ballcal {args.command}: interrupted", file=sys.stderr)
+        return EXIT_INTERRUPTED
+    return int(code)
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

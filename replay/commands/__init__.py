@@ -1,0 +1,1 @@
+"""Subcommands of ``ballcal``: one module per command group, each with ``register(sub)``."""

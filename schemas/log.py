@@ -1,0 +1,681 @@
+"""MCAP log reader and writer: protobuf encoding, zstd chunks, crash recovery.
+
+Every ballcal log (a capture, a centres log, a calibration log) is an MCAP
+file with protobuf messages and the rig YAML stored inside it (metadata record
+``ballcal.rig`` and attachment ``rig.yaml``), so a log describes itself.
+
+* :class:`LogWriter` streams messages into 1 MiB zstd chunks and flushes the
+  open chunk on a schedule (default every 1 s), so a crash loses at most that
+  much. With ``atomic=True`` it writes ``PATH.partial`` and renames on a clean
+  close, so a failed stage never leaves an output that looks complete.
+* :func:`open_log` reads with bounded memory (chunk by chunk), filtered by
+  topic and time range. A file truncated by a crash is detected and read in
+  recovery mode: every complete message is returned (complete chunks, plus the
+  complete messages of a cut chunk), and :attr:`LogReader.recovery` says how
+  many bytes were lost and how many messages were salvaged.
+"""
+
+from __future__ import annotations
+
+import io
+import json
+import os
+import struct
+import time
+from collections.abc import Iterable, Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+from types import TracebackType
+from typing import Any, Protocol
+
+from schemas.errors import SchemaError
+from schemas.rig import Rig, dump_rig, parse_rig
+from schemas.topics import LOG_METADATA, RIG_ATTACHMENT, RIG_METADATA
+
+
+class ProtoMessage(Protocol):
+    """The part of a protobuf message class the log helpers use."""
+
+    DESCRIPTOR: Any
+
+    def SerializeToString(self, **kwargs: Any) -> bytes: ...  # noqa: N802
+
+    def ParseFromString(self, data: bytes) -> Any: ...  # noqa: N802
+
+
+def message_classes() -> dict[str, type[Any]]:
+    """Schema full name -> protobuf class for every message type ballcal writes."""
+    from foxglove_schemas_protobuf import (
+        CameraCalibration_pb2,
+        CompressedImage_pb2,
+        FrameTransform_pb2,
+        FrameTransforms_pb2,
+        ImageAnnotations_pb2,
+        Log_pb2,
+        PointCloud_pb2,
+        RawImage_pb2,
+    )
+
+    from schemas.gen import ballcal_pb2
+
+    classes: list[type[Any]] = [
+        CameraCalibration_pb2.CameraCalibration,
+        CompressedImage_pb2.CompressedImage,
+        RawImage_pb2.RawImage,
+        FrameTransform_pb2.FrameTransform,
+        FrameTransforms_pb2.FrameTransforms,
+        ImageAnnotations_pb2.ImageAnnotations,
+        Log_pb2.Log,
+        PointCloud_pb2.PointCloud,
+        ballcal_pb2.BallObservation,
+        ballcal_pb2.BallGroundTruth,
+        ballcal_pb2.Calibration,
+        ballcal_pb2.SensorCalibration,
+        ballcal_pb2.CaptureSummary,
+    ]
+    return {c.DESCRIPTOR.full_name: c for c in classes}
+
+
+@dataclass(frozen=True)
+class LogMessage:
+    """One decoded message. Times are integer nanoseconds."""
+
+    topic: str
+    log_time_ns: int
+    publish_time_ns: int
+    schema_name: str
+    message: Any
+
+
+@dataclass
+class RecoveryReport:
+    """What was salvaged from a truncated log."""
+
+    file_bytes: int
+    recovered_bytes: int
+    messages_recovered: int = 0
+    messages_from_cut_chunk: int = 0
+    reason: str = ""
+
+    @property
+    def lost_bytes(self) -> int:
+        """Bytes after the last complete record (the cut chunk's complete messages aside)."""
+        return self.file_bytes - self.recovered_bytes
+
+    def describe(self, path: str | Path) -> str:
+        """One line for the user."""
+        return (
+            f"{path}: log is truncated ({self.reason}); recovered {self.messages_recovered} "
+            f"messages ({self.messages_from_cut_chunk} from the cut chunk), "
+            f"{self.lost_bytes} of {self.file_bytes} bytes after the last complete record"
+        )
+
+
+class LogWriter:
+    """Write a ballcal MCAP log. Use as a context manager.
+
+    ``rig``: stored in the log (metadata + attachment). ``kind``: what the log
+    holds (``capture``, ``centres``, ``calibration``), stored with ``extra``
+    facts in the ``ballcal.log`` metadata record. ``flush_interval_s``: the open
+    chunk is written out at least this often (bounding crash loss).
+    """
+
+    def __init__(
+        self,
+        path: str | Path,
+        rig: Rig | None = None,
+        *,
+        kind: str = "capture",
+        extra: dict[str, str] | None = None,
+        chunk_size_bytes: int = 1024 * 1024,
+        compression: str = "zstd",
+        flush_interval_s: float = 1.0,
+        atomic: bool = False,
+    ) -> None:
+        from mcap.writer import CompressionType, Writer
+
+        comp = {
+            "zstd": CompressionType.ZSTD,
+            "lz4": CompressionType.LZ4,
+            "none": CompressionType.NONE,
+        }
+        if compression not in comp:
+            raise SchemaError(
+                f"{path}: compression {compression!r}: expected one of {', '.join(comp)}"
+            )
+        self.path = Path(path)
+        self._atomic = atomic
+        self._target = self.path.with_name(self.path.name + ".partial") if atomic else self.path
+        try:
+            self._file = open(self._target, "wb")  # noqa: SIM115 - closed in close()
+        except OSError as exc:
+            raise SchemaError(f"{self.path}: cannot open for writing: {exc.strerror}") from exc
+        self._writer = Writer(
+            self._file, chunk_size=chunk_size_bytes, compression=comp[compression]
+        )
+        self._writer.start(profile="", library="ballcal")
+        self._schemas: dict[str, int] = {}
+        self._channels: dict[str, tuple[int, str]] = {}
+        self._flush_interval_s = flush_interval_s
+        self._last_flush = time.monotonic()
+        self._closed = False
+        self.messages_written = 0
+        meta = {"kind": kind, **(extra or {})}
+        self._writer.add_metadata(LOG_METADATA, meta)
+        if rig is not None:
+            text = dump_rig(rig)
+            self._writer.add_metadata(RIG_METADATA, {"yaml": text, "name": rig.name})
+            self._writer.add_attachment(
+                create_time=time.time_ns(),
+                log_time=time.time_ns(),
+                name=RIG_ATTACHMENT,
+                media_type="application/yaml",
+                data=text.encode("utf-8"),
+            )
+
+    def _channel(self, topic: str, message: ProtoMessage) -> int:
+        full_name = message.DESCRIPTOR.full_name
+        known = self._channels.get(topic)
+        if known is not None:
+            if known[1] != full_name:
+                raise SchemaError(
+                    f"{self.path}: topic {topic} carries {known[1]}; cannot also write {full_name}"
+                )
+            return known[0]
+        schema_id = self._schemas.get(full_name)
+        if schema_id is None:
+            from mcap_protobuf.schema import build_file_descriptor_set
+
+            fds = build_file_descriptor_set(type(message))
+            schema_id = self._writer.register_schema(
+                name=full_name, encoding="protobuf", data=fds.SerializeToString()
+            )
+            self._schemas[full_name] = schema_id
+        channel_id = self._writer.register_channel(
+            topic=topic, message_encoding="protobuf", schema_id=schema_id
+        )
+        self._channels[topic] = (channel_id, full_name)
+        return channel_id
+
+    def write(
+        self,
+        topic: str,
+        message: ProtoMessage,
+        log_time_ns: int,
+        publish_time_ns: int | None = None,
+    ) -> None:
+        """Append one message. ``log_time_ns``: integer nanoseconds."""
+        if self._closed:
+            raise SchemaError(f"{self.path}: write after close")
+        if isinstance(log_time_ns, bool) or not isinstance(log_time_ns, int) or log_time_ns < 0:
+            raise SchemaError(
+                f"{self.path}: topic {topic}: log_time_ns must be a non-negative int, "
+                f"got {log_time_ns!r}"
+            )
+        channel_id = self._channel(topic, message)
+        self._writer.add_message(
+            channel_id=channel_id,
+            log_time=log_time_ns,
+            publish_time=log_time_ns if publish_time_ns is None else publish_time_ns,
+            data=message.SerializeToString(),
+            sequence=self.messages_written & 0xFFFFFFFF,
+        )
+        self.messages_written += 1
+        now = time.monotonic()
+        if now - self._last_flush >= self._flush_interval_s:
+            self.flush()
+            self._last_flush = now
+
+    def add_metadata(self, name: str, data: dict[str, str]) -> None:
+        """Write a metadata record (string values only, as MCAP requires)."""
+        self._writer.add_metadata(name, data)
+
+    def flush(self) -> None:
+        """Write the open chunk and flush the file (a crash after this loses nothing before it)."""
+        self._writer.flush()
+
+    def bytes_written(self) -> int:
+        """Bytes in the file so far."""
+        return self._file.tell()
+
+    def close(self) -> None:
+        """Finish the file (summary, footer); rename into place when atomic."""
+        if self._closed:
+            return
+        self._closed = True
+        self._writer.finish()
+        self._file.close()
+        if self._atomic:
+            os.replace(self._target, self.path)
+
+    def abort(self) -> None:
+        """Close without completing; an atomic writer deletes its partial file."""
+        if self._closed:
+            return
+        self._closed = True
+        try:
+            self._file.close()
+        finally:
+            if self._atomic:
+                self._target.unlink(missing_ok=True)
+
+    def __enter__(self) -> LogWriter:
+        return self
+
+    def __exit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        tb: TracebackType | None,
+    ) -> None:
+        if exc_type is not None and self._atomic:
+            self.abort()
+        else:
+            self.close()
+
+
+# --------------------------------------------------------------------------- reading
+
+
+@dataclass
+class _Channel:
+    topic: str
+    schema_name: str
+    encoding: str
+
+
+@dataclass
+class TopicInfo:
+    """A topic of a log: its schema and message count."""
+
+    topic: str
+    schema_name: str
+    message_count: int
+
+
+@dataclass
+class LogReader:
+    """Read a ballcal log. Build with :func:`open_log`."""
+
+    path: Path
+    metadata: dict[str, dict[str, str]] = field(default_factory=dict)
+    recovery: RecoveryReport | None = None
+    _topics: dict[str, TopicInfo] = field(default_factory=dict)
+    _decoders: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def truncated(self) -> bool:
+        """True if the file was cut short and is read in recovery mode."""
+        return self.recovery is not None
+
+    @property
+    def rig(self) -> Rig | None:
+        """The rig stored in the log, if any."""
+        meta = self.metadata.get(RIG_METADATA)
+        if meta is None or "yaml" not in meta:
+            return None
+        return parse_rig(meta["yaml"], origin=f"{self.path} (embedded rig)")
+
+    def require_rig(self) -> Rig:
+        """The embedded rig, or a ``SchemaError`` saying the log has none."""
+        rig = self.rig
+        if rig is None:
+            raise SchemaError(
+                f"{self.path}: the log carries no rig (metadata '{RIG_METADATA}'); "
+                "pass the rig YAML explicitly"
+            )
+        return rig
+
+    @property
+    def kind(self) -> str:
+        """The ``kind`` written by :class:`LogWriter` (``capture``, ``centres``, ...)."""
+        return self.metadata.get(LOG_METADATA, {}).get("kind", "")
+
+    def topics(self) -> dict[str, TopicInfo]:
+        """Topic -> schema name and message count."""
+        return dict(self._topics)
+
+    def require_topics(self, topics: Iterable[str]) -> None:
+        """Raise a ``SchemaError`` naming every topic the log lacks."""
+        missing = [t for t in topics if t not in self._topics]
+        if missing:
+            have = ", ".join(sorted(self._topics)) or "none"
+            raise SchemaError(f"{self.path}: missing topic(s) {', '.join(missing)}; log has {have}")
+
+    def _decode(self, schema_name: str, encoding: str, schema_data: bytes, data: bytes) -> Any:
+        decoder = self._decoders.get(schema_name)
+        if decoder is None:
+            classes = message_classes()
+            cls = classes.get(schema_name)
+            if cls is not None:
+
+                def decoder(payload: bytes, cls: Any = cls) -> Any:
+                    msg = cls()
+                    msg.ParseFromString(payload)
+                    return msg
+            elif encoding == "protobuf":
+                from mcap.records import Schema
+                from mcap_protobuf.decoder import DecoderFactory
+
+                factory_decoder = DecoderFactory().decoder_for(
+                    "protobuf",
+                    Schema(id=0, name=schema_name, encoding="protobuf", data=schema_data),
+                )
+                if factory_decoder is None:
+                    raise SchemaError(f"{self.path}: cannot decode schema {schema_name}")
+                decoder = factory_decoder
+            else:
+                raise SchemaError(
+                    f"{self.path}: schema {schema_name} has encoding {encoding!r}; "
+                    "ballcal reads protobuf logs (import ROS 2 bags with `ballcal import`)"
+                )
+            self._decoders[schema_name] = decoder
+        try:
+            return decoder(data)
+        except Exception as exc:  # protobuf raises DecodeError, among others
+            raise SchemaError(f"{self.path}: corrupt {schema_name} message: {exc}") from exc
+
+    def messages(
+        self,
+        topics: Iterable[str] | None = None,
+        start_ns: int | None = None,
+        end_ns: int | None = None,
+    ) -> Iterator[LogMessage]:
+        """Decoded messages in log-time order, optionally filtered.
+
+        ``topics``: only these; ``start_ns`` inclusive, ``end_ns`` exclusive
+        (integer nanoseconds). Memory stays bounded by the chunk size.
+        """
+        wanted = None if topics is None else set(topics)
+        if self.recovery is None:
+            yield from self._messages_indexed(wanted, start_ns, end_ns)
+        else:
+            yield from self._messages_recovered(wanted, start_ns, end_ns)
+
+    def _messages_indexed(
+        self, wanted: set[str] | None, start_ns: int | None, end_ns: int | None
+    ) -> Iterator[LogMessage]:
+        from mcap.reader import make_reader
+
+        with open(self.path, "rb") as f:
+            reader = make_reader(f)
+            kwargs: dict[str, Any] = {"log_time_order": True}
+            if start_ns is not None:
+                kwargs["starting_at"] = start_ns
+            if end_ns is not None:
+                kwargs["ending_before"] = end_ns
+            for schema, channel, message in reader.iter_messages(
+                topics=None if wanted is None else sorted(wanted), **kwargs
+            ):
+                name = schema.name if schema is not None else ""
+                data = schema.data if schema is not None else b""
+                yield LogMessage(
+                    topic=channel.topic,
+                    log_time_ns=message.log_time,
+                    publish_time_ns=message.publish_time,
+                    schema_name=name,
+                    message=self._decode(name, channel.message_encoding, data, message.data),
+                )
+
+    def _messages_recovered(
+        self, wanted: set[str] | None, start_ns: int | None, end_ns: int | None
+    ) -> Iterator[LogMessage]:
+        schemas: dict[int, tuple[str, bytes]] = {}
+        channels: dict[int, _Channel] = {}
+        for rec in _salvage_records(self.path, None):
+            kind = type(rec).__name__
+            if kind == "Schema":
+                schemas[rec.id] = (rec.name, rec.data)
+            elif kind == "Channel":
+                name = schemas.get(rec.schema_id, ("", b""))[0]
+                channels[rec.id] = _Channel(rec.topic, name, rec.message_encoding)
+            elif kind == "Message":
+                ch = channels.get(rec.channel_id)
+                if ch is None:
+                    continue
+                if wanted is not None and ch.topic not in wanted:
+                    continue
+                if start_ns is not None and rec.log_time < start_ns:
+                    continue
+                if end_ns is not None and rec.log_time >= end_ns:
+                    continue
+                sdata = next((d for sid, (n, d) in schemas.items() if n == ch.schema_name), b"")
+                yield LogMessage(
+                    topic=ch.topic,
+                    log_time_ns=rec.log_time,
+                    publish_time_ns=rec.publish_time,
+                    schema_name=ch.schema_name,
+                    message=self._decode(ch.schema_name, ch.encoding, sdata, rec.data),
+                )
+
+
+def _read_cut_chunk(buf: bytes) -> list[Any]:
+    """Complete records inside a chunk whose bytes were cut short.
+
+    Chunk layout (MCAP spec): start u64, end u64, uncompressed size u64,
+    crc u32, compression (u32 len + str), records (u64 len + bytes).
+    """
+    from mcap.records import Channel, Message, Schema
+
+    try:
+        off = 8 + 8 + 8 + 4
+        (clen,) = struct.unpack_from("<I", buf, off)
+        off += 4
+        compression = buf[off : off + clen].decode()
+        off += clen
+        off += 8  # records length
+        payload = buf[off:]
+        if compression == "zstd":
+            import zstandard
+
+            raw = zstandard.ZstdDecompressor().decompressobj().decompress(payload)
+        elif compression == "lz4":
+            import lz4.frame
+
+            raw = lz4.frame.LZ4FrameDecompressor().decompress(payload)
+        elif compression == "":
+            raw = payload
+        else:
+            return []
+    except Exception:
+        return []
+    out: list[Any] = []
+    pos = 0
+    while pos + 9 <= len(raw):
+        opcode = raw[pos]
+        (length,) = struct.unpack_from("<Q", raw, pos + 1)
+        body = raw[pos + 9 : pos + 9 + length]
+        if len(body) < length:
+            break
+        try:
+            if opcode == 0x05:  # Message
+                cid, seq, lt, pt = struct.unpack_from("<HIQQ", body, 0)
+                out.append(
+                    Message(
+                        channel_id=cid, sequence=seq, log_time=lt, publish_time=pt, data=body[22:]
+                    )
+                )
+            elif opcode == 0x03:
+                out.append(Schema.read(_stream(body)))
+            elif opcode == 0x04:
+                out.append(Channel.read(_stream(body)))
+        except Exception:
+            break
+        pos += 9 + length
+    return out
+
+
+def _stream(body: bytes) -> Any:
+    from mcap.data_stream import ReadDataStream
+
+    return ReadDataStream(io.BytesIO(body))
+
+
+def _salvage_records(path: Path, report: RecoveryReport | None) -> Iterator[Any]:
+    """Every complete record of a possibly truncated file, in file order."""
+    from mcap.records import Chunk, Footer
+    from mcap.stream_reader import StreamReader, breakup_chunk
+
+    size = path.stat().st_size
+    with open(path, "rb") as f:
+        reader = StreamReader(f, emit_chunks=True, validate_crcs=True)
+        good_end = 0
+        count = 0
+        it = reader.records
+        while True:
+            try:
+                rec = next(it)
+            except StopIteration:
+                break
+            except Exception as exc:
+                if report is not None:
+                    report.reason = f"{type(exc).__name__} at byte {good_end}"
+                # Try the complete messages of a cut chunk.
+                f.seek(good_end)
+                head = f.read(9)
+                if len(head) == 9 and head[0] == 0x06:
+                    cut = _read_cut_chunk(f.read())
+                    n_msgs = 0
+                    for r in cut:
+                        if type(r).__name__ == "Message":
+                            n_msgs += 1
+                        yield r
+                    count += n_msgs
+                    if report is not None:
+                        report.messages_from_cut_chunk = n_msgs
+                break
+            if isinstance(rec, Chunk):
+                try:
+                    inner = breakup_chunk(rec, validate_crc=True)
+                except Exception as exc:
+                    if report is not None:
+                        report.reason = f"corrupt chunk at byte {good_end}: {exc}"
+                    break
+                for r in inner:
+                    if type(r).__name__ == "Message":
+                        count += 1
+                    yield r
+            elif isinstance(rec, Footer):
+                good_end = f.tell()
+                break
+            else:
+                if type(rec).__name__ == "Message":
+                    count += 1
+                yield rec
+            good_end = f.tell()
+        if report is not None:
+            report.file_bytes = size
+            report.recovered_bytes = good_end
+            report.messages_recovered = count
+
+
+def _scan(path: Path) -> LogReader:
+    """Open a complete file through its summary."""
+    from mcap.reader import make_reader
+
+    log = LogReader(path=path)
+    with open(path, "rb") as f:
+        reader = make_reader(f)
+        summary = reader.get_summary()
+        if summary is None:
+            raise ValueError("no summary section")
+        counts = summary.statistics.channel_message_counts if summary.statistics else {}
+        for cid, ch in summary.channels.items():
+            schema = summary.schemas.get(ch.schema_id)
+            log._topics[ch.topic] = TopicInfo(
+                topic=ch.topic,
+                schema_name=schema.name if schema else "",
+                message_count=int(counts.get(cid, 0)),
+            )
+        for meta in reader.iter_metadata():
+            log.metadata[meta.name] = dict(meta.metadata)
+    return log
+
+
+def _scan_recovered(path: Path) -> LogReader:
+    report = RecoveryReport(file_bytes=0, recovered_bytes=0)
+    log = LogReader(path=path, recovery=report)
+    schemas: dict[int, str] = {}
+    channels: dict[int, str] = {}
+    for rec in _salvage_records(path, report):
+        kind = type(rec).__name__
+        if kind == "Schema":
+            schemas[rec.id] = rec.name
+        elif kind == "Channel":
+            channels[rec.id] = rec.topic
+            log._topics.setdefault(
+                rec.topic, TopicInfo(rec.topic, schemas.get(rec.schema_id, ""), 0)
+            )
+        elif kind == "Message":
+            topic = channels.get(rec.channel_id)
+            if topic is not None:
+                log._topics[topic].message_count += 1
+        elif kind == "Metadata":
+            log.metadata[rec.name] = dict(rec.metadata)
+    if not report.reason:
+        report.reason = "no summary section (the writer did not finish)"
+    return log
+
+
+def open_log(path: str | Path) -> LogReader:
+    """Open a ballcal MCAP log for reading.
+
+    A complete file is read through its index; a truncated one (crash, power
+    loss) is read in recovery mode, with ``reader.recovery`` describing the loss.
+    A file that is not MCAP at all gives a ``SchemaError`` naming it.
+    """
+    p = Path(path)
+    if not p.is_file():
+        raise SchemaError(f"{p}: log file not found")
+    with open(p, "rb") as f:
+        magic = f.read(8)
+    if magic != b"\x89MCAP0\r\n":
+        raise SchemaError(f"{p}: not an MCAP file (bad magic bytes {magic[:8]!r})")
+    try:
+        return _scan(p)
+    except Exception:
+        return _scan_recovered(p)
+
+
+def salvage_log(src: str | Path, dst: str | Path) -> RecoveryReport:
+    """Re-write every complete message of a (truncated) log into a new, complete log."""
+    from mcap.writer import Writer
+
+    src_p, dst_p = Path(src), Path(dst)
+    if not src_p.is_file():
+        raise SchemaError(f"{src_p}: log file not found")
+    report = RecoveryReport(file_bytes=0, recovered_bytes=0)
+    schema_map: dict[int, int] = {}
+    channel_map: dict[int, int] = {}
+    with open(dst_p, "wb") as out:
+        writer = Writer(out)
+        writer.start(profile="", library="ballcal salvage")
+        for rec in _salvage_records(src_p, report):
+            kind = type(rec).__name__
+            if kind == "Schema":
+                schema_map[rec.id] = writer.register_schema(rec.name, rec.encoding, rec.data)
+            elif kind == "Channel":
+                channel_map[rec.id] = writer.register_channel(
+                    rec.topic, rec.message_encoding, schema_map.get(rec.schema_id, 0), rec.metadata
+                )
+            elif kind == "Message" and rec.channel_id in channel_map:
+                writer.add_message(
+                    channel_map[rec.channel_id],
+                    rec.log_time,
+                    rec.data,
+                    rec.publish_time,
+                    rec.sequence,
+                )
+            elif kind == "Metadata":
+                writer.add_metadata(rec.name, dict(rec.metadata))
+            elif kind == "Attachment":
+                writer.add_attachment(
+                    rec.create_time, rec.log_time, rec.name, rec.media_type, rec.data
+                )
+        writer.finish()
+    return report
+
+
+def metadata_json(value: Any) -> str:
+    """Encode a value for a metadata record (MCAP metadata values are strings)."""
+    return json.dumps(value, sort_keys=True, separators=(",", ":"))

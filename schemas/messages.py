@@ -1,0 +1,195 @@
+"""Build and decode the messages ballcal logs carry.
+
+Images: colour frames are RGB ``uint8`` arrays (H, W, 3); mono/IR are (H, W)
+``uint8``; depth is (H, W) ``uint16`` millimetres (0 = invalid) or ``float32``
+metres. All stamps are integer nanoseconds.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+
+from schemas.errors import SchemaError
+from schemas.rig import DistortionModel, Pose, Rig, SensorSpec
+
+
+def _stamp(msg_stamp: Any, stamp_ns: int) -> None:
+    msg_stamp.FromNanoseconds(int(stamp_ns))
+
+
+def stamp_ns_of(timestamp: Any) -> int:
+    """Integer nanoseconds of a ``google.protobuf.Timestamp``."""
+    return int(timestamp.ToNanoseconds())
+
+
+def camera_calibration(sensor: SensorSpec, stamp_ns: int) -> Any:
+    """``foxglove.CameraCalibration`` of a sensor (K, D, R = I, P = [K | 0])."""
+    from foxglove_schemas_protobuf.CameraCalibration_pb2 import CameraCalibration
+
+    msg = CameraCalibration()
+    _stamp(msg.timestamp, stamp_ns)
+    msg.frame_id = sensor.frame_id
+    msg.width = sensor.width_px
+    msg.height = sensor.height_px
+    model = sensor.distortion_model
+    msg.distortion_model = "" if model is DistortionModel.NONE else model.value
+    msg.D.extend(float(v) for v in sensor.distortion_coefficients)
+    msg.K.extend(float(v) for v in sensor.camera_matrix.ravel())
+    msg.R.extend([1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0])
+    p = np.zeros((3, 4))
+    p[:, :3] = sensor.camera_matrix
+    msg.P.extend(float(v) for v in p.ravel())
+    return msg
+
+
+def frame_transform(parent: str, child: str, parent_from_child: Pose, stamp_ns: int) -> Any:
+    """``foxglove.FrameTransform``: pose of ``child`` in ``parent`` (child points to parent)."""
+    from foxglove_schemas_protobuf.FrameTransform_pb2 import FrameTransform
+
+    msg = FrameTransform()
+    _stamp(msg.timestamp, stamp_ns)
+    msg.parent_frame_id = parent
+    msg.child_frame_id = child
+    msg.translation.x, msg.translation.y, msg.translation.z = parent_from_child.t_m
+    q = parent_from_child.quat_xyzw
+    msg.rotation.x, msg.rotation.y, msg.rotation.z, msg.rotation.w = q
+    return msg
+
+
+def frame_transforms(transforms: Sequence[tuple[str, str, Pose]], stamp_ns: int) -> Any:
+    """``foxglove.FrameTransforms`` from (parent, child, parent_from_child) triples."""
+    from foxglove_schemas_protobuf.FrameTransforms_pb2 import FrameTransforms
+
+    msg = FrameTransforms()
+    for parent, child, pose in transforms:
+        msg.transforms.append(frame_transform(parent, child, pose, stamp_ns))
+    return msg
+
+
+def rig_transforms(rig: Rig, stamp_ns: int) -> Any:
+    """``FrameTransforms`` of every sensor with a ``ref_from_sensor`` pose (parent = reference)."""
+    ref = rig.sensor(rig.reference).frame_id
+    return frame_transforms(
+        [
+            (ref, s.frame_id, s.ref_from_sensor)
+            for s in rig.sensors
+            if s.ref_from_sensor is not None and s.name != rig.reference
+        ],
+        stamp_ns,
+    )
+
+
+def pose_of(transform: Any) -> Pose:
+    """The ``Pose`` (parent_from_child) of a ``foxglove.FrameTransform``."""
+    t, r = transform.translation, transform.rotation
+    return Pose(t_m=(t.x, t.y, t.z), quat_xyzw=(r.x, r.y, r.z, r.w))
+
+
+def compressed_image(
+    image: npt.NDArray[np.uint8], frame_id: str, stamp_ns: int, fmt: str = "jpeg", quality: int = 90
+) -> Any:
+    """``foxglove.CompressedImage`` (JPEG or PNG) of an RGB (H, W, 3) or mono (H, W) uint8 image."""
+    import cv2
+    from foxglove_schemas_protobuf.CompressedImage_pb2 import CompressedImage
+
+    if image.dtype != np.uint8 or image.ndim not in (2, 3):
+        raise SchemaError(
+            f"compressed image for {frame_id}: expected uint8 (H, W) or (H, W, 3), "
+            f"got {image.dtype} {image.shape}"
+        )
+    bgr = cv2.cvtColor(image, cv2.COLOR_RGB2BGR) if image.ndim == 3 else image
+    if fmt == "jpeg":
+        ok, buf = cv2.imencode(".jpg", bgr, [cv2.IMWRITE_JPEG_QUALITY, quality])
+    elif fmt == "png":
+        ok, buf = cv2.imencode(".png", bgr)
+    else:
+        raise SchemaError(f"compressed image for {frame_id}: format {fmt!r}: expected jpeg or png")
+    if not ok:
+        raise SchemaError(f"compressed image for {frame_id}: OpenCV could not encode {fmt}")
+    msg = CompressedImage()
+    _stamp(msg.timestamp, stamp_ns)
+    msg.frame_id = frame_id
+    msg.format = fmt
+    msg.data = buf.tobytes()
+    return msg
+
+
+def raw_image(image: npt.NDArray[Any], frame_id: str, stamp_ns: int) -> Any:
+    """``foxglove.RawImage``: uint16 -> 16UC1 (mm), float32 -> 32FC1 (m), uint8 -> mono8/rgb8."""
+    from foxglove_schemas_protobuf.RawImage_pb2 import RawImage
+
+    encodings = {
+        (np.dtype(np.uint16), 2): "16UC1",
+        (np.dtype(np.float32), 2): "32FC1",
+        (np.dtype(np.uint8), 2): "mono8",
+        (np.dtype(np.uint8), 3): "rgb8",
+    }
+    enc = encodings.get((image.dtype, image.ndim))
+    if enc is None or (image.ndim == 3 and image.shape[2] != 3):
+        raise SchemaError(
+            f"raw image for {frame_id}: unsupported array {image.dtype} {image.shape}; "
+            "expected uint16/float32/uint8 (H, W) or uint8 (H, W, 3)"
+        )
+    arr = np.ascontiguousarray(image)
+    msg = RawImage()
+    _stamp(msg.timestamp, stamp_ns)
+    msg.frame_id = frame_id
+    msg.height, msg.width = int(arr.shape[0]), int(arr.shape[1])
+    msg.encoding = enc
+    msg.step = int(arr.strides[0])
+    msg.data = arr.astype(arr.dtype.newbyteorder("<"), copy=False).tobytes()
+    return msg
+
+
+def decode_image(msg: Any) -> npt.NDArray[Any]:
+    """Array of a ``CompressedImage`` (RGB or mono uint8) or ``RawImage`` (see module doc).
+
+    Raises ``SchemaError`` naming the frame on corrupt data.
+    """
+    name = msg.DESCRIPTOR.full_name
+    if name == "foxglove.CompressedImage":
+        import cv2
+
+        buf = np.frombuffer(msg.data, dtype=np.uint8)
+        img = cv2.imdecode(buf, cv2.IMREAD_UNCHANGED) if buf.size else None
+        if img is None:
+            raise SchemaError(
+                f"image of {msg.frame_id or '?'} at {stamp_ns_of(msg.timestamp)} ns: "
+                f"cannot decode {msg.format or 'compressed'} data ({buf.size} bytes)"
+            )
+        if img.ndim == 3:
+            img = cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
+        return np.asarray(img)
+    if name == "foxglove.RawImage":
+        dtypes = {
+            "16UC1": ("<u2", 1),
+            "32FC1": ("<f4", 1),
+            "mono8": ("u1", 1),
+            "rgb8": ("u1", 3),
+            "mono16": ("<u2", 1),
+            "bgr8": ("u1", 3),
+        }
+        if msg.encoding not in dtypes:
+            raise SchemaError(f"raw image of {msg.frame_id}: unsupported encoding {msg.encoding!r}")
+        dt, ch = dtypes[msg.encoding]
+        itemsize = np.dtype(dt).itemsize
+        row = msg.width * ch * itemsize
+        step = msg.step or row
+        if len(msg.data) < step * msg.height or step < row:
+            raise SchemaError(
+                f"raw image of {msg.frame_id}: {len(msg.data)} bytes is too short for "
+                f"{msg.width}x{msg.height} {msg.encoding} (step {step})"
+            )
+        rows = np.frombuffer(msg.data, dtype=np.uint8)[: step * msg.height].reshape(
+            msg.height, step
+        )
+        arr = rows[:, :row].copy().view(dt).reshape(msg.height, msg.width, ch)
+        if msg.encoding == "bgr8":
+            arr = arr[:, :, ::-1]
+        out = arr[:, :, 0] if ch == 1 else arr
+        return np.ascontiguousarray(out.astype(np.dtype(dt).newbyteorder("=")))
+    raise SchemaError(f"not an image message: {name}")

@@ -1,0 +1,694 @@
+"""Rig configuration: the ball, the reference sensor and every sensor.
+
+A rig is one YAML file, loaded with ``yaml.safe_load`` and validated in full:
+every error names the file, the key path and what was expected. Units are SI
+(metres, radians); a field holds degrees only when its name ends in ``_deg``.
+Intrinsics follow the ROS ``camera_info`` / OpenCV convention.
+
+Example (see ``rigs/`` for complete files)::
+
+    name: lab4
+    reference: depth
+    ball: {radius_m: 0.125, colour_hint_rgb: [255, 120, 0]}
+    sensors:
+      - name: rgb
+        modality: rgb
+        resolution: [640, 480]            # width, height in pixels
+        camera_matrix: [[525, 0, 319.5], [0, 525, 239.5], [0, 0, 1]]
+        distortion_model: plumb_bob
+        distortion_coefficients: [0.05, -0.1, 0, 0, 0]
+        frame_rate_hz: 30
+        ref_from_sensor: {t_m: [0.1, 0, 0], rpy_deg: [0, 0, 0]}   # optional nominal pose
+        source: {type: sim}
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from enum import StrEnum
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+import yaml
+
+from schemas.errors import SchemaError
+from schemas.topics import ball_topic, camera_info_topic, depth_topic, image_topic
+
+
+class Modality(StrEnum):
+    """Kind of sensor. ``lidar`` is reserved: it parses but no stage handles it yet."""
+
+    RGB = "rgb"
+    MONO = "mono"
+    IR = "ir"
+    DEPTH = "depth"
+    LIDAR = "lidar"
+
+    @property
+    def is_camera(self) -> bool:
+        """True for modalities with an image and pinhole intrinsics."""
+        return self is not Modality.LIDAR
+
+    @property
+    def is_intensity(self) -> bool:
+        """True for colour, mono and IR cameras (silhouette-based 3D centre)."""
+        return self in (Modality.RGB, Modality.MONO, Modality.IR)
+
+
+class DistortionModel(StrEnum):
+    """ROS ``camera_info`` distortion models (OpenCV coefficient order)."""
+
+    NONE = "none"
+    PLUMB_BOB = "plumb_bob"  # k1 k2 p1 p2 k3
+    RATIONAL_POLYNOMIAL = "rational_polynomial"  # k1 k2 p1 p2 k3 k4 k5 k6
+    EQUIDISTANT = "equidistant"  # k1 k2 k3 k4 (OpenCV fisheye)
+
+    @property
+    def n_coefficients(self) -> tuple[int, ...]:
+        """Accepted coefficient counts for this model."""
+        return {
+            DistortionModel.NONE: (0, 5),
+            DistortionModel.PLUMB_BOB: (4, 5),
+            DistortionModel.RATIONAL_POLYNOMIAL: (8,),
+            DistortionModel.EQUIDISTANT: (4,),
+        }[self]
+
+
+class SourceType(StrEnum):
+    """Where capture takes a sensor's frames from."""
+
+    SIM = "sim"
+    DEVICE = "device"  # OpenCV VideoCapture: V4L2 index or device path
+    VIDEO = "video"  # a video file
+    IMAGES = "images"  # a folder of PNG/JPEG (16-bit PNG for depth)
+    REALSENSE = "realsense"  # optional pyrealsense2
+
+
+# Allowed keys per source type: key -> (required, python types)
+_SOURCE_KEYS: dict[SourceType, dict[str, tuple[bool, tuple[type, ...]]]] = {
+    SourceType.SIM: {},
+    SourceType.DEVICE: {"device": (True, (int, str)), "fourcc": (False, (str,))},
+    SourceType.VIDEO: {"path": (True, (str,))},
+    SourceType.IMAGES: {"path": (True, (str,)), "pattern": (False, (str,))},
+    SourceType.REALSENSE: {"serial": (False, (str,)), "stream": (False, (str,))},
+}
+
+
+@dataclass(frozen=True)
+class SourceSpec:
+    """Capture source of one sensor: ``type`` plus its type-specific options."""
+
+    type: SourceType
+    options: Mapping[str, Any] = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class Pose:
+    """A rigid transform ``parent_from_child`` (maps child-frame points into parent).
+
+    ``t_m``: (3,) translation in metres; ``quat_xyzw``: (4,) unit quaternion, scalar last.
+    """
+
+    t_m: tuple[float, float, float]
+    quat_xyzw: tuple[float, float, float, float]
+
+    @property
+    def matrix(self) -> npt.NDArray[np.float64]:
+        """(4, 4) homogeneous matrix of the transform."""
+        from scipy.spatial.transform import Rotation
+
+        out = np.eye(4)
+        out[:3, :3] = Rotation.from_quat(self.quat_xyzw).as_matrix()
+        out[:3, 3] = self.t_m
+        return out
+
+    @property
+    def rpy_deg(self) -> tuple[float, float, float]:
+        """Roll, pitch, yaw in degrees, ROS convention: R = Rz(yaw)·Ry(pitch)·Rx(roll)."""
+        from scipy.spatial.transform import Rotation
+
+        r, p, y = Rotation.from_quat(self.quat_xyzw).as_euler("xyz", degrees=True)
+        return (float(r), float(p), float(y))
+
+    @classmethod
+    def from_matrix(cls, parent_from_child: npt.NDArray[np.float64]) -> Pose:
+        """Build from a (4, 4) homogeneous matrix."""
+        from scipy.spatial.transform import Rotation
+
+        m = np.asarray(parent_from_child, dtype=np.float64)
+        q = Rotation.from_matrix(m[:3, :3]).as_quat()
+        return cls(
+            t_m=(float(m[0, 3]), float(m[1, 3]), float(m[2, 3])),
+            quat_xyzw=(float(q[0]), float(q[1]), float(q[2]), float(q[3])),
+        )
+
+    @classmethod
+    def from_rpy(
+        cls, t_m: Sequence[float], rpy_rad: Sequence[float]
+    ) -> Pose:  # pragma: no cover - thin
+        """Build from translation (m) and roll, pitch, yaw (rad), ROS convention."""
+        from scipy.spatial.transform import Rotation
+
+        q = Rotation.from_euler("xyz", list(rpy_rad)).as_quat()
+        return cls(
+            t_m=(float(t_m[0]), float(t_m[1]), float(t_m[2])),
+            quat_xyzw=(float(q[0]), float(q[1]), float(q[2]), float(q[3])),
+        )
+
+
+@dataclass(frozen=True)
+class BallSpec:
+    """The calibration ball: radius in metres, optional colour hint (0-255 RGB)."""
+
+    radius_m: float
+    colour_hint_rgb: tuple[int, int, int] | None = None
+
+
+@dataclass(frozen=True)
+class SensorTopics:
+    """MCAP topics of one sensor."""
+
+    image: str
+    camera_info: str
+    ball: str
+
+
+@dataclass(frozen=True)
+class SensorSpec:
+    """One sensor of the rig.
+
+    ``camera_matrix``: (3, 3) K in pixels; ``distortion_coefficients``: (D,) in
+    the OpenCV order of ``distortion_model``; ``ref_from_sensor``: optional
+    nominal pose (maps sensor-frame points into the reference frame; the
+    simulator uses it as ground truth).
+    """
+
+    name: str
+    modality: Modality
+    width_px: int
+    height_px: int
+    camera_matrix: npt.NDArray[np.float64]
+    distortion_model: DistortionModel
+    distortion_coefficients: npt.NDArray[np.float64]
+    frame_id: str
+    frame_rate_hz: float
+    topics: SensorTopics
+    working_range_m: tuple[float, float] = (0.3, 8.0)
+    ref_from_sensor: Pose | None = None
+    source: SourceSpec | None = None
+
+    def __eq__(self, other: object) -> bool:
+        if not isinstance(other, SensorSpec):
+            return NotImplemented
+        return sensor_to_dict(self) == sensor_to_dict(other)
+
+    __hash__ = None  # type: ignore[assignment]
+
+
+@dataclass(frozen=True)
+class Rig:
+    """A whole rig. ``reference`` names the sensor all poses are expressed in."""
+
+    name: str
+    reference: str
+    ball: BallSpec
+    sensors: tuple[SensorSpec, ...]
+    origin: str = "<rig>"
+
+    def __eq__(self, other: object) -> bool:
+        if not isinstance(other, Rig):
+            return NotImplemented
+        return rig_to_dict(self) == rig_to_dict(other)
+
+    __hash__ = None  # type: ignore[assignment]
+
+    @property
+    def sensor_names(self) -> list[str]:
+        """Sensor names in file order."""
+        return [s.name for s in self.sensors]
+
+    def sensor(self, name: str) -> SensorSpec:
+        """The sensor called ``name``; a ``SchemaError`` naming the known sensors if absent."""
+        for s in self.sensors:
+            if s.name == name:
+                return s
+        raise SchemaError(
+            f"{self.origin}: no sensor named {name!r}; the rig has {', '.join(self.sensor_names)}"
+        )
+
+
+# --------------------------------------------------------------------------- parsing
+
+
+class _Where:
+    """File name plus key path, for error messages."""
+
+    def __init__(self, origin: str, path: str = "") -> None:
+        self.origin = origin
+        self.path = path
+
+    def child(self, key: str | int) -> _Where:
+        if isinstance(key, int):
+            return _Where(self.origin, f"{self.path}[{key}]")
+        return _Where(self.origin, f"{self.path}.{key}" if self.path else key)
+
+    def error(self, expected: str, got: Any = None, *, show_got: bool = True) -> SchemaError:
+        where = f"{self.origin}: {self.path}" if self.path else self.origin
+        msg = f"{where}: expected {expected}"
+        if show_got:
+            msg += f", got {_describe(got)}"
+        return SchemaError(msg)
+
+
+def _describe(value: Any) -> str:
+    if value is None:
+        return "nothing (null)"
+    text = repr(value)
+    if len(text) > 60:
+        text = text[:57] + "..."
+    return f"{type(value).__name__} {text}"
+
+
+def _mapping(node: Any, where: _Where) -> Mapping[str, Any]:
+    if not isinstance(node, Mapping):
+        raise where.error("a mapping", node)
+    return node
+
+
+def _check_keys(
+    node: Mapping[str, Any], where: _Where, required: Sequence[str], optional: Sequence[str]
+) -> None:
+    allowed = set(required) | set(optional)
+    for key in node:
+        if key not in allowed:
+            raise SchemaError(
+                f"{where.child(str(key)).origin}: {where.child(str(key)).path}: unknown key; "
+                f"expected one of {', '.join(sorted(allowed))}"
+            )
+    for key in required:
+        if key not in node:
+            raise SchemaError(
+                f"{where.origin}: {where.child(key).path}: missing required key"
+                + (f" (in {where.path})" if where.path else "")
+            )
+
+
+def _str(node: Any, where: _Where) -> str:
+    if not isinstance(node, str) or not node:
+        raise where.error("a non-empty string", node)
+    return node
+
+
+def _float(
+    node: Any, where: _Where, *, positive: bool = False, minimum: float | None = None
+) -> float:
+    if isinstance(node, bool) or not isinstance(node, int | float):
+        raise where.error("a number", node)
+    value = float(node)
+    if not math.isfinite(value):
+        raise where.error("a finite number", node)
+    if positive and value <= 0:
+        raise where.error("a positive number", node)
+    if minimum is not None and value < minimum:
+        raise where.error(f"a number >= {minimum}", node)
+    return value
+
+
+def _int(node: Any, where: _Where, *, positive: bool = False) -> int:
+    if isinstance(node, bool) or not isinstance(node, int):
+        raise where.error("an integer", node)
+    if positive and node <= 0:
+        raise where.error("a positive integer", node)
+    return node
+
+
+def _floats(node: Any, where: _Where, n: int | None = None) -> list[float]:
+    if isinstance(node, Mapping) and "data" in node:  # ROS {rows, cols, data}
+        node = node["data"]
+        where = where.child("data")
+    if not isinstance(node, list | tuple):
+        raise where.error(f"a list of {n} numbers" if n else "a list of numbers", node)
+    if n is not None and len(node) != n:
+        raise where.error(f"a list of {n} numbers", node)
+    return [_float(v, where.child(i)) for i, v in enumerate(node)]
+
+
+def _matrix3(node: Any, where: _Where) -> npt.NDArray[np.float64]:
+    """A 3x3 matrix: nested [[...],[...],[...]], flat list of 9, or ROS {rows, cols, data}."""
+    if isinstance(node, Mapping):
+        m = _mapping(node, where)
+        _check_keys(m, where, ["data"], ["rows", "cols"])
+        if m.get("rows", 3) != 3 or m.get("cols", 3) != 3:
+            raise where.error("a 3x3 matrix (rows: 3, cols: 3)", dict(m))
+        node = m["data"]
+        where = where.child("data")
+    if not isinstance(node, list | tuple):
+        raise where.error("a 3x3 matrix", node)
+    if len(node) == 9 and all(not isinstance(v, list | tuple) for v in node):
+        values = _floats(node, where, 9)
+        return np.array(values, dtype=np.float64).reshape(3, 3)
+    if len(node) != 3:
+        raise where.error(f"a 3x3 matrix, got {len(node)} rows", None, show_got=False)
+    rows = []
+    for i, row in enumerate(node):
+        if not isinstance(row, list | tuple) or len(row) != 3:
+            raise where.child(i).error("a row of 3 numbers (3x3 matrix)", row)
+        rows.append(_floats(row, where.child(i), 3))
+    return np.array(rows, dtype=np.float64)
+
+
+def _enum(enum_type: type[StrEnum], node: Any, where: _Where) -> Any:
+    values = [e.value for e in enum_type]
+    if not isinstance(node, str) or node not in values:
+        raise where.error(f"one of {', '.join(values)}", node)
+    return enum_type(node)
+
+
+def _pose(node: Any, where: _Where) -> Pose:
+    from scipy.spatial.transform import Rotation
+
+    m = _mapping(node, where)
+    _check_keys(m, where, ["t_m"], ["rpy_deg", "rpy_rad", "quat_xyzw"])
+    t = _floats(m["t_m"], where.child("t_m"), 3)
+    given = [k for k in ("rpy_deg", "rpy_rad", "quat_xyzw") if k in m]
+    if len(given) != 1:
+        raise SchemaError(
+            f"{where.origin}: {where.path}: expected exactly one of rpy_deg, rpy_rad, quat_xyzw, "
+            f"got {', '.join(given) or 'none'}"
+        )
+    key = given[0]
+    if key == "quat_xyzw":
+        q = np.array(_floats(m[key], where.child(key), 4))
+        norm = float(np.linalg.norm(q))
+        if abs(norm - 1.0) > 1e-6:
+            raise where.child(key).error(f"a unit quaternion (norm {norm:.6g})", m[key])
+        rot = Rotation.from_quat(q)
+    else:
+        angles = _floats(m[key], where.child(key), 3)
+        rot = Rotation.from_euler("xyz", angles, degrees=(key == "rpy_deg"))
+    q = rot.as_quat()
+    return Pose(
+        t_m=(t[0], t[1], t[2]), quat_xyzw=(float(q[0]), float(q[1]), float(q[2]), float(q[3]))
+    )
+
+
+def _source(node: Any, where: _Where) -> SourceSpec:
+    m = _mapping(node, where)
+    if "type" not in m:
+        raise SchemaError(f"{where.origin}: {where.child('type').path}: missing required key")
+    stype = _enum(SourceType, m["type"], where.child("type"))
+    spec = _SOURCE_KEYS[stype]
+    _check_keys(
+        m,
+        where,
+        ["type", *[k for k, (req, _) in spec.items() if req]],
+        [k for k, (req, _) in spec.items() if not req],
+    )
+    options: dict[str, Any] = {}
+    for key, (_, types) in spec.items():
+        if key in m:
+            value = m[key]
+            if isinstance(value, bool) or not isinstance(value, types):
+                raise where.child(key).error(" or ".join(t.__name__ for t in types), value)
+            options[key] = value
+    return SourceSpec(type=stype, options=options)
+
+
+_SENSOR_REQUIRED = ["name", "modality"]
+_SENSOR_OPTIONAL = [
+    "resolution",
+    "camera_matrix",
+    "distortion_model",
+    "distortion_coefficients",
+    "camera_info_file",
+    "frame_id",
+    "frame_rate_hz",
+    "topics",
+    "working_range_m",
+    "ref_from_sensor",
+    "source",
+]
+
+
+def _camera_file(path: Path, where: _Where) -> dict[str, Any]:
+    """Read a ROS ``camera_info`` YAML or an OpenCV FileStorage YAML into rig keys."""
+    if not path.is_file():
+        raise where.error("an existing camera YAML file", str(path))
+    text = path.read_text(encoding="utf-8")
+    if text.lstrip().startswith("%YAML:1.0") or "!!opencv-matrix" in text:
+        import cv2
+
+        fs = cv2.FileStorage(str(path), cv2.FILE_STORAGE_READ)
+        try:
+            k = fs.getNode("camera_matrix").mat()
+            d = fs.getNode("distortion_coefficients").mat()
+            w = int(fs.getNode("image_width").real())
+            h = int(fs.getNode("image_height").real())
+            model_node = fs.getNode("distortion_model")
+            model = model_node.string() if not model_node.empty() else "plumb_bob"
+        finally:
+            fs.release()
+        if k is None or d is None:
+            raise SchemaError(
+                f"{path}: expected OpenCV keys camera_matrix and distortion_coefficients"
+            )
+        return {
+            "resolution": [w, h],
+            "camera_matrix": k.astype(float).tolist(),
+            "distortion_model": model,
+            "distortion_coefficients": d.astype(float).ravel().tolist(),
+        }
+    try:
+        data = yaml.safe_load(text)
+    except yaml.YAMLError as exc:
+        raise SchemaError(f"{path}: not valid YAML: {exc}") from exc
+    cam = _mapping(data, _Where(str(path)))
+    for key in ("image_width", "image_height", "camera_matrix", "distortion_coefficients"):
+        if key not in cam:
+            raise SchemaError(f"{path}: {key}: missing required key (ROS camera_info YAML)")
+    return {
+        "resolution": [cam["image_width"], cam["image_height"]],
+        "camera_matrix": cam["camera_matrix"],
+        "distortion_model": cam.get("distortion_model", "plumb_bob"),
+        "distortion_coefficients": cam["distortion_coefficients"],
+    }
+
+
+def _sensor(node: Any, where: _Where, base_dir: Path | None) -> SensorSpec:
+    m = dict(_mapping(node, where))
+    _check_keys(m, where, _SENSOR_REQUIRED, _SENSOR_OPTIONAL)
+    name = _str(m["name"], where.child("name"))
+    if "/" in name or " " in name:
+        raise where.child("name").error("a name without '/' or spaces", name)
+    modality = _enum(Modality, m["modality"], where.child("modality"))
+    if "camera_info_file" in m:
+        cam_where = where.child("camera_info_file")
+        cam_path = Path(_str(m["camera_info_file"], cam_where))
+        if not cam_path.is_absolute() and base_dir is not None:
+            cam_path = base_dir / cam_path
+        clash = [k for k in ("resolution", "camera_matrix", "distortion_coefficients") if k in m]
+        if clash:
+            raise cam_where.error(
+                "either camera_info_file or inline intrinsics, not both "
+                f"({', '.join(clash)} given)",
+                None,
+                show_got=False,
+            )
+        m.update(_camera_file(cam_path, cam_where))
+    if modality.is_camera:
+        for key in ("resolution", "camera_matrix"):
+            if key not in m:
+                raise SchemaError(
+                    f"{where.origin}: {where.child(key).path}: missing required key "
+                    f"(a {modality.value} camera needs resolution and camera_matrix, "
+                    "inline or via camera_info_file)"
+                )
+    res_where = where.child("resolution")
+    res = m.get("resolution", [1, 1])
+    if not isinstance(res, list | tuple) or len(res) != 2:
+        raise res_where.error("[width, height] in pixels", res)
+    width = _int(res[0], res_where.child(0), positive=True)
+    height = _int(res[1], res_where.child(1), positive=True)
+    k = _matrix3(m.get("camera_matrix", np.eye(3).tolist()), where.child("camera_matrix"))
+    k_where = where.child("camera_matrix")
+    if k[0, 0] <= 0 or k[1, 1] <= 0:
+        raise k_where.error("positive focal lengths fx, fy", k.tolist())
+    if not np.allclose(k[2], [0.0, 0.0, 1.0]) or abs(k[1, 0]) > 0 or abs(k[2, 0]) > 0:
+        raise k_where.error("an upper-triangular K with last row [0, 0, 1]", k.tolist())
+    model = _enum(
+        DistortionModel, m.get("distortion_model", "none"), where.child("distortion_model")
+    )
+    dist = np.array(
+        _floats(m.get("distortion_coefficients", []), where.child("distortion_coefficients")),
+        dtype=np.float64,
+    )
+    if dist.size not in model.n_coefficients:
+        counts = " or ".join(str(c) for c in model.n_coefficients)
+        raise where.child("distortion_coefficients").error(
+            f"{counts} coefficients for distortion_model {model.value}", dist.tolist()
+        )
+    if model is DistortionModel.PLUMB_BOB and dist.size == 4:
+        dist = np.append(dist, 0.0)
+    if model is DistortionModel.NONE:
+        dist = np.zeros(0)
+    frame_id = _str(m.get("frame_id", name), where.child("frame_id"))
+    rate = _float(m.get("frame_rate_hz", 30.0), where.child("frame_rate_hz"), positive=True)
+    default_image = depth_topic(name) if modality is Modality.DEPTH else image_topic(name)
+    topics_node = _mapping(m.get("topics", {}), where.child("topics"))
+    _check_keys(topics_node, where.child("topics"), [], ["image", "camera_info", "ball"])
+    topics = SensorTopics(
+        image=_str(topics_node.get("image", default_image), where.child("topics").child("image")),
+        camera_info=_str(
+            topics_node.get("camera_info", camera_info_topic(name)),
+            where.child("topics").child("camera_info"),
+        ),
+        ball=_str(topics_node.get("ball", ball_topic(name)), where.child("topics").child("ball")),
+    )
+    wr_where = where.child("working_range_m")
+    wr = _floats(m.get("working_range_m", [0.3, 8.0]), wr_where, 2)
+    if not 0 < wr[0] < wr[1]:
+        raise wr_where.error("[min, max] with 0 < min < max (metres)", wr)
+    pose = (
+        _pose(m["ref_from_sensor"], where.child("ref_from_sensor"))
+        if "ref_from_sensor" in m
+        else None
+    )
+    source = _source(m["source"], where.child("source")) if "source" in m else None
+    return SensorSpec(
+        name=name,
+        modality=modality,
+        width_px=width,
+        height_px=height,
+        camera_matrix=k,
+        distortion_model=model,
+        distortion_coefficients=dist,
+        frame_id=frame_id,
+        frame_rate_hz=rate,
+        topics=topics,
+        working_range_m=(wr[0], wr[1]),
+        ref_from_sensor=pose,
+        source=source,
+    )
+
+
+def rig_from_dict(data: Any, origin: str = "<rig>", base_dir: Path | None = None) -> Rig:
+    """Validate a parsed rig document (the result of ``yaml.safe_load``) into a ``Rig``.
+
+    ``origin`` names the file in error messages; ``base_dir`` resolves relative
+    ``camera_info_file`` paths.
+    """
+    where = _Where(origin)
+    m = _mapping(data, where)
+    _check_keys(m, where, ["reference", "ball", "sensors"], ["name"])
+    name = _str(m.get("name", Path(origin).stem), where.child("name"))
+    ball_where = where.child("ball")
+    ball_node = _mapping(m["ball"], ball_where)
+    _check_keys(ball_node, ball_where, ["radius_m"], ["colour_hint_rgb"])
+    radius = _float(ball_node["radius_m"], ball_where.child("radius_m"), positive=True)
+    hint: tuple[int, int, int] | None = None
+    if "colour_hint_rgb" in ball_node:
+        hw = ball_where.child("colour_hint_rgb")
+        raw = ball_node["colour_hint_rgb"]
+        if not isinstance(raw, list | tuple) or len(raw) != 3:
+            raise hw.error("[r, g, b] with values 0-255", raw)
+        vals = [_int(v, hw.child(i)) for i, v in enumerate(raw)]
+        if any(not 0 <= v <= 255 for v in vals):
+            raise hw.error("[r, g, b] with values 0-255", raw)
+        hint = (vals[0], vals[1], vals[2])
+    sensors_where = where.child("sensors")
+    nodes = m["sensors"]
+    if not isinstance(nodes, list) or not nodes:
+        raise sensors_where.error("a non-empty list of sensors", nodes)
+    sensors = tuple(_sensor(n, sensors_where.child(i), base_dir) for i, n in enumerate(nodes))
+    seen: set[str] = set()
+    for i, s in enumerate(sensors):
+        if s.name in seen:
+            raise sensors_where.child(i).child("name").error("a unique sensor name", s.name)
+        seen.add(s.name)
+    reference = _str(m["reference"], where.child("reference"))
+    if reference not in seen:
+        raise where.child("reference").error(
+            f"the name of a sensor of this rig ({', '.join(s.name for s in sensors)})", reference
+        )
+    return Rig(
+        name=name,
+        reference=reference,
+        ball=BallSpec(radius_m=radius, colour_hint_rgb=hint),
+        sensors=sensors,
+        origin=origin,
+    )
+
+
+def parse_rig(text: str, origin: str = "<string>", base_dir: Path | None = None) -> Rig:
+    """Parse and validate rig YAML text."""
+    try:
+        data = yaml.safe_load(text)
+    except yaml.YAMLError as exc:
+        raise SchemaError(f"{origin}: not valid YAML: {exc}") from exc
+    return rig_from_dict(data, origin=origin, base_dir=base_dir)
+
+
+def load_rig(path: str | Path) -> Rig:
+    """Load and validate a rig YAML file; ``SchemaError`` naming the file on any problem."""
+    p = Path(path)
+    try:
+        text = p.read_text(encoding="utf-8")
+    except FileNotFoundError as exc:
+        raise SchemaError(f"{p}: rig file not found") from exc
+    except OSError as exc:
+        raise SchemaError(f"{p}: cannot read rig file: {exc.strerror}") from exc
+    return parse_rig(text, origin=str(p), base_dir=p.parent)
+
+
+# --------------------------------------------------------------------------- writing
+
+
+def _pose_to_dict(pose: Pose) -> dict[str, Any]:
+    return {"t_m": list(pose.t_m), "quat_xyzw": list(pose.quat_xyzw)}
+
+
+def sensor_to_dict(s: SensorSpec) -> dict[str, Any]:
+    """The rig-YAML mapping of one sensor (inverse of parsing; intrinsics inline)."""
+    out: dict[str, Any] = {
+        "name": s.name,
+        "modality": s.modality.value,
+        "resolution": [s.width_px, s.height_px],
+        "camera_matrix": s.camera_matrix.tolist(),
+        "distortion_model": s.distortion_model.value,
+        "distortion_coefficients": s.distortion_coefficients.tolist(),
+        "frame_id": s.frame_id,
+        "frame_rate_hz": s.frame_rate_hz,
+        "topics": {
+            "image": s.topics.image,
+            "camera_info": s.topics.camera_info,
+            "ball": s.topics.ball,
+        },
+        "working_range_m": list(s.working_range_m),
+    }
+    if s.ref_from_sensor is not None:
+        out["ref_from_sensor"] = _pose_to_dict(s.ref_from_sensor)
+    if s.source is not None:
+        out["source"] = {"type": s.source.type.value, **dict(s.source.options)}
+    return out
+
+
+def rig_to_dict(rig: Rig) -> dict[str, Any]:
+    """The rig-YAML mapping of a rig; ``rig_from_dict(rig_to_dict(r)) == r``."""
+    ball: dict[str, Any] = {"radius_m": rig.ball.radius_m}
+    if rig.ball.colour_hint_rgb is not None:
+        ball["colour_hint_rgb"] = list(rig.ball.colour_hint_rgb)
+    return {
+        "name": rig.name,
+        "reference": rig.reference,
+        "ball": ball,
+        "sensors": [sensor_to_dict(s) for s in rig.sensors],
+    }
+
+
+def dump_rig(rig: Rig) -> str:
+    """Rig YAML text (``parse_rig(dump_rig(r)) == r``); stored inside every log."""
+    return yaml.safe_dump(rig_to_dict(rig), sort_keys=False, default_flow_style=None)
