@@ -386,11 +386,11 @@ def _pose(node: Any, where: _Where) -> Pose:
         norm = float(np.linalg.norm(q))
         if abs(norm - 1.0) > 1e-6:
             raise where.child(key).error(f"a unit quaternion (norm {norm:.6g})", m[key])
-        rot = Rotation.from_quat(q)
+        if abs(norm - 1.0) > 1e-12:
+            q = q / norm
     else:
         angles = _floats(m[key], where.child(key), 3)
-        rot = Rotation.from_euler("xyz", angles, degrees=(key == "rpy_deg"))
-    q = rot.as_quat()
+        q = Rotation.from_euler("xyz", angles, degrees=(key == "rpy_deg")).as_quat()
     return Pose(
         t_m=(t[0], t[1], t[2]), quat_xyzw=(float(q[0]), float(q[1]), float(q[2]), float(q[3]))
     )
