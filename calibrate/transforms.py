@@ -122,3 +122,93 @@ def rotation_angle_rad(rotation_a: npt.ArrayLike, rotation_b: npt.ArrayLike) -> 
     rel = np.swapaxes(a, -1, -2) @ b
     cos = (np.trace(rel, axis1=-2, axis2=-1) - 1.0) / 2.0
     return np.asarray(np.arccos(np.clip(cos, -1.0, 1.0)), dtype=np.float64)
+
+
+def quat_xyzw_from_matrix(rotation: npt.ArrayLike) -> Array:
+    """(..., 4) unit quaternions ``(x, y, z, w)`` of (..., 3, 3) rotations, ``w >= 0``.
+
+    Shepperd's method (branch on the largest of w², x², y², z²), vectorised.
+    """
+    m = np.asarray(rotation, dtype=np.float64)
+    m00, m11, m22 = m[..., 0, 0], m[..., 1, 1], m[..., 2, 2]
+    tr = m00 + m11 + m22
+    cand = np.stack([tr, m00, m11, m22], axis=-1)
+    best = np.argmax(cand, axis=-1)
+    q = np.empty((*m.shape[:-2], 4))
+    # w largest
+    s = np.sqrt(np.maximum(1.0 + tr, 1e-300)) * 2.0
+    qw = np.stack(
+        [
+            (m[..., 2, 1] - m[..., 1, 2]) / s,
+            (m[..., 0, 2] - m[..., 2, 0]) / s,
+            (m[..., 1, 0] - m[..., 0, 1]) / s,
+            0.25 * s,
+        ],
+        axis=-1,
+    )
+    s = np.sqrt(np.maximum(1.0 + m00 - m11 - m22, 1e-300)) * 2.0
+    qx = np.stack(
+        [
+            0.25 * s,
+            (m[..., 0, 1] + m[..., 1, 0]) / s,
+            (m[..., 0, 2] + m[..., 2, 0]) / s,
+            (m[..., 2, 1] - m[..., 1, 2]) / s,
+        ],
+        axis=-1,
+    )
+    s = np.sqrt(np.maximum(1.0 - m00 + m11 - m22, 1e-300)) * 2.0
+    qy = np.stack(
+        [
+            (m[..., 0, 1] + m[..., 1, 0]) / s,
+            0.25 * s,
+            (m[..., 1, 2] + m[..., 2, 1]) / s,
+            (m[..., 0, 2] - m[..., 2, 0]) / s,
+        ],
+        axis=-1,
+    )
+    s = np.sqrt(np.maximum(1.0 - m00 - m11 + m22, 1e-300)) * 2.0
+    qz = np.stack(
+        [
+            (m[..., 0, 2] + m[..., 2, 0]) / s,
+            (m[..., 1, 2] + m[..., 2, 1]) / s,
+            0.25 * s,
+            (m[..., 1, 0] - m[..., 0, 1]) / s,
+        ],
+        axis=-1,
+    )
+    q = np.where((best == 0)[..., None], qw, q)
+    q = np.where((best == 1)[..., None], qx, q)
+    q = np.where((best == 2)[..., None], qy, q)
+    q = np.where((best == 3)[..., None], qz, q)
+    q = q / np.linalg.norm(q, axis=-1, keepdims=True)
+    return np.asarray(np.where(q[..., 3:4] < 0.0, -q, q), dtype=np.float64)
+
+
+def matrix_from_quat_xyzw(quat_xyzw: npt.ArrayLike) -> Array:
+    """(..., 3, 3) rotations of (..., 4) quaternions ``(x, y, z, w)`` (normalised first)."""
+    q = np.asarray(quat_xyzw, dtype=np.float64)
+    q = q / np.linalg.norm(q, axis=-1, keepdims=True)
+    x, y, z, w = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
+    return np.stack(
+        [
+            np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)], -1),
+            np.stack([2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)], -1),
+            np.stack([2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)], -1),
+        ],
+        -2,
+    )
+
+
+def project_to_rotation(matrix: npt.ArrayLike) -> Array:
+    """(..., 3, 3) nearest rotation (Frobenius) to (..., 3, 3) matrices: ``U·diag(1,1,d)·Vᵀ``.
+
+    ``d = sign(det(U·Vᵀ))`` keeps the result a proper rotation (det = +1) even
+    when the nearest orthogonal matrix would be a reflection.
+    """
+    m = np.asarray(matrix, dtype=np.float64)
+    u, _, vt = np.linalg.svd(m)
+    d = np.sign(np.linalg.det(u @ vt))
+    d = np.where(d == 0.0, 1.0, d)
+    u = u.copy()
+    u[..., :, 2] *= d[..., None]
+    return np.asarray(u @ vt, dtype=np.float64)
