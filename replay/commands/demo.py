@@ -1,9 +1,12 @@
-"""``ballcal demo``: the main job on the embedded default rig."""
+"""``ballcal demo``: simulate a rig, record MCAP, detect, calibrate, score against ground truth."""
 
 from __future__ import annotations
 
 import argparse
+import json
+import sys
 import tempfile
+import time
 from pathlib import Path
 from typing import Any
 
@@ -11,25 +14,89 @@ from replay.cli import EXIT_OK
 
 
 def _demo(args: argparse.Namespace) -> int:
+    from capture import simulate
+    from replay.commands.pipeline_cmds import METHOD_ORDER, errors_json, options_from_args
+    from replay.evaluate import evaluate_methods, format_table, ground_truth_poses
+    from replay.pipeline import run_pipeline
     from replay.presets import resolve_rig
-    from schemas import LogWriter, camera_calibration, load_rig, open_log, rig_transforms, topics
+    from replay.progress import Progress
+    from schemas import load_rig
 
-    rig = load_rig(resolve_rig(args.rig))
-    with tempfile.TemporaryDirectory() as tmp:
-        path = Path(tmp) / "demo.mcap"
-        with LogWriter(path, rig, kind="capture") as w:
-            for s in rig.sensors:
-                w.write(s.topics.camera_info, camera_calibration(s, 0), 0)
-            w.write(topics.GROUND_TRUTH_TF, rig_transforms(rig, 0), 0)
-        log = open_log(path)
-        print(f"rig {rig.name}: {len(rig.sensors)} sensors, log topics:")
-        for t in log.topics().values():
-            print(f"  {t.topic:<28} {t.message_count:>4}  {t.schema_name}")
+    rig_path = resolve_rig(args.rig)
+    rig = load_rig(rig_path)
+    quiet = args.quiet or args.json
+    t_start = time.monotonic()
+    timings: dict[str, float] = {}
+    with tempfile.TemporaryDirectory(prefix="ballcal-demo-") as tmp:
+        log_path = Path(tmp) / f"{rig.name}.mcap"
+        progress = Progress("simulate", quiet=quiet)
+        t0 = time.monotonic()
+        summary = simulate(rig, log_path, frames=args.frames, seed=args.seed, progress=progress)
+        progress.close()
+        timings["simulate_s"] = time.monotonic() - t0
+        if not quiet:
+            print(summary.describe(), file=sys.stderr)
+        opts = options_from_args(args, Path(tmp))
+        result = run_pipeline(
+            log_path, opts, say=None if quiet else (lambda s: print(s, file=sys.stderr))
+        )
+        for stage in result.stages:
+            timings[f"{stage.name}_s"] = stage.seconds
+        truth = ground_truth_poses(log_path)
+        errors = evaluate_methods(result.estimates, truth, rig.reference)
+        rrd = Path(args.rrd)
+        t0 = time.monotonic()
+        if not args.no_rrd:
+            from replay.commands.pipeline_cmds import _write_rrd
+
+            _write_rrd(rrd, result)
+        timings["rrd_s"] = time.monotonic() - t0
+    timings["total_s"] = time.monotonic() - t_start
+    methods = [m for m in METHOD_ORDER if m in result.estimates]
+    if args.json:
+        doc = {
+            "rig": rig.name,
+            "reference": rig.reference,
+            "frames": args.frames,
+            "seed": args.seed,
+            "sensors": errors_json(errors),
+            "rrd": None if args.no_rrd else str(rrd),
+            "timings": timings,
+        }
+        print(json.dumps(doc, indent=2))
+        return EXIT_OK
+    print(
+        f"\nrig {rig.name}: {len(rig.sensors)} sensors, reference {rig.reference}, "
+        f"{args.frames} frames, seed {args.seed}"
+    )
+    print(
+        "calibration error against simulator ground truth "
+        "(rotation: geodesic angle; translation: Euclidean distance)"
+    )
+    print(format_table(errors, methods))
+    if not args.no_rrd:
+        print(f"\nRerun recording: {rrd}  (view with: .venv/bin/rerun {rrd})")
+    print(f"done in {timings['total_s']:.1f} s")
     return EXIT_OK
 
 
 def register(sub: Any) -> None:
     """Add ``demo``."""
-    p = sub.add_parser("demo", help="simulate a rig, calibrate it and compare with ground truth")
+    from replay.commands.pipeline_cmds import add_pipeline_options
+
+    p = sub.add_parser(
+        "demo",
+        help="simulate a rig, calibrate it and compare with ground truth",
+        description=(
+            "Simulate the 4-sensor lab rig (or another preset) into a temporary MCAP log, "
+            "run the full pipeline (detect, calibrate: SPW, MPW, MPW refine), print each "
+            "sensor's error against ground truth and write a Rerun recording."
+        ),
+    )
     p.add_argument("--rig", default="lab4", help="rig preset name or rig YAML (default: lab4)")
+    p.add_argument("--frames", type=int, default=200, help="simulated frames (default 200)")
+    p.add_argument("--seed", type=int, default=0, help="simulator seed (default 0)")
+    p.add_argument("--rrd", default="demo.rrd", help="Rerun recording to write (default demo.rrd)")
+    p.add_argument("--no-rrd", action="store_true", help="do not write a Rerun recording")
+    add_pipeline_options(p)
     p.set_defaults(handler=_demo)

@@ -1,0 +1,207 @@
+"""``ballcal run`` and ``ballcal evaluate``: the pipeline over a recorded log, and its score."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+from typing import Any
+
+from replay.cli import EXIT_OK
+
+METHOD_ORDER = ["spw", "mpw", "mpw-refine"]
+
+
+def add_pipeline_options(p: argparse.ArgumentParser) -> None:
+    """Options shared by ``run`` and ``demo``."""
+    p.add_argument(
+        "--detector",
+        choices=["auto", "onnx", "hough"],
+        default="auto",
+        help="ball detector: the ONNX model when present, else Hough (default: auto)",
+    )
+    p.add_argument("--model", type=Path, default=None, help="ONNX model file for --detector onnx")
+    p.add_argument("--workers", type=int, default=1, help="detection worker processes (default 1)")
+    p.add_argument(
+        "--method",
+        choices=["spw", "mpw", "mpw-refine"],
+        default="mpw-refine",
+        help="final calibration method (default: mpw-refine, the paper's section 5 workflow)",
+    )
+    p.add_argument(
+        "--paths",
+        default="all",
+        help="MPW path selection: all | max-length:L | length2 | ... (default: all, exact DP)",
+    )
+    p.add_argument(
+        "--combine",
+        choices=["svd", "euler", "quaternion"],
+        default="svd",
+        help="how MPW averages path rotations (default: svd, paper eq. 14-16)",
+    )
+    p.add_argument(
+        "--tolerance-ms",
+        type=float,
+        default=5.0,
+        help="max time difference for two sensors' samples to be associated (default 5 ms)",
+    )
+    p.add_argument(
+        "--chauvenet-iterations",
+        type=int,
+        default=2,
+        help="Chauvenet outlier-removal passes (default 2, as in the paper)",
+    )
+    p.add_argument("--quiet", action="store_true", help="no progress bars")
+    p.add_argument("--json", action="store_true", help="print a machine-readable summary")
+
+
+def options_from_args(args: argparse.Namespace, out_dir: Path | None) -> Any:
+    """``RunOptions`` from parsed arguments."""
+    from replay.errors import ReplayError
+    from replay.pipeline import RunOptions
+
+    if args.workers < 1:
+        raise ReplayError(f"--workers {args.workers}: expected a positive integer")
+    if args.tolerance_ms < 0:
+        raise ReplayError(f"--tolerance-ms {args.tolerance_ms}: expected >= 0")
+    return RunOptions(
+        detector=args.detector,
+        model_path=args.model,
+        workers=args.workers,
+        method=args.method,
+        paths=args.paths,
+        combine=args.combine,
+        tolerance_ns=round(args.tolerance_ms * 1e6),
+        chauvenet_iterations=args.chauvenet_iterations,
+        out_dir=out_dir,
+        force=frozenset(getattr(args, "force", None) or []),
+        quiet=args.quiet or args.json,
+    )
+
+
+def errors_json(errors: Any) -> list[dict[str, Any]]:
+    """The ``sensors`` list of the evaluation JSON."""
+    return [
+        {
+            "name": sensor,
+            "methods": {
+                m: {"rot_err_deg": e.rot_err_deg, "trans_err_mm": e.trans_err_mm}
+                for m, e in per.items()
+            },
+        }
+        for sensor, per in errors.items()
+    ]
+
+
+def _run(args: argparse.Namespace) -> int:
+    from replay.pipeline import run_pipeline
+
+    opts = options_from_args(args, args.output_dir)
+    lines: list[str] = []
+
+    def say(line: str) -> None:
+        lines.append(line)
+        if not args.json:
+            print(line, file=sys.stderr)
+
+    rec = None
+    if args.rrd is not None:
+        from replay.review import open_recording
+
+        rec = open_recording()
+    result = run_pipeline(Path(args.log), opts, say=say, rerun_stream=rec)
+    if args.rrd is not None:
+        _write_rrd(args.rrd, result)
+    summary = {
+        "log": str(result.log),
+        "centres": str(result.centres),
+        "calibration": str(result.calib_yaml),
+        "report": str(result.report),
+        "stages": [{"name": s.name, "ran": s.ran, "seconds": s.seconds} for s in result.stages],
+        "final_method": result.final_method,
+    }
+    if args.json:
+        print(json.dumps(summary, indent=2))
+    else:
+        print(result.calib_yaml.read_text(encoding="utf-8"))
+    return EXIT_OK
+
+
+def _write_rrd(rrd: Path, result: Any) -> None:
+    from replay.review import write_review
+    from replay.reviewdata import review_from_result
+    from schemas import open_log
+
+    rig = open_log(result.centres).require_rig()
+    write_review(
+        rrd,
+        rig=rig,
+        capture_log=result.log,
+        centres_log=result.centres,
+        review=review_from_result(result, rig),
+    )
+
+
+def _evaluate(args: argparse.Namespace) -> int:
+    from replay.calibio import load_calibration_estimates
+    from replay.evaluate import evaluate_methods, format_table, ground_truth_poses
+    from schemas import open_log
+
+    estimates = load_calibration_estimates(Path(args.calib))
+    truth = ground_truth_poses(Path(args.log))
+    rig = open_log(Path(args.log)).require_rig()
+    errors = evaluate_methods(estimates, truth, rig.reference)
+    methods = [m for m in METHOD_ORDER if m in estimates] + [
+        m for m in estimates if m not in METHOD_ORDER
+    ]
+    if args.json:
+        print(json.dumps({"sensors": errors_json(errors), "reference": rig.reference}, indent=2))
+    else:
+        print(f"calibration {args.calib} against the ground truth of {args.log}")
+        print(format_table(errors, methods))
+    return EXIT_OK
+
+
+def register(sub: Any) -> None:
+    """Add ``run`` and ``evaluate``."""
+    p = sub.add_parser(
+        "run",
+        help="detect and calibrate a recorded log, reusing unchanged stages",
+        description=(
+            "Run detect -> calibrate over a recorded MCAP log. Each stage writes its output "
+            "beside the log (LOG.centres.mcap, LOG.calib.yaml/json, LOG.run.json), keyed by "
+            "its inputs and parameters: a re-run reuses every stage whose inputs and "
+            "parameters are unchanged."
+        ),
+    )
+    p.add_argument("log", help="capture log (MCAP) with the rig embedded")
+    p.add_argument(
+        "-o",
+        "--output-dir",
+        type=Path,
+        default=None,
+        help="output folder (default: beside the log)",
+    )
+    p.add_argument("--rrd", type=Path, default=None, help="write a Rerun recording of the run")
+    p.add_argument(
+        "--force",
+        action="append",
+        metavar="STAGE",
+        help="re-run STAGE (detect, calibrate, all) and everything after it; repeatable",
+    )
+    add_pipeline_options(p)
+    p.set_defaults(handler=_run)
+
+    p = sub.add_parser(
+        "evaluate",
+        help="compare a calibration with the ground truth of a simulated log",
+        description=(
+            "Rotation error (degrees, geodesic) and translation error (mm) of each sensor's "
+            "ref_from_sensor against the ground truth carried by a simulated log."
+        ),
+    )
+    p.add_argument("calib", help="calibration file (LOG.calib.yaml or .json)")
+    p.add_argument("log", help="simulated log with /ground_truth/tf_static")
+    p.add_argument("--json", action="store_true", help="print JSON")
+    p.set_defaults(handler=_evaluate)

@@ -1,0 +1,89 @@
+"""Score a calibration against ground truth: rotation error in degrees, translation in mm."""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import numpy.typing as npt
+
+from replay.errors import ReplayError
+
+Matrix = npt.NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class PoseError:
+    """Error of one estimated ``ref_from_sensor`` against the truth."""
+
+    rot_err_deg: float
+    trans_err_mm: float
+
+
+def pose_error(estimated_ref_from_sensor: Matrix, true_ref_from_sensor: Matrix) -> PoseError:
+    """Geodesic rotation error (degrees) and translation error (mm) of a (4, 4) estimate."""
+    from calibrate.transforms import rotation_angle_rad
+
+    est = np.asarray(estimated_ref_from_sensor, dtype=np.float64)
+    true = np.asarray(true_ref_from_sensor, dtype=np.float64)
+    rot = float(np.degrees(rotation_angle_rad(true[:3, :3], est[:3, :3])))
+    trans = float(np.linalg.norm(est[:3, 3] - true[:3, 3]) * 1000.0)
+    return PoseError(rot_err_deg=rot, trans_err_mm=trans)
+
+
+def ground_truth_poses(log_path: Path) -> dict[str, Matrix]:
+    """Sensor name -> true ``ref_from_sensor`` (4, 4) from a simulated log.
+
+    Read from ``/ground_truth/tf_static``; the reference sensor is the identity.
+    Raises ``ReplayError`` when the log carries no ground truth.
+    """
+    from schemas import open_log, pose_of, topics
+
+    log = open_log(log_path)
+    rig = log.require_rig()
+    if topics.GROUND_TRUTH_TF not in log.topics():
+        raise ReplayError(
+            f"{log_path}: no ground truth ({topics.GROUND_TRUTH_TF} missing); "
+            "only simulated logs can be evaluated"
+        )
+    frame_to_sensor = {s.frame_id: s.name for s in rig.sensors}
+    poses: dict[str, Matrix] = {rig.reference: np.eye(4)}
+    for m in log.messages(topics=[topics.GROUND_TRUTH_TF]):
+        for t in m.message.transforms:
+            name = frame_to_sensor.get(t.child_frame_id)
+            if name is not None:
+                poses[name] = pose_of(t).matrix
+        break
+    return poses
+
+
+def evaluate_methods(
+    estimates: Mapping[str, Mapping[str, Matrix]], truth: Mapping[str, Matrix], reference: str
+) -> dict[str, dict[str, PoseError]]:
+    """sensor -> method -> error, for every non-reference sensor with a true pose."""
+    out: dict[str, dict[str, PoseError]] = {}
+    for method, poses in estimates.items():
+        for sensor, est in poses.items():
+            if sensor == reference or sensor not in truth:
+                continue
+            out.setdefault(sensor, {})[method] = pose_error(est, truth[sensor])
+    return out
+
+
+def format_table(errors: Mapping[str, Mapping[str, PoseError]], methods: list[str]) -> str:
+    """A terminal table: one row per sensor, rotation (deg) and translation (mm) per method."""
+    head = f"{'sensor':<10}" + "".join(f"  {m + ' rot_deg':>18} {m + ' t_mm':>14}" for m in methods)
+    lines = [head, "-" * len(head)]
+    for sensor, per in errors.items():
+        row = f"{sensor:<10}"
+        for m in methods:
+            e = per.get(m)
+            row += (
+                f"  {e.rot_err_deg:>18.3f} {e.trans_err_mm:>14.2f}"
+                if e
+                else f"  {'-':>18} {'-':>14}"
+            )
+        lines.append(row)
+    return "\n".join(lines)

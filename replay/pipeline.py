@@ -1,0 +1,251 @@
+"""The stage-by-stage pipeline: detect → calibrate, with reuse of unchanged stages.
+
+``run_pipeline(LOG.mcap)`` writes beside the log (or into ``out_dir``):
+
+* ``LOG.centres.mcap`` — the detection stage's centre log,
+* ``LOG.calib.yaml`` — the calibration (and ``LOG.calib.json``),
+* ``LOG.run.json`` — the run report: each stage's key, parameters, output, time.
+
+A stage is keyed by the fingerprints of its inputs and its parameters
+(:mod:`replay.stages`); when the key is unchanged and the output exists the stage
+is reused, so changing a calibration parameter re-runs calibration only, and
+changing the detector re-runs detection and everything after it.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from collections.abc import Callable, Collection
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+
+from replay.errors import ReplayError
+from replay.stages import RunReport, StageRecord, file_fingerprint, stage_key
+
+STAGES = ["detect", "calibrate"]
+"""Stage names in order; ``--force STAGE`` re-runs that stage and the ones after it."""
+
+Matrix = npt.NDArray[np.float64]
+Log = Callable[[str], None]
+
+
+@dataclass(frozen=True)
+class RunOptions:
+    """Parameters of a pipeline run (each stage is keyed by the ones it uses)."""
+
+    detector: str = "auto"
+    model_path: Path | None = None
+    workers: int = 1
+    method: str = "mpw-refine"
+    paths: str = "all"
+    combine: str = "svd"
+    tolerance_ns: int = 5_000_000
+    chauvenet_iterations: int = 2
+    out_dir: Path | None = None
+    force: frozenset[str] = frozenset()
+    quiet: bool = False
+
+    def detect_params(self) -> dict[str, Any]:
+        """The parameters the detection stage depends on."""
+        model = None
+        if self.model_path is not None:
+            model = {"path": str(self.model_path), "fingerprint": file_fingerprint(self.model_path)}
+        return {"detector": self.detector, "model": model}
+
+    def calibrate_params(self) -> dict[str, Any]:
+        """The parameters the calibration stage depends on."""
+        return {
+            "method": self.method,
+            "paths": self.paths,
+            "combine": self.combine,
+            "tolerance_ns": self.tolerance_ns,
+            "chauvenet_iterations": self.chauvenet_iterations,
+        }
+
+
+@dataclass
+class StageOutcome:
+    """What happened to one stage in a run."""
+
+    name: str
+    ran: bool
+    output: Path
+    seconds: float
+    reason: str = ""
+
+
+@dataclass
+class RunResult:
+    """Outputs of :func:`run_pipeline`."""
+
+    log: Path
+    centres: Path
+    calib_yaml: Path
+    calib_json: Path
+    report: Path
+    stages: list[StageOutcome] = field(default_factory=list)
+    estimates: dict[str, dict[str, Matrix]] = field(default_factory=dict)
+    """method -> sensor -> ``ref_from_sensor`` (4, 4)."""
+    final_method: str = ""
+    calibration: Any = None
+    """The ``calibrate.RigCalibration`` when calibration ran in this process, else None."""
+
+
+def output_paths(log: Path, out_dir: Path | None) -> tuple[Path, Path, Path, Path]:
+    """(centres, calib.yaml, calib.json, run.json) for a log."""
+    base = (out_dir or log.parent) / log.name.removesuffix(".mcap")
+    return (
+        base.with_name(base.name + ".centres.mcap"),
+        base.with_name(base.name + ".calib.yaml"),
+        base.with_name(base.name + ".calib.json"),
+        base.with_name(base.name + ".run.json"),
+    )
+
+
+def _check_force(force: Collection[str]) -> None:
+    unknown = sorted(set(force) - set(STAGES) - {"all"})
+    if unknown:
+        raise ReplayError(
+            f"--force {', '.join(unknown)}: unknown stage; expected one of {', '.join(STAGES)}, all"
+        )
+
+
+def run_pipeline(
+    log_path: Path,
+    options: RunOptions,
+    *,
+    say: Log | None = None,
+    rerun_stream: Any = None,
+) -> RunResult:
+    """Run detect → calibrate over a recorded log, reusing unchanged stages.
+
+    ``say`` receives one line per decision (which stages ran or were reused).
+    ``rerun_stream``: optional ``rerun.RecordingStream`` for stage logging.
+    """
+    from schemas import open_log
+
+    log_path = Path(log_path)
+    _check_force(options.force)
+    log = open_log(log_path)
+    if log.kind == "centres":
+        raise ReplayError(
+            f"{log_path}: this is a centres log (a detection output); "
+            "give the capture log to `ballcal run`, or the centres log to `ballcal calibrate`"
+        )
+    log.require_rig()
+    if log.recovery is not None and say is not None:
+        say(f"warning: {log.recovery.describe(log_path)}")
+    out_dir = options.out_dir
+    if out_dir is not None:
+        out_dir.mkdir(parents=True, exist_ok=True)
+    centres, calib_yaml, calib_json, report_path = output_paths(log_path, out_dir)
+    report = RunReport.load(report_path)
+    report.source_log = str(log_path)
+    result = RunResult(
+        log=log_path,
+        centres=centres,
+        calib_yaml=calib_yaml,
+        calib_json=calib_json,
+        report=report_path,
+    )
+    force = set(STAGES) if "all" in options.force else set(options.force)
+    emit = say or (lambda _line: None)
+
+    # ---- detect
+    d_params = options.detect_params()
+    d_key = stage_key("detect", {"log": file_fingerprint(log_path)}, d_params)
+    if "detect" not in force and report.reusable("detect", d_key):
+        result.stages.append(StageOutcome("detect", False, centres, 0.0, "inputs unchanged"))
+        emit(f"detect     reused  {centres}")
+    else:
+        t0 = time.monotonic()
+        _run_detect(log_path, centres, options, rerun_stream)
+        dt = time.monotonic() - t0
+        report.invalidate_after("detect", STAGES)
+        report.record(
+            "detect", StageRecord(key=d_key, output=str(centres), params=d_params, seconds=dt)
+        )
+        force.add("calibrate")
+        result.stages.append(StageOutcome("detect", True, centres, dt))
+        emit(f"detect     ran     {centres} ({dt:.1f} s)")
+
+    # ---- calibrate
+    c_params = options.calibrate_params()
+    c_key = stage_key("calibrate", {"centres": file_fingerprint(centres)}, c_params)
+    if "calibrate" not in force and report.reusable("calibrate", c_key) and calib_json.exists():
+        doc = json.loads(calib_json.read_text(encoding="utf-8"))
+        result.estimates = _estimates_from_json(doc)
+        result.final_method = str(doc.get("final_method", options.method))
+        result.stages.append(StageOutcome("calibrate", False, calib_yaml, 0.0, "inputs unchanged"))
+        emit(f"calibrate  reused  {calib_yaml}")
+    else:
+        t0 = time.monotonic()
+        _run_calibrate(log_path, centres, calib_yaml, calib_json, options, result)
+        dt = time.monotonic() - t0
+        report.record(
+            "calibrate", StageRecord(key=c_key, output=str(calib_yaml), params=c_params, seconds=dt)
+        )
+        result.stages.append(StageOutcome("calibrate", True, calib_yaml, dt))
+        emit(f"calibrate  ran     {calib_yaml} ({dt:.2f} s)")
+    return result
+
+
+def _run_detect(log_path: Path, centres: Path, options: RunOptions, rerun_stream: Any) -> None:
+    from detect import detect_log
+    from replay.progress import Progress
+
+    progress = Progress("detect", quiet=options.quiet)
+    detect_log(
+        log_path,
+        centres,
+        detector=options.detector,
+        model_path=options.model_path,
+        workers=options.workers,
+        progress=progress,
+        rerun_stream=rerun_stream,
+    )
+    progress.close()
+
+
+def _estimates_from_json(doc: dict[str, Any]) -> dict[str, dict[str, Matrix]]:
+    return {
+        method: {s: np.array(m, dtype=np.float64) for s, m in poses.items()}
+        for method, poses in doc.get("methods", {}).items()
+    }
+
+
+def _run_calibrate(
+    log_path: Path,
+    centres: Path,
+    calib_yaml: Path,
+    calib_json: Path,
+    options: RunOptions,
+    result: RunResult,
+) -> None:
+    from calibrate import calibrate_rig
+    from replay.calibio import write_calibration_files
+    from replay.centres import load_centres
+    from schemas import open_log
+
+    rig = open_log(centres).require_rig()
+    tracks = load_centres(centres)
+    calib = calibrate_rig(
+        tracks,
+        rig.reference,
+        method=options.method,
+        paths=options.paths,
+        combine=options.combine,
+        tolerance_ns=options.tolerance_ns,
+        chauvenet_iterations=options.chauvenet_iterations,
+    )
+    estimates = write_calibration_files(
+        calib, rig, calib_yaml, calib_json, source_log=log_path, params=options.calibrate_params()
+    )
+    result.estimates = estimates
+    result.final_method = options.method
+    result.calibration = calib
