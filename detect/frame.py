@@ -1,0 +1,533 @@
+"""One frame of one sensor -> one ball observation (detected, or rejected with a reason).
+
+Coarse to fine: a circle guess (the tracked position, then the ONNX model or Hough), a
+sub-pixel silhouette on radial profiles, undistorted to rays, a RANSAC + least-squares
+cone fit (intensity cameras) or a sphere-of-known-radius fit on back-projected depth
+pixels (depth sensors, combined with the silhouette cone), a 3×3 covariance in the sensor
+frame, and rejection with a ``ballcal.RejectReason``.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+import numpy.typing as npt
+
+from detect.coarse import Circle, coarse_candidates, depth_to_m, intensity_u8
+from detect.errors import DetectError
+from detect.geometry import (
+    combine_estimates,
+    cone_angles,
+    fit_sphere_known_radius,
+    pixels_to_normalized,
+    pixels_to_rays,
+    ransac_cone,
+)
+from detect.refine import radial_edges, ransac_circle, smooth
+from schemas.gen import ballcal_pb2 as pb
+from schemas.rig import Modality, SensorSpec
+
+if TYPE_CHECKING:
+    from detect.onnx_model import OnnxDetector
+
+F64 = npt.NDArray[np.float64]
+
+DETECTORS = ("auto", "onnx", "hough")
+"""Accepted values of the ``detector`` option."""
+
+
+@dataclass(frozen=True)
+class DetectConfig:
+    """Tunables of :func:`detect_frame` (defaults are what the benchmarks report).
+
+    ``time_budget_s``: hard budget per frame; no new candidate is tried after it.
+    ``min_inlier_fraction``: of silhouette rays within ``inlier_px`` of the fitted cone.
+    ``max_rms_px``: RMS silhouette residual above which a fit is rejected (poor fit).
+    ``min_contrast``: inside/outside contrast (grey levels; metres ×1000 for depth).
+    ``onnx_min_confidence``: in ``auto``, model answers below this fall back to Hough.
+    ``sigma_floor_px``: smallest per-ray silhouette noise assumed for the covariance.
+    """
+
+    time_budget_s: float = 0.200
+    max_candidates: int = 10
+    min_inlier_fraction: float = 0.7
+    inlier_px: float = 0.8
+    max_rms_px: float = 0.6
+    min_contrast: float = 12.0
+    onnx_min_confidence: float = 0.35
+    sigma_floor_px: float = 0.05
+    depth_sigma_floor_m: float = 0.0005
+    depth_inlier_m: float = 0.015
+    track_max_misses: int = 4
+
+
+@dataclass
+class TrackState:
+    """Per-sensor tracking state, carried from frame to frame by the caller.
+
+    ``circle``: last accepted circle (distorted px); ``velocity_px``: its last motion per
+    frame; ``misses``: frames since it was last seen; ``detector``: which coarse detector
+    started the track (``ballcal.Detector``).
+    """
+
+    circle: Circle | None = None
+    velocity_px: tuple[float, float] = (0.0, 0.0)
+    misses: int = 0
+    detector: int = pb.DETECTOR_HOUGH
+
+    def predicted(self, max_misses: int) -> Circle | None:
+        """The expected circle of the next frame, or None when the track is lost."""
+        if self.circle is None or self.misses > max_misses:
+            return None
+        k = self.misses + 1
+        return Circle(
+            cx=self.circle.cx + k * self.velocity_px[0],
+            cy=self.circle.cy + k * self.velocity_px[1],
+            r=self.circle.r,
+            score=self.circle.score,
+            source="track",
+        )
+
+    def update(self, circle: Circle | None, detector: int) -> None:
+        """Record this frame's accepted circle (None: not seen)."""
+        if circle is None:
+            self.misses += 1
+            return
+        if self.circle is not None and self.misses == 0:
+            self.velocity_px = (circle.cx - self.circle.cx, circle.cy - self.circle.cy)
+        else:
+            self.velocity_px = (0.0, 0.0)
+        self.circle = circle
+        self.misses = 0
+        self.detector = detector
+
+
+@dataclass(frozen=True)
+class Observation:
+    """The result of :func:`detect_frame` for one frame of one sensor.
+
+    ``centre_m``: (3,) ball centre in the sensor frame, metres (None when rejected);
+    ``covariance_m2``: (3, 3) its covariance, m²; ``circle``: image circle (distorted px);
+    ``reason``: a ``ballcal.RejectReason`` (``REJECT_NONE`` when detected); ``detector``: a
+    ``ballcal.Detector``; ``fit_residual``: RMS silhouette residual in px (intensity) or the
+    sphere-fit RMS in metres (depth); ``edge_px``: (N, 2) silhouette inlier points.
+    """
+
+    sensor: str
+    detected: bool
+    reason: int = pb.REJECT_NONE
+    detail: str = ""
+    detector: int = pb.DETECTOR_UNSPECIFIED
+    confidence: float = 0.0
+    circle: Circle | None = None
+    centre_m: F64 | None = None
+    covariance_m2: F64 | None = None
+    fit_residual: float = 0.0
+    edge_px: F64 = field(default_factory=lambda: np.zeros((0, 2)))
+    elapsed_s: float = 0.0
+
+    def to_proto(self, *, frame_index: int, source_stamp_ns: int, frame_id: str) -> Any:
+        """The ``ballcal.BallObservation`` of this observation."""
+        msg = pb.BallObservation()
+        msg.sensor = self.sensor
+        msg.source_stamp_ns = int(source_stamp_ns)
+        msg.frame_index = int(frame_index)
+        msg.detected = bool(self.detected)
+        msg.reject_reason = self.reason  # type: ignore[assignment]
+        msg.reject_detail = self.detail
+        msg.detector = self.detector  # type: ignore[assignment]
+        msg.confidence = float(self.confidence)
+        msg.frame_id = frame_id
+        if self.circle is not None:
+            msg.centre_x_px = float(self.circle.cx)
+            msg.centre_y_px = float(self.circle.cy)
+            msg.radius_px = float(self.circle.r)
+        if self.centre_m is not None:
+            msg.centre_m.extend(float(v) for v in self.centre_m)
+        if self.covariance_m2 is not None:
+            msg.covariance_m2.extend(float(v) for v in self.covariance_m2.ravel())
+        msg.fit_residual = float(self.fit_residual)
+        return msg
+
+
+def reason_name(reason: int) -> str:
+    """Short lower-case name of a ``ballcal.RejectReason`` (``not_found``, ``border``...)."""
+    return str(pb.RejectReason.Name(reason)).removeprefix("REJECT_").lower()  # type: ignore[arg-type]
+
+
+def detector_name(detector: int) -> str:
+    """Short lower-case name of a ``ballcal.Detector`` (``hough``, ``onnx``, ``depth``)."""
+    return str(pb.Detector.Name(detector)).removeprefix("DETECTOR_").lower()  # type: ignore[arg-type]
+
+
+# --------------------------------------------------------------------------- input checks
+
+
+def _check_image(sensor: SensorSpec, image: Any) -> tuple[npt.NDArray[Any] | None, str]:
+    """Normalise the image layout for the sensor's modality, or explain why it cannot be."""
+    if not isinstance(image, np.ndarray):
+        return None, f"sensor {sensor.name}: expected an image array, got {type(image).__name__}"
+    h, w = image.shape[:2] if image.ndim >= 2 else (0, 0)
+    if image.ndim not in (2, 3) or (h, w) != (sensor.height_px, sensor.width_px):
+        return None, (
+            f"sensor {sensor.name}: image is {w}x{h} ({image.dtype}, shape {image.shape}), "
+            f"the rig says {sensor.width_px}x{sensor.height_px}"
+        )
+    if sensor.modality is Modality.DEPTH:
+        if image.ndim != 2 or image.dtype not in (np.uint16, np.float32):
+            return None, (
+                f"sensor {sensor.name}: depth must be (H, W) uint16 mm or float32 m, "
+                f"got {image.dtype} {image.shape}"
+            )
+        return image, ""
+    if image.dtype != np.uint8:
+        return None, f"sensor {sensor.name}: expected a uint8 image, got {image.dtype}"
+    if image.ndim == 3 and image.shape[2] not in (1, 3):
+        return None, f"sensor {sensor.name}: expected 1 or 3 channels, got {image.shape[2]}"
+    if image.ndim == 3 and image.shape[2] == 1:
+        image = image[:, :, 0]
+    if sensor.modality is not Modality.RGB and image.ndim == 3:
+        import cv2
+
+        image = np.asarray(cv2.cvtColor(image, cv2.COLOR_RGB2GRAY))
+    return image, ""
+
+
+# --------------------------------------------------------------------------- refinement
+
+
+@dataclass
+class _Fit:
+    circle: Circle
+    centre_m: F64
+    cov_m2: F64
+    rms: float
+    inlier_fraction: float
+    contrast: float
+    edges: F64
+    detector_depth: bool = False
+
+    @property
+    def quality(self) -> float:
+        return self.inlier_fraction * min(1.0, self.contrast / 40.0)
+
+
+@dataclass
+class _Frame:
+    """Per-frame working data shared by the candidates."""
+
+    sensor: SensorSpec
+    image: npt.NDArray[Any]
+    profile_src: npt.NDArray[np.float32]  # float32 (H, W[, C]) the profiles are read from
+    depth_m: npt.NDArray[np.float32] | None
+    radius_m: float
+    config: DetectConfig
+    rng: np.random.Generator
+    f_px: float
+
+
+def _profile_source(sensor: SensorSpec, image: npt.NDArray[Any]) -> npt.NDArray[np.float32]:
+    if sensor.modality is Modality.DEPTH:
+        z = depth_to_m(image)
+        far = np.float32(sensor.working_range_m[1] * 1.25)
+        z = np.where(np.isfinite(z), np.minimum(z, far), far)
+        return np.asarray(z * np.float32(1000.0), dtype=np.float32)  # millimetres
+    return image.astype(np.float32)
+
+
+def _reject(reason: int, detail: str) -> tuple[int, str]:
+    return reason, detail
+
+
+def _refine(fr: _Frame, guess: Circle) -> _Fit | tuple[int, str]:
+    """Sub-pixel silhouette + 3D fit around one circle guess."""
+    s, cfg = fr.sensor, fr.config
+    h, w = s.height_px, s.width_px
+    r = guess.r
+    if not (r > 1.5 and math.isfinite(guess.cx) and math.isfinite(guess.cy)):
+        return _reject(pb.REJECT_NOT_FOUND, f"degenerate circle guess r={r:.2f}px")
+    # working window, smoothed locally
+    pad = 1.7 * r + 6
+    x0, y0 = max(int(guess.cx - pad), 0), max(int(guess.cy - pad), 0)
+    x1, y1 = min(int(guess.cx + pad) + 1, w), min(int(guess.cy + pad) + 1, h)
+    if x1 - x0 < 6 or y1 - y0 < 6:
+        return _reject(pb.REJECT_NOT_FOUND, "circle guess outside the image")
+    win = smooth(np.ascontiguousarray(fr.profile_src[y0:y1, x0:x1]))
+    # pass 1: wide search around the guess, 2D circle
+    e1 = radial_edges(win, guess.cx - x0, guess.cy - y0, r, n_rays=48, r_lo=0.45, r_hi=1.6)
+    pts1 = e1.pts_px[e1.valid]
+    if pts1.shape[0] < 12:
+        return _reject(pb.REJECT_NOT_FOUND, "no silhouette edges around the guess")
+    (cx, cy, rr), m1 = ransac_circle(pts1, threshold_px=max(1.0, 0.06 * r), rng=fr.rng)
+    if not math.isfinite(rr) or m1.sum() < 0.5 * 48 or rr < 2.0:
+        return _reject(pb.REJECT_NOT_FOUND, f"no circle on the profiles ({int(m1.sum())}/48)")
+    cxg, cyg = cx + x0, cy + y0
+    # border: the silhouette must lie inside the image
+    margin = 1.5
+    if cxg - rr < margin or cyg - rr < margin or cxg + rr > w - 1 - margin or (
+        cyg + rr > h - 1 - margin
+    ):
+        return _reject(pb.REJECT_BORDER, f"ball cut by the image border (circle {cxg:.0f},"
+                       f"{cyg:.0f} r={rr:.1f}px in {w}x{h})")
+    if rr > pad - 3:
+        win_fail = "circle grew beyond the search window"
+        return _reject(pb.REJECT_POOR_FIT, win_fail)
+    # pass 2: narrow, dense profiles around the 2D circle
+    n2 = int(np.clip(2.0 * math.pi * rr / 1.2, 48, 160))
+    e2 = radial_edges(win, cx, cy, rr, n_rays=n2, r_lo=0.8, r_hi=1.2, step_px=0.25)
+    # inside / outside contrast (a filled disc, not a ring)
+    phi = e2.phi
+    inner = _sample(win, cx + 0.55 * rr * np.cos(phi), cy + 0.55 * rr * np.sin(phi))
+    outer = _sample(win, cx + 1.35 * rr * np.cos(phi), cy + 1.35 * rr * np.sin(phi))
+    diff = inner - outer
+    contrast = float(np.linalg.norm(np.median(diff, axis=0)))
+    if contrast < cfg.min_contrast:
+        return _reject(pb.REJECT_LOW_CONFIDENCE, f"no filled disc (contrast {contrast:.1f})")
+    pts2 = e2.pts_px[e2.valid] + np.array([x0, y0], dtype=np.float64)
+    if pts2.shape[0] < 12:
+        return _reject(pb.REJECT_POOR_FIT, f"only {pts2.shape[0]} silhouette edges")
+    rays = pixels_to_rays(s, pts2)
+    try:
+        cone, inl = ransac_cone(
+            rays,
+            threshold_rad=cfg.inlier_px / fr.f_px,
+            rng=fr.rng,
+            sigma_floor_rad=cfg.sigma_floor_px / fr.f_px,
+        )
+    except DetectError as exc:
+        return _reject(pb.REJECT_POOR_FIT, f"cone fit failed: {exc}")
+    frac = float(inl.sum()) / float(n2)
+    res_all, _alpha = cone_angles(rays, cone.w)
+    res_px = res_all[inl] * fr.f_px
+    rms = float(np.sqrt(np.mean(res_px * res_px))) if res_px.size else math.inf
+    if frac < cfg.min_inlier_fraction:
+        return _reject(pb.REJECT_POOR_FIT, f"{frac:.0%} of silhouette rays on the cone")
+    if rms > cfg.max_rms_px:
+        return _reject(pb.REJECT_POOR_FIT, f"silhouette residual {rms:.2f}px rms")
+    centre = cone.centre_m(fr.radius_m)
+    cov = cone.centre_covariance_m2(fr.radius_m)
+    dist = float(np.linalg.norm(centre))
+    near, far = s.working_range_m
+    if not (0.5 * near <= dist <= 1.5 * far):
+        return _reject(
+            pb.REJECT_RADIUS_INCONSISTENT,
+            f"ball of radius {fr.radius_m:.3f} m would be at {dist:.2f} m, outside the "
+            f"working range {near:g}-{far:g} m",
+        )
+    circle = Circle(cx=cxg, cy=cyg, r=rr, score=guess.score, source=guess.source)
+    fit = _Fit(circle, centre, cov, rms, frac, contrast, pts2[inl])
+    if fr.depth_m is not None:
+        return _depth_fit(fr, fit)
+    return fit
+
+
+def _sample(img: npt.NDArray[np.float32], xs: F64, ys: F64) -> npt.NDArray[np.float32]:
+    import cv2
+
+    v = cv2.remap(
+        img,
+        xs.astype(np.float32).reshape(1, -1),
+        ys.astype(np.float32).reshape(1, -1),
+        cv2.INTER_LINEAR,
+        borderMode=cv2.BORDER_REPLICATE,
+    )
+    out = np.asarray(v, dtype=np.float32).reshape(xs.size, -1)
+    return out
+
+
+def _depth_fit(fr: _Frame, sil: _Fit) -> _Fit | tuple[int, str]:
+    """Sphere of known radius on the depth pixels inside the silhouette, combined with it."""
+    if fr.depth_m is None:
+        return sil
+    s, cfg = fr.sensor, fr.config
+    c = sil.circle
+    rin = 0.85 * c.r
+    x0, y0 = max(int(c.cx - rin), 0), max(int(c.cy - rin), 0)
+    x1, y1 = min(int(c.cx + rin) + 2, s.width_px), min(int(c.cy + rin) + 2, s.height_px)
+    gx, gy = np.meshgrid(np.arange(x0, x1, dtype=np.float64), np.arange(y0, y1, dtype=np.float64))
+    inside = (gx - c.cx) ** 2 + (gy - c.cy) ** 2 <= rin * rin
+    z = fr.depth_m[y0:y1, x0:x1].astype(np.float64)
+    ok = inside & np.isfinite(z)
+    if ok.sum() < 8:
+        return _reject(pb.REJECT_POOR_FIT, f"only {int(ok.sum())} valid depth pixels on the ball")
+    # thin out large balls (bounded cost): at most ~1500 points, on a regular stride
+    idx = np.flatnonzero(ok)
+    if idx.size > 1500:
+        idx = idx[:: int(math.ceil(idx.size / 1500))]
+    px = np.stack([gx.ravel()[idx], gy.ravel()[idx]], axis=1)
+    xy = pixels_to_normalized(s, px)
+    zz = z.ravel()[idx]
+    pts = np.concatenate([xy * zz[:, None], zz[:, None]], axis=1)
+    sph = fit_sphere_known_radius(
+        pts,
+        fr.radius_m,
+        rng=fr.rng,
+        threshold_m=cfg.depth_inlier_m,
+        sigma_floor_m=cfg.depth_sigma_floor_m,
+    )
+    frac = float(sph.inliers.mean())
+    if frac < 0.6:
+        return _reject(pb.REJECT_POOR_FIT, f"{frac:.0%} of depth pixels on the sphere")
+    d_depth = float(np.linalg.norm(sph.centre_m))
+    d_sil = float(np.linalg.norm(sil.centre_m))
+    sd = math.sqrt(max(float(np.trace(sil.cov_m2)), 0.0))
+    if abs(d_depth - d_sil) > max(0.08 * d_depth, 6.0 * sd, 0.03):
+        return _reject(
+            pb.REJECT_RADIUS_INCONSISTENT,
+            f"silhouette radius {sil.circle.r:.1f}px puts the ball at {d_sil:.3f} m, "
+            f"depth at {d_depth:.3f} m",
+        )
+    centre, cov = combine_estimates(sph.centre_m, sph.cov_m2, sil.centre_m, sil.cov_m2)
+    return _Fit(
+        sil.circle, centre, cov, sph.rms_m, min(frac, sil.inlier_fraction), sil.contrast,
+        sil.edges, detector_depth=True,
+    )
+
+
+# --------------------------------------------------------------------------- entry point
+
+
+_DEFAULT_CONFIG = DetectConfig()
+
+
+def detect_frame(
+    sensor: SensorSpec,
+    image: npt.NDArray[Any],
+    ball_radius_m: float,
+    *,
+    detector: str = "auto",
+    state: TrackState | None = None,
+    model: OnnxDetector | None = None,
+    hint_rgb: tuple[int, int, int] | None = None,
+    config: DetectConfig | None = None,
+    seed: int = 0,
+) -> Observation:
+    """Detect the ball in one frame of ``sensor``; never raises for a bad frame.
+
+    ``image``: rgb (H, W, 3) uint8, mono/ir (H, W) uint8, depth (H, W) uint16 mm or float32
+    m. ``detector``: ``auto`` (the model when given, Hough when not or on low confidence),
+    ``onnx`` (the model only; needs ``model``) or ``hough``. ``state``: per-sensor tracking
+    state, updated in place (the last position is searched first). ``hint_rgb``: ball
+    colour for rgb sensors. ``seed``: RANSAC seed (pass the frame index for reproducible
+    per-frame results). A frame that cannot be used returns ``detected=False`` with a
+    ``ballcal.RejectReason`` and a detail naming the sensor and the problem.
+    """
+    t0 = time.perf_counter()
+    cfg = config or _DEFAULT_CONFIG
+    if detector not in DETECTORS:
+        raise DetectError(f"detector {detector!r}: expected one of {', '.join(DETECTORS)}")
+    if detector == "onnx" and model is None:
+        raise DetectError("detector 'onnx' needs a model (pass model= / --model PATH)")
+    if not sensor.modality.is_camera:
+        return Observation(sensor.name, False, pb.REJECT_OTHER, f"{sensor.modality} unsupported")
+    img, problem = _check_image(sensor, image)
+    if img is None:
+        if state is not None:
+            state.update(None, state.detector)
+        return Observation(sensor.name, False, pb.REJECT_OTHER, problem,
+                           elapsed_s=time.perf_counter() - t0)
+    rng = np.random.default_rng(seed)
+    is_depth = sensor.modality is Modality.DEPTH
+    fr = _Frame(
+        sensor=sensor,
+        image=img,
+        profile_src=_profile_source(sensor, img),
+        depth_m=depth_to_m(img) if is_depth else None,
+        radius_m=ball_radius_m,
+        config=cfg,
+        rng=rng,
+        f_px=0.5 * float(sensor.camera_matrix[0, 0] + sensor.camera_matrix[1, 1]),
+    )
+    best: _Fit | None = None
+    best_det = pb.DETECTOR_UNSPECIFIED
+    failures: list[tuple[int, str]] = []
+    timed_out = False
+
+    def consider(cands: list[Circle], det: int) -> bool:
+        """Refine candidates; True when one was accepted."""
+        nonlocal best, best_det, timed_out
+        found = False
+        for c in cands[: cfg.max_candidates]:
+            if time.perf_counter() - t0 > cfg.time_budget_s:
+                timed_out = True
+                break
+            res = _refine(fr, c)
+            if isinstance(res, _Fit):
+                if best is None or res.quality > best.quality:
+                    best, best_det = res, det
+                found = True
+                if res.quality > 0.9:
+                    break
+            else:
+                failures.append(res)
+        return found
+
+    # 1. the tracked position
+    pred = state.predicted(cfg.track_max_misses) if state is not None else None
+    if pred is not None and state is not None:
+        consider([pred], state.detector)
+    # 2. the coarse detectors
+    coarse_u8: npt.NDArray[np.uint8] | None = None
+    if best is None and not timed_out:
+        use_model = model is not None and detector in ("auto", "onnx")
+        if use_model and model is not None:
+            coarse_u8 = intensity_u8(sensor, img, None)
+            cands = [c for c in model.detect(coarse_u8, img) if c.score > 0.0]
+            if detector == "auto":
+                cands = [c for c in cands if c.score >= cfg.onnx_min_confidence]
+            consider(cands, pb.DETECTOR_ONNX)
+            if best is None and detector == "onnx" and not cands:
+                failures.append((pb.REJECT_NOT_FOUND, "the model found no ball"))
+        if best is None and detector in ("auto", "hough") and not timed_out:
+            gray = intensity_u8(sensor, img, hint_rgb if sensor.modality is Modality.RGB else None)
+            polarity = 1 if (sensor.modality is Modality.RGB and hint_rgb is not None) else 0
+            if pred is not None:
+                pad = int(3 * pred.r + 20)
+                roi = (
+                    max(int(pred.cx) - pad, 0),
+                    max(int(pred.cy) - pad, 0),
+                    min(int(pred.cx) + pad, sensor.width_px),
+                    min(int(pred.cy) + pad, sensor.height_px),
+                )
+                consider(coarse_candidates(sensor, gray, ball_radius_m, roi=roi,
+                                           polarity=polarity), pb.DETECTOR_HOUGH)
+            if best is None and not timed_out:
+                cands = coarse_candidates(sensor, gray, ball_radius_m, polarity=polarity)
+                if not consider(cands, pb.DETECTOR_HOUGH) and not cands:
+                    failures.append((pb.REJECT_NOT_FOUND, "no circle found"))
+    elapsed = time.perf_counter() - t0
+    if best is None:
+        if state is not None:
+            state.update(None, state.detector)
+        if timed_out and not failures:
+            reason, detail = pb.REJECT_TIME_BUDGET, f"time budget {cfg.time_budget_s * 1e3:.0f} ms"
+        elif failures:
+            # the most informative failure: border / radius / poor fit before not-found
+            order = [pb.REJECT_BORDER, pb.REJECT_RADIUS_INCONSISTENT, pb.REJECT_POOR_FIT,
+                     pb.REJECT_LOW_CONFIDENCE, pb.REJECT_NOT_FOUND]
+            failures.sort(key=lambda f: order.index(f[0]) if f[0] in order else len(order))
+            reason, detail = failures[0]
+        else:
+            reason, detail = pb.REJECT_NOT_FOUND, "no circle found"
+        return Observation(sensor.name, False, reason, f"sensor {sensor.name}: {detail}",
+                           elapsed_s=elapsed)
+    if state is not None:
+        state.update(best.circle, best_det)
+    return Observation(
+        sensor=sensor.name,
+        detected=True,
+        reason=pb.REJECT_NONE,
+        detail="",
+        detector=pb.DETECTOR_DEPTH if best.detector_depth else best_det,
+        confidence=float(np.clip(best.quality, 0.0, 1.0)),
+        circle=best.circle,
+        centre_m=best.centre_m,
+        covariance_m2=best.cov_m2,
+        fit_residual=best.rms,
+        edge_px=best.edges,
+        elapsed_s=elapsed,
+    )

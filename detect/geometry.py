@@ -1,0 +1,332 @@
+"""Pure geometry of a sphere seen by a camera: rays, cone fit, sphere fit, covariances.
+
+No I/O. Sensor frames are OpenCV optical frames (x right, y down, z forward), metres.
+
+* :func:`pixels_to_rays` undistorts pixels with the sensor's model and returns unit rays.
+* :func:`fit_cone` solves rᵢ·w = 1 in least squares: the silhouette rays of a sphere form a
+  right circular cone with axis a = w/|w| and half-angle α = arccos(1/|w|); the centre of a
+  sphere of radius R is (R / sin α)·a. Exact on exact silhouette rays.
+* :func:`fit_sphere_known_radius` fits a sphere of known radius to back-projected depth
+  points (RANSAC on 3-point samples, then Gauss-Newton least squares on the inliers).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import numpy.typing as npt
+
+from detect.errors import DetectError
+from schemas.rig import DistortionModel, SensorSpec
+
+F64 = npt.NDArray[np.float64]
+
+
+def pixels_to_normalized(sensor: SensorSpec, pts_px: F64) -> F64:
+    """(N, 2) distorted pixels -> (N, 2) undistorted normalized image coordinates (x/z, y/z).
+
+    Uses ``cv2.undistortPoints`` iterated to convergence (plumb_bob, rational_polynomial) or
+    ``cv2.fisheye.undistortPoints`` (equidistant); K⁻¹ alone for ``none``.
+    """
+    pts = np.asarray(pts_px, dtype=np.float64).reshape(-1, 2)
+    k = sensor.camera_matrix
+    model = sensor.distortion_model
+    d = sensor.distortion_coefficients
+    if pts.shape[0] == 0:
+        return np.zeros((0, 2))
+    if model is DistortionModel.NONE or not np.any(d):
+        x = (pts[:, 0] - k[0, 2] - k[0, 1] * (pts[:, 1] - k[1, 2]) / k[1, 1]) / k[0, 0]
+        y = (pts[:, 1] - k[1, 2]) / k[1, 1]
+        return np.stack([x, y], axis=1)
+    import cv2
+
+    src = pts.reshape(-1, 1, 2)
+    if model is DistortionModel.EQUIDISTANT:
+        crit = (cv2.TERM_CRITERIA_COUNT + cv2.TERM_CRITERIA_EPS, 30, 1e-12)
+        out = cv2.fisheye.undistortPoints(src, k, d.reshape(4, 1), criteria=crit)
+    else:
+        crit = (cv2.TERM_CRITERIA_COUNT + cv2.TERM_CRITERIA_EPS, 50, 1e-10)
+        out = cv2.undistortPoints(src, k, d, criteria=crit)
+    return np.asarray(out, dtype=np.float64).reshape(-1, 2)
+
+
+def pixels_to_rays(sensor: SensorSpec, pts_px: F64) -> F64:
+    """(N, 2) distorted pixels -> (N, 3) unit rays in the sensor frame."""
+    xy = pixels_to_normalized(sensor, pts_px)
+    rays = np.concatenate([xy, np.ones((xy.shape[0], 1))], axis=1)
+    norms: F64 = np.linalg.norm(rays, axis=1, keepdims=True)
+    return rays / norms
+
+
+def project_points(sensor: SensorSpec, pts_m: F64) -> F64:
+    """(N, 3) points in the sensor frame (z > 0) -> (N, 2) distorted pixels (cv2.projectPoints)."""
+    import cv2
+
+    p = np.asarray(pts_m, dtype=np.float64).reshape(-1, 1, 3)
+    zero = np.zeros(3)
+    d = sensor.distortion_coefficients
+    if sensor.distortion_model is DistortionModel.EQUIDISTANT:
+        out, _ = cv2.fisheye.projectPoints(p, zero, zero, sensor.camera_matrix, d.reshape(4, 1))
+    else:
+        out, _ = cv2.projectPoints(p, zero, zero, sensor.camera_matrix, d if d.size else None)
+    return np.asarray(out, dtype=np.float64).reshape(-1, 2)
+
+
+@dataclass(frozen=True)
+class ConeFit:
+    """Result of :func:`fit_cone`.
+
+    ``w``: (3,) solution of rᵢ·w = 1; ``axis``: unit cone axis; ``half_angle_rad``: α;
+    ``residual_rad``: (N,) angular residual of each ray (angle to axis minus α), radians;
+    ``cov_w``: (3, 3) covariance of w from the least-squares fit.
+    """
+
+    w: F64
+    axis: F64
+    half_angle_rad: float
+    residual_rad: F64
+    cov_w: F64
+
+    def centre_m(self, radius_m: float) -> F64:
+        """(3,) centre of a sphere of ``radius_m`` tangent to the cone, sensor frame, metres."""
+        return (radius_m / math.sin(self.half_angle_rad)) * self.axis
+
+    def centre_covariance_m2(self, radius_m: float) -> F64:
+        """(3, 3) covariance of :meth:`centre_m` in m², propagated from ``cov_w``.
+
+        c(w) = R·w / sqrt(|w|² − 1); J = R·(I/s − w·wᵀ/s³), s = sqrt(|w|² − 1). The result
+        is elongated along the viewing ray (depth is far less certain than direction).
+        """
+        w = self.w
+        s = math.sqrt(max(float(w @ w) - 1.0, 1e-300))
+        jac = radius_m * (np.eye(3) / s - np.outer(w, w) / s**3)
+        cov: F64 = jac @ self.cov_w @ jac.T
+        return 0.5 * (cov + cov.T)
+
+
+def solve_cone(rays: F64) -> F64:
+    """(3,) least-squares w of rᵢ·w = 1 for (N, 3) unit rays (N ≥ 3)."""
+    w, *_ = np.linalg.lstsq(rays, np.ones(rays.shape[0]), rcond=None)
+    return np.asarray(w, dtype=np.float64)
+
+
+def cone_angles(rays: F64, w: F64) -> tuple[F64, float]:
+    """Angular residuals (N,) of rays to the cone of ``w`` and its half-angle α (radians)."""
+    nw = float(np.linalg.norm(w))
+    if nw <= 1.0:
+        raise DetectError(f"degenerate cone: |w| = {nw:.6g} <= 1 (rays do not form a cone)")
+    axis = w / nw
+    alpha = math.acos(1.0 / nw)
+    theta = np.arccos(np.clip(rays @ axis, -1.0, 1.0))
+    return theta - alpha, alpha
+
+
+def fit_cone(rays: F64, *, sigma_floor_rad: float = 0.0) -> ConeFit:
+    """Least-squares cone fit of (N, 3) unit silhouette rays (N ≥ 3): rᵢ·w = 1.
+
+    ``sigma_floor_rad``: lower bound on the per-ray angular noise used for ``cov_w`` (so a
+    fit on perfect points still reports a usable covariance).
+    """
+    r = np.asarray(rays, dtype=np.float64).reshape(-1, 3)
+    n = r.shape[0]
+    if n < 3:
+        raise DetectError(f"cone fit needs at least 3 silhouette rays, got {n}")
+    w = solve_cone(r)
+    res, alpha = cone_angles(r, w)
+    nw = float(np.linalg.norm(w))
+    # algebraic residual of r·w = 1 for an angular error δθ is ≈ |w|·sin α·δθ
+    dof = max(n - 3, 1)
+    sigma_ang = max(math.sqrt(float(res @ res) / dof), sigma_floor_rad)
+    sigma_alg = nw * math.sin(alpha) * sigma_ang
+    ata = r.T @ r
+    try:
+        cov_w = sigma_alg**2 * np.linalg.inv(ata)
+    except np.linalg.LinAlgError as exc:
+        raise DetectError("degenerate cone: silhouette rays are collinear") from exc
+    return ConeFit(w=w, axis=w / nw, half_angle_rad=alpha, residual_rad=res, cov_w=cov_w)
+
+
+def ransac_cone(
+    rays: F64,
+    *,
+    threshold_rad: float,
+    iterations: int = 64,
+    rng: np.random.Generator,
+    sigma_floor_rad: float = 0.0,
+) -> tuple[ConeFit, npt.NDArray[np.bool_]]:
+    """RANSAC (3-ray samples) then least squares on the inliers, refit twice.
+
+    Returns the final fit and the (N,) inlier mask. ``threshold_rad``: inlier angular
+    distance to the cone surface.
+    """
+    r = np.asarray(rays, dtype=np.float64).reshape(-1, 3)
+    n = r.shape[0]
+    if n < 3:
+        raise DetectError(f"cone fit needs at least 3 silhouette rays, got {n}")
+    best_mask = np.ones(n, dtype=bool)
+    best_count = -1
+    if n > 6:
+        idx = np.stack([rng.choice(n, 3, replace=False) for _ in range(iterations)])
+        samples = r[idx]  # (I, 3, 3)
+        ones = np.ones((iterations, 3, 1))
+        dets = np.linalg.det(samples)
+        ok = np.abs(dets) > 1e-12
+        if np.any(ok):
+            ws = np.linalg.solve(samples[ok], ones[ok])[:, :, 0]  # (I', 3)
+            nws = np.linalg.norm(ws, axis=1)
+            good = nws > 1.0 + 1e-12
+            ws, nws = ws[good], nws[good]
+            if ws.shape[0]:
+                axes = ws / nws[:, None]
+                alphas = np.arccos(1.0 / nws)
+                theta = np.arccos(np.clip(r @ axes.T, -1.0, 1.0))  # (N, I')
+                inl = np.abs(theta - alphas[None, :]) < threshold_rad
+                counts = inl.sum(axis=0)
+                k = int(np.argmax(counts))
+                best_count = int(counts[k])
+                best_mask = inl[:, k]
+    if best_count < 3:
+        best_mask = np.ones(n, dtype=bool)
+    fit = fit_cone(r[best_mask], sigma_floor_rad=sigma_floor_rad)
+    for _ in range(2):
+        res, _alpha = cone_angles(r, fit.w)
+        mask = np.abs(res) < threshold_rad
+        if mask.sum() < 3:
+            break
+        best_mask = mask
+        fit = fit_cone(r[mask], sigma_floor_rad=sigma_floor_rad)
+    return fit, best_mask
+
+
+# --------------------------------------------------------------------------- sphere
+
+
+@dataclass(frozen=True)
+class SphereFit:
+    """Result of :func:`fit_sphere_known_radius`.
+
+    ``centre_m``: (3,) sensor frame, metres; ``residual_m``: (N,) |pᵢ − c| − R of all points;
+    ``inliers``: (N,) mask; ``cov_m2``: (3, 3) covariance of the centre, m².
+    """
+
+    centre_m: F64
+    residual_m: F64
+    inliers: npt.NDArray[np.bool_]
+    cov_m2: F64
+
+    @property
+    def rms_m(self) -> float:
+        """RMS residual of the inliers, metres."""
+        r = self.residual_m[self.inliers]
+        return float(np.sqrt(np.mean(r * r))) if r.size else math.inf
+
+
+def _sphere_from_three(p: F64, radius_m: float) -> F64 | None:
+    """Centre of the radius-R sphere through 3 points (3, 3) that lies farther from the origin."""
+    a, b, c = p
+    ab, ac = b - a, c - a
+    n = np.cross(ab, ac)
+    nn = float(n @ n)
+    if nn < 1e-18:
+        return None
+    # circumcentre of the triangle
+    cc = a + (np.cross(n, ab) * float(ac @ ac) + np.cross(ac, n) * float(ab @ ab)) / (2.0 * nn)
+    rho2 = float((cc - a) @ (cc - a))
+    h2 = radius_m * radius_m - rho2
+    if h2 < 0:
+        return None
+    nhat = n / math.sqrt(nn)
+    h = math.sqrt(h2)
+    c1, c2 = cc + h * nhat, cc - h * nhat
+    return c1 if float(c1 @ c1) > float(c2 @ c2) else c2
+
+
+def fit_sphere_known_radius(
+    points_m: F64,
+    radius_m: float,
+    *,
+    rng: np.random.Generator,
+    threshold_m: float = 0.01,
+    iterations: int = 48,
+    sigma_floor_m: float = 0.0,
+) -> SphereFit:
+    """Robust fit of a sphere of known radius to (N, 3) surface points seen from the origin.
+
+    RANSAC over 3-point samples (the centre behind the visible surface, i.e. farther from
+    the camera, is chosen: this resolves the two-solution ambiguity), then Gauss-Newton
+    least squares of Σ(|pᵢ − c| − R)² on the inliers. Raises ``DetectError`` when fewer
+    than 6 points are given.
+    """
+    p = np.asarray(points_m, dtype=np.float64).reshape(-1, 3)
+    n = p.shape[0]
+    if n < 6:
+        raise DetectError(f"sphere fit needs at least 6 depth points, got {n}")
+    # first guess: the median point pushed back by R along its ray
+    med = np.median(p, axis=0)
+    best = med + radius_m * med / max(float(np.linalg.norm(med)), 1e-9)
+    best_count = int(np.sum(np.abs(np.linalg.norm(p - best, axis=1) - radius_m) < threshold_m))
+    for _ in range(iterations):
+        c = _sphere_from_three(p[rng.choice(n, 3, replace=False)], radius_m)
+        if c is None:
+            continue
+        count = int(np.sum(np.abs(np.linalg.norm(p - c, axis=1) - radius_m) < threshold_m))
+        if count > best_count:
+            best, best_count = c, count
+    centre = best.copy()
+    mask = np.abs(np.linalg.norm(p - centre, axis=1) - radius_m) < threshold_m
+    jtj = np.eye(3)
+    for _ in range(10):
+        if mask.sum() < 4:
+            break
+        q = p[mask]
+        diff = centre[None, :] - q
+        dist = np.linalg.norm(diff, axis=1)
+        r = dist - radius_m
+        jac = diff / np.maximum(dist, 1e-12)[:, None]
+        jtj = jac.T @ jac
+        try:
+            step = np.linalg.solve(jtj, -(jac.T @ r))
+        except np.linalg.LinAlgError:
+            break
+        centre = centre + step
+        if float(np.linalg.norm(step)) < 1e-9:
+            break
+    res = np.linalg.norm(p - centre, axis=1) - radius_m
+    inl = mask if mask.sum() >= 4 else np.ones(n, dtype=bool)
+    ri = res[inl]
+    dof = max(int(inl.sum()) - 3, 1)
+    sigma = max(math.sqrt(float(ri @ ri) / dof), sigma_floor_m)
+    try:
+        cov = sigma**2 * np.linalg.inv(jtj)
+    except np.linalg.LinAlgError:
+        cov = np.eye(3) * radius_m**2
+    return SphereFit(centre_m=centre, residual_m=res, inliers=inl, cov_m2=0.5 * (cov + cov.T))
+
+
+def combine_estimates(
+    a_m: F64, cov_a_m2: F64, b_m: F64, cov_b_m2: F64
+) -> tuple[F64, F64]:
+    """Information-weighted mean of two (3,) estimates with (3, 3) covariances (m²)."""
+    ia = np.linalg.inv(cov_a_m2)
+    ib = np.linalg.inv(cov_b_m2)
+    cov = np.linalg.inv(ia + ib)
+    mean = cov @ (ia @ a_m + ib @ b_m)
+    return mean, 0.5 * (cov + cov.T)
+
+
+def sphere_image_radius_px(sensor: SensorSpec, radius_m: float, distance_m: float) -> float:
+    """Approximate image radius (px) of a sphere at ``distance_m`` on the optical axis."""
+    f = 0.5 * float(sensor.camera_matrix[0, 0] + sensor.camera_matrix[1, 1])
+    d = max(distance_m, radius_m * 1.0001)
+    return f * radius_m / math.sqrt(d * d - radius_m * radius_m)
+
+
+def radius_range_px(sensor: SensorSpec, radius_m: float) -> tuple[float, float]:
+    """(min, max) image radius in px over the sensor's working range, with margins for
+    off-axis elongation and lens distortion."""
+    near, far = sensor.working_range_m
+    r_max = sphere_image_radius_px(sensor, radius_m, near) * 1.35
+    r_min = sphere_image_radius_px(sensor, radius_m, far) * 0.8
+    return r_min, r_max
