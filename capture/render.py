@@ -1,0 +1,390 @@
+"""Per-frame rendering of the ball into a sensor's image.
+
+The ball is ray-traced exactly: every pixel's ray (through the sensor's
+distortion model, see :mod:`capture.camera`) is intersected with the sphere, so
+off-axis balls project as ellipses and distorted ones as the right ovals. Edges
+are anti-aliased from the angular distance of each pixel's ray to the sphere's
+silhouette cone (the pixel's covered fraction is a linear ramp one pixel wide,
+centred on the exact edge), which keeps area and centroid unbiased to well
+under 0.1 px. Only the pixels inside the ball's bounding box are traced; the
+static background comes from :class:`capture.scene.Scene`, traced once per sensor.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+
+from capture.camera import RayGrid, ray_grid, sensor_from_ref_matrix, sensor_key
+from capture.errors import CaptureError
+from capture.scene import Background, Scene
+from schemas.rig import Modality, SensorSpec
+
+F64 = npt.NDArray[np.float64]
+
+DEFAULT_BALL_RGB = (255, 110, 0)
+_COARSE_STEP = 8
+
+
+@dataclass(frozen=True)
+class BallLayer:
+    """The ball in one sensor's image, inside the patch rows ``y0:y0+h``, cols ``x0:x0+w``.
+
+    ``coverage``: (h, w) fraction of each pixel covered by the ball (occlusion by
+    the scene ignored); ``z_m``: (h, w) depth along the optical axis of the ball's
+    surface on each pixel's ray (the closest approach where the ray misses);
+    ``normal``: (h, w, 3) unit surface normal, sensor frame; ``cos_view``: (h, w)
+    cosine between the normal and the direction back to the camera.
+    """
+
+    x0: int
+    y0: int
+    coverage: F64
+    z_m: F64
+    normal: F64
+    cos_view: F64
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        """(h, w) of the patch."""
+        return (int(self.coverage.shape[0]), int(self.coverage.shape[1]))
+
+
+@dataclass(frozen=True)
+class _Coarse:
+    rays: F64  # (N, 3) unit rays
+    u: npt.NDArray[np.int64]
+    v: npt.NDArray[np.int64]
+    step: int
+    g_max: float
+
+
+_COARSE_CACHE: dict[tuple[object, ...], _Coarse] = {}
+
+
+def _coarse(sensor: SensorSpec, grid: RayGrid) -> _Coarse:
+    key = sensor_key(sensor)
+    c = _COARSE_CACHE.get(key)
+    if c is None:
+        h, w = grid.x.shape
+        us = np.unique(np.append(np.arange(0, w, _COARSE_STEP), w - 1))
+        vs = np.unique(np.append(np.arange(0, h, _COARSE_STEP), h - 1))
+        vv, uu = np.meshgrid(vs, us, indexing="ij")
+        keep = grid.valid[vv, uu]
+        x, y = grid.x[vv, uu][keep], grid.y[vv, uu][keep]
+        n = 1.0 / np.sqrt(x * x + y * y + 1)
+        c = _Coarse(
+            rays=np.stack([x * n, y * n, n], axis=1),
+            u=uu[keep].astype(np.int64),
+            v=vv[keep].astype(np.int64),
+            step=_COARSE_STEP,
+            g_max=float(grid.pixel_rad.max()),
+        )
+        if len(_COARSE_CACHE) > 64:
+            _COARSE_CACHE.clear()
+        _COARSE_CACHE[key] = c
+    return c
+
+
+def ball_bbox(
+    sensor: SensorSpec, centre_sensor_m: F64, radius_m: float
+) -> tuple[int, int, int, int] | None:
+    """Pixel box ``(x0, y0, x1, y1)`` (exclusive ends) holding every pixel the ball
+    touches, with a 2 px margin; ``None`` if the ball is not in the image."""
+    c = np.asarray(centre_sensor_m, dtype=np.float64)
+    dist = float(np.linalg.norm(c))
+    if dist <= radius_m * 1.0001:
+        return None
+    grid = ray_grid(sensor)
+    co = _coarse(sensor, grid)
+    alpha = float(np.arcsin(radius_m / dist))
+    chat = c / dist
+    cosang = np.clip(co.rays @ chat, -1.0, 1.0)
+    # any pixel inside the cone lies within step/sqrt(2) px of a coarse sample
+    near = np.arccos(cosang) - alpha < co.step * co.g_max
+    if not near.any():
+        return None
+    h, w = grid.x.shape
+    m = co.step + 2
+    x0 = max(int(co.u[near].min()) - m, 0)
+    x1 = min(int(co.u[near].max()) + m + 1, w)
+    y0 = max(int(co.v[near].min()) - m, 0)
+    y1 = min(int(co.v[near].max()) + m + 1, h)
+    return (x0, y0, x1, y1)
+
+
+def ball_layer(
+    sensor: SensorSpec,
+    centre_sensor_m: Sequence[float] | F64,
+    radius_m: float,
+    *,
+    bbox: tuple[int, int, int, int] | None = None,
+) -> BallLayer | None:
+    """Ray-trace the ball (centre (3,) in metres, sensor frame) into the sensor's pixels.
+
+    ``None`` when no pixel sees the ball. ``bbox`` forces the patch (x0, y0, x1, y1).
+    """
+    c = np.asarray(centre_sensor_m, dtype=np.float64).reshape(3)
+    if not np.all(np.isfinite(c)) or radius_m <= 0:
+        raise CaptureError(
+            f"sensor {sensor.name}: ball centre {c.tolist()} / radius {radius_m}: "
+            "expected a finite centre and a positive radius"
+        )
+    box = bbox if bbox is not None else ball_bbox(sensor, c, radius_m)
+    if box is None:
+        return None
+    x0, y0, x1, y1 = box
+    grid = ray_grid(sensor)
+    x = grid.x[y0:y1, x0:x1]
+    y = grid.y[y0:y1, x0:x1]
+    valid = grid.valid[y0:y1, x0:x1]
+    dist = float(np.linalg.norm(c))
+    if dist <= radius_m:
+        return None
+    inv = 1.0 / np.sqrt(x * x + y * y + 1.0)
+    dx, dy, dz = x * inv, y * inv, inv
+    chat = c / dist
+    cos_t = dx * chat[0] + dy * chat[1] + dz * chat[2]
+    cx = dy * chat[2] - dz * chat[1]
+    cy = dz * chat[0] - dx * chat[2]
+    cz = dx * chat[1] - dy * chat[0]
+    theta = np.arctan2(np.sqrt(cx * cx + cy * cy + cz * cz), cos_t)
+    f = theta - np.arcsin(radius_m / dist)  # rad outside the silhouette cone (<0 inside)
+    if theta.shape[0] >= 2 and theta.shape[1] >= 2:
+        gy, gx = np.gradient(theta)
+        g = np.hypot(gx, gy)
+        g = np.where(g > 1e-12, g, grid.pixel_rad[y0:y1, x0:x1])
+    else:
+        g = grid.pixel_rad[y0:y1, x0:x1]
+    coverage = np.clip(0.5 - f / g, 0.0, 1.0)
+    coverage[~valid] = 0.0
+    # ray (x, y, 1) * t: t is the depth along the optical axis
+    a = x * x + y * y + 1.0
+    b = x * c[0] + y * c[1] + c[2]
+    disc = np.maximum(b * b - a * (dist * dist - radius_m * radius_m), 0.0)
+    t = (b - np.sqrt(disc)) / a
+    p = np.stack([x * t, y * t, t], axis=-1)
+    normal = (p - c) / radius_m
+    normal /= np.linalg.norm(normal, axis=-1, keepdims=True)
+    view = -p / np.linalg.norm(p, axis=-1, keepdims=True)
+    cos_view = np.clip(np.einsum("ijk,ijk->ij", normal, view), 0.0, 1.0)
+    return BallLayer(x0=x0, y0=y0, coverage=coverage, z_m=t, normal=normal, cos_view=cos_view)
+
+
+# --------------------------------------------------------------------------- images
+
+_DEFAULT_SCENES: dict[str, Scene] = {}
+
+
+def _default_scene(clutter: str) -> Scene:
+    scene = _DEFAULT_SCENES.get(clutter)
+    if scene is None:
+        scene = Scene.default(clutter=clutter)
+        _DEFAULT_SCENES[clutter] = scene
+    return scene
+
+
+@dataclass(frozen=True)
+class SensorLook:
+    """How a sensor renders: image noise (std, in grey levels or metres) and blur."""
+
+    noise_std: float
+    blur_sigma_px: float
+
+
+LOOKS = {
+    Modality.RGB: SensorLook(noise_std=2.0, blur_sigma_px=0.0),
+    Modality.MONO: SensorLook(noise_std=2.0, blur_sigma_px=0.0),
+    Modality.IR: SensorLook(noise_std=3.5, blur_sigma_px=0.8),
+    Modality.DEPTH: SensorLook(noise_std=1.0, blur_sigma_px=0.0),
+}
+
+
+def depth_noise_std_m(z_m: F64 | npt.NDArray[np.float32]) -> F64:
+    """Depth noise (1 sigma, metres) at depth ``z_m``: a Kinect-like quadratic model
+    (Nguyen et al. 2012): 1.2 mm + 1.9 mm/m^2 (z - 0.4 m)^2."""
+    z = np.asarray(z_m, dtype=np.float64)
+    return 0.0012 + 0.0019 * (z - 0.4) ** 2
+
+
+def _noise_bank(bg: Background, shape: tuple[int, ...], seed: int) -> npt.NDArray[np.float32]:
+    key = f"noise{shape}"
+    bank = bg.cache.get(key)
+    if bank is None:
+        rng = np.random.default_rng([seed, 99])
+        pad = (shape[0] + 37, shape[1] + 41, *shape[2:])
+        bank = rng.standard_normal(pad).astype(np.float32)
+        bg.cache[key] = bank
+    return np.asarray(bank, dtype=np.float32)
+
+
+def _noise(
+    bg: Background, shape: tuple[int, ...], rng: np.random.Generator
+) -> npt.NDArray[np.float32]:
+    bank = _noise_bank(bg, shape, 0)
+    oy = int(rng.integers(0, bank.shape[0] - shape[0] + 1))
+    ox = int(rng.integers(0, bank.shape[1] - shape[1] + 1))
+    out = bank[oy : oy + shape[0], ox : ox + shape[1]]
+    if rng.integers(2):
+        out = out[::-1]
+    return out
+
+
+def _shaded_ball(layer: BallLayer, albedo: F64, light_sensor: F64, ambient: float = 0.35) -> F64:
+    lam = np.clip(layer.normal @ light_sensor, 0.0, 1.0)
+    half = light_sensor + np.array([0.0, 0.0, -1.0])
+    half = half / max(float(np.linalg.norm(half)), 1e-9)
+    spec = np.clip(layer.normal @ half, 0.0, 1.0) ** 40 * 0.25
+    shade = ambient + (1 - ambient) * lam
+    out: F64 = np.clip(albedo[None, None, :] * shade[..., None] + spec[..., None], 0.0, 1.0)
+    return out
+
+
+def _base_image(sensor: SensorSpec, bg: Background) -> npt.NDArray[np.float32]:
+    """The background in the sensor's modality, float32 in [0, 1] (cached)."""
+    if sensor.modality is Modality.RGB:
+        return bg.colour
+    key = f"base_{sensor.modality.value}"
+    base = bg.cache.get(key)
+    if base is None:
+        if sensor.modality is Modality.MONO:
+            base = bg.colour @ np.array([0.299, 0.587, 0.114], dtype=np.float32)
+        else:  # IR: its own contrast (cool room, warm ball)
+            base = 0.15 + 0.6 * bg.ir
+        bg.cache[key] = base
+    return np.asarray(base, dtype=np.float32)
+
+
+def render_frame(
+    sensor: SensorSpec,
+    centre_sensor_m: Sequence[float] | F64,
+    radius_m: float,
+    *,
+    rng: np.random.Generator,
+    scene: Scene | None = None,
+    clutter: str = "moderate",
+    colour_rgb: Sequence[int] | None = None,
+    noise: bool = True,
+    visible: bool = True,
+    blur_path_sensor_m: Sequence[Sequence[float]] | F64 | None = None,
+    gain: float = 1.0,
+) -> npt.NDArray[Any]:
+    """The image ``sensor`` would see of a ball at ``centre_sensor_m`` (3,) metres,
+    sensor frame, radius ``radius_m``.
+
+    Returns RGB uint8 (H, W, 3) for ``rgb``, uint8 (H, W) for ``mono``/``ir``,
+    uint16 (H, W) millimetres for ``depth`` (0 = invalid: out of range, holes at
+    silhouette edges and grazing angles, random dropouts). ``scene``: the room
+    (default: :meth:`Scene.default` with ``clutter``); ``noise``: sensor noise,
+    blur and depth dropouts (off gives the exact rendering); ``visible``: False
+    renders the background only; ``blur_path_sensor_m``: (K, 3) ball centres
+    over the exposure, averaged for motion blur (replaces ``centre_sensor_m``);
+    ``gain``: global lighting factor.
+    """
+    if not sensor.modality.is_camera:
+        raise CaptureError(
+            f"sensor {sensor.name}: modality {sensor.modality.value} is not rendered"
+        )
+    scn = scene if scene is not None else _default_scene(clutter)
+    bg = scn.background(sensor)
+    albedo = np.asarray(colour_rgb if colour_rgb is not None else DEFAULT_BALL_RGB, float) / 255.0
+    look = LOOKS[sensor.modality]
+    centres = (
+        np.asarray(blur_path_sensor_m, dtype=np.float64).reshape(-1, 3)
+        if blur_path_sensor_m is not None
+        else np.asarray(centre_sensor_m, dtype=np.float64).reshape(1, 3)
+    )
+    layers: list[BallLayer] = []
+    if visible:
+        boxes = [b for b in (ball_bbox(sensor, cc, radius_m) for cc in centres) if b is not None]
+        if boxes:
+            box = (
+                min(b[0] for b in boxes),
+                min(b[1] for b in boxes),
+                max(b[2] for b in boxes),
+                max(b[3] for b in boxes),
+            )
+            for cc in centres:
+                lay = ball_layer(sensor, cc, radius_m, bbox=box)
+                if lay is not None:
+                    layers.append(lay)
+    light = sensor_from_ref_matrix(sensor)[:3, :3] @ scn.light_dir_ref
+    if sensor.modality is Modality.DEPTH:
+        return _render_depth(sensor, bg, layers, rng, noise)
+    base = _base_image(sensor, bg)
+    img = base.copy()
+    if layers:
+        lay0 = layers[0]
+        h, w = lay0.shape
+        sl = (slice(lay0.y0, lay0.y0 + h), slice(lay0.x0, lay0.x0 + w))
+        z_bg = bg.z_m[sl]
+        cov_sum = np.zeros((h, w))
+        col_sum = np.zeros((h, w, 3)) if base.ndim == 3 else np.zeros((h, w))
+        for lay in layers:
+            cov = np.where(lay.z_m < z_bg, lay.coverage, 0.0)
+            col: F64
+            if sensor.modality is Modality.IR:
+                col = 0.86 * (0.8 + 0.2 * lay.cos_view)
+            else:
+                shaded = _shaded_ball(lay, albedo, light)
+                if sensor.modality is Modality.MONO:
+                    col = shaded @ np.array([0.299, 0.587, 0.114])
+                else:
+                    col = shaded
+            cov_sum += cov
+            col_sum += (cov[..., None] * col) if base.ndim == 3 else cov * col
+        n = float(len(layers))
+        cov_m = cov_sum / n
+        col_m = col_sum / n
+        patch = img[sl]
+        if base.ndim == 3:
+            img[sl] = patch * (1 - cov_m[..., None]) + col_m
+        else:
+            img[sl] = patch * (1 - cov_m) + col_m
+    out = img * (255.0 * gain)
+    if noise and look.blur_sigma_px > 0:
+        import cv2
+
+        out = np.asarray(cv2.GaussianBlur(out, (0, 0), look.blur_sigma_px), dtype=np.float32)
+    if noise and look.noise_std > 0:
+        out = out + _noise(bg, out.shape, rng) * np.float32(look.noise_std)
+    result: npt.NDArray[np.uint8] = np.clip(out + 0.5, 0, 255).astype(np.uint8)
+    return result
+
+
+def _render_depth(
+    sensor: SensorSpec,
+    bg: Background,
+    layers: list[BallLayer],
+    rng: np.random.Generator,
+    noise: bool,
+) -> npt.NDArray[np.uint16]:
+    z = bg.z_m.astype(np.float64)
+    h_img, w_img = z.shape
+    edge = np.zeros((h_img, w_img), dtype=bool)
+    grazing = np.zeros((h_img, w_img), dtype=bool)
+    if layers:
+        lay = layers[len(layers) // 2]
+        h, w = lay.shape
+        sl = (slice(lay.y0, lay.y0 + h), slice(lay.x0, lay.x0 + w))
+        cov = np.mean([la.coverage for la in layers], axis=0)
+        zb = lay.z_m
+        on = (cov >= 0.5) & (zb < z[sl])
+        z[sl] = np.where(on, zb, z[sl])
+        edge[sl] = (cov > 0.0) & (cov < 1.0) & (zb < z[sl] + 0.3)
+        grazing[sl] = on & (lay.cos_view < 0.3)
+    if noise:
+        z = z + _noise(bg, z.shape, rng) * depth_noise_std_m(np.where(np.isfinite(z), z, 0.0))
+        holes = _noise(bg, z.shape, rng) > 2.878  # 0.2 % random dropouts (N(0,1) tail)
+        if layers:
+            ph, pw = layers[0].shape
+            u = rng.random((ph, pw))
+            holes[sl] |= (edge[sl] & (u < 0.6)) | (grazing[sl] & (u < 0.5))
+        z[holes] = 0.0
+    lo, hi = sensor.working_range_m
+    z[~np.isfinite(z) | (z < lo) | (z > hi)] = 0.0
+    return np.round(z * 1000.0).astype(np.uint16)

@@ -1,0 +1,266 @@
+"""Ball trajectories through a rig's common view, in the reference frame.
+
+* ``walk``: a person walking the ball through the volume: a smooth (C2 cubic
+  spline) path through well-spread random waypoints, each seen whole by as many
+  sensors as the rig allows, at a configurable speed.
+* ``grid``: a grid of stops, as in the paper's Figure 12: the ball is held still
+  at each grid node (serpentine order) and carried between them.
+* a waypoint file: text rows ``x y z`` (metres, reference frame; carried at
+  ``speed_m_s``) or ``t_s x y z`` (times given), ``#`` comments.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import numpy.typing as npt
+
+from capture.camera import project_points, ray_grid, sensor_from_ref_matrix, sphere_rim_points
+from capture.errors import CaptureError
+from schemas.rig import Rig, SensorSpec
+
+F64 = npt.NDArray[np.float64]
+TRAJECTORIES = ("walk", "grid")
+
+
+@dataclass(frozen=True)
+class Trajectory:
+    """Ball centre over time. ``times_s``: (K,) knot times from 0; ``points_ref_m``:
+    (K, 3) knots, reference frame; ``smooth``: cubic spline (else piecewise linear)."""
+
+    kind: str
+    times_s: F64
+    points_ref_m: F64
+    smooth: bool = False
+
+    @property
+    def duration_s(self) -> float:
+        """Time of the last knot."""
+        return float(self.times_s[-1])
+
+    def position(self, t_s: F64 | float) -> F64:
+        """(N, 3) ball centres (reference frame, metres) at times ``t_s`` (N,) seconds;
+        held at the ends outside the knot range."""
+        t = np.clip(np.atleast_1d(np.asarray(t_s, dtype=np.float64)), 0.0, self.duration_s)
+        if self.smooth and len(self.times_s) >= 3:
+            from scipy.interpolate import CubicSpline
+
+            spline = CubicSpline(self.times_s, self.points_ref_m, bc_type="natural")
+            return np.asarray(spline(t), dtype=np.float64)
+        return np.stack(
+            [np.interp(t, self.times_s, self.points_ref_m[:, i]) for i in range(3)], axis=1
+        )
+
+
+def whole_ball_visible(
+    sensor: SensorSpec, centres_ref_m: F64, radius_m: float, *, margin_px: float = 1.0
+) -> npt.NDArray[np.bool_]:
+    """(N,) True where the whole ball (centres (N, 3), reference frame) lies inside
+    the sensor's image with ``margin_px`` to spare and its centre within the
+    sensor's working range."""
+    c_ref = np.asarray(centres_ref_m, dtype=np.float64).reshape(-1, 3)
+    m = sensor_from_ref_matrix(sensor)
+    c = c_ref @ m[:3, :3].T + m[:3, 3]
+    dist = np.linalg.norm(c, axis=1)
+    lo, hi = sensor.working_range_m
+    ok = (c[:, 2] > radius_m) & (dist >= lo) & (dist <= hi)
+    w, h = sensor.width_px, sensor.height_px
+    idx = np.flatnonzero(ok)
+    if idx.size:
+        rim = sphere_rim_points(c[idx], radius_m, 24)
+        uv = project_points(sensor, rim.reshape(-1, 3)).reshape(idx.size, -1, 2)
+        with np.errstate(invalid="ignore"):
+            inside = (
+                (uv[..., 0] >= margin_px - 0.5)
+                & (uv[..., 0] <= w - 0.5 - margin_px)
+                & (uv[..., 1] >= margin_px - 0.5)
+                & (uv[..., 1] <= h - 0.5 - margin_px)
+            )
+        ok[idx] = inside.all(axis=1)
+    return np.asarray(ok, dtype=bool)
+
+
+def visibility_matrix(rig: Rig, centres_ref_m: F64, *, margin_px: float = 1.0) -> F64:
+    """(N, S) whole-ball visibility of N centres for the rig's S sensors (as floats 0/1)."""
+    cols = [
+        whole_ball_visible(s, centres_ref_m, rig.ball.radius_m, margin_px=margin_px)
+        for s in rig.sensors
+        if s.modality.is_camera
+    ]
+    return np.stack(cols, axis=1).astype(np.float64)
+
+
+def common_volume_samples(
+    rig: Rig,
+    rng: np.random.Generator,
+    *,
+    n: int = 3000,
+    floor_y_m: float | None = None,
+) -> tuple[F64, F64]:
+    """Candidate ball centres in the reference sensor's view and how many sensors see
+    each whole: ``(points (N, 3) reference frame, counts (N,))``. Points lie in
+    the reference frustum at depths within its working range (capped at 8 m),
+    above ``floor_y_m`` when given (y points down)."""
+    ref = rig.sensor(rig.reference)
+    r = rig.ball.radius_m
+    lo, hi = ref.working_range_m
+    hi = min(hi, 8.0, lo + 6.0)
+    grid = ray_grid(ref)
+    u = rng.uniform(0, ref.width_px - 1, n).round().astype(int)
+    v = rng.uniform(0, ref.height_px - 1, n).round().astype(int)
+    depth = rng.uniform(lo + r, hi - r, n)
+    rays = np.stack([grid.x[v, u], grid.y[v, u], np.ones(n)], axis=1)
+    rays /= np.linalg.norm(rays, axis=1, keepdims=True)
+    p_sensor = rays * depth[:, None]
+    m = np.linalg.inv(sensor_from_ref_matrix(ref))
+    pts = p_sensor @ m[:3, :3].T + m[:3, 3]
+    if floor_y_m is not None:
+        pts = pts[pts[:, 1] < floor_y_m - r - 0.05]
+    counts = visibility_matrix(rig, pts, margin_px=2.0).sum(axis=1)
+    return pts, counts
+
+
+def _good_points(rig: Rig, rng: np.random.Generator, floor_y_m: float | None) -> F64:
+    pts, counts = common_volume_samples(rig, rng, floor_y_m=floor_y_m)
+    if pts.size == 0 or counts.max() < 1:
+        raise CaptureError(
+            f"rig {rig.name}: no ball position inside the reference sensor's view is seen "
+            "whole by any sensor; check the poses and working ranges"
+        )
+    n_cam = sum(1 for s in rig.sensors if s.modality.is_camera)
+    need = counts.max()
+    good = pts[counts >= need]
+    if len(good) < 30 and need > 1:
+        good = pts[counts >= need - 1]
+    del n_cam
+    return np.asarray(good, dtype=np.float64)
+
+
+def walk(
+    rig: Rig,
+    duration_s: float,
+    *,
+    seed: int = 0,
+    speed_m_s: float = 0.6,
+    floor_y_m: float | None = None,
+) -> Trajectory:
+    """A smooth random walk through the common view lasting ``duration_s``."""
+    rng = np.random.default_rng([seed, 3])
+    good = _good_points(rig, rng, floor_y_m)
+    centre = np.median(good, axis=0)
+    start = good[np.argmin(np.linalg.norm(good - centre, axis=1))]
+    knots = [start]
+    times = [0.0]
+    while times[-1] < duration_s + 1.0:
+        cur = knots[-1]
+        d = np.linalg.norm(good - cur, axis=1)
+        band = np.flatnonzero((d > 0.5) & (d < 1.6))
+        if band.size == 0:
+            band = np.argsort(d)[-max(1, len(d) // 4) :]
+        cand = rng.choice(band, size=min(40, band.size), replace=False)
+        prev = np.array(knots)
+        spread = np.min(np.linalg.norm(good[cand][:, None, :] - prev[None], axis=2), axis=1)
+        nxt = good[cand[int(np.argmax(spread))]]
+        times.append(times[-1] + float(np.linalg.norm(nxt - cur)) / speed_m_s)
+        knots.append(nxt)
+    return Trajectory("walk", np.array(times), np.array(knots), smooth=True)
+
+
+def grid(
+    rig: Rig,
+    duration_s: float,
+    *,
+    seed: int = 0,
+    speed_m_s: float = 0.6,
+    shape: tuple[int, int, int] = (4, 3, 3),
+    floor_y_m: float | None = None,
+) -> Trajectory:
+    """Stops on an axis-aligned grid (reference frame) inside the common view, visited
+    in serpentine order; the dwell at each stop fills ``duration_s``."""
+    rng = np.random.default_rng([seed, 5])
+    good = _good_points(rig, rng, floor_y_m)
+    lo = np.percentile(good, 15, axis=0)
+    hi = np.percentile(good, 85, axis=0)
+    axes = [np.linspace(lo[i], hi[i], shape[i]) for i in range(3)]
+    nodes: list[list[float]] = []
+    for k, z in enumerate(axes[2]):
+        ys = axes[1] if k % 2 == 0 else axes[1][::-1]
+        for j, y in enumerate(ys):
+            xs = axes[0] if (j + k) % 2 == 0 else axes[0][::-1]
+            nodes.extend([float(x), float(y), float(z)] for x in xs)
+    pts = np.array(nodes)
+    vis = visibility_matrix(rig, pts, margin_px=2.0).sum(axis=1)
+    pts = pts[vis >= max(1.0, vis.max() - 1)]
+    travel = np.linalg.norm(np.diff(pts, axis=0), axis=1) / speed_m_s
+    dwell = max(0.2, (duration_s - float(travel.sum())) / len(pts))
+    times = [0.0]
+    knots = [pts[0]]
+    for i, p in enumerate(pts):
+        if i > 0:
+            times.append(times[-1] + float(travel[i - 1]))
+            knots.append(p)
+        times.append(times[-1] + dwell)
+        knots.append(p)
+    return Trajectory("grid", np.array(times), np.array(knots), smooth=False)
+
+
+def from_file(path: str | Path, *, speed_m_s: float = 0.6) -> Trajectory:
+    """Waypoints from a text file (see the module docstring)."""
+    p = Path(path)
+    try:
+        text = p.read_text(encoding="utf-8")
+    except OSError as exc:
+        raise CaptureError(f"{p}: cannot read waypoint file: {exc.strerror}") from exc
+    rows: list[list[float]] = []
+    for lineno, line in enumerate(text.splitlines(), 1):
+        line = line.split("#", 1)[0].replace(",", " ").strip()
+        if not line:
+            continue
+        try:
+            vals = [float(v) for v in line.split()]
+        except ValueError as exc:
+            raise CaptureError(f"{p}:{lineno}: expected numbers 'x y z' or 't_s x y z'") from exc
+        if len(vals) not in (3, 4) or (rows and len(vals) != len(rows[0])):
+            raise CaptureError(
+                f"{p}:{lineno}: expected 3 (x y z) or 4 (t_s x y z) numbers on every row, "
+                f"got {len(vals)}"
+            )
+        rows.append(vals)
+    if len(rows) < 2:
+        raise CaptureError(f"{p}: expected at least 2 waypoints, got {len(rows)}")
+    arr = np.array(rows)
+    if arr.shape[1] == 4:
+        times = arr[:, 0] - arr[0, 0]
+        if np.any(np.diff(times) < 0):
+            raise CaptureError(f"{p}: waypoint times must not decrease")
+        pts = arr[:, 1:]
+    else:
+        pts = arr
+        times = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(pts, axis=0), axis=1))])
+        times /= speed_m_s
+    return Trajectory(f"file:{p.name}", times, pts, smooth=False)
+
+
+def make_trajectory(
+    rig: Rig,
+    spec: str,
+    duration_s: float,
+    *,
+    seed: int = 0,
+    speed_m_s: float = 0.6,
+    floor_y_m: float | None = None,
+) -> Trajectory:
+    """``walk``, ``grid`` or a waypoint file path."""
+    if speed_m_s <= 0:
+        raise CaptureError(f"trajectory speed {speed_m_s} m/s: expected a positive speed")
+    if spec == "walk":
+        return walk(rig, duration_s, seed=seed, speed_m_s=speed_m_s, floor_y_m=floor_y_m)
+    if spec == "grid":
+        return grid(rig, duration_s, seed=seed, speed_m_s=speed_m_s, floor_y_m=floor_y_m)
+    if Path(spec).is_file():
+        return from_file(spec, speed_m_s=speed_m_s)
+    raise CaptureError(
+        f"trajectory {spec!r}: expected walk, grid or a waypoint file (no such file)"
+    )

@@ -1,0 +1,128 @@
+"""``ballcal simulate``, ``ballcal capture``, ``ballcal import``: make capture logs."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from typing import Any, TextIO
+
+from replay.cli import EXIT_OK
+
+
+class ProgressLine:
+    """A one-line progress indication on stderr: done/total, rate, ETA (``--quiet`` off)."""
+
+    def __init__(
+        self, label: str, unit: str = "frames", *, quiet: bool = False, stream: TextIO | None = None
+    ) -> None:
+        self.label = label
+        self.unit = unit
+        self.quiet = quiet
+        self.stream = stream or sys.stderr
+        self._t0 = time.monotonic()
+        self._last = 0.0
+        self._shown = False
+
+    def __call__(self, done: int, total: int) -> None:
+        if self.quiet:
+            return
+        now = time.monotonic()
+        if done < total and now - self._last < 0.25:
+            return
+        self._last = now
+        elapsed = max(now - self._t0, 1e-9)
+        rate = done / elapsed
+        eta = (total - done) / rate if rate > 0 else float("inf")
+        text = (
+            f"\r{self.label}: {done}/{total} {self.unit}, {rate:.0f} {self.unit}/s, "
+            f"ETA {eta:.0f} s   "
+        )
+        self.stream.write(text)
+        self.stream.flush()
+        self._shown = True
+
+    def close(self) -> None:
+        """End the line."""
+        if self._shown and not self.quiet:
+            self.stream.write("\n")
+            self.stream.flush()
+
+
+def _simulate(args: argparse.Namespace) -> int:
+    from capture import FaultSpec, simulate
+    from replay.presets import resolve_rig
+    from schemas import load_rig
+
+    rig = load_rig(resolve_rig(args.rig))
+    faults = FaultSpec.parse(args.faults) if args.faults else None
+    progress = ProgressLine("simulate", quiet=args.quiet)
+    try:
+        summary = simulate(
+            rig,
+            args.output,
+            frames=args.frames,
+            seed=args.seed,
+            trajectory=args.trajectory,
+            faults=faults,
+            progress=progress,
+            speed_m_s=args.speed,
+            clutter=args.clutter,
+            distractors=args.distractors,
+            occluders=args.occluders,
+            motion_blur=args.motion_blur,
+            lighting=args.lighting,
+            image_format=args.format,
+        )
+    finally:
+        progress.close()
+    if not args.quiet:
+        print(summary.describe())
+    return EXIT_OK
+
+
+def register(sub: Any) -> None:
+    """Add ``simulate`` (and, where implemented, ``capture`` and ``import``)."""
+    p = sub.add_parser(
+        "simulate",
+        help="render a simulated capture of a rig into an MCAP log with ground truth",
+        description="Render every camera of RIG (a YAML path or a preset name) while a "
+        "ball moves through the common view, and write a capture log with the frames, "
+        "the camera calibrations and the ground truth (sensor poses, ball centres).",
+    )
+    p.add_argument("rig", help="rig YAML or preset name (lab4, atlascar2, ring8)")
+    p.add_argument("-o", "--output", required=True, help="output MCAP log")
+    p.add_argument(
+        "--frames", type=int, default=300, help="frames of the fastest sensor (default 300)"
+    )
+    p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+    p.add_argument(
+        "--trajectory",
+        default="walk",
+        help="walk (smooth random path), grid (stops, paper Fig. 12) or a waypoint file "
+        "('x y z' or 't_s x y z' rows, reference frame)",
+    )
+    p.add_argument("--speed", type=float, default=0.6, help="ball speed in m/s (default 0.6)")
+    p.add_argument(
+        "--faults",
+        default="",
+        help="faults: 'drop=0.02,jitter_ms=1,offset_ms.SENSOR=10,rate.SENSOR=0.98,"
+        "bursts=2,burst_s=1' or a YAML file",
+    )
+    p.add_argument(
+        "--clutter",
+        default="moderate",
+        choices=["none", "low", "moderate", "high"],
+        help="background clutter (default moderate)",
+    )
+    p.add_argument("--distractors", type=int, default=0, help="other balls in the room")
+    p.add_argument("--occluders", type=int, default=0, help="poles that partly hide the ball")
+    p.add_argument("--motion-blur", action="store_true", help="blur the ball over 8 ms")
+    p.add_argument(
+        "--lighting", default="constant", choices=["constant", "varying"], help="lighting"
+    )
+    p.add_argument(
+        "--format", default="jpeg", choices=["jpeg", "png"], help="colour/mono/IR encoding"
+    )
+    p.add_argument("-q", "--quiet", action="store_true", help="no progress or summary")
+    p.set_defaults(handler=_simulate)
