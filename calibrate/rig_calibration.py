@@ -1,0 +1,548 @@
+"""The pure, high-level entry point: ball-centre tracks → every sensor's ``ref_from_sensor``.
+
+Workflow (paper section 5, with the MPW of section 3):
+
+1. associate every sensor pair by timestamps (or a shared frame index);
+   pairs with fewer than ``min_pair_points`` common samples, or degenerate
+   geometry, are skipped (reported) and their edge is left out of the paths;
+2. SPW (Arun) per pair on the raw points → "raw" errors (eq. 24);
+3. Chauvenet on the SPW errors, ``chauvenet_iterations`` rounds, per pair;
+4. recomputed SPW per pair → pairwise ⁿT̃ₘ (inverted or matched both ways);
+   SPW result = the reference pairs; MPW result = COMBINE over paths;
+5. MPW refinement: drop the points whose eq. 24 error is larger under MPW than
+   under SPW; final SPW on the rest → "mpw-refine".
+
+Sensors without a common-view pair with the reference still get MPW (and
+"mpw-refine" falls back to it) when a path through other sensors exists.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+
+from calibrate.allpaths import LengthWeights
+from calibrate.combine import COMBINE_METHODS
+from calibrate.errors import CalibrationError
+from calibrate.mpw import mpw_estimates
+from calibrate.paths import PATH_STRATEGIES
+from calibrate.spw import (
+    MIN_CONDITIONING,
+    ChauvenetResult,
+    PairwiseFit,
+    chauvenet_outliers,
+    fit_pairwise,
+    point_distances_m,
+    relative_errors,
+    spw_chauvenet,
+)
+from calibrate.tracks import CentreTrack, associate
+from calibrate.transforms import invert
+
+Array = npt.NDArray[np.float64]
+BoolArray = npt.NDArray[np.bool_]
+
+METHODS = ("spw", "mpw", "mpw-refine")
+PAIRWISE_MODES = ("invert", "both")
+REFINE_RULES = ("paper", "chauvenet")
+WARN_CONDITIONING = 0.1
+"""σ₂/σ₁ below which a pair's trajectory is reported as near-collinear."""
+
+
+@dataclass(frozen=True)
+class ResidualStats:
+    """Eq. 24 statistics of one transform over one point set.
+
+    ``mean_rel``/``std_rel``/``rms_rel`` are unitless (×100 for percent);
+    ``rms_m``/``max_m`` are absolute distances ‖P − T·Q‖ in metres.
+    """
+
+    n_points: int
+    mean_rel: float
+    std_rel: float
+    rms_rel: float
+    rms_m: float
+    max_m: float
+
+    @staticmethod
+    def of(a_from_b: Array, points_a_m: Array, points_b_m: Array) -> ResidualStats:
+        """Statistics of ``a_from_b`` on (N, 3) points (frame a) vs (N, 3) points (frame b)."""
+        e = relative_errors(a_from_b, points_a_m, points_b_m)
+        d = point_distances_m(a_from_b, points_a_m, points_b_m)
+        n = int(e.size)
+        return ResidualStats(
+            n_points=n,
+            mean_rel=float(e.mean()) if n else float("nan"),
+            std_rel=float(e.std(ddof=1)) if n > 1 else 0.0,
+            rms_rel=float(np.sqrt(np.mean(e**2))) if n else float("nan"),
+            rms_m=float(np.sqrt(np.mean(d**2))) if n else float("nan"),
+            max_m=float(d.max()) if n else float("nan"),
+        )
+
+
+@dataclass(frozen=True)
+class SkippedPair:
+    """A sensor pair left out of the paths: too few common samples, or degenerate."""
+
+    parent: str
+    child: str
+    n_common: int
+    reason: str
+
+
+@dataclass(frozen=True, eq=False)
+class PairResult:
+    """SPW between two sensors: ``parent_from_child`` after Chauvenet.
+
+    ``parent_index``/``child_index``: (n,) indices into the two tracks of the
+    common samples; ``raw``: SPW on all of them; ``chauvenet``: the cleaned fit
+    and inlier mask (over the n common samples).
+    """
+
+    parent: str
+    child: str
+    parent_index: npt.NDArray[np.intp]
+    child_index: npt.NDArray[np.intp]
+    raw: PairwiseFit
+    chauvenet: ChauvenetResult
+
+    @property
+    def parent_from_child(self) -> Array:
+        """(4, 4) SPW after Chauvenet."""
+        return self.chauvenet.fit.a_from_b
+
+    @property
+    def n_common(self) -> int:
+        """Number of associated samples."""
+        return int(self.parent_index.size)
+
+
+@dataclass(frozen=True)
+class Table7:
+    """The paper's Table 7 figures for one sensor (percent values as in the paper).
+
+    Stages: raw point cloud, after Chauvenet, after MPW-based removal. Errors
+    are SPW's eq. 24 errors on each stage's points (``mpw_*`` the same for
+    MPW, raw and Chauvenet stages). Reduction factors: final / initial.
+    """
+
+    points: tuple[int, int, int]
+    mean_error_pct: tuple[float, float, float]
+    stdev_pct: tuple[float, float, float]
+    mpw_mean_error_pct: tuple[float, float]
+    mpw_stdev_pct: tuple[float, float]
+
+    @property
+    def mean_reduction(self) -> float:
+        """Final mean error / raw mean error (the paper's "reduction factor")."""
+        return self.mean_error_pct[2] / self.mean_error_pct[0]
+
+    @property
+    def stdev_reduction(self) -> float:
+        """Final stdev / raw stdev."""
+        return self.stdev_pct[2] / self.stdev_pct[0]
+
+
+@dataclass(frozen=True, eq=False)
+class SensorCalibration:
+    """One sensor's result relative to the reference.
+
+    ``ref_from_sensor``: (4, 4) per method computed ("spw", "mpw", "mpw-refine"
+    — "spw" missing when the sensor has no common view with the reference);
+    ``points_used``/``residuals`` per method (residuals on the points that
+    method kept; empty without a reference pair). Per-point arrays over the
+    samples common with the reference, for plotting: ``stamps_ns`` (reference
+    stamps), ``errors`` (eq. 24, unitless) under "raw-spw", "raw-mpw", "spw",
+    "mpw", "mpw-refine", and the masks ``chauvenet_inliers`` (False = removed
+    by Chauvenet) and ``refine_inliers`` (False = removed by Chauvenet or by
+    MPW-based refinement).
+    """
+
+    sensor: str
+    reference: str
+    parent_frame: str
+    child_frame: str
+    method: str
+    ref_from_sensor: dict[str, Array]
+    points_used: dict[str, int]
+    residuals: dict[str, ResidualStats]
+    n_paths: int
+    stamps_ns: npt.NDArray[np.int64]
+    errors: dict[str, Array]
+    chauvenet_inliers: BoolArray
+    refine_inliers: BoolArray
+    table7: Table7 | None
+    conditioning: float | None
+
+    @property
+    def final(self) -> Array:
+        """(4, 4) ``ref_from_sensor`` of the requested method (or its fallback)."""
+        return self.ref_from_sensor[self.method]
+
+
+@dataclass(frozen=True, eq=False)
+class RigCalibration:
+    """Result of :func:`calibrate_rig`.
+
+    ``sensors``: per non-reference sensor that could be calibrated;
+    ``uncalibrated``: sensors with no path to the reference; ``pairs`` keyed
+    by ``(parent, child)``; ``skipped_pairs``; ``warnings`` (human-readable);
+    ``parameters``: the arguments used (JSON-serialisable).
+    """
+
+    reference: str
+    method: str
+    sensors: dict[str, SensorCalibration]
+    uncalibrated: list[str]
+    pairs: dict[tuple[str, str], PairResult]
+    skipped_pairs: list[SkippedPair]
+    warnings: list[str]
+    parameters: dict[str, Any] = field(default_factory=dict)
+
+    def ref_from_sensor(self, sensor: str, method: str | None = None) -> Array:
+        """(4, 4) ``ref_from_sensor`` of ``sensor`` (identity for the reference)."""
+        if sensor == self.reference:
+            return np.eye(4)
+        if sensor not in self.sensors:
+            raise CalibrationError(
+                f"sensor {sensor!r} was not calibrated "
+                f"(calibrated: {', '.join(self.sensors) or 'none'})"
+            )
+        result = self.sensors[sensor]
+        key = method or result.method
+        if key not in result.ref_from_sensor:
+            raise CalibrationError(
+                f"sensor {sensor!r}: no {key!r} result (have {', '.join(result.ref_from_sensor)})"
+            )
+        return result.ref_from_sensor[key]
+
+
+def _pair_weights(
+    a: CentreTrack, b: CentreTrack, ia: npt.NDArray[np.intp], ib: npt.NDArray[np.intp]
+) -> Array | None:
+    """Per-point weights 1 / (tr Σₐ + tr Σ_b) (isotropic approximation), mean 1."""
+    if a.covariances_m2 is None or b.covariances_m2 is None:
+        return None
+    var = np.trace(a.covariances_m2[ia], axis1=1, axis2=2) + np.trace(
+        b.covariances_m2[ib], axis1=1, axis2=2
+    )
+    if np.any(var <= 0.0):
+        return None
+    w = 1.0 / var
+    return np.asarray(w / w.mean(), dtype=np.float64)
+
+
+def _pct(x: float) -> float:
+    return 100.0 * x
+
+
+def calibrate_rig(
+    tracks: Mapping[str, CentreTrack],
+    reference: str,
+    *,
+    method: str = "mpw-refine",
+    paths: str = "all",
+    combine: str = "svd",
+    tolerance_ns: int = 5_000_000,
+    chauvenet_iterations: int = 2,
+    association: str = "stamps",
+    pairwise: str = "invert",
+    point_weights: str = "covariance",
+    length_weights: LengthWeights = None,
+    min_pair_points: int = 6,
+    min_conditioning: float = MIN_CONDITIONING,
+    refine_rule: str = "paper",
+    frame_ids: Mapping[str, str] | None = None,
+) -> RigCalibration:
+    """Calibrate every sensor relative to ``reference`` from per-sensor ball-centre tracks.
+
+    ``method``: which result is "final" ("spw", "mpw", "mpw-refine"; all three
+    are computed). ``paths``: a :func:`calibrate.paths.select_paths` strategy
+    ("all", "max-length:L", "length2", "longest", "n-length3", "direct").
+    ``combine``: "svd" | "euler" | "quaternion". ``tolerance_ns``: max time
+    difference of associated samples. ``pairwise``: "invert" (match each pair
+    once, invert for the reverse) or "both" (match both directions).
+    ``point_weights``: "covariance" (1 / (tr Σₐ + tr Σ_b) when both tracks
+    carry covariances) or "none". ``length_weights``: per-path weight by path
+    length (None/"uniform" = paper, "per-length", or a callable).
+    ``refine_rule``: MPW-based removal — "paper" drops every point with
+    ``e_MPW > e_SPW`` (section 5; about half the points); "chauvenet" drops
+    only points whose excess ``e_MPW − e_SPW`` is a Chauvenet outlier.
+    """
+    if method not in METHODS:
+        raise CalibrationError(f"unknown method {method!r}: expected one of {', '.join(METHODS)}")
+    if combine not in COMBINE_METHODS:
+        raise CalibrationError(
+            f"unknown combine method {combine!r}: expected one of {', '.join(COMBINE_METHODS)}"
+        )
+    if paths.partition(":")[0] not in {s.partition(":")[0] for s in PATH_STRATEGIES}:
+        raise CalibrationError(
+            f"unknown path strategy {paths!r}: expected one of {', '.join(PATH_STRATEGIES)}"
+        )
+    if pairwise not in PAIRWISE_MODES:
+        raise CalibrationError(
+            f"unknown pairwise mode {pairwise!r}: expected one of {', '.join(PAIRWISE_MODES)}"
+        )
+    if refine_rule not in REFINE_RULES:
+        raise CalibrationError(
+            f"unknown refine rule {refine_rule!r}: expected one of {', '.join(REFINE_RULES)}"
+        )
+    if point_weights not in ("covariance", "none"):
+        raise CalibrationError(
+            f"unknown point weighting {point_weights!r}: expected 'covariance' or 'none'"
+        )
+    if reference not in tracks:
+        raise CalibrationError(
+            f"reference sensor {reference!r} has no track (tracks: {', '.join(tracks) or 'none'})"
+        )
+    for key, track in tracks.items():
+        if track.sensor != key:
+            raise CalibrationError(f"track under key {key!r} is for sensor {track.sensor!r}")
+    names: list[str] = [reference, *[s for s in tracks if s != reference]]
+    if len(names) < 2:
+        raise CalibrationError("calibration needs at least two sensors")
+    n_sensors = len(names)
+    fids = dict(frame_ids or {})
+    warnings: list[str] = []
+    pairs: dict[tuple[str, str], PairResult] = {}
+    skipped: list[SkippedPair] = []
+    edges: list[tuple[int, int]] = []
+    tt_raw = np.tile(np.eye(4), (n_sensors, n_sensors, 1, 1))
+    tt = tt_raw.copy()
+
+    def run_pair(i: int, j: int) -> PairResult | None:
+        a, b = tracks[names[i]], tracks[names[j]]
+        ia, ib = associate(a, b, tolerance_ns=tolerance_ns, mode=association)
+        label = f"SPW {names[j]} -> {names[i]}"
+        if ia.size < max(3, min_pair_points):
+            skipped.append(
+                SkippedPair(
+                    names[i],
+                    names[j],
+                    int(ia.size),
+                    f"{ia.size} common samples within {tolerance_ns / 1e6:g} ms, "
+                    f"need {max(3, min_pair_points)}",
+                )
+            )
+            return None
+        pa, pb = a.centres_m[ia], b.centres_m[ib]
+        w = _pair_weights(a, b, ia, ib) if point_weights == "covariance" else None
+        try:
+            raw = fit_pairwise(
+                pa,
+                pb,
+                w,
+                min_points=min_pair_points,
+                min_conditioning=min_conditioning,
+                label=label,
+            )
+            cleaned = spw_chauvenet(
+                pa,
+                pb,
+                w,
+                iterations=chauvenet_iterations,
+                min_points=min_pair_points,
+                min_conditioning=min_conditioning,
+                label=label,
+            )
+        except CalibrationError as exc:
+            skipped.append(SkippedPair(names[i], names[j], int(ia.size), str(exc)))
+            return None
+        if raw.conditioning < WARN_CONDITIONING:
+            warnings.append(
+                f"{names[i]}/{names[j]}: near-collinear trajectory (σ2/σ1 = "
+                f"{raw.conditioning:.3f}); rotation is poorly constrained about its axis"
+            )
+        removed = ia.size - int(cleaned.inliers.sum())
+        if removed > 0.25 * ia.size:
+            warnings.append(
+                f"{names[i]}/{names[j]}: Chauvenet removed {removed} of {ia.size} samples"
+            )
+        return PairResult(names[i], names[j], ia, ib, raw, cleaned)
+
+    for i in range(n_sensors):
+        for j in range(i + 1, n_sensors):
+            res = run_pair(i, j)
+            if res is None:
+                continue
+            pairs[(names[i], names[j])] = res
+            edges.append((i, j))
+            tt_raw[i, j] = res.raw.a_from_b
+            tt[i, j] = res.parent_from_child
+            if pairwise == "both" and i != 0:
+                rev = run_pair(j, i)
+                if rev is not None:
+                    pairs[(names[j], names[i])] = rev
+                    tt_raw[j, i] = rev.raw.a_from_b
+                    tt[j, i] = rev.parent_from_child
+                    continue
+            tt_raw[j, i] = invert(tt_raw[i, j])
+            tt[j, i] = invert(tt[i, j])
+
+    mpw_kwargs: dict[str, Any] = {
+        "strategy": paths,
+        "combine": combine,
+        "edges": edges,
+        "length_weights": length_weights,
+    }
+    mpw_raw = mpw_estimates(tt_raw, 0, **mpw_kwargs)
+    mpw = mpw_estimates(tt, 0, **mpw_kwargs)
+
+    sensors: dict[str, SensorCalibration] = {}
+    uncalibrated: list[str] = []
+    for m in range(1, n_sensors):
+        name = names[m]
+        pair = pairs.get((reference, name))
+        mpw_m = mpw.source_from[m]
+        has_mpw = bool(np.all(np.isfinite(mpw_m)))
+        if pair is None and not has_mpw:
+            uncalibrated.append(name)
+            warnings.append(f"{name}: no common view with {reference} and no path through others")
+            continue
+        ref_from: dict[str, Array] = {}
+        used: dict[str, int] = {}
+        resid: dict[str, ResidualStats] = {}
+        errors: dict[str, Array] = {}
+        table7: Table7 | None = None
+        conditioning: float | None = None
+        final_method = method
+        if pair is None:
+            stamps = np.zeros(0, dtype=np.int64)
+            chauv_in = np.zeros(0, dtype=bool)
+            refine_in = np.zeros(0, dtype=bool)
+            ref_from["mpw"] = mpw_m
+            ref_from["mpw-refine"] = mpw_m
+            used["mpw"] = used["mpw-refine"] = 0
+            if method != "mpw":
+                warnings.append(
+                    f"{name}: no common view with {reference}; using MPW through other sensors"
+                )
+                final_method = "mpw"
+        else:
+            pa = tracks[reference].centres_m[pair.parent_index]
+            pb = tracks[name].centres_m[pair.child_index]
+            stamps = tracks[reference].stamps_ns[pair.parent_index]
+            conditioning = pair.raw.conditioning
+            chauv_in = pair.chauvenet.inliers
+            spw_c = pair.parent_from_child
+            errors["raw-spw"] = relative_errors(pair.raw.a_from_b, pa, pb)
+            if np.all(np.isfinite(mpw_raw.source_from[m])):
+                errors["raw-mpw"] = relative_errors(mpw_raw.source_from[m], pa, pb)
+            errors["spw"] = relative_errors(spw_c, pa, pb)
+            errors["mpw"] = relative_errors(mpw_m, pa, pb)
+            ref_from["spw"] = spw_c
+            ref_from["mpw"] = mpw_m
+            used["spw"] = used["mpw"] = int(chauv_in.sum())
+            # Step 5: drop points whose error is larger under MPW than under SPW.
+            if refine_rule == "paper":
+                refine_in = chauv_in & (errors["mpw"] <= errors["spw"])
+            else:
+                excess = errors["mpw"] - errors["spw"]
+                refine_in = chauv_in.copy()
+                refine_in[np.flatnonzero(chauv_in)[chauvenet_outliers(excess[chauv_in])]] = False
+            w = (
+                _pair_weights(tracks[reference], tracks[name], pair.parent_index, pair.child_index)
+                if point_weights == "covariance"
+                else None
+            )
+            try:
+                final_fit = fit_pairwise(
+                    pa[refine_in],
+                    pb[refine_in],
+                    None if w is None else w[refine_in],
+                    min_points=min_pair_points,
+                    min_conditioning=min_conditioning,
+                    label=f"MPW-refine {name} -> {reference}",
+                )
+                ref_from["mpw-refine"] = final_fit.a_from_b
+            except CalibrationError as exc:
+                warnings.append(f"{name}: MPW-based refinement not used ({exc}); keeping SPW")
+                refine_in = chauv_in.copy()
+                ref_from["mpw-refine"] = spw_c
+            used["mpw-refine"] = int(refine_in.sum())
+            errors["mpw-refine"] = relative_errors(ref_from["mpw-refine"], pa, pb)
+            resid["spw"] = ResidualStats.of(spw_c, pa[chauv_in], pb[chauv_in])
+            resid["mpw"] = ResidualStats.of(mpw_m, pa[chauv_in], pb[chauv_in])
+            resid["mpw-refine"] = ResidualStats.of(
+                ref_from["mpw-refine"], pa[refine_in], pb[refine_in]
+            )
+            raw_stats = ResidualStats.of(pair.raw.a_from_b, pa, pb)
+            raw_mpw = errors.get("raw-mpw", np.full(pa.shape[0], np.nan))
+            table7 = Table7(
+                points=(int(pa.shape[0]), int(chauv_in.sum()), int(refine_in.sum())),
+                mean_error_pct=(
+                    _pct(raw_stats.mean_rel),
+                    _pct(resid["spw"].mean_rel),
+                    _pct(resid["mpw-refine"].mean_rel),
+                ),
+                stdev_pct=(
+                    _pct(raw_stats.std_rel),
+                    _pct(resid["spw"].std_rel),
+                    _pct(resid["mpw-refine"].std_rel),
+                ),
+                mpw_mean_error_pct=(
+                    _pct(float(np.mean(raw_mpw))),
+                    _pct(resid["mpw"].mean_rel),
+                ),
+                mpw_stdev_pct=(
+                    _pct(float(np.std(raw_mpw, ddof=1))),
+                    _pct(resid["mpw"].std_rel),
+                ),
+            )
+        sensors[name] = SensorCalibration(
+            sensor=name,
+            reference=reference,
+            parent_frame=fids.get(reference, reference),
+            child_frame=fids.get(name, name),
+            method=final_method,
+            ref_from_sensor=ref_from,
+            points_used=used,
+            residuals=resid,
+            n_paths=int(mpw.n_paths[m]),
+            stamps_ns=stamps,
+            errors=errors,
+            chauvenet_inliers=chauv_in,
+            refine_inliers=refine_in,
+            table7=table7,
+            conditioning=conditioning,
+        )
+    if not sensors:
+        raise CalibrationError(
+            f"no sensor could be calibrated against {reference!r}: "
+            + "; ".join(f"{s.parent}/{s.child}: {s.reason}" for s in skipped)
+        )
+    parameters: dict[str, Any] = {
+        "reference": reference,
+        "method": method,
+        "paths": paths,
+        "combine": combine,
+        "tolerance_ns": tolerance_ns,
+        "chauvenet_iterations": chauvenet_iterations,
+        "association": association,
+        "pairwise": pairwise,
+        "point_weights": point_weights,
+        "length_weights": length_weights if isinstance(length_weights, str | None) else "custom",
+        "min_pair_points": min_pair_points,
+        "min_conditioning": min_conditioning,
+        "refine_rule": refine_rule,
+        "exact_all_paths_dp": mpw.exact_dp,
+    }
+    return RigCalibration(
+        reference=reference,
+        method=method,
+        sensors=sensors,
+        uncalibrated=uncalibrated,
+        pairs=pairs,
+        skipped_pairs=skipped,
+        warnings=warnings,
+        parameters=parameters,
+    )
+
+
+def sensor_order(result: RigCalibration) -> Sequence[str]:
+    """Reference first, then the calibrated sensors in input order."""
+    return [result.reference, *result.sensors]

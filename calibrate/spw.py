@@ -1,0 +1,223 @@
+"""Single pairwise (SPW) registration — Arun et al. 1987, paper section 3.1 — and Chauvenet.
+
+``fit_pairwise(points_a_m, points_b_m)`` finds ``a_from_b`` minimising
+``Σ wᵢ ‖aᵢ − (R·bᵢ + t)‖²``. Unlike the paper's eq. 6 (``R = V·Uᵀ`` alone), the
+determinant is corrected so the result is never a reflection (planar or noisy
+point sets otherwise can give det = −1).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from statistics import NormalDist
+
+import numpy as np
+import numpy.typing as npt
+
+from calibrate.errors import CalibrationError
+from calibrate.transforms import homogeneous
+
+Array = npt.NDArray[np.float64]
+
+MIN_POINTS = 3
+MIN_CONDITIONING = 1e-3
+"""Default refusal threshold on σ₂/σ₁ of the centred points (collinear below)."""
+
+
+@dataclass(frozen=True, eq=False)
+class PairwiseFit:
+    """Result of one SPW registration ``a_from_b`` (maps frame-b points into frame a).
+
+    ``spread_m``: (3,) singular values of the centred, weighted frame-b points
+    divided by √(Σw) (RMS extent along principal axes, metres);
+    ``conditioning``: σ₂/σ₁ of the centred points, the smaller over both clouds
+    (0 = collinear, 1 = isotropic in at least two axes); ``rms_m``: RMS of
+    ``‖aᵢ − T bᵢ‖`` over the points with positive weight.
+    """
+
+    a_from_b: Array
+    n_points: int
+    conditioning: float
+    spread_m: Array
+    rms_m: float
+
+
+def _as_points(p: npt.ArrayLike, what: str, label: str) -> Array:
+    arr = np.asarray(p, dtype=np.float64)
+    if arr.ndim != 2 or arr.shape[1] != 3:
+        raise CalibrationError(f"{label}: {what} must have shape (N, 3), got {arr.shape}")
+    if not np.all(np.isfinite(arr)):
+        bad = int(np.flatnonzero(~np.isfinite(arr).all(axis=1))[0])
+        raise CalibrationError(f"{label}: {what}[{bad}] is NaN or inf")
+    return arr
+
+
+def fit_pairwise(
+    points_a_m: npt.ArrayLike,
+    points_b_m: npt.ArrayLike,
+    weights: npt.ArrayLike | None = None,
+    *,
+    min_points: int = MIN_POINTS,
+    min_conditioning: float = MIN_CONDITIONING,
+    label: str = "SPW",
+) -> PairwiseFit:
+    """Weighted Arun/Kabsch fit of (N, 3) frame-a points to (N, 3) frame-b points, metres.
+
+    Raises :class:`CalibrationError` (naming ``label``) for mismatched lengths,
+    NaN/inf, fewer than ``max(3, min_points)`` points with positive weight,
+    negative weights, or (nearly) collinear points (σ₂/σ₁ < ``min_conditioning``,
+    reported in the message).
+    """
+    a = _as_points(points_a_m, "points_a_m", label)
+    b = _as_points(points_b_m, "points_b_m", label)
+    if a.shape[0] != b.shape[0]:
+        raise CalibrationError(
+            f"{label}: point sets differ in length ({a.shape[0]} vs {b.shape[0]}); "
+            "expected one-to-one correspondences"
+        )
+    n = a.shape[0]
+    if weights is None:
+        w = np.ones(n)
+    else:
+        w = np.asarray(weights, dtype=np.float64)
+        if w.shape != (n,):
+            raise CalibrationError(f"{label}: weights must have shape ({n},), got {w.shape}")
+        if not np.all(np.isfinite(w)) or np.any(w < 0.0):
+            raise CalibrationError(f"{label}: weights must be finite and non-negative")
+    used = int(np.count_nonzero(w > 0.0))
+    need = max(MIN_POINTS, min_points)
+    if used < need:
+        raise CalibrationError(
+            f"{label}: {used} common points with positive weight; at least {need} are needed"
+        )
+    wsum = float(w.sum())
+    ca = w @ a / wsum
+    cb = w @ b / wsum
+    ac = a - ca
+    bc = b - cb
+    sw = np.sqrt(w / wsum)[:, None]
+    sv_b = np.linalg.svd(bc * sw, compute_uv=False)
+    sv_a = np.linalg.svd(ac * sw, compute_uv=False)
+    if sv_b[0] <= 1e-12 or sv_a[0] <= 1e-12:
+        raise CalibrationError(
+            f"{label}: all {used} points coincide (spread {max(sv_a[0], sv_b[0]):.3g} m); "
+            "move the ball through the common view"
+        )
+    conditioning = float(min(sv_b[1] / sv_b[0], sv_a[1] / sv_a[0]))
+    if conditioning < min_conditioning:
+        raise CalibrationError(
+            f"{label}: the {used} points are nearly collinear (σ2/σ1 = {conditioning:.2e} < "
+            f"{min_conditioning:.0e}); rotation about the line is undetermined — move the "
+            "ball off a straight line"
+        )
+    h = (bc * w[:, None]).T @ ac  # Σ wᵢ bᵢ aᵢᵀ, 3x3
+    u, _, vt = np.linalg.svd(h)
+    d = 1.0 if np.linalg.det(vt.T @ u.T) >= 0.0 else -1.0
+    rot = vt.T @ np.diag([1.0, 1.0, d]) @ u.T
+    t = ca - rot @ cb
+    a_from_b = homogeneous(rot, t)
+    resid = np.linalg.norm(a - (b @ rot.T + t), axis=1)
+    rms = float(np.sqrt(np.sum(w * resid**2) / wsum))
+    return PairwiseFit(
+        a_from_b=a_from_b,
+        n_points=used,
+        conditioning=conditioning,
+        spread_m=np.asarray(sv_b, dtype=np.float64),
+        rms_m=rms,
+    )
+
+
+def point_distances_m(a_from_b: npt.ArrayLike, points_a_m: Array, points_b_m: Array) -> Array:
+    """(N,) distances ``‖Pᵢ − T·Qᵢ‖`` in metres (P in frame a, Q in frame b)."""
+    m = np.asarray(a_from_b, dtype=np.float64)
+    return np.asarray(
+        np.linalg.norm(points_a_m - (points_b_m @ m[:3, :3].T + m[:3, 3]), axis=1),
+        dtype=np.float64,
+    )
+
+
+def relative_errors(a_from_b: npt.ArrayLike, points_a_m: Array, points_b_m: Array) -> Array:
+    """Paper eq. 24: (N,) ``eᵢ = ‖Pᵢ − T·Qᵢ‖ / ‖Pᵢ‖`` (unitless; ×100 for percent)."""
+    norms = np.linalg.norm(points_a_m, axis=1)
+    if np.any(norms <= 0.0):
+        bad = int(np.flatnonzero(norms <= 0.0)[0])
+        raise CalibrationError(
+            f"relative error (eq. 24): point {bad} is at the sensor origin (‖P‖ = 0)"
+        )
+    return np.asarray(point_distances_m(a_from_b, points_a_m, points_b_m) / norms, np.float64)
+
+
+def chauvenet_outliers(errors: npt.ArrayLike) -> npt.NDArray[np.bool_]:
+    """Chauvenet's criterion on (N,) errors: True where ``N·P(|Z| ≥ z) < 1/2``.
+
+    ``z = (eᵢ − mean) / std`` (sample std). Only errors *above* the mean are
+    rejected: eq. 24 errors are non-negative and an unusually good point is not
+    an outlier. Fewer than 3 samples or zero spread: nothing is rejected.
+    """
+    e = np.asarray(errors, dtype=np.float64)
+    n = e.shape[0]
+    if n < 3:
+        return np.zeros(n, dtype=bool)
+    std = float(np.std(e, ddof=1))
+    if std <= 0.0:
+        return np.zeros(n, dtype=bool)
+    z_crit = NormalDist().inv_cdf(1.0 - 0.25 / n)  # two-sided P = 0.5 / N
+    return np.asarray((e - float(np.mean(e))) / std > z_crit, dtype=np.bool_)
+
+
+@dataclass(frozen=True, eq=False)
+class ChauvenetResult:
+    """SPW after Chauvenet: the final fit, the inlier mask over the input points,
+    and the number of points removed in each iteration."""
+
+    fit: PairwiseFit
+    inliers: npt.NDArray[np.bool_]
+    removed_per_iteration: tuple[int, ...]
+
+
+def spw_chauvenet(
+    points_a_m: npt.ArrayLike,
+    points_b_m: npt.ArrayLike,
+    weights: npt.ArrayLike | None = None,
+    *,
+    iterations: int = 2,
+    min_points: int = MIN_POINTS,
+    min_conditioning: float = MIN_CONDITIONING,
+    label: str = "SPW",
+) -> ChauvenetResult:
+    """SPW, then ``iterations`` rounds of: eq. 24 errors → Chauvenet → drop from both → refit.
+
+    Stops early when a round removes nothing, or when removing would leave
+    fewer than ``min_points`` points (that round's removal is then skipped).
+    """
+    if iterations < 0:
+        raise CalibrationError(f"{label}: chauvenet iterations must be >= 0, got {iterations}")
+    a = _as_points(points_a_m, "points_a_m", label)
+    b = _as_points(points_b_m, "points_b_m", label)
+    w = None if weights is None else np.asarray(weights, dtype=np.float64)
+    fit = fit_pairwise(
+        a, b, w, min_points=min_points, min_conditioning=min_conditioning, label=label
+    )
+    inliers = np.ones(a.shape[0], dtype=bool)
+    removed: list[int] = []
+    for _ in range(iterations):
+        idx = np.flatnonzero(inliers)
+        out = chauvenet_outliers(relative_errors(fit.a_from_b, a[idx], b[idx]))
+        if not out.any() or idx.size - int(out.sum()) < max(MIN_POINTS, min_points):
+            break
+        trial = inliers.copy()
+        trial[idx[out]] = False
+        try:
+            new_fit = fit_pairwise(
+                a[trial],
+                b[trial],
+                None if w is None else w[trial],
+                min_points=min_points,
+                min_conditioning=min_conditioning,
+                label=label,
+            )
+        except CalibrationError:
+            break  # removal would make the set degenerate: keep the previous one
+        inliers, fit = trial, new_fit
+        removed.append(int(out.sum()))
+    return ChauvenetResult(fit=fit, inliers=inliers, removed_per_iteration=tuple(removed))

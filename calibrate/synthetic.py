@@ -1,0 +1,84 @@
+"""Synthetic ball-centre tracks from known sensor poses (for tests and benchmarks).
+
+The ball follows a 3D Lissajous curve in front of the reference sensor; each
+sensor observes it in its own frame (``sensor_from_ref · p``) plus seeded
+Gaussian noise, optional gross outliers, and optional per-sensor visibility.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+
+import numpy as np
+import numpy.typing as npt
+
+from calibrate.tracks import CentreTrack
+from calibrate.transforms import apply, invert
+
+Array = npt.NDArray[np.float64]
+
+
+def lissajous_m(
+    t_s: npt.ArrayLike,
+    centre_m: tuple[float, float, float] = (0.0, 0.0, 2.5),
+    amplitude_m: tuple[float, float, float] = (0.9, 0.6, 0.7),
+) -> Array:
+    """(N, 3) ball centres in metres, reference frame, at times ``t_s`` (seconds)."""
+    t = np.asarray(t_s, dtype=np.float64)
+    c = np.asarray(centre_m)
+    a = np.asarray(amplitude_m)
+    phase = np.stack([np.sin(0.31 * t), np.sin(0.53 * t + 0.7), np.sin(0.23 * t + 1.9)], axis=-1)
+    return np.asarray(c + a * phase, dtype=np.float64)
+
+
+def simulate_tracks(
+    ref_from_sensor: Mapping[str, Array],
+    *,
+    n_points: int = 100,
+    noise_m: float | Mapping[str, float] = 0.005,
+    outlier_fraction: float = 0.0,
+    outlier_m: float = 0.25,
+    period_ns: int = 100_000_000,
+    stamp_jitter_ns: int = 0,
+    visible: Mapping[str, npt.NDArray[np.bool_]] | None = None,
+    with_covariances: bool = True,
+    seed: int = 0,
+) -> tuple[dict[str, CentreTrack], Array]:
+    """Tracks for every sensor of ``ref_from_sensor`` (name → (4, 4), reference = identity).
+
+    Samples every ``period_ns``; ``stamp_jitter_ns`` adds uniform jitter per
+    sensor sample (to exercise association). ``noise_m``: isotropic std per
+    axis in metres (per sensor if a mapping); ``outlier_fraction`` of each
+    sensor's samples get an extra random offset of norm ``outlier_m``.
+    ``visible[name]``: (n_points,) mask of samples that sensor sees.
+    Returns (tracks, (n_points, 3) true centres in the reference frame).
+    """
+    rng = np.random.default_rng(seed)
+    stamps = np.arange(n_points, dtype=np.int64) * period_ns + 1_000_000_000
+    truth = lissajous_m(stamps * 1e-9 * 10.0)
+    tracks: dict[str, CentreTrack] = {}
+    for name, pose in ref_from_sensor.items():
+        sigma = float(noise_m[name] if isinstance(noise_m, Mapping) else noise_m)
+        local = apply(invert(pose), truth) + rng.normal(scale=sigma, size=truth.shape)
+        n_out = round(outlier_fraction * n_points)
+        if n_out:
+            idx = rng.choice(n_points, size=n_out, replace=False)
+            d = rng.normal(size=(n_out, 3))
+            local[idx] += outlier_m * d / np.linalg.norm(d, axis=1, keepdims=True)
+        st = stamps.copy()
+        if stamp_jitter_ns:
+            st = st + rng.integers(-stamp_jitter_ns, stamp_jitter_ns + 1, size=n_points)
+        keep = (
+            np.ones(n_points, dtype=bool)
+            if visible is None or name not in visible
+            else visible[name]
+        )
+        cov = np.broadcast_to(np.eye(3) * max(sigma, 1e-6) ** 2, (n_points, 3, 3))
+        tracks[name] = CentreTrack(
+            sensor=name,
+            stamps_ns=st[keep],
+            centres_m=local[keep],
+            covariances_m2=np.array(cov[keep]) if with_covariances else None,
+            frame_index=np.arange(n_points, dtype=np.int64)[keep],
+        )
+    return tracks, truth
