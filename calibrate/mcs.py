@@ -1,0 +1,588 @@
+"""Monte Carlo simulation (MCS) of uncertainty propagation along transformation paths.
+
+Santos et al., Sensors 2020, section 4. Nominal poses ``⁰T_n`` of the sensors
+relative to the reference (sensor 0) are perturbed with the noise model of
+eq. 21,
+
+    ⁰T_n^Δ = Trans(t_n + Δt) · RPY(φ_n + Δφ, θ_n + Δθ, ψ_n + Δψ),
+
+and multiplied along every chosen path from the reference to the target
+(eq. 19). Pairwise transforms between two non-reference sensors do not exist
+in the simulation, so they are derived as ``ⁱT_j^Δ = (⁰T_i^Δ)⁻¹ · ⁰T_j^Δ``
+from *independent copies* of the base transforms (the paper's renamed terms
+``Δφ_n32, …``): path ⁰T₃·³T₂·²T₁ depends on 5 · 6 = 30 noise sources.
+
+Two ways of drawing the noise (``sharing``):
+
+* ``"independent"`` (the paper): every occurrence of a base transform, in every
+  path, has its own draw; the paths are independent random variables, which is
+  what eq. 22 assumes.
+* ``"shared"`` (what a real calibration sees): each pairwise transform ``ⁱT_j``
+  (i < j) is drawn once per sample (still from independent copies of the base
+  transforms) and reused, inverted where a path runs ``j → i``, by every path
+  through that pair. Paths are then correlated and eq. 22 is optimistic.
+
+Per path and input uncertainty the simulation reports the mean and standard
+deviation of the six variables ``(φ, θ, ψ, t_x, t_y, t_z)`` of eq. 11 (Tables 2
+and 3), σ_M of eq. 22 and the gain G_σ of eq. 23 (Tables 4–6), and in addition
+the gain *measured* by combining the K sampled paths of each sample with
+:func:`calibrate.combine.combine_svd` and :func:`calibrate.combine.combine_euler`
+(translations: :func:`calibrate.combine.combine_translations`) and taking the
+standard deviation of the combined result.
+
+Units: metres and radians everywhere (degrees only in names ending ``_deg``).
+Variables are ordered as in the paper's tables: ``VARIABLES``.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from enum import StrEnum
+
+import numpy as np
+import numpy.typing as npt
+
+from calibrate.combine import combine_euler, combine_svd, combine_translations
+from calibrate.errors import CalibrationError
+from calibrate.paths import enumerate_paths
+from calibrate.transforms import rpy_angles, rpy_matrix
+
+Array = npt.NDArray[np.float64]
+PathT = tuple[int, ...]
+
+VARIABLES: tuple[str, ...] = ("phi", "theta", "psi", "tx", "ty", "tz")
+"""The six posture variables, in the order of the paper's tables (angles in rad, t in m)."""
+
+N_ANGLES = 3
+
+PAPER_SIGMAS: tuple[float, ...] = (
+    0.01,
+    0.02,
+    0.05,
+    0.1,
+    0.15,
+    0.2,
+    0.25,
+    0.3,
+    0.35,
+    0.4,
+    0.45,
+    0.5,
+)
+"""Section 4's 12 input uncertainties: the same number in rad for angles and m for translations."""
+
+ATLASCAR2_TZ3_EQ17_M = 0.50
+ATLASCAR2_TZ3_EQ18_M = 0.05
+
+
+def atlascar2_poses(tz3_m: float = ATLASCAR2_TZ3_EQ18_M) -> Array:
+    """(3, 6) eq. 17 poses ``(x_m, y_m, z_m, φ_rad, θ_rad, ψ_rad)`` of F1, F2, F3 w.r.t. F0.
+
+    Eq. 17 gives ⁰T₃ t_z = 0.50 m, eq. 18's matrix 0.05 m; ``tz3_m`` picks one.
+    The default is 0.05 m: only with it does Table 2's t_z mean of path
+    ⁰T₃·³T₁ (0.24 m) come out below the nominal 0.25 m (the bias is
+    ∝ (t_z3 − t_z1)), and Table 3's t_x/t_y spreads fit it better; the evidence
+    is in ``docs/mcs.md``.
+    """
+    deg = math.pi / 180.0
+    return np.array(
+        [
+            [-0.05, -1.0, 0.25, 35.0 * deg, 0.0, 0.0],
+            [-0.05, 1.0, 0.25, -35.0 * deg, 0.0, 0.0],
+            [-0.02, 0.0, tz3_m, 0.0, 0.0, 0.0],
+        ],
+        dtype=np.float64,
+    )
+
+
+class Pdf(StrEnum):
+    """Probability density of every input noise term (all zero mean).
+
+    ``gaussian``: N(0, σ²). ``uniform``: U(−√3σ, √3σ), so σ is its standard
+    deviation, as section 4 defines the input uncertainty. ``uniform-width``:
+    U(−σ/2, σ/2) (standard deviation σ/√12): the reading of σ as the width of
+    the interval, under which the paper's Table 6 reproduces (``docs/mcs.md``).
+    """
+
+    GAUSSIAN = "gaussian"
+    UNIFORM = "uniform"
+    UNIFORM_WIDTH = "uniform-width"
+
+
+class Sharing(StrEnum):
+    """How noise draws are shared between paths; see the module docstring."""
+
+    INDEPENDENT = "independent"
+    SHARED = "shared"
+
+
+DEFAULT_SAMPLES = 100_000
+CHUNK_SAMPLES = 2048
+"""Samples simulated at once (bounds memory; results depend on it only through the RNG order)."""
+
+
+# --------------------------------------------------------------------------- results
+
+
+@dataclass(frozen=True)
+class McsRow:
+    """Result for one input uncertainty. K = number of paths; arrays over ``VARIABLES``.
+
+    ``mean``/``std``: (K, 6) per-path mean and standard deviation (ddof = 1) of
+    the six variables (rad, m). ``overall_mean``: (6,) mean of the path means
+    (Table 2's last column). ``sigma_eq22``: (6,) σ_M of eq. 22.
+    ``gain_pct``: (6,) G_σ of eq. 23 in percent, σ_I = ``sigma_rad`` for the
+    angles and ``sigma_m`` for translations. ``std_svd``/``std_euler``: (6,)
+    standard deviation of the per-sample combination (SVD or Euler-mean
+    rotation; translations are the arithmetic mean in both), and
+    ``gain_svd_pct``/``gain_euler_pct`` the gains measured from them.
+    ``mean_svd``: (6,) mean of the SVD-combined result.
+    """
+
+    pdf: Pdf
+    sigma_rad: float
+    sigma_m: float
+    n_samples: int
+    mean: Array
+    std: Array
+    overall_mean: Array
+    sigma_eq22: Array
+    gain_pct: Array
+    mean_svd: Array
+    std_svd: Array
+    std_euler: Array
+    gain_svd_pct: Array
+    gain_euler_pct: Array
+
+    @property
+    def sigma_input(self) -> Array:
+        """(6,) σ_I of every variable: ``sigma_rad`` for angles, ``sigma_m`` for translations."""
+        return np.array([self.sigma_rad] * N_ANGLES + [self.sigma_m] * N_ANGLES)
+
+
+@dataclass(frozen=True)
+class McsResult:
+    """All rows of one simulation plus its set-up.
+
+    ``truth``: (6,) nominal ``(φ, θ, ψ, t_x, t_y, t_z)`` of ``⁰T_target``;
+    ``paths``: the K paths in the paper's k order.
+    """
+
+    target: int
+    n_sensors: int
+    paths: tuple[PathT, ...]
+    truth: Array
+    pdf: Pdf
+    sharing: Sharing
+    seed: int
+    rows: tuple[McsRow, ...] = field(default_factory=tuple)
+
+
+# --------------------------------------------------------------------------- validation
+
+
+def check_poses(poses_xyz_rpy: npt.ArrayLike) -> Array:
+    """Validate (N−1, 6) poses ``(x_m, y_m, z_m, φ_rad, θ_rad, ψ_rad)`` of sensors 1..N−1."""
+    p = np.asarray(poses_xyz_rpy, dtype=np.float64)
+    if p.ndim != 2 or p.shape[1] != 6:
+        raise CalibrationError(
+            f"MCS poses: expected an (N-1, 6) array of x_m, y_m, z_m, phi, theta, psi "
+            f"per non-reference sensor, got shape {p.shape}"
+        )
+    if p.shape[0] < 2:
+        raise CalibrationError(
+            f"MCS poses: expected at least 3 sensors (the reference plus 2), got {p.shape[0] + 1}"
+        )
+    if not np.all(np.isfinite(p)):
+        raise CalibrationError("MCS poses: expected finite numbers, got NaN or inf")
+    return p
+
+
+def check_sigmas(
+    sigmas_rad: Sequence[float], sigmas_m: Sequence[float]
+) -> tuple[tuple[float, ...], tuple[float, ...]]:
+    """Validate paired input uncertainties (rad, m): same length, finite and > 0."""
+    rad = tuple(float(s) for s in sigmas_rad)
+    met = tuple(float(s) for s in sigmas_m)
+    if not rad:
+        raise CalibrationError("MCS: expected at least one input uncertainty, got none")
+    if len(rad) != len(met):
+        raise CalibrationError(
+            f"MCS: expected as many angle sigmas as translation sigmas, "
+            f"got {len(rad)} and {len(met)}"
+        )
+    for name, values in (("sigma_rad", rad), ("sigma_m", met)):
+        for v in values:
+            if not math.isfinite(v) or v <= 0.0:
+                raise CalibrationError(
+                    f"MCS: {name} must be a positive finite number (eq. 23 divides by it), got {v}"
+                )
+    return rad, met
+
+
+# --------------------------------------------------------------------------- sampling plan
+
+
+@dataclass(frozen=True)
+class _Plan:
+    """Which noisy base draws ("slots") build which pairwise transform of which path.
+
+    ``slot_sensor[s]``: the sensor n (≥ 1) whose ⁰T_n slot s is a noisy copy of.
+    ``edges[e] = (slot_a, slot_b)``: pairwise transform ``inv(slot_a) · slot_b``
+    (slot_a = −1 means the reference: just slot_b). ``path_edges[k]``: for path
+    k, the sequence of ``(edge, inverted)``.
+    """
+
+    slot_sensor: tuple[int, ...]
+    edges: tuple[tuple[int, int], ...]
+    path_edges: tuple[tuple[tuple[int, bool], ...], ...]
+
+
+def _make_plan(paths: Sequence[PathT], sharing: Sharing) -> _Plan:
+    slot_sensor: list[int] = []
+    edges: list[tuple[int, int]] = []
+    shared: dict[tuple[int, int], int] = {}
+
+    def new_edge(a: int, b: int) -> int:
+        slot_a = -1
+        if a != 0:
+            slot_a = len(slot_sensor)
+            slot_sensor.append(a)
+        slot_b = len(slot_sensor)
+        slot_sensor.append(b)
+        edges.append((slot_a, slot_b))
+        return len(edges) - 1
+
+    path_edges: list[tuple[tuple[int, bool], ...]] = []
+    for path in paths:
+        seq: list[tuple[int, bool]] = []
+        for a, b in itertools.pairwise(path):
+            if b == 0:
+                raise CalibrationError(f"MCS path {path}: the reference may only start a path")
+            if sharing is Sharing.INDEPENDENT:
+                seq.append((new_edge(a, b), False))
+                continue
+            key = (min(a, b), max(a, b))
+            if key not in shared:
+                shared[key] = new_edge(*key)
+            seq.append((shared[key], key != (a, b)))
+        path_edges.append(tuple(seq))
+    return _Plan(tuple(slot_sensor), tuple(edges), tuple(path_edges))
+
+
+def _standard_noise(rng: np.random.Generator, pdf: Pdf, shape: tuple[int, ...]) -> Array:
+    """Zero-mean noise; unit standard deviation except ``uniform-width`` (unit width)."""
+    if pdf is Pdf.GAUSSIAN:
+        return rng.standard_normal(shape)
+    if pdf is Pdf.UNIFORM:
+        half = math.sqrt(3.0)
+        return rng.uniform(-half, half, shape)
+    return rng.uniform(-0.5, 0.5, shape)
+
+
+def _compose(r1: Array, t1: Array, r2: Array, t2: Array) -> tuple[Array, Array]:
+    """(R1, t1)·(R2, t2) = (R1 R2, R1 t2 + t1); shapes (C, 3, 3) and (C, 3)."""
+    return r1 @ r2, np.einsum("cij,cj->ci", r1, t2) + t1
+
+
+def _inverse(r: Array, t: Array) -> tuple[Array, Array]:
+    """(R, t)⁻¹ = (Rᵀ, −Rᵀ t)."""
+    r_t = np.swapaxes(r, -1, -2)
+    return r_t, -np.einsum("cij,cj->ci", r_t, t)
+
+
+def sample_paths(
+    poses_xyz_rpy: npt.ArrayLike,
+    paths: Sequence[PathT],
+    sigma_rad: float,
+    sigma_m: float,
+    standard_noise: Array,
+    sharing: Sharing = Sharing.INDEPENDENT,
+) -> tuple[Array, Array]:
+    """Noisy path products for one chunk of samples.
+
+    ``poses_xyz_rpy``: (N−1, 6) nominal poses of sensors 1..N−1 (m, rad).
+    ``standard_noise``: (n_slots, C, 6) zero-mean draws in the order
+    ``(Δx, Δy, Δz, Δφ, Δθ, Δψ)``, scaled here by ``sigma_m`` / ``sigma_rad``
+    (``n_slots`` = :func:`n_noise_slots`). Returns rotations (C, K, 3, 3) and
+    translations (C, K, 3) in metres of the K path products ⁰T_target^k.
+    """
+    poses = np.asarray(poses_xyz_rpy, dtype=np.float64)
+    plan = _make_plan(paths, sharing)
+    n_slots = len(plan.slot_sensor)
+    if standard_noise.shape[0] != n_slots or standard_noise.shape[-1] != 6:
+        raise CalibrationError(
+            f"MCS: expected noise of shape ({n_slots}, C, 6), got {standard_noise.shape}"
+        )
+    scale = np.array([sigma_m] * 3 + [sigma_rad] * 3)
+    nominal = poses[np.asarray(plan.slot_sensor) - 1]  # (n_slots, 6)
+    params = nominal[:, None, :] + standard_noise * scale  # eq. 21
+    slot_r = rpy_matrix(params[..., 3], params[..., 4], params[..., 5])  # (n_slots, C, 3, 3)
+    slot_t = params[..., :3]
+    edge_rt: list[tuple[Array, Array]] = []
+    for slot_a, slot_b in plan.edges:
+        rb, tb = slot_r[slot_b], slot_t[slot_b]
+        if slot_a < 0:
+            edge_rt.append((rb, tb))
+        else:
+            ra_inv, ta_inv = _inverse(slot_r[slot_a], slot_t[slot_a])
+            edge_rt.append(_compose(ra_inv, ta_inv, rb, tb))
+    n_chunk = standard_noise.shape[1]
+    out_r = np.empty((n_chunk, len(paths), 3, 3))
+    out_t = np.empty((n_chunk, len(paths), 3))
+    for k, seq in enumerate(plan.path_edges):
+        r: Array | None = None
+        t: Array | None = None
+        for edge, inverted in seq:
+            re, te = edge_rt[edge]
+            if inverted:
+                re, te = _inverse(re, te)
+            if r is None or t is None:
+                r, t = re, te
+            else:
+                r, t = _compose(r, t, re, te)
+        if r is None or t is None:
+            raise CalibrationError(f"MCS path {paths[k]}: expected at least one transform")
+        out_r[:, k] = r
+        out_t[:, k] = t
+    return out_r, out_t
+
+
+def n_noise_slots(paths: Sequence[PathT], sharing: Sharing = Sharing.INDEPENDENT) -> int:
+    """Number of noisy base-transform draws per sample (6 noise terms each)."""
+    return len(_make_plan(paths, sharing).slot_sensor)
+
+
+def path_variables(rotations: Array, t_m: Array) -> Array:
+    """(..., 6) ``(φ, θ, ψ, t_x, t_y, t_z)`` (eq. 11 angles in rad; m) of (R, t) pairs."""
+    return np.concatenate([rpy_angles(rotations), t_m], axis=-1)
+
+
+def eq22_sigma(std: npt.ArrayLike) -> Array:
+    """Eq. 22: ``σ_M = √(Σ_k σ_k²) / K`` over axis −2 of (..., K, V) per-path deviations."""
+    s = np.asarray(std, dtype=np.float64)
+    return np.asarray(np.sqrt(np.sum(s * s, axis=-2)) / s.shape[-2], dtype=np.float64)
+
+
+def gain_pct(sigma_combined: npt.ArrayLike, sigma_input: npt.ArrayLike) -> Array:
+    """Eq. 23 in percent: ``100 · (1 − σ_M / σ_I)``."""
+    return np.asarray(
+        100.0 * (1.0 - np.asarray(sigma_combined, dtype=np.float64) / np.asarray(sigma_input)),
+        dtype=np.float64,
+    )
+
+
+# --------------------------------------------------------------------------- simulation
+
+
+class _Moments:
+    """Running sums of d and d² (d = value − truth) for a stable mean and std."""
+
+    def __init__(self, shape: tuple[int, ...]) -> None:
+        self.n = 0
+        self.s1 = np.zeros(shape)
+        self.s2 = np.zeros(shape)
+
+    def add(self, d: Array) -> None:
+        self.n += d.shape[0]
+        self.s1 += d.sum(axis=0)
+        self.s2 += (d * d).sum(axis=0)
+
+    def mean(self) -> Array:
+        return self.s1 / self.n
+
+    def std(self) -> Array:
+        var = (self.s2 - self.s1 * self.s1 / self.n) / (self.n - 1)
+        return np.asarray(np.sqrt(np.maximum(var, 0.0)), dtype=np.float64)
+
+
+def _simulate(
+    poses: Array,
+    paths: Sequence[PathT],
+    sigmas_rad: Sequence[float],
+    sigmas_m: Sequence[float],
+    pdf: Pdf,
+    n_samples: int,
+    rng: np.random.Generator,
+    sharing: Sharing,
+    measured: bool,
+) -> tuple[McsRow, ...]:
+    """All rows at once. The standardised noise of a chunk is drawn once and scaled
+    for every input uncertainty (common random numbers: each row is an unbiased
+    estimate; rows are positively correlated, so the gain curve is smooth)."""
+    if n_samples < 2:
+        raise CalibrationError(f"MCS: expected at least 2 samples, got {n_samples}")
+    target = paths[0][-1]
+    truth = np.concatenate([poses[target - 1, 3:], poses[target - 1, :3]])
+    n_slots = n_noise_slots(paths, sharing)
+    k = len(paths)
+    n_rows = len(sigmas_rad)
+    per_path = [_Moments((k, 6)) for _ in range(n_rows)]
+    svd = [_Moments((6,)) for _ in range(n_rows)]
+    euler = [_Moments((6,)) for _ in range(n_rows)]
+    done = 0
+    while done < n_samples:
+        c = min(CHUNK_SAMPLES, n_samples - done)
+        z = _standard_noise(rng, pdf, (n_slots, c, 6))
+        for i, (sr, sm) in enumerate(zip(sigmas_rad, sigmas_m, strict=True)):
+            r, t = sample_paths(poses, paths, sr, sm, z, sharing)
+            per_path[i].add(path_variables(r, t) - truth)
+            if measured:
+                t_mean = combine_translations(t)
+                svd[i].add(path_variables(combine_svd(r), t_mean) - truth)
+                euler[i].add(path_variables(combine_euler(r), t_mean) - truth)
+        done += c
+    nan = np.full(6, np.nan)
+    rows: list[McsRow] = []
+    for i, (sr, sm) in enumerate(zip(sigmas_rad, sigmas_m, strict=True)):
+        std = per_path[i].std()
+        sigma_eq22 = eq22_sigma(std)
+        sigma_in = np.array([sr] * N_ANGLES + [sm] * N_ANGLES)
+        std_svd = svd[i].std() if measured else nan
+        std_euler = euler[i].std() if measured else nan
+        mean = per_path[i].mean() + truth
+        rows.append(
+            McsRow(
+                pdf=pdf,
+                sigma_rad=float(sr),
+                sigma_m=float(sm),
+                n_samples=int(n_samples),
+                mean=mean,
+                std=std,
+                overall_mean=mean.mean(axis=0),
+                sigma_eq22=sigma_eq22,
+                gain_pct=gain_pct(sigma_eq22, sigma_in),
+                mean_svd=svd[i].mean() + truth if measured else nan,
+                std_svd=std_svd,
+                std_euler=std_euler,
+                gain_svd_pct=gain_pct(std_svd, sigma_in),
+                gain_euler_pct=gain_pct(std_euler, sigma_in),
+            )
+        )
+    return tuple(rows)
+
+
+def run_mcs(
+    poses_xyz_rpy: npt.ArrayLike | None = None,
+    *,
+    target: int = 1,
+    sigmas_rad: Sequence[float] = PAPER_SIGMAS,
+    sigmas_m: Sequence[float] | None = None,
+    pdf: Pdf | str = Pdf.GAUSSIAN,
+    n_samples: int = DEFAULT_SAMPLES,
+    seed: int = 0,
+    max_length: int | None = None,
+    paths: Sequence[PathT] | None = None,
+    sharing: Sharing | str = Sharing.INDEPENDENT,
+    measured: bool = True,
+) -> McsResult:
+    """Section 4's simulation; with no arguments, Table 4's set-up (Gaussian, all paths, 0→1).
+
+    ``poses_xyz_rpy``: (N−1, 6) nominal poses of sensors 1..N−1 w.r.t. the
+    reference (x_m, y_m, z_m, φ, θ, ψ in rad; φ about z, eq. 10); default
+    :func:`atlascar2_poses`. ``sigmas_m`` defaults to ``sigmas_rad`` (the
+    paper uses the same numbers). ``paths`` overrides the enumeration
+    (:func:`calibrate.paths.enumerate_paths` up to ``max_length``). One seeded
+    generator draws all rows in order, so a run is reproducible from ``seed``.
+    """
+    poses = check_poses(atlascar2_poses() if poses_xyz_rpy is None else poses_xyz_rpy)
+    n_sensors = poses.shape[0] + 1
+    if not 0 < target < n_sensors:
+        what = "the reference (0)" if target == 0 else f"{target}"
+        raise CalibrationError(
+            f"MCS: target sensor {what} is not a non-reference sensor: "
+            f"expected an index in 1..{n_sensors - 1}"
+        )
+    rad, met = check_sigmas(sigmas_rad, sigmas_rad if sigmas_m is None else sigmas_m)
+    try:
+        pdf_e = Pdf(pdf)
+        sharing_e = Sharing(sharing)
+    except ValueError as exc:
+        raise CalibrationError(
+            f"MCS: {exc}; expected pdf in {', '.join(p.value for p in Pdf)} and sharing in "
+            f"{', '.join(s.value for s in Sharing)}"
+        ) from None
+    if max_length is not None and max_length < 1:
+        raise CalibrationError(f"MCS: expected max_length >= 1, got {max_length}")
+    chosen = (
+        [tuple(p) for p in paths]
+        if paths is not None
+        else enumerate_paths(n_sensors, 0, target, max_length=max_length)
+    )
+    for p in chosen:
+        if len(p) < 2 or p[0] != 0 or p[-1] != target:
+            raise CalibrationError(f"MCS path {p}: expected a path from 0 to {target}")
+    rng = np.random.default_rng(seed)
+    rows = _simulate(poses, chosen, rad, met, pdf_e, n_samples, rng, sharing_e, measured)
+    truth = np.concatenate([poses[target - 1, 3:], poses[target - 1, :3]])
+    return McsResult(
+        target=target,
+        n_sensors=n_sensors,
+        paths=tuple(chosen),
+        truth=truth,
+        pdf=pdf_e,
+        sharing=sharing_e,
+        seed=seed,
+        rows=rows,
+    )
+
+
+# --------------------------------------------------------------------------- serialisation
+
+UNITS: dict[str, str] = {
+    "phi": "rad",
+    "theta": "rad",
+    "psi": "rad",
+    "tx": "m",
+    "ty": "m",
+    "tz": "m",
+}
+
+
+def _num(x: float) -> float | None:
+    return None if not math.isfinite(x) else float(x)
+
+
+def row_to_dict(row: McsRow, result: McsResult) -> dict[str, object]:
+    """One JSON row: ``pdf``, ``sigma_rad``, ``sigma_m`` (inputs) and per variable
+    ``mean``/``std`` per path, ``sigma_m`` (σ_M of eq. 22, in the variable's unit),
+    ``gain_pct`` (eq. 23) and ``gain_measured_pct`` (``svd`` and ``euler``).
+
+    Angles in radians, translations in metres (``unit``); NaN becomes ``None``.
+    """
+    out: dict[str, object] = {
+        "pdf": row.pdf.value,
+        "sigma_rad": row.sigma_rad,
+        "sigma_m": row.sigma_m,
+        "n_samples": row.n_samples,
+        "sharing": result.sharing.value,
+        "target": result.target,
+        "paths": [list(p) for p in result.paths],
+    }
+    for v, name in enumerate(VARIABLES):
+        truth = float(result.truth[v])
+        overall = float(row.overall_mean[v])
+        out[name] = {
+            "unit": UNITS[name],
+            "truth": truth,
+            "mean": [float(x) for x in row.mean[:, v]],
+            "std": [float(x) for x in row.std[:, v]],
+            "overall_mean": overall,
+            "relative_deviation_pct": _num(100.0 * abs(overall - truth) / abs(truth))
+            if truth != 0.0
+            else None,
+            "sigma_m": float(row.sigma_eq22[v]),
+            "gain_pct": float(row.gain_pct[v]),
+            "std_measured": {
+                "svd": _num(float(row.std_svd[v])),
+                "euler": _num(float(row.std_euler[v])),
+            },
+            "gain_measured_pct": {
+                "svd": _num(float(row.gain_svd_pct[v])),
+                "euler": _num(float(row.gain_euler_pct[v])),
+            },
+        }
+    return out
