@@ -1,1 +1,72 @@
-"""placeholder"""
+"""Ball detection: every frame of a log -> one ball observation per sensor.
+
+Coarse circle (tracking, the shipped ONNX ball net or a YOLO model, Hough and a
+filled-disc filter), sub-pixel silhouette on radial profiles, undistortion with the
+sensor's model, RANSAC + least squares, the exact cone fit (intensity cameras) or a
+sphere-of-known-radius fit on depth pixels, a 3×3 covariance in the sensor frame,
+and rejection with a ``ballcal.RejectReason``. See ``docs/detection.md``.
+
+Depends on ``schemas`` only.
+"""
+
+from detect.coarse import Circle
+from detect.errors import DetectError
+from detect.frame import (
+    DETECTORS,
+    DetectConfig,
+    Observation,
+    TrackState,
+    detect_frame,
+    detector_name,
+    reason_name,
+)
+from detect.geometry import (
+    ConeFit,
+    SphereFit,
+    fit_cone,
+    fit_sphere_known_radius,
+    pixels_to_rays,
+    project_points,
+    radius_range_px,
+    ransac_cone,
+)
+from detect.log import (
+    BATCH_FRAMES,
+    DEFAULT_MODEL,
+    DetectSummary,
+    SensorSummary,
+    annotations,
+    default_model_path,
+    detect_log,
+)
+from detect.onnx_model import COCO_SPORTS_BALL, OnnxDetector, load_model
+
+__all__ = [
+    "BATCH_FRAMES",
+    "COCO_SPORTS_BALL",
+    "DEFAULT_MODEL",
+    "DETECTORS",
+    "Circle",
+    "ConeFit",
+    "DetectConfig",
+    "DetectError",
+    "DetectSummary",
+    "Observation",
+    "OnnxDetector",
+    "SensorSummary",
+    "SphereFit",
+    "TrackState",
+    "annotations",
+    "default_model_path",
+    "detect_frame",
+    "detect_log",
+    "detector_name",
+    "fit_cone",
+    "fit_sphere_known_radius",
+    "load_model",
+    "pixels_to_rays",
+    "project_points",
+    "radius_range_px",
+    "ransac_cone",
+    "reason_name",
+]

@@ -1,0 +1,474 @@
+"""Whole logs: every image frame of every sensor -> one ``ballcal.BallObservation``.
+
+:func:`detect_log` streams a capture log (bounded memory: at most a few batches of
+frames in flight), processes each sensor's frames in batches of :data:`BATCH_FRAMES`
+consecutive frames (tracking restarts at each batch), optionally in worker processes,
+and writes the observations, ``foxglove.ImageAnnotations`` overlays and a summary
+into a ``centres`` log. Batches are written in submission order and every batch's
+result depends only on its frames, so the output is identical for any worker count.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import time
+from collections import deque
+from collections.abc import Callable, Iterable
+from concurrent.futures import Executor, Future
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from detect.errors import DetectError
+from detect.frame import (
+    DETECTORS,
+    Observation,
+    TrackState,
+    detect_frame,
+    detector_name,
+    reason_name,
+)
+from schemas import LogWriter, Rig, SchemaError, decode_image, dump_rig, open_log, parse_rig
+from schemas.gen import ballcal_pb2 as pb
+from schemas.rig import SensorSpec
+from schemas.topics import annotations_topic
+
+BATCH_FRAMES = 32
+"""Frames of one sensor processed together (tracking restarts at each batch)."""
+
+SUMMARY_METADATA = "ballcal.detect"
+"""MCAP metadata record of a centres log with the detection summary (key ``summary_json``)."""
+
+DEFAULT_MODEL = Path(__file__).resolve().parent / "models" / "ballnet.onnx"
+"""The shipped ball detector (used by ``auto`` when present)."""
+
+ProgressFn = Callable[[int, int], None]
+
+
+@dataclass
+class SensorSummary:
+    """Counters of one sensor: frames, detections, rejections by reason, answers by detector."""
+
+    sensor: str
+    frames: int = 0
+    detections: int = 0
+    rejections: dict[str, int] = field(default_factory=dict)
+    detectors: dict[str, int] = field(default_factory=dict)
+    busy_s: float = 0.0
+
+    def add(self, obs: Observation) -> None:
+        """Count one observation."""
+        self.frames += 1
+        self.busy_s += obs.elapsed_s
+        if obs.detected:
+            self.detections += 1
+            name = detector_name(obs.detector)
+            self.detectors[name] = self.detectors.get(name, 0) + 1
+        else:
+            name = reason_name(obs.reason)
+            self.rejections[name] = self.rejections.get(name, 0) + 1
+
+
+@dataclass
+class DetectSummary:
+    """What :func:`detect_log` did. ``sensors``: per-sensor counters in rig order."""
+
+    log_path: Path
+    out_path: Path
+    sensors: dict[str, SensorSummary]
+    elapsed_s: float = 0.0
+    workers: int = 1
+    detector: str = "auto"
+    model_path: Path | None = None
+
+    @property
+    def frames(self) -> int:
+        """Frames processed over all sensors."""
+        return sum(s.frames for s in self.sensors.values())
+
+    @property
+    def detections(self) -> int:
+        """Frames with a detected ball over all sensors."""
+        return sum(s.detections for s in self.sensors.values())
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-ready summary."""
+        return {
+            "log": str(self.log_path),
+            "output": str(self.out_path),
+            "detector": self.detector,
+            "model": None if self.model_path is None else str(self.model_path),
+            "workers": self.workers,
+            "elapsed_s": round(self.elapsed_s, 3),
+            "sensors": {
+                name: {
+                    "frames": s.frames,
+                    "detections": s.detections,
+                    "rejections": dict(sorted(s.rejections.items())),
+                    "detectors": dict(sorted(s.detectors.items())),
+                    "ms_per_frame": round(1e3 * s.busy_s / max(s.frames, 1), 2),
+                }
+                for name, s in self.sensors.items()
+            },
+        }
+
+    def describe(self) -> str:
+        """A table for the terminal."""
+        lines = [
+            f"{'sensor':<10} {'frames':>6} {'found':>6} {'ms/frame':>8}  detectors / rejections",
+        ]
+        for name, s in self.sensors.items():
+            dets = ", ".join(f"{k} {v}" for k, v in sorted(s.detectors.items())) or "-"
+            rej = ", ".join(f"{k} {v}" for k, v in sorted(s.rejections.items()))
+            lines.append(
+                f"{name:<10} {s.frames:>6} {s.detections:>6} "
+                f"{1e3 * s.busy_s / max(s.frames, 1):>8.2f}  {dets}" + (f"; {rej}" if rej else "")
+            )
+        rate = self.frames / self.elapsed_s if self.elapsed_s > 0 else 0.0
+        lines.append(
+            f"{self.frames} frames in {self.elapsed_s:.2f} s ({rate:.0f} frames/s, "
+            f"{self.workers} worker{'s' if self.workers != 1 else ''}) -> {self.out_path}"
+        )
+        return "\n".join(lines)
+
+
+# --------------------------------------------------------------------------- worker side
+
+
+@dataclass
+class _WorkerContext:
+    rig: Rig
+    detector: str
+    model: Any
+    hint_rgb: tuple[int, int, int] | None
+
+
+_CTX: _WorkerContext | None = None
+
+
+def _init_worker(rig_yaml: str, detector: str, model_path: str | None, providers: Any) -> None:
+    """Process-pool initializer (also used in-process for workers=1)."""
+    global _CTX
+    import cv2
+
+    cv2.setNumThreads(1)
+    rig = parse_rig(rig_yaml, origin="<centres worker>")
+    model = None
+    if model_path is not None:
+        from detect.onnx_model import load_model
+
+        model = load_model(model_path, providers=providers)
+    _CTX = _WorkerContext(rig, detector, model, rig.ball.colour_hint_rgb)
+
+
+Item = tuple[int, int, str, bytes]  # frame index, log time ns, schema name, serialized image
+
+
+def _decode_item(schema_name: str, data: bytes) -> Any:
+    from schemas import message_classes
+
+    cls = message_classes()[schema_name]
+    msg = cls()
+    msg.ParseFromString(data)
+    return decode_image(msg)
+
+
+def _process_batch(sensor_name: str, items: list[Item]) -> list[tuple[int, int, Observation]]:
+    """Detect the ball in one batch of consecutive frames of one sensor."""
+    ctx = _CTX
+    if ctx is None:  # pragma: no cover - initializer always runs first
+        raise DetectError("detection worker used before initialisation")
+    sensor = ctx.rig.sensor(sensor_name)
+    state = TrackState()
+    out: list[tuple[int, int, Observation]] = []
+    for frame_index, stamp_ns, schema_name, data in items:
+        t0 = time.perf_counter()
+        try:
+            image = _decode_item(schema_name, data)
+        except (SchemaError, KeyError, ValueError) as exc:
+            obs = Observation(
+                sensor_name,
+                False,
+                pb.REJECT_DECODE_ERROR,
+                f"sensor {sensor_name} frame {frame_index}: {exc}",
+                elapsed_s=time.perf_counter() - t0,
+            )
+            state.update(None, state.detector)
+            out.append((frame_index, stamp_ns, obs))
+            continue
+        obs = detect_frame(
+            sensor,
+            image,
+            ctx.rig.ball.radius_m,
+            detector=ctx.detector,
+            state=state,
+            model=ctx.model,
+            hint_rgb=ctx.hint_rgb,
+            seed=frame_index,
+        )
+        decode_s = time.perf_counter() - t0 - obs.elapsed_s
+        out.append((frame_index, stamp_ns, _with_elapsed(obs, obs.elapsed_s + decode_s)))
+    return out
+
+
+def _with_elapsed(obs: Observation, elapsed_s: float) -> Observation:
+    from dataclasses import replace
+
+    return replace(obs, elapsed_s=elapsed_s)
+
+
+# --------------------------------------------------------------------------- main side
+
+
+def annotations(sensor: SensorSpec, obs: Observation, stamp_ns: int) -> Any:
+    """``foxglove.ImageAnnotations`` overlay of one observation (circle + label)."""
+    from foxglove_schemas_protobuf.ImageAnnotations_pb2 import ImageAnnotations
+
+    msg = ImageAnnotations()
+    label = msg.texts.add()
+    label.timestamp.FromNanoseconds(int(stamp_ns))
+    label.font_size = 14
+    label.background_color.a = 0.6
+    if obs.detected and obs.circle is not None and obs.centre_m is not None:
+        c = msg.circles.add()
+        c.timestamp.FromNanoseconds(int(stamp_ns))
+        c.position.x, c.position.y = obs.circle.cx, obs.circle.cy
+        c.diameter = 2.0 * obs.circle.r
+        c.thickness = 2.0
+        c.outline_color.g, c.outline_color.a = 1.0, 1.0
+        label.position.x = obs.circle.cx + obs.circle.r + 4
+        label.position.y = obs.circle.cy
+        label.text = (
+            f"{detector_name(obs.detector)} {obs.confidence:.2f} "
+            f"z={obs.centre_m[2]:.3f} m"
+        )
+        label.text_color.g, label.text_color.a = 1.0, 1.0
+    else:
+        label.position.x, label.position.y = 8.0, 20.0
+        label.text = f"no ball: {reason_name(obs.reason)}"
+        label.text_color.r, label.text_color.a = 1.0, 1.0
+    del sensor
+    return msg
+
+
+class _InlineExecutor:
+    """An executor that runs the batch at once in this process (workers=1)."""
+
+    def submit(self, fn: Callable[..., Any], *args: Any) -> Future[Any]:
+        fut: Future[Any] = Future()
+        try:
+            fut.set_result(fn(*args))
+        except BaseException as exc:  # re-raised by .result()
+            fut.set_exception(exc)
+        return fut
+
+    def shutdown(self, wait: bool = True, *, cancel_futures: bool = False) -> None:
+        del wait, cancel_futures
+
+
+def default_model_path() -> Path | None:
+    """The shipped model if it exists."""
+    return DEFAULT_MODEL if DEFAULT_MODEL.is_file() else None
+
+
+def detect_log(
+    log_path: str | Path,
+    out_path: str | Path | None = None,
+    *,
+    detector: str = "auto",
+    model_path: str | Path | None = None,
+    workers: int = 1,
+    progress: ProgressFn | None = None,
+    rerun_stream: Any = None,
+    sensors: Iterable[str] | None = None,
+    providers: Any = None,
+) -> DetectSummary:
+    """Detect the ball in every image frame of ``log_path``; write the centres log.
+
+    ``out_path``: default ``LOG.centres.mcap`` next to the input. ``detector``: ``auto``
+    (the model — ``model_path`` or the shipped one — when present, Hough otherwise or on
+    low confidence), ``onnx`` or ``hough``. ``workers``: processes (1 = in this process).
+    ``progress(done, total)``: called after each written batch. ``rerun_stream``: a
+    ``rerun.RecordingStream``; each frame's image, circle and 3D centre are logged to it.
+    ``sensors``: only these sensors (default: every camera of the rig). Raises
+    ``DetectError`` for a bad model or options; per-frame problems are recorded in the
+    observations. The output is written atomically (``OUT.partial`` until complete).
+    """
+    t_start = time.perf_counter()
+    if detector not in DETECTORS:
+        raise DetectError(f"detector {detector!r}: expected one of {', '.join(DETECTORS)}")
+    if workers < 1:
+        raise DetectError(f"workers must be >= 1, got {workers}")
+    src = Path(log_path)
+    out = Path(out_path) if out_path is not None else src.with_name(src.stem + ".centres.mcap")
+    if out.resolve() == src.resolve():
+        raise DetectError(f"{out}: the output would overwrite the input log")
+    reader = open_log(src)
+    rig = reader.require_rig()
+    model: Path | None = None
+    if detector in ("auto", "onnx"):
+        model = Path(model_path) if model_path is not None else default_model_path()
+        if model is None and detector == "onnx":
+            raise DetectError(
+                f"--detector onnx needs a model: pass --model PATH ({DEFAULT_MODEL} is absent)"
+            )
+        if model is not None:
+            from detect.onnx_model import load_model
+
+            load_model(model, providers=providers)  # fail early, in this process, on a bad file
+    wanted = set(sensors) if sensors is not None else None
+    cams = [
+        s
+        for s in rig.sensors
+        if s.modality.is_camera and (wanted is None or s.name in wanted)
+    ]
+    if wanted is not None:
+        unknown = wanted - {s.name for s in rig.sensors}
+        if unknown:
+            raise DetectError(
+                f"{src}: no sensor(s) {', '.join(sorted(unknown))}; rig has "
+                f"{', '.join(rig.sensor_names)}"
+            )
+    by_topic = {s.topics.image: s for s in cams}
+    topic_info = reader.topics()
+    total = sum(topic_info[t].message_count for t in by_topic if t in topic_info)
+    summary = DetectSummary(
+        log_path=src,
+        out_path=out,
+        sensors={s.name: SensorSummary(s.name) for s in cams},
+        workers=workers,
+        detector=detector,
+        model_path=model,
+    )
+    init_args = (dump_rig(rig), detector, None if model is None else str(model), providers)
+    executor: Executor | _InlineExecutor
+    if workers == 1:
+        _init_worker(*init_args)
+        executor = _InlineExecutor()
+    else:
+        import multiprocessing as mp
+        from concurrent.futures import ProcessPoolExecutor
+
+        ctx = mp.get_context("forkserver" if "forkserver" in mp.get_all_start_methods() else "spawn")
+        executor = ProcessPoolExecutor(
+            max_workers=workers, mp_context=ctx, initializer=_init_worker, initargs=init_args
+        )
+    rr_log = _RerunLogger(rerun_stream, rig, cams) if rerun_stream is not None else None
+    inflight: deque[tuple[str, list[Item], Future[Any]]] = deque()
+    pending: dict[str, list[Item]] = {s.name: [] for s in cams}
+    counters: dict[str, int] = {s.name: 0 for s in cams}
+    done = 0
+    max_inflight = 2 * workers + 2
+    extra = {"source_log": str(src), "detector": detector}
+    if model is not None:
+        extra["model"] = str(model)
+
+    def drain(writer: LogWriter, keep: int) -> None:
+        nonlocal done
+        while len(inflight) > keep:
+            name, items, fut = inflight.popleft()
+            sensor = rig.sensor(name)
+            results = fut.result()
+            for (frame_index, stamp_ns, obs), item in zip(results, items, strict=True):
+                msg = obs.to_proto(
+                    frame_index=frame_index, source_stamp_ns=stamp_ns, frame_id=sensor.frame_id
+                )
+                writer.write(sensor.topics.ball, msg, stamp_ns)
+                writer.write(annotations_topic(name), annotations(sensor, obs, stamp_ns), stamp_ns)
+                summary.sensors[name].add(obs)
+                if rr_log is not None:
+                    rr_log.log(sensor, item, obs)
+            done += len(results)
+            if progress is not None:
+                progress(done, total)
+
+    try:
+        with LogWriter(out, rig, kind="centres", extra=extra, atomic=True) as writer:
+            for m in reader.messages(topics=list(by_topic)):
+                sensor = by_topic[m.topic]
+                idx = counters[sensor.name]
+                counters[sensor.name] += 1
+                pending[sensor.name].append(
+                    (idx, m.log_time_ns, m.schema_name, m.message.SerializeToString())
+                )
+                if len(pending[sensor.name]) >= BATCH_FRAMES:
+                    items = pending[sensor.name]
+                    pending[sensor.name] = []
+                    inflight.append(
+                        (sensor.name, items, executor.submit(_process_batch, sensor.name, items))
+                    )
+                    drain(writer, max_inflight)
+            for name, items in pending.items():
+                if items:
+                    inflight.append((name, items, executor.submit(_process_batch, name, items)))
+            drain(writer, 0)
+            summary.elapsed_s = time.perf_counter() - t_start
+            writer.add_metadata(SUMMARY_METADATA, {"summary_json": json.dumps(summary.to_dict())})
+    finally:
+        executor.shutdown(wait=True, cancel_futures=True)
+    summary.elapsed_s = time.perf_counter() - t_start
+    return summary
+
+
+def cpu_count() -> int:
+    """Usable CPU cores of this process."""
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:  # pragma: no cover - non-Linux
+        return os.cpu_count() or 1
+
+
+class _RerunLogger:
+    """Logs each frame's image, circle and 3D centre to a Rerun recording."""
+
+    def __init__(self, rec: Any, rig: Rig, cams: list[SensorSpec]) -> None:
+        import rerun as rr
+
+        self.rec = rec
+        self.rr = rr
+        self.radius_m = rig.ball.radius_m
+        for s in cams:
+            rec.log(
+                f"{s.name}/image",
+                rr.Pinhole(image_from_camera=s.camera_matrix, resolution=[s.width_px, s.height_px]),
+                static=True,
+            )
+
+    def log(self, sensor: SensorSpec, item: Item, obs: Observation) -> None:
+        rr = self.rr
+        frame_index, stamp_ns, schema_name, data = item
+        self.rec.set_time("message_log_time", timestamp=np.datetime64(int(stamp_ns), "ns"))
+        self.rec.set_time(f"{sensor.name}_frame", sequence=int(frame_index))
+        base = f"{sensor.name}/image"
+        try:
+            if schema_name == "foxglove.CompressedImage":
+                from foxglove_schemas_protobuf.CompressedImage_pb2 import CompressedImage
+
+                cm = CompressedImage()
+                cm.ParseFromString(data)
+                media = "image/png" if cm.format == "png" else "image/jpeg"
+                self.rec.log(base, rr.EncodedImage(contents=cm.data, media_type=media))
+            else:
+                img = _decode_item(schema_name, data)
+                if img.dtype == np.uint16:
+                    self.rec.log(base, rr.DepthImage(img, meter=1000.0))
+                else:
+                    self.rec.log(base, rr.Image(img))
+        except (SchemaError, ValueError):
+            pass
+        if obs.detected and obs.circle is not None and obs.centre_m is not None:
+            c = obs.circle
+            self.rec.log(
+                f"{base}/ball",
+                rr.Ellipses2D(centers=[[c.cx, c.cy]], half_sizes=[[c.r, c.r]], colors=[0, 255, 0]),
+            )
+            self.rec.log(
+                f"{sensor.name}/ball_centre",
+                rr.Points3D([obs.centre_m], radii=[self.radius_m], colors=[255, 140, 0]),
+            )
+        else:
+            self.rec.log(f"{base}/ball", rr.Clear(recursive=False))
+            self.rec.log(f"{sensor.name}/ball_centre", rr.Clear(recursive=False))
