@@ -546,6 +546,18 @@ def _num(x: float) -> float | None:
     return None if not math.isfinite(x) else float(x)
 
 
+def relative_deviation_pct(mean: float, truth: float) -> float:
+    """Tables 4–6's Δ_r in percent: ``100 · |x̄ − x| / |x̄|`` (NaN when x̄ = 0).
+
+    The paper divides by the simulated mean x̄, not by the true value x: its
+    Table 4 row σ = 0.3 (t̄_y = −0.72 m, truth −1 m) prints 39 % = 0.28 / 0.72,
+    not 28 %; every row of Tables 4–6 fits this definition.
+    """
+    if mean == 0.0:
+        return math.nan
+    return 100.0 * abs(mean - truth) / abs(mean)
+
+
 def row_to_dict(row: McsRow, result: McsResult) -> dict[str, object]:
     """One JSON row: ``pdf``, ``sigma_rad``, ``sigma_m`` (inputs) and per variable
     ``mean``/``std`` per path, ``sigma_m`` (σ_M of eq. 22, in the variable's unit),
@@ -571,9 +583,7 @@ def row_to_dict(row: McsRow, result: McsResult) -> dict[str, object]:
             "mean": [float(x) for x in row.mean[:, v]],
             "std": [float(x) for x in row.std[:, v]],
             "overall_mean": overall,
-            "relative_deviation_pct": _num(100.0 * abs(overall - truth) / abs(truth))
-            if truth != 0.0
-            else None,
+            "relative_deviation_pct": _num(relative_deviation_pct(overall, truth)),
             "sigma_m": float(row.sigma_eq22[v]),
             "gain_pct": float(row.gain_pct[v]),
             "std_measured": {
