@@ -187,7 +187,7 @@ def _scale(var: int) -> float:
 
 
 def _print(result: Any, names: Sequence[str], detail: float, show: Sequence[str]) -> None:
-    from calibrate.mcs import VARIABLES
+    from calibrate.mcs import VARIABLES, relative_deviation_pct
 
     unit = ["°", "°", "°", "m", "m", "m"]
     paths = [" ".join(names[i] if i < len(names) else str(i) for i in p) for p in result.paths]
@@ -239,8 +239,7 @@ def _print(result: Any, names: Sequence[str], detail: float, show: Sequence[str]
         line = [f"{math.degrees(r.sigma_rad):.1f}", f"{r.sigma_m:g}"]
         for i in idx:
             s = _scale(i)
-            truth = result.truth[i]
-            rel = f"{100 * abs(r.overall_mean[i] - truth) / abs(truth):.1f}%" if truth != 0 else "-"
+            rel = f"{relative_deviation_pct(r.overall_mean[i], result.truth[i]):.1f}%"
             line += [f"{r.overall_mean[i] * s:.3f}", rel, f"{r.sigma_eq22[i] * s:.4f}"]
         line += [f"{r.gain_pct[i]:.1f}%" for i in idx]
         line += [f"{r.gain_svd_pct[i]:.1f}%" for i in idx]
