@@ -54,6 +54,7 @@ from calibrate.spw import (
     point_distances_m,
     relative_errors,
     spw_chauvenet,
+    symmetric_relative_errors,
 )
 from calibrate.synthetic import lissajous_m, simulate_tracks
 from calibrate.tracks import ASSOCIATION_MODES, CentreTrack, associate
@@ -110,4 +111,5 @@ __all__ = [
     "select_paths",
     "simulate_tracks",
     "spw_chauvenet",
+    "symmetric_relative_errors",
 ]

@@ -6,7 +6,9 @@ Workflow (paper section 5, with the MPW of section 3):
    pairs with fewer than ``min_pair_points`` common samples, or degenerate
    geometry, are skipped (reported) and their edge is left out of the paths;
 2. SPW (Arun) per pair on the raw points → "raw" errors (eq. 24);
-3. Chauvenet on the SPW errors, ``chauvenet_iterations`` rounds, per pair;
+3. Chauvenet on the SPW errors, ``chauvenet_iterations`` rounds, per pair
+   (eq. 24 for pairs with the reference; for other pairs eq. 24 normalised by
+   the mean of both ranges, so the result does not depend on sensor order);
 4. recomputed SPW per pair → pairwise ⁿT̃ₘ (inverted or matched both ways);
    SPW result = the reference pairs; MPW result = COMBINE over paths;
 5. MPW refinement: drop the points whose eq. 24 error is larger under MPW than
@@ -347,6 +349,7 @@ def calibrate_rig(
                 iterations=chauvenet_iterations,
                 min_points=min_pair_points,
                 min_conditioning=min_conditioning,
+                symmetric=i != 0 and j != 0,
                 label=label,
             )
         except CalibrationError as exc:

@@ -147,6 +147,20 @@ def relative_errors(a_from_b: npt.ArrayLike, points_a_m: Array, points_b_m: Arra
     return np.asarray(point_distances_m(a_from_b, points_a_m, points_b_m) / norms, np.float64)
 
 
+def symmetric_relative_errors(
+    a_from_b: npt.ArrayLike, points_a_m: Array, points_b_m: Array
+) -> Array:
+    """(N,) ``‖Pᵢ − T·Qᵢ‖ / ((‖Pᵢ‖ + ‖Qᵢ‖) / 2)``: eq. 24 made independent of the pair's direction.
+
+    Used for pairs without the reference, so that matching ``a ← b`` or
+    ``b ← a`` (i.e. relabelling sensors) removes the same outliers.
+    """
+    norms = 0.5 * (np.linalg.norm(points_a_m, axis=1) + np.linalg.norm(points_b_m, axis=1))
+    if np.any(norms <= 0.0):
+        raise CalibrationError("relative error: a point pair is at both sensor origins")
+    return np.asarray(point_distances_m(a_from_b, points_a_m, points_b_m) / norms, np.float64)
+
+
 def chauvenet_outliers(errors: npt.ArrayLike) -> npt.NDArray[np.bool_]:
     """Chauvenet's criterion on (N,) errors: True where ``N·P(|Z| ≥ z) < 1/2``.
 
@@ -183,12 +197,14 @@ def spw_chauvenet(
     iterations: int = 2,
     min_points: int = MIN_POINTS,
     min_conditioning: float = MIN_CONDITIONING,
+    symmetric: bool = False,
     label: str = "SPW",
 ) -> ChauvenetResult:
     """SPW, then ``iterations`` rounds of: eq. 24 errors → Chauvenet → drop from both → refit.
 
     Stops early when a round removes nothing, or when removing would leave
     fewer than ``min_points`` points (that round's removal is then skipped).
+    ``symmetric`` uses :func:`symmetric_relative_errors` instead of eq. 24.
     """
     if iterations < 0:
         raise CalibrationError(f"{label}: chauvenet iterations must be >= 0, got {iterations}")
@@ -202,7 +218,8 @@ def spw_chauvenet(
     removed: list[int] = []
     for _ in range(iterations):
         idx = np.flatnonzero(inliers)
-        out = chauvenet_outliers(relative_errors(fit.a_from_b, a[idx], b[idx]))
+        errs = symmetric_relative_errors if symmetric else relative_errors
+        out = chauvenet_outliers(errs(fit.a_from_b, a[idx], b[idx]))
         if not out.any() or idx.size - int(out.sum()) < max(MIN_POINTS, min_points):
             break
         trial = inliers.copy()
