@@ -27,6 +27,9 @@ from schemas.rig import Modality, SensorSpec
 F64 = npt.NDArray[np.float64]
 
 DEFAULT_BALL_RGB = (255, 110, 0)
+MONO_RESPONSE = np.array([0.70, 0.25, 0.05])
+"""Mono camera response to linear R, G, B (a red/NIR-leaning silicon sensor: the
+orange ball shows brighter than the cool walls)."""
 _COARSE_STEP = 8
 
 
@@ -252,7 +255,7 @@ def _base_image(sensor: SensorSpec, bg: Background) -> npt.NDArray[np.float32]:
     base = bg.cache.get(key)
     if base is None:
         if sensor.modality is Modality.MONO:
-            base = bg.colour @ np.array([0.299, 0.587, 0.114], dtype=np.float32)
+            base = bg.colour @ MONO_RESPONSE.astype(np.float32)
         else:  # IR: its own contrast (cool room, warm ball)
             base = 0.15 + 0.6 * bg.ir
         bg.cache[key] = base
@@ -331,10 +334,7 @@ def render_frame(
                 col = 0.86 * (0.8 + 0.2 * lay.cos_view)
             else:
                 shaded = _shaded_ball(lay, albedo, light)
-                if sensor.modality is Modality.MONO:
-                    col = shaded @ np.array([0.299, 0.587, 0.114])
-                else:
-                    col = shaded
+                col = shaded @ MONO_RESPONSE if sensor.modality is Modality.MONO else shaded
             cov_sum += cov
             col_sum += (cov[..., None] * col) if base.ndim == 3 else cov * col
         n = float(len(layers))

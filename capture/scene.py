@@ -247,13 +247,13 @@ class Scene:
         normal = np.zeros((n, 3))
         normal[np.arange(n), axis] = np.where(d[np.arange(n), axis] > 0, -1.0, 1.0)
         contrast = _CONTRAST[self.clutter]
-        base = {
-            0: (0.62, 0.66, 0.72),
-            1: (0.70, 0.68, 0.62),
-            2: (0.85, 0.85, 0.85),  # ceiling (-y)
-            3: (0.42, 0.40, 0.38),  # floor (+y)
-            4: (0.66, 0.70, 0.64),
-            5: (0.74, 0.72, 0.78),
+        base = {  # walls cooler and lighter than the ball in every modality
+            0: (0.50, 0.58, 0.72),
+            1: (0.62, 0.64, 0.66),
+            2: (0.85, 0.85, 0.88),  # ceiling (-y)
+            3: (0.36, 0.36, 0.38),  # floor (+y)
+            4: (0.55, 0.64, 0.66),
+            5: (0.78, 0.80, 0.86),
         }
         for f in range(6):
             sel = face == f

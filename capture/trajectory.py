@@ -178,22 +178,25 @@ def grid(
     floor_y_m: float | None = None,
 ) -> Trajectory:
     """Stops on an axis-aligned grid (reference frame) inside the common view, visited
-    in serpentine order; the dwell at each stop fills ``duration_s``."""
+    in serpentine order; the dwell at each stop fills ``duration_s`` (the ball moves
+    faster than ``speed_m_s`` if the grid would not fit otherwise)."""
     rng = np.random.default_rng([seed, 5])
     good = _good_points(rig, rng, floor_y_m)
-    lo = np.percentile(good, 15, axis=0)
-    hi = np.percentile(good, 85, axis=0)
-    axes = [np.linspace(lo[i], hi[i], shape[i]) for i in range(3)]
-    nodes: list[list[float]] = []
-    for k, z in enumerate(axes[2]):
-        ys = axes[1] if k % 2 == 0 else axes[1][::-1]
-        for j, y in enumerate(ys):
-            xs = axes[0] if (j + k) % 2 == 0 else axes[0][::-1]
-            nodes.extend([float(x), float(y), float(z)] for x in xs)
-    pts = np.array(nodes)
+    lo0 = np.percentile(good, 10, axis=0)
+    hi0 = np.percentile(good, 90, axis=0)
+    mid, half = (lo0 + hi0) / 2, (hi0 - lo0) / 2
+    pts = np.zeros((0, 3))
+    for f in np.linspace(1.0, 0.3, 15):  # shrink the grid until (nearly) all of it is seen
+        pts = _grid_nodes(mid - f * half, mid + f * half, shape)
+        vis = visibility_matrix(rig, pts, margin_px=2.0).sum(axis=1)
+        if (vis >= max(1.0, vis.max() - 1)).mean() >= 0.95:
+            break
     vis = visibility_matrix(rig, pts, margin_px=2.0).sum(axis=1)
     pts = pts[vis >= max(1.0, vis.max() - 1)]
-    travel = np.linalg.norm(np.diff(pts, axis=0), axis=1) / speed_m_s
+    dist = np.linalg.norm(np.diff(pts, axis=0), axis=1)
+    # visit every stop within the duration: move faster if need be (60 % of the time moving)
+    speed = max(speed_m_s, float(dist.sum()) / (0.6 * duration_s))
+    travel = dist / speed
     dwell = max(0.2, (duration_s - float(travel.sum())) / len(pts))
     times = [0.0]
     knots = [pts[0]]
@@ -204,6 +207,18 @@ def grid(
         times.append(times[-1] + dwell)
         knots.append(p)
     return Trajectory("grid", np.array(times), np.array(knots), smooth=False)
+
+
+def _grid_nodes(lo: F64, hi: F64, shape: tuple[int, int, int]) -> F64:
+    """Nodes of an axis-aligned grid in serpentine order (each move is to a neighbour)."""
+    axes = [np.linspace(lo[i], hi[i], shape[i]) for i in range(3)]
+    nodes: list[list[float]] = []
+    for k, z in enumerate(axes[2]):
+        ys = axes[1] if k % 2 == 0 else axes[1][::-1]
+        for j, y in enumerate(ys):
+            xs = axes[0] if (j + k) % 2 == 0 else axes[0][::-1]
+            nodes.extend([float(x), float(y), float(z)] for x in xs)
+    return np.array(nodes)
 
 
 def from_file(path: str | Path, *, speed_m_s: float = 0.6) -> Trajectory:
