@@ -1,0 +1,224 @@
+"""Monte Carlo uncertainty propagation (calibrate.mcs) against independent truth.
+
+Tolerances come from the Monte Carlo standard error (SE). For a sample standard
+deviation s of n draws of an (approximately) Gaussian variable, SE(s) ≈ s/√(2n)
+(for a uniform variable, kurtosis 9/5: s·√(0.8/(4n))). The paper's numbers carry
+their own SE (10⁵ samples) and their rounding (half the last printed digit).
+Every check allows Z = 4 standard errors, so a correct implementation fails one
+check with probability ~6e-5 while an error of a few SE is caught.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from calibrate.errors import CalibrationError
+from calibrate.mcs import (
+    PAPER_SIGMAS,
+    Pdf,
+    Sharing,
+    atlascar2_poses,
+    eq22_sigma,
+    gain_pct,
+    n_noise_slots,
+    relative_deviation_pct,
+    run_mcs,
+    sample_paths,
+)
+from calibrate.paths import enumerate_paths
+
+Z = 4.0
+DEG = math.pi / 180.0
+PAPER_N = 100_000
+# Base draws per path 0->1 in the paper's model: 0T1 | 0T2·(0T2⁻¹0T1) | ... (eq. 19)
+BASE_DRAWS = np.array([1, 3, 3, 5, 5])
+
+
+def se_std(s: np.ndarray | float, n: int, kurtosis: float = 3.0) -> np.ndarray:
+    """Standard error of a sample standard deviation s of n draws."""
+    return np.asarray(s) * np.sqrt((kurtosis - 1.0) / (4.0 * n))
+
+
+# --------------------------------------------------------------------------- the paper's tables
+
+# Table 3 (σ = 0.1, Gaussian): per-path std of phi (deg) and t_y (m), then σ_M.
+TABLE3_PHI_DEG = [5.723, 10.031, 9.985, 12.978, 12.952]
+TABLE3_PHI_SM_DEG = 4.7718
+TABLE3_TY_M = [0.100, 0.178, 0.177, 0.232, 0.236]
+TABLE3_TY_SM_M = 0.0854
+# Table 4 rows (Gaussian, 5 paths): sigma -> (σ_M phi deg, σ_M ty m, G phi %, G ty %).
+TABLE4 = {
+    0.01: (0.47, 0.01, 17.5, 16.9),
+    0.2: (9.92, 0.18, 13.5, 9.5),
+}
+
+
+@pytest.fixture(scope="module")
+def table4_run() -> object:
+    return run_mcs(sigmas_rad=[0.01, 0.1, 0.2], n_samples=20_000, seed=11, measured=False)
+
+
+def _allowed(ours_se: np.ndarray, paper_value: np.ndarray, digits: float) -> np.ndarray:
+    """Z·(combined SE) + the paper's rounding half-unit."""
+    paper_se = se_std(paper_value, PAPER_N)
+    return Z * np.sqrt(ours_se**2 + paper_se**2) + 0.5 * digits
+
+
+def test_table3_per_path_std_and_sigma_m(table4_run: object) -> None:
+    row = table4_run.rows[1]  # type: ignore[attr-defined]
+    n = row.n_samples
+    phi = row.std[:, 0] / DEG
+    ty = row.std[:, 4]
+    paper_phi = np.array(TABLE3_PHI_DEG)
+    paper_ty = np.array(TABLE3_TY_M)
+    np.testing.assert_array_less(
+        np.abs(phi - paper_phi), _allowed(se_std(phi, n), paper_phi, 0.001)
+    )
+    np.testing.assert_array_less(np.abs(ty - paper_ty), _allowed(se_std(ty, n), paper_ty, 0.001))
+    # σ_M = √Σσ_k²/K: dσ_M = Σ σ_k dσ_k / (K² σ_M)
+    k = len(phi)
+    for std, sm, paper_sm, digits in (
+        (phi, row.sigma_eq22[0] / DEG, TABLE3_PHI_SM_DEG, 1e-4),
+        (ty, row.sigma_eq22[4], TABLE3_TY_SM_M, 1e-4),
+    ):
+        se_sm = np.sqrt(np.sum((std * se_std(std, n)) ** 2)) / (k * k * sm)
+        se_paper = np.sqrt(np.sum((std * se_std(std, PAPER_N)) ** 2)) / (k * k * sm)
+        assert abs(sm - paper_sm) < Z * math.hypot(se_sm, se_paper) + 0.5 * digits
+
+
+@pytest.mark.parametrize("sigma", sorted(TABLE4))
+def test_table4_rows(table4_run: object, sigma: float) -> None:
+    row = next(r for r in table4_run.rows if r.sigma_rad == sigma)  # type: ignore[attr-defined]
+    n, k = row.n_samples, row.std.shape[0]
+    sm_phi_deg, sm_ty, g_phi, g_ty = TABLE4[sigma]
+    for var, paper_sm, unit, paper_g in ((0, sm_phi_deg, DEG, g_phi), (4, sm_ty, 1.0, g_ty)):
+        std = row.std[:, var]
+        sm = row.sigma_eq22[var]
+        se_sm = np.sqrt(np.sum((std * se_std(std, n)) ** 2)) / (k * k * sm)
+        se_sm_paper = np.sqrt(np.sum((std * se_std(std, PAPER_N)) ** 2)) / (k * k * sm)
+        se_comb = math.hypot(se_sm, se_sm_paper)
+        # σ_M as printed (2 decimals in Table 4)
+        assert abs(sm / unit - paper_sm) < Z * se_comb / unit + 0.005
+        # G = 100(1 − σ_M/σ_I): SE_G = 100·SE(σ_M)/σ_I; printed to 0.1 %
+        assert abs(row.gain_pct[var] - paper_g) < Z * 100.0 * se_comb / sigma + 0.05
+
+
+# --------------------------------------------------------------------------- analytic truth
+
+
+def test_small_sigma_matches_first_order_theory() -> None:
+    """At σ → 0 with rotations about z only, the noise is isotropic, so every path's angle
+    std is √m·σ (m = base draws in the path, eq. 19 with independent copies) and eq. 22
+    gives G = 1 − √17/5 = 17.54 %; the direct path's translation std is exactly σ."""
+    sigma, n = 1e-3, 20_000
+    res = run_mcs(sigmas_rad=[sigma], n_samples=n, seed=3)
+    row = res.rows[0]
+    expected = np.sqrt(BASE_DRAWS)[:, None] * sigma
+    for var in range(3):
+        got = row.std[:, var]
+        np.testing.assert_array_less(
+            np.abs(got - expected[:, 0]), Z * se_std(expected[:, 0], n) + 1e-3 * expected[:, 0]
+        )
+    assert abs(row.std[0, 3] - sigma) < Z * se_std(sigma, n)
+    np.testing.assert_allclose(row.mean[0], res.truth, atol=Z * sigma / math.sqrt(n))
+    g_theory = 100.0 * (1.0 - math.sqrt(BASE_DRAWS.sum()) / len(BASE_DRAWS))
+    se_g = 100.0 * se_std(sigma, n) / sigma  # SE of σ_M/σ_I is at most SE of one path's std
+    assert abs(row.gain_pct[0] - g_theory) < Z * se_g
+    # measured: independent paths, the Euler mean is the arithmetic mean of φ_k
+    assert abs(row.gain_euler_pct[0] - g_theory) < Z * se_g
+    assert abs(row.gain_svd_pct[0] - g_theory) < Z * se_g
+
+
+def test_shared_noise_cancels_the_gain_for_angles() -> None:
+    """With each pairwise transform drawn once and reused (``shared``), the first-order φ
+    noise of the five paths sums to b1 + 2b2 + 2b3 + 2b1' − 2b2' + 2b1'' − 2b3''
+    (variance 25σ²): the mean has std σ, gain 0 %, while eq. 22 still says 17.5 %."""
+    sigma, n = 1e-3, 20_000
+    row = run_mcs(sigmas_rad=[sigma], n_samples=n, seed=5, sharing="shared").rows[0]
+    se_g = 100.0 * se_std(sigma, n) / sigma
+    assert abs(row.gain_euler_pct[0]) < Z * se_g
+    assert abs(row.gain_svd_pct[0]) < Z * se_g
+    assert abs(row.gain_pct[0] - 17.54) < Z * se_g
+
+
+def test_translations_measured_equals_eq22_when_paths_independent() -> None:
+    """The combined translation is the arithmetic mean, so with independent paths its
+    variance is exactly Σσ_k²/K² (eq. 22): measured and eq. 22 agree within MC error."""
+    n = 20_000
+    row = run_mcs(sigmas_rad=[0.1], n_samples=n, seed=8).rows[0]
+    for var in (3, 4, 5):
+        sm = row.sigma_eq22[var]
+        assert abs(row.std_euler[var] - sm) < Z * math.sqrt(2) * se_std(sm, n)
+        assert row.std_euler[var] == row.std_svd[var]
+
+
+def test_uniform_pdfs_have_the_stated_spread() -> None:
+    """The direct path carries exactly one draw: its spread is the input PDF's."""
+    sigma, n = 0.05, 20_000
+    for pdf, std, kurt in (("uniform", sigma, 1.8), ("uniform-width", sigma / math.sqrt(12), 1.8)):
+        row = run_mcs(sigmas_rad=[sigma], n_samples=n, seed=2, pdf=pdf, measured=False).rows[0]
+        for var in range(6):
+            assert abs(row.std[0, var] - std) < Z * se_std(std, n, kurt)
+
+
+def test_sample_paths_without_noise_is_the_nominal_transform() -> None:
+    poses = atlascar2_poses()
+    paths = enumerate_paths(4, 0, 1)
+    z = np.zeros((n_noise_slots(paths), 3, 6))
+    r, t = sample_paths(poses, paths, 0.1, 0.1, z)
+    from calibrate.transforms import from_xyz_rpy
+
+    truth = from_xyz_rpy(*poses[0])
+    np.testing.assert_allclose(r, np.broadcast_to(truth[:3, :3], r.shape), atol=1e-12)
+    np.testing.assert_allclose(t, np.broadcast_to(truth[:3, 3], t.shape), atol=1e-12)
+    assert n_noise_slots(paths) == 17  # 1 + 3 + 3 + 5 + 5 (paper: 30 sources = 5·6 in path 4)
+    assert n_noise_slots(paths, Sharing.SHARED) == 9  # 3 reference edges + 3 derived (2 each)
+
+
+def test_eq22_and_gain_formulas() -> None:
+    std = np.array([[1.0, 2.0], [1.0, 2.0], [1.0, 2.0], [1.0, 2.0]])
+    np.testing.assert_allclose(eq22_sigma(std), [0.5, 1.0])  # √4·s/4
+    np.testing.assert_allclose(gain_pct(0.5, 1.0), 50.0)
+    # Table 4 row σ = 0.3: t̄_y = −0.72, truth −1 → 39 % as printed
+    assert round(relative_deviation_pct(-0.72, -1.0)) == 39
+
+
+def test_seed_reproducible_and_rows_ordered() -> None:
+    a = run_mcs(sigmas_rad=[0.05, 0.1], n_samples=500, seed=4, measured=False)
+    b = run_mcs(sigmas_rad=[0.05, 0.1], n_samples=500, seed=4, measured=False)
+    c = run_mcs(sigmas_rad=[0.05, 0.1], n_samples=500, seed=5, measured=False)
+    np.testing.assert_array_equal(a.rows[1].std, b.rows[1].std)
+    assert not np.array_equal(a.rows[1].std, c.rows[1].std)
+    assert [r.sigma_rad for r in a.rows] == [0.05, 0.1]
+    assert len(PAPER_SIGMAS) == 12
+
+
+def test_table5_uses_three_paths() -> None:
+    res = run_mcs(sigmas_rad=[0.1], n_samples=200, max_length=2, measured=False)
+    assert res.paths == ((0, 1), (0, 2, 1), (0, 3, 1))
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "message"),
+    [
+        ({"sigmas_rad": [-0.1]}, "sigma_rad must be a positive"),
+        ({"sigmas_rad": [0.1], "sigmas_m": [0.1, 0.2]}, "as many angle sigmas"),
+        ({"target": 0}, "target sensor the reference"),
+        ({"target": 4}, "expected an index in 1..3"),
+        ({"poses_xyz_rpy": np.zeros((1, 6))}, "at least 3 sensors"),
+        ({"poses_xyz_rpy": np.zeros((3, 5))}, "(N-1, 6)"),
+        ({"pdf": "cauchy"}, "expected pdf in"),
+        ({"max_length": 0}, "max_length >= 1"),
+        ({"n_samples": 1}, "at least 2 samples"),
+    ],
+)
+def test_bad_input_names_the_problem(kwargs: dict[str, object], message: str) -> None:
+    with pytest.raises(CalibrationError, match=message.replace("(", r"\(").replace(")", r"\)")):
+        run_mcs(**{"n_samples": 10, **kwargs})  # type: ignore[arg-type]
+
+
+def test_pdf_enum_values() -> None:
+    assert {p.value for p in Pdf} == {"gaussian", "uniform", "uniform-width"}
