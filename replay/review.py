@@ -348,12 +348,15 @@ def log_capture(
             infos_done.add(m.topic)
             continue
         if m.topic == topics.GROUND_TRUTH_BALL:
-            if limit is not None and gt_index >= limit:
-                gt_index += 1
+            if limit is not None and (
+                len(done_images) == len(by_image) if by_image else gt_index >= limit
+            ):
                 continue
+            gt_index += 1
             c = np.asarray(m.message.centre_ref_m, dtype=np.float64)
-            if c.shape == (3,) and gt_index % stride == 0:
-                _set_time(rec, m.log_time_ns, gt_index)
+            if c.shape == (3,):
+                rec.reset_time()  # not a sensor frame: no `frame` index
+                rec.set_time(LOG_TIME_TIMELINE, timestamp=_ns(m.log_time_ns))
                 rec.log(
                     m.topic,
                     rr.Points3D(
@@ -364,14 +367,13 @@ def log_capture(
                     ),
                     rr.CoordinateFrame(m.message.frame_id or ref_frame),
                 )
-            gt_index += 1
             continue
         s = by_image[m.topic]
         i = counts[m.topic]
         counts[m.topic] = i + 1
         if limit is not None and i >= limit:
             done_images.add(m.topic)
-            if len(done_images) == len(by_image) and (not want_gt or gt_index >= limit):
+            if len(done_images) == len(by_image):
                 break
             continue
         if i % stride:
@@ -390,6 +392,7 @@ def log_capture(
             rec.log(m.topic, rr.DepthImage(img, meter=meter), plane)
         else:
             rec.log(m.topic, rr.Image(img), plane)
+    rec.reset_time()
 
 
 def _transform_points(
@@ -522,6 +525,7 @@ def log_centres(
                 rec.log(f"{base}/centre_px", rr.Clear(recursive=False))
                 rec.log(f"/centres_3d/{s.name}/current", rr.Clear(recursive=False))
             shown[s.name] = False
+    rec.reset_time()
 
     for name, (frames, stamps, values) in confidence.items():
         rec.log(
@@ -860,6 +864,7 @@ def write_review(
     review: ReviewData | None = None,
     max_frames: int | None = None,
     recording_id: str | None = None,
+    stride: int = 1,
 ) -> None:
     """Write capture, centres and review into one ``.rrd`` with the default blueprint.
 
@@ -888,6 +893,7 @@ def write_review(
             centres_log=centres_log,
             review=review,
             max_frames=max_frames,
+            stride=stride,
         )
     except BaseException:
         rec.disconnect()
@@ -905,6 +911,7 @@ def stream_review(
     centres_log: Path | None = None,
     review: ReviewData | None = None,
     max_frames: int | None = None,
+    stride: int = 1,
 ) -> None:
     """Log everything given to an already connected stream (file, viewer or server)."""
     poses = None
@@ -915,7 +922,7 @@ def stream_review(
             poses.setdefault(rig.reference, np.eye(4))
         removed = review.removed
     if capture_log is not None:
-        log_capture(rec, Path(capture_log), rig, max_frames=max_frames)
+        log_capture(rec, Path(capture_log), rig, max_frames=max_frames, stride=stride)
     if centres_log is not None:
         log_centres(rec, Path(centres_log), rig, poses, removed=removed, max_frames=max_frames)
     if review is not None:

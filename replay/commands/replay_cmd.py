@@ -1,0 +1,301 @@
+"""``ballcal replay``: show any log and any stage output in Rerun, recomputing nothing.
+
+``LOG`` may be a capture log (images), a centres log (detections), or a
+calibration log (``/calibration``); ``--centres`` and ``--calib`` add stage
+outputs. Poses come from ``--calib`` (or the log's ``/calibration``); without
+one the sensor frames sit at the rig's nominal poses (method ``nominal``).
+Ground truth comes from ``/ground_truth/tf_static`` when the log has it.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from replay.cli import EXIT_OK
+from replay.errors import ReplayError
+from schemas.rig import Rig
+
+Poses = dict[str, NDArray[np.float64]]
+
+_MATRIX_KEYS = ("parent_from_child", "ref_from_sensor", "matrix")
+
+
+def _matrix(node: Any, where: str) -> NDArray[np.float64]:
+    try:
+        m = np.asarray(node, dtype=np.float64)
+    except (TypeError, ValueError) as exc:
+        raise ReplayError(f"{where}: expected a 4x4 matrix of numbers ({exc})") from exc
+    if m.shape == (16,):
+        m = m.reshape(4, 4)
+    if m.shape != (4, 4) or not np.all(np.isfinite(m)):
+        raise ReplayError(
+            f"{where}: expected a finite 4x4 matrix (4 rows or 16 values), got {m.shape}"
+        )
+    return m
+
+
+def _sensor_poses(node: Any, where: str, rig: Rig) -> tuple[Poses, dict[str, str]]:
+    """``{sensor: {parent_from_child|ref_from_sensor|matrix: 4x4, method?}}`` -> poses."""
+    if not isinstance(node, Mapping):
+        raise ReplayError(f"{where}: expected a mapping of sensor name to pose")
+    poses: Poses = {}
+    methods: dict[str, str] = {}
+    for name, entry in node.items():
+        w = f"{where}.{name}"
+        if name not in rig.sensor_names:
+            raise ReplayError(
+                f"{w}: rig {rig.name!r} has no sensor {name!r} ({', '.join(rig.sensor_names)})"
+            )
+        if isinstance(entry, Mapping):
+            key = next((k for k in _MATRIX_KEYS if k in entry), None)
+            if key is None:
+                raise ReplayError(f"{w}: no pose; expected one of {', '.join(_MATRIX_KEYS)}")
+            poses[str(name)] = _matrix(entry[key], f"{w}.{key}")
+            if isinstance(entry.get("method"), str):
+                methods[str(name)] = entry["method"]
+        else:
+            poses[str(name)] = _matrix(entry, w)
+    return poses, methods
+
+
+def load_calibration_file(path: Path, rig: Rig) -> tuple[dict[str, Poses], str]:
+    """(method -> sensor -> ``ref_from_sensor``, final method) from a YAML/JSON file.
+
+    Accepted: ``sensors: {name: {parent_from_child | ref_from_sensor | matrix:
+    4x4 rows, method?}}`` with an optional top-level ``method`` /
+    ``final_method``, plus optional ``methods: {method: {sensors: {...}}}`` (or
+    ``methods: {method: {name: {...}}}``) for the other methods. A calibration
+    MCAP log (``/calibration``) is read too.
+    """
+    if not path.is_file():
+        raise ReplayError(f"{path}: no such calibration file")
+    if path.suffix == ".mcap":
+        out = _calibration_from_log(path, rig)
+        if out is None:
+            raise ReplayError(f"{path}: no /calibration message in this log")
+        return out
+    text = path.read_text(encoding="utf-8")
+    try:
+        if path.suffix == ".json":
+            data = json.loads(text)
+        else:
+            import yaml
+
+            data = yaml.safe_load(text)
+    except Exception as exc:  # yaml.YAMLError, json.JSONDecodeError
+        raise ReplayError(f"{path}: cannot parse calibration: {exc}") from exc
+    if not isinstance(data, Mapping):
+        raise ReplayError(f"{path}: expected a mapping at the top level")
+    calibrated: dict[str, Poses] = {}
+    final = data.get("final_method", data.get("method"))
+    if "sensors" in data:
+        poses, per_sensor = _sensor_poses(data["sensors"], f"{path}: sensors", rig)
+        if not isinstance(final, str):
+            found = set(per_sensor.values())
+            final = found.pop() if len(found) == 1 else "calibrated"
+        calibrated[final] = poses
+    methods = data.get("methods") or {}
+    if not isinstance(methods, Mapping):
+        raise ReplayError(f"{path}: methods: expected a mapping of method name to sensors")
+    for method, node in methods.items():
+        inner = node.get("sensors", node) if isinstance(node, Mapping) else node
+        poses, _ = _sensor_poses(inner, f"{path}: methods.{method}", rig)
+        calibrated.setdefault(str(method), {}).update(poses)
+    if not calibrated:
+        raise ReplayError(f"{path}: no poses; expected 'sensors:' or 'methods:'")
+    if not isinstance(final, str) or final not in calibrated:
+        final = next(iter(calibrated))
+    return calibrated, final
+
+
+def _calibration_from_log(path: Path, rig: Rig) -> tuple[dict[str, Poses], str] | None:
+    from schemas import open_log, topics
+
+    log = open_log(path)
+    if topics.CALIBRATION not in log.topics():
+        return None
+    by_frame = {s.frame_id: s.name for s in rig.sensors}
+    calibrated: dict[str, Poses] = {}
+    final = ""
+    for m in log.messages(topics=[topics.CALIBRATION]):
+        for sc in m.message.sensors:
+            name = by_frame.get(sc.child_frame, sc.child_frame)
+            if name not in rig.sensor_names:
+                raise ReplayError(f"{path}: /calibration names unknown frame {sc.child_frame!r}")
+            method = sc.method or "calibrated"
+            mat = _matrix(list(sc.parent_from_child), f"{path}: /calibration {name}")
+            calibrated.setdefault(method, {})[name] = mat
+            final = method  # the last message's methods win
+    if not calibrated:
+        return None
+    return calibrated, final
+
+
+def _ground_truth(path: Path, rig: Rig) -> Poses | None:
+    from schemas import open_log, topics
+    from schemas.messages import pose_of
+
+    log = open_log(path)
+    if topics.GROUND_TRUTH_TF not in log.topics():
+        return None
+    by_frame = {s.frame_id: s.name for s in rig.sensors}
+    ref_frame = rig.sensor(rig.reference).frame_id
+    poses: Poses = {}
+    for m in log.messages(topics=[topics.GROUND_TRUTH_TF]):
+        for tf in m.message.transforms:
+            name = by_frame.get(tf.child_frame_id)
+            if name is None or tf.parent_frame_id != ref_frame:
+                continue
+            poses[name] = pose_of(tf).matrix
+    return poses or None
+
+
+def _nominal(rig: Rig) -> Poses:
+    return {s.name: s.ref_from_sensor.matrix for s in rig.sensors if s.ref_from_sensor is not None}
+
+
+def _replay(args: argparse.Namespace) -> int:
+    from replay.review import (
+        ReviewData,
+        default_blueprint,
+        open_recording,
+        stream_review,
+        write_review,
+    )
+    from schemas import load_rig, open_log, topics
+
+    log_path = Path(args.log)
+    if not log_path.is_file():
+        raise ReplayError(f"{log_path}: no such log")
+    log = open_log(log_path)
+    if log.recovery is not None:
+        print(f"WARNING {log.recovery.describe(log_path)}", file=sys.stderr)
+    rig = load_rig(args.rig) if args.rig is not None else log.require_rig()
+    present = log.topics()
+    has_images = any(s.topics.image in present for s in rig.sensors)
+    has_centres = any(s.topics.ball in present for s in rig.sensors)
+    capture_log = log_path if has_images or topics.GROUND_TRUTH_BALL in present else None
+    centres_log: Path | None = None
+    if args.centres is not None:
+        centres_log = Path(args.centres)
+        if not centres_log.is_file():
+            raise ReplayError(f"{centres_log}: no such centres log")
+    elif has_centres:
+        centres_log = log_path
+
+    decisions: list[str] = []
+    if args.calib is not None:
+        calibrated, final = load_calibration_file(Path(args.calib), rig)
+        decisions.append(f"calibration from {args.calib}: final method {final}")
+    else:
+        from_log = _calibration_from_log(log_path, rig)
+        if from_log is not None:
+            calibrated, final = from_log
+            decisions.append(f"calibration from {log_path} /calibration: final method {final}")
+        else:
+            calibrated, final = {"nominal": _nominal(rig)}, "nominal"
+            decisions.append("no calibration given: sensor frames at the rig's nominal poses")
+    ground_truth = _ground_truth(log_path, rig)
+    if ground_truth is None and centres_log is not None and centres_log != log_path:
+        ground_truth = _ground_truth(centres_log, rig)
+    review = ReviewData(
+        rig=rig,
+        calibrated=calibrated,
+        final_method=final,
+        ground_truth=ground_truth,
+        decisions=decisions,
+    )
+    if capture_log is None and centres_log is None and args.calib is None:
+        print(f"ballcal replay: {log_path} has no images or detections", file=sys.stderr)
+
+    started = time.perf_counter()
+    if args.rrd is not None:
+        write_review(
+            Path(args.rrd),
+            rig=rig,
+            capture_log=capture_log,
+            centres_log=centres_log,
+            review=review,
+            max_frames=args.max_frames,
+            stride=args.stride,
+        )
+        size = Path(args.rrd).stat().st_size
+        print(
+            f"wrote {args.rrd}: {size / 1e6:.1f} MB in {time.perf_counter() - started:.1f} s "
+            f"(view with: rerun {args.rrd})"
+        )
+        return EXIT_OK
+    rec = open_recording()
+    blueprint = default_blueprint(rig)
+    try:
+        if args.spawn:
+            rec.spawn(default_blueprint=blueprint)
+        else:
+            import rerun as rr
+
+            uri = rec.serve_grpc(default_blueprint=blueprint)
+            rr.serve_web_viewer(connect_to=uri, open_browser=False, web_port=args.web_port)
+            print(f"serving {uri}; web viewer on http://localhost:{args.web_port or 9090}")
+    except Exception as exc:  # no viewer binary, port in use, ...
+        raise ReplayError(f"cannot start the Rerun viewer: {exc}") from exc
+    stream_review(
+        rec,
+        rig=rig,
+        capture_log=capture_log,
+        centres_log=centres_log,
+        review=review,
+        max_frames=args.max_frames,
+        stride=args.stride,
+    )
+    rec.flush()
+    if args.serve_web:
+        print("press Ctrl-C to stop serving", file=sys.stderr)
+        while True:  # the server lives as long as the recording stream
+            time.sleep(3600)
+    rec.disconnect()
+    return EXIT_OK
+
+
+def _positive(text: str) -> int:
+    value = int(text)
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text}")
+    return value
+
+
+def register(sub: Any) -> None:
+    """Add ``replay``."""
+    p = sub.add_parser(
+        "replay",
+        help="show a log and stage outputs in Rerun (images, detections, poses)",
+        description="Show any ballcal log and any stage output in Rerun without "
+        "recomputing: images and pinholes of a capture log, detections of a centres "
+        "log, sensor frames at calibrated (or nominal) and ground-truth poses. "
+        "Timelines message_log_time and frame match `rerun mcap convert` of the log.",
+    )
+    p.add_argument("log", help="capture, centres or calibration MCAP log")
+    p.add_argument("--centres", default=None, help="centres log (ballcal detect output)")
+    p.add_argument(
+        "--calib",
+        default=None,
+        help="calibration (YAML/JSON with sensors: {name: {parent_from_child: 4x4}}, "
+        "or a calibration MCAP log)",
+    )
+    p.add_argument("--rig", default=None, help="rig YAML (default: the one embedded in LOG)")
+    p.add_argument("--max-frames", type=_positive, default=None, help="first N frames per sensor")
+    p.add_argument("--stride", type=_positive, default=1, help="every Nth image (default 1)")
+    out = p.add_mutually_exclusive_group(required=True)
+    out.add_argument("--rrd", default=None, help="write a .rrd file")
+    out.add_argument("--spawn", action="store_true", help="spawn a native Rerun viewer")
+    out.add_argument("--serve-web", action="store_true", help="serve a web viewer (until Ctrl-C)")
+    p.add_argument("--web-port", type=int, default=None, help="web viewer port (--serve-web)")
+    p.set_defaults(handler=_replay)
