@@ -150,3 +150,17 @@ class CaptureSummary(_message.Message):
     elapsed_s: float
     bytes_written: int
     def __init__(self, stamp_ns: _Optional[int] = ..., sensors: _Optional[_Iterable[_Union[SensorCaptureCounts, _Mapping]]] = ..., elapsed_s: _Optional[float] = ..., bytes_written: _Optional[int] = ...) -> None: ...
+
+class FrameSet(_message.Message):
+    __slots__ = ("stamp_ns", "sensors", "frame_stamps_ns", "frame_indices", "sync")
+    STAMP_NS_FIELD_NUMBER: _ClassVar[int]
+    SENSORS_FIELD_NUMBER: _ClassVar[int]
+    FRAME_STAMPS_NS_FIELD_NUMBER: _ClassVar[int]
+    FRAME_INDICES_FIELD_NUMBER: _ClassVar[int]
+    SYNC_FIELD_NUMBER: _ClassVar[int]
+    stamp_ns: int
+    sensors: _containers.RepeatedScalarFieldContainer[str]
+    frame_stamps_ns: _containers.RepeatedScalarFieldContainer[int]
+    frame_indices: _containers.RepeatedScalarFieldContainer[int]
+    sync: str
+    def __init__(self, stamp_ns: _Optional[int] = ..., sensors: _Optional[_Iterable[str]] = ..., frame_stamps_ns: _Optional[_Iterable[int]] = ..., frame_indices: _Optional[_Iterable[int]] = ..., sync: _Optional[str] = ...) -> None: ...
