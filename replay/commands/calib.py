@@ -1,0 +1,233 @@
+"""``ballcal paths`` (the paper's Table 1) and ``ballcal calibrate`` (centres log → calibration)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+from replay.cli import EXIT_OK
+from replay.errors import ReplayError
+
+ENUMERATION_CHECK_LIMIT = 200_000
+"""``ballcal paths`` counts by enumerating one target when Q_N is at most this."""
+
+
+def paths_row(n_sensors: int, max_length: int | None = None) -> dict[str, Any]:
+    """Table 1 row for N: per-length counts (lengths 1…N−1, zero above ``max_length``),
+    Q_N per sensor and the full total; counted by enumeration when small enough."""
+    from calibrate import enumerate_paths, paths_per_length, paths_per_sensor
+
+    if n_sensors < 3:
+        raise ReplayError(f"paths: expected N >= 3 sensors (Table 1 starts at 3), got {n_sensors}")
+    if max_length is not None and max_length < 1:
+        raise ReplayError(f"paths: --max-length must be >= 1, got {max_length}")
+    top = n_sensors - 1 if max_length is None else min(max_length, n_sensors - 1)
+    per_length = [c if r <= top else 0 for r, c in enumerate(paths_per_length(n_sensors), 1)]
+    enumerated = False
+    if paths_per_sensor(n_sensors, top) <= ENUMERATION_CHECK_LIMIT:
+        counted = [0] * (n_sensors - 1)
+        for p in enumerate_paths(n_sensors, 0, n_sensors - 1, max_length=top):
+            counted[len(p) - 2] += 1
+        if counted != per_length:  # pragma: no cover - would be a bug in calibrate.paths
+            raise ReplayError(f"paths: enumeration {counted} disagrees with eq. 3 {per_length}")
+        enumerated = True
+    q_n = sum(per_length)
+    return {
+        "N": n_sensors,
+        "per_length": per_length,
+        "per_sensor": q_n,
+        "full_total": (n_sensors - 1) * q_n,
+        "max_length": top,
+        "enumerated": enumerated,
+    }
+
+
+def _paths(args: argparse.Namespace) -> int:
+    row = paths_row(args.n_sensors, args.max_length)
+    if args.json:
+        print(
+            json.dumps(
+                {k: row[k] for k in ("N", "per_length", "per_sensor", "full_total")},
+            )
+        )
+        return EXIT_OK
+    n = row["N"]
+    widths = [max(len(f"{c:,}"), 3) for c in row["per_length"]]
+    head = "  ".join(f"{r:>{w}}" for r, w in zip(range(1, n), widths, strict=True))
+    body = "  ".join(f"{c:>{w},}" for c, w in zip(row["per_length"], widths, strict=True))
+    print(f"N = {n}: transformation paths per sensor by length (paper Table 1, eq. 3)")
+    print(f"length  {head}")
+    print(f"paths   {body}")
+    limit = "" if row["max_length"] == n - 1 else f" (lengths <= {row['max_length']})"
+    print(f"Q_N = {row['per_sensor']:,} per sensor{limit}")
+    print(f"full total = (N-1) x Q_N = {row['full_total']:,}")
+    return EXIT_OK
+
+
+def _calibrate(args: argparse.Namespace) -> int:
+    from calibrate import calibrate_rig
+    from calibrate.output import calibration_document, report_table, tf2_commands
+    from replay.centres import calibration_message, load_centres
+    from replay.progress import Progress
+    from schemas import open_log
+
+    centres = Path(args.centres)
+    if not centres.exists():
+        raise ReplayError(f"{centres}: no such centres log")
+    quiet = args.quiet
+    progress = Progress("read centres", quiet=quiet, unit="messages")
+    tracks = load_centres(centres, progress=progress)
+    progress.close()
+    rig = open_log(centres).require_rig()
+    reference = args.reference or rig.reference
+    frame_ids = {s.name: s.frame_id for s in rig.sensors}
+    t0 = time.perf_counter()
+    result = calibrate_rig(
+        tracks,
+        reference,
+        method=args.method,
+        paths=args.paths,
+        combine=args.combine,
+        tolerance_ns=round(args.tolerance_ms * 1e6),
+        chauvenet_iterations=args.chauvenet_iterations,
+        association=args.association,
+        pairwise=args.pairwise,
+        point_weights=args.point_weights,
+        length_weights=args.length_weights,
+        min_pair_points=args.min_pair_points,
+        refine_rule=args.refine_rule,
+        frame_ids=frame_ids,
+    )
+    elapsed_s = time.perf_counter() - t0
+    doc = calibration_document(result, source=str(centres))
+    as_json = args.json or (args.output is not None and args.output.suffix == ".json")
+    if as_json:
+        text = json.dumps(doc, indent=2) + "\n"
+    else:
+        from calibrate.output import to_yaml
+
+        text = to_yaml(result, source=str(centres))
+    report_stream = sys.stderr if (args.output is None and args.json) else sys.stdout
+    if args.output is not None:
+        _write_text(args.output, text)
+    elif args.json:
+        sys.stdout.write(text)
+    if args.log is not None:
+        _write_calibration_log(args.log, rig, result, centres, calibration_message)
+    if not quiet:
+        counts = ", ".join(f"{n} {len(t)}" for n, t in tracks.items())
+        print(f"{centres}: detected centres per sensor: {counts}", file=report_stream)
+        print(report_table(result), file=report_stream)
+        for line in tf2_commands(result):
+            print(line, file=report_stream)
+        where = f" -> {args.output}" if args.output is not None else ""
+        print(f"calibrated in {1e3 * elapsed_s:.1f} ms{where}", file=report_stream)
+    return EXIT_OK
+
+
+def _write_text(path: Path, text: str) -> None:
+    tmp = path.with_name(path.name + ".partial")
+    try:
+        tmp.write_text(text, encoding="utf-8")
+        tmp.replace(path)
+    except OSError as exc:
+        raise ReplayError(f"{path}: cannot write calibration: {exc.strerror}") from exc
+
+
+def _write_calibration_log(
+    path: Path, rig: Any, result: Any, centres: Path, calibration_message: Any
+) -> None:
+    from schemas import LogWriter, Pose, frame_transforms, topics
+
+    stamp_ns = time.time_ns()
+    msg = calibration_message(result, source_log=str(centres), stamp_ns=stamp_ns)
+    tf = frame_transforms(
+        [
+            (s.parent_frame, s.child_frame, Pose.from_matrix(s.final))
+            for s in result.sensors.values()
+        ],
+        stamp_ns,
+    )
+    with LogWriter(
+        path, rig, kind="calibration", extra={"source_log": str(centres)}, atomic=True
+    ) as writer:
+        writer.write(topics.CALIBRATION, msg, stamp_ns)
+        writer.write(topics.TF_STATIC, tf, stamp_ns)
+
+
+def _length_weights(text: str) -> str | None:
+    if text not in ("uniform", "per-length"):
+        raise argparse.ArgumentTypeError(f"expected uniform or per-length, got {text!r}")
+    return None if text == "uniform" else text
+
+
+def register(sub: Any) -> None:
+    """Add ``paths`` and ``calibrate``."""
+    p = sub.add_parser(
+        "paths",
+        help="count transformation paths for N sensors (the paper's Table 1)",
+        description=(
+            "Number of transformation paths of each length from the reference to one sensor "
+            "(P(N-2, r-1), eq. 3) and the full total (N-1) x Q_N, as in Table 1 of Santos et "
+            "al. 2020. Counted by enumerating the paths when there are at most "
+            f"{ENUMERATION_CHECK_LIMIT:,} per sensor."
+        ),
+    )
+    p.add_argument("n_sensors", type=int, metavar="N", help="number of sensors (>= 3)")
+    p.add_argument("--max-length", type=int, default=None, metavar="L", help="only paths <= L")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.set_defaults(handler=_paths)
+
+    p = sub.add_parser(
+        "calibrate",
+        help="calibrate the rig from a centres log (SPW, MPW, MPW-refine)",
+        description=(
+            "Compute every sensor's ref_from_sensor from the ball centres of a centres log: "
+            "association by timestamps, SPW (Arun) per sensor pair, Chauvenet outlier removal, "
+            "multi-pairwise combination over transformation paths, MPW-based point refinement. "
+            "Prints a report table and one tf2 static_transform_publisher line per sensor."
+        ),
+    )
+    p.add_argument("centres", help="centres log (MCAP, from `ballcal detect`)")
+    p.add_argument("-o", "--output", type=Path, default=None, help="write calib.yaml (or .json)")
+    p.add_argument("--json", action="store_true", help="JSON instead of YAML (stdout without -o)")
+    p.add_argument("--log", type=Path, default=None, help="also write a calibration MCAP log")
+    p.add_argument("--method", choices=["spw", "mpw", "mpw-refine"], default="mpw-refine")
+    p.add_argument(
+        "--paths",
+        default="all",
+        help="all | max-length:L | length2 | longest | n-length3 | direct (default all)",
+    )
+    p.add_argument("--combine", choices=["svd", "euler", "quaternion"], default="svd")
+    p.add_argument("--reference", default=None, help="reference sensor (default: the rig's)")
+    p.add_argument(
+        "--tolerance-ms", type=float, default=5.0, help="max stamp difference of pairs (5 ms)"
+    )
+    p.add_argument("--chauvenet-iterations", type=int, default=2, help="(default 2, as the paper)")
+    p.add_argument("--association", choices=["stamps", "frame-index"], default="stamps")
+    p.add_argument(
+        "--pairwise",
+        choices=["invert", "both"],
+        default="invert",
+        help="match each pair once and invert, or match both ways",
+    )
+    p.add_argument("--point-weights", choices=["covariance", "none"], default="covariance")
+    p.add_argument(
+        "--length-weights",
+        type=_length_weights,
+        default=None,
+        help="uniform (paper: every path weighs 1) or per-length (each length weighs 1)",
+    )
+    p.add_argument("--min-pair-points", type=int, default=6, help="fewer: the pair is skipped")
+    p.add_argument(
+        "--refine-rule",
+        choices=["paper", "chauvenet"],
+        default="paper",
+        help="MPW-based removal: paper (e_MPW > e_SPW) or chauvenet (outlying excess only)",
+    )
+    p.add_argument("--quiet", action="store_true", help="no progress or report")
+    p.set_defaults(handler=_calibrate)
