@@ -285,13 +285,13 @@ def _standard_noise(rng: np.random.Generator, pdf: Pdf, shape: tuple[int, ...]) 
 
 def _compose(r1: Array, t1: Array, r2: Array, t2: Array) -> tuple[Array, Array]:
     """(R1, t1)·(R2, t2) = (R1 R2, R1 t2 + t1); shapes (C, 3, 3) and (C, 3)."""
-    return r1 @ r2, np.einsum("cij,cj->ci", r1, t2) + t1
+    return r1 @ r2, (r1 @ t2[..., None])[..., 0] + t1
 
 
 def _inverse(r: Array, t: Array) -> tuple[Array, Array]:
     """(R, t)⁻¹ = (Rᵀ, −Rᵀ t)."""
     r_t = np.swapaxes(r, -1, -2)
-    return r_t, -np.einsum("cij,cj->ci", r_t, t)
+    return r_t, -(r_t @ t[..., None])[..., 0]
 
 
 def sample_paths(
