@@ -643,7 +643,12 @@ def _summary_markdown(review: ReviewData) -> str:
     return "\n".join(lines) + "\n"
 
 
-def log_review(rec: rr.RecordingStream, review: ReviewData) -> None:
+def log_review(
+    rec: rr.RecordingStream,
+    review: ReviewData,
+    *,
+    frame_of_stamp: Mapping[str, Mapping[int, int]] | None = None,
+) -> None:
     """Log a calibration result.
 
     Static: each sensor's frame at its ``final_method`` pose
@@ -655,7 +660,10 @@ def log_review(rec: rr.RecordingStream, review: ReviewData) -> None:
     e_i per sensor, method and stage (``/review/errors/<sensor>/<method>/<stage>``)
     and the removed points marked on them
     (``/review/errors/<sensor>/removed/<kind>``). Text log: one row per
-    decision (``/review/log``, timeline ``decision``).
+    decision (``/review/log``, timeline ``decision``; also at the first point
+    stamp on ``message_log_time`` and frame 0, so it shows on every timeline).
+    ``frame_of_stamp`` (sensor -> source stamp -> frame index, see
+    :func:`frames_by_stamp`) adds the ``frame`` timeline to the series.
     """
     import rerun as rr
 
@@ -733,6 +741,18 @@ def log_review(rec: rr.RecordingStream, review: ReviewData) -> None:
             colour=GROUND_TRUTH_RGB,
         )
 
+    frames = frame_of_stamp or {}
+
+    def indexes(sensor: str, stamps_ns: NDArray[np.int64]) -> list[Any]:
+        cols = [rr.TimeColumn(LOG_TIME_TIMELINE, timestamp=stamps_ns.astype("datetime64[ns]"))]
+        for table in (frames.get(sensor), frames.get(rig.reference)):
+            if table and all(int(st) in table for st in stamps_ns.tolist()):
+                seq = np.asarray([table[int(st)] for st in stamps_ns.tolist()], dtype=np.int64)
+                cols.append(rr.TimeColumn(FRAME_TIMELINE, sequence=seq))
+                break
+        return cols
+
+    first_ns: list[int] = []
     raw_lookup: dict[str, dict[int, float]] = {}
     for pe in review.point_errors:
         stamps = np.asarray(pe.stamps_ns, dtype=np.int64)
@@ -755,11 +775,10 @@ def log_review(rec: rr.RecordingStream, review: ReviewData) -> None:
         )
         rec.send_columns(
             entity,
-            indexes=[
-                rr.TimeColumn(LOG_TIME_TIMELINE, timestamp=stamps[order].astype("datetime64[ns]"))
-            ],
+            indexes=indexes(pe.sensor, stamps[order]),
             columns=rr.Scalars.columns(scalars=errors[order]),
         )
+        first_ns.append(int(stamps.min()))
         lookup = raw_lookup.setdefault(pe.sensor, {})
         if pe.stage == "raw" or not lookup:
             for st, e in zip(stamps.tolist(), errors.tolist(), strict=True):
@@ -785,18 +804,26 @@ def log_review(rec: rr.RecordingStream, review: ReviewData) -> None:
             )
             rec.send_columns(
                 entity,
-                indexes=[
-                    rr.TimeColumn(
-                        LOG_TIME_TIMELINE, timestamp=np.asarray(hit, dtype="datetime64[ns]")
-                    )
-                ],
+                indexes=indexes(name, np.asarray(hit, dtype=np.int64)),
                 columns=rr.Scalars.columns(scalars=np.asarray([lookup[h] for h in hit])),
             )
 
     if review.decisions:
+        n = len(review.decisions)
+        log_indexes = [
+            rr.TimeColumn(DECISION_TIMELINE, sequence=np.arange(n)),
+            rr.TimeColumn(FRAME_TIMELINE, sequence=np.zeros(n, dtype=np.int64)),
+        ]
+        if first_ns:
+            log_indexes.append(
+                rr.TimeColumn(
+                    LOG_TIME_TIMELINE,
+                    timestamp=np.full(n, min(first_ns), dtype=np.int64).astype("datetime64[ns]"),
+                )
+            )
         rec.send_columns(
             "/review/log",
-            indexes=[rr.TimeColumn(DECISION_TIMELINE, sequence=np.arange(len(review.decisions)))],
+            indexes=log_indexes,
             columns=rr.TextLog.columns(
                 text=list(review.decisions), level=[_level(d) for d in review.decisions]
             ),
@@ -847,6 +874,7 @@ def default_blueprint(rig: Rig) -> Any:
             rrb.Vertical(rrb.Tabs(*errors, confidence), text, row_shares=[3, 2]),
             column_shares=[3, 2],
         ),
+        rrb.TimePanel(timeline=LOG_TIME_TIMELINE),
         collapse_panels=False,
     )
 
@@ -903,6 +931,19 @@ def write_review(
     tmp.replace(rrd_path)
 
 
+def frames_by_stamp(centres_log: Path, rig: Rig) -> dict[str, dict[int, int]]:
+    """Sensor -> source stamp (ns) -> frame index, from a centres log's observations."""
+    from schemas import open_log
+
+    log = open_log(centres_log)
+    by_topic = {t: s for t, s in _sensor_of_topic(rig).items() if t in log.topics()}
+    out: dict[str, dict[int, int]] = {}
+    for m in log.messages(topics=list(by_topic)):
+        stamp_ns = int(m.message.source_stamp_ns) or m.log_time_ns
+        out.setdefault(by_topic[m.topic].name, {})[stamp_ns] = int(m.message.frame_index)
+    return out
+
+
 def stream_review(
     rec: rr.RecordingStream,
     *,
@@ -926,4 +967,5 @@ def stream_review(
     if centres_log is not None:
         log_centres(rec, Path(centres_log), rig, poses, removed=removed, max_frames=max_frames)
     if review is not None:
-        log_review(rec, review)
+        frames = frames_by_stamp(Path(centres_log), rig) if centres_log is not None else None
+        log_review(rec, review, frame_of_stamp=frames)

@@ -326,16 +326,22 @@ def test_error_series_and_text_log(full_rrd: Path) -> None:
         [r["Scalars:scalars"][0] for r in rows],
         np.linspace(0.01, 0.06, N_FRAMES)[[0, 1, 2, 4, 5]] / 2,
     )
+    assert [r["frame"] for r in rows] == [0, 1, 2, 4, 5]  # frame indexes from the centres log
     removed = [
         r for r in _rows(full_rrd, "/review/errors/mono/removed/chauvenet") if not r["_static"]
     ]
     assert [r["message_log_time"] for r in removed] == [_stamp(3, 1)]
+    assert [r["Scalars:scalars"] for r in removed] == [[pytest.approx(0.04)]]
     log = _rows(full_rrd, "/review/log")
     assert [r["TextLog:text"] for r in log] == [
         ["mono: removed 1 point by Chauvenet (e_i=0.040 > limit)"],
         ["warning: pair ir-depth skipped: 3 common points < 5"],
     ]
     assert [r["TextLog:level"] for r in log] == [["INFO"], ["WARN"]]
+    # on every timeline: decision order, frame 0 and the first point stamp
+    assert [r["decision"] for r in log] == [0, 1]
+    assert [r["frame"] for r in log] == [0, 0]
+    assert [r["message_log_time"] for r in log] == [_stamp(0, 1)] * 2
     summary = _rows(full_rrd, "/review/summary")[0]["TextDocument:text"][0]
     assert "final method **mpw**" in summary
 
@@ -393,3 +399,18 @@ def test_bad_input_errors(tmp_path: Path, rig: Rig) -> None:
     nonrot = ReviewData(rig=rig, calibrated={"mpw": {"mono": np.ones((4, 4))}}, final_method="mpw")
     with pytest.raises(ReplayError, match="mono"):
         write_review(tmp_path / "z.rrd", rig=rig, review=nonrot)
+
+
+def test_blueprint_saved(full_rrd: Path, rig: Rig) -> None:
+    from rerun.chunk import RrdReader
+
+    rd = RrdReader(str(full_rrd))
+    (bp,) = rd.blueprints()
+    (recording,) = rd.recordings()
+    assert bp.application_id == recording.application_id == "ballcal"
+    ents = {ch.entity_path for ch in rd.stream(store=bp)}
+    views = {e for e in ents if e.startswith("/view/") and e.count("/") == 2}
+    # 3D + a 2D view per camera + e_i per non-reference sensor + confidence + log + summary
+    assert len(views) == 1 + len(rig.sensors) + (len(rig.sensors) - 1) + 3
+    spatial = [e for e in ents if e.endswith("/SpatialInformation")]
+    assert len(spatial) == 1 + len(rig.sensors)
