@@ -50,19 +50,22 @@ class DetectConfig:
     ``min_contrast``: inside/outside contrast (grey levels; metres ×1000 for depth).
     ``onnx_min_confidence``: in ``auto``, model answers below this fall back to Hough.
     ``sigma_floor_px``: smallest per-ray silhouette noise assumed for the covariance.
+    ``good_quality``: a fit at least this good (inlier fraction × contrast factor) ends
+    the search; a poorer one is kept only if the later stages find nothing better.
     """
 
     time_budget_s: float = 0.200
     max_candidates: int = 10
-    min_inlier_fraction: float = 0.7
+    min_inlier_fraction: float = 0.5
     inlier_px: float = 0.8
     max_rms_px: float = 0.6
-    min_contrast: float = 12.0
+    min_contrast: float = 6.0
     onnx_min_confidence: float = 0.35
     sigma_floor_px: float = 0.05
     depth_sigma_floor_m: float = 0.0005
     depth_inlier_m: float = 0.015
     track_max_misses: int = 4
+    good_quality: float = 0.7
 
 
 @dataclass
@@ -213,7 +216,7 @@ class _Fit:
 
     @property
     def quality(self) -> float:
-        return self.inlier_fraction * min(1.0, self.contrast / 40.0)
+        return self.inlier_fraction * min(1.0, self.contrast / 15.0)
 
 
 @dataclass
@@ -250,6 +253,17 @@ def _refine(fr: _Frame, guess: Circle) -> _Fit | tuple[int, str]:
     r = guess.r
     if not (r > 1.5 and math.isfinite(guess.cx) and math.isfinite(guess.cy)):
         return _reject(pb.REJECT_NOT_FOUND, f"degenerate circle guess r={r:.2f}px")
+    if (
+        guess.cx - r < -0.1 * r
+        or guess.cy - r < -0.1 * r
+        or guess.cx + r > w - 1 + 0.1 * r
+        or guess.cy + r > h - 1 + 0.1 * r
+    ):
+        return _reject(
+            pb.REJECT_BORDER,
+            f"ball cut by the image border (circle {guess.cx:.0f},{guess.cy:.0f} "
+            f"r={r:.1f}px in {w}x{h})",
+        )
     # working window, smoothed locally
     pad = 1.7 * r + 6
     x0, y0 = max(int(guess.cx - pad), 0), max(int(guess.cy - pad), 0)
@@ -291,10 +305,16 @@ def _refine(fr: _Frame, guess: Circle) -> _Fit | tuple[int, str]:
     if pts2.shape[0] < 12:
         return _reject(pb.REJECT_POOR_FIT, f"only {pts2.shape[0]} silhouette edges")
     rays = pixels_to_rays(s, pts2)
+    # depth silhouettes are pixel-quantised and have holes at the rim: looser thresholds
+    # (the sphere fit on the depth pixels dominates the depth estimate anyway)
+    is_depth = fr.depth_m is not None
+    inlier_px = 1.2 if is_depth else cfg.inlier_px
+    min_frac = 0.45 if is_depth else cfg.min_inlier_fraction
+    max_rms = 1.0 if is_depth else cfg.max_rms_px
     try:
         cone, inl = ransac_cone(
             rays,
-            threshold_rad=cfg.inlier_px / fr.f_px,
+            threshold_rad=inlier_px / fr.f_px,
             rng=fr.rng,
             sigma_floor_rad=cfg.sigma_floor_px / fr.f_px,
         )
@@ -304,9 +324,9 @@ def _refine(fr: _Frame, guess: Circle) -> _Fit | tuple[int, str]:
     res_all, _alpha = cone_angles(rays, cone.w)
     res_px = res_all[inl] * fr.f_px
     rms = float(np.sqrt(np.mean(res_px * res_px))) if res_px.size else math.inf
-    if frac < cfg.min_inlier_fraction:
+    if frac < min_frac:
         return _reject(pb.REJECT_POOR_FIT, f"{frac:.0%} of silhouette rays on the cone")
-    if rms > cfg.max_rms_px:
+    if rms > max_rms:
         return _reject(pb.REJECT_POOR_FIT, f"silhouette residual {rms:.2f}px rms")
     centre = cone.centre_m(fr.radius_m)
     cov = cone.centre_covariance_m2(fr.radius_m)
@@ -472,7 +492,10 @@ def detect_frame(
         consider([pred], state.detector)
     # 2. the coarse detectors
     coarse_u8: npt.NDArray[np.uint8] | None = None
-    if best is None and not timed_out:
+    def searching() -> bool:
+        return (best is None or best.quality < cfg.good_quality) and not timed_out
+
+    if searching():
         use_model = model is not None and detector in ("auto", "onnx")
         if use_model and model is not None:
             coarse_u8 = intensity_u8(sensor, img, None)
@@ -482,7 +505,7 @@ def detect_frame(
             consider(cands, pb.DETECTOR_ONNX)
             if best is None and detector == "onnx" and not cands:
                 failures.append((pb.REJECT_NOT_FOUND, "the model found no ball"))
-        if best is None and detector in ("auto", "hough") and not timed_out:
+        if searching() and detector in ("auto", "hough"):
             gray = intensity_u8(sensor, img, hint_rgb if sensor.modality is Modality.RGB else None)
             polarity = 1 if (sensor.modality is Modality.RGB and hint_rgb is not None) else 0
             if pred is not None:
@@ -495,7 +518,7 @@ def detect_frame(
                 )
                 consider(coarse_candidates(sensor, gray, ball_radius_m, roi=roi,
                                            polarity=polarity), pb.DETECTOR_HOUGH)
-            if best is None and not timed_out:
+            if searching():
                 cands = coarse_candidates(sensor, gray, ball_radius_m, polarity=polarity)
                 if not consider(cands, pb.DETECTOR_HOUGH) and not cands:
                     failures.append((pb.REJECT_NOT_FOUND, "no circle found"))
@@ -506,8 +529,8 @@ def detect_frame(
         if timed_out and not failures:
             reason, detail = pb.REJECT_TIME_BUDGET, f"time budget {cfg.time_budget_s * 1e3:.0f} ms"
         elif failures:
-            # the most informative failure: border / radius / poor fit before not-found
-            order = [pb.REJECT_BORDER, pb.REJECT_RADIUS_INCONSISTENT, pb.REJECT_POOR_FIT,
+            # the candidate that got furthest through the checks explains the frame best
+            order = [pb.REJECT_RADIUS_INCONSISTENT, pb.REJECT_POOR_FIT, pb.REJECT_BORDER,
                      pb.REJECT_LOW_CONFIDENCE, pb.REJECT_NOT_FOUND]
             failures.sort(key=lambda f: order.index(f[0]) if f[0] in order else len(order))
             reason, detail = failures[0]

@@ -1,0 +1,175 @@
+"""Known-answer tests of detect_frame on frames rendered by the simulator (exact sphere
+projection through each sensor's distortion), for every modality, plus bad input."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import capture
+from detect import DetectConfig, Observation, TrackState, detect_frame, reason_name
+from schemas import Rig, SensorSpec
+from schemas.gen import ballcal_pb2 as pb
+
+R = 0.12  # lab4 ball radius, metres
+
+
+def centres_in_view(s: SensorSpec, n: int, seed: int, z_range=(1.5, 4.0)) -> list[np.ndarray]:
+    """Ball centres (sensor frame) whose silhouette lies well inside the image."""
+    rng = np.random.default_rng(seed)
+    out: list[np.ndarray] = []
+    while len(out) < n:
+        z = rng.uniform(*z_range)
+        c = np.array([rng.uniform(-0.3, 0.3) * z, rng.uniform(-0.22, 0.22) * z, z])
+        assert s.ref_from_sensor is not None
+        c_ref = s.ref_from_sensor.matrix @ np.append(c, 1.0)
+        if capture.whole_ball_visible(s, c_ref[None, :3], R, margin_px=4.0)[0]:
+            out.append(c)
+    return out
+
+
+def run(s: SensorSpec, img: np.ndarray, **kw: object) -> Observation:
+    return detect_frame(s, img, R, detector="hough", hint_rgb=(255, 110, 0), **kw)  # type: ignore[arg-type]
+
+
+# tolerances: 3D centre error as a fraction of range (rgb/mono target 0.2 % median);
+# IR is blurred and limb-darkened (documented bias ~0.7 %); depth in millimetres.
+LIMITS = {
+    "rgb": (0.002, 0.006),
+    "mono": (0.002, 0.008),
+    "ir": (0.015, 0.03),
+}
+
+
+@pytest.mark.parametrize("name", ["rgb", "mono", "ir"])
+def test_intensity_known_answer(lab_rig: Rig, name: str) -> None:
+    s = lab_rig.sensor(name)
+    rng = np.random.default_rng(7)
+    rel = []
+    missed = []
+    for i, c in enumerate(centres_in_view(s, 10, seed=11)):
+        img = capture.render_frame(s, c, R, rng=rng, clutter="moderate")
+        obs = run(s, img, seed=i)
+        if not obs.detected:  # e.g. half the silhouette on a wall of the same grey
+            missed.append(obs.detail)
+            continue
+        assert obs.reason == pb.REJECT_NONE and obs.detector == pb.DETECTOR_HOUGH
+        assert obs.centre_m is not None and obs.covariance_m2 is not None
+        rel.append(np.linalg.norm(obs.centre_m - c) / np.linalg.norm(c))
+        # the covariance is a real covariance, much larger along the ray than across
+        u = c / np.linalg.norm(c)
+        w = np.linalg.eigvalsh(obs.covariance_m2)
+        assert w[0] > 0 and u @ obs.covariance_m2 @ u > 20 * w[0]
+    assert len(missed) <= 2, missed
+    med, worst = LIMITS[name]
+    assert np.median(rel) < med, rel
+    assert max(rel) < worst, rel
+
+
+def test_rgb_exact_render_is_very_accurate(lab_rig: Rig) -> None:
+    s = lab_rig.sensor("rgb")
+    rng = np.random.default_rng(3)
+    for i, c in enumerate(centres_in_view(s, 4, seed=5)):
+        img = capture.render_frame(s, c, R, rng=rng, noise=False, clutter="none")
+        obs = run(s, img, seed=i)
+        assert obs.detected and obs.centre_m is not None
+        assert np.linalg.norm(obs.centre_m - c) < 0.002 * np.linalg.norm(c)
+        assert obs.fit_residual < 0.3  # px rms on the silhouette
+
+
+def test_depth_known_answer(lab_rig: Rig) -> None:
+    s = lab_rig.sensor("depth")
+    rng = np.random.default_rng(8)
+    errs = []
+    for i, c in enumerate(centres_in_view(s, 8, seed=12, z_range=(1.5, 2.5))):
+        img = capture.render_frame(s, c, R, rng=rng, clutter="moderate")  # Kinect-like noise
+        assert img.dtype == np.uint16
+        obs = detect_frame(s, img, R, detector="hough", seed=i)
+        assert obs.detected, obs.detail
+        assert obs.detector == pb.DETECTOR_DEPTH
+        assert obs.centre_m is not None
+        errs.append(np.linalg.norm(obs.centre_m - c))
+    assert np.median(errs) < 0.005  # ≤ 5 mm median at ~2 m
+    assert max(errs) < 0.012
+
+
+def test_tracking_follows_and_recovers(lab_rig: Rig) -> None:
+    s = lab_rig.sensor("mono")
+    rng = np.random.default_rng(2)
+    state = TrackState()
+    path = [np.array([-0.3 + 0.02 * k, 0.1, 2.5]) for k in range(6)]
+    path.append(np.array([0.5, -0.3, 3.0]))  # a jump: the track is lost and must recover
+    for i, c in enumerate(path):
+        obs = run(s, capture.render_frame(s, c, R, rng=rng), state=state, seed=i)
+        assert obs.detected, (i, obs.detail)
+        assert obs.centre_m is not None
+        assert np.linalg.norm(obs.centre_m - c) < 0.01 * np.linalg.norm(c)
+    assert state.circle is not None and state.misses == 0
+
+
+def test_no_ball_is_not_found_not_a_false_detection(lab_rig: Rig) -> None:
+    rng = np.random.default_rng(9)
+    for name in ("rgb", "mono", "ir", "depth"):
+        s = lab_rig.sensor(name)
+        img = capture.render_frame(s, [0, 0, 2.0], R, rng=rng, clutter="moderate", visible=False)
+        obs = run(s, img)
+        assert not obs.detected, (name, obs.centre_m)
+        assert obs.reason != pb.REJECT_NONE and s.name in obs.detail
+
+
+def test_ball_cut_by_border(lab_rig: Rig) -> None:
+    s = lab_rig.sensor("rgb")
+    k = s.camera_matrix
+    z = 2.0
+    c = np.array([(s.width_px - 1 - k[0, 2]) / k[0, 0] * z, 0.0, z])  # centre on the right edge
+    img = capture.render_frame(s, c, R, rng=np.random.default_rng(0), clutter="none")
+    obs = run(s, img)
+    assert not obs.detected
+    assert reason_name(obs.reason) == "border", obs.detail
+
+
+def test_wrong_radius_is_inconsistent_with_depth(lab_rig: Rig) -> None:
+    s = lab_rig.sensor("depth")
+    c = np.array([0.1, 0.0, 2.0])
+    img = capture.render_frame(s, c, R, rng=np.random.default_rng(1), clutter="none")
+    obs = detect_frame(s, img, R * 0.6, detector="hough")
+    assert not obs.detected
+    assert obs.reason == pb.REJECT_RADIUS_INCONSISTENT, obs.detail
+
+
+@pytest.mark.parametrize(
+    ("shape", "dtype"),
+    [((240, 320, 3), np.uint8), ((480, 640), np.uint8), ((480, 640, 3), np.float32)],
+)
+def test_bad_images_are_marked(lab_rig: Rig, shape: tuple[int, ...], dtype: type) -> None:
+    s = lab_rig.sensor("rgb")
+    obs = run(s, np.zeros(shape, dtype=dtype))
+    if shape == (480, 640):  # a grey frame for an rgb sensor is fine: just no ball in it
+        assert not obs.detected and obs.reason == pb.REJECT_NOT_FOUND
+        return
+    assert not obs.detected
+    assert obs.reason == pb.REJECT_OTHER
+    assert "rgb" in obs.detail and ("640x480" in obs.detail or "uint8" in obs.detail)
+
+
+def test_time_budget_is_enforced(lab_rig: Rig) -> None:
+    s = lab_rig.sensor("mono")
+    img = capture.render_frame(s, [0, 0, 2.0], R, rng=np.random.default_rng(0), clutter="high")
+    obs = run(s, img, config=DetectConfig(time_budget_s=0.0))
+    assert not obs.detected and obs.reason == pb.REJECT_TIME_BUDGET
+    # and a whole heavy-clutter search stays far below the seconds Hough can take
+    state = TrackState()
+    worst = max(run(s, img, state=state).elapsed_s for _ in range(3))
+    assert worst < 0.5
+
+
+def test_observation_proto_round_trip(lab_rig: Rig) -> None:
+    s = lab_rig.sensor("rgb")
+    c = np.array([0.2, 0.1, 2.2])
+    obs = run(s, capture.render_frame(s, c, R, rng=np.random.default_rng(0)))
+    msg = obs.to_proto(frame_index=7, source_stamp_ns=123, frame_id=s.frame_id)
+    back = pb.BallObservation.FromString(msg.SerializeToString())
+    assert back.detected and back.frame_index == 7 and back.source_stamp_ns == 123
+    assert np.allclose(back.centre_m, obs.centre_m)
+    cov = np.array(back.covariance_m2).reshape(3, 3)
+    assert np.allclose(cov, cov.T) and np.all(np.linalg.eigvalsh(cov) > 0)
