@@ -9,6 +9,8 @@ import pytest
 import yaml
 
 from replay.cli import main
+from replay.commands.replay_cmd import load_calibration_file
+from replay.errors import ReplayError
 from schemas import Rig, load_rig
 from tests.test_review import (
     N_FRAMES,
@@ -135,3 +137,59 @@ def test_replay_errors(
     assert not out.exists()
     with pytest.raises(SystemExit):
         main(["replay", str(logs[0])])  # one of --rrd / --spawn / --serve-web is required
+
+
+def test_replay_reads_calibrate_output_document(
+    tmp_path: Path, rig: Rig, logs: tuple[Path, Path]
+) -> None:
+    """The ``calibrate/output.py`` layout: sensors as a list, per-sensor methods, notes."""
+    import json
+
+    final = _calibration(rig, 0.003)
+    spw = _calibration(rig, 0.02)
+    doc = {
+        "ballcal_calibration": 1,
+        "reference": "rgb",
+        "method": "mpw-refine",
+        "sensors": [
+            {
+                "sensor": name,
+                "parent_frame": "rgb",
+                "child_frame": rig.sensor(name).frame_id,
+                "method": "mpw-refine",
+                "parent_from_child": final[name].tolist(),
+                "methods": {
+                    "spw": {"parent_from_child": spw[name].tolist()},
+                    "mpw-refine": {"parent_from_child": final[name].tolist()},
+                },
+            }
+            for name in ("mono", "ir", "depth")
+        ],
+        "uncalibrated": [],
+        "skipped_pairs": [
+            {"parent": "ir", "child": "depth", "common_samples": 3, "reason": "too few points"}
+        ],
+        "warnings": ["ir: trajectory poorly conditioned"],
+    }
+    calib = tmp_path / "cap.calib.json"
+    calib.write_text(json.dumps(doc), encoding="utf-8")
+    out = tmp_path / "doc.rrd"
+    assert main(["replay", str(logs[1]), "--calib", str(calib), "--rrd", str(out)]) == 0
+    row = _rows(out, "/calibration/depth")[0]
+    assert row["method"] == ["mpw-refine"]
+    np.testing.assert_allclose(
+        np.asarray(row["parent_from_child"]).reshape(4, 4), final["depth"], atol=1e-9, rtol=0
+    )
+    spw_row = _rows(out, "/calibration/spw/depth")[0]
+    assert spw_row["Transform3D:child_frame"] == ["depth_spw"]
+    np.testing.assert_allclose(
+        np.asarray(spw_row["parent_from_child"]).reshape(4, 4), spw["depth"], atol=1e-9, rtol=0
+    )
+    log = [(r["TextLog:level"][0], r["TextLog:text"][0]) for r in _rows(out, "/review/log")]
+    assert ("WARN", "warning: ir: trajectory poorly conditioned") in log
+    assert any(level == "WARN" and "ir-depth skipped" in text for level, text in log)
+
+    doc["reference"] = "mono"
+    calib.write_text(json.dumps(doc), encoding="utf-8")
+    with pytest.raises(ReplayError, match="reference 'mono' differs"):
+        load_calibration_file(calib, rig)

@@ -14,6 +14,7 @@ import json
 import sys
 import time
 from collections.abc import Mapping
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -67,14 +68,88 @@ def _sensor_poses(node: Any, where: str, rig: Rig) -> tuple[Poses, dict[str, str
     return poses, methods
 
 
-def load_calibration_file(path: Path, rig: Rig) -> tuple[dict[str, Poses], str]:
-    """(method -> sensor -> ``ref_from_sensor``, final method) from a YAML/JSON file.
+@dataclass
+class LoadedCalibration:
+    """Poses read from a calibration file: method -> sensor -> ``ref_from_sensor``."""
 
-    Accepted: ``sensors: {name: {parent_from_child | ref_from_sensor | matrix:
-    4x4 rows, method?}}`` with an optional top-level ``method`` /
-    ``final_method``, plus optional ``methods: {method: {sensors: {...}}}`` (or
-    ``methods: {method: {name: {...}}}``) for the other methods. A calibration
-    MCAP log (``/calibration``) is read too.
+    calibrated: dict[str, Poses]
+    final_method: str
+    notes: list[str] = field(default_factory=list)
+
+
+def _check_parent(entry: Mapping[str, Any], where: str, rig: Rig) -> None:
+    ref_frame = rig.sensor(rig.reference).frame_id
+    parent = entry.get("parent_frame")
+    if isinstance(parent, str) and parent not in (ref_frame, rig.reference):
+        raise ReplayError(
+            f"{where}: parent_frame {parent!r} is not the reference frame {ref_frame!r}"
+        )
+
+
+def _sensor_list(
+    items: Any, where: str, rig: Rig, final: str | None
+) -> tuple[dict[str, Poses], str | None]:
+    """``calibrate/output.py`` documents: ``sensors: [{sensor, method, parent_from_child,
+    methods: {m: {parent_from_child}}}]``."""
+    by_frame = {s.frame_id: s.name for s in rig.sensors}
+    calibrated: dict[str, Poses] = {}
+    for i, entry in enumerate(items):
+        w = f"{where}[{i}]"
+        if not isinstance(entry, Mapping):
+            raise ReplayError(f"{w}: expected a mapping with 'sensor' and 'parent_from_child'")
+        name = entry.get("sensor") or by_frame.get(str(entry.get("child_frame", "")))
+        if not isinstance(name, str) or name not in rig.sensor_names:
+            raise ReplayError(
+                f"{w}: unknown sensor {name or entry.get('child_frame')!r}; rig "
+                f"{rig.name!r} has {', '.join(rig.sensor_names)}"
+            )
+        w = f"{where}.{name}"
+        _check_parent(entry, w, rig)
+        method = entry.get("method") if isinstance(entry.get("method"), str) else final
+        key = next((k for k in _MATRIX_KEYS if k in entry), None)
+        if key is not None:
+            calibrated.setdefault(method or "calibrated", {})[name] = _matrix(
+                entry[key], f"{w}.{key}"
+            )
+            final = final or method
+        methods = entry.get("methods") or {}
+        if not isinstance(methods, Mapping):
+            raise ReplayError(f"{w}.methods: expected a mapping of method name to pose")
+        for m, node in methods.items():
+            mkey = next((k for k in _MATRIX_KEYS if isinstance(node, Mapping) and k in node), None)
+            if mkey is None:
+                raise ReplayError(f"{w}.methods.{m}: no parent_from_child")
+            calibrated.setdefault(str(m), {})[name] = _matrix(node[mkey], f"{w}.methods.{m}.{mkey}")
+    return calibrated, final
+
+
+def _notes(data: Mapping[str, Any]) -> list[str]:
+    notes: list[str] = []
+    for p in data.get("skipped_pairs") or []:
+        if isinstance(p, Mapping):
+            notes.append(
+                f"warning: pair {p.get('parent')}-{p.get('child')} skipped "
+                f"({p.get('common_samples')} common samples): {p.get('reason')}"
+            )
+    uncal = data.get("uncalibrated") or []
+    if uncal:
+        notes.append(
+            f"warning: not calibrated (no path to the reference): {', '.join(map(str, uncal))}"
+        )
+    notes += [f"warning: {w}" for w in data.get("warnings") or []]
+    return notes
+
+
+def load_calibration_file(path: Path, rig: Rig) -> LoadedCalibration:
+    """Poses from a calibration YAML/JSON file or a calibration MCAP log.
+
+    Accepted: the ``calibrate/output.py`` document (``sensors:`` a list of
+    ``{sensor, parent_frame, child_frame, method, parent_from_child, methods:
+    {m: {parent_from_child}}}``, top-level ``method``, ``skipped_pairs``,
+    ``uncalibrated``, ``warnings`` become text-log lines), or the short form
+    ``sensors: {name: {parent_from_child | ref_from_sensor | matrix: 4x4 rows,
+    method?}}`` with optional ``methods: {method: {sensors: {...}}}``, or an
+    MCAP log with ``/calibration``.
     """
     if not path.is_file():
         raise ReplayError(f"{path}: no such calibration file")
@@ -95,11 +170,20 @@ def load_calibration_file(path: Path, rig: Rig) -> tuple[dict[str, Poses], str]:
         raise ReplayError(f"{path}: cannot parse calibration: {exc}") from exc
     if not isinstance(data, Mapping):
         raise ReplayError(f"{path}: expected a mapping at the top level")
-    calibrated: dict[str, Poses] = {}
+    ref = data.get("reference")
+    if isinstance(ref, str) and ref != rig.reference:
+        raise ReplayError(
+            f"{path}: reference {ref!r} differs from rig {rig.name!r}'s reference {rig.reference!r}"
+        )
     final = data.get("final_method", data.get("method"))
-    if "sensors" in data:
-        poses, per_sensor = _sensor_poses(data["sensors"], f"{path}: sensors", rig)
-        if not isinstance(final, str):
+    final = final if isinstance(final, str) else None
+    calibrated: dict[str, Poses] = {}
+    sensors = data.get("sensors")
+    if isinstance(sensors, list):
+        calibrated, final = _sensor_list(sensors, f"{path}: sensors", rig, final)
+    elif sensors is not None:
+        poses, per_sensor = _sensor_poses(sensors, f"{path}: sensors", rig)
+        if final is None:
             found = set(per_sensor.values())
             final = found.pop() if len(found) == 1 else "calibrated"
         calibrated[final] = poses
@@ -112,12 +196,12 @@ def load_calibration_file(path: Path, rig: Rig) -> tuple[dict[str, Poses], str]:
         calibrated.setdefault(str(method), {}).update(poses)
     if not calibrated:
         raise ReplayError(f"{path}: no poses; expected 'sensors:' or 'methods:'")
-    if not isinstance(final, str) or final not in calibrated:
+    if final is None or final not in calibrated:
         final = next(iter(calibrated))
-    return calibrated, final
+    return LoadedCalibration(calibrated, final, _notes(data))
 
 
-def _calibration_from_log(path: Path, rig: Rig) -> tuple[dict[str, Poses], str] | None:
+def _calibration_from_log(path: Path, rig: Rig) -> LoadedCalibration | None:
     from schemas import open_log, topics
 
     log = open_log(path)
@@ -137,7 +221,7 @@ def _calibration_from_log(path: Path, rig: Rig) -> tuple[dict[str, Poses], str] 
             final = method  # the last message's methods win
     if not calibrated:
         return None
-    return calibrated, final
+    return LoadedCalibration(calibrated, final)
 
 
 def _ground_truth(path: Path, rig: Rig) -> Poses | None:
@@ -193,17 +277,19 @@ def _replay(args: argparse.Namespace) -> int:
         centres_log = log_path
 
     decisions: list[str] = []
-    if args.calib is not None:
-        calibrated, final = load_calibration_file(Path(args.calib), rig)
-        decisions.append(f"calibration from {args.calib}: final method {final}")
+    loaded = (
+        load_calibration_file(Path(args.calib), rig)
+        if args.calib is not None
+        else _calibration_from_log(log_path, rig)
+    )
+    if loaded is not None:
+        calibrated, final = loaded.calibrated, loaded.final_method
+        source = args.calib if args.calib is not None else f"{log_path} /calibration"
+        decisions.append(f"calibration from {source}: final method {final}")
+        decisions += loaded.notes
     else:
-        from_log = _calibration_from_log(log_path, rig)
-        if from_log is not None:
-            calibrated, final = from_log
-            decisions.append(f"calibration from {log_path} /calibration: final method {final}")
-        else:
-            calibrated, final = {"nominal": _nominal(rig)}, "nominal"
-            decisions.append("no calibration given: sensor frames at the rig's nominal poses")
+        calibrated, final = {"nominal": _nominal(rig)}, "nominal"
+        decisions.append("no calibration given: sensor frames at the rig's nominal poses")
     ground_truth = _ground_truth(log_path, rig)
     if ground_truth is None and centres_log is not None and centres_log != log_path:
         ground_truth = _ground_truth(centres_log, rig)
