@@ -93,33 +93,33 @@ def all_paths_sums(
         position[masks] = np.arange(masks.size)
         layers.append(masks)
 
-    # Layer 1: masks {v}, F = ˢT̃ᵥ
+    # Layer 1: masks {v}, F = ˢT̃ᵥ. Layout F[m, i, v, j] = (F[S_m, v])[i, j], so that
+    # one layer's step is a single (m·4, n·4) @ (n·4, n·4) product without copies.
     masks = layers[1]
-    f = np.zeros((masks.size, n, 4, 4))
+    f = np.zeros((masks.size, 4, n, 4))
     cnt = np.zeros((masks.size, n))
     v_of = np.array([int(m).bit_length() - 1 for m in masks])
-    f[np.arange(masks.size), v_of] = t_sv[v_of]
+    f[np.arange(masks.size), :, v_of, :] = t_sv[v_of]
     cnt[np.arange(masks.size), v_of] = adj[source, others][v_of]
     for length in range(1, top + 1):
-        sums[others, length - 1] = f.sum(axis=0)
+        sums[others, length - 1] = f.sum(axis=0).transpose(1, 0, 2)
         counts[others, length - 1] = cnt.sum(axis=0)
         if length == top:
             break
         m_l = masks.size
-        # G[m, u] = Σ_v F[m, v] · ᵛT̃ᵤ as one (m_l·4, n·4) @ (n·4, n·4) product
-        g = (f.transpose(0, 2, 1, 3).reshape(m_l * 4, n * 4) @ t_flat).reshape(m_l, 4, n, 4)
+        # G[m, :, u, :] = Σ_v F[S_m, v] · ᵛT̃ᵤ
+        g = (f.reshape(m_l * 4, n * 4) @ t_flat).reshape(m_l, 4, n, 4)
         gc = cnt @ c_vu
         nxt = layers[length + 1]
-        f_next = np.zeros((nxt.size, n, 4, 4))
+        f_next = np.zeros((nxt.size, 4, n, 4))
         c_next = np.zeros((nxt.size, n))
         for u in range(n):
             bit = 1 << u
-            sel = (masks & bit) == 0
-            if not sel.any():
-                continue
-            dest = position[masks[sel] | bit]
-            f_next[dest, u] = g[sel, :, u, :]
-            c_next[dest, u] = gc[sel, u]
+            # every next-layer mask holding u comes from exactly one mask without u
+            dest = np.flatnonzero(nxt & bit)
+            src = position[nxt[dest] ^ bit]
+            f_next[dest, :, u, :] = g[src, :, u, :]
+            c_next[dest, u] = gc[src, u]
         f, cnt, masks = f_next, c_next, nxt
     return sums, counts
 
