@@ -17,6 +17,14 @@ from capture.camera import (
 )
 from capture.errors import CaptureError
 from capture.faults import FaultSpec
+from capture.recorder import (
+    FRAME_SETS_TOPIC,
+    CaptureResult,
+    SensorStats,
+    SensorStatus,
+    StatusSnapshot,
+    record,
+)
 from capture.render import BallLayer, ball_bbox, ball_layer, depth_noise_std_m, render_frame
 from capture.scene import BoxProp, Scene, SphereProp
 from capture.simulate import (
@@ -25,6 +33,17 @@ from capture.simulate import (
     SimulationSummary,
     capture_times_s,
     simulate,
+)
+from capture.sources import (
+    ArraySource,
+    DeviceSource,
+    Frame,
+    FrameSource,
+    ImageFolderSource,
+    RealSenseSource,
+    SimSource,
+    VideoFileSource,
+    make_sources,
 )
 from capture.trajectory import (
     Trajectory,
@@ -36,25 +55,40 @@ from capture.trajectory import (
 
 __all__ = [
     "DEFAULT_START_NS",
+    "FRAME_SETS_TOPIC",
+    "ArraySource",
     "BallLayer",
     "BoxProp",
     "CaptureError",
+    "CaptureResult",
+    "DeviceSource",
     "FaultSpec",
+    "Frame",
+    "FrameSource",
+    "ImageFolderSource",
     "RayGrid",
+    "RealSenseSource",
     "Scene",
     "SensorSimCounts",
+    "SensorStats",
+    "SensorStatus",
+    "SimSource",
     "SimulationSummary",
     "SphereProp",
+    "StatusSnapshot",
     "Trajectory",
+    "VideoFileSource",
     "ball_bbox",
     "ball_layer",
     "capture_times_s",
     "common_volume_samples",
     "depth_noise_std_m",
     "distort",
+    "make_sources",
     "make_trajectory",
     "project_points",
     "ray_grid",
+    "record",
     "render_frame",
     "sensor_from_ref_matrix",
     "simulate",

@@ -81,6 +81,43 @@ def _simulate(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+def _capture(args: argparse.Namespace) -> int:
+    from capture import make_sources, record
+    from replay.presets import resolve_rig
+    from schemas import load_rig
+
+    rig = load_rig(resolve_rig(args.rig))
+    sources = make_sources(rig, realtime=args.realtime, seed=args.seed, sim_frames=args.frames)
+    shown = False
+
+    def status(snap: Any) -> None:
+        nonlocal shown
+        if not args.quiet:
+            sys.stderr.write("\rcapture: " + snap.line() + "   ")
+            sys.stderr.flush()
+            shown = True
+
+    try:
+        result = record(
+            rig,
+            args.output,
+            sources,
+            sync=args.sync,
+            tolerance_ms=args.tolerance_ms,
+            duration_s=args.duration,
+            max_frames=args.frames,
+            image_format=args.format,
+            jpeg_quality=args.quality,
+            status=status,
+        )
+    finally:
+        if shown:
+            sys.stderr.write("\n")
+    if not args.quiet:
+        print(result.describe())
+    return EXIT_OK
+
+
 def register(sub: Any) -> None:
     """Add ``simulate`` (and, where implemented, ``capture`` and ``import``)."""
     p = sub.add_parser(
@@ -126,3 +163,43 @@ def register(sub: Any) -> None:
     )
     p.add_argument("-q", "--quiet", action="store_true", help="no progress or summary")
     p.set_defaults(handler=_simulate)
+
+    p = sub.add_parser(
+        "capture",
+        help="record the rig's sources (devices, video files, image folders, sim) into MCAP",
+        description="Record every sensor of RIG from the source its rig YAML names "
+        "(source: {type: device|video|images|sim|realsense, ...}) into one capture log. "
+        "One reader thread per sensor, bounded queues, one writer; live status on stderr; "
+        "Ctrl-C finishes the file cleanly. Frames carry device and host timestamps and are "
+        "grouped into frame sets (hardware: shared timestamps; software: host receive "
+        "times within a tolerance); a summary counts every frame received, written and "
+        "dropped per sensor.",
+    )
+    p.add_argument("rig", help="rig YAML (each sensor with a source)")
+    p.add_argument("-o", "--output", required=True, help="output MCAP log")
+    p.add_argument("--duration", type=float, default=None, help="stop after this many seconds")
+    p.add_argument("--frames", type=int, default=None, help="stop after N frames per sensor")
+    p.add_argument(
+        "--sync",
+        default="auto",
+        choices=["auto", "hardware", "software"],
+        help="frame-set grouping: hardware (device stamps), software (host receive time); "
+        "auto: hardware unless a source is a live device",
+    )
+    p.add_argument(
+        "--tolerance-ms",
+        type=float,
+        default=None,
+        help="frame-set tolerance (default: 1 ms hardware, half the fastest frame period software)",
+    )
+    p.add_argument(
+        "--format",
+        default="jpeg",
+        choices=["jpeg", "png"],
+        help="colour/mono/IR encoding (depth is always lossless 16UC1)",
+    )
+    p.add_argument("--quality", type=int, default=90, help="JPEG quality (default 90)")
+    p.add_argument("--realtime", action="store_true", help="pace file sources at their frame rates")
+    p.add_argument("--seed", type=int, default=0, help="seed of sim sources")
+    p.add_argument("-q", "--quiet", action="store_true", help="no status or summary")
+    p.set_defaults(handler=_capture)

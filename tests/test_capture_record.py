@@ -1,0 +1,290 @@
+"""Real capture: image folders, video files, counting, Ctrl-C, kill -9, bad input."""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+import yaml
+
+from capture import (
+    FRAME_SETS_TOPIC,
+    ArraySource,
+    CaptureError,
+    DeviceSource,
+    ImageFolderSource,
+    Scene,
+    make_sources,
+    record,
+    render_frame,
+)
+from schemas import Rig, decode_image, load_rig, open_log, rig_to_dict, topics
+from tests.conftest import REPO
+
+
+def _frames(rig: Rig, name: str, n: int, seed: int = 0) -> list[np.ndarray]:
+    s = rig.sensor(name)
+    scene = Scene.default("low")
+    rng = np.random.default_rng(seed)
+    return [
+        render_frame(s, np.array([0.3 * i / n - 0.15, 0.0, 2.5]), 0.12, rng=rng, scene=scene)
+        for i in range(n)
+    ]
+
+
+def _write_folder(folder: Path, images: list[np.ndarray]) -> None:
+    import cv2
+
+    folder.mkdir(parents=True, exist_ok=True)
+    for i, img in enumerate(images):
+        out = img if img.ndim == 2 else cv2.cvtColor(img, cv2.COLOR_RGB2BGR)
+        assert cv2.imwrite(str(folder / f"{i:04d}.png"), out)
+
+
+def _rig_with_sources(rig: Rig, tmp: Path, sources: dict[str, dict[str, Any]]) -> Path:
+    d = rig_to_dict(rig)
+    d["sensors"] = [s for s in d["sensors"] if s["name"] in sources]
+    for s in d["sensors"]:
+        s["source"] = sources[s["name"]]
+    if d["reference"] not in sources:
+        d["reference"] = d["sensors"][0]["name"]
+    path = tmp / "rig.yaml"
+    path.write_text(yaml.safe_dump(d, sort_keys=False))
+    return path
+
+
+def _last_summary(path: Path) -> dict[str, Any]:
+    log = open_log(path)
+    msgs = [m.message for m in log.messages(topics=[topics.CAPTURE_SUMMARY])]
+    assert msgs, "no capture summary in the log"
+    return {s.sensor: s for s in msgs[-1].sensors}
+
+
+def test_capture_from_image_folders_and_a_video_end_to_end(lab_rig: Rig, tmp_path: Path) -> None:
+    import cv2
+
+    rgb = _frames(lab_rig, "rgb", 12)
+    depth = _frames(lab_rig, "depth", 12)
+    mono = _frames(lab_rig, "mono", 12)
+    _write_folder(tmp_path / "rgb", rgb)
+    _write_folder(tmp_path / "depth", depth)
+    s = lab_rig.sensor("mono")
+    vw = cv2.VideoWriter(
+        str(tmp_path / "mono.avi"),
+        cv2.VideoWriter.fourcc(*"MJPG"),
+        30,
+        (s.width_px, s.height_px),
+        False,
+    )
+    assert vw.isOpened()
+    for img in mono:
+        vw.write(img)
+    vw.release()
+    rig_path = _rig_with_sources(
+        lab_rig,
+        tmp_path,
+        {
+            "rgb": {"type": "images", "path": "rgb"},
+            "mono": {"type": "video", "path": "mono.avi"},
+            "depth": {"type": "images", "path": "depth"},
+        },
+    )
+    rig = load_rig(rig_path)
+    out = tmp_path / "field.mcap"
+    result = record(rig, out, make_sources(rig), image_format="png")
+    assert result.sync == "hardware"
+    log = open_log(out)
+    assert not log.truncated
+    assert log.rig == rig
+    got = {
+        n: [m for m in log.messages(topics=[rig.sensor(n).topics.image])] for n in rig.sensor_names
+    }
+    for n in rig.sensor_names:
+        assert len(got[n]) == 12
+        assert result.sensors[n].received == result.sensors[n].written == 12
+    # lossless: PNG colour and 16UC1 depth decode to exactly the source frames, in order
+    for i, m in enumerate(got["rgb"]):
+        np.testing.assert_array_equal(decode_image(m.message), rgb[i])
+    for i, m in enumerate(got["depth"]):
+        np.testing.assert_array_equal(decode_image(m.message), depth[i])
+    # the video went through MJPG: close, not exact
+    for i, m in enumerate(got["mono"]):
+        diff = np.abs(decode_image(m.message).astype(int) - mono[i].astype(int))
+        assert diff.mean() < 3.0
+    # shared 30 Hz stamps: 12 frame sets of all three sensors, 33.3 ms apart
+    sets = [m.message for m in log.messages(topics=[FRAME_SETS_TOPIC])]
+    assert len(sets) == 12 and all(sorted(fs.sensors) == ["depth", "mono", "rgb"] for fs in sets)
+    gaps = np.diff([fs.stamp_ns for fs in sets])
+    np.testing.assert_allclose(gaps, 1e9 / 30, atol=1e5)
+    summary = _last_summary(out)
+    assert {n: summary[n].frames_written for n in summary} == {"rgb": 12, "mono": 12, "depth": 12}
+
+
+class _LiveArray(ArraySource):
+    live = True
+
+
+def test_every_dropped_frame_is_counted(lab_rig: Rig, tmp_path: Path) -> None:
+    """A live source faster than the writer: drops happen and are all accounted for."""
+    rig = dataclasses.replace(lab_rig, sensors=(lab_rig.sensor("rgb"), lab_rig.sensor("ir")))
+    imgs = _frames(lab_rig, "rgb", 2)
+    irs = _frames(lab_rig, "ir", 2)
+    sources = {
+        "rgb": _LiveArray(rig.sensor("rgb"), imgs, frames=150),
+        "ir": ArraySource(rig.sensor("ir"), irs, frames=40),
+    }
+
+    def slow(_snap: Any) -> None:
+        time.sleep(0.004)  # a writer that falls behind
+
+    out = tmp_path / "drops.mcap"
+    result = record(
+        rig, out, sources, queue_frames=2, status=slow, status_interval_s=0.0, sync="software"
+    )
+    st = result.sensors["rgb"]
+    assert st.received == 150
+    assert st.dropped > 0
+    assert st.written + st.dropped == st.received
+    assert "queue full" in st.drop_detail
+    log = open_log(out)
+    assert log.topics()["/rgb/image"].message_count == st.written
+    # the file source is never dropped: it waits for the writer
+    assert result.sensors["ir"].written == 40 and result.sensors["ir"].dropped == 0
+    summary = _last_summary(out)
+    assert summary["rgb"].frames_dropped == st.dropped
+    assert summary["rgb"].frames_received == 150
+
+
+def test_bad_sources_are_clear_errors_and_write_nothing(lab_rig: Rig, tmp_path: Path) -> None:
+    rig = dataclasses.replace(lab_rig, sensors=(lab_rig.sensor("rgb"),))
+    out = tmp_path / "never.mcap"
+    with pytest.raises(
+        CaptureError,
+        match=r"sensor rgb \(device /dev/nonexistent-video9\): the device does not open",
+    ):
+        record(rig, out, {"rgb": DeviceSource(rig.sensor("rgb"), "/dev/nonexistent-video9")})
+    assert not out.exists()
+    (tmp_path / "empty").mkdir()
+    with pytest.raises(CaptureError, match=r"sensor rgb \(image folder .*empty\): no images"):
+        record(rig, out, {"rgb": ImageFolderSource(rig.sensor("rgb"), tmp_path / "empty")})
+    assert not out.exists()
+    with pytest.raises(CaptureError, match="folder not found"):
+        record(rig, out, {"rgb": ImageFolderSource(rig.sensor("rgb"), tmp_path / "missing")})
+    rig_path = _rig_with_sources(lab_rig, tmp_path, {"rgb": {"type": "video", "path": "x.avi"}})
+    with pytest.raises(CaptureError, match=r"sensor rgb \(video file .*x.avi\): file not found"):
+        make_sources(load_rig(rig_path))["rgb"].open()
+
+
+def test_wrong_size_images_stop_the_capture_and_keep_what_was_written(
+    lab_rig: Rig, tmp_path: Path
+) -> None:
+    rig = dataclasses.replace(lab_rig, sensors=(lab_rig.sensor("rgb"), lab_rig.sensor("ir")))
+    good = _frames(lab_rig, "rgb", 5)
+    _write_folder(tmp_path / "rgb", [*good, np.zeros((100, 120, 3), np.uint8)])
+    _write_folder(tmp_path / "ir", _frames(lab_rig, "ir", 6))
+    out = tmp_path / "partial.mcap"
+    with pytest.raises(
+        CaptureError,
+        match=r"sensor rgb \(image folder .*\): 0005.png: image is 120x100, the rig says 640x480",
+    ):
+        record(
+            rig,
+            out,
+            {
+                "rgb": ImageFolderSource(rig.sensor("rgb"), tmp_path / "rgb"),
+                "ir": ImageFolderSource(rig.sensor("ir"), tmp_path / "ir"),
+            },
+        )
+    log = open_log(out)
+    assert not log.truncated  # closed cleanly
+    assert log.topics()["/rgb/image"].message_count == 5
+    frames = [decode_image(m.message) for m in log.messages(topics=["/rgb/image"])]
+    for a, b in zip(frames, good, strict=True):
+        assert np.abs(a.astype(int) - b.astype(int)).mean() < 3  # JPEG of the same frame
+
+
+def test_stop_event_finishes_cleanly(lab_rig: Rig, tmp_path: Path) -> None:
+    rig = dataclasses.replace(lab_rig, sensors=(lab_rig.sensor("ir"),))
+    src = ArraySource(rig.sensor("ir"), _frames(lab_rig, "ir", 1), frames=10_000, realtime=True)
+    stop = threading.Event()
+    threading.Timer(0.6, stop.set).start()
+    out = tmp_path / "stop.mcap"
+    result = record(rig, out, {"ir": src}, stop_event=stop)
+    n = result.sensors["ir"].written
+    assert 8 <= n <= 25  # ~0.6 s at 25 Hz
+    assert open_log(out).topics()["/ir/image"].message_count == n
+
+
+def _sim_rig(lab_rig: Rig, tmp_path: Path) -> Path:
+    return _rig_with_sources(lab_rig, tmp_path, {"rgb": {"type": "sim"}, "ir": {"type": "sim"}})
+
+
+def _start_capture(rig_path: Path, out: Path) -> subprocess.Popen[bytes]:
+    env = dict(os.environ, PYTHONPATH=str(REPO))
+    return subprocess.Popen(
+        [sys.executable, "-m", "replay", "capture", str(rig_path), "-o", str(out), "-q"],
+        cwd=REPO,
+        env=env,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+    )
+
+
+def _wait_for_growth(proc: subprocess.Popen[bytes], out: Path, min_bytes: int) -> None:
+    deadline = time.monotonic() + 40
+    while time.monotonic() < deadline:
+        if proc.poll() is not None:
+            raise AssertionError(f"capture exited early: {proc.stderr.read().decode()}")  # type: ignore[union-attr]
+        if out.exists() and out.stat().st_size > min_bytes:
+            return
+        time.sleep(0.1)
+    raise AssertionError("capture wrote nothing in 40 s")
+
+
+def test_kill_9_leaves_a_recoverable_log(lab_rig: Rig, tmp_path: Path) -> None:
+    rig_path = _sim_rig(lab_rig, tmp_path)
+    out = tmp_path / "killed.mcap"
+    proc = _start_capture(rig_path, out)
+    try:
+        _wait_for_growth(proc, out, 300_000)  # a few flushed chunks
+        time.sleep(0.5)
+    finally:
+        proc.send_signal(signal.SIGKILL)
+        proc.wait(timeout=10)
+    assert proc.returncode == -signal.SIGKILL
+    log = open_log(out)
+    assert log.truncated
+    assert log.recovery is not None and log.recovery.messages_recovered > 0
+    assert log.rig is not None and log.rig.sensor_names == ["rgb", "ir"]
+    imgs = list(log.messages(topics=["/rgb/image"]))
+    assert len(imgs) >= 10
+    for m in imgs[:3] + imgs[-3:]:
+        assert decode_image(m.message).shape == (480, 640, 3)
+
+
+def test_sigint_finishes_the_file_cleanly(lab_rig: Rig, tmp_path: Path) -> None:
+    rig_path = _sim_rig(lab_rig, tmp_path)
+    out = tmp_path / "ctrlc.mcap"
+    proc = _start_capture(rig_path, out)
+    try:
+        _wait_for_growth(proc, out, 100_000)
+    finally:
+        proc.send_signal(signal.SIGINT)
+        proc.wait(timeout=20)
+    assert proc.returncode == 0, proc.stderr.read().decode()  # type: ignore[union-attr]
+    log = open_log(out)
+    assert not log.truncated
+    summary = _last_summary(out)
+    for name in ("rgb", "ir"):
+        c = summary[name]
+        assert c.frames_written == log.topics()[f"/{name}/image"].message_count > 0
+        assert c.frames_received == c.frames_written + c.frames_dropped
