@@ -16,6 +16,14 @@ from calibrate.combine import (
 )
 from calibrate.errors import CalibrationError
 from calibrate.mpw import MpwEstimate, mpw_estimates
+from calibrate.output import (
+    calibration_document,
+    pose_fields,
+    report_table,
+    tf2_commands,
+    to_json,
+    to_yaml,
+)
 from calibrate.paths import (
     PATH_STRATEGIES,
     derived_transformation,
@@ -80,6 +88,7 @@ __all__ = [
     "all_paths_sums",
     "associate",
     "calibrate_rig",
+    "calibration_document",
     "chauvenet_outliers",
     "combine_all_paths",
     "combine_euler",
@@ -107,9 +116,14 @@ __all__ = [
     "paths_per_sensor",
     "permutations_count",
     "point_distances_m",
+    "pose_fields",
     "relative_errors",
+    "report_table",
     "select_paths",
     "simulate_tracks",
     "spw_chauvenet",
     "symmetric_relative_errors",
+    "tf2_commands",
+    "to_json",
+    "to_yaml",
 ]
