@@ -35,7 +35,7 @@ from detect.log import (
     DEFAULT_MODEL,
     DetectSummary,
     SensorSummary,
-    annotations,
+    annotation_message,
     default_model_path,
     detect_log,
 )
@@ -56,7 +56,7 @@ __all__ = [
     "SensorSummary",
     "SphereFit",
     "TrackState",
-    "annotations",
+    "annotation_message",
     "default_model_path",
     "detect_frame",
     "detect_log",

@@ -37,7 +37,8 @@ def depth_to_u8(depth: npt.NDArray[Any], far_m: float) -> npt.NDArray[np.uint8]:
     z = depth.astype(np.float32) * (np.float32(0.001) if depth.dtype == np.uint16 else 1.0)
     near = np.clip(255.0 * (1.0 - z / np.float32(far_m)), 0, 255)
     near[~(z > 0)] = 0
-    return near.astype(np.uint8)
+    out: npt.NDArray[np.uint8] = near.astype(np.uint8)
+    return out
 
 
 def depth_to_m(depth: npt.NDArray[Any]) -> npt.NDArray[np.float32]:
@@ -56,13 +57,16 @@ def hint_channel(
     """(H, W) uint8 similarity of each pixel's chroma to the ball colour hint (255 = same)."""
     import cv2
 
-    hsv_hint = cv2.cvtColor(np.uint8([[list(hint_rgb)]]), cv2.COLOR_RGB2HSV_FULL)[0, 0]
+    hsv_hint = cv2.cvtColor(np.array([[list(hint_rgb)]], dtype=np.uint8), cv2.COLOR_RGB2HSV_FULL)[
+        0, 0
+    ]
     hsv = cv2.cvtColor(rgb, cv2.COLOR_RGB2HSV_FULL)
     dh = np.abs(hsv[:, :, 0].astype(np.int16) - int(hsv_hint[0]))
     dh = np.minimum(dh, 256 - dh).astype(np.float32)  # hue distance, 0..128
     sat = hsv[:, :, 1].astype(np.float32) / 255.0
     sim = np.clip(255.0 - 4.0 * dh, 0, 255) * sat
-    return sim.astype(np.uint8)
+    out: npt.NDArray[np.uint8] = sim.astype(np.uint8)
+    return out
 
 
 def intensity_u8(
@@ -107,12 +111,14 @@ def hough_candidates(
     if h < 8 or w < 8:
         return [], time.perf_counter() - t0
     scale = min(1.0, max(target_min_radius_px / max(r_min_px, 1e-6), 0.25))
-    small = img if scale >= 0.999 else cv2.resize(
-        img, None, fx=scale, fy=scale, interpolation=cv2.INTER_AREA
+    small = (
+        img
+        if scale >= 0.999
+        else cv2.resize(img, None, fx=scale, fy=scale, interpolation=cv2.INTER_AREA)
     )
     s_real = small.shape[1] / w
-    r_lo = max(int(math.floor(r_min_px * s_real)), 2)
-    r_hi = max(int(math.ceil(r_max_px * s_real)), r_lo + 2)
+    r_lo = max(math.floor(r_min_px * s_real), 2)
+    r_hi = max(math.ceil(r_max_px * s_real), r_lo + 2)
     r_hi = min(r_hi, max(small.shape[:2]))
     out = cv2.HoughCircles(
         small,
@@ -159,23 +165,25 @@ def blob_candidates(
     import cv2
 
     t0 = time.perf_counter()
-    h, w = gray.shape[:2]
+    _h, w = gray.shape[:2]
     scale = min(1.0, max(target_min_radius_px / max(r_min_px, 1e-6), 0.125))
-    small = gray if scale >= 0.999 else cv2.resize(
-        gray, None, fx=scale, fy=scale, interpolation=cv2.INTER_AREA
+    small = (
+        gray
+        if scale >= 0.999
+        else cv2.resize(gray, None, fx=scale, fy=scale, interpolation=cv2.INTER_AREA)
     )
     sh, sw = small.shape[:2]
     s_real = sw / w
     img = small.astype(np.float32)
     r_lo = max(r_min_px * s_real, 2.0)
     r_hi = max(min(r_max_px * s_real, 0.45 * min(sh, sw)), r_lo * 1.01)
-    n_scales = max(2, int(math.ceil(math.log(r_hi / r_lo) / math.log(1.25))) + 1)
+    n_scales = max(2, math.ceil(math.log(r_hi / r_lo) / math.log(1.25)) + 1)
     radii = np.geomspace(r_lo, r_hi, n_scales)
     best = np.full((sh, sw), -1.0, dtype=np.float32)
     best_r = np.zeros((sh, sw), dtype=np.float32)
     for r in radii:
-        a = max(int(round(0.7 * r)), 1)  # inner box half size (inside the disc)
-        b = max(int(round(1.5 * r)), a + 1)  # outer box half size
+        a = max(round(0.7 * r), 1)  # inner box half size (inside the disc)
+        b = max(round(1.5 * r), a + 1)  # outer box half size
         ka, kb = 2 * a + 1, 2 * b + 1
         inner = cv2.boxFilter(img, -1, (ka, ka), borderType=cv2.BORDER_REFLECT)
         outer = cv2.boxFilter(img, -1, (kb, kb), borderType=cv2.BORDER_REFLECT)
@@ -253,7 +261,9 @@ def coarse_candidates(
         for lst in (first, second):
             if i < len(lst):
                 c = lst[i]
-                if all(math.hypot(c.cx - m.cx, c.cy - m.cy) > 0.3 * m.r or abs(c.r - m.r) > 0.3 * m.r
-                       for m in merged):
+                if all(
+                    math.hypot(c.cx - m.cx, c.cy - m.cy) > 0.3 * m.r or abs(c.r - m.r) > 0.3 * m.r
+                    for m in merged
+                ):
                     merged.append(c)
     return [Circle(c.cx + x0, c.cy + y0, c.r, c.score, c.source) for c in merged]

@@ -159,12 +159,12 @@ class Observation:
 
 def reason_name(reason: int) -> str:
     """Short lower-case name of a ``ballcal.RejectReason`` (``not_found``, ``border``...)."""
-    return str(pb.RejectReason.Name(reason)).removeprefix("REJECT_").lower()  # type: ignore[arg-type]
+    return str(pb.RejectReason.Name(reason)).removeprefix("REJECT_").lower()
 
 
 def detector_name(detector: int) -> str:
     """Short lower-case name of a ``ballcal.Detector`` (``hough``, ``onnx``, ``depth``)."""
-    return str(pb.Detector.Name(detector)).removeprefix("DETECTOR_").lower()  # type: ignore[arg-type]
+    return str(pb.Detector.Name(detector)).removeprefix("DETECTOR_").lower()
 
 
 # --------------------------------------------------------------------------- input checks
@@ -282,11 +282,16 @@ def _refine(fr: _Frame, guess: Circle) -> _Fit | tuple[int, str]:
     cxg, cyg = cx + x0, cy + y0
     # border: the silhouette must lie inside the image
     margin = 1.5
-    if cxg - rr < margin or cyg - rr < margin or cxg + rr > w - 1 - margin or (
-        cyg + rr > h - 1 - margin
+    if (
+        cxg - rr < margin
+        or cyg - rr < margin
+        or cxg + rr > w - 1 - margin
+        or (cyg + rr > h - 1 - margin)
     ):
-        return _reject(pb.REJECT_BORDER, f"ball cut by the image border (circle {cxg:.0f},"
-                       f"{cyg:.0f} r={rr:.1f}px in {w}x{h})")
+        return _reject(
+            pb.REJECT_BORDER,
+            f"ball cut by the image border (circle {cxg:.0f},{cyg:.0f} r={rr:.1f}px in {w}x{h})",
+        )
     if rr > pad - 3:
         win_fail = "circle grew beyond the search window"
         return _reject(pb.REJECT_POOR_FIT, win_fail)
@@ -377,7 +382,7 @@ def _depth_fit(fr: _Frame, sil: _Fit) -> _Fit | tuple[int, str]:
     # thin out large balls (bounded cost): at most ~1500 points, on a regular stride
     idx = np.flatnonzero(ok)
     if idx.size > 1500:
-        idx = idx[:: int(math.ceil(idx.size / 1500))]
+        idx = idx[:: math.ceil(idx.size / 1500)]
     px = np.stack([gx.ravel()[idx], gy.ravel()[idx]], axis=1)
     xy = pixels_to_normalized(s, px)
     zz = z.ravel()[idx]
@@ -403,8 +408,14 @@ def _depth_fit(fr: _Frame, sil: _Fit) -> _Fit | tuple[int, str]:
         )
     centre, cov = combine_estimates(sph.centre_m, sph.cov_m2, sil.centre_m, sil.cov_m2)
     return _Fit(
-        sil.circle, centre, cov, sph.rms_m, min(frac, sil.inlier_fraction), sil.contrast,
-        sil.edges, detector_depth=True,
+        sil.circle,
+        centre,
+        cov,
+        sph.rms_m,
+        min(frac, sil.inlier_fraction),
+        sil.contrast,
+        sil.edges,
+        detector_depth=True,
     )
 
 
@@ -448,8 +459,9 @@ def detect_frame(
     if img is None:
         if state is not None:
             state.update(None, state.detector)
-        return Observation(sensor.name, False, pb.REJECT_OTHER, problem,
-                           elapsed_s=time.perf_counter() - t0)
+        return Observation(
+            sensor.name, False, pb.REJECT_OTHER, problem, elapsed_s=time.perf_counter() - t0
+        )
     rng = np.random.default_rng(seed)
     is_depth = sensor.modality is Modality.DEPTH
     fr = _Frame(
@@ -463,7 +475,7 @@ def detect_frame(
         f_px=0.5 * float(sensor.camera_matrix[0, 0] + sensor.camera_matrix[1, 1]),
     )
     best: _Fit | None = None
-    best_det = pb.DETECTOR_UNSPECIFIED
+    best_det: int = pb.DETECTOR_UNSPECIFIED
     failures: list[tuple[int, str]] = []
     timed_out = False
 
@@ -492,6 +504,7 @@ def detect_frame(
         consider([pred], state.detector)
     # 2. the coarse detectors
     coarse_u8: npt.NDArray[np.uint8] | None = None
+
     def searching() -> bool:
         return (best is None or best.quality < cfg.good_quality) and not timed_out
 
@@ -516,8 +529,10 @@ def detect_frame(
                     min(int(pred.cx) + pad, sensor.width_px),
                     min(int(pred.cy) + pad, sensor.height_px),
                 )
-                consider(coarse_candidates(sensor, gray, ball_radius_m, roi=roi,
-                                           polarity=polarity), pb.DETECTOR_HOUGH)
+                consider(
+                    coarse_candidates(sensor, gray, ball_radius_m, roi=roi, polarity=polarity),
+                    pb.DETECTOR_HOUGH,
+                )
             if searching():
                 cands = coarse_candidates(sensor, gray, ball_radius_m, polarity=polarity)
                 if not consider(cands, pb.DETECTOR_HOUGH) and not cands:
@@ -527,17 +542,26 @@ def detect_frame(
         if state is not None:
             state.update(None, state.detector)
         if timed_out and not failures:
-            reason, detail = pb.REJECT_TIME_BUDGET, f"time budget {cfg.time_budget_s * 1e3:.0f} ms"
+            reason, detail = (
+                int(pb.REJECT_TIME_BUDGET),
+                f"time budget {cfg.time_budget_s * 1e3:.0f} ms",
+            )
         elif failures:
             # the candidate that got furthest through the checks explains the frame best
-            order = [pb.REJECT_RADIUS_INCONSISTENT, pb.REJECT_POOR_FIT, pb.REJECT_BORDER,
-                     pb.REJECT_LOW_CONFIDENCE, pb.REJECT_NOT_FOUND]
+            order: list[int] = [
+                pb.REJECT_RADIUS_INCONSISTENT,
+                pb.REJECT_POOR_FIT,
+                pb.REJECT_BORDER,
+                pb.REJECT_LOW_CONFIDENCE,
+                pb.REJECT_NOT_FOUND,
+            ]
             failures.sort(key=lambda f: order.index(f[0]) if f[0] in order else len(order))
-            reason, detail = failures[0]
+            reason, detail = int(failures[0][0]), failures[0][1]
         else:
-            reason, detail = pb.REJECT_NOT_FOUND, "no circle found"
-        return Observation(sensor.name, False, reason, f"sensor {sensor.name}: {detail}",
-                           elapsed_s=elapsed)
+            reason, detail = int(pb.REJECT_NOT_FOUND), "no circle found"
+        return Observation(
+            sensor.name, False, reason, f"sensor {sensor.name}: {detail}", elapsed_s=elapsed
+        )
     if state is not None:
         state.update(best.circle, best_det)
     return Observation(

@@ -142,7 +142,7 @@ def fit_cone(rays: F64, *, sigma_floor_rad: float = 0.0) -> ConeFit:
     sigma_alg = nw * math.sin(alpha) * sigma_ang
     ata = r.T @ r
     try:
-        cov_w = sigma_alg**2 * np.linalg.inv(ata)
+        cov_w: F64 = np.asarray(sigma_alg**2 * np.linalg.inv(ata), dtype=np.float64)
     except np.linalg.LinAlgError as exc:
         raise DetectError("degenerate cone: silhouette rays are collinear") from exc
     return ConeFit(w=w, axis=w / nw, half_angle_rad=alpha, residual_rad=res, cov_w=cov_w)
@@ -240,7 +240,8 @@ def _sphere_from_three(p: F64, radius_m: float) -> F64 | None:
     nhat = n / math.sqrt(nn)
     h = math.sqrt(h2)
     c1, c2 = cc + h * nhat, cc - h * nhat
-    return c1 if float(c1 @ c1) > float(c2 @ c2) else c2
+    out: F64 = c1 if float(c1 @ c1) > float(c2 @ c2) else c2
+    return out
 
 
 def fit_sphere_known_radius(
@@ -305,9 +306,7 @@ def fit_sphere_known_radius(
     return SphereFit(centre_m=centre, residual_m=res, inliers=inl, cov_m2=0.5 * (cov + cov.T))
 
 
-def combine_estimates(
-    a_m: F64, cov_a_m2: F64, b_m: F64, cov_b_m2: F64
-) -> tuple[F64, F64]:
+def combine_estimates(a_m: F64, cov_a_m2: F64, b_m: F64, cov_b_m2: F64) -> tuple[F64, F64]:
     """Information-weighted mean of two (3,) estimates with (3, 3) covariances (m²)."""
     ia = np.linalg.inv(cov_a_m2)
     ib = np.linalg.inv(cov_b_m2)

@@ -223,7 +223,7 @@ def _with_elapsed(obs: Observation, elapsed_s: float) -> Observation:
 # --------------------------------------------------------------------------- main side
 
 
-def annotations(sensor: SensorSpec, obs: Observation, stamp_ns: int) -> Any:
+def annotation_message(sensor: SensorSpec, obs: Observation, stamp_ns: int) -> Any:
     """``foxglove.ImageAnnotations`` overlay of one observation (circle + label)."""
     from foxglove_schemas_protobuf.ImageAnnotations_pb2 import ImageAnnotations
 
@@ -241,10 +241,7 @@ def annotations(sensor: SensorSpec, obs: Observation, stamp_ns: int) -> Any:
         c.outline_color.g, c.outline_color.a = 1.0, 1.0
         label.position.x = obs.circle.cx + obs.circle.r + 4
         label.position.y = obs.circle.cy
-        label.text = (
-            f"{detector_name(obs.detector)} {obs.confidence:.2f} "
-            f"z={obs.centre_m[2]:.3f} m"
-        )
+        label.text = f"{detector_name(obs.detector)} {obs.confidence:.2f} z={obs.centre_m[2]:.3f} m"
         label.text_color.g, label.text_color.a = 1.0, 1.0
     else:
         label.position.x, label.position.y = 8.0, 20.0
@@ -320,11 +317,7 @@ def detect_log(
 
             load_model(model, providers=providers)  # fail early, in this process, on a bad file
     wanted = set(sensors) if sensors is not None else None
-    cams = [
-        s
-        for s in rig.sensors
-        if s.modality.is_camera and (wanted is None or s.name in wanted)
-    ]
+    cams = [s for s in rig.sensors if s.modality.is_camera and (wanted is None or s.name in wanted)]
     if wanted is not None:
         unknown = wanted - {s.name for s in rig.sensors}
         if unknown:
@@ -352,7 +345,9 @@ def detect_log(
         import multiprocessing as mp
         from concurrent.futures import ProcessPoolExecutor
 
-        ctx = mp.get_context("forkserver" if "forkserver" in mp.get_all_start_methods() else "spawn")
+        ctx = mp.get_context(
+            "forkserver" if "forkserver" in mp.get_all_start_methods() else "spawn"
+        )
         executor = ProcessPoolExecutor(
             max_workers=workers, mp_context=ctx, initializer=_init_worker, initargs=init_args
         )
@@ -377,7 +372,9 @@ def detect_log(
                     frame_index=frame_index, source_stamp_ns=stamp_ns, frame_id=sensor.frame_id
                 )
                 writer.write(sensor.topics.ball, msg, stamp_ns)
-                writer.write(annotations_topic(name), annotations(sensor, obs, stamp_ns), stamp_ns)
+                writer.write(
+                    annotations_topic(name), annotation_message(sensor, obs, stamp_ns), stamp_ns
+                )
                 summary.sensors[name].add(obs)
                 if rr_log is not None:
                     rr_log.log(sensor, item, obs)

@@ -148,7 +148,7 @@ class OnnxDetector:
             axis=1,
         )
         cands = []
-        for i in nms(xyxy, scores, self.iou)[: self.max_candidates]:
+        for i in nms(xyxy.astype(np.float32), scores, self.iou)[: self.max_candidates]:
             cx, cy, bw, bh = boxes[i]
             cands.append(
                 Circle(

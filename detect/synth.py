@@ -20,9 +20,7 @@ from schemas.rig import Modality, SensorSpec
 F64 = npt.NDArray[np.float64]
 
 
-def silhouette_points_px(
-    sensor: SensorSpec, centre_m: F64, radius_m: float, n: int = 360
-) -> F64:
+def silhouette_points_px(sensor: SensorSpec, centre_m: F64, radius_m: float, n: int = 360) -> F64:
     """(n, 2) exact distorted pixel positions of the sphere's silhouette (cone rays projected)."""
     c = np.asarray(centre_m, dtype=np.float64)
     d = float(np.linalg.norm(c))
@@ -57,10 +55,10 @@ def silhouette_rays(centre_m: F64, radius_m: float, n: int = 64) -> F64:
 def ball_bbox_px(sensor: SensorSpec, centre_m: F64, radius_m: float) -> tuple[int, int, int, int]:
     """(x0, y0, x1, y1) integer pixel box (exclusive end) holding the silhouette, clipped."""
     pts = silhouette_points_px(sensor, centre_m, radius_m, 90)
-    x0 = max(int(math.floor(pts[:, 0].min())) - 2, 0)
-    y0 = max(int(math.floor(pts[:, 1].min())) - 2, 0)
-    x1 = min(int(math.ceil(pts[:, 0].max())) + 3, sensor.width_px)
-    y1 = min(int(math.ceil(pts[:, 1].max())) + 3, sensor.height_px)
+    x0 = max(math.floor(pts[:, 0].min()) - 2, 0)
+    y0 = max(math.floor(pts[:, 1].min()) - 2, 0)
+    x1 = min(math.ceil(pts[:, 0].max()) + 3, sensor.width_px)
+    y1 = min(math.ceil(pts[:, 1].max()) + 3, sensor.height_px)
     return x0, y0, max(x1, x0), max(y1, y0)
 
 
@@ -111,13 +109,24 @@ def _clutter(img: F64, rng: np.random.Generator, level: int, shape_value: Any) -
             cv2.circle(img, (cx, cy), size, col, int(rng.integers(1, 4)), cv2.LINE_AA)
         elif kind == 2:
             cv2.ellipse(
-                img, (cx, cy), (size, size // 2 + 2), float(rng.uniform(0, 180)), 0, 360, col,
-                int(rng.integers(1, 4)), cv2.LINE_AA,
+                img,
+                (cx, cy),
+                (size, size // 2 + 2),
+                float(rng.uniform(0, 180)),
+                0,
+                360,
+                col,
+                int(rng.integers(1, 4)),
+                cv2.LINE_AA,
             )
         else:
             cv2.line(
-                img, (cx, cy), (int(rng.integers(0, w)), int(rng.integers(0, h))), col,
-                int(rng.integers(1, 4)), cv2.LINE_AA,
+                img,
+                (cx, cy),
+                (int(rng.integers(0, w)), int(rng.integers(0, h))),
+                col,
+                int(rng.integers(1, 4)),
+                cv2.LINE_AA,
             )
 
 

@@ -148,8 +148,8 @@ def test_sphere_fit_on_synthetic_depth() -> None:
     fit = fit_sphere_known_radius(noisy, 0.12, rng=rng, threshold_m=0.01)
     assert np.linalg.norm(fit.centre_m - c) < 0.002  # ≤ 2 mm at 2 m
     assert fit.inliers[wild].mean() < 0.1
-    w, v = np.linalg.eigh(fit.cov_m2)
-    assert 0.0 < w[0] and math.sqrt(w[-1]) < 0.005
+    w, _v = np.linalg.eigh(fit.cov_m2)
+    assert w[0] > 0.0 and math.sqrt(w[-1]) < 0.005
 
 
 def test_sphere_fit_needs_points() -> None:

@@ -1,0 +1,186 @@
+"""detect_log and ``ballcal detect`` on a small simulated capture: one observation per frame
+and sensor, accuracy against the simulator's ground truth, bad frames marked (corrupt
+JPEG, wrong image size) while the run continues, deterministic output with workers."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import capture
+from detect import DetectError, detect_log
+from replay.cli import main
+from schemas import LogWriter, Rig, compressed_image, open_log, topics
+from schemas.gen import ballcal_pb2 as pb
+
+FRAMES = 36  # > one batch of 32 frames, so batching is exercised
+
+
+@pytest.fixture(scope="module")
+def capture_log(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """lab4 capture with two bad frames: rgb frame 5 a corrupt JPEG, mono frame 7 too small."""
+    from schemas import load_rig
+    from tests.conftest import RIGS
+
+    rig = load_rig(RIGS / "lab4.yaml")
+    d = tmp_path_factory.mktemp("detect_log")
+    clean = d / "clean.mcap"
+    capture.simulate(rig, clean, frames=FRAMES, seed=3)
+    out = d / "capture.mcap"
+    counts: dict[str, int] = {}
+    log = open_log(clean)
+    by_topic = {s.topics.image: s for s in rig.sensors}
+    with LogWriter(out, rig, kind="capture") as w:
+        for m in log.messages():
+            msg = m.message
+            s = by_topic.get(m.topic)
+            if s is not None:
+                i = counts.get(s.name, 0)
+                counts[s.name] = i + 1
+                if s.name == "rgb" and i == 5:
+                    msg.data = msg.data[: len(msg.data) // 3] + b"\x00garbage"
+                    msg.data = b"\xff\xd8" + b"\x13" * 100  # not decodable at all
+                if s.name == "mono" and i == 7:
+                    msg = compressed_image(np.zeros((120, 160), np.uint8), s.frame_id, 0)
+            w.write(m.topic, msg, m.log_time_ns, m.publish_time_ns)
+    return out
+
+
+def _observations(path: Path) -> list[tuple[str, int, bytes]]:
+    return [
+        (m.topic, m.log_time_ns, m.message.SerializeToString())
+        for m in open_log(path).messages()
+        if m.topic.endswith("/ball")
+    ]
+
+
+def test_detect_log_end_to_end(capture_log: Path, tmp_path: Path, lab_rig: Rig) -> None:
+    out = tmp_path / "c.centres.mcap"
+    seen: list[tuple[int, int]] = []
+    summary = detect_log(
+        capture_log, out, detector="hough", progress=lambda d, t: seen.append((d, t))
+    )
+    log = open_log(out)
+    assert log.kind == "centres"
+    assert log.metadata["ballcal.log"]["source_log"] == str(capture_log)
+    assert log.rig == lab_rig
+    cap = open_log(capture_log)
+    ctopics = cap.topics()
+    gt = {
+        m.log_time_ns: np.array(m.message.centre_ref_m)
+        for m in cap.messages(topics=[topics.GROUND_TRUTH_BALL])
+    }
+    stamps = np.array(sorted(gt))
+    log_topics = log.topics()
+    total = 0
+    for s in lab_rig.sensors:
+        n_img = ctopics[s.topics.image].message_count
+        total += n_img
+        assert log_topics[s.topics.ball].message_count == n_img
+        assert log_topics[topics.annotations_topic(s.name)].message_count == n_img
+        image_times = [m.log_time_ns for m in cap.messages(topics=[s.topics.image])]
+        obs = [m.message for m in log.messages(topics=[s.topics.ball])]
+        assert [o.frame_index for o in obs] == list(range(n_img))
+        assert [o.source_stamp_ns for o in obs] == image_times
+        errs = []
+        assert s.ref_from_sensor is not None
+        sensor_from_ref = np.linalg.inv(s.ref_from_sensor.matrix)
+        for o in obs:
+            assert o.sensor == s.name and o.frame_id == s.frame_id
+            if not o.detected:
+                assert o.reject_reason != pb.REJECT_NONE and o.reject_detail
+                continue
+            k = stamps[np.argmin(np.abs(stamps - o.source_stamp_ns))]
+            truth = sensor_from_ref[:3, :3] @ gt[int(k)] + sensor_from_ref[:3, 3]
+            errs.append(np.linalg.norm(np.array(o.centre_m) - truth) / np.linalg.norm(truth))
+        limit = 0.015 if s.name == "ir" else 0.003
+        assert np.median(errs) < limit, (s.name, np.median(errs))
+        ss = summary.sensors[s.name]
+        assert ss.frames == n_img and ss.detections == len(errs)
+        assert ss.detections >= n_img - 3, (s.name, ss.rejections)
+    assert summary.frames == total
+    assert seen[-1] == (total, total)
+    # the two bad frames are marked with their reasons
+    rgb5 = [m.message for m in log.messages(topics=["/rgb/ball"])][5]
+    assert not rgb5.detected and rgb5.reject_reason == pb.REJECT_DECODE_ERROR
+    assert "rgb" in rgb5.reject_detail
+    mono7 = [m.message for m in log.messages(topics=["/mono/ball"])][7]
+    assert not mono7.detected and mono7.reject_reason == pb.REJECT_OTHER
+    assert "160x120" in mono7.reject_detail and "752x480" in mono7.reject_detail
+    assert summary.sensors["rgb"].rejections.get("decode_error") == 1
+
+
+def test_workers_give_identical_output(capture_log: Path, tmp_path: Path) -> None:
+    one = tmp_path / "one.mcap"
+    two = tmp_path / "two.mcap"
+    detect_log(capture_log, one, detector="hough", workers=1, sensors=["rgb", "depth"])
+    detect_log(capture_log, two, detector="hough", workers=2, sensors=["rgb", "depth"])
+    a, b = _observations(one), _observations(two)
+    assert len(a) > 0 and a == b
+
+
+def test_cli_detect(capture_log: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    out = tmp_path / "cli.centres.mcap"
+    code = main(
+        ["detect", str(capture_log), "-o", str(out), "--detector", "hough", "--sensor", "ir"]
+    )
+    assert code == 0 and out.is_file()
+    captured = capsys.readouterr()
+    assert "frames/s" in captured.err  # progress on stderr
+    assert "ir" in captured.out and "frames in" in captured.out
+    assert set(open_log(out).topics()) == {"/ir/ball", "/ir/ball/annotations"}
+    # --quiet: nothing on stderr
+    code = main(
+        [
+            "detect",
+            str(capture_log),
+            "-o",
+            str(out),
+            "--detector",
+            "hough",
+            "--sensor",
+            "ir",
+            "--quiet",
+        ]
+    )
+    assert code == 0 and capsys.readouterr().err == ""
+
+
+def test_cli_bad_model_is_a_one_line_error(
+    capture_log: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    bad = tmp_path / "bad.onnx"
+    bad.write_text("not onnx")
+    out = tmp_path / "x.mcap"
+    code = main(["detect", str(capture_log), "--model", str(bad), "-o", str(out), "--quiet"])
+    assert code == 1
+    err = capsys.readouterr().err
+    assert "bad.onnx: not a loadable ONNX model" in err and err.count("\n") == 1
+    assert not out.exists() and not Path(str(out) + ".partial").exists()
+
+
+def test_bad_options(capture_log: Path, tmp_path: Path) -> None:
+    with pytest.raises(DetectError, match="expected one of auto, onnx, hough"):
+        detect_log(capture_log, tmp_path / "o.mcap", detector="yolo")
+    with pytest.raises(DetectError, match="no sensor"):
+        detect_log(capture_log, tmp_path / "o.mcap", sensors=["lidar9"])
+    with pytest.raises(DetectError, match="overwrite the input"):
+        detect_log(capture_log, capture_log)
+
+
+def test_rerun_recording(capture_log: Path, tmp_path: Path) -> None:
+    import rerun as rr
+
+    rrd = tmp_path / "d.rrd"
+    rec = rr.RecordingStream("ballcal-test", recording_id="t")
+    rec.save(str(rrd))
+    detect_log(
+        capture_log, tmp_path / "r.mcap", detector="hough", sensors=["rgb"], rerun_stream=rec
+    )
+    rec.disconnect()
+    from rerun.chunk import RrdReader
+
+    paths = {str(p) for p in RrdReader(str(rrd)).store().schema().entity_paths()}
+    assert {"/rgb/image", "/rgb/image/ball", "/rgb/ball_centre"} <= paths
