@@ -414,3 +414,33 @@ def test_blueprint_saved(full_rrd: Path, rig: Rig) -> None:
     assert len(views) == 1 + len(rig.sensors) + (len(rig.sensors) - 1) + 3
     spatial = [e for e in ents if e.endswith("/SpatialInformation")]
     assert len(spatial) == 1 + len(rig.sensors)
+
+
+def test_transform_graph_connected(full_rrd: Path) -> None:
+    """Every frame an entity lives in reaches the 3D view root ``tf#/`` through logged
+    relations, and every child frame is set by one entity only."""
+    parent_of: dict[str, str] = {}
+    owner: dict[str, str] = {}
+    used: set[str] = set()
+    for ch in _chunks(full_rrd):
+        batch = ch.to_record_batch()
+        names = batch.schema.names
+        for arch in ("Transform3D", "Pinhole"):
+            if f"{arch}:child_frame" not in names:
+                continue
+            children = batch.column(f"{arch}:child_frame").to_pylist()
+            parents = batch.column(f"{arch}:parent_frame").to_pylist()
+            for c, p in zip(children, parents, strict=True):
+                if not c:
+                    continue
+                assert owner.setdefault(c[0], ch.entity_path) == ch.entity_path, c[0]
+                assert parent_of.setdefault(c[0], p[0]) == p[0], c[0]
+        if "CoordinateFrame:frame" in names:
+            used |= {f[0] for f in batch.column("CoordinateFrame:frame").to_pylist() if f}
+    assert {"rgb_image_plane", "mono", "ir_ground_truth", "rgb"} <= used
+    for frame in used:
+        seen = [frame]
+        while seen[-1] != "tf#/":
+            assert seen[-1] in parent_of, f"{frame} is not connected to tf#/: {seen}"
+            seen.append(parent_of[seen[-1]])
+            assert len(seen) < 10

@@ -193,3 +193,31 @@ def test_replay_reads_calibrate_output_document(
     calib.write_text(json.dumps(doc), encoding="utf-8")
     with pytest.raises(ReplayError, match="reference 'mono' differs"):
         load_calibration_file(calib, rig)
+
+
+def _free_port() -> int:
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def test_replay_serve_web_until_interrupted(
+    monkeypatch: pytest.MonkeyPatch, logs: tuple[Path, Path], capsys: pytest.CaptureFixture[str]
+) -> None:
+    """--serve-web starts the gRPC server and web viewer, streams, then serves until Ctrl-C."""
+    import replay.commands.replay_cmd as cmd
+
+    def interrupt(_s: float) -> None:
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(cmd.time, "sleep", interrupt)
+    grpc_port, web_port = _free_port(), _free_port()
+    args = ["replay", str(logs[1]), "--max-frames", "2", "--serve-web"]
+    code = main([*args, "--port", str(grpc_port), "--web-port", str(web_port)])
+    assert code == 0
+    out = capsys.readouterr()
+    assert f"127.0.0.1:{grpc_port}" in out.out or f"localhost:{grpc_port}" in out.out
+    assert f"http://localhost:{web_port}" in out.out
+    assert "stopped serving" in out.err

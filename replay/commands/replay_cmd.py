@@ -250,9 +250,6 @@ def _nominal(rig: Rig) -> Poses:
 def _replay(args: argparse.Namespace) -> int:
     from replay.review import (
         ReviewData,
-        default_blueprint,
-        open_recording,
-        stream_review,
         write_review,
     )
     from schemas import load_rig, open_log, topics
@@ -320,34 +317,53 @@ def _replay(args: argparse.Namespace) -> int:
             f"(view with: rerun {args.rrd})"
         )
         return EXIT_OK
+    return _view(args, rig, capture_log, centres_log, review)
+
+
+def _view(
+    args: argparse.Namespace,
+    rig: Rig,
+    capture_log: Path | None,
+    centres_log: Path | None,
+    review: Any,
+) -> int:
+    """``--spawn`` / ``--serve-web``: stream to a viewer instead of a file."""
+    import rerun as rr
+
+    from replay.review import default_blueprint, open_recording, stream_review
+
     rec = open_recording()
     blueprint = default_blueprint(rig)
     try:
         if args.spawn:
-            rec.spawn(default_blueprint=blueprint)
+            rec.spawn(port=args.port, default_blueprint=blueprint)
         else:
-            import rerun as rr
-
-            uri = rec.serve_grpc(default_blueprint=blueprint)
+            uri = rec.serve_grpc(grpc_port=args.port, default_blueprint=blueprint)
             rr.serve_web_viewer(connect_to=uri, open_browser=False, web_port=args.web_port)
             print(f"serving {uri}; web viewer on http://localhost:{args.web_port or 9090}")
-    except Exception as exc:  # no viewer binary, port in use, ...
+    except Exception as exc:  # no viewer binary, no display, port in use, ...
+        rec.disconnect()
         raise ReplayError(f"cannot start the Rerun viewer: {exc}") from exc
-    stream_review(
-        rec,
-        rig=rig,
-        capture_log=capture_log,
-        centres_log=centres_log,
-        review=review,
-        max_frames=args.max_frames,
-        stride=args.stride,
-    )
-    rec.flush()
-    if args.serve_web:
-        print("press Ctrl-C to stop serving", file=sys.stderr)
-        while True:  # the server lives as long as the recording stream
-            time.sleep(3600)
-    rec.disconnect()
+    try:
+        stream_review(
+            rec,
+            rig=rig,
+            capture_log=capture_log,
+            centres_log=centres_log,
+            review=review,
+            max_frames=args.max_frames,
+            stride=args.stride,
+        )
+        rec.flush()
+        if args.serve_web:
+            print("serving until Ctrl-C", file=sys.stderr)
+            try:
+                while True:  # the server lives as long as the recording stream
+                    time.sleep(3600)
+            except KeyboardInterrupt:
+                print("stopped serving", file=sys.stderr)
+    finally:
+        rec.disconnect()
     return EXIT_OK
 
 
@@ -383,5 +399,6 @@ def register(sub: Any) -> None:
     out.add_argument("--rrd", default=None, help="write a .rrd file")
     out.add_argument("--spawn", action="store_true", help="spawn a native Rerun viewer")
     out.add_argument("--serve-web", action="store_true", help="serve a web viewer (until Ctrl-C)")
+    p.add_argument("--port", type=int, default=9876, help="gRPC port of the viewer / server (9876)")
     p.add_argument("--web-port", type=int, default=None, help="web viewer port (--serve-web)")
     p.set_defaults(handler=_replay)
