@@ -444,3 +444,13 @@ def test_transform_graph_connected(full_rrd: Path) -> None:
             assert seen[-1] in parent_of, f"{frame} is not connected to tf#/: {seen}"
             seen.append(parent_of[seen[-1]])
             assert len(seen) < 10
+
+
+def test_importing_costs_no_rerun() -> None:
+    code = (
+        "import sys, replay.review, replay.commands.replay_cmd, replay.cli\n"
+        "replay.cli.build_parser()\n"
+        "assert 'rerun' not in sys.modules, 'rerun imported at module level'\n"
+    )
+    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT)
+    assert res.returncode == 0, res.stderr
