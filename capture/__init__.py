@@ -26,6 +26,7 @@ from capture.recorder import (
     record,
 )
 from capture.render import BallLayer, ball_bbox, ball_layer, depth_noise_std_m, render_frame
+from capture.ros2 import ImportResult, import_ros2_bag
 from capture.scene import BoxProp, Scene, SphereProp
 from capture.simulate import (
     DEFAULT_START_NS,
@@ -66,6 +67,7 @@ __all__ = [
     "Frame",
     "FrameSource",
     "ImageFolderSource",
+    "ImportResult",
     "RayGrid",
     "RealSenseSource",
     "Scene",
@@ -84,6 +86,7 @@ __all__ = [
     "common_volume_samples",
     "depth_noise_std_m",
     "distort",
+    "import_ros2_bag",
     "make_sources",
     "make_trajectory",
     "project_points",

@@ -118,6 +118,35 @@ def _capture(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+def _import(args: argparse.Namespace) -> int:
+    from capture import CaptureError, import_ros2_bag
+    from replay.presets import resolve_rig
+    from schemas import load_rig
+
+    rig = load_rig(resolve_rig(args.rig))
+    mapping: dict[str, str] = {}
+    for item in args.topic or []:
+        if "=" not in item:
+            raise CaptureError(f"--topic {item!r}: expected SENSOR=/bag/topic")
+        name, topic = item.split("=", 1)
+        mapping[name.strip()] = topic.strip()
+    progress = ProgressLine("import", quiet=args.quiet)
+    try:
+        result = import_ros2_bag(
+            args.bag,
+            rig,
+            args.output,
+            topics=mapping or None,
+            image_format=args.format,
+            progress=progress,
+        )
+    finally:
+        progress.close()
+    if not args.quiet:
+        print(result.describe())
+    return EXIT_OK
+
+
 def register(sub: Any) -> None:
     """Add ``simulate`` (and, where implemented, ``capture`` and ``import``)."""
     p = sub.add_parser(
@@ -203,3 +232,23 @@ def register(sub: Any) -> None:
     p.add_argument("--seed", type=int, default=0, help="seed of sim sources")
     p.add_argument("-q", "--quiet", action="store_true", help="no status or summary")
     p.set_defaults(handler=_capture)
+
+    p = sub.add_parser(
+        "import",
+        help="convert a ROS 2 bag (MCAP) into a ballcal capture log",
+        description="Read sensor_msgs/msg/Image, CompressedImage and CameraInfo from a "
+        "ROS 2 MCAP bag (no ROS needed) and write a ballcal capture log for RIG. Each "
+        "sensor's image topic is given with --topic SENSOR=/bag/topic or found among the "
+        "usual names (/SENSOR/image_raw, /SENSOR/color/image_raw, ...).",
+    )
+    p.add_argument("bag", help="ROS 2 bag (.mcap)")
+    p.add_argument("--rig", required=True, help="rig YAML or preset name")
+    p.add_argument("-o", "--output", required=True, help="output MCAP log")
+    p.add_argument(
+        "--topic", action="append", metavar="SENSOR=TOPIC", help="bag image topic of a sensor"
+    )
+    p.add_argument(
+        "--format", default="jpeg", choices=["jpeg", "png"], help="encoding of raw colour frames"
+    )
+    p.add_argument("-q", "--quiet", action="store_true", help="no progress or summary")
+    p.set_defaults(handler=_import)
