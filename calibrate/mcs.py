@@ -17,10 +17,13 @@ Two ways of drawing the noise (``sharing``):
 * ``"independent"`` (the paper): every occurrence of a base transform, in every
   path, has its own draw; the paths are independent random variables, which is
   what eq. 22 assumes.
-* ``"shared"`` (what a real calibration sees): each pairwise transform ``ⁱT_j``
-  (i < j) is drawn once per sample (still from independent copies of the base
-  transforms) and reused, inverted where a path runs ``j → i``, by every path
-  through that pair. Paths are then correlated and eq. 22 is optimistic.
+* ``"shared"``: each pairwise transform ``ⁱT_j`` (i < j) is drawn once per
+  sample (still from independent copies of the base transforms) and reused,
+  inverted where a path runs ``j → i``, by every path through that pair.
+  Paths are then correlated and eq. 22 is optimistic.
+* ``"pairwise"`` (what a real calibration sees): every pairwise transform
+  ``ⁱT_j`` (i < j) is measured once, with eq. 21 noise on its own nominal
+  ``{x, y, z, φ, θ, ψ}``, and reused by every path through that pair.
 
 Per path and input uncertainty the simulation reports the mean and standard
 deviation of the six variables ``(φ, θ, ψ, t_x, t_y, t_z)`` of eq. 11 (Tables 2
@@ -48,7 +51,7 @@ import numpy.typing as npt
 from calibrate.combine import combine_euler, combine_svd, combine_translations
 from calibrate.errors import CalibrationError
 from calibrate.paths import enumerate_paths
-from calibrate.transforms import rpy_angles, rpy_matrix
+from calibrate.transforms import from_xyz_rpy, invert, rpy_angles, rpy_matrix, to_xyz_rpy
 
 Array = npt.NDArray[np.float64]
 PathT = tuple[int, ...]
@@ -113,10 +116,17 @@ class Pdf(StrEnum):
 
 
 class Sharing(StrEnum):
-    """How noise draws are shared between paths; see the module docstring."""
+    """How noise draws are shared between paths; see the module docstring.
+
+    ``independent`` and ``shared`` derive ``ⁱT_j`` (i, j ≠ 0) from two noisy
+    base copies as the paper does; ``pairwise`` instead draws every pairwise
+    transform once with its own eq. 21 noise on its own ``{x, y, z, φ, θ, ψ}``
+    and reuses it in every path, as a real calibration measures each pair once.
+    """
 
     INDEPENDENT = "independent"
     SHARED = "shared"
+    PAIRWISE = "pairwise"
 
 
 DEFAULT_SAMPLES = 100_000
@@ -230,30 +240,33 @@ def check_sigmas(
 class _Plan:
     """Which noisy base draws ("slots") build which pairwise transform of which path.
 
-    ``slot_sensor[s]``: the sensor n (≥ 1) whose ⁰T_n slot s is a noisy copy of.
+    ``slot_key[s] = (i, j)``: slot s is a noisy copy of the nominal ⁱT_j
+    (i = 0: a base transform ⁰T_j).
     ``edges[e] = (slot_a, slot_b)``: pairwise transform ``inv(slot_a) · slot_b``
     (slot_a = −1 means the reference: just slot_b). ``path_edges[k]``: for path
     k, the sequence of ``(edge, inverted)``.
     """
 
-    slot_sensor: tuple[int, ...]
+    slot_key: tuple[tuple[int, int], ...]
     edges: tuple[tuple[int, int], ...]
     path_edges: tuple[tuple[tuple[int, bool], ...], ...]
 
 
 def _make_plan(paths: Sequence[PathT], sharing: Sharing) -> _Plan:
-    slot_sensor: list[int] = []
+    slot_key: list[tuple[int, int]] = []
     edges: list[tuple[int, int]] = []
     shared: dict[tuple[int, int], int] = {}
 
     def new_edge(a: int, b: int) -> int:
         slot_a = -1
-        if a != 0:
-            slot_a = len(slot_sensor)
-            slot_sensor.append(a)
-        slot_b = len(slot_sensor)
-        slot_sensor.append(b)
-        edges.append((slot_a, slot_b))
+        if sharing is Sharing.PAIRWISE:
+            slot_key.append((a, b))
+        else:
+            if a != 0:
+                slot_a = len(slot_key)
+                slot_key.append((0, a))
+            slot_key.append((0, b))
+        edges.append((slot_a, len(slot_key) - 1))
         return len(edges) - 1
 
     path_edges: list[tuple[tuple[int, bool], ...]] = []
@@ -270,7 +283,7 @@ def _make_plan(paths: Sequence[PathT], sharing: Sharing) -> _Plan:
                 shared[key] = new_edge(*key)
             seq.append((shared[key], key != (a, b)))
         path_edges.append(tuple(seq))
-    return _Plan(tuple(slot_sensor), tuple(edges), tuple(path_edges))
+    return _Plan(tuple(slot_key), tuple(edges), tuple(path_edges))
 
 
 def _standard_noise(rng: np.random.Generator, pdf: Pdf, shape: tuple[int, ...]) -> Array:
@@ -294,6 +307,14 @@ def _inverse(r: Array, t: Array) -> tuple[Array, Array]:
     return r_t, -(r_t @ t[..., None])[..., 0]
 
 
+def _nominal(poses: Array, i: int, j: int) -> Array:
+    """(6,) nominal ``{x, y, z, φ, θ, ψ}`` of ⁱT_j = (⁰T_i)⁻¹ · ⁰T_j (sensor 0 = reference)."""
+    if i == 0:
+        return np.asarray(poses[j - 1], dtype=np.float64)
+    i_from_j = invert(from_xyz_rpy(*poses[i - 1])) @ from_xyz_rpy(*poses[j - 1])
+    return np.asarray(to_xyz_rpy(i_from_j), dtype=np.float64)
+
+
 def sample_paths(
     poses_xyz_rpy: npt.ArrayLike,
     paths: Sequence[PathT],
@@ -312,13 +333,13 @@ def sample_paths(
     """
     poses = np.asarray(poses_xyz_rpy, dtype=np.float64)
     plan = _make_plan(paths, sharing)
-    n_slots = len(plan.slot_sensor)
+    n_slots = len(plan.slot_key)
     if standard_noise.shape[0] != n_slots or standard_noise.shape[-1] != 6:
         raise CalibrationError(
             f"MCS: expected noise of shape ({n_slots}, C, 6), got {standard_noise.shape}"
         )
     scale = np.array([sigma_m] * 3 + [sigma_rad] * 3)
-    nominal = poses[np.asarray(plan.slot_sensor) - 1]  # (n_slots, 6)
+    nominal = np.array([_nominal(poses, i, j) for i, j in plan.slot_key])  # (n_slots, 6)
     params = nominal[:, None, :] + standard_noise * scale  # eq. 21
     slot_r = rpy_matrix(params[..., 3], params[..., 4], params[..., 5])  # (n_slots, C, 3, 3)
     slot_t = params[..., :3]
@@ -353,7 +374,7 @@ def sample_paths(
 
 def n_noise_slots(paths: Sequence[PathT], sharing: Sharing = Sharing.INDEPENDENT) -> int:
     """Number of noisy base-transform draws per sample (6 noise terms each)."""
-    return len(_make_plan(paths, sharing).slot_sensor)
+    return len(_make_plan(paths, sharing).slot_key)
 
 
 def path_variables(rotations: Array, t_m: Array) -> Array:

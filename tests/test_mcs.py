@@ -144,6 +144,18 @@ def test_shared_noise_cancels_the_gain_for_angles() -> None:
     assert abs(row.gain_pct[0] - 17.54) < Z * se_g
 
 
+def test_pairwise_noise_eq22_overstates_the_gain() -> None:
+    """Each pair measured once (``pairwise``): paths carry 1, 2, 2, 3, 3 draws, so eq. 22
+    gives 1 − √11/5 = 33.7 %, but the shared draws make the φ noise of the mean
+    (a01 + 2a02 + 2a03 − 2a12 − 2a13)/5 (variance 17σ²/25): measured G = 1 − √17/5."""
+    sigma, n = 1e-3, 20_000
+    row = run_mcs(sigmas_rad=[sigma], n_samples=n, seed=6, sharing="pairwise").rows[0]
+    se_g = 100.0 * se_std(sigma, n) / sigma
+    assert abs(row.gain_pct[0] - 100.0 * (1.0 - math.sqrt(11.0) / 5.0)) < Z * se_g
+    for measured in (row.gain_euler_pct[0], row.gain_svd_pct[0]):
+        assert abs(measured - 100.0 * (1.0 - math.sqrt(17.0) / 5.0)) < Z * se_g
+
+
 def test_translations_measured_equals_eq22_when_paths_independent() -> None:
     """The combined translation is the arithmetic mean, so with independent paths its
     variance is exactly Σσ_k²/K² (eq. 22): measured and eq. 22 agree within MC error."""
@@ -176,6 +188,12 @@ def test_sample_paths_without_noise_is_the_nominal_transform() -> None:
     np.testing.assert_allclose(t, np.broadcast_to(truth[:3, 3], t.shape), atol=1e-12)
     assert n_noise_slots(paths) == 17  # 1 + 3 + 3 + 5 + 5 (paper: 30 sources = 5·6 in path 4)
     assert n_noise_slots(paths, Sharing.SHARED) == 9  # 3 reference edges + 3 derived (2 each)
+    assert n_noise_slots(paths, Sharing.PAIRWISE) == 6  # the 6 pairs, one draw each
+    for sharing in Sharing:
+        z = np.zeros((n_noise_slots(paths, sharing), 2, 6))
+        r, t = sample_paths(poses, paths, 0.1, 0.1, z, sharing)
+        np.testing.assert_allclose(r, np.broadcast_to(truth[:3, :3], r.shape), atol=1e-12)
+        np.testing.assert_allclose(t, np.broadcast_to(truth[:3, 3], t.shape), atol=1e-12)
 
 
 def test_eq22_and_gain_formulas() -> None:

@@ -413,10 +413,12 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     p.add_argument("--max-length", type=int, default=None, help="all paths of length <= L")
     p.add_argument(
         "--sharing",
-        choices=["independent", "shared"],
+        choices=["independent", "shared", "pairwise"],
         default="independent",
         help="independent: every path has its own noise draws (the paper, eq. 22); shared: each "
-        "pairwise transform is drawn once per sample and reused by every path through it",
+        "derived pairwise transform is drawn once per sample and reused by every path through "
+        "it; pairwise: each pairwise transform is measured once with its own eq. 21 noise and "
+        "reused (a real calibration)",
     )
     p.add_argument(
         "--detail-sigma",
