@@ -35,6 +35,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from replay.errors import ReplayError
+from schemas.errors import SchemaError
 from schemas.rig import Modality, Rig, SensorSpec
 from schemas.topics import image_plane_frame
 
@@ -386,7 +387,11 @@ def log_capture(
             media = "image/png" if "png" in fmt else "image/jpeg"
             rec.log(m.topic, rr.EncodedImage(contents=m.message.data, media_type=media), plane)
             continue
-        img = decode_image(m.message)
+        try:
+            img = decode_image(m.message)
+        except SchemaError as exc:  # one bad frame must not hide the rest of the log
+            rec.log("/capture/log", rr.TextLog(f"{s.name} frame {i}: {exc}", level="WARN"))
+            continue
         if s.modality is Modality.DEPTH or m.message.encoding in ("16UC1", "32FC1"):
             meter = 1.0 if img.dtype == np.float32 else 1000.0
             rec.log(m.topic, rr.DepthImage(img, meter=meter), plane)

@@ -454,3 +454,21 @@ def test_importing_costs_no_rerun() -> None:
     )
     res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT)
     assert res.returncode == 0, res.stderr
+
+
+def test_corrupt_frame_is_skipped_and_reported(tmp_path: Path, rig: Rig) -> None:
+    s = rig.sensor("depth")
+    cap = tmp_path / "bad.mcap"
+    with LogWriter(cap, rig, kind="capture") as log:
+        for i in range(3):
+            msg = raw_image(np.full((s.height_px, s.width_px), 900, np.uint16), s.frame_id, i)
+            if i == 1:
+                msg.data = msg.data[:100]  # cut short
+            log.write(s.topics.image, msg, log_time_ns=T0_NS + i)
+    out = tmp_path / "bad.rrd"
+    write_review(out, rig=rig, capture_log=cap)
+    _verify(out)
+    assert sorted(r["frame"] for r in _rows(out, "/depth/depth")) == [0, 2]
+    (warn,) = _rows(out, "/capture/log")
+    assert warn["TextLog:level"] == ["WARN"]
+    assert warn["TextLog:text"][0].startswith("depth frame 1: raw image of depth")
