@@ -65,7 +65,13 @@ from calibrate.spw import (
     symmetric_relative_errors,
 )
 from calibrate.synthetic import lissajous_m, simulate_tracks
-from calibrate.tracks import ASSOCIATION_MODES, CentreTrack, associate
+from calibrate.tracks import (
+    ASSOCIATION_MODES,
+    Association,
+    CentreTrack,
+    associate,
+    associate_points,
+)
 
 __all__ = [
     "ASSOCIATION_MODES",
@@ -74,6 +80,7 @@ __all__ = [
     "PAIRWISE_MODES",
     "PATH_STRATEGIES",
     "REFINE_RULES",
+    "Association",
     "CalibrationError",
     "CentreTrack",
     "ChauvenetResult",
@@ -87,6 +94,7 @@ __all__ = [
     "Table7",
     "all_paths_sums",
     "associate",
+    "associate_points",
     "calibrate_rig",
     "calibration_document",
     "chauvenet_outliers",

@@ -2,7 +2,8 @@
 
 Workflow (paper section 5, with the MPW of section 3):
 
-1. associate every sensor pair by timestamps (or a shared frame index);
+1. associate every sensor pair by timestamps (nearest, or interpolated for
+   unsynchronised sensors) or a shared frame index;
    pairs with fewer than ``min_pair_points`` common samples, or degenerate
    geometry, are skipped (reported) and their edge is left out of the paths;
 2. SPW (Arun) per pair on the raw points → "raw" errors (eq. 24);
@@ -42,7 +43,7 @@ from calibrate.spw import (
     relative_errors,
     spw_chauvenet,
 )
-from calibrate.tracks import CentreTrack, associate
+from calibrate.tracks import Association, CentreTrack, associate_points
 from calibrate.transforms import invert
 
 Array = npt.NDArray[np.float64]
@@ -100,17 +101,26 @@ class SkippedPair:
 class PairResult:
     """SPW between two sensors: ``parent_from_child`` after Chauvenet.
 
-    ``parent_index``/``child_index``: (n,) indices into the two tracks of the
-    common samples; ``raw``: SPW on all of them; ``chauvenet``: the cleaned fit
-    and inlier mask (over the n common samples).
+    ``association``: the n common samples (points in both frames, parent
+    stamps, indices into both tracks); ``raw``: SPW on all of them;
+    ``chauvenet``: the cleaned fit and inlier mask (over the n samples).
     """
 
     parent: str
     child: str
-    parent_index: npt.NDArray[np.intp]
-    child_index: npt.NDArray[np.intp]
+    association: Association
     raw: PairwiseFit
     chauvenet: ChauvenetResult
+
+    @property
+    def parent_index(self) -> npt.NDArray[np.intp]:
+        """(n,) indices into the parent track of the common samples."""
+        return self.association.index_a
+
+    @property
+    def child_index(self) -> npt.NDArray[np.intp]:
+        """(n,) indices into the child track (nearest sample when interpolated)."""
+        return self.association.index_b
 
     @property
     def parent_from_child(self) -> Array:
@@ -223,15 +233,11 @@ class RigCalibration:
         return result.ref_from_sensor[key]
 
 
-def _pair_weights(
-    a: CentreTrack, b: CentreTrack, ia: npt.NDArray[np.intp], ib: npt.NDArray[np.intp]
-) -> Array | None:
+def _pair_weights(assoc: Association) -> Array | None:
     """Per-point weights 1 / (tr Σₐ + tr Σ_b) (isotropic approximation), mean 1."""
-    if a.covariances_m2 is None or b.covariances_m2 is None:
+    if assoc.cov_a_m2 is None or assoc.cov_b_m2 is None or len(assoc) == 0:
         return None
-    var = np.trace(a.covariances_m2[ia], axis1=1, axis2=2) + np.trace(
-        b.covariances_m2[ib], axis1=1, axis2=2
-    )
+    var = np.trace(assoc.cov_a_m2, axis1=1, axis2=2) + np.trace(assoc.cov_b_m2, axis1=1, axis2=2)
     if np.any(var <= 0.0):
         return None
     w = 1.0 / var
@@ -266,8 +272,11 @@ def calibrate_rig(
     are computed). ``paths``: a :func:`calibrate.paths.select_paths` strategy
     ("all", "max-length:L", "length2", "longest", "n-length3", "direct").
     ``combine``: "svd" | "euler" | "quaternion". ``tolerance_ns``: max time
-    difference of associated samples. ``pairwise``: "invert" (match each pair
-    once, invert for the reverse) or "both" (match both directions).
+    difference of associated samples. ``association``: "stamps" (nearest),
+    "interpolate" (the later sensor of a pair interpolated to the earlier
+    one's stamps — the reference's for reference pairs) or "frame-index".
+    ``pairwise``: "invert" (match each pair once, invert for the reverse) or
+    "both" (match both directions).
     ``point_weights``: "covariance" (1 / (tr Σₐ + tr Σ_b) when both tracks
     carry covariances) or "none". ``length_weights``: per-path weight by path
     length (None/"uniform" = paper, "per-length", or a callable).
@@ -318,21 +327,22 @@ def calibrate_rig(
 
     def run_pair(i: int, j: int) -> PairResult | None:
         a, b = tracks[names[i]], tracks[names[j]]
-        ia, ib = associate(a, b, tolerance_ns=tolerance_ns, mode=association)
+        assoc = associate_points(a, b, tolerance_ns=tolerance_ns, mode=association)
+        n_common = len(assoc)
         label = f"SPW {names[j]} -> {names[i]}"
-        if ia.size < max(3, min_pair_points):
+        if n_common < max(3, min_pair_points):
             skipped.append(
                 SkippedPair(
                     names[i],
                     names[j],
-                    int(ia.size),
-                    f"{ia.size} common samples within {tolerance_ns / 1e6:g} ms, "
+                    n_common,
+                    f"{n_common} common samples within {tolerance_ns / 1e6:g} ms, "
                     f"need {max(3, min_pair_points)}",
                 )
             )
             return None
-        pa, pb = a.centres_m[ia], b.centres_m[ib]
-        w = _pair_weights(a, b, ia, ib) if point_weights == "covariance" else None
+        pa, pb = assoc.points_a_m, assoc.points_b_m
+        w = _pair_weights(assoc) if point_weights == "covariance" else None
         try:
             raw = fit_pairwise(
                 pa,
@@ -353,19 +363,19 @@ def calibrate_rig(
                 label=label,
             )
         except CalibrationError as exc:
-            skipped.append(SkippedPair(names[i], names[j], int(ia.size), str(exc)))
+            skipped.append(SkippedPair(names[i], names[j], n_common, str(exc)))
             return None
         if raw.conditioning < WARN_CONDITIONING:
             warnings.append(
                 f"{names[i]}/{names[j]}: near-collinear trajectory (σ2/σ1 = "
                 f"{raw.conditioning:.3f}); rotation is poorly constrained about its axis"
             )
-        removed = ia.size - int(cleaned.inliers.sum())
-        if removed > 0.25 * ia.size:
+        removed = n_common - int(cleaned.inliers.sum())
+        if removed > 0.25 * n_common:
             warnings.append(
-                f"{names[i]}/{names[j]}: Chauvenet removed {removed} of {ia.size} samples"
+                f"{names[i]}/{names[j]}: Chauvenet removed {removed} of {n_common} samples"
             )
-        return PairResult(names[i], names[j], ia, ib, raw, cleaned)
+        return PairResult(names[i], names[j], assoc, raw, cleaned)
 
     for i in range(n_sensors):
         for j in range(i + 1, n_sensors):
@@ -426,9 +436,9 @@ def calibrate_rig(
                 )
                 final_method = "mpw"
         else:
-            pa = tracks[reference].centres_m[pair.parent_index]
-            pb = tracks[name].centres_m[pair.child_index]
-            stamps = tracks[reference].stamps_ns[pair.parent_index]
+            pa = pair.association.points_a_m
+            pb = pair.association.points_b_m
+            stamps = pair.association.stamps_ns
             conditioning = pair.raw.conditioning
             chauv_in = pair.chauvenet.inliers
             spw_c = pair.parent_from_child
@@ -447,11 +457,7 @@ def calibrate_rig(
                 excess = errors["mpw"] - errors["spw"]
                 refine_in = chauv_in.copy()
                 refine_in[np.flatnonzero(chauv_in)[chauvenet_outliers(excess[chauv_in])]] = False
-            w = (
-                _pair_weights(tracks[reference], tracks[name], pair.parent_index, pair.child_index)
-                if point_weights == "covariance"
-                else None
-            )
+            w = _pair_weights(pair.association) if point_weights == "covariance" else None
             try:
                 final_fit = fit_pairwise(
                     pa[refine_in],

@@ -39,6 +39,7 @@ def simulate_tracks(
     outlier_fraction: float = 0.0,
     outlier_m: float = 0.25,
     period_ns: int = 100_000_000,
+    rates_hz: Mapping[str, float] | None = None,
     stamp_jitter_ns: int = 0,
     visible: Mapping[str, npt.NDArray[np.bool_]] | None = None,
     with_covariances: bool = True,
@@ -46,7 +47,9 @@ def simulate_tracks(
 ) -> tuple[dict[str, CentreTrack], Array]:
     """Tracks for every sensor of ``ref_from_sensor`` (name → (4, 4), reference = identity).
 
-    Samples every ``period_ns``; ``stamp_jitter_ns`` adds uniform jitter per
+    Samples every ``period_ns`` (``rates_hz[name]``: that sensor samples at its
+    own rate over the same duration, starting at the same instant — visibility
+    masks then do not apply to it); ``stamp_jitter_ns`` adds uniform jitter per
     sensor sample (to exercise association). ``noise_m``: isotropic std per
     axis in metres (per sensor if a mapping); ``outlier_fraction`` of each
     sensor's samples get an extra random offset of norm ``outlier_m``.
@@ -54,31 +57,37 @@ def simulate_tracks(
     Returns (tracks, (n_points, 3) true centres in the reference frame).
     """
     rng = np.random.default_rng(seed)
-    stamps = np.arange(n_points, dtype=np.int64) * period_ns + 1_000_000_000
-    truth = lissajous_m(stamps * 1e-9 * 10.0)
+    base_stamps = np.arange(n_points, dtype=np.int64) * period_ns + 1_000_000_000
+    truth = lissajous_m(base_stamps * 1e-9 * 10.0)
     tracks: dict[str, CentreTrack] = {}
     for name, pose in ref_from_sensor.items():
         sigma = float(noise_m[name] if isinstance(noise_m, Mapping) else noise_m)
-        local = apply(invert(pose), truth) + rng.normal(scale=sigma, size=truth.shape)
-        n_out = round(outlier_fraction * n_points)
+        stamps, n_s, true_here = base_stamps, n_points, truth
+        if rates_hz is not None and name in rates_hz:
+            step = 1e9 / rates_hz[name]
+            n_s = int(np.floor(n_points * period_ns / step))
+            stamps = np.round(np.arange(n_s) * step).astype(np.int64) + 1_000_000_000
+            true_here = lissajous_m(stamps * 1e-9 * 10.0)
+        local = apply(invert(pose), true_here) + rng.normal(scale=sigma, size=true_here.shape)
+        n_out = round(outlier_fraction * n_s)
         if n_out:
-            idx = rng.choice(n_points, size=n_out, replace=False)
+            idx = rng.choice(n_s, size=n_out, replace=False)
             d = rng.normal(size=(n_out, 3))
             local[idx] += outlier_m * d / np.linalg.norm(d, axis=1, keepdims=True)
         st = stamps.copy()
         if stamp_jitter_ns:
-            st = st + rng.integers(-stamp_jitter_ns, stamp_jitter_ns + 1, size=n_points)
+            st = st + rng.integers(-stamp_jitter_ns, stamp_jitter_ns + 1, size=n_s)
         keep = (
-            np.ones(n_points, dtype=bool)
-            if visible is None or name not in visible
-            else visible[name]
+            visible[name]
+            if visible is not None and name in visible and n_s == n_points
+            else np.ones(n_s, dtype=bool)
         )
-        cov = np.broadcast_to(np.eye(3) * max(sigma, 1e-6) ** 2, (n_points, 3, 3))
+        cov = np.broadcast_to(np.eye(3) * max(sigma, 1e-6) ** 2, (n_s, 3, 3))
         tracks[name] = CentreTrack(
             sensor=name,
             stamps_ns=st[keep],
             centres_m=local[keep],
             covariances_m2=np.array(cov[keep]) if with_covariances else None,
-            frame_index=np.arange(n_points, dtype=np.int64)[keep],
+            frame_index=np.arange(n_s, dtype=np.int64)[keep],
         )
     return tracks, truth

@@ -3,13 +3,14 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import cast
 
 import numpy as np
 import numpy.typing as npt
 
 from calibrate.errors import CalibrationError
 
-ASSOCIATION_MODES = ("stamps", "frame-index")
+ASSOCIATION_MODES = ("stamps", "frame-index", "interpolate")
 
 
 @dataclass(frozen=True, eq=False)
@@ -85,7 +86,7 @@ def associate(
     ``mode="stamps"``: mutual nearest neighbours in time with ``|Δt| ≤ tolerance_ns``
     (one-to-one; equal stamps always match). ``mode="frame-index"``: equal
     ``frame_index`` (both tracks need one; first occurrence wins). Pairs are in
-    increasing time of ``a``.
+    increasing time of ``a``. (``mode="interpolate"`` needs :func:`associate_points`.)
     """
     if mode == "frame-index":
         if a.frame_index is None or b.frame_index is None:
@@ -96,6 +97,8 @@ def associate(
         _, ia, ib = np.intersect1d(a.frame_index, b.frame_index, return_indices=True)
         order = np.argsort(ia)
         return ia[order].astype(np.intp), ib[order].astype(np.intp)
+    if mode == "interpolate":
+        raise CalibrationError("associate: mode 'interpolate' yields points; use associate_points")
     if mode != "stamps":
         raise CalibrationError(
             f"unknown association mode {mode!r}: expected one of {', '.join(ASSOCIATION_MODES)}"
@@ -125,3 +128,98 @@ def _nearest(
         return np.zeros(len(query), dtype=np.intp)
     pick_hi = np.abs(sorted_ref[hi] - query) < np.abs(query - sorted_ref[lo])
     return np.where(pick_hi, hi, lo).astype(np.intp)
+
+
+@dataclass(frozen=True, eq=False)
+class Association:
+    """Common samples of two tracks ``a`` and ``b``, as point arrays.
+
+    ``index_a``: (n,) samples of ``a`` used (its points are taken as they are);
+    ``index_b``: (n,) the nearest sample of ``b`` in time; ``stamps_ns``: (n,)
+    stamps of ``a``; ``points_a_m``/``points_b_m``: (n, 3) metres in each
+    sensor's frame (``b`` linearly interpolated to ``a``'s stamps where
+    ``interpolated``); ``cov_a_m2``/``cov_b_m2``: (n, 3, 3) or ``None``.
+    """
+
+    index_a: npt.NDArray[np.intp]
+    index_b: npt.NDArray[np.intp]
+    stamps_ns: npt.NDArray[np.int64]
+    points_a_m: npt.NDArray[np.float64]
+    points_b_m: npt.NDArray[np.float64]
+    cov_a_m2: npt.NDArray[np.float64] | None
+    cov_b_m2: npt.NDArray[np.float64] | None
+    interpolated: npt.NDArray[np.bool_]
+
+    def __len__(self) -> int:
+        return int(self.index_a.size)
+
+
+def associate_points(
+    a: CentreTrack,
+    b: CentreTrack,
+    *,
+    tolerance_ns: int = 5_000_000,
+    mode: str = "stamps",
+    max_gap_ns: int | None = None,
+) -> Association:
+    """Common samples of ``a`` and ``b`` as point arrays (see :class:`Association`).
+
+    ``mode="stamps"``/``"frame-index"``: as :func:`associate`. ``mode="interpolate"``
+    (unsynchronised sensors, e.g. 25 Hz and 30 Hz): a sample of ``b`` within
+    ``tolerance_ns`` of an ``a`` stamp is used as it is; otherwise ``b`` is
+    interpolated linearly between the two samples bracketing the stamp when
+    they are at most ``max_gap_ns`` apart (default 2.5 × the median period of
+    ``b``, so one missed detection is bridged). Covariances are interpolated as
+    ``(1−α)²Σ₀ + α²Σ₁``.
+    """
+    if mode != "interpolate":
+        ia, ib = associate(a, b, tolerance_ns=tolerance_ns, mode=mode)
+        return Association(
+            index_a=ia,
+            index_b=ib,
+            stamps_ns=a.stamps_ns[ia],
+            points_a_m=a.centres_m[ia],
+            points_b_m=b.centres_m[ib],
+            cov_a_m2=None if a.covariances_m2 is None else a.covariances_m2[ia],
+            cov_b_m2=None if b.covariances_m2 is None else b.covariances_m2[ib],
+            interpolated=np.zeros(ia.size, dtype=bool),
+        )
+    if tolerance_ns < 0:
+        raise CalibrationError(f"tolerance_ns must be >= 0, got {tolerance_ns}")
+    ta, tb = a.stamps_ns, b.stamps_ns
+    if len(ta) == 0 or len(tb) < 2:
+        return associate_points(a, b, tolerance_ns=tolerance_ns, mode="stamps")
+    gap = int(2.5 * float(np.median(np.diff(tb)))) if max_gap_ns is None else int(max_gap_ns)
+    near = _nearest(ta, tb)
+    exact = np.abs(ta - tb[near]) <= tolerance_ns
+    hi = np.searchsorted(tb, ta, side="left")
+    inside = (hi > 0) & (hi < len(tb))
+    hi_c = np.clip(hi, 1, len(tb) - 1)
+    lo_c = hi_c - 1
+    span = tb[hi_c] - tb[lo_c]
+    bracket = inside & (span > 0) & (span <= gap)
+    keep = exact | bracket
+    idx = np.flatnonzero(keep)
+    use_interp = ~exact[idx]
+    alpha = np.zeros(idx.size)
+    sel = idx[use_interp]
+    alpha[use_interp] = (ta[sel] - tb[lo_c[sel]]) / span[sel]
+    pts = b.centres_m[near[idx]].copy()
+    lo, hi_i = lo_c[sel], hi_c[sel]
+    al = alpha[use_interp][:, None]
+    pts[use_interp] = (1.0 - al) * b.centres_m[lo] + al * b.centres_m[hi_i]
+    cov_b = None
+    if b.covariances_m2 is not None:
+        cov_b = b.covariances_m2[near[idx]].copy()
+        a3 = al[:, :, None]
+        cov_b[use_interp] = (1.0 - a3) ** 2 * b.covariances_m2[lo] + a3**2 * b.covariances_m2[hi_i]
+    return Association(
+        index_a=cast(npt.NDArray[np.intp], idx.astype(np.intp)),
+        index_b=near[idx],
+        stamps_ns=ta[idx],
+        points_a_m=a.centres_m[idx],
+        points_b_m=pts,
+        cov_a_m2=None if a.covariances_m2 is None else a.covariances_m2[idx],
+        cov_b_m2=cov_b,
+        interpolated=use_interp,
+    )

@@ -206,7 +206,9 @@ def test_equivariance_under_frame_changes(g, h, seed) -> None:  # type: ignore[n
         post = invert(hm) if name == "b" else np.eye(4)
         for method in ("spw", "mpw"):
             expect = gm @ base.sensors[name].ref_from_sensor[method] @ post
-            np.testing.assert_allclose(new.sensors[name].ref_from_sensor[method], expect, atol=1e-8)
+            np.testing.assert_allclose(  # 0.1 µm / 1e-7 rad: floating point only
+                new.sensors[name].ref_from_sensor[method], expect, rtol=0, atol=1e-7
+            )
 
 
 @settings(max_examples=10, deadline=None)
@@ -227,3 +229,23 @@ def test_relabelling_sensors_does_not_change_results(perm, seed) -> None:  # typ
                 base.sensors[name].ref_from_sensor[method],
                 atol=1e-9,
             )
+
+
+def test_unsynchronised_rates_interpolation(lab_rig: Rig) -> None:
+    """ir at 25 Hz, the rest at 30 Hz: nearest-stamp pairing keeps 1 in 6 ir frames within
+    5 ms; interpolating to the reference stamps uses (nearly) all and stays accurate."""
+    truth = _truth(lab_rig)
+    kw = {"n_points": 90, "period_ns": 33_333_333, "noise_m": 0.0, "rates_hz": {"ir": 25.0}}
+    tracks, _ = simulate_tracks(truth, seed=9, **kw)  # type: ignore[arg-type]
+    assert len(tracks["ir"]) == 74  # 3 s at 25 Hz (90 x 33.33 ms, floor)
+    near = calibrate_rig(tracks, "rgb", method="spw", chauvenet_iterations=0)
+    interp = calibrate_rig(
+        tracks, "rgb", method="spw", chauvenet_iterations=0, association="interpolate"
+    )
+    assert near.pairs[("rgb", "ir")].n_common <= 20
+    pair = interp.pairs[("rgb", "ir")]
+    assert pair.n_common >= 85 and pair.association.interpolated.sum() >= 70
+    deg, mm = _err(interp.sensors["ir"].final, truth["ir"])
+    assert deg < 0.1 and mm < 3.0  # linear interpolation of a smooth 3 m/s trajectory
+    for name in ("mono", "depth"):  # same rate: exact
+        np.testing.assert_allclose(interp.sensors[name].final, truth[name], atol=1e-9)

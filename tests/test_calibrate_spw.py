@@ -196,3 +196,22 @@ def test_track_validation() -> None:
         CentreTrack("ir", np.array([1, 2]), np.array([[0, 0, 1.0], [np.nan, 0, 1]]))
     with pytest.raises(CalibrationError, match="covariances_m2"):
         CentreTrack("ir", np.array([1, 2]), np.ones((2, 3)), covariances_m2=np.ones((2, 9)))
+
+
+def test_associate_points_interpolates_between_bracketing_samples() -> None:
+    from calibrate.tracks import associate_points
+
+    ms = 1_000_000
+    a = CentreTrack("a", np.array([0, 10, 20, 95]) * ms, np.ones((4, 3)))
+    tb = np.array([0, 16, 24, 100]) * ms
+    pts = np.array([[0.0, 0, 1], [1.6, 0, 1], [2.4, 0, 1], [10.0, 0, 1]])  # x = t / 10 ms
+    cov = np.repeat(np.eye(3)[None], 4, axis=0) * np.array([1.0, 1, 4, 4])[:, None, None]
+    b = CentreTrack("b", tb, pts, covariances_m2=cov)
+    res = associate_points(a, b, tolerance_ns=1 * ms, mode="interpolate", max_gap_ns=30 * ms)
+    # t=0 exact; t=10 between 0 and 16 (gap 16); t=20 between 16 and 24; t=95 gap 76 > 30
+    assert res.index_a.tolist() == [0, 1, 2]
+    assert res.interpolated.tolist() == [False, True, True]
+    np.testing.assert_allclose(res.points_b_m[:, 0], [0.0, 1.0, 2.0])
+    np.testing.assert_allclose(res.cov_b_m2[2], np.eye(3) * (0.25 + 0.25 * 4))  # type: ignore[index]
+    default_gap = associate_points(a, b, tolerance_ns=1 * ms, mode="interpolate")
+    assert default_gap.index_a.tolist() == [0, 1, 2]  # 2.5 x median period 16 ms = 40 ms

@@ -208,7 +208,12 @@ def register(sub: Any) -> None:
         "--tolerance-ms", type=float, default=5.0, help="max stamp difference of pairs (5 ms)"
     )
     p.add_argument("--chauvenet-iterations", type=int, default=2, help="(default 2, as the paper)")
-    p.add_argument("--association", choices=["stamps", "frame-index"], default="stamps")
+    p.add_argument(
+        "--association",
+        choices=["stamps", "interpolate", "frame-index"],
+        default="stamps",
+        help="nearest stamp within the tolerance, linear interpolation, or shared frame index",
+    )
     p.add_argument(
         "--pairwise",
         choices=["invert", "both"],
