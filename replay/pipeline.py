@@ -242,9 +242,16 @@ def _run_calibrate(
         combine=options.combine,
         tolerance_ns=options.tolerance_ns,
         chauvenet_iterations=options.chauvenet_iterations,
+        frame_ids={s.name: s.frame_id for s in rig.sensors},
     )
     estimates = write_calibration_files(
-        calib, rig, calib_yaml, calib_json, source_log=log_path, params=options.calibrate_params()
+        calib,
+        rig,
+        calib_yaml,
+        calib_json,
+        source_log=log_path,
+        params=options.calibrate_params(),
+        log_path=calib_yaml.with_suffix(".mcap"),
     )
     result.estimates = estimates
     result.final_method = options.method

@@ -1,0 +1,124 @@
+"""Calibration files of the pipeline: write YAML + JSON + calibration log, read them back."""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+
+from replay.errors import ReplayError
+
+Matrix = npt.NDArray[np.float64]
+
+
+def _write_atomic(path: Path, text: str) -> None:
+    tmp = path.with_name(path.name + ".partial")
+    try:
+        tmp.write_text(text, encoding="utf-8")
+        tmp.replace(path)
+    except OSError as exc:
+        tmp.unlink(missing_ok=True)
+        raise ReplayError(f"{path}: cannot write calibration: {exc.strerror}") from exc
+
+
+def estimates_of(calib: Any) -> dict[str, dict[str, Matrix]]:
+    """method -> sensor -> ``ref_from_sensor`` (4, 4) of a ``calibrate.RigCalibration``."""
+    out: dict[str, dict[str, Matrix]] = {}
+    for name, s in calib.sensors.items():
+        for method, matrix in s.ref_from_sensor.items():
+            out.setdefault(method, {calib.reference: np.eye(4)})[name] = np.asarray(matrix)
+    return out
+
+
+def write_calibration_files(
+    calib: Any,
+    rig: Any,
+    yaml_path: Path,
+    json_path: Path,
+    *,
+    source_log: Path,
+    params: Mapping[str, Any],
+    log_path: Path | None = None,
+) -> dict[str, dict[str, Matrix]]:
+    """Write ``calib`` as YAML, JSON (with every method's poses) and, if given, an MCAP log.
+
+    Returns method -> sensor -> ``ref_from_sensor``.
+    """
+    from calibrate.output import calibration_document, to_yaml
+
+    estimates = estimates_of(calib)
+    _write_atomic(yaml_path, to_yaml(calib, source=str(source_log)))
+    doc = calibration_document(calib, source=str(source_log))
+    doc["final_method"] = calib.method
+    doc["pipeline_parameters"] = dict(params)
+    _write_atomic(json_path, json.dumps(doc, indent=2) + "\n")
+    if log_path is not None:
+        from replay.centres import calibration_message
+        from schemas import LogWriter, Pose, frame_transforms, topics
+
+        msg = calibration_message(calib, source_log=str(source_log), stamp_ns=0)
+        tf = frame_transforms(
+            [
+                (s.parent_frame, s.child_frame, Pose.from_matrix(s.final))
+                for s in calib.sensors.values()
+            ],
+            0,
+        )
+        with LogWriter(
+            log_path, rig, kind="calibration", extra={"source_log": str(source_log)}, atomic=True
+        ) as w:
+            w.write(topics.CALIBRATION, msg, 0)
+            w.write(topics.TF_STATIC, tf, 0)
+    return estimates
+
+
+def _matrix(node: Any, where: str) -> Matrix:
+    try:
+        m = np.asarray(node, dtype=np.float64)
+    except (TypeError, ValueError) as exc:
+        raise ReplayError(f"{where}: expected a 4x4 matrix of numbers") from exc
+    if m.shape != (4, 4) or not np.all(np.isfinite(m)):
+        raise ReplayError(f"{where}: expected a finite 4x4 matrix, got shape {m.shape}")
+    return m
+
+
+def load_calibration_estimates(path: Path) -> dict[str, dict[str, Matrix]]:
+    """method -> sensor -> ``ref_from_sensor`` from a ballcal calibration YAML or JSON file.
+
+    The final method's poses are also listed under the key ``final``.
+    """
+    import yaml
+
+    try:
+        text = path.read_text(encoding="utf-8")
+    except FileNotFoundError as exc:
+        raise ReplayError(f"{path}: calibration file not found") from exc
+    try:
+        doc = json.loads(text) if path.suffix == ".json" else yaml.safe_load(text)
+    except (ValueError, yaml.YAMLError) as exc:
+        raise ReplayError(f"{path}: not a valid calibration file: {exc}") from exc
+    if not isinstance(doc, dict) or "sensors" not in doc or "reference" not in doc:
+        raise ReplayError(
+            f"{path}: not a ballcal calibration (expected keys 'reference' and 'sensors')"
+        )
+    reference = str(doc["reference"])
+    out: dict[str, dict[str, Matrix]] = {}
+    sensors = doc["sensors"]
+    if not isinstance(sensors, list):
+        raise ReplayError(f"{path}: sensors: expected a list")
+    for i, entry in enumerate(sensors):
+        where = f"{path}: sensors[{i}]"
+        if not isinstance(entry, dict) or "sensor" not in entry or "parent_from_child" not in entry:
+            raise ReplayError(f"{where}: expected 'sensor' and 'parent_from_child'")
+        name = str(entry["sensor"])
+        out.setdefault("final", {reference: np.eye(4)})[name] = _matrix(
+            entry["parent_from_child"], f"{where}.parent_from_child"
+        )
+        for method, fields in (entry.get("methods") or {}).items():
+            m = _matrix(fields.get("parent_from_child"), f"{where}.methods.{method}")
+            out.setdefault(method, {reference: np.eye(4)})[name] = m
+    return out

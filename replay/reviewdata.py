@@ -1,0 +1,72 @@
+"""Turn a pipeline result into the review recording's data (``replay.review.ReviewData``)."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from schemas import Rig
+
+# calibrate's per-point error series -> (method, stage) of the review plot
+_SERIES = {
+    "raw-spw": ("spw", "raw"),
+    "raw-mpw": ("mpw", "raw"),
+    "spw": ("spw", "chauvenet"),
+    "mpw": ("mpw", "chauvenet"),
+    "mpw-refine": ("mpw-refine", "refined"),
+}
+
+
+def review_from_result(result: Any, rig: Rig) -> Any:
+    """``ReviewData`` of a ``replay.pipeline.RunResult``.
+
+    Per-point errors and removed points are only known when calibration ran in
+    this process (``result.calibration``); a reused calibration shows poses only.
+    """
+    from replay.evaluate import ground_truth_poses
+    from replay.review import PointErrors, ReviewData
+    from schemas import open_log, topics
+
+    truth = None
+    if topics.GROUND_TRUTH_TF in open_log(result.log).topics():
+        truth = ground_truth_poses(result.log)
+    calib = result.calibration
+    point_errors: list[Any] = []
+    removed: dict[str, dict[str, Any]] = {}
+    decisions: list[str] = []
+    if calib is not None:
+        for name, s in calib.sensors.items():
+            stamps = np.asarray(s.stamps_ns, dtype=np.int64)
+            chauv = np.asarray(s.chauvenet_inliers, dtype=bool)
+            refine = np.asarray(s.refine_inliers, dtype=bool)
+            removed[name] = {"chauvenet": stamps[~chauv], "mpw-refine": stamps[chauv & ~refine]}
+            for key, (method, stage) in _SERIES.items():
+                if key not in s.errors:
+                    continue
+                err = np.asarray(s.errors[key], dtype=np.float64)
+                mask = {"raw": np.ones_like(chauv), "chauvenet": chauv, "refined": refine}[stage]
+                point_errors.append(PointErrors(name, method, stage, stamps[mask], err[mask]))
+            decisions.append(
+                f"{name}: {int((~chauv).sum())} points removed by Chauvenet, "
+                f"{int((chauv & ~refine).sum())} by MPW-based refinement, "
+                f"{s.points_used.get(s.method, 0)} used ({s.method}, {s.n_paths} paths)"
+            )
+        for p in calib.skipped_pairs:
+            decisions.append(
+                f"pair {p.parent}-{p.child} skipped: {p.reason} ({p.n_common} common samples)"
+            )
+        decisions.extend(f"warning: {w}" for w in calib.warnings)
+        if calib.uncalibrated:
+            decisions.append(
+                f"warning: no path to the reference for {', '.join(calib.uncalibrated)}"
+            )
+    return ReviewData(
+        rig=rig,
+        calibrated=result.estimates,
+        final_method=result.final_method,
+        ground_truth=truth,
+        removed=removed,
+        point_errors=point_errors,
+        decisions=decisions,
+    )
