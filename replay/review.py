@@ -258,6 +258,14 @@ def _log_pose(
     )
 
 
+def _enum_name(enum: Any, value: int, prefix: str) -> str:
+    """``HOUGH`` for ``DETECTOR_HOUGH``; the number for a value this build does not know."""
+    try:
+        return str(enum.Name(value)).removeprefix(prefix)
+    except ValueError:
+        return str(value)
+
+
 def _sensor_of_topic(rig: Rig) -> dict[str, SensorSpec]:
     return {s.topics.ball: s for s in rig.sensors}
 
@@ -470,7 +478,7 @@ def log_centres(
         centre = np.asarray(obs.centre_m, dtype=np.float64)
         prev = shown.get(s.name)
         if obs.detected:
-            detector = detectors.Name(obs.detector).removeprefix("DETECTOR_")
+            detector = _enum_name(detectors, obs.detector, "DETECTOR_")
             label = f"{detector} {obs.confidence:.2f}"
             colour = _sensor_rgb(rig, s.name)
             rec.log(
@@ -507,7 +515,7 @@ def log_centres(
                 tr[1].append(point)
             shown[s.name] = True
         else:
-            reason = reasons.Name(obs.reject_reason).removeprefix("REJECT_")
+            reason = _enum_name(reasons, obs.reject_reason, "REJECT_")
             text = f"no detection: {reason}" + (
                 f" ({obs.reject_detail})" if obs.reject_detail else ""
             )
