@@ -318,8 +318,11 @@ def render_frame(
     light = sensor_from_ref_matrix(sensor)[:3, :3] @ scn.light_dir_ref
     if sensor.modality is Modality.DEPTH:
         return _render_depth(sensor, bg, layers, rng, noise)
+    import cv2
+
     base = _base_image(sensor, bg)
-    img = base.copy()
+    base_u8 = _base_u8(sensor, bg, base)
+    img = base_u8.copy() if gain == 1.0 else cv2.convertScaleAbs(base_u8, alpha=gain)
     if layers:
         lay0 = layers[0]
         h, w = lay0.shape
@@ -340,20 +343,44 @@ def render_frame(
         n = float(len(layers))
         cov_m = cov_sum / n
         col_m = col_sum / n
-        patch = img[sl]
+        patch = base[sl].astype(np.float64)
         if base.ndim == 3:
-            img[sl] = patch * (1 - cov_m[..., None]) + col_m
+            mixed = patch * (1 - cov_m[..., None]) + col_m
         else:
-            img[sl] = patch * (1 - cov_m) + col_m
-    out = img * (255.0 * gain)
+            mixed = patch * (1 - cov_m) + col_m
+        img[sl] = np.clip(mixed * (255.0 * gain) + 0.5, 0, 255).astype(np.uint8)
     if noise and look.blur_sigma_px > 0:
-        import cv2
-
-        out = np.asarray(cv2.GaussianBlur(out, (0, 0), look.blur_sigma_px), dtype=np.float32)
+        img = cv2.GaussianBlur(img, (0, 0), look.blur_sigma_px)
     if noise and look.noise_std > 0:
-        out = out + _noise(bg, out.shape, rng) * np.float32(look.noise_std)
-    result: npt.NDArray[np.uint8] = np.clip(out + 0.5, 0, 255).astype(np.uint8)
+        img = cv2.add(img, _int_noise(bg, img.shape, look.noise_std, rng), dtype=cv2.CV_8U)
+    result: npt.NDArray[np.uint8] = np.asarray(img, dtype=np.uint8)
     return result
+
+
+def _base_u8(
+    sensor: SensorSpec, bg: Background, base: npt.NDArray[np.float32]
+) -> npt.NDArray[np.uint8]:
+    key = f"u8_{sensor.modality.value}"
+    out = bg.cache.get(key)
+    if out is None:
+        out = np.clip(base * 255.0 + 0.5, 0, 255).astype(np.uint8)
+        bg.cache[key] = out
+    return np.asarray(out, dtype=np.uint8)
+
+
+def _int_noise(
+    bg: Background, shape: tuple[int, ...], std: float, rng: np.random.Generator
+) -> npt.NDArray[np.int16]:
+    """A crop of a cached bank of rounded Gaussian noise (grey levels), int16."""
+    key = f"inoise{shape}{std}"
+    bank = bg.cache.get(key)
+    if bank is None:
+        unit = _noise_bank(bg, shape, 0)
+        bank = np.round(unit * std).astype(np.int16)
+        bg.cache[key] = bank
+    oy = int(rng.integers(0, bank.shape[0] - shape[0] + 1))
+    ox = int(rng.integers(0, bank.shape[1] - shape[1] + 1))
+    return np.asarray(bank[oy : oy + shape[0], ox : ox + shape[1]], dtype=np.int16)
 
 
 def _render_depth(
@@ -363,28 +390,37 @@ def _render_depth(
     rng: np.random.Generator,
     noise: bool,
 ) -> npt.NDArray[np.uint16]:
-    z = bg.z_m.astype(np.float64)
-    h_img, w_img = z.shape
-    edge = np.zeros((h_img, w_img), dtype=bool)
-    grazing = np.zeros((h_img, w_img), dtype=bool)
+    lo, hi = sensor.working_range_m
+    z_bg = bg.cache.get("depth_z")
+    if z_bg is None:
+        zz = bg.z_m.astype(np.float32)
+        zz[~np.isfinite(zz)] = 0.0
+        z_bg = zz
+        bg.cache["depth_z"] = z_bg
+        bg.cache["depth_sigma"] = depth_noise_std_m(z_bg).astype(np.float32)
+    z = np.array(z_bg, dtype=np.float32, copy=True)
+    if noise:
+        z += _noise(bg, z.shape, rng) * bg.cache["depth_sigma"]
+    sl: tuple[slice, slice] | None = None
     if layers:
         lay = layers[len(layers) // 2]
         h, w = lay.shape
         sl = (slice(lay.y0, lay.y0 + h), slice(lay.x0, lay.x0 + w))
-        cov = np.mean([la.coverage for la in layers], axis=0)
+        cov = np.mean([la.coverage for la in layers], axis=0) if len(layers) > 1 else lay.coverage
         zb = lay.z_m
-        on = (cov >= 0.5) & (zb < z[sl])
-        z[sl] = np.where(on, zb, z[sl])
-        edge[sl] = (cov > 0.0) & (cov < 1.0) & (zb < z[sl] + 0.3)
-        grazing[sl] = on & (lay.cos_view < 0.3)
+        behind = bg.z_m[sl]
+        in_front = zb < behind
+        on = (cov >= 0.5) & in_front
+        zb_n = zb + _noise(bg, (h, w), rng) * depth_noise_std_m(zb) if noise else zb
+        z[sl] = np.where(on, zb_n, z[sl])
+        if noise:
+            edge = (cov > 0.0) & (cov < 1.0) & in_front
+            grazing = on & (lay.cos_view < 0.3)
+            u = rng.random((h, w))
+            patch = z[sl]
+            patch[(edge & (u < 0.6)) | (grazing & (u < 0.5))] = 0.0
     if noise:
-        z = z + _noise(bg, z.shape, rng) * depth_noise_std_m(np.where(np.isfinite(z), z, 0.0))
-        holes = _noise(bg, z.shape, rng) > 2.878  # 0.2 % random dropouts (N(0,1) tail)
-        if layers:
-            ph, pw = layers[0].shape
-            u = rng.random((ph, pw))
-            holes[sl] |= (edge[sl] & (u < 0.6)) | (grazing[sl] & (u < 0.5))
-        z[holes] = 0.0
-    lo, hi = sensor.working_range_m
-    z[~np.isfinite(z) | (z < lo) | (z > hi)] = 0.0
-    return np.round(z * 1000.0).astype(np.uint16)
+        z[_noise(bg, z.shape, rng) > 2.878] = 0.0  # 0.2 % random dropouts (N(0,1) tail)
+    z[(z < lo) | (z > hi)] = 0.0
+    out: npt.NDArray[np.uint16] = (z * 1000.0 + 0.5).astype(np.uint16)
+    return out
