@@ -63,6 +63,9 @@ def sensor_document(s: SensorCalibration) -> dict[str, Any]:
         "residuals": residual_fields(s.residuals[s.method]) if s.method in s.residuals else None,
         "paths_combined": s.n_paths,
         "trajectory_conditioning": None if s.conditioning is None else _r(s.conditioning, 6),
+        "scale_vs_reference": (
+            None if s.scale_vs_reference is None else _r(s.scale_vs_reference, 6)
+        ),
     }
     doc["methods"] = {
         m: {

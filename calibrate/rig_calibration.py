@@ -54,6 +54,8 @@ PAIRWISE_MODES = ("invert", "both")
 REFINE_RULES = ("paper", "chauvenet")
 WARN_CONDITIONING = 0.1
 """σ₂/σ₁ below which a pair's trajectory is reported as near-collinear."""
+WARN_SCALE = 0.01
+"""|1 − similarity scale| above which a sensor's centres are reported as scaled."""
 
 
 @dataclass(frozen=True)
@@ -189,6 +191,9 @@ class SensorCalibration:
     refine_inliers: BoolArray
     table7: Table7 | None
     conditioning: float | None
+    scale_vs_reference: float | None = None
+    """Size of this sensor's centre cloud relative to the reference's (Umeyama, after
+    Chauvenet): 1.02 = centres 2 % farther out — a range bias in detection."""
 
     @property
     def final(self) -> Array:
@@ -422,6 +427,7 @@ def calibrate_rig(
         errors: dict[str, Array] = {}
         table7: Table7 | None = None
         conditioning: float | None = None
+        scale_vs_ref: float | None = None
         final_method = method
         if pair is None:
             stamps = np.zeros(0, dtype=np.int64)
@@ -440,6 +446,13 @@ def calibrate_rig(
             pb = pair.association.points_b_m
             stamps = pair.association.stamps_ns
             conditioning = pair.raw.conditioning
+            scale_vs_ref = 1.0 / pair.chauvenet.fit.scale
+            if abs(scale_vs_ref - 1.0) > WARN_SCALE:
+                warnings.append(
+                    f"{name}: centres are {100 * (scale_vs_ref - 1):+.1f} % in size relative to "
+                    f"{reference}'s (similarity scale); a range bias in detection (ball radius "
+                    "or intrinsics) — the rigid calibration absorbs it in the translation"
+                )
             chauv_in = pair.chauvenet.inliers
             spw_c = pair.parent_from_child
             errors["raw-spw"] = relative_errors(pair.raw.a_from_b, pa, pb)
@@ -518,6 +531,7 @@ def calibrate_rig(
             refine_inliers=refine_in,
             table7=table7,
             conditioning=conditioning,
+            scale_vs_reference=scale_vs_ref,
         )
     if not sensors:
         raise CalibrationError(

@@ -32,7 +32,10 @@ class PairwiseFit:
     divided by √(Σw) (RMS extent along principal axes, metres);
     ``conditioning``: σ₂/σ₁ of the centred points, the smaller over both clouds
     (0 = collinear, 1 = isotropic in at least two axes); ``rms_m``: RMS of
-    ``‖aᵢ − T bᵢ‖`` over the points with positive weight.
+    ``‖aᵢ − T bᵢ‖`` over the points with positive weight; ``scale``: the
+    Umeyama similarity scale (a ≈ s·R·b + t) — a diagnostic only: ≠ 1 means
+    one sensor's centres are systematically scaled (range bias from the ball
+    radius or the intrinsics); the rigid fit is unchanged.
     """
 
     a_from_b: Array
@@ -40,6 +43,7 @@ class PairwiseFit:
     conditioning: float
     spread_m: Array
     rms_m: float
+    scale: float = 1.0
 
 
 def _as_points(p: npt.ArrayLike, what: str, label: str) -> Array:
@@ -111,8 +115,10 @@ def fit_pairwise(
             "ball off a straight line"
         )
     h = (bc * w[:, None]).T @ ac  # Σ wᵢ bᵢ aᵢᵀ, 3x3
-    u, _, vt = np.linalg.svd(h)
+    u, sig, vt = np.linalg.svd(h)
     d = 1.0 if np.linalg.det(vt.T @ u.T) >= 0.0 else -1.0
+    var_b = float(np.sum(w[:, None] * bc**2))
+    scale = float((sig[0] + sig[1] + d * sig[2]) / var_b)
     rot = vt.T @ np.diag([1.0, 1.0, d]) @ u.T
     t = ca - rot @ cb
     a_from_b = homogeneous(rot, t)
@@ -124,6 +130,7 @@ def fit_pairwise(
         conditioning=conditioning,
         spread_m=np.asarray(sv_b, dtype=np.float64),
         rms_m=rms,
+        scale=scale,
     )
 
 

@@ -249,3 +249,17 @@ def test_unsynchronised_rates_interpolation(lab_rig: Rig) -> None:
     assert deg < 0.1 and mm < 3.0  # linear interpolation of a smooth 3 m/s trajectory
     for name in ("mono", "depth"):  # same rate: exact
         np.testing.assert_allclose(interp.sensors[name].final, truth[name], atol=1e-9)
+
+
+def test_range_bias_in_one_sensor_is_reported(lab_rig: Rig) -> None:
+    truth = _truth(lab_rig)
+    tracks, _ = simulate_tracks(truth, n_points=80, noise_m=0.002, seed=13)
+    ir = tracks["ir"]
+    tracks["ir"] = CentreTrack("ir", ir.stamps_ns, 1.021 * ir.centres_m)  # +2.1 % range
+    res = calibrate_rig(tracks, "rgb", method="spw")
+    assert res.sensors["ir"].scale_vs_reference == pytest.approx(1.021, abs=2e-3)
+    assert res.sensors["mono"].scale_vs_reference == pytest.approx(1.0, abs=2e-3)
+    assert [w for w in res.warnings if "range bias" in w] == [
+        w for w in res.warnings if w.startswith("ir: centres are +2.1 %")
+    ]
+    assert any(w.startswith("ir: centres are +2.1 %") for w in res.warnings)

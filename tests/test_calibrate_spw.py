@@ -215,3 +215,13 @@ def test_associate_points_interpolates_between_bracketing_samples() -> None:
     np.testing.assert_allclose(res.cov_b_m2[2], np.eye(3) * (0.25 + 0.25 * 4))  # type: ignore[index]
     default_gap = associate_points(a, b, tolerance_ns=1 * ms, mode="interpolate")
     assert default_gap.index_a.tolist() == [0, 1, 2]  # 2.5 x median period 16 ms = 40 ms
+
+
+def test_similarity_scale_diagnostic() -> None:
+    rng = np.random.default_rng(12)
+    truth = from_xyz_rpy(0.2, 0.1, 0.0, 0.3, 0.1, -0.2)
+    b = _cloud(rng, 50)
+    a = apply(truth, b)
+    assert fit_pairwise(a, b).scale == pytest.approx(1.0, abs=1e-12)
+    a_scaled = 1.02 * a  # frame-a centres 2 % farther out (range bias)
+    assert fit_pairwise(a_scaled, b).scale == pytest.approx(1.02, abs=1e-9)
