@@ -13,6 +13,7 @@ import argparse
 import sys
 import tempfile
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -26,18 +27,39 @@ from capture import (
     render_frame,
     sensor_from_ref_matrix,
     simulate,
-)  # noqa: E402
-from schemas import load_rig  # noqa: E402
+)
+from schemas import SensorSpec, load_rig
 
 RIGS = Path(__file__).resolve().parent.parent / "rigs"
 
 
-def _time(fn, n: int) -> float:  # type: ignore[no-untyped-def]
-    fn()  # warm caches
+def _per_call(fn: Callable[[int], object], n: int) -> float:
+    """Seconds per call of fn(i), i = 0..n-1, after one warm-up call."""
+    fn(0)
     t = time.perf_counter()
-    for _ in range(n):
-        fn()
+    for i in range(n):
+        fn(i)
     return (time.perf_counter() - t) / n
+
+
+def _bench_sensor(
+    s: SensorSpec, scene: Scene, centres_ref: np.ndarray, radius: float, n: int
+) -> tuple[float, float, float]:
+    m = sensor_from_ref_matrix(s)
+    cs = centres_ref @ m[:3, :3].T + m[:3, 3]
+    scene.background(s)
+    full = (0, 0, s.width_px, s.height_px)
+
+    def render(i: int) -> object:
+        return render_frame(s, cs[i % n], radius, rng=np.random.default_rng(i), scene=scene)
+
+    def trace_bbox(i: int) -> object:
+        return ball_layer(s, cs[i % n], radius)
+
+    def trace_full(i: int) -> object:
+        return ball_layer(s, cs[i % n], radius, bbox=full)
+
+    return _per_call(render, n), _per_call(trace_bbox, n), _per_call(trace_full, max(3, n // 8))
 
 
 def main() -> None:
@@ -55,32 +77,7 @@ def main() -> None:
         traj = make_trajectory(rig, "walk", 10.0, seed=0, floor_y_m=float(scene.room_hi_m[1]))
         c_ref = traj.position(np.linspace(0, 10, n))
         for s in rig.sensors:
-            m = sensor_from_ref_matrix(s)
-            cs = c_ref @ m[:3, :3].T + m[:3, 3]
-            scene.background(s)
-            k = [0]
-
-            def render(s=s, cs=cs, k=k) -> None:  # type: ignore[no-untyped-def]
-                render_frame(
-                    s, cs[k[0] % n], rig.ball.radius_m, rng=np.random.default_rng(k[0]), scene=scene
-                )
-                k[0] += 1
-
-            t_render = _time(render, n)
-            t_bbox = (
-                _time(lambda s=s, cs=cs: [ball_layer(s, c, rig.ball.radius_m) for c in cs[:5]], 3)
-                / 5
-            )
-            full = (0, 0, s.width_px, s.height_px)
-            t_full = (
-                _time(
-                    lambda s=s, cs=cs: [
-                        ball_layer(s, c, rig.ball.radius_m, bbox=full) for c in cs[:5]
-                    ],
-                    1,
-                )
-                / 5
-            )
+            t_render, t_bbox, t_full = _bench_sensor(s, scene, c_ref, rig.ball.radius_m, n)
             print(
                 f"{rig_name:<10} {s.name:<7} {s.modality.value:<6} "
                 f"{s.width_px:>4}x{s.height_px:<4} {1 / t_render:>11.0f} {t_bbox * 1e3:>13.2f} "
