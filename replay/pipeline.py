@@ -137,7 +137,15 @@ def run_pipeline(
             f"{log_path}: this is a centres log (a detection output); "
             "give the capture log to `ballcal run`, or the centres log to `ballcal calibrate`"
         )
-    log.require_rig()
+    rig = log.require_rig()
+    missing = [
+        f"{s.topics.image} ({s.name})" for s in rig.sensors if s.topics.image not in log.topics()
+    ]
+    if missing:
+        raise ReplayError(
+            f"{log_path}: missing image topic(s) {', '.join(missing)}; "
+            f"the log has {', '.join(sorted(log.topics())) or 'no topics'}"
+        )
     if log.recovery is not None and say is not None:
         say(f"warning: {log.recovery.describe(log_path)}")
     out_dir = options.out_dir
@@ -178,8 +186,12 @@ def run_pipeline(
     c_params = options.calibrate_params()
     c_key = stage_key("calibrate", {"centres": file_fingerprint(centres)}, c_params)
     if "calibrate" not in force and report.reusable("calibrate", c_key) and calib_json.exists():
+        from replay.calibio import load_calibration_estimates
+
         doc = json.loads(calib_json.read_text(encoding="utf-8"))
-        result.estimates = _estimates_from_json(doc)
+        estimates = load_calibration_estimates(calib_json)
+        estimates.pop("final", None)
+        result.estimates = estimates
         result.final_method = str(doc.get("final_method", options.method))
         result.stages.append(StageOutcome("calibrate", False, calib_yaml, 0.0, "inputs unchanged"))
         emit(f"calibrate  reused  {calib_yaml}")
@@ -210,13 +222,6 @@ def _run_detect(log_path: Path, centres: Path, options: RunOptions, rerun_stream
         rerun_stream=rerun_stream,
     )
     progress.close()
-
-
-def _estimates_from_json(doc: dict[str, Any]) -> dict[str, dict[str, Matrix]]:
-    return {
-        method: {s: np.array(m, dtype=np.float64) for s, m in poses.items()}
-        for method, poses in doc.get("methods", {}).items()
-    }
 
 
 def _run_calibrate(

@@ -1,0 +1,176 @@
+"""``ballcal run``: stage reuse, outputs, accuracy on a simulated log, bad input."""
+
+from __future__ import annotations
+
+import json
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from replay.cli import main
+from replay.evaluate import evaluate_methods, ground_truth_poses
+from replay.pipeline import RunOptions, run_pipeline
+from schemas import LogWriter, Rig, SchemaError, camera_calibration, open_log
+from schemas.errors import BallcalError
+
+
+@pytest.fixture(scope="module")
+def sim_log(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A 90-frame simulated lab4 log (ground truth inside)."""
+    from capture import simulate
+    from schemas import load_rig
+    from tests.conftest import RIGS
+
+    path = tmp_path_factory.mktemp("pipe") / "lab.mcap"
+    simulate(load_rig(RIGS / "lab4.yaml"), path, frames=90, seed=3)
+    return path
+
+
+def _fresh_copy(sim_log: Path, tmp_path: Path) -> Path:
+    dst = tmp_path / "lab.mcap"
+    shutil.copy2(sim_log, dst)
+    return dst
+
+
+def test_second_run_reuses_and_parameters_rerun_only_what_depends(
+    sim_log: Path, tmp_path: Path
+) -> None:
+    log = _fresh_copy(sim_log, tmp_path)
+    first = run_pipeline(log, RunOptions(quiet=True))
+    assert [(s.name, s.ran) for s in first.stages] == [("detect", True), ("calibrate", True)]
+    for p in (first.centres, first.calib_yaml, first.calib_json, first.report):
+        assert p.exists() and p.parent == tmp_path
+    assert first.calib_yaml.with_suffix(".mcap").exists()
+    centres_mtime = first.centres.stat().st_mtime_ns
+
+    second = run_pipeline(log, RunOptions(quiet=True))
+    assert [(s.name, s.ran) for s in second.stages] == [("detect", False), ("calibrate", False)]
+    assert first.centres.stat().st_mtime_ns == centres_mtime
+    for method, poses in first.estimates.items():
+        for sensor, m in poses.items():
+            np.testing.assert_allclose(second.estimates[method][sensor], m, atol=1e-9)
+
+    third = run_pipeline(log, RunOptions(quiet=True, method="spw", chauvenet_iterations=1))
+    assert [(s.name, s.ran) for s in third.stages] == [("detect", False), ("calibrate", True)]
+    assert third.final_method == "spw"
+
+    fourth = run_pipeline(log, RunOptions(quiet=True, detector="hough", method="spw"))
+    assert [(s.name, s.ran) for s in fourth.stages] == [("detect", True), ("calibrate", True)]
+
+    forced = run_pipeline(
+        log, RunOptions(quiet=True, detector="hough", method="spw", force=frozenset({"calibrate"}))
+    )
+    assert [(s.name, s.ran) for s in forced.stages] == [("detect", False), ("calibrate", True)]
+
+    report = json.loads(first.report.read_text())
+    assert set(report["stages"]) == {"detect", "calibrate"}
+    assert report["stages"]["calibrate"]["params"]["method"] == "spw"
+
+
+def test_calibration_accuracy_against_ground_truth(sim_log: Path, tmp_path: Path) -> None:
+    log = _fresh_copy(sim_log, tmp_path)
+    result = run_pipeline(log, RunOptions(quiet=True))
+    rig = open_log(log).require_rig()
+    errors = evaluate_methods(result.estimates, ground_truth_poses(log), rig.reference)
+    assert set(errors) == {s.name for s in rig.sensors} - {rig.reference}
+    for sensor, per in errors.items():
+        final = per["mpw-refine"]
+        # Loose sanity bounds for 90 frames; docs/ report the measured figures.
+        assert final.rot_err_deg < 1.0, (sensor, final)
+        assert final.trans_err_mm < 100.0, (sensor, final)
+
+
+def test_cli_run_json_and_rrd(
+    sim_log: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    log = _fresh_copy(sim_log, tmp_path)
+    rrd = tmp_path / "run.rrd"
+    code = main(["run", str(log), "--json", "--rrd", str(rrd)])
+    out = capsys.readouterr().out
+    assert code == 0
+    doc = json.loads(out)
+    assert [s["name"] for s in doc["stages"]] == ["detect", "calibrate"]
+    assert all(s["ran"] for s in doc["stages"])
+    assert rrd.exists()
+    rerun = Path(sys.executable).parent / "rerun"
+    proc = subprocess.run([str(rerun), "rrd", "verify", str(rrd)], capture_output=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr
+
+    code = main(["run", str(log), "--json"])
+    doc = json.loads(capsys.readouterr().out)
+    assert code == 0 and not any(s["ran"] for s in doc["stages"])
+
+
+def test_cli_evaluate(sim_log: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    log = _fresh_copy(sim_log, tmp_path)
+    result = run_pipeline(log, RunOptions(quiet=True))
+    assert main(["evaluate", str(result.calib_yaml), str(log), "--json"]) == 0
+    doc = json.loads(capsys.readouterr().out)
+    names = {s["name"] for s in doc["sensors"]}
+    assert names == {"mono", "ir", "depth"}
+    for s in doc["sensors"]:
+        assert set(s["methods"]) >= {"spw", "mpw", "mpw-refine", "final"}
+        final = s["methods"]["final"]
+        assert final == s["methods"]["mpw-refine"]
+
+
+def test_log_without_rig_is_a_one_line_error(
+    tmp_path: Path, lab_rig: Rig, capsys: pytest.CaptureFixture[str]
+) -> None:
+    log = tmp_path / "norig.mcap"
+    with LogWriter(log) as w:
+        w.write("/rgb/camera_info", camera_calibration(lab_rig.sensor("rgb"), 0), 0)
+    assert main(["run", str(log), "--quiet"]) == 1
+    err = capsys.readouterr().err.strip()
+    assert err.count("\n") == 0
+    assert "norig.mcap" in err and "carries no rig" in err
+    assert not (tmp_path / "norig.centres.mcap").exists()
+
+
+def test_log_without_images_leaves_no_output(
+    tmp_path: Path, lab_rig: Rig, capsys: pytest.CaptureFixture[str]
+) -> None:
+    log = tmp_path / "empty.mcap"
+    with LogWriter(log, lab_rig) as w:
+        for s in lab_rig.sensors:
+            w.write(s.topics.camera_info, camera_calibration(s, 0), 0)
+    assert main(["run", str(log), "--quiet"]) == 1
+    err = capsys.readouterr().err.strip()
+    assert err.count("\n") == 0
+    assert "empty.mcap: missing image topic(s) /rgb/image (rgb)" in err
+    leftovers = sorted(p.name for p in tmp_path.iterdir() if p.name != "empty.mcap")
+    assert not any(n.endswith((".centres.mcap", ".calib.yaml", ".partial")) for n in leftovers)
+
+
+def test_centres_log_given_to_run(sim_log: Path, tmp_path: Path) -> None:
+    log = _fresh_copy(sim_log, tmp_path)
+    result = run_pipeline(log, RunOptions(quiet=True))
+    with pytest.raises(BallcalError, match="centres log"):
+        run_pipeline(result.centres, RunOptions(quiet=True))
+
+
+def test_stale_centres_from_another_log_are_not_reused(sim_log: Path, tmp_path: Path) -> None:
+    """A LOG.centres.mcap that this run did not produce is recomputed, not trusted."""
+    log = _fresh_copy(sim_log, tmp_path)
+    other = tmp_path / "other"
+    other.mkdir()
+    foreign = run_pipeline(_fresh_copy(sim_log, other), RunOptions(quiet=True, detector="hough"))
+    shutil.copy2(foreign.centres, tmp_path / "lab.centres.mcap")
+    result = run_pipeline(log, RunOptions(quiet=True))
+    assert result.stages[0].ran
+
+
+def test_unknown_force_stage(sim_log: Path, tmp_path: Path) -> None:
+    with pytest.raises(BallcalError, match="unknown stage; expected one of detect, calibrate"):
+        run_pipeline(sim_log, RunOptions(force=frozenset({"detcet"})))
+
+
+def test_not_a_log(tmp_path: Path) -> None:
+    p = tmp_path / "x.mcap"
+    p.write_text("hello")
+    with pytest.raises(SchemaError, match="not an MCAP file"):
+        run_pipeline(p, RunOptions())
