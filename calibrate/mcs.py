@@ -338,11 +338,24 @@ def sample_paths(
         raise CalibrationError(
             f"MCS: expected noise of shape ({n_slots}, C, 6), got {standard_noise.shape}"
         )
-    scale = np.array([sigma_m] * 3 + [sigma_rad] * 3)
-    nominal = np.array([_nominal(poses, i, j) for i, j in plan.slot_key])  # (n_slots, 6)
-    params = nominal[:, None, :] + standard_noise * scale  # eq. 21
-    slot_r = rpy_matrix(params[..., 3], params[..., 4], params[..., 5])  # (n_slots, C, 3, 3)
-    slot_t = params[..., :3]
+    nominal = _plan_nominal(plan, poses)
+    z = np.ascontiguousarray(np.moveaxis(standard_noise, -1, 0))
+    return _sample(plan, nominal, sigma_rad, sigma_m, z)
+
+
+def _plan_nominal(plan: _Plan, poses: Array) -> Array:
+    """(6, n_slots) nominal ``{x, y, z, φ, θ, ψ}`` of every slot."""
+    return np.array([_nominal(poses, i, j) for i, j in plan.slot_key]).T.copy()
+
+
+def _sample(
+    plan: _Plan, nominal: Array, sigma_rad: float, sigma_m: float, z: Array
+) -> tuple[Array, Array]:
+    """:func:`sample_paths` on a prepared plan; ``z``: (6, n_slots, C) standard noise."""
+    scale = np.array([sigma_m] * 3 + [sigma_rad] * 3)[:, None, None]
+    params = nominal[:, :, None] + z * scale  # eq. 21, (6, n_slots, C)
+    slot_r = rpy_matrix(params[3], params[4], params[5])  # (n_slots, C, 3, 3)
+    slot_t = np.moveaxis(params[:3], 0, -1)  # (n_slots, C, 3)
     edge_rt: list[tuple[Array, Array]] = []
     for slot_a, slot_b in plan.edges:
         rb, tb = slot_r[slot_b], slot_t[slot_b]
@@ -351,9 +364,10 @@ def sample_paths(
         else:
             ra_inv, ta_inv = _inverse(slot_r[slot_a], slot_t[slot_a])
             edge_rt.append(_compose(ra_inv, ta_inv, rb, tb))
-    n_chunk = standard_noise.shape[1]
-    out_r = np.empty((n_chunk, len(paths), 3, 3))
-    out_t = np.empty((n_chunk, len(paths), 3))
+    n_chunk = z.shape[2]
+    n_paths = len(plan.path_edges)
+    out_r = np.empty((n_chunk, n_paths, 3, 3))
+    out_t = np.empty((n_chunk, n_paths, 3))
     for k, seq in enumerate(plan.path_edges):
         r: Array | None = None
         t: Array | None = None
@@ -366,7 +380,7 @@ def sample_paths(
             else:
                 r, t = _compose(r, t, re, te)
         if r is None or t is None:
-            raise CalibrationError(f"MCS path {paths[k]}: expected at least one transform")
+            raise CalibrationError(f"MCS path {k}: expected at least one transform")
         out_r[:, k] = r
         out_t[:, k] = t
     return out_r, out_t
@@ -438,7 +452,9 @@ def _simulate(
         raise CalibrationError(f"MCS: expected at least 2 samples, got {n_samples}")
     target = paths[0][-1]
     truth = np.concatenate([poses[target - 1, 3:], poses[target - 1, :3]])
-    n_slots = n_noise_slots(paths, sharing)
+    plan = _make_plan(paths, sharing)
+    nominal = _plan_nominal(plan, poses)
+    n_slots = len(plan.slot_key)
     k = len(paths)
     n_rows = len(sigmas_rad)
     per_path = [_Moments((k, 6)) for _ in range(n_rows)]
@@ -447,9 +463,9 @@ def _simulate(
     done = 0
     while done < n_samples:
         c = min(CHUNK_SAMPLES, n_samples - done)
-        z = _standard_noise(rng, pdf, (n_slots, c, 6))
+        z = _standard_noise(rng, pdf, (6, n_slots, c))
         for i, (sr, sm) in enumerate(zip(sigmas_rad, sigmas_m, strict=True)):
-            r, t = sample_paths(poses, paths, sr, sm, z, sharing)
+            r, t = _sample(plan, nominal, sr, sm, z)
             per_path[i].add(path_variables(r, t) - truth)
             if measured:
                 t_mean = combine_translations(t)
