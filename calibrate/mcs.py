@@ -12,7 +12,7 @@ in the simulation, so they are derived as ``ⁱT_j^Δ = (⁰T_i^Δ)⁻¹ · ⁰T
 from *independent copies* of the base transforms (the paper's renamed terms
 ``Δφ_n32, …``): path ⁰T₃·³T₂·²T₁ depends on 5 · 6 = 30 noise sources.
 
-Two ways of drawing the noise (``sharing``):
+Three ways of drawing the noise (``sharing``):
 
 * ``"independent"`` (the paper): every occurrence of a base transform, in every
   path, has its own draw; the paths are independent random variables, which is
@@ -523,7 +523,10 @@ def run_mcs(
     :func:`atlascar2_poses`. ``sigmas_m`` defaults to ``sigmas_rad`` (the
     paper uses the same numbers). ``paths`` overrides the enumeration
     (:func:`calibrate.paths.enumerate_paths` up to ``max_length``). One seeded
-    generator draws all rows in order, so a run is reproducible from ``seed``.
+    generator draws the standard noise of each chunk once and it is scaled for
+    every row (common random numbers), so a run is reproducible from ``seed``.
+    ``measured=False`` skips the per-sample combinations (their fields are NaN).
+    Raises :class:`CalibrationError` naming any bad argument.
     """
     poses = check_poses(atlascar2_poses() if poses_xyz_rpy is None else poses_xyz_rpy)
     n_sensors = poses.shape[0] + 1
