@@ -186,6 +186,7 @@ def record(
     stop_event: threading.Event | None = None,
     flush_interval_s: float = 1.0,
     handle_signals: bool = True,
+    compression: str = "zstd",
 ) -> CaptureResult:
     """Capture from ``sources`` (sensor name -> source) into ``out_path``.
 
@@ -193,8 +194,9 @@ def record(
     open leaves no file). Stops when every source ends, after ``duration_s``,
     after ``max_frames`` per sensor, on ``stop_event``, or on Ctrl-C/SIGTERM.
     ``sync``: ``hardware``, ``software`` or ``auto`` (hardware when no source
-    is live). A source failing mid-capture stops the capture; the file is
-    closed with everything written so far and ``CaptureError`` is raised.
+    is live). ``compression``: MCAP chunk compression (``zstd``, ``lz4``, ``none``;
+    JPEG frames barely compress). A source failing mid-capture stops the capture;
+    the file is closed with everything written so far and ``CaptureError`` is raised.
     """
     from schemas import LogWriter, camera_calibration, metadata_json, topics
     from schemas.gen import ballcal_pb2
@@ -321,6 +323,7 @@ def record(
                 ),
             },
             flush_interval_s=flush_interval_s,
+            compression=compression,
         )
     except BaseException:
         for src in opened:

@@ -109,6 +109,7 @@ def _capture(args: argparse.Namespace) -> int:
             image_format=args.format,
             jpeg_quality=args.quality,
             status=status,
+            compression=args.compression,
         )
     finally:
         if shown:
@@ -228,6 +229,12 @@ def register(sub: Any) -> None:
         help="colour/mono/IR encoding (depth is always lossless 16UC1)",
     )
     p.add_argument("--quality", type=int, default=90, help="JPEG quality (default 90)")
+    p.add_argument(
+        "--compression",
+        default="zstd",
+        choices=["zstd", "lz4", "none"],
+        help="MCAP chunk compression (default zstd; lz4 uses less CPU)",
+    )
     p.add_argument("--realtime", action="store_true", help="pace file sources at their frame rates")
     p.add_argument("--seed", type=int, default=0, help="seed of sim sources")
     p.add_argument("-q", "--quiet", action="store_true", help="no status or summary")
