@@ -20,6 +20,24 @@ EXIT_ERROR = 1
 EXIT_USAGE = 2
 EXIT_INTERRUPTED = 130
 
+COMMAND_ORDER = [
+    "demo",
+    "simulate",
+    "capture",
+    "import",
+    "detect",
+    "calibrate",
+    "run",
+    "replay",
+    "evaluate",
+    "paths",
+    "mcs",
+    "info",
+    "recover",
+    "check-rig",
+]
+"""Order of the commands in ``ballcal --help``: the workflow, then the tools."""
+
 
 def build_parser() -> argparse.ArgumentParser:
     """The full argument parser, with every command module's subcommands."""
@@ -34,12 +52,21 @@ def build_parser() -> argparse.ArgumentParser:
         ),
         epilog="Run 'ballcal COMMAND --help' for the options of a command.",
     )
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        ver = version("ballcal")
+    except PackageNotFoundError:  # pragma: no cover - running from a plain checkout
+        ver = "unknown"
+    parser.add_argument("--version", action="version", version=f"ballcal {ver}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     for info in sorted(pkgutil.iter_modules(commands_pkg.__path__), key=lambda m: m.name):
         if info.name.startswith("_"):
             continue
         module = importlib.import_module(f"replay.commands.{info.name}")
         module.register(sub)
+    rank = {name: i for i, name in enumerate(COMMAND_ORDER)}
+    sub._choices_actions.sort(key=lambda a: rank.get(a.dest, len(rank)))
     return parser
 
 

@@ -1,0 +1,56 @@
+"""The ``ballcal`` command line: every command has a working ``--help``; errors are one line."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+
+import pytest
+
+from replay.cli import COMMAND_ORDER, build_parser, main
+
+
+def test_help_lists_every_command_in_workflow_order(capsys: pytest.CaptureFixture[str]) -> None:
+    with pytest.raises(SystemExit) as info:
+        main(["--help"])
+    assert info.value.code == 0
+    out = capsys.readouterr().out
+    positions = [out.index(f"\n    {name}") for name in COMMAND_ORDER]
+    assert positions == sorted(positions)
+
+
+@pytest.mark.parametrize("command", COMMAND_ORDER)
+def test_every_command_has_help(command: str, capsys: pytest.CaptureFixture[str]) -> None:
+    with pytest.raises(SystemExit) as info:
+        main([command, "--help"])
+    assert info.value.code == 0
+    assert "usage: ballcal " + command in capsys.readouterr().out
+
+
+def test_registered_commands_are_all_ordered() -> None:
+    parser = build_parser()
+    sub = next(a for a in parser._actions if a.dest == "command")
+    assert set(sub.choices) == set(COMMAND_ORDER)  # type: ignore[arg-type]
+
+
+def test_no_command_prints_help_and_exits_2(capsys: pytest.CaptureFixture[str]) -> None:
+    assert main([]) == 2
+    assert "usage: ballcal" in capsys.readouterr().out
+
+
+def test_known_error_is_one_line_without_traceback() -> None:
+    proc = subprocess.run(
+        [sys.executable, "-m", "replay", "info", "/nonexistent/log.mcap"],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert proc.returncode == 1
+    assert proc.stderr.strip() == "ballcal info: error: /nonexistent/log.mcap: log file not found"
+
+
+def test_version() -> None:
+    proc = subprocess.run(
+        [sys.executable, "-m", "replay", "--version"], capture_output=True, text=True, timeout=60
+    )
+    assert proc.returncode == 0 and proc.stdout.startswith("ballcal ")
