@@ -1,0 +1,93 @@
+"""End-to-end accuracy: simulate -> detect -> calibrate, scored against ground truth.
+
+For each seed, the rig is simulated (``capture.simulate``), the full pipeline
+runs (``replay.pipeline.run_pipeline``), and every sensor's ``ref_from_sensor``
+is compared with the simulator's truth. Prints, per sensor and method, the
+median and worst rotation error (degrees) and translation error (mm) over seeds.
+
+    python bench/pipeline_accuracy.py                      # lab4, 5 seeds, 200 frames
+    python bench/pipeline_accuracy.py --rig atlascar2 --seeds 3 --json
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+REPO = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(REPO))
+
+METHODS = ["spw", "mpw", "mpw-refine"]
+
+
+def main() -> int:
+    from capture import simulate
+    from replay.evaluate import evaluate_methods, ground_truth_poses
+    from replay.pipeline import RunOptions, run_pipeline
+    from replay.presets import resolve_rig
+    from schemas import load_rig
+
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--rig", default="lab4")
+    parser.add_argument("--seeds", type=int, default=5)
+    parser.add_argument("--frames", type=int, default=200)
+    parser.add_argument("--detector", default="auto")
+    parser.add_argument("--json", action="store_true")
+    args = parser.parse_args()
+    rig = load_rig(resolve_rig(args.rig))
+    samples: dict[tuple[str, str], list[tuple[float, float]]] = {}
+    t0 = time.monotonic()
+    for seed in range(args.seeds):
+        with tempfile.TemporaryDirectory() as tmp:
+            log = Path(tmp) / "sim.mcap"
+            simulate(rig, log, frames=args.frames, seed=seed)
+            result = run_pipeline(log, RunOptions(quiet=True, detector=args.detector))
+            errors = evaluate_methods(result.estimates, ground_truth_poses(log), rig.reference)
+        for sensor, per in errors.items():
+            for method, e in per.items():
+                samples.setdefault((sensor, method), []).append((e.rot_err_deg, e.trans_err_mm))
+    elapsed = time.monotonic() - t0
+    rows: list[dict[str, Any]] = []
+    for (sensor, method), vals in samples.items():
+        a = np.array(vals)
+        rows.append(
+            {
+                "sensor": sensor,
+                "method": method,
+                "seeds": len(vals),
+                "rot_err_deg_median": float(np.median(a[:, 0])),
+                "rot_err_deg_max": float(a[:, 0].max()),
+                "trans_err_mm_median": float(np.median(a[:, 1])),
+                "trans_err_mm_max": float(a[:, 1].max()),
+            }
+        )
+    if args.json:
+        print(json.dumps({"rig": rig.name, "frames": args.frames, "rows": rows}, indent=2))
+        return 0
+    print(
+        f"rig {rig.name}, {args.frames} frames, {args.seeds} seeds, detector {args.detector} "
+        f"({elapsed:.0f} s)"
+    )
+    print(f"{'sensor':<8} {'method':<11} {'rot deg med':>11} {'max':>7} {'t mm med':>9} {'max':>7}")
+    for sensor in dict.fromkeys(r["sensor"] for r in rows):
+        for method in METHODS:
+            r = next((x for x in rows if x["sensor"] == sensor and x["method"] == method), None)
+            if r is None:
+                continue
+            print(
+                f"{sensor:<8} {method:<11} {r['rot_err_deg_median']:>11.3f} "
+                f"{r['rot_err_deg_max']:>7.3f} {r['trans_err_mm_median']:>9.1f} "
+                f"{r['trans_err_mm_max']:>7.1f}"
+            )
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
