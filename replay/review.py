@@ -638,6 +638,8 @@ def _summary_markdown(review: ReviewData) -> str:
     lines += [header, "|---|---|---|---|---|"]
     for method, poses in review.calibrated.items():
         for name, m in poses.items():
+            if name == rig.reference:
+                continue
             t = ", ".join(f"{v:.4f}" for v in np.asarray(m)[:3, 3])
             if name in gt:
                 et, er = _pose_error(np.asarray(m, np.float64), np.asarray(gt[name], np.float64))
