@@ -10,7 +10,12 @@ the rig's ground-truth ``ref_from_sensor``, RMS over sensors and ``--seeds``
 seeded data sets, per method (raw SPW without Chauvenet, SPW, MPW with each
 combine, MPW-refine with the paper's and the Chauvenet removal rule).
 
-    .venv/bin/python bench/calibrate_pipeline.py [--json] [--repeat 30] [--seeds 30]
+Optionally (``--sim DIR``), the same on the simulator + detector: every
+``DIR/NAME.centres.mcap`` with its capture log ``DIR/NAME.mcap`` (from
+``ballcal simulate`` and ``ballcal detect``), scored against the capture's
+``/ground_truth/tf_static``, per association (nearest stamp, interpolation).
+
+    .venv/bin/python bench/calibrate_pipeline.py [--json] [--repeat 30] [--seeds 30] [--sim DIR]
 """
 
 from __future__ import annotations
@@ -99,7 +104,12 @@ def speed(repeat: int) -> list[dict[str, Any]]:
 
 def accuracy(seeds: int) -> list[dict[str, Any]]:
     variants: list[tuple[str, str, dict[str, Any]]] = [
-        ("SPW raw (no Chauvenet)", "spw", {"chauvenet_iterations": 0}),
+        (
+            "SPW raw (no outlier removal)",
+            "spw",
+            {"chauvenet_iterations": 0, "gross_outlier_rel": None},
+        ),
+        ("SPW Chauvenet only (paper)", "spw", {"gross_outlier_rel": None}),
         ("SPW", "spw", {}),
         ("MPW svd", "mpw", {}),
         ("MPW euler", "mpw", {"combine": "euler"}),
@@ -139,16 +149,59 @@ def accuracy(seeds: int) -> list[dict[str, Any]]:
     return rows
 
 
+def sim_accuracy(folder: Path) -> list[dict[str, Any]]:
+    from replay.centres import load_centres
+    from replay.evaluate import ground_truth_poses
+    from schemas import open_log
+
+    variants: list[tuple[str, str, dict[str, Any]]] = [
+        ("SPW Chauvenet only (paper)", "spw", {"gross_outlier_rel": None}),
+        ("SPW", "spw", {}),
+        ("MPW svd", "mpw", {}),
+        ("MPW-refine (paper rule)", "mpw-refine", {}),
+        ("MPW-refine (chauvenet rule)", "mpw-refine", {"refine_rule": "chauvenet"}),
+    ]
+    rows = []
+    for centres in sorted(folder.glob("*.centres.mcap")):
+        capture = centres.with_name(centres.name.replace(".centres.mcap", ".mcap"))
+        if not capture.exists():
+            continue
+        truth = ground_truth_poses(capture)
+        rig = open_log(centres).require_rig()
+        tracks = load_centres(centres)
+        for assoc in ("stamps", "interpolate"):
+            for label, method, kw in variants:
+                res = calibrate_rig(tracks, rig.reference, method=method, association=assoc, **kw)
+                for name, sres in res.sensors.items():
+                    t = sres.ref_from_sensor[method]
+                    rows.append(
+                        {
+                            "log": centres.name.replace(".centres.mcap", ""),
+                            "association": assoc,
+                            "variant": label,
+                            "sensor": name,
+                            "points": sres.points_used[method],
+                            "rot_deg": float(
+                                np.degrees(rotation_angle_rad(t[:3, :3], truth[name][:3, :3]))
+                            ),
+                            "trans_mm": float(1e3 * np.linalg.norm(t[:3, 3] - truth[name][:3, 3])),
+                        }
+                    )
+    return rows
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     ap.add_argument("--json", action="store_true")
     ap.add_argument("--repeat", type=int, default=30)
     ap.add_argument("--seeds", type=int, default=30)
+    ap.add_argument("--sim", type=Path, default=None, help="folder of simulated+detected logs")
     args = ap.parse_args()
     sp = speed(args.repeat)
     acc = accuracy(args.seeds)
+    sim = sim_accuracy(args.sim) if args.sim is not None else []
     if args.json:
-        print(json.dumps({"speed": sp, "accuracy": acc}, indent=1))
+        print(json.dumps({"speed": sp, "accuracy": acc, "simulated": sim}, indent=1))
         return
     print(f"{'case':<64}{'ms':>10}{'x baseline':>12}")
     for r in sp:
@@ -165,6 +218,28 @@ def main() -> None:
         print(
             f"{r['rig']:<16}{r['variant']:<30}{r['rot_rms_deg']:12.3f}{r['trans_rms_mm']:10.2f}"
             f"{r['rot_max_deg']:9.3f}{r['trans_max_mm']:8.1f}"
+        )
+    if sim:
+        print_sim(sim)
+
+
+def print_sim(rows: list[dict[str, Any]]) -> None:
+    """Per log/association/variant: RMS over sensors, and the worst sensor."""
+    print()
+    print("simulator + detector (ballcal simulate | detect), vs /ground_truth/tf_static")
+    print(
+        f"{'log':<14}{'association':<13}{'variant':<30}{'rot rms deg':>12}{'t rms mm':>10}  worst"
+    )
+    keys: dict[tuple[str, str, str], list[dict[str, Any]]] = {}
+    for r in rows:
+        keys.setdefault((r["log"], r["association"], r["variant"]), []).append(r)
+    for (log, assoc, variant), rs in keys.items():
+        rot = np.sqrt(np.mean([r["rot_deg"] ** 2 for r in rs]))
+        tr = np.sqrt(np.mean([r["trans_mm"] ** 2 for r in rs]))
+        worst = max(rs, key=lambda r: r["trans_mm"])
+        print(
+            f"{log:<14}{assoc:<13}{variant:<30}{rot:12.3f}{tr:10.1f}  "
+            f"{worst['sensor']} {worst['trans_mm']:.0f} mm ({worst['points']} pts)"
         )
 
 

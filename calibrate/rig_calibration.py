@@ -7,7 +7,9 @@ Workflow (paper section 5, with the MPW of section 3):
    pairs with fewer than ``min_pair_points`` common samples, or degenerate
    geometry, are skipped (reported) and their edge is left out of the paths;
 2. SPW (Arun) per pair on the raw points → "raw" errors (eq. 24);
-3. Chauvenet on the SPW errors, ``chauvenet_iterations`` rounds, per pair
+3. gross outliers (relative error > ``gross_outlier_rel`` under a RANSAC
+   consensus fit) dropped — not in the paper, see docs/calibration.md; then
+   Chauvenet on the SPW errors, ``chauvenet_iterations`` rounds, per pair
    (eq. 24 for pairs with the reference; for other pairs eq. 24 normalised by
    the mean of both ranges, so the result does not depend on sensor order);
 4. recomputed SPW per pair → pairwise ⁿT̃ₘ (inverted or matched both ways);
@@ -269,6 +271,7 @@ def calibrate_rig(
     min_pair_points: int = 6,
     min_conditioning: float = MIN_CONDITIONING,
     refine_rule: str = "paper",
+    gross_outlier_rel: float | None = 0.05,
     frame_ids: Mapping[str, str] | None = None,
 ) -> RigCalibration:
     """Calibrate every sensor relative to ``reference`` from per-sensor ball-centre tracks.
@@ -288,6 +291,9 @@ def calibrate_rig(
     ``refine_rule``: MPW-based removal — "paper" drops every point with
     ``e_MPW > e_SPW`` (section 5; about half the points); "chauvenet" drops
     only points whose excess ``e_MPW − e_SPW`` is a Chauvenet outlier.
+    ``gross_outlier_rel``: before Chauvenet, drop gross outliers — relative
+    error above this under a seeded RANSAC consensus fit (0.05 = 5 % of the
+    range; wrong detections, distractors). ``None`` is the paper's procedure.
     """
     if method not in METHODS:
         raise CalibrationError(f"unknown method {method!r}: expected one of {', '.join(METHODS)}")
@@ -365,6 +371,7 @@ def calibrate_rig(
                 min_points=min_pair_points,
                 min_conditioning=min_conditioning,
                 symmetric=i != 0 and j != 0,
+                gross_threshold_rel=gross_outlier_rel,
                 label=label,
             )
         except CalibrationError as exc:
@@ -552,6 +559,7 @@ def calibrate_rig(
         "min_pair_points": min_pair_points,
         "min_conditioning": min_conditioning,
         "refine_rule": refine_rule,
+        "gross_outlier_rel": gross_outlier_rel,
         "exact_all_paths_dp": mpw.exact_dp,
     }
     return RigCalibration(

@@ -186,14 +186,71 @@ def chauvenet_outliers(errors: npt.ArrayLike) -> npt.NDArray[np.bool_]:
     return np.asarray((e - float(np.mean(e))) / std > z_crit, dtype=np.bool_)
 
 
+def ransac_inliers(
+    points_a_m: Array,
+    points_b_m: Array,
+    *,
+    threshold_rel: float,
+    iterations: int = 256,
+    symmetric: bool = False,
+    seed: int = 0,
+) -> npt.NDArray[np.bool_]:
+    """(N,) consensus mask of a seeded RANSAC over minimal 3-point SPW fits.
+
+    A point is an inlier when its relative error (eq. 24, or the symmetric
+    variant) under the hypothesis is below ``threshold_rel``. The best
+    hypothesis (most inliers, then smallest summed error) is refitted on its
+    inliers and the mask recomputed once. Used to drop gross outliers
+    (distractors, wrong detections) before Chauvenet, whose mean/std test is
+    masked when many gross outliers inflate the standard deviation.
+    """
+    a = np.asarray(points_a_m, dtype=np.float64)
+    b = np.asarray(points_b_m, dtype=np.float64)
+    n = a.shape[0]
+    if n < 4:
+        return np.ones(n, dtype=bool)
+    rng = np.random.default_rng(seed)
+    idx = np.array([rng.choice(n, size=3, replace=False) for _ in range(iterations)])
+    sa, sb = a[idx], b[idx]  # (I, 3, 3)
+    ca, cb = sa.mean(axis=1, keepdims=True), sb.mean(axis=1, keepdims=True)
+    h = np.einsum("kni,knj->kij", sb - cb, sa - ca)
+    u, _, vt = np.linalg.svd(h)
+    v = np.swapaxes(vt, -1, -2)
+    det = np.linalg.det(v @ np.swapaxes(u, -1, -2))
+    v[..., :, 2] *= np.where(det < 0, -1.0, 1.0)[:, None]
+    rot = v @ np.swapaxes(u, -1, -2)  # (I, 3, 3)
+    t = ca[:, 0] - np.einsum("kij,kj->ki", rot, cb[:, 0])
+    pred = np.einsum("kij,nj->kni", rot, b) + t[:, None, :]
+    dist = np.linalg.norm(a[None] - pred, axis=-1)  # (I, N)
+    norm = np.linalg.norm(a, axis=1)
+    if symmetric:
+        norm = 0.5 * (norm + np.linalg.norm(b, axis=1))
+    rel = dist / np.maximum(norm, 1e-12)
+    inl = rel < threshold_rel
+    count = inl.sum(axis=1)
+    score = np.where(inl, rel, threshold_rel).sum(axis=1)
+    best = int(np.lexsort((score, -count))[0])
+    mask = inl[best]
+    if mask.sum() >= 3:
+        try:
+            fit = fit_pairwise(a[mask], b[mask], min_conditioning=0.0, label="RANSAC")
+        except CalibrationError:
+            return np.asarray(mask, dtype=np.bool_)
+        errs = symmetric_relative_errors if symmetric else relative_errors
+        mask = errs(fit.a_from_b, a, b) < threshold_rel
+    return np.asarray(mask, dtype=np.bool_)
+
+
 @dataclass(frozen=True, eq=False)
 class ChauvenetResult:
     """SPW after Chauvenet: the final fit, the inlier mask over the input points,
-    and the number of points removed in each iteration."""
+    the number of points removed in each iteration, and the number removed
+    beforehand as gross outliers (RANSAC gate; 0 when off)."""
 
     fit: PairwiseFit
     inliers: npt.NDArray[np.bool_]
     removed_per_iteration: tuple[int, ...]
+    gross_removed: int = 0
 
 
 def spw_chauvenet(
@@ -205,6 +262,7 @@ def spw_chauvenet(
     min_points: int = MIN_POINTS,
     min_conditioning: float = MIN_CONDITIONING,
     symmetric: bool = False,
+    gross_threshold_rel: float | None = None,
     label: str = "SPW",
 ) -> ChauvenetResult:
     """SPW, then ``iterations`` rounds of: eq. 24 errors → Chauvenet → drop from both → refit.
@@ -212,6 +270,9 @@ def spw_chauvenet(
     Stops early when a round removes nothing, or when removing would leave
     fewer than ``min_points`` points (that round's removal is then skipped).
     ``symmetric`` uses :func:`symmetric_relative_errors` instead of eq. 24.
+    ``gross_threshold_rel``: first drop gross outliers with :func:`ransac_inliers`
+    at this relative error (e.g. 0.05); skipped when it would leave a degenerate
+    or too small set. ``None`` (default) is the paper's procedure.
     """
     if iterations < 0:
         raise CalibrationError(f"{label}: chauvenet iterations must be >= 0, got {iterations}")
@@ -222,6 +283,22 @@ def spw_chauvenet(
         a, b, w, min_points=min_points, min_conditioning=min_conditioning, label=label
     )
     inliers = np.ones(a.shape[0], dtype=bool)
+    gross = 0
+    if gross_threshold_rel is not None:
+        mask = ransac_inliers(a, b, threshold_rel=gross_threshold_rel, symmetric=symmetric)
+        if not mask.all() and mask.sum() >= max(MIN_POINTS, min_points):
+            try:
+                fit = fit_pairwise(
+                    a[mask],
+                    b[mask],
+                    None if w is None else w[mask],
+                    min_points=min_points,
+                    min_conditioning=min_conditioning,
+                    label=label,
+                )
+                inliers, gross = mask, int((~mask).sum())
+            except CalibrationError:
+                pass  # the gate would leave a degenerate set: Chauvenet on everything
     removed: list[int] = []
     for _ in range(iterations):
         idx = np.flatnonzero(inliers)
@@ -244,4 +321,6 @@ def spw_chauvenet(
             break  # removal would make the set degenerate: keep the previous one
         inliers, fit = trial, new_fit
         removed.append(int(out.sum()))
-    return ChauvenetResult(fit=fit, inliers=inliers, removed_per_iteration=tuple(removed))
+    return ChauvenetResult(
+        fit=fit, inliers=inliers, removed_per_iteration=tuple(removed), gross_removed=gross
+    )

@@ -225,3 +225,30 @@ def test_similarity_scale_diagnostic() -> None:
     assert fit_pairwise(a, b).scale == pytest.approx(1.0, abs=1e-12)
     a_scaled = 1.02 * a  # frame-a centres 2 % farther out (range bias)
     assert fit_pairwise(a_scaled, b).scale == pytest.approx(1.02, abs=1e-9)
+
+
+def test_gross_outlier_gate_beats_masked_chauvenet() -> None:
+    """30 % of detections on a distractor 40-60 cm away: their spread masks Chauvenet's
+    mean/std test; the RANSAC gate removes them and Chauvenet then cleans the rest."""
+    from calibrate.spw import ransac_inliers
+
+    rng = np.random.default_rng(21)
+    truth = from_xyz_rpy(0.45, 0.05, 0.1, 0.03, -0.2, 0.02)
+    b = _cloud(rng, 120)
+    a = apply(truth, b) + rng.normal(scale=3e-3, size=b.shape)
+    bad = rng.choice(120, size=36, replace=False)
+    d = rng.normal(size=(36, 3))
+    a[bad] += rng.uniform(0.4, 0.6, (36, 1)) * d / np.linalg.norm(d, axis=1, keepdims=True)
+    mask = ransac_inliers(a, b, threshold_rel=0.05)
+    assert not mask[bad].any() and mask.sum() >= 80
+    plain = spw_chauvenet(a, b, iterations=2)
+    gated = spw_chauvenet(a, b, iterations=2, gross_threshold_rel=0.05)
+    assert gated.gross_removed >= 36 and not gated.inliers[bad].any()
+
+    def err_mm(t: np.ndarray) -> float:
+        return float(1e3 * np.linalg.norm(t[:3, 3] - truth[:3, 3]))
+
+    assert err_mm(gated.fit.a_from_b) < 3.0 < 20.0 < err_mm(plain.fit.a_from_b)
+    # clean data: the gate removes nothing
+    clean = apply(truth, b) + rng.normal(scale=3e-3, size=b.shape)
+    assert spw_chauvenet(clean, b, gross_threshold_rel=0.05).gross_removed == 0

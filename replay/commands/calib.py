@@ -100,6 +100,7 @@ def _calibrate(args: argparse.Namespace) -> int:
         length_weights=args.length_weights,
         min_pair_points=args.min_pair_points,
         refine_rule=args.refine_rule,
+        gross_outlier_rel=args.gross_outlier if args.gross_outlier > 0 else None,
         frame_ids=frame_ids,
     )
     elapsed_s = time.perf_counter() - t0
@@ -233,6 +234,14 @@ def register(sub: Any) -> None:
         choices=["paper", "chauvenet"],
         default="paper",
         help="MPW-based removal: paper (e_MPW > e_SPW) or chauvenet (outlying excess only)",
+    )
+    p.add_argument(
+        "--gross-outlier",
+        type=float,
+        default=0.05,
+        metavar="REL",
+        help="drop points with relative error > REL under a RANSAC fit before Chauvenet "
+        "(default 0.05; 0 disables = the paper's procedure)",
     )
     p.add_argument("--quiet", action="store_true", help="no progress or report")
     p.set_defaults(handler=_calibrate)
