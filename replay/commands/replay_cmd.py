@@ -297,7 +297,7 @@ def _replay(args: argparse.Namespace) -> int:
         ground_truth=ground_truth,
         decisions=decisions,
     )
-    if capture_log is None and centres_log is None and args.calib is None:
+    if capture_log is None and centres_log is None and loaded is None:
         print(f"ballcal replay: {log_path} has no images or detections", file=sys.stderr)
 
     started = time.perf_counter()
