@@ -105,12 +105,9 @@ def _run(args: argparse.Namespace) -> int:
         if not args.json:
             print(line, file=sys.stderr)
 
-    rec = None
-    if args.rrd is not None:
-        from replay.review import open_recording
-
-        rec = open_recording()
-    result = run_pipeline(Path(args.log), opts, say=say, rerun_stream=rec)
+    # The review recording is built from the stage outputs afterwards (write_review), so no
+    # stream is handed to the stages: nothing is held in memory while they run.
+    result = run_pipeline(Path(args.log), opts, say=say)
     if args.rrd is not None:
         _write_rrd(args.rrd, result)
     summary = {
