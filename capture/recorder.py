@@ -383,10 +383,11 @@ def record(
                 sets.add(n, log_ns, index)
             now = time.monotonic()
             if got:
-                horizon = min(
-                    (stats[n].last_sync_ns for n in active if stats[n].last_sync_ns >= 0),
-                    default=None,
-                )
+                # a set can close once every active sensor is past it; a sensor with no
+                # frame yet holds all sets open for its first 2 s, then is ignored
+                lasts = [stats[n].last_sync_ns for n in active]
+                waiting = any(t < 0 for t in lasts) and now - t0 < 2.0
+                horizon = None if waiting else min((t for t in lasts if t >= 0), default=None)
                 if horizon is not None:
                     for fs in sets.close_before(horizon):
                         writer.write(FRAME_SETS_TOPIC, fs, fs.stamp_ns)

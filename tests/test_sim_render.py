@@ -279,3 +279,82 @@ def test_ir_ball_is_warm_against_the_room(lab_rig: Rig) -> None:
     inside = patch[layer.coverage == 1].mean()
     outside = np.delete(img.ravel(), []).astype(float).mean()
     assert inside - outside > 60
+
+
+def _changed(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    d = np.abs(a.astype(int) - b.astype(int))
+    return (d.max(axis=2) if d.ndim == 3 else d) > 0
+
+
+def test_motion_blur_smears_the_ball_along_its_path(lab_rig: Rig) -> None:
+    sensor = _pinhole(lab_rig.sensor("rgb"))
+    scene = Scene.default("none")
+    rng = np.random.default_rng(0)
+    c = np.array([0.0, 0.0, 2.5])
+    path = c + np.linspace(-0.05, 0.05, 9)[:, None] * np.array([1.0, 0.0, 0.0])
+    kw = {"rng": rng, "scene": scene, "noise": False}
+    empty = render_frame(sensor, c, 0.12, visible=False, **kw)
+    sharp = _changed(render_frame(sensor, c, 0.12, **kw), empty)
+    blurred = _changed(render_frame(sensor, c, 0.12, blur_path_sensor_m=path, **kw), empty)
+    width = lambda m: np.ptp(np.nonzero(m.any(axis=0))[0])  # noqa: E731
+    height = lambda m: np.ptp(np.nonzero(m.any(axis=1))[0])  # noqa: E731
+    smear_px = 0.10 * sensor.camera_matrix[0, 0] / 2.5  # the path's length, projected
+    assert width(blurred) - width(sharp) == pytest.approx(smear_px, abs=2.0)
+    assert abs(height(blurred) - height(sharp)) <= 1
+
+
+def test_lighting_gain_scales_the_image(lab_rig: Rig) -> None:
+    sensor = lab_rig.sensor("mono")
+    scene = Scene.default("low")
+    kw = {"rng": np.random.default_rng(0), "scene": scene, "noise": False, "visible": False}
+    a = render_frame(sensor, np.array([0.0, 0.0, 2.0]), 0.12, **kw).astype(float)
+    b = render_frame(sensor, np.array([0.0, 0.0, 2.0]), 0.12, gain=1.2, **kw).astype(float)
+    ok = a < 200
+    np.testing.assert_allclose(b[ok], a[ok] * 1.2, atol=1.0)
+
+
+def test_occluder_hides_part_of_the_ball_and_distractors_are_other_balls(lab_rig: Rig) -> None:
+    import cv2
+
+    from capture import BoxProp
+
+    sensor = _pinhole(lab_rig.sensor("rgb"))
+    c_ref = np.array([0.0, 0.0, 2.6])
+    kw = {"rng": np.random.default_rng(0), "noise": False}
+    plain = Scene.for_rig(lab_rig, clutter="none", seed=1)
+    poled = Scene.for_rig(lab_rig, clutter="none", seed=1)
+    # a thin vertical pole at 1.25 m covering x in [0.02, 0.06] m
+    poled.boxes.append(BoxProp((0.02, -3.0, 1.245), (0.06, 3.0, 1.255), (0.3, 0.3, 0.3)))
+
+    def seen(scene: Scene) -> np.ndarray:
+        return _changed(
+            render_frame(sensor, c_ref, 0.12, scene=scene, **kw),
+            render_frame(sensor, c_ref, 0.12, scene=scene, visible=False, **kw),
+        )
+
+    a, b = seen(plain), seen(poled)
+    fx, cx = sensor.camera_matrix[0, 0], sensor.camera_matrix[0, 2]
+    u0, u1 = cx + fx * 0.02 / 1.245, cx + fx * 0.06 / 1.255  # pole's projected edges
+    cols = np.arange(sensor.width_px)
+    hidden = (cols > u0 + 1) & (cols < u1 - 1)
+    clear = (cols < u0 - 2) | (cols > u1 + 2)
+    assert a[:, hidden].sum() > 100 and b[:, hidden].sum() == 0
+    np.testing.assert_array_equal(a[:, clear], b[:, clear])
+    # the occluders option puts poles between the rig and the working volume
+    auto = Scene.for_rig(lab_rig, clutter="none", occluders=2, working_centre_ref_m=c_ref)
+    assert len(auto.boxes) == 2 and all(0.3 < bx.lo_m[2] < c_ref[2] for bx in auto.boxes)
+
+    busy = Scene.for_rig(lab_rig, clutter="none", seed=1, distractors=3)
+    img = render_frame(lab_rig.sensor("rgb"), c_ref, 0.12, scene=busy, visible=False, **kw)
+    checked = 0
+    for sph in busy.spheres:
+        uv, _ = cv2.projectPoints(
+            np.array([sph.centre_m]), np.zeros(3), np.zeros(3), sensor.camera_matrix, None
+        )
+        u, v = np.round(uv.ravel()).astype(int)
+        if 0 <= u < sensor.width_px and 0 <= v < sensor.height_px:
+            px = img[v, u].astype(float) / 255
+            # the distractor's own hue (its colour times the shading), not the ball's orange
+            assert np.argmax(px) == np.argmax(sph.colour)
+            checked += 1
+    assert checked >= 1
