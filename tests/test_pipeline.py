@@ -99,6 +99,20 @@ def test_cli_run_json_and_rrd(
     rerun = Path(sys.executable).parent / "rerun"
     proc = subprocess.run([str(rerun), "rrd", "verify", str(rrd)], capture_output=True, timeout=120)
     assert proc.returncode == 0, proc.stderr
+    # The recording's calibrated transforms are the calibration file's poses.
+    from replay.calibio import load_calibration_estimates
+    from tests.test_review import _entities, _rows
+
+    final = load_calibration_estimates(Path(doc["calibration"]))["final"]
+    rig = open_log(log).require_rig()
+    entities = _entities(rrd)
+    assert {"/rgb/image", "/depth/depth", "/review/log"} <= entities
+    for sensor in ("mono", "ir", "depth"):
+        row = _rows(rrd, f"/calibration/{sensor}")[0]
+        assert row["Transform3D:parent_frame"] == [rig.reference]
+        got = np.asarray(row["parent_from_child"], dtype=np.float64).reshape(4, 4)
+        np.testing.assert_allclose(got, final[sensor], atol=1e-9, rtol=0)
+        assert any(e.startswith(f"/review/errors/{sensor}/") for e in entities)
 
     code = main(["run", str(log), "--json"])
     doc = json.loads(capsys.readouterr().out)
