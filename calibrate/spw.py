@@ -191,14 +191,16 @@ def ransac_inliers(
     points_b_m: Array,
     *,
     threshold_rel: float,
-    iterations: int = 256,
+    iterations: int = 96,
     symmetric: bool = False,
     seed: int = 0,
 ) -> npt.NDArray[np.bool_]:
     """(N,) consensus mask of a seeded RANSAC over minimal 3-point SPW fits.
 
     A point is an inlier when its relative error (eq. 24, or the symmetric
-    variant) under the hypothesis is below ``threshold_rel``. The best
+    variant) under the hypothesis is below ``threshold_rel``. First tries
+    trim-and-refit from the plain fit (enough when few points are gross
+    outliers: converged with >= 80 % kept); otherwise RANSAC. The best
     hypothesis (most inliers, then smallest summed error) is refitted on its
     inliers and the mask recomputed once. Used to drop gross outliers
     (distractors, wrong detections) before Chauvenet, whose mean/std test is
@@ -209,23 +211,45 @@ def ransac_inliers(
     n = a.shape[0]
     if n < 4:
         return np.ones(n, dtype=bool)
+    norm = np.linalg.norm(a, axis=1)
+    if symmetric:
+        norm = 0.5 * (norm + np.linalg.norm(b, axis=1))
+    norm = np.maximum(norm, 1e-12)
+    # Cheap path: few gross outliers barely pull the plain fit, so trimming
+    # and refitting converges; RANSAC only when that keeps < 80 % of the points.
+    mask = np.ones(n, dtype=bool)
+    for _ in range(4):
+        try:
+            fit = fit_pairwise(a[mask], b[mask], min_conditioning=0.0, label="RANSAC")
+        except CalibrationError:
+            break
+        m = fit.a_from_b
+        new_mask = np.linalg.norm(a - (b @ m[:3, :3].T + m[:3, 3]), axis=1) / norm < threshold_rel
+        if np.array_equal(new_mask, mask):
+            if mask.sum() >= 0.8 * n:
+                return mask
+            break
+        mask = new_mask
+        if mask.sum() < 3:
+            break
     rng = np.random.default_rng(seed)
-    idx = np.array([rng.choice(n, size=3, replace=False) for _ in range(iterations)])
+    idx = rng.integers(0, n, size=(2 * iterations, 3))
+    idx = idx[(idx[:, 0] != idx[:, 1]) & (idx[:, 0] != idx[:, 2]) & (idx[:, 1] != idx[:, 2])]
+    idx = idx[:iterations]
     sa, sb = a[idx], b[idx]  # (I, 3, 3)
     ca, cb = sa.mean(axis=1, keepdims=True), sb.mean(axis=1, keepdims=True)
-    h = np.einsum("kni,knj->kij", sb - cb, sa - ca)
+    h = np.swapaxes(sb - cb, -1, -2) @ (sa - ca)
     u, _, vt = np.linalg.svd(h)
     v = np.swapaxes(vt, -1, -2)
     det = np.linalg.det(v @ np.swapaxes(u, -1, -2))
     v[..., :, 2] *= np.where(det < 0, -1.0, 1.0)[:, None]
     rot = v @ np.swapaxes(u, -1, -2)  # (I, 3, 3)
-    t = ca[:, 0] - np.einsum("kij,kj->ki", rot, cb[:, 0])
-    pred = np.einsum("kij,nj->kni", rot, b) + t[:, None, :]
-    dist = np.linalg.norm(a[None] - pred, axis=-1)  # (I, N)
-    norm = np.linalg.norm(a, axis=1)
-    if symmetric:
-        norm = 0.5 * (norm + np.linalg.norm(b, axis=1))
-    rel = dist / np.maximum(norm, 1e-12)
+    t = ca - cb @ np.swapaxes(rot, -1, -2)  # (I, 1, 3)
+    n_hyp = rot.shape[0]
+    # all hypotheses in one BLAS product: (N, 3) @ (3, I·3) -> (N, I, 3)
+    pred = (b @ rot.transpose(2, 0, 1).reshape(3, n_hyp * 3)).reshape(n, n_hyp, 3)
+    diff = a[:, None, :] - pred - t[:, 0, :][None]
+    rel = (np.sqrt(np.einsum("nik,nik->in", diff, diff)) / norm).astype(np.float64)  # (I, N)
     inl = rel < threshold_rel
     count = inl.sum(axis=1)
     score = np.where(inl, rel, threshold_rel).sum(axis=1)

@@ -189,7 +189,7 @@ _offsets = st.floats(-2.0, 2.0)
 )
 def test_equivariance_under_frame_changes(g, h, seed) -> None:  # type: ignore[no-untyped-def]
     """Re-expressing the reference frame by G and a sensor frame by H changes the
-    result exactly to G·T·H⁻¹ for SPW and MPW (Chauvenet off: eq. 24 is not invariant)."""
+    result exactly to G·T·H⁻¹ for SPW and MPW (outlier removal off: eq. 24 is not invariant)."""
     rng = np.random.default_rng(seed)
     truth = {"r": np.eye(4)} | {
         n: from_xyz_rpy(*rng.uniform(-1, 1, 3), *rng.uniform(-0.5, 0.5, 3)) for n in "abc"
@@ -200,8 +200,9 @@ def test_equivariance_under_frame_changes(g, h, seed) -> None:  # type: ignore[n
     for name, mat in (("r", gm), ("b", hm)):
         t = tracks[name]
         moved[name] = CentreTrack(name, t.stamps_ns, apply(mat, t.centres_m))
-    base = calibrate_rig(tracks, "r", chauvenet_iterations=0, method="mpw")
-    new = calibrate_rig(moved, "r", chauvenet_iterations=0, method="mpw")
+    off = {"chauvenet_iterations": 0, "gross_outlier_rel": None, "method": "mpw"}
+    base = calibrate_rig(tracks, "r", **off)  # type: ignore[arg-type]
+    new = calibrate_rig(moved, "r", **off)  # type: ignore[arg-type]
     for name in "abc":
         post = invert(hm) if name == "b" else np.eye(4)
         for method in ("spw", "mpw"):
