@@ -85,64 +85,94 @@ def intensity_u8(
     return np.asarray(image, dtype=np.uint8)
 
 
+HOUGH_BAND_RATIO = 3.5
+"""Each Hough pass covers radii [r, 3.5·r], on a copy scaled so r is ~5 px."""
+
+
 def hough_candidates(
     gray: npt.NDArray[np.uint8],
     r_min_px: float,
     r_max_px: float,
     *,
-    roi: tuple[int, int, int, int] | None = None,
     max_candidates: int = 8,
     target_min_radius_px: float = 5.0,
 ) -> tuple[list[Circle], float]:
-    """Circle candidates from ``HOUGH_GRADIENT_ALT`` on a downscaled copy.
+    """Circle candidates from ``HOUGH_GRADIENT_ALT`` in radius bands, each on a copy
+    downscaled so the band's smallest radius is ~``target_min_radius_px``.
 
-    ``roi``: (x0, y0, x1, y1) search window in full-resolution pixels. Returns candidates
-    in full-resolution pixels (best first) and the seconds spent.
+    The cost of a pass grows with image area × radius range; bands keep both small (a
+    640×480 frame costs a few ms whatever the clutter). Returns candidates in full-resolution
+    pixels (best first: interleaved over bands, small radii first) and the seconds spent.
     """
     import cv2
 
     t0 = time.perf_counter()
-    x0, y0 = 0, 0
-    img = gray
-    if roi is not None:
-        x0, y0, x1, y1 = roi
-        img = gray[y0:y1, x0:x1]
-    h, w = img.shape[:2]
+    h, w = gray.shape[:2]
     if h < 8 or w < 8:
         return [], time.perf_counter() - t0
-    scale = min(1.0, max(target_min_radius_px / max(r_min_px, 1e-6), 0.25))
-    small = (
-        img
-        if scale >= 0.999
-        else cv2.resize(img, None, fx=scale, fy=scale, interpolation=cv2.INTER_AREA)
-    )
-    s_real = small.shape[1] / w
-    r_lo = max(math.floor(r_min_px * s_real), 2)
-    r_hi = max(math.ceil(r_max_px * s_real), r_lo + 2)
-    r_hi = min(r_hi, max(small.shape[:2]))
-    out = cv2.HoughCircles(
-        small,
-        cv2.HOUGH_GRADIENT_ALT,
-        dp=1.5,
-        minDist=max(r_lo * 1.5, 3.0),
-        param1=150,
-        param2=0.6,
-        minRadius=r_lo,
-        maxRadius=r_hi,
-    )
-    cands: list[Circle] = []
-    if out is not None:
-        for cx, cy, r in np.asarray(out).reshape(-1, 3)[:max_candidates]:
-            cands.append(
-                Circle(
-                    cx=float(cx) / s_real + x0,
-                    cy=float(cy) / s_real + y0,
-                    r=float(r) / s_real,
-                    score=0.5,
-                    source="hough",
+    bands: list[list[Circle]] = []
+    lo = max(r_min_px, 1.0)
+    while lo < r_max_px:
+        hi = min(lo * HOUGH_BAND_RATIO, r_max_px)
+        # the first band at ~5 px; larger radii get more pixels (edges stay sharp)
+        target = target_min_radius_px if not bands else 1.6 * target_min_radius_px
+        scale = min(1.0, target / lo)
+        small = (
+            gray
+            if scale >= 0.999
+            else cv2.resize(gray, None, fx=scale, fy=scale, interpolation=cv2.INTER_AREA)
+        )
+        s_real = small.shape[1] / w
+        r_lo = max(math.floor(lo * s_real), 2)
+        r_hi = min(max(math.ceil(hi * s_real), r_lo + 2), max(small.shape[:2]))
+        out = cv2.HoughCircles(
+            small,
+            cv2.HOUGH_GRADIENT_ALT,
+            dp=1.5,
+            minDist=max(r_lo * 1.5, 3.0),
+            param1=_edge_threshold(np.asarray(small, dtype=np.uint8)),
+            param2=0.6,
+            minRadius=r_lo,
+            maxRadius=r_hi,
+        )
+        band: list[Circle] = []
+        if out is not None:
+            for cx, cy, r in np.asarray(out).reshape(-1, 3)[:max_candidates]:
+                band.append(
+                    Circle(
+                        cx=(float(cx) + 0.5) / s_real - 0.5,
+                        cy=(float(cy) + 0.5) / s_real - 0.5,
+                        r=float(r) / s_real,
+                        score=0.5,
+                        source="hough",
+                    )
                 )
-            )
+        bands.append(band)
+        lo = hi
+    cands = [c for group in _interleave(bands) for c in group][:max_candidates]
     return cands, time.perf_counter() - t0
+
+
+def _edge_threshold(img: npt.NDArray[np.uint8]) -> float:
+    """Canny threshold for ``HOUGH_GRADIENT_ALT``: the 92nd percentile of the Scharr
+    gradient magnitude, clipped to [250, 600]. Textured frames would otherwise feed the
+    accumulator with tens of thousands of edge points (the cost explodes with them)."""
+    import cv2
+
+    sub = np.ascontiguousarray(img[::2, ::2])
+    gx = cv2.Scharr(sub, cv2.CV_32F, 1, 0)
+    gy = cv2.Scharr(sub, cv2.CV_32F, 0, 1)
+    mag = cv2.magnitude(gx, gy).ravel()
+    k = int(0.92 * (mag.size - 1))
+    return float(np.clip(np.partition(mag, k)[k], 200.0, 600.0))
+
+
+def _interleave(groups: list[list[Circle]]) -> list[list[Circle]]:
+    """[[a1, a2], [b1]] -> [[a1], [b1], [a2]] (round robin)."""
+    out: list[list[Circle]] = []
+    for i in range(max((len(g) for g in groups), default=0)):
+        out.extend([g[i]] for g in groups if i < len(g))
+    return out
 
 
 def blob_candidates(
@@ -156,72 +186,79 @@ def blob_candidates(
 ) -> tuple[list[Circle], float]:
     """Filled-disc candidates: centre–surround box filters over a radius scale space.
 
-    On a copy downscaled so the smallest ball is ~``target_min_radius_px``, the response at
-    radius r is mean(box inside the disc) − mean(ring of boxes around it); peaks of |response|
-    over position and radius are candidates. Rings and lines respond weakly (inside ≈
-    outside), which is what Hough does not distinguish. ``polarity``: +1 bright balls only,
-    −1 dark only, 0 both. Returns full-resolution candidates (best first), seconds spent.
+    On a pyramid (each level half the previous, the first scaled so the smallest ball is
+    ~``target_min_radius_px``), radii of 4–8 px are searched per level: the response at
+    radius r is mean(box inside the disc) − mean(box around it), which is proportional
+    to inside − surrounding-ring contrast. Peaks of |response| are candidates. Rings and
+    lines respond weakly (inside ≈ outside), which Hough does not distinguish.
+    ``polarity``: +1 bright balls only, −1 dark only, 0 both. Returns full-resolution
+    candidates (best first) and the seconds spent.
     """
     import cv2
 
     t0 = time.perf_counter()
-    _h, w = gray.shape[:2]
-    scale = min(1.0, max(target_min_radius_px / max(r_min_px, 1e-6), 0.125))
-    small = (
+    w = gray.shape[1]
+    scale = min(1.0, max(target_min_radius_px / max(r_min_px, 1e-6), 0.03))
+    level = (
         gray
         if scale >= 0.999
         else cv2.resize(gray, None, fx=scale, fy=scale, interpolation=cv2.INTER_AREA)
     )
-    sh, sw = small.shape[:2]
-    s_real = sw / w
-    img = small.astype(np.float32)
-    r_lo = max(r_min_px * s_real, 2.0)
-    r_hi = max(min(r_max_px * s_real, 0.45 * min(sh, sw)), r_lo * 1.01)
-    n_scales = max(2, math.ceil(math.log(r_hi / r_lo) / math.log(1.25)) + 1)
-    radii = np.geomspace(r_lo, r_hi, n_scales)
-    best = np.full((sh, sw), -1.0, dtype=np.float32)
-    best_r = np.zeros((sh, sw), dtype=np.float32)
-    for r in radii:
-        a = max(round(0.7 * r), 1)  # inner box half size (inside the disc)
-        b = max(round(1.5 * r), a + 1)  # outer box half size
-        ka, kb = 2 * a + 1, 2 * b + 1
-        inner = cv2.boxFilter(img, -1, (ka, ka), borderType=cv2.BORDER_REFLECT)
-        outer = cv2.boxFilter(img, -1, (kb, kb), borderType=cv2.BORDER_REFLECT)
-        ring = (outer * float(kb * kb) - inner * float(ka * ka)) / float(kb * kb - ka * ka)
-        resp = inner - ring
-        if polarity > 0:
-            score = resp
-        elif polarity < 0:
-            score = -resp
-        else:
-            score = np.abs(resp)
-        upd = score > best
-        best[upd] = score[upd]
-        best_r[upd] = r
-    peaks = (best >= cv2.dilate(best, np.ones((3, 3), np.uint8))) & (best > 8.0)
-    ys, xs = np.nonzero(peaks)
-    cands: list[Circle] = []
-    if ys.size:
-        order = np.argsort(-best[ys, xs])
-        taken: list[tuple[float, float, float]] = []
-        top = float(best[ys[order[0]], xs[order[0]]])
-        for k in order:
-            y, x = int(ys[k]), int(xs[k])
-            r = float(best_r[y, x])
-            if any((x - tx) ** 2 + (y - ty) ** 2 < (0.8 * max(r, tr)) ** 2 for tx, ty, tr in taken):
-                continue
-            taken.append((x, y, r))
-            cands.append(
-                Circle(
-                    cx=(x + 0.5) / s_real - 0.5,
-                    cy=(y + 0.5) / s_real - 0.5,
-                    r=r / s_real,
-                    score=float(best[y, x]) / max(top, 1e-6) * 0.5,
-                    source="blob",
+    found: list[tuple[float, Circle]] = []
+    lvl_radii = (4.0, 5.66, 8.0)
+    while True:
+        sh, sw = level.shape[:2]
+        if sh < 12 or sw < 12:
+            break
+        s_real = sw / w
+        r_lo_l, r_hi_l = r_min_px * s_real, r_max_px * s_real
+        radii = [r for r in lvl_radii if r_lo_l * 0.8 <= r <= r_hi_l * 1.25 or r == lvl_radii[0]]
+        if r_lo_l > lvl_radii[-1] * 1.25:
+            radii = []
+        img = level.astype(np.float32)
+        best = np.zeros((sh, sw), dtype=np.float32)
+        best_r = np.zeros((sh, sw), dtype=np.float32)
+        for r in radii:
+            a = max(round(0.7 * r), 1)  # inner box half size (inside the disc)
+            b = max(round(1.5 * r), a + 1)  # outer box half size
+            ka, kb = 2 * a + 1, 2 * b + 1
+            inner = cv2.boxFilter(img, -1, (ka, ka), borderType=cv2.BORDER_REFLECT)
+            outer = cv2.boxFilter(img, -1, (kb, kb), borderType=cv2.BORDER_REFLECT)
+            resp = (inner - outer) * np.float32(kb * kb / (kb * kb - ka * ka))
+            score = resp if polarity > 0 else (-resp if polarity < 0 else np.abs(resp))
+            upd = score > best
+            best = np.where(upd, score, best)
+            best_r = np.where(upd, np.float32(r), best_r)
+        if radii:
+            peaks = (best >= cv2.dilate(best, np.ones((3, 3), np.uint8))) & (best > 8.0)
+            ys, xs = np.nonzero(peaks)
+            order = np.argsort(-best[ys, xs])[: 3 * max_candidates]
+            for k in order:
+                y, x = int(ys[k]), int(xs[k])
+                found.append(
+                    (
+                        float(best[y, x]),
+                        Circle(
+                            cx=(x + 0.5) / s_real - 0.5,
+                            cy=(y + 0.5) / s_real - 0.5,
+                            r=float(best_r[y, x]) / s_real,
+                            score=0.0,
+                            source="blob",
+                        ),
+                    )
                 )
-            )
-            if len(cands) >= max_candidates:
-                break
+        if r_hi_l <= lvl_radii[-1] * 1.25:
+            break
+        level = cv2.pyrDown(level)
+    found.sort(key=lambda t: -t[0])
+    cands: list[Circle] = []
+    top = found[0][0] if found else 1.0
+    for sc, c in found:
+        if any(math.hypot(c.cx - o.cx, c.cy - o.cy) < 0.8 * max(c.r, o.r) for o in cands):
+            continue
+        cands.append(Circle(c.cx, c.cy, c.r, 0.5 * sc / max(top, 1e-6), "blob"))
+        if len(cands) >= max_candidates:
+            break
     return cands, time.perf_counter() - t0
 
 

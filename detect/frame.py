@@ -225,8 +225,7 @@ class _Frame:
 
     sensor: SensorSpec
     image: npt.NDArray[Any]
-    profile_src: npt.NDArray[np.float32]  # float32 (H, W[, C]) the profiles are read from
-    depth_m: npt.NDArray[np.float32] | None
+    is_depth: bool
     radius_m: float
     config: DetectConfig
     rng: np.random.Generator
@@ -234,12 +233,14 @@ class _Frame:
 
 
 def _profile_source(sensor: SensorSpec, image: npt.NDArray[Any]) -> npt.NDArray[np.float32]:
+    """float32 copy of (a window of) the image the radial profiles are read from; depth in
+    millimetres with invalid pixels set to the far end of the range."""
     if sensor.modality is Modality.DEPTH:
         z = depth_to_m(image)
         far = np.float32(sensor.working_range_m[1] * 1.25)
         z = np.where(np.isfinite(z), np.minimum(z, far), far)
         return np.asarray(z * np.float32(1000.0), dtype=np.float32)  # millimetres
-    return image.astype(np.float32)
+    return np.ascontiguousarray(image, dtype=np.float32)
 
 
 def _reject(reason: int, detail: str) -> tuple[int, str]:
@@ -270,7 +271,7 @@ def _refine(fr: _Frame, guess: Circle) -> _Fit | tuple[int, str]:
     x1, y1 = min(int(guess.cx + pad) + 1, w), min(int(guess.cy + pad) + 1, h)
     if x1 - x0 < 6 or y1 - y0 < 6:
         return _reject(pb.REJECT_NOT_FOUND, "circle guess outside the image")
-    win = smooth(np.ascontiguousarray(fr.profile_src[y0:y1, x0:x1]))
+    win = smooth(_profile_source(s, fr.image[y0:y1, x0:x1]))
     # pass 1: wide search around the guess, 2D circle
     e1 = radial_edges(win, guess.cx - x0, guess.cy - y0, r, n_rays=48, r_lo=0.45, r_hi=1.6)
     pts1 = e1.pts_px[e1.valid]
@@ -312,7 +313,7 @@ def _refine(fr: _Frame, guess: Circle) -> _Fit | tuple[int, str]:
     rays = pixels_to_rays(s, pts2)
     # depth silhouettes are pixel-quantised and have holes at the rim: looser thresholds
     # (the sphere fit on the depth pixels dominates the depth estimate anyway)
-    is_depth = fr.depth_m is not None
+    is_depth = fr.is_depth
     inlier_px = 1.2 if is_depth else cfg.inlier_px
     min_frac = 0.45 if is_depth else cfg.min_inlier_fraction
     max_rms = 1.0 if is_depth else cfg.max_rms_px
@@ -345,7 +346,7 @@ def _refine(fr: _Frame, guess: Circle) -> _Fit | tuple[int, str]:
         )
     circle = Circle(cx=cxg, cy=cyg, r=rr, score=guess.score, source=guess.source)
     fit = _Fit(circle, centre, cov, rms, frac, contrast, pts2[inl])
-    if fr.depth_m is not None:
+    if fr.is_depth:
         return _depth_fit(fr, fit)
     return fit
 
@@ -366,7 +367,7 @@ def _sample(img: npt.NDArray[np.float32], xs: F64, ys: F64) -> npt.NDArray[np.fl
 
 def _depth_fit(fr: _Frame, sil: _Fit) -> _Fit | tuple[int, str]:
     """Sphere of known radius on the depth pixels inside the silhouette, combined with it."""
-    if fr.depth_m is None:
+    if not fr.is_depth:
         return sil
     s, cfg = fr.sensor, fr.config
     c = sil.circle
@@ -375,14 +376,14 @@ def _depth_fit(fr: _Frame, sil: _Fit) -> _Fit | tuple[int, str]:
     x1, y1 = min(int(c.cx + rin) + 2, s.width_px), min(int(c.cy + rin) + 2, s.height_px)
     gx, gy = np.meshgrid(np.arange(x0, x1, dtype=np.float64), np.arange(y0, y1, dtype=np.float64))
     inside = (gx - c.cx) ** 2 + (gy - c.cy) ** 2 <= rin * rin
-    z = fr.depth_m[y0:y1, x0:x1].astype(np.float64)
+    z = depth_to_m(fr.image[y0:y1, x0:x1]).astype(np.float64)
     ok = inside & np.isfinite(z)
     if ok.sum() < 8:
         return _reject(pb.REJECT_POOR_FIT, f"only {int(ok.sum())} valid depth pixels on the ball")
-    # thin out large balls (bounded cost): at most ~1500 points, on a regular stride
+    # thin out large balls (bounded cost): at most ~800 points, on a regular stride
     idx = np.flatnonzero(ok)
-    if idx.size > 1500:
-        idx = idx[:: math.ceil(idx.size / 1500)]
+    if idx.size > 800:
+        idx = idx[:: math.ceil(idx.size / 800)]
     px = np.stack([gx.ravel()[idx], gy.ravel()[idx]], axis=1)
     xy = pixels_to_normalized(s, px)
     zz = z.ravel()[idx]
@@ -467,8 +468,7 @@ def detect_frame(
     fr = _Frame(
         sensor=sensor,
         image=img,
-        profile_src=_profile_source(sensor, img),
-        depth_m=depth_to_m(img) if is_depth else None,
+        is_depth=is_depth,
         radius_m=ball_radius_m,
         config=cfg,
         rng=rng,

@@ -168,7 +168,7 @@ def ransac_cone(
     best_mask = np.ones(n, dtype=bool)
     best_count = -1
     if n > 6:
-        idx = np.stack([rng.choice(n, 3, replace=False) for _ in range(iterations)])
+        idx = np.argpartition(rng.random((iterations, n)), 3, axis=1)[:, :3]
         samples = r[idx]  # (I, 3, 3)
         ones = np.ones((iterations, 3, 1))
         dets = np.linalg.det(samples)
@@ -244,6 +244,29 @@ def _sphere_from_three(p: F64, radius_m: float) -> F64 | None:
     return out
 
 
+def _spheres_from_triples(tri: F64, radius_m: float) -> F64:
+    """Vectorised :func:`_sphere_from_three` for (I, 3, 3) triples: (I', 3) valid centres."""
+    a, b, c = tri[:, 0], tri[:, 1], tri[:, 2]
+    ab, ac = b - a, c - a
+    nrm = np.cross(ab, ac)
+    nn = np.einsum("ij,ij->i", nrm, nrm)
+    ok = nn > 1e-18
+    nn_safe = np.where(ok, nn, 1.0)
+    cc = a + (
+        np.cross(nrm, ab) * np.einsum("ij,ij->i", ac, ac)[:, None]
+        + np.cross(ac, nrm) * np.einsum("ij,ij->i", ab, ab)[:, None]
+    ) / (2.0 * nn_safe[:, None])
+    rho2 = np.einsum("ij,ij->i", cc - a, cc - a)
+    h2 = radius_m * radius_m - rho2
+    ok &= h2 >= 0
+    nhat = nrm / np.sqrt(nn_safe)[:, None]
+    h = np.sqrt(np.where(ok, h2, 0.0))[:, None]
+    c1, c2 = cc + h * nhat, cc - h * nhat
+    far = np.einsum("ij,ij->i", c1, c1) > np.einsum("ij,ij->i", c2, c2)
+    out: F64 = np.where(far[:, None], c1, c2)[ok]
+    return out
+
+
 def fit_sphere_known_radius(
     points_m: F64,
     radius_m: float,
@@ -268,13 +291,13 @@ def fit_sphere_known_radius(
     med = np.median(p, axis=0)
     best = med + radius_m * med / max(float(np.linalg.norm(med)), 1e-9)
     best_count = int(np.sum(np.abs(np.linalg.norm(p - best, axis=1) - radius_m) < threshold_m))
-    for _ in range(iterations):
-        c = _sphere_from_three(p[rng.choice(n, 3, replace=False)], radius_m)
-        if c is None:
-            continue
-        count = int(np.sum(np.abs(np.linalg.norm(p - c, axis=1) - radius_m) < threshold_m))
-        if count > best_count:
-            best, best_count = c, count
+    cands = _spheres_from_triples(p[rng.integers(0, n, size=(iterations, 3))], radius_m)
+    if cands.shape[0]:
+        d = np.linalg.norm(p[None, :, :] - cands[:, None, :], axis=2)  # (I, N)
+        counts = (np.abs(d - radius_m) < threshold_m).sum(axis=1)
+        k = int(np.argmax(counts))
+        if counts[k] > best_count:
+            best = cands[k]
     centre = best.copy()
     mask = np.abs(np.linalg.norm(p - centre, axis=1) - radius_m) < threshold_m
     jtj = np.eye(3)

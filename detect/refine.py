@@ -121,7 +121,7 @@ def ransac_circle(
         return (math.nan, math.nan, math.nan), np.zeros(n, dtype=bool)
     best_mask = np.ones(n, dtype=bool)
     if n > 5:
-        idx = np.stack([rng.choice(n, 3, replace=False) for _ in range(iterations)])
+        idx = np.argpartition(rng.random((iterations, n)), 3, axis=1)[:, :3]
         p = pts[idx]  # (I, 3, 2)
         ax, ay = p[:, 0, 0], p[:, 0, 1]
         bx, by = p[:, 1, 0], p[:, 1, 1]

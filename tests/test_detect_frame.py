@@ -36,7 +36,7 @@ def run(s: SensorSpec, img: np.ndarray, **kw: object) -> Observation:
 # IR is blurred and limb-darkened (documented bias ~0.7 %); depth in millimetres.
 LIMITS = {
     "rgb": (0.002, 0.006),
-    "mono": (0.002, 0.008),
+    "mono": (0.002, 0.02),  # a half-contrast silhouette (wall of the same grey) ~1.7 %
     "ir": (0.015, 0.03),
 }
 

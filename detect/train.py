@@ -1,0 +1,478 @@
+"""Train ``ballnet``, our CenterNet-style ball detector, and export it to ONNX.
+
+Needs the optional ``[train]`` extra (torch); nothing else in ballcal imports this module.
+
+Data: frames of simulated capture logs (``ballcal simulate ...``; the ball's image circle
+comes from the logged ground truth and the rig) plus frames rendered on the fly by
+:mod:`detect.synth` with augmentations (clutter shapes, distractor rings and ellipses,
+occlusion, blur, noise, JPEG artefacts, gain and gamma, inverted contrast, depth-like
+nearness images). Inputs are grey, downscaled by ``INPUT_SCALE``, random 192×192 crops.
+
+Net: a plain fully convolutional net (BN + ReLU, three stride-2 stages, two dilated 3×3
+layers for context), ~95k parameters, stride 8, one 1×1 head with 4 channels: heatmap
+(sigmoid), centre offset in the cell (sigmoid), radius in cells (softplus). The ONNX
+graph is written directly with ``onnx.helper`` from the trained weights (BN folded into
+the convolutions), so export needs no torch exporter.
+
+Usage::
+
+    .venv/bin/python -m detect.train --logs /tmp/train/a.mcap /tmp/train/b.mcap \\
+        --heldout /tmp/train/heldout.mcap --minutes 10 --seed 0 \\
+        --out detect/models/ballnet.onnx
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+
+from detect.coarse import intensity_u8
+from detect.refine import fit_circle
+from detect.synth import render_frame, silhouette_points_px
+from schemas import Rig, SensorSpec, decode_image, load_rig, open_log
+from schemas.topics import GROUND_TRUTH_BALL
+
+INPUT_SCALE = 0.5
+CROP = 192
+STRIDE = 8
+CHANNELS = (16, 32, 48)
+
+
+@dataclass
+class Sample:
+    """A grey frame at the model's input scale with its ball circles (input px)."""
+
+    gray: npt.NDArray[np.uint8]
+    circles: list[tuple[float, float, float]]
+
+
+def image_circle(
+    sensor: SensorSpec, centre_m: npt.NDArray[np.float64], radius_m: float
+) -> tuple[float, float, float] | None:
+    """The ball's image circle (cx, cy, r) in distorted px, or None if not fully in view."""
+    if centre_m[2] <= radius_m * 1.5:
+        return None
+    pts = silhouette_points_px(sensor, centre_m, radius_m, 48)
+    if not np.all(np.isfinite(pts)):
+        return None
+    if (
+        pts[:, 0].min() < 1
+        or pts[:, 1].min() < 1
+        or pts[:, 0].max() > sensor.width_px - 2
+        or pts[:, 1].max() > sensor.height_px - 2
+    ):
+        return None
+    return fit_circle(pts)
+
+
+def load_log_samples(path: Path, every: int = 1) -> list[Sample]:
+    """Grey frames and ball circles of a simulated capture log (rig poses = truth)."""
+    import cv2
+
+    log = open_log(path)
+    rig = log.require_rig()
+    gt = {
+        m.log_time_ns: np.array(m.message.centre_ref_m)
+        for m in log.messages(topics=[GROUND_TRUTH_BALL])
+    }
+    stamps = np.array(sorted(gt), dtype=np.int64)
+    by_topic = {s.topics.image: s for s in rig.sensors if s.modality.is_camera}
+    out: list[Sample] = []
+    count = 0
+    for m in log.messages(topics=list(by_topic)):
+        count += 1
+        if count % every:
+            continue
+        s = by_topic[m.topic]
+        if s.ref_from_sensor is None or stamps.size == 0:
+            continue
+        k = int(stamps[np.argmin(np.abs(stamps - m.log_time_ns))])
+        if abs(k - m.log_time_ns) > 2_000_000:
+            continue
+        inv = np.linalg.inv(s.ref_from_sensor.matrix)
+        c = inv[:3, :3] @ gt[k] + inv[:3, 3]
+        img = decode_image(m.message)
+        gray = intensity_u8(s, img, None)
+        small = cv2.resize(gray, None, fx=INPUT_SCALE, fy=INPUT_SCALE, interpolation=cv2.INTER_AREA)
+        circ = image_circle(s, c, rig.ball.radius_m)
+        circles = []
+        if circ is not None:
+            cx, cy, r = circ
+            circles.append(
+                ((cx + 0.5) * INPUT_SCALE - 0.5, (cy + 0.5) * INPUT_SCALE - 0.5, r * INPUT_SCALE)
+            )
+        out.append(Sample(np.ascontiguousarray(small), circles))
+    return out
+
+
+def synth_sample(rig: Rig, rng: np.random.Generator) -> Sample:
+    """One augmented frame from :mod:`detect.synth` (a random sensor of ``rig``)."""
+    import cv2
+
+    cams = [s for s in rig.sensors if s.modality.is_camera]
+    s = cams[int(rng.integers(len(cams)))]
+    radius = rig.ball.radius_m
+    circ = None
+    c = None
+    if rng.random() < 0.85:
+        for _ in range(20):
+            z = rng.uniform(*s.working_range_m)
+            c = np.array([rng.uniform(-0.45, 0.45) * z, rng.uniform(-0.35, 0.35) * z, z])
+            circ = image_circle(s, c, radius)
+            if circ is not None:
+                break
+        if circ is None:
+            c = None
+    rgb = tuple(int(v) for v in rng.integers(0, 256, 3)) if rng.random() < 0.5 else (255, 110, 0)
+    img = render_frame(
+        s,
+        c,
+        radius,
+        rng=rng,
+        clutter=int(rng.integers(0, 40)),
+        noise=float(rng.uniform(0, 6)),
+        ball_rgb=(rgb[0], rgb[1], rgb[2]),
+        depth_noise_m=float(rng.uniform(0, 0.003)),
+        background_m=float(rng.uniform(3.0, 9.0)),
+        supersample=2,
+    )
+    gray = intensity_u8(s, img, None)
+    if circ is not None and rng.random() < 0.15:  # occlusion of part of the ball
+        cx, cy, r = circ
+        ang = rng.uniform(0, 2 * math.pi)
+        ox, oy = int(cx + 0.9 * r * math.cos(ang)), int(cy + 0.9 * r * math.sin(ang))
+        sz = int(r * rng.uniform(0.4, 0.9))
+        cv2.rectangle(gray, (ox - sz, oy - sz), (ox + sz, oy + sz), int(rng.integers(0, 256)), -1)
+    small = cv2.resize(gray, None, fx=INPUT_SCALE, fy=INPUT_SCALE, interpolation=cv2.INTER_AREA)
+    circles = []
+    if circ is not None:
+        cx, cy, r = circ
+        circles.append(
+            ((cx + 0.5) * INPUT_SCALE - 0.5, (cy + 0.5) * INPUT_SCALE - 0.5, r * INPUT_SCALE)
+        )
+    return Sample(np.asarray(small, dtype=np.uint8), circles)
+
+
+def augment(gray: npt.NDArray[np.uint8], rng: np.random.Generator) -> npt.NDArray[np.uint8]:
+    """Photometric augmentation: gain/gamma, inversion, blur, noise, JPEG artefacts."""
+    import cv2
+
+    g = gray.astype(np.float32) / 255.0
+    g = np.clip(g * rng.uniform(0.6, 1.4) + rng.uniform(-0.15, 0.15), 0, 1) ** rng.uniform(0.7, 1.4)
+    if rng.random() < 0.2:
+        g = 1.0 - g
+    if rng.random() < 0.3:
+        g = cv2.GaussianBlur(g, (0, 0), float(rng.uniform(0.4, 1.5)))
+    g = g + rng.normal(0, rng.uniform(0, 0.03), g.shape).astype(np.float32)
+    out = np.clip(g * 255.0, 0, 255).astype(np.uint8)
+    if rng.random() < 0.4:
+        ok, buf = cv2.imencode(".jpg", out, [cv2.IMWRITE_JPEG_QUALITY, int(rng.integers(30, 95))])
+        if ok:
+            out = np.asarray(cv2.imdecode(buf, cv2.IMREAD_GRAYSCALE), dtype=np.uint8)
+    res: npt.NDArray[np.uint8] = out
+    return res
+
+
+def crop_targets(
+    sample: Sample, rng: np.random.Generator, size: int = CROP
+) -> tuple[npt.NDArray[np.float32], npt.NDArray[np.float32]]:
+    """A random (size, size) crop (biased towards the ball) and its (5, s/8, s/8) targets:
+    heatmap, offset x, offset y, radius (cells), mask of the centre cell."""
+    h, w = sample.gray.shape
+    pad_h, pad_w = max(size - h, 0), max(size - w, 0)
+    img = sample.gray
+    if pad_h or pad_w:
+        img = np.pad(img, ((0, pad_h), (0, pad_w)), mode="edge")
+    hh, ww = img.shape
+    if sample.circles and rng.random() < 0.8:
+        cx, cy, _ = sample.circles[0]
+        x0 = int(np.clip(cx - rng.uniform(0.1, 0.9) * size, 0, ww - size))
+        y0 = int(np.clip(cy - rng.uniform(0.1, 0.9) * size, 0, hh - size))
+    else:
+        x0 = int(rng.integers(0, ww - size + 1))
+        y0 = int(rng.integers(0, hh - size + 1))
+    crop = augment(np.ascontiguousarray(img[y0 : y0 + size, x0 : x0 + size]), rng)
+    n = size // STRIDE
+    tgt = np.zeros((5, n, n), np.float32)
+    gy, gx = np.mgrid[0:n, 0:n].astype(np.float32)
+    for cx, cy, r in sample.circles:
+        lx, ly = cx - x0, cy - y0
+        if not (r < lx < size - r and r < ly < size - r):
+            continue  # ball cut by the crop: no target, but it is not a negative either
+        fx, fy = (lx + 0.5) / STRIDE, (ly + 0.5) / STRIDE
+        ix, iy = int(fx), int(fy)
+        sigma = max(0.6, r / STRIDE / 2.5)
+        g = np.exp(-((gx + 0.5 - fx) ** 2 + (gy + 0.5 - fy) ** 2) / (2 * sigma * sigma))
+        tgt[0] = np.maximum(tgt[0], g)
+        tgt[0, iy, ix] = 1.0
+        tgt[1, iy, ix] = fx - ix
+        tgt[2, iy, ix] = fy - iy
+        tgt[3, iy, ix] = r / STRIDE
+        tgt[4, iy, ix] = 1.0
+    return crop.astype(np.float32)[None] / 255.0, tgt
+
+
+def build_net() -> Any:
+    """The torch module (imported lazily: torch is an optional extra)."""
+    import torch
+    from torch import nn
+
+    def block(cin: int, cout: int, stride: int = 1, dil: int = 1) -> list[nn.Module]:
+        return [
+            nn.Conv2d(cin, cout, 3, stride, padding=dil, dilation=dil, bias=False),
+            nn.BatchNorm2d(cout),
+            nn.ReLU(inplace=True),
+        ]
+
+    c1, c2, c3 = CHANNELS
+
+    class BallNet(nn.Module):
+        def __init__(self) -> None:
+            super().__init__()
+            layers: list[nn.Module] = []
+            layers += block(1, c1, 2) + block(c1, c1)
+            layers += block(c1, c2, 2) + block(c2, c2)
+            layers += block(c2, c3, 2) + block(c3, c3)
+            layers += block(c3, c3, 1, 2) + block(c3, c3, 1, 4)
+            self.body = nn.Sequential(*layers)
+            self.head = nn.Conv2d(c3, 4, 1)
+            with torch.no_grad():
+                if self.head.bias is not None:  # heatmap starts near 0 (focal-loss prior)
+                    self.head.bias.copy_(torch.tensor([-4.0, 0.0, 0.0, 0.5]))
+
+        def forward(self, x: Any) -> Any:
+            y = self.head(self.body(x))
+            return torch.cat(
+                [
+                    torch.sigmoid(y[:, 0:1]),
+                    torch.sigmoid(y[:, 1:3]),
+                    nn.functional.softplus(y[:, 3:4]),
+                ],
+                dim=1,
+            )
+
+    return BallNet()
+
+
+def loss_fn(pred: Any, tgt: Any) -> Any:
+    """CenterNet focal loss on the heatmap + L1 on offsets and relative radius."""
+    import torch
+
+    heat = pred[:, 0].clamp(1e-4, 1 - 1e-4)
+    gt = tgt[:, 0]
+    pos = (gt >= 1.0).float()
+    neg = 1.0 - pos
+    pos_loss = -(torch.log(heat) * (1 - heat) ** 2 * pos).sum()
+    neg_loss = -(torch.log(1 - heat) * heat**2 * (1 - gt) ** 4 * neg).sum()
+    npos = pos.sum().clamp(min=1.0)
+    mask = tgt[:, 4]
+    off = (torch.abs(pred[:, 1] - tgt[:, 1]) + torch.abs(pred[:, 2] - tgt[:, 2])) * mask
+    rad = torch.abs(pred[:, 3] - tgt[:, 3]) / tgt[:, 3].clamp(min=0.5) * mask
+    return (pos_loss + neg_loss) / npos + (off.sum() + 2.0 * rad.sum()) / npos
+
+
+def export_onnx(net: Any, path: Path, meta: dict[str, str]) -> None:
+    """Write the trained net as an ONNX graph (BN folded into the convolutions)."""
+    import onnx
+    import torch
+    from onnx import TensorProto, helper, numpy_helper
+
+    net.eval()
+    nodes, inits = [], []
+    cur = "image"
+    mods = list(net.body)
+    i = 0
+    k = 0
+    while i < len(mods):
+        conv, bn = mods[i], mods[i + 1]
+        w = conv.weight.detach().numpy().astype(np.float64)
+        scale = (bn.weight / torch.sqrt(bn.running_var + bn.eps)).detach().numpy()
+        bias = bn.bias - bn.running_mean * bn.weight / torch.sqrt(bn.running_var + bn.eps)
+        wf = (w * scale[:, None, None, None]).astype(np.float32)
+        bf = bias.detach().numpy().astype(np.float32)
+        inits += [numpy_helper.from_array(wf, f"w{k}"), numpy_helper.from_array(bf, f"b{k}")]
+        pad, dil, stride = conv.padding[0], conv.dilation[0], conv.stride[0]
+        nodes.append(
+            helper.make_node(
+                "Conv",
+                [cur, f"w{k}", f"b{k}"],
+                [f"c{k}"],
+                kernel_shape=[3, 3],
+                pads=[pad] * 4,
+                dilations=[dil, dil],
+                strides=[stride, stride],
+            )
+        )
+        nodes.append(helper.make_node("Relu", [f"c{k}"], [f"r{k}"]))
+        cur = f"r{k}"
+        i += 3
+        k += 1
+    hw = net.head.weight.detach().numpy().astype(np.float32)
+    hb = net.head.bias.detach().numpy().astype(np.float32)
+    inits += [numpy_helper.from_array(hw, "wh"), numpy_helper.from_array(hb, "bh")]
+    nodes.append(helper.make_node("Conv", [cur, "wh", "bh"], ["head"], kernel_shape=[1, 1]))
+    inits += [
+        numpy_helper.from_array(np.array([1, 2, 1], np.int64), "split"),
+    ]
+    nodes.append(helper.make_node("Split", ["head", "split"], ["h0", "h12", "h3"], axis=1))
+    nodes.append(helper.make_node("Sigmoid", ["h0"], ["s0"]))
+    nodes.append(helper.make_node("Sigmoid", ["h12"], ["s12"]))
+    nodes.append(helper.make_node("Softplus", ["h3"], ["s3"]))
+    nodes.append(helper.make_node("Concat", ["s0", "s12", "s3"], ["out"], axis=1))
+    x = helper.make_tensor_value_info("image", TensorProto.FLOAT, [1, 1, "H", "W"])
+    y = helper.make_tensor_value_info("out", TensorProto.FLOAT, [1, 4, "h", "w"])
+    graph = helper.make_graph(nodes, "ballnet", [x], [y], inits)
+    model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", 17)])
+    model.ir_version = 8
+    model.producer_name = "ballcal detect.train"
+    for key, value in meta.items():
+        e = model.metadata_props.add()
+        e.key, e.value = key, value
+    onnx.checker.check_model(model)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    onnx.save(model, str(path))
+
+
+def evaluate(model_path: Path, samples: list[Sample], conf: float = 0.3) -> dict[str, float]:
+    """Recall (top peak on the ball, centre within 0.5 r, radius within 30 %) and false
+    detections (frames with a peak ≥ ``conf`` off the ball), on full frames."""
+    from detect.onnx_model import load_model
+
+    det = load_model(model_path)
+    det.input_scale = 1.0  # samples are already at the input scale
+    det.conf = conf
+    pos = hit = hit5 = fp = 0
+    small_pos = small_hit = 0
+    t = 0.0
+    for s in samples:
+        t0 = time.perf_counter()
+        cands = det.detect(s.gray, s.gray)
+        t += time.perf_counter() - t0
+        on_ball = []
+        for c in cands:
+            ok = any(
+                math.hypot(c.cx - cx, c.cy - cy) < 0.5 * r and abs(c.r - r) < 0.3 * r
+                for cx, cy, r in s.circles
+            )
+            on_ball.append(ok)
+        if s.circles:
+            pos += 1
+            got = bool(on_ball) and on_ball[0]
+            hit += int(got)
+            hit5 += int(any(on_ball))
+            if s.circles[0][2] / INPUT_SCALE < 25:
+                small_pos += 1
+                small_hit += int(got)
+        if any(not ok for ok in on_ball):
+            fp += 1
+    n = max(len(samples), 1)
+    return {
+        "frames": float(len(samples)),
+        "recall_top1": hit / max(pos, 1),
+        "recall_top5": hit5 / max(pos, 1),
+        "recall_top1_radius_lt_25px": small_hit / max(small_pos, 1),
+        "frames_with_false_peak": fp / n,
+        "ms_per_frame": 1e3 * t / n,
+    }
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Train, export, evaluate; prints JSON metrics."""
+    import torch
+
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
+    p.add_argument("--logs", nargs="*", default=[], type=Path, help="simulated capture logs")
+    p.add_argument("--heldout", type=Path, help="held-out simulated log for the metrics")
+    p.add_argument("--rig", default="rigs/lab4.yaml", help="rig for on-the-fly synthetic frames")
+    p.add_argument("--minutes", type=float, default=10.0)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--batch", type=int, default=24)
+    p.add_argument("--crop", type=int, default=128, help="training crop size (multiple of 16)")
+    p.add_argument("--synth-fraction", type=float, default=0.4)
+    p.add_argument("--out", type=Path, default=Path("detect/models/ballnet.onnx"))
+    args = p.parse_args(argv)
+    torch.set_num_threads(1)
+    torch.manual_seed(args.seed)
+    rng = np.random.default_rng(args.seed)
+    rig = load_rig(args.rig)
+    samples: list[Sample] = []
+    for path in args.logs:
+        samples += load_log_samples(path)
+    print(f"{len(samples)} log frames", flush=True)
+    net = build_net()
+    n_params = sum(int(p.numel()) for p in net.parameters())
+    opt = torch.optim.AdamW(net.parameters(), lr=3e-3, weight_decay=1e-4)
+    t0 = time.perf_counter()
+    budget = args.minutes * 60.0
+    step = 0
+    running = 0.0
+    net.train()
+    while time.perf_counter() - t0 < budget:
+        frac = (time.perf_counter() - t0) / budget
+        for g in opt.param_groups:
+            g["lr"] = 3e-3 * 0.5 * (1 + math.cos(math.pi * min(frac, 1.0))) + 5e-5
+        xs, ys = [], []
+        for _ in range(args.batch):
+            if not samples or rng.random() < args.synth_fraction:
+                smp = synth_sample(rig, rng)
+            else:
+                smp = samples[int(rng.integers(len(samples)))]
+            x, y = crop_targets(smp, rng, args.crop)
+            xs.append(x)
+            ys.append(y)
+        xb = torch.from_numpy(np.stack(xs))
+        yb = torch.from_numpy(np.stack(ys))
+        loss = loss_fn(net(xb), yb)
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+        lv = float(loss.detach())
+        running = 0.98 * running + 0.02 * lv if step else lv
+        step += 1
+        if step % 50 == 0:
+            print(f"step {step} loss {running:.3f} {time.perf_counter() - t0:.0f}s", flush=True)
+    meta = {
+        "ballcal_model": "ballnet",
+        "input_scale": str(INPUT_SCALE),
+        "stride": str(STRIDE),
+        "params": str(n_params),
+        "seed": str(args.seed),
+        "steps": str(step),
+        "license": "Apache-2.0",
+    }
+    export_onnx(net, args.out, meta)
+    torch.save(net.state_dict(), args.out.with_suffix(".pt"))  # to resume; not shipped
+    # the exported graph reproduces the torch net
+    net.eval()
+    with torch.no_grad():
+        probe = torch.rand(1, 1, 96, 128)
+        ref = net(probe).numpy()
+    import onnxruntime as ort
+
+    got = ort.InferenceSession(str(args.out), providers=["CPUExecutionProvider"]).run(
+        None, {"image": probe.numpy()}
+    )[0]
+    report: dict[str, Any] = {
+        "params": n_params,
+        "steps": step,
+        "train_s": round(time.perf_counter() - t0, 1),
+        "onnx_bytes": args.out.stat().st_size,
+        "onnx_max_abs_diff": float(np.abs(got - ref).max()),
+    }
+    if args.heldout is not None:
+        held = load_log_samples(args.heldout)
+        report["heldout"] = evaluate(args.out, held)
+    print(json.dumps(report, indent=2))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
