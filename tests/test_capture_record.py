@@ -288,3 +288,27 @@ def test_sigint_finishes_the_file_cleanly(lab_rig: Rig, tmp_path: Path) -> None:
         c = summary[name]
         assert c.frames_written == log.topics()[f"/{name}/image"].message_count > 0
         assert c.frames_received == c.frames_written + c.frames_dropped
+
+
+def test_software_sync_groups_frames_within_the_tolerance() -> None:
+    """Three sensors at 30 Hz with +-3 ms receive jitter form one set per instant; a
+    fourth sensor half a period (16.7 ms) out of phase, beyond the 8 ms tolerance of
+    every set, joins none."""
+    from capture.recorder import _FrameSets
+
+    rng = np.random.default_rng(0)
+    sets = _FrameSets(8_000_000, "software")
+    msgs = []
+    for i in range(30):
+        t = 1_000_000_000 + round(i * 1e9 / 30)
+        for name in ("a", "b", "c"):
+            sets.add(name, t + round(rng.uniform(-3e6, 3e6)), i)
+        sets.add("late", t + round(1e9 / 60), i)
+        msgs += sets.close_before(t - 100_000_000)
+    msgs += sets.close_before(None)
+    assert len(msgs) == 30
+    assert all(sorted(m.sensors) == ["a", "b", "c"] for m in msgs)
+    assert [list(m.frame_indices) for m in msgs] == [[i, i, i] for i in range(30)]
+    assert all(m.sync == "software" for m in msgs)
+    spread = [max(m.frame_stamps_ns) - min(m.frame_stamps_ns) for m in msgs]
+    assert max(spread) <= 6_000_000

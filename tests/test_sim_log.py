@@ -257,6 +257,10 @@ def test_cli_simulate(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> Non
     err = capsys.readouterr().err
     assert "simulate:" in err and "frames/s" in err
     assert open_log(out).topics()["/rgb/image"].message_count == 3
+    code = main(["simulate", "lab4", "-o", str(out), "--frames", "2", "--clutter", "none", "-q"])
+    assert code == 0
+    quiet = capsys.readouterr()
+    assert quiet.err == "" and quiet.out == ""
     code = main(["simulate", "lab4", "-o", str(out), "--faults", "offset_ms.nope=1", "-q"])
     assert code == 1
     assert "no sensor 'nope'" in capsys.readouterr().err
