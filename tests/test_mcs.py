@@ -214,6 +214,30 @@ def test_seed_reproducible_and_rows_ordered() -> None:
     assert len(PAPER_SIGMAS) == 12
 
 
+def test_five_sensors_any_target_first_order() -> None:
+    """N = 5, target 3, rotations about z only: 16 paths (Table 1: 1 + 3 + 6 + 6); a path of
+    length L holds 1 + 2(L − 1) independent base draws, so its angle std is √(2L − 1)·σ."""
+    deg = math.pi / 180.0
+    poses = np.array(
+        [
+            [0.5, -1.0, 0.2, 30 * deg, 0.0, 0.0],
+            [0.3, 1.0, 0.1, -40 * deg, 0.0, 0.0],
+            [1.0, 0.2, 0.5, 10 * deg, 0.0, 0.0],
+            [-0.4, 0.6, 0.0, 120 * deg, 0.0, 0.0],
+        ]
+    )
+    sigma, n = 1e-3, 4_000
+    res = run_mcs(poses, target=3, sigmas_rad=[sigma], n_samples=n, seed=9, measured=False)
+    assert len(res.paths) == 16 and all(p[0] == 0 and p[-1] == 3 for p in res.paths)
+    lengths = np.array([len(p) - 1 for p in res.paths])
+    expected = np.sqrt(2 * lengths - 1) * sigma
+    for var in range(3):
+        np.testing.assert_array_less(
+            np.abs(res.rows[0].std[:, var] - expected), Z * se_std(expected, n) + 1e-3 * expected
+        )
+    np.testing.assert_allclose(res.truth[[3, 4, 5, 0]], [1.0, 0.2, 0.5, 10 * deg])
+
+
 def test_table5_uses_three_paths() -> None:
     res = run_mcs(sigmas_rad=[0.1], n_samples=200, max_length=2, measured=False)
     assert res.paths == ((0, 1), (0, 2, 1), (0, 3, 1))

@@ -86,6 +86,19 @@ def test_pose_file_csv_yaml_and_rig(tmp_path: Path, capsys: pytest.CaptureFixtur
     assert "s0 s1 s3" in capsys.readouterr().out
 
 
+def test_rig_without_pose_is_an_error(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    rig = Path(__file__).resolve().parents[1] / "rigs" / "atlascar2.yaml"
+    pose_of_s2 = "ref_from_sensor: {t_m: [-1.0, -0.25, -0.05], rpy_deg: [0.0, 35.0, 0.0]}"
+    text = "".join(
+        line for line in rig.read_text().splitlines(keepends=True) if pose_of_s2 not in line
+    )
+    assert text != rig.read_text()
+    bad = tmp_path / "rig.yaml"
+    bad.write_text(text)
+    assert main(["mcs", *FAST, "--rig", str(bad)]) == EXIT_ERROR
+    assert "sensor 's2' has no ref_from_sensor" in capsys.readouterr().err
+
+
 @pytest.mark.parametrize(
     ("content", "extra", "message"),
     [
