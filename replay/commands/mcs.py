@@ -315,8 +315,12 @@ def _mcs(args: argparse.Namespace) -> int:
         names = ["ref"] + [n or f"s{i + 1}" for i, n in enumerate(file_names)]
     target = _resolve_target(str(args.target), names)
     sig = list(PAPER_SIGMAS) if args.sigmas is None else _floats(args.sigmas, "--sigmas")
-    sig_rad = sig if args.sigmas_rad is None else _floats(args.sigmas_rad, "--sigmas-rad")
-    sig_m = sig if args.sigmas_m is None else _floats(args.sigmas_m, "--sigmas-m")
+    sig_rad = None if args.sigmas_rad is None else _floats(args.sigmas_rad, "--sigmas-rad")
+    sig_m = None if args.sigmas_m is None else _floats(args.sigmas_m, "--sigmas-m")
+    if args.sigmas is None:  # one of --sigmas-rad / --sigmas-m alone sets both
+        sig = sig_rad or sig_m or sig
+    sig_rad = sig if sig_rad is None else sig_rad
+    sig_m = sig if sig_m is None else sig_m
     for v in args.show.split(","):
         if v not in VARIABLES:
             raise ReplayError(f"--show {v!r}: expected variables from {', '.join(VARIABLES)}")
