@@ -173,8 +173,9 @@ class SensorCalibration:
     method kept; empty without a reference pair). Per-point arrays over the
     samples common with the reference, for plotting: ``stamps_ns`` (reference
     stamps), ``errors`` (eq. 24, unitless) under "raw-spw", "raw-mpw", "spw",
-    "mpw", "mpw-refine", and the masks ``chauvenet_inliers`` (False = removed
-    by Chauvenet) and ``refine_inliers`` (False = removed by Chauvenet or by
+    "mpw", "mpw-refine", and the masks ``gross_inliers`` (False = removed by
+    the gross-outlier gate), ``chauvenet_inliers`` (False = removed by the gate
+    or Chauvenet) and ``refine_inliers`` (False = removed by any of them or by
     MPW-based refinement).
     """
 
@@ -193,6 +194,7 @@ class SensorCalibration:
     refine_inliers: BoolArray
     table7: Table7 | None
     conditioning: float | None
+    gross_inliers: BoolArray | None = None
     scale_vs_reference: float | None = None
     """Size of this sensor's centre cloud relative to the reference's (Umeyama, after
     Chauvenet): 1.02 = centres 2 % farther out — a range bias in detection."""
@@ -539,6 +541,13 @@ def calibrate_rig(
             table7=table7,
             conditioning=conditioning,
             scale_vs_reference=scale_vs_ref,
+            gross_inliers=None
+            if pair is None
+            else (
+                pair.chauvenet.gross_inliers
+                if pair.chauvenet.gross_inliers is not None
+                else np.ones(pair.n_common, dtype=bool)
+            ),
         )
     if not sensors:
         raise CalibrationError(

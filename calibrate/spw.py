@@ -275,6 +275,8 @@ class ChauvenetResult:
     inliers: npt.NDArray[np.bool_]
     removed_per_iteration: tuple[int, ...]
     gross_removed: int = 0
+    gross_inliers: npt.NDArray[np.bool_] | None = None
+    """(N,) False where the gross-outlier gate removed the point (None: gate off)."""
 
 
 def spw_chauvenet(
@@ -308,7 +310,9 @@ def spw_chauvenet(
     )
     inliers = np.ones(a.shape[0], dtype=bool)
     gross = 0
+    gross_mask: npt.NDArray[np.bool_] | None = None
     if gross_threshold_rel is not None:
+        gross_mask = np.ones(a.shape[0], dtype=bool)
         mask = ransac_inliers(a, b, threshold_rel=gross_threshold_rel, symmetric=symmetric)
         if not mask.all() and mask.sum() >= max(MIN_POINTS, min_points):
             try:
@@ -320,7 +324,7 @@ def spw_chauvenet(
                     min_conditioning=min_conditioning,
                     label=label,
                 )
-                inliers, gross = mask, int((~mask).sum())
+                inliers, gross, gross_mask = mask, int((~mask).sum()), mask.copy()
             except CalibrationError:
                 pass  # the gate would leave a degenerate set: Chauvenet on everything
     removed: list[int] = []
@@ -346,5 +350,9 @@ def spw_chauvenet(
         inliers, fit = trial, new_fit
         removed.append(int(out.sum()))
     return ChauvenetResult(
-        fit=fit, inliers=inliers, removed_per_iteration=tuple(removed), gross_removed=gross
+        fit=fit,
+        inliers=inliers,
+        removed_per_iteration=tuple(removed),
+        gross_removed=gross,
+        gross_inliers=gross_mask,
     )

@@ -264,3 +264,16 @@ def test_range_bias_in_one_sensor_is_reported(lab_rig: Rig) -> None:
         w for w in res.warnings if w.startswith("ir: centres are +2.1 %")
     ]
     assert any(w.startswith("ir: centres are +2.1 %") for w in res.warnings)
+
+
+def test_point_masks_for_plotting(lab_rig: Rig) -> None:
+    truth = _truth(lab_rig)
+    tracks, _ = simulate_tracks(truth, n_points=100, noise_m=0.003, outlier_fraction=0.1, seed=14)
+    res = calibrate_rig(tracks, "rgb")
+    for s in res.sensors.values():
+        g, c, r = s.gross_inliers, s.chauvenet_inliers, s.refine_inliers
+        assert g is not None and g.shape == c.shape == r.shape == s.stamps_ns.shape
+        assert not (c & ~g).any() and not (r & ~c).any()  # nested: gate ⊇ Chauvenet ⊇ refine
+        assert (~g).sum() >= 10  # rgb's and this sensor's 25 cm outliers are gross
+        assert np.all(np.diff(s.stamps_ns) > 0)
+        assert s.errors["raw-spw"][~g].min() > s.errors["spw"][c].max()

@@ -122,6 +122,9 @@ def _calibrate(args: argparse.Namespace) -> int:
     if not quiet:
         counts = ", ".join(f"{n} {len(t)}" for n, t in tracks.items())
         print(f"{centres}: detected centres per sensor: {counts}", file=report_stream)
+        missing = [s.name for s in rig.sensors if s.name not in tracks]
+        if missing:
+            print(f"warning: no detections for {', '.join(missing)}", file=report_stream)
         print(report_table(result), file=report_stream)
         for line in tf2_commands(result):
             print(line, file=report_stream)
