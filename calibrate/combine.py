@@ -14,8 +14,8 @@ Differences from the paper, on purpose:
   the rotation nearest to ``Σ μᵢRᵢ`` and corrects a reflection (det = −1).
 * eq. 13 writes ``(1/K) Σ μᵢφᵢ`` with ``Σ μᵢ = 1``, which would shrink the
   angles by 1/K; the weighted mean ``Σ μᵢφᵢ / Σ μᵢ`` is meant and used.
-* :func:`combine_euler` with ``wrap=True`` (default) averages φ and ψ on the
-  circle (relative to the first sample), so samples straddling ±180° do not
+* :func:`combine_euler` with ``wrap=True`` (default) averages φ and ψ as
+  offsets from their circular mean, so samples straddling ±180° do not
   average to ~0°; ``wrap=False`` is eq. 12–13 verbatim.
 """
 
@@ -89,16 +89,23 @@ def combine_euler(
     """Eq. 12–13: weighted mean of the paper's RPY angles ``(φ, θ, ψ)`` (eq. 11), → (..., 3, 3).
 
     Angles come from :func:`calibrate.transforms.rpy_angles` (gimbal-lock
-    convention ψ = 0). ``wrap`` averages φ and ψ as offsets from the first
-    sample wrapped to (−π, π]; θ ∈ [−π/2, π/2] needs no wrapping.
+    convention ψ = 0). ``wrap`` averages φ and ψ as offsets from their
+    circular mean wrapped to (−π, π] (equal to eq. 12 when no sample is more
+    than π away, and order-independent); θ ∈ [−π/2, π/2] needs no wrapping.
     """
     r = _check_rotations(rotations)
     w = _normalised_weights(weights, r.shape[:-2])
     angles = rpy_angles(r)  # (..., K, 3)
     if wrap:
-        ref = angles[..., :1, :]
-        delta = angles - ref
-        delta[..., [0, 2]] = (delta[..., [0, 2]] + np.pi) % (2.0 * np.pi) - np.pi
+        # offsets from the circular mean, wrapped to (−π, π]: the arithmetic mean
+        # whenever the samples lie within ±π of it, and independent of sample order
+        ref = np.arctan2(
+            np.einsum("...k,...ka->...a", w, np.sin(angles)),
+            np.einsum("...k,...ka->...a", w, np.cos(angles)),
+        )[..., None, :]
+        ref[..., 1] = 0.0  # θ ∈ [−π/2, π/2] needs no wrapping
+        delta = (angles - ref + np.pi) % (2.0 * np.pi) - np.pi
+        delta[..., 1] = angles[..., 1]
         mean = ref[..., 0, :] + np.einsum("...k,...ka->...a", w, delta)
     else:
         mean = np.einsum("...k,...ka->...a", w, angles)

@@ -37,9 +37,10 @@ def _dp_limit(strategy: str) -> int | bool | None:
         return None
     if name == "max-length":
         try:
-            return max(1, int(arg))
+            limit = int(arg)
         except ValueError:
             return False
+        return limit if limit >= 1 else False  # enumeration then raises the clear error
     if name in ("direct", "length2") and not arg:
         return 1 if name == "direct" else 2
     return False

@@ -147,3 +147,10 @@ def test_enumeration_limit_and_bad_args() -> None:
         all_paths_sums(np.zeros((3, 4, 4)))
     with pytest.raises(CalibrationError, match="length weighting"):
         combine_all_paths(tt, 0, length_weights="shortest")
+
+
+def test_max_length_zero_is_an_error_on_every_route() -> None:
+    tt, _ = _consistent_pairwise(4, seed=3)
+    for combine in ("svd", "euler"):
+        with pytest.raises(CalibrationError, match="L >= 1"):
+            mpw_estimates(tt, 0, strategy="max-length:0", combine=combine)

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from scipy.spatial.transform import Rotation
 
 from calibrate import (
@@ -147,3 +149,21 @@ def test_bad_inputs() -> None:
         combine_quaternion(np.eye(3))
     with pytest.raises(CalibrationError, match="NaN"):
         combine_translations([[np.inf, 0, 0]])
+
+
+@settings(max_examples=30, deadline=None)
+@given(seed=st.integers(0, 2**16), k=st.integers(1, 12))
+def test_bi_invariance_of_svd_and_quaternion_means(seed: int, k: int) -> None:
+    """mean(G·Rᵢ·H) = G·mean(Rᵢ)·H for the chordal (SVD) and Markley means; permutation-free."""
+    rng = np.random.default_rng(seed)
+    _, samples = _cluster(rng, k, 0.6)
+    w = rng.uniform(0.1, 2.0, k)
+    g, h = Rotation.random(2, random_state=rng).as_matrix()
+    perm = rng.permutation(k)
+    for c in (combine_svd, combine_quaternion):
+        base = c(samples, w)
+        np.testing.assert_allclose(c(g @ samples @ h, w), g @ base @ h, atol=1e-9)
+        np.testing.assert_allclose(c(samples[perm], w[perm]), base, atol=1e-9)
+    np.testing.assert_allclose(
+        combine_euler(samples[perm], w[perm]), combine_euler(samples, w), atol=1e-9
+    )
