@@ -152,6 +152,8 @@ class ImageFolderSource(FrameSource):
         if i >= len(self._files):
             return None
         f = self._files[i]
+        if i == 0:
+            self._t0 = time.monotonic()
         if self.realtime:
             delay = self._t0 + i / self.sensor.frame_rate_hz - time.monotonic()
             if delay > 0:
@@ -217,6 +219,8 @@ class VideoFileSource(FrameSource):
         if not ok or bgr is None:
             return None
         i = self.frames_read
+        if i == 0:
+            self._t0 = time.monotonic()
         pos_ms = float(self._cap.get(cv2.CAP_PROP_POS_MSEC))
         offset_ns = (
             round(pos_ms * 1e6)
@@ -328,10 +332,7 @@ class SimSource(FrameSource):
             self._shared["trajectory"] = make_trajectory(
                 self.rig, "walk", 60.0, seed=self.seed, floor_y_m=float(scene.room_hi_m[1])
             )
-        self._shared["scene"].background(self.sensor)
-        if self.start_ns is None:
-            self.start_ns = self._shared.setdefault("start_ns", time.time_ns())
-        self._t0 = self._shared.setdefault("t0", time.monotonic())
+        self._shared["scene"].background(self.sensor)  # trace the room now, not mid-capture
 
     def read(self) -> Frame | None:
         from capture.camera import sensor_from_ref_matrix
@@ -340,6 +341,10 @@ class SimSource(FrameSource):
         i = self.frames_read
         if self.frames is not None and i >= self.frames:
             return None
+        if i == 0:  # the shared clock starts at the first frame of any sim sensor
+            self._t0 = self._shared.setdefault("t0", time.monotonic())
+            if self.start_ns is None:
+                self.start_ns = self._shared.setdefault("start_ns", time.time_ns())
         t = i / self.sensor.frame_rate_hz
         traj = self._shared["trajectory"]
         # walk back and forth along the 60 s trajectory
@@ -394,6 +399,8 @@ class ArraySource(FrameSource):
         i = self.frames_read
         if i >= self.frames:
             return None
+        if i == 0:
+            self._t0 = time.monotonic()
         t = i / self.sensor.frame_rate_hz
         if self.realtime:
             delay = self._t0 + t - time.monotonic()
@@ -506,15 +513,7 @@ def make_sources(
 
         src: FrameSource
         if s.source.type is SourceType.SIM:
-            src = SimSource(
-                s,
-                rig,
-                seed=seed,
-                frames=sim_frames,
-                realtime=True,
-                start_ns=start_ns,
-                shared=shared,
-            )
+            src = SimSource(s, rig, seed=seed, frames=sim_frames, realtime=True, shared=shared)
         elif s.source.type is SourceType.IMAGES:
             src = ImageFolderSource(
                 s,
