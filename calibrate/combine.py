@@ -97,16 +97,18 @@ def combine_euler(
     w = _normalised_weights(weights, r.shape[:-2])
     angles = rpy_angles(r)  # (..., K, 3)
     if wrap:
-        # offsets from the circular mean, wrapped to (−π, π]: the arithmetic mean
-        # whenever the samples lie within ±π of it, and independent of sample order
+        # φ, ψ: offsets from their circular mean, wrapped to (−π, π] — the arithmetic
+        # mean whenever the samples lie within ±π of it, and independent of order.
+        # θ ∈ [−π/2, π/2] needs no wrapping.
+        pp = angles[..., ::2]  # (..., K, 2): φ, ψ
         ref = np.arctan2(
-            np.einsum("...k,...ka->...a", w, np.sin(angles)),
-            np.einsum("...k,...ka->...a", w, np.cos(angles)),
-        )[..., None, :]
-        ref[..., 1] = 0.0  # θ ∈ [−π/2, π/2] needs no wrapping
-        delta = (angles - ref + np.pi) % (2.0 * np.pi) - np.pi
-        delta[..., 1] = angles[..., 1]
-        mean = ref[..., 0, :] + np.einsum("...k,...ka->...a", w, delta)
+            np.einsum("...k,...ka->...a", w, np.sin(pp)),
+            np.einsum("...k,...ka->...a", w, np.cos(pp)),
+        )
+        delta = np.remainder(pp - ref[..., None, :] + np.pi, 2.0 * np.pi) - np.pi
+        mean_pp = ref + np.einsum("...k,...ka->...a", w, delta)
+        mean_theta = np.einsum("...k,...k->...", w, angles[..., 1])
+        mean = np.stack([mean_pp[..., 0], mean_theta, mean_pp[..., 1]], axis=-1)
     else:
         mean = np.einsum("...k,...ka->...a", w, angles)
     return rpy_matrix(mean[..., 0], mean[..., 1], mean[..., 2])
