@@ -50,6 +50,12 @@ class DetectConfig:
     ``min_contrast``: inside/outside contrast (grey levels; metres ×1000 for depth).
     ``onnx_min_confidence``: in ``auto``, model answers below this fall back to Hough.
     ``sigma_floor_px``: smallest per-ray silhouette noise assumed for the covariance.
+    ``min_contrasted_rays``: fraction of rays whose inside and outside samples differ by
+    more than ``min_contrast`` (a filled disc differs on most of them).
+    ``min_hint_similarity``: rgb with a colour hint: median hue similarity (0-255, see
+    :func:`detect.coarse.hint_channel`) inside the disc.
+    ``max_arc_gap_deg``: largest angular gap between silhouette inliers (a corner or a
+    straight edge fits a short arc only).
     ``good_quality``: a fit at least this good (inlier fraction × contrast factor) ends
     the search; a poorer one is kept only if the later stages find nothing better.
     """
@@ -58,7 +64,7 @@ class DetectConfig:
     max_candidates: int = 10
     min_inlier_fraction: float = 0.5
     inlier_px: float = 0.8
-    max_rms_px: float = 0.6
+    max_rms_px: float = 0.35
     min_contrast: float = 6.0
     onnx_min_confidence: float = 0.35
     sigma_floor_px: float = 0.05
@@ -66,6 +72,9 @@ class DetectConfig:
     depth_inlier_m: float = 0.015
     track_max_misses: int = 4
     good_quality: float = 0.7
+    max_arc_gap_deg: float = 150.0
+    min_hint_similarity: float = 110.0
+    min_contrasted_rays: float = 0.5
 
 
 @dataclass
@@ -230,6 +239,7 @@ class _Frame:
     config: DetectConfig
     rng: np.random.Generator
     f_px: float
+    hint_rgb: tuple[int, int, int] | None = None
 
 
 def _profile_source(sensor: SensorSpec, image: npt.NDArray[Any]) -> npt.NDArray[np.float32]:
@@ -307,6 +317,12 @@ def _refine(fr: _Frame, guess: Circle) -> _Fit | tuple[int, str]:
     contrast = float(np.linalg.norm(np.median(diff, axis=0)))
     if contrast < cfg.min_contrast:
         return _reject(pb.REJECT_LOW_CONFIDENCE, f"no filled disc (contrast {contrast:.1f})")
+    per_ray = np.linalg.norm(diff, axis=1)
+    contrasted = float(np.mean(per_ray > cfg.min_contrast))
+    if contrasted < cfg.min_contrasted_rays:  # e.g. a circle centred on a poster's corner
+        return _reject(
+            pb.REJECT_LOW_CONFIDENCE, f"inside differs from outside on {contrasted:.0%} of rays"
+        )
     pts2 = e2.pts_px[e2.valid] + np.array([x0, y0], dtype=np.float64)
     if pts2.shape[0] < 12:
         return _reject(pb.REJECT_POOR_FIT, f"only {pts2.shape[0]} silhouette edges")
@@ -334,6 +350,16 @@ def _refine(fr: _Frame, guess: Circle) -> _Fit | tuple[int, str]:
         return _reject(pb.REJECT_POOR_FIT, f"{frac:.0%} of silhouette rays on the cone")
     if rms > max_rms:
         return _reject(pb.REJECT_POOR_FIT, f"silhouette residual {rms:.2f}px rms")
+    # the inliers must go round the ball, not sit on one corner or one straight edge
+    phi_in = np.sort(e2.phi[e2.valid][inl])
+    gaps = np.diff(np.concatenate([phi_in, phi_in[:1] + 2.0 * math.pi]))
+    max_gap_deg = math.degrees(float(gaps.max())) if gaps.size else 360.0
+    if max_gap_deg > cfg.max_arc_gap_deg:
+        return _reject(
+            pb.REJECT_POOR_FIT, f"silhouette seen over too short an arc (gap {max_gap_deg:.0f} deg)"
+        )
+    if fr.hint_rgb is not None and not _colour_matches(fr, x0 + cx, y0 + cy, rr):
+        return _reject(pb.REJECT_LOW_CONFIDENCE, "inside of the circle is not the ball's colour")
     centre = cone.centre_m(fr.radius_m)
     cov = cone.centre_covariance_m2(fr.radius_m)
     dist = float(np.linalg.norm(centre))
@@ -349,6 +375,21 @@ def _refine(fr: _Frame, guess: Circle) -> _Fit | tuple[int, str]:
     if fr.is_depth:
         return _depth_fit(fr, fit)
     return fit
+
+
+def _colour_matches(fr: _Frame, cx: float, cy: float, r: float) -> bool:
+    """True when most of the disc's inside has the hue of the ball's colour hint."""
+    from detect.coarse import hint_channel
+
+    if fr.hint_rgb is None:
+        return True
+    a = max(int(0.6 * r), 1)
+    x0, y0 = max(int(cx) - a, 0), max(int(cy) - a, 0)
+    patch = fr.image[y0 : int(cy) + a + 1, x0 : int(cx) + a + 1]
+    if patch.size == 0:
+        return False
+    sim = hint_channel(np.ascontiguousarray(patch), fr.hint_rgb)
+    return float(np.median(sim)) >= fr.config.min_hint_similarity
 
 
 def _sample(img: npt.NDArray[np.float32], xs: F64, ys: F64) -> npt.NDArray[np.float32]:
@@ -473,6 +514,7 @@ def detect_frame(
         config=cfg,
         rng=rng,
         f_px=0.5 * float(sensor.camera_matrix[0, 0] + sensor.camera_matrix[1, 1]),
+        hint_rgb=hint_rgb if sensor.modality is Modality.RGB and img.ndim == 3 else None,
     )
     best: _Fit | None = None
     best_det: int = pb.DETECTOR_UNSPECIFIED

@@ -299,7 +299,12 @@ def fit_sphere_known_radius(
         if counts[k] > best_count:
             best = cands[k]
     centre = best.copy()
-    mask = np.abs(np.linalg.norm(p - centre, axis=1) - radius_m) < threshold_m
+    res0 = np.linalg.norm(p - centre, axis=1) - radius_m
+    mask = np.abs(res0) < threshold_m
+    if mask.sum() >= 6:  # adapt the inlier band to the measured noise (depth noise grows as z²)
+        mad = float(np.median(np.abs(res0[mask] - np.median(res0[mask]))))
+        band = max(threshold_m, 3.5 * 1.4826 * mad)
+        mask = np.abs(res0) < band
     jtj = np.eye(3)
     for _ in range(10):
         if mask.sum() < 4:
