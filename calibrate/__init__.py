@@ -15,7 +15,7 @@ from calibrate.combine import (
     combine_translations,
 )
 from calibrate.errors import CalibrationError
-from calibrate.mpw import MpwEstimate, mpw_estimates
+from calibrate.mpw import MpwEstimate, algorithm1, mpw_estimates
 from calibrate.output import (
     calibration_document,
     pose_fields,
@@ -93,6 +93,7 @@ __all__ = [
     "SensorCalibration",
     "SkippedPair",
     "Table7",
+    "algorithm1",
     "all_paths_sums",
     "associate",
     "associate_points",

@@ -104,3 +104,25 @@ def mpw_estimates(
         out[m] = combine_transforms(prods, w, combine)
         n_paths[m] = len(paths)
     return MpwEstimate(out, n_paths, False)
+
+
+def algorithm1(pairwise: npt.ArrayLike, combine: str = "svd") -> Array:
+    """The paper's Algorithm 1 verbatim (after matching): for m = 1…N−1,
+    ``Tp[0][m][0] = tT[0][m]``, ``Tp[0][m][k] = DerivedTransformation(tT, 0, m, k, 2, N)``
+    for k = 1…N−2, ``hT[0][m] = MeanTransformation(Tp[0][m][:])``.
+
+    ``pairwise``: (N, N, 4, 4) complete ``tT``. Returns (N, 4, 4) ``hT[0]``
+    (identity at 0). Same as ``mpw_estimates(..., strategy="length2")`` on a
+    complete graph; kept as the reference implementation of the paper's text.
+    """
+    from calibrate.paths import derived_transformation
+
+    tt = np.asarray(pairwise, dtype=np.float64)
+    n_sensors = tt.shape[0]
+    out = np.tile(np.eye(4), (n_sensors, 1, 1))
+    for m in range(1, n_sensors):
+        tp = [tt[0, m]] + [
+            derived_transformation(tt, 0, m, k, 2, n_sensors) for k in range(1, n_sensors - 1)
+        ]
+        out[m] = combine_transforms(np.array(tp), None, combine)
+    return out

@@ -154,3 +154,17 @@ def test_max_length_zero_is_an_error_on_every_route() -> None:
     for combine in ("svd", "euler"):
         with pytest.raises(CalibrationError, match="L >= 1"):
             mpw_estimates(tt, 0, strategy="max-length:0", combine=combine)
+
+
+@pytest.mark.parametrize("combine", ["svd", "euler", "quaternion"])
+def test_algorithm1_equals_length2_strategy(combine: str) -> None:
+    from calibrate.mpw import algorithm1
+
+    tt = _noisy_pairwise(6, seed=5, noise=0.05)
+    np.testing.assert_allclose(
+        algorithm1(tt, combine),
+        mpw_estimates(tt, 0, strategy="length2", combine=combine).source_from,
+        atol=1e-9,
+    )
+    truth_tt, ref_from = _consistent_pairwise(6, seed=6)
+    np.testing.assert_allclose(algorithm1(truth_tt, combine), ref_from, atol=1e-9)
