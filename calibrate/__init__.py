@@ -70,8 +70,11 @@ from calibrate.tracks import (
     ASSOCIATION_MODES,
     Association,
     CentreTrack,
+    TimeOffset,
     associate,
     associate_points,
+    estimate_time_offset,
+    shifted,
 )
 
 __all__ = [
@@ -93,6 +96,7 @@ __all__ = [
     "SensorCalibration",
     "SkippedPair",
     "Table7",
+    "TimeOffset",
     "algorithm1",
     "all_paths_sums",
     "associate",
@@ -110,6 +114,7 @@ __all__ = [
     "derived_transformation",
     "derived_transformation_simple",
     "enumerate_paths",
+    "estimate_time_offset",
     "fit_pairwise",
     "full_total",
     "get_path_pair_sequences",
@@ -131,6 +136,7 @@ __all__ = [
     "relative_errors",
     "report_table",
     "select_paths",
+    "shifted",
     "simulate_tracks",
     "spw_chauvenet",
     "symmetric_relative_errors",

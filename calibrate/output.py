@@ -63,6 +63,7 @@ def sensor_document(s: SensorCalibration) -> dict[str, Any]:
         "residuals": residual_fields(s.residuals[s.method]) if s.method in s.residuals else None,
         "paths_combined": s.n_paths,
         "trajectory_conditioning": None if s.conditioning is None else _r(s.conditioning, 6),
+        "time_offset_ms": None if s.time_offset_ns is None else _r(s.time_offset_ns / 1e6, 3),
         "scale_vs_reference": (
             None if s.scale_vs_reference is None else _r(s.scale_vs_reference, 6)
         ),

@@ -45,7 +45,13 @@ from calibrate.spw import (
     relative_errors,
     spw_chauvenet,
 )
-from calibrate.tracks import Association, CentreTrack, associate_points
+from calibrate.tracks import (
+    Association,
+    CentreTrack,
+    associate_points,
+    estimate_time_offset,
+    shifted,
+)
 from calibrate.transforms import invert
 
 Array = npt.NDArray[np.float64]
@@ -195,6 +201,8 @@ class SensorCalibration:
     table7: Table7 | None
     conditioning: float | None
     gross_inliers: BoolArray | None = None
+    time_offset_ns: int | None = None
+    """Estimated clock offset (stamps late by this much), when estimated."""
     scale_vs_reference: float | None = None
     """Size of this sensor's centre cloud relative to the reference's (Umeyama, after
     Chauvenet): 1.02 = centres 2 % farther out — a range bias in detection."""
@@ -274,6 +282,8 @@ def calibrate_rig(
     min_conditioning: float = MIN_CONDITIONING,
     refine_rule: str = "paper",
     gross_outlier_rel: float | None = 0.05,
+    time_offsets: str = "none",
+    max_time_offset_ns: int = 100_000_000,
     frame_ids: Mapping[str, str] | None = None,
 ) -> RigCalibration:
     """Calibrate every sensor relative to ``reference`` from per-sensor ball-centre tracks.
@@ -296,6 +306,10 @@ def calibrate_rig(
     ``gross_outlier_rel``: before Chauvenet, drop gross outliers — relative
     error above this under a seeded RANSAC consensus fit (0.05 = 5 % of the
     range; wrong detections, distractors). ``None`` is the paper's procedure.
+    ``time_offsets``: "estimate" finds each sensor's clock offset against the
+    reference (within ``±max_time_offset_ns``, from the moving ball, see
+    :func:`calibrate.tracks.estimate_time_offset`) and corrects its stamps
+    before association; "none" (default) trusts the stamps.
     """
     if method not in METHODS:
         raise CalibrationError(f"unknown method {method!r}: expected one of {', '.join(METHODS)}")
@@ -319,6 +333,10 @@ def calibrate_rig(
         raise CalibrationError(
             f"unknown point weighting {point_weights!r}: expected 'covariance' or 'none'"
         )
+    if time_offsets not in ("none", "estimate"):
+        raise CalibrationError(
+            f"unknown time_offsets {time_offsets!r}: expected 'none' or 'estimate'"
+        )
     if reference not in tracks:
         raise CalibrationError(
             f"reference sensor {reference!r} has no track (tracks: {', '.join(tracks) or 'none'})"
@@ -332,6 +350,25 @@ def calibrate_rig(
     n_sensors = len(names)
     fids = dict(frame_ids or {})
     warnings: list[str] = []
+    offsets: dict[str, int] = {}
+    if time_offsets == "estimate":
+        corrected = dict(tracks)
+        for name in names[1:]:
+            try:
+                est = estimate_time_offset(
+                    tracks[reference], tracks[name], max_offset_ns=max_time_offset_ns
+                )
+            except CalibrationError as exc:
+                warnings.append(f"{name}: clock offset not estimated ({exc})")
+                continue
+            offsets[name] = est.offset_ns
+            corrected[name] = shifted(tracks[name], est.offset_ns)
+            if abs(est.offset_ns) > 0.9 * max_time_offset_ns:
+                warnings.append(
+                    f"{name}: clock offset {est.offset_ns / 1e6:+.1f} ms is at the edge of the "
+                    f"±{max_time_offset_ns / 1e6:g} ms search; widen it"
+                )
+        tracks = corrected
     pairs: dict[tuple[str, str], PairResult] = {}
     skipped: list[SkippedPair] = []
     edges: list[tuple[int, int]] = []
@@ -541,6 +578,7 @@ def calibrate_rig(
             table7=table7,
             conditioning=conditioning,
             scale_vs_reference=scale_vs_ref,
+            time_offset_ns=offsets.get(name),
             gross_inliers=None
             if pair is None
             else (
@@ -569,6 +607,8 @@ def calibrate_rig(
         "min_conditioning": min_conditioning,
         "refine_rule": refine_rule,
         "gross_outlier_rel": gross_outlier_rel,
+        "time_offsets": time_offsets,
+        "max_time_offset_ns": max_time_offset_ns,
         "exact_all_paths_dp": mpw.exact_dp,
     }
     return RigCalibration(

@@ -223,3 +223,84 @@ def associate_points(
         cov_b_m2=cov_b,
         interpolated=use_interp,
     )
+
+
+def shifted(track: CentreTrack, offset_ns: int) -> CentreTrack:
+    """The track with ``offset_ns`` subtracted from every stamp (clock correction)."""
+    return CentreTrack(
+        sensor=track.sensor,
+        stamps_ns=track.stamps_ns - np.int64(offset_ns),
+        centres_m=track.centres_m,
+        covariances_m2=track.covariances_m2,
+        frame_index=track.frame_index,
+    )
+
+
+@dataclass(frozen=True, eq=False)
+class TimeOffset:
+    """Estimated clock offset of a sensor against the reference.
+
+    ``offset_ns``: the sensor's stamps are late by this much (true time =
+    stamp − offset); ``cost_m``: median residual distance (m) of the rigid fit
+    at the best offset; ``offsets_ns``/``costs_m``: the scanned grid.
+    """
+
+    offset_ns: int
+    cost_m: float
+    offsets_ns: npt.NDArray[np.int64]
+    costs_m: npt.NDArray[np.float64]
+
+
+def estimate_time_offset(
+    reference: CentreTrack,
+    other: CentreTrack,
+    *,
+    max_offset_ns: int = 100_000_000,
+    step_ns: int = 2_000_000,
+    tolerance_ns: int = 1_000_000,
+    min_points: int = 10,
+) -> TimeOffset:
+    """Clock offset of ``other`` against ``reference`` from the moving ball.
+
+    For each candidate offset on a grid over ``±max_offset_ns``, ``other`` is
+    interpolated to the reference stamps and fitted rigidly (SPW); the cost is
+    the median point distance (robust to outliers). The minimum is refined by
+    a parabola through its neighbours. Needs a moving ball: with a static one
+    every offset fits equally well (the cost curve is then flat — check
+    ``costs_m``).
+    """
+    from calibrate.spw import fit_pairwise, point_distances_m
+
+    if step_ns <= 0 or max_offset_ns < 0:
+        raise CalibrationError(
+            f"time offset search: expected step_ns > 0 and max_offset_ns >= 0, "
+            f"got {step_ns} and {max_offset_ns}"
+        )
+    grid = np.arange(-max_offset_ns, max_offset_ns + 1, step_ns, dtype=np.int64)
+    costs = np.full(grid.size, np.inf)
+    for i, off in enumerate(grid):
+        assoc = associate_points(
+            reference, shifted(other, int(off)), tolerance_ns=tolerance_ns, mode="interpolate"
+        )
+        if len(assoc) < min_points:
+            continue
+        try:
+            fit = fit_pairwise(assoc.points_a_m, assoc.points_b_m, min_conditioning=0.0)
+        except CalibrationError:
+            continue
+        costs[i] = float(
+            np.median(point_distances_m(fit.a_from_b, assoc.points_a_m, assoc.points_b_m))
+        )
+    if not np.isfinite(costs).any():
+        raise CalibrationError(
+            f"time offset {other.sensor!r} vs {reference.sensor!r}: fewer than {min_points} "
+            f"common samples at every offset within ±{max_offset_ns / 1e6:g} ms"
+        )
+    k = int(np.argmin(costs))
+    best = float(grid[k])
+    if 0 < k < grid.size - 1 and np.isfinite(costs[k - 1]) and np.isfinite(costs[k + 1]):
+        c0, c1, c2 = costs[k - 1], costs[k], costs[k + 1]
+        denom = c0 - 2.0 * c1 + c2
+        if denom > 0:
+            best += 0.5 * step_ns * (c0 - c2) / denom
+    return TimeOffset(offset_ns=round(best), cost_m=float(costs[k]), offsets_ns=grid, costs_m=costs)

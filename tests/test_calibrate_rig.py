@@ -277,3 +277,30 @@ def test_point_masks_for_plotting(lab_rig: Rig) -> None:
         assert (~g).sum() >= 10  # rgb's and this sensor's 25 cm outliers are gross
         assert np.all(np.diff(s.stamps_ns) > 0)
         assert s.errors["raw-spw"][~g].min() > s.errors["spw"][c].max()
+
+
+def test_clock_offsets_estimated_and_corrected(lab_rig: Rig) -> None:
+    """ir stamps 15 ms late, mono 7 ms early: at ~3 m/s the centres disagree by 2-5 cm
+    (residuals; ir's pose is off by > 1 cm); estimating the offsets removes it."""
+    from calibrate.tracks import shifted
+
+    truth = _truth(lab_rig)
+    tracks, _ = simulate_tracks(
+        truth, n_points=90, period_ns=33_333_333, noise_m=0.002, rates_hz={"ir": 25.0}, seed=15
+    )
+    late = dict(tracks)
+    late["ir"] = shifted(tracks["ir"], -15_000_000)
+    late["mono"] = shifted(tracks["mono"], 7_000_000)
+    kw = {"method": "spw", "association": "interpolate"}
+    naive = calibrate_rig(late, "rgb", **kw)  # type: ignore[arg-type]
+    fixed = calibrate_rig(late, "rgb", time_offsets="estimate", **kw)  # type: ignore[arg-type]
+    assert fixed.sensors["ir"].time_offset_ns == pytest.approx(15e6, abs=1.5e6)
+    assert fixed.sensors["mono"].time_offset_ns == pytest.approx(-7e6, abs=1.5e6)
+    assert fixed.sensors["depth"].time_offset_ns == pytest.approx(0, abs=1.5e6)
+    for name in ("ir", "mono"):
+        assert naive.sensors[name].residuals["spw"].rms_m > 0.02
+        assert fixed.sensors[name].residuals["spw"].rms_m < 0.006  # ~ the 2 mm noise
+        assert _err(fixed.sensors[name].final, truth[name])[1] < 5.0
+    assert _err(naive.sensors["ir"].final, truth["ir"])[1] > 10.0
+    with pytest.raises(CalibrationError, match="time_offsets"):
+        calibrate_rig(late, "rgb", time_offsets="guess")

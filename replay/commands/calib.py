@@ -101,6 +101,8 @@ def _calibrate(args: argparse.Namespace) -> int:
         min_pair_points=args.min_pair_points,
         refine_rule=args.refine_rule,
         gross_outlier_rel=args.gross_outlier if args.gross_outlier > 0 else None,
+        time_offsets=args.time_offsets,
+        max_time_offset_ns=round(args.max_time_offset_ms * 1e6),
         frame_ids=frame_ids,
     )
     elapsed_s = time.perf_counter() - t0
@@ -245,6 +247,15 @@ def register(sub: Any) -> None:
         metavar="REL",
         help="drop points with relative error > REL under a RANSAC fit before Chauvenet "
         "(default 0.05; 0 disables = the paper's procedure)",
+    )
+    p.add_argument(
+        "--time-offsets",
+        choices=["none", "estimate"],
+        default="none",
+        help="estimate and correct each sensor's clock offset against the reference",
+    )
+    p.add_argument(
+        "--max-time-offset-ms", type=float, default=100.0, help="offset search range (±100 ms)"
     )
     p.add_argument("--quiet", action="store_true", help="no progress or report")
     p.set_defaults(handler=_calibrate)
