@@ -264,3 +264,17 @@ def test_cli_simulate(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> Non
     code = main(["simulate", "lab4", "-o", str(out), "--faults", "offset_ms.nope=1", "-q"])
     assert code == 1
     assert "no sensor 'nope'" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("preset", ["atlascar2", "ring8"])
+def test_other_presets_simulate(preset: str, tmp_path: Path) -> None:
+    from schemas import load_rig
+    from tests.conftest import RIGS
+
+    rig = load_rig(RIGS / f"{preset}.yaml")
+    out = tmp_path / f"{preset}.mcap"
+    summary = simulate(rig, out, frames=2, seed=0, clutter="none")
+    t = open_log(out).topics()
+    for s in rig.sensors:
+        assert t[s.topics.image].message_count == 2
+    assert summary.instants_3plus == 2  # the default walk starts inside the common view
