@@ -424,7 +424,9 @@ def calibrate_rig(
         removed = n_common - int(cleaned.inliers.sum())
         if removed > 0.25 * n_common:
             warnings.append(
-                f"{names[i]}/{names[j]}: Chauvenet removed {removed} of {n_common} samples"
+                f"{names[i]}/{names[j]}: outlier removal dropped {removed} of {n_common} "
+                f"samples ({cleaned.gross_removed} gross, "
+                f"{sum(cleaned.removed_per_iteration)} by Chauvenet)"
             )
         return PairResult(names[i], names[j], assoc, raw, cleaned)
 
