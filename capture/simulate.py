@@ -298,8 +298,7 @@ def simulate(
             _write_gt(writer, gt_times[gt_iter], gt_pos[gt_iter], radius, ref_frame)
             gt_iter += 1
         summary.ground_truth_messages = len(gt_times)
-        writer.flush()
-        summary.bytes_written = writer.bytes_written()
+    summary.bytes_written = Path(out_path).stat().st_size
     summary.elapsed_s = time.perf_counter() - t_start
     return summary
 

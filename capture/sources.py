@@ -19,6 +19,7 @@ raises :class:`~capture.errors.CaptureError` naming the sensor and the source.
 from __future__ import annotations
 
 import time
+import zlib
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -357,7 +358,7 @@ class SimSource(FrameSource):
             self.sensor,
             c,
             self.rig.ball.radius_m,
-            rng=np.random.default_rng([self.seed, i, len(self.sensor.name)]),
+            rng=np.random.default_rng([self.seed, i, zlib.crc32(self.sensor.name.encode())]),
             scene=self._shared["scene"],
             colour_rgb=self.rig.ball.colour_hint_rgb,
         )
