@@ -361,6 +361,12 @@ def calibrate_rig(
             except CalibrationError as exc:
                 warnings.append(f"{name}: clock offset not estimated ({exc})")
                 continue
+            if not est.identifiable:
+                warnings.append(
+                    f"{name}: clock offset against {reference} not identifiable (cost curve "
+                    "flat or ambiguous: ball too slow for the detection noise); stamps kept"
+                )
+                continue
             offsets[name] = est.offset_ns
             corrected[name] = shifted(tracks[name], est.offset_ns)
             if abs(est.offset_ns) > 0.9 * max_time_offset_ns:

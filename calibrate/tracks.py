@@ -249,6 +249,9 @@ class TimeOffset:
     cost_m: float
     offsets_ns: npt.NDArray[np.int64]
     costs_m: npt.NDArray[np.float64]
+    identifiable: bool = True
+    """False when the cost curve is flat or has another local minimum within 50 %
+    of the best (slow ball or detection noise dominating): do not correct."""
 
 
 def estimate_time_offset(
@@ -257,7 +260,6 @@ def estimate_time_offset(
     *,
     max_offset_ns: int = 100_000_000,
     step_ns: int = 2_000_000,
-    tolerance_ns: int = 1_000_000,
     min_points: int = 10,
 ) -> TimeOffset:
     """Clock offset of ``other`` against ``reference`` from the moving ball.
@@ -265,9 +267,11 @@ def estimate_time_offset(
     For each candidate offset on a grid over ``±max_offset_ns``, ``other`` is
     interpolated to the reference stamps and fitted rigidly (SPW); the cost is
     the median point distance (robust to outliers). The minimum is refined by
-    a parabola through its neighbours. Needs a moving ball: with a static one
-    every offset fits equally well (the cost curve is then flat — check
-    ``costs_m``).
+    a parabola through its neighbours. Needs a ball moving fast compared with
+    the detection noise (the displacement over the offset must show): the
+    result is flagged not ``identifiable`` when the curve does not rise by 30 %
+    towards both ends of the search or has another local minimum within 50 %
+    of the best.
     """
     from calibrate.spw import fit_pairwise, point_distances_m
 
@@ -279,8 +283,9 @@ def estimate_time_offset(
     grid = np.arange(-max_offset_ns, max_offset_ns + 1, step_ns, dtype=np.int64)
     costs = np.full(grid.size, np.inf)
     for i, off in enumerate(grid):
+        # tolerance 0: always interpolate, so no offset gets exact (noisier) samples
         assoc = associate_points(
-            reference, shifted(other, int(off)), tolerance_ns=tolerance_ns, mode="interpolate"
+            reference, shifted(other, int(off)), tolerance_ns=0, mode="interpolate"
         )
         if len(assoc) < min_points:
             continue
@@ -297,10 +302,25 @@ def estimate_time_offset(
             f"common samples at every offset within ±{max_offset_ns / 1e6:g} ms"
         )
     k = int(np.argmin(costs))
+    c_min = float(costs[k])
+    finite = np.flatnonzero(np.isfinite(costs))
+    rises = bool(costs[finite[0]] >= 1.3 * c_min and costs[finite[-1]] >= 1.3 * c_min)
+    local = [
+        i
+        for i in range(1, grid.size - 1)
+        if costs[i] < costs[i - 1] and costs[i] < costs[i + 1] and abs(i - k) > 2
+    ]
+    unique = all(costs[i] >= 1.5 * c_min for i in local)
     best = float(grid[k])
     if 0 < k < grid.size - 1 and np.isfinite(costs[k - 1]) and np.isfinite(costs[k + 1]):
         c0, c1, c2 = costs[k - 1], costs[k], costs[k + 1]
         denom = c0 - 2.0 * c1 + c2
         if denom > 0:
             best += 0.5 * step_ns * (c0 - c2) / denom
-    return TimeOffset(offset_ns=round(best), cost_m=float(costs[k]), offsets_ns=grid, costs_m=costs)
+    return TimeOffset(
+        offset_ns=round(best),
+        cost_m=c_min,
+        offsets_ns=grid,
+        costs_m=costs,
+        identifiable=rises and unique,
+    )
