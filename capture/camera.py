@@ -101,17 +101,44 @@ def project_points(sensor: SensorSpec, points_sensor_m: F64) -> F64:
 def undistort_pixels(
     sensor: SensorSpec, u: F64, v: F64, *, iterations: int = 30
 ) -> tuple[F64, F64, npt.NDArray[np.bool_]]:
-    """Normalised (x, y) of pixels (u, v) by Gauss-Newton on the distortion model.
+    """Normalised (x, y) of pixels (u, v): OpenCV's iterative undistortion as a start
+    (``plumb_bob``/``rational_polynomial``), then Gauss-Newton on the exact model for
+    every pixel that does not yet re-project to 1e-9 px.
 
     Returns ``x, y, ok`` where ``ok`` marks pixels whose re-projection matches to
     1e-6 px (pixels outside the model's valid region are not ``ok``).
     """
+    u = np.asarray(u, dtype=np.float64)
+    v = np.asarray(v, dtype=np.float64)
     k = sensor.camera_matrix
     yd = (v - k[1, 2]) / k[1, 1]
     xd = (u - k[0, 2] - k[0, 1] * yd) / k[0, 0]
     if sensor.distortion_model is DistortionModel.NONE or sensor.distortion_coefficients.size == 0:
         return xd, yd, np.ones(np.shape(u), dtype=bool)
     x, y = xd.copy(), yd.copy()
+    if sensor.distortion_model is not DistortionModel.EQUIDISTANT and u.size:
+        import cv2
+
+        pix = np.stack([u.ravel(), v.ravel()], axis=1).reshape(-1, 1, 2)
+        crit = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 20, 1e-15)
+        guess = cv2.undistortPoints(pix, k, sensor.distortion_coefficients, criteria=crit).reshape(
+            -1, 2
+        )
+        x = guess[:, 0].reshape(u.shape).astype(np.float64)
+        y = guess[:, 1].reshape(u.shape).astype(np.float64)
+    uu, vv = normalised_to_pixels(sensor, x, y)
+    todo = ~((np.abs(uu - u) < 1e-9) & (np.abs(vv - v) < 1e-9))
+    if todo.any():
+        x[todo], y[todo] = _gauss_newton(sensor, x[todo], y[todo], xd[todo], yd[todo], iterations)
+        uu[todo], vv[todo] = normalised_to_pixels(sensor, x[todo], y[todo])
+    ok = (np.abs(uu - u) < 1e-6) & (np.abs(vv - v) < 1e-6)
+    return x, y, ok
+
+
+def _gauss_newton(
+    sensor: SensorSpec, x: F64, y: F64, xd: F64, yd: F64, iterations: int
+) -> tuple[F64, F64]:
+    """Solve distort(x, y) = (xd, yd) from a start (x, y) (1-D arrays)."""
     h = 1e-7
     for _ in range(iterations):
         fx, fy = distort(sensor, x, y)
@@ -129,11 +156,9 @@ def undistort_pixels(
         scale = np.minimum(1.0, 0.5 / np.maximum(step, 1e-300))
         x = x - np.nan_to_num(dx * scale)
         y = y - np.nan_to_num(dy * scale)
-        if float(np.nanmax(step)) < 1e-14:
+        if float(np.nanmax(step, initial=0.0)) < 1e-14:
             break
-    uu, vv = normalised_to_pixels(sensor, x, y)
-    ok = (np.abs(uu - u) < 1e-6) & (np.abs(vv - v) < 1e-6)
-    return x, y, ok
+    return x, y
 
 
 @dataclass(frozen=True)
