@@ -6,6 +6,8 @@ import itertools
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from calibrate import (
     CalibrationError,
@@ -168,3 +170,31 @@ def test_algorithm1_equals_length2_strategy(combine: str) -> None:
     )
     truth_tt, ref_from = _consistent_pairwise(6, seed=6)
     np.testing.assert_allclose(algorithm1(truth_tt, combine), ref_from, atol=1e-9)
+
+
+@settings(max_examples=40, deadline=None)
+@given(
+    n=st.integers(3, 6),
+    seed=st.integers(0, 2**16),
+    max_length=st.one_of(st.none(), st.integers(1, 5)),
+    density=st.floats(0.3, 1.0),
+)
+def test_dp_equals_enumeration_property(n, seed, max_length, density) -> None:  # type: ignore[no-untyped-def]
+    rng = np.random.default_rng(seed)
+    tt = _noisy_pairwise(n, seed=seed)
+    source = int(rng.integers(n))
+    edges = [e for e in itertools.combinations(range(n), 2) if rng.random() < density]
+    out, n_paths = combine_all_paths(
+        tt, source, max_length=max_length, edges=edges, length_weights="per-length"
+    )
+    for m in range(n):
+        if m == source:
+            continue
+        paths = enumerate_paths(n, source, m, max_length=max_length, edges=edges)
+        assert n_paths[m] == len(paths)
+        if not paths:
+            assert np.isnan(out[m]).all()
+            continue
+        r, t, _ = _brute(tt, source, m, lambda L, c: 1.0 / c, max_length=max_length, edges=edges)
+        np.testing.assert_allclose(out[m, :3, :3], r, atol=1e-9, rtol=0)
+        np.testing.assert_allclose(out[m, :3, 3], t, atol=1e-9, rtol=0)
