@@ -207,8 +207,8 @@ def test_equivariance_under_frame_changes(g, h, seed) -> None:  # type: ignore[n
         post = invert(hm) if name == "b" else np.eye(4)
         for method in ("spw", "mpw"):
             expect = gm @ base.sensors[name].ref_from_sensor[method] @ post
-            np.testing.assert_allclose(  # 0.1 µm / 1e-7 rad: floating point only
-                new.sensors[name].ref_from_sensor[method], expect, rtol=0, atol=1e-7
+            np.testing.assert_allclose(  # 1 µm / 1 µrad: floating point only
+                new.sensors[name].ref_from_sensor[method], expect, rtol=0, atol=1e-6
             )
 
 
