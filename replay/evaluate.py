@@ -74,16 +74,18 @@ def evaluate_methods(
 
 def format_table(errors: Mapping[str, Mapping[str, PoseError]], methods: list[str]) -> str:
     """A terminal table: one row per sensor, rotation (deg) and translation (mm) per method."""
-    head = f"{'sensor':<10}" + "".join(f"  {m + ' rot_deg':>18} {m + ' t_mm':>14}" for m in methods)
-    lines = [head, "-" * len(head)]
+    width = 7
+    top = f"{'':<10}" + "".join(f" | {m:^{width + 8}}" for m in methods)
+    sub = f"{'sensor':<10}" + "".join(f" | {'rot deg':>{width}} {'t mm':>7}" for _ in methods)
+    lines = [top, sub, "-" * len(sub)]
     for sensor, per in errors.items():
         row = f"{sensor:<10}"
         for m in methods:
             e = per.get(m)
             row += (
-                f"  {e.rot_err_deg:>18.3f} {e.trans_err_mm:>14.2f}"
+                f" | {e.rot_err_deg:>{width}.3f} {e.trans_err_mm:>7.1f}"
                 if e
-                else f"  {'-':>18} {'-':>14}"
+                else f" | {'-':>{width}} {'-':>7}"
             )
         lines.append(row)
     return "\n".join(lines)
