@@ -207,7 +207,10 @@ def test_equivariance_under_frame_changes(g, h, seed) -> None:  # type: ignore[n
         post = invert(hm) if name == "b" else np.eye(4)
         for method in ("spw", "mpw"):
             expect = gm @ base.sensors[name].ref_from_sensor[method] @ post
-            np.testing.assert_allclose(  # 1 µm / 1 µrad: floating point only
+            # SPW is exact (1e-15). MPW's separate translation mean (eq. 13) is
+            # equivariant under a change of the *child* frame only to second order
+            # in the spread of the path rotations (mean(Rₚ)·t_H vs R̂·t_H): 1e-7 m here.
+            np.testing.assert_allclose(
                 new.sensors[name].ref_from_sensor[method], expect, rtol=0, atol=1e-6
             )
 
