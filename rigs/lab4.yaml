@@ -1,7 +1,8 @@
 # 4-camera lab rig as in Santos et al. 2020, section 5, Figure 10: A depth camera,
 # B infrared camera, C monochromatic camera, D RGB camera; the RGB camera is the
 # reference (as in the paper's Figures 14-16). Sensors are spread over ~1.2 m and
-# converge on a working volume about 2.5 m in front of the reference camera.
+# converge on a working volume 2.5-5.5 m in front of the reference camera (the simulator's
+# default walk stays where all four see the whole ball; mean range about 4 m).
 # Frames: OpenCV optical frames (x right, y down, z forward), metres, degrees by name.
 name: lab4
 reference: rgb
