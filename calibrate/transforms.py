@@ -52,8 +52,30 @@ def rot_z(angle_rad: npt.ArrayLike) -> Array:
 
 
 def rpy_matrix(phi_rad: npt.ArrayLike, theta_rad: npt.ArrayLike, psi_rad: npt.ArrayLike) -> Array:
-    """Paper eq. 10: ``RPY(φ, θ, ψ) = rotz(φ) · roty(θ) · rotx(ψ)``, shape (..., 3, 3)."""
-    return rot_z(phi_rad) @ rot_y(theta_rad) @ rot_x(psi_rad)
+    """Paper eq. 10: ``RPY(φ, θ, ψ) = rotz(φ) · roty(θ) · rotx(ψ)``, shape (..., 3, 3).
+
+    Written out element by element as in eq. 10 (one allocation, no matrix
+    products), which is what the vectorised Monte Carlo spends its time on.
+    """
+    phi, theta, psi = np.broadcast_arrays(
+        np.asarray(phi_rad, dtype=np.float64),
+        np.asarray(theta_rad, dtype=np.float64),
+        np.asarray(psi_rad, dtype=np.float64),
+    )
+    cf, sf = np.cos(phi), np.sin(phi)
+    ct, st = np.cos(theta), np.sin(theta)
+    cp, sp = np.cos(psi), np.sin(psi)
+    out = np.empty((*phi.shape, 3, 3))
+    out[..., 0, 0] = cf * ct
+    out[..., 0, 1] = cf * sp * st - cp * sf
+    out[..., 0, 2] = sf * sp + cf * cp * st
+    out[..., 1, 0] = ct * sf
+    out[..., 1, 1] = cf * cp + sf * sp * st
+    out[..., 1, 2] = cp * sf * st - cf * sp
+    out[..., 2, 0] = -st
+    out[..., 2, 1] = ct * sp
+    out[..., 2, 2] = cp * ct
+    return out
 
 
 def rpy_angles(rotation: npt.ArrayLike) -> Array:
