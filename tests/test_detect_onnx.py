@@ -200,3 +200,35 @@ def test_unexpected_inputs_and_outputs_are_named(tmp_path: Path) -> None:
     few = v8_table([], nc=10)
     with pytest.raises(DetectError, match="10 classes; class filter 32"):
         load_model(constant_output_model(tmp_path / "few.onnx", few))
+
+
+@pytest.mark.parametrize("name", ["rgb", "mono", "ir", "depth"])
+def test_shipped_ballnet_known_answer(lab_rig: Rig, name: str) -> None:
+    """The shipped ballnet alone (no Hough) finds the ball on simulator frames."""
+    from detect import default_model_path
+
+    path = default_model_path()
+    if path is None:
+        pytest.skip("detect/models/ballnet.onnx is not shipped")
+    model = load_model(path)
+    assert model.kind == "ballnet" and path.stat().st_size < 2_000_000
+    s = lab_rig.sensor(name)
+    rng = np.random.default_rng(21)
+    inv = np.linalg.inv(s.ref_from_sensor.matrix) if s.ref_from_sensor else np.eye(4)
+    found, rel = 0, []
+    tried = 0
+    while tried < 6:
+        c_ref = np.array([rng.uniform(-0.5, 0.5), rng.uniform(-0.3, 0.3), rng.uniform(1.8, 3.5)])
+        if not capture.whole_ball_visible(s, c_ref[None], 0.12, margin_px=4.0)[0]:
+            continue
+        tried += 1
+        c = inv[:3, :3] @ c_ref + inv[:3, 3]
+        img = capture.render_frame(s, c, 0.12, rng=rng, clutter="moderate")
+        obs = detect_frame(s, img, 0.12, detector="onnx", model=model, seed=tried)
+        if obs.detected and obs.centre_m is not None:
+            found += 1
+            expected = pb.DETECTOR_DEPTH if name == "depth" else pb.DETECTOR_ONNX
+            assert obs.detector == expected
+            rel.append(np.linalg.norm(obs.centre_m - c) / np.linalg.norm(c))
+    assert found >= 4, found  # ballnet alone; `auto` adds Hough behind it
+    assert np.median(rel) < (0.015 if name == "ir" else 0.003), rel
