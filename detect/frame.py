@@ -64,7 +64,7 @@ class DetectConfig:
     max_candidates: int = 10
     min_inlier_fraction: float = 0.5
     inlier_px: float = 0.8
-    max_rms_px: float = 0.35
+    max_rms_px: float = 0.28
     min_contrast: float = 6.0
     onnx_min_confidence: float = 0.35
     sigma_floor_px: float = 0.05
@@ -74,7 +74,7 @@ class DetectConfig:
     good_quality: float = 0.7
     max_arc_gap_deg: float = 150.0
     min_hint_similarity: float = 110.0
-    min_contrasted_rays: float = 0.5
+    min_contrasted_rays: float = 0.65
 
 
 @dataclass
