@@ -46,7 +46,8 @@ class DetectConfig:
 
     ``time_budget_s``: hard budget per frame; no new candidate is tried after it.
     ``min_inlier_fraction``: of silhouette rays within ``inlier_px`` of the fitted cone.
-    ``max_rms_px``: RMS silhouette residual above which a fit is rejected (poor fit).
+    ``max_rms_px``: RMS silhouette residual above which a fit is rejected (poor fit), for
+    balls up to 30 px radius; larger balls get ×sqrt(r / 30 px).
     ``min_contrast``: inside/outside contrast (grey levels; metres ×1000 for depth).
     ``onnx_min_confidence``: in ``auto``, model answers below this fall back to Hough.
     ``sigma_floor_px``: smallest per-ray silhouette noise assumed for the covariance.
@@ -332,7 +333,8 @@ def _refine(fr: _Frame, guess: Circle) -> _Fit | tuple[int, str]:
     is_depth = fr.is_depth
     inlier_px = 1.2 if is_depth else cfg.inlier_px
     min_frac = 0.45 if is_depth else cfg.min_inlier_fraction
-    max_rms = 1.0 if is_depth else cfg.max_rms_px
+    # larger balls show more of the shading and texture near the rim: allow sqrt(r / 30 px)
+    max_rms = 1.0 if is_depth else cfg.max_rms_px * max(1.0, math.sqrt(rr / 30.0))
     try:
         cone, inl = ransac_cone(
             rays,
