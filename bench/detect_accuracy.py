@@ -27,9 +27,9 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-import capture  # noqa: E402
-from detect import default_model_path, detect_frame, load_model  # noqa: E402
-from schemas import load_rig  # noqa: E402
+import capture
+from detect import default_model_path, detect_frame, load_model
+from schemas import load_rig
 
 REPO = Path(__file__).resolve().parent.parent
 R = 0.12
