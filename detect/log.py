@@ -83,6 +83,8 @@ class DetectSummary:
     workers: int = 1
     detector: str = "auto"
     model_path: Path | None = None
+    input_warning: str = ""
+    """Set when the input log was truncated and read in recovery mode."""
 
     @property
     def frames(self) -> int:
@@ -103,6 +105,7 @@ class DetectSummary:
             "model": None if self.model_path is None else str(self.model_path),
             "workers": self.workers,
             "elapsed_s": round(self.elapsed_s, 3),
+            "input_warning": self.input_warning,
             "sensors": {
                 name: {
                     "frames": s.frames,
@@ -117,7 +120,8 @@ class DetectSummary:
 
     def describe(self) -> str:
         """A table for the terminal."""
-        lines = [
+        lines = [f"WARNING {self.input_warning}"] if self.input_warning else []
+        lines += [
             f"{'sensor':<10} {'frames':>6} {'found':>6} {'ms/frame':>8}  detectors / rejections",
         ]
         for name, s in self.sensors.items():
@@ -335,6 +339,7 @@ def detect_log(
         workers=workers,
         detector=detector,
         model_path=model,
+        input_warning="" if reader.recovery is None else reader.recovery.describe(src),
     )
     init_args = (dump_rig(rig), detector, None if model is None else str(model), providers)
     executor: Executor | _InlineExecutor

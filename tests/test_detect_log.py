@@ -184,3 +184,14 @@ def test_rerun_recording(capture_log: Path, tmp_path: Path) -> None:
 
     paths = {str(p) for p in RrdReader(str(rrd)).store().schema().entity_paths()}
     assert {"/rgb/image", "/rgb/image/ball", "/rgb/ball_centre"} <= paths
+
+
+def test_truncated_input_is_read_in_recovery_mode(capture_log: Path, tmp_path: Path) -> None:
+    cut = tmp_path / "cut.mcap"
+    data = capture_log.read_bytes()
+    cut.write_bytes(data[: len(data) // 2])
+    out = tmp_path / "cut.centres.mcap"
+    summary = detect_log(cut, out, detector="hough", sensors=["ir"])
+    assert "truncated" in summary.input_warning and summary.describe().startswith("WARNING")
+    recovered = sum(1 for _ in open_log(cut).messages(topics=["/ir/image"]))
+    assert 0 < recovered == summary.frames == open_log(out).topics()["/ir/ball"].message_count
