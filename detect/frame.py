@@ -36,6 +36,9 @@ if TYPE_CHECKING:
 
 F64 = npt.NDArray[np.float64]
 
+EDGE_CORRELATION_PX = 2.5
+"""Length along the silhouette over which edge errors are correlated (covariance scaling)."""
+
 DETECTORS = ("auto", "onnx", "hough")
 """Accepted values of the ``detector`` option."""
 
@@ -363,7 +366,10 @@ def _refine(fr: _Frame, guess: Circle) -> _Fit | tuple[int, str]:
     if fr.hint_rgb is not None and not _colour_matches(fr, x0 + cx, y0 + cy, rr):
         return _reject(pb.REJECT_LOW_CONFIDENCE, "inside of the circle is not the ball's colour")
     centre = cone.centre_m(fr.radius_m)
-    cov = cone.centre_covariance_m2(fr.radius_m)
+    # neighbouring rays share pixels (smoothing, interpolation, JPEG blocks): their edge
+    # errors are correlated over ~EDGE_CORRELATION_PX, so fewer rays are independent
+    spacing_px = 2.0 * math.pi * rr / n2
+    cov = cone.centre_covariance_m2(fr.radius_m) * max(1.0, EDGE_CORRELATION_PX / spacing_px)
     dist = float(np.linalg.norm(centre))
     near, far = s.working_range_m
     if not (0.5 * near <= dist <= 1.5 * far):
