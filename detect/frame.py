@@ -312,7 +312,9 @@ def _refine(fr: _Frame, guess: Circle) -> _Fit | tuple[int, str]:
         return _reject(pb.REJECT_POOR_FIT, win_fail)
     # pass 2: narrow, dense profiles around the 2D circle
     n2 = int(np.clip(2.0 * math.pi * rr / 1.2, 48, 160))
-    e2 = radial_edges(win, cx, cy, rr, n_rays=n2, r_lo=0.8, r_hi=1.2, step_px=0.25)
+    e2 = radial_edges(
+        win, cx, cy, rr, n_rays=n2, r_lo=0.8, r_hi=1.2, step_px=0.25, measure_blur=not fr.is_depth
+    )
     # inside / outside contrast (a filled disc, not a ring)
     phi = e2.phi
     inner = _sample(win, cx + 0.55 * rr * np.cos(phi), cy + 0.55 * rr * np.sin(phi))

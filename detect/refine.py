@@ -57,11 +57,16 @@ def radial_edges(
     step_px: float = 0.5,
     sigma_px: float = SMOOTH_SIGMA_PX,
     min_strength: float = 0.0,
+    measure_blur: bool = False,
 ) -> Edges:
     """Edge points on ``n_rays`` radial profiles from (cx, cy), radii r·[r_lo, r_hi].
 
     ``image``: (H, W) or (H, W, C) float32, already smoothed with ``sigma_px``; NaN marks
     invalid samples (depth), whose profiles are repaired by holding the last value.
+    ``measure_blur``: estimate the edge's total blur σ from the width of the gradient peaks
+    (log-parabola through the peak and ±1 px, median over rays) and correct the curved
+    edge's inward shift with it instead of ``sigma_px`` alone (the camera's own blur and
+    anti-aliasing add to the smoothing).
     """
     import cv2
 
@@ -91,7 +96,26 @@ def radial_edges(
     delta = np.where(np.abs(den) > 1e-12, 0.5 * (a - c) / np.where(den == 0, 1, den), 0.0)
     delta = np.clip(delta, -0.5, 0.5)
     rad = radii[kc + 1] + delta * step_px
-    rad = rad + sigma_px * sigma_px / (2.0 * np.maximum(rad, 1.0))  # smoothing bias
+    var = sigma_px * sigma_px
+    if measure_blur:
+        h = max(round(1.0 / step_px), 1)
+        km, kp = kc - h, kc + h
+        ok = interior & (km >= 0) & (kp < mag.shape[1])
+        if np.count_nonzero(ok) >= 8:
+            m_c = mag[rows[ok], kc[ok]].astype(np.float64)
+            m_m = mag[rows[ok], km[ok]].astype(np.float64)
+            m_p = mag[rows[ok], kp[ok]].astype(np.float64)
+            good = (m_m > 0) & (m_p > 0) & (m_c > 0)
+            curv = (
+                2.0 * np.log(np.where(good, m_c, 1.0))
+                - np.log(np.where(good, m_m, 1.0))
+                - np.log(np.where(good, m_p, 1.0))
+            )
+            curv = curv[good & (curv > 1e-6)]
+            if curv.size >= 8:
+                measured = float(np.median((h * step_px) ** 2 / curv))
+                var = float(np.clip(measured, var, 6.25))
+    rad = rad + var / (2.0 * np.maximum(rad, 1.0))  # blur moves a curved edge inwards
     pts = np.stack([cx + cos * rad, cy + sin * rad], axis=1)
     valid = interior & (m0 > min_strength)
     return Edges(pts_px=pts, strength=m0.astype(np.float64), valid=valid, phi=phi)
