@@ -39,7 +39,7 @@ from detect.log import (
     default_model_path,
     detect_log,
 )
-from detect.onnx_model import COCO_SPORTS_BALL, OnnxDetector, load_model
+from detect.onnx_model import COCO_SPORTS_BALL, OnnxDetector, load_model, shipped_model
 
 __all__ = [
     "BATCH_FRAMES",
@@ -69,4 +69,5 @@ __all__ = [
     "radius_range_px",
     "ransac_cone",
     "reason_name",
+    "shipped_model",
 ]

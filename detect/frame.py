@@ -492,7 +492,8 @@ def detect_frame(
     """Detect the ball in one frame of ``sensor``; never raises for a bad frame.
 
     ``image``: rgb (H, W, 3) uint8, mono/ir (H, W) uint8, depth (H, W) uint16 mm or float32
-    m. ``detector``: ``auto`` (the model when given, Hough when not or on low confidence),
+    m. ``detector``: ``auto`` (the model when given — e.g. ``detect.shipped_model()`` —,
+    Hough when not or on low confidence),
     ``onnx`` (the model only; needs ``model``) or ``hough``. ``state``: per-sensor tracking
     state, updated in place (the last position is searched first). ``hint_rgb``: ball
     colour for rgb sensors. ``seed``: RANSAC seed (pass the frame index for reproducible

@@ -367,3 +367,18 @@ def load_model(
         conf=0.25 if conf is None else conf,
         iou=iou,
     )
+
+
+_SHIPPED: dict[str, OnnxDetector | None] = {}
+
+
+def shipped_model() -> OnnxDetector | None:
+    """The shipped ``detect/models/ballnet.onnx``, loaded once per process (None if absent).
+
+    Pass it as ``detect_frame(..., model=shipped_model())`` to get what ``auto`` does in
+    ``ballcal detect``; ``detect_frame`` itself never loads a model implicitly.
+    """
+    if "ballnet" not in _SHIPPED:
+        path = Path(__file__).resolve().parent / "models" / "ballnet.onnx"
+        _SHIPPED["ballnet"] = load_model(path) if path.is_file() else None
+    return _SHIPPED["ballnet"]
