@@ -1,9 +1,11 @@
 """End-to-end accuracy: simulate -> detect -> calibrate, scored against ground truth.
 
-For each seed, the rig is simulated (``capture.simulate``), the full pipeline
-runs (``replay.pipeline.run_pipeline``), and every sensor's ``ref_from_sensor``
-is compared with the simulator's truth. Prints, per sensor and method, the
-median and worst rotation error (degrees) and translation error (mm) over seeds.
+For each seed the rig is simulated (``capture.simulate``) and detected once
+(``replay.pipeline.run_pipeline``); the centres are then calibrated under several
+configurations in the same run (association x MPW-refine rule), and every
+sensor's ``ref_from_sensor`` is compared with the simulator's truth. Prints, per
+configuration, sensor and method, the median and worst rotation error (degrees)
+and translation error (mm) over seeds.
 
     python bench/pipeline_accuracy.py                      # lab4, 5 seeds, 200 frames
     python bench/pipeline_accuracy.py --rig atlascar2 --seeds 3 --json
@@ -25,11 +27,18 @@ REPO = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(REPO))
 
 METHODS = ["spw", "mpw", "mpw-refine"]
+CONFIGS = [
+    ("interpolate", "paper"),  # the pipeline's defaults
+    ("stamps", "paper"),  # the paper's pairing
+    ("interpolate", "chauvenet"),
+]
 
 
 def main() -> int:
+    from calibrate import calibrate_rig
     from capture import simulate
-    from replay.evaluate import evaluate_methods, ground_truth_poses
+    from replay.centres import load_centres
+    from replay.evaluate import ground_truth_poses, pose_error
     from replay.pipeline import RunOptions, run_pipeline
     from replay.presets import resolve_rig
     from schemas import load_rig
@@ -42,23 +51,34 @@ def main() -> int:
     parser.add_argument("--json", action="store_true")
     args = parser.parse_args()
     rig = load_rig(resolve_rig(args.rig))
-    samples: dict[tuple[str, str], list[tuple[float, float]]] = {}
+    frame_ids = {s.name: s.frame_id for s in rig.sensors}
+    samples: dict[tuple[str, str, str, str], list[tuple[float, float]]] = {}
     t0 = time.monotonic()
     for seed in range(args.seeds):
         with tempfile.TemporaryDirectory() as tmp:
             log = Path(tmp) / "sim.mcap"
             simulate(rig, log, frames=args.frames, seed=seed)
             result = run_pipeline(log, RunOptions(quiet=True, detector=args.detector))
-            errors = evaluate_methods(result.estimates, ground_truth_poses(log), rig.reference)
-        for sensor, per in errors.items():
-            for method, e in per.items():
-                samples.setdefault((sensor, method), []).append((e.rot_err_deg, e.trans_err_mm))
+            truth = ground_truth_poses(log)
+            tracks = load_centres(result.centres)
+        for assoc, rule in CONFIGS:
+            calib = calibrate_rig(
+                tracks, rig.reference, association=assoc, refine_rule=rule, frame_ids=frame_ids
+            )
+            for sensor, s in calib.sensors.items():
+                for method, m in s.ref_from_sensor.items():
+                    e = pose_error(m, truth[sensor])
+                    samples.setdefault((assoc, rule, sensor, method), []).append(
+                        (e.rot_err_deg, e.trans_err_mm)
+                    )
     elapsed = time.monotonic() - t0
     rows: list[dict[str, Any]] = []
-    for (sensor, method), vals in samples.items():
+    for (assoc, rule, sensor, method), vals in samples.items():
         a = np.array(vals)
         rows.append(
             {
+                "association": assoc,
+                "refine_rule": rule,
                 "sensor": sensor,
                 "method": method,
                 "seeds": len(vals),
@@ -75,17 +95,28 @@ def main() -> int:
         f"rig {rig.name}, {args.frames} frames, {args.seeds} seeds, detector {args.detector} "
         f"({elapsed:.0f} s)"
     )
-    print(f"{'sensor':<8} {'method':<11} {'rot deg med':>11} {'max':>7} {'t mm med':>9} {'max':>7}")
-    for sensor in dict.fromkeys(r["sensor"] for r in rows):
-        for method in METHODS:
-            r = next((x for x in rows if x["sensor"] == sensor and x["method"] == method), None)
-            if r is None:
-                continue
-            print(
-                f"{sensor:<8} {method:<11} {r['rot_err_deg_median']:>11.3f} "
-                f"{r['rot_err_deg_max']:>7.3f} {r['trans_err_mm_median']:>9.1f} "
-                f"{r['trans_err_mm_max']:>7.1f}"
-            )
+    for assoc, rule in CONFIGS:
+        print(f"\nassociation {assoc}, refine rule {rule}")
+        head = f"{'sensor':<8} {'method':<11} {'rot deg med':>11} {'max':>7}"
+        print(f"{head} {'t mm med':>9} {'max':>7}")
+        for sensor in dict.fromkeys(r["sensor"] for r in rows):
+            for method in METHODS:
+                r = next(
+                    (
+                        x
+                        for x in rows
+                        if (x["association"], x["refine_rule"], x["sensor"], x["method"])
+                        == (assoc, rule, sensor, method)
+                    ),
+                    None,
+                )
+                if r is None:
+                    continue
+                print(
+                    f"{sensor:<8} {method:<11} {r['rot_err_deg_median']:>11.3f} "
+                    f"{r['rot_err_deg_max']:>7.3f} {r['trans_err_mm_median']:>9.1f} "
+                    f"{r['trans_err_mm_max']:>7.1f}"
+                )
     return 0
 
 

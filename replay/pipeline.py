@@ -46,6 +46,8 @@ class RunOptions:
     combine: str = "svd"
     tolerance_ns: int = 5_000_000
     chauvenet_iterations: int = 2
+    association: str = "interpolate"
+    refine_rule: str = "paper"
     out_dir: Path | None = None
     force: frozenset[str] = frozenset()
     quiet: bool = False
@@ -65,6 +67,8 @@ class RunOptions:
             "combine": self.combine,
             "tolerance_ns": self.tolerance_ns,
             "chauvenet_iterations": self.chauvenet_iterations,
+            "association": self.association,
+            "refine_rule": self.refine_rule,
         }
 
 
@@ -247,6 +251,8 @@ def _run_calibrate(
         combine=options.combine,
         tolerance_ns=options.tolerance_ns,
         chauvenet_iterations=options.chauvenet_iterations,
+        association=options.association,
+        refine_rule=options.refine_rule,
         frame_ids={s.name: s.frame_id for s in rig.sensors},
     )
     estimates = write_calibration_files(

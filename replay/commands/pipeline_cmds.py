@@ -52,6 +52,25 @@ def add_pipeline_options(p: argparse.ArgumentParser) -> None:
         default=2,
         help="Chauvenet outlier-removal passes (default 2, as in the paper)",
     )
+    p.add_argument(
+        "--association",
+        choices=["interpolate", "stamps", "frame-index"],
+        default="interpolate",
+        help=(
+            "how two sensors' samples are paired: linear interpolation of the ball track "
+            "(default; sensors at different frame rates), nearest stamp within the tolerance "
+            "(the paper's same-frame-set pairing), or equal frame index"
+        ),
+    )
+    p.add_argument(
+        "--refine-rule",
+        choices=["paper", "chauvenet"],
+        default="paper",
+        help=(
+            "MPW-refine point removal: the paper's rule (drop points worse under MPW than SPW) "
+            "or only points whose excess is itself a Chauvenet outlier"
+        ),
+    )
     p.add_argument("--quiet", action="store_true", help="no progress bars")
     p.add_argument("--json", action="store_true", help="print a machine-readable summary")
 
@@ -74,6 +93,8 @@ def options_from_args(args: argparse.Namespace, out_dir: Path | None) -> Any:
         combine=args.combine,
         tolerance_ns=round(args.tolerance_ms * 1e6),
         chauvenet_iterations=args.chauvenet_iterations,
+        association=args.association,
+        refine_rule=args.refine_rule,
         out_dir=out_dir,
         force=frozenset(getattr(args, "force", None) or []),
         quiet=args.quiet or args.json,
