@@ -216,9 +216,13 @@ def register(sub: Any) -> None:
     p.add_argument("--chauvenet-iterations", type=int, default=2, help="(default 2, as the paper)")
     p.add_argument(
         "--association",
-        choices=["stamps", "interpolate", "frame-index"],
-        default="stamps",
-        help="nearest stamp within the tolerance, linear interpolation, or shared frame index",
+        choices=["interpolate", "stamps", "frame-index"],
+        default="interpolate",
+        help=(
+            "linear interpolation of the ball track (default, as `ballcal run`; sensors at "
+            "different rates), nearest stamp within the tolerance (the paper's pairing), "
+            "or shared frame index"
+        ),
     )
     p.add_argument(
         "--pairwise",
