@@ -644,10 +644,13 @@ def salvage_log(src: str | Path, dst: str | Path) -> RecoveryReport:
     src_p, dst_p = Path(src), Path(dst)
     if not src_p.is_file():
         raise SchemaError(f"{src_p}: log file not found")
+    if dst_p.exists() and os.path.samefile(src_p, dst_p):
+        raise SchemaError(f"{dst_p}: the output is the input log; give another output path")
     report = RecoveryReport(file_bytes=0, recovered_bytes=0)
     schema_map: dict[int, int] = {}
     channel_map: dict[int, int] = {}
-    with open(dst_p, "wb") as out:
+    tmp_p = dst_p.with_name(dst_p.name + ".partial")
+    with open(tmp_p, "wb") as out:
         writer = Writer(out)
         writer.start(profile="", library="ballcal salvage")
         for rec in _salvage_records(src_p, report):
@@ -673,6 +676,7 @@ def salvage_log(src: str | Path, dst: str | Path) -> RecoveryReport:
                     rec.create_time, rec.log_time, rec.name, rec.media_type, rec.data
                 )
         writer.finish()
+    os.replace(tmp_p, dst_p)
     return report
 
 

@@ -33,7 +33,6 @@ from typing import Any
 
 import numpy as np
 import numpy.typing as npt
-import yaml
 
 from schemas.errors import SchemaError
 from schemas.topics import ball_topic, camera_info_topic, depth_topic, image_topic
@@ -438,7 +437,10 @@ def _camera_file(path: Path, where: _Where) -> dict[str, Any]:
     """Read a ROS ``camera_info`` YAML or an OpenCV FileStorage YAML into rig keys."""
     if not path.is_file():
         raise where.error("an existing camera YAML file", str(path))
-    text = path.read_text(encoding="utf-8")
+    try:
+        text = path.read_text(encoding="utf-8")
+    except UnicodeDecodeError as exc:
+        raise SchemaError(f"{path}: not a camera YAML file (not UTF-8 text)") from exc
     if text.lstrip().startswith("%YAML:1.0") or "!!opencv-matrix" in text:
         import cv2
 
@@ -462,6 +464,8 @@ def _camera_file(path: Path, where: _Where) -> dict[str, Any]:
             "distortion_model": model,
             "distortion_coefficients": d.astype(float).ravel().tolist(),
         }
+    import yaml
+
     try:
         data = yaml.safe_load(text)
     except yaml.YAMLError as exc:
@@ -605,14 +609,30 @@ def rig_from_dict(data: Any, origin: str = "<rig>", base_dir: Path | None = None
         raise sensors_where.error("a non-empty list of sensors", nodes)
     sensors = tuple(_sensor(n, sensors_where.child(i), base_dir) for i, n in enumerate(nodes))
     seen: set[str] = set()
+    frames: set[str] = set()
     for i, s in enumerate(sensors):
         if s.name in seen:
             raise sensors_where.child(i).child("name").error("a unique sensor name", s.name)
+        if s.frame_id in frames:
+            raise sensors_where.child(i).child("frame_id").error("a unique frame id", s.frame_id)
         seen.add(s.name)
+        frames.add(s.frame_id)
     reference = _str(m["reference"], where.child("reference"))
     if reference not in seen:
         raise where.child("reference").error(
             f"the name of a sensor of this rig ({', '.join(s.name for s in sensors)})", reference
+        )
+    ref_pose = next(s.ref_from_sensor for s in sensors if s.name == reference)
+    if ref_pose is not None and not np.allclose(ref_pose.matrix, np.eye(4), atol=1e-9):
+        i = next(i for i, s in enumerate(sensors) if s.name == reference)
+        raise (
+            sensors_where.child(i)
+            .child("ref_from_sensor")
+            .error(
+                "the identity for the reference sensor (t_m [0, 0, 0], no rotation): every pose "
+                "is expressed in the reference sensor's frame",
+                {"t_m": list(ref_pose.t_m), "rpy_deg": [round(v, 6) for v in ref_pose.rpy_deg]},
+            )
         )
     return Rig(
         name=name,
@@ -625,6 +645,8 @@ def rig_from_dict(data: Any, origin: str = "<rig>", base_dir: Path | None = None
 
 def parse_rig(text: str, origin: str = "<string>", base_dir: Path | None = None) -> Rig:
     """Parse and validate rig YAML text."""
+    import yaml
+
     try:
         data = yaml.safe_load(text)
     except yaml.YAMLError as exc:
@@ -641,6 +663,8 @@ def load_rig(path: str | Path) -> Rig:
         raise SchemaError(f"{p}: rig file not found") from exc
     except OSError as exc:
         raise SchemaError(f"{p}: cannot read rig file: {exc.strerror}") from exc
+    except UnicodeDecodeError as exc:
+        raise SchemaError(f"{p}: not a rig YAML file (not UTF-8 text)") from exc
     return parse_rig(text, origin=str(p), base_dir=p.parent)
 
 
@@ -691,4 +715,6 @@ def rig_to_dict(rig: Rig) -> dict[str, Any]:
 
 def dump_rig(rig: Rig) -> str:
     """Rig YAML text (``parse_rig(dump_rig(r)) == r``); stored inside every log."""
+    import yaml
+
     return yaml.safe_dump(rig_to_dict(rig), sort_keys=False, default_flow_style=None)

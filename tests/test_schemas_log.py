@@ -288,6 +288,15 @@ def test_salvage_writes_complete_log(tmp_path: Path, lab_rig: Rig) -> None:
     assert log.rig == lab_rig
 
 
+def test_salvage_refuses_to_overwrite_its_input(tmp_path: Path, lab_rig: Rig) -> None:
+    full = tmp_path / "full.mcap"
+    _write_long_log(full, lab_rig, n=50)
+    before = full.read_bytes()
+    with pytest.raises(SchemaError, match="the output is the input log"):
+        salvage_log(full, full)
+    assert full.read_bytes() == before
+
+
 def _rerun_binary() -> str | None:
     candidate = Path(sys.executable).parent / "rerun"
     return str(candidate) if candidate.exists() else shutil.which("rerun")

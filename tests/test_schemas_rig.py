@@ -179,6 +179,11 @@ def test_defaults_are_filled() -> None:
         (_rig(sensors__0__frame_rate_hz=float("nan")), ["frame_rate_hz", "finite"]),
         (_rig(sensors__0__name="a/b"), ["sensors[0].name", "without '/'"]),
         ([1, 2], ["rig.yaml", "expected a mapping", "list"]),
+        (_rig(sensors__1__frame_id="cam"), ["sensors[1].frame_id", "unique frame id"]),
+        (
+            _rig(sensors__0__ref_from_sensor={"t_m": [0.3, 0, 0], "rpy_deg": [0, 0, 10]}),
+            ["sensors[0].ref_from_sensor", "identity for the reference sensor"],
+        ),
     ],
 )
 def test_validation_errors_name_file_key_and_expectation(data: Any, fragments: list[str]) -> None:
@@ -191,6 +196,13 @@ def test_validation_errors_name_file_key_and_expectation(data: Any, fragments: l
 def test_load_rig_names_missing_file(tmp_path: Path) -> None:
     with pytest.raises(SchemaError, match=r"nope\.yaml: rig file not found"):
         load_rig(tmp_path / "nope.yaml")
+
+
+def test_binary_file_names_file(tmp_path: Path) -> None:
+    p = tmp_path / "x.mcap"
+    p.write_bytes(b"\x89MCAP0\r\n\xff\xfe\x00")
+    with pytest.raises(SchemaError, match=r"x\.mcap: not a rig YAML file"):
+        load_rig(p)
 
 
 def test_invalid_yaml_names_file(tmp_path: Path) -> None:
