@@ -16,6 +16,7 @@ the same keys as a mapping (per-sensor values as nested mappings)::
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -126,9 +127,12 @@ class FaultSpec:
 
         def num(key: str, v: Any) -> float:
             try:
-                return float(v)
+                value = float(v)
             except (TypeError, ValueError) as exc:
                 raise CaptureError(f"{origin}: {key}: expected a number, got {v!r}") from exc
+            if not math.isfinite(value):
+                raise CaptureError(f"{origin}: {key}: expected a finite number, got {v!r}")
+            return value
 
         def split(key: str) -> tuple[float | None, dict[str, float]]:
             v = m.get(key)
@@ -170,6 +174,8 @@ def _load_yaml(p: Path) -> Mapping[str, Any]:
         data = yaml.safe_load(p.read_text(encoding="utf-8"))
     except FileNotFoundError as exc:
         raise CaptureError(f"{p}: fault file not found") from exc
+    except UnicodeDecodeError as exc:
+        raise CaptureError(f"{p}: not a fault YAML file (not UTF-8 text)") from exc
     except yaml.YAMLError as exc:
         raise CaptureError(f"{p}: not valid YAML: {exc}") from exc
     if not isinstance(data, Mapping):

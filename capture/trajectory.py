@@ -11,6 +11,7 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -228,6 +229,8 @@ def from_file(path: str | Path, *, speed_m_s: float = 0.6) -> Trajectory:
         text = p.read_text(encoding="utf-8")
     except OSError as exc:
         raise CaptureError(f"{p}: cannot read waypoint file: {exc.strerror}") from exc
+    except UnicodeDecodeError as exc:
+        raise CaptureError(f"{p}: not a waypoint text file (not UTF-8 text)") from exc
     rows: list[list[float]] = []
     for lineno, line in enumerate(text.splitlines(), 1):
         line = line.split("#", 1)[0].replace(",", " ").strip()
@@ -237,6 +240,8 @@ def from_file(path: str | Path, *, speed_m_s: float = 0.6) -> Trajectory:
             vals = [float(v) for v in line.split()]
         except ValueError as exc:
             raise CaptureError(f"{p}:{lineno}: expected numbers 'x y z' or 't_s x y z'") from exc
+        if not all(math.isfinite(v) for v in vals):
+            raise CaptureError(f"{p}:{lineno}: expected finite numbers, got {line!r}")
         if len(vals) not in (3, 4) or (rows and len(vals) != len(rows[0])):
             raise CaptureError(
                 f"{p}:{lineno}: expected 3 (x y z) or 4 (t_s x y z) numbers on every row, "
@@ -268,8 +273,8 @@ def make_trajectory(
     floor_y_m: float | None = None,
 ) -> Trajectory:
     """``walk``, ``grid`` or a waypoint file path."""
-    if speed_m_s <= 0:
-        raise CaptureError(f"trajectory speed {speed_m_s} m/s: expected a positive speed")
+    if not math.isfinite(speed_m_s) or speed_m_s <= 0:
+        raise CaptureError(f"trajectory speed {speed_m_s} m/s: expected a positive finite speed")
     if spec == "walk":
         return walk(rig, duration_s, seed=seed, speed_m_s=speed_m_s, floor_y_m=floor_y_m)
     if spec == "grid":

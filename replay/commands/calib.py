@@ -11,6 +11,7 @@ from typing import Any
 
 from replay.cli import EXIT_OK
 from replay.errors import ReplayError
+from replay.paths import non_negative_float, non_negative_int, positive_int
 
 ENUMERATION_CHECK_LIMIT = 200_000
 """``ballcal paths`` counts by enumerating one target when Q_N is at most this."""
@@ -72,12 +73,17 @@ def _calibrate(args: argparse.Namespace) -> int:
     from calibrate import calibrate_rig
     from calibrate.output import calibration_document, report_table, tf2_commands
     from replay.centres import calibration_message, load_centres
+    from replay.paths import check_output
     from replay.progress import Progress
     from schemas import open_log
 
     centres = Path(args.centres)
     if not centres.exists():
         raise ReplayError(f"{centres}: no such centres log")
+    if args.output is not None:
+        check_output(args.output, centres, option="-o")
+    if args.log is not None:
+        check_output(args.log, centres, args.output, option="--log")
     quiet = args.quiet
     progress = Progress("read centres", quiet=quiet, unit="messages")
     tracks = load_centres(centres, progress=progress)
@@ -211,9 +217,14 @@ def register(sub: Any) -> None:
     p.add_argument("--combine", choices=["svd", "euler", "quaternion"], default="svd")
     p.add_argument("--reference", default=None, help="reference sensor (default: the rig's)")
     p.add_argument(
-        "--tolerance-ms", type=float, default=5.0, help="max stamp difference of pairs (5 ms)"
+        "--tolerance-ms",
+        type=non_negative_float,
+        default=5.0,
+        help="max stamp difference of pairs (5 ms)",
     )
-    p.add_argument("--chauvenet-iterations", type=int, default=2, help="(default 2, as the paper)")
+    p.add_argument(
+        "--chauvenet-iterations", type=non_negative_int, default=2, help="(default 2, as the paper)"
+    )
     p.add_argument(
         "--association",
         choices=["interpolate", "stamps", "frame-index"],
@@ -237,7 +248,9 @@ def register(sub: Any) -> None:
         default=None,
         help="uniform (paper: every path weighs 1) or per-length (each length weighs 1)",
     )
-    p.add_argument("--min-pair-points", type=int, default=6, help="fewer: the pair is skipped")
+    p.add_argument(
+        "--min-pair-points", type=positive_int, default=6, help="fewer: the pair is skipped"
+    )
     p.add_argument(
         "--refine-rule",
         choices=["paper", "chauvenet"],
@@ -246,7 +259,7 @@ def register(sub: Any) -> None:
     )
     p.add_argument(
         "--gross-outlier",
-        type=float,
+        type=non_negative_float,
         default=0.05,
         metavar="REL",
         help="drop points with relative error > REL under a RANSAC fit before Chauvenet "
@@ -259,7 +272,10 @@ def register(sub: Any) -> None:
         help="estimate and correct each sensor's clock offset against the reference",
     )
     p.add_argument(
-        "--max-time-offset-ms", type=float, default=100.0, help="offset search range (±100 ms)"
+        "--max-time-offset-ms",
+        type=non_negative_float,
+        default=100.0,
+        help="offset search range (±100 ms)",
     )
     p.add_argument("--quiet", action="store_true", help="no progress or report")
     p.set_defaults(handler=_calibrate)

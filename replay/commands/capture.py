@@ -8,6 +8,13 @@ import time
 from typing import Any, TextIO
 
 from replay.cli import EXIT_OK
+from replay.paths import (
+    finite_float,
+    jpeg_quality,
+    non_negative_float,
+    non_negative_int,
+    positive_int,
+)
 
 
 class ProgressLine:
@@ -160,7 +167,10 @@ def register(sub: Any) -> None:
     p.add_argument("rig", help="rig YAML or preset name (lab4, atlascar2, ring8)")
     p.add_argument("-o", "--output", required=True, help="output MCAP log")
     p.add_argument(
-        "--frames", type=int, default=300, help="frames of the fastest sensor (default 300)"
+        "--frames",
+        type=positive_int,
+        default=300,
+        help="frames of the fastest sensor (default 300)",
     )
     p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
     p.add_argument(
@@ -169,7 +179,9 @@ def register(sub: Any) -> None:
         help="walk (smooth random path), grid (stops, paper Fig. 12) or a waypoint file "
         "('x y z' or 't_s x y z' rows, reference frame)",
     )
-    p.add_argument("--speed", type=float, default=0.6, help="ball speed in m/s (default 0.6)")
+    p.add_argument(
+        "--speed", type=finite_float, default=0.6, help="ball speed in m/s (default 0.6)"
+    )
     p.add_argument(
         "--faults",
         default="",
@@ -182,8 +194,12 @@ def register(sub: Any) -> None:
         choices=["none", "low", "moderate", "high"],
         help="background clutter (default moderate)",
     )
-    p.add_argument("--distractors", type=int, default=0, help="other balls in the room")
-    p.add_argument("--occluders", type=int, default=0, help="poles that partly hide the ball")
+    p.add_argument(
+        "--distractors", type=non_negative_int, default=0, help="other balls in the room"
+    )
+    p.add_argument(
+        "--occluders", type=non_negative_int, default=0, help="poles that partly hide the ball"
+    )
     p.add_argument("--motion-blur", action="store_true", help="blur the ball over 8 ms")
     p.add_argument(
         "--lighting", default="constant", choices=["constant", "varying"], help="lighting"
@@ -207,8 +223,12 @@ def register(sub: Any) -> None:
     )
     p.add_argument("rig", help="rig YAML (each sensor with a source)")
     p.add_argument("-o", "--output", required=True, help="output MCAP log")
-    p.add_argument("--duration", type=float, default=None, help="stop after this many seconds")
-    p.add_argument("--frames", type=int, default=None, help="stop after N frames per sensor")
+    p.add_argument(
+        "--duration", type=non_negative_float, default=None, help="stop after this many seconds"
+    )
+    p.add_argument(
+        "--frames", type=positive_int, default=None, help="stop after N frames per sensor"
+    )
     p.add_argument(
         "--sync",
         default="auto",
@@ -218,7 +238,7 @@ def register(sub: Any) -> None:
     )
     p.add_argument(
         "--tolerance-ms",
-        type=float,
+        type=non_negative_float,
         default=None,
         help="frame-set tolerance (default: 1 ms hardware, half the fastest frame period software)",
     )
@@ -228,7 +248,7 @@ def register(sub: Any) -> None:
         choices=["jpeg", "png"],
         help="colour/mono/IR encoding (depth is always lossless 16UC1)",
     )
-    p.add_argument("--quality", type=int, default=90, help="JPEG quality (default 90)")
+    p.add_argument("--quality", type=jpeg_quality, default=90, help="JPEG quality (default 90)")
     p.add_argument(
         "--compression",
         default="zstd",

@@ -11,6 +11,7 @@ from pathlib import Path
 from typing import Any
 
 from replay.cli import EXIT_OK
+from replay.paths import positive_int
 
 
 def _demo(args: argparse.Namespace) -> int:
@@ -94,7 +95,9 @@ def register(sub: Any) -> None:
         ),
     )
     p.add_argument("--rig", default="lab4", help="rig preset name or rig YAML (default: lab4)")
-    p.add_argument("--frames", type=int, default=200, help="simulated frames (default 200)")
+    p.add_argument(
+        "--frames", type=positive_int, default=200, help="simulated frames (default 200)"
+    )
     p.add_argument("--seed", type=int, default=0, help="simulator seed (default 0)")
     p.add_argument("--rrd", default="demo.rrd", help="Rerun recording to write (default demo.rrd)")
     p.add_argument("--no-rrd", action="store_true", help="do not write a Rerun recording")

@@ -9,6 +9,7 @@ import time
 from typing import Any
 
 from replay.cli import EXIT_OK
+from replay.paths import positive_int
 
 
 class _Progress:
@@ -47,7 +48,19 @@ class _Progress:
 
 def _detect(args: argparse.Namespace) -> int:
     from detect import detect_log
+    from replay.errors import ReplayError
+    from replay.paths import check_output
+    from schemas import open_log
 
+    log = open_log(args.log)
+    if log.kind in ("centres", "calibration"):
+        raise ReplayError(
+            f"{args.log}: this is a {log.kind} log; `ballcal detect` reads a capture log"
+        )
+    if args.output is not None:
+        check_output(args.output, args.log, option="-o")
+    if args.rerun:
+        check_output(args.rerun, args.log, args.output, option="--rerun")
     progress = None if args.quiet else _Progress("detect")
     rec: Any = None
     if args.rerun:
@@ -100,7 +113,7 @@ def register(sub: Any) -> None:
     )
     p.add_argument("--model", help="ONNX model (ballnet or a YOLO export); default: shipped")
     p.add_argument("-o", "--output", help="output centres log (default: LOG.centres.mcap)")
-    p.add_argument("--workers", type=int, default=1, help="worker processes (default: 1)")
+    p.add_argument("--workers", type=positive_int, default=1, help="worker processes (default: 1)")
     p.add_argument("--sensor", action="append", help="only this sensor (repeatable)")
     p.add_argument("--rerun", metavar="RRD", help="also write a Rerun recording to this file")
     p.add_argument("--json", action="store_true", help="print the summary as JSON")

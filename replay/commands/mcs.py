@@ -299,6 +299,16 @@ def _mcs(args: argparse.Namespace) -> int:
         run_mcs,
     )
     from calibrate.paths import select_paths
+    from replay.paths import check_output
+
+    for option, out in (
+        ("--json", args.json),
+        ("--csv", args.csv),
+        ("--png", args.png),
+        ("--rrd", args.rrd),
+    ):
+        if out is not None:
+            check_output(out, args.poses, args.rig, option=option)
 
     if args.rig is not None and args.poses not in (None, "atlascar2"):
         raise ReplayError("--rig and --poses: expected one source of nominal poses, got both")

@@ -9,6 +9,7 @@ from pathlib import Path
 from typing import Any
 
 from replay.cli import EXIT_OK
+from replay.paths import non_negative_float, non_negative_int, positive_int
 
 METHOD_ORDER = ["spw", "mpw", "mpw-refine"]
 
@@ -22,7 +23,9 @@ def add_pipeline_options(p: argparse.ArgumentParser) -> None:
         help="ball detector: the ONNX model when present, else Hough (default: auto)",
     )
     p.add_argument("--model", type=Path, default=None, help="ONNX model file for --detector onnx")
-    p.add_argument("--workers", type=int, default=1, help="detection worker processes (default 1)")
+    p.add_argument(
+        "--workers", type=positive_int, default=1, help="detection worker processes (default 1)"
+    )
     p.add_argument(
         "--method",
         choices=["spw", "mpw", "mpw-refine"],
@@ -42,13 +45,13 @@ def add_pipeline_options(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument(
         "--tolerance-ms",
-        type=float,
+        type=non_negative_float,
         default=5.0,
         help="max time difference for two sensors' samples to be associated (default 5 ms)",
     )
     p.add_argument(
         "--chauvenet-iterations",
-        type=int,
+        type=non_negative_int,
         default=2,
         help="Chauvenet outlier-removal passes (default 2, as in the paper)",
     )
@@ -116,8 +119,11 @@ def errors_json(errors: Any) -> list[dict[str, Any]]:
 
 
 def _run(args: argparse.Namespace) -> int:
+    from replay.paths import check_output
     from replay.pipeline import run_pipeline
 
+    if args.rrd is not None:
+        check_output(args.rrd, args.log, option="--rrd")
     opts = options_from_args(args, args.output_dir)
     lines: list[str] = []
 

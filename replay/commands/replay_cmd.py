@@ -247,7 +247,32 @@ def _nominal(rig: Rig) -> Poses:
     return {s.name: s.ref_from_sensor.matrix for s in rig.sensors if s.ref_from_sensor is not None}
 
 
+def _check_centres_match(centres_log: Path, log_path: Path, rig: Rig) -> None:
+    """A ``--centres`` log must be a centres log made from ``log_path`` for this rig."""
+    from schemas import open_log
+    from schemas.topics import LOG_METADATA
+
+    clog = open_log(centres_log)
+    if clog.kind != "centres":
+        raise ReplayError(
+            f"--centres {centres_log}: expected a centres log (written by `ballcal detect`), "
+            f"got a {clog.kind or 'non-ballcal'} log"
+        )
+    source = clog.metadata.get(LOG_METADATA, {}).get("source_log", "")
+    if source and Path(source).name != log_path.name:
+        raise ReplayError(
+            f"--centres {centres_log}: made from {Path(source).name}, not from {log_path.name}"
+        )
+    crig = clog.rig
+    if crig is not None and set(crig.sensor_names) != set(rig.sensor_names):
+        raise ReplayError(
+            f"--centres {centres_log}: sensors {', '.join(crig.sensor_names)} do not match "
+            f"the rig's {', '.join(rig.sensor_names)}"
+        )
+
+
 def _replay(args: argparse.Namespace) -> int:
+    from replay.paths import check_output
     from replay.review import (
         ReviewData,
         write_review,
@@ -257,6 +282,8 @@ def _replay(args: argparse.Namespace) -> int:
     log_path = Path(args.log)
     if not log_path.is_file():
         raise ReplayError(f"{log_path}: no such log")
+    if args.rrd is not None:
+        check_output(args.rrd, log_path, args.centres, args.calib, option="--rrd")
     log = open_log(log_path)
     if log.recovery is not None:
         print(f"WARNING {log.recovery.describe(log_path)}", file=sys.stderr)
@@ -270,6 +297,7 @@ def _replay(args: argparse.Namespace) -> int:
         centres_log = Path(args.centres)
         if not centres_log.is_file():
             raise ReplayError(f"{centres_log}: no such centres log")
+        _check_centres_match(centres_log, log_path, rig)
     elif has_centres:
         centres_log = log_path
 
