@@ -77,6 +77,8 @@ def write_calibration_files(
 
 
 def _matrix(node: Any, where: str) -> Matrix:
+    if node is None:
+        raise ReplayError(f"{where}: expected a 4x4 matrix")
     try:
         m = np.asarray(node, dtype=np.float64)
     except (TypeError, ValueError) as exc:
@@ -87,16 +89,50 @@ def _matrix(node: Any, where: str) -> Matrix:
 
 
 def load_calibration_estimates(path: Path) -> dict[str, dict[str, Matrix]]:
-    """method -> sensor -> ``ref_from_sensor`` from a ballcal calibration YAML or JSON file.
+    """method -> sensor -> ``ref_from_sensor`` from a ballcal calibration file."""
+    return load_calibration(path)[1]
 
-    The final method's poses are also listed under the key ``final``.
+
+def _from_calibration_log(path: Path) -> tuple[str, dict[str, dict[str, Matrix]]]:
+    from schemas import open_log, topics
+
+    log = open_log(path)
+    for m in log.messages(topics=[topics.CALIBRATION]):
+        cal = m.message
+        out: dict[str, dict[str, Matrix]] = {"final": {cal.reference: np.eye(4)}}
+        rig = log.rig
+        frame_to_name = {s.frame_id: s.name for s in rig.sensors} if rig is not None else {}
+        for i, sc in enumerate(cal.sensors):
+            name = frame_to_name.get(sc.child_frame, sc.child_frame)
+            matrix = _matrix(
+                np.reshape(list(sc.parent_from_child), (-1,)).reshape(4, 4)
+                if len(sc.parent_from_child) == 16
+                else None,
+                f"{path}: /calibration sensors[{i}].parent_from_child",
+            )
+            out["final"][name] = matrix
+            out.setdefault(sc.method, {cal.reference: np.eye(4)})[name] = matrix
+        return str(cal.reference), out
+    raise ReplayError(f"{path}: no {topics.CALIBRATION} message in this log")
+
+
+def load_calibration(path: Path) -> tuple[str, dict[str, dict[str, Matrix]]]:
+    """(reference sensor, method -> sensor -> ``ref_from_sensor``) of a calibration file.
+
+    Reads the YAML or JSON written by ``ballcal calibrate`` / ``ballcal run``, or an MCAP
+    calibration log (``/calibration``). The final method's poses are also listed under
+    the key ``final``.
     """
     import yaml
 
+    if path.suffix == ".mcap":
+        return _from_calibration_log(path)
     try:
         text = path.read_text(encoding="utf-8")
     except FileNotFoundError as exc:
         raise ReplayError(f"{path}: calibration file not found") from exc
+    except UnicodeDecodeError as exc:
+        raise ReplayError(f"{path}: not a calibration YAML/JSON file (not UTF-8 text)") from exc
     try:
         doc = json.loads(text) if path.suffix == ".json" else yaml.safe_load(text)
     except (ValueError, yaml.YAMLError) as exc:
@@ -121,4 +157,4 @@ def load_calibration_estimates(path: Path) -> dict[str, dict[str, Matrix]]:
         for method, fields in (entry.get("methods") or {}).items():
             m = _matrix(fields.get("parent_from_child"), f"{where}.methods.{method}")
             out.setdefault(method, {reference: np.eye(4)})[name] = m
-    return out
+    return reference, out

@@ -59,6 +59,14 @@ def ground_truth_poses(log_path: Path) -> dict[str, Matrix]:
     return poses
 
 
+def relative_to(truth: Mapping[str, Matrix], reference: str) -> dict[str, Matrix]:
+    """True poses re-expressed relative to ``reference``: ref_from_s = (true ref)⁻¹ · true s."""
+    from calibrate.transforms import invert
+
+    ref_inv = invert(truth[reference])
+    return {name: ref_inv @ m for name, m in truth.items()}
+
+
 def evaluate_methods(
     estimates: Mapping[str, Mapping[str, Matrix]], truth: Mapping[str, Matrix], reference: str
 ) -> dict[str, dict[str, PoseError]]:

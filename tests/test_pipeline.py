@@ -188,3 +188,60 @@ def test_not_a_log(tmp_path: Path) -> None:
     p.write_text("hello")
     with pytest.raises(SchemaError, match="not an MCAP file"):
         run_pipeline(p, RunOptions())
+
+
+def test_evaluate_uses_the_calibrations_reference_and_reads_mcap(
+    sim_log: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    log = _fresh_copy(sim_log, tmp_path)
+    result = run_pipeline(log, RunOptions(quiet=True))
+    # The same centres calibrated against mono: the errors must stay small (truth re-expressed).
+    cm = tmp_path / "mono_ref.yaml"
+    assert (
+        main(["calibrate", str(result.centres), "--reference", "mono", "-o", str(cm), "--quiet"])
+        == 0
+    )
+    capsys.readouterr()
+    assert main(["evaluate", str(cm), str(log), "--json"]) == 0
+    doc = json.loads(capsys.readouterr().out)
+    assert doc["reference"] == "mono"
+    assert {s["name"] for s in doc["sensors"]} == {"rgb", "ir", "depth"}
+    for s in doc["sensors"]:
+        assert s["methods"]["final"]["rot_err_deg"] < 1.5, s
+        assert s["methods"]["final"]["trans_err_mm"] < 150.0, s
+    # The MCAP calibration log written by `ballcal run` gives the same final poses.
+    assert main(["evaluate", str(result.calib_yaml.with_suffix(".mcap")), str(log), "--json"]) == 0
+    from_log = json.loads(capsys.readouterr().out)
+    assert main(["evaluate", str(result.calib_yaml), str(log), "--json"]) == 0
+    from_yaml = json.loads(capsys.readouterr().out)
+    final_log = {s["name"]: s["methods"]["final"] for s in from_log["sensors"]}
+    final_yaml = {s["name"]: s["methods"]["final"] for s in from_yaml["sensors"]}
+    assert final_log.keys() == final_yaml.keys()
+    for name, e in final_yaml.items():
+        assert final_log[name]["trans_err_mm"] == pytest.approx(e["trans_err_mm"], abs=1e-6)
+
+
+def test_evaluate_rejects_a_calibration_of_another_rig(
+    sim_log: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    other = tmp_path / "other.yaml"
+    other.write_text(
+        "reference: s0\nsensors:\n  - sensor: s1\n    parent_from_child: "
+        "[[1,0,0,0],[0,1,0,0],[0,0,1,0],[0,0,0,1]]\n"
+    )
+    assert main(["evaluate", str(other), str(sim_log)]) == 1
+    err = capsys.readouterr().err
+    assert "reference sensor 's0' is not a sensor of" in err
+
+
+def test_outputs_never_overwrite_inputs(
+    sim_log: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    log = _fresh_copy(sim_log, tmp_path)
+    before = log.read_bytes()
+    assert main(["run", str(log), "--rrd", str(log), "--quiet"]) == 1
+    assert "that is an input of this command" in capsys.readouterr().err
+    assert main(["recover", str(log), "-o", str(log)]) == 1
+    assert main(["replay", str(log), "--rrd", str(log)]) == 1
+    assert main(["detect", str(log), "--rerun", str(log), "--quiet"]) == 1
+    assert log.read_bytes() == before

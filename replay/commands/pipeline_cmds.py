@@ -168,21 +168,35 @@ def _write_rrd(rrd: Path, result: Any) -> None:
 
 
 def _evaluate(args: argparse.Namespace) -> int:
-    from replay.calibio import load_calibration_estimates
-    from replay.evaluate import evaluate_methods, format_table, ground_truth_poses
-    from schemas import open_log
+    from replay.calibio import load_calibration
+    from replay.errors import ReplayError
+    from replay.evaluate import evaluate_methods, format_table, ground_truth_poses, relative_to
 
-    estimates = load_calibration_estimates(Path(args.calib))
+    reference, estimates = load_calibration(Path(args.calib))
     truth = ground_truth_poses(Path(args.log))
-    rig = open_log(Path(args.log)).require_rig()
-    errors = evaluate_methods(estimates, truth, rig.reference)
+    if reference not in truth:
+        raise ReplayError(
+            f"{args.calib}: reference sensor {reference!r} is not a sensor of {args.log} "
+            f"({', '.join(truth)})"
+        )
+    truth = relative_to(truth, reference)
+    errors = evaluate_methods(estimates, truth, reference)
+    if not errors:
+        calibrated = sorted({s for poses in estimates.values() for s in poses} - {reference})
+        raise ReplayError(
+            f"{args.calib}: none of its sensors ({', '.join(calibrated) or 'none'}) is in "
+            f"{args.log} ({', '.join(truth)})"
+        )
     methods = [m for m in METHOD_ORDER if m in estimates] + [
         m for m in estimates if m not in METHOD_ORDER
     ]
     if args.json:
-        print(json.dumps({"sensors": errors_json(errors), "reference": rig.reference}, indent=2))
+        print(json.dumps({"sensors": errors_json(errors), "reference": reference}, indent=2))
     else:
-        print(f"calibration {args.calib} against the ground truth of {args.log}")
+        print(
+            f"calibration {args.calib} (reference {reference}) against the ground truth of "
+            f"{args.log}"
+        )
         print(format_table(errors, methods))
     return EXIT_OK
 
