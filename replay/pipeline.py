@@ -53,11 +53,20 @@ class RunOptions:
     quiet: bool = False
 
     def detect_params(self) -> dict[str, Any]:
-        """The parameters the detection stage depends on."""
+        """The parameters the detection stage depends on.
+
+        Besides the options: the model actually used (the shipped one by default) and
+        a digest of the detector's code, so an upgrade or a new model re-runs detection.
+        """
+        from detect import default_model_path
+
+        model_file = self.model_path
+        if model_file is None and self.detector in ("auto", "onnx"):
+            model_file = default_model_path()
         model = None
-        if self.model_path is not None:
-            model = {"path": str(self.model_path), "fingerprint": file_fingerprint(self.model_path)}
-        return {"detector": self.detector, "model": model}
+        if model_file is not None:
+            model = {"path": str(model_file), "fingerprint": file_fingerprint(Path(model_file))}
+        return {"detector": self.detector, "model": model, "code": _detect_code_digest()}
 
     def calibrate_params(self) -> dict[str, Any]:
         """The parameters the calibration stage depends on."""
@@ -70,6 +79,19 @@ class RunOptions:
             "association": self.association,
             "refine_rule": self.refine_rule,
         }
+
+
+def _detect_code_digest() -> str:
+    """SHA-256 (first 16 hex) of the ``detect`` package's Python sources."""
+    import hashlib
+
+    import detect
+
+    h = hashlib.sha256()
+    for f in sorted(Path(detect.__file__).resolve().parent.glob("*.py")):
+        h.update(f.name.encode())
+        h.update(f.read_bytes())
+    return h.hexdigest()[:16]
 
 
 @dataclass
