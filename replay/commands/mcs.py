@@ -55,6 +55,24 @@ def _number(value: Any, where: str) -> float:
 
 def _pose_row(row: Mapping[str, Any], where: str) -> tuple[str | None, list[float]]:
     keys = {str(k).strip(): v for k, v in row.items() if k is not None}
+    known = {"name", "x", "y", "z", "x_m", "y_m", "z_m"} | {
+        f"{n}_{unit}" for names, unit, _ in _ANGLE_SETS for n in names
+    }
+    unknown = sorted(k for k in keys if k not in known)
+    if unknown:
+        raise ReplayError(
+            f"{where}: unknown field(s) {', '.join(unknown)}; expected name, x_m, y_m, z_m and "
+            "one angle set (phi/theta/psi or roll/pitch/yaw, _deg or _rad)"
+        )
+    given_sets = [
+        f"{names[0]}/{names[1]}/{names[2]}_{unit}"
+        for names, unit, _ in _ANGLE_SETS
+        if any(f"{n}_{unit}" in keys and keys[f"{n}_{unit}"] not in (None, "") for n in names)
+    ]
+    if len(given_sets) > 1:
+        raise ReplayError(
+            f"{where}: expected one angle set, got {', '.join(given_sets)} (which one is meant?)"
+        )
     xyz = []
     for axis in ("x", "y", "z"):
         key = f"{axis}_m" if f"{axis}_m" in keys else axis
