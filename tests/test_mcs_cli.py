@@ -129,3 +129,29 @@ def test_bad_input(
     err = capsys.readouterr().err
     assert err.startswith("ballcal mcs: error:") and message in err
     assert err.count("\n") == 1
+
+
+@pytest.mark.parametrize(
+    ("header", "row", "fragment"),
+    [
+        (
+            "name,x_m,y_m,z_m,phi_deg,theta_deg,psi_deg,roll_deg",
+            "a,0,0,0,0,0,0,50",
+            "one angle set",
+        ),
+        (
+            "name,x_m,y_m,z_m,phi_deg,theta_deg,psi_deg,extra",
+            "a,0,0,0,0,0,0,1",
+            "unknown field(s) extra",
+        ),
+    ],
+)
+def test_pose_file_ambiguity_is_an_error(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], header: str, row: str, fragment: str
+) -> None:
+    p = tmp_path / "poses.csv"
+    rows = [header, row, row.replace("a,", "b,", 1)]
+    p.write_text("\n".join(rows) + "\n")
+    assert main(["mcs", "--poses", str(p), "--samples", "100"]) == EXIT_ERROR
+    err = capsys.readouterr().err
+    assert "poses.csv" in err and fragment in err
