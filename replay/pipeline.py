@@ -258,25 +258,28 @@ def _run_calibrate(
     options: RunOptions,
     result: RunResult,
 ) -> None:
-    from calibrate import calibrate_rig
+    from calibrate import CalibrationError, calibrate_rig
     from replay.calibio import write_calibration_files
     from replay.centres import load_centres
     from schemas import open_log
 
     rig = open_log(centres).require_rig()
     tracks = load_centres(centres)
-    calib = calibrate_rig(
-        tracks,
-        rig.reference,
-        method=options.method,
-        paths=options.paths,
-        combine=options.combine,
-        tolerance_ns=options.tolerance_ns,
-        chauvenet_iterations=options.chauvenet_iterations,
-        association=options.association,
-        refine_rule=options.refine_rule,
-        frame_ids={s.name: s.frame_id for s in rig.sensors},
-    )
+    try:
+        calib = calibrate_rig(
+            tracks,
+            rig.reference,
+            method=options.method,
+            paths=options.paths,
+            combine=options.combine,
+            tolerance_ns=options.tolerance_ns,
+            chauvenet_iterations=options.chauvenet_iterations,
+            association=options.association,
+            refine_rule=options.refine_rule,
+            frame_ids={s.name: s.frame_id for s in rig.sensors},
+        )
+    except CalibrationError as exc:
+        raise ReplayError(f"{centres}: {exc}") from exc
     estimates = write_calibration_files(
         calib,
         rig,

@@ -70,7 +70,7 @@ def _paths(args: argparse.Namespace) -> int:
 
 
 def _calibrate(args: argparse.Namespace) -> int:
-    from calibrate import calibrate_rig
+    from calibrate import CalibrationError, calibrate_rig
     from calibrate.output import calibration_document, report_table, tf2_commands
     from replay.centres import calibration_message, load_centres
     from replay.paths import check_output
@@ -92,25 +92,28 @@ def _calibrate(args: argparse.Namespace) -> int:
     reference = args.reference or rig.reference
     frame_ids = {s.name: s.frame_id for s in rig.sensors}
     t0 = time.perf_counter()
-    result = calibrate_rig(
-        tracks,
-        reference,
-        method=args.method,
-        paths=args.paths,
-        combine=args.combine,
-        tolerance_ns=round(args.tolerance_ms * 1e6),
-        chauvenet_iterations=args.chauvenet_iterations,
-        association=args.association,
-        pairwise=args.pairwise,
-        point_weights=args.point_weights,
-        length_weights=args.length_weights,
-        min_pair_points=args.min_pair_points,
-        refine_rule=args.refine_rule,
-        gross_outlier_rel=args.gross_outlier if args.gross_outlier > 0 else None,
-        time_offsets=args.time_offsets,
-        max_time_offset_ns=round(args.max_time_offset_ms * 1e6),
-        frame_ids=frame_ids,
-    )
+    try:
+        result = calibrate_rig(
+            tracks,
+            reference,
+            method=args.method,
+            paths=args.paths,
+            combine=args.combine,
+            tolerance_ns=round(args.tolerance_ms * 1e6),
+            chauvenet_iterations=args.chauvenet_iterations,
+            association=args.association,
+            pairwise=args.pairwise,
+            point_weights=args.point_weights,
+            length_weights=args.length_weights,
+            min_pair_points=args.min_pair_points,
+            refine_rule=args.refine_rule,
+            gross_outlier_rel=args.gross_outlier if args.gross_outlier > 0 else None,
+            time_offsets=args.time_offsets,
+            max_time_offset_ns=round(args.max_time_offset_ms * 1e6),
+            frame_ids=frame_ids,
+        )
+    except CalibrationError as exc:
+        raise ReplayError(f"{centres}: {exc}") from exc
     elapsed_s = time.perf_counter() - t0
     doc = calibration_document(result, source=str(centres))
     as_json = args.json or (args.output is not None and args.output.suffix == ".json")
