@@ -27,7 +27,7 @@ from detect.geometry import (
     pixels_to_rays,
     ransac_cone,
 )
-from detect.refine import radial_edges, ransac_circle, smooth
+from detect.refine import Edges, radial_edges, ransac_circle, smooth
 from schemas.gen import ballcal_pb2 as pb
 from schemas.rig import Modality, SensorSpec
 
@@ -60,6 +60,10 @@ class DetectConfig:
     :func:`detect.coarse.hint_channel`) inside the disc.
     ``max_arc_gap_deg``: largest angular gap between silhouette inliers (a corner or a
     straight edge fits a short arc only).
+    ``min_edge_strength``, ``max_inner_ramp``: intensity cameras: only rim-like edge points
+    are fitted — a gradient peak at least ``min_edge_strength`` × the 90th percentile over
+    the rays, or a step off a plateau (see :func:`_rim_edges`); ``min_inlier_fraction``
+    is then of those, and at least ``min_rim_fraction`` of all rays must be on the cone.
     ``good_quality``: a fit at least this good (inlier fraction × contrast factor) ends
     the search; a poorer one is kept only if the later stages find nothing better.
     """
@@ -79,6 +83,9 @@ class DetectConfig:
     max_arc_gap_deg: float = 150.0
     min_hint_similarity: float = 110.0
     min_contrasted_rays: float = 0.65
+    min_edge_strength: float = 0.5
+    min_rim_fraction: float = 0.35
+    max_inner_ramp: float = 0.2
 
 
 @dataclass
@@ -226,10 +233,13 @@ class _Fit:
     contrast: float
     edges: F64
     detector_depth: bool = False
+    seen_fraction: float = 1.0
 
     @property
     def quality(self) -> float:
-        return self.inlier_fraction * min(1.0, self.contrast / 15.0)
+        # inliers among the rim-like edges, lowered where under 70 % of the rays show one
+        seen = min(1.0, self.seen_fraction / 0.7)
+        return self.inlier_fraction * min(1.0, self.contrast / 15.0) * seen
 
 
 @dataclass
@@ -261,7 +271,70 @@ def _reject(reason: int, detail: str) -> tuple[int, str]:
     return reason, detail
 
 
-def _refine(fr: _Frame, guess: Circle) -> _Fit | tuple[int, str]:
+def _outer_circle(
+    win: npt.NDArray[np.float32], cx: float, cy: float, rr: float, rng: np.random.Generator
+) -> tuple[float, float, float] | None:
+    """A concentric circle of strong edges outside (cx, cy, rr), or None.
+
+    A shaded ball's lit cap (or its dark side) has an inner contour of strong gradient
+    that is itself nearly a circle; the silhouette is the outermost such circle. Probes
+    rays over 1.1-1.75 rr; a circle with most rays on it, roughly concentric, wins.
+    """
+    h, w = win.shape[:2]
+    reach = min(cx, cy, w - 1 - cx, h - 1 - cy)
+    if reach < 1.25 * rr:
+        return None
+    hi = min(1.75, (reach - 1.0) / rr)
+    e = radial_edges(win, cx, cy, rr, n_rays=48, r_lo=1.1, r_hi=hi)
+    pts = e.pts_px[e.valid]
+    if pts.shape[0] < 24:
+        return None
+    (ox, oy, orr), m = ransac_circle(pts, threshold_px=max(1.0, 0.06 * rr), rng=rng)
+    if not math.isfinite(orr) or m.sum() < _GROW_MIN_RAYS:
+        return None
+    if not (1.08 * rr < orr < 1.8 * rr) or math.hypot(ox - cx, oy - cy) > 0.5 * rr:
+        return None
+    return ox, oy, orr
+
+
+_GROW_MIN_RAYS = 20
+"""Rays (of 48) that must lie on an outer concentric circle for the silhouette to grow."""
+
+
+def _rim_edges(
+    e: Edges, win: npt.NDArray[np.float32], cx: float, cy: float, cfg: DetectConfig
+) -> npt.NDArray[np.bool_]:
+    """Edge points that look like the ball's rim, not shading inside it.
+
+    A point is rim-like when its gradient peak is at least ``min_edge_strength`` × the
+    90th percentile of the rays, or when the profile is flat just inside it (a step off
+    a plateau): the change from 4σ to 2σ inside the edge is at most ``max_inner_ramp`` ×
+    the step across it (±2σ), σ being the measured edge blur. A shading peak inside the
+    ball keeps changing inwards.
+    """
+    ok = e.valid.copy()
+    if np.count_nonzero(ok) < 12:
+        return ok
+    ref = float(np.percentile(e.strength[ok], 90.0))
+    strong = e.strength >= cfg.min_edge_strength * ref
+    d = e.pts_px - np.array([cx, cy])
+    rad = np.maximum(np.hypot(d[:, 0], d[:, 1]), 1e-6)
+    u = d / rad[:, None]
+    sg = e.blur_px
+
+    def at(k: float) -> npt.NDArray[np.float32]:
+        p = e.pts_px + k * sg * u
+        return _sample(win, p[:, 0], p[:, 1])
+
+    i2, o2, i4 = at(-2.0), at(2.0), at(-4.0)
+    step = np.linalg.norm(i2 - o2, axis=1)
+    ramp = np.linalg.norm(i4 - i2, axis=1)
+    plateau = ramp <= cfg.max_inner_ramp * step
+    out: npt.NDArray[np.bool_] = ok & (strong | plateau)
+    return out
+
+
+def _refine(fr: _Frame, guess: Circle, *, grow: int = 2) -> _Fit | tuple[int, str]:
     """Sub-pixel silhouette + 3D fit around one circle guess."""
     s, cfg = fr.sensor, fr.config
     h, w = s.height_px, s.width_px
@@ -280,7 +353,7 @@ def _refine(fr: _Frame, guess: Circle) -> _Fit | tuple[int, str]:
             f"r={r:.1f}px in {w}x{h})",
         )
     # working window, smoothed locally
-    pad = 1.7 * r + 6
+    pad = 2.2 * r + 8
     x0, y0 = max(int(guess.cx - pad), 0), max(int(guess.cy - pad), 0)
     x1, y1 = min(int(guess.cx + pad) + 1, w), min(int(guess.cy + pad) + 1, h)
     if x1 - x0 < 6 or y1 - y0 < 6:
@@ -294,6 +367,17 @@ def _refine(fr: _Frame, guess: Circle) -> _Fit | tuple[int, str]:
     (cx, cy, rr), m1 = ransac_circle(pts1, threshold_px=max(1.0, 0.06 * r), rng=fr.rng)
     if not math.isfinite(rr) or m1.sum() < 0.5 * 48 or rr < 2.0:
         return _reject(pb.REJECT_NOT_FOUND, f"no circle on the profiles ({int(m1.sum())}/48)")
+    if grow > 0 and not fr.is_depth:
+        ring = _outer_circle(win, cx, cy, rr, fr.rng)
+        if ring is not None:  # the profiles found an inner (shading) contour
+            bigger = Circle(
+                cx=ring[0] + x0,
+                cy=ring[1] + y0,
+                r=ring[2],
+                score=guess.score,
+                source=guess.source,
+            )
+            return _refine(fr, bigger, grow=grow - 1)
     cxg, cyg = cx + x0, cy + y0
     # border: the silhouette must lie inside the image
     margin = 1.5
@@ -313,26 +397,32 @@ def _refine(fr: _Frame, guess: Circle) -> _Fit | tuple[int, str]:
     # pass 2: narrow, dense profiles around the 2D circle
     n2 = int(np.clip(2.0 * math.pi * rr / 1.2, 48, 160))
     e2 = radial_edges(
-        win, cx, cy, rr, n_rays=n2, r_lo=0.8, r_hi=1.2, step_px=0.25, measure_blur=not fr.is_depth
+        win,
+        cx,
+        cy,
+        rr,
+        n_rays=n2,
+        r_lo=0.8,
+        r_hi=1.2,
+        step_px=0.25,
+        measure_blur=not fr.is_depth,
     )
     # inside / outside contrast (a filled disc, not a ring)
     phi = e2.phi
     inner = _sample(win, cx + 0.55 * rr * np.cos(phi), cy + 0.55 * rr * np.sin(phi))
     outer = _sample(win, cx + 1.35 * rr * np.cos(phi), cy + 1.35 * rr * np.sin(phi))
     diff = inner - outer
-    contrast = float(np.linalg.norm(np.median(diff, axis=0)))
+    # per-ray magnitude: a shaded ball can be brighter than the background on its lit side
+    # and darker on the other, so a signed median can vanish on a perfectly visible disc
+    per_ray = np.linalg.norm(diff, axis=1)
+    contrast = float(np.median(per_ray))
     if contrast < cfg.min_contrast:
         return _reject(pb.REJECT_LOW_CONFIDENCE, f"no filled disc (contrast {contrast:.1f})")
-    per_ray = np.linalg.norm(diff, axis=1)
     contrasted = float(np.mean(per_ray > cfg.min_contrast))
     if contrasted < cfg.min_contrasted_rays:  # e.g. a circle centred on a poster's corner
         return _reject(
             pb.REJECT_LOW_CONFIDENCE, f"inside differs from outside on {contrasted:.0%} of rays"
         )
-    pts2 = e2.pts_px[e2.valid] + np.array([x0, y0], dtype=np.float64)
-    if pts2.shape[0] < 12:
-        return _reject(pb.REJECT_POOR_FIT, f"only {pts2.shape[0]} silhouette edges")
-    rays = pixels_to_rays(s, pts2)
     # depth silhouettes are pixel-quantised and have holes at the rim: looser thresholds
     # (the sphere fit on the depth pixels dominates the depth estimate anyway)
     is_depth = fr.is_depth
@@ -340,6 +430,15 @@ def _refine(fr: _Frame, guess: Circle) -> _Fit | tuple[int, str]:
     min_frac = 0.45 if is_depth else cfg.min_inlier_fraction
     # larger balls show more of the shading and texture near the rim: allow sqrt(r / 30 px)
     max_rms = 1.0 if is_depth else cfg.max_rms_px * max(1.0, math.sqrt(rr / 30.0))
+    offset = np.array([x0, y0], dtype=np.float64)
+    # where the rim has the background's brightness, the strongest gradient on a profile
+    # is the shading inside the ball, 1-4 px inwards: only rim-like edges are used
+    use = e2.valid & _rim_edges(e2, win, cx, cy, cfg) if not is_depth else e2.valid
+    n_use = int(np.count_nonzero(use))
+    pts2 = e2.pts_px[use] + offset
+    if pts2.shape[0] < 12:
+        return _reject(pb.REJECT_POOR_FIT, f"only {pts2.shape[0]} silhouette edges")
+    rays = pixels_to_rays(s, pts2)
     try:
         cone, inl = ransac_cone(
             rays,
@@ -349,18 +448,22 @@ def _refine(fr: _Frame, guess: Circle) -> _Fit | tuple[int, str]:
         )
     except DetectError as exc:
         return _reject(pb.REJECT_POOR_FIT, f"cone fit failed: {exc}")
-    frac = float(inl.sum()) / float(n2)
+    frac_all = float(inl.sum()) / float(n2)
+    frac = frac_all if is_depth else float(inl.sum()) / float(max(n_use, 1))
     res_all, _alpha = cone_angles(rays, cone.w)
     res_px = res_all[inl] * fr.f_px
     rms = float(np.sqrt(np.mean(res_px * res_px))) if res_px.size else math.inf
-    if frac < min_frac:
-        return _reject(pb.REJECT_POOR_FIT, f"{frac:.0%} of silhouette rays on the cone")
+    if frac < min_frac or (not is_depth and frac_all < cfg.min_rim_fraction):
+        return _reject(
+            pb.REJECT_POOR_FIT,
+            f"{frac_all:.0%} of silhouette rays on the cone ({frac:.0%} of the rim-like edges)",
+        )
     if rms > max_rms:
         return _reject(pb.REJECT_POOR_FIT, f"silhouette residual {rms:.2f}px rms")
     # the inliers must go round the ball, not sit on one corner or one straight edge
-    phi_in = np.sort(e2.phi[e2.valid][inl])
+    phi_in = np.sort(e2.phi[use][inl])
     gaps = np.diff(np.concatenate([phi_in, phi_in[:1] + 2.0 * math.pi]))
-    max_gap_deg = math.degrees(float(gaps.max())) if gaps.size else 360.0
+    max_gap_deg = math.degrees(float(np.max(gaps))) if gaps.size else 360.0
     if max_gap_deg > cfg.max_arc_gap_deg:
         return _reject(
             pb.REJECT_POOR_FIT, f"silhouette seen over too short an arc (gap {max_gap_deg:.0f} deg)"
@@ -381,7 +484,7 @@ def _refine(fr: _Frame, guess: Circle) -> _Fit | tuple[int, str]:
             f"working range {near:g}-{far:g} m",
         )
     circle = Circle(cx=cxg, cy=cyg, r=rr, score=guess.score, source=guess.source)
-    fit = _Fit(circle, centre, cov, rms, frac, contrast, pts2[inl])
+    fit = _Fit(circle, centre, cov, rms, frac, contrast, pts2[inl], seen_fraction=n_use / n2)
     if fr.is_depth:
         return _depth_fit(fr, fit)
     return fit

@@ -28,13 +28,18 @@ class Edges:
 
     ``pts_px``: (N, 2) distorted pixel positions; ``strength``: (N,) gradient magnitude at
     each (grey levels per px, or metres per px for depth); ``valid``: (N,) peaks that are
-    interior to the profile and strong enough; ``phi``: (N,) ray angles (rad).
+    interior to the profile and strong enough; ``phi``: (N,) ray angles (rad);
+    ``width_px``: (N,) Gaussian σ of each gradient peak (inf where it is flat or cut by
+    the profile's end; None unless the blur was measured); ``blur_px``: the edge blur σ
+    used for the curvature correction (the median of the widths, at least the smoothing).
     """
 
     pts_px: F64
     strength: F64
     valid: npt.NDArray[np.bool_]
     phi: F64
+    width_px: F64 | None = None
+    blur_px: float = SMOOTH_SIGMA_PX
 
 
 def smooth(image: npt.NDArray[np.float32], sigma_px: float = SMOOTH_SIGMA_PX) -> F32:
@@ -97,28 +102,39 @@ def radial_edges(
     delta = np.clip(delta, -0.5, 0.5)
     rad = radii[kc + 1] + delta * step_px
     var = sigma_px * sigma_px
+    width: F64 | None = None
     if measure_blur:
+        # per-ray width of the gradient peak (Gaussian σ from a log-parabola through the
+        # peak and ±1 px): a silhouette step is about as wide as the blur, shading is wider
         h = max(round(1.0 / step_px), 1)
-        km, kp = kc - h, kc + h
-        ok = interior & (km >= 0) & (kp < mag.shape[1])
-        if np.count_nonzero(ok) >= 8:
-            m_c = mag[rows[ok], kc[ok]].astype(np.float64)
-            m_m = mag[rows[ok], km[ok]].astype(np.float64)
-            m_p = mag[rows[ok], kp[ok]].astype(np.float64)
-            good = (m_m > 0) & (m_p > 0) & (m_c > 0)
-            curv = (
-                2.0 * np.log(np.where(good, m_c, 1.0))
-                - np.log(np.where(good, m_m, 1.0))
-                - np.log(np.where(good, m_p, 1.0))
-            )
-            curv = curv[good & (curv > 1e-6)]
-            if curv.size >= 8:
-                measured = float(np.median((h * step_px) ** 2 / curv))
-                var = float(np.clip(measured, var, 6.25))
+        km, kp = np.clip(kc - h, 0, mag.shape[1] - 1), np.clip(kc + h, 0, mag.shape[1] - 1)
+        ok = interior & (kc - h >= 0) & (kc + h < mag.shape[1])
+        m_c = mag[rows, kc].astype(np.float64)
+        m_m = mag[rows, km].astype(np.float64)
+        m_p = mag[rows, kp].astype(np.float64)
+        good = ok & (m_m > 0) & (m_p > 0) & (m_c > 0)
+        curv = (
+            2.0 * np.log(np.where(good, m_c, 1.0))
+            - np.log(np.where(good, m_m, 1.0))
+            - np.log(np.where(good, m_p, 1.0))
+        )
+        good &= curv > 1e-6
+        width = np.full(n_rays, np.inf)
+        width[good] = np.sqrt((h * step_px) ** 2 / curv[good])
+        if np.count_nonzero(good) >= 8:
+            measured = float(np.median(width[good] ** 2))
+            var = float(np.clip(measured, var, 6.25))
     rad = rad + var / (2.0 * np.maximum(rad, 1.0))  # blur moves a curved edge inwards
     pts = np.stack([cx + cos * rad, cy + sin * rad], axis=1)
     valid = interior & (m0 > min_strength)
-    return Edges(pts_px=pts, strength=m0.astype(np.float64), valid=valid, phi=phi)
+    return Edges(
+        pts_px=pts,
+        strength=m0.astype(np.float64),
+        valid=valid,
+        phi=phi,
+        width_px=width,
+        blur_px=math.sqrt(var),
+    )
 
 
 def fit_circle(pts: F64) -> tuple[float, float, float]:

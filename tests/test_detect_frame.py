@@ -173,3 +173,34 @@ def test_observation_proto_round_trip(lab_rig: Rig) -> None:
     assert np.allclose(back.centre_m, obs.centre_m)
     cov = np.array(back.covariance_m2).reshape(3, 3)
     assert np.allclose(cov, cov.T) and np.all(np.linalg.eigvalsh(cov) > 0)
+
+
+# seed-2 log of lab4 at 4-5 m: the ball, lit from above, is brighter than the wall on its
+# top and as dark as (or darker than) the wall on its bottom. The strongest gradients on
+# many profiles are the shading inside the ball (the lit cap's contour), not the rim: a
+# circle on them was 1-3 px too small and put the centre 5-20 % too far. (Still wrong:
+# a rim seen on the top only, e.g. centre (-0.4536, 1.0459, 4.8309), see docs/detection.md.)
+SHADED_MONO = [
+    (np.array([-0.3952, 0.8703, 4.8771]), (331.0, 345.9, 10.17)),  # the cap as the guess
+    (np.array([-0.3542, 0.7317, 4.8953]), (330.8, 325.9, 9.93)),
+    (np.array([-0.7449, 1.3581, 4.0519]), (264.8, 440.2, 14.15)),
+]
+
+
+@pytest.mark.parametrize("k", range(len(SHADED_MONO)))
+def test_shaded_ball_on_matching_wall_is_accurate_or_rejected(lab_rig: Rig, k: int) -> None:
+    from capture.scene import Scene
+    from detect.coarse import Circle
+
+    s = lab_rig.sensor("mono")
+    c, (gx, gy, gr) = SHADED_MONO[k]
+    scene = Scene.for_rig(lab_rig, clutter="moderate", seed=2)
+    img = capture.render_frame(s, c, R, rng=np.random.default_rng(k), scene=scene)
+    for state in (TrackState(circle=Circle(gx, gy, gr, 0.9, "track")), TrackState()):
+        obs = run(s, img, state=state, seed=k)
+        if obs.detected:
+            assert obs.centre_m is not None
+            err_mm = 1000 * float(np.linalg.norm(obs.centre_m - c))
+            assert err_mm < 0.02 * 1000 * float(np.linalg.norm(c)), (err_mm, obs.circle)
+        else:
+            assert obs.reason in (pb.REJECT_POOR_FIT, pb.REJECT_LOW_CONFIDENCE), obs.detail
