@@ -28,9 +28,9 @@ sys.path.insert(0, str(REPO))
 
 METHODS = ["spw", "mpw", "mpw-refine"]
 CONFIGS = [
-    ("interpolate", "paper"),  # the pipeline's defaults
-    ("stamps", "paper"),  # the paper's pairing
-    ("interpolate", "chauvenet"),
+    ("interpolate", "chauvenet"),  # the pipeline's defaults
+    ("interpolate", "paper"),  # the paper's refinement rule
+    ("stamps", "paper"),  # the paper's pairing and rule
 ]
 
 

@@ -47,7 +47,7 @@ class RunOptions:
     tolerance_ns: int = 5_000_000
     chauvenet_iterations: int = 2
     association: str = "interpolate"
-    refine_rule: str = "paper"
+    refine_rule: str = "chauvenet"
     out_dir: Path | None = None
     force: frozenset[str] = frozenset()
     quiet: bool = False

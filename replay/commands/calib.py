@@ -256,9 +256,10 @@ def register(sub: Any) -> None:
     )
     p.add_argument(
         "--refine-rule",
-        choices=["paper", "chauvenet"],
-        default="paper",
-        help="MPW-based removal: paper (e_MPW > e_SPW) or chauvenet (outlying excess only)",
+        choices=["chauvenet", "paper"],
+        default="chauvenet",
+        help="MPW-based removal: chauvenet (outlying excess only; default, as `ballcal run`) "
+        "or paper (every point with e_MPW > e_SPW; docs/pipeline.md)",
     )
     p.add_argument(
         "--gross-outlier",

@@ -67,11 +67,13 @@ def add_pipeline_options(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument(
         "--refine-rule",
-        choices=["paper", "chauvenet"],
-        default="paper",
+        choices=["chauvenet", "paper"],
+        default="chauvenet",
         help=(
-            "MPW-refine point removal: the paper's rule (drop points worse under MPW than SPW) "
-            "or only points whose excess is itself a Chauvenet outlier"
+            "MPW-refine point removal: only points whose MPW-over-SPW excess is itself a "
+            "Chauvenet outlier (default), or the paper's rule (drop every point worse under "
+            "MPW than under SPW; about half of them, and less accurate in our simulations: "
+            "docs/pipeline.md)"
         ),
     )
     p.add_argument("--quiet", action="store_true", help="no progress bars")
