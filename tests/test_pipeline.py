@@ -77,11 +77,16 @@ def test_calibration_accuracy_against_ground_truth(sim_log: Path, tmp_path: Path
     rig = open_log(log).require_rig()
     errors = evaluate_methods(result.estimates, ground_truth_poses(log), rig.reference)
     assert set(errors) == {s.name for s in rig.sensors} - {rig.reference}
+    # Bounds about 3-5x the errors measured on this log (mono 1.2 mm, ir 7.7 mm, depth
+    # 2.3 mm; IR carries the known ~1 % range bias of its detections): a regression in
+    # detection, association or any of the three methods fails here.
+    bounds = {"mono": (0.3, 10.0), "ir": (0.5, 30.0), "depth": (0.3, 10.0)}
     for sensor, per in errors.items():
-        final = per["mpw-refine"]
-        # Loose sanity bounds for 90 frames; docs/ report the measured figures.
-        assert final.rot_err_deg < 1.0, (sensor, final)
-        assert final.trans_err_mm < 100.0, (sensor, final)
+        max_deg, max_mm = bounds[sensor]
+        for method in ("spw", "mpw", "mpw-refine"):
+            e = per[method]
+            assert e.rot_err_deg < max_deg, (sensor, method, e)
+            assert e.trans_err_mm < max_mm, (sensor, method, e)
 
 
 def test_cli_run_json_and_rrd(
