@@ -48,6 +48,13 @@ class RunOptions:
     chauvenet_iterations: int = 2
     association: str = "interpolate"
     refine_rule: str = "chauvenet"
+    pairwise: str = "invert"
+    point_weights: str = "covariance"
+    length_weights: str | None = None
+    min_pair_points: int = 6
+    gross_outlier_rel: float | None = 0.05
+    time_offsets: str = "none"
+    max_time_offset_ns: int = 100_000_000
     out_dir: Path | None = None
     force: frozenset[str] = frozenset()
     quiet: bool = False
@@ -78,6 +85,13 @@ class RunOptions:
             "chauvenet_iterations": self.chauvenet_iterations,
             "association": self.association,
             "refine_rule": self.refine_rule,
+            "pairwise": self.pairwise,
+            "point_weights": self.point_weights,
+            "length_weights": self.length_weights,
+            "min_pair_points": self.min_pair_points,
+            "gross_outlier_rel": self.gross_outlier_rel,
+            "time_offsets": self.time_offsets,
+            "max_time_offset_ns": self.max_time_offset_ns,
         }
 
 
@@ -269,13 +283,7 @@ def _run_calibrate(
         calib = calibrate_rig(
             tracks,
             rig.reference,
-            method=options.method,
-            paths=options.paths,
-            combine=options.combine,
-            tolerance_ns=options.tolerance_ns,
-            chauvenet_iterations=options.chauvenet_iterations,
-            association=options.association,
-            refine_rule=options.refine_rule,
+            **options.calibrate_params(),
             frame_ids={s.name: s.frame_id for s in rig.sensors},
         )
     except CalibrationError as exc:

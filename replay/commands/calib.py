@@ -93,25 +93,7 @@ def _calibrate(args: argparse.Namespace) -> int:
     frame_ids = {s.name: s.frame_id for s in rig.sensors}
     t0 = time.perf_counter()
     try:
-        result = calibrate_rig(
-            tracks,
-            reference,
-            method=args.method,
-            paths=args.paths,
-            combine=args.combine,
-            tolerance_ns=round(args.tolerance_ms * 1e6),
-            chauvenet_iterations=args.chauvenet_iterations,
-            association=args.association,
-            pairwise=args.pairwise,
-            point_weights=args.point_weights,
-            length_weights=args.length_weights,
-            min_pair_points=args.min_pair_points,
-            refine_rule=args.refine_rule,
-            gross_outlier_rel=args.gross_outlier if args.gross_outlier > 0 else None,
-            time_offsets=args.time_offsets,
-            max_time_offset_ns=round(args.max_time_offset_ms * 1e6),
-            frame_ids=frame_ids,
-        )
+        result = calibrate_rig(tracks, reference, **calibration_kwargs(args), frame_ids=frame_ids)
     except CalibrationError as exc:
         raise ReplayError(f"{centres}: {exc}") from exc
     elapsed_s = time.perf_counter() - t0
@@ -180,37 +162,8 @@ def _length_weights(text: str) -> str | None:
     return None if text == "uniform" else text
 
 
-def register(sub: Any) -> None:
-    """Add ``paths`` and ``calibrate``."""
-    p = sub.add_parser(
-        "paths",
-        help="count transformation paths for N sensors (the paper's Table 1)",
-        description=(
-            "Number of transformation paths of each length from the reference to one sensor "
-            "(P(N-2, r-1), eq. 3) and the full total (N-1) x Q_N, as in Table 1 of Santos et "
-            "al. 2020. Counted by enumerating the paths when there are at most "
-            f"{ENUMERATION_CHECK_LIMIT:,} per sensor."
-        ),
-    )
-    p.add_argument("n_sensors", type=int, metavar="N", help="number of sensors (>= 3)")
-    p.add_argument("--max-length", type=int, default=None, metavar="L", help="only paths <= L")
-    p.add_argument("--json", action="store_true", help="print one JSON object")
-    p.set_defaults(handler=_paths)
-
-    p = sub.add_parser(
-        "calibrate",
-        help="calibrate the rig from a centres log (SPW, MPW, MPW-refine)",
-        description=(
-            "Compute every sensor's ref_from_sensor from the ball centres of a centres log: "
-            "association by timestamps, SPW (Arun) per sensor pair, Chauvenet outlier removal, "
-            "multi-pairwise combination over transformation paths, MPW-based point refinement. "
-            "Prints a report table and one tf2 static_transform_publisher line per sensor."
-        ),
-    )
-    p.add_argument("centres", help="centres log (MCAP, from `ballcal detect`)")
-    p.add_argument("-o", "--output", type=Path, default=None, help="write calib.yaml (or .json)")
-    p.add_argument("--json", action="store_true", help="JSON instead of YAML (stdout without -o)")
-    p.add_argument("--log", type=Path, default=None, help="also write a calibration MCAP log")
+def add_calibration_options(p: argparse.ArgumentParser) -> None:
+    """Calibration options shared by ``ballcal calibrate``, ``ballcal run`` and ``ballcal demo``."""
     p.add_argument("--method", choices=["spw", "mpw", "mpw-refine"], default="mpw-refine")
     p.add_argument(
         "--paths",
@@ -218,7 +171,6 @@ def register(sub: Any) -> None:
         help="all | max-length:L | length2 | longest | n-length3 | direct (default all)",
     )
     p.add_argument("--combine", choices=["svd", "euler", "quaternion"], default="svd")
-    p.add_argument("--reference", default=None, help="reference sensor (default: the rig's)")
     p.add_argument(
         "--tolerance-ms",
         type=non_negative_float,
@@ -281,5 +233,60 @@ def register(sub: Any) -> None:
         default=100.0,
         help="offset search range (±100 ms)",
     )
+
+
+def calibration_kwargs(args: argparse.Namespace) -> dict[str, Any]:
+    """``calibrate_rig`` keyword arguments from :func:`add_calibration_options`' options."""
+    return {
+        "method": args.method,
+        "paths": args.paths,
+        "combine": args.combine,
+        "tolerance_ns": round(args.tolerance_ms * 1e6),
+        "chauvenet_iterations": args.chauvenet_iterations,
+        "association": args.association,
+        "pairwise": args.pairwise,
+        "point_weights": args.point_weights,
+        "length_weights": args.length_weights,
+        "min_pair_points": args.min_pair_points,
+        "refine_rule": args.refine_rule,
+        "gross_outlier_rel": args.gross_outlier if args.gross_outlier > 0 else None,
+        "time_offsets": args.time_offsets,
+        "max_time_offset_ns": round(args.max_time_offset_ms * 1e6),
+    }
+
+
+def register(sub: Any) -> None:
+    """Add ``paths`` and ``calibrate``."""
+    p = sub.add_parser(
+        "paths",
+        help="count transformation paths for N sensors (the paper's Table 1)",
+        description=(
+            "Number of transformation paths of each length from the reference to one sensor "
+            "(P(N-2, r-1), eq. 3) and the full total (N-1) x Q_N, as in Table 1 of Santos et "
+            "al. 2020. Counted by enumerating the paths when there are at most "
+            f"{ENUMERATION_CHECK_LIMIT:,} per sensor."
+        ),
+    )
+    p.add_argument("n_sensors", type=int, metavar="N", help="number of sensors (>= 3)")
+    p.add_argument("--max-length", type=int, default=None, metavar="L", help="only paths <= L")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.set_defaults(handler=_paths)
+
+    p = sub.add_parser(
+        "calibrate",
+        help="calibrate the rig from a centres log (SPW, MPW, MPW-refine)",
+        description=(
+            "Compute every sensor's ref_from_sensor from the ball centres of a centres log: "
+            "association by timestamps, SPW (Arun) per sensor pair, Chauvenet outlier removal, "
+            "multi-pairwise combination over transformation paths, MPW-based point refinement. "
+            "Prints a report table and one tf2 static_transform_publisher line per sensor."
+        ),
+    )
+    p.add_argument("centres", help="centres log (MCAP, from `ballcal detect`)")
+    p.add_argument("-o", "--output", type=Path, default=None, help="write calib.yaml (or .json)")
+    p.add_argument("--json", action="store_true", help="JSON instead of YAML (stdout without -o)")
+    p.add_argument("--log", type=Path, default=None, help="also write a calibration MCAP log")
+    p.add_argument("--reference", default=None, help="reference sensor (default: the rig's)")
+    add_calibration_options(p)
     p.add_argument("--quiet", action="store_true", help="no progress or report")
     p.set_defaults(handler=_calibrate)

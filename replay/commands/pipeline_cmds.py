@@ -9,7 +9,7 @@ from pathlib import Path
 from typing import Any
 
 from replay.cli import EXIT_OK
-from replay.paths import non_negative_float, non_negative_int, positive_int
+from replay.paths import positive_int
 
 METHOD_ORDER = ["spw", "mpw", "mpw-refine"]
 
@@ -26,83 +26,26 @@ def add_pipeline_options(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--workers", type=positive_int, default=1, help="detection worker processes (default 1)"
     )
-    p.add_argument(
-        "--method",
-        choices=["spw", "mpw", "mpw-refine"],
-        default="mpw-refine",
-        help="final calibration method (default: mpw-refine, the paper's section 5 workflow)",
-    )
-    p.add_argument(
-        "--paths",
-        default="all",
-        help="MPW path selection: all | max-length:L | length2 | ... (default: all, exact DP)",
-    )
-    p.add_argument(
-        "--combine",
-        choices=["svd", "euler", "quaternion"],
-        default="svd",
-        help="how MPW averages path rotations (default: svd, paper eq. 14-16)",
-    )
-    p.add_argument(
-        "--tolerance-ms",
-        type=non_negative_float,
-        default=5.0,
-        help="max time difference for two sensors' samples to be associated (default 5 ms)",
-    )
-    p.add_argument(
-        "--chauvenet-iterations",
-        type=non_negative_int,
-        default=2,
-        help="Chauvenet outlier-removal passes (default 2, as in the paper)",
-    )
-    p.add_argument(
-        "--association",
-        choices=["interpolate", "stamps", "frame-index"],
-        default="interpolate",
-        help=(
-            "how two sensors' samples are paired: linear interpolation of the ball track "
-            "(default; sensors at different frame rates), nearest stamp within the tolerance "
-            "(the paper's same-frame-set pairing), or equal frame index"
-        ),
-    )
-    p.add_argument(
-        "--refine-rule",
-        choices=["chauvenet", "paper"],
-        default="chauvenet",
-        help=(
-            "MPW-refine point removal: only points whose MPW-over-SPW excess is itself a "
-            "Chauvenet outlier (default), or the paper's rule (drop every point worse under "
-            "MPW than under SPW; about half of them, and less accurate in our simulations: "
-            "docs/pipeline.md)"
-        ),
-    )
+    from replay.commands.calib import add_calibration_options
+
+    add_calibration_options(p)
     p.add_argument("--quiet", action="store_true", help="no progress bars")
     p.add_argument("--json", action="store_true", help="print a machine-readable summary")
 
 
 def options_from_args(args: argparse.Namespace, out_dir: Path | None) -> Any:
     """``RunOptions`` from parsed arguments."""
-    from replay.errors import ReplayError
+    from replay.commands.calib import calibration_kwargs
     from replay.pipeline import RunOptions
 
-    if args.workers < 1:
-        raise ReplayError(f"--workers {args.workers}: expected a positive integer")
-    if args.tolerance_ms < 0:
-        raise ReplayError(f"--tolerance-ms {args.tolerance_ms}: expected >= 0")
     return RunOptions(
         detector=args.detector,
         model_path=args.model,
         workers=args.workers,
-        method=args.method,
-        paths=args.paths,
-        combine=args.combine,
-        tolerance_ns=round(args.tolerance_ms * 1e6),
-        chauvenet_iterations=args.chauvenet_iterations,
-        association=args.association,
-        refine_rule=args.refine_rule,
         out_dir=out_dir,
         force=frozenset(getattr(args, "force", None) or []),
         quiet=args.quiet or args.json,
+        **calibration_kwargs(args),
     )
 
 
