@@ -54,3 +54,35 @@ def test_version() -> None:
         [sys.executable, "-m", "replay", "--version"], capture_output=True, text=True, timeout=60
     )
     assert proc.returncode == 0 and proc.stdout.startswith("ballcal ")
+
+
+@pytest.mark.parametrize(
+    ("argv", "fragment"),
+    [
+        (
+            ["simulate", "lab4", "-o", "x.mcap", "--frames", "0"],
+            "--frames: expected an integer >= 1",
+        ),
+        (
+            ["simulate", "lab4", "-o", "x.mcap", "--speed", "inf"],
+            "--speed: expected a finite number",
+        ),
+        (["run", "x.mcap", "--tolerance-ms", "nan"], "--tolerance-ms: expected a finite number"),
+        (
+            ["calibrate", "x.mcap", "--gross-outlier", "-1"],
+            "--gross-outlier: expected a number >= 0",
+        ),
+        (
+            ["capture", "r.yaml", "-o", "x.mcap", "--quality", "500"],
+            "expected a JPEG quality 1-100",
+        ),
+        (["detect", "x.mcap", "--workers", "0"], "--workers: expected an integer >= 1"),
+    ],
+)
+def test_bad_option_values_are_usage_errors(
+    argv: list[str], fragment: str, capsys: pytest.CaptureFixture[str]
+) -> None:
+    with pytest.raises(SystemExit) as info:
+        main(argv)
+    assert info.value.code == 2
+    assert fragment in capsys.readouterr().err
