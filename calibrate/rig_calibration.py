@@ -40,6 +40,7 @@ from calibrate.spw import (
     ChauvenetResult,
     PairwiseFit,
     chauvenet_outliers,
+    fit_masked,
     fit_pairwise,
     point_distances_m,
     relative_errors,
@@ -526,10 +527,11 @@ def calibrate_rig(
                 refine_in[np.flatnonzero(chauv_in)[chauvenet_outliers(excess[chauv_in])]] = False
             w = _pair_weights(pair.association) if point_weights == "covariance" else None
             try:
-                final_fit = fit_pairwise(
-                    pa[refine_in],
-                    pb[refine_in],
-                    None if w is None else w[refine_in],
+                final_fit = fit_masked(
+                    pa,
+                    pb,
+                    w,
+                    refine_in,
                     min_points=min_pair_points,
                     min_conditioning=min_conditioning,
                     label=f"MPW-refine {name} -> {reference}",

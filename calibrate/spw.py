@@ -134,6 +134,27 @@ def fit_pairwise(
     )
 
 
+def fit_masked(
+    a: Array,
+    b: Array,
+    weights: Array | None,
+    mask: npt.NDArray[np.bool_],
+    *,
+    min_points: int,
+    min_conditioning: float,
+    label: str,
+) -> PairwiseFit:
+    """:func:`fit_pairwise` on the points (and weights) selected by ``mask``."""
+    return fit_pairwise(
+        a[mask],
+        b[mask],
+        None if weights is None else weights[mask],
+        min_points=min_points,
+        min_conditioning=min_conditioning,
+        label=label,
+    )
+
+
 def point_distances_m(a_from_b: npt.ArrayLike, points_a_m: Array, points_b_m: Array) -> Array:
     """(N,) distances ``‖Pᵢ − T·Qᵢ‖`` in metres (P in frame a, Q in frame b)."""
     m = np.asarray(a_from_b, dtype=np.float64)
@@ -316,10 +337,11 @@ def spw_chauvenet(
         mask = ransac_inliers(a, b, threshold_rel=gross_threshold_rel, symmetric=symmetric)
         if not mask.all() and mask.sum() >= max(MIN_POINTS, min_points):
             try:
-                fit = fit_pairwise(
-                    a[mask],
-                    b[mask],
-                    None if w is None else w[mask],
+                fit = fit_masked(
+                    a,
+                    b,
+                    w,
+                    mask,
                     min_points=min_points,
                     min_conditioning=min_conditioning,
                     label=label,
@@ -337,10 +359,11 @@ def spw_chauvenet(
         trial = inliers.copy()
         trial[idx[out]] = False
         try:
-            new_fit = fit_pairwise(
-                a[trial],
-                b[trial],
-                None if w is None else w[trial],
+            new_fit = fit_masked(
+                a,
+                b,
+                w,
+                trial,
                 min_points=min_points,
                 min_conditioning=min_conditioning,
                 label=label,
