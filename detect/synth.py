@@ -22,17 +22,7 @@ F64 = npt.NDArray[np.float64]
 
 def silhouette_points_px(sensor: SensorSpec, centre_m: F64, radius_m: float, n: int = 360) -> F64:
     """(n, 2) exact distorted pixel positions of the sphere's silhouette (cone rays projected)."""
-    c = np.asarray(centre_m, dtype=np.float64)
-    d = float(np.linalg.norm(c))
-    a = c / d
-    alpha = math.asin(radius_m / d)
-    u = np.cross(a, [0.0, 1.0, 0.0] if abs(a[1]) < 0.9 else [1.0, 0.0, 0.0])
-    u /= np.linalg.norm(u)
-    v = np.cross(a, u)
-    phi = np.linspace(0.0, 2.0 * math.pi, n, endpoint=False)
-    rays = math.cos(alpha) * a[None, :] + math.sin(alpha) * (
-        np.cos(phi)[:, None] * u[None, :] + np.sin(phi)[:, None] * v[None, :]
-    )
+    rays = silhouette_rays(centre_m, radius_m, n)
     return project_points(sensor, rays)
 
 
