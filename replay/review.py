@@ -414,6 +414,16 @@ def _transform_points(
     return np.asarray(points_m @ ref_from_sensor[:3, :3].T + ref_from_sensor[:3, 3], np.float64)
 
 
+def _frame_and_time_columns(frames: Any, stamps: Any) -> list[Any]:
+    """Index columns on the ``frame`` and ``message_log_time`` timelines (stamps in ns)."""
+    import rerun as rr
+
+    return [
+        rr.TimeColumn(FRAME_TIMELINE, sequence=np.asarray(frames, dtype=np.int64)),
+        rr.TimeColumn(LOG_TIME_TIMELINE, timestamp=np.asarray(stamps, dtype="datetime64[ns]")),
+    ]
+
+
 def log_centres(
     rec: rr.RecordingStream,
     centres_log: Path,
@@ -548,12 +558,7 @@ def log_centres(
         )
         rec.send_columns(
             f"/confidence/{name}",
-            indexes=[
-                rr.TimeColumn(FRAME_TIMELINE, sequence=np.asarray(frames, dtype=np.int64)),
-                rr.TimeColumn(
-                    LOG_TIME_TIMELINE, timestamp=np.asarray(stamps, dtype="datetime64[ns]")
-                ),
-            ],
+            indexes=_frame_and_time_columns(frames, stamps),
             columns=rr.Scalars.columns(scalars=np.asarray(values, dtype=np.float64)),
         )
     for name, (frames, stamps) in rejected.items():
@@ -566,12 +571,7 @@ def log_centres(
         )
         rec.send_columns(
             f"/confidence/{name}/no_detection",
-            indexes=[
-                rr.TimeColumn(FRAME_TIMELINE, sequence=np.asarray(frames, dtype=np.int64)),
-                rr.TimeColumn(
-                    LOG_TIME_TIMELINE, timestamp=np.asarray(stamps, dtype="datetime64[ns]")
-                ),
-            ],
+            indexes=_frame_and_time_columns(frames, stamps),
             columns=rr.Scalars.columns(scalars=np.zeros(len(frames))),
         )
     for name, (stamps, points) in track.items():
