@@ -351,6 +351,13 @@ def calibrate_rig(
     n_sensors = len(names)
     fids = dict(frame_ids or {})
     warnings: list[str] = []
+    if point_weights == "covariance":
+        unweighted = [n for n in names if tracks[n].covariances_m2 is None]
+        if unweighted and len(unweighted) < len(names):
+            warnings.append(
+                f"{', '.join(unweighted)}: no per-point covariances; every pair with "
+                f"{'it' if len(unweighted) == 1 else 'them'} is fitted unweighted"
+            )
     offsets: dict[str, int] = {}
     if time_offsets == "estimate":
         corrected = dict(tracks)

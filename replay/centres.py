@@ -26,6 +26,7 @@ def load_centres(
     path: str | Path,
     *,
     progress: Callable[[int, int | None], None] | None = None,
+    warn: Callable[[str], None] | None = None,
 ) -> dict[str, CentreTrack]:
     """Per-sensor tracks of detected ball centres from a centres log, in the rig's sensor order.
 
@@ -33,6 +34,11 @@ def load_centres(
     for a log of another kind or with malformed observations, and
     ``ReplayError`` when the log has no detected observation at all.
     ``progress(done, total)`` is called as messages are read.
+
+    A track carries covariances only if every one of its detections has one
+    (calibration weights a pair by them). When some do and some do not, the
+    track is loaded without covariances and ``warn`` is told how many lacked
+    one, naming the sensor — the sensor is then calibrated unweighted.
     """
     from schemas import open_log
 
@@ -60,7 +66,7 @@ def load_centres(
     rows: dict[str, dict[str, list[Any]]] = {
         topic_of[t]: {"stamp": [], "centre": [], "cov": [], "frame": []} for t in wanted
     }
-    has_cov: dict[str, bool] = {name: True for name in rows}
+    missing_cov: dict[str, int] = {name: 0 for name in rows}
     done = 0
     for msg in log.messages(topics=wanted):
         done += 1
@@ -82,7 +88,7 @@ def load_centres(
         if len(obs.covariance_m2) == 9:
             r["cov"].append(list(obs.covariance_m2))
         else:
-            has_cov[name] = False
+            missing_cov[name] += 1
     if progress is not None:
         progress(done, total)
     tracks: dict[str, CentreTrack] = {}
@@ -90,12 +96,18 @@ def load_centres(
         if not r["stamp"]:
             continue
         n = len(r["stamp"])
+        has_cov = missing_cov[name] == 0
+        if 0 < missing_cov[name] < n and warn is not None:
+            warn(
+                f"{path}: {name}: {missing_cov[name]} of {n} detections carry no covariance; "
+                f"{name} is calibrated without per-point weights"
+            )
         tracks[name] = CentreTrack(
             sensor=name,
             stamps_ns=np.array(r["stamp"], dtype=np.int64),
             centres_m=np.array(r["centre"], dtype=np.float64).reshape(n, 3),
             covariances_m2=(
-                np.array(r["cov"], dtype=np.float64).reshape(n, 3, 3) if has_cov[name] else None
+                np.array(r["cov"], dtype=np.float64).reshape(n, 3, 3) if has_cov else None
             ),
             frame_index=np.array(r["frame"], dtype=np.int64),
         )

@@ -237,7 +237,7 @@ def run_pipeline(
         emit(f"calibrate  reused  {calib_yaml}")
     else:
         t0 = time.monotonic()
-        _run_calibrate(log_path, centres, calib_yaml, calib_json, options, result)
+        _run_calibrate(log_path, centres, calib_yaml, calib_json, options, result, emit)
         dt = time.monotonic() - t0
         report.record(
             "calibrate", StageRecord(key=c_key, output=str(calib_yaml), params=c_params, seconds=dt)
@@ -271,6 +271,7 @@ def _run_calibrate(
     calib_json: Path,
     options: RunOptions,
     result: RunResult,
+    emit: Log,
 ) -> None:
     from calibrate import CalibrationError, calibrate_rig
     from replay.calibio import write_calibration_files
@@ -278,7 +279,7 @@ def _run_calibrate(
     from schemas import open_log
 
     rig = open_log(centres).require_rig()
-    tracks = load_centres(centres)
+    tracks = load_centres(centres, warn=lambda line: emit(f"warning: {line}"))
     try:
         calib = calibrate_rig(
             tracks,

@@ -51,6 +51,46 @@ def test_load_centres_round_trip(tmp_path: Path, lab_rig: Rig) -> None:
         np.testing.assert_allclose(loaded[name].covariances_m2, t.covariances_m2)  # type: ignore[arg-type]
 
 
+def test_partial_covariances_are_reported_not_hidden(
+    tmp_path: Path, lab_rig: Rig, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """A sensor with some detections lacking a covariance is loaded unweighted, and said so."""
+    path = tmp_path / "c.mcap"
+    _, tracks = _write_centres(path, lab_rig)
+    # rewrite with mono's every 5th detection missing its covariance
+    mixed = tmp_path / "mixed.mcap"
+    with LogWriter(mixed, lab_rig, kind="centres") as w:
+        for name, t in tracks.items():
+            for i in range(len(t)):
+                msg = pb.BallObservation(
+                    sensor=name,
+                    source_stamp_ns=int(t.stamps_ns[i]),
+                    frame_index=int(t.frame_index[i]),
+                    detected=True,
+                    centre_m=list(t.centres_m[i]),
+                    frame_id=name,
+                )
+                if name != "mono" or i % 5:
+                    msg.covariance_m2.extend(t.covariances_m2[i].reshape(-1))
+                w.write(lab_rig.sensor(name).topics.ball, msg, int(t.stamps_ns[i]))
+    said: list[str] = []
+    loaded = load_centres(mixed, warn=said.append)
+    n_missing = len(range(0, len(tracks["mono"]), 5))
+    assert said == [
+        f"{mixed}: mono: {n_missing} of {len(tracks['mono'])} detections carry no covariance; "
+        "mono is calibrated without per-point weights"
+    ]
+    assert loaded["mono"].covariances_m2 is None
+    assert all(loaded[n].covariances_m2 is not None for n in loaded if n != "mono")
+    assert load_centres(path, warn=said.append) and len(said) == 1  # complete log: silent
+    out = tmp_path / "calib.yaml"
+    assert main(["calibrate", str(mixed), "-o", str(out)]) == 0
+    captured = capsys.readouterr()
+    assert f"warning: {said[0]}" in captured.err
+    doc = yaml.safe_load(out.read_text())
+    assert any("mono: no per-point covariances" in w for w in doc["warnings"])
+
+
 def test_load_centres_errors(tmp_path: Path, lab_rig: Rig) -> None:
     empty = tmp_path / "none.mcap"
     _write_centres(empty, lab_rig, n=5, detected=False)

@@ -86,8 +86,11 @@ def _calibrate(args: argparse.Namespace) -> int:
         check_output(args.log, centres, args.output, option="--log")
     quiet = args.quiet
     progress = Progress("read centres", quiet=quiet, unit="messages")
-    tracks = load_centres(centres, progress=progress)
+    load_warnings: list[str] = []
+    tracks = load_centres(centres, progress=progress, warn=load_warnings.append)
     progress.close()
+    for line in load_warnings:
+        print(f"warning: {line}", file=sys.stderr)
     rig = open_log(centres).require_rig()
     reference = args.reference or rig.reference
     frame_ids = {s.name: s.frame_id for s in rig.sensors}
