@@ -9,6 +9,7 @@ depth frames give the exact ray–sphere range at pixel centres, as z in millime
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
@@ -120,6 +121,60 @@ def _clutter(img: F64, rng: np.random.Generator, level: int, shape_value: Any) -
             )
 
 
+def _room_texture(h: int, w: int, rng: np.random.Generator, amplitude: float) -> F64:
+    """(h, w) room-like background offsets: low-frequency blotches (two octaves), a wall
+    corner (a vertical step) and a checkered floor below a random horizon."""
+    import cv2
+
+    out = np.zeros((h, w), dtype=np.float64)
+    for cell in (int(rng.integers(40, 120)), int(rng.integers(10, 30))):
+        small = rng.normal(0.0, 1.0, (h // cell + 3, w // cell + 3))
+        big = cv2.resize(small, (w + 2 * cell, h + 2 * cell), interpolation=cv2.INTER_CUBIC)
+        out += big[cell : cell + h, cell : cell + w] * amplitude * float(rng.uniform(0.2, 0.6))
+    if rng.random() < 0.5:  # a wall corner
+        x = int(rng.integers(0, w))
+        side = slice(0, x) if rng.random() < 0.5 else slice(x, w)
+        out[:, side] += rng.uniform(-1.0, 1.0) * amplitude
+    if rng.random() < 0.5:  # a checkered floor
+        y0 = int(rng.integers(h // 3, h))
+        cell = int(rng.integers(12, 60))
+        yy, xx = np.mgrid[y0:h, 0:w]
+        depth = (yy - y0 + cell) / cell  # cells grow towards the bottom (perspective-like)
+        sx = (xx - w / 2) / (cell * 0.25 * depth + 1e-9)
+        checker = ((np.floor(sx) + np.floor(np.log1p(depth) * 4)) % 2) * 2 - 1
+        out[y0:h] += checker * amplitude * float(rng.uniform(0.3, 1.0))
+    return out
+
+
+def _shade(
+    sensor: SensorSpec,
+    centre_m: F64,
+    radius_m: float,
+    bbox: tuple[int, int, int, int],
+    light: F64,
+    ambient: float,
+    specular: float,
+) -> tuple[F64, F64]:
+    """Lambertian shading factor and specular highlight (grey levels) at the pixel
+    centres of ``bbox``, from the sphere's surface normal (nearest surface point for
+    rays that miss)."""
+    x0, y0, x1, y1 = bbox
+    gx, gy = np.meshgrid(np.arange(x0, x1, dtype=float), np.arange(y0, y1, dtype=float))
+    rays = pixels_to_rays(sensor, np.stack([gx.ravel(), gy.ravel()], axis=1))
+    c = np.asarray(centre_m, dtype=np.float64)
+    b = rays @ c
+    disc = np.maximum(b * b - (float(c @ c) - radius_m * radius_m), 0.0)
+    t = b - np.sqrt(disc)
+    n = (t[:, None] * rays - c[None, :]) / radius_m
+    n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-12)
+    lam = np.maximum(n @ light, 0.0)
+    half = light[None, :] - rays
+    half /= np.maximum(np.linalg.norm(half, axis=1, keepdims=True), 1e-12)
+    spec = specular * 255.0 * np.maximum(np.sum(n * half, axis=1), 0.0) ** 30
+    shape = (y1 - y0, x1 - x0)
+    return (ambient + (1.0 - ambient) * lam).reshape(shape), spec.reshape(shape)
+
+
 def render_frame(
     sensor: SensorSpec,
     centre_m: F64 | None,
@@ -132,6 +187,11 @@ def render_frame(
     background_m: float = 6.0,
     depth_noise_m: float = 0.0,
     supersample: int = 4,
+    light: Sequence[float] | F64 | None = None,
+    ambient: float = 1.0,
+    specular: float = 0.0,
+    texture: float = 0.0,
+    spheres: Sequence[tuple[F64, float, tuple[int, int, int]]] = (),
 ) -> npt.NDArray[Any]:
     """Render one frame of ``sensor`` with the ball at ``centre_m`` (sensor frame, metres).
 
@@ -140,6 +200,13 @@ def render_frame(
     ``clutter`` boxes in front. ``centre_m=None`` renders no ball. ``noise``: Gaussian
     intensity noise (grey levels); ``depth_noise_m``: depth noise standard deviation scaled
     by z² / (1 m)² (structured-light-like).
+
+    Intensity frames only: ``light`` (3,) direction towards a light (sensor frame) shades
+    the balls (Lambertian, ``ambient`` the unlit fraction, ``specular`` the highlight's
+    peak as a fraction of 255; the default ``ambient=1`` is a flat disc); ``texture``
+    adds a room-like background (blotches, a wall corner, a checkered floor) of that
+    amplitude in grey levels; ``spheres``: other balls ``(centre_m, radius_m, rgb)``
+    (drawn far to near with the ball).
     """
     h, w = sensor.height_px, sensor.width_px
     if sensor.modality is Modality.DEPTH:
@@ -178,17 +245,32 @@ def render_frame(
         img2 = np.ascontiguousarray(img[:, :, 0] if not colour else img)
         _clutter(img2, rng, clutter, shape_value)
         img = img2.reshape(h, w, nch)
+    if texture > 0:
+        img += _room_texture(h, w, rng, texture)[:, :, None]
+    balls: list[tuple[F64, float, tuple[int, int, int]]] = list(spheres)
     if centre_m is not None:
-        cov, (x0, y0, x1, y1) = coverage(sensor, centre_m, radius_m, supersample)
-        if cov.size:
-            if colour:
-                ball = np.array(ball_rgb, dtype=np.float64)
-            elif sensor.modality is Modality.IR:
-                ball = np.array([235.0])
-            else:
-                ball = np.array([0.299 * ball_rgb[0] + 0.587 * ball_rgb[1] + 0.114 * ball_rgb[2]])
-            sub = img[y0:y1, x0:x1]
-            sub[:] = sub * (1.0 - cov[:, :, None]) + ball[None, None, :] * cov[:, :, None]
+        balls.append((np.asarray(centre_m, dtype=np.float64), radius_m, ball_rgb))
+    balls.sort(key=lambda b: -float(np.linalg.norm(b[0])))
+    lvec = None
+    if light is not None:
+        lvec = np.asarray(light, dtype=np.float64)
+        lvec = lvec / max(float(np.linalg.norm(lvec)), 1e-12)
+    for bc, br, brgb in balls:
+        cov, (x0, y0, x1, y1) = coverage(sensor, bc, br, supersample)
+        if not cov.size:
+            continue
+        if colour:
+            ball = np.array(brgb, dtype=np.float64)
+        elif sensor.modality is Modality.IR:
+            ball = np.array([235.0])
+        else:
+            ball = np.array([0.299 * brgb[0] + 0.587 * brgb[1] + 0.114 * brgb[2]])
+        value = np.broadcast_to(ball[None, None, :], (*cov.shape, nch))
+        if lvec is not None and sensor.modality is not Modality.IR:
+            lam, spec = _shade(sensor, bc, br, (x0, y0, x1, y1), lvec, ambient, specular)
+            value = value * lam[:, :, None] + spec[:, :, None]
+        sub = img[y0:y1, x0:x1]
+        sub[:] = sub * (1.0 - cov[:, :, None]) + value * cov[:, :, None]
     if noise > 0:
         img += rng.normal(0.0, noise, img.shape)
     out = np.clip(np.round(img), 0, 255).astype(np.uint8)

@@ -27,7 +27,7 @@ import argparse
 import json
 import math
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -48,10 +48,15 @@ CHANNELS = (16, 32, 48)
 
 @dataclass
 class Sample:
-    """A grey frame at the model's input scale with its ball circles (input px)."""
+    """A grey frame at the model's input scale with its ball circles (input px).
+
+    ``ignore``: balls that are only partly in view (cut by the image border): neither
+    positives nor negatives (no heatmap loss near them).
+    """
 
     gray: npt.NDArray[np.uint8]
     circles: list[tuple[float, float, float]]
+    ignore: list[tuple[float, float, float]] = field(default_factory=list)
 
 
 def image_circle(
@@ -71,6 +76,26 @@ def image_circle(
     ):
         return None
     return fit_circle(pts)
+
+
+def partial_circle(
+    sensor: SensorSpec, centre_m: npt.NDArray[np.float64], radius_m: float
+) -> tuple[float, float, float] | None:
+    """The image circle of a ball at least partly in view (None when none of it is)."""
+    if centre_m[2] <= radius_m * 1.5:
+        return None
+    pts = silhouette_points_px(sensor, centre_m, radius_m, 48)
+    if not np.all(np.isfinite(pts)):
+        return None
+    cx, cy, r = fit_circle(pts)
+    if cx + r < 0 or cy + r < 0 or cx - r > sensor.width_px or cy - r > sensor.height_px:
+        return None
+    return cx, cy, r
+
+
+def _to_input(circ: tuple[float, float, float]) -> tuple[float, float, float]:
+    cx, cy, r = circ
+    return (cx + 0.5) * INPUT_SCALE - 0.5, (cy + 0.5) * INPUT_SCALE - 0.5, r * INPUT_SCALE
 
 
 def load_log_samples(path: Path, every: int = 1) -> list[Sample]:
@@ -103,35 +128,75 @@ def load_log_samples(path: Path, every: int = 1) -> list[Sample]:
         gray = intensity_u8(s, img, None)
         small = cv2.resize(gray, None, fx=INPUT_SCALE, fy=INPUT_SCALE, interpolation=cv2.INTER_AREA)
         circ = image_circle(s, c, rig.ball.radius_m)
-        circles = []
+        circles, ignore = [], []
         if circ is not None:
-            cx, cy, r = circ
-            circles.append(
-                ((cx + 0.5) * INPUT_SCALE - 0.5, (cy + 0.5) * INPUT_SCALE - 0.5, r * INPUT_SCALE)
-            )
-        out.append(Sample(np.ascontiguousarray(small), circles))
+            circles.append(_to_input(circ))
+        else:
+            part = partial_circle(s, c, rig.ball.radius_m)
+            if part is not None:
+                ignore.append(_to_input(part))
+        out.append(Sample(np.ascontiguousarray(small), circles, ignore))
+    return out
+
+
+def _random_ball(
+    s: SensorSpec, radius: float, rng: np.random.Generator, z_range: tuple[float, float]
+) -> npt.NDArray[np.float64]:
+    """A ball centre (sensor frame) at a log-uniform range towards a random pixel."""
+    k = s.camera_matrix
+    z = math.exp(rng.uniform(math.log(z_range[0]), math.log(z_range[1])))
+    u, v = rng.uniform(-0.05, 1.05) * s.width_px, rng.uniform(-0.05, 1.05) * s.height_px
+    ray = np.array([(u - k[0, 2]) / k[0, 0], (v - k[1, 2]) / k[1, 1], 1.0])
+    out: npt.NDArray[np.float64] = z * ray / np.linalg.norm(ray)
     return out
 
 
 def synth_sample(rig: Rig, rng: np.random.Generator) -> Sample:
-    """One augmented frame from :mod:`detect.synth` (a random sensor of ``rig``)."""
+    """One augmented frame from :mod:`detect.synth` (a random sensor of ``rig``).
+
+    The ball at 0.5–9 m (log-uniform), flat or shaded (random light, ambient, highlight),
+    on a flat or room-like textured background with clutter; 0–3 other balls of random
+    colour and size (0.6–1.4 × the radius), which are positives too (a grey image cannot
+    tell them from the ball; verification rejects them later); partial occlusion by a
+    block or a pole.
+    """
     import cv2
 
     cams = [s for s in rig.sensors if s.modality.is_camera]
     s = cams[int(rng.integers(len(cams)))]
     radius = rig.ball.radius_m
-    circ = None
+    circles: list[tuple[float, float, float]] = []
+    ignore: list[tuple[float, float, float]] = []
     c = None
+    background_m = float(rng.uniform(3.0, 9.0))
+    is_depth = s.modality.value == "depth"
+    z_range = (0.5, min(s.working_range_m[1], background_m - 0.3)) if is_depth else (0.5, 9.0)
     if rng.random() < 0.85:
         for _ in range(20):
-            z = rng.uniform(*s.working_range_m)
-            c = np.array([rng.uniform(-0.45, 0.45) * z, rng.uniform(-0.35, 0.35) * z, z])
+            c = _random_ball(s, radius, rng, z_range)
             circ = image_circle(s, c, radius)
             if circ is not None:
+                circles.append(circ)
                 break
-        if circ is None:
+        else:
             c = None
+    others: list[tuple[npt.NDArray[np.float64], float, tuple[int, int, int]]] = []
+    if rng.random() < 0.35:
+        for _ in range(int(rng.integers(1, 4))):
+            rr = radius * float(rng.uniform(0.6, 1.4))
+            oc = _random_ball(s, rr, rng, (0.7, z_range[1]))
+            col = rng.integers(0, 256, 3)
+            others.append((oc, rr, (int(col[0]), int(col[1]), int(col[2]))))
+            oc_circ = image_circle(s, oc, rr)
+            if oc_circ is not None:
+                circles.append(oc_circ)
+            else:
+                part = partial_circle(s, oc, rr)
+                if part is not None:
+                    ignore.append(part)
     rgb = tuple(int(v) for v in rng.integers(0, 256, 3)) if rng.random() < 0.5 else (255, 110, 0)
+    shaded = rng.random() < 0.7
+    light = np.array([rng.uniform(-0.7, 0.7), rng.uniform(-1.0, 0.2), rng.uniform(-1.0, -0.1)])
     img = render_frame(
         s,
         c,
@@ -141,24 +206,33 @@ def synth_sample(rig: Rig, rng: np.random.Generator) -> Sample:
         noise=float(rng.uniform(0, 6)),
         ball_rgb=(rgb[0], rgb[1], rgb[2]),
         depth_noise_m=float(rng.uniform(0, 0.003)),
-        background_m=float(rng.uniform(3.0, 9.0)),
+        background_m=background_m,
         supersample=2,
+        light=light if shaded else None,
+        ambient=float(rng.uniform(0.15, 0.7)),
+        specular=float(rng.uniform(0.0, 0.5)) if rng.random() < 0.5 else 0.0,
+        texture=float(rng.uniform(5.0, 45.0)) if rng.random() < 0.7 else 0.0,
+        spheres=others,
     )
     gray = intensity_u8(s, img, None)
-    if circ is not None and rng.random() < 0.15:  # occlusion of part of the ball
-        cx, cy, r = circ
-        ang = rng.uniform(0, 2 * math.pi)
-        ox, oy = int(cx + 0.9 * r * math.cos(ang)), int(cy + 0.9 * r * math.sin(ang))
-        sz = int(r * rng.uniform(0.4, 0.9))
-        cv2.rectangle(gray, (ox - sz, oy - sz), (ox + sz, oy + sz), int(rng.integers(0, 256)), -1)
+    if circles and c is not None and rng.random() < 0.25:  # partial occlusion of the ball
+        cx, cy, r = circles[0]
+        value = int(rng.integers(0, 256))
+        if rng.random() < 0.5:  # a block over one side
+            ang = rng.uniform(0, 2 * math.pi)
+            ox, oy = int(cx + 0.9 * r * math.cos(ang)), int(cy + 0.9 * r * math.sin(ang))
+            sz = int(r * rng.uniform(0.4, 0.9))
+            cv2.rectangle(gray, (ox - sz, oy - sz), (ox + sz, oy + sz), value, -1)
+        else:  # a vertical pole (up to ~40 % of the ball hidden)
+            half = max(1, int(r * rng.uniform(0.1, 0.35)))
+            x = int(cx + r * rng.uniform(-0.8, 0.8))
+            cv2.rectangle(gray, (x - half, 0), (x + half, s.height_px), value, -1)
     small = cv2.resize(gray, None, fx=INPUT_SCALE, fy=INPUT_SCALE, interpolation=cv2.INTER_AREA)
-    circles = []
-    if circ is not None:
-        cx, cy, r = circ
-        circles.append(
-            ((cx + 0.5) * INPUT_SCALE - 0.5, (cy + 0.5) * INPUT_SCALE - 0.5, r * INPUT_SCALE)
-        )
-    return Sample(np.asarray(small, dtype=np.uint8), circles)
+    return Sample(
+        np.asarray(small, dtype=np.uint8),
+        [_to_input(x) for x in circles],
+        [_to_input(x) for x in ignore],
+    )
 
 
 def augment(gray: npt.NDArray[np.uint8], rng: np.random.Generator) -> npt.NDArray[np.uint8]:
@@ -184,8 +258,10 @@ def augment(gray: npt.NDArray[np.uint8], rng: np.random.Generator) -> npt.NDArra
 def crop_targets(
     sample: Sample, rng: np.random.Generator, size: int = CROP
 ) -> tuple[npt.NDArray[np.float32], npt.NDArray[np.float32]]:
-    """A random (size, size) crop (biased towards the ball) and its (5, s/8, s/8) targets:
-    heatmap, offset x, offset y, radius (cells), mask of the centre cell."""
+    """A random (size, size) crop (biased towards a ball, placed so that it fits) and its
+    (6, s/8, s/8) targets: heatmap, offset x, offset y, radius (cells), mask of the centre
+    cell, weight of the heatmap's negative term (0 near balls cut by the crop or the
+    image: neither positives nor negatives)."""
     h, w = sample.gray.shape
     pad_h, pad_w = max(size - h, 0), max(size - w, 0)
     img = sample.gray
@@ -193,20 +269,31 @@ def crop_targets(
         img = np.pad(img, ((0, pad_h), (0, pad_w)), mode="edge")
     hh, ww = img.shape
     if sample.circles and rng.random() < 0.8:
-        cx, cy, _ = sample.circles[0]
-        x0 = int(np.clip(cx - rng.uniform(0.1, 0.9) * size, 0, ww - size))
-        y0 = int(np.clip(cy - rng.uniform(0.1, 0.9) * size, 0, hh - size))
+        cx, cy, r = sample.circles[int(rng.integers(len(sample.circles)))]
+        lo = min(r + 1.0, size / 2)
+        x0 = int(np.clip(cx - rng.uniform(lo, size - lo), 0, ww - size))
+        y0 = int(np.clip(cy - rng.uniform(lo, size - lo), 0, hh - size))
     else:
         x0 = int(rng.integers(0, ww - size + 1))
         y0 = int(rng.integers(0, hh - size + 1))
     crop = augment(np.ascontiguousarray(img[y0 : y0 + size, x0 : x0 + size]), rng)
     n = size // STRIDE
-    tgt = np.zeros((5, n, n), np.float32)
+    tgt = np.zeros((6, n, n), np.float32)
+    tgt[5] = 1.0
     gy, gx = np.mgrid[0:n, 0:n].astype(np.float32)
+
+    def unweight(lx: float, ly: float, r: float) -> None:
+        fx, fy = (lx + 0.5) / STRIDE, (ly + 0.5) / STRIDE
+        near = (gx + 0.5 - fx) ** 2 + (gy + 0.5 - fy) ** 2 < (max(r / STRIDE, 1.0) + 1.0) ** 2
+        tgt[5][near] = 0.0
+
+    for cx, cy, r in sample.ignore:
+        unweight(cx - x0, cy - y0, r)
     for cx, cy, r in sample.circles:
         lx, ly = cx - x0, cy - y0
         if not (r < lx < size - r and r < ly < size - r):
-            continue  # ball cut by the crop: no target, but it is not a negative either
+            unweight(lx, ly, r)  # ball cut by the crop: neither a positive nor a negative
+            continue
         fx, fy = (lx + 0.5) / STRIDE, (ly + 0.5) / STRIDE
         ix, iy = int(fx), int(fy)
         sigma = max(0.6, r / STRIDE / 2.5)
@@ -217,6 +304,7 @@ def crop_targets(
         tgt[2, iy, ix] = fy - iy
         tgt[3, iy, ix] = r / STRIDE
         tgt[4, iy, ix] = 1.0
+    tgt[5][tgt[4] > 0] = 1.0
     return crop.astype(np.float32)[None] / 255.0, tgt
 
 
@@ -271,6 +359,7 @@ def loss_fn(pred: Any, tgt: Any) -> Any:
     pos = (gt >= 1.0).float()
     neg = 1.0 - pos
     pos_loss = -(torch.log(heat) * (1 - heat) ** 2 * pos).sum()
+    neg = neg * tgt[:, 5]
     neg_loss = -(torch.log(1 - heat) * heat**2 * (1 - gt) ** 4 * neg).sum()
     npos = pos.sum().clamp(min=1.0)
     mask = tgt[:, 4]
@@ -392,14 +481,20 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--logs", nargs="*", default=[], type=Path, help="simulated capture logs")
     p.add_argument("--heldout", type=Path, help="held-out simulated log for the metrics")
     p.add_argument("--rig", default="rigs/lab4.yaml", help="rig for on-the-fly synthetic frames")
-    p.add_argument("--minutes", type=float, default=10.0)
+    p.add_argument("--minutes", type=float, default=10.0, help="wall-clock budget")
+    p.add_argument(
+        "--steps", type=int, default=0, help="train exactly this many steps (deterministic)"
+    )
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--batch", type=int, default=24)
     p.add_argument("--crop", type=int, default=128, help="training crop size (multiple of 16)")
     p.add_argument("--synth-fraction", type=float, default=0.4)
     p.add_argument("--out", type=Path, default=Path("detect/models/ballnet.onnx"))
     args = p.parse_args(argv)
+    import cv2
+
     torch.set_num_threads(1)
+    cv2.setNumThreads(1)
     torch.manual_seed(args.seed)
     rng = np.random.default_rng(args.seed)
     rig = load_rig(args.rig)
@@ -414,15 +509,24 @@ def main(argv: list[str] | None = None) -> int:
     budget = args.minutes * 60.0
     step = 0
     running = 0.0
+    pool: list[Sample] = []
     net.train()
-    while time.perf_counter() - t0 < budget:
-        frac = (time.perf_counter() - t0) / budget
+    while (step < args.steps) if args.steps > 0 else (time.perf_counter() - t0 < budget):
+        frac = step / args.steps if args.steps > 0 else (time.perf_counter() - t0) / budget
         for g in opt.param_groups:
             g["lr"] = 3e-3 * 0.5 * (1 + math.cos(math.pi * min(frac, 1.0))) + 5e-5
         xs, ys = [], []
         for _ in range(args.batch):
             if not samples or rng.random() < args.synth_fraction:
-                smp = synth_sample(rig, rng)
+                # each rendered frame gives two crops on average (rendering costs more
+                # than a training step's share)
+                if pool and rng.random() < 0.5:
+                    smp = pool[int(rng.integers(len(pool)))]
+                else:
+                    smp = synth_sample(rig, rng)
+                    pool.append(smp)
+                    if len(pool) > 256:
+                        pool.pop(0)
             else:
                 smp = samples[int(rng.integers(len(samples)))]
             x, y = crop_targets(smp, rng, args.crop)
