@@ -9,6 +9,7 @@ frame, and rejection with a ``ballcal.RejectReason``.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 from dataclasses import dataclass, field
@@ -27,7 +28,7 @@ from detect.geometry import (
     pixels_to_rays,
     ransac_cone,
 )
-from detect.refine import Edges, radial_edges, ransac_circle, smooth
+from detect.refine import Edges, model_edges, radial_edges, ransac_circle, sample_rays, smooth
 from schemas.gen import ballcal_pb2 as pb
 from schemas.rig import Modality, SensorSpec
 
@@ -86,6 +87,13 @@ class DetectConfig:
     min_edge_strength: float = 0.5
     min_rim_fraction: float = 0.35
     max_inner_ramp: float = 0.2
+    edge_model: tuple[str, ...] = ("rgb", "ir")
+    edge_model_window_px: float = 4.0
+    edge_model_search_px: float = 1.5
+    edge_model_ramp: bool = False
+    edge_model_step_px: float = 0.5
+    edge_model_min_rays: float = 0.5
+    edge_model_min_inliers: float = 0.8
 
 
 @dataclass
@@ -223,6 +231,23 @@ def _check_image(sensor: SensorSpec, image: Any) -> tuple[npt.NDArray[Any] | Non
 # --------------------------------------------------------------------------- refinement
 
 
+@dataclass(frozen=True)
+class _Profile:
+    """What :func:`_precise` needs to relocate a verified fit's silhouette: the smoothed
+    window, the pass-2 centre (window px) and radius, the pass-2 edges and the rim-like
+    ones used, the window's offset in the image (px) and the cone's inlier threshold."""
+
+    win: npt.NDArray[np.float32]
+    cx: float
+    cy: float
+    rr: float
+    edges: Edges
+    use: npt.NDArray[np.bool_]
+    offset: F64
+    inlier_px: float
+    n_rays: int
+
+
 @dataclass
 class _Fit:
     circle: Circle
@@ -234,6 +259,7 @@ class _Fit:
     edges: F64
     detector_depth: bool = False
     seen_fraction: float = 1.0
+    profile: _Profile | None = None
 
     @property
     def quality(self) -> float:
@@ -332,6 +358,60 @@ def _rim_edges(
     plateau = ramp <= cfg.max_inner_ramp * step
     out: npt.NDArray[np.bool_] = ok & (strong | plateau)
     return out
+
+
+def _precise(fr: _Frame, fit: _Fit) -> _Fit:
+    """The verified fit with its silhouette relocated by the edge model.
+
+    Verification (which candidate, rejection) uses the gradient-peak edges; the accepted
+    fit's rim-like edges are then located by :func:`detect.refine.model_edges` and the
+    cone refitted on them. The gradient-peak fit is kept where the model leaves fewer
+    than ``edge_model_min_rays`` of the rays located or the refitted cone keeps fewer
+    inliers than ``edge_model_min_inliers`` × the verified one's.
+    """
+    p, cfg, s = fit.profile, fr.config, fr.sensor
+    if p is None or s.modality.value not in cfg.edge_model:
+        return fit
+    w = cfg.edge_model_window_px
+    radii = np.arange(max(p.rr - w, 1.0), p.rr + w + 1e-9, cfg.edge_model_step_px)
+    phi = p.edges.phi[p.use]
+    prof = sample_rays(p.win, p.cx, p.cy, phi, radii)
+    m = model_edges(
+        prof,
+        radii,
+        p.rr,
+        sigma0_px=p.edges.blur_px,
+        search_px=cfg.edge_model_search_px,
+        ramp=cfg.edge_model_ramp,
+    )
+    ok = m.ok & np.isfinite(m.radius_px)
+    if np.count_nonzero(ok) < max(12, cfg.edge_model_min_rays * phi.size):
+        return fit
+    u = np.stack([np.cos(phi[ok]), np.sin(phi[ok])], axis=1)
+    pts = np.array([p.cx, p.cy]) + u * m.radius_px[ok][:, None] + p.offset
+    rays = pixels_to_rays(s, pts)
+    try:
+        cone, inl = ransac_cone(
+            rays,
+            threshold_rad=p.inlier_px / fr.f_px,
+            rng=fr.rng,
+            sigma_floor_rad=cfg.sigma_floor_px / fr.f_px,
+        )
+    except DetectError:
+        return fit
+    if inl.sum() < cfg.edge_model_min_inliers * fit.edges.shape[0]:
+        return fit
+    res_all, _alpha = cone_angles(rays, cone.w)
+    res_px = res_all[inl] * fr.f_px
+    spacing_px = 2.0 * math.pi * p.rr / p.n_rays
+    cov = cone.centre_covariance_m2(fr.radius_m) * max(1.0, EDGE_CORRELATION_PX / spacing_px)
+    return dataclasses.replace(
+        fit,
+        centre_m=cone.centre_m(fr.radius_m),
+        cov_m2=cov,
+        rms=float(np.sqrt(np.mean(res_px * res_px))),
+        edges=pts[inl],
+    )
 
 
 def _refine(fr: _Frame, guess: Circle, *, grow: int = 2) -> _Fit | tuple[int, str]:
@@ -484,7 +564,18 @@ def _refine(fr: _Frame, guess: Circle, *, grow: int = 2) -> _Fit | tuple[int, st
             f"working range {near:g}-{far:g} m",
         )
     circle = Circle(cx=cxg, cy=cyg, r=rr, score=guess.score, source=guess.source)
-    fit = _Fit(circle, centre, cov, rms, frac, contrast, pts2[inl], seen_fraction=n_use / n2)
+    prof = _Profile(win, cx, cy, rr, e2, use, offset, inlier_px, n2)
+    fit = _Fit(
+        circle,
+        centre,
+        cov,
+        rms,
+        frac,
+        contrast,
+        pts2[inl],
+        seen_fraction=n_use / n2,
+        profile=prof,
+    )
     if fr.is_depth:
         return _depth_fit(fr, fit)
     return fit
@@ -720,6 +811,9 @@ def detect_frame(
         )
     if state is not None:
         state.update(best.circle, best_det)
+    if not best.detector_depth:
+        best = _precise(fr, best)
+        elapsed = time.perf_counter() - t0
     return Observation(
         sensor=sensor.name,
         detected=True,

@@ -190,3 +190,260 @@ def ransac_circle(
         best_mask = mask
         circle = fit_circle(pts[mask])
     return circle, best_mask
+
+
+# --------------------------------------------------------------------------- edge model
+
+
+def _phi(t: F64) -> F64:
+    """Standard normal density."""
+    out: F64 = np.exp(-0.5 * t * t) / math.sqrt(2.0 * math.pi)
+    return out
+
+
+def _cdf(t: F64) -> F64:
+    """Standard normal cumulative distribution."""
+    from scipy.special import ndtr
+
+    out: F64 = np.asarray(ndtr(t), dtype=np.float64)
+    return out
+
+
+_GL_NODES, _GL_WEIGHTS = np.polynomial.legendre.leggauss(16)
+
+
+def edge_model_basis(radii: F64, e: F64, sigma_px: float, *, ramp: bool = False) -> F64:
+    """Blurred edge-model basis on the sample radii for each candidate edge radius.
+
+    The unblurred radial profile of a ball's image near its rim is, with s the radius
+    (px) and e the edge: ``B`` outside (s > e) and ``A + C·√(1 − (s/e)²)`` inside
+    (``+ D·(s − e)`` with ``ramp``) — exact for a limb-darkened emitter (radiance
+    a + b·cos θ, cos θ = √(1 − (s/e)²) in the orthographic limit) and, to first order in
+    the perspective, for a Lambertian sphere (the ramp is the in-image component of the
+    light; ambient and a terminator outside the window); a flat disc has C = D = 0 (a
+    blurred step). Convolved with a 1-D Gaussian of ``sigma_px`` the profile is linear in
+    (A, B, C, D). Columns: 1, the blurred step Φ((s − e)/σ), the blurred √ term and (with
+    ``ramp``) the blurred inside ramp (both closed-form or quadrature, below).
+
+    The √ term ∫ N(s − u; σ) √(1 − u²/e²) du over u < e is integrated over u ∈ s ± 6σ
+    with u = e − v² (the √ singularity at the edge becomes a smooth integrand in v) by
+    16-point Gauss–Legendre quadrature.
+
+    ``radii``: (n,) sample radii, px; ``e``: (E,) candidate edges, px (> 0). Returns
+    (E, n, 3) or (E, n, 4) with ``ramp``.
+    """
+    s = np.asarray(radii, dtype=np.float64)[None, :]
+    ee = np.asarray(e, dtype=np.float64)[:, None]
+    sg = float(sigma_px)
+    m = (s - ee) / sg  # (E, n), in σ units
+    step = _cdf(m)
+    u_lo = np.clip(s - 6.0 * sg, 0.0, ee)
+    u_hi = np.clip(s + 6.0 * sg, 0.0, ee)
+    v_lo = np.sqrt(ee - u_hi)
+    v_hi = np.sqrt(ee - u_lo)
+    half = 0.5 * (v_hi - v_lo)  # (E, n); zero where the window misses the inside
+    v = (v_lo + half)[:, :, None] + half[:, :, None] * _GL_NODES[None, None, :]
+    v2 = v * v
+    z = (s[:, :, None] - ee[:, :, None] + v2) / sg
+    dens = np.exp(-0.5 * z * z) / (sg * math.sqrt(2.0 * math.pi))
+    f = dens * 2.0 * v2 * np.sqrt(np.clip(2.0 * ee[:, :, None] - v2, 0.0, None)) / ee[:, :, None]
+    sq = half * np.sum(f * _GL_WEIGHTS[None, None, :], axis=2)
+    cols = [np.ones_like(step), step, sq]
+    if ramp:
+        cols.append(sg * (m * _cdf(-m) - _phi(m)))  # ∫ N(s − u; σ) (u − e) 1[u<e] du
+    out: F64 = np.stack(cols, axis=2)
+    return out
+
+
+@dataclass(frozen=True)
+class ModelEdges:
+    """Per-ray edge radii from :func:`model_edges`.
+
+    ``radius_px``: (R,) edge radius along each ray from the profile centre, with the 2-D
+    blur's curvature shift added back (NaN where not located); ``ok``: (R,) located with
+    the minimum inside the searched range; ``rms``: (R,) RMS model residual (profile
+    units); ``sigma_px``: the blur σ used (fitted over all rays).
+    """
+
+    radius_px: F64
+    ok: npt.NDArray[np.bool_]
+    rms: F64
+    sigma_px: float
+
+
+_GEMM_SINGLE_THREAD_MNK = 200_000
+"""Size (M·N·K) under which OpenBLAS multiplies on the calling thread: products are
+split to stay below it (its worker threads cost far more than these small products on a
+busy machine)."""
+
+
+def _matmul(a: F64, b: F64) -> F64:
+    """a (M, K) @ b (K, N), in column blocks small enough for a single-threaded GEMM."""
+    m, k = a.shape
+    n = b.shape[1]
+    cols = max(1, int(_GEMM_SINGLE_THREAD_MNK // max(m * k, 1)))
+    if cols >= n:
+        return np.asarray(a @ b, dtype=np.float64)
+    if cols < 8:  # a tall a: split its rows instead
+        rows = max(1, int(_GEMM_SINGLE_THREAD_MNK // max(k * n, 1)))
+        return np.concatenate([a[i : i + rows] @ b for i in range(0, m, rows)], axis=0)
+    return np.concatenate([a @ b[:, j : j + cols] for j in range(0, n, cols)], axis=1)
+
+
+def _orthonormal(basis: F64) -> F64:
+    """Orthonormal columns spanning each (n, k) basis of (E, n, k): modified Gram–Schmidt,
+    elementwise (no LAPACK / BLAS calls: their threads cost more than these small
+    products on a busy machine). Returns (E, n, k)."""
+    q = np.array(basis, dtype=np.float64, copy=True)
+    for j in range(q.shape[2]):
+        for i in range(j):
+            q[:, :, j] -= np.sum(q[:, :, i] * q[:, :, j], axis=1)[:, None] * q[:, :, i]
+        norm = np.sqrt(np.sum(q[:, :, j] ** 2, axis=1))
+        q[:, :, j] /= np.maximum(norm, 1e-12)[:, None]
+    return q
+
+
+def _residuals(y: F64, basis: F64) -> F64:
+    """‖(I − P_e) y‖² for every profile and candidate: y (R, C, n), basis (E, n, k) ->
+    (R, E), summed over the C channels."""
+    q = _orthonormal(basis)
+    e_n, n, k = q.shape
+    flat = y.reshape(-1, n)  # (R·C, n)
+    proj = _matmul(flat, q.transpose(1, 0, 2).reshape(n, e_n * k))  # (R·C, E·k)
+    p2 = np.sum(proj.reshape(flat.shape[0], e_n, k) ** 2, axis=2)
+    res = np.sum(flat * flat, axis=1)[:, None] - p2
+    out: F64 = res.reshape(y.shape[0], y.shape[1], e_n).sum(axis=1)
+    return out
+
+
+def _parabola_min(res: F64, e: F64) -> tuple[F64, F64, npt.NDArray[np.bool_]]:
+    """Per-row minimum of res (R, E) over the grid e (E,), refined by a parabola:
+    (location (R,), value (R,), interior (R,))."""
+    rows = np.arange(res.shape[0])
+    k = np.argmin(res, axis=1)
+    interior = (k > 0) & (k < e.size - 1)
+    kc = np.clip(k, 1, e.size - 2)
+    a, b, c = res[rows, kc - 1], res[rows, kc], res[rows, kc + 1]
+    den = a - 2 * b + c
+    delta = np.where(den > 1e-12, 0.5 * (a - c) / np.where(den > 1e-12, den, 1.0), 0.0)
+    delta = np.clip(delta, -0.5, 0.5)
+    step = e[1] - e[0]
+    loc = e[kc] + delta * step
+    val = np.maximum(b - 0.25 * (a - c) * delta, 0.0)
+    return loc, val, interior
+
+
+def sample_rays(image: F32, cx: float, cy: float, phi: F64, radii: F64) -> F64:
+    """Bilinear samples of ``image`` ((H, W) or (H, W, C) float32) along rays from (cx, cy)
+    at angles ``phi`` (R,) rad and ``radii`` (n,) px: (R, n, C) float64."""
+    import cv2
+
+    xs = (cx + np.cos(phi)[:, None] * radii[None, :]).astype(np.float32)
+    ys = (cy + np.sin(phi)[:, None] * radii[None, :]).astype(np.float32)
+    vals = np.asarray(
+        cv2.remap(image, xs, ys, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE),
+        dtype=np.float64,
+    )
+    if vals.ndim == 2:
+        vals = vals[:, :, None]
+    return vals
+
+
+def model_edges(
+    profiles: F64,
+    radii: F64,
+    r0: float,
+    *,
+    sigma0_px: float = 1.0,
+    sigma_rel: tuple[float, float, float] = (0.85, 1.0, 1.15),
+    search_px: float = 1.5,
+    e_step_px: float = 0.1,
+    fine_step_px: float = 0.025,
+    curvature: bool = True,
+    ramp: bool = False,
+    sigma_rays: int = 40,
+) -> ModelEdges:
+    """Locate the edge on each radial profile by fitting the blurred edge model.
+
+    ``profiles``: (R, n) or (R, n, C) samples (grey levels) at ``radii`` (n,) px from the
+    centre, all rays sampled at the same radii; ``r0``: the expected edge radius (px).
+    Candidate edges e ∈ r0 ± ``search_px`` share one basis per σ (:func:`edge_model_basis`,
+    with the inside ramp when ``ramp``); each ray's residual ‖(I − P_e) y‖² is computed
+    for every e at once. The blur σ (px, shared by all rays) minimises the sum, over the
+    best 80 % of ``sigma_rays`` rays spread round the ball, of each ray's best residual
+    (e in steps of ``e_step_px``): a parabola through σ0·``sigma_rel`` (the bracket moved
+    while the minimum is at its end, at most twice), then one through ±2 % around it. With that σ the edges are located
+    in steps of ``fine_step_px`` (over the span of the coarse minima), each minimum
+    refined by a parabola. Colour profiles (C > 1) are first projected, per ray, on the
+    colour step across the edge (outside − inside mean): the model is linear, so the
+    projection is the same model with the full contrast in one channel.
+    ``curvature``: add back the inward shift σ²/(2e) of a curved edge under a 2-D blur
+    (the model is 1-D; to first order, the 2-D blur of a radial profile is the 1-D blur
+    read σ²/(2s) further out).
+    """
+    y = np.asarray(profiles, dtype=np.float64)
+    s = np.asarray(radii, dtype=np.float64)
+    if y.ndim == 3 and y.shape[2] > 1:
+        # colour: each ray's profile projected on its own colour step (outside − inside),
+        # which keeps the model (it is linear) and the full contrast in one channel
+        n_side = max(2, int(np.count_nonzero(s < r0 - 2.0 * sigma0_px)))
+        inside = y[:, :n_side].mean(axis=1)
+        outside = y[:, -n_side:].mean(axis=1)
+        d = outside - inside
+        d /= np.maximum(np.linalg.norm(d, axis=1, keepdims=True), 1e-9)
+        y = np.sum(y * d[:, None, :], axis=2)
+    y = y.reshape(y.shape[0], 1, -1)  # (R, 1, n)
+    n_rays = y.shape[0]
+    e = r0 + np.arange(-search_px, search_px + 0.5 * e_step_px, e_step_px)
+    e = e[e > 1.0]
+    # σ is found on at most ``sigma_rays`` rays spread round the ball (it is shared)
+    sub = np.unique(np.linspace(0, n_rays - 1, min(n_rays, sigma_rays)).round().astype(int))
+    keep = max(1, int(0.8 * sub.size))
+    cache: dict[float, tuple[float, F64]] = {}
+
+    def total(sg: float) -> float:
+        if sg not in cache:
+            res = _residuals(y[sub], edge_model_basis(s, e, sg, ramp=ramp))
+            cache[sg] = (float(np.sum(np.sort(np.min(res, axis=1))[:keep])), res)
+        return cache[sg][0]
+
+    sig = [sigma0_px * f for f in sigma_rel]
+    for _ in range(3):
+        t = [total(v) for v in sig]
+        j = int(np.argmin(t))
+        if j == 1 or sig[0] < 0.3:
+            break
+        ratio = sig[1] / sig[0]
+        sig = [v * ratio for v in sig] if j == 2 else [v / ratio for v in sig]
+    t = [total(v) for v in sig]
+    j = int(np.argmin(t))
+    sg = float(sig[j])
+    if j == 1:
+        # two parabolas: through the bracket, then through ±2 % around its vertex (the
+        # total is not quite a parabola in σ over the wide bracket)
+        for width in (None, 0.02):
+            if width is not None:
+                sig = [sg * (1.0 - width), sg, sg * (1.0 + width)]
+                t = [total(v) for v in sig]
+            c2, c1, _c0 = np.polyfit(np.array(sig), np.array(t), 2)
+            if c2 <= 0:
+                break
+            sg = float(np.clip(-c1 / (2 * c2), sig[0], sig[2]))
+    res = _residuals(y, edge_model_basis(s, e, sg, ramp=ramp))
+    loc, val, ok = _parabola_min(res, e)
+    if np.any(ok):
+        # the fine grid over the span of the coarse minima (the residual is not quite a
+        # parabola in e over a coarse step)
+        lo = max(float(np.min(loc[ok])) - 2 * e_step_px, float(e[0]))
+        hi = min(float(np.max(loc[ok])) + 2 * e_step_px, float(e[-1]))
+        ef = np.arange(lo, hi + 0.5 * fine_step_px, fine_step_px)
+        if ef.size >= 3:
+            res_f = _residuals(y, edge_model_basis(s, ef, sg, ramp=ramp))
+            loc, val, in_f = _parabola_min(res_f, ef)
+            ok &= in_f
+    rad = loc
+    if curvature:
+        rad = rad + sg * sg / (2.0 * np.maximum(rad, 1.0))
+    rad = np.where(ok, rad, np.nan)
+    rms = np.sqrt(val / s.size)
+    return ModelEdges(radius_px=rad, ok=ok, rms=rms, sigma_px=sg)
