@@ -83,6 +83,115 @@ def combine_svd(rotations: npt.ArrayLike, weights: npt.ArrayLike | None = None) 
     return project_to_rotation(summed)
 
 
+POLAR_MAX_ITER = 30
+POLAR_TOL = 1e-9
+"""Newton step size below which the polar iteration has converged (it is quadratic:
+the next error is ~step²/2, far below float64 resolution)."""
+POLAR_MIN_DET = 1e-6
+"""det(M)/‖M‖³ below which :func:`combine_svd_polar` hands a sum to the SVD."""
+
+_NEXT = [1, 2, 0]
+_PREV = [2, 0, 1]
+
+
+def _polar_newton(x: Array) -> tuple[Array, npt.NDArray[np.bool_]]:
+    """Orthogonal polar factor of SoA (3, 3, n) matrices by scaled Newton iteration.
+
+    ``X ← (ζX + X⁻ᵀ/ζ)/2`` with Higham's Frobenius scaling ζ = (‖X⁻¹‖/‖X‖)^½
+    while the step is large, then unscaled (quadratic convergence). Returns the
+    factors and a mask of the columns that converged within ``POLAR_MAX_ITER``.
+    """
+    x = x.copy()
+    n = x.shape[-1]
+    active = np.arange(n)
+    done = np.zeros(n, dtype=bool)
+    xa = x
+    scale = True
+    for _ in range(POLAR_MAX_ITER):
+        xp, xq = xa[_NEXT], xa[_PREV]
+        cof = xp[:, _NEXT] * xq[:, _PREV] - xp[:, _PREV] * xq[:, _NEXT]  # rows: cross products
+        det = np.einsum("jn,jn->n", xa[0], cof[0])
+        inv_t = cof / det
+        if scale:
+            zeta = np.sqrt(
+                np.sqrt(np.einsum("ijn,ijn->n", inv_t, inv_t) / np.einsum("ijn,ijn->n", xa, xa))
+            )
+            new = 0.5 * (zeta * xa + inv_t / zeta)
+        else:
+            new = 0.5 * (xa + inv_t)
+        diff = new - xa
+        step = np.sqrt(np.einsum("ijn,ijn->n", diff, diff))
+        x[:, :, active] = new
+        if not scale:
+            ok = step < POLAR_TOL
+            done[active[ok]] = True
+            if ok.all():
+                break
+            active, xa = active[~ok], new[:, :, ~ok]
+        else:
+            xa = new
+            scale = bool(step.max() >= 1e-2)
+    return x, done
+
+
+def combine_svd_polar(rotations: npt.ArrayLike, weights: npt.ArrayLike | None = None) -> Array:
+    """:func:`combine_svd` by Newton iteration instead of a batched SVD (same result to ~1e-13).
+
+    For ``det(Σ μᵢRᵢ) > 0`` the nearest rotation is the orthogonal polar
+    factor, found by :func:`_polar_newton` (a handful of element-wise
+    iterations on all samples at once, much faster than ``np.linalg.svd`` on
+    many 3×3 matrices). Sums that are reflections, nearly singular
+    (det/‖M‖³ < ``POLAR_MIN_DET``) or not converged go to :func:`combine_svd`'s
+    SVD, so the result is combine_svd's everywhere. (..., K, 3, 3) → (..., 3, 3).
+    """
+    r = _check_rotations(rotations)
+    w = _normalised_weights(weights, r.shape[:-2])
+    summed = np.einsum("...k,...kij->...ij", w, r)
+    batch = summed.shape[:-2]
+    m = np.ascontiguousarray(np.moveaxis(summed.reshape(-1, 3, 3), 0, -1))  # (3, 3, n)
+    det = np.linalg.det(summed.reshape(-1, 3, 3))
+    norm = np.sqrt(np.einsum("ijn,ijn->n", m, m))
+    good = det > POLAR_MIN_DET * norm**3
+    out = np.empty_like(m)
+    if good.any():
+        polar, converged = _polar_newton(m[:, :, good])
+        out[:, :, good] = polar
+        good[np.flatnonzero(good)[~converged]] = False
+    result = np.moveaxis(out, -1, 0)
+    if not good.all():
+        result[~good] = project_to_rotation(summed.reshape(-1, 3, 3)[~good])
+    return np.asarray(result.reshape(*batch, 3, 3), dtype=np.float64)
+
+
+def euler_mean_angles(
+    angles_rad: npt.ArrayLike, weights: npt.ArrayLike | None = None, *, wrap: bool = True
+) -> Array:
+    """Eq. 12–13 on angles: weighted mean of (..., K, 3) RPY angles ``(φ, θ, ψ)`` → (..., 3).
+
+    What :func:`combine_euler` averages, for callers that already hold the
+    angles (radians, from :func:`calibrate.transforms.rpy_angles`); ``wrap``
+    as there. The result is not wrapped: φ, ψ may lie outside (−π, π].
+    """
+    angles = np.asarray(angles_rad, dtype=np.float64)
+    if angles.ndim < 2 or angles.shape[-1] != 3:
+        raise CalibrationError(f"COMBINE: expected angles of shape (..., K, 3), got {angles.shape}")
+    w = _normalised_weights(weights, angles.shape[:-1])
+    if not wrap:
+        return np.asarray(np.einsum("...k,...ka->...a", w, angles), dtype=np.float64)
+    # φ, ψ: offsets from their circular mean, wrapped to (−π, π] — the arithmetic
+    # mean whenever the samples lie within ±π of it, and independent of order.
+    # θ ∈ [−π/2, π/2] needs no wrapping.
+    pp = angles[..., ::2]  # (..., K, 2): φ, ψ
+    ref = np.arctan2(
+        np.einsum("...k,...ka->...a", w, np.sin(pp)),
+        np.einsum("...k,...ka->...a", w, np.cos(pp)),
+    )
+    delta = np.remainder(pp - ref[..., None, :] + np.pi, 2.0 * np.pi) - np.pi
+    mean_pp = ref + np.einsum("...k,...ka->...a", w, delta)
+    mean_theta = np.einsum("...k,...k->...", w, angles[..., 1])
+    return np.stack([mean_pp[..., 0], mean_theta, mean_pp[..., 1]], axis=-1)
+
+
 def combine_euler(
     rotations: npt.ArrayLike, weights: npt.ArrayLike | None = None, *, wrap: bool = True
 ) -> Array:
@@ -92,25 +201,10 @@ def combine_euler(
     convention ψ = 0). ``wrap`` averages φ and ψ as offsets from their
     circular mean wrapped to (−π, π] (equal to eq. 12 when no sample is more
     than π away, and order-independent); θ ∈ [−π/2, π/2] needs no wrapping.
+    The mean itself is :func:`euler_mean_angles`.
     """
     r = _check_rotations(rotations)
-    w = _normalised_weights(weights, r.shape[:-2])
-    angles = rpy_angles(r)  # (..., K, 3)
-    if wrap:
-        # φ, ψ: offsets from their circular mean, wrapped to (−π, π] — the arithmetic
-        # mean whenever the samples lie within ±π of it, and independent of order.
-        # θ ∈ [−π/2, π/2] needs no wrapping.
-        pp = angles[..., ::2]  # (..., K, 2): φ, ψ
-        ref = np.arctan2(
-            np.einsum("...k,...ka->...a", w, np.sin(pp)),
-            np.einsum("...k,...ka->...a", w, np.cos(pp)),
-        )
-        delta = np.remainder(pp - ref[..., None, :] + np.pi, 2.0 * np.pi) - np.pi
-        mean_pp = ref + np.einsum("...k,...ka->...a", w, delta)
-        mean_theta = np.einsum("...k,...k->...", w, angles[..., 1])
-        mean = np.stack([mean_pp[..., 0], mean_theta, mean_pp[..., 1]], axis=-1)
-    else:
-        mean = np.einsum("...k,...ka->...a", w, angles)
+    mean = euler_mean_angles(rpy_angles(r), weights, wrap=wrap)
     return rpy_matrix(mean[..., 0], mean[..., 1], mean[..., 2])
 
 

@@ -48,7 +48,13 @@ from enum import StrEnum
 import numpy as np
 import numpy.typing as npt
 
-from calibrate.combine import combine_euler, combine_svd, combine_translations
+from calibrate.combine import (
+    combine_euler,
+    combine_svd,
+    combine_svd_polar,
+    combine_translations,
+    euler_mean_angles,
+)
 from calibrate.errors import CalibrationError
 from calibrate.paths import enumerate_paths
 from calibrate.transforms import from_xyz_rpy, invert, rpy_angles, rpy_matrix, to_xyz_rpy
@@ -386,6 +392,326 @@ def _sample(
     return out_r, out_t
 
 
+# --------------------------------------------------------------------------- fast SoA kernels
+#
+# The fast path (issue #4) keeps rotations as a structure of arrays: a
+# (3, 3, n, C) array whose [i, j] entry is a contiguous (n, C) block (n
+# transforms, C samples), translations as (3, n, C). A whole batched 3×3
+# product is then a few element-wise numpy calls on large contiguous blocks
+# instead of a batched ``@`` over tiny matrices, and every intermediate lives
+# in a preallocated :class:`_Workspace` (fresh multi-100 kB temporaries cost a
+# page fault per 4 kB page and doubled the run time).
+
+
+def rpy_matrix_soa(
+    cos_sin_phi: tuple[Array, Array],
+    cos_sin_theta: tuple[Array, Array],
+    cos_sin_psi: tuple[Array, Array],
+    out: Array | None = None,
+    tmp: Array | None = None,
+) -> Array:
+    """Eq. 10 from precomputed cosines and sines, structure-of-arrays: (3, 3, *shape).
+
+    Same element formulas as :func:`calibrate.transforms.rpy_matrix` (tested
+    equal to it), but takes ``(cos, sin)`` of ``φ, θ, ψ`` (arrays of one common
+    shape) so the caller chooses how the trigonometry is computed, and returns
+    entry ``[i, j]`` as a contiguous block of that shape. ``out`` (3, 3, *shape)
+    and ``tmp`` (3, *shape) are optional preallocated buffers.
+    """
+    cf, sf = cos_sin_phi
+    ct, st = cos_sin_theta
+    cp, sp = cos_sin_psi
+    if out is None:
+        out = np.empty((3, 3, *cf.shape))
+    if tmp is None:
+        tmp = np.empty((3, *cf.shape))
+    cf_st, sf_st, prod = tmp[0], tmp[1], tmp[2]
+    np.multiply(cf, st, out=cf_st)
+    np.multiply(sf, st, out=sf_st)
+    np.multiply(cf, ct, out=out[0, 0])
+    np.multiply(cf_st, sp, out=out[0, 1])
+    out[0, 1] -= np.multiply(cp, sf, out=prod)
+    np.multiply(sf, sp, out=out[0, 2])
+    out[0, 2] += np.multiply(cf_st, cp, out=prod)
+    np.multiply(ct, sf, out=out[1, 0])
+    np.multiply(cf, cp, out=out[1, 1])
+    out[1, 1] += np.multiply(sf_st, sp, out=prod)
+    np.multiply(cp, sf_st, out=out[1, 2])
+    out[1, 2] -= np.multiply(cf, sp, out=prod)
+    np.negative(st, out=out[2, 0])
+    np.multiply(ct, sp, out=out[2, 1])
+    np.multiply(cp, ct, out=out[2, 2])
+    return out
+
+
+def _soa_compose(
+    r1: Array, t1: Array, r2: Array, t2: Array, out_r: Array, out_t: Array, tmp_r: Array
+) -> None:
+    """SoA (R1, t1)·(R2, t2) = (R1 R2, R1 t2 + t1) into ``out_r`` (3, 3, n, C), ``out_t``
+    (3, n, C); ``tmp_r`` is scratch of ``out_r``'s shape. Outputs must not alias inputs."""
+    tmp_t = tmp_r[0]
+    np.multiply(r1[:, 0, None], r2[None, 0], out=out_r)
+    out_r += np.multiply(r1[:, 1, None], r2[None, 1], out=tmp_r)
+    out_r += np.multiply(r1[:, 2, None], r2[None, 2], out=tmp_r)
+    np.multiply(r1[:, 0], t2[0], out=out_t)
+    out_t += np.multiply(r1[:, 1], t2[1], out=tmp_t)
+    out_t += np.multiply(r1[:, 2], t2[2], out=tmp_t)
+    out_t += t1
+
+
+def _soa_inverse_compose(
+    ra: Array, ta: Array, rb: Array, tb: Array, out_r: Array, out_t: Array, tmp_r: Array
+) -> None:
+    """SoA (Ra, ta)⁻¹·(Rb, tb) = (Raᵀ Rb, Raᵀ (tb − ta)); arguments as :func:`_soa_compose`."""
+    dt, tmp_t = tmp_r[0], tmp_r[1]
+    np.multiply(ra[0][:, None], rb[0][None], out=out_r)
+    np.subtract(tb, ta, out=dt)
+    np.multiply(ra[0], dt[0], out=out_t)
+    out_t += np.multiply(ra[1], dt[1], out=tmp_t)
+    out_t += np.multiply(ra[2], dt[2], out=tmp_t)
+    out_r += np.multiply(ra[1][:, None], rb[1][None], out=tmp_r)
+    out_r += np.multiply(ra[2][:, None], rb[2][None], out=tmp_r)
+
+
+def _soa_inverse(r: Array, t: Array, out_r: Array, out_t: Array, tmp_t: Array) -> None:
+    """SoA (R, t)⁻¹ = (Rᵀ, −Rᵀ t) into ``out_r``, ``out_t``; ``tmp_t`` scratch like ``t``."""
+    out_r[...] = r.transpose(1, 0, 2, 3)
+    np.multiply(r[0], t[0], out=out_t)
+    out_t += np.multiply(r[1], t[1], out=tmp_t)
+    out_t += np.multiply(r[2], t[2], out=tmp_t)
+    np.negative(out_t, out=out_t)
+
+
+Index = slice | npt.NDArray[np.intp]
+
+
+def _index(values: Sequence[int]) -> Index:
+    """A slice where ``values`` are consecutive (a view, no copy), else an index array."""
+    if values and list(values) == list(range(values[0], values[0] + len(values))):
+        return slice(values[0], values[0] + len(values))
+    return np.asarray(values, dtype=np.intp)
+
+
+def _count(index: Index, n: int) -> int:
+    return len(range(n)[index]) if isinstance(index, slice) else len(index)
+
+
+@dataclass(frozen=True)
+class _FastPlan:
+    """:class:`_Plan` compiled for the SoA kernels.
+
+    A "pool" of transforms per chunk holds, in order, the ``n_slots`` noisy
+    slots, the derived pairwise edges ``inv(slot_a)·slot_b`` (``derived_a``,
+    ``derived_b``: slot indices) and the inverses of the pool entries
+    ``inverted`` that some path runs backwards. ``first``: pool index of every
+    path's first transform; ``slot_order``: plan slot of every slot (see
+    :func:`_compile_plan`); ``steps[s] = (paths, pool)``: the paths that have
+    an (s+2)-th transform and its pool indices. ``nominal_*``: (3, n_slots, 1)
+    nominal translations (m) and cos/sin of the nominal ``φ, θ, ψ``;
+    ``angle_offset[a]``: whether any slot has a non-zero nominal angle ``a``.
+    """
+
+    n_slots: int
+    n_derived: int
+    n_inverted: int
+    n_paths: int
+    slot_order: npt.NDArray[np.intp]
+    nominal_t: Array
+    nominal_cos: Array
+    nominal_sin: Array
+    angle_offset: tuple[bool, ...]
+    derived_a: Index
+    derived_b: Index
+    inverted: Index
+    first: Index
+    steps: tuple[tuple[Index, Index], ...]
+
+    @property
+    def n_pool(self) -> int:
+        return self.n_slots + self.n_derived + self.n_inverted
+
+
+def _compile_plan(plan: _Plan, nominal: Array) -> _FastPlan:
+    """``nominal``: (6, n_slots) from :func:`_plan_nominal`.
+
+    Slots, derived edges and inverses are renumbered in the order the path
+    products use them (step by step, path by path), so that for the
+    independent draws every gather of the kernels is a contiguous slice (a
+    view) rather than a copy; ``slot_order`` maps the new slot numbers to the
+    plan's (the noise is permuted to match, so the draws are the reference's).
+    """
+    n_slots = len(plan.slot_key)
+    longest = max(len(seq) for seq in plan.path_edges)
+    if any(not seq for seq in plan.path_edges):
+        raise CalibrationError("MCS: expected at least one transform per path")
+    uses = [
+        (edge, inv)
+        for s in range(longest)
+        for seq in plan.path_edges
+        if len(seq) > s
+        for edge, inv in [seq[s]]
+    ]
+    derived: list[int] = []  # plan edge ids inv(slot_a)·slot_b, by first use
+    inverted: list[int] = []  # plan edge ids some path runs backwards, by first use
+    for edge, inv in uses:
+        if plan.edges[edge][0] >= 0 and edge not in derived:
+            derived.append(edge)
+        if inv and edge not in inverted:
+            inverted.append(edge)
+    order: list[int] = []
+    for slot in itertools.chain(
+        (plan.edges[e][1] for e, _ in uses if plan.edges[e][0] < 0),
+        (plan.edges[e][0] for e in derived),
+        (plan.edges[e][1] for e in derived),
+        range(n_slots),
+    ):
+        if slot not in order:
+            order.append(slot)
+    new_slot = {slot: p for p, slot in enumerate(order)}
+
+    def pool_of(edge: int, inv: bool) -> int:
+        if inv:
+            return n_slots + len(derived) + inverted.index(edge)
+        slot_a, slot_b = plan.edges[edge]
+        return new_slot[slot_b] if slot_a < 0 else n_slots + derived.index(edge)
+
+    seqs = [[pool_of(e, inv) for e, inv in seq] for seq in plan.path_edges]
+    steps = []
+    for s in range(1, longest):
+        active = [k for k, q in enumerate(seqs) if len(q) > s]
+        steps.append((_index(active), _index([seqs[k][s] for k in active])))
+    nominal = nominal[:, order]
+    angles = nominal[3:, :, None]
+    return _FastPlan(
+        n_slots=n_slots,
+        n_derived=len(derived),
+        n_inverted=len(inverted),
+        n_paths=len(seqs),
+        slot_order=np.asarray(order, dtype=np.intp),
+        nominal_t=np.ascontiguousarray(nominal[:3, :, None]),
+        nominal_cos=np.cos(angles),
+        nominal_sin=np.sin(angles),
+        angle_offset=tuple(bool(np.any(a != 0.0)) for a in nominal[3:]),
+        derived_a=_index([new_slot[plan.edges[e][0]] for e in derived]),
+        derived_b=_index([new_slot[plan.edges[e][1]] for e in derived]),
+        inverted=_index([pool_of(e, False) for e in inverted]),
+        first=_index([q[0] for q in seqs]),
+        steps=tuple(steps),
+    )
+
+
+class _Workspace:
+    """Preallocated buffers of :func:`_sample_fast` for chunks of ``c`` samples."""
+
+    def __init__(self, fp: _FastPlan, c: int) -> None:
+        s, d, k, n_inv = fp.n_slots, fp.n_derived, fp.n_paths, fp.n_inverted
+        self.c = c
+        self.d32 = np.empty((3, s, c), dtype=np.float32)
+        self.trig32 = np.empty((3, s, c), dtype=np.float32)
+        self.cos = np.empty((3, s, c))
+        self.sin = np.empty((3, s, c))
+        self.tmp = np.empty((3, s, c))
+        self.pool_r = np.empty((3, 3, fp.n_pool, c))
+        self.pool_t = np.empty((3, fp.n_pool, c))
+        self.gather_r = np.empty((2, 3, 3, d, c))
+        self.gather_t = np.empty((2, 3, d, c))
+        self.der_tmp = np.empty((3, 3, d, c))
+        self.inv_r = np.empty((3, 3, n_inv, c))
+        self.inv_t = np.empty((2, 3, n_inv, c))
+        self.path_r = np.empty((3, 3, k, c))
+        self.path_t = np.empty((3, k, c))
+        self.step = [
+            (np.empty((4, 3, 3, _count(p, k), c)), np.empty((3, 3, _count(p, k), c)))
+            for p, _ in fp.steps
+        ]
+
+
+def _gather(src: Array, index: Index, axis: int, out: Array) -> Array:
+    """``src`` indexed along ``axis``: a view for a slice, else ``np.take`` into ``out``."""
+    if isinstance(index, slice):
+        return src[(slice(None),) * axis + (index,)]
+    return np.take(src, index, axis=axis, out=out)
+
+
+def _sample_fast(
+    fp: _FastPlan,
+    ws: _Workspace,
+    sigma_rad: float,
+    sigma_m: float,
+    z: Array,
+    z_angles32: npt.NDArray[np.float32],
+) -> tuple[Array, Array]:
+    """Fast :func:`_sample`: SoA rotations (3, 3, K, C) and translations (3, K, C) in ``ws``.
+
+    ``z``: (6, n_slots, C) float64 standard noise; ``z_angles32``: its angle
+    rows ``z[3:]`` as float32. Only the trigonometry of the *noise* angles Δ
+    is float32 (≈9× faster than float64 here): ``cos(a₀ + Δ) = cos a₀ cos Δ −
+    sin a₀ sin Δ`` (the sine alike) with the nominal ``cos a₀, sin a₀`` and
+    everything after it in float64, so zero noise gives the float64 nominal
+    exactly and the rounding error of a noisy entry is ~6·10⁻⁸·|Δ|. The
+    returned arrays are overwritten by the next call with the same ``ws``.
+    """
+    ns = fp.n_slots
+    np.multiply(z_angles32, np.float32(sigma_rad), out=ws.d32)
+    cos_a, sin_a, tmp = ws.cos, ws.sin, ws.tmp
+    np.cos(ws.d32, out=ws.trig32)
+    cos_a[...] = ws.trig32
+    np.sin(ws.d32, out=ws.trig32)
+    sin_a[...] = ws.trig32
+    for a in range(N_ANGLES):
+        if fp.angle_offset[a]:
+            c0, s0 = fp.nominal_cos[a], fp.nominal_sin[a]
+            cos_d, sin_d = tmp[0], tmp[1]
+            cos_d[...] = cos_a[a]
+            sin_d[...] = sin_a[a]
+            np.multiply(c0, cos_d, out=cos_a[a])
+            cos_a[a] -= np.multiply(s0, sin_d, out=tmp[2])
+            np.multiply(s0, cos_d, out=sin_a[a])
+            sin_a[a] += np.multiply(c0, sin_d, out=tmp[2])
+    pool_r, pool_t = ws.pool_r, ws.pool_t
+    rpy_matrix_soa(
+        (cos_a[0], sin_a[0]), (cos_a[1], sin_a[1]), (cos_a[2], sin_a[2]), pool_r[:, :, :ns], tmp
+    )
+    np.multiply(z[:3], sigma_m, out=pool_t[:, :ns])
+    pool_t[:, :ns] += fp.nominal_t
+    end = ns + fp.n_derived
+    if fp.n_derived:
+        _soa_inverse_compose(
+            _gather(pool_r, fp.derived_a, 2, ws.gather_r[0]),
+            _gather(pool_t, fp.derived_a, 1, ws.gather_t[0]),
+            _gather(pool_r, fp.derived_b, 2, ws.gather_r[1]),
+            _gather(pool_t, fp.derived_b, 1, ws.gather_t[1]),
+            pool_r[:, :, ns:end],
+            pool_t[:, ns:end],
+            ws.der_tmp,
+        )
+    if fp.n_inverted:
+        _soa_inverse(
+            _gather(pool_r, fp.inverted, 2, ws.inv_r),
+            _gather(pool_t, fp.inverted, 1, ws.inv_t[0]),
+            pool_r[:, :, end:],
+            pool_t[:, end:],
+            ws.inv_t[1],
+        )
+    out_r, out_t = ws.path_r, ws.path_t
+    if isinstance(fp.first, slice):
+        out_r[...] = pool_r[:, :, fp.first]
+        out_t[...] = pool_t[:, fp.first]
+    else:
+        np.take(pool_r, fp.first, axis=2, out=out_r)
+        np.take(pool_t, fp.first, axis=1, out=out_t)
+    for (paths, pool), (buf_r, buf_t) in zip(fp.steps, ws.step, strict=True):
+        # buf_r: [R1 when gathered, R2 when gathered, product, scratch]; buf_t likewise
+        r1 = _gather(out_r, paths, 2, buf_r[0])
+        t1 = _gather(out_t, paths, 1, buf_t[0])
+        r2 = _gather(pool_r, pool, 2, buf_r[1])
+        t2 = _gather(pool_t, pool, 1, buf_t[1])
+        _soa_compose(r1, t1, r2, t2, buf_r[2], buf_t[2], buf_r[3])
+        out_r[:, :, paths] = buf_r[2]
+        out_t[:, paths] = buf_t[2]
+    return out_r, out_t
+
+
 def n_noise_slots(paths: Sequence[PathT], sharing: Sharing = Sharing.INDEPENDENT) -> int:
     """Number of noisy base-transform draws per sample (6 noise terms each)."""
     return len(_make_plan(paths, sharing).slot_key)
@@ -414,17 +740,18 @@ def gain_pct(sigma_combined: npt.ArrayLike, sigma_input: npt.ArrayLike) -> Array
 
 
 class _Moments:
-    """Running sums of d and d² (d = value − truth) for a stable mean and std."""
+    """Running float64 sums of d and d² (d = value − truth) for a stable mean and std."""
 
     def __init__(self, shape: tuple[int, ...]) -> None:
         self.n = 0
         self.s1 = np.zeros(shape)
         self.s2 = np.zeros(shape)
 
-    def add(self, d: Array) -> None:
-        self.n += d.shape[0]
-        self.s1 += d.sum(axis=0)
-        self.s2 += (d * d).sum(axis=0)
+    def add(self, d: Array, axis: int = 0) -> None:
+        """Accumulate the samples of ``d`` along ``axis``."""
+        self.n += d.shape[axis]
+        self.s1 += d.sum(axis=axis)
+        self.s2 += (d * d).sum(axis=axis)
 
     def mean(self) -> Array:
         return self.s1 / self.n
@@ -432,6 +759,42 @@ class _Moments:
     def std(self) -> Array:
         var = (self.s2 - self.s1 * self.s1 / self.n) / (self.n - 1)
         return np.asarray(np.sqrt(np.maximum(var, 0.0)), dtype=np.float64)
+
+
+class _RowMoments:
+    """Per-path (K, 6) and combined (6,) moments of one input uncertainty."""
+
+    def __init__(self, k: int) -> None:
+        self.per_path = _Moments((k, 6))
+        self.svd = _Moments((6,))
+        self.euler = _Moments((6,))
+
+
+def _soa_view(r: Array) -> Array:
+    """(3, 3, K, C) SoA rotations as the (C, K, 3, 3) view (no copy) the AoS functions take."""
+    return r.transpose(3, 2, 0, 1)
+
+
+def _accumulate_fast(acc: _RowMoments, r: Array, t: Array, truth: Array, measured: bool) -> None:
+    """Add one chunk of SoA path products, r (3, 3, K, C), t (3, K, C), to ``acc``."""
+    k, c = t.shape[1], t.shape[2]
+    rotations = _soa_view(r)
+    angles = rpy_angles(rotations)  # (C, K, 3): eq. 11 on zero-copy views
+    d = np.empty((c, k, 6))
+    d[..., :3] = angles
+    d[..., 3:] = t.transpose(2, 1, 0)
+    d -= truth
+    acc.per_path.add(d)
+    if measured:
+        combined = np.empty((c, 6))
+        combined[:, 3:] = t.mean(axis=1).T  # combine_translations (equal weights)
+        combined[:, :3] = rpy_angles(combine_svd_polar(rotations))
+        acc.svd.add(combined - truth)
+        # combine_euler = RPY(mean angles); eq. 11 of it is the mean with φ, ψ wrapped
+        mean = euler_mean_angles(angles)
+        mean[:, ::2] = np.remainder(mean[:, ::2] + math.pi, 2.0 * math.pi) - math.pi
+        combined[:, :3] = mean
+        acc.euler.add(combined - truth)
 
 
 def _simulate(
@@ -444,43 +807,56 @@ def _simulate(
     rng: np.random.Generator,
     sharing: Sharing,
     measured: bool,
+    reference: bool = False,
 ) -> tuple[McsRow, ...]:
     """All rows at once. The standardised noise of a chunk is drawn once and scaled
     for every input uncertainty (common random numbers: each row is an unbiased
-    estimate; rows are positively correlated, so the gain curve is smooth)."""
+    estimate; rows are positively correlated, so the gain curve is smooth).
+
+    ``reference=True`` runs the original all-float64 implementation
+    (:func:`calibrate.transforms.rpy_matrix`, batched ``@``,
+    :func:`calibrate.combine.combine_svd` / :func:`calibrate.combine.combine_euler`)
+    on the same draws; the default is the SoA fast path (see :func:`_sample_fast`).
+    """
     if n_samples < 2:
         raise CalibrationError(f"MCS: expected at least 2 samples, got {n_samples}")
     target = paths[0][-1]
     truth = np.concatenate([poses[target - 1, 3:], poses[target - 1, :3]])
     plan = _make_plan(paths, sharing)
     nominal = _plan_nominal(plan, poses)
+    fast_plan = _compile_plan(plan, nominal)
+    workspaces: dict[int, _Workspace] = {}
     n_slots = len(plan.slot_key)
     k = len(paths)
-    n_rows = len(sigmas_rad)
-    per_path = [_Moments((k, 6)) for _ in range(n_rows)]
-    svd = [_Moments((6,)) for _ in range(n_rows)]
-    euler = [_Moments((6,)) for _ in range(n_rows)]
+    acc = [_RowMoments(k) for _ in sigmas_rad]
     done = 0
     while done < n_samples:
         c = min(CHUNK_SAMPLES, n_samples - done)
         z = _standard_noise(rng, pdf, (6, n_slots, c))
+        z_fast = z[:, fast_plan.slot_order] if not reference else z
+        z_angles32 = z_fast[3:].astype(np.float32)
         for i, (sr, sm) in enumerate(zip(sigmas_rad, sigmas_m, strict=True)):
+            if not reference:
+                ws = workspaces.get(c) or workspaces.setdefault(c, _Workspace(fast_plan, c))
+                r_soa, t_soa = _sample_fast(fast_plan, ws, sr, sm, z_fast, z_angles32)
+                _accumulate_fast(acc[i], r_soa, t_soa, truth, measured)
+                continue
             r, t = _sample(plan, nominal, sr, sm, z)
-            per_path[i].add(path_variables(r, t) - truth)
+            acc[i].per_path.add(path_variables(r, t) - truth)
             if measured:
                 t_mean = combine_translations(t)
-                svd[i].add(path_variables(combine_svd(r), t_mean) - truth)
-                euler[i].add(path_variables(combine_euler(r), t_mean) - truth)
+                acc[i].svd.add(path_variables(combine_svd(r), t_mean) - truth)
+                acc[i].euler.add(path_variables(combine_euler(r), t_mean) - truth)
         done += c
     nan = np.full(6, np.nan)
     rows: list[McsRow] = []
-    for i, (sr, sm) in enumerate(zip(sigmas_rad, sigmas_m, strict=True)):
-        std = per_path[i].std()
+    for a, sr, sm in zip(acc, sigmas_rad, sigmas_m, strict=True):
+        std = a.per_path.std()
         sigma_eq22 = eq22_sigma(std)
         sigma_in = np.array([sr] * N_ANGLES + [sm] * N_ANGLES)
-        std_svd = svd[i].std() if measured else nan
-        std_euler = euler[i].std() if measured else nan
-        mean = per_path[i].mean() + truth
+        std_svd = a.svd.std() if measured else nan
+        std_euler = a.euler.std() if measured else nan
+        mean = a.per_path.mean() + truth
         rows.append(
             McsRow(
                 pdf=pdf,
@@ -492,7 +868,7 @@ def _simulate(
                 overall_mean=mean.mean(axis=0),
                 sigma_eq22=sigma_eq22,
                 gain_pct=gain_pct(sigma_eq22, sigma_in),
-                mean_svd=svd[i].mean() + truth if measured else nan,
+                mean_svd=a.svd.mean() + truth if measured else nan,
                 std_svd=std_svd,
                 std_euler=std_euler,
                 gain_svd_pct=gain_pct(std_svd, sigma_in),
@@ -515,6 +891,7 @@ def run_mcs(
     paths: Sequence[PathT] | None = None,
     sharing: Sharing | str = Sharing.INDEPENDENT,
     measured: bool = True,
+    reference: bool = False,
 ) -> McsResult:
     """Section 4's simulation; with no arguments, Table 4's set-up (Gaussian, all paths, 0→1).
 
@@ -526,6 +903,8 @@ def run_mcs(
     generator draws the standard noise of each chunk once and it is scaled for
     every row (common random numbers), so a run is reproducible from ``seed``.
     ``measured=False`` skips the per-sample combinations (their fields are NaN).
+    ``reference=True`` uses the original all-float64 implementation on the same
+    draws (slower; kept to test and benchmark the fast path against).
     Raises :class:`CalibrationError` naming any bad argument.
     """
     poses = check_poses(atlascar2_poses() if poses_xyz_rpy is None else poses_xyz_rpy)
@@ -556,7 +935,7 @@ def run_mcs(
         if len(p) < 2 or p[0] != 0 or p[-1] != target:
             raise CalibrationError(f"MCS path {p}: expected a path from 0 to {target}")
     rng = np.random.default_rng(seed)
-    rows = _simulate(poses, chosen, rad, met, pdf_e, n_samples, rng, sharing_e, measured)
+    rows = _simulate(poses, chosen, rad, met, pdf_e, n_samples, rng, sharing_e, measured, reference)
     truth = np.concatenate([poses[target - 1, 3:], poses[target - 1, :3]])
     return McsResult(
         target=target,
