@@ -67,6 +67,14 @@ class DetectConfig:
     is then of those, and at least ``min_rim_fraction`` of all rays must be on the cone.
     ``good_quality``: a fit at least this good (inlier fraction × contrast factor) ends
     the search; a poorer one is kept only if the later stages find nothing better.
+    ``edge_model``: modalities whose accepted silhouette is relocated by the per-ray edge
+    model (:func:`detect.refine.model_edges`; mono keeps the gradient peaks, which were
+    measured better there); ``edge_model_window_px``: profile half-length around the
+    circle (px); ``edge_model_search_px``: candidate edges within ± this of it (px);
+    ``edge_model_step_px``: profile sample spacing (px); ``edge_model_ramp``: add a
+    linear inside term to the model; ``edge_model_min_rays``: fraction of the rim rays
+    that must be located, and ``edge_model_min_inliers``: the refitted cone's inliers as
+    a fraction of the verified fit's, for the model's silhouette to replace it.
     """
 
     time_budget_s: float = 0.200

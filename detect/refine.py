@@ -372,11 +372,12 @@ def model_edges(
     for every e at once. The blur σ (px, shared by all rays) minimises the sum, over the
     best 80 % of ``sigma_rays`` rays spread round the ball, of each ray's best residual
     (e in steps of ``e_step_px``): a parabola through σ0·``sigma_rel`` (the bracket moved
-    while the minimum is at its end, at most twice), then one through ±2 % around it. With that σ the edges are located
-    in steps of ``fine_step_px`` (over the span of the coarse minima), each minimum
-    refined by a parabola. Colour profiles (C > 1) are first projected, per ray, on the
-    colour step across the edge (outside − inside mean): the model is linear, so the
-    projection is the same model with the full contrast in one channel.
+    while the minimum is at its end, at most twice), then one through ±2 % around it.
+    With that σ the edges are located in steps of ``fine_step_px`` (over the span of the
+    coarse minima), each minimum refined by a parabola. Colour profiles (C > 1) are
+    first projected, per ray, on the colour step across the edge (outside − inside
+    mean): the model is linear, so the projection is the same model with the full
+    contrast in one channel.
     ``curvature``: add back the inward shift σ²/(2e) of a curved edge under a 2-D blur
     (the model is 1-D; to first order, the 2-D blur of a radial profile is the 1-D blur
     read σ²/(2s) further out).

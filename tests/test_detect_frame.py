@@ -33,11 +33,12 @@ def run(s: SensorSpec, img: np.ndarray, **kw: object) -> Observation:
 
 
 # tolerances: 3D centre error as a fraction of range (rgb/mono target 0.2 % median);
-# IR is blurred and limb-darkened (documented bias ~0.7 %); depth in millimetres.
+# IR is blurred and limb-darkened: the edge model takes it from 0.79 % median (1.3 %
+# worst) with gradient peaks to 0.16 % (0.47 %) here; depth in millimetres.
 LIMITS = {
     "rgb": (0.002, 0.006),
     "mono": (0.002, 0.02),  # a half-contrast silhouette (wall of the same grey) ~1.7 %
-    "ir": (0.015, 0.03),
+    "ir": (0.004, 0.012),
 }
 
 
@@ -64,6 +65,29 @@ def test_intensity_known_answer(lab_rig: Rig, name: str) -> None:
     med, worst = LIMITS[name]
     assert np.median(rel) < med, rel
     assert max(rel) < worst, rel
+
+
+def test_ir_range_bias_at_2m(lab_rig: Rig) -> None:
+    """The limb-darkened IR ball at 2 m (18 px radius), 12 seeded frames: the signed
+    range error's median is within 0.15 % (3 mm) with the edge model; the gradient-peak
+    silhouette alone reads it 0.4-0.6 % too far (measured 0.56 %)."""
+    s = lab_rig.sensor("ir")
+    rng = np.random.default_rng(21)
+    dirs = [c / np.linalg.norm(c) for c in centres_in_view(s, 12, seed=4, z_range=(1.8, 2.0))]
+    imgs = [capture.render_frame(s, 2.0 * u, R, rng=rng, clutter="moderate") for u in dirs]
+
+    def range_errors(cfg: DetectConfig) -> list[float]:
+        out = []
+        for i, img in enumerate(imgs):
+            obs = run(s, img, seed=i, config=cfg)
+            assert obs.detected and obs.centre_m is not None, obs.detail
+            out.append(float(np.linalg.norm(obs.centre_m)) - 2.0)
+        return out
+
+    model = range_errors(DetectConfig())
+    grad = range_errors(DetectConfig(edge_model=()))
+    assert abs(float(np.median(model))) < 0.0015 * 2.0, model
+    assert 0.004 * 2.0 < float(np.median(grad)) < 0.008 * 2.0, grad
 
 
 def test_rgb_exact_render_is_very_accurate(lab_rig: Rig) -> None:

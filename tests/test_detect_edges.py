@@ -1,0 +1,147 @@
+"""The per-ray edge-model locator (detect.refine.model_edges) on profiles and images
+whose edge is known analytically: a limb-darkened disc (radiance a + b·cos θ, the
+simulator's IR ball), a Lambertian-like rim and a flat disc, convolved with a Gaussian.
+The truth is computed independently of the locator's quadrature (adaptive quad, or
+supersampled area integration in 2-D)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from scipy.integrate import quad
+
+from detect.refine import (
+    edge_model_basis,
+    model_edges,
+    radial_edges,
+    sample_rays,
+    smooth,
+)
+
+
+def blurred_profile(
+    s: float, e: float, sigma: float, a: float, b: float, c: float, d: float = 0.0
+) -> float:
+    """∫ N(s − u; σ) f(u) du of f = b outside e, a + d·(u − e) + c·√(1 − (u/e)²) inside,
+    by adaptive quadrature (split at the edge)."""
+
+    def g(u: float) -> float:
+        f = b if u > e else a + d * (u - e) + c * math.sqrt(max(0.0, 1.0 - (u / e) ** 2))
+        return f * math.exp(-0.5 * ((s - u) / sigma) ** 2) / (sigma * math.sqrt(2 * math.pi))
+
+    lo, hi = s - 9 * sigma, s + 9 * sigma
+    total = 0.0
+    if lo < e:
+        total += quad(g, lo, min(e, hi), limit=200, epsabs=1e-10)[0]
+    if hi > e:
+        total += quad(g, max(e, lo), hi, limit=200, epsabs=1e-10)[0]
+    return total
+
+
+@pytest.mark.parametrize(("e", "sigma"), [(9.0, 0.9), (18.3, 1.15), (40.7, 1.6)])
+def test_sqrt_column_matches_quadrature(e: float, sigma: float) -> None:
+    radii = np.arange(e - 4.0, e + 4.01, 0.5)
+    basis = edge_model_basis(radii, np.array([e]), sigma)[0]  # (n, 3)
+    sq = np.array([blurred_profile(s, e, sigma, 0.0, 0.0, 1.0) for s in radii])
+    step = np.array([blurred_profile(s, e, sigma, 0.0, 1.0, 0.0) for s in radii])
+    np.testing.assert_allclose(basis[:, 0], 1.0)
+    np.testing.assert_allclose(basis[:, 1], step, atol=1e-7)
+    np.testing.assert_allclose(basis[:, 2], sq, atol=1e-4)  # of a unit √ term
+    ramp = edge_model_basis(radii, np.array([e]), sigma, ramp=True)[0, :, 3]
+    lin = np.array([blurred_profile(s, e, sigma, 0.0, 0.0, 0.0, 1.0) for s in radii])
+    np.testing.assert_allclose(ramp, lin, atol=1e-6)
+
+
+@pytest.mark.parametrize(
+    ("name", "a", "b", "c"),
+    [
+        ("limb-darkened, brighter than the wall", 150.0, 60.0, 40.0),
+        ("limb-darkened, darker than the wall", 40.0, 200.0, 25.0),
+        ("flat disc (a blurred step)", 180.0, 50.0, 0.0),
+    ],
+)
+def test_locates_the_analytic_edge_on_a_1d_profile(name: str, a: float, b: float, c: float) -> None:
+    e_true, sigma = 18.3, 1.15
+    radii = np.arange(14.0, 22.01, 0.5)
+    y = np.array([blurred_profile(s, e_true, sigma, a, b, c) for s in radii])
+    m = model_edges(y[None, :], radii, 18.0, sigma0_px=1.0, curvature=False)
+    assert m.ok[0], name
+    assert abs(m.radius_px[0] - e_true) < 0.003, (name, m.radius_px[0])
+    assert abs(m.sigma_px - sigma) < 0.01, (name, m.sigma_px)
+    # the gradient peak of the same profile sits inside the edge when the limb term is on
+    fine = np.arange(14.0, 22.0, 0.01)
+    yf = np.interp(fine, radii, y)
+    peak = fine[np.argmax(np.abs(np.gradient(yf, fine)))]
+    if c > 0:
+        assert peak < e_true - 0.04, (name, peak)
+
+
+def test_noise_is_unbiased_and_per_ray_scatter_small() -> None:
+    rng = np.random.default_rng(5)
+    e_true, sigma = 18.3, 1.2
+    radii = np.arange(14.0, 22.01, 0.5)
+    y = np.array([blurred_profile(s, e_true, sigma, 190.0, 90.0, 45.0) for s in radii])
+    noisy = y[None, :] + rng.normal(0.0, 2.0, (300, radii.size))  # 2 grey levels
+    m = model_edges(noisy, radii, 18.0, sigma0_px=1.0, curvature=False)
+    assert np.mean(m.ok) > 0.95
+    err = m.radius_px[m.ok] - e_true
+    assert abs(np.median(err)) < 0.02
+    assert np.std(err) < 0.12  # px per ray at a 100-grey-level step
+    assert abs(m.sigma_px - sigma) < 0.05
+
+
+def test_colour_profiles_whose_channels_move_apart() -> None:
+    e_true, sigma = 25.6, 1.0
+    radii = np.arange(21.0, 30.01, 0.5)
+    up = np.array([blurred_profile(s, e_true, sigma, 200.0, 80.0, 30.0) for s in radii])
+    down = np.array([blurred_profile(s, e_true, sigma, 20.0, 120.0, 10.0) for s in radii])
+    flat = np.full(radii.size, 90.0)
+    prof = np.stack([up, down, flat], axis=1)[None]  # (1, n, 3): grey sum nearly flat
+    m = model_edges(prof, radii, 25.0, sigma0_px=1.0, curvature=False)
+    assert m.ok[0] and abs(m.radius_px[0] - e_true) < 0.005
+
+
+def limb_darkened_disc(
+    shape: tuple[int, int], cx: float, cy: float, e: float, limb: float = 0.2, ss: int = 8
+) -> np.ndarray:
+    """float32 image of a disc of radius e (px) at (cx, cy), radiance (1 − limb) +
+    limb·cos θ (×200 grey levels) on a 60-grey-level wall, each pixel the mean of ss×ss
+    samples."""
+    h, w = shape
+    off = (np.arange(ss) + 0.5) / ss - 0.5
+    ys = (np.arange(h)[:, None] + off[None, :]).ravel()
+    xs = (np.arange(w)[:, None] + off[None, :]).ravel()
+    rho2 = ((xs[None, :] - cx) ** 2 + (ys[:, None] - cy) ** 2) / (e * e)
+    inside = rho2 < 1.0
+    cos = np.sqrt(np.clip(1.0 - rho2, 0.0, None))
+    val = np.where(inside, 200.0 * (1.0 - limb + limb * cos), 60.0)
+    return val.reshape(h, ss, w, ss).mean(axis=(1, 3)).astype(np.float32)
+
+
+@pytest.mark.parametrize(("e", "limb"), [(12.4, 0.2), (18.0, 0.2), (30.7, 0.2), (18.0, 0.0)])
+def test_2d_limb_darkened_disc_radius(e: float, limb: float) -> None:
+    """Area-sampled disc, camera blur σ 0.8 px, the detector's own σ 0.8 px smoothing:
+    the model (with the curvature shift added back) finds the radius to < 0.03 px (the
+    residue is the pixel grid's: ~0.015 px per ray); for the limb-darkened disc the
+    gradient peak is > 0.04 px short."""
+    import cv2
+
+    size = int(2 * e + 24)
+    cx, cy = 0.5 * size + 0.37, 0.5 * size - 0.21
+    img = limb_darkened_disc((size, size), cx, cy, e, limb=limb)
+    img = np.asarray(cv2.GaussianBlur(img, (0, 0), 0.8), dtype=np.float32)
+    sm = smooth(img)
+    grad = radial_edges(
+        sm, cx, cy, e, n_rays=96, r_lo=0.8, r_hi=1.2, step_px=0.25, measure_blur=True
+    )
+    r_grad = np.hypot(grad.pts_px[:, 0] - cx, grad.pts_px[:, 1] - cy)
+    radii = np.arange(e - 4.0, e + 4.01, 0.5)
+    m = model_edges(sample_rays(sm, cx, cy, grad.phi, radii), radii, e, sigma0_px=grad.blur_px)
+    assert np.all(m.ok)
+    assert abs(float(np.median(m.radius_px)) - e) < 0.03, np.median(m.radius_px) - e
+    # σ: √(0.8² + 0.8² + 1/12) for the two Gaussians and the pixel's area, about
+    assert abs(m.sigma_px - math.sqrt(1.28 + 1 / 12)) < 0.1
+    if limb > 0:
+        assert float(np.median(r_grad)) < e - 0.04, np.median(r_grad) - e
