@@ -84,7 +84,7 @@ def combine_svd(rotations: npt.ArrayLike, weights: npt.ArrayLike | None = None) 
 
 
 POLAR_MAX_ITER = 30
-POLAR_TOL = 1e-9
+POLAR_TOL = 1e-7
 """Newton step size below which the polar iteration has converged (it is quadratic:
 the next error is ~step²/2, far below float64 resolution)."""
 POLAR_MIN_DET = 1e-6
@@ -94,44 +94,54 @@ _NEXT = [1, 2, 0]
 _PREV = [2, 0, 1]
 
 
+def _cofactor(x: Array, out: Array) -> Array:
+    """Cofactor matrices of SoA (3, 3, n) ``x`` into ``out``: row i = row i+1 × row i+2."""
+    for i in range(3):
+        u, v = x[(i + 1) % 3], x[(i + 2) % 3]
+        for j in range(3):
+            j1, j2 = (j + 1) % 3, (j + 2) % 3
+            np.multiply(u[j1], v[j2], out=out[i, j])
+            out[i, j] -= u[j2] * v[j1]
+    return out
+
+
 def _polar_newton(x: Array) -> tuple[Array, npt.NDArray[np.bool_]]:
     """Orthogonal polar factor of SoA (3, 3, n) matrices by scaled Newton iteration.
 
     ``X ← (ζX + X⁻ᵀ/ζ)/2`` with Higham's Frobenius scaling ζ = (‖X⁻¹‖/‖X‖)^½
-    while the step is large, then unscaled (quadratic convergence). Returns the
-    factors and a mask of the columns that converged within ``POLAR_MAX_ITER``.
+    while any step is large, then unscaled (quadratic convergence), all
+    columns together until every step is below ``POLAR_TOL``; every array is
+    preallocated (no per-iteration temporaries). Returns the factors and a
+    mask of the columns that converged within ``POLAR_MAX_ITER``.
     """
     x = x.copy()
-    n = x.shape[-1]
-    active = np.arange(n)
-    done = np.zeros(n, dtype=bool)
-    xa = x
+    nxt = np.empty_like(x)
+    det = np.empty(x.shape[-1])
+    zeta = np.empty_like(det)
+    step = np.full_like(det, np.inf)
     scale = True
     for _ in range(POLAR_MAX_ITER):
-        xp, xq = xa[_NEXT], xa[_PREV]
-        cof = xp[:, _NEXT] * xq[:, _PREV] - xp[:, _PREV] * xq[:, _NEXT]  # rows: cross products
-        det = np.einsum("jn,jn->n", xa[0], cof[0])
-        inv_t = cof / det
+        _cofactor(x, nxt)
+        np.einsum("jn,jn->n", x[0], nxt[0], out=det)
+        nxt /= det  # X⁻ᵀ = cof(X) / det(X)
         if scale:
-            zeta = np.sqrt(
-                np.sqrt(np.einsum("ijn,ijn->n", inv_t, inv_t) / np.einsum("ijn,ijn->n", xa, xa))
-            )
-            new = 0.5 * (zeta * xa + inv_t / zeta)
-        else:
-            new = 0.5 * (xa + inv_t)
-        diff = new - xa
-        step = np.sqrt(np.einsum("ijn,ijn->n", diff, diff))
-        x[:, :, active] = new
-        if not scale:
-            ok = step < POLAR_TOL
-            done[active[ok]] = True
-            if ok.all():
-                break
-            active, xa = active[~ok], new[:, :, ~ok]
-        else:
-            xa = new
-            scale = bool(step.max() >= 1e-2)
-    return x, done
+            np.einsum("ijn,ijn->n", nxt, nxt, out=zeta)
+            zeta /= np.einsum("ijn,ijn->n", x, x, out=det)
+            np.sqrt(zeta, out=zeta)
+            np.sqrt(zeta, out=zeta)
+            nxt /= zeta
+            x *= zeta
+        nxt += x
+        nxt *= 0.5
+        if scale:
+            x /= zeta
+        x -= nxt
+        np.sqrt(np.einsum("ijn,ijn->n", x, x, out=step), out=step)
+        x, nxt = nxt, x
+        if not scale and step.max() < POLAR_TOL:
+            break
+        scale = scale and step.max() >= 1e-2
+    return x, step < POLAR_TOL
 
 
 def combine_svd_polar(rotations: npt.ArrayLike, weights: npt.ArrayLike | None = None) -> Array:
@@ -146,21 +156,23 @@ def combine_svd_polar(rotations: npt.ArrayLike, weights: npt.ArrayLike | None = 
     """
     r = _check_rotations(rotations)
     w = _normalised_weights(weights, r.shape[:-2])
-    summed = np.einsum("...k,...kij->...ij", w, r)
-    batch = summed.shape[:-2]
-    m = np.ascontiguousarray(np.moveaxis(summed.reshape(-1, 3, 3), 0, -1))  # (3, 3, n)
-    det = np.linalg.det(summed.reshape(-1, 3, 3))
+    batch = r.shape[:-3]
+    m = np.einsum("...k,...kij->ij...", w, r).reshape(3, 3, -1)  # SoA (3, 3, n)
+    det = np.einsum("jn,jn->n", m[0], _cofactor(m, np.empty_like(m))[0])
     norm = np.sqrt(np.einsum("ijn,ijn->n", m, m))
     good = det > POLAR_MIN_DET * norm**3
-    out = np.empty_like(m)
-    if good.any():
+    if good.all():
+        out, converged = _polar_newton(m)
+        good = converged
+    else:
+        out = np.empty_like(m)
         polar, converged = _polar_newton(m[:, :, good])
         out[:, :, good] = polar
         good[np.flatnonzero(good)[~converged]] = False
-    result = np.moveaxis(out, -1, 0)
+    result = np.moveaxis(out, -1, 0)  # (n, 3, 3) view
     if not good.all():
-        result[~good] = project_to_rotation(summed.reshape(-1, 3, 3)[~good])
-    return np.asarray(result.reshape(*batch, 3, 3), dtype=np.float64)
+        result[~good] = project_to_rotation(np.moveaxis(m[:, :, ~good], -1, 0))
+    return result.reshape(*batch, 3, 3)
 
 
 def euler_mean_angles(
