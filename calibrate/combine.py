@@ -115,6 +115,8 @@ def _polar_newton(x: Array) -> tuple[Array, npt.NDArray[np.bool_]]:
     mask of the columns that converged within ``POLAR_MAX_ITER``.
     """
     x = x.copy()
+    if x.shape[-1] == 0:
+        return x, np.ones(0, dtype=bool)
     nxt = np.empty_like(x)
     det = np.empty(x.shape[-1])
     zeta = np.empty_like(det)

@@ -328,6 +328,8 @@ def sample_paths(
     sigma_m: float,
     standard_noise: Array,
     sharing: Sharing = Sharing.INDEPENDENT,
+    *,
+    reference: bool = False,
 ) -> tuple[Array, Array]:
     """Noisy path products for one chunk of samples.
 
@@ -336,6 +338,8 @@ def sample_paths(
     ``(Δx, Δy, Δz, Δφ, Δθ, Δψ)``, scaled here by ``sigma_m`` / ``sigma_rad``
     (``n_slots`` = :func:`n_noise_slots`). Returns rotations (C, K, 3, 3) and
     translations (C, K, 3) in metres of the K path products ⁰T_target^k.
+    The fast path (:func:`_sample_fast`, float32 trigonometry of the noise
+    angles only) is the default; ``reference=True`` is the all-float64 one.
     """
     poses = np.asarray(poses_xyz_rpy, dtype=np.float64)
     plan = _make_plan(paths, sharing)
@@ -346,7 +350,13 @@ def sample_paths(
         )
     nominal = _plan_nominal(plan, poses)
     z = np.ascontiguousarray(np.moveaxis(standard_noise, -1, 0))
-    return _sample(plan, nominal, sigma_rad, sigma_m, z)
+    if reference:
+        return _sample(plan, nominal, sigma_rad, sigma_m, z)
+    fp = _compile_plan(plan, nominal)
+    z = z[:, fp.slot_order]
+    ws = _Workspace(fp, z.shape[-1])
+    r, t = _sample_fast(fp, ws, sigma_rad, sigma_m, z, z[3:].astype(np.float32))
+    return np.ascontiguousarray(_soa_view(r)), np.ascontiguousarray(t.transpose(2, 1, 0))
 
 
 def _plan_nominal(plan: _Plan, poses: Array) -> Array:
@@ -608,6 +618,8 @@ class _Workspace:
         self.c = c
         self.d32 = np.empty((3, s, c), dtype=np.float32)
         self.trig32 = np.empty((3, s, c), dtype=np.float32)
+        self.half_s = np.empty((3, s, c))
+        self.half_c = np.empty((3, s, c))
         self.cos = np.empty((3, s, c))
         self.sin = np.empty((3, s, c))
         self.tmp = np.empty((3, s, c))
@@ -644,30 +656,45 @@ def _sample_fast(
     """Fast :func:`_sample`: SoA rotations (3, 3, K, C) and translations (3, K, C) in ``ws``.
 
     ``z``: (6, n_slots, C) float64 standard noise; ``z_angles32``: its angle
-    rows ``z[3:]`` as float32. Only the trigonometry of the *noise* angles Δ
-    is float32 (≈9× faster than float64 here): ``cos(a₀ + Δ) = cos a₀ cos Δ −
-    sin a₀ sin Δ`` (the sine alike) with the nominal ``cos a₀, sin a₀`` and
-    everything after it in float64, so zero noise gives the float64 nominal
-    exactly and the rounding error of a noisy entry is ~6·10⁻⁸·|Δ|. The
+    rows ``z[3:]`` as float32. Only the trigonometry of the *half noise
+    angles* Δ/2 is float32 (≈9× faster than float64 here); the angle addition
+    with the float64 nominal ``cos a₀, sin a₀`` (formulas in the body) and
+    everything after it is float64. So zero noise gives the float64 nominal
+    exactly, and a noisy cos/sin is off by ~10⁻⁷·|Δ| (float32's relative
+    error on sin(Δ/2)), not by float32's resolution of numbers near 1. The
     returned arrays are overwritten by the next call with the same ``ws``.
     """
     ns = fp.n_slots
-    np.multiply(z_angles32, np.float32(sigma_rad), out=ws.d32)
-    cos_a, sin_a, tmp = ws.cos, ws.sin, ws.tmp
-    np.cos(ws.d32, out=ws.trig32)
-    cos_a[...] = ws.trig32
+    # s = sin(Δ/2), c = cos(Δ/2) in float32, then exactly (float64):
+    # cos(a₀+Δ) = cos a₀ − 2s·sin(a₀+Δ/2),  sin(a₀+Δ) = sin a₀ + 2s·cos(a₀+Δ/2),
+    # sin(a₀+Δ/2) = cos a₀·s + sin a₀·c,    cos(a₀+Δ/2) = cos a₀·c − sin a₀·s.
+    np.multiply(z_angles32, np.float32(0.5 * sigma_rad), out=ws.d32)
+    half_s, half_c, tmp = ws.half_s, ws.half_c, ws.tmp
     np.sin(ws.d32, out=ws.trig32)
-    sin_a[...] = ws.trig32
+    half_s[...] = ws.trig32
+    np.cos(ws.d32, out=ws.trig32)
+    half_c[...] = ws.trig32
+    cos_a, sin_a = ws.cos, ws.sin
     for a in range(N_ANGLES):
+        s, c, u, v = half_s[a], half_c[a], tmp[0], tmp[1]
         if fp.angle_offset[a]:
             c0, s0 = fp.nominal_cos[a], fp.nominal_sin[a]
-            cos_d, sin_d = tmp[0], tmp[1]
-            cos_d[...] = cos_a[a]
-            sin_d[...] = sin_a[a]
-            np.multiply(c0, cos_d, out=cos_a[a])
-            cos_a[a] -= np.multiply(s0, sin_d, out=tmp[2])
-            np.multiply(s0, cos_d, out=sin_a[a])
-            sin_a[a] += np.multiply(c0, sin_d, out=tmp[2])
+            np.multiply(c0, s, out=u)
+            u += np.multiply(s0, c, out=tmp[2])
+            np.multiply(c0, c, out=v)
+            v -= np.multiply(s0, s, out=tmp[2])
+            np.multiply(s, u, out=cos_a[a])
+            cos_a[a] *= -2.0
+            cos_a[a] += c0
+            np.multiply(s, v, out=sin_a[a])
+            sin_a[a] *= 2.0
+            sin_a[a] += s0
+        else:
+            np.multiply(s, s, out=cos_a[a])
+            cos_a[a] *= -2.0
+            cos_a[a] += 1.0
+            np.multiply(s, c, out=sin_a[a])
+            sin_a[a] *= 2.0
     pool_r, pool_t = ws.pool_r, ws.pool_t
     rpy_matrix_soa(
         (cos_a[0], sin_a[0]), (cos_a[1], sin_a[1]), (cos_a[2], sin_a[2]), pool_r[:, :, :ns], tmp

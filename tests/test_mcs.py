@@ -264,3 +264,131 @@ def test_bad_input_names_the_problem(kwargs: dict[str, object], message: str) ->
 
 def test_pdf_enum_values() -> None:
     assert {p.value for p in Pdf} == {"gaussian", "uniform", "uniform-width"}
+
+
+# --------------------------------------------------------------------------- fast path (issue #4)
+
+# Five sensors with non-zero nominal θ and ψ (the angle-addition branch of every
+# angle) and 16 paths (gathers that are index arrays, not slices).
+POSES5 = np.array(
+    [
+        [0.5, -1.0, 0.2, 30 * DEG, 10 * DEG, -5 * DEG],
+        [0.3, 1.0, 0.1, -40 * DEG, 0.0, 20 * DEG],
+        [1.0, 0.2, 0.5, 10 * DEG, -15 * DEG, 0.0],
+        [-0.4, 0.6, 0.0, 170 * DEG, 5 * DEG, 175 * DEG],
+    ]
+)
+
+
+@pytest.mark.parametrize(
+    "kwargs",
+    [
+        {},
+        {"sharing": "shared"},
+        {"sharing": "pairwise"},
+        {"max_length": 2, "pdf": "uniform"},
+        {"poses_xyz_rpy": POSES5, "target": 3},
+        {"poses_xyz_rpy": POSES5, "target": 2, "sharing": "shared", "max_length": 3},
+    ],
+)
+def test_fast_path_equals_float64_reference(kwargs: dict[str, object]) -> None:
+    """The fast path (float32 trigonometry of the noise angles, SoA products, Newton
+    polar combine) against the original all-float64 implementation on the same
+    draws: every statistic agrees to far below its Monte Carlo standard error
+    (< 1e-3 SE), i.e. float32 does not bias anything; the rows include σ = 0.5,
+    where the angles wrap and the sums of rotations get near-singular."""
+    n = 3_000
+    common = {"sigmas_rad": [0.01, 0.1, 0.5], "n_samples": n, "seed": 21, **kwargs}
+    fast = run_mcs(**common)  # type: ignore[arg-type]
+    ref = run_mcs(**common, reference=True)  # type: ignore[arg-type]
+    assert fast.paths == ref.paths
+    for f, r in zip(fast.rows, ref.rows, strict=True):
+        se_path = r.std / math.sqrt(n)  # SE of a mean; SE of a std is 1/√2 of it
+        np.testing.assert_array_less(np.abs(f.mean - r.mean), 1e-3 * se_path)
+        np.testing.assert_array_less(np.abs(f.std - r.std), 1e-3 * se_path)
+        for name in ("mean_svd", "std_svd", "std_euler"):
+            se = getattr(r, name.replace("mean", "std")) / math.sqrt(n)
+            np.testing.assert_array_less(np.abs(getattr(f, name) - getattr(r, name)), 1e-3 * se)
+
+
+def test_fast_sample_paths_close_to_reference_per_sample() -> None:
+    """Per sample, float32 noise trigonometry moves entries by ~1e-7·|Δ| (m, for t) only."""
+    paths = enumerate_paths(4, 0, 1)
+    rng = np.random.default_rng(7)
+    for sharing in Sharing:
+        z = rng.standard_normal((n_noise_slots(paths, sharing), 500, 6))
+        for sigma in (1e-3, 0.5):
+            r, t = sample_paths(atlascar2_poses(), paths, sigma, sigma, z, sharing)
+            r0, t0 = sample_paths(
+                atlascar2_poses(), paths, sigma, sigma, z, sharing, reference=True
+            )
+            assert r.shape == r0.shape and t.shape == t0.shape
+            np.testing.assert_allclose(r, r0, rtol=0, atol=1e-5 * sigma)
+            np.testing.assert_allclose(t, t0, rtol=0, atol=1e-5 * sigma)
+
+
+def test_rpy_matrix_soa_equals_rpy_matrix() -> None:
+    from calibrate.mcs import rpy_matrix_soa
+    from calibrate.transforms import rpy_matrix
+
+    a = np.random.default_rng(3).uniform(-math.pi, math.pi, (3, 4, 5))
+    soa = rpy_matrix_soa(*((np.cos(x), np.sin(x)) for x in a))  # type: ignore[misc]
+    np.testing.assert_allclose(
+        np.moveaxis(soa, (0, 1), (-2, -1)), rpy_matrix(a[0], a[1], a[2]), rtol=0, atol=1e-15
+    )
+
+
+def _random_rotations(
+    rng: np.random.Generator, shape: tuple[int, ...], spread: float
+) -> np.ndarray:
+    from calibrate.transforms import rpy_matrix
+
+    a = rng.normal(0.0, spread, (*shape, 3)) + np.array([0.6, -0.2, 0.3])
+    return rpy_matrix(a[..., 0], a[..., 1], a[..., 2])
+
+
+@pytest.mark.parametrize("spread", [0.0, 1e-6, 0.01, 0.3, 1.0, 3.0])
+def test_combine_svd_polar_equals_combine_svd(spread: float) -> None:
+    """Newton polar factor = the SVD's nearest rotation to ~1e-13, including sums that are
+    reflections or nearly singular (large spreads; those go to the SVD itself)."""
+    from calibrate.combine import combine_svd, combine_svd_polar
+
+    rng = np.random.default_rng(int(spread * 1000) + 1)
+    r = _random_rotations(rng, (4000, 5), spread)
+    np.testing.assert_allclose(combine_svd_polar(r), combine_svd(r), rtol=0, atol=1e-12)
+    w = rng.uniform(0.1, 2.0, 5)
+    np.testing.assert_allclose(combine_svd_polar(r, w), combine_svd(r, w), rtol=0, atol=1e-12)
+
+
+def test_combine_svd_polar_shapes_and_degenerate_sums() -> None:
+    from calibrate.combine import combine_svd, combine_svd_polar
+    from calibrate.transforms import rot_z
+
+    rng = np.random.default_rng(5)
+    r = _random_rotations(rng, (3, 2, 4), 0.5)  # two leading dimensions
+    np.testing.assert_allclose(combine_svd_polar(r), combine_svd(r), rtol=0, atol=1e-12)
+    one = r[0, 0]  # no leading dimension: (K, 3, 3)
+    np.testing.assert_allclose(combine_svd_polar(one), combine_svd(one), rtol=0, atol=1e-12)
+    # opposite rotations about z: the sum is singular (rank 1); det-corrected SVD result
+    pair = np.stack([rot_z(0.3), rot_z(0.3 + math.pi)])
+    np.testing.assert_allclose(combine_svd_polar(pair), combine_svd(pair), rtol=0, atol=1e-12)
+    # a reflection-valued sum: diag(1, 1, −1)-like mean of three rotations by π
+    flips = np.stack([np.diag([1.0, -1.0, -1.0]), np.diag([-1.0, 1.0, -1.0]), np.eye(3)])
+    got = combine_svd_polar(flips)
+    np.testing.assert_allclose(got, combine_svd(flips), rtol=0, atol=1e-12)
+    assert np.linalg.det(got) == pytest.approx(1.0)
+    # SoA views (what the MCS passes): same result as a contiguous copy
+    soa = np.ascontiguousarray(r[0].transpose(2, 3, 1, 0))
+    view = soa.transpose(3, 2, 0, 1)
+    np.testing.assert_allclose(combine_svd_polar(view), combine_svd(r[0]), rtol=0, atol=1e-12)
+
+
+def test_euler_mean_angles_is_what_combine_euler_averages() -> None:
+    from calibrate.combine import combine_euler, euler_mean_angles
+    from calibrate.transforms import rpy_angles
+
+    r = _random_rotations(np.random.default_rng(8), (3000, 5), 1.0)
+    mean = euler_mean_angles(rpy_angles(r))
+    wrapped = mean.copy()
+    wrapped[:, ::2] = np.remainder(mean[:, ::2] + math.pi, 2 * math.pi) - math.pi
+    np.testing.assert_allclose(wrapped, rpy_angles(combine_euler(r)), rtol=0, atol=1e-12)
