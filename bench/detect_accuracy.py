@@ -9,15 +9,25 @@ to 0.5–9 m so 8 m is searched. Per cell:
 
 * ``recall``: detected with a 3D centre error < 5 % of the range;
 * ``false``: detected but wrong (error ≥ 5 %), plus detections on frames without a ball;
-* ``med %``: median 3D centre error as a percentage of the range; ``med mm`` the same in mm.
+* ``med %``: median 3D centre error as a percentage of the range; ``med mm`` the same in mm;
+  ``range %``: median signed range error (positive: too far).
 
-Usage: ``.venv/bin/python bench/detect_accuracy.py [--frames 12] [--quick]``
+``--why``: for every ball frame that is not a correct detection, whether the coarse
+stage (the model's candidates at the ``auto`` confidence, Hough's) offered a circle near
+the true one (centre within 0.35 r, radius within 30 %), and if so what the refinement
+and verification of the nearest such candidate said (the rejection reason, numbers
+stripped), or that it passed there but another candidate or the budget won.
+
+Usage: ``.venv/bin/python bench/detect_accuracy.py [--frames 12] [--quick] [--why]
+[--sensors ir,rgb] [--clutter moderate] [--detectors auto] [--no-edge-model]``
 """
 
 from __future__ import annotations
 
 import argparse
+import collections
 import dataclasses
+import re
 import sys
 import time
 from pathlib import Path
@@ -28,7 +38,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 import capture
-from detect import default_model_path, detect_frame, load_model
+from detect import DetectConfig, default_model_path, detect_frame, load_model
 from schemas import load_rig
 
 REPO = Path(__file__).resolve().parent.parent
@@ -59,6 +69,60 @@ def centres_at(s: Any, dist_m: float, n: int, rng: np.random.Generator) -> list[
     return out
 
 
+def true_circle(s: Any, c: Any) -> tuple[float, float, float]:
+    """The ball's image circle (distorted px): a circle through its projected rim."""
+    from detect.refine import fit_circle
+
+    return fit_circle(capture.project_points(s, capture.sphere_rim_points(c, R, 180)))
+
+
+def diagnose(s: Any, img: Any, c: Any, model: Any, hint: Any, seed: int, cfg: DetectConfig) -> str:
+    """Why a ball frame was missed: no coarse candidate near the true circle, or what
+    the nearest one's refinement said (see the module docstring)."""
+    from detect.coarse import coarse_candidates, intensity_u8
+    from detect.frame import _check_image, _Fit, _Frame, _refine, reason_name
+    from schemas.rig import Modality
+
+    tx, ty, tr = true_circle(s, c)
+    image, _ = _check_image(s, img)
+    assert image is not None
+    cands = []
+    if model is not None:
+        u8 = intensity_u8(s, image, None)
+        cands += [
+            ("onnx", k) for k in model.detect(u8, image) if k.score >= cfg.onnx_min_confidence
+        ]
+    gray = intensity_u8(s, image, hint if s.modality is Modality.RGB else None)
+    polarity = 1 if (s.modality is Modality.RGB and hint is not None) else 0
+    cands += [("hough", k) for k in coarse_candidates(s, gray, R, polarity=polarity)]
+    near = [
+        (np.hypot(k.cx - tx, k.cy - ty) / tr, src, k)
+        for src, k in cands
+        if np.hypot(k.cx - tx, k.cy - ty) < 0.35 * tr and abs(k.r / tr - 1.0) < 0.3
+    ]
+    if not near:
+        return "no coarse candidate near the ball"
+    near.sort(key=lambda t: t[0])
+    _, src, k = near[0]
+    fr = _Frame(
+        sensor=s,
+        image=image,
+        is_depth=s.modality is Modality.DEPTH,
+        radius_m=R,
+        config=cfg,
+        rng=np.random.default_rng(seed),
+        f_px=0.5 * float(s.camera_matrix[0, 0] + s.camera_matrix[1, 1]),
+        hint_rgb=hint if s.modality is Modality.RGB and image.ndim == 3 else None,
+    )
+    res = _refine(fr, k)
+    if isinstance(res, _Fit):
+        e = float(np.linalg.norm(res.centre_m - c))
+        ok = "right" if e < 0.05 * float(np.linalg.norm(c)) else "wrong"
+        return f"{src} candidate passes alone ({ok} centre); another candidate or the budget won"
+    detail = re.sub(r"-?\d+(\.\d+)?", "#", res[1])
+    return f"{src} candidate rejected: {reason_name(res[0])}: {detail}"
+
+
 def main(argv: list[str] | None = None) -> int:
     import cv2
 
@@ -66,13 +130,24 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--frames", type=int, default=12, help="frames per cell")
     p.add_argument("--quick", action="store_true", help="moderate clutter only, 3 distances")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--sensors", default="", help="comma-separated sensor names (default all)")
+    p.add_argument("--clutter", default="", help="comma-separated clutter levels")
+    p.add_argument("--detectors", default="", help="comma-separated: hough, auto")
+    p.add_argument("--no-edge-model", action="store_true", help="gradient-peak silhouettes only")
+    p.add_argument("--why", action="store_true", help="diagnose every missed ball frame")
     args = p.parse_args(argv)
+    cfg = DetectConfig(edge_model=()) if args.no_edge_model else DetectConfig()
     cv2.setNumThreads(1)
     rig = load_rig(REPO / "rigs" / "lab4.yaml")
     model_path = default_model_path()
     model = load_model(model_path) if model_path is not None else None
     detectors = ["hough"] + (["auto"] if model is not None else [])
     clutters = ["moderate"] if args.quick else ["none", "moderate", "high"]
+    if args.clutter:
+        clutters = args.clutter.split(",")
+    if args.detectors:
+        detectors = [d for d in args.detectors.split(",") if d == "hough" or model is not None]
+    why: dict[tuple[str, str, str], collections.Counter[str]] = {}
     t0 = time.perf_counter()
     print(
         f"detection accuracy vs simulator ground truth, lab4 sensors, {args.frames} frames/cell, "
@@ -80,9 +155,12 @@ def main(argv: list[str] | None = None) -> int:
     )
     print(
         f"{'sensor':<6} {'detector':<8} {'clutter':<9} {'range':>6} {'ball px':>7} "
-        f"{'recall':>7} {'false':>6} {'med %':>7} {'p90 %':>7} {'med mm':>7} {'ms':>6}"
+        f"{'recall':>7} {'false':>6} {'med %':>7} {'p90 %':>7} {'med mm':>7} {'range %':>8} "
+        f"{'ms':>6}"
     )
     for s0 in rig.sensors:
+        if args.sensors and s0.name not in args.sensors.split(","):
+            continue
         s = dataclasses.replace(s0, working_range_m=(0.5, 9.0))
         if s.modality == "depth":
             dists = [1.0, 2.0, 3.0, 4.0] if not args.quick else [1.0, 2.0, 4.0]
@@ -98,37 +176,55 @@ def main(argv: list[str] | None = None) -> int:
                     img = capture.render_frame(
                         s, [0, 0, 2.0], R, rng=rng, clutter=clutter, visible=False
                     )
-                    o = detect_frame(s, img, R, detector=det, model=model, hint_rgb=hint, seed=i)
+                    o = detect_frame(
+                        s, img, R, detector=det, model=model, hint_rgb=hint, seed=i, config=cfg
+                    )
                     empty_false += int(o.detected)
                 for dist in dists:
                     cs = centres_at(s, dist, args.frames, rng)
-                    errs, rel, ok, wrong, ms = [], [], 0, 0, []
+                    errs, rel, rng_err, ok, wrong, ms = [], [], [], 0, 0, []
                     for i, c in enumerate(cs):
                         img = capture.render_frame(s, c, R, rng=rng, clutter=clutter)
                         o = detect_frame(
-                            s, img, R, detector=det, model=model, hint_rgb=hint, seed=i
+                            s, img, R, detector=det, model=model, hint_rgb=hint, seed=i, config=cfg
                         )
                         ms.append(o.elapsed_s * 1e3)
-                        if not o.detected or o.centre_m is None:
-                            continue
-                        e = float(np.linalg.norm(o.centre_m - c))
-                        if e < 0.05 * dist:
+                        e = (
+                            float(np.linalg.norm(o.centre_m - c))
+                            if o.detected and o.centre_m is not None
+                            else np.inf
+                        )
+                        if o.detected and o.centre_m is not None and e < 0.05 * dist:
                             ok += 1
                             errs.append(e * 1e3)
                             rel.append(100 * e / dist)
+                            rng_err.append(100 * (float(np.linalg.norm(o.centre_m)) / dist - 1))
                         else:
-                            wrong += 1
+                            wrong += int(o.detected)
+                            if args.why:
+                                key = (s.name, det, clutter)
+                                label = diagnose(s, img, c, model, hint, i, cfg)
+                                if o.detected:
+                                    label = "wrong detection; " + label
+                                why.setdefault(key, collections.Counter())[
+                                    f"{dist:.0f}m {label}"
+                                ] += 1
                     n = max(len(cs), 1)
                     r_px = s.camera_matrix[0, 0] * R / dist
                     med = f"{np.median(rel):7.3f}" if rel else f"{'-':>7}"
                     p90 = f"{np.percentile(rel, 90):7.3f}" if rel else f"{'-':>7}"
                     mm = f"{np.median(errs):7.2f}" if errs else f"{'-':>7}"
+                    rg = f"{np.median(rng_err):+8.3f}" if rng_err else f"{'-':>8}"
                     false = (wrong + empty_false) / (n + args.frames)
                     print(
                         f"{s.name:<6} {det:<8} {clutter:<9} {dist:>5.1f}m {r_px:>7.1f} "
-                        f"{ok / n:>7.1%} {false:>6.1%} {med} {p90} {mm} {np.median(ms):>6.1f}",
+                        f"{ok / n:>7.1%} {false:>6.1%} {med} {p90} {mm} {rg} {np.median(ms):>6.1f}",
                         flush=True,
                     )
+    for (name, det, clutter), counts in why.items():
+        print(f"missed ball frames, {name} {det} {clutter}:")
+        for label, k in sorted(counts.items()):
+            print(f"  {k:3d}  {label}")
     print(f"({time.perf_counter() - t0:.0f} s)")
     return 0
 

@@ -28,7 +28,15 @@ from detect.geometry import (
     pixels_to_rays,
     ransac_cone,
 )
-from detect.refine import Edges, model_edges, radial_edges, ransac_circle, sample_rays, smooth
+from detect.refine import (
+    SMOOTH_SIGMA_PX,
+    Edges,
+    model_edges,
+    radial_edges,
+    ransac_circle,
+    sample_rays,
+    smooth,
+)
 from schemas.gen import ballcal_pb2 as pb
 from schemas.rig import Modality, SensorSpec
 
@@ -74,7 +82,10 @@ class DetectConfig:
     ``edge_model_step_px``: profile sample spacing (px); ``edge_model_ramp``: add a
     linear inside term to the model; ``edge_model_min_rays``: fraction of the rim rays
     that must be located, and ``edge_model_min_inliers``: the refitted cone's inliers as
-    a fraction of the verified fit's, for the model's silhouette to replace it.
+    a fraction of the verified fit's, for the model's silhouette to replace it;
+    ``edge_model_min_radius_px``: smaller circles keep the gradient peaks (at 4.5 px the
+    model was measured worse); ``edge_model_max_shift_px``: largest median move of the
+    edges from the gradient peaks (the limb term moves them ~0.1-0.3 px).
     """
 
     time_budget_s: float = 0.200
@@ -102,6 +113,8 @@ class DetectConfig:
     edge_model_step_px: float = 0.5
     edge_model_min_rays: float = 0.5
     edge_model_min_inliers: float = 0.8
+    edge_model_min_radius_px: float = 5.5
+    edge_model_max_shift_px: float = 0.5
 
 
 @dataclass
@@ -380,6 +393,8 @@ def _precise(fr: _Frame, fit: _Fit) -> _Fit:
     p, cfg, s = fit.profile, fr.config, fr.sensor
     if p is None or s.modality.value not in cfg.edge_model:
         return fit
+    if p.rr < cfg.edge_model_min_radius_px:
+        return fit
     w = cfg.edge_model_window_px
     radii = np.arange(max(p.rr - w, 1.0), p.rr + w + 1e-9, cfg.edge_model_step_px)
     phi = p.edges.phi[p.use]
@@ -394,6 +409,13 @@ def _precise(fr: _Frame, fit: _Fit) -> _Fit:
     )
     ok = m.ok & np.isfinite(m.radius_px)
     if np.count_nonzero(ok) < max(12, cfg.edge_model_min_rays * phi.size):
+        return fit
+    # the profiles were smoothed with SMOOTH_SIGMA_PX: a narrower fitted blur is no edge
+    if m.sigma_px < SMOOTH_SIGMA_PX:
+        return fit
+    d = p.edges.pts_px[p.use] - np.array([p.cx, p.cy])
+    shift = float(np.median(m.radius_px[ok] - np.hypot(d[ok, 0], d[ok, 1])))
+    if abs(shift) > cfg.edge_model_max_shift_px:
         return fit
     u = np.stack([np.cos(phi[ok]), np.sin(phi[ok])], axis=1)
     pts = np.array([p.cx, p.cy]) + u * m.radius_px[ok][:, None] + p.offset
