@@ -332,7 +332,8 @@ def test_rpy_matrix_soa_equals_rpy_matrix() -> None:
     from calibrate.transforms import rpy_matrix
 
     a = np.random.default_rng(3).uniform(-math.pi, math.pi, (3, 4, 5))
-    soa = rpy_matrix_soa(*((np.cos(x), np.sin(x)) for x in a))  # type: ignore[misc]
+    cs = [(np.cos(x), np.sin(x)) for x in a]
+    soa = rpy_matrix_soa(cs[0], cs[1], cs[2])
     np.testing.assert_allclose(
         np.moveaxis(soa, (0, 1), (-2, -1)), rpy_matrix(a[0], a[1], a[2]), rtol=0, atol=1e-15
     )
