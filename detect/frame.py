@@ -75,16 +75,16 @@ class DetectConfig:
     is then of those, and at least ``min_rim_fraction`` of all rays must be on the cone.
     ``good_quality``: a fit at least this good (inlier fraction × contrast factor) ends
     the search; a poorer one is kept only if the later stages find nothing better.
-    ``edge_model``: modalities whose accepted silhouette is relocated by the per-ray edge
-    model (:func:`detect.refine.model_edges`; mono keeps the gradient peaks, which were
-    measured better there); ``edge_model_window_px``: profile half-length around the
-    circle (px); ``edge_model_search_px``: candidate edges within ± this of it (px);
-    ``edge_model_step_px``: profile sample spacing (px); ``edge_model_ramp``: add a
-    linear inside term to the model; ``edge_model_min_rays``: fraction of the rim rays
-    that must be located, and ``edge_model_min_inliers``: the refitted cone's inliers as
-    a fraction of the verified fit's, for the model's silhouette to replace it;
-    ``edge_model_min_radius_px``: smaller circles keep the gradient peaks (at 4.5 px the
-    model was measured worse); ``edge_model_max_shift_px``: largest median move of the
+    ``edge_model``: (modality, smallest circle radius in px) pairs whose accepted
+    silhouette is relocated by the per-ray edge model (:func:`detect.refine.model_edges`);
+    other modalities and smaller circles keep the gradient peaks, measured better there
+    (mono at every size, rgb under 10 px, IR at 4.5 px). ``edge_model_window_px``:
+    profile half-length around the circle (px); ``edge_model_search_px``: candidate
+    edges within ± this of it (px); ``edge_model_step_px``: profile sample spacing (px);
+    ``edge_model_ramp``: add a linear inside term to the model; ``edge_model_min_rays``:
+    fraction of the rim rays that must be located, and ``edge_model_min_inliers``: the
+    refitted cone's inliers as a fraction of the verified fit's, for the model's
+    silhouette to replace it; ``edge_model_max_shift_px``: largest median move of the
     edges from the gradient peaks (the limb term moves them ~0.1-0.3 px).
     """
 
@@ -106,14 +106,13 @@ class DetectConfig:
     min_edge_strength: float = 0.5
     min_rim_fraction: float = 0.35
     max_inner_ramp: float = 0.2
-    edge_model: tuple[str, ...] = ("rgb", "ir")
+    edge_model: tuple[tuple[str, float], ...] = (("rgb", 10.0), ("ir", 5.5))
     edge_model_window_px: float = 4.0
     edge_model_search_px: float = 1.5
     edge_model_ramp: bool = False
     edge_model_step_px: float = 0.5
     edge_model_min_rays: float = 0.5
     edge_model_min_inliers: float = 0.8
-    edge_model_min_radius_px: float = 5.5
     edge_model_max_shift_px: float = 0.5
 
 
@@ -391,9 +390,8 @@ def _precise(fr: _Frame, fit: _Fit) -> _Fit:
     inliers than ``edge_model_min_inliers`` × the verified one's.
     """
     p, cfg, s = fit.profile, fr.config, fr.sensor
-    if p is None or s.modality.value not in cfg.edge_model:
-        return fit
-    if p.rr < cfg.edge_model_min_radius_px:
+    min_r = dict(cfg.edge_model).get(s.modality.value)
+    if p is None or min_r is None or p.rr < min_r:
         return fit
     w = cfg.edge_model_window_px
     radii = np.arange(max(p.rr - w, 1.0), p.rr + w + 1e-9, cfg.edge_model_step_px)

@@ -374,7 +374,8 @@ def model_edges(
     (e in steps of ``e_step_px``): a parabola through σ0·``sigma_rel`` (the bracket moved
     while the minimum is at its end, at most twice), then one through ±2 % around it.
     With that σ the edges are located in steps of ``fine_step_px`` (over the span of the
-    coarse minima), each minimum refined by a parabola. Colour profiles (C > 1) are
+    σ rays' coarse minima ± 3 coarse steps; a ray whose minimum falls outside is not
+    located), each minimum refined by a parabola. Colour profiles (C > 1) are
     first projected, per ray, on the colour step across the edge (outside − inside
     mean): the model is linear, so the projection is the same model with the full
     contrast in one channel.
@@ -430,18 +431,17 @@ def model_edges(
             if c2 <= 0:
                 break
             sg = float(np.clip(-c1 / (2 * c2), sig[0], sig[2]))
-    res = _residuals(y, edge_model_basis(s, e, sg, ramp=ramp))
-    loc, val, ok = _parabola_min(res, e)
-    if np.any(ok):
-        # the fine grid over the span of the coarse minima (the residual is not quite a
-        # parabola in e over a coarse step)
-        lo = max(float(np.min(loc[ok])) - 2 * e_step_px, float(e[0]))
-        hi = min(float(np.max(loc[ok])) + 2 * e_step_px, float(e[-1]))
-        ef = np.arange(lo, hi + 0.5 * fine_step_px, fine_step_px)
-        if ef.size >= 3:
-            res_f = _residuals(y, edge_model_basis(s, ef, sg, ramp=ramp))
-            loc, val, in_f = _parabola_min(res_f, ef)
-            ok &= in_f
+    # the fine grid (the residual is not quite a parabola in e over a coarse step) spans
+    # the coarse minima of the σ rays, which go round the ball, with a margin
+    near = min(sig, key=lambda v: abs(v - sg))
+    loc_s, _v, ok_s = _parabola_min(cache[near][1], e)
+    if np.any(ok_s):
+        lo = max(float(np.min(loc_s[ok_s])) - 3 * e_step_px, float(e[0]))
+        hi = min(float(np.max(loc_s[ok_s])) + 3 * e_step_px, float(e[-1]))
+    else:
+        lo, hi = float(e[0]), float(e[-1])
+    ef = np.arange(lo, hi + 0.5 * fine_step_px, fine_step_px)
+    loc, val, ok = _parabola_min(_residuals(y, edge_model_basis(s, ef, sg, ramp=ramp)), ef)
     rad = loc
     if curvature:
         rad = rad + sg * sg / (2.0 * np.maximum(rad, 1.0))
