@@ -9,7 +9,9 @@ the same call with ``reference=True`` (the original all-float64 code path:
 ``rpy_matrix``, batched ``@``, ``combine_svd``'s batched SVD) on the same
 draws. The last rows time building the 12 × 17 × 10⁵ noisy slot rotations
 alone: ``calibrate.transforms.rpy_matrix`` (float64) against the fast path's
-float32 half-angle trigonometry + :func:`calibrate.mcs.rpy_matrix_soa`.
+float32 half-angle trigonometry + :func:`calibrate.mcs.rpy_matrix_soa`
+(``calibrate.mcs._slot_rotations``, in its preallocated workspace), both on
+one pre-drawn chunk of noise (no random draws timed).
 
     .venv/bin/python bench/mcs_table4.py [--samples 100000] [--repeat 3] [--no-reference]
 """
@@ -23,7 +25,19 @@ from collections.abc import Callable
 
 import numpy as np
 
-from calibrate.mcs import CHUNK_SAMPLES, PAPER_SIGMAS, n_noise_slots, rpy_matrix_soa, run_mcs
+from calibrate.mcs import (
+    CHUNK_SAMPLES,
+    PAPER_SIGMAS,
+    Sharing,
+    _compile_plan,
+    _make_plan,
+    _plan_nominal,
+    _slot_rotations,
+    _Workspace,
+    atlascar2_poses,
+    n_noise_slots,
+    run_mcs,
+)
 from calibrate.paths import enumerate_paths
 from calibrate.transforms import rpy_matrix
 
@@ -55,21 +69,23 @@ def main() -> None:
     def chunks() -> list[int]:
         return [min(CHUNK_SAMPLES, n - s) for s in range(0, n, CHUNK_SAMPLES)]
 
+    noise = np.random.default_rng(0).standard_normal((3, slots, CHUNK_SAMPLES))
+    noise32 = noise.astype(np.float32)
+
     def rpy_float64() -> None:
-        rng = np.random.default_rng(0)
         for _ in range(rows):
             for c in chunks():
-                a = rng.standard_normal((3, slots, c))
-                rpy_matrix(a[0], a[1], a[2])
+                rpy_matrix(noise[0, :, :c], noise[1, :, :c], noise[2, :, :c])
+
+    plan = _make_plan(enumerate_paths(4, 0, 1), Sharing.INDEPENDENT)
+    fast_plan = _compile_plan(plan, _plan_nominal(plan, atlascar2_poses()))
 
     def rpy_float32_soa() -> None:
-        rng = np.random.default_rng(0)
+        workspaces: dict[int, _Workspace] = {}
         for _ in range(rows):
             for c in chunks():
-                h = (0.5 * rng.standard_normal((3, slots, c))).astype(np.float32)
-                s, co = np.sin(h).astype(np.float64), np.cos(h).astype(np.float64)
-                cs = [(1.0 - 2.0 * s[i] * s[i], 2.0 * s[i] * co[i]) for i in range(3)]
-                rpy_matrix_soa(cs[0], cs[1], cs[2])
+                ws = workspaces.setdefault(c, _Workspace(fast_plan, c))
+                _slot_rotations(fast_plan, ws, 1.0, noise32[:, :, :c])
 
     configs: list[tuple[str, Callable[[bool], object]]] = [
         ("Table 4, eq. 22 only", lambda ref: run_mcs(n_samples=n, measured=False, reference=ref)),

@@ -618,6 +618,10 @@ class _Workspace:
         self.c = c
         self.d32 = np.empty((3, s, c), dtype=np.float32)
         self.trig32 = np.empty((3, s, c), dtype=np.float32)
+        # nominal cos/sin expanded to full blocks: same-shape products are ~2× faster
+        # than broadcasting an (n_slots, 1) column
+        self.nominal_cos = np.ascontiguousarray(np.broadcast_to(fp.nominal_cos, (3, s, c)))
+        self.nominal_sin = np.ascontiguousarray(np.broadcast_to(fp.nominal_sin, (3, s, c)))
         self.half_s = np.empty((3, s, c))
         self.half_c = np.empty((3, s, c))
         self.cos = np.empty((3, s, c))
@@ -632,6 +636,8 @@ class _Workspace:
         self.inv_t = np.empty((2, 3, n_inv, c))
         self.path_r = np.empty((3, 3, k, c))
         self.path_t = np.empty((3, k, c))
+        self.d_angles = np.empty((c, k, 3))
+        self.d_t = np.empty((3, k, c))
         self.step = [
             (np.empty((4, 3, 3, _count(p, k), c)), np.empty((3, 3, _count(p, k), c)))
             for p, _ in fp.steps
@@ -645,26 +651,19 @@ def _gather(src: Array, index: Index, axis: int, out: Array) -> Array:
     return np.take(src, index, axis=axis, out=out)
 
 
-def _sample_fast(
-    fp: _FastPlan,
-    ws: _Workspace,
-    sigma_rad: float,
-    sigma_m: float,
-    z: Array,
-    z_angles32: npt.NDArray[np.float32],
-) -> tuple[Array, Array]:
-    """Fast :func:`_sample`: SoA rotations (3, 3, K, C) and translations (3, K, C) in ``ws``.
+def _slot_rotations(
+    fp: _FastPlan, ws: _Workspace, sigma_rad: float, z_angles32: npt.NDArray[np.float32]
+) -> Array:
+    """Eq. 21 rotations of the noisy slots into ``ws.pool_r[:, :, :n_slots]`` (returned).
 
-    ``z``: (6, n_slots, C) float64 standard noise; ``z_angles32``: its angle
-    rows ``z[3:]`` as float32. Only the trigonometry of the *half noise
-    angles* Δ/2 is float32 (≈9× faster than float64 here); the angle addition
-    with the float64 nominal ``cos a₀, sin a₀`` (formulas in the body) and
-    everything after it is float64. So zero noise gives the float64 nominal
-    exactly, and a noisy cos/sin is off by ~10⁻⁷·|Δ| (float32's relative
-    error on sin(Δ/2)), not by float32's resolution of numbers near 1. The
-    returned arrays are overwritten by the next call with the same ``ws``.
+    ``z_angles32``: (3, n_slots, C) standard noise of ``(Δφ, Δθ, Δψ)``, float32.
+    Only the trigonometry of the *half noise angles* Δ/2 is float32 (≈9×
+    faster than float64 here); the angle addition with the float64 nominal
+    ``cos a₀, sin a₀`` (formulas in the body) and everything after it is
+    float64. So zero noise gives the float64 nominal exactly, and a noisy
+    cos/sin is off by ~10⁻⁷·|Δ| (float32's relative error on sin(Δ/2)), not
+    by float32's resolution of numbers near 1 (which would be ~3·10⁻⁸ at any σ).
     """
-    ns = fp.n_slots
     # s = sin(Δ/2), c = cos(Δ/2) in float32, then exactly (float64):
     # cos(a₀+Δ) = cos a₀ − 2s·sin(a₀+Δ/2),  sin(a₀+Δ) = sin a₀ + 2s·cos(a₀+Δ/2),
     # sin(a₀+Δ/2) = cos a₀·s + sin a₀·c,    cos(a₀+Δ/2) = cos a₀·c − sin a₀·s.
@@ -678,7 +677,7 @@ def _sample_fast(
     for a in range(N_ANGLES):
         s, c, u, v = half_s[a], half_c[a], tmp[0], tmp[1]
         if fp.angle_offset[a]:
-            c0, s0 = fp.nominal_cos[a], fp.nominal_sin[a]
+            c0, s0 = ws.nominal_cos[a], ws.nominal_sin[a]
             np.multiply(c0, s, out=u)
             u += np.multiply(s0, c, out=tmp[2])
             np.multiply(c0, c, out=v)
@@ -695,10 +694,33 @@ def _sample_fast(
             cos_a[a] += 1.0
             np.multiply(s, c, out=sin_a[a])
             sin_a[a] *= 2.0
-    pool_r, pool_t = ws.pool_r, ws.pool_t
-    rpy_matrix_soa(
-        (cos_a[0], sin_a[0]), (cos_a[1], sin_a[1]), (cos_a[2], sin_a[2]), pool_r[:, :, :ns], tmp
+    return rpy_matrix_soa(
+        (cos_a[0], sin_a[0]),
+        (cos_a[1], sin_a[1]),
+        (cos_a[2], sin_a[2]),
+        ws.pool_r[:, :, : fp.n_slots],
+        tmp,
     )
+
+
+def _sample_fast(
+    fp: _FastPlan,
+    ws: _Workspace,
+    sigma_rad: float,
+    sigma_m: float,
+    z: Array,
+    z_angles32: npt.NDArray[np.float32],
+) -> tuple[Array, Array]:
+    """Fast :func:`_sample`: SoA rotations (3, 3, K, C) and translations (3, K, C) in ``ws``.
+
+    ``z``: (6, n_slots, C) float64 standard noise in ``fp.slot_order``;
+    ``z_angles32``: its angle rows ``z[3:]`` as float32 (see
+    :func:`_slot_rotations`). The returned arrays are overwritten by the next
+    call with the same ``ws``.
+    """
+    ns = fp.n_slots
+    _slot_rotations(fp, ws, sigma_rad, z_angles32)
+    pool_r, pool_t = ws.pool_r, ws.pool_t
     np.multiply(z[:3], sigma_m, out=pool_t[:, :ns])
     pool_t[:, :ns] += fp.nominal_t
     end = ns + fp.n_derived
@@ -774,11 +796,11 @@ class _Moments:
         self.s1 = np.zeros(shape)
         self.s2 = np.zeros(shape)
 
-    def add(self, d: Array, axis: int = 0) -> None:
-        """Accumulate the samples of ``d`` along ``axis``."""
-        self.n += d.shape[axis]
-        self.s1 += d.sum(axis=axis)
-        self.s2 += (d * d).sum(axis=axis)
+    def add(self, d: Array) -> None:
+        """Accumulate the samples of ``d`` (along axis 0)."""
+        self.n += d.shape[0]
+        self.s1 += d.sum(axis=0)
+        self.s2 += (d * d).sum(axis=0)
 
     def mean(self) -> Array:
         return self.s1 / self.n
@@ -802,16 +824,22 @@ def _soa_view(r: Array) -> Array:
     return r.transpose(3, 2, 0, 1)
 
 
-def _accumulate_fast(acc: _RowMoments, r: Array, t: Array, truth: Array, measured: bool) -> None:
+def _accumulate_fast(
+    acc: _RowMoments, ws: _Workspace, r: Array, t: Array, truth: Array, measured: bool
+) -> None:
     """Add one chunk of SoA path products, r (3, 3, K, C), t (3, K, C), to ``acc``."""
-    k, c = t.shape[1], t.shape[2]
+    c = t.shape[2]
     rotations = _soa_view(r)
     angles = rpy_angles(rotations)  # (C, K, 3): eq. 11 on zero-copy views
-    d = np.empty((c, k, 6))
-    d[..., :3] = angles
-    d[..., 3:] = t.transpose(2, 1, 0)
-    d -= truth
-    acc.per_path.add(d)
+    d_ang, d_t = ws.d_angles, ws.d_t
+    np.subtract(angles, truth[:3], out=d_ang)
+    np.subtract(t, truth[3:, None, None], out=d_t)
+    m = acc.per_path
+    m.n += c
+    m.s1[:, :3] += d_ang.sum(axis=0)
+    m.s2[:, :3] += np.einsum("cka,cka->ka", d_ang, d_ang)
+    m.s1[:, 3:] += d_t.sum(axis=-1).T
+    m.s2[:, 3:] += np.einsum("akc,akc->ka", d_t, d_t)
     if measured:
         combined = np.empty((c, 6))
         combined[:, 3:] = t.mean(axis=1).T  # combine_translations (equal weights)
@@ -866,7 +894,7 @@ def _simulate(
             if not reference:
                 ws = workspaces.get(c) or workspaces.setdefault(c, _Workspace(fast_plan, c))
                 r_soa, t_soa = _sample_fast(fast_plan, ws, sr, sm, z_fast, z_angles32)
-                _accumulate_fast(acc[i], r_soa, t_soa, truth, measured)
+                _accumulate_fast(acc[i], ws, r_soa, t_soa, truth, measured)
                 continue
             r, t = _sample(plan, nominal, sr, sm, z)
             acc[i].per_path.add(path_variables(r, t) - truth)
