@@ -78,7 +78,8 @@ class DetectConfig:
     ``edge_model``: (modality, smallest circle radius in px) pairs whose accepted
     silhouette is relocated by the per-ray edge model (:func:`detect.refine.model_edges`);
     other modalities and smaller circles keep the gradient peaks, measured better there
-    (mono at every size, rgb under 10 px, IR at 4.5 px). ``edge_model_window_px``:
+    (mono; rgb through JPEG, whose half-resolution chroma the one-σ model does not fit,
+    and its luma alone; IR at 4.5 px). ``edge_model_window_px``:
     profile half-length around the circle (px); ``edge_model_search_px``: candidate
     edges within ± this of it (px); ``edge_model_step_px``: profile sample spacing (px);
     ``edge_model_ramp``: add a linear inside term to the model; ``edge_model_min_rays``:
@@ -106,7 +107,7 @@ class DetectConfig:
     min_edge_strength: float = 0.5
     min_rim_fraction: float = 0.35
     max_inner_ramp: float = 0.2
-    edge_model: tuple[tuple[str, float], ...] = (("rgb", 10.0), ("ir", 5.5))
+    edge_model: tuple[tuple[str, float], ...] = (("ir", 5.5),)
     edge_model_window_px: float = 4.0
     edge_model_search_px: float = 1.5
     edge_model_ramp: bool = False
