@@ -135,8 +135,23 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--detectors", default="", help="comma-separated: hough, auto")
     p.add_argument("--no-edge-model", action="store_true", help="gradient-peak silhouettes only")
     p.add_argument("--why", action="store_true", help="diagnose every missed ball frame")
+    p.add_argument(
+        "--jpeg",
+        type=int,
+        default=0,
+        help="encode rgb/mono/ir frames as JPEG of this quality first, as the recorder does",
+    )
     args = p.parse_args(argv)
     cfg = DetectConfig(edge_model=()) if args.no_edge_model else DetectConfig()
+
+    def jpeg(s: Any, img: Any) -> Any:
+        """The frame through the recorder's JPEG round trip (``--jpeg``), else as is."""
+        if args.jpeg <= 0 or s.modality == "depth":
+            return img
+        from schemas.messages import compressed_image, decode_image
+
+        return decode_image(compressed_image(img, s.frame_id, 0, quality=args.jpeg))
+
     cv2.setNumThreads(1)
     rig = load_rig(REPO / "rigs" / "lab4.yaml")
     model_path = default_model_path()
@@ -173,8 +188,11 @@ def main(argv: list[str] | None = None) -> int:
                 # frames without a ball: false detections
                 empty_false = 0
                 for i in range(args.frames):
-                    img = capture.render_frame(
-                        s, [0, 0, 2.0], R, rng=rng, clutter=clutter, visible=False
+                    img = jpeg(
+                        s,
+                        capture.render_frame(
+                            s, [0, 0, 2.0], R, rng=rng, clutter=clutter, visible=False
+                        ),
                     )
                     o = detect_frame(
                         s, img, R, detector=det, model=model, hint_rgb=hint, seed=i, config=cfg
@@ -184,7 +202,7 @@ def main(argv: list[str] | None = None) -> int:
                     cs = centres_at(s, dist, args.frames, rng)
                     errs, rel, rng_err, ok, wrong, ms = [], [], [], 0, 0, []
                     for i, c in enumerate(cs):
-                        img = capture.render_frame(s, c, R, rng=rng, clutter=clutter)
+                        img = jpeg(s, capture.render_frame(s, c, R, rng=rng, clutter=clutter))
                         o = detect_frame(
                             s, img, R, detector=det, model=model, hint_rgb=hint, seed=i, config=cfg
                         )
