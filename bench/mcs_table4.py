@@ -84,7 +84,9 @@ def main() -> None:
         workspaces: dict[int, _Workspace] = {}
         for _ in range(rows):
             for c in chunks():
-                ws = workspaces.setdefault(c, _Workspace(fast_plan, c))
+                if c not in workspaces:
+                    workspaces[c] = _Workspace(fast_plan, c)
+                ws = workspaces[c]
                 _slot_rotations(fast_plan, ws, 1.0, noise32[:, :, :c])
 
     configs: list[tuple[str, Callable[[bool], object]]] = [

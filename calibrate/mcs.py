@@ -35,6 +35,14 @@ standard deviation of the combined result.
 
 Units: metres and radians everywhere (degrees only in names ending ``_deg``).
 Variables are ordered as in the paper's tables: ``VARIABLES``.
+
+Speed (issue #4): by default the chunks run through a structure-of-arrays
+fast path (:func:`_sample_fast`: float32 trigonometry of the half noise
+angles only, float64 angle addition and products on contiguous blocks in a
+preallocated workspace; :func:`calibrate.combine.combine_svd_polar` for the
+measured SVD combine). ``run_mcs(..., reference=True)`` runs the original
+all-float64 code on the same draws; the tests hold the two to < 10⁻³ Monte
+Carlo standard errors. Benchmarks: ``bench/mcs_table4.py``, ``docs/mcs.md``.
 """
 
 from __future__ import annotations
@@ -458,29 +466,40 @@ def _soa_compose(
     r1: Array, t1: Array, r2: Array, t2: Array, out_r: Array, out_t: Array, tmp_r: Array
 ) -> None:
     """SoA (R1, t1)·(R2, t2) = (R1 R2, R1 t2 + t1) into ``out_r`` (3, 3, n, C), ``out_t``
-    (3, n, C); ``tmp_r`` is scratch of ``out_r``'s shape. Outputs must not alias inputs."""
-    tmp_t = tmp_r[0]
-    np.multiply(r1[:, 0, None], r2[None, 0], out=out_r)
-    out_r += np.multiply(r1[:, 1, None], r2[None, 1], out=tmp_r)
-    out_r += np.multiply(r1[:, 2, None], r2[None, 2], out=tmp_r)
-    np.multiply(r1[:, 0], t2[0], out=out_t)
-    out_t += np.multiply(r1[:, 1], t2[1], out=tmp_t)
-    out_t += np.multiply(r1[:, 2], t2[2], out=tmp_t)
-    out_t += t1
+    (3, n, C); ``tmp_r`` is scratch of ``out_r``'s shape. Outputs must not alias inputs.
+
+    Explicit sums of products per entry, each on a contiguous (n, C) block
+    (faster than broadcasting whole (3, 3, n, C) operands)."""
+    prod = tmp_r[0, 0]
+    for i in range(3):
+        for j in range(3):
+            o = out_r[i, j]
+            np.multiply(r1[i, 0], r2[0, j], out=o)
+            o += np.multiply(r1[i, 1], r2[1, j], out=prod)
+            o += np.multiply(r1[i, 2], r2[2, j], out=prod)
+        o = out_t[i]
+        np.multiply(r1[i, 0], t2[0], out=o)
+        o += np.multiply(r1[i, 1], t2[1], out=prod)
+        o += np.multiply(r1[i, 2], t2[2], out=prod)
+        o += t1[i]
 
 
 def _soa_inverse_compose(
     ra: Array, ta: Array, rb: Array, tb: Array, out_r: Array, out_t: Array, tmp_r: Array
 ) -> None:
     """SoA (Ra, ta)⁻¹·(Rb, tb) = (Raᵀ Rb, Raᵀ (tb − ta)); arguments as :func:`_soa_compose`."""
-    dt, tmp_t = tmp_r[0], tmp_r[1]
-    np.multiply(ra[0][:, None], rb[0][None], out=out_r)
+    prod, dt = tmp_r[0, 0], tmp_r[1]
     np.subtract(tb, ta, out=dt)
-    np.multiply(ra[0], dt[0], out=out_t)
-    out_t += np.multiply(ra[1], dt[1], out=tmp_t)
-    out_t += np.multiply(ra[2], dt[2], out=tmp_t)
-    out_r += np.multiply(ra[1][:, None], rb[1][None], out=tmp_r)
-    out_r += np.multiply(ra[2][:, None], rb[2][None], out=tmp_r)
+    for i in range(3):
+        for j in range(3):
+            o = out_r[i, j]
+            np.multiply(ra[0, i], rb[0, j], out=o)
+            o += np.multiply(ra[1, i], rb[1, j], out=prod)
+            o += np.multiply(ra[2, i], rb[2, j], out=prod)
+        o = out_t[i]
+        np.multiply(ra[0, i], dt[0], out=o)
+        o += np.multiply(ra[1, i], dt[1], out=prod)
+        o += np.multiply(ra[2, i], dt[2], out=prod)
 
 
 def _soa_inverse(r: Array, t: Array, out_r: Array, out_t: Array, tmp_t: Array) -> None:
@@ -892,7 +911,9 @@ def _simulate(
         z_angles32 = z_fast[3:].astype(np.float32)
         for i, (sr, sm) in enumerate(zip(sigmas_rad, sigmas_m, strict=True)):
             if not reference:
-                ws = workspaces.get(c) or workspaces.setdefault(c, _Workspace(fast_plan, c))
+                if c not in workspaces:
+                    workspaces[c] = _Workspace(fast_plan, c)
+                ws = workspaces[c]
                 r_soa, t_soa = _sample_fast(fast_plan, ws, sr, sm, z_fast, z_angles32)
                 _accumulate_fast(acc[i], ws, r_soa, t_soa, truth, measured)
                 continue
