@@ -73,6 +73,8 @@ class DetectConfig:
     are fitted — a gradient peak at least ``min_edge_strength`` × the 90th percentile over
     the rays, or a step off a plateau (see :func:`_rim_edges`); ``min_inlier_fraction``
     is then of those, and at least ``min_rim_fraction`` of all rays must be on the cone.
+    ``min_circle_rays``: fraction of the 48 first-pass rays on its 2D circle (RANSAC) for
+    a candidate to be refined further.
     ``good_quality``: a fit at least this good (inlier fraction × contrast factor) ends
     the search; a poorer one is kept only if the later stages find nothing better.
     ``edge_model``: (modality, smallest circle radius in px) pairs whose accepted
@@ -107,6 +109,7 @@ class DetectConfig:
     min_edge_strength: float = 0.5
     min_rim_fraction: float = 0.35
     max_inner_ramp: float = 0.2
+    min_circle_rays: float = 0.5
     edge_model: tuple[tuple[str, float], ...] = (("ir", 5.5),)
     edge_model_window_px: float = 4.0
     edge_model_search_px: float = 1.5
@@ -474,7 +477,7 @@ def _refine(fr: _Frame, guess: Circle, *, grow: int = 2) -> _Fit | tuple[int, st
     if pts1.shape[0] < 12:
         return _reject(pb.REJECT_NOT_FOUND, "no silhouette edges around the guess")
     (cx, cy, rr), m1 = ransac_circle(pts1, threshold_px=max(1.0, 0.06 * r), rng=fr.rng)
-    if not math.isfinite(rr) or m1.sum() < 0.5 * 48 or rr < 2.0:
+    if not math.isfinite(rr) or m1.sum() < cfg.min_circle_rays * 48 or rr < 2.0:
         return _reject(pb.REJECT_NOT_FOUND, f"no circle on the profiles ({int(m1.sum())}/48)")
     if grow > 0 and not fr.is_depth:
         ring = _outer_circle(win, cx, cy, rr, fr.rng)
