@@ -23,6 +23,7 @@ from detect.errors import DetectError
 from detect.geometry import (
     combine_estimates,
     cone_angles,
+    fit_cone,
     fit_sphere_known_radius,
     pixels_to_normalized,
     pixels_to_rays,
@@ -258,8 +259,9 @@ def _check_image(sensor: SensorSpec, image: Any) -> tuple[npt.NDArray[Any] | Non
 @dataclass(frozen=True)
 class _Profile:
     """What :func:`_precise` needs to relocate a verified fit's silhouette: the smoothed
-    window, the pass-2 centre (window px) and radius, the pass-2 edges and the rim-like
-    ones used, the window's offset in the image (px) and the cone's inlier threshold."""
+    window, the pass-2 centre (window px) and radius, the pass-2 edges, the rim-like ones
+    used and the verified cone's inliers among those, the window's offset in the image
+    (px), the cone's inlier threshold (px) and the pass-2 ray count."""
 
     win: npt.NDArray[np.float32]
     cx: float
@@ -267,6 +269,7 @@ class _Profile:
     rr: float
     edges: Edges
     use: npt.NDArray[np.bool_]
+    inliers: npt.NDArray[np.bool_]
     offset: F64
     inlier_px: float
     n_rays: int
@@ -389,9 +392,12 @@ def _precise(fr: _Frame, fit: _Fit) -> _Fit:
 
     Verification (which candidate, rejection) uses the gradient-peak edges; the accepted
     fit's rim-like edges are then located by :func:`detect.refine.model_edges` and the
-    cone refitted on them. The gradient-peak fit is kept where the model leaves fewer
-    than ``edge_model_min_rays`` of the rays located or the refitted cone keeps fewer
-    inliers than ``edge_model_min_inliers`` × the verified one's.
+    cone refitted on them (least squares from the verified inliers, re-thresholded).
+    The gradient-peak fit is kept where the circle is below the modality's radius in
+    ``edge_model``, fewer than ``edge_model_min_rays`` of the rays are located, the
+    fitted blur is below the smoothing's, the edges move by more than
+    ``edge_model_max_shift_px`` (median) or the refitted cone keeps fewer inliers than
+    ``edge_model_min_inliers`` × the verified one's.
     """
     p, cfg, s = fit.profile, fr.config, fr.sensor
     min_r = dict(cfg.edge_model).get(s.modality.value)
@@ -422,13 +428,15 @@ def _precise(fr: _Frame, fit: _Fit) -> _Fit:
     u = np.stack([np.cos(phi[ok]), np.sin(phi[ok])], axis=1)
     pts = np.array([p.cx, p.cy]) + u * m.radius_px[ok][:, None] + p.offset
     rays = pixels_to_rays(s, pts)
+    # no new RANSAC: start from the verified cone's inliers, then re-threshold twice
+    inl = p.inliers[ok]
+    threshold, floor = p.inlier_px / fr.f_px, cfg.sigma_floor_px / fr.f_px
     try:
-        cone, inl = ransac_cone(
-            rays,
-            threshold_rad=p.inlier_px / fr.f_px,
-            rng=fr.rng,
-            sigma_floor_rad=cfg.sigma_floor_px / fr.f_px,
-        )
+        for _ in range(3):
+            if inl.sum() < max(12, cfg.edge_model_min_inliers * fit.edges.shape[0]):
+                return fit
+            cone = fit_cone(rays[inl], sigma_floor_rad=floor)
+            inl = np.abs(cone_angles(rays, cone.w)[0]) < threshold
     except DetectError:
         return fit
     if inl.sum() < cfg.edge_model_min_inliers * fit.edges.shape[0]:
@@ -596,7 +604,7 @@ def _refine(fr: _Frame, guess: Circle, *, grow: int = 2) -> _Fit | tuple[int, st
             f"working range {near:g}-{far:g} m",
         )
     circle = Circle(cx=cxg, cy=cyg, r=rr, score=guess.score, source=guess.source)
-    prof = _Profile(win, cx, cy, rr, e2, use, offset, inlier_px, n2)
+    prof = _Profile(win, cx, cy, rr, e2, use, inl, offset, inlier_px, n2)
     fit = _Fit(
         circle,
         centre,

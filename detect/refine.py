@@ -358,7 +358,7 @@ def model_edges(
     sigma_rel: tuple[float, float, float] = (0.85, 1.0, 1.15),
     search_px: float = 1.5,
     e_step_px: float = 0.1,
-    fine_step_px: float = 0.025,
+    fine_step_px: float = 0.05,
     curvature: bool = True,
     ramp: bool = False,
     sigma_rays: int = 40,
