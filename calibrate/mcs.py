@@ -512,6 +512,7 @@ def _soa_inverse(r: Array, t: Array, out_r: Array, out_t: Array, tmp_t: Array) -
 
 
 Index = slice | npt.NDArray[np.intp]
+"""Indices into a pool/path axis: a slice (gathers are views) or an index array (copies)."""
 
 
 def _index(values: Sequence[int]) -> Index:

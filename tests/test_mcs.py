@@ -393,3 +393,16 @@ def test_euler_mean_angles_is_what_combine_euler_averages() -> None:
     wrapped = mean.copy()
     wrapped[:, ::2] = np.remainder(mean[:, ::2] + math.pi, 2 * math.pi) - math.pi
     np.testing.assert_allclose(wrapped, rpy_angles(combine_euler(r)), rtol=0, atol=1e-12)
+
+
+def test_fast_plan_gathers_are_views_for_independent_draws() -> None:
+    """The renumbering makes every operand of the paper's set-up a slice (no copies),
+    and the permuted noise gives back the reference's slot draws."""
+    from calibrate.mcs import _compile_plan, _make_plan, _plan_nominal
+
+    plan = _make_plan(enumerate_paths(4, 0, 1), Sharing.INDEPENDENT)
+    fp = _compile_plan(plan, _plan_nominal(plan, atlascar2_poses()))
+    indices = [fp.derived_a, fp.derived_b, fp.first, *(i for step in fp.steps for i in step)]
+    assert all(isinstance(i, slice) for i in indices)
+    assert sorted(fp.slot_order.tolist()) == list(range(17))
+    assert fp.angle_offset == (True, False, False)  # only φ has a nominal offset (eq. 17)
