@@ -372,7 +372,8 @@ def model_edges(
     for every e at once. The blur σ (px, shared by all rays) minimises the sum, over the
     best 80 % of ``sigma_rays`` rays spread round the ball, of each ray's best residual
     (e in steps of ``e_step_px``): a parabola through σ0·``sigma_rel`` (the bracket moved
-    while the minimum is at its end, at most twice), then one through ±2 % around it.
+    while the minimum is at its end, at most twice), then one through ±2 % around its
+    vertex and the bracket's middle.
     With that σ the edges are located in steps of ``fine_step_px`` (over the span of the
     σ rays' coarse minima ± 3 coarse steps; a ray whose minimum falls outside is not
     located), each minimum refined by a parabola. Colour profiles (C > 1) are
@@ -424,8 +425,8 @@ def model_edges(
         # two parabolas: through the bracket, then through ±2 % around its vertex (the
         # total is not quite a parabola in σ over the wide bracket)
         for width in (None, 0.02):
-            if width is not None:
-                sig = [sg * (1.0 - width), sg, sg * (1.0 + width)]
+            if width is not None:  # two new points and the bracket's best
+                sig = sorted([sg * (1.0 - width), sig[1], sg * (1.0 + width)])
                 t = [total(v) for v in sig]
             c2, c1, _c0 = np.polyfit(np.array(sig), np.array(t), 2)
             if c2 <= 0:
@@ -441,7 +442,14 @@ def model_edges(
     else:
         lo, hi = float(e[0]), float(e[-1])
     ef = np.arange(lo, hi + 0.5 * fine_step_px, fine_step_px)
-    loc, val, ok = _parabola_min(_residuals(y, edge_model_basis(s, ef, sg, ramp=ramp)), ef)
+    res_f = np.concatenate(  # in blocks: small temporaries stay in cache
+        [
+            _residuals(y, edge_model_basis(s, ef[i : i + 24], sg, ramp=ramp))
+            for i in range(0, ef.size, 24)
+        ],
+        axis=1,
+    )
+    loc, val, ok = _parabola_min(res_f, ef)
     rad = loc
     if curvature:
         rad = rad + sg * sg / (2.0 * np.maximum(rad, 1.0))
