@@ -355,7 +355,7 @@ def model_edges(
     r0: float,
     *,
     sigma0_px: float = 1.0,
-    sigma_rel: tuple[float, float, float] = (0.85, 1.0, 1.15),
+    sigma_widths: tuple[float, ...] = (0.15, 0.03),
     search_px: float = 1.5,
     e_step_px: float = 0.1,
     fine_step_px: float = 0.05,
@@ -371,9 +371,9 @@ def model_edges(
     with the inside ramp when ``ramp``); each ray's residual ‖(I − P_e) y‖² is computed
     for every e at once. The blur σ (px, shared by all rays) minimises the sum, over the
     best 80 % of ``sigma_rays`` rays spread round the ball, of each ray's best residual
-    (e in steps of ``e_step_px``): a parabola through σ0·``sigma_rel`` (the bracket moved
-    while the minimum is at its end, at most twice), then one through ±2 % around its
-    vertex and the bracket's middle.
+    (e in steps of ``e_step_px``): for each w of ``sigma_widths``, a parabola through
+    σ(1 − w), σ, σ(1 + w) from σ = σ0 (moved to the lower end while an end is lowest, at
+    most 4 times), its vertex the next σ.
     With that σ the edges are located in steps of ``fine_step_px`` (over the span of the
     σ rays' coarse minima ± 3 coarse steps; a ray whose minimum falls outside is not
     located), each minimum refined by a parabola. Colour profiles (C > 1) are
@@ -410,28 +410,22 @@ def model_edges(
             cache[sg] = (float(np.sum(np.sort(np.min(res, axis=1))[:keep])), res)
         return cache[sg][0]
 
-    sig = [sigma0_px * f for f in sigma_rel]
-    for _ in range(3):
-        t = [total(v) for v in sig]
-        j = int(np.argmin(t))
-        if j == 1 or sig[0] < 0.3:
-            break
-        ratio = sig[1] / sig[0]
-        sig = [v * ratio for v in sig] if j == 2 else [v / ratio for v in sig]
-    t = [total(v) for v in sig]
-    j = int(np.argmin(t))
-    sg = float(sig[j])
-    if j == 1:
-        # two parabolas: through the bracket, then through ±2 % around its vertex (the
-        # total is not quite a parabola in σ over the wide bracket)
-        for width in (None, 0.02):
-            if width is not None:  # two new points and the bracket's best
-                sig = sorted([sg * (1.0 - width), sig[1], sg * (1.0 + width)])
-                t = [total(v) for v in sig]
-            c2, c1, _c0 = np.polyfit(np.array(sig), np.array(t), 2)
-            if c2 <= 0:
+    # σ: parabolas through (v(1 − w), v, v(1 + w)); walk downhill while an end is lowest,
+    # then narrow w (the total is not quite a parabola in σ over a wide bracket)
+    sg = float(sigma0_px)
+    sig = [sg]
+    for w in sigma_widths:
+        for _ in range(4):
+            sig = [sg * (1.0 - w), sg, sg * (1.0 + w)]
+            t = [total(v) for v in sig]
+            j = int(np.argmin(t))
+            if j == 1 or sig[0] < 0.3:
                 break
-            sg = float(np.clip(-c1 / (2 * c2), sig[0], sig[2]))
+            sg = sig[j]
+        if j == 1:
+            c2, c1, _c0 = np.polyfit(np.array(sig) / sg, np.array(t), 2)
+            if c2 > 0:
+                sg = float(np.clip(-c1 / (2 * c2), 1.0 - w, 1.0 + w)) * sg
     # the fine grid (the residual is not quite a parabola in e over a coarse step) spans
     # the coarse minima of the σ rays, which go round the ball, with a margin
     near = min(sig, key=lambda v: abs(v - sg))
