@@ -145,3 +145,14 @@ def test_2d_limb_darkened_disc_radius(e: float, limb: float) -> None:
     assert abs(m.sigma_px - math.sqrt(1.28 + 1 / 12)) < 0.1
     if limb > 0:
         assert float(np.median(r_grad)) < e - 0.04, np.median(r_grad) - e
+
+
+@pytest.mark.parametrize("sigma0", [0.8, 1.0, 1.5])
+def test_blur_search_does_not_depend_on_its_start(sigma0: float) -> None:
+    """The gradient-peak width that seeds σ can be 10-30 % off (small balls, shading)."""
+    e_true, sigma = 18.3, 1.15
+    radii = np.arange(14.0, 22.01, 0.5)
+    y = np.array([blurred_profile(s, e_true, sigma, 150.0, 60.0, 40.0) for s in radii])
+    m = model_edges(y[None, :], radii, 18.0, sigma0_px=sigma0, curvature=False)
+    assert abs(m.sigma_px - sigma) < 0.005, m.sigma_px
+    assert abs(m.radius_px[0] - e_true) < 0.005, m.radius_px[0]
