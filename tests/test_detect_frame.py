@@ -34,7 +34,7 @@ def run(s: SensorSpec, img: np.ndarray, **kw: object) -> Observation:
 
 # tolerances: 3D centre error as a fraction of range (rgb/mono target 0.2 % median);
 # IR is blurred and limb-darkened: the edge model takes it from 0.79 % median (1.3 %
-# worst) with gradient peaks to 0.16 % (0.47 %) here; depth in millimetres.
+# worst) with gradient peaks to 0.14 % (0.35 %) here; depth in millimetres.
 LIMITS = {
     "rgb": (0.002, 0.006),
     "mono": (0.002, 0.02),  # a half-contrast silhouette (wall of the same grey) ~1.7 %
