@@ -428,18 +428,19 @@ def _precise(fr: _Frame, fit: _Fit) -> _Fit:
     u = np.stack([np.cos(phi[ok]), np.sin(phi[ok])], axis=1)
     pts = np.array([p.cx, p.cy]) + u * m.radius_px[ok][:, None] + p.offset
     rays = pixels_to_rays(s, pts)
-    # no new RANSAC: start from the verified cone's inliers, then re-threshold twice
+    # no new RANSAC: start from the verified cone's inliers, re-threshold twice; the
+    # last fit is on the last inlier set
     inl = p.inliers[ok]
     threshold, floor = p.inlier_px / fr.f_px, cfg.sigma_floor_px / fr.f_px
+    min_inliers = max(12.0, cfg.edge_model_min_inliers * fit.edges.shape[0])
     try:
-        for _ in range(3):
-            if inl.sum() < max(12, cfg.edge_model_min_inliers * fit.edges.shape[0]):
+        for it in range(3):
+            if inl.sum() < min_inliers:
                 return fit
             cone = fit_cone(rays[inl], sigma_floor_rad=floor)
-            inl = np.abs(cone_angles(rays, cone.w)[0]) < threshold
+            if it < 2:
+                inl = np.abs(cone_angles(rays, cone.w)[0]) < threshold
     except DetectError:
-        return fit
-    if inl.sum() < cfg.edge_model_min_inliers * fit.edges.shape[0]:
         return fit
     res_all, _alpha = cone_angles(rays, cone.w)
     res_px = res_all[inl] * fr.f_px
