@@ -282,6 +282,9 @@ def load_model(
 ) -> OnnxDetector:
     """Load and check an ONNX detector (``ballnet`` or YOLO); CPU provider by default.
 
+    ``conf``: peak / box threshold; by default a ballnet model's own (metadata ``conf``,
+    else 0.3), 0.25 for YOLO.
+
     Raises ``DetectError`` naming the file for a missing / non-ONNX file or inputs and
     outputs that fit neither model kind (listing what the model has).
     """
@@ -323,13 +326,17 @@ def load_model(
                 f"found inputs {_describe(inputs)}, outputs {_describe(outputs)}"
             )
         scale = float(meta.get("input_scale", "1.0"))
+        try:  # the model's own peak threshold (metadata ``conf``), else 0.3
+            default_conf = float(meta.get("conf", "0.3"))
+        except ValueError:
+            default_conf = 0.3
         return OnnxDetector(
             path=p,
             session=sess,
             kind="ballnet",
             input_name=inputs[0].name,
             input_hw=(hh, ww),
-            conf=0.3 if conf is None else conf,
+            conf=default_conf if conf is None else conf,
             input_scale=scale,
         )
     if channels not in (3, None) and not isinstance(channels, str):

@@ -430,14 +430,18 @@ def export_onnx(net: Any, path: Path, meta: dict[str, str]) -> None:
     onnx.save(model, str(path))
 
 
-def evaluate(model_path: Path, samples: list[Sample], conf: float = 0.3) -> dict[str, float]:
+def evaluate(
+    model_path: Path, samples: list[Sample], conf: float | None = None
+) -> dict[str, float]:
     """Recall (top peak on the ball, centre within 0.5 r, radius within 30 %) and false
-    detections (frames with a peak ≥ ``conf`` off the ball), on full frames."""
+    detections (frames with a peak ≥ ``conf`` off the ball), on full frames. ``conf``:
+    peak threshold (default: the model's own, metadata ``conf``, else 0.3)."""
     from detect.onnx_model import load_model
 
     det = load_model(model_path)
     det.input_scale = 1.0  # samples are already at the input scale
-    det.conf = conf
+    if conf is not None:
+        det.conf = conf
     pos = hit = hit5 = fp = 0
     small_pos = small_hit = 0
     t = 0.0
@@ -489,6 +493,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--batch", type=int, default=24)
     p.add_argument("--crop", type=int, default=128, help="training crop size (multiple of 16)")
     p.add_argument("--synth-fraction", type=float, default=0.4)
+    p.add_argument(
+        "--conf", type=float, default=0.45, help="peak threshold written to the metadata"
+    )
     p.add_argument("--out", type=Path, default=Path("detect/models/ballnet.onnx"))
     args = p.parse_args(argv)
     import cv2
@@ -551,6 +558,7 @@ def main(argv: list[str] | None = None) -> int:
         "seed": str(args.seed),
         "steps": str(step),
         "license": "Apache-2.0",
+        "conf": str(args.conf),
     }
     export_onnx(net, args.out, meta)
     torch.save(net.state_dict(), args.out.with_suffix(".pt"))  # to resume; not shipped
@@ -573,7 +581,7 @@ def main(argv: list[str] | None = None) -> int:
     }
     if args.heldout is not None:
         held = load_log_samples(args.heldout)
-        report["heldout"] = evaluate(args.out, held)
+        report["heldout"] = evaluate(args.out, held, conf=args.conf)
     print(json.dumps(report, indent=2))
     return 0
 

@@ -232,3 +232,56 @@ def test_shipped_ballnet_known_answer(lab_rig: Rig, name: str) -> None:
             rel.append(np.linalg.norm(obs.centre_m - c) / np.linalg.norm(c))
     assert found >= 4, found  # ballnet alone; `auto` adds Hough behind it
     assert np.median(rel) < (0.015 if name == "ir" else 0.003), rel
+
+
+# The shipped model's candidates on seeded simulator frames (tests/test_detect_coarse.py's
+# set: 30 frames per sensor at 0.9-5.5 m, moderate clutter, candidates >= 0.35 as `auto`
+# uses them). Measured (top-1, top-5): rgb 30, 30; mono 30, 30; ir 29, 29 (the previous
+# 10-minute model: 25, 25; 23, 23; 29, 29).
+SHIPPED_MIN = {"rgb": (27, 27), "mono": (27, 27), "ir": (26, 26)}  # (top-1, top-5) of 30
+
+
+@pytest.mark.parametrize("name", ["rgb", "mono", "ir"])
+def test_shipped_ballnet_recall_on_seeded_frames(lab_rig: Rig, name: str) -> None:
+    """Top-1 and top-5 recall of the shipped model alone: the ball (centre within 0.5 r,
+    radius within 30 %) among its candidates."""
+    from detect import default_model_path
+    from detect.coarse import intensity_u8
+    from tests.test_detect_coarse import on_ball, seeded_frames
+
+    path = default_model_path()
+    if path is None:
+        pytest.skip("detect/models/ballnet.onnx is not shipped")
+    model = load_model(path)
+    s = lab_rig.sensor(name)
+    top1 = top5 = 0
+    for img, truth in seeded_frames(s, 30, seed=3):
+        cands = [c for c in model.detect(intensity_u8(s, img, None), img) if c.score >= 0.35]
+        assert len(cands) <= model.max_candidates
+        top1 += bool(cands) and on_ball(cands[0], truth)
+        top5 += any(on_ball(c, truth) for c in cands)
+    min1, min5 = SHIPPED_MIN[name]
+    assert top1 >= min1 and top5 >= min5, (top1, top5)
+
+
+def test_shipped_ballnet_few_peaks_without_a_ball(lab_rig: Rig) -> None:
+    """Ball-less frames (moderate clutter): few confident peaks (verification rejects
+    the rest). Measured: 0 of 30 frames with a peak >= 0.35."""
+    from detect import default_model_path
+    from detect.coarse import intensity_u8
+
+    path = default_model_path()
+    if path is None:
+        pytest.skip("detect/models/ballnet.onnx is not shipped")
+    model = load_model(path)
+    frames_with_peak = 0
+    for name in ("rgb", "mono", "ir"):
+        s = lab_rig.sensor(name)
+        rng = np.random.default_rng(5)
+        for _ in range(10):
+            img = capture.render_frame(
+                s, [0, 0, 2.0], 0.12, rng=rng, clutter="moderate", visible=False
+            )
+            cands = [c for c in model.detect(intensity_u8(s, img, None), img) if c.score >= 0.35]
+            frames_with_peak += bool(cands)
+    assert frames_with_peak <= 2, frames_with_peak
