@@ -477,6 +477,25 @@ def evaluate(
     }
 
 
+def waypoints(rig: Rig, n: int, seed: int) -> npt.NDArray[np.float64]:
+    """(n, 3) ball waypoints (reference frame) for ``ballcal simulate --trajectory``: each
+    towards a random pixel (central 80 %) of a random intensity camera, at a log-uniform
+    range of 0.6–9 m, so the logs hold balls of every image size."""
+    rng = np.random.default_rng(seed)
+    cams = [s for s in rig.sensors if s.modality.is_camera and s.modality.value != "depth"]
+    rows = []
+    for _ in range(n):
+        s = cams[int(rng.integers(len(cams)))]
+        k = s.camera_matrix
+        z = float(np.exp(rng.uniform(np.log(0.6), np.log(9.0))))
+        u, v = rng.uniform(0.1, 0.9) * s.width_px, rng.uniform(0.1, 0.9) * s.height_px
+        ray = np.array([(u - k[0, 2]) / k[0, 0], (v - k[1, 2]) / k[1, 1], 1.0])
+        pt = z * ray / np.linalg.norm(ray)
+        m = s.ref_from_sensor.matrix if s.ref_from_sensor is not None else np.eye(4)
+        rows.append(m[:3, :3] @ pt + m[:3, 3])
+    return np.array(rows)
+
+
 def main(argv: list[str] | None = None) -> int:
     """Train, export, evaluate; prints JSON metrics."""
     import torch
@@ -497,7 +516,15 @@ def main(argv: list[str] | None = None) -> int:
         "--conf", type=float, default=0.45, help="peak threshold written to the metadata"
     )
     p.add_argument("--out", type=Path, default=Path("detect/models/ballnet.onnx"))
+    p.add_argument(
+        "--write-waypoints",
+        type=Path,
+        help="only write a waypoint file for --rig (--seed, 60 points) and exit",
+    )
     args = p.parse_args(argv)
+    if args.write_waypoints is not None:
+        np.savetxt(args.write_waypoints, waypoints(load_rig(args.rig), 60, args.seed), fmt="%.4f")
+        return 0
     import cv2
 
     torch.set_num_threads(1)
