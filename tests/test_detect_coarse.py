@@ -121,3 +121,27 @@ def test_synth_shading_other_balls_and_texture(lab_rig: Rig) -> None:
     room = render_frame(s, c, R, rng=np.random.default_rng(0), noise=0, supersample=2, texture=30.0)
     assert np.all(np.abs(room[y0:y1, x0:x1][inside].astype(int) - grey) <= 1)
     assert np.std(room.astype(float)) > np.std(flat.astype(float))
+
+
+def test_training_targets_and_ignore_regions() -> None:
+    """detect.train's crop targets (no torch needed): a ball inside the crop is a
+    heatmap peak with its offset and radius; a ball cut by the crop or marked ``ignore``
+    is neither positive nor negative (zero weight on the negative term)."""
+    from detect.train import STRIDE, Sample, crop_targets
+
+    gray = np.full((240, 320), 100, np.uint8)
+    s = Sample(gray, circles=[(60.0, 60.0, 10.0)], ignore=[(250.0, 200.0, 12.0)])
+    rng = np.random.default_rng(0)
+    seen_peak = seen_ignore = False
+    for _ in range(40):
+        _, t = crop_targets(s, rng, 128)
+        assert t.shape == (6, 128 // STRIDE, 128 // STRIDE)
+        peaks = np.argwhere(t[4] > 0)
+        if len(peaks):
+            iy, ix = peaks[0]
+            assert t[0, iy, ix] == 1.0 and abs(t[3, iy, ix] - 10.0 / STRIDE) < 1e-6
+            assert 0.0 <= t[1, iy, ix] < 1.0 and 0.0 <= t[2, iy, ix] < 1.0
+            seen_peak = True
+        assert np.all(t[5][t[4] > 0] == 1.0)
+        seen_ignore |= bool((t[5] == 0).any())
+    assert seen_peak and seen_ignore
