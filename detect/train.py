@@ -59,14 +59,22 @@ class Sample:
     ignore: list[tuple[float, float, float]] = field(default_factory=list)
 
 
+def _silhouette_px(
+    sensor: SensorSpec, centre_m: npt.NDArray[np.float64], radius_m: float
+) -> npt.NDArray[np.float64] | None:
+    """(48, 2) silhouette points in distorted px, or None for a ball too near or behind."""
+    if centre_m[2] <= radius_m * 1.5:
+        return None
+    pts = silhouette_points_px(sensor, centre_m, radius_m, 48)
+    return pts if np.all(np.isfinite(pts)) else None
+
+
 def image_circle(
     sensor: SensorSpec, centre_m: npt.NDArray[np.float64], radius_m: float
 ) -> tuple[float, float, float] | None:
     """The ball's image circle (cx, cy, r) in distorted px, or None if not fully in view."""
-    if centre_m[2] <= radius_m * 1.5:
-        return None
-    pts = silhouette_points_px(sensor, centre_m, radius_m, 48)
-    if not np.all(np.isfinite(pts)):
+    pts = _silhouette_px(sensor, centre_m, radius_m)
+    if pts is None:
         return None
     if (
         pts[:, 0].min() < 1
@@ -82,10 +90,8 @@ def partial_circle(
     sensor: SensorSpec, centre_m: npt.NDArray[np.float64], radius_m: float
 ) -> tuple[float, float, float] | None:
     """The image circle of a ball at least partly in view (None when none of it is)."""
-    if centre_m[2] <= radius_m * 1.5:
-        return None
-    pts = silhouette_points_px(sensor, centre_m, radius_m, 48)
-    if not np.all(np.isfinite(pts)):
+    pts = _silhouette_px(sensor, centre_m, radius_m)
+    if pts is None:
         return None
     cx, cy, r = fit_circle(pts)
     if cx + r < 0 or cy + r < 0 or cx - r > sensor.width_px or cy - r > sensor.height_px:
