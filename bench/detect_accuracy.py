@@ -3,9 +3,22 @@ clutter level.
 
 Each cell renders independent frames of a lab4 sensor (``capture.render_frame``: exact
 sphere projection through the lens model, shading, noise, blur, JPEG not applied) with
-the ball at the given range and a random direction such that the whole ball is in view,
-and detects it from scratch (no tracking: the worst case). The working range is widened
-to 0.5–9 m so 8 m is searched. Per cell:
+the ball at the given range and a random direction such that the whole ball is in view
+and unoccluded, and detects it from scratch (no tracking: the worst case). The working
+range is widened to 0.5–9 m so 8 m is searched.
+
+Visibility rule: a candidate centre is skipped (and another drawn) unless every pixel the
+ball touches sees it in front of the static scene — the ball's ray-traced layer
+(``capture.ball_layer``: its depth along each pixel's ray) is nearer than the scene's
+background depth (``Scene.background(sensor).z_m``) on every pixel it covers, the same
+test ``render_frame`` uses to composite the ball. The room of ``Scene.default`` (the one
+``render_frame`` renders by default, passed to it explicitly here) has a floor 1.3 m
+below and a back wall 8 m ahead, so at 5–8 m a random direction can put the ball (partly)
+under the floor or behind the wall; those frames showed no ball (or a cut one) and were
+counted as misses before. The number of skipped candidates is printed at the end
+(fully hidden / partly hidden).
+
+Per cell:
 
 * ``recall``: detected with a 3D centre error < 5 % of the range;
 * ``false``: detected but wrong (error ≥ 5 %), plus detections on frames without a ball;
@@ -45,8 +58,32 @@ REPO = Path(__file__).resolve().parent.parent
 R = 0.12
 
 
-def centres_at(s: Any, dist_m: float, n: int, rng: np.random.Generator) -> list[Any]:
-    """``n`` ball centres (sensor frame) at range ``dist_m``, whole ball inside the image."""
+def hidden_fraction(s: Any, scene: Any, c: Any) -> float:
+    """Fraction of the ball's image (coverage-weighted) that the static scene hides:
+    pixels where the scene's depth is nearer than the ball's surface on that ray."""
+    lay = capture.ball_layer(s, c, R)
+    if lay is None:
+        return 1.0
+    h, w = lay.shape
+    z_bg = scene.background(s).z_m[lay.y0 : lay.y0 + h, lay.x0 : lay.x0 + w]
+    cov = lay.coverage
+    total = float(cov.sum())
+    if total <= 0:
+        return 1.0
+    return float(cov[lay.z_m >= z_bg].sum()) / total
+
+
+def centres_at(
+    s: Any,
+    dist_m: float,
+    n: int,
+    rng: np.random.Generator,
+    scene: Any,
+    skipped: collections.Counter[str] | None = None,
+) -> list[Any]:
+    """``n`` ball centres (sensor frame) at range ``dist_m``, whole ball inside the image
+    and not hidden, even partly, by ``scene`` (see the module docstring). Skipped
+    candidates are counted in ``skipped`` (keys ``"full"`` / ``"partial"``)."""
     k = s.camera_matrix
     out = []
     tries = 0
@@ -65,6 +102,11 @@ def centres_at(s: Any, dist_m: float, n: int, rng: np.random.Generator) -> list[
             and px[:, 0].max() < s.width_px - 4
             and px[:, 1].max() < s.height_px - 4
         ):
+            hid = hidden_fraction(s, scene, c)
+            if hid > 0.0:
+                if skipped is not None:
+                    skipped["full" if hid >= 1.0 else "partial"] += 1
+                continue
             out.append(c)
     return out
 
@@ -163,6 +205,8 @@ def main(argv: list[str] | None = None) -> int:
     if args.detectors:
         detectors = [d for d in args.detectors.split(",") if d == "hough" or model is not None]
     why: dict[tuple[str, str, str], collections.Counter[str]] = {}
+    scenes = {c: capture.Scene.default(clutter=c) for c in clutters}
+    skipped: dict[tuple[str, str, float], collections.Counter[str]] = {}
     t0 = time.perf_counter()
     print(
         f"detection accuracy vs simulator ground truth, lab4 sensors, {args.frames} frames/cell, "
@@ -185,13 +229,14 @@ def main(argv: list[str] | None = None) -> int:
         for det in detectors:
             for clutter in clutters:
                 rng = np.random.default_rng(args.seed)
+                scene = scenes[clutter]
                 # frames without a ball: false detections
                 empty_false = 0
                 for i in range(args.frames):
                     img = jpeg(
                         s,
                         capture.render_frame(
-                            s, [0, 0, 2.0], R, rng=rng, clutter=clutter, visible=False
+                            s, [0, 0, 2.0], R, rng=rng, scene=scene, visible=False
                         ),
                     )
                     o = detect_frame(
@@ -199,10 +244,13 @@ def main(argv: list[str] | None = None) -> int:
                     )
                     empty_false += int(o.detected)
                 for dist in dists:
-                    cs = centres_at(s, dist, args.frames, rng)
+                    sk: collections.Counter[str] = collections.Counter()
+                    cs = centres_at(s, dist, args.frames, rng, scene, sk)
+                    if det == detectors[0]:
+                        skipped[(s.name, clutter, dist)] = sk
                     errs, rel, rng_err, ok, wrong, ms = [], [], [], 0, 0, []
                     for i, c in enumerate(cs):
-                        img = jpeg(s, capture.render_frame(s, c, R, rng=rng, clutter=clutter))
+                        img = jpeg(s, capture.render_frame(s, c, R, rng=rng, scene=scene))
                         o = detect_frame(
                             s, img, R, detector=det, model=model, hint_rgb=hint, seed=i, config=cfg
                         )
@@ -243,6 +291,18 @@ def main(argv: list[str] | None = None) -> int:
         print(f"missed ball frames, {name} {det} {clutter}:")
         for label, k in sorted(counts.items()):
             print(f"  {k:3d}  {label}")
+    skip_rows = [(key, sk) for key, sk in skipped.items() if sk]
+    n_full = sum(sk["full"] for _, sk in skip_rows)
+    n_part = sum(sk["partial"] for _, sk in skip_rows)
+    print(
+        f"candidate centres skipped because the scene hides the ball: {n_full} fully, "
+        f"{n_part} partly (per sensor, clutter, range; the same for every detector)"
+    )
+    for (name, clutter, dist), sk in skip_rows:
+        print(
+            f"  {name:<6} {clutter:<9} {dist:>4.1f}m  "
+            f"{sk['full']:3d} fully  {sk['partial']:3d} partly"
+        )
     print(f"({time.perf_counter() - t0:.0f} s)")
     return 0
 
