@@ -31,8 +31,17 @@ the true one (centre within 0.35 r, radius within 30 %), and if so what the refi
 and verification of the nearest such candidate said (the rejection reason, numbers
 stripped), or that it passed there but another candidate or the budget won.
 
+``--score-log CAPTURE CENTRES`` (repeatable) instead scores a whole log: the centres
+``ballcal detect`` wrote for a simulated capture log against the capture's ground truth
+(``/ground_truth/ball`` at each image's true time, the message's publish time), per
+sensor: frames with the whole ball in the image (``capture.whole_ball_visible``, the
+rig's working range; scene occlusion, e.g. by a pole, is not tested there), correct
+detections on them (3D error < 5 % of the range), false detections (error ≥ 5 %, on any
+frame), detections > 1 % off, and the median error (mm, % of range) of the correct ones.
+
 Usage: ``.venv/bin/python bench/detect_accuracy.py [--frames 12] [--quick] [--why]
-[--sensors ir,rgb] [--clutter moderate] [--detectors auto] [--no-edge-model]``
+[--sensors ir,rgb] [--clutter moderate] [--detectors auto] [--no-edge-model]
+[--jpeg 90] [--score-log run.mcap run.centres.mcap]``
 """
 
 from __future__ import annotations
@@ -165,6 +174,54 @@ def diagnose(s: Any, img: Any, c: Any, model: Any, hint: Any, seed: int, cfg: De
     return f"{src} candidate rejected: {reason_name(res[0])}: {detail}"
 
 
+def score_log(capture_path: str, centres_path: str) -> list[str]:
+    """Table rows scoring ``ballcal detect``'s centres against the capture's ground truth
+    (see the module docstring)."""
+    from schemas import open_log, topics
+
+    cap = open_log(capture_path)
+    rig = cap.require_rig()
+    gt = {
+        m.log_time_ns: np.array(m.message.centre_ref_m)
+        for m in cap.messages(topics=[topics.GROUND_TRUTH_BALL])
+    }
+    cen = open_log(centres_path)
+    rows = []
+    for s in rig.sensors:
+        if not s.modality.is_camera or s.ref_from_sensor is None:
+            continue
+        true_ns = [m.publish_time_ns for m in cap.messages(topics=[s.topics.image])]
+        obs = [m.message for m in cen.messages(topics=[s.topics.ball])]
+        if not obs:
+            continue
+        inv = np.linalg.inv(s.ref_from_sensor.matrix)
+        truth_ref = np.array([gt[t] for t in true_ns])
+        whole = capture.whole_ball_visible(s, truth_ref, rig.ball.radius_m)
+        truth = truth_ref @ inv[:3, :3].T + inv[:3, 3]
+        ok, false, off1, det = 0, 0, 0, 0
+        mm, rel = [], []
+        for o in obs:
+            if not o.detected:
+                continue
+            det += 1
+            c = truth[o.frame_index]
+            d = float(np.linalg.norm(c))
+            e = float(np.linalg.norm(np.array(o.centre_m) - c))
+            off1 += int(e >= 0.01 * d)
+            if e >= 0.05 * d:
+                false += 1
+            elif whole[o.frame_index]:
+                ok += 1
+                mm.append(e * 1e3)
+                rel.append(100 * e / d)
+        med = f"{np.median(mm):7.2f} {np.median(rel):7.3f}" if mm else f"{'-':>7} {'-':>7}"
+        rows.append(
+            f"{Path(capture_path).name:<24} {s.name:<6} {len(obs):>6} {int(whole.sum()):>6} "
+            f"{det:>6} {ok:>6} {false:>6} {off1:>6} {med}"
+        )
+    return rows
+
+
 def main(argv: list[str] | None = None) -> int:
     import cv2
 
@@ -183,7 +240,23 @@ def main(argv: list[str] | None = None) -> int:
         default=0,
         help="encode rgb/mono/ir frames as JPEG of this quality first, as the recorder does",
     )
+    p.add_argument(
+        "--score-log",
+        nargs=2,
+        action="append",
+        metavar=("CAPTURE", "CENTRES"),
+        help="score ballcal detect's centres of a simulated log against its ground truth",
+    )
     args = p.parse_args(argv)
+    if args.score_log:
+        print(
+            f"{'log':<24} {'sensor':<6} {'frames':>6} {'whole':>6} {'det':>6} {'ok':>6} "
+            f"{'false':>6} {'>1%':>6} {'med mm':>7} {'med %':>7}"
+        )
+        for cap_path, cen_path in args.score_log:
+            for row in score_log(cap_path, cen_path):
+                print(row, flush=True)
+        return 0
     cfg = DetectConfig(edge_model=()) if args.no_edge_model else DetectConfig()
 
     def jpeg(s: Any, img: Any) -> Any:
