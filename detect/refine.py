@@ -212,7 +212,128 @@ def _cdf(t: F64) -> F64:
 _GL_NODES, _GL_WEIGHTS = np.polynomial.legendre.leggauss(16)
 
 
-def edge_model_basis(radii: F64, e: F64, sigma_px: float, *, ramp: bool = False) -> F64:
+def _sqrt_blur_quadrature(s: F64, ee: F64, sg: float) -> F64:
+    """The blurred √ term ∫ N(s − u; σ) √(1 − u²/e²) du over 0 < u < e, by 16-point
+    Gauss–Legendre quadrature over u ∈ s ± 6σ with u = e − v² (the √ singularity at the
+    edge becomes a smooth integrand in v). ``s``, ``ee``: broadcastable radii and edges
+    (px); returns their broadcast shape."""
+    u_lo = np.clip(s - 6.0 * sg, 0.0, ee)
+    u_hi = np.clip(s + 6.0 * sg, 0.0, ee)
+    v_lo = np.sqrt(ee - u_hi)
+    v_hi = np.sqrt(ee - u_lo)
+    half = 0.5 * (v_hi - v_lo)  # zero where the window misses the inside
+    v = (v_lo + half)[..., None] + half[..., None] * _GL_NODES
+    v2 = v * v
+    z = (s[..., None] - ee[..., None] + v2) / sg
+    dens = np.exp(-0.5 * z * z) / (sg * math.sqrt(2.0 * math.pi))
+    f = dens * 2.0 * v2 * np.sqrt(np.clip(2.0 * ee[..., None] - v2, 0.0, None)) / ee[..., None]
+    out: F64 = half * np.sum(f * _GL_WEIGHTS, axis=-1)
+    return out
+
+
+# The √ term depends on (s, e, σ) only through two dimensionless numbers: with u = e − σt,
+# m = (s − e)/σ and q = σ/e,
+#   ∫₀ᵉ N(s − u; σ) √(1 − u²/e²) du = √(2q) · G(m, q),
+#   G(m, q) = ∫₀^{1/q} φ(m + t) √t √(1 − qt/2) dt
+# (u > 0 is t < 1/q). G is smooth and bounded near the edge (the √ singularity is in the
+# √(2q) prefactor and the t-integral), ~ √(−m)·√(1 + mq/2) deep inside. Deep inside only
+# q ≤ 1/|m| occurs (s ≥ 0), so G is tabulated on (m, w) with w = q·(1 + softplus(−m)),
+# which maps that wedge onto w ≤ ~2.7 and keeps G as smooth in w as in m.
+_TAB_M0, _TAB_M1, _TAB_HM = -24.0, 8.0, 0.025
+_TAB_W1, _TAB_HW = 2.8, 0.005
+_TAB_Q_MAX = 1.0
+_TAB_NODES = 40
+_TAB_WINDOW = 8.5
+_tab_cache: list[tuple[F64, F64, F64]] = []
+
+
+def _g_quadrature(m: F64, q: F64, nodes: int = _TAB_NODES) -> F64:
+    """G(m, q) (see above) by ``nodes``-point Gauss–Legendre quadrature in v = √t over
+    t ∈ [−m ± 8.5] ∩ [0, 1/q] (φ is below 1e-16 outside). ``m``, ``q``: same-shape arrays
+    (q > 0); returns that shape."""
+    x, wts = np.polynomial.legendre.leggauss(nodes)
+    t_lo = np.maximum(0.0, -m - _TAB_WINDOW)
+    t_hi = np.maximum(np.minimum(1.0 / np.maximum(q, 1e-300), -m + _TAB_WINDOW), t_lo)
+    v_lo, v_hi = np.sqrt(t_lo), np.sqrt(t_hi)
+    half = 0.5 * (v_hi - v_lo)
+    v = (v_lo + half)[..., None] + half[..., None] * x
+    v2 = v * v
+    f = (
+        np.exp(-0.5 * (m[..., None] + v2) ** 2)
+        * (2.0 / math.sqrt(2.0 * math.pi))
+        * v2
+        * np.sqrt(np.clip(1.0 - 0.5 * q[..., None] * v2, 0.0, None))
+    )
+    out: F64 = half * np.sum(f * wts, axis=-1)
+    return out
+
+
+def _g_table() -> tuple[F64, F64, F64]:
+    """(m grid (Nm,), w grid (Nw,), G on it (Nm, Nw)): built once per process on first use
+    (~0.5 s, 5.8 MB, deterministic), a grid step or two beyond each end of the ranges."""
+    if not _tab_cache:
+        mg: F64 = _TAB_M0 + _TAB_HM * np.arange(
+            -1, round((_TAB_M1 - _TAB_M0) / _TAB_HM) + 3, dtype=np.float64
+        )
+        wg: F64 = _TAB_HW * np.arange(-1, round(_TAB_W1 / _TAB_HW) + 3, dtype=np.float64)
+        q = np.maximum(wg, 0.0)[None, :] / (1.0 + np.logaddexp(0.0, -mg))[:, None]
+        g: F64 = np.empty(q.shape, dtype=np.float64)
+        for i in range(0, mg.size, 32):  # in blocks: the quadrature's temporaries stay small
+            qi = q[i : i + 32]
+            g[i : i + 32] = _g_quadrature(np.broadcast_to(mg[i : i + 32, None], qi.shape), qi)
+        _tab_cache.append((mg, wg, g))
+    return _tab_cache[0]
+
+
+def sqrt_blur(s: F64, ee: F64, sg: F64 | float) -> F64:
+    """The blurred √ term ∫ N(s − u; σ) √(1 − u²/e²) du over 0 < u < e (unit C).
+
+    ``s``: radii (px), ``ee``: edges (px, > 0), ``sg``: blur σ (px, > 0), broadcastable;
+    returns their broadcast shape. Bilinear interpolation of the tabulated G(m, w)
+    (within ~1e-4 of the exact integral, well below what moves a fitted edge); outside
+    the table (q = σ/e > 1, m = (s − e)/σ < −24) 16-point quadrature; 0 for m > 8
+    (beyond the blur's reach).
+    """
+    s = np.asarray(s, dtype=np.float64)
+    ee = np.asarray(ee, dtype=np.float64)
+    sg_a = np.asarray(sg, dtype=np.float64)
+    m = (s - ee) / sg_a
+    q = sg_a / ee
+    if float(np.min(m)) < _TAB_M0 or float(np.max(q)) > _TAB_Q_MAX:
+        # rare (tiny discs, huge blur): the exact integral, one σ at a time
+        s_b, e_b, g_b = np.broadcast_arrays(s, ee, sg_a)
+        out = np.empty(m.shape)
+        for sv in np.unique(g_b):
+            k = g_b == sv
+            out[k] = _sqrt_blur_quadrature(s_b[k], e_b[k], float(sv))
+        return out
+    mg, wg, g = _g_table()
+    np.minimum(m, _TAB_M1, out=m)  # m > M1: G ≈ 0 there (zeroed below)
+    fw = q * (1.0 + np.logaddexp(0.0, -m))
+    fw *= 1.0 / _TAB_HW
+    fw += 1.0  # wg[0] = −HW
+    fm = m - mg[0]
+    fm *= 1.0 / _TAB_HM
+    i = fm.astype(np.intp)  # fm, fw ≥ 0: truncation is floor
+    j = fw.astype(np.intp)
+    np.minimum(j, wg.size - 2, out=j)
+    fm -= i
+    fw -= j
+    k = i * wg.size + j
+    gf = g.ravel()
+    g00, g01 = gf[k], gf[k + 1]
+    g10, g11 = gf[k + wg.size], gf[k + wg.size + 1]
+    lo = g00 + fw * (g01 - g00)
+    out = lo + fm * (g10 + fw * (g11 - g10) - lo)
+    out *= np.sqrt(2.0 * q)
+    out[m >= _TAB_M1] = 0.0
+    res: F64 = np.asarray(out, dtype=np.float64)
+    return res
+
+
+def edge_model_basis(
+    radii: F64, e: F64, sigma_px: float | F64, *, ramp: bool = False, exact: bool = False
+) -> F64:
     """Blurred edge-model basis on the sample radii for each candidate edge radius.
 
     The unblurred radial profile of a ball's image near its rim is, with s the radius
@@ -223,31 +344,33 @@ def edge_model_basis(radii: F64, e: F64, sigma_px: float, *, ramp: bool = False)
     light; ambient and a terminator outside the window); a flat disc has C = D = 0 (a
     blurred step). Convolved with a 1-D Gaussian of ``sigma_px`` the profile is linear in
     (A, B, C, D). Columns: 1, the blurred step Φ((s − e)/σ), the blurred √ term and (with
-    ``ramp``) the blurred inside ramp (both closed-form or quadrature, below).
+    ``ramp``) the blurred inside ramp (closed form).
 
-    The √ term ∫ N(s − u; σ) √(1 − u²/e²) du over u < e is integrated over u ∈ s ± 6σ
-    with u = e − v² (the √ singularity at the edge becomes a smooth integrand in v) by
-    16-point Gauss–Legendre quadrature.
+    The √ term (:func:`sqrt_blur`) is interpolated in a table of its dimensionless form;
+    ``exact``: integrate it instead (16-point Gauss–Legendre in u = e − v² over s ± 6σ,
+    the reference the table is tested against).
 
-    ``radii``: (n,) sample radii, px; ``e``: (E,) candidate edges, px (> 0). Returns
-    (E, n, 3) or (E, n, 4) with ``ramp``.
+    ``radii``: (n,) sample radii, px; ``e``: (E,) candidate edges, px (> 0);
+    ``sigma_px``: the blur σ (px), a float or (E,) (one per candidate: several σ in one
+    call). Returns (E, n, 3) or (E, n, 4) with ``ramp``.
     """
     s = np.asarray(radii, dtype=np.float64)[None, :]
     ee = np.asarray(e, dtype=np.float64)[:, None]
-    sg = float(sigma_px)
+    sg = np.asarray(sigma_px, dtype=np.float64).reshape(-1, 1)  # (1, 1) or (E, 1)
     m = (s - ee) / sg  # (E, n), in σ units
     step = _cdf(m)
-    u_lo = np.clip(s - 6.0 * sg, 0.0, ee)
-    u_hi = np.clip(s + 6.0 * sg, 0.0, ee)
-    v_lo = np.sqrt(ee - u_hi)
-    v_hi = np.sqrt(ee - u_lo)
-    half = 0.5 * (v_hi - v_lo)  # (E, n); zero where the window misses the inside
-    v = (v_lo + half)[:, :, None] + half[:, :, None] * _GL_NODES[None, None, :]
-    v2 = v * v
-    z = (s[:, :, None] - ee[:, :, None] + v2) / sg
-    dens = np.exp(-0.5 * z * z) / (sg * math.sqrt(2.0 * math.pi))
-    f = dens * 2.0 * v2 * np.sqrt(np.clip(2.0 * ee[:, :, None] - v2, 0.0, None)) / ee[:, :, None]
-    sq = half * np.sum(f * _GL_WEIGHTS[None, None, :], axis=2)
+    if exact:
+        if sg.size == 1:
+            sq = _sqrt_blur_quadrature(s, ee, float(sg[0, 0]))
+        else:
+            sq = np.concatenate(
+                [
+                    _sqrt_blur_quadrature(s, ee[i : i + 1], float(sg[i, 0]))
+                    for i in range(ee.shape[0])
+                ]
+            )
+    else:
+        sq = sqrt_blur(s, ee, sg)
     cols = [np.ones_like(step), step, sq]
     if ramp:
         cols.append(sg * (m * _cdf(-m) - _phi(m)))  # ∫ N(s − u; σ) (u − e) 1[u<e] du
@@ -316,6 +439,30 @@ def _residuals(y: F64, basis: F64) -> F64:
     return out
 
 
+def _residuals_rim(y: F64, s: F64, e: F64, sg: F64) -> F64:
+    """‖(I − P) y‖² on the basis (1, Φ((s − e)/σ), √ term) of every candidate (e, σ) pair:
+    y (R, n) profiles at radii s (n,) px, e and sg (K,) px -> (R, K).
+
+    The same numbers as :func:`_residuals` on :func:`edge_model_basis` (Gram–Schmidt
+    written out for these three columns, the first constant), in a few whole-array
+    operations and one product.
+    """
+    ee, gg = e[:, None], sg[:, None]
+    c1 = _cdf((s[None, :] - ee) / gg)  # (K, n)
+    c2 = sqrt_blur(s[None, :], ee, gg)
+    c1 -= np.mean(c1, axis=1, keepdims=True)
+    c1 /= np.maximum(np.sqrt(np.einsum("ij,ij->i", c1, c1)), 1e-12)[:, None]
+    c2 -= np.mean(c2, axis=1, keepdims=True)
+    c2 -= np.einsum("ij,ij->i", c1, c2)[:, None] * c1
+    c2 /= np.maximum(np.sqrt(np.einsum("ij,ij->i", c2, c2)), 1e-12)[:, None]
+    yc = y - np.mean(y, axis=1, keepdims=True)  # the constant column's projection
+    k = e.size
+    proj = _matmul(yc, np.concatenate([c1, c2], axis=0).T)  # (R, 2K)
+    proj *= proj
+    out: F64 = np.einsum("ij,ij->i", yc, yc)[:, None] - proj[:, :k] - proj[:, k:]
+    return out
+
+
 def _parabola_min(res: F64, e: F64) -> tuple[F64, F64, npt.NDArray[np.bool_]]:
     """Per-row minimum of res (R, E) over the grid e (E,), refined by a parabola:
     (location (R,), value (R,), interior (R,))."""
@@ -362,6 +509,7 @@ def model_edges(
     curvature: bool = True,
     ramp: bool = False,
     sigma_rays: int = 40,
+    exact: bool = False,
 ) -> ModelEdges:
     """Locate the edge on each radial profile by fitting the blurred edge model.
 
@@ -383,6 +531,8 @@ def model_edges(
     ``curvature``: add back the inward shift σ²/(2e) of a curved edge under a 2-D blur
     (the model is 1-D; to first order, the 2-D blur of a radial profile is the 1-D blur
     read σ²/(2s) further out).
+    ``exact``: integrate the √ term by quadrature for every basis (the reference the
+    tabulated one is tested against; several times slower).
     """
     y = np.asarray(profiles, dtype=np.float64)
     s = np.asarray(radii, dtype=np.float64)
@@ -403,12 +553,29 @@ def model_edges(
     sub = np.unique(np.linspace(0, n_rays - 1, min(n_rays, sigma_rays)).round().astype(int))
     keep = max(1, int(0.8 * sub.size))
     cache: dict[float, tuple[float, F64]] = {}
+    y_sub = y[sub]
 
-    def total(sg: float) -> float:
-        if sg not in cache:
-            res = _residuals(y[sub], edge_model_basis(s, e, sg, ramp=ramp))
-            cache[sg] = (float(np.sum(np.sort(np.min(res, axis=1))[:keep])), res)
-        return cache[sg][0]
+    def residuals(yy: F64, ev: F64, sv: list[float]) -> F64:
+        """(R, len(sv)·E) residuals of profiles yy (R, 1, n) for every σ of sv × e of ev."""
+        if exact or ramp:
+            return np.concatenate(
+                [
+                    _residuals(yy, edge_model_basis(s, ev[i : i + 24], v, ramp=ramp, exact=exact))
+                    for v in sv
+                    for i in range(0, ev.size, 24)  # in blocks: small temporaries stay in cache
+                ],
+                axis=1,
+            )
+        return _residuals_rim(yy[:, 0], s, np.tile(ev, len(sv)), np.repeat(sv, ev.size))
+
+    def totals(sv: list[float]) -> list[float]:
+        new = [v for v in dict.fromkeys(sv) if v not in cache]
+        if new:  # the σ of a bracket in one go
+            res_all = residuals(y_sub, e, new)
+            for i, v in enumerate(new):
+                res = res_all[:, i * e.size : (i + 1) * e.size]
+                cache[v] = (float(np.sum(np.sort(np.min(res, axis=1))[:keep])), res)
+        return [cache[v][0] for v in sv]
 
     # σ: parabolas through (v(1 − w), v, v(1 + w)); walk downhill while an end is lowest,
     # then narrow w (the total is not quite a parabola in σ over a wide bracket)
@@ -417,14 +584,16 @@ def model_edges(
     for w in sigma_widths:
         for _ in range(4):
             sig = [sg * (1.0 - w), sg, sg * (1.0 + w)]
-            t = [total(v) for v in sig]
+            t = totals(sig)
             j = int(np.argmin(t))
             if j == 1 or sig[0] < 0.3:
                 break
             sg = sig[j]
         if j == 1:
-            c2, c1, _c0 = np.polyfit(np.array(sig) / sg, np.array(t), 2)
+            # the parabola through the three (equally spaced) points, in units of sg
+            c2 = (t[0] - 2.0 * t[1] + t[2]) / (2.0 * w * w)
             if c2 > 0:
+                c1 = (t[2] - t[0]) / (2.0 * w) - 2.0 * c2
                 sg = float(np.clip(-c1 / (2 * c2), 1.0 - w, 1.0 + w)) * sg
     # the fine grid (the residual is not quite a parabola in e over a coarse step) spans
     # the coarse minima of the σ rays, which go round the ball, with a margin
@@ -436,13 +605,7 @@ def model_edges(
     else:
         lo, hi = float(e[0]), float(e[-1])
     ef = np.arange(lo, hi + 0.5 * fine_step_px, fine_step_px)
-    res_f = np.concatenate(  # in blocks: small temporaries stay in cache
-        [
-            _residuals(y, edge_model_basis(s, ef[i : i + 24], sg, ramp=ramp))
-            for i in range(0, ef.size, 24)
-        ],
-        axis=1,
-    )
+    res_f = residuals(y, ef, [sg])
     loc, val, ok = _parabola_min(res_f, ef)
     rad = loc
     if curvature:

@@ -156,3 +156,41 @@ def test_blur_search_does_not_depend_on_its_start(sigma0: float) -> None:
     m = model_edges(y[None, :], radii, 18.0, sigma0_px=sigma0, curvature=False)
     assert abs(m.sigma_px - sigma) < 0.005, m.sigma_px
     assert abs(m.radius_px[0] - e_true) < 0.005, m.radius_px[0]
+
+
+@pytest.mark.parametrize(
+    ("e", "sigma"), [(4.0, 1.4), (5.5, 0.6), (5.5, 2.2), (60.0, 0.4), (2.0, 2.5)]
+)
+def test_tabulated_sqrt_term_matches_quadrature(e: float, sigma: float) -> None:
+    """The tabulated √ term against the quadrature one (which, like the model, ends at the
+    centre: u > 0), from the centre to well outside, and against adaptive quadrature where
+    the blur does not reach the centre (small discs reach the table's inner end; σ/e > 1
+    falls back to quadrature)."""
+    radii = np.arange(max(e - 6.0, 0.25), e + 4.01, 0.25)
+    tab = edge_model_basis(radii, np.array([e]), sigma)[0, :, 2]
+    ref = edge_model_basis(radii, np.array([e]), sigma, exact=True)[0, :, 2]
+    np.testing.assert_allclose(tab, ref, atol=2e-4)
+    far = radii > 6.0 * sigma
+    sq = np.array([blurred_profile(s, e, sigma, 0.0, 0.0, 1.0) for s in radii[far]])
+    np.testing.assert_allclose(tab[far], sq, atol=1.5e-4)
+
+
+@pytest.mark.parametrize(
+    ("e_true", "sigma", "r0", "noise"),
+    [(5.6, 1.1, 5.5, 1.0), (9.2, 1.3, 9.0, 2.0), (18.3, 1.2, 18.0, 2.0), (41.1, 0.9, 41.4, 3.0)],
+)
+def test_tabulated_model_matches_the_quadrature_one(
+    e_true: float, sigma: float, r0: float, noise: float
+) -> None:
+    """Per-ray edges and σ of the tabulated model against the quadrature model (every basis
+    integrated, as before the table) on noisy profiles: within 0.002 px per ray."""
+    rng = np.random.default_rng(11)
+    radii = np.arange(max(r0 - 4.0, 1.0), r0 + 4.01, 0.5)
+    y = np.array([blurred_profile(s, e_true, sigma, 190.0, 90.0, 45.0) for s in radii])
+    noisy = y[None, :] + rng.normal(0.0, noise, (64, radii.size))
+    fast = model_edges(noisy, radii, r0, sigma0_px=1.0)
+    ref = model_edges(noisy, radii, r0, sigma0_px=1.0, exact=True)
+    assert abs(fast.sigma_px - ref.sigma_px) < 1e-3
+    np.testing.assert_array_equal(fast.ok, ref.ok)
+    np.testing.assert_allclose(fast.radius_px[fast.ok], ref.radius_px[ref.ok], atol=0.002)
+    np.testing.assert_allclose(fast.rms, ref.rms, rtol=1e-3, atol=1e-3)
