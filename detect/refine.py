@@ -237,7 +237,8 @@ def _sqrt_blur_quadrature(s: F64, ee: F64, sg: float) -> F64:
 #   G(m, q) = ∫₀^{1/q} φ(m + t) √t √(1 − qt/2) dt
 # (u > 0 is t < 1/q). G is smooth and bounded near the edge (the √ singularity is in the
 # √(2q) prefactor and the t-integral), ~ √(−m)·√(1 + mq/2) deep inside. Deep inside only
-# q ≤ 1/|m| occurs (s ≥ 0), so G is tabulated on (m, w) with w = q·(1 + softplus(−m)),
+# q ≤ 1/|m| occurs (s ≥ 0), so G is tabulated on (m, w) with w = q·(1 + h(m)),
+# h(m) = (√(m² + 1) − m)/2 (a smooth ramp: ≈ −m inside, → 0 outside),
 # which maps that wedge onto w ≤ ~2.7 and keeps G as smooth in w as in m.
 _TAB_M0, _TAB_M1, _TAB_HM = -24.0, 8.0, 0.025
 _TAB_W1, _TAB_HW = 2.8, 0.005
@@ -276,13 +277,43 @@ def _g_table() -> tuple[F64, F64, F64]:
             -1, round((_TAB_M1 - _TAB_M0) / _TAB_HM) + 3, dtype=np.float64
         )
         wg: F64 = _TAB_HW * np.arange(-1, round(_TAB_W1 / _TAB_HW) + 3, dtype=np.float64)
-        q = np.maximum(wg, 0.0)[None, :] / (1.0 + np.logaddexp(0.0, -mg))[:, None]
+        q = np.maximum(wg, 0.0)[None, :] / (1.0 + 0.5 * (np.hypot(mg, 1.0) - mg))[:, None]
         g: F64 = np.empty(q.shape, dtype=np.float64)
         for i in range(0, mg.size, 32):  # in blocks: the quadrature's temporaries stay small
             qi = q[i : i + 32]
             g[i : i + 32] = _g_quadrature(np.broadcast_to(mg[i : i + 32, None], qi.shape), qi)
         _tab_cache.append((mg, wg, g))
     return _tab_cache[0]
+
+
+def _sqrt_blur_table(m: F64, q: F64) -> F64:
+    """√(2q)·G(m, q) by bilinear interpolation in the table; ``m`` (..., n) ≥ M0 (its
+    copy is modified, not it), ``q`` (..., 1) or m's shape, ≤ Q_MAX."""
+    mg, wg, g = _g_table()
+    m = np.minimum(m, _TAB_M1)  # m > M1: G ≈ 0 there (zeroed below)
+    fw = np.sqrt(m * m + 1.0)
+    fw -= m
+    fw *= 0.5
+    fw += 1.0
+    fw *= q
+    fw *= 1.0 / _TAB_HW
+    fw += 1.0  # wg[0] = −HW
+    fm = m - mg[0]
+    fm *= 1.0 / _TAB_HM
+    i = fm.astype(np.intp)  # fm, fw ≥ 0: truncation is floor
+    j = fw.astype(np.intp)
+    np.minimum(j, wg.size - 2, out=j)
+    fm -= i
+    fw -= j
+    k = i * wg.size + j
+    gf = g.ravel()
+    g00, g01 = gf[k], gf[k + 1]
+    g10, g11 = gf[k + wg.size], gf[k + wg.size + 1]
+    lo = g00 + fw * (g01 - g00)
+    out: F64 = lo + fm * (g10 + fw * (g11 - g10) - lo)
+    out *= np.sqrt(2.0 * q)
+    out[m >= _TAB_M1] = 0.0
+    return out
 
 
 def sqrt_blur(s: F64, ee: F64, sg: F64 | float) -> F64:
@@ -307,28 +338,7 @@ def sqrt_blur(s: F64, ee: F64, sg: F64 | float) -> F64:
             k = g_b == sv
             out[k] = _sqrt_blur_quadrature(s_b[k], e_b[k], float(sv))
         return out
-    mg, wg, g = _g_table()
-    np.minimum(m, _TAB_M1, out=m)  # m > M1: G ≈ 0 there (zeroed below)
-    fw = q * (1.0 + np.logaddexp(0.0, -m))
-    fw *= 1.0 / _TAB_HW
-    fw += 1.0  # wg[0] = −HW
-    fm = m - mg[0]
-    fm *= 1.0 / _TAB_HM
-    i = fm.astype(np.intp)  # fm, fw ≥ 0: truncation is floor
-    j = fw.astype(np.intp)
-    np.minimum(j, wg.size - 2, out=j)
-    fm -= i
-    fw -= j
-    k = i * wg.size + j
-    gf = g.ravel()
-    g00, g01 = gf[k], gf[k + 1]
-    g10, g11 = gf[k + wg.size], gf[k + wg.size + 1]
-    lo = g00 + fw * (g01 - g00)
-    out = lo + fm * (g10 + fw * (g11 - g10) - lo)
-    out *= np.sqrt(2.0 * q)
-    out[m >= _TAB_M1] = 0.0
-    res: F64 = np.asarray(out, dtype=np.float64)
-    return res
+    return _sqrt_blur_table(m, q)
 
 
 def edge_model_basis(
@@ -448,14 +458,19 @@ def _residuals_rim(y: F64, s: F64, e: F64, sg: F64) -> F64:
     operations and one product.
     """
     ee, gg = e[:, None], sg[:, None]
-    c1 = _cdf((s[None, :] - ee) / gg)  # (K, n)
-    c2 = sqrt_blur(s[None, :], ee, gg)
-    c1 -= np.mean(c1, axis=1, keepdims=True)
+    m = (s[None, :] - ee) / gg  # (K, n)
+    q = gg / ee
+    c1 = _cdf(m)
+    if float(np.min(m)) < _TAB_M0 or float(np.max(q)) > _TAB_Q_MAX:
+        c2 = sqrt_blur(s[None, :], ee, gg)
+    else:
+        c2 = _sqrt_blur_table(m, q)
+    c1 -= c1.mean(axis=1)[:, None]
     c1 /= np.maximum(np.sqrt(np.einsum("ij,ij->i", c1, c1)), 1e-12)[:, None]
-    c2 -= np.mean(c2, axis=1, keepdims=True)
+    c2 -= c2.mean(axis=1)[:, None]
     c2 -= np.einsum("ij,ij->i", c1, c2)[:, None] * c1
     c2 /= np.maximum(np.sqrt(np.einsum("ij,ij->i", c2, c2)), 1e-12)[:, None]
-    yc = y - np.mean(y, axis=1, keepdims=True)  # the constant column's projection
+    yc = y - y.mean(axis=1)[:, None]  # the constant column's projection
     k = e.size
     proj = _matmul(yc, np.concatenate([c1, c2], axis=0).T)  # (R, 2K)
     proj *= proj
