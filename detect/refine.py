@@ -586,10 +586,11 @@ def model_edges(
     def totals(sv: list[float]) -> list[float]:
         new = [v for v in dict.fromkeys(sv) if v not in cache]
         if new:  # the σ of a bracket in one go
-            res_all = residuals(y_sub, e, new)
+            res_all = residuals(y_sub, e, new).reshape(y_sub.shape[0], len(new), e.size)
+            best = np.sort(np.min(res_all, axis=2), axis=0)[:keep]  # (keep, len(new))
+            tot = np.sum(best, axis=0)
             for i, v in enumerate(new):
-                res = res_all[:, i * e.size : (i + 1) * e.size]
-                cache[v] = (float(np.sum(np.sort(np.min(res, axis=1))[:keep])), res)
+                cache[v] = (float(tot[i]), res_all[:, i])
         return [cache[v][0] for v in sv]
 
     # σ: parabolas through (v(1 − w), v, v(1 + w)); walk downhill while an end is lowest,
