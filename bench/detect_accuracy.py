@@ -37,7 +37,9 @@ stripped), or that it passed there but another candidate or the budget won.
 sensor: frames with the whole ball in the image (``capture.whole_ball_visible``, the
 rig's working range; scene occlusion, e.g. by a pole, is not tested there), correct
 detections on them (3D error < 5 % of the range), false detections (error ≥ 5 %, on any
-frame), detections > 1 % off, and the median error (mm, % of range) of the correct ones.
+frame), detections > 1 % off, the median error (mm, % of range) of the correct ones and the
+median of eᵀC⁻¹e over them (``nees``: e the error, C the reported covariance; 2.37 for a
+calibrated 3D covariance).
 
 Usage: ``.venv/bin/python bench/detect_accuracy.py [--frames 12] [--quick] [--why]
 [--sensors ir,rgb] [--clutter moderate] [--detectors auto] [--no-edge-model]
@@ -199,7 +201,7 @@ def score_log(capture_path: str, centres_path: str) -> list[str]:
         whole = capture.whole_ball_visible(s, truth_ref, rig.ball.radius_m)
         truth = truth_ref @ inv[:3, :3].T + inv[:3, 3]
         ok, false, off1, det = 0, 0, 0, 0
-        mm, rel = [], []
+        mm, rel, nees = [], [], []
         for o in obs:
             if not o.detected:
                 continue
@@ -214,7 +216,12 @@ def score_log(capture_path: str, centres_path: str) -> list[str]:
                 ok += 1
                 mm.append(e * 1e3)
                 rel.append(100 * e / d)
+                if len(o.covariance_m2) == 9:
+                    dv = np.array(o.centre_m) - c
+                    cov = np.array(o.covariance_m2).reshape(3, 3)
+                    nees.append(float(dv @ np.linalg.solve(cov, dv)))
         med = f"{np.median(mm):7.2f} {np.median(rel):7.3f}" if mm else f"{'-':>7} {'-':>7}"
+        med += f" {np.median(nees):6.2f}" if nees else f" {'-':>6}"
         rows.append(
             f"{Path(capture_path).name:<24} {s.name:<6} {len(obs):>6} {int(whole.sum()):>6} "
             f"{det:>6} {ok:>6} {false:>6} {off1:>6} {med}"
@@ -251,7 +258,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.score_log:
         print(
             f"{'log':<24} {'sensor':<6} {'frames':>6} {'whole':>6} {'det':>6} {'ok':>6} "
-            f"{'false':>6} {'>1%':>6} {'med mm':>7} {'med %':>7}"
+            f"{'false':>6} {'>1%':>6} {'med mm':>7} {'med %':>7} {'nees':>6}"
         )
         for cap_path, cen_path in args.score_log:
             for row in score_log(cap_path, cen_path):
