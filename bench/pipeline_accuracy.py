@@ -49,6 +49,9 @@ def main() -> int:
     parser.add_argument("--frames", type=int, default=200)
     parser.add_argument("--detector", default="auto")
     parser.add_argument("--json", action="store_true")
+    parser.add_argument(
+        "--per-seed", action="store_true", help="also print every seed's errors (defaults only)"
+    )
     args = parser.parse_args()
     rig = load_rig(resolve_rig(args.rig))
     frame_ids = {s.name: s.frame_id for s in rig.sensors}
@@ -86,6 +89,8 @@ def main() -> int:
                 "rot_err_deg_max": float(a[:, 0].max()),
                 "trans_err_mm_median": float(np.median(a[:, 1])),
                 "trans_err_mm_max": float(a[:, 1].max()),
+                "rot_err_deg_per_seed": [float(v) for v in a[:, 0]],
+                "trans_err_mm_per_seed": [float(v) for v in a[:, 1]],
             }
         )
     if args.json:
@@ -117,6 +122,17 @@ def main() -> int:
                     f"{r['rot_err_deg_max']:>7.3f} {r['trans_err_mm_median']:>9.1f} "
                     f"{r['trans_err_mm_max']:>7.1f}"
                 )
+    if args.per_seed:
+        assoc, rule = CONFIGS[0]
+        print(f"\nper seed ({assoc}, {rule}): rot deg / t mm, seeds 0..{args.seeds - 1}")
+        for r in rows:
+            if (r["association"], r["refine_rule"]) != (assoc, rule):
+                continue
+            vals = "  ".join(
+                f"{a:.3f}/{b:.1f}"
+                for a, b in zip(r["rot_err_deg_per_seed"], r["trans_err_mm_per_seed"], strict=True)
+            )
+            print(f"{r['sensor']:<8} {r['method']:<11} {vals}")
     return 0
 
 
