@@ -269,11 +269,16 @@ def coarse_candidates(
     *,
     roi: tuple[int, int, int, int] | None = None,
     polarity: int = 0,
+    depth_m: npt.NDArray[np.float32] | None = None,
 ) -> list[Circle]:
-    """Hough and filled-disc candidates merged (interleaved, near-duplicates dropped).
+    """Hough and filled-disc candidates merged (interleaved, near-duplicates dropped);
+    for depth sensors the metric disc candidates (:func:`depth_disc_candidates`) first.
 
     ``roi``: (x0, y0, x1, y1) full-resolution window to search instead of the whole frame.
     The radius range comes from the rig (:func:`detect.geometry.radius_range_px`).
+    ``depth_m``: the frame's metric depth (NaN invalid) for depth sensors; without it,
+    ``gray`` (the :func:`intensity_u8` nearness image) is mapped back to metres, exact to
+    the u8 step (far / 255: 25 mm for a 5 m range), far below the disc test's contrast.
     """
     from detect.geometry import radius_range_px
 
@@ -289,13 +294,16 @@ def coarse_candidates(
         r_lo = min(r_lo, r_hi * 0.5)
     hough, _ = hough_candidates(img, r_lo, r_hi, max_candidates=5)
     blob, _ = blob_candidates(img, r_lo, r_hi, max_candidates=4, polarity=polarity)
+    lists = [blob, hough]
     if sensor.modality is Modality.DEPTH:
-        first, second = hough, blob
-    else:
-        first, second = blob, hough
+        far_m = sensor.working_range_m[1] * 1.25
+        z = img if depth_m is None else depth_m[y0 : y0 + img.shape[0], x0 : x0 + img.shape[1]]
+        f_px = 0.5 * float(sensor.camera_matrix[0, 0] + sensor.camera_matrix[1, 1])
+        disc, _ = depth_disc_candidates(z, f_px, radius_m, r_lo, r_hi, far_m, max_candidates=3)
+        lists = [disc, hough, blob]
     merged: list[Circle] = []
-    for i in range(max(len(first), len(second))):
-        for lst in (first, second):
+    for i in range(max(len(lst) for lst in lists)):
+        for lst in lists:
             if i < len(lst):
                 c = lst[i]
                 if all(
@@ -304,3 +312,165 @@ def coarse_candidates(
                 ):
                     merged.append(c)
     return [Circle(c.cx + x0, c.cy + y0, c.r, c.score, c.source) for c in merged]
+
+
+def _disc_centroid(
+    zs: npt.NDArray[np.float32],
+    vs: npt.NDArray[np.float32],
+    x: int,
+    y: int,
+    r: float,
+    contrast_m: float,
+    radius_m: float,
+) -> tuple[float, float]:
+    """Centroid of the near pixels (depth below inner mean + half the contrast, at most
+    + 0.8 R) within 1.5 r of a disc peak at (x, y), level px: the peak of the four-side
+    test is flat where the ball stands before a far (or invalid) background."""
+    m = math.ceil(1.5 * r)
+    ya, yb, xa, xb = max(y - m, 0), y + m + 1, max(x - m, 0), x + m + 1
+    v = vs[ya:yb, xa:xb]
+    z = zs[ya:yb, xa:xb] / np.maximum(v, np.float32(1e-3))
+    yy, xx = np.mgrid[ya : ya + z.shape[0], xa : xa + z.shape[1]]
+    a = max(round(0.6 * r), 1)
+    box = (np.abs(yy - y) <= a) & (np.abs(xx - x) <= a) & (v > 0.5)
+    if not box.any():
+        return float(x), float(y)
+    thr = float(z[box].mean()) + min(0.5 * contrast_m, 0.8 * radius_m)
+    near = (v > 0.5) & (z < thr) & ((yy - y) ** 2 + (xx - x) ** 2 <= (1.5 * r) ** 2)
+    if near.sum() < 4:
+        return float(x), float(y)
+    return float(xx[near].mean()), float(yy[near].mean())
+
+
+def depth_disc_candidates(
+    depth: npt.NDArray[Any],
+    f_px: float,
+    radius_m: float,
+    r_min_px: float,
+    r_max_px: float,
+    far_m: float,
+    *,
+    max_candidates: int = 3,
+    min_contrast: float = 0.5,
+) -> tuple[list[Circle], float]:
+    """Depth-only candidates: discs of nearly constant depth z whose image radius is the
+    ball's at that depth (f·R/(z + R)) and which are clearly nearer than the surround on
+    all four sides (left, right, above, below), by ≥ ``min_contrast`` · R.
+
+    Computed on metric depth: ``depth`` is float metres (NaN = invalid) or the uint8
+    nearness image of :func:`depth_to_u8` with the same ``far_m`` (mapped back to metres,
+    exact to its step far / 255, 25 mm for a 5 m range, well below the contrast tested).
+    On a pyramid of halvings (the first level puts the smallest ball at ~2.3–4.5 px)
+    radii of 2.8–5.7 px are tried per level; at each pixel only a radius within 1.2× of
+    what its own inner mean depth predicts counts. Invalid pixels are left out of the
+    inner mean and count as ``far_m`` in the surround (a ball before the end of the
+    range). Edges, corners and poles are nearer than the surround on at most three sides,
+    planes on none. Returns full-resolution candidates
+    (best first; ``score`` ≤ 0.5) and the seconds spent.
+    """
+    import cv2
+
+    t0 = time.perf_counter()
+    h, w = depth.shape[:2]
+    lvl_radii = (2.83, 4.0, 5.66)
+    k = 0  # halvings to the first level: its smallest ball radius stays >= ~2.3 px
+    while r_min_px / 2**k >= 1.6 * lvl_radii[0] and min(h, w) / 2 ** (k + 1) >= 24:
+        k += 1
+    sc = 0.5**k
+
+    def down(a: npt.NDArray[np.float32]) -> npt.NDArray[np.float32]:
+        if k == 0:
+            return a
+        return np.asarray(cv2.resize(a, None, fx=sc, fy=sc, interpolation=cv2.INTER_AREA))
+
+    if depth.dtype == np.uint8:  # nearness = 255 (1 - z / far), 0 invalid: linear in z
+        vs = down((depth > 0).astype(np.float32))
+        zs = np.float32(far_m) * (vs - down(depth.astype(np.float32)) / np.float32(255.0))
+    else:
+        valid = np.isfinite(depth)
+        vs = down(valid.astype(np.float32))
+        zs = down(np.where(valid, depth, 0.0).astype(np.float32))
+    found: list[tuple[float, Circle]] = []
+    levels: list[tuple[npt.NDArray[np.float32], npt.NDArray[np.float32], float]] = []
+    far = np.float32(far_m)
+    k_r = f_px * radius_m
+    while True:
+        sh, sw = zs.shape[:2]
+        if sh < 12 or sw < 12:
+            break
+        s_real = sw / w
+        r_lo_l, r_hi_l = r_min_px * s_real, r_max_px * s_real
+        radii = [r for r in lvl_radii if r_lo_l / 1.25 <= r <= r_hi_l * 1.25]
+        zf = zs + (np.float32(1.0) - vs) * far
+        best = np.zeros((sh, sw), dtype=np.float32)
+        best_r = np.zeros((sh, sw), dtype=np.float32)
+        for r in radii:
+            a = max(round(0.6 * r), 1)  # inner box half size (inside the disc)
+            ka = 2 * a + 1
+            zsum = cv2.boxFilter(zs, -1, (ka, ka), normalize=False, borderType=cv2.BORDER_REFLECT)
+            vsum = cv2.boxFilter(vs, -1, (ka, ka), normalize=False, borderType=cv2.BORDER_REFLECT)
+            inner = cv2.divide(zsum, np.maximum(vsum, np.float32(1e-3)))
+            # the inner depth that predicts this radius (level px), within 1.2x
+            z_lo = k_r * s_real / (r * 1.2) - radius_m
+            z_hi = k_r * s_real * 1.2 / r - radius_m
+            ok = (vsum > np.float32(0.5 * ka * ka)) & (inner > z_lo) & (inner < z_hi)
+            b = max(round(0.45 * r), 1)  # side box half size, centred 1.7 r away
+            side = cv2.boxFilter(zf, -1, (2 * b + 1, 2 * b + 1), borderType=cv2.BORDER_REPLICATE)
+            d = max(round(1.7 * r), a + b + 1)
+            pad = cv2.copyMakeBorder(side, d, d, d, d, cv2.BORDER_REPLICATE)
+            near_side = cv2.min(
+                cv2.min(pad[d : d + sh, 0:sw], pad[d : d + sh, 2 * d : 2 * d + sw]),
+                cv2.min(pad[0:sh, d : d + sw], pad[2 * d : 2 * d + sh, d : d + sw]),
+            )
+            score = cv2.subtract(near_side, inner) * np.float32(1.0 / radius_m)
+            score[~ok] = 0.0
+            upd = score > best
+            best[upd] = score[upd]
+            best_r[upd] = np.float32(r)
+        if radii:
+            peaks = (best >= cv2.dilate(best, np.ones((3, 3), np.uint8))) & (best > min_contrast)
+            ys, xs = np.nonzero(peaks)
+            order = np.argsort(-best[ys, xs])[: 3 * max_candidates]
+            for k in order:
+                y, x = int(ys[k]), int(xs[k])
+                rl = float(best_r[y, x])
+                if min(x, y, sw - 1 - x, sh - 1 - y) < 0.8 * rl:
+                    continue  # the ball is wholly in view
+                found.append(
+                    (
+                        float(best[y, x]),
+                        Circle(
+                            cx=float(x),
+                            cy=float(y),
+                            r=rl,
+                            score=float(len(levels)),
+                            source="depth",
+                        ),
+                    )
+                )
+            levels.append((zs, vs, s_real))
+        if r_hi_l <= lvl_radii[-1] * 1.25:
+            break
+        zs = np.asarray(cv2.pyrDown(zs))
+        vs = np.asarray(cv2.pyrDown(vs))
+    found.sort(key=lambda t: -t[0])
+    cands: list[Circle] = []
+    for sc, c in found:  # c: level px, score = level index
+        zl, vl, s_real = levels[int(c.score)]
+        full = Circle((c.cx + 0.5) / s_real - 0.5, (c.cy + 0.5) / s_real - 0.5, c.r / s_real)
+        # two balls cannot stand closer than r1 + r2 (poles give a row of peaks)
+        if any(math.hypot(full.cx - o.cx, full.cy - o.cy) < full.r + o.r for o in cands):
+            continue
+        cx, cy = _disc_centroid(zl, vl, int(c.cx), int(c.cy), c.r, sc * radius_m, radius_m)
+        cands.append(
+            Circle(
+                (cx + 0.5) / s_real - 0.5,
+                (cy + 0.5) / s_real - 0.5,
+                full.r,
+                min(0.5, 0.1 * sc),
+                "depth",
+            )
+        )
+        if len(cands) >= max_candidates:
+            break
+    return cands, time.perf_counter() - t0

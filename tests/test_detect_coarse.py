@@ -9,7 +9,14 @@ import numpy as np
 import pytest
 
 import capture
-from detect.coarse import Circle, blob_candidates, coarse_candidates, intensity_u8
+from detect import detect_frame
+from detect.coarse import (
+    Circle,
+    blob_candidates,
+    coarse_candidates,
+    depth_disc_candidates,
+    intensity_u8,
+)
 from detect.refine import fit_circle
 from detect.synth import coverage, render_frame, silhouette_points_px
 from schemas import Rig, SensorSpec
@@ -81,6 +88,63 @@ def test_blob_filter_prefers_a_filled_disc_to_rings() -> None:
     cands, _ = blob_candidates(img, 10.0, 40.0, max_candidates=4)
     assert cands and on_ball(cands[0], (160.0, 170.0, 20.0)), cands
     assert all(c.score <= 0.6 * cands[0].score for c in cands[1:]), cands
+
+
+def depth_frames_at(
+    s: SensorSpec, dist_m: float, n: int, seed: int
+) -> list[tuple[np.ndarray, tuple[float, float, float]]]:
+    """``n`` simulator depth frames (moderate clutter) of the ball at range ``dist_m``,
+    whole in view and nowhere behind the room (floor, walls), and its image circle."""
+    scene = capture.Scene.default(clutter="moderate")
+    z_bg = scene.background(s).z_m
+    rng = np.random.default_rng(seed)
+    k = s.camera_matrix
+    out = []
+    while len(out) < n:
+        u, v = rng.uniform(0, s.width_px), rng.uniform(0, s.height_px)
+        ray = np.array([(u - k[0, 2]) / k[0, 0], (v - k[1, 2]) / k[1, 1], 1.0])
+        c = dist_m * ray / np.linalg.norm(ray)
+        pts = silhouette_points_px(s, c, R, 48)
+        lay = capture.ball_layer(s, c, R)
+        if lay is None or not (
+            np.all(np.isfinite(pts))
+            and pts.min() > 4
+            and pts[:, 0].max() < s.width_px - 5
+            and pts[:, 1].max() < s.height_px - 5
+        ):
+            continue
+        h, w = lay.shape
+        if np.any((lay.coverage > 0) & (lay.z_m >= z_bg[lay.y0 : lay.y0 + h, lay.x0 : lay.x0 + w])):
+            continue
+        out.append((capture.render_frame(s, c, R, rng=rng, scene=scene), fit_circle(pts)))
+    return out
+
+
+def test_depth_disc_candidates_find_the_ball_at_4m(lab_rig: Rig) -> None:
+    """At 4 m (16 px, the floor or clutter ~0.2-1 m behind the ball) the nearness image's
+    Hough and centre-surround candidates missed 5 of 40 bench frames; the metric disc test
+    (constant depth, radius f R / z, nearer on all four sides) finds the ball in all
+    (measured here: 24/24 disc candidates, 24/24 in the first three merged candidates).
+    Ball-less frames give no accepted detection."""
+    from detect.geometry import radius_range_px
+
+    s = lab_rig.sensor("depth")
+    r_range, far_m = radius_range_px(s, R), s.working_range_m[1] * 1.25
+    found = first = 0
+    for img, truth in depth_frames_at(s, 4.0, 24, seed=5):
+        gray = intensity_u8(s, img, None)
+        f_px = float(s.camera_matrix[0, 0])
+        disc, _ = depth_disc_candidates(gray, f_px, R, *r_range, far_m, max_candidates=3)
+        found += any(on_ball(c, truth) for c in disc)
+        first += any(on_ball(c, truth) for c in coarse_candidates(s, gray, R)[:3])
+    print("MEAS", found, first)
+    assert found >= 20, found
+    assert first >= 20, first
+    scene = capture.Scene.default(clutter="moderate")
+    rng = np.random.default_rng(6)
+    for i in range(8):
+        img = capture.render_frame(s, [0.0, 0.0, 2.0], R, rng=rng, scene=scene, visible=False)
+        assert not detect_frame(s, img, R, detector="hough", seed=i).detected
 
 
 def test_synth_shading_other_balls_and_texture(lab_rig: Rig) -> None:
