@@ -384,8 +384,15 @@ def depth_disc_candidates(
         return np.asarray(cv2.resize(a, None, fx=sc, fy=sc, interpolation=cv2.INTER_AREA))
 
     if depth.dtype == np.uint8:  # nearness = 255 (1 - z / far), 0 invalid: linear in z
-        vs = down((depth > 0).astype(np.float32))
-        zs = np.float32(far_m) * (vs - down(depth.astype(np.float32)) / np.float32(255.0))
+        # averaged as uint8 (exact to half a step), then metres: z·valid = far (v - g / 255)
+        v8 = (depth > 0).view(np.uint8) * np.uint8(255)
+        if k > 0:
+            v8 = np.asarray(cv2.resize(v8, None, fx=sc, fy=sc, interpolation=cv2.INTER_AREA))
+            g8 = np.asarray(cv2.resize(depth, None, fx=sc, fy=sc, interpolation=cv2.INTER_AREA))
+        else:
+            g8 = depth
+        vs = v8.astype(np.float32) * np.float32(1.0 / 255.0)
+        zs = np.float32(far_m) * (vs - g8.astype(np.float32) * np.float32(1.0 / 255.0))
     else:
         valid = np.isfinite(depth)
         vs = down(valid.astype(np.float32))
