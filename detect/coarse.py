@@ -269,16 +269,15 @@ def coarse_candidates(
     *,
     roi: tuple[int, int, int, int] | None = None,
     polarity: int = 0,
-    depth_m: npt.NDArray[np.float32] | None = None,
 ) -> list[Circle]:
     """Hough and filled-disc candidates merged (interleaved, near-duplicates dropped);
     for depth sensors the metric disc candidates (:func:`depth_disc_candidates`) first.
 
     ``roi``: (x0, y0, x1, y1) full-resolution window to search instead of the whole frame.
     The radius range comes from the rig (:func:`detect.geometry.radius_range_px`).
-    ``depth_m``: the frame's metric depth (NaN invalid) for depth sensors; without it,
-    ``gray`` (the :func:`intensity_u8` nearness image) is mapped back to metres, exact to
-    the u8 step (far / 255: 25 mm for a 5 m range), far below the disc test's contrast.
+    For depth sensors ``gray`` is the :func:`intensity_u8` nearness image, which the disc
+    candidates map back to metres, exact to the u8 step (far / 255: 25 mm for a 5 m
+    range), far below the disc test's contrast.
     """
     from detect.geometry import radius_range_px
 
@@ -297,9 +296,8 @@ def coarse_candidates(
     lists = [blob, hough]
     if sensor.modality is Modality.DEPTH:
         far_m = sensor.working_range_m[1] * 1.25
-        z = img if depth_m is None else depth_m[y0 : y0 + img.shape[0], x0 : x0 + img.shape[1]]
         f_px = 0.5 * float(sensor.camera_matrix[0, 0] + sensor.camera_matrix[1, 1])
-        disc, _ = depth_disc_candidates(z, f_px, radius_m, r_lo, r_hi, far_m, max_candidates=3)
+        disc, _ = depth_disc_candidates(img, f_px, radius_m, r_lo, r_hi, far_m, max_candidates=3)
         lists = [disc, hough, blob]
     merged: list[Circle] = []
     for i in range(max(len(lst) for lst in lists)):
