@@ -328,15 +328,21 @@ def test_fast_sample_paths_close_to_reference_per_sample() -> None:
 
 
 def test_rpy_matrix_soa_equals_rpy_matrix() -> None:
+    """Eq. 10's element formulas (shared by rpy_matrix) against rotz(φ)·roty(θ)·rotx(ψ)."""
     from calibrate.mcs import rpy_matrix_soa
     from calibrate.transforms import rpy_matrix
 
     a = np.random.default_rng(3).uniform(-math.pi, math.pi, (3, 4, 5))
     cs = [(np.cos(x), np.sin(x)) for x in a]
     soa = rpy_matrix_soa(cs[0], cs[1], cs[2])
-    np.testing.assert_allclose(
-        np.moveaxis(soa, (0, 1), (-2, -1)), rpy_matrix(a[0], a[1], a[2]), rtol=0, atol=1e-15
-    )
+    (cf, sf), (ct, st), (cp, sp) = cs
+    one, zero = np.ones_like(cf), np.zeros_like(cf)
+    rotz = np.stack([cf, -sf, zero, sf, cf, zero, zero, zero, one], -1).reshape(4, 5, 3, 3)
+    roty = np.stack([ct, zero, st, zero, one, zero, -st, zero, ct], -1).reshape(4, 5, 3, 3)
+    rotx = np.stack([one, zero, zero, zero, cp, -sp, zero, sp, cp], -1).reshape(4, 5, 3, 3)
+    product = rotz @ roty @ rotx
+    np.testing.assert_allclose(np.moveaxis(soa, (0, 1), (-2, -1)), product, rtol=0, atol=1e-15)
+    np.testing.assert_allclose(rpy_matrix(a[0], a[1], a[2]), product, rtol=0, atol=1e-15)
 
 
 def _random_rotations(
