@@ -21,6 +21,7 @@ import numpy.typing as npt
 from detect.coarse import Circle, coarse_candidates, depth_to_m, intensity_u8
 from detect.errors import DetectError
 from detect.geometry import (
+    ConeFit,
     combine_estimates,
     cone_angles,
     fit_cone,
@@ -387,6 +388,14 @@ def _rim_edges(
     return out
 
 
+def _cone_covariance_m2(cone: ConeFit, radius_m: float, r_px: float, n_rays: int) -> F64:
+    """(3, 3) centre covariance (m², sensor frame) of a cone fitted to ``n_rays`` rays
+    around an ``r_px`` circle: edge errors are correlated over ~EDGE_CORRELATION_PX, so
+    fewer rays are independent than were fitted."""
+    spacing_px = 2.0 * math.pi * r_px / n_rays
+    return cone.centre_covariance_m2(radius_m) * max(1.0, EDGE_CORRELATION_PX / spacing_px)
+
+
 def _precise(fr: _Frame, fit: _Fit) -> _Fit:
     """The verified fit with its silhouette relocated by the edge model.
 
@@ -444,8 +453,7 @@ def _precise(fr: _Frame, fit: _Fit) -> _Fit:
         return fit
     res_all, _alpha = cone_angles(rays, cone.w)
     res_px = res_all[inl] * fr.f_px
-    spacing_px = 2.0 * math.pi * p.rr / p.n_rays
-    cov = cone.centre_covariance_m2(fr.radius_m) * max(1.0, EDGE_CORRELATION_PX / spacing_px)
+    cov = _cone_covariance_m2(cone, fr.radius_m, p.rr, p.n_rays)
     return dataclasses.replace(
         fit,
         centre_m=cone.centre_m(fr.radius_m),
@@ -592,10 +600,8 @@ def _refine(fr: _Frame, guess: Circle, *, grow: int = 2) -> _Fit | tuple[int, st
     if fr.hint_rgb is not None and not _colour_matches(fr, x0 + cx, y0 + cy, rr):
         return _reject(pb.REJECT_LOW_CONFIDENCE, "inside of the circle is not the ball's colour")
     centre = cone.centre_m(fr.radius_m)
-    # neighbouring rays share pixels (smoothing, interpolation, JPEG blocks): their edge
-    # errors are correlated over ~EDGE_CORRELATION_PX, so fewer rays are independent
-    spacing_px = 2.0 * math.pi * rr / n2
-    cov = cone.centre_covariance_m2(fr.radius_m) * max(1.0, EDGE_CORRELATION_PX / spacing_px)
+    # neighbouring rays share pixels (smoothing, interpolation, JPEG blocks)
+    cov = _cone_covariance_m2(cone, fr.radius_m, rr, n2)
     dist = float(np.linalg.norm(centre))
     near, far = s.working_range_m
     if not (0.5 * near <= dist <= 1.5 * far):
