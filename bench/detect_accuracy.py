@@ -67,6 +67,9 @@ from schemas import load_rig
 
 REPO = Path(__file__).resolve().parent.parent
 R = 0.12
+VISIBLE_ARC_DEG = 210.0
+"""Frames whose rim is visible (see :func:`rim_visible_deg`) over at least this arc count
+for ``vis rec``; the detector itself rejects silhouettes seen over less (a 150° gap)."""
 
 
 def hidden_fraction(s: Any, scene: Any, c: Any) -> float:
@@ -120,6 +123,46 @@ def centres_at(
                 continue
             out.append(c)
     return out
+
+
+RIM_STEP_GREY = 8.0
+"""A rim point is visible when the noise-free image differs by at least this many grey
+levels (4 × the mono/rgb noise σ) just inside (0.85 r) and just outside (1.15 r) it."""
+
+
+def rim_visible_deg(s: Any, scene: Any, c: Any) -> float:
+    """The largest arc (degrees) of the ball's rim that is visible without a gap, i.e.
+    360° minus the longest run of rim angles where the noise-free rendering shows no step
+    of ``RIM_STEP_GREY`` grey levels across the rim (a shaded ball's dark side against a
+    background of the same grey). Depth sensors: always 360."""
+    import cv2
+
+    if s.modality == "depth":
+        return 360.0
+    img = capture.render_frame(s, c, R, rng=np.random.default_rng(0), scene=scene, noise=False)
+    f = img.astype(np.float32)
+    tx, ty, tr = true_circle(s, c)
+    phi = np.radians(np.arange(0.0, 360.0, 2.0))
+    cos, sin = np.cos(phi), np.sin(phi)
+
+    def at(k: float) -> Any:
+        mx = (tx + k * tr * cos).astype(np.float32).reshape(1, -1)
+        my = (ty + k * tr * sin).astype(np.float32).reshape(1, -1)
+        out = cv2.remap(f, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+        return out.reshape(phi.size, -1)
+
+    step = np.linalg.norm(at(0.85) - at(1.15), axis=1)
+    seen = step >= RIM_STEP_GREY
+    if seen.all():
+        return 360.0
+    if not seen.any():
+        return 0.0
+    # longest run of unseen angles, wrapping round
+    run, longest = 0, 0
+    for v in np.concatenate([seen, seen]):
+        run = 0 if v else run + 1
+        longest = max(longest, run)
+    return 360.0 - 2.0 * min(longest, phi.size)
 
 
 def true_circle(s: Any, c: Any) -> tuple[float, float, float]:
@@ -242,6 +285,19 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--no-edge-model", action="store_true", help="gradient-peak silhouettes only")
     p.add_argument("--why", action="store_true", help="diagnose every missed ball frame")
     p.add_argument(
+        "--edge-model",
+        default=None,
+        metavar="MOD:PX,...",
+        help="DetectConfig.edge_model as modality:min-radius pairs, e.g. ir:5.5,mono:5.5",
+    )
+    p.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="FIELD=VALUE",
+        help="override a DetectConfig field (repeatable), e.g. --set max_arc_gap_deg=200",
+    )
+    p.add_argument(
         "--jpeg",
         type=int,
         default=0,
@@ -265,6 +321,21 @@ def main(argv: list[str] | None = None) -> int:
                 print(row, flush=True)
         return 0
     cfg = DetectConfig(edge_model=()) if args.no_edge_model else DetectConfig()
+    if args.edge_model is not None:
+        pairs = []
+        for item in filter(None, args.edge_model.split(",")):
+            mod, sep, px = item.partition(":")
+            try:
+                pairs.append((mod, float(px)))
+            except ValueError:
+                p.error(f"--edge-model {item!r}: expected MODALITY:RADIUS_PX")
+        cfg = dataclasses.replace(cfg, edge_model=tuple(pairs))
+    fields = {f.name: f for f in dataclasses.fields(DetectConfig)}
+    for item in args.set:
+        key, sep, value = item.partition("=")
+        if not sep or key not in fields or not isinstance(getattr(cfg, key), (int, float)):
+            p.error(f"--set {item!r}: expected FIELD=NUMBER with a numeric DetectConfig field")
+        cfg = dataclasses.replace(cfg, **{key: type(getattr(cfg, key))(float(value))})
 
     def jpeg(s: Any, img: Any) -> Any:
         """The frame through the recorder's JPEG round trip (``--jpeg``), else as is."""
@@ -294,7 +365,7 @@ def main(argv: list[str] | None = None) -> int:
     )
     print(
         f"{'sensor':<6} {'detector':<8} {'clutter':<9} {'range':>6} {'ball px':>7} "
-        f"{'recall':>7} {'false':>6} {'med %':>7} {'p90 %':>7} {'med mm':>7} {'range %':>8} "
+        f"{'recall':>7} {'vis rec':>7} {'hid':>5} {'false':>6} {'med %':>7} {'p90 %':>7} {'med mm':>7} {'range %':>8} "
         f"{'ms':>6}"
     )
     for s0 in rig.sensors:
@@ -329,7 +400,10 @@ def main(argv: list[str] | None = None) -> int:
                     if det == detectors[0]:
                         skipped[(s.name, clutter, dist)] = sk
                     errs, rel, rng_err, ok, wrong, ms = [], [], [], 0, 0, []
+                    n_vis, ok_vis = 0, 0
                     for i, c in enumerate(cs):
+                        vis = rim_visible_deg(s, scene, c) >= VISIBLE_ARC_DEG
+                        n_vis += int(vis)
                         img = jpeg(s, capture.render_frame(s, c, R, rng=rng, scene=scene))
                         o = detect_frame(
                             s, img, R, detector=det, model=model, hint_rgb=hint, seed=i, config=cfg
@@ -342,6 +416,7 @@ def main(argv: list[str] | None = None) -> int:
                         )
                         if o.detected and o.centre_m is not None and e < 0.05 * dist:
                             ok += 1
+                            ok_vis += int(vis)
                             errs.append(e * 1e3)
                             rel.append(100 * e / dist)
                             rng_err.append(100 * (float(np.linalg.norm(o.centre_m)) / dist - 1))
@@ -350,6 +425,8 @@ def main(argv: list[str] | None = None) -> int:
                             if args.why:
                                 key = (s.name, det, clutter)
                                 label = diagnose(s, img, c, model, hint, i, cfg)
+                                if not vis:
+                                    label = "rim not visible; " + label
                                 if o.detected:
                                     label = "wrong detection; " + label
                                 why.setdefault(key, collections.Counter())[
@@ -362,9 +439,11 @@ def main(argv: list[str] | None = None) -> int:
                     mm = f"{np.median(errs):7.2f}" if errs else f"{'-':>7}"
                     rg = f"{np.median(rng_err):+8.3f}" if rng_err else f"{'-':>8}"
                     false = (wrong + empty_false) / (n + args.frames)
+                    vis_recall = f"{ok_vis / n_vis:>7.1%}" if n_vis else f"{'-':>7}"
                     print(
                         f"{s.name:<6} {det:<8} {clutter:<9} {dist:>5.1f}m {r_px:>7.1f} "
-                        f"{ok / n:>7.1%} {false:>6.1%} {med} {p90} {mm} {rg} {np.median(ms):>6.1f}",
+                        f"{ok / n:>7.1%} {vis_recall} {n - n_vis:>5d} {false:>6.1%} "
+                        f"{med} {p90} {mm} {rg} {np.median(ms):>6.1f}",
                         flush=True,
                     )
     for (name, det, clutter), counts in why.items():

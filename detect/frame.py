@@ -33,6 +33,7 @@ from detect.geometry import (
 from detect.refine import (
     SMOOTH_SIGMA_PX,
     Edges,
+    fit_circle,
     model_edges,
     radial_edges,
     ransac_circle,
@@ -77,6 +78,9 @@ class DetectConfig:
     is then of those, and at least ``min_rim_fraction`` of all rays must be on the cone.
     ``min_circle_rays``: fraction of the 48 first-pass rays on its 2D circle (RANSAC) for
     a candidate to be refined further.
+    ``gap_search_px``: intensity cameras, a fit whose inliers leave a gap over
+    ``max_arc_gap_deg``: the rays without an inlier are searched again within ± this of
+    the fitted circle for a weaker rim-like edge (see :func:`_close_gap`); 0 turns it off.
     ``good_quality``: a fit at least this good (inlier fraction × contrast factor) ends
     the search; a poorer one is kept only if the later stages find nothing better.
     ``edge_model``: (modality, smallest circle radius in px) pairs whose accepted
@@ -112,6 +116,7 @@ class DetectConfig:
     min_rim_fraction: float = 0.35
     max_inner_ramp: float = 0.2
     min_circle_rays: float = 0.5
+    gap_search_px: float = 1.5
     edge_model: tuple[tuple[str, float], ...] = (("ir", 5.5),)
     edge_model_window_px: float = 4.0
     edge_model_search_px: float = 1.5
@@ -356,7 +361,13 @@ _GROW_MIN_RAYS = 20
 
 
 def _rim_edges(
-    e: Edges, win: npt.NDArray[np.float32], cx: float, cy: float, cfg: DetectConfig
+    e: Edges,
+    win: npt.NDArray[np.float32],
+    cx: float,
+    cy: float,
+    cfg: DetectConfig,
+    *,
+    min_step: float = 0.0,
 ) -> npt.NDArray[np.bool_]:
     """Edge points that look like the ball's rim, not shading inside it.
 
@@ -364,7 +375,8 @@ def _rim_edges(
     90th percentile of the rays, or when the profile is flat just inside it (a step off
     a plateau): the change from 4σ to 2σ inside the edge is at most ``max_inner_ramp`` ×
     the step across it (±2σ), σ being the measured edge blur. A shading peak inside the
-    ball keeps changing inwards.
+    ball keeps changing inwards. ``min_step``: the step across the edge (±2σ, grey levels)
+    must also be at least this.
     """
     ok = e.valid.copy()
     if np.count_nonzero(ok) < 12:
@@ -384,8 +396,107 @@ def _rim_edges(
     step = np.linalg.norm(i2 - o2, axis=1)
     ramp = np.linalg.norm(i4 - i2, axis=1)
     plateau = ramp <= cfg.max_inner_ramp * step
-    out: npt.NDArray[np.bool_] = ok & (strong | plateau)
+    out: npt.NDArray[np.bool_] = ok & (strong | plateau) & (step >= min_step)
     return out
+
+
+@dataclass(frozen=True)
+class _Silhouette:
+    """A cone fit on one pass-2 edge set: the edge points (image px), their rays, the
+    cone, its inliers, and which of the ``n2`` rays contributed an edge point."""
+
+    pts_px: F64
+    rays: F64
+    cone: ConeFit
+    inliers: npt.NDArray[np.bool_]
+    ray_index: npt.NDArray[np.intp]
+
+
+def _arc_gap_deg(phi: F64) -> float:
+    """Largest angular gap (degrees) between the ray angles ``phi`` (rad), wrapping round."""
+    if phi.size == 0:
+        return 360.0
+    ph = np.sort(phi)
+    gaps = np.diff(np.concatenate([ph, ph[:1] + 2.0 * math.pi]))
+    return math.degrees(float(np.max(gaps)))
+
+
+def _refit(
+    fr: _Frame, rays: F64, inl: npt.NDArray[np.bool_], threshold: float
+) -> tuple[ConeFit, npt.NDArray[np.bool_]]:
+    """Least-squares cone from the inliers ``inl``, re-thresholded twice (rad)."""
+    floor = fr.config.sigma_floor_px / fr.f_px
+    cone = fit_cone(rays[inl], sigma_floor_rad=floor)
+    for _ in range(2):
+        new = np.abs(cone_angles(rays, cone.w)[0]) < threshold
+        if new.sum() < 12:
+            break
+        inl = new
+        cone = fit_cone(rays[inl], sigma_floor_rad=floor)
+    return cone, inl
+
+
+def _close_gap(
+    fr: _Frame,
+    win: npt.NDArray[np.float32],
+    offset: F64,
+    e2: Edges,
+    sil: _Silhouette,
+    threshold: float,
+) -> _Silhouette | None:
+    """The silhouette with weaker rim edges added where the inliers leave a gap, or None.
+
+    A shaded ball's dark side against a background of nearly its grey has a rim step of
+    ~10-20 grey levels, while the terminator's shading gradient just inside it is
+    stronger: each profile's strongest peak is then the shading (not rim-like, dropped),
+    and the inliers cover the lit side only. Those rays are profiled again within
+    ± ``gap_search_px`` of the fitted circle; a gradient peak there that is rim-like
+    (:func:`_rim_edges`, with a step of at least ``min_contrast`` across it) and on the
+    cone (within the inlier threshold) joins the fit, which is then refitted. A fit to
+    the lit cap's contour instead of the rim (a smaller circle) finds no rim within the
+    search window on its dark side and keeps its gap.
+    """
+    cfg = fr.config
+    n2 = e2.phi.size
+    on = np.zeros(n2, dtype=bool)
+    on[sil.ray_index[sil.inliers]] = True
+    if on.all():
+        return None
+    gx, gy, gr = fit_circle(sil.pts_px[sil.inliers] - offset)
+    if not (math.isfinite(gr) and gr > 2.0 * cfg.gap_search_px):
+        return None
+    band = cfg.gap_search_px / gr
+    g = radial_edges(
+        win,
+        gx,
+        gy,
+        gr,
+        n_rays=n2,
+        r_lo=1.0 - band,
+        r_hi=1.0 + band,
+        step_px=0.25,
+        measure_blur=True,
+    )
+    take = ~on & g.valid & _rim_edges(g, win, gx, gy, cfg, min_step=cfg.min_contrast)
+    if not take.any():
+        return None
+    g_pts = g.pts_px[take] + offset
+    g_rays = pixels_to_rays(fr.sensor, g_pts)
+    near = np.abs(cone_angles(g_rays, sil.cone.w)[0]) < threshold
+    if not near.any():
+        return None
+    # rays with an added edge drop their old (off-cone) one
+    added = np.flatnonzero(take)[near]
+    keep = ~np.isin(sil.ray_index, added)
+    pts = np.concatenate([sil.pts_px[keep], g_pts[near]])
+    rays = np.concatenate([sil.rays[keep], g_rays[near]])
+    idx = np.concatenate([sil.ray_index[keep], added])
+    inl0 = np.concatenate([sil.inliers[keep], np.ones(added.size, dtype=bool)])
+    try:
+        cone, inl = _refit(fr, rays, inl0, threshold)
+    except DetectError:
+        return None
+    return _Silhouette(pts, rays, cone, inl, idx)
 
 
 def _cone_covariance_m2(cone: ConeFit, radius_m: float, r_px: float, n_rays: int) -> F64:
@@ -590,9 +701,27 @@ def _refine(fr: _Frame, guess: Circle, *, grow: int = 2) -> _Fit | tuple[int, st
     if rms > max_rms:
         return _reject(pb.REJECT_POOR_FIT, f"silhouette residual {rms:.2f}px rms")
     # the inliers must go round the ball, not sit on one corner or one straight edge
-    phi_in = np.sort(e2.phi[use][inl])
-    gaps = np.diff(np.concatenate([phi_in, phi_in[:1] + 2.0 * math.pi]))
-    max_gap_deg = math.degrees(float(np.max(gaps))) if gaps.size else 360.0
+    max_gap_deg = _arc_gap_deg(e2.phi[use][inl])
+    prof: _Profile | None = _Profile(win, cx, cy, rr, e2, use, inl, offset, inlier_px, n2)
+    if max_gap_deg > cfg.max_arc_gap_deg and not is_depth and cfg.gap_search_px > 0:
+        sil = _Silhouette(pts2, rays, cone, inl, np.flatnonzero(use))
+        closed = _close_gap(fr, win, offset, e2, sil, inlier_px / fr.f_px)
+        if closed is not None:
+            c_inl = closed.inliers
+            c_use = int(np.unique(closed.ray_index).size)
+            c_res = cone_angles(closed.rays, closed.cone.w)[0][c_inl] * fr.f_px
+            c_rms = float(np.sqrt(np.mean(c_res * c_res))) if c_res.size else math.inf
+            c_frac = float(c_inl.sum()) / float(max(c_use, 1))
+            c_gap = _arc_gap_deg(e2.phi[closed.ray_index[c_inl]])
+            if (
+                c_gap <= cfg.max_arc_gap_deg
+                and c_rms <= max_rms
+                and c_frac >= min_frac
+                and float(c_inl.sum()) / float(n2) >= cfg.min_rim_fraction
+            ):
+                # the edge model (IR) relocates pass-2 gradient peaks: not these
+                pts2, rays, cone, inl, prof = closed.pts_px, closed.rays, closed.cone, c_inl, None
+                rms, frac, n_use, max_gap_deg = c_rms, c_frac, c_use, c_gap
     if max_gap_deg > cfg.max_arc_gap_deg:
         return _reject(
             pb.REJECT_POOR_FIT, f"silhouette seen over too short an arc (gap {max_gap_deg:.0f} deg)"
@@ -611,7 +740,6 @@ def _refine(fr: _Frame, guess: Circle, *, grow: int = 2) -> _Fit | tuple[int, st
             f"working range {near:g}-{far:g} m",
         )
     circle = Circle(cx=cxg, cy=cyg, r=rr, score=guess.score, source=guess.source)
-    prof = _Profile(win, cx, cy, rr, e2, use, inl, offset, inlier_px, n2)
     fit = _Fit(
         circle,
         centre,

@@ -228,3 +228,31 @@ def test_shaded_ball_on_matching_wall_is_accurate_or_rejected(lab_rig: Rig, k: i
             assert err_mm < 0.02 * 1000 * float(np.linalg.norm(c)), (err_mm, obs.circle)
         else:
             assert obs.reason in (pb.REJECT_POOR_FIT, pb.REJECT_LOW_CONFIDENCE), obs.detail
+
+
+def test_dark_side_rim_closes_the_arc_gap(lab_rig: Rig) -> None:
+    """A ball lit from above whose dark lower half is nearly the grey of the floor behind
+    it: the terminator's shading outweighs the weak rim on those profiles, the inliers
+    cover the lit top only (arc gap > 150°) and the fit used to be rejected. Re-searching
+    the gap rays near the fitted circle (``gap_search_px``) finds the weak rim and the
+    ball is detected, within 1.5 % of its range (truth: the rendered centre)."""
+    import dataclasses
+
+    from capture.scene import Scene
+    from detect import shipped_model
+
+    s = dataclasses.replace(lab_rig.sensor("mono"), working_range_m=(0.5, 9.0))
+    c = np.array([0.0313, 0.9521, 3.8849])  # 4 m, low in the image, in front of the floor
+    scene = Scene.default(clutter="high")
+    model = shipped_model()
+    assert model is not None
+    rejected = 0
+    for seed in range(5):
+        img = capture.render_frame(s, c, R, rng=np.random.default_rng(seed), scene=scene)
+        off = detect_frame(s, img, R, model=model, config=DetectConfig(gap_search_px=0.0))
+        rejected += int(not off.detected and "too short an arc" in off.detail)
+        on = detect_frame(s, img, R, model=model)
+        assert on.detected and on.centre_m is not None, (seed, on.detail)
+        err = float(np.linalg.norm(on.centre_m - c))
+        assert err < 0.015 * float(np.linalg.norm(c)), (seed, err)
+    assert rejected >= 3  # without the re-search most of these frames fail the arc check
