@@ -81,6 +81,9 @@ class DetectConfig:
     ``gap_search_px``: intensity cameras, a fit whose inliers leave a gap over
     ``max_arc_gap_deg``: the rays without an inlier are searched again within ± this of
     the fitted circle for a weaker rim-like edge (see :func:`_close_gap`); 0 turns it off.
+    ``outer_rim_px``: intensity cameras, the rays an accepted fit does not cover are
+    searched up to this far outside it for a rim (an inner shading contour was fitted,
+    see :func:`_outer_rim`); 0 turns it off.
     ``good_quality``: a fit at least this good (inlier fraction × contrast factor) ends
     the search; a poorer one is kept only if the later stages find nothing better.
     ``edge_model``: (modality, smallest circle radius in px) pairs whose accepted
@@ -117,6 +120,7 @@ class DetectConfig:
     max_inner_ramp: float = 0.2
     min_circle_rays: float = 0.5
     gap_search_px: float = 1.5
+    outer_rim_px: float = 4.0
     edge_model: tuple[tuple[str, float], ...] = (("ir", 5.5),)
     edge_model_window_px: float = 4.0
     edge_model_search_px: float = 1.5
@@ -499,6 +503,89 @@ def _close_gap(
     return _Silhouette(pts, rays, cone, inl, idx)
 
 
+OUTER_RIM_MIN_STEP = 4.0
+"""Grey levels across a rim edge searched outside a fit (:func:`_outer_rim`)."""
+OUTER_RIM_SAME = 0.0025
+"""A refinement from the outer circle whose ball centre is within this fraction of the
+range of the fit's found the same silhouette: the fit is kept."""
+OUTER_RIM_MIN_RAYS = 6
+"""Outer rim edges that must lie on the larger circle (:func:`_outer_rim`)."""
+
+
+def _outer_rim(
+    fr: _Frame,
+    win: npt.NDArray[np.float32],
+    offset: F64,
+    e2: Edges,
+    sil: _Silhouette,
+    guess: Circle,
+) -> Circle | None:
+    """A larger circle through the fit's inliers on one side and rim edges found outside
+    the fitted circle on the rays it does not cover, or None.
+
+    A shaded ball lit from one side, its dark side about the background's grey: the lit
+    cap's contour (the silhouette on the lit side, the terminator on the other) is nearly
+    a circle, smaller than the silhouette and off-centre towards the light; its dark-side
+    part is strong shading and can pass as the rim. The real rim there is a weak step
+    further out. The rays without an inlier are profiled from just outside the fitted
+    circle to ``outer_rim_px`` beyond it; rim-like steps there (:func:`_rim_edges`, at
+    least ``min_contrast`` across) and the inliers are given to a RANSAC circle. If its
+    radius is larger by over 0.5 px and ≥ 8 of the outer edges and ≥ 60 % of the inliers
+    are on it, it is returned (image px) for a refinement from it.
+    """
+    cfg = fr.config
+    n2 = e2.phi.size
+    on = np.zeros(n2, dtype=bool)
+    on[sil.ray_index[sil.inliers]] = True
+    if np.count_nonzero(~on) < 8:
+        return None
+    inner = sil.pts_px[sil.inliers] - offset
+    gx, gy, gr = fit_circle(inner)
+    if not (math.isfinite(gr) and gr > 4.0):
+        return None
+    h, w = win.shape[:2]
+    reach = min(gx, gy, w - 1 - gx, h - 1 - gy) - 1.0
+    hi = min(gr + cfg.outer_rim_px, reach)
+    lo = gr + 0.5
+    if hi - lo < 1.5:
+        return None
+    g = radial_edges(
+        win, gx, gy, gr, n_rays=n2, r_lo=lo / gr, r_hi=hi / gr, step_px=0.25, measure_blur=True
+    )
+    take = ~on & g.valid & _rim_edges(g, win, gx, gy, cfg, min_step=OUTER_RIM_MIN_STEP)
+    if np.count_nonzero(take) < OUTER_RIM_MIN_RAYS:
+        return None
+    outer = g.pts_px[take]
+    thr = cfg.inlier_px
+    # hypotheses through two inliers and one outer edge: the inliers alone would just
+    # give the fitted circle back
+    # (its own generator: whether this runs must not change the frame's other RANSACs)
+    n_h = 96
+    rng = np.random.default_rng(n2 * 1000 + inner.shape[0])
+    i_in = rng.integers(0, inner.shape[0], size=(n_h, 2))
+    i_out = rng.integers(0, outer.shape[0], size=n_h)
+    best: tuple[int, F64] | None = None
+    for a, b, c in zip(inner[i_in[:, 0]], inner[i_in[:, 1]], outer[i_out], strict=True):
+        cx, cy, rr = fit_circle(np.stack([a, b, c]))
+        if not (math.isfinite(rr) and gr + 0.5 < rr < 1.5 * gr):
+            continue
+        d_in = np.abs(np.hypot(inner[:, 0] - cx, inner[:, 1] - cy) - rr) < thr
+        d_out = np.abs(np.hypot(outer[:, 0] - cx, outer[:, 1] - cy) - rr) < thr
+        if d_out.sum() < OUTER_RIM_MIN_RAYS or d_in.sum() < 0.6 * inner.shape[0]:
+            continue
+        score = int(d_in.sum() + d_out.sum())
+        if best is None or score > best[0]:
+            best = (score, np.concatenate([inner[d_in], outer[d_out]]))
+    if best is None:
+        return None
+    cx, cy, rr = fit_circle(best[1])
+    if not (math.isfinite(rr) and gr + 0.5 < rr < 1.5 * gr):
+        return None
+    return Circle(
+        cx=cx + offset[0], cy=cy + offset[1], r=rr, score=guess.score, source=guess.source
+    )
+
+
 def _cone_covariance_m2(cone: ConeFit, radius_m: float, r_px: float, n_rays: int) -> F64:
     """(3, 3) centre covariance (m², sensor frame) of a cone fitted to ``n_rays`` rays
     around an ``r_px`` circle: edge errors are correlated over ~EDGE_CORRELATION_PX, so
@@ -574,8 +661,15 @@ def _precise(fr: _Frame, fit: _Fit) -> _Fit:
     )
 
 
-def _refine(fr: _Frame, guess: Circle, *, grow: int = 2) -> _Fit | tuple[int, str]:
-    """Sub-pixel silhouette + 3D fit around one circle guess."""
+def _refine(
+    fr: _Frame, guess: Circle, *, grow: int = 2, exact_guess: bool = False
+) -> _Fit | tuple[int, str]:
+    """Sub-pixel silhouette + 3D fit around one circle guess.
+
+    ``grow``: how many times the silhouette may still move out to a circle found outside
+    it (:func:`_outer_circle`, :func:`_outer_rim`). ``exact_guess``: the guess is already
+    a silhouette circle: the first, wide pass is skipped.
+    """
     s, cfg = fr.sensor, fr.config
     h, w = s.height_px, s.width_px
     r = guess.r
@@ -599,15 +693,18 @@ def _refine(fr: _Frame, guess: Circle, *, grow: int = 2) -> _Fit | tuple[int, st
     if x1 - x0 < 6 or y1 - y0 < 6:
         return _reject(pb.REJECT_NOT_FOUND, "circle guess outside the image")
     win = smooth(_profile_source(s, fr.image[y0:y1, x0:x1]))
-    # pass 1: wide search around the guess, 2D circle
-    e1 = radial_edges(win, guess.cx - x0, guess.cy - y0, r, n_rays=48, r_lo=0.45, r_hi=1.6)
-    pts1 = e1.pts_px[e1.valid]
-    if pts1.shape[0] < 12:
-        return _reject(pb.REJECT_NOT_FOUND, "no silhouette edges around the guess")
-    (cx, cy, rr), m1 = ransac_circle(pts1, threshold_px=max(1.0, 0.06 * r), rng=fr.rng)
-    if not math.isfinite(rr) or m1.sum() < cfg.min_circle_rays * 48 or rr < 2.0:
-        return _reject(pb.REJECT_NOT_FOUND, f"no circle on the profiles ({int(m1.sum())}/48)")
-    if grow > 0 and not fr.is_depth:
+    if exact_guess:
+        cx, cy, rr = guess.cx - x0, guess.cy - y0, r
+    else:
+        # pass 1: wide search around the guess, 2D circle
+        e1 = radial_edges(win, guess.cx - x0, guess.cy - y0, r, n_rays=48, r_lo=0.45, r_hi=1.6)
+        pts1 = e1.pts_px[e1.valid]
+        if pts1.shape[0] < 12:
+            return _reject(pb.REJECT_NOT_FOUND, "no silhouette edges around the guess")
+        (cx, cy, rr), m1 = ransac_circle(pts1, threshold_px=max(1.0, 0.06 * r), rng=fr.rng)
+        if not math.isfinite(rr) or m1.sum() < cfg.min_circle_rays * 48 or rr < 2.0:
+            return _reject(pb.REJECT_NOT_FOUND, f"no circle on the profiles ({int(m1.sum())}/48)")
+    if grow > 0 and not fr.is_depth and not exact_guess:
         ring = _outer_circle(win, cx, cy, rr, fr.rng)
         if ring is not None:  # the profiles found an inner (shading) contour
             bigger = Circle(
@@ -703,8 +800,9 @@ def _refine(fr: _Frame, guess: Circle, *, grow: int = 2) -> _Fit | tuple[int, st
     # the inliers must go round the ball, not sit on one corner or one straight edge
     max_gap_deg = _arc_gap_deg(e2.phi[use][inl])
     prof: _Profile | None = _Profile(win, cx, cy, rr, e2, use, inl, offset, inlier_px, n2)
+    ray_idx = np.flatnonzero(use)
     if max_gap_deg > cfg.max_arc_gap_deg and not is_depth and cfg.gap_search_px > 0:
-        sil = _Silhouette(pts2, rays, cone, inl, np.flatnonzero(use))
+        sil = _Silhouette(pts2, rays, cone, inl, ray_idx)
         closed = _close_gap(fr, win, offset, e2, sil, inlier_px / fr.f_px)
         if closed is not None:
             c_inl = closed.inliers
@@ -721,6 +819,7 @@ def _refine(fr: _Frame, guess: Circle, *, grow: int = 2) -> _Fit | tuple[int, st
             ):
                 # the edge model (IR) relocates pass-2 gradient peaks: not these
                 pts2, rays, cone, inl, prof = closed.pts_px, closed.rays, closed.cone, c_inl, None
+                ray_idx = closed.ray_index
                 rms, frac, n_use, max_gap_deg = c_rms, c_frac, c_use, c_gap
     if max_gap_deg > cfg.max_arc_gap_deg:
         return _reject(
@@ -753,6 +852,18 @@ def _refine(fr: _Frame, guess: Circle, *, grow: int = 2) -> _Fit | tuple[int, st
     )
     if fr.is_depth:
         return _depth_fit(fr, fit)
+    if grow > 0 and cfg.outer_rim_px > 0:
+        sil = _Silhouette(pts2, rays, cone, inl, ray_idx)
+        rim = _outer_rim(fr, win, offset, e2, sil, guess)
+        if rim is not None:  # the fit is an inner (shading) contour: the rim is outside
+            res = _refine(fr, rim, grow=grow - 1, exact_guess=True)
+            if isinstance(res, _Fit):
+                # the same ball centre again: the outer edges were clutter, keep this fit
+                moved_m = float(np.linalg.norm(res.centre_m - centre))
+                return fit if moved_m < OUTER_RIM_SAME * dist else res
+            return _reject(
+                res[0], f"a rim outside the fitted circle (r={rr:.1f}px); there: {res[1]}"
+            )
     return fit
 
 

@@ -37,7 +37,9 @@ def run(s: SensorSpec, img: np.ndarray, **kw: object) -> Observation:
 # worst) with gradient peaks to 0.14 % (0.35 %) here; depth in millimetres.
 LIMITS = {
     "rgb": (0.002, 0.006),
-    "mono": (0.002, 0.02),  # a half-contrast silhouette (wall of the same grey) ~1.7 %
+    # a half-contrast silhouette (wall of the same grey) read 1.7 % off until the outer-rim
+    # test (it fitted an inner contour); it is now rejected, one of the misses below
+    "mono": (0.002, 0.006),
     "ir": (0.004, 0.012),
 }
 
@@ -61,7 +63,7 @@ def test_intensity_known_answer(lab_rig: Rig, name: str) -> None:
         u = c / np.linalg.norm(c)
         w = np.linalg.eigvalsh(obs.covariance_m2)
         assert w[0] > 0 and u @ obs.covariance_m2 @ u > 20 * w[0]
-    assert len(missed) <= 2, missed
+    assert len(missed) <= (3 if name == "mono" else 2), missed
     med, worst = LIMITS[name]
     assert np.median(rel) < med, rel
     assert max(rel) < worst, rel
@@ -256,3 +258,37 @@ def test_dark_side_rim_closes_the_arc_gap(lab_rig: Rig) -> None:
         err = float(np.linalg.norm(on.centre_m - c))
         assert err < 0.015 * float(np.linalg.norm(c)), (seed, err)
     assert rejected >= 3  # without the re-search most of these frames fail the arc check
+
+
+def test_lit_cap_contour_is_not_taken_for_the_rim(lab_rig: Rig) -> None:
+    """A ball at 4 m low in the image, lit from above, its dark lower half nearly the
+    floor's grey: the lit cap's contour (rim on top, terminator below) is a circle ~1 px
+    smaller than the silhouette, and fitted alone it put the centre ~10 % too far in
+    some noise draws. The rim searched outside the fit's uncovered rays (``outer_rim_px``)
+    moves the fit to the silhouette: no detection ≥ 1.5 % off (truth: the rendered
+    centre), where without it at least one is ≥ 5 % off."""
+    import dataclasses
+
+    from capture.scene import Scene
+    from detect import shipped_model
+
+    s = dataclasses.replace(lab_rig.sensor("mono"), working_range_m=(0.5, 9.0))
+    c = np.array([0.8038, 0.7776, 3.8405])
+    scene = Scene.default(clutter="none")
+    model = shipped_model()
+    assert model is not None
+    d = float(np.linalg.norm(c))
+    worst_off, worst_on, found = 0.0, 0.0, 0
+    for seed in range(6):
+        img = capture.render_frame(s, c, R, rng=np.random.default_rng(seed), scene=scene)
+        off = detect_frame(s, img, R, model=model, seed=seed, config=DetectConfig(outer_rim_px=0))
+        on = detect_frame(s, img, R, model=model, seed=seed)
+        if off.detected and off.centre_m is not None:
+            worst_off = max(worst_off, float(np.linalg.norm(off.centre_m - c)) / d)
+        if on.detected and on.centre_m is not None:
+            found += 1
+            worst_on = max(worst_on, float(np.linalg.norm(on.centre_m - c)) / d)
+        else:
+            assert on.reason == pb.REJECT_POOR_FIT, on.detail
+    assert worst_off >= 0.05
+    assert found >= 4 and worst_on < 0.015, (found, worst_on)
