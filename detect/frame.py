@@ -440,6 +440,12 @@ def _refit(
     return cone, inl
 
 
+GAP_INWARD = 0.4
+"""The gap search reaches this fraction of ``gap_search_px`` inside the fitted circle (the
+shading that hides a weak rim lies inside it; the rim may lie outside a fit that is
+slightly small)."""
+
+
 def _close_gap(
     fr: _Frame,
     win: npt.NDArray[np.float32],
@@ -476,7 +482,7 @@ def _close_gap(
         gy,
         gr,
         n_rays=n2,
-        r_lo=1.0 - band,
+        r_lo=1.0 - GAP_INWARD * band,
         r_hi=1.0 + band,
         step_px=0.25,
         measure_blur=True,
