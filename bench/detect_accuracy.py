@@ -365,7 +365,8 @@ def main(argv: list[str] | None = None) -> int:
     )
     print(
         f"{'sensor':<6} {'detector':<8} {'clutter':<9} {'range':>6} {'ball px':>7} "
-        f"{'recall':>7} {'vis rec':>7} {'hid':>5} {'false':>6} {'med %':>7} {'p90 %':>7} {'med mm':>7} {'range %':>8} "
+        f"{'recall':>7} {'vis rec':>7} {'hid':>5} {'false':>6} {'med %':>7} {'p90 %':>7} "
+        f"{'med mm':>7} {'range %':>8} "
         f"{'ms':>6}"
     )
     for s0 in rig.sensors:

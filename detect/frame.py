@@ -844,7 +844,14 @@ def _refine(
             f"ball of radius {fr.radius_m:.3f} m would be at {dist:.2f} m, outside the "
             f"working range {near:g}-{far:g} m",
         )
-    circle = Circle(cx=cxg, cy=cyg, r=rr, score=guess.score, source=guess.source)
+    # the reported circle (overlays, tracking) of an intensity camera: through the
+    # silhouette inliers, not the first pass's coarser circle (up to ~5 px off for a 75 px
+    # ball found without tracking). Depth keeps the first pass's: its pixel-quantised
+    # silhouette edges come out ~0.6 px small, and the depth fit takes its disc from it
+    ex, ey, er = fit_circle(pts2[inl]) if not is_depth else (cxg, cyg, rr)
+    if not (math.isfinite(er) and abs(er - rr) < 0.2 * rr):
+        ex, ey, er = cxg, cyg, rr
+    circle = Circle(cx=ex, cy=ey, r=er, score=guess.score, source=guess.source)
     fit = _Fit(
         circle,
         centre,

@@ -292,3 +292,27 @@ def test_lit_cap_contour_is_not_taken_for_the_rim(lab_rig: Rig) -> None:
             assert on.reason == pb.REJECT_POOR_FIT, on.detail
     assert worst_off >= 0.05
     assert found >= 4 and worst_on < 0.015, (found, worst_on)
+
+
+@pytest.mark.parametrize("name", ["rgb", "mono"])
+def test_reported_circle_is_the_silhouette(lab_rig: Rig, name: str) -> None:
+    """The observation's image circle (overlays, tracking) is fitted through the
+    silhouette inliers: within 0.5 px of the ball's true image circle (a circle through
+    its projected rim) for 60-80 px balls found without tracking. The first pass's circle
+    it replaced was up to ~5 px off on such balls."""
+    from detect.refine import fit_circle
+
+    s = lab_rig.sensor(name)
+    rng = np.random.default_rng(5)
+    found = 0
+    for i, c in enumerate(centres_in_view(s, 6, seed=3, z_range=(0.9, 1.2))):
+        img = capture.render_frame(s, c, R, rng=rng, clutter="moderate")
+        obs = run(s, img, seed=i)
+        if not obs.detected:
+            continue
+        found += 1
+        assert obs.circle is not None
+        tx, ty, tr = fit_circle(capture.project_points(s, capture.sphere_rim_points(c, R, 180)))
+        assert np.hypot(obs.circle.cx - tx, obs.circle.cy - ty) < 0.5, (obs.circle, tx, ty)
+        assert abs(obs.circle.r - tr) < 0.5, (obs.circle.r, tr)
+    assert found >= 4
