@@ -21,6 +21,10 @@ counted as misses before. The number of skipped candidates is printed at the end
 Per cell:
 
 * ``recall``: detected with a 3D centre error < 5 % of the range;
+* ``vis rec``: the same over the frames whose rim is visible over ≥ 210° without a gap
+  (:func:`rim_visible_deg`: a step of ≥ 8 grey levels across the rim in the noise-free
+  rendering), and ``hid`` the number of frames that are not — a shaded ball's dark side
+  against a background of its grey can be invisible, which no detector can see;
 * ``false``: detected but wrong (error ≥ 5 %), plus detections on frames without a ball;
 * ``med %``: median 3D centre error as a percentage of the range; ``med mm`` the same in mm;
   ``range %``: median signed range error (positive: too far).
@@ -41,9 +45,13 @@ frame), detections > 1 % off, the median error (mm, % of range) of the correct o
 median of eᵀC⁻¹e over them (``nees``: e the error, C the reported covariance; 2.37 for a
 calibrated 3D covariance).
 
+``--set FIELD=VALUE`` (repeatable) overrides a numeric ``DetectConfig`` field and
+``--edge-model ir:5.5,mono:5.5`` its ``edge_model``, to measure a change of threshold
+without editing the code.
+
 Usage: ``.venv/bin/python bench/detect_accuracy.py [--frames 12] [--quick] [--why]
 [--sensors ir,rgb] [--clutter moderate] [--detectors auto] [--no-edge-model]
-[--jpeg 90] [--score-log run.mcap run.centres.mcap]``
+[--jpeg 90] [--set max_rms_px=0.3] [--score-log run.mcap run.centres.mcap]``
 """
 
 from __future__ import annotations
