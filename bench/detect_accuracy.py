@@ -39,11 +39,14 @@ stripped), or that it passed there but another candidate or the budget won.
 ``ballcal detect`` wrote for a simulated capture log against the capture's ground truth
 (``/ground_truth/ball`` at each image's true time, the message's publish time), per
 sensor: frames with the whole ball in the image (``capture.whole_ball_visible``, the
-rig's working range; scene occlusion, e.g. by a pole, is not tested there), correct
-detections on them (3D error < 5 % of the range), false detections (error ≥ 5 %, on any
-frame), detections > 1 % off, the median error (mm, % of range) of the correct ones and the
-median of eᵀC⁻¹e over them (``nees``: e the error, C the reported covariance; 2.37 for a
-calibrated 3D covariance).
+rig's working range; ``whole``), of those the frames where the static scene hides no
+part of the ball (``clear``: the scene rebuilt from the parameters ``ballcal simulate``
+records in the log's metadata, e.g. an occluding pole, and the visibility rule above;
+``-`` for a log without them) and the correct detections on those (``ok clr``), correct
+detections on the ``whole`` frames (3D error < 5 % of the range), false detections
+(error ≥ 5 %, on any frame), detections > 1 % off, the median error (mm, % of range)
+of the correct ones and the median of eᵀC⁻¹e over them (``nees``: e the error, C the
+reported covariance; 2.37 for a calibrated 3D covariance).
 
 ``--set FIELD=VALUE`` (repeatable) overrides a numeric ``DetectConfig`` field and
 ``--edge-model ir:5.5,mono:5.5`` its ``edge_model``, to measure a change of threshold
@@ -80,10 +83,10 @@ VISIBLE_ARC_DEG = 210.0
 for ``vis rec``; the detector itself rejects silhouettes seen over less (a 150° gap)."""
 
 
-def hidden_fraction(s: Any, scene: Any, c: Any) -> float:
+def hidden_fraction(s: Any, scene: Any, c: Any, radius_m: float = R) -> float:
     """Fraction of the ball's image (coverage-weighted) that the static scene hides:
     pixels where the scene's depth is nearer than the ball's surface on that ray."""
-    lay = capture.ball_layer(s, c, R)
+    lay = capture.ball_layer(s, c, radius_m)
     if lay is None:
         return 1.0
     h, w = lay.shape
@@ -170,7 +173,7 @@ def rim_visible_deg(s: Any, scene: Any, c: Any) -> float:
     for v in np.concatenate([seen, seen]):
         run = 0 if v else run + 1
         longest = max(longest, run)
-    return 360.0 - 2.0 * min(longest, phi.size)
+    return float(360.0 - 2.0 * min(longest, int(phi.size)))
 
 
 def true_circle(s: Any, c: Any) -> tuple[float, float, float]:
@@ -234,6 +237,16 @@ def score_log(capture_path: str, centres_path: str) -> list[str]:
 
     cap = open_log(capture_path)
     rig = cap.require_rig()
+    meta = cap.metadata.get("ballcal.log", {})
+    scene = None
+    if "clutter" in meta:  # logs of `ballcal simulate` record their scene
+        scene = capture.Scene.for_rig(
+            rig,
+            clutter=meta["clutter"],
+            seed=int(meta["seed"]),
+            distractors=int(meta.get("distractors", "0")),
+            occluders=int(meta.get("occluders", "0")),
+        )
     gt = {
         m.log_time_ns: np.array(m.message.centre_ref_m)
         for m in cap.messages(topics=[topics.GROUND_TRUTH_BALL])
@@ -251,6 +264,18 @@ def score_log(capture_path: str, centres_path: str) -> list[str]:
         truth_ref = np.array([gt[t] for t in true_ns])
         whole = capture.whole_ball_visible(s, truth_ref, rig.ball.radius_m)
         truth = truth_ref @ inv[:3, :3].T + inv[:3, 3]
+        # whole in the image and not hidden, even partly, by the scene (-1: unknown)
+        clear = (
+            np.array(
+                [
+                    bool(w) and hidden_fraction(s, scene, c, rig.ball.radius_m) <= 0.0
+                    for w, c in zip(whole, truth, strict=True)
+                ]
+            )
+            if scene is not None
+            else None
+        )
+        ok_clear = 0
         ok, false, off1, det = 0, 0, 0, 0
         mm, rel, nees = [], [], []
         for o in obs:
@@ -265,6 +290,7 @@ def score_log(capture_path: str, centres_path: str) -> list[str]:
                 false += 1
             elif whole[o.frame_index]:
                 ok += 1
+                ok_clear += int(clear is not None and bool(clear[o.frame_index]))
                 mm.append(e * 1e3)
                 rel.append(100 * e / d)
                 if len(o.covariance_m2) == 9:
@@ -273,9 +299,12 @@ def score_log(capture_path: str, centres_path: str) -> list[str]:
                     nees.append(float(dv @ np.linalg.solve(cov, dv)))
         med = f"{np.median(mm):7.2f} {np.median(rel):7.3f}" if mm else f"{'-':>7} {'-':>7}"
         med += f" {np.median(nees):6.2f}" if nees else f" {'-':>6}"
+        clear_cols = (
+            f"{int(clear.sum()):>6} {ok_clear:>6}" if clear is not None else f"{'-':>6} {'-':>6}"
+        )
         rows.append(
             f"{Path(capture_path).name:<24} {s.name:<6} {len(obs):>6} {int(whole.sum()):>6} "
-            f"{det:>6} {ok:>6} {false:>6} {off1:>6} {med}"
+            f"{clear_cols} {det:>6} {ok:>6} {false:>6} {off1:>6} {med}"
         )
     return rows
 
@@ -321,7 +350,8 @@ def main(argv: list[str] | None = None) -> int:
     args = p.parse_args(argv)
     if args.score_log:
         print(
-            f"{'log':<24} {'sensor':<6} {'frames':>6} {'whole':>6} {'det':>6} {'ok':>6} "
+            f"{'log':<24} {'sensor':<6} {'frames':>6} {'whole':>6} {'clear':>6} {'ok clr':>6} "
+            f"{'det':>6} {'ok':>6} "
             f"{'false':>6} {'>1%':>6} {'med mm':>7} {'med %':>7} {'nees':>6}"
         )
         for cap_path, cen_path in args.score_log:

@@ -237,6 +237,17 @@ def simulate(
             "seed": str(seed),
             "trajectory": traj.kind,
             "frames": str(frames),
+            # the scene, so a log's ground truth can be rebuilt (e.g. what occludes the
+            # ball): Scene.for_rig(rig, clutter=, seed=, distractors=, occluders=)
+            **(
+                {
+                    "clutter": clutter,
+                    "distractors": str(distractors),
+                    "occluders": str(occluders),
+                }
+                if scene is None
+                else {"scene": "custom"}
+            ),
         },
         atomic=True,
     ) as writer:

@@ -720,7 +720,12 @@ def _refine(
                 score=guess.score,
                 source=guess.source,
             )
-            return _refine(fr, bigger, grow=grow - 1)
+            grown = _refine(fr, bigger, grow=grow - 1)
+            if isinstance(grown, _Fit):
+                return grown
+            # the outer circle was clutter round the ball (a box edge, the floor's
+            # pattern): go on with this one (the outer-rim test below still applies)
+            grow = min(grow, 1)
     cxg, cyg = cx + x0, cy + y0
     # border: the silhouette must lie inside the image
     margin = 1.5
