@@ -55,6 +55,14 @@ def test_log_has_every_topic_and_the_rig(sim_log: tuple[Path, object], lab_rig: 
         assert summary.sensors[s.name].frames_written == n  # type: ignore[attr-defined]
     assert t[topics.GROUND_TRUTH_TF].schema_name == "foxglove.FrameTransforms"
     assert t[topics.GROUND_TRUTH_BALL].schema_name == "ballcal.BallGroundTruth"
+    # the scene is recorded, so the ground truth (what hides the ball) can be rebuilt
+    meta = log.metadata["ballcal.log"]
+    assert (meta["seed"], meta["clutter"], meta["distractors"], meta["occluders"]) == (
+        "4",
+        "none",
+        "0",
+        "0",
+    )
 
 
 def test_ground_truth_poses_are_the_rig_poses(sim_log: tuple[Path, object], lab_rig: Rig) -> None:
