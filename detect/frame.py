@@ -514,6 +514,8 @@ OUTER_RIM_MIN_STEP = 4.0
 OUTER_RIM_SAME = 0.0025
 """A refinement from the outer circle whose ball centre is within this fraction of the
 range of the fit's found the same silhouette: the fit is kept."""
+OUTER_RIM_MIN_UNCOVERED = 0.15
+"""Fraction of the rays without an inlier below which :func:`_outer_rim` is skipped."""
 OUTER_RIM_MIN_RAYS = 6
 """Outer rim edges that must lie on the larger circle (:func:`_outer_rim`)."""
 
@@ -543,7 +545,9 @@ def _outer_rim(
     n2 = e2.phi.size
     on = np.zeros(n2, dtype=bool)
     on[sil.ray_index[sil.inliers]] = True
-    if np.count_nonzero(~on) < 8:
+    # an inner contour leaves the dark side uncovered (20-60 % of the rays when this
+    # test moved a fit on the benchmarks, 11 % at least); most good fits leave < 15 %
+    if np.count_nonzero(~on) < max(8, OUTER_RIM_MIN_UNCOVERED * n2):
         return None
     inner = sil.pts_px[sil.inliers] - offset
     gx, gy, gr = fit_circle(inner)
@@ -564,27 +568,34 @@ def _outer_rim(
     outer = g.pts_px[take]
     thr = cfg.inlier_px
     # hypotheses through two inliers and one outer edge: the inliers alone would just
-    # give the fitted circle back
-    # (its own generator: whether this runs must not change the frame's other RANSACs)
+    # give the fitted circle back (its own generator: whether this runs must not change
+    # the frame's other RANSACs)
     n_h = 96
     rng = np.random.default_rng(n2 * 1000 + inner.shape[0])
     i_in = rng.integers(0, inner.shape[0], size=(n_h, 2))
-    i_out = rng.integers(0, outer.shape[0], size=n_h)
-    best: tuple[int, F64] | None = None
-    for a, b, c in zip(inner[i_in[:, 0]], inner[i_in[:, 1]], outer[i_out], strict=True):
-        cx, cy, rr = fit_circle(np.stack([a, b, c]))
-        if not (math.isfinite(rr) and gr + 0.5 < rr < 1.5 * gr):
-            continue
-        d_in = np.abs(np.hypot(inner[:, 0] - cx, inner[:, 1] - cy) - rr) < thr
-        d_out = np.abs(np.hypot(outer[:, 0] - cx, outer[:, 1] - cy) - rr) < thr
-        if d_out.sum() < OUTER_RIM_MIN_RAYS or d_in.sum() < 0.6 * inner.shape[0]:
-            continue
-        score = int(d_in.sum() + d_out.sum())
-        if best is None or score > best[0]:
-            best = (score, np.concatenate([inner[d_in], outer[d_out]]))
-    if best is None:
+    a, b = inner[i_in[:, 0]], inner[i_in[:, 1]]
+    c = outer[rng.integers(0, outer.shape[0], size=n_h)]
+    # circumcircles, closed form
+    d = 2.0 * (a[:, 0] * (b[:, 1] - c[:, 1]) + b[:, 0] * (c[:, 1] - a[:, 1]))
+    d += 2.0 * c[:, 0] * (a[:, 1] - b[:, 1])
+    ok = np.abs(d) > 1e-9
+    d = np.where(ok, d, 1.0)
+    a2, b2, c2 = (np.einsum("ij,ij->i", v, v) for v in (a, b, c))
+    ux = (a2 * (b[:, 1] - c[:, 1]) + b2 * (c[:, 1] - a[:, 1]) + c2 * (a[:, 1] - b[:, 1])) / d
+    uy = (a2 * (c[:, 0] - b[:, 0]) + b2 * (a[:, 0] - c[:, 0]) + c2 * (b[:, 0] - a[:, 0])) / d
+    ur = np.hypot(a[:, 0] - ux, a[:, 1] - uy)
+    ok &= (ur > gr + 0.5) & (ur < 1.5 * gr)
+    if not ok.any():
         return None
-    cx, cy, rr = fit_circle(best[1])
+    ux, uy, ur = ux[ok], uy[ok], ur[ok]
+    on_in = np.abs(np.hypot(inner[:, None, 0] - ux, inner[:, None, 1] - uy) - ur) < thr
+    on_out = np.abs(np.hypot(outer[:, None, 0] - ux, outer[:, None, 1] - uy) - ur) < thr
+    n_in, n_out = on_in.sum(axis=0), on_out.sum(axis=0)
+    good = (n_out >= OUTER_RIM_MIN_RAYS) & (n_in >= 0.6 * inner.shape[0])
+    if not good.any():
+        return None
+    k = int(np.argmax(np.where(good, n_in + n_out, -1)))
+    cx, cy, rr = fit_circle(np.concatenate([inner[on_in[:, k]], outer[on_out[:, k]]]))
     if not (math.isfinite(rr) and gr + 0.5 < rr < 1.5 * gr):
         return None
     return Circle(
