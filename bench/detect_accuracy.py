@@ -328,6 +328,12 @@ def main(argv: list[str] | None = None) -> int:
         help="DetectConfig.edge_model as modality:min-radius pairs, e.g. ir:5.5,mono:5.5",
     )
     p.add_argument(
+        "--limb-correction",
+        default=None,
+        metavar="MOD[:PX],...",
+        help="DetectConfig.limb_correction as modality[:min-radius] pairs, e.g. mono:14",
+    )
+    p.add_argument(
         "--set",
         action="append",
         default=[],
@@ -368,6 +374,15 @@ def main(argv: list[str] | None = None) -> int:
             except ValueError:
                 p.error(f"--edge-model {item!r}: expected MODALITY:RADIUS_PX")
         cfg = dataclasses.replace(cfg, edge_model=tuple(pairs))
+    if args.limb_correction is not None:
+        pairs = []
+        for item in filter(None, args.limb_correction.split(",")):
+            mod, sep, px = item.partition(":")
+            try:
+                pairs.append((mod, float(px) if sep else 0.0))
+            except ValueError:
+                p.error(f"--limb-correction {item!r}: expected MODALITY[:MIN_RADIUS_PX]")
+        cfg = dataclasses.replace(cfg, limb_correction=tuple(pairs))
     fields = {f.name: f for f in dataclasses.fields(DetectConfig)}
     for item in args.set:
         key, sep, value = item.partition("=")

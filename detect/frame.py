@@ -10,6 +10,7 @@ frame, and rejection with a ``ballcal.RejectReason``.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 import time
 from dataclasses import dataclass, field
@@ -84,6 +85,9 @@ class DetectConfig:
     ``outer_rim_px``: intensity cameras, the rays an accepted fit does not cover are
     searched up to this far outside it for a rim (an inner shading contour was fitted,
     see :func:`_outer_rim`); 0 turns it off.
+    ``limb_correction``: (modality, smallest circle radius in px) pairs whose accepted
+    fit's gradient peaks are moved by the limb shift read from each profile
+    (:func:`_limb_corrected`); mono only by default (rgb was measured worse at 1-2 m).
     ``good_quality``: a fit at least this good (inlier fraction × contrast factor) ends
     the search; a poorer one is kept only if the later stages find nothing better.
     ``edge_model``: (modality, smallest circle radius in px) pairs whose accepted
@@ -121,6 +125,7 @@ class DetectConfig:
     min_circle_rays: float = 0.5
     gap_search_px: float = 1.5
     outer_rim_px: float = 4.0
+    limb_correction: tuple[tuple[str, float], ...] = (("mono", 14.0),)
     edge_model: tuple[tuple[str, float], ...] = (("ir", 5.5),)
     edge_model_window_px: float = 4.0
     edge_model_search_px: float = 1.5
@@ -601,6 +606,79 @@ def _outer_rim(
     return Circle(
         cx=cx + offset[0], cy=cy + offset[1], r=rr, score=guess.score, source=guess.source
     )
+
+
+@functools.lru_cache(maxsize=1)
+def _limb_table() -> tuple[F64, F64]:
+    """(ramp/step ratio, gradient-peak shift in σ) of a blurred edge whose inside goes as
+    H + K·√(u/σ) (u: px inside the edge), for K from -0.5 to 1.2, both increasing in K."""
+    from scipy.ndimage import gaussian_filter1d
+
+    ds = 0.01
+    s = np.arange(-30.0, 30.0, ds)
+    near = np.abs(s) < 5.0
+    ratio, shift = [], []
+    for k in np.linspace(-0.5, 1.2, 35):
+        q = gaussian_filter1d(np.where(s < 0, 1.0 + k * np.sqrt(np.maximum(-s, 0.0)), 0.0), 1 / ds)
+        g = -np.gradient(q, ds)
+        i = int(np.argmax(np.where(near, g, -np.inf)))
+        a, b, c = g[i - 1], g[i], g[i + 1]
+        peak = s[i] + 0.5 * (a - c) / (a - 2 * b + c) * ds
+        q4, q2, qo = np.interp([peak - 4.0, peak - 2.0, peak + 2.0], s, q)
+        ratio.append(float((q4 - q2) / (q2 - qo)))
+        shift.append(float(peak))
+    return np.asarray(ratio), np.asarray(shift)
+
+
+def _limb_shift(e: Edges, win: npt.NDArray[np.float32], cx: float, cy: float) -> F64:
+    """(N, 2) px to add to the gradient-peak edge points: the shift of a gradient peak by a
+    limb term inside the edge, read from the profile's ramp (4σ to 2σ inside) over its
+    step (±2σ), σ the measured blur (:func:`_limb_table`)."""
+    d = e.pts_px - np.array([cx, cy])
+    rad = np.maximum(np.hypot(d[:, 0], d[:, 1]), 1e-6)
+    u = d / rad[:, None]
+    sg = e.blur_px
+
+    def at(k: float) -> npt.NDArray[np.float32]:
+        p = e.pts_px + k * sg * u
+        return _sample(win, p[:, 0], p[:, 1])
+
+    i2, o2, i4 = at(-2.0), at(2.0), at(-4.0)
+    step = i2 - o2
+    num = np.sum((i4 - i2) * step, axis=1)
+    den = np.maximum(np.sum(step * step, axis=1), 1e-9)
+    ratio_tab, shift_tab = _limb_table()
+    rho = np.clip(num / den, ratio_tab[0], LIMB_MAX_RATIO)
+    out: F64 = -np.interp(rho, ratio_tab, shift_tab)[:, None] * sg * u  # outwards
+    return out
+
+
+def _limb_corrected(fr: _Frame, fit: _Fit) -> _Fit:
+    """The verified fit with its edge points moved by :func:`_limb_shift` and the cone
+    refitted by least squares from the verified inliers (re-thresholded twice); which
+    candidate is accepted, and every rejection, is decided on the gradient peaks."""
+    p = fit.profile
+    if p is None:
+        return fit
+    shift = _limb_shift(p.edges, p.win, p.cx, p.cy)
+    pts = p.edges.pts_px[p.use] + shift[p.use] + p.offset
+    rays = pixels_to_rays(fr.sensor, pts)
+    try:
+        cone, inl = _refit(fr, rays, p.inliers, p.inlier_px / fr.f_px)
+    except DetectError:
+        return fit
+    res_px = cone_angles(rays, cone.w)[0][inl] * fr.f_px
+    return dataclasses.replace(
+        fit,
+        centre_m=cone.centre_m(fr.radius_m),
+        cov_m2=_cone_covariance_m2(cone, fr.radius_m, p.rr, p.n_rays),
+        rms=float(np.sqrt(np.mean(res_px * res_px))),
+        edges=pts[inl],
+    )
+
+
+LIMB_MAX_RATIO = 0.22
+"""Ramp/step ratios above this (the table flattens: shifts over ~0.25 σ) are clipped."""
 
 
 def _cone_covariance_m2(cone: ConeFit, radius_m: float, r_px: float, n_rays: int) -> F64:
@@ -1128,6 +1206,9 @@ def detect_frame(
         state.update(best.circle, best_det)
     if not best.detector_depth:
         best = _precise(fr, best)
+        min_r = dict(cfg.limb_correction).get(sensor.modality.value)
+        if min_r is not None and best.circle.r >= min_r:
+            best = _limb_corrected(fr, best)
         elapsed = time.perf_counter() - t0
     return Observation(
         sensor=sensor.name,

@@ -194,3 +194,28 @@ def test_tabulated_model_matches_the_quadrature_one(
     np.testing.assert_array_equal(fast.ok, ref.ok)
     np.testing.assert_allclose(fast.radius_px[fast.ok], ref.radius_px[ref.ok], atol=0.002)
     np.testing.assert_allclose(fast.rms, ref.rms, rtol=1e-3, atol=1e-3)
+
+
+@pytest.mark.parametrize("e", [14.0, 18.0, 30.7])
+@pytest.mark.parametrize("limb", [0.0, 0.2, 0.4])
+def test_limb_shift_recovers_the_rim_of_a_limb_darkened_disc(e: float, limb: float) -> None:
+    """``detect.frame._limb_shift`` (the mono limb correction): on the area-sampled disc
+    above, radiance (1 − limb) + limb·√(1 − ρ²/e²), blurred σ 0.8 px and smoothed, the
+    gradient peaks lie up to 0.2 px inside the rim; moved by the shift read from each
+    profile's ramp over its step they are within 0.03 px of it (truth: the disc's
+    radius), and a plain disc (limb 0) is left within 0.02 px."""
+    import cv2
+
+    from detect.frame import _limb_shift
+
+    size = int(2 * e + 24)
+    cx, cy = 0.5 * size + 0.37, 0.5 * size - 0.21
+    img = limb_darkened_disc((size, size), cx, cy, e, limb=limb)
+    sm = smooth(np.asarray(cv2.GaussianBlur(img, (0, 0), 0.8), dtype=np.float32))
+    g = radial_edges(sm, cx, cy, e, n_rays=96, r_lo=0.8, r_hi=1.2, step_px=0.25, measure_blur=True)
+    before = float(np.median(np.hypot(g.pts_px[:, 0] - cx, g.pts_px[:, 1] - cy))) - e
+    moved = g.pts_px + _limb_shift(g, sm, cx, cy)
+    after = float(np.median(np.hypot(moved[:, 0] - cx, moved[:, 1] - cy))) - e
+    assert abs(after) < (0.02 if limb == 0 else 0.03), (before, after)
+    if limb >= 0.4:
+        assert before < -0.15  # what it corrects
