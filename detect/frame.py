@@ -369,6 +369,23 @@ _GROW_MIN_RAYS = 20
 """Rays (of 48) that must lie on an outer concentric circle for the silhouette to grow."""
 
 
+def _edge_samples(
+    e: Edges, win: npt.NDArray[np.float32], cx: float, cy: float
+) -> tuple[npt.NDArray[np.float32], npt.NDArray[np.float32], npt.NDArray[np.float32], F64]:
+    """The smoothed window sampled 2σ inside, 2σ outside and 4σ inside each edge point
+    along its ray from (cx, cy) (σ the measured edge blur), each (N, C), and the (N, 2)
+    unit ray directions."""
+    d = e.pts_px - np.array([cx, cy])
+    rad = np.maximum(np.hypot(d[:, 0], d[:, 1]), 1e-6)
+    u: F64 = d / rad[:, None]
+
+    def at(k: float) -> npt.NDArray[np.float32]:
+        p = e.pts_px + k * e.blur_px * u
+        return _sample(win, p[:, 0], p[:, 1])
+
+    return at(-2.0), at(2.0), at(-4.0), u
+
+
 def _rim_edges(
     e: Edges,
     win: npt.NDArray[np.float32],
@@ -392,16 +409,7 @@ def _rim_edges(
         return ok
     ref = float(np.percentile(e.strength[ok], 90.0))
     strong = e.strength >= cfg.min_edge_strength * ref
-    d = e.pts_px - np.array([cx, cy])
-    rad = np.maximum(np.hypot(d[:, 0], d[:, 1]), 1e-6)
-    u = d / rad[:, None]
-    sg = e.blur_px
-
-    def at(k: float) -> npt.NDArray[np.float32]:
-        p = e.pts_px + k * sg * u
-        return _sample(win, p[:, 0], p[:, 1])
-
-    i2, o2, i4 = at(-2.0), at(2.0), at(-4.0)
+    i2, o2, i4, _u = _edge_samples(e, win, cx, cy)
     step = np.linalg.norm(i2 - o2, axis=1)
     ramp = np.linalg.norm(i4 - i2, axis=1)
     plateau = ramp <= cfg.max_inner_ramp * step
@@ -634,16 +642,8 @@ def _limb_shift(e: Edges, win: npt.NDArray[np.float32], cx: float, cy: float) ->
     """(N, 2) px to add to the gradient-peak edge points: the shift of a gradient peak by a
     limb term inside the edge, read from the profile's ramp (4σ to 2σ inside) over its
     step (±2σ), σ the measured blur (:func:`_limb_table`)."""
-    d = e.pts_px - np.array([cx, cy])
-    rad = np.maximum(np.hypot(d[:, 0], d[:, 1]), 1e-6)
-    u = d / rad[:, None]
+    i2, o2, i4, u = _edge_samples(e, win, cx, cy)
     sg = e.blur_px
-
-    def at(k: float) -> npt.NDArray[np.float32]:
-        p = e.pts_px + k * sg * u
-        return _sample(win, p[:, 0], p[:, 1])
-
-    i2, o2, i4 = at(-2.0), at(2.0), at(-4.0)
     step = i2 - o2
     num = np.sum((i4 - i2) * step, axis=1)
     den = np.maximum(np.sum(step * step, axis=1), 1e-9)
