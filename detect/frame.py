@@ -548,11 +548,14 @@ def _outer_rim(
     cap's contour (the silhouette on the lit side, the terminator on the other) is nearly
     a circle, smaller than the silhouette and off-centre towards the light; its dark-side
     part is strong shading and can pass as the rim. The real rim there is a weak step
-    further out. The rays without an inlier are profiled from just outside the fitted
-    circle to ``outer_rim_px`` beyond it; rim-like steps there (:func:`_rim_edges`, at
-    least ``min_contrast`` across) and the inliers are given to a RANSAC circle. If its
-    radius is larger by over 0.5 px and ≥ 8 of the outer edges and ≥ 60 % of the inliers
-    are on it, it is returned (image px) for a refinement from it.
+    further out. When at least ``OUTER_RIM_MIN_UNCOVERED`` of the rays have no inlier,
+    those rays are profiled from 0.5 px outside the fitted circle to ``outer_rim_px``
+    beyond it; rim-like steps there (:func:`_rim_edges`, at least ``OUTER_RIM_MIN_STEP``
+    grey levels across) and the inliers are tried against 96 circles, each through two
+    inliers and one outer edge. The circle with the most points on it (within
+    ``inlier_px``) among those larger by over 0.5 px with ≥ ``OUTER_RIM_MIN_RAYS`` outer
+    edges and ≥ 60 % of the inliers on them is refitted on its points and returned
+    (image px) for a refinement from it.
     """
     cfg = fr.config
     n2 = e2.phi.size
@@ -656,7 +659,8 @@ def _limb_shift(e: Edges, win: npt.NDArray[np.float32], cx: float, cy: float) ->
 def _limb_corrected(fr: _Frame, fit: _Fit) -> _Fit:
     """The verified fit with its edge points moved by :func:`_limb_shift` and the cone
     refitted by least squares from the verified inliers (re-thresholded twice); which
-    candidate is accepted, and every rejection, is decided on the gradient peaks."""
+    candidate is accepted, and every rejection, is decided on the gradient peaks. A fit
+    without a pass-2 profile (its arc gap was closed by :func:`_close_gap`) is kept."""
     p = fit.profile
     if p is None:
         return fit
