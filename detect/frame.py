@@ -622,15 +622,25 @@ def _outer_rim(
 @functools.lru_cache(maxsize=1)
 def _limb_table() -> tuple[F64, F64]:
     """(ramp/step ratio, gradient-peak shift in σ) of a blurred edge whose inside goes as
-    H + K·√(u/σ) (u: px inside the edge), for K from -0.5 to 1.2, both increasing in K."""
-    from scipy.ndimage import gaussian_filter1d
+    H + K·√(u/σ) (u: px inside the edge), for K from -0.5 to 1.2, both increasing in K.
 
+    The blur is a Gaussian truncated at 4σ on a 0.01σ grid with reflected ends (what
+    ``scipy.ndimage.gaussian_filter1d`` computes), done by FFT: ~10 ms, where importing
+    scipy.ndimage alone cost ~0.4 s per process."""
     ds = 0.01
     s = np.arange(-30.0, 30.0, ds)
     near = np.abs(s) < 5.0
+    rad = int(4.0 / ds + 0.5)
+    x = np.arange(-rad, rad + 1) * ds
+    ker = np.exp(-0.5 * x * x)
+    ker /= ker.sum()
+    nfft = 1 << int(np.ceil(np.log2(s.size + 2 * rad + ker.size - 1)))
+    ker_f = np.fft.rfft(ker, nfft)
     ratio, shift = [], []
     for k in np.linspace(-0.5, 1.2, 35):
-        q = gaussian_filter1d(np.where(s < 0, 1.0 + k * np.sqrt(np.maximum(-s, 0.0)), 0.0), 1 / ds)
+        p = np.where(s < 0, 1.0 + k * np.sqrt(np.maximum(-s, 0.0)), 0.0)
+        padded = np.concatenate([p[rad - 1 :: -1], p, p[: -rad - 1 : -1]])
+        q = np.fft.irfft(np.fft.rfft(padded, nfft) * ker_f, nfft)[2 * rad : 2 * rad + s.size]
         g = -np.gradient(q, ds)
         i = int(np.argmax(np.where(near, g, -np.inf)))
         a, b, c = g[i - 1], g[i], g[i + 1]

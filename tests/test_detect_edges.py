@@ -219,3 +219,23 @@ def test_limb_shift_recovers_the_rim_of_a_limb_darkened_disc(e: float, limb: flo
     assert abs(after) < (0.02 if limb == 0 else 0.03), (before, after)
     if limb >= 0.4:
         assert before < -0.15  # what it corrects
+
+
+def test_limb_table_blur_matches_scipy() -> None:
+    """The limb table's FFT blur is scipy.ndimage.gaussian_filter1d's (reflected ends,
+    truncated at 4σ): the same ratios and shifts to 1e-9."""
+    from scipy.ndimage import gaussian_filter1d
+
+    from detect.frame import _limb_table
+
+    ratio, shift = _limb_table()
+    ds = 0.01
+    s = np.arange(-30.0, 30.0, ds)
+    for j, k in enumerate(np.linspace(-0.5, 1.2, 35)):
+        q = gaussian_filter1d(np.where(s < 0, 1.0 + k * np.sqrt(np.maximum(-s, 0.0)), 0.0), 1 / ds)
+        g = -np.gradient(q, ds)
+        i = int(np.argmax(np.where(np.abs(s) < 5.0, g, -np.inf)))
+        a, b, c = g[i - 1], g[i], g[i + 1]
+        peak = s[i] + 0.5 * (a - c) / (a - 2 * b + c) * ds
+        q4, q2, qo = np.interp([peak - 4.0, peak - 2.0, peak + 2.0], s, q)
+        assert abs(shift[j] - peak) < 1e-9 and abs(ratio[j] - (q4 - q2) / (q2 - qo)) < 1e-9
