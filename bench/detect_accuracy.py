@@ -176,6 +176,39 @@ def rim_visible_deg(s: Any, scene: Any, c: Any) -> float:
     return float(360.0 - 2.0 * min(longest, int(phi.size)))
 
 
+def dump_frame(out_dir: Path, s: Any, img: Any, c: Any, stem: str) -> None:
+    """Write a missed frame and a 4x nearest-neighbour crop round its true circle."""
+    import cv2
+
+    out_dir.mkdir(parents=True, exist_ok=True)
+    u, v, r = true_circle(s, c)
+    bgr = img[..., ::-1] if img.ndim == 3 else img
+    if bgr.dtype != np.uint8:  # depth in millimetres: scale for viewing
+        bgr = np.clip(bgr.astype(np.float64) / max(float(bgr.max()), 1.0) * 255, 0, 255)
+        bgr = bgr.astype(np.uint8)
+    name = f"{s.name}_{stem}_c{c[0]:+.3f}{c[1]:+.3f}{c[2]:+.3f}"
+    cv2.imwrite(str(out_dir / f"{name}.png"), bgr)
+    pad = int(1.6 * r) + 4
+    x0, y0 = max(int(u) - pad, 0), max(int(v) - pad, 0)
+    crop = bgr[y0 : int(v) + pad, x0 : int(u) + pad]
+    big = cv2.resize(crop, None, fx=4, fy=4, interpolation=cv2.INTER_NEAREST)
+    cv2.imwrite(str(out_dir / f"{name}_crop.png"), big)
+
+
+def dump_false(out_dir: Path, s: Any, img: Any, o: Any, stem: str) -> None:
+    """Write a ball-less frame with a detection, the detected circle drawn in red."""
+    import cv2
+
+    out_dir.mkdir(parents=True, exist_ok=True)
+    bgr = img[..., ::-1].copy() if img.ndim == 3 else cv2.cvtColor(img, cv2.COLOR_GRAY2BGR)
+    if bgr.dtype != np.uint8:
+        bgr = np.clip(bgr.astype(np.float64) / max(float(bgr.max()), 1.0) * 255, 0, 255)
+        bgr = bgr.astype(np.uint8)
+    c = o.circle
+    cv2.circle(bgr, (round(c.cx), round(c.cy)), round(c.r) + 3, (0, 0, 255), 1)
+    cv2.imwrite(str(out_dir / f"{s.name}_{stem}_false.png"), bgr)
+
+
 def true_circle(s: Any, c: Any) -> tuple[float, float, float]:
     """The ball's image circle (distorted px): a circle through its projected rim."""
     from detect.refine import fit_circle
@@ -228,6 +261,53 @@ def diagnose(s: Any, img: Any, c: Any, model: Any, hint: Any, seed: int, cfg: De
         return f"{src} candidate passes alone ({ok} centre); another candidate or the budget won"
     detail = re.sub(r"-?\d+(\.\d+)?", "#", res[1])
     return f"{src} candidate rejected: {reason_name(res[0])}: {detail}"
+
+
+def empty_scenes(
+    rig: Any, args: Any, clutters: list[str], detectors: list[str], model: Any, cfg: Any, jpeg: Any
+) -> list[str]:
+    """``--empty-scenes``: table rows of false detections on ball-less frames, per sensor,
+    detector and clutter level, over ``args.empty_scenes`` rooms (``Scene.default`` with
+    seeds 1000, 1001, ...: other boxes, posters and textures) × ``args.frames`` noise
+    draws each."""
+    rows = [
+        f"false detections without a ball: {args.empty_scenes} rooms x {args.frames} frames",
+        f"{'sensor':<6} {'detector':<8} {'clutter':<9} {'frames':>7} {'false':>6} {'rate':>7}",
+    ]
+    t0 = time.perf_counter()
+    for s0 in rig.sensors:
+        if args.sensors and s0.name not in args.sensors.split(","):
+            continue
+        s = dataclasses.replace(s0, working_range_m=(0.5, 9.0))
+        hint = rig.ball.colour_hint_rgb if s.modality == "rgb" else None
+        for clutter in clutters:
+            counts = dict.fromkeys(detectors, 0)
+            n = 0
+            for k in range(args.empty_scenes):
+                scene = capture.Scene.default(clutter=clutter, seed=1000 + k)
+                rng = np.random.default_rng([args.seed, k])
+                for i in range(args.frames):
+                    img = jpeg(
+                        s,
+                        capture.render_frame(
+                            s, [0, 0, 2.0], R, rng=rng, scene=scene, visible=False
+                        ),
+                    )
+                    n += 1
+                    for det in detectors:
+                        o = detect_frame(
+                            s, img, R, detector=det, model=model, hint_rgb=hint, seed=i, config=cfg
+                        )
+                        counts[det] += int(o.detected)
+                        if o.detected and args.dump is not None:
+                            dump_false(args.dump, s, img, o, f"{det}_{clutter}_room{1000 + k}_{i}")
+            for det in detectors:
+                rows.append(
+                    f"{s.name:<6} {det:<8} {clutter:<9} {n:>7d} {counts[det]:>6d} "
+                    f"{counts[det] / max(n, 1):>7.2%}"
+                )
+    rows.append(f"({time.perf_counter() - t0:.0f} s)")
+    return rows
 
 
 def score_log(capture_path: str, centres_path: str) -> list[str]:
@@ -322,6 +402,22 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--no-edge-model", action="store_true", help="gradient-peak silhouettes only")
     p.add_argument("--why", action="store_true", help="diagnose every missed ball frame")
     p.add_argument(
+        "--empty-scenes",
+        type=int,
+        default=0,
+        metavar="N",
+        help="instead: false detections on ball-less frames of N other rooms per clutter "
+        "level (Scene.default seeds 1000..; --frames noise draws each)",
+    )
+    p.add_argument(
+        "--dump",
+        type=Path,
+        default=None,
+        metavar="DIR",
+        help="write every missed ball frame to DIR as PNG (frame and a 4x crop round the "
+        "true circle) with its ground-truth centre in the name",
+    )
+    p.add_argument(
         "--edge-model",
         default=None,
         metavar="MOD:PX,...",
@@ -338,7 +434,8 @@ def main(argv: list[str] | None = None) -> int:
         action="append",
         default=[],
         metavar="FIELD=VALUE",
-        help="override a DetectConfig field (repeatable), e.g. --set max_arc_gap_deg=200",
+        help="override a DetectConfig field (repeatable), e.g. --set max_arc_gap_deg=200; "
+        "per-modality fields as MOD:X,..., e.g. --set max_tangential_gradient=ir:0.1",
     )
     p.add_argument(
         "--jpeg",
@@ -386,9 +483,18 @@ def main(argv: list[str] | None = None) -> int:
     fields = {f.name: f for f in dataclasses.fields(DetectConfig)}
     for item in args.set:
         key, sep, value = item.partition("=")
-        if not sep or key not in fields or not isinstance(getattr(cfg, key), (int, float)):
+        current = getattr(cfg, key, None) if sep and key in fields else None
+        if isinstance(current, tuple):  # (modality, number) pairs: MOD:X,MOD:X
+            try:
+                items = (v.partition(":") for v in filter(None, value.split(",")))
+                pairs = [(m, float(x)) for m, _, x in items]
+            except ValueError:
+                p.error(f"--set {item!r}: expected FIELD=MODALITY:NUMBER,...")
+            cfg = dataclasses.replace(cfg, **{key: tuple(pairs)})
+            continue
+        if not isinstance(current, (int, float)):
             p.error(f"--set {item!r}: expected FIELD=NUMBER with a numeric DetectConfig field")
-        cfg = dataclasses.replace(cfg, **{key: type(getattr(cfg, key))(float(value))})
+        cfg = dataclasses.replace(cfg, **{key: type(current)(float(value))})
 
     def jpeg(s: Any, img: Any) -> Any:
         """The frame through the recorder's JPEG round trip (``--jpeg``), else as is."""
@@ -408,6 +514,10 @@ def main(argv: list[str] | None = None) -> int:
         clutters = args.clutter.split(",")
     if args.detectors:
         detectors = [d for d in args.detectors.split(",") if d == "hough" or model is not None]
+    if args.empty_scenes > 0:
+        for row in empty_scenes(rig, args, clutters, detectors, model, cfg, jpeg):
+            print(row, flush=True)
+        return 0
     why: dict[tuple[str, str, str], collections.Counter[str]] = {}
     scenes = {c: capture.Scene.default(clutter=c) for c in clutters}
     skipped: dict[tuple[str, str, float], collections.Counter[str]] = {}
@@ -476,6 +586,8 @@ def main(argv: list[str] | None = None) -> int:
                             rng_err.append(100 * (float(np.linalg.norm(o.centre_m)) / dist - 1))
                         else:
                             wrong += int(o.detected)
+                            if args.dump is not None:
+                                dump_frame(args.dump, s, img, c, f"{det}_{clutter}_{dist:.0f}m_{i}")
                             if args.why:
                                 key = (s.name, det, clutter)
                                 label = diagnose(s, img, c, model, hint, i, cfg)

@@ -73,6 +73,18 @@ class DetectConfig:
     :func:`detect.coarse.hint_channel`) inside the disc.
     ``max_arc_gap_deg``: largest angular gap between silhouette inliers (a corner or a
     straight edge fits a short arc only).
+    ``large_ball_px``: intensity-camera circles at least this large (px) may leave a
+    gap of up to ``large_max_arc_gap_deg`` and have an RMS up to ``large_max_rms_px``
+    (×sqrt(r / 30 px) above 30 px): a shaded ball's dark side against a background of
+    its grey hides up to half its rim, and a larger circle's longer visible arc still
+    fixes it (its covariance, from the fit, grows as the arc shrinks); on smaller
+    circles the looser limits let in wrong fits (measured at 9.3 px: 1.5 % wrong).
+    ``max_tangential_gradient``: (modality, limit) pairs: a fit whose median |sin| of
+    the angle between the image gradient and the radial direction at its inliers
+    (:func:`_tangential_gradient`) exceeds the limit is rejected — a circle fitted to
+    straight edges or a box's corner keeps their gradient directions. IR's ball is a
+    uniform emitter (≤ 0.05 measured); shading rotates rgb/mono gradients near a weak
+    rim (≤ 0.15 measured).
     ``min_edge_strength``, ``max_inner_ramp``: intensity cameras: only rim-like edge points
     are fitted — a gradient peak at least ``min_edge_strength`` × the 90th percentile over
     the rays, or a step off a plateau (see :func:`_rim_edges`); ``min_inlier_fraction``
@@ -117,6 +129,14 @@ class DetectConfig:
     track_max_misses: int = 4
     good_quality: float = 0.7
     max_arc_gap_deg: float = 150.0
+    large_ball_px: float = 11.0
+    large_max_arc_gap_deg: float = 210.0
+    large_max_rms_px: float = 0.34
+    max_tangential_gradient: tuple[tuple[str, float], ...] = (
+        ("rgb", 0.18),
+        ("mono", 0.18),
+        ("ir", 0.1),
+    )
     min_hint_similarity: float = 110.0
     min_contrasted_rays: float = 0.65
     min_edge_strength: float = 0.5
@@ -880,7 +900,10 @@ def _refine(
     inlier_px = 1.2 if is_depth else cfg.inlier_px
     min_frac = 0.45 if is_depth else cfg.min_inlier_fraction
     # larger balls show more of the shading and texture near the rim: allow sqrt(r / 30 px)
-    max_rms = 1.0 if is_depth else cfg.max_rms_px * max(1.0, math.sqrt(rr / 30.0))
+    large = not is_depth and rr >= cfg.large_ball_px
+    max_rms_px = cfg.large_max_rms_px if large else cfg.max_rms_px
+    max_rms = 1.0 if is_depth else max_rms_px * max(1.0, math.sqrt(rr / 30.0))
+    max_gap = cfg.large_max_arc_gap_deg if large else cfg.max_arc_gap_deg
     offset = np.array([x0, y0], dtype=np.float64)
     # where the rim has the background's brightness, the strongest gradient on a profile
     # is the shading inside the ball, 1-4 px inwards: only rim-like edges are used
@@ -915,7 +938,7 @@ def _refine(
     max_gap_deg = _arc_gap_deg(e2.phi[use][inl])
     prof: _Profile | None = _Profile(win, cx, cy, rr, e2, use, inl, offset, inlier_px, n2)
     ray_idx = np.flatnonzero(use)
-    if max_gap_deg > cfg.max_arc_gap_deg and not is_depth and cfg.gap_search_px > 0:
+    if max_gap_deg > max_gap and not is_depth and cfg.gap_search_px > 0:
         sil = _Silhouette(pts2, rays, cone, inl, ray_idx)
         closed = _close_gap(fr, win, offset, e2, sil, inlier_px / fr.f_px)
         if closed is not None:
@@ -926,7 +949,7 @@ def _refine(
             c_frac = float(c_inl.sum()) / float(max(c_use, 1))
             c_gap = _arc_gap_deg(e2.phi[closed.ray_index[c_inl]])
             if (
-                c_gap <= cfg.max_arc_gap_deg
+                c_gap <= max_gap
                 and c_rms <= max_rms
                 and c_frac >= min_frac
                 and float(c_inl.sum()) / float(n2) >= cfg.min_rim_fraction
@@ -935,10 +958,26 @@ def _refine(
                 pts2, rays, cone, inl, prof = closed.pts_px, closed.rays, closed.cone, c_inl, None
                 ray_idx = closed.ray_index
                 rms, frac, n_use, max_gap_deg = c_rms, c_frac, c_use, c_gap
-    if max_gap_deg > cfg.max_arc_gap_deg:
+    if max_gap_deg > max_gap:
         return _reject(
             pb.REJECT_POOR_FIT, f"silhouette seen over too short an arc (gap {max_gap_deg:.0f} deg)"
         )
+    # the reported circle (overlays, tracking) of an intensity camera: through the
+    # silhouette inliers, not the first pass's coarser circle (up to ~5 px off for a 75 px
+    # ball found without tracking). Depth keeps the first pass's: its pixel-quantised
+    # silhouette edges come out ~0.6 px small, and the depth fit takes its disc from it
+    ex, ey, er = fit_circle(pts2[inl]) if not is_depth else (cxg, cyg, rr)
+    if not (math.isfinite(er) and abs(er - rr) < 0.2 * rr):
+        ex, ey, er = cxg, cyg, rr
+    max_tan = dict(cfg.max_tangential_gradient).get(s.modality.value)
+    if max_tan is not None:
+        tan = _tangential_gradient(win, pts2[inl] - offset, ex - x0, ey - y0)
+        if tan > max_tan:
+            return _reject(
+                pb.REJECT_POOR_FIT,
+                f"image gradients along the silhouette are not radial (median sin "
+                f"{tan:.2f} > {max_tan:g}: straight edges or a corner, not a ball)",
+            )
     if fr.hint_rgb is not None and not _colour_matches(fr, x0 + cx, y0 + cy, rr):
         return _reject(pb.REJECT_LOW_CONFIDENCE, "inside of the circle is not the ball's colour")
     centre = cone.centre_m(fr.radius_m)
@@ -952,13 +991,6 @@ def _refine(
             f"ball of radius {fr.radius_m:.3f} m would be at {dist:.2f} m, outside the "
             f"working range {near:g}-{far:g} m",
         )
-    # the reported circle (overlays, tracking) of an intensity camera: through the
-    # silhouette inliers, not the first pass's coarser circle (up to ~5 px off for a 75 px
-    # ball found without tracking). Depth keeps the first pass's: its pixel-quantised
-    # silhouette edges come out ~0.6 px small, and the depth fit takes its disc from it
-    ex, ey, er = fit_circle(pts2[inl]) if not is_depth else (cxg, cyg, rr)
-    if not (math.isfinite(er) and abs(er - rr) < 0.2 * rr):
-        ex, ey, er = cxg, cyg, rr
     circle = Circle(cx=ex, cy=ey, r=er, score=guess.score, source=guess.source)
     fit = _Fit(
         circle,
@@ -1001,6 +1033,24 @@ def _colour_matches(fr: _Frame, cx: float, cy: float, r: float) -> bool:
         return False
     sim = hint_channel(np.ascontiguousarray(patch), fr.hint_rgb)
     return float(np.median(sim)) >= fr.config.min_hint_similarity
+
+
+def _tangential_gradient(win: npt.NDArray[np.float32], pts: F64, cx: float, cy: float) -> float:
+    """Median over the silhouette points ``pts`` ((N, 2), px in the smoothed window
+    ``win``) of |sin| of the angle between the image gradient and the radial direction
+    from (cx, cy): the tangential share √(Eₜ / (Eᵣ + Eₜ)) of the gradient energy, summed
+    over the colour channels. ~0.02-0.15 on a ball's rim (0 on an exact disc; shading
+    rotates the gradient near a weak rim), 0.13-0.4 on a circle fitted to straight edges
+    or a box's corner, whose gradients keep the edges' directions."""
+    d = pts - np.array([cx, cy])
+    u = d / np.maximum(np.hypot(d[:, 0], d[:, 1]), 1e-9)[:, None]
+    x, y = pts[:, 0], pts[:, 1]
+    gx = _sample(win, x + 0.5, y) - _sample(win, x - 0.5, y)  # (N, C)
+    gy = _sample(win, x, y + 0.5) - _sample(win, x, y - 0.5)
+    ux, uy = u[:, :1], u[:, 1:]
+    e_rad = np.sum((gx * ux + gy * uy) ** 2, axis=1)
+    e_tan = np.sum((gy * ux - gx * uy) ** 2, axis=1)
+    return float(np.median(np.sqrt(e_tan / np.maximum(e_rad + e_tan, 1e-12))))
 
 
 def _sample(img: npt.NDArray[np.float32], xs: F64, ys: F64) -> npt.NDArray[np.float32]:
