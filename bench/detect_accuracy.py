@@ -310,7 +310,7 @@ def empty_scenes(
     return rows
 
 
-def score_log(capture_path: str, centres_path: str) -> list[str]:
+def score_log(capture_path: str, centres_path: str, list_false: bool = False) -> list[str]:
     """Table rows scoring ``ballcal detect``'s centres against the capture's ground truth
     (see the module docstring)."""
     from schemas import open_log, topics
@@ -356,6 +356,7 @@ def score_log(capture_path: str, centres_path: str) -> list[str]:
             else None
         )
         ok_clear = 0
+        false_rows: list[str] = []
         ok, false, off1, det = 0, 0, 0, 0
         mm, rel, nees = [], [], []
         for o in obs:
@@ -368,6 +369,12 @@ def score_log(capture_path: str, centres_path: str) -> list[str]:
             off1 += int(e >= 0.01 * d)
             if e >= 0.05 * d:
                 false += 1
+                if list_false:
+                    rng_pct = 100 * (float(np.linalg.norm(o.centre_m)) / d - 1)
+                    false_rows.append(
+                        f"  false: {s.name} frame {o.frame_index}: {100 * e / d:.1f} % off "
+                        f"(range {rng_pct:+.1f} %), circle r={o.radius_px:.1f} px"
+                    )
             elif whole[o.frame_index]:
                 ok += 1
                 ok_clear += int(clear is not None and bool(clear[o.frame_index]))
@@ -386,6 +393,7 @@ def score_log(capture_path: str, centres_path: str) -> list[str]:
             f"{Path(capture_path).name:<24} {s.name:<6} {len(obs):>6} {int(whole.sum()):>6} "
             f"{clear_cols} {det:>6} {ok:>6} {false:>6} {off1:>6} {med}"
         )
+        rows += false_rows
     return rows
 
 
@@ -401,6 +409,11 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--detectors", default="", help="comma-separated: hough, auto")
     p.add_argument("--no-edge-model", action="store_true", help="gradient-peak silhouettes only")
     p.add_argument("--why", action="store_true", help="diagnose every missed ball frame")
+    p.add_argument(
+        "--list-false",
+        action="store_true",
+        help="with --score-log: list every false detection (frame, error, range error)",
+    )
     p.add_argument(
         "--empty-scenes",
         type=int,
@@ -458,7 +471,7 @@ def main(argv: list[str] | None = None) -> int:
             f"{'false':>6} {'>1%':>6} {'med mm':>7} {'med %':>7} {'nees':>6}"
         )
         for cap_path, cen_path in args.score_log:
-            for row in score_log(cap_path, cen_path):
+            for row in score_log(cap_path, cen_path, list_false=args.list_false):
                 print(row, flush=True)
         return 0
     cfg = DetectConfig(edge_model=()) if args.no_edge_model else DetectConfig()

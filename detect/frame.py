@@ -74,11 +74,14 @@ class DetectConfig:
     ``max_arc_gap_deg``: largest angular gap between silhouette inliers (a corner or a
     straight edge fits a short arc only).
     ``large_ball_px``: intensity-camera circles at least this large (px) may leave a
-    gap of up to ``large_max_arc_gap_deg`` and have an RMS up to ``large_max_rms_px``
-    (×sqrt(r / 30 px) above 30 px): a shaded ball's dark side against a background of
-    its grey hides up to half its rim, and a larger circle's longer visible arc still
-    fixes it (its covariance, from the fit, grows as the arc shrinks); on smaller
-    circles the looser limits let in wrong fits (measured at 9.3 px: 1.5 % wrong).
+    gap of up to ``large_max_arc_gap_deg``, and those of the modalities in
+    ``large_max_rms_px`` ((modality, px) pairs; mono) have that RMS bound instead of
+    ``max_rms_px`` (×sqrt(r / 30 px) above 30 px): a shaded ball's dark side against a
+    background of its grey hides up to half its rim, and a larger circle's longer
+    visible arc still fixes it (its covariance, from the fit, grows as the arc
+    shrinks). On smaller circles the looser limits let in wrong fits (9.3 px: 1.5 %);
+    rgb, which reaches 100 % recall without it, keeps 0.28 px (0.34 px let a circle
+    inscribed in a yellow box through).
     ``max_tangential_gradient``: (modality, limit) pairs: a fit whose median |sin| of
     the angle between the image gradient and the radial direction at its inliers
     (:func:`_tangential_gradient`) exceeds the limit is rejected — a circle fitted to
@@ -131,7 +134,7 @@ class DetectConfig:
     max_arc_gap_deg: float = 150.0
     large_ball_px: float = 11.0
     large_max_arc_gap_deg: float = 210.0
-    large_max_rms_px: float = 0.34
+    large_max_rms_px: tuple[tuple[str, float], ...] = (("mono", 0.34),)
     max_tangential_gradient: tuple[tuple[str, float], ...] = (
         ("rgb", 0.18),
         ("mono", 0.18),
@@ -900,10 +903,15 @@ def _refine(
     inlier_px = 1.2 if is_depth else cfg.inlier_px
     min_frac = 0.45 if is_depth else cfg.min_inlier_fraction
     # larger balls show more of the shading and texture near the rim: allow sqrt(r / 30 px)
+    # circles of at least large_ball_px: a longer gap (a half-hidden rim), and for the
+    # modalities in large_max_rms_px a larger RMS
     large = not is_depth and rr >= cfg.large_ball_px
-    max_rms_px = cfg.large_max_rms_px if large else cfg.max_rms_px
+    max_rms_px = cfg.max_rms_px
+    if large:
+        max_rms_px = dict(cfg.large_max_rms_px).get(s.modality.value, max_rms_px)
     max_rms = 1.0 if is_depth else max_rms_px * max(1.0, math.sqrt(rr / 30.0))
     max_gap = cfg.large_max_arc_gap_deg if large else cfg.max_arc_gap_deg
+
     offset = np.array([x0, y0], dtype=np.float64)
     # where the rim has the background's brightness, the strongest gradient on a profile
     # is the shading inside the ball, 1-4 px inwards: only rim-like edges are used

@@ -316,3 +316,95 @@ def test_reported_circle_is_the_silhouette(lab_rig: Rig, name: str) -> None:
         assert np.hypot(obs.circle.cx - tx, obs.circle.cy - ty) < 0.5, (obs.circle, tx, ty)
         assert abs(obs.circle.r - tr) < 0.5, (obs.circle.r, tr)
     assert found >= 4
+
+
+def _blurred_square(size: int, lo: int, hi: int, sigma_px: float) -> np.ndarray:
+    """(size, size) float32 image: a 200-grey square [lo, hi)² on 50, Gaussian-blurred."""
+    import cv2
+
+    img = np.full((size, size), 50.0, dtype=np.float32)
+    img[lo:hi, lo:hi] = 200.0
+    return np.asarray(cv2.GaussianBlur(img, (0, 0), sigma_px), dtype=np.float32)
+
+
+def test_tangential_gradient_is_zero_on_a_disc_and_analytic_on_a_corner() -> None:
+    """The radial-gradient test's statistic: ~0 on a disc's rim (its gradient is radial
+    everywhere); on the two straight edges of a square's corner, seen from the centre of
+    the circle inscribed in the corner, the gradient is the edge's normal and the
+    statistic is the median |sin| of the angle between that normal and the ray, which is
+    |t − r| / √(r² + (t − r)²) at the edge point t px from the corner (analytic)."""
+    import cv2
+
+    from detect.frame import _tangential_gradient
+
+    # disc of radius 15 px at a sub-pixel centre, 8× supersampled coverage
+    n, k = 96, 8
+    yy, xx = (np.mgrid[0 : n * k, 0 : n * k] + 0.5) / k - 0.5
+    cx, cy, r = 47.3, 48.6, 15.0
+    disc = ((xx - cx) ** 2 + (yy - cy) ** 2 < r * r).astype(np.float32)
+    disc = disc.reshape(n, k, n, k).mean(axis=(1, 3)) * 150.0 + 50.0
+    disc = np.asarray(cv2.GaussianBlur(disc, (0, 0), 0.8), dtype=np.float32)
+    phi = np.linspace(0, 2 * np.pi, 60, endpoint=False)
+    pts = np.stack([cx + r * np.cos(phi), cy + r * np.sin(phi)], axis=1)
+    assert _tangential_gradient(disc, pts, cx, cy) < 0.03
+    # a square's corner at (30, 30), edges along x and y; circle of radius 12 inside it
+    sq = _blurred_square(96, 30, 80, 0.8)
+    t = np.linspace(0.5, 12.0, 24)
+    edge_pts = np.concatenate(
+        [np.stack([np.full_like(t, 29.5), 30 + t], 1), np.stack([30 + t, np.full_like(t, 29.5)], 1)]
+    )
+    expected = float(np.median(np.abs(t - 12.0) / np.hypot(12.0, t - 12.0)))
+    got = _tangential_gradient(sq, edge_pts, 42.0, 42.0)
+    assert expected > 0.3
+    assert abs(got - expected) < 0.05, (got, expected)
+
+
+def test_circle_on_box_edges_is_rejected_as_not_radial(lab_rig: Rig) -> None:
+    """A ball-less IR frame (high clutter, a room whose boxes' soft edges and corners fit a
+    small circle within every other check): without the radial-gradient test it gives a
+    detection; with it (the default) it is rejected, naming the test. Truth: there is
+    no ball in the frame."""
+    import dataclasses
+
+    from detect import shipped_model
+
+    s = dataclasses.replace(lab_rig.sensor("ir"), working_range_m=(0.5, 9.0))
+    scene = capture.Scene.default(clutter="high", seed=1104)
+    img = capture.render_frame(
+        s, [0, 0, 2.0], R, rng=np.random.default_rng([0, 104]), scene=scene, visible=False
+    )
+    model = shipped_model()
+    assert model is not None
+    off = detect_frame(s, img, R, model=model, config=DetectConfig(max_tangential_gradient=()))
+    assert off.detected
+    on = detect_frame(s, img, R, model=model)
+    assert not on.detected and "not radial" in on.detail, on.detail
+
+
+def test_half_hidden_rim_of_a_shaded_ball_is_enough_at_4m(lab_rig: Rig) -> None:
+    """A ball at 4 m in front of the floor, lit from above, its dark side the floor's
+    grey: the visible rim covers 150-210° only. The 150° arc limit of small circles
+    rejected most noise draws (one passed 2.3 % off); circles ≥ ``large_ball_px`` may
+    leave a 210° gap (RMS ≤ ``large_max_rms_px``): every draw is detected within 1 % of
+    the range (truth: the rendered centre)."""
+    import dataclasses
+
+    from capture.scene import Scene
+    from detect import shipped_model
+
+    s = dataclasses.replace(lab_rig.sensor("mono"), working_range_m=(0.5, 9.0))
+    c = np.array([0.371, 1.270, 3.775])
+    scene = Scene.default(clutter="moderate")
+    model = shipped_model()
+    assert model is not None
+    old = DetectConfig(large_max_arc_gap_deg=150.0, large_max_rms_px=())
+    short_arc = 0
+    for seed in range(6):
+        img = capture.render_frame(s, c, R, rng=np.random.default_rng(seed), scene=scene)
+        before = detect_frame(s, img, R, model=model, seed=seed, config=old)
+        short_arc += int(not before.detected and "too short an arc" in before.detail)
+        now = detect_frame(s, img, R, model=model, seed=seed)
+        assert now.detected and now.centre_m is not None, (seed, now.detail)
+        err = float(np.linalg.norm(now.centre_m - c)) / float(np.linalg.norm(c))
+        assert err < 0.01, (seed, err)
+    assert short_arc >= 3
