@@ -946,7 +946,10 @@ def _refine(
     max_gap_deg = _arc_gap_deg(e2.phi[use][inl])
     prof: _Profile | None = _Profile(win, cx, cy, rr, e2, use, inl, offset, inlier_px, n2)
     ray_idx = np.flatnonzero(use)
-    if max_gap_deg > max_gap and not is_depth and cfg.gap_search_px > 0:
+    # a gap over the small-circle limit is searched for a weak rim even where the large
+    # limit would pass it: the dark side's edges condition the fit (measured: skipping
+    # the search for 150-210 degree gaps moved mono's seed-2 calibration 10 -> 19 mm)
+    if max_gap_deg > cfg.max_arc_gap_deg and not is_depth and cfg.gap_search_px > 0:
         sil = _Silhouette(pts2, rays, cone, inl, ray_idx)
         closed = _close_gap(fr, win, offset, e2, sil, inlier_px / fr.f_px)
         if closed is not None:
@@ -958,6 +961,7 @@ def _refine(
             c_gap = _arc_gap_deg(e2.phi[closed.ray_index[c_inl]])
             if (
                 c_gap <= max_gap
+                and c_gap < max_gap_deg
                 and c_rms <= max_rms
                 and c_frac >= min_frac
                 and float(c_inl.sum()) / float(n2) >= cfg.min_rim_fraction
