@@ -482,6 +482,35 @@ shading that hides a weak rim lies inside it; the rim may lie outside a fit that
 slightly small)."""
 
 
+SECOND_EDGE_MIN_RADIUS_PX = 20.0
+"""First-pass circles at least this large (px) are searched again on each ray's two
+strongest edges when the strongest alone fit no circle (:func:`_second_edge_circle`)."""
+
+
+def _second_edge_circle(
+    fr: _Frame, win: npt.NDArray[np.float32], guess: Circle, x0: int, y0: int, e1: Edges
+) -> tuple[tuple[float, float, float], int]:
+    """The first pass's circle on each ray's strongest and second-strongest edges
+    (:func:`detect.refine.radial_edges` ``second_px``), RANSAC with 400 samples: ((cx, cy,
+    r) in window px, rays on it, each counted once). ((nan, nan, nan), 0) for guesses
+    under ``SECOND_EDGE_MIN_RADIUS_PX``: a small ball's profiles are short, and their
+    second edges are mostly the ball's own shading."""
+    r = guess.r
+    none = ((math.nan, math.nan, math.nan), 0)
+    if r < SECOND_EDGE_MIN_RADIUS_PX:
+        return none
+    e2 = radial_edges(
+        win, guess.cx - x0, guess.cy - y0, r, n_rays=48, r_lo=0.45, r_hi=1.6, second_px=2.0
+    )
+    ok1, ok2 = e1.valid, e2.valid
+    pts = np.concatenate([e1.pts_px[ok1], e2.pts_px[ok2]])
+    ray = np.concatenate([np.flatnonzero(ok1), np.flatnonzero(ok2)])
+    if pts.shape[0] < 12:
+        return none
+    circle, m = ransac_circle(pts, threshold_px=max(1.0, 0.06 * r), rng=fr.rng, iterations=400)
+    return circle, int(np.unique(ray[m]).size)
+
+
 def _close_gap(
     fr: _Frame,
     win: npt.NDArray[np.float32],
@@ -834,8 +863,13 @@ def _refine(
         if pts1.shape[0] < 12:
             return _reject(pb.REJECT_NOT_FOUND, "no silhouette edges around the guess")
         (cx, cy, rr), m1 = ransac_circle(pts1, threshold_px=max(1.0, 0.06 * r), rng=fr.rng)
-        if not math.isfinite(rr) or m1.sum() < cfg.min_circle_rays * 48 or rr < 2.0:
-            return _reject(pb.REJECT_NOT_FOUND, f"no circle on the profiles ({int(m1.sum())}/48)")
+        on_circle = int(m1.sum())
+        if not math.isfinite(rr) or on_circle < cfg.min_circle_rays * 48 or rr < 2.0:
+            # clutter edges stronger than the rim on many rays (a large ball against a wall
+            # of its brightness): each ray's second edge joins, a ray counts once
+            (cx, cy, rr), on_circle = _second_edge_circle(fr, win, guess, x0, y0, e1)
+        if not math.isfinite(rr) or on_circle < cfg.min_circle_rays * 48 or rr < 2.0:
+            return _reject(pb.REJECT_NOT_FOUND, f"no circle on the profiles ({on_circle}/48)")
     if grow > 0 and not fr.is_depth and not exact_guess:
         ring = _outer_circle(win, cx, cy, rr, fr.rng)
         if ring is not None:  # the profiles found an inner (shading) contour

@@ -63,6 +63,7 @@ def radial_edges(
     sigma_px: float = SMOOTH_SIGMA_PX,
     min_strength: float = 0.0,
     measure_blur: bool = False,
+    second_px: float = 0.0,
 ) -> Edges:
     """Edge points on ``n_rays`` radial profiles from (cx, cy), radii r·[r_lo, r_hi].
 
@@ -72,6 +73,8 @@ def radial_edges(
     (log-parabola through the peak and ±1 px, median over rays) and correct the curved
     edge's inward shift with it instead of ``sigma_px`` alone (the camera's own blur and
     anti-aliasing add to the smoothing).
+    ``second_px``: when > 0, each ray's second edge instead: its strongest gradient peak
+    more than ``second_px`` from the strongest one.
     """
     import cv2
 
@@ -90,6 +93,10 @@ def radial_edges(
     mag = np.sqrt(np.sum(d * d, axis=2)) if d.shape[2] > 1 else np.abs(d[:, :, 0])
     mag = np.nan_to_num(mag, nan=0.0)
     k = np.argmax(mag, axis=1)
+    if second_px > 0:
+        far = np.abs(np.arange(mag.shape[1])[None, :] - k[:, None]) * step_px > second_px
+        mag = np.where(far, mag, 0.0).astype(mag.dtype)
+        k = np.argmax(mag, axis=1)
     rows = np.arange(n_rays)
     m0 = mag[rows, k]
     interior = (k > 0) & (k < mag.shape[1] - 1)

@@ -239,3 +239,27 @@ def test_limb_table_blur_matches_scipy() -> None:
         peak = s[i] + 0.5 * (a - c) / (a - 2 * b + c) * ds
         q4, q2, qo = np.interp([peak - 4.0, peak - 2.0, peak + 2.0], s, q)
         assert abs(shift[j] - peak) < 1e-9 and abs(ratio[j] - (q4 - q2) / (q2 - qo)) < 1e-9
+
+
+def test_radial_edges_second_edge_is_the_other_step() -> None:
+    """Two concentric rings of different contrast (a disc of radius 12 px, 60 grey levels,
+    inside a ring to 20 px, 120 grey levels more): the strongest edge of every ray is the
+    20 px one, the second (``second_px``) the 12 px one, each within 0.3 px (the
+    first pass's 0.5 px sampling)."""
+    import cv2
+
+    from detect.refine import radial_edges
+
+    n, k = 80, 8
+    yy, xx = (np.mgrid[0 : n * k, 0 : n * k] + 0.5) / k - 0.5
+    cx, cy = 40.2, 39.7
+    rho = np.hypot(xx - cx, yy - cy)
+    hi = (rho < 20.0) * 120.0 + (rho < 12.0) * 60.0 + 30.0
+    img = hi.reshape(n, k, n, k).mean(axis=(1, 3)).astype(np.float32)
+    img = np.asarray(cv2.GaussianBlur(img, (0, 0), 0.8), dtype=np.float32)
+    first = radial_edges(img, cx, cy, 16.0, n_rays=32, r_lo=0.45, r_hi=1.6)
+    second = radial_edges(img, cx, cy, 16.0, n_rays=32, r_lo=0.45, r_hi=1.6, second_px=2.0)
+    for e, want in ((first, 20.0), (second, 12.0)):
+        d = np.hypot(e.pts_px[:, 0] - cx, e.pts_px[:, 1] - cy)
+        assert e.valid.all()
+        assert np.max(np.abs(d - want)) < 0.3, (want, d)

@@ -408,3 +408,39 @@ def test_half_hidden_rim_of_a_shaded_ball_is_enough_at_4m(lab_rig: Rig) -> None:
         err = float(np.linalg.norm(now.centre_m - c)) / float(np.linalg.norm(c))
         assert err < 0.01, (seed, err)
     assert short_arc >= 3
+
+
+def test_large_ball_against_a_wall_of_its_brightness_is_found(
+    lab_rig: Rig, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """A 74 px mono ball at 1 m in front of a bright wall and the floor (high clutter):
+    on over half of the 48 first-pass rays the strongest edge is clutter (the wall's
+    edge, posters, the checkerboard), so no circle fitted the strongest edges and the
+    frame was lost. Each ray's second edge joining the first pass (circles ≥
+    ``SECOND_EDGE_MIN_RADIUS_PX``) finds it: every noise draw detected within 0.5 % of
+    the range (truth: the rendered centre), against at most 2 of 6 without."""
+    import dataclasses
+
+    import detect.frame as frame_mod
+    from capture.scene import Scene
+    from detect import shipped_model
+
+    s = dataclasses.replace(lab_rig.sensor("mono"), working_range_m=(0.5, 9.0))
+    c = np.array([-0.158, 0.174, 0.975])
+    scene = Scene.default(clutter="high")
+    model = shipped_model()
+    assert model is not None
+    imgs = [
+        capture.render_frame(s, c, R, rng=np.random.default_rng(seed), scene=scene)
+        for seed in range(6)
+    ]
+    for seed, img in enumerate(imgs):
+        now = detect_frame(s, img, R, model=model, seed=seed)
+        assert now.detected and now.centre_m is not None, (seed, now.detail)
+        assert float(np.linalg.norm(now.centre_m - c)) < 0.005 * float(np.linalg.norm(c))
+    monkeypatch.setattr(frame_mod, "SECOND_EDGE_MIN_RADIUS_PX", 1e9)
+    before = sum(
+        int(detect_frame(s, img, R, model=model, seed=seed).detected)
+        for seed, img in enumerate(imgs)
+    )
+    assert before <= 2
