@@ -93,7 +93,10 @@ class DetectConfig:
     the rays, or a step off a plateau (see :func:`_rim_edges`); ``min_inlier_fraction``
     is then of those, and at least ``min_rim_fraction`` of all rays must be on the cone.
     ``min_circle_rays``: fraction of the 48 first-pass rays on its 2D circle (RANSAC) for
-    a candidate to be refined further.
+    a candidate to be refined further. ``second_edge_min_radius_px``: a model candidate
+    at least this large (px) whose rays' strongest edges fit no such circle is tried on
+    each ray's two strongest edges (:func:`_second_edge_circle`; a large ball against a
+    wall of its brightness); ``inf`` turns it off.
     ``gap_search_px``: intensity cameras, a fit whose inliers leave a gap over
     ``max_arc_gap_deg``: the rays without an inlier are searched again within ± this of
     the fitted circle for a weaker rim-like edge (see :func:`_close_gap`); 0 turns it off.
@@ -146,6 +149,7 @@ class DetectConfig:
     min_rim_fraction: float = 0.35
     max_inner_ramp: float = 0.2
     min_circle_rays: float = 0.5
+    second_edge_min_radius_px: float = 20.0
     gap_search_px: float = 1.5
     outer_rim_px: float = 4.0
     limb_correction: tuple[tuple[str, float], ...] = (("mono", 14.0),)
@@ -482,22 +486,19 @@ shading that hides a weak rim lies inside it; the rim may lie outside a fit that
 slightly small)."""
 
 
-SECOND_EDGE_MIN_RADIUS_PX = 20.0
-"""First-pass circles at least this large (px) are searched again on each ray's two
-strongest edges when the strongest alone fit no circle (:func:`_second_edge_circle`)."""
-
-
 def _second_edge_circle(
     fr: _Frame, win: npt.NDArray[np.float32], guess: Circle, x0: int, y0: int, e1: Edges
 ) -> tuple[tuple[float, float, float], int]:
-    """The first pass's circle on each ray's strongest and second-strongest edges
+    """The first pass's circle of a model candidate on each ray's strongest and
+    second-strongest edges
     (:func:`detect.refine.radial_edges` ``second_px``), RANSAC with 400 samples: ((cx, cy,
     r) in window px, rays on it, each counted once). ((nan, nan, nan), 0) for guesses
-    under ``SECOND_EDGE_MIN_RADIUS_PX``: a small ball's profiles are short, and their
-    second edges are mostly the ball's own shading."""
+    under ``DetectConfig.second_edge_min_radius_px`` (a small ball's profiles are short,
+    and their second edges are mostly the ball's own shading) and for Hough's and the
+    trackers' guesses (with Hough alone it let a wrong circle through at 2 m)."""
     r = guess.r
     none = ((math.nan, math.nan, math.nan), 0)
-    if r < SECOND_EDGE_MIN_RADIUS_PX:
+    if r < fr.config.second_edge_min_radius_px or guess.source != "onnx":
         return none
     e2 = radial_edges(
         win, guess.cx - x0, guess.cy - y0, r, n_rays=48, r_lo=0.45, r_hi=1.6, second_px=2.0

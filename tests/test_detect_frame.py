@@ -410,18 +410,16 @@ def test_half_hidden_rim_of_a_shaded_ball_is_enough_at_4m(lab_rig: Rig) -> None:
     assert short_arc >= 3
 
 
-def test_large_ball_against_a_wall_of_its_brightness_is_found(
-    lab_rig: Rig, monkeypatch: pytest.MonkeyPatch
-) -> None:
+def test_large_ball_against_a_wall_of_its_brightness_is_found(lab_rig: Rig) -> None:
     """A 74 px mono ball at 1 m in front of a bright wall and the floor (high clutter):
     on over half of the 48 first-pass rays the strongest edge is clutter (the wall's
     edge, posters, the checkerboard), so no circle fitted the strongest edges and the
     frame was lost. Each ray's second edge joining the first pass (circles ≥
-    ``SECOND_EDGE_MIN_RADIUS_PX``) finds it: every noise draw detected within 0.5 % of
+    ``second_edge_min_radius_px``) finds it: every noise draw detected within 0.5 % of
     the range (truth: the rendered centre), against at most 2 of 6 without."""
     import dataclasses
+    import math
 
-    import detect.frame as frame_mod
     from capture.scene import Scene
     from detect import shipped_model
 
@@ -438,9 +436,9 @@ def test_large_ball_against_a_wall_of_its_brightness_is_found(
         now = detect_frame(s, img, R, model=model, seed=seed)
         assert now.detected and now.centre_m is not None, (seed, now.detail)
         assert float(np.linalg.norm(now.centre_m - c)) < 0.005 * float(np.linalg.norm(c))
-    monkeypatch.setattr(frame_mod, "SECOND_EDGE_MIN_RADIUS_PX", 1e9)
+    off = DetectConfig(second_edge_min_radius_px=math.inf)
     before = sum(
-        int(detect_frame(s, img, R, model=model, seed=seed).detected)
+        int(detect_frame(s, img, R, model=model, seed=seed, config=off).detected)
         for seed, img in enumerate(imgs)
     )
     assert before <= 2
