@@ -48,7 +48,14 @@ detections on the ``whole`` frames (3D error < 5 % of the range), false detectio
 of the correct ones and the median of eᵀC⁻¹e over them (``nees``: e the error, C the
 reported covariance; 2.37 for a calibrated 3D covariance).
 
-``--set FIELD=VALUE`` (repeatable) overrides a numeric ``DetectConfig`` field and
+``--empty-scenes N`` instead counts false detections on ball-less frames of N other
+rooms per clutter level (``Scene.default`` seeds 1000…, ``--frames`` noise draws each):
+the cells' own ball-less frames are noise draws of one room. ``--dump DIR`` writes every
+missed ball frame (and, with ``--empty-scenes``, every false detection) as PNG;
+``--list-false`` with ``--score-log`` lists each false detection of a log.
+
+``--set FIELD=VALUE`` (repeatable) overrides a numeric ``DetectConfig`` field (a
+per-modality one as ``MOD:X,MOD:X``) and
 ``--edge-model ir:5.5,mono:5.5`` its ``edge_model``, to measure a change of threshold
 without editing the code.
 
@@ -176,16 +183,23 @@ def rim_visible_deg(s: Any, scene: Any, c: Any) -> float:
     return float(360.0 - 2.0 * min(longest, int(phi.size)))
 
 
+def _viewable(img: Any) -> Any:
+    """A frame as 8-bit BGR for cv2.imwrite (depth millimetres scaled to its maximum)."""
+    import cv2
+
+    if img.dtype != np.uint8:
+        img = np.clip(img.astype(np.float64) / max(float(img.max()), 1.0) * 255, 0, 255)
+        img = img.astype(np.uint8)
+    return img[..., ::-1].copy() if img.ndim == 3 else cv2.cvtColor(img, cv2.COLOR_GRAY2BGR)
+
+
 def dump_frame(out_dir: Path, s: Any, img: Any, c: Any, stem: str) -> None:
     """Write a missed frame and a 4x nearest-neighbour crop round its true circle."""
     import cv2
 
     out_dir.mkdir(parents=True, exist_ok=True)
     u, v, r = true_circle(s, c)
-    bgr = img[..., ::-1] if img.ndim == 3 else img
-    if bgr.dtype != np.uint8:  # depth in millimetres: scale for viewing
-        bgr = np.clip(bgr.astype(np.float64) / max(float(bgr.max()), 1.0) * 255, 0, 255)
-        bgr = bgr.astype(np.uint8)
+    bgr = _viewable(img)
     name = f"{s.name}_{stem}_c{c[0]:+.3f}{c[1]:+.3f}{c[2]:+.3f}"
     cv2.imwrite(str(out_dir / f"{name}.png"), bgr)
     pad = int(1.6 * r) + 4
@@ -200,10 +214,7 @@ def dump_false(out_dir: Path, s: Any, img: Any, o: Any, stem: str) -> None:
     import cv2
 
     out_dir.mkdir(parents=True, exist_ok=True)
-    bgr = img[..., ::-1].copy() if img.ndim == 3 else cv2.cvtColor(img, cv2.COLOR_GRAY2BGR)
-    if bgr.dtype != np.uint8:
-        bgr = np.clip(bgr.astype(np.float64) / max(float(bgr.max()), 1.0) * 255, 0, 255)
-        bgr = bgr.astype(np.uint8)
+    bgr = _viewable(img)
     c = o.circle
     cv2.circle(bgr, (round(c.cx), round(c.cy)), round(c.r) + 3, (0, 0, 255), 1)
     cv2.imwrite(str(out_dir / f"{s.name}_{stem}_false.png"), bgr)
