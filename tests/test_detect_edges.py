@@ -263,3 +263,41 @@ def test_radial_edges_second_edge_is_the_other_step() -> None:
         d = np.hypot(e.pts_px[:, 0] - cx, e.pts_px[:, 1] - cy)
         assert e.valid.all()
         assert np.max(np.abs(d - want)) < 0.3, (want, d)
+
+
+def _blurred_square(size: int, lo: int, hi: int, sigma_px: float) -> np.ndarray:
+    """(size, size) float32 image: a 200-grey square [lo, hi)² on 50, Gaussian-blurred."""
+    import cv2
+
+    img = np.full((size, size), 50.0, dtype=np.float32)
+    img[lo:hi, lo:hi] = 200.0
+    return np.asarray(cv2.GaussianBlur(img, (0, 0), sigma_px), dtype=np.float32)
+
+
+def test_tangential_gradient_is_zero_on_a_disc_and_analytic_on_a_corner() -> None:
+    """The radial-gradient test's statistic: ~0 on a disc's rim (its gradient is radial
+    everywhere); on the two straight edges of a square's corner, seen from the centre of
+    the circle inscribed in the corner, the gradient is the edge's normal and the
+    statistic is the median |sin| of the angle between that normal and the ray, which is
+    |t − r| / √(r² + (t − r)²) at the edge point t px from the corner (analytic)."""
+    import cv2
+
+    from detect.frame import _tangential_gradient
+
+    # disc of radius 15 px at a sub-pixel centre, 8× supersampled coverage
+    cx, cy, r = 47.3, 48.6, 15.0
+    disc = limb_darkened_disc((96, 96), cx, cy, r, limb=0.0)
+    disc = np.asarray(cv2.GaussianBlur(disc, (0, 0), 0.8), dtype=np.float32)
+    phi = np.linspace(0, 2 * np.pi, 60, endpoint=False)
+    pts = np.stack([cx + r * np.cos(phi), cy + r * np.sin(phi)], axis=1)
+    assert _tangential_gradient(disc, pts, cx, cy) < 0.03
+    # a square's corner at (30, 30), edges along x and y; circle of radius 12 inside it
+    sq = _blurred_square(96, 30, 80, 0.8)
+    t = np.linspace(0.5, 12.0, 24)
+    edge_pts = np.concatenate(
+        [np.stack([np.full_like(t, 29.5), 30 + t], 1), np.stack([30 + t, np.full_like(t, 29.5)], 1)]
+    )
+    expected = float(np.median(np.abs(t - 12.0) / np.hypot(12.0, t - 12.0)))
+    got = _tangential_gradient(sq, edge_pts, 42.0, 42.0)
+    assert expected > 0.3
+    assert abs(got - expected) < 0.05, (got, expected)

@@ -318,47 +318,6 @@ def test_reported_circle_is_the_silhouette(lab_rig: Rig, name: str) -> None:
     assert found >= 4
 
 
-def _blurred_square(size: int, lo: int, hi: int, sigma_px: float) -> np.ndarray:
-    """(size, size) float32 image: a 200-grey square [lo, hi)² on 50, Gaussian-blurred."""
-    import cv2
-
-    img = np.full((size, size), 50.0, dtype=np.float32)
-    img[lo:hi, lo:hi] = 200.0
-    return np.asarray(cv2.GaussianBlur(img, (0, 0), sigma_px), dtype=np.float32)
-
-
-def test_tangential_gradient_is_zero_on_a_disc_and_analytic_on_a_corner() -> None:
-    """The radial-gradient test's statistic: ~0 on a disc's rim (its gradient is radial
-    everywhere); on the two straight edges of a square's corner, seen from the centre of
-    the circle inscribed in the corner, the gradient is the edge's normal and the
-    statistic is the median |sin| of the angle between that normal and the ray, which is
-    |t − r| / √(r² + (t − r)²) at the edge point t px from the corner (analytic)."""
-    import cv2
-
-    from detect.frame import _tangential_gradient
-
-    # disc of radius 15 px at a sub-pixel centre, 8× supersampled coverage
-    n, k = 96, 8
-    yy, xx = (np.mgrid[0 : n * k, 0 : n * k] + 0.5) / k - 0.5
-    cx, cy, r = 47.3, 48.6, 15.0
-    disc = ((xx - cx) ** 2 + (yy - cy) ** 2 < r * r).astype(np.float32)
-    disc = disc.reshape(n, k, n, k).mean(axis=(1, 3)) * 150.0 + 50.0
-    disc = np.asarray(cv2.GaussianBlur(disc, (0, 0), 0.8), dtype=np.float32)
-    phi = np.linspace(0, 2 * np.pi, 60, endpoint=False)
-    pts = np.stack([cx + r * np.cos(phi), cy + r * np.sin(phi)], axis=1)
-    assert _tangential_gradient(disc, pts, cx, cy) < 0.03
-    # a square's corner at (30, 30), edges along x and y; circle of radius 12 inside it
-    sq = _blurred_square(96, 30, 80, 0.8)
-    t = np.linspace(0.5, 12.0, 24)
-    edge_pts = np.concatenate(
-        [np.stack([np.full_like(t, 29.5), 30 + t], 1), np.stack([30 + t, np.full_like(t, 29.5)], 1)]
-    )
-    expected = float(np.median(np.abs(t - 12.0) / np.hypot(12.0, t - 12.0)))
-    got = _tangential_gradient(sq, edge_pts, 42.0, 42.0)
-    assert expected > 0.3
-    assert abs(got - expected) < 0.05, (got, expected)
-
-
 def test_circle_on_box_edges_is_rejected_as_not_radial(lab_rig: Rig) -> None:
     """A ball-less IR frame (high clutter, a room whose boxes' soft edges and corners fit a
     small circle within every other check): without the radial-gradient test it gives a
