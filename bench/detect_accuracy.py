@@ -231,7 +231,7 @@ def diagnose(s: Any, img: Any, c: Any, model: Any, hint: Any, seed: int, cfg: De
     """Why a ball frame was missed: no coarse candidate near the true circle, or what
     the nearest one's refinement said (see the module docstring)."""
     from detect.coarse import coarse_candidates, intensity_u8
-    from detect.frame import _check_image, _Fit, _Frame, _refine, reason_name
+    from detect.frame import _check_image, _Fit, _Frame, _refine, _shaded_candidate, reason_name
     from schemas.rig import Modality
 
     tx, ty, tr = true_circle(s, c)
@@ -266,11 +266,23 @@ def diagnose(s: Any, img: Any, c: Any, model: Any, hint: Any, seed: int, cfg: De
         hint_rgb=hint if s.modality is Modality.RGB and image.ndim == 3 else None,
     )
     res = _refine(fr, k)
+    shaded = ""
+    if not isinstance(res, _Fit) and (src == "onnx" or model is None):
+        located, tried = _shaded_candidate(fr, k, res)
+        if located is not None:
+            again = _refine(fr, located, grow=0, exact_guess=True, near_px=cfg.inlier_px)
+            if isinstance(again, _Fit):
+                res = again
+            else:
+                why = f"{reason_name(again[0])}: {again[1]}"
+                shaded = f" (shading fit located a circle, then {why})"
+        elif tried:
+            shaded = " (shading fit: no shaded ball)"
     if isinstance(res, _Fit):
         e = float(np.linalg.norm(res.centre_m - c))
         ok = "right" if e < 0.05 * float(np.linalg.norm(c)) else "wrong"
         return f"{src} candidate passes alone ({ok} centre); another candidate or the budget won"
-    detail = re.sub(r"-?\d+(\.\d+)?", "#", res[1])
+    detail = re.sub(r"-?\d+(\.\d+)?", "#", res[1] + shaded)
     return f"{src} candidate rejected: {reason_name(res[0])}: {detail}"
 
 

@@ -150,6 +150,13 @@ class DetectConfig:
     max_inner_ramp: float = 0.2
     min_circle_rays: float = 0.5
     second_edge_min_radius_px: float = 20.0
+    shaded_fit: tuple[tuple[str, float], ...] = (("mono", 11.0),)
+    shaded_blur_px: float = 1.0
+    shaded_max_per_frame: int = 2
+    shaded_max_residual: float = 2.0
+    shaded_min_shading: float = 1.0
+    shaded_min_rim_fraction: float = 0.25
+    shaded_max_tangential_gradient: float = 0.3
     gap_search_px: float = 1.5
     outer_rim_px: float = 4.0
     limb_correction: tuple[tuple[str, float], ...] = (("mono", 14.0),)
@@ -823,14 +830,89 @@ def _precise(fr: _Frame, fit: _Fit) -> _Fit:
     )
 
 
+SHADED_GUESS_SHARE = 0.75
+"""A coarse guess of at least this share of ``DetectConfig.shaded_fit``'s radius is tried
+(the model's radii are up to ~25 % small); the located circle must reach the radius."""
+
+
+def _shaded_candidate(
+    fr: _Frame, guess: Circle, failed: tuple[int, str]
+) -> tuple[Circle | None, bool]:
+    """The circle of a shaded ball located by its shading (:mod:`detect.shading`), for a
+    candidate whose edge refinement failed, or None; and whether the fit was tried.
+
+    For the modalities of ``DetectConfig.shaded_fit`` (with their minimum radius), after
+    a ``poor_fit`` or ``not_found``: a ball whose dark side has the background's grey
+    shows no rim there, and its profiles find the lit cap's contour (too small) or no
+    circle. The Lambertian disc fitted to the window must explain it:
+
+    * strong shading: a diffuse gain of at least 3 × ``min_contrast`` and at least
+      ``shaded_min_shading`` × the ambient level (the case this is for), the ambient
+      level non-negative;
+    * the light on the camera's side of the silhouette's plane (a ball lit from behind
+      is a dark disc with a lit crescent, which fits any ringed blob);
+    * a robust residual of at most ``shaded_max_residual`` × the background ring's own
+      (texture and noise);
+    * a circle of at least the modality's radius, within half a guess radius of the
+      guess and 0.7-1.5 times its size.
+    """
+    cfg = fr.config
+    min_r = dict(cfg.shaded_fit).get(fr.sensor.modality.value)
+    if min_r is None or fr.is_depth or guess.r < SHADED_GUESS_SHARE * min_r:
+        return None, False
+    if failed[0] not in (pb.REJECT_POOR_FIT, pb.REJECT_NOT_FOUND):
+        return None, False
+    from detect.shading import RING, fit_shaded_disc
+
+    s = fr.sensor
+    pad = 1.5 * RING[1] * guess.r + 4.0
+    x0, y0 = int(guess.cx - pad), int(guess.cy - pad)
+    x1, y1 = int(guess.cx + pad) + 2, int(guess.cy + pad) + 2
+    if x0 < 0 or y0 < 0 or x1 > s.width_px or y1 > s.height_px:
+        return None, False
+    win = _profile_source(s, fr.image[y0:y1, x0:x1])
+    grey = win.mean(axis=2) if win.ndim == 3 else win
+    sf = fit_shaded_disc(
+        np.ascontiguousarray(grey, dtype=np.float32),
+        guess.cx - x0,
+        guess.cy - y0,
+        guess.r,
+        blur_px=cfg.shaded_blur_px,
+    )
+    if sf is None:
+        return None, True
+    moved = math.hypot(sf.cx + x0 - guess.cx, sf.cy + y0 - guess.cy)
+    if (
+        sf.diffuse < 3.0 * cfg.min_contrast
+        or sf.diffuse < cfg.shaded_min_shading * sf.ambient
+        or sf.ambient < 0.0
+        or sf.light[2] > 0.0
+        or sf.residual_mad > cfg.shaded_max_residual * max(sf.noise_mad, 1.0)
+        or moved > 0.5 * guess.r
+        or not (0.7 * guess.r <= sf.r <= 1.5 * guess.r)
+        or sf.r < min_r
+    ):
+        return None, True
+    located = Circle(cx=sf.cx + x0, cy=sf.cy + y0, r=sf.r, score=guess.score, source=guess.source)
+    return located, True
+
+
 def _refine(
-    fr: _Frame, guess: Circle, *, grow: int = 2, exact_guess: bool = False
+    fr: _Frame,
+    guess: Circle,
+    *,
+    grow: int = 2,
+    exact_guess: bool = False,
+    near_px: float = 0.0,
 ) -> _Fit | tuple[int, str]:
     """Sub-pixel silhouette + 3D fit around one circle guess.
 
     ``grow``: how many times the silhouette may still move out to a circle found outside
     it (:func:`_outer_circle`, :func:`_outer_rim`). ``exact_guess``: the guess is already
-    a silhouette circle: the first, wide pass is skipped.
+    a silhouette circle: the first, wide pass is skipped. ``near_px`` > 0: only edge
+    points within this distance of the guess circle are fitted (a circle located by the
+    shading model, :func:`_shaded_candidate`: the rest of the profiles' peaks are the
+    shading inside the ball).
     """
     s, cfg = fr.sensor, fr.config
     h, w = s.height_px, s.width_px
@@ -951,6 +1033,9 @@ def _refine(
     # where the rim has the background's brightness, the strongest gradient on a profile
     # is the shading inside the ball, 1-4 px inwards: only rim-like edges are used
     use = e2.valid & _rim_edges(e2, win, cx, cy, cfg) if not is_depth else e2.valid
+    if near_px > 0:
+        off = np.hypot(e2.pts_px[:, 0] - cx, e2.pts_px[:, 1] - cy) - rr
+        use &= np.abs(off) < near_px
     n_use = int(np.count_nonzero(use))
     pts2 = e2.pts_px[use] + offset
     if pts2.shape[0] < 12:
@@ -970,7 +1055,9 @@ def _refine(
     res_all, _alpha = cone_angles(rays, cone.w)
     res_px = res_all[inl] * fr.f_px
     rms = float(np.sqrt(np.mean(res_px * res_px))) if res_px.size else math.inf
-    if frac < min_frac or (not is_depth and frac_all < cfg.min_rim_fraction):
+    # a circle located by the shading: its rim is partly not in the image by definition
+    min_rim = cfg.shaded_min_rim_fraction if near_px > 0 else cfg.min_rim_fraction
+    if frac < min_frac or (not is_depth and frac_all < min_rim):
         return _reject(
             pb.REJECT_POOR_FIT,
             f"{frac_all:.0%} of silhouette rays on the cone ({frac:.0%} of the rim-like edges)",
@@ -999,7 +1086,7 @@ def _refine(
                 and c_gap < max_gap_deg
                 and c_rms <= max_rms
                 and c_frac >= min_frac
-                and float(c_inl.sum()) / float(n2) >= cfg.min_rim_fraction
+                and float(c_inl.sum()) / float(n2) >= min_rim
             ):
                 # the edge model (IR) relocates pass-2 gradient peaks: not these
                 pts2, rays, cone, inl, prof = closed.pts_px, closed.rays, closed.cone, c_inl, None
@@ -1017,6 +1104,8 @@ def _refine(
     if not (math.isfinite(er) and abs(er - rr) < 0.2 * rr):
         ex, ey, er = cxg, cyg, rr
     max_tan = dict(cfg.max_tangential_gradient).get(s.modality.value)
+    if max_tan is not None and near_px > 0:
+        max_tan = max(max_tan, cfg.shaded_max_tangential_gradient)
     if max_tan is not None:
         tan = _tangential_gradient(win, pts2[inl] - offset, ex - x0, ey - y0)
         if tan > max_tan:
@@ -1229,16 +1318,31 @@ def detect_frame(
     best_det: int = pb.DETECTOR_UNSPECIFIED
     failures: list[tuple[int, str]] = []
     timed_out = False
+    # the shading fit tries the model's and the tracker's candidates (Hough's too when no
+    # model is used: on ball-less frames Hough's are clutter and each try costs ~10 ms)
+    shaded_tries = 0
+    use_model = model is not None and detector in ("auto", "onnx")
 
     def consider(cands: list[Circle], det: int) -> bool:
         """Refine candidates; True when one was accepted."""
-        nonlocal best, best_det, timed_out
+        nonlocal best, best_det, timed_out, shaded_tries
         found = False
         for c in cands[: cfg.max_candidates]:
             if time.perf_counter() - t0 > cfg.time_budget_s:
                 timed_out = True
                 break
             res = _refine(fr, c)
+            if (
+                not isinstance(res, _Fit)
+                and shaded_tries < cfg.shaded_max_per_frame
+                and (det != pb.DETECTOR_HOUGH or not use_model)
+            ):
+                located, tried = _shaded_candidate(fr, c, res)
+                shaded_tries += int(tried)
+                if located is not None:
+                    again = _refine(fr, located, grow=0, exact_guess=True, near_px=cfg.inlier_px)
+                    if isinstance(again, _Fit):
+                        res = again
             if isinstance(res, _Fit):
                 if best is None or res.quality > best.quality:
                     best, best_det = res, det
@@ -1260,7 +1364,6 @@ def detect_frame(
         return (best is None or best.quality < cfg.good_quality) and not timed_out
 
     if searching():
-        use_model = model is not None and detector in ("auto", "onnx")
         if use_model and model is not None:
             coarse_u8 = intensity_u8(sensor, img, None)
             cands = [c for c in model.detect(coarse_u8, img) if c.score > 0.0]

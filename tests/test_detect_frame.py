@@ -401,3 +401,33 @@ def test_large_ball_against_a_wall_of_its_brightness_is_found(lab_rig: Rig) -> N
         for seed, img in enumerate(imgs)
     )
     assert before <= 2
+
+
+def test_ball_whose_dark_side_is_the_floor_is_located_by_its_shading(lab_rig: Rig) -> None:
+    """A 12.7 px mono ball at 5.9 m, low in front of the floor and the wall/floor line:
+    its unlit lower half has the floor's grey, so the profiles there find the shading
+    ramp 1-6 px inside the rim and the edge fits are the lit cap's contour (rejected on
+    their RMS, or 10-30 % too far). The shading fit (``DetectConfig.shaded_fit``)
+    locates the circle and the edges near it give the centre: every noise draw within
+    1 % of the range (truth: the rendered centre); without it at most 2 of 6 are found."""
+    import dataclasses
+
+    from capture.scene import Scene
+    from detect import shipped_model
+
+    s = dataclasses.replace(lab_rig.sensor("mono"), working_range_m=(0.5, 9.0))
+    c = np.array([-0.117, 1.200, 5.878])
+    scene = Scene.default(clutter="moderate")
+    model = shipped_model()
+    assert model is not None
+    without = DetectConfig(shaded_fit=())
+    found_without = 0
+    for seed in range(6):
+        img = capture.render_frame(s, c, R, rng=np.random.default_rng(seed), scene=scene)
+        now = detect_frame(s, img, R, model=model, seed=seed)
+        assert now.detected and now.centre_m is not None, (seed, now.detail)
+        err = float(np.linalg.norm(now.centre_m - c)) / float(np.linalg.norm(c))
+        assert err < 0.01, (seed, err)
+        before = detect_frame(s, img, R, model=model, seed=seed, config=without)
+        found_without += int(before.detected)
+    assert found_without <= 2
