@@ -231,7 +231,15 @@ def diagnose(s: Any, img: Any, c: Any, model: Any, hint: Any, seed: int, cfg: De
     """Why a ball frame was missed: no coarse candidate near the true circle, or what
     the nearest one's refinement said (see the module docstring)."""
     from detect.coarse import coarse_candidates, intensity_u8
-    from detect.frame import _check_image, _Fit, _Frame, _refine, _shaded_candidate, reason_name
+    from detect.frame import (
+        _check_image,
+        _Fit,
+        _Frame,
+        _near_px,
+        _refine,
+        _shaded_candidate,
+        reason_name,
+    )
     from schemas.rig import Modality
 
     tx, ty, tr = true_circle(s, c)
@@ -270,7 +278,7 @@ def diagnose(s: Any, img: Any, c: Any, model: Any, hint: Any, seed: int, cfg: De
     if not isinstance(res, _Fit) and (src == "onnx" or model is None):
         located, tried = _shaded_candidate(fr, k, res)
         if located is not None:
-            again = _refine(fr, located, grow=0, exact_guess=True, near_px=cfg.inlier_px)
+            again = _refine(fr, located, grow=0, exact_guess=True, near_px=_near_px(fr, located))
             if isinstance(again, _Fit):
                 res = again
             else:

@@ -830,9 +830,28 @@ def _precise(fr: _Frame, fit: _Fit) -> _Fit:
     )
 
 
+SHADED_FIT_RADIUS_PX = 16.0
+"""Guesses larger than this are fitted by :func:`_shaded_candidate` on a downscaled copy."""
 SHADED_GUESS_SHARE = 0.75
 """A coarse guess of at least this share of ``DetectConfig.shaded_fit``'s radius is tried
 (the model's radii are up to ~25 % small); the located circle must reach the radius."""
+
+
+COARSE_BORDER_SLACK = 0.15
+"""A coarse circle (a guess, the first pass's) may reach this many radii beyond the image
+border before it is rejected as cut by it; the silhouette's circle may not reach it."""
+
+
+def _near_px(fr: _Frame, located: Circle) -> float:
+    """How far from a circle located by the shading fit its edge points may lie: the
+    inlier threshold, scaled by the fit's downscaling of a large ball."""
+    return fr.config.inlier_px * max(1.0, located.r / SHADED_FIT_RADIUS_PX)
+
+
+def _cut_by_border(cx: float, cy: float, r: float, w: int, h: int, margin: float) -> bool:
+    """Whether the circle (px) comes closer than ``margin`` px to the edge of a w × h
+    image (a negative margin lets it reach that far beyond)."""
+    return cx - r < margin or cy - r < margin or cx + r > w - 1 - margin or cy + r > h - 1 - margin
 
 
 def _shaded_candidate(
@@ -862,26 +881,38 @@ def _shaded_candidate(
         return None, False
     if failed[0] not in (pb.REJECT_POOR_FIT, pb.REJECT_NOT_FOUND):
         return None, False
+    import cv2
+
     from detect.shading import RING, fit_shaded_disc
 
     s = fr.sensor
     pad = 1.5 * RING[1] * guess.r + 4.0
-    x0, y0 = int(guess.cx - pad), int(guess.cy - pad)
-    x1, y1 = int(guess.cx + pad) + 2, int(guess.cy + pad) + 2
-    if x0 < 0 or y0 < 0 or x1 > s.width_px or y1 > s.height_px:
-        return None, False
+    x0, y0 = max(int(guess.cx - pad), 0), max(int(guess.cy - pad), 0)
+    x1, y1 = min(int(guess.cx + pad) + 2, s.width_px), min(int(guess.cy + pad) + 2, s.height_px)
     win = _profile_source(s, fr.image[y0:y1, x0:x1])
-    grey = win.mean(axis=2) if win.ndim == 3 else win
+    grey = np.ascontiguousarray(win.mean(axis=2) if win.ndim == 3 else win, dtype=np.float32)
+    # a large ball is fitted on a copy downscaled to ~SHADED_FIT_RADIUS_PX (the fit's cost
+    # grows with its area; its shading has no finer detail)
+    scale = max(1.0, guess.r / SHADED_FIT_RADIUS_PX)
+    if scale > 1.0:
+        size = (
+            max(round(grey.shape[1] / scale), 1),
+            max(round(grey.shape[0] / scale), 1),
+        )
+        grey = np.asarray(cv2.resize(grey, size, interpolation=cv2.INTER_AREA), dtype=np.float32)
+    sx, sy = (x1 - x0) / grey.shape[1], (y1 - y0) / grey.shape[0]
     sf = fit_shaded_disc(
-        np.ascontiguousarray(grey, dtype=np.float32),
-        guess.cx - x0,
-        guess.cy - y0,
-        guess.r,
-        blur_px=cfg.shaded_blur_px,
+        grey,
+        (guess.cx - x0 + 0.5) / sx - 0.5,
+        (guess.cy - y0 + 0.5) / sy - 0.5,
+        guess.r / sx,
+        blur_px=max(cfg.shaded_blur_px / scale, 0.5),
     )
     if sf is None:
         return None, True
-    moved = math.hypot(sf.cx + x0 - guess.cx, sf.cy + y0 - guess.cy)
+    fcx, fcy = (sf.cx + 0.5) * sx - 0.5 + x0, (sf.cy + 0.5) * sy - 0.5 + y0
+    fr_px = sf.r * sx
+    moved = math.hypot(fcx - guess.cx, fcy - guess.cy)
     if (
         sf.diffuse < 3.0 * cfg.min_contrast
         or sf.diffuse < cfg.shaded_min_shading * sf.ambient
@@ -889,11 +920,11 @@ def _shaded_candidate(
         or sf.light[2] > 0.0
         or sf.residual_mad > cfg.shaded_max_residual * max(sf.noise_mad, 1.0)
         or moved > 0.5 * guess.r
-        or not (0.7 * guess.r <= sf.r <= 1.5 * guess.r)
-        or sf.r < min_r
+        or not (0.7 * guess.r <= fr_px <= 1.5 * guess.r)
+        or fr_px < min_r
     ):
         return None, True
-    located = Circle(cx=sf.cx + x0, cy=sf.cy + y0, r=sf.r, score=guess.score, source=guess.source)
+    located = Circle(cx=fcx, cy=fcy, r=fr_px, score=guess.score, source=guess.source)
     return located, True
 
 
@@ -919,12 +950,9 @@ def _refine(
     r = guess.r
     if not (r > 1.5 and math.isfinite(guess.cx) and math.isfinite(guess.cy)):
         return _reject(pb.REJECT_NOT_FOUND, f"degenerate circle guess r={r:.2f}px")
-    if (
-        guess.cx - r < -0.1 * r
-        or guess.cy - r < -0.1 * r
-        or guess.cx + r > w - 1 + 0.1 * r
-        or guess.cy + r > h - 1 + 0.1 * r
-    ):
+    # a coarse guess may be ~15 % large (the model's radii, a Hough circle round the rim):
+    # the silhouette's own circle is checked below
+    if _cut_by_border(guess.cx, guess.cy, r, w, h, -COARSE_BORDER_SLACK * r):
         return _reject(
             pb.REJECT_BORDER,
             f"ball cut by the image border (circle {guess.cx:.0f},{guess.cy:.0f} "
@@ -970,14 +998,11 @@ def _refine(
             # pattern): go on with this one (the outer-rim test below still applies)
             grow = min(grow, 1)
     cxg, cyg = cx + x0, cy + y0
-    # border: the silhouette must lie inside the image
+    # border: the silhouette must lie inside the image; the first pass's circle is
+    # coarse (up to ~10 % off on a large ball), the reported one is checked again below
     margin = 1.5
-    if (
-        cxg - rr < margin
-        or cyg - rr < margin
-        or cxg + rr > w - 1 - margin
-        or (cyg + rr > h - 1 - margin)
-    ):
+    coarse = 0.0 if exact_guess else COARSE_BORDER_SLACK * rr
+    if _cut_by_border(cxg, cyg, rr, w, h, margin - coarse):
         return _reject(
             pb.REJECT_BORDER,
             f"ball cut by the image border (circle {cxg:.0f},{cyg:.0f} r={rr:.1f}px in {w}x{h})",
@@ -1103,6 +1128,11 @@ def _refine(
     ex, ey, er = fit_circle(pts2[inl]) if not is_depth else (cxg, cyg, rr)
     if not (math.isfinite(er) and abs(er - rr) < 0.2 * rr):
         ex, ey, er = cxg, cyg, rr
+    if _cut_by_border(ex, ey, er, w, h, margin):
+        return _reject(
+            pb.REJECT_BORDER,
+            f"ball cut by the image border (circle {ex:.0f},{ey:.0f} r={er:.1f}px in {w}x{h})",
+        )
     max_tan = dict(cfg.max_tangential_gradient).get(s.modality.value)
     if max_tan is not None and near_px > 0:
         max_tan = max(max_tan, cfg.shaded_max_tangential_gradient)
@@ -1318,31 +1348,43 @@ def detect_frame(
     best_det: int = pb.DETECTOR_UNSPECIFIED
     failures: list[tuple[int, str]] = []
     timed_out = False
-    # the shading fit tries the model's and the tracker's candidates (Hough's too when no
-    # model is used: on ball-less frames Hough's are clutter and each try costs ~10 ms)
+    # the shading fit tries the model's and the tracker's failed candidates (Hough's too
+    # when no model is used: on ball-less frames Hough's are clutter), best score first,
+    # once no candidate has passed: each try costs ~10 ms
+    shaded_queue: list[tuple[Circle, int, tuple[int, str]]] = []
     shaded_tries = 0
     use_model = model is not None and detector in ("auto", "onnx")
 
+    def try_shaded() -> None:
+        nonlocal best, best_det, shaded_tries
+        queue = sorted(shaded_queue, key=lambda q: -q[0].score)
+        shaded_queue.clear()
+        for c, det, failed in queue:
+            if best is not None or shaded_tries >= cfg.shaded_max_per_frame:
+                return
+            if time.perf_counter() - t0 > cfg.time_budget_s:
+                return
+            located, tried = _shaded_candidate(fr, c, failed)
+            shaded_tries += int(tried)
+            if located is None:
+                continue
+            res = _refine(fr, located, grow=0, exact_guess=True, near_px=_near_px(fr, located))
+            if isinstance(res, _Fit):
+                best, best_det = res, det
+            else:
+                failures.append(res)
+
     def consider(cands: list[Circle], det: int) -> bool:
         """Refine candidates; True when one was accepted."""
-        nonlocal best, best_det, timed_out, shaded_tries
+        nonlocal best, best_det, timed_out
         found = False
         for c in cands[: cfg.max_candidates]:
             if time.perf_counter() - t0 > cfg.time_budget_s:
                 timed_out = True
                 break
             res = _refine(fr, c)
-            if (
-                not isinstance(res, _Fit)
-                and shaded_tries < cfg.shaded_max_per_frame
-                and (det != pb.DETECTOR_HOUGH or not use_model)
-            ):
-                located, tried = _shaded_candidate(fr, c, res)
-                shaded_tries += int(tried)
-                if located is not None:
-                    again = _refine(fr, located, grow=0, exact_guess=True, near_px=cfg.inlier_px)
-                    if isinstance(again, _Fit):
-                        res = again
+            if not isinstance(res, _Fit) and (det != pb.DETECTOR_HOUGH or not use_model):
+                shaded_queue.append((c, det, res))
             if isinstance(res, _Fit):
                 if best is None or res.quality > best.quality:
                     best, best_det = res, det
@@ -1370,6 +1412,7 @@ def detect_frame(
             if detector == "auto":
                 cands = [c for c in cands if c.score >= cfg.onnx_min_confidence]
             consider(cands, pb.DETECTOR_ONNX)
+            try_shaded()  # before Hough's candidates, which are mostly clutter here
             if best is None and detector == "onnx" and not cands:
                 failures.append((pb.REJECT_NOT_FOUND, "the model found no ball"))
         if searching() and detector in ("auto", "hough"):
@@ -1391,6 +1434,7 @@ def detect_frame(
                 cands = coarse_candidates(sensor, gray, ball_radius_m, polarity=polarity)
                 if not consider(cands, pb.DETECTOR_HOUGH) and not cands:
                     failures.append((pb.REJECT_NOT_FOUND, "no circle found"))
+    try_shaded()
     elapsed = time.perf_counter() - t0
     if best is None:
         if state is not None:

@@ -172,14 +172,14 @@ def fit_shaded_disc(
     unsmoothed, starting from the circle (``cx``, ``cy``, ``r``) in window px.
 
     ``blur_px``: the camera's blur σ (px). The light's start: the azimuth of the
-    brightness centroid inside the guess, ``START_ELEVATION``. Returns None when the
-    guess is too small (r < 3 px), the window does not hold the background ring, or the
-    fit degenerates (r outside 0.5-2 guess radii).
+    brightness centroid inside the guess, ``START_ELEVATION``. The window may cut the
+    background ring (a ball near the image border: sectors without ring pixels take
+    the ring's median). Returns None when the guess is too small (r < 3 px), the
+    window does not hold the guess circle, or the fit degenerates (r outside 0.5-2
+    guess radii).
     """
     h, w = win.shape
-    if r < 3.0 or cx - RING[1] * r < 0 or cy - RING[1] * r < 0:
-        return None
-    if cx + RING[1] * r > w - 1 or cy + RING[1] * r > h - 1:
+    if r < 3.0 or cx - r < 0 or cy - r < 0 or cx + r > w - 1 or cy + r > h - 1:
         return None
     prob = _Problem(win, cx, cy, r, blur_px)
     prob.set_background(cx, cy, r)

@@ -251,7 +251,9 @@ def test_dark_side_rim_closes_the_arc_gap(lab_rig: Rig) -> None:
     rejected = 0
     for seed in range(5):
         img = capture.render_frame(s, c, R, rng=np.random.default_rng(seed), scene=scene)
-        off = detect_frame(s, img, R, model=model, config=DetectConfig(gap_search_px=0.0))
+        # (the shading fit, which finds these frames too, off)
+        off_cfg = DetectConfig(gap_search_px=0.0, shaded_fit=())
+        off = detect_frame(s, img, R, model=model, config=off_cfg)
         rejected += int(not off.detected and "too short an arc" in off.detail)
         on = detect_frame(s, img, R, model=model)
         assert on.detected and on.centre_m is not None, (seed, on.detail)
@@ -356,7 +358,7 @@ def test_half_hidden_rim_of_a_shaded_ball_is_enough_at_4m(lab_rig: Rig) -> None:
     scene = Scene.default(clutter="moderate")
     model = shipped_model()
     assert model is not None
-    old = DetectConfig(large_max_arc_gap_deg=150.0, large_max_rms_px=())
+    old = DetectConfig(large_max_arc_gap_deg=150.0, large_max_rms_px=(), shaded_fit=())
     short_arc = 0
     for seed in range(6):
         img = capture.render_frame(s, c, R, rng=np.random.default_rng(seed), scene=scene)
