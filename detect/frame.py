@@ -97,6 +97,18 @@ class DetectConfig:
     at least this large (px) whose rays' strongest edges fit no such circle is tried on
     each ray's two strongest edges (:func:`_second_edge_circle`; a large ball against a
     wall of its brightness); ``inf`` turns it off.
+    ``shaded_fit``: (modality, smallest circle radius in px) pairs for which a frame
+    whose candidates all failed (``poor_fit`` / ``not_found``) has its best-scoring
+    model or tracker candidates (Hough's when no model is used; at most
+    ``shaded_max_per_frame``) located by the shading of a matte sphere
+    (:func:`_shaded_candidate`, :mod:`detect.shading`; ``shaded_blur_px``: the
+    camera's blur σ it assumes): a ball whose dark side has the background's grey.
+    Accepted when the shading is strong (diffuse gain ≥ ``shaded_min_shading`` × the
+    ambient level) and explains the window (robust residual ≤ ``shaded_max_residual``
+    × the background ring's); its silhouette is then the edges near that circle, with
+    ``shaded_min_rim_fraction`` of the rays on the cone and a radial-gradient limit of
+    at least ``shaded_max_tangential_gradient``. Mono only by default (rgb and IR reach
+    their recall without it); ``()`` turns it off.
     ``gap_search_px``: intensity cameras, a fit whose inliers leave a gap over
     ``max_arc_gap_deg``: the rays without an inlier are searched again within ± this of
     the fitted circle for a weaker rim-like edge (see :func:`_close_gap`); 0 turns it off.
@@ -1372,7 +1384,7 @@ def detect_frame(
             if isinstance(res, _Fit):
                 best, best_det = res, det
             else:
-                failures.append(res)
+                failures.append((res[0], f"circle located by its shading: {res[1]}"))
 
     def consider(cands: list[Circle], det: int) -> bool:
         """Refine candidates; True when one was accepted."""
