@@ -275,7 +275,7 @@ def diagnose(s: Any, img: Any, c: Any, model: Any, hint: Any, seed: int, cfg: De
     )
     res = _refine(fr, k)
     shaded = ""
-    if not isinstance(res, _Fit) and (src == "onnx" or model is None):
+    if not isinstance(res, _Fit) and src == "onnx":
         located, tried = _shaded_candidate(fr, k, res)
         if located is not None:
             again = _refine(fr, located, grow=0, exact_guess=True, near_px=_near_px(fr, located))

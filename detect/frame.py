@@ -99,8 +99,8 @@ class DetectConfig:
     wall of its brightness); ``inf`` turns it off.
     ``shaded_fit``: (modality, smallest circle radius in px) pairs for which a frame
     whose candidates all failed (``poor_fit`` / ``not_found``) has its best-scoring
-    model or tracker candidates (Hough's when no model is used; at most
-    ``shaded_max_per_frame``) located by the shading of a matte sphere
+    model or tracker candidates (not Hough's; at most ``shaded_max_per_frame``)
+    located by the shading of a matte sphere
     (:func:`_shaded_candidate`, :mod:`detect.shading`; ``shaded_blur_px``: the
     camera's blur σ it assumes): a ball whose dark side has the background's grey.
     Accepted when the shading is strong (diffuse gain ≥ ``shaded_min_shading`` × the
@@ -1360,9 +1360,9 @@ def detect_frame(
     best_det: int = pb.DETECTOR_UNSPECIFIED
     failures: list[tuple[int, str]] = []
     timed_out = False
-    # the shading fit tries the model's and the tracker's failed candidates (Hough's too
-    # when no model is used: on ball-less frames Hough's are clutter), best score first,
-    # once no candidate has passed: each try costs ~10 ms
+    # the shading fit tries the model's and the tracker's failed candidates, best score
+    # first, once no candidate has passed (each try costs ~10 ms); not Hough's: with Hough
+    # alone it made 1-2 false detections in 40 ball-less high-clutter frames
     shaded_queue: list[tuple[Circle, int, tuple[int, str]]] = []
     shaded_tries = 0
     use_model = model is not None and detector in ("auto", "onnx")
@@ -1395,7 +1395,7 @@ def detect_frame(
                 timed_out = True
                 break
             res = _refine(fr, c)
-            if not isinstance(res, _Fit) and (det != pb.DETECTOR_HOUGH or not use_model):
+            if not isinstance(res, _Fit) and det != pb.DETECTOR_HOUGH:
                 shaded_queue.append((c, det, res))
             if isinstance(res, _Fit):
                 if best is None or res.quality > best.quality:
