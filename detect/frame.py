@@ -79,9 +79,10 @@ class DetectConfig:
     ``max_rms_px`` (×sqrt(r / 30 px) above 30 px): a shaded ball's dark side against a
     background of its grey hides up to half its rim, and a larger circle's longer
     visible arc still fixes it (its covariance, from the fit, grows as the arc
-    shrinks). On smaller circles the looser limits let in wrong fits (9.3 px: 1.5 %);
-    rgb, which reaches 100 % recall without it, keeps 0.28 px (0.34 px let a circle
-    inscribed in a yellow box through).
+    shrinks). On smaller circles the looser limits let in wrong fits (9.3 px: 1.5 %).
+    rgb has 0.30 px: through the recorder's JPEG q90 correct 16-17 px fits come out at
+    0.29-0.30 px (its 8×8 blocks move the edge points), and a circle inscribed in a
+    yellow box passes at 0.312 px (0.32 px let it through, 0.34 px another).
     ``max_tangential_gradient``: (modality, limit) pairs: a fit whose median |sin| of
     the angle between the image gradient and the radial direction at its inliers
     (:func:`_tangential_gradient`) exceeds the limit is rejected — a circle fitted to
@@ -149,7 +150,7 @@ class DetectConfig:
     max_arc_gap_deg: float = 150.0
     large_ball_px: float = 11.0
     large_max_arc_gap_deg: float = 210.0
-    large_max_rms_px: tuple[tuple[str, float], ...] = (("mono", 0.34),)
+    large_max_rms_px: tuple[tuple[str, float], ...] = (("rgb", 0.30), ("mono", 0.34))
     max_tangential_gradient: tuple[tuple[str, float], ...] = (
         ("rgb", 0.18),
         ("mono", 0.18),
