@@ -433,3 +433,40 @@ def test_ball_whose_dark_side_is_the_floor_is_located_by_its_shading(lab_rig: Ri
         before = detect_frame(s, img, R, model=model, seed=seed, config=without)
         found_without += int(before.detected)
     assert found_without <= 2
+
+
+def test_rgb_ball_through_jpeg_passes_the_large_circle_rms_bound(lab_rig: Rig) -> None:
+    """A 17 px rgb ball at 3.9 m through the recorder's JPEG q90: the 8×8 blocks move
+    its edge points, and correct fits (0.2-0.3 % off) come out at 0.29-0.30 px RMS. With
+    the small circles' 0.28 px bound half the draws were rejected; rgb circles
+    ≥ ``large_ball_px`` have 0.30 px: 7 of 8 draws are detected (the 8th is at 0.31 px),
+    each within 1 % of the range (truth: the rendered centre)."""
+    import dataclasses
+
+    from capture.scene import Scene
+    from detect import shipped_model
+    from schemas.messages import compressed_image, decode_image
+
+    s = dataclasses.replace(lab_rig.sensor("rgb"), working_range_m=(0.5, 9.0))
+    hint = lab_rig.ball.colour_hint_rgb
+    c = np.array([-0.501, 0.812, 3.885])
+    scene = Scene.default(clutter="moderate")
+    model = shipped_model()
+    assert model is not None
+    old = DetectConfig(large_max_rms_px=(("mono", 0.34),))
+    found, found_old = 0, 0
+    for seed in range(8):
+        raw = capture.render_frame(s, c, R, rng=np.random.default_rng(seed), scene=scene)
+        img = decode_image(compressed_image(raw, s.frame_id, 0, quality=90))
+        now = detect_frame(s, img, R, model=model, hint_rgb=hint, seed=seed)
+        if now.detected:
+            assert now.centre_m is not None
+            err = float(np.linalg.norm(now.centre_m - c)) / float(np.linalg.norm(c))
+            assert err < 0.01, (seed, err)
+            found += 1
+        else:
+            assert "residual" in now.detail, now.detail
+        before = detect_frame(s, img, R, model=model, hint_rgb=hint, seed=seed, config=old)
+        found_old += int(before.detected)
+    assert found >= 7
+    assert found_old <= 5
