@@ -92,3 +92,23 @@ def test_guess_without_room_for_the_background_ring_is_refused() -> None:
     img = np.zeros((40, 40), dtype=np.float32)
     assert fit_shaded_disc(img, 10.0, 20.0, 12.0) is None
     assert fit_shaded_disc(img, 20.0, 20.0, 2.0) is None
+
+
+@pytest.mark.parametrize(
+    "light",
+    [(0.0, -0.8, -0.6), (-0.7, -0.3, -0.65), (0.6, 0.3, -0.74), (0.0, 0.0, -1.0)],
+    ids=["above", "upper-left", "lower-right", "frontal"],
+)
+def test_circle_for_lights_from_any_side(light: tuple[float, float, float]) -> None:
+    """Light from above, the side, below or the camera (a frontal light shows no
+    terminator): a 15 px sphere on a uniform background of its ambient grey (the unlit
+    part of the rim invisible) is located within 0.45 px, the radius within 0.35 px."""
+    rng = np.random.default_rng(7)
+    cx, cy, r = 45.0 + rng.uniform(-0.5, 0.5), 44.0 + rng.uniform(-0.5, 0.5), 15.0
+    bg = np.full((90, 90), 60.0, dtype=np.float32)
+    img = render_sphere((90, 90), (cx, cy), r, _unit(light), 60.0, 150.0, bg, seed=3)
+    fit = fit_shaded_disc(img, cx - 1.0, cy + 1.5, 0.85 * r)
+    assert fit is not None
+    assert math.hypot(fit.cx - cx, fit.cy - cy) < 0.45
+    assert abs(fit.r - r) < 0.35
+    assert fit.light[2] < 0.0  # towards the camera
