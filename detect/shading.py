@@ -67,7 +67,8 @@ class ShadedFit:
     B (grey levels); ``light``: (3,) unit light direction (camera frame, towards the
     light); ``residual_mad``: 1.4826 × the median absolute residual over the fitted
     pixels (grey levels); ``noise_mad``: the same statistic of the background ring
-    about its sector medians (the image's own noise and texture there); ``iterations``.
+    about its sector medians (the image's own noise and texture there); ``iterations``:
+    Levenberg-Marquardt steps of both stages.
     """
 
     cx: float
@@ -191,12 +192,13 @@ def fit_shaded_disc(
         if total > 0
         else -math.pi / 2
     )
-    p, _cost, _ = _gauss_newton(prob, np.array([cx, cy, r, az0, START_ELEVATION]), iterations)
+    start = np.array([cx, cy, r, az0, START_ELEVATION])
+    p, _cost, n_first = _levenberg_marquardt(prob, start, iterations)
     if not (0.5 * r < p[2] < 2.0 * r):
         return None
     # the background again round the moved circle, and a few more steps
     prob.set_background(float(p[0]), float(p[1]), float(p[2]))
-    p, _cost, n_it = _gauss_newton(prob, p, max(iterations // 2, 3))
+    p, _cost, n_second = _levenberg_marquardt(prob, p, max(iterations // 2, 3))
     if not (0.5 * r < p[2] < 2.0 * r) or not np.all(np.isfinite(p)):
         return None
     res, coef = prob.residual(p)
@@ -209,7 +211,7 @@ def fit_shaded_disc(
         light=_light(float(p[3]), float(p[4])),
         residual_mad=float(1.4826 * np.median(np.abs(res))),
         noise_mad=prob.noise,
-        iterations=n_it,
+        iterations=n_first + n_second,
     )
 
 
@@ -224,7 +226,7 @@ def _cost(res: F64) -> float:
     return float(np.sum(2.0 * (np.sqrt(1.0 + z) - 1.0)))
 
 
-def _gauss_newton(prob: _Problem, p0: F64, iterations: int) -> tuple[F64, float, int]:
+def _levenberg_marquardt(prob: _Problem, p0: F64, iterations: int) -> tuple[F64, float, int]:
     """Levenberg-Marquardt on the soft-L1 cost with a forward-difference Jacobian:
     (parameters, cost, iterations run)."""
     p = p0.astype(np.float64)
@@ -242,7 +244,10 @@ def _gauss_newton(prob: _Problem, p0: F64, iterations: int) -> tuple[F64, float,
         grad = jw.T @ res
         improved = False
         for _ in range(4):
-            step = np.linalg.solve(hess + damping * np.diag(np.diag(hess) + 1e-9), -grad)
+            try:
+                step = np.linalg.solve(hess + damping * np.diag(np.diag(hess) + 1e-9), -grad)
+            except np.linalg.LinAlgError:
+                return p, cost, done
             q = p + step
             if not (q[2] > 1.0 and np.all(np.isfinite(q))):
                 damping *= 10.0

@@ -470,3 +470,39 @@ def test_rgb_ball_through_jpeg_passes_the_large_circle_rms_bound(lab_rig: Rig) -
         found_old += int(before.detected)
     assert found >= 7
     assert found_old <= 5
+
+
+def test_large_ball_near_the_border_is_not_rejected_for_its_coarse_circle(
+    lab_rig: Rig, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """An 85 px mono ball at 0.9 m whose rim comes within 3 px of the image's top edge:
+    the model's radius and the first pass's circle are up to ~12 % large, so checking
+    them against the border rejected the ball. Coarse circles may reach
+    ``COARSE_BORDER_SLACK`` radii past it, the reported circle may not: every noise draw
+    is detected within 0.1 % of the range (truth: the rendered centre), its circle
+    inside the image; without the slack every draw is a ``border`` rejection."""
+    import dataclasses
+
+    import detect.frame as frame_mod
+    from capture.scene import Scene
+    from detect import shipped_model
+
+    s = dataclasses.replace(lab_rig.sensor("mono"), working_range_m=(0.5, 9.0))
+    c = np.array([-0.411, -0.221, 0.885])
+    scene = Scene.default(clutter="moderate")
+    model = shipped_model()
+    assert model is not None
+    imgs = [
+        capture.render_frame(s, c, R, rng=np.random.default_rng(seed), scene=scene)
+        for seed in range(6)
+    ]
+    for seed, img in enumerate(imgs):
+        now = detect_frame(s, img, R, model=model, seed=seed)
+        assert now.detected and now.centre_m is not None and now.circle is not None, now.detail
+        err = float(np.linalg.norm(now.centre_m - c)) / float(np.linalg.norm(c))
+        assert err < 0.001, (seed, err)
+        assert now.circle.cy - now.circle.r > 1.5 and now.circle.cx - now.circle.r > 1.5
+    monkeypatch.setattr(frame_mod, "COARSE_BORDER_SLACK", 0.0)
+    for seed, img in enumerate(imgs):
+        before = detect_frame(s, img, R, model=model, seed=seed)
+        assert not before.detected and before.reason == pb.REJECT_BORDER, before.detail
