@@ -92,7 +92,9 @@ class DetectConfig:
     ``min_edge_strength``, ``max_inner_ramp``: intensity cameras: only rim-like edge points
     are fitted — a gradient peak at least ``min_edge_strength`` × the 90th percentile over
     the rays, or a step off a plateau (see :func:`_rim_edges`); ``min_inlier_fraction``
-    is then of those, and at least ``min_rim_fraction`` of all rays must be on the cone.
+    is then of those, and at least ``min_rim_fraction`` of all rays must be on the cone
+    (``min_rim_fraction_round`` when the inliers leave no gap over ``round_gap_deg``:
+    a ball seen all round, the rest of its rim the background's grey).
     ``min_circle_rays``: fraction of the 48 first-pass rays on its 2D circle (RANSAC) for
     a candidate to be refined further. ``second_edge_min_radius_px``: a model candidate
     at least this large (px) whose rays' strongest edges fit no such circle is tried on
@@ -162,6 +164,8 @@ class DetectConfig:
     min_rim_fraction: float = 0.35
     max_inner_ramp: float = 0.2
     min_circle_rays: float = 0.5
+    min_rim_fraction_round: float = 0.25
+    round_gap_deg: float = 90.0
     second_edge_min_radius_px: float = 20.0
     shaded_fit: tuple[tuple[str, float], ...] = (("mono", 11.0),)
     shaded_blur_px: float = 1.0
@@ -1095,6 +1099,15 @@ def _refine(
     rms = float(np.sqrt(np.mean(res_px * res_px))) if res_px.size else math.inf
     # a circle located by the shading: its rim is partly not in the image by definition
     min_rim = cfg.shaded_min_rim_fraction if near_px > 0 else cfg.min_rim_fraction
+    # inliers all round the ball (no gap over round_gap_deg): the rest of the rim has the
+    # background's grey there (a lit top against a bright wall)
+    if (
+        not is_depth
+        and frac_all < min_rim
+        and inl.any()
+        and _arc_gap_deg(e2.phi[use][inl]) <= cfg.round_gap_deg
+    ):
+        min_rim = min(min_rim, cfg.min_rim_fraction_round)
     if frac < min_frac or (not is_depth and frac_all < min_rim):
         return _reject(
             pb.REJECT_POOR_FIT,

@@ -506,3 +506,32 @@ def test_large_ball_near_the_border_is_not_rejected_for_its_coarse_circle(
     for seed, img in enumerate(imgs):
         before = detect_frame(s, img, R, model=model, seed=seed)
         assert not before.detected and before.reason == pb.REJECT_BORDER, before.detail
+
+
+def test_ball_seen_all_round_needs_fewer_rim_rays(lab_rig: Rig) -> None:
+    """A 77 px mono ball at 1 m whose lit top has the bright wall's grey and whose bottom
+    meets the floor's checkerboard: on two thirds of the rays the strongest edge is a
+    poster's or a tile's, 8-13 px outside the rim, and only 32-34 % of the rays are on
+    the cone — under ``min_rim_fraction`` (35 %), though the inliers go all round the
+    ball. With no gap over ``round_gap_deg`` 25 % suffice: every noise draw is detected
+    within 0.2 % of the range (truth: the rendered centre); with 35 % half were not."""
+    import dataclasses
+
+    from capture.scene import Scene
+    from detect import shipped_model
+
+    s = dataclasses.replace(lab_rig.sensor("mono"), working_range_m=(0.5, 9.0))
+    c = np.array([-0.134, 0.181, 0.974])
+    scene = Scene.default(clutter="moderate")
+    model = shipped_model()
+    assert model is not None
+    old = DetectConfig(min_rim_fraction_round=0.35)
+    found_old = 0
+    for seed in range(6):
+        img = capture.render_frame(s, c, R, rng=np.random.default_rng(seed), scene=scene)
+        now = detect_frame(s, img, R, model=model, seed=seed)
+        assert now.detected and now.centre_m is not None, (seed, now.detail)
+        err = float(np.linalg.norm(now.centre_m - c)) / float(np.linalg.norm(c))
+        assert err < 0.002, (seed, err)
+        found_old += int(detect_frame(s, img, R, model=model, seed=seed, config=old).detected)
+    assert found_old <= 4
