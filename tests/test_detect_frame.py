@@ -7,7 +7,15 @@ import numpy as np
 import pytest
 
 import capture
-from detect import DetectConfig, Observation, TrackState, detect_frame, reason_name
+from detect import (
+    DetectConfig,
+    Observation,
+    OnnxDetector,
+    TrackState,
+    detect_frame,
+    reason_name,
+    shipped_model,
+)
 from schemas import Rig, SensorSpec
 from schemas.gen import ballcal_pb2 as pb
 
@@ -26,6 +34,27 @@ def centres_in_view(s: SensorSpec, n: int, seed: int, z_range=(1.5, 4.0)) -> lis
         if capture.whole_ball_visible(s, c_ref[None, :3], R, margin_px=4.0)[0]:
             out.append(c)
     return out
+
+
+def room_draws(
+    rig: Rig, sensor: str, c: np.ndarray, clutter: str, n: int
+) -> tuple[SensorSpec, OnnxDetector, list[np.ndarray]]:
+    """The rig's ``sensor`` with a 0.5-9 m working range, the shipped model, and ``n``
+    noise draws (seeds 0..n-1) of the ball at ``c`` (m, sensor frame) in
+    ``Scene.default(clutter)``."""
+    import dataclasses
+
+    from capture.scene import Scene
+
+    s = dataclasses.replace(rig.sensor(sensor), working_range_m=(0.5, 9.0))
+    scene = Scene.default(clutter=clutter)
+    model = shipped_model()
+    assert model is not None
+    imgs = [
+        capture.render_frame(s, c, R, rng=np.random.default_rng(seed), scene=scene)
+        for seed in range(n)
+    ]
+    return s, model, imgs
 
 
 def run(s: SensorSpec, img: np.ndarray, **kw: object) -> Observation:
@@ -238,19 +267,10 @@ def test_dark_side_rim_closes_the_arc_gap(lab_rig: Rig) -> None:
     cover the lit top only (arc gap > 150°) and the fit used to be rejected. Re-searching
     the gap rays near the fitted circle (``gap_search_px``) finds the weak rim and the
     ball is detected, within 1.5 % of its range (truth: the rendered centre)."""
-    import dataclasses
-
-    from capture.scene import Scene
-    from detect import shipped_model
-
-    s = dataclasses.replace(lab_rig.sensor("mono"), working_range_m=(0.5, 9.0))
     c = np.array([0.0313, 0.9521, 3.8849])  # 4 m, low in the image, in front of the floor
-    scene = Scene.default(clutter="high")
-    model = shipped_model()
-    assert model is not None
+    s, model, imgs = room_draws(lab_rig, "mono", c, "high", 5)
     rejected = 0
-    for seed in range(5):
-        img = capture.render_frame(s, c, R, rng=np.random.default_rng(seed), scene=scene)
+    for seed, img in enumerate(imgs):
         # (the shading fit, which finds these frames too, off)
         off_cfg = DetectConfig(gap_search_px=0.0, shaded_fit=())
         off = detect_frame(s, img, R, model=model, config=off_cfg)
@@ -348,20 +368,11 @@ def test_half_hidden_rim_of_a_shaded_ball_is_enough_at_4m(lab_rig: Rig) -> None:
     rejected most noise draws (one passed 2.3 % off); circles ≥ ``large_ball_px`` may
     leave a 210° gap (RMS ≤ ``large_max_rms_px``): every draw is detected within 1 % of
     the range (truth: the rendered centre)."""
-    import dataclasses
-
-    from capture.scene import Scene
-    from detect import shipped_model
-
-    s = dataclasses.replace(lab_rig.sensor("mono"), working_range_m=(0.5, 9.0))
     c = np.array([0.371, 1.270, 3.775])
-    scene = Scene.default(clutter="moderate")
-    model = shipped_model()
-    assert model is not None
+    s, model, imgs = room_draws(lab_rig, "mono", c, "moderate", 6)
     old = DetectConfig(large_max_arc_gap_deg=150.0, large_max_rms_px=(), shaded_fit=())
     short_arc = 0
-    for seed in range(6):
-        img = capture.render_frame(s, c, R, rng=np.random.default_rng(seed), scene=scene)
+    for seed, img in enumerate(imgs):
         before = detect_frame(s, img, R, model=model, seed=seed, config=old)
         short_arc += int(not before.detected and "too short an arc" in before.detail)
         now = detect_frame(s, img, R, model=model, seed=seed)
@@ -378,21 +389,10 @@ def test_large_ball_against_a_wall_of_its_brightness_is_found(lab_rig: Rig) -> N
     frame was lost. Each ray's second edge joining the first pass (circles ≥
     ``second_edge_min_radius_px``) finds it: every noise draw detected within 0.5 % of
     the range (truth: the rendered centre), against at most 2 of 6 without."""
-    import dataclasses
     import math
 
-    from capture.scene import Scene
-    from detect import shipped_model
-
-    s = dataclasses.replace(lab_rig.sensor("mono"), working_range_m=(0.5, 9.0))
     c = np.array([-0.158, 0.174, 0.975])
-    scene = Scene.default(clutter="high")
-    model = shipped_model()
-    assert model is not None
-    imgs = [
-        capture.render_frame(s, c, R, rng=np.random.default_rng(seed), scene=scene)
-        for seed in range(6)
-    ]
+    s, model, imgs = room_draws(lab_rig, "mono", c, "high", 6)
     for seed, img in enumerate(imgs):
         now = detect_frame(s, img, R, model=model, seed=seed)
         assert now.detected and now.centre_m is not None, (seed, now.detail)
@@ -412,20 +412,11 @@ def test_ball_whose_dark_side_is_the_floor_is_located_by_its_shading(lab_rig: Ri
     their RMS, or 10-30 % too far). The shading fit (``DetectConfig.shaded_fit``)
     locates the circle and the edges near it give the centre: every noise draw within
     1 % of the range (truth: the rendered centre); without it at most 2 of 6 are found."""
-    import dataclasses
-
-    from capture.scene import Scene
-    from detect import shipped_model
-
-    s = dataclasses.replace(lab_rig.sensor("mono"), working_range_m=(0.5, 9.0))
     c = np.array([-0.117, 1.200, 5.878])
-    scene = Scene.default(clutter="moderate")
-    model = shipped_model()
-    assert model is not None
+    s, model, imgs = room_draws(lab_rig, "mono", c, "moderate", 6)
     without = DetectConfig(shaded_fit=())
     found_without = 0
-    for seed in range(6):
-        img = capture.render_frame(s, c, R, rng=np.random.default_rng(seed), scene=scene)
+    for seed, img in enumerate(imgs):
         now = detect_frame(s, img, R, model=model, seed=seed)
         assert now.detected and now.centre_m is not None, (seed, now.detail)
         err = float(np.linalg.norm(now.centre_m - c)) / float(np.linalg.norm(c))
@@ -441,22 +432,14 @@ def test_rgb_ball_through_jpeg_passes_the_large_circle_rms_bound(lab_rig: Rig) -
     the small circles' 0.28 px bound half the draws were rejected; rgb circles
     ≥ ``large_ball_px`` have 0.30 px: 7 of 8 draws are detected (the 8th is at 0.31 px),
     each within 1 % of the range (truth: the rendered centre)."""
-    import dataclasses
-
-    from capture.scene import Scene
-    from detect import shipped_model
     from schemas.messages import compressed_image, decode_image
 
-    s = dataclasses.replace(lab_rig.sensor("rgb"), working_range_m=(0.5, 9.0))
     hint = lab_rig.ball.colour_hint_rgb
     c = np.array([-0.501, 0.812, 3.885])
-    scene = Scene.default(clutter="moderate")
-    model = shipped_model()
-    assert model is not None
+    s, model, raws = room_draws(lab_rig, "rgb", c, "moderate", 8)
     old = DetectConfig(large_max_rms_px=(("mono", 0.34),))
     found, found_old = 0, 0
-    for seed in range(8):
-        raw = capture.render_frame(s, c, R, rng=np.random.default_rng(seed), scene=scene)
+    for seed, raw in enumerate(raws):
         img = decode_image(compressed_image(raw, s.frame_id, 0, quality=90))
         now = detect_frame(s, img, R, model=model, hint_rgb=hint, seed=seed)
         if now.detected:
@@ -481,21 +464,10 @@ def test_large_ball_near_the_border_is_not_rejected_for_its_coarse_circle(
     ``COARSE_BORDER_SLACK`` radii past it, the reported circle may not: every noise draw
     is detected within 0.1 % of the range (truth: the rendered centre), its circle
     inside the image; without the slack every draw is a ``border`` rejection."""
-    import dataclasses
-
     import detect.frame as frame_mod
-    from capture.scene import Scene
-    from detect import shipped_model
 
-    s = dataclasses.replace(lab_rig.sensor("mono"), working_range_m=(0.5, 9.0))
     c = np.array([-0.411, -0.221, 0.885])
-    scene = Scene.default(clutter="moderate")
-    model = shipped_model()
-    assert model is not None
-    imgs = [
-        capture.render_frame(s, c, R, rng=np.random.default_rng(seed), scene=scene)
-        for seed in range(6)
-    ]
+    s, model, imgs = room_draws(lab_rig, "mono", c, "moderate", 6)
     for seed, img in enumerate(imgs):
         now = detect_frame(s, img, R, model=model, seed=seed)
         assert now.detected and now.centre_m is not None and now.circle is not None, now.detail
@@ -515,20 +487,11 @@ def test_ball_seen_all_round_needs_fewer_rim_rays(lab_rig: Rig) -> None:
     the cone — under ``min_rim_fraction`` (35 %), though the inliers go all round the
     ball. With no gap over ``round_gap_deg`` 25 % suffice: every noise draw is detected
     within 0.2 % of the range (truth: the rendered centre); with 35 % half were not."""
-    import dataclasses
-
-    from capture.scene import Scene
-    from detect import shipped_model
-
-    s = dataclasses.replace(lab_rig.sensor("mono"), working_range_m=(0.5, 9.0))
     c = np.array([-0.134, 0.181, 0.974])
-    scene = Scene.default(clutter="moderate")
-    model = shipped_model()
-    assert model is not None
+    s, model, imgs = room_draws(lab_rig, "mono", c, "moderate", 6)
     old = DetectConfig(min_rim_fraction_round=0.35)
     found_old = 0
-    for seed in range(6):
-        img = capture.render_frame(s, c, R, rng=np.random.default_rng(seed), scene=scene)
+    for seed, img in enumerate(imgs):
         now = detect_frame(s, img, R, model=model, seed=seed)
         assert now.detected and now.centre_m is not None, (seed, now.detail)
         err = float(np.linalg.norm(now.centre_m - c)) / float(np.linalg.norm(c))
