@@ -231,15 +231,7 @@ def diagnose(s: Any, img: Any, c: Any, model: Any, hint: Any, seed: int, cfg: De
     """Why a ball frame was missed: no coarse candidate near the true circle, or what
     the nearest one's refinement said (see the module docstring)."""
     from detect.coarse import coarse_candidates, intensity_u8
-    from detect.frame import (
-        _check_image,
-        _Fit,
-        _Frame,
-        _near_px,
-        _refine,
-        _shaded_candidate,
-        reason_name,
-    )
+    from detect.frame import _check_image, _Fit, _Frame, _refine, _refine_shaded, reason_name
     from schemas.rig import Modality
 
     tx, ty, tr = true_circle(s, c)
@@ -276,14 +268,11 @@ def diagnose(s: Any, img: Any, c: Any, model: Any, hint: Any, seed: int, cfg: De
     res = _refine(fr, k)
     shaded = ""
     if not isinstance(res, _Fit) and src == "onnx":
-        located, tried = _shaded_candidate(fr, k, res)
-        if located is not None:
-            again = _refine(fr, located, grow=0, exact_guess=True, near_px=_near_px(fr, located))
-            if isinstance(again, _Fit):
-                res = again
-            else:
-                why = f"{reason_name(again[0])}: {again[1]}"
-                shaded = f" (shading fit located a circle, then {why})"
+        again, tried = _refine_shaded(fr, k, res)
+        if isinstance(again, _Fit):
+            res = again
+        elif again is not None:
+            shaded = f" (shading fit located a circle, then {reason_name(again[0])}: {again[1]})"
         elif tried:
             shaded = " (shading fit: no shaded ball)"
     if isinstance(res, _Fit):

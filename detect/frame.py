@@ -945,6 +945,19 @@ def _shaded_candidate(
     return located, True
 
 
+def _refine_shaded(
+    fr: _Frame, guess: Circle, failed: tuple[int, str]
+) -> tuple[_Fit | tuple[int, str] | None, bool]:
+    """The silhouette round the circle the shading fit locates for a failed candidate
+    (:func:`_shaded_candidate`): the fit, or the edge checks' rejection, or None when no
+    circle was located; and whether the shading fit was tried."""
+    located, tried = _shaded_candidate(fr, guess, failed)
+    if located is None:
+        return None, tried
+    res = _refine(fr, located, grow=0, exact_guess=True, near_px=_near_px(fr, located))
+    return res, tried
+
+
 def _refine(
     fr: _Frame,
     guess: Circle,
@@ -1390,11 +1403,10 @@ def detect_frame(
                 return
             if time.perf_counter() - t0 > cfg.time_budget_s:
                 return
-            located, tried = _shaded_candidate(fr, c, failed)
+            res, tried = _refine_shaded(fr, c, failed)
             shaded_tries += int(tried)
-            if located is None:
+            if res is None:
                 continue
-            res = _refine(fr, located, grow=0, exact_guess=True, near_px=_near_px(fr, located))
             if isinstance(res, _Fit):
                 best, best_det = res, det
             else:
