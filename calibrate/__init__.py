@@ -15,9 +15,19 @@ from calibrate.combine import (
     combine_translations,
 )
 from calibrate.errors import CalibrationError
+from calibrate.joint import (
+    JOINT_LOSSES,
+    JointOptions,
+    JointResult,
+    JointSensor,
+    PairConsistency,
+    joint_solve,
+    spanning_tree,
+)
 from calibrate.mpw import MpwEstimate, algorithm1, mpw_estimates
 from calibrate.output import (
     calibration_document,
+    joint_report,
     pose_fields,
     report_table,
     tf2_commands,
@@ -65,7 +75,7 @@ from calibrate.spw import (
     spw_chauvenet,
     symmetric_relative_errors,
 )
-from calibrate.synthetic import lissajous_m, simulate_tracks
+from calibrate.synthetic import lissajous_m, simulate_rig_tracks, simulate_tracks
 from calibrate.tracks import (
     ASSOCIATION_MODES,
     Association,
@@ -80,6 +90,7 @@ from calibrate.tracks import (
 __all__ = [
     "ASSOCIATION_MODES",
     "COMBINE_METHODS",
+    "JOINT_LOSSES",
     "METHODS",
     "PAIRWISE_MODES",
     "PATH_STRATEGIES",
@@ -88,7 +99,11 @@ __all__ = [
     "CalibrationError",
     "CentreTrack",
     "ChauvenetResult",
+    "JointOptions",
+    "JointResult",
+    "JointSensor",
     "MpwEstimate",
+    "PairConsistency",
     "PairResult",
     "PairwiseFit",
     "ResidualStats",
@@ -120,6 +135,8 @@ __all__ = [
     "get_path_pair_sequences",
     "get_sensor_path_sequences",
     "iter_paths",
+    "joint_report",
+    "joint_solve",
     "k_range",
     "k_range_eq7",
     "length_of_k",
@@ -137,7 +154,9 @@ __all__ = [
     "report_table",
     "select_paths",
     "shifted",
+    "simulate_rig_tracks",
     "simulate_tracks",
+    "spanning_tree",
     "spw_chauvenet",
     "symmetric_relative_errors",
     "tf2_commands",

@@ -16,6 +16,7 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
+from calibrate.joint import JointResult, JointSensor
 from calibrate.rig_calibration import ResidualStats, RigCalibration, SensorCalibration, Table7
 from calibrate.transforms import quat_xyzw_from_matrix, rpy_angles
 
@@ -51,8 +52,43 @@ def residual_fields(stats: ResidualStats) -> dict[str, Any]:
     }
 
 
-def sensor_document(s: SensorCalibration) -> dict[str, Any]:
-    """One sensor's entry: the final pose plus every method's pose and residuals."""
+def joint_fields(js: JointSensor) -> dict[str, Any]:
+    """The joint solve's uncertainty and diagnostics of one sensor."""
+    return {
+        "uncertainty": {
+            "t_sigma_mm": [_r(v, 4) for v in js.t_sigma_mm],
+            "rpy_sigma_deg": [_r(v, 6) for v in js.rpy_sigma_deg],
+            "covariance_6x6": [[float(f"{v:.6e}") for v in row] for row in js.covariance],
+            "covariance_convention": (
+                "[t_x, t_y, t_z] m and rotation vector rad about the parent frame's axes, "
+                "of the error T_est * T_true^-1"
+            ),
+        },
+        "joint_residuals": {
+            "detections": js.n_detections,
+            "used": js.n_used,
+            "gross_outliers": js.n_gross,
+            "downweighted": js.n_downweighted,
+            "rms_mm": _r(js.rms_mm, 4),
+            "lateral_rms_mm": _r(js.lateral_rms_mm, 4),
+            "range_rms_mm": _r(js.range_rms_mm, 4),
+            "bearing_rms_px": None if js.bearing_rms_px is None else _r(js.bearing_rms_px, 4),
+            "noise_scale": _r(js.noise_scale, 4),
+            "whitened_rms": _r(js.whitened_rms, 4),
+        },
+        "depth_scale": None if js.depth_scale is None else _r(js.depth_scale, 7),
+        "depth_scale_sigma": (
+            None if js.depth_scale_sigma is None else float(f"{js.depth_scale_sigma:.3e}")
+        ),
+        "time_offset_sigma_ms": (
+            None if js.time_offset_sigma_ns is None else _r(js.time_offset_sigma_ns / 1e6, 4)
+        ),
+    }
+
+
+def sensor_document(s: SensorCalibration, joint: JointSensor | None = None) -> dict[str, Any]:
+    """One sensor's entry: the final pose plus every method's pose and residuals (and,
+    from a joint solve, its uncertainty, depth scale and clock)."""
     doc: dict[str, Any] = {
         "sensor": s.sensor,
         "parent_frame": s.parent_frame,
@@ -68,6 +104,8 @@ def sensor_document(s: SensorCalibration) -> dict[str, Any]:
             None if s.scale_vs_reference is None else _r(s.scale_vs_reference, 6)
         ),
     }
+    if joint is not None:
+        doc.update(joint_fields(joint))
     doc["methods"] = {
         m: {
             **pose_fields(t),
@@ -105,7 +143,11 @@ def calibration_document(result: RigCalibration, *, source: str = "") -> dict[st
         "reference": result.reference,
         "method": result.method,
         "parameters": result.parameters,
-        "sensors": [sensor_document(s) for s in result.sensors.values()],
+        **_joint_top(result.joint),
+        "sensors": [
+            sensor_document(s, None if result.joint is None else result.joint.sensors.get(n))
+            for n, s in result.sensors.items()
+        ],
         "uncalibrated": list(result.uncalibrated),
         "skipped_pairs": [
             {"parent": p.parent, "child": p.child, "common_samples": p.n_common, "reason": p.reason}
@@ -113,6 +155,38 @@ def calibration_document(result: RigCalibration, *, source: str = "") -> dict[st
         ],
         "warnings": list(result.warnings),
         "tf2_static_transform_publisher": tf2_commands(result),
+    }
+
+
+def _joint_top(joint: JointResult | None) -> dict[str, Any]:
+    if joint is None:
+        return {}
+    return {
+        "ball_radius_m": _r(joint.radius_m, 7),
+        "ball_radius_sigma_m": (
+            None if joint.radius_sigma_m is None else float(f"{joint.radius_sigma_m:.3e}")
+        ),
+        "ball_radius_estimated": joint.radius_estimated,
+        "detector_ball_radius_m": _r(joint.detector_radius_m, 7),
+        "joint_solve": {
+            "instants": int(joint.knot_stamps_ns.size),
+            "iterations": joint.iterations,
+            "reweighting_rounds": joint.rounds,
+            "cost": _r(joint.cost, 6),
+        },
+        "pair_consistency": [
+            {
+                "parent": p.parent,
+                "child": p.child,
+                "common_samples": p.n_common,
+                "d_t_mm": _r(p.d_t_mm, 3),
+                "d_rot_deg": _r(p.d_rot_deg, 5),
+                "sigma_t_mm": _r(p.sigma_t_mm, 3),
+                "sigma_rot_deg": _r(p.sigma_rot_deg, 5),
+                "ratio": _r(p.ratio, 3),
+            }
+            for p in joint.consistency
+        ],
     }
 
 
@@ -173,7 +247,7 @@ def report_table(result: RigCalibration) -> str:
     ]
     for s in result.sensors.values():
         first = True
-        for m in ("spw", "mpw", "mpw-refine"):
+        for m in ("spw", "mpw", "mpw-refine", "joint"):
             if m not in s.ref_from_sensor:
                 continue
             f = pose_fields(s.ref_from_sensor[m])
@@ -204,6 +278,8 @@ def report_table(result: RigCalibration) -> str:
             std = "/".join(f"{v:.2f}" for v in t7.stdev_pct)
             red = f"{100 * t7.mean_reduction:.0f}%/{100 * t7.stdev_reduction:.0f}%"
             out.append(f"{n:<12}{pts:>16}{mean:>24}{std:>24}{red:>14}")
+    if result.joint is not None:
+        out += ["", *joint_report(result.joint)]
     if result.skipped_pairs:
         out += ["", "skipped pairs:"]
         out += [f"  {p.parent}/{p.child}: {p.reason}" for p in result.skipped_pairs]
@@ -213,3 +289,34 @@ def report_table(result: RigCalibration) -> str:
         out += ["", "warnings:"] + [f"  {w}" for w in result.warnings]
     out.append("")
     return "\n".join(out)
+
+
+def joint_report(joint: JointResult) -> list[str]:
+    """Report lines of a joint solve: 1σ, residuals, noise scale, depth scale, clock."""
+    radius = f"ball radius {1e3 * joint.radius_m:.2f} mm"
+    if joint.radius_estimated and joint.radius_sigma_m is not None:
+        radius += f" ± {1e3 * joint.radius_sigma_m:.2f} (estimated)"
+    out = [
+        f"joint solve: {joint.knot_stamps_ns.size} instants, {joint.iterations} iterations, "
+        f"{radius}",
+        f"{'sensor':<12}{'sig_t_mm (x y z)':>22}{'sig_rpy_deg (r p y)':>26}{'used':>7}"
+        f"{'rms_px':>8}{'rms_mm':>8}{'noise':>7}{'depth_k':>9}{'clock_ms':>10}",
+    ]
+    for n, js in joint.sensors.items():
+        st = " ".join(f"{v:6.2f}" for v in js.t_sigma_mm)
+        sr = " ".join(f"{v:7.4f}" for v in js.rpy_sigma_deg)
+        px = f"{js.bearing_rms_px:8.3f}" if js.bearing_rms_px is not None else f"{'-':>8}"
+        dk = f"{js.depth_scale:9.4f}" if js.depth_scale is not None else f"{'-':>9}"
+        ck = f"{js.time_offset_ns / 1e6:10.2f}" if js.time_offset_ns is not None else f"{'-':>10}"
+        out.append(
+            f"{n:<12}{st:>22}{sr:>26}{js.n_used:7d}{px}{js.rms_mm:8.2f}{js.noise_scale:7.2f}"
+            f"{dk}{ck}"
+        )
+    if joint.consistency:
+        out += ["", "direct pairs vs joint (worst first): d_t mm / d_rot deg (sigma of the pair)"]
+        for p in joint.consistency[:6]:
+            out.append(
+                f"  {p.parent}/{p.child}: {p.d_t_mm:.2f} mm / {p.d_rot_deg:.4f} deg "
+                f"({p.ratio:.1f} sigma, {p.n_common} points)"
+            )
+    return out

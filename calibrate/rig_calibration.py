@@ -33,6 +33,7 @@ import numpy.typing as npt
 from calibrate.allpaths import LengthWeights
 from calibrate.combine import COMBINE_METHODS
 from calibrate.errors import CalibrationError
+from calibrate.joint import JointOptions, JointResult, joint_solve
 from calibrate.mpw import mpw_estimates
 from calibrate.paths import PATH_STRATEGIES
 from calibrate.spw import (
@@ -58,7 +59,7 @@ from calibrate.transforms import invert
 Array = npt.NDArray[np.float64]
 BoolArray = npt.NDArray[np.bool_]
 
-METHODS = ("spw", "mpw", "mpw-refine")
+METHODS = ("spw", "mpw", "mpw-refine", "joint")
 PAIRWISE_MODES = ("invert", "both")
 REFINE_RULES = ("paper", "chauvenet")
 WARN_CONDITIONING = 0.1
@@ -232,6 +233,9 @@ class RigCalibration:
     skipped_pairs: list[SkippedPair]
     warnings: list[str]
     parameters: dict[str, Any] = field(default_factory=dict)
+    joint: JointResult | None = None
+    """The joint solve's full result (uncertainty, radius, depth scales, clocks) when
+    ``method="joint"``."""
 
     def ref_from_sensor(self, sensor: str, method: str | None = None) -> Array:
         """(4, 4) ``ref_from_sensor`` of ``sensor`` (identity for the reference)."""
@@ -286,6 +290,10 @@ def calibrate_rig(
     time_offsets: str = "none",
     max_time_offset_ns: int = 100_000_000,
     frame_ids: Mapping[str, str] | None = None,
+    joint: JointOptions | None = None,
+    depth_sensors: Sequence[str] = (),
+    detector_radius_m: float | None = None,
+    focal_px: Mapping[str, float] | None = None,
 ) -> RigCalibration:
     """Calibrate every sensor relative to ``reference`` from per-sensor ball-centre tracks.
 
@@ -311,6 +319,11 @@ def calibrate_rig(
     reference (within ``±max_time_offset_ns``, from the moving ball, see
     :func:`calibrate.tracks.estimate_time_offset`) and corrects its stamps
     before association; "none" (default) trusts the stamps.
+    ``method="joint"`` then runs :func:`calibrate.joint.joint_solve` from the MPW-refine
+    poses (``joint``: its options; ``depth_sensors``: which tracks come from depth;
+    ``detector_radius_m``: the radius the detector assumed, needed for the joint
+    solve; ``focal_px``: per camera, for residuals in pixels). With
+    ``time_offsets="estimate"`` the joint solve estimates the clocks too.
     """
     if method not in METHODS:
         raise CalibrationError(f"unknown method {method!r}: expected one of {', '.join(METHODS)}")
@@ -359,6 +372,9 @@ def calibrate_rig(
                 f"{'it' if len(unweighted) == 1 else 'them'} is fitted unweighted"
             )
     offsets: dict[str, int] = {}
+    tracks_in = tracks
+    if method == "joint" and detector_radius_m is None:
+        raise CalibrationError("method 'joint' needs detector_radius_m (the ball radius used)")
     if time_offsets == "estimate":
         corrected = dict(tracks)
         for name in names[1:]:
@@ -490,7 +506,7 @@ def calibrate_rig(
         table7: Table7 | None = None
         conditioning: float | None = None
         scale_vs_ref: float | None = None
-        final_method = method
+        final_method = "mpw-refine" if method == "joint" else method  # joint: set below
         if pair is None:
             stamps = np.zeros(0, dtype=np.int64)
             chauv_in = np.zeros(0, dtype=bool)
@@ -498,7 +514,13 @@ def calibrate_rig(
             ref_from["mpw"] = mpw_m
             ref_from["mpw-refine"] = mpw_m
             used["mpw"] = used["mpw-refine"] = 0
-            if method != "mpw":
+            if method == "joint":
+                warnings.append(
+                    f"{name}: no common view with {reference}; joint solve started from MPW "
+                    "through other sensors"
+                )
+                final_method = "mpw"
+            elif method != "mpw":
                 warnings.append(
                     f"{name}: no common view with {reference}; using MPW through other sensors"
                 )
@@ -510,10 +532,20 @@ def calibrate_rig(
             conditioning = pair.raw.conditioning
             scale_vs_ref = 1.0 / pair.chauvenet.fit.scale
             if abs(scale_vs_ref - 1.0) > WARN_SCALE:
+                jo = joint or JointOptions()
+                if method == "joint" and jo.estimate_depth_scale and name in depth_sensors:
+                    tail = f"the joint solve estimates {name}'s depth scale (see below)"
+                elif method == "joint" and jo.estimate_radius:
+                    tail = "the joint solve estimates the ball radius (see below)"
+                else:
+                    tail = (
+                        "the rigid calibration absorbs it in the translation (estimate it "
+                        "with --method joint --depth-scale estimate or --radius estimate)"
+                    )
                 warnings.append(
                     f"{name}: centres are {100 * (scale_vs_ref - 1):+.1f} % in size relative to "
-                    f"{reference}'s (similarity scale); a range bias in detection (ball radius "
-                    "or intrinsics) — the rigid calibration absorbs it in the translation"
+                    f"{reference}'s (similarity scale); a range bias in detection (ball radius, "
+                    f"depth scale or intrinsics) — {tail}"
                 )
             chauv_in = pair.chauvenet.inliers
             spw_c = pair.parent_from_child
@@ -604,6 +636,23 @@ def calibrate_rig(
                 else np.ones(pair.n_common, dtype=bool)
             ),
         )
+    joint_result: JointResult | None = None
+    if method == "joint" and sensors:
+        joint_result = _joint_stage(
+            tracks_in,
+            reference,
+            sensors,
+            pairs,
+            offsets,
+            joint or JointOptions(),
+            time_offsets == "estimate",
+            depth_sensors,
+            detector_radius_m,
+            focal_px,
+            min_pair_points,
+            tolerance_ns,
+            warnings,
+        )
     if not sensors:
         raise CalibrationError(
             f"no sensor could be calibrated against {reference!r}: "
@@ -628,6 +677,19 @@ def calibrate_rig(
         "max_time_offset_ns": max_time_offset_ns,
         "exact_all_paths_dp": mpw.exact_dp,
     }
+    if method == "joint":
+        jo = joint or JointOptions()
+        parameters["joint"] = {
+            "estimate_radius": jo.estimate_radius,
+            "radius_m": jo.radius_m,
+            "estimate_depth_scale": jo.estimate_depth_scale,
+            "loss": jo.loss,
+            "loss_scale": jo.loss_scale,
+            "variance_components": jo.variance_components,
+            "gross_outlier_rel": jo.gross_outlier_rel,
+            "merge_ns": jo.merge_ns,
+            "max_gap_ns": jo.max_gap_ns,
+        }
     return RigCalibration(
         reference=reference,
         method=method,
@@ -637,7 +699,83 @@ def calibrate_rig(
         skipped_pairs=skipped,
         warnings=warnings,
         parameters=parameters,
+        joint=joint_result,
     )
+
+
+def _joint_stage(
+    tracks: Mapping[str, CentreTrack],
+    reference: str,
+    sensors: dict[str, SensorCalibration],
+    pairs: Mapping[tuple[str, str], PairResult],
+    offsets: Mapping[str, int],
+    options: JointOptions,
+    estimate_offsets: bool,
+    depth_sensors: Sequence[str],
+    detector_radius_m: float | None,
+    focal_px: Mapping[str, float] | None,
+    min_pair_points: int,
+    tolerance_ns: int,
+    warnings: list[str],
+) -> JointResult:
+    """Joint solve from the MPW-refine poses; adds "joint" to every sensor (in place)."""
+    from dataclasses import replace
+
+    if detector_radius_m is None:  # checked by calibrate_rig
+        raise CalibrationError("method 'joint' needs detector_radius_m")
+    names = [reference, *sensors]
+    initial = {n: s.ref_from_sensor.get("mpw-refine", s.final) for n, s in sensors.items()}
+    pair_fits = {}
+    for (a, b), pr in pairs.items():
+        if a in names and b in names:
+            inl = pr.chauvenet.inliers
+            pb = pr.association.points_b_m[inl]
+            pair_fits[(a, b)] = (
+                pr.parent_from_child,
+                int(inl.sum()),
+                pr.chauvenet.fit.rms_m,
+                pb.mean(axis=0),
+                pr.chauvenet.fit.spread_m,
+            )
+    opts = replace(options, estimate_time_offsets=estimate_offsets)
+    result = joint_solve(
+        {n: tracks[n] for n in names},
+        reference,
+        detector_radius_m=detector_radius_m,
+        depth_sensors=[n for n in depth_sensors if n in names],
+        initial=initial,
+        initial_time_offsets_ns=dict(offsets) if estimate_offsets else None,
+        focal_px=focal_px,
+        pair_fits=pair_fits,
+        options=opts,
+        min_pair_points=min_pair_points,
+        tolerance_ns=tolerance_ns,
+    )
+    for name, sc in list(sensors.items()):
+        js = result.sensors[name]
+        ref_from = dict(sc.ref_from_sensor)
+        ref_from["joint"] = js.ref_from_sensor
+        used = dict(sc.points_used)
+        used["joint"] = js.n_used
+        resid = dict(sc.residuals)
+        pair = pairs.get((reference, name))
+        errors = dict(sc.errors)
+        if pair is not None:
+            pa, pb = pair.association.points_a_m, pair.association.points_b_m
+            inl = sc.chauvenet_inliers
+            resid["joint"] = ResidualStats.of(js.ref_from_sensor, pa[inl], pb[inl])
+            errors["joint"] = relative_errors(js.ref_from_sensor, pa, pb)
+        sensors[name] = replace(
+            sc,
+            method="joint",
+            ref_from_sensor=ref_from,
+            points_used=used,
+            residuals=resid,
+            errors=errors,
+            time_offset_ns=js.time_offset_ns if estimate_offsets else sc.time_offset_ns,
+        )
+    warnings.extend(result.warnings)
+    return result
 
 
 def sensor_order(result: RigCalibration) -> Sequence[str]:

@@ -91,3 +91,80 @@ def simulate_tracks(
             frame_index=np.arange(n_s, dtype=np.int64)[keep],
         )
     return tracks, truth
+
+
+def simulate_rig_tracks(
+    ref_from_sensor: Mapping[str, Array],
+    *,
+    depth_sensors: tuple[str, ...] = (),
+    n_points: int = 300,
+    period_ns: int = 33_333_333,
+    bearing_sigma_rad: float = 1e-4,
+    range_sigma_rel: float = 0.004,
+    depth_sigma_m: float = 0.002,
+    detector_radius_m: float = 0.12,
+    radius_scale: float = 1.0,
+    depth_scale: Mapping[str, float] | None = None,
+    clock_offset_ns: Mapping[str, int] | None = None,
+    visible: Mapping[str, npt.NDArray[np.bool_]] | None = None,
+    centre_m: tuple[float, float, float] = (0.0, 0.0, 3.5),
+    amplitude_m: tuple[float, float, float] = (1.0, 0.6, 1.0),
+    speed: float = 1.5,
+    seed: int = 0,
+) -> tuple[dict[str, CentreTrack], Array, npt.NDArray[np.int64]]:
+    """Tracks with the anisotropic noise of real detections (for the joint solve's tests).
+
+    Each sensor sees the ball (Lissajous curve in the reference frame) with Gaussian
+    noise of ``bearing_sigma_rad`` across the line of sight and, along it,
+    ``range_sigma_rel`` × range (cameras: size-based range) or ``depth_sigma_m``
+    (``depth_sensors``); each track carries that covariance. Faults: the true ball
+    radius is ``radius_scale`` × ``detector_radius_m`` (camera centres come out
+    1/radius_scale as far, depth centres ``r₀ − r`` farther); ``depth_scale[name]``
+    scales a depth sensor's surface range; ``clock_offset_ns[name]`` is added to its
+    stamps (stamp = true time + offset). ``visible[name]``: (n_points,) mask.
+    Returns (tracks, (n_points, 3) true centres in the reference frame, (n_points,)
+    true times in ns).
+    """
+    rng = np.random.default_rng(seed)
+    t_ns = np.arange(n_points, dtype=np.int64) * period_ns + 1_000_000_000
+    truth = lissajous_m(t_ns * 1e-9 * speed, centre_m, amplitude_m)
+    tracks: dict[str, CentreTrack] = {}
+    r0 = detector_radius_m
+    r_true = radius_scale * r0
+    for name, pose in ref_from_sensor.items():
+        p = apply(invert(pose), truth)
+        d = np.linalg.norm(p, axis=1)
+        u = p / d[:, None]
+        if name in depth_sensors:
+            k = float((depth_scale or {}).get(name, 1.0))
+            rng_meas = k * (d - r_true) + r0
+            sig_r = np.full(n_points, depth_sigma_m)
+        else:
+            rng_meas = d / radius_scale
+            sig_r = range_sigma_rel * rng_meas
+        sig_l = bearing_sigma_rad * rng_meas
+        # orthonormal basis per point: u and two perpendiculars
+        a = np.where(np.abs(u[:, :1]) < 0.9, np.array([[1.0, 0, 0]]), np.array([[0, 1.0, 0]]))
+        e1 = np.cross(u, a)
+        e1 /= np.linalg.norm(e1, axis=1, keepdims=True)
+        e2 = np.cross(u, e1)
+        noise = (
+            u * (sig_r * rng.normal(size=n_points))[:, None]
+            + e1 * (sig_l * rng.normal(size=n_points))[:, None]
+            + e2 * (sig_l * rng.normal(size=n_points))[:, None]
+        )
+        centres = u * rng_meas[:, None] + noise
+        cov = (
+            np.einsum("ni,nj->nij", u, u) * (sig_r**2)[:, None, None]
+            + (np.einsum("ni,nj->nij", e1, e1) + np.einsum("ni,nj->nij", e2, e2))
+            * (sig_l**2)[:, None, None]
+        )
+        keep = visible[name] if visible is not None and name in visible else np.ones(n_points, bool)
+        off = int((clock_offset_ns or {}).get(name, 0))
+        tracks[name] = CentreTrack(
+            sensor=name,
+            stamps_ns=t_ns[keep] + off,
+            centres_m=centres[keep],
+            covariances_m2=cov[keep],
+        )
+    return tracks, truth, t_ns

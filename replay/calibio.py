@@ -158,3 +158,60 @@ def load_calibration(path: Path) -> tuple[str, dict[str, dict[str, Matrix]]]:
             m = _matrix(fields.get("parent_from_child"), f"{where}.methods.{method}")
             out.setdefault(method, {reference: np.eye(4)})[name] = m
     return reference, out
+
+
+def calibrate_with_rig(
+    tracks: Mapping[str, Any],
+    rig: Any,
+    reference: str,
+    params: Mapping[str, Any],
+) -> Any:
+    """``calibrate.calibrate_rig`` with what the rig knows: depth sensors, focal lengths,
+    the radius the detector assumed, and the joint options of ``params``.
+
+    ``params``: the keyword arguments of ``calibrate_rig`` (as from
+    ``replay.commands.calib.calibration_kwargs`` or ``RunOptions.calibrate_params``)
+    plus ``radius`` ("rig" | "estimate" | a radius in metres as text) and
+    ``depth_scale`` ("fixed" | "estimate"), which become its ``joint`` options.
+    Raises ``calibrate.CalibrationError``.
+    """
+    from calibrate import CalibrationError, JointOptions, calibrate_rig
+
+    kwargs = dict(params)
+    radius = str(kwargs.pop("radius", "rig"))
+    depth_scale = str(kwargs.pop("depth_scale", "fixed"))
+    radius_m: float | None = None
+    if radius not in ("rig", "estimate"):
+        try:
+            radius_m = float(radius)
+        except ValueError as exc:
+            raise CalibrationError(
+                f"radius {radius!r}: expected 'rig', 'estimate' or a radius in metres"
+            ) from exc
+    if kwargs.get("method") != "joint" and (radius != "rig" or depth_scale != "fixed"):
+        raise CalibrationError(
+            "--radius and --depth-scale need --method joint (the other methods take the "
+            "centres as they are)"
+        )
+    joint = JointOptions(
+        estimate_radius=radius == "estimate",
+        radius_m=radius_m,
+        estimate_depth_scale=depth_scale == "estimate",
+        max_time_offset_ns=int(kwargs.get("max_time_offset_ns", 100_000_000)),
+    )
+    depth = [s.name for s in rig.sensors if s.modality.value == "depth"]
+    focal = {
+        s.name: float(np.sqrt(s.camera_matrix[0, 0] * s.camera_matrix[1, 1]))
+        for s in rig.sensors
+        if s.modality.is_intensity
+    }
+    return calibrate_rig(
+        tracks,
+        reference,
+        **kwargs,
+        frame_ids={s.name: s.frame_id for s in rig.sensors},
+        joint=joint,
+        depth_sensors=depth,
+        detector_radius_m=float(rig.ball.radius_m),
+        focal_px=focal,
+    )

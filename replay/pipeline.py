@@ -55,6 +55,8 @@ class RunOptions:
     gross_outlier_rel: float | None = 0.05
     time_offsets: str = "none"
     max_time_offset_ns: int = 100_000_000
+    radius: str = "rig"
+    depth_scale: str = "fixed"
     out_dir: Path | None = None
     force: frozenset[str] = frozenset()
     quiet: bool = False
@@ -92,6 +94,8 @@ class RunOptions:
             "gross_outlier_rel": self.gross_outlier_rel,
             "time_offsets": self.time_offsets,
             "max_time_offset_ns": self.max_time_offset_ns,
+            "radius": self.radius,
+            "depth_scale": self.depth_scale,
         }
 
 
@@ -273,20 +277,15 @@ def _run_calibrate(
     result: RunResult,
     emit: Log,
 ) -> None:
-    from calibrate import CalibrationError, calibrate_rig
-    from replay.calibio import write_calibration_files
+    from calibrate import CalibrationError
+    from replay.calibio import calibrate_with_rig, write_calibration_files
     from replay.centres import load_centres
     from schemas import open_log
 
     rig = open_log(centres).require_rig()
     tracks = load_centres(centres, warn=lambda line: emit(f"warning: {line}"))
     try:
-        calib = calibrate_rig(
-            tracks,
-            rig.reference,
-            **options.calibrate_params(),
-            frame_ids={s.name: s.frame_id for s in rig.sensors},
-        )
+        calib = calibrate_with_rig(tracks, rig, rig.reference, options.calibrate_params())
     except CalibrationError as exc:
         raise ReplayError(f"{centres}: {exc}") from exc
     estimates = write_calibration_files(

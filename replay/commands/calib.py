@@ -70,8 +70,9 @@ def _paths(args: argparse.Namespace) -> int:
 
 
 def _calibrate(args: argparse.Namespace) -> int:
-    from calibrate import CalibrationError, calibrate_rig
+    from calibrate import CalibrationError
     from calibrate.output import calibration_document, report_table, tf2_commands
+    from replay.calibio import calibrate_with_rig
     from replay.centres import calibration_message, load_centres
     from replay.paths import check_output
     from replay.progress import Progress
@@ -93,10 +94,9 @@ def _calibrate(args: argparse.Namespace) -> int:
         print(f"warning: {line}", file=sys.stderr)
     rig = open_log(centres).require_rig()
     reference = args.reference or rig.reference
-    frame_ids = {s.name: s.frame_id for s in rig.sensors}
     t0 = time.perf_counter()
     try:
-        result = calibrate_rig(tracks, reference, **calibration_kwargs(args), frame_ids=frame_ids)
+        result = calibrate_with_rig(tracks, rig, reference, calibration_kwargs(args))
     except CalibrationError as exc:
         raise ReplayError(f"{centres}: {exc}") from exc
     elapsed_s = time.perf_counter() - t0
@@ -159,6 +159,21 @@ def _write_calibration_log(
         writer.write(topics.TF_STATIC, tf, stamp_ns)
 
 
+def _radius(text: str) -> str:
+    """``--radius``: 'rig', 'estimate' or a radius in metres (1 mm to 5 m)."""
+    if text in ("rig", "estimate"):
+        return text
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f"expected rig, estimate or a radius in metres, got {text!r}"
+        ) from None
+    if not (0.001 <= value <= 5.0):
+        raise argparse.ArgumentTypeError(f"radius {value} m out of range (0.001-5 m)")
+    return repr(value)
+
+
 def _length_weights(text: str) -> str | None:
     if text not in ("uniform", "per-length"):
         raise argparse.ArgumentTypeError(f"expected uniform or per-length, got {text!r}")
@@ -167,7 +182,29 @@ def _length_weights(text: str) -> str | None:
 
 def add_calibration_options(p: argparse.ArgumentParser) -> None:
     """Calibration options shared by ``ballcal calibrate``, ``ballcal run`` and ``ballcal demo``."""
-    p.add_argument("--method", choices=["spw", "mpw", "mpw-refine"], default="mpw-refine")
+    p.add_argument(
+        "--method",
+        choices=["spw", "mpw", "mpw-refine", "joint"],
+        default="mpw-refine",
+        help="final result: spw (direct pairs with the reference), mpw (paths combined), "
+        "mpw-refine (the paper's procedure, default), joint (one covariance-weighted solve "
+        "over every sensor and ball position, with 1-sigma per pose; docs/calibration.md)",
+    )
+    p.add_argument(
+        "--radius",
+        type=_radius,
+        default="rig",
+        metavar="rig|estimate|M",
+        help="joint: the ball radius the centres were detected with (rig, default), "
+        "estimated by the solve (needs a depth sensor), or the true radius in metres",
+    )
+    p.add_argument(
+        "--depth-scale",
+        choices=["fixed", "estimate"],
+        default="fixed",
+        help="joint: estimate one range scale per depth sensor (structured-light depth that "
+        "reads a few %% long) or keep it 1 (default)",
+    )
     p.add_argument(
         "--paths",
         default="all",
@@ -255,6 +292,8 @@ def calibration_kwargs(args: argparse.Namespace) -> dict[str, Any]:
         "gross_outlier_rel": args.gross_outlier if args.gross_outlier > 0 else None,
         "time_offsets": args.time_offsets,
         "max_time_offset_ns": round(args.max_time_offset_ms * 1e6),
+        "radius": args.radius,
+        "depth_scale": args.depth_scale,
     }
 
 

@@ -1,0 +1,1268 @@
+"""Joint calibration: one covariance-weighted solve over every sensor and ball position.
+
+Unknowns: each non-reference sensor's ``ref_from_sensor``; the ball centre (reference
+frame) at every knot of a piecewise-linear ball track; optionally the ball radius, each
+depth sensor's range scale and each sensor's clock offset. The gauge is fixed by the
+reference (identity pose, clock offset 0).
+
+Observation model, for a detection at stamp ``t`` of sensor ``s`` with centre ``c``
+(sensor frame, metres) and covariance ``Σ`` (m²)::
+
+    τ = t − δₛ                         (true time; δₛ the sensor's clock offset)
+    X = (1 − λ)·X_a + λ·X_b            (ball track between the knots bracketing τ)
+    p = Rₛᵀ (X − tₛ)                   (true ball centre, sensor frame)
+    camera:  ĉ = p / ρ                  (ρ = true radius / radius the detector assumed:
+                                          a size-based range scales with the radius)
+    depth:   ĉ = u · (kₛ (‖p‖ − ρ r₀) + r₀),  u = p / ‖p‖
+                                         (surface range scaled by kₛ, plus the assumed
+                                          radius r₀ the sphere fit adds back)
+    residual = σₛ⁻¹ · L⁻¹ (ĉ − c),     Σ = L Lᵀ
+
+``σₛ`` is each sensor's noise scale (variance components, estimated from the
+residuals, so a detector whose covariances are optimistic or pessimistic by a
+constant factor is re-weighted). A robust loss (Huber or Cauchy on each
+observation's Mahalanobis norm, by iteratively reweighted least squares) replaces
+hard outlier removal; only gross outliers (relative error above ``gross_outlier_rel``
+at the initial poses) are dropped beforehand.
+
+Solver: Levenberg–Marquardt on the sparse normal equations (analytic Jacobian,
+block-sparse in poses × knots), factorised with SuperLU. Uncertainty: the inverse
+of the final Gauss–Newton matrix (pose blocks by solving against their columns),
+which includes the noise scales. Pure numpy/scipy: no I/O.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+
+from calibrate.errors import CalibrationError
+from calibrate.tracks import CentreTrack, associate_points, estimate_time_offset, shifted
+from calibrate.transforms import homogeneous, invert, rpy_angles
+
+Array = npt.NDArray[np.float64]
+IntArray = npt.NDArray[np.intp]
+
+JOINT_LOSSES = ("huber", "cauchy", "linear")
+CHI2_3_MEDIAN = 2.365973884375338
+"""Median of the χ² distribution with 3 degrees of freedom."""
+COV_FLOOR_M2 = (1e-4) ** 2
+"""Added to each covariance's diagonal (0.1 mm): keeps a degenerate one invertible."""
+ISOTROPIC_SIGMA_M = 0.01
+"""Per-axis σ assumed for a track without covariances (its noise scale is then estimated)."""
+
+
+@dataclass(frozen=True)
+class JointOptions:
+    """Options of :func:`joint_solve` (every default is the documented one).
+
+    ``estimate_radius``: estimate the ball radius (needs a depth sensor whose range
+    scale is fixed, i.e. not estimated, to be identifiable). ``radius_m``: the true
+    radius when known and different from the one the detector assumed (None = the
+    detector's). ``estimate_depth_scale``: one range scale per depth sensor.
+    ``estimate_time_offsets``: one clock offset per non-reference sensor (initialised
+    from the moving ball against a neighbour in the sensor graph).
+    ``loss``/``loss_scale``: robust loss on each observation's Mahalanobis norm, in
+    units of that sensor's noise scale. ``variance_components``: estimate each
+    sensor's noise scale from its residuals. ``gross_outlier_rel``: before the solve,
+    drop detections farther than this fraction of their range from the initial ball
+    track (None: keep all). ``merge_ns``: stamps closer than this share one ball knot.
+    ``max_gap_ns``: longest knot interval a detection is interpolated over.
+    """
+
+    estimate_radius: bool = False
+    radius_m: float | None = None
+    estimate_depth_scale: bool = False
+    estimate_time_offsets: bool = False
+    max_time_offset_ns: int = 100_000_000
+    loss: str = "huber"
+    loss_scale: float = 3.0
+    variance_components: bool = True
+    gross_outlier_rel: float | None = 0.05
+    merge_ns: int = 5_000_000
+    max_gap_ns: int = 100_000_000
+    max_iterations: int = 60
+    max_rounds: int = 8
+
+    def __post_init__(self) -> None:
+        if self.loss not in JOINT_LOSSES:
+            raise CalibrationError(
+                f"unknown joint loss {self.loss!r}: expected one of {', '.join(JOINT_LOSSES)}"
+            )
+        if not (math.isfinite(self.loss_scale) and self.loss_scale > 0):
+            raise CalibrationError(f"joint loss_scale must be > 0, got {self.loss_scale}")
+        if self.radius_m is not None and not (
+            math.isfinite(self.radius_m) and 0.001 <= self.radius_m <= 5.0
+        ):
+            raise CalibrationError(
+                f"ball radius {self.radius_m} m out of range (expected 0.001-5 m)"
+            )
+        if self.merge_ns < 0 or self.max_gap_ns <= 0:
+            raise CalibrationError("joint merge_ns must be >= 0 and max_gap_ns > 0")
+        if self.max_iterations < 1 or self.max_rounds < 1:
+            raise CalibrationError("joint max_iterations and max_rounds must be >= 1")
+
+
+@dataclass(frozen=True, eq=False)
+class JointSensor:
+    """One sensor's result of the joint solve.
+
+    ``ref_from_sensor``: (4, 4). ``covariance``: (6, 6) over ``[t_x, t_y, t_z]`` (m, reference
+    frame) and a rotation vector (rad, about the reference frame's axes) of the error
+    ``T_est · T_true⁻¹``; zero for the reference. ``t_sigma_mm``/``rpy_sigma_deg``: 1σ of
+    ``t_m`` and of ``rpy_deg`` [roll, pitch, yaw]. Residuals over the detections kept
+    (not gross outliers): ``rms_mm`` (3D), ``lateral_rms_mm`` (across the line of sight),
+    ``range_rms_mm`` (along it), ``bearing_rms_px`` (cameras, when the focal length was
+    given). ``noise_scale``: σₛ (1 = the detector's covariances are right).
+    ``implied_time_offset_ms``/``..._sigma_ms``: the clock offset the residuals point to
+    when offsets were not estimated (diagnostic).
+    """
+
+    sensor: str
+    ref_from_sensor: Array
+    covariance: Array
+    t_sigma_mm: tuple[float, float, float]
+    rpy_sigma_deg: tuple[float, float, float]
+    is_depth: bool
+    n_detections: int
+    n_used: int
+    n_gross: int
+    n_downweighted: int
+    rms_mm: float
+    lateral_rms_mm: float
+    range_rms_mm: float
+    bearing_rms_px: float | None
+    whitened_rms: float
+    noise_scale: float
+    depth_scale: float | None = None
+    depth_scale_sigma: float | None = None
+    time_offset_ns: int | None = None
+    time_offset_sigma_ns: float | None = None
+    implied_time_offset_ms: float | None = None
+    implied_time_offset_sigma_ms: float | None = None
+
+
+@dataclass(frozen=True)
+class PairConsistency:
+    """Direct SPW of one sensor pair against the joint result.
+
+    ``d_rot_deg``/``d_t_mm``: rotation angle and translation norm of
+    ``spw⁻¹ · joint`` (parent_from_child); ``sigma_rot_deg``/``sigma_t_mm``: their
+    expected size from the SPW fit's residuals (the joint result's own uncertainty is
+    far smaller); ``ratio``: the larger of d/σ over rotation and translation.
+    """
+
+    parent: str
+    child: str
+    n_common: int
+    d_rot_deg: float
+    d_t_mm: float
+    sigma_rot_deg: float
+    sigma_t_mm: float
+
+    @property
+    def ratio(self) -> float:
+        """max(d_rot/σ_rot, d_t/σ_t)."""
+        r = self.d_rot_deg / max(self.sigma_rot_deg, 1e-12)
+        t = self.d_t_mm / max(self.sigma_t_mm, 1e-12)
+        return max(r, t)
+
+
+@dataclass(frozen=True, eq=False)
+class JointResult:
+    """Result of :func:`joint_solve`.
+
+    ``sensors``: every sensor but the reference. ``radius_m``: the ball radius used
+    (estimated when ``radius_estimated``; ``radius_sigma_m`` then its 1σ).
+    ``detector_radius_m``: the radius the detector assumed. ``knot_stamps_ns``/
+    ``ball_ref_m``: the ball track (reference frame). ``consistency``: direct pairs
+    vs the joint result, worst first. ``warnings``: one line each, naming the sensor.
+    """
+
+    reference: str
+    sensors: dict[str, JointSensor]
+    radius_m: float
+    radius_sigma_m: float | None
+    radius_estimated: bool
+    detector_radius_m: float
+    knot_stamps_ns: npt.NDArray[np.int64]
+    ball_ref_m: Array
+    iterations: int
+    rounds: int
+    cost: float
+    consistency: list[PairConsistency] = field(default_factory=list)
+    warnings: list[str] = field(default_factory=list)
+
+
+# --------------------------------------------------------------------------- small maths
+
+
+def _skew(v: Array) -> Array:
+    """(N, 3) → (N, 3, 3) cross-product matrices."""
+    z = np.zeros(v.shape[0])
+    return np.stack(
+        [
+            np.stack([z, -v[:, 2], v[:, 1]], axis=-1),
+            np.stack([v[:, 2], z, -v[:, 0]], axis=-1),
+            np.stack([-v[:, 1], v[:, 0], z], axis=-1),
+        ],
+        axis=1,
+    )
+
+
+def _exp_so3(w: Array) -> Array:
+    """(N, 3) rotation vectors → (N, 3, 3) rotation matrices."""
+    from scipy.spatial.transform import Rotation
+
+    return np.asarray(Rotation.from_rotvec(w).as_matrix(), dtype=np.float64).reshape(-1, 3, 3)
+
+
+def _log_so3(r: Array) -> Array:
+    """(3, 3) rotation → (3,) rotation vector."""
+    from scipy.spatial.transform import Rotation
+
+    return np.asarray(Rotation.from_matrix(r).as_rotvec(), dtype=np.float64)
+
+
+def _whiteners(cov: Array) -> Array:
+    """(N, 3, 3) covariances (m²) → (N, 3, 3) W with Wᵀ W = Σ⁻¹ (W = L⁻¹, Σ = L Lᵀ)."""
+    c = 0.5 * (cov + np.transpose(cov, (0, 2, 1))) + COV_FLOOR_M2 * np.eye(3)
+    w, v = np.linalg.eigh(c)
+    w = np.maximum(w, COV_FLOOR_M2)
+    # symmetric inverse square root: W = V diag(1/√λ) Vᵀ
+    return np.asarray(np.einsum("nij,nj,nkj->nik", v, 1.0 / np.sqrt(w), v), dtype=np.float64)
+
+
+# --------------------------------------------------------------------------- knots
+
+
+@dataclass(frozen=True, eq=False)
+class _Obs:
+    """All detections, concatenated: sensor index, stamp, centre, whitener."""
+
+    sensor: IntArray
+    stamp_ns: npt.NDArray[np.int64]
+    centre_m: Array
+    whitener: Array
+    is_depth: npt.NDArray[np.bool_]
+
+
+def _cluster_knots(
+    tau_ns: npt.NDArray[np.int64], sensor: IntArray, merge_ns: int, max_gap_ns: int
+) -> npt.NDArray[np.int64]:
+    """Knot times (ns) of the ball track from all detections' true times.
+
+    Detections within ``merge_ns`` of a group's first form one group; a group seen
+    by two or more sensors is a knot (its time: the member of the lowest sensor
+    index, the reference first). A group seen by one sensor only becomes a knot
+    only where no shared knots bracket it within ``max_gap_ns`` (otherwise its
+    detections are interpolated between shared knots, so they still constrain
+    that sensor's pose).
+    """
+    order = np.lexsort((sensor, tau_ns))
+    t, s = tau_ns[order], sensor[order]
+    starts = [0]
+    for i in range(1, t.size):
+        if t[i] - t[starts[-1]] > merge_ns:
+            starts.append(i)
+    bounds = [*starts, t.size]
+    times: list[int] = []
+    shared: list[bool] = []
+    for a, b in itertools.pairwise(bounds):
+        ss = s[a:b]
+        times.append(int(t[a + int(np.argmin(ss))]))
+        shared.append(bool(np.unique(ss).size >= 2))
+    times_a = np.asarray(times, dtype=np.int64)
+    shared_a = np.asarray(shared, dtype=bool)
+    st = times_a[shared_a]
+    keep = shared_a.copy()
+    for g in np.flatnonzero(~shared_a):
+        j = int(np.searchsorted(st, int(times_a[g])))
+        bracketed = 0 < j < st.size and st[j] - st[j - 1] <= max_gap_ns
+        if not bracketed:
+            keep[g] = True
+    return np.asarray(times_a[keep], dtype=np.int64)
+
+
+def _bracket(
+    tau_ns: npt.NDArray[np.float64], knots_ns: npt.NDArray[np.int64], merge_ns: int, max_gap_ns: int
+) -> tuple[IntArray, IntArray, npt.NDArray[np.bool_]]:
+    """(ka, kb, valid): the knots bracketing each time; ka == kb where it sits on one knot."""
+    k = knots_ns.astype(np.float64)
+    hi = np.searchsorted(k, tau_ns, side="right")
+    n = k.size
+    lo = np.clip(hi - 1, 0, n - 1)
+    hi_c = np.clip(hi, 0, n - 1)
+    inside = (hi > 0) & (hi < n) & ((k[hi_c] - k[lo]) <= max_gap_ns)
+    ka = lo.copy()
+    kb = np.where(inside, hi_c, lo)
+    valid = inside.copy()
+    # outside a bracket: snap to the nearest knot when close enough
+    near_lo = np.abs(tau_ns - k[lo]) <= merge_ns
+    near_hi = np.abs(tau_ns - k[hi_c]) <= merge_ns
+    snap_lo = ~inside & near_lo
+    snap_hi = ~inside & ~near_lo & near_hi
+    kb = np.where(snap_lo, lo, kb)
+    ka = np.where(snap_hi, hi_c, ka)
+    kb = np.where(snap_hi, hi_c, kb)
+    valid |= snap_lo | snap_hi
+    return ka.astype(np.intp), kb.astype(np.intp), valid
+
+
+# --------------------------------------------------------------------------- initialisation
+
+
+def covisibility_counts(
+    tracks: Mapping[str, CentreTrack], names: Sequence[str], tolerance_ns: int
+) -> npt.NDArray[np.int64]:
+    """(S, S) number of samples each pair of tracks shares (interpolated association)."""
+    n = len(names)
+    out = np.zeros((n, n), dtype=np.int64)
+    for i in range(n):
+        for j in range(i + 1, n):
+            assoc = associate_points(
+                tracks[names[i]], tracks[names[j]], tolerance_ns=tolerance_ns, mode="interpolate"
+            )
+            out[i, j] = out[j, i] = len(assoc)
+    return out
+
+
+def spanning_tree(
+    counts: npt.NDArray[np.int64], names: Sequence[str], min_common: int = 6
+) -> dict[int, int]:
+    """Maximum spanning tree of the sensor graph from node 0: child index → parent index.
+
+    Edges are pairs with at least ``min_common`` shared samples, weighted by the
+    count (Prim). Raises :class:`CalibrationError` naming the sensors that no chain
+    of such pairs connects to ``names[0]``.
+    """
+    n = len(names)
+    parent: dict[int, int] = {}
+    inside = {0}
+    while len(inside) < n:
+        best: tuple[int, int, int] | None = None
+        for i in inside:
+            for j in range(n):
+                if j in inside or counts[i, j] < min_common:
+                    continue
+                cand = (int(counts[i, j]), -j, i)
+                if best is None or cand > best:
+                    best = cand
+        if best is None:
+            missing = [names[j] for j in range(n) if j not in inside]
+            raise CalibrationError(
+                f"{', '.join(missing)}: not connected to {names[0]} through sensors that see "
+                f"the ball together (>= {min_common} shared samples per pair); record the ball "
+                "where these sensors overlap the others"
+            )
+        _, neg_j, i = best
+        parent[-neg_j] = i
+        inside.add(-neg_j)
+    return parent
+
+
+def _tree_order(parent: Mapping[int, int]) -> list[int]:
+    """Children in an order where every parent comes first (BFS from node 0)."""
+    order: list[int] = []
+    frontier = [0]
+    while frontier:
+        nxt = []
+        for p in frontier:
+            kids = sorted(c for c, q in parent.items() if q == p)
+            order.extend(kids)
+            nxt.extend(kids)
+        frontier = nxt
+    return order
+
+
+def chain_initial_poses(
+    tracks: Mapping[str, CentreTrack],
+    names: Sequence[str],
+    parent: Mapping[int, int],
+    tolerance_ns: int,
+    known: Mapping[str, Array] | None = None,
+) -> dict[str, Array]:
+    """``ref_from_sensor`` for every node, chaining SPW (with Chauvenet) along the tree.
+
+    ``known`` poses (e.g. from MPW) are used as they are.
+    """
+    from calibrate.spw import spw_chauvenet
+
+    out: dict[str, Array] = {names[0]: np.eye(4)}
+    for c in _tree_order(parent):
+        name = names[c]
+        if known is not None and name in known:
+            out[name] = np.asarray(known[name], dtype=np.float64)
+            continue
+        p = parent[c]
+        assoc = associate_points(
+            tracks[names[p]], tracks[name], tolerance_ns=tolerance_ns, mode="interpolate"
+        )
+        fit = spw_chauvenet(
+            assoc.points_a_m,
+            assoc.points_b_m,
+            min_conditioning=0.0,
+            gross_threshold_rel=0.05,
+            label=f"joint init {name} -> {names[p]}",
+        )
+        out[name] = out[names[p]] @ fit.fit.a_from_b
+    return out
+
+
+# --------------------------------------------------------------------------- the model
+
+
+@dataclass
+class _State:
+    knots_m: Array  # (K, 3) ball centres, reference frame
+    rot: Array  # (S, 3, 3) ref_from_sensor rotations
+    trans: Array  # (S, 3) ref_from_sensor translations, m
+    rho: float  # true radius / detector radius
+    kscale: Array  # (S,) depth range scale (1 for cameras)
+    delta_s: Array  # (S,) extra clock offset (s) on top of the initial one
+
+    def copy(self) -> _State:
+        return _State(
+            self.knots_m.copy(),
+            self.rot.copy(),
+            self.trans.copy(),
+            self.rho,
+            self.kscale.copy(),
+            self.delta_s.copy(),
+        )
+
+
+@dataclass(frozen=True)
+class _Layout:
+    """Column layout of the parameter vector."""
+
+    n_knots: int
+    pose_sensors: tuple[int, ...]  # sensor indices with a free pose
+    scale_sensors: tuple[int, ...]
+    offset_sensors: tuple[int, ...]
+    radius: bool
+
+    @property
+    def pose0(self) -> int:
+        return 3 * self.n_knots
+
+    @property
+    def scale0(self) -> int:
+        return self.pose0 + 6 * len(self.pose_sensors)
+
+    @property
+    def offset0(self) -> int:
+        return self.scale0 + len(self.scale_sensors)
+
+    @property
+    def radius_col(self) -> int:
+        return self.offset0 + len(self.offset_sensors)
+
+    @property
+    def n(self) -> int:
+        return self.radius_col + (1 if self.radius else 0)
+
+
+@dataclass(frozen=True, eq=False)
+class _Eval:
+    r: Array  # (3N,) whitened, weighted residuals
+    e_m: Array  # (N, 3) prediction − measurement, sensor frame (m)
+    maha: Array  # (N,) ‖W e‖ (unscaled by σₛ, unweighted)
+    jac: Any  # scipy.sparse csr (3N, n), or None without the Jacobian
+
+
+def _evaluate(
+    st: _State,
+    obs: _Obs,
+    tau0_s: Array,
+    knot_s: Array,
+    ka: IntArray,
+    kb: IntArray,
+    row_scale: Array,
+    r0_m: float,
+    lay: _Layout,
+    with_jac: bool,
+    all_offset_cols: bool = False,
+) -> tuple[_Eval, Array | None]:
+    """Residuals (and the sparse Jacobian) at ``st``.
+
+    ``row_scale``: (N,) √(robust weight)/σₛ per detection. Returns the evaluation and,
+    when ``all_offset_cols``, the (3N, S) dense Jacobian columns of every sensor's clock
+    offset (for the implied-offset diagnostic).
+    """
+    s = obs.sensor
+    tau = tau0_s - st.delta_s[s]
+    span = knot_s[kb] - knot_s[ka]
+    has = span > 0
+    lam = np.where(has, (tau - knot_s[ka]) / np.where(has, span, 1.0), 0.0)
+    xa, xb = st.knots_m[ka], st.knots_m[kb]
+    x = xa + lam[:, None] * (xb - xa)
+    vel = np.where(has[:, None], (xb - xa) / np.where(has, span, 1.0)[:, None], 0.0)
+    rs = st.rot[s]
+    d = x - st.trans[s]
+    p = np.einsum("nji,nj->ni", rs, d)
+    n = np.linalg.norm(p, axis=1)
+    u = p / np.maximum(n, 1e-9)[:, None]
+    dep = obs.is_depth
+    k = st.kscale[s]
+    g = k * (n - st.rho * r0_m) + r0_m
+    pred = np.where(dep[:, None], u * g[:, None], p / st.rho)
+    e = pred - obs.centre_m
+    we = np.einsum("nij,nj->ni", obs.whitener, e)
+    maha = np.linalg.norm(we, axis=1)
+    r = (we * row_scale[:, None]).ravel()
+    if not with_jac and not all_offset_cols:
+        return _Eval(r, e, maha, None), None
+    eye = np.eye(3)
+    uu = np.einsum("ni,nj->nij", u, u)
+    m_dep = (g / np.maximum(n, 1e-9))[:, None, None] * (eye - uu) + k[:, None, None] * uu
+    m_cam = np.broadcast_to(eye / st.rho, m_dep.shape)
+    m = np.where(dep[:, None, None], m_dep, m_cam)
+    a = row_scale[:, None, None] * np.einsum("nij,njk->nik", obs.whitener, m)
+    art = np.einsum("nij,nkj->nik", a, rs)  # A Rᵀ
+    off_cols = None
+    if all_offset_cols:
+        dr_dd = -np.einsum("nij,nj->ni", art, vel)  # (N, 3)
+        off_cols = np.zeros((3 * s.size, st.rot.shape[0]))
+        rows = np.arange(3 * s.size)
+        off_cols[rows, np.repeat(s, 3)] = dr_dd.ravel()
+    if not with_jac:
+        return _Eval(r, e, maha, None), off_cols
+    import scipy.sparse as sp
+
+    nobs = s.size
+    rows3 = (3 * np.arange(nobs))[:, None] + np.arange(3)[None, :]  # (N, 3)
+    blocks_r: list[npt.NDArray[Any]] = []
+    blocks_c: list[npt.NDArray[Any]] = []
+    blocks_v: list[npt.NDArray[Any]] = []
+
+    def add(block: Array, cols: npt.NDArray[np.intp], mask: npt.NDArray[np.bool_]) -> None:
+        """(N, 3, q) block at columns (N, q) for the rows where ``mask``."""
+        q = block.shape[2]
+        rr = np.broadcast_to(rows3[:, :, None], (nobs, 3, q))[mask]
+        cc = np.broadcast_to(cols[:, None, :], (nobs, 3, q))[mask]
+        blocks_r.append(rr.ravel())
+        blocks_c.append(cc.ravel())
+        blocks_v.append(block[mask].ravel())
+
+    allm = np.ones(nobs, dtype=bool)
+    kcols = np.arange(3)[None, :]
+    add(art * (1.0 - lam)[:, None, None], 3 * ka[:, None] + kcols, allm)
+    add(art * lam[:, None, None], 3 * kb[:, None] + kcols, has)
+    pose_index = np.full(st.rot.shape[0], -1, dtype=np.intp)
+    for i, si in enumerate(lay.pose_sensors):
+        pose_index[si] = lay.pose0 + 6 * i
+    pm = pose_index[s] >= 0
+    pc = pose_index[s][:, None] + np.arange(6)[None, :]
+    jt = -art
+    jw = np.einsum("nij,njk->nik", a, _skew(p))
+    add(np.concatenate([jt, jw], axis=2), pc, pm)
+    if lay.scale_sensors:
+        sc_index = np.full(st.rot.shape[0], -1, dtype=np.intp)
+        for i, si in enumerate(lay.scale_sensors):
+            sc_index[si] = lay.scale0 + i
+        mm = sc_index[s] >= 0
+        dk = np.einsum("nij,nj->ni", obs.whitener, u * (n - st.rho * r0_m)[:, None])
+        dk *= row_scale[:, None]
+        add(dk[:, :, None], sc_index[s][:, None], mm)
+    if lay.offset_sensors:
+        of_index = np.full(st.rot.shape[0], -1, dtype=np.intp)
+        for i, si in enumerate(lay.offset_sensors):
+            of_index[si] = lay.offset0 + i
+        mo = of_index[s] >= 0
+        dd = -np.einsum("nij,nj->ni", art, vel)
+        add(dd[:, :, None], of_index[s][:, None], mo)
+    if lay.radius:
+        dh = np.where(dep[:, None], -(k * r0_m)[:, None] * u, -p / (st.rho * st.rho))
+        dr = row_scale[:, None] * np.einsum("nij,nj->ni", obs.whitener, dh)
+        add(dr[:, :, None], np.full((nobs, 1), lay.radius_col, dtype=np.intp), allm)
+    jac = sp.csr_matrix(
+        (np.concatenate(blocks_v), (np.concatenate(blocks_r), np.concatenate(blocks_c))),
+        shape=(3 * nobs, lay.n),
+    )
+    return _Eval(r, e, maha, jac), off_cols
+
+
+def _apply_step(st: _State, dx: Array, lay: _Layout) -> _State:
+    out = st.copy()
+    out.knots_m = st.knots_m + dx[: lay.pose0].reshape(-1, 3)
+    if lay.pose_sensors:
+        pv = dx[lay.pose0 : lay.scale0].reshape(-1, 6)
+        idx = np.asarray(lay.pose_sensors)
+        out.trans[idx] = st.trans[idx] + pv[:, :3]
+        out.rot[idx] = np.einsum("nij,njk->nik", st.rot[idx], _exp_so3(pv[:, 3:]))
+    for i, si in enumerate(lay.scale_sensors):
+        out.kscale[si] = st.kscale[si] + dx[lay.scale0 + i]
+    for i, si in enumerate(lay.offset_sensors):
+        out.delta_s[si] = st.delta_s[si] + dx[lay.offset0 + i]
+    if lay.radius:
+        out.rho = st.rho + float(dx[lay.radius_col])
+    return out
+
+
+def _levenberg_marquardt(
+    st: _State,
+    evaluate: Callable[[_State, bool], _Eval],
+    lay: _Layout,
+    max_iterations: int,
+) -> tuple[_State, int]:
+    """Minimise ½‖r‖² from ``st``; ``evaluate(state, with_jac)`` returns an :class:`_Eval`."""
+    import scipy.sparse as sp
+    import scipy.sparse.linalg as spla
+
+    ev = evaluate(st, True)
+    cost = 0.5 * float(ev.r @ ev.r)
+    mu = 1e-4
+    it = 0
+    while it < max_iterations:
+        it += 1
+        jac = ev.jac
+        h = (jac.T @ jac).tocsc()
+        g = jac.T @ ev.r
+        diag = np.maximum(h.diagonal(), 1e-12)
+        improved = False
+        for _ in range(12):
+            a = (h + sp.diags(mu * diag)).tocsc()
+            try:
+                dx = -spla.splu(a, permc_spec="COLAMD").solve(g)
+            except RuntimeError:
+                mu *= 10.0
+                continue
+            trial = _apply_step(st, dx, lay)
+            ev_t = evaluate(trial, False)
+            cost_t = 0.5 * float(ev_t.r @ ev_t.r)
+            if np.isfinite(cost_t) and cost_t <= cost:
+                improved = True
+                break
+            mu *= 4.0
+        if not improved:
+            break
+        rel = (cost - cost_t) / max(cost, 1e-300)
+        st, cost = trial, cost_t
+        mu = max(mu / 3.0, 1e-9)
+        step_small = float(np.max(np.abs(dx))) < 1e-10
+        ev = evaluate(st, True)
+        if rel < 1e-12 or step_small:
+            break
+    return st, it
+
+
+# --------------------------------------------------------------------------- entry point
+
+
+def joint_solve(
+    tracks: Mapping[str, CentreTrack],
+    reference: str,
+    *,
+    detector_radius_m: float,
+    depth_sensors: Sequence[str] = (),
+    initial: Mapping[str, Array] | None = None,
+    initial_time_offsets_ns: Mapping[str, int] | None = None,
+    focal_px: Mapping[str, float] | None = None,
+    pair_fits: Mapping[tuple[str, str], tuple[Array, int, float, Array, Array]] | None = None,
+    options: JointOptions | None = None,
+    min_pair_points: int = 6,
+    tolerance_ns: int = 5_000_000,
+) -> JointResult:
+    """Jointly calibrate every sensor of ``tracks`` against ``reference``.
+
+    ``tracks``: per sensor, ball centres (metres, sensor frame) with (N, 3, 3)
+    covariances (m²; isotropic 1 cm assumed where missing, then rescaled by the
+    variance components). ``detector_radius_m``: the radius the detector assumed.
+    ``depth_sensors``: names of the sensors whose centres come from depth (range
+    model with a depth scale). ``initial``: ``ref_from_sensor`` (4, 4) to start from
+    (e.g. MPW); sensors missing from it are initialised by chaining SPW along a
+    maximum spanning tree of the co-visibility graph. ``initial_time_offsets_ns``:
+    clock offsets already known (true time = stamp − offset). ``focal_px``: focal
+    length per camera, for the residual in pixels. ``pair_fits``: direct SPW per pair
+    ``(parent, child) → (parent_from_child, n_points, rms_m, centroid_child_m,
+    spread_m)`` for the consistency table.
+
+    Raises :class:`CalibrationError` when a sensor is not connected to the reference
+    or the problem is degenerate.
+    """
+    opt = options or JointOptions()
+    if reference not in tracks:
+        raise CalibrationError(f"joint: reference sensor {reference!r} has no track")
+    if not (math.isfinite(detector_radius_m) and detector_radius_m > 0):
+        raise CalibrationError(f"joint: detector radius must be > 0, got {detector_radius_m}")
+    names = [reference, *[n for n in tracks if n != reference]]
+    empty = [n for n in names if len(tracks[n]) == 0]
+    if empty:
+        raise CalibrationError(f"joint: {', '.join(empty)}: no detections")
+    if len(names) < 2:
+        raise CalibrationError("joint: calibration needs at least two sensors")
+    warnings: list[str] = []
+    n_s = len(names)
+    depth_set = set(depth_sensors)
+    unknown_depth = depth_set - set(names)
+    if unknown_depth:
+        depth_set -= unknown_depth
+    offsets0 = {n: int((initial_time_offsets_ns or {}).get(n, 0)) for n in names}
+    offsets0[reference] = 0
+    init_tracks = {n: shifted(tracks[n], offsets0[n]) for n in names}
+
+    # sensor graph → initial poses (and clock offsets, when estimated)
+    counts = covisibility_counts(init_tracks, names, tolerance_ns)
+    parent = spanning_tree(counts, names, min_common=min_pair_points)
+    if opt.estimate_time_offsets:
+        for c in _tree_order(parent):
+            name = names[c]
+            if initial_time_offsets_ns is not None and name in initial_time_offsets_ns:
+                continue
+            try:
+                est = estimate_time_offset(
+                    init_tracks[names[parent[c]]],
+                    init_tracks[name],
+                    max_offset_ns=opt.max_time_offset_ns,
+                )
+            except CalibrationError as exc:
+                warnings.append(f"{name}: clock offset not initialised ({exc}); starting from 0")
+                continue
+            # a start only (the solve refines it and judges identifiability), so taken
+            # even where the pairwise cost curve alone is too flat to be trusted
+            offsets0[name] = est.offset_ns  # the parent's track is already corrected
+            init_tracks[name] = shifted(tracks[name], offsets0[name])
+    poses0 = chain_initial_poses(init_tracks, names, parent, tolerance_ns, known=initial)
+
+    # observations
+    sens_l, stamp_l, cen_l, cov_l, dep_l = [], [], [], [], []
+    for i, name in enumerate(names):
+        tr = tracks[name]
+        sens_l.append(np.full(len(tr), i, dtype=np.intp))
+        stamp_l.append(tr.stamps_ns)
+        cen_l.append(tr.centres_m)
+        if tr.covariances_m2 is None:
+            cov_l.append(np.tile(np.eye(3) * ISOTROPIC_SIGMA_M**2, (len(tr), 1, 1)))
+        else:
+            cov_l.append(tr.covariances_m2)
+        dep_l.append(np.full(len(tr), name in depth_set, dtype=bool))
+    no_cov = [n for n in names if tracks[n].covariances_m2 is None]
+    if no_cov:
+        warnings.append(
+            f"{', '.join(no_cov)}: no per-detection covariances; isotropic weights "
+            "(noise level estimated from the residuals)"
+        )
+    obs = _Obs(
+        sensor=np.concatenate(sens_l),
+        stamp_ns=np.concatenate(stamp_l),
+        centre_m=np.concatenate(cen_l),
+        whitener=_whiteners(np.concatenate(cov_l)),
+        is_depth=np.concatenate(dep_l),
+    )
+    off0 = np.asarray([offsets0[n] for n in names], dtype=np.int64)
+    tau0_ns = obs.stamp_ns - off0[obs.sensor]
+    t_origin = int(tau0_ns.min())
+    knots_ns = _cluster_knots(tau0_ns, obs.sensor, opt.merge_ns, opt.max_gap_ns)
+    knot_s = np.asarray((knots_ns - t_origin) * 1e-9, dtype=np.float64)
+    tau0_s = np.asarray((tau0_ns - t_origin) * 1e-9, dtype=np.float64)
+
+    # parameters and gauge
+    rho0 = 1.0 if opt.radius_m is None else opt.radius_m / detector_radius_m
+    depth_idx = [i for i, n in enumerate(names) if n in depth_set]
+    scale_sensors: list[int] = list(depth_idx) if opt.estimate_depth_scale else []
+    radius_free = opt.estimate_radius
+    if radius_free:
+        if not depth_idx:
+            warnings.append(
+                "ball radius not estimable without a depth sensor (with cameras alone it only "
+                "scales every translation); kept "
+                f"{rho0 * detector_radius_m * 1e3:.1f} mm"
+            )
+            radius_free = False
+        elif opt.estimate_depth_scale:
+            fixed = depth_idx[0]
+            scale_sensors.remove(fixed)
+            warnings.append(
+                f"{names[fixed]}: depth scale held at 1 (radius and every depth scale together "
+                "are not identifiable); the radius is relative to its depth"
+            )
+    lay = _Layout(
+        n_knots=int(knots_ns.size),
+        pose_sensors=tuple(range(1, n_s)),
+        scale_sensors=tuple(scale_sensors),
+        offset_sensors=tuple(range(1, n_s)) if opt.estimate_time_offsets else (),
+        radius=radius_free,
+    )
+    rot0 = np.stack([poses0[n][:3, :3] for n in names])
+    trans0 = np.stack([poses0[n][:3, 3] for n in names])
+
+    # initial ball track: every detection mapped into the reference frame (its model
+    # inverted at the initial radius / scale), median per nearest knot
+    ka, kb, valid = _bracket(tau0_ns.astype(np.float64), knots_ns, opt.merge_ns, opt.max_gap_ns)
+    n_invalid = int((~valid).sum())
+    c_obs = obs.centre_m
+    rng_m = np.linalg.norm(c_obs, axis=1)
+    c_true = np.where(
+        obs.is_depth[:, None],
+        c_obs
+        / np.maximum(rng_m, 1e-9)[:, None]
+        * (rng_m + (rho0 - 1.0) * detector_radius_m)[:, None],
+        c_obs * rho0,
+    )
+    in_ref = np.einsum("nij,nj->ni", rot0[obs.sensor], c_true) + trans0[obs.sensor]
+    span0 = (knots_ns[kb] - knots_ns[ka]).astype(np.float64)
+    lam0 = np.where(span0 > 0, (tau0_ns - knots_ns[ka]) / np.where(span0 > 0, span0, 1.0), 0.0)
+    nearest = np.where(lam0 < 0.5, ka, kb)
+    knots0 = np.full((knots_ns.size, 3), np.nan)
+    order = np.argsort(nearest[valid], kind="stable")
+    nv, pv = nearest[valid][order], in_ref[valid][order]
+    if nv.size:
+        cuts = np.flatnonzero(np.diff(nv)) + 1
+        for grp_k, grp_p in zip(np.split(nv, cuts), np.split(pv, cuts), strict=True):
+            knots0[grp_k[0]] = np.median(grp_p, axis=0)
+    have = np.isfinite(knots0[:, 0])
+    if not have.any():
+        raise CalibrationError("joint: no detection could be placed on the ball track")
+    for dim in range(3):
+        knots0[~have, dim] = np.interp(knot_s[~have], knot_s[have], knots0[have, dim])
+    x_init = knots0[ka] + lam0[:, None] * (knots0[kb] - knots0[ka])
+    err_init = np.linalg.norm(in_ref - x_init, axis=1)
+    gross = np.zeros(obs.sensor.size, dtype=bool)
+    if opt.gross_outlier_rel is not None:
+        gross = err_init > opt.gross_outlier_rel * np.maximum(rng_m, 0.1)
+    usable = valid & ~gross
+    for i, name in enumerate(names):
+        mine = obs.sensor == i
+        if int((usable & mine).sum()) < 3:
+            raise CalibrationError(
+                f"joint: {name}: {int((usable & mine).sum())} usable detections on the ball "
+                "track (need >= 3)"
+            )
+        frac = float((gross & mine).sum()) / max(int(mine.sum()), 1)
+        if frac > 0.25:
+            warnings.append(
+                f"{name}: {100 * frac:.0f} % of its detections are gross outliers at the "
+                "initial poses (wrong detections, or a poor initialisation)"
+            )
+    if n_invalid:
+        warnings.append(
+            f"{n_invalid} detection(s) outside the ball track (no knot within "
+            f"{opt.max_gap_ns / 1e6:g} ms) left out"
+        )
+
+    st = _State(
+        knots_m=knots0,
+        rot=rot0,
+        trans=trans0,
+        rho=rho0,
+        kscale=np.ones(n_s),
+        delta_s=np.zeros(n_s),
+    )
+    sigma_s = np.ones(n_s)
+    robust_w = usable.astype(np.float64)
+    total_it = 0
+    rounds = 0
+    sel = np.flatnonzero(usable)
+
+    def make_eval(
+        ka_: IntArray, kb_: IntArray, row_scale: Array
+    ) -> Callable[[_State, bool], _Eval]:
+        sub = _Obs(
+            obs.sensor[sel],
+            obs.stamp_ns[sel],
+            obs.centre_m[sel],
+            obs.whitener[sel],
+            obs.is_depth[sel],
+        )
+
+        def ev(state: _State, with_jac: bool) -> _Eval:
+            out, _ = _evaluate(
+                state,
+                sub,
+                tau0_s[sel],
+                knot_s,
+                ka_[sel],
+                kb_[sel],
+                row_scale[sel],
+                detector_radius_m,
+                lay,
+                with_jac,
+            )
+            return out
+
+        return ev
+
+    for rounds in range(1, opt.max_rounds + 1):
+        if opt.estimate_time_offsets:
+            tau_now = tau0_ns.astype(np.float64) - st.delta_s[obs.sensor] * 1e9
+            ka, kb, _ = _bracket(tau_now, knots_ns, opt.merge_ns, opt.max_gap_ns)
+        row_scale = np.sqrt(robust_w) / sigma_s[obs.sensor]
+        st, its = _levenberg_marquardt(st, make_eval(ka, kb, row_scale), lay, opt.max_iterations)
+        total_it += its
+        ev_all, _ = _evaluate(
+            st,
+            obs,
+            tau0_s,
+            knot_s,
+            ka,
+            kb,
+            np.ones(obs.sensor.size),
+            detector_radius_m,
+            lay,
+            False,
+        )
+        new_sigma = sigma_s.copy()
+        if opt.variance_components:
+            red = _redundancy(st, obs, tau0_s, knot_s, ka, kb, row_scale, usable, detector_radius_m)
+            q = ev_all.maha**2 * 3.0 / np.maximum(red, 0.05)
+            for i in range(n_s):
+                m = q[usable & (obs.sensor == i)]
+                if m.size >= 3:
+                    new_sigma[i] = max(math.sqrt(float(np.median(m)) / CHI2_3_MEDIAN), 1e-6)
+        z = ev_all.maha / new_sigma[obs.sensor]
+        k = opt.loss_scale
+        if opt.loss == "huber":
+            w_new = np.where(z <= k, 1.0, k / np.maximum(z, 1e-12))
+        elif opt.loss == "cauchy":
+            w_new = 1.0 / (1.0 + (z / k) ** 2)
+        else:
+            w_new = np.ones_like(z)
+        w_new = np.where(usable, w_new, 0.0)
+        d_sigma = float(np.max(np.abs(new_sigma / sigma_s - 1.0)))
+        d_w = float(np.max(np.abs(w_new - robust_w))) if w_new.size else 0.0
+        sigma_s, robust_w = new_sigma, w_new
+        if rounds > 1 and d_sigma < 0.01 and d_w < 0.02:
+            break
+    # final evaluation with the final weights (covariance and diagnostics)
+    row_scale = np.sqrt(robust_w) / sigma_s[obs.sensor]
+    ev_fin, off_cols = _evaluate(
+        st,
+        obs,
+        tau0_s,
+        knot_s,
+        ka,
+        kb,
+        row_scale,
+        detector_radius_m,
+        lay,
+        True,
+        all_offset_cols=True,
+    )
+    cost = 0.5 * float(ev_fin.r @ ev_fin.r)
+    cov_cols = _marginal_covariance(ev_fin.jac, lay)
+
+    # per-sensor results
+    eye4 = np.eye(4)
+    sensors: dict[str, JointSensor] = {}
+    c_dir = obs.centre_m / np.maximum(np.linalg.norm(obs.centre_m, axis=1), 1e-9)[:, None]
+    e_along = np.einsum("ni,ni->n", ev_fin.e_m, c_dir)
+    e_lat = np.linalg.norm(ev_fin.e_m - e_along[:, None] * c_dir, axis=1)
+    scale_pos = {si: lay.scale0 + i for i, si in enumerate(lay.scale_sensors)}
+    off_pos = {si: lay.offset0 + i for i, si in enumerate(lay.offset_sensors)}
+    for i in range(1, n_s):
+        name = names[i]
+        mine = obs.sensor == i
+        keep = mine & usable
+        m6 = homogeneous(st.rot[i], st.trans[i])
+        j = lay.pose_sensors.index(i)
+        blk = cov_cols.pose_block(j)
+        # right perturbation (sensor frame) → error about the reference frame's axes
+        jr = np.zeros((6, 6))
+        jr[:3, :3] = np.eye(3)
+        jr[3:, 3:] = st.rot[i]
+        cov6 = jr @ blk @ jr.T
+        t_sig = tuple(float(1e3 * math.sqrt(max(cov6[a, a], 0.0))) for a in range(3))
+        rpy_sig = _rpy_sigma_deg(m6, cov6[3:, 3:])
+        rng_k = np.linalg.norm(obs.centre_m[keep], axis=1)
+        bearing = None
+        if focal_px is not None and name in focal_px and name not in depth_set:
+            bearing = float(focal_px[name] * math.sqrt(float(np.mean((e_lat[keep] / rng_k) ** 2))))
+        implied = implied_sig = None
+        if not opt.estimate_time_offsets and off_cols is not None:
+            col = off_cols[:, i]
+            jj = float(col @ col)
+            if jj > 0:
+                implied = float(-(col @ ev_fin.r) / jj) * 1e3
+                implied_sig = float(1.0 / math.sqrt(jj)) * 1e3
+        d_scale = d_scale_sig = None
+        if name in depth_set:
+            d_scale = float(st.kscale[i])
+            if i in scale_pos:
+                d_scale_sig = cov_cols.scalar_sigma(scale_pos[i])
+        t_off = t_off_sig = None
+        if opt.estimate_time_offsets or name in (initial_time_offsets_ns or {}):
+            t_off = int(offsets0[name] + round(st.delta_s[i] * 1e9))
+            if i in off_pos:
+                t_off_sig = cov_cols.scalar_sigma(off_pos[i]) * 1e9
+        sensors[name] = JointSensor(
+            sensor=name,
+            ref_from_sensor=m6 if i else eye4,
+            covariance=cov6,
+            t_sigma_mm=(t_sig[0], t_sig[1], t_sig[2]),
+            rpy_sigma_deg=rpy_sig,
+            is_depth=name in depth_set,
+            n_detections=int(mine.sum()),
+            n_used=int(keep.sum()),
+            n_gross=int((mine & gross).sum()),
+            n_downweighted=int((keep & (robust_w < 0.999)).sum()),
+            rms_mm=_rms(1e3 * np.linalg.norm(ev_fin.e_m[keep], axis=1)),
+            lateral_rms_mm=_rms(1e3 * e_lat[keep]),
+            range_rms_mm=_rms(1e3 * e_along[keep]),
+            bearing_rms_px=bearing,
+            whitened_rms=_rms(ev_fin.maha[keep] / sigma_s[i]) / math.sqrt(3.0),
+            noise_scale=float(sigma_s[i]),
+            depth_scale=d_scale,
+            depth_scale_sigma=d_scale_sig,
+            time_offset_ns=t_off,
+            time_offset_sigma_ns=t_off_sig,
+            implied_time_offset_ms=implied,
+            implied_time_offset_sigma_ms=implied_sig,
+        )
+    radius_sigma = None
+    if lay.radius:
+        radius_sigma = cov_cols.scalar_sigma(lay.radius_col) * detector_radius_m
+    result_warnings = warnings + _diagnostic_warnings(
+        sensors,
+        names,
+        opt,
+        reference,
+        tracks,
+        radius_free,
+        st.rho,
+        detector_radius_m,
+        radius_sigma,
+    )
+    consistency = _consistency(sensors, reference, pair_fits or {})
+    for pc in consistency:
+        if pc.ratio > 3.0:
+            result_warnings.append(
+                f"{pc.parent}/{pc.child}: direct SPW differs from the joint result by "
+                f"{pc.d_t_mm:.1f} mm / {pc.d_rot_deg:.3f} deg ({pc.ratio:.1f} sigma of that "
+                "pair's fit): check that pair's detections"
+            )
+    return JointResult(
+        reference=reference,
+        sensors=sensors,
+        radius_m=float(st.rho * detector_radius_m),
+        radius_sigma_m=radius_sigma,
+        radius_estimated=radius_free,
+        detector_radius_m=detector_radius_m,
+        knot_stamps_ns=(knots_ns).astype(np.int64),
+        ball_ref_m=st.knots_m.copy(),
+        iterations=total_it,
+        rounds=rounds,
+        cost=cost,
+        consistency=consistency,
+        warnings=result_warnings,
+    )
+
+
+def _redundancy(
+    st: _State,
+    obs: _Obs,
+    tau0_s: Array,
+    knot_s: Array,
+    ka: IntArray,
+    kb: IntArray,
+    row_scale: Array,
+    usable: npt.NDArray[np.bool_],
+    r0_m: float,
+) -> Array:
+    """(N,) redundancy of each detection's 3 residuals (3 − its leverage on the ball track).
+
+    The leverage counts the knots only (block-diagonal approximation; the few pose
+    parameters are shared by hundreds of detections): ``tr(Jᵢ Hₖ⁻¹ Jᵢᵀ)`` with ``Hₖ`` the
+    knot's 3×3 information. Variance components divide squared residuals by it, so
+    that a sensor that dominates the ball's position (small residuals) is not taken
+    for a precise one.
+    """
+    lay0 = _Layout(
+        n_knots=knot_s.size, pose_sensors=(), scale_sensors=(), offset_sensors=(), radius=False
+    )
+    ev, _ = _evaluate(st, obs, tau0_s, knot_s, ka, kb, row_scale, r0_m, lay0, True)
+    jac = ev.jac.tocsr()
+    jac = jac.multiply(np.repeat(usable.astype(np.float64), 3)[:, None]).tocsr()
+    h = (jac.T @ jac).tocsr()
+    nk = knot_s.size
+    blocks = np.zeros((nk, 3, 3))
+    for a in range(3):
+        for b in range(3):
+            blocks[:, a, b] = np.asarray(h[np.arange(nk) * 3 + a, np.arange(nk) * 3 + b]).ravel()
+    blocks += 1e-12 * np.eye(3)
+    hinv = np.linalg.inv(blocks)
+    n = obs.sensor.size
+    lev = np.zeros(n)
+    jc = jac.tocsc()
+    for kk in (ka, kb):
+        # rows 3i..3i+2, columns 3k..3k+2 of the Jacobian
+        blk = np.zeros((n, 3, 3))
+        for a in range(3):
+            for b in range(3):
+                blk[:, a, b] = np.asarray(jc[3 * np.arange(n) + a, 3 * kk + b]).ravel()
+        lev += np.einsum("nij,njk,nik->n", blk, hinv[kk], blk)
+    same = ka == kb
+    lev = np.where(same, lev / 2.0, lev)
+    return np.clip(3.0 - lev, 0.0, 3.0)
+
+
+def _rms(x: Array) -> float:
+    return float(math.sqrt(float(np.mean(x**2)))) if x.size else float("nan")
+
+
+def _rpy_sigma_deg(m: Array, cov_w: Array) -> tuple[float, float, float]:
+    """1σ of [roll, pitch, yaw] (deg) from a rotation-vector covariance about the
+    reference axes (left perturbation), by a numerical Jacobian."""
+    base = rpy_angles(m[:3, :3])  # (phi=yaw, theta=pitch, psi=roll)
+    jac = np.zeros((3, 3))
+    h = 1e-6
+    for a in range(3):
+        w = np.zeros(3)
+        w[a] = h
+        r = _exp_so3(w[None, :])[0] @ m[:3, :3]
+        d = rpy_angles(r) - base
+        d = (d + np.pi) % (2 * np.pi) - np.pi
+        jac[:, a] = d / h
+    cov = jac @ cov_w @ jac.T
+    sig = np.degrees(np.sqrt(np.maximum(np.diag(cov), 0.0)))
+    # rpy_angles returns (yaw, pitch, roll); report [roll, pitch, yaw]
+    return (float(sig[2]), float(sig[1]), float(sig[0]))
+
+
+@dataclass(frozen=True, eq=False)
+class _MarginalCov:
+    cols: Array  # (n, q) columns of H⁻¹ for the pose and global parameters
+    first: int  # parameter index of column 0
+
+    def pose_block(self, j: int) -> Array:
+        a = 6 * j
+        return np.asarray(self.cols[self.first + a : self.first + a + 6, a : a + 6])
+
+    def scalar_sigma(self, index: int) -> float:
+        q = index - self.first
+        return float(math.sqrt(max(float(self.cols[index, q]), 0.0)))
+
+
+def _marginal_covariance(jac: Any, lay: _Layout) -> _MarginalCov:
+    """Columns of (JᵀJ)⁻¹ for every non-knot parameter."""
+    import scipy.sparse.linalg as spla
+
+    h = (jac.T @ jac).tocsc()
+    n = lay.n
+    first = lay.pose0
+    q = n - first
+    rhs = np.zeros((n, q))
+    rhs[first + np.arange(q), np.arange(q)] = 1.0
+    try:
+        lu = spla.splu(h, permc_spec="COLAMD")
+        cols = lu.solve(rhs)
+    except RuntimeError as exc:
+        raise CalibrationError(
+            "joint: the problem is degenerate (singular normal equations): a sensor's "
+            "detections do not constrain its pose (ball held still, or on one line?)"
+        ) from exc
+    own = cols[first + np.arange(q), np.arange(q)]
+    if not np.all(np.isfinite(cols)) or np.any(own <= 0.0):
+        raise CalibrationError(
+            "joint: the problem is degenerate (the normal equations are not positive "
+            "definite): a sensor's detections do not constrain its pose or clock"
+        )
+    return _MarginalCov(np.asarray(cols, dtype=np.float64), first)
+
+
+def _diagnostic_warnings(
+    sensors: Mapping[str, JointSensor],
+    names: Sequence[str],
+    opt: JointOptions,
+    reference: str,
+    tracks: Mapping[str, CentreTrack],
+    radius_free: bool,
+    rho: float,
+    r0: float,
+    radius_sigma: float | None,
+) -> list[str]:
+    out: list[str] = []
+    for name in names[1:]:
+        s = sensors[name]
+        period_ms = _period_ms(tracks[name])
+        if s.implied_time_offset_ms is not None and s.implied_time_offset_sigma_ms is not None:
+            d, sig = s.implied_time_offset_ms, s.implied_time_offset_sigma_ms
+            if abs(d) > max(4.0 * sig, 0.1 * period_ms):
+                out.append(
+                    f"{name}: residuals follow the ball's velocity as a clock offset would "
+                    f"(at least {d:+.1f} ms, ±{sig:.1f}, against {reference}); rerun with "
+                    "--time-offsets estimate"
+                )
+        poorly_timed = (
+            opt.estimate_time_offsets
+            and s.time_offset_sigma_ns is not None
+            and 3e-6 * s.time_offset_sigma_ns > 0.25 * period_ms
+        )
+        if poorly_timed and s.time_offset_sigma_ns is not None:
+            out.append(
+                f"{name}: clock offset poorly identifiable (1 sigma "
+                f"{s.time_offset_sigma_ns / 1e6:.1f} ms; ball too slow or too little "
+                "motion in this sensor's view)"
+            )
+        if (
+            s.depth_scale is not None
+            and s.depth_scale_sigma is not None
+            and abs(s.depth_scale - 1.0) > 0.01
+        ):
+            out.append(
+                f"{name}: depth reads {100 * (s.depth_scale - 1):+.2f} % "
+                f"(depth scale {s.depth_scale:.4f} ± {s.depth_scale_sigma:.4f}, estimated "
+                "and corrected)"
+            )
+        if s.whitened_rms > 3.0:
+            out.append(
+                f"{name}: residuals {s.whitened_rms:.1f}x the detector's covariance after "
+                "rescaling (model misfit)"
+            )
+    if radius_free and radius_sigma is not None and abs(rho - 1.0) > 0.005:
+        out.append(
+            f"ball radius estimated {rho * r0 * 1e3:.2f} ± {radius_sigma * 1e3:.2f} mm "
+            f"(the detector assumed {r0 * 1e3:.2f} mm, {100 * (rho - 1):+.2f} %)"
+        )
+    return out
+
+
+def _period_ms(track: CentreTrack) -> float:
+    if len(track) < 2:
+        return 33.0
+    return float(np.median(np.diff(track.stamps_ns))) / 1e6
+
+
+def _consistency(
+    sensors: Mapping[str, JointSensor],
+    reference: str,
+    pair_fits: Mapping[tuple[str, str], tuple[Array, int, float, Array, Array]],
+) -> list[PairConsistency]:
+    """Direct pairs vs the joint result, worst (largest ratio) first."""
+
+    def pose(n: str) -> Array:
+        return np.eye(4) if n == reference else sensors[n].ref_from_sensor
+
+    out: list[PairConsistency] = []
+    for (a, b), (a_from_b, n_pts, rms_m, centroid_b, spread) in pair_fits.items():
+        if (a != reference and a not in sensors) or (b != reference and b not in sensors):
+            continue
+        joint_ab = invert(pose(a)) @ pose(b)
+        diff = invert(a_from_b) @ joint_ab
+        d_rot = float(np.degrees(np.linalg.norm(_log_so3(diff[:3, :3]))))
+        # the translations compared at the origin of b: lever arm of the rotation error
+        d_t = float(1e3 * np.linalg.norm(a_from_b[:3, 3] - joint_ab[:3, 3]))
+        n_eff = max(n_pts, 1)
+        spread_rms = float(np.sqrt(np.mean(np.asarray(spread) ** 2)))
+        sig_rot = rms_m / (math.sqrt(n_eff) * max(spread_rms, 1e-6))
+        lever = float(np.linalg.norm(centroid_b))
+        sig_t = math.sqrt(rms_m**2 / n_eff + (lever * sig_rot) ** 2)
+        out.append(
+            PairConsistency(
+                parent=a,
+                child=b,
+                n_common=n_pts,
+                d_rot_deg=d_rot,
+                d_t_mm=d_t,
+                sigma_rot_deg=math.degrees(sig_rot),
+                sigma_t_mm=1e3 * sig_t,
+            )
+        )
+    out.sort(key=lambda p: -p.ratio)
+    return out
