@@ -54,6 +54,14 @@ CHI2_3_MEDIAN = 2.365973884375338
 """Median of the χ² distribution with 3 degrees of freedom."""
 COV_FLOOR_M2 = (1e-4) ** 2
 """Added to each covariance's diagonal (0.1 mm): keeps a degenerate one invertible."""
+TRACK_PRIOR_PER_M = 1e-3
+"""Weight (1/m) of a weak prior tying consecutive ball knots: it only keeps a knot that no
+detection constrains (a clock update moved its detections off it) from making the
+normal equations singular; its pull on a constrained knot is ~1e-10 of a detection's."""
+MIN_NOISE_SCALE = 1e-3
+OFFSET_SCANS = 2
+"""Clock grid searches (each followed by a fresh start) before the solve proper."""
+"""Variance components never rate a sensor more than 1000x better than its covariances."""
 ISOTROPIC_SIGMA_M = 0.01
 """Per-axis σ assumed for a track without covariances (its noise scale is then estimated)."""
 
@@ -471,7 +479,7 @@ class _Layout:
 
 @dataclass(frozen=True, eq=False)
 class _Eval:
-    r: Array  # (3N,) whitened, weighted residuals
+    r: Array  # (3N [+ 3(K-1) track prior],) whitened, weighted residuals
     e_m: Array  # (N, 3) prediction − measurement, sensor frame (m)
     maha: Array  # (N,) ‖W e‖ (unscaled by σₛ, unweighted)
     jac: Any  # scipy.sparse csr (3N, n), or None without the Jacobian
@@ -489,6 +497,7 @@ def _evaluate(
     lay: _Layout,
     with_jac: bool,
     all_offset_cols: bool = False,
+    prior: bool = True,
 ) -> tuple[_Eval, Array | None]:
     """Residuals (and the sparse Jacobian) at ``st``.
 
@@ -517,6 +526,9 @@ def _evaluate(
     we = np.einsum("nij,nj->ni", obs.whitener, e)
     maha = np.linalg.norm(we, axis=1)
     r = (we * row_scale[:, None]).ravel()
+    nk = st.knots_m.shape[0]
+    if prior and nk > 1:
+        r = np.concatenate([r, TRACK_PRIOR_PER_M * (st.knots_m[:-1] - st.knots_m[1:]).ravel()])
     if not with_jac and not all_offset_cols:
         return _Eval(r, e, maha, None), None
     eye = np.eye(3)
@@ -529,7 +541,7 @@ def _evaluate(
     off_cols = None
     if all_offset_cols:
         dr_dd = -np.einsum("nij,nj->ni", art, vel)  # (N, 3)
-        off_cols = np.zeros((3 * s.size, st.rot.shape[0]))
+        off_cols = np.zeros((r.size, st.rot.shape[0]))
         rows = np.arange(3 * s.size)
         off_cols[rows, np.repeat(s, 3)] = dr_dd.ravel()
     if not with_jac:
@@ -582,9 +594,20 @@ def _evaluate(
         dh = np.where(dep[:, None], -(k * r0_m)[:, None] * u, -p / (st.rho * st.rho))
         dr = row_scale[:, None] * np.einsum("nij,nj->ni", obs.whitener, dh)
         add(dr[:, :, None], np.full((nobs, 1), lay.radius_col, dtype=np.intp), allm)
+    n_rows = 3 * nobs
+    if prior and nk > 1:
+        rows_p = n_rows + np.arange(3 * (nk - 1))
+        cols_p = np.arange(3 * (nk - 1))
+        blocks_r += [rows_p, rows_p]
+        blocks_c += [cols_p, cols_p + 3]
+        blocks_v += [
+            np.full(rows_p.size, TRACK_PRIOR_PER_M),
+            np.full(rows_p.size, -TRACK_PRIOR_PER_M),
+        ]
+        n_rows += 3 * (nk - 1)
     jac = sp.csr_matrix(
         (np.concatenate(blocks_v), (np.concatenate(blocks_r), np.concatenate(blocks_c))),
-        shape=(3 * nobs, lay.n),
+        shape=(n_rows, lay.n),
     )
     return _Eval(r, e, maha, jac), off_cols
 
@@ -687,6 +710,40 @@ def joint_solve(
     Raises :class:`CalibrationError` when a sensor is not connected to the reference
     or the problem is degenerate.
     """
+    return _joint_solve(
+        tracks,
+        reference,
+        detector_radius_m=detector_radius_m,
+        depth_sensors=depth_sensors,
+        initial=initial,
+        initial_time_offsets_ns=initial_time_offsets_ns,
+        focal_px=focal_px,
+        pair_fits=pair_fits,
+        options=options,
+        min_pair_points=min_pair_points,
+        tolerance_ns=tolerance_ns,
+        _scans=OFFSET_SCANS,
+        _warnings=[],
+    )
+
+
+def _joint_solve(
+    tracks: Mapping[str, CentreTrack],
+    reference: str,
+    *,
+    detector_radius_m: float,
+    depth_sensors: Sequence[str],
+    initial: Mapping[str, Array] | None,
+    initial_time_offsets_ns: Mapping[str, int] | None,
+    focal_px: Mapping[str, float] | None,
+    pair_fits: Mapping[tuple[str, str], tuple[Array, int, float, Array, Array]] | None,
+    options: JointOptions | None,
+    min_pair_points: int,
+    tolerance_ns: int,
+    _scans: int,
+    _warnings: list[str],
+) -> JointResult:
+    """:func:`joint_solve`; ``_scans``: clock grid searches still to do before solving."""
     opt = options or JointOptions()
     if reference not in tracks:
         raise CalibrationError(f"joint: reference sensor {reference!r} has no track")
@@ -698,7 +755,7 @@ def joint_solve(
         raise CalibrationError(f"joint: {', '.join(empty)}: no detections")
     if len(names) < 2:
         raise CalibrationError("joint: calibration needs at least two sensors")
-    warnings: list[str] = []
+    warnings: list[str] = list(_warnings)
     n_s = len(names)
     depth_set = set(depth_sensors)
     unknown_depth = depth_set - set(names)
@@ -797,31 +854,10 @@ def joint_solve(
     # inverted at the initial radius / scale), median per nearest knot
     ka, kb, valid = _bracket(tau0_ns.astype(np.float64), knots_ns, opt.merge_ns, opt.max_gap_ns)
     n_invalid = int((~valid).sum())
-    c_obs = obs.centre_m
-    rng_m = np.linalg.norm(c_obs, axis=1)
-    c_true = np.where(
-        obs.is_depth[:, None],
-        c_obs
-        / np.maximum(rng_m, 1e-9)[:, None]
-        * (rng_m + (rho0 - 1.0) * detector_radius_m)[:, None],
-        c_obs * rho0,
+    rng_m = np.linalg.norm(obs.centre_m, axis=1)
+    knots0, lam0, in_ref = _initial_track(
+        obs, tau0_ns, knots_ns, ka, kb, valid, rot0, trans0, rho0, detector_radius_m
     )
-    in_ref = np.einsum("nij,nj->ni", rot0[obs.sensor], c_true) + trans0[obs.sensor]
-    span0 = (knots_ns[kb] - knots_ns[ka]).astype(np.float64)
-    lam0 = np.where(span0 > 0, (tau0_ns - knots_ns[ka]) / np.where(span0 > 0, span0, 1.0), 0.0)
-    nearest = np.where(lam0 < 0.5, ka, kb)
-    knots0 = np.full((knots_ns.size, 3), np.nan)
-    order = np.argsort(nearest[valid], kind="stable")
-    nv, pv = nearest[valid][order], in_ref[valid][order]
-    if nv.size:
-        cuts = np.flatnonzero(np.diff(nv)) + 1
-        for grp_k, grp_p in zip(np.split(nv, cuts), np.split(pv, cuts), strict=True):
-            knots0[grp_k[0]] = np.median(grp_p, axis=0)
-    have = np.isfinite(knots0[:, 0])
-    if not have.any():
-        raise CalibrationError("joint: no detection could be placed on the ball track")
-    for dim in range(3):
-        knots0[~have, dim] = np.interp(knot_s[~have], knot_s[have], knots0[have, dim])
     x_init = knots0[ka] + lam0[:, None] * (knots0[kb] - knots0[ka])
     err_init = np.linalg.norm(in_ref - x_init, axis=1)
     gross = np.zeros(obs.sensor.size, dtype=bool)
@@ -862,7 +898,11 @@ def joint_solve(
     sel = np.flatnonzero(usable)
 
     def make_eval(
-        ka_: IntArray, kb_: IntArray, row_scale: Array
+        ka_: IntArray,
+        kb_: IntArray,
+        row_scale: Array,
+        sel: IntArray = sel,
+        lay: _Layout = lay,
     ) -> Callable[[_State, bool], _Eval]:
         sub = _Obs(
             obs.sensor[sel],
@@ -873,13 +913,19 @@ def joint_solve(
         )
 
         def ev(state: _State, with_jac: bool) -> _Eval:
+            ka_s, kb_s = ka_[sel], kb_[sel]
+            if lay.offset_sensors:
+                # the knots bracketing each detection follow its clock: the track is
+                # interpolated, never extrapolated, at every trial offset
+                tau_ns = tau0_ns[sel].astype(np.float64) - state.delta_s[sub.sensor] * 1e9
+                ka_s, kb_s, _ = _bracket(tau_ns, knots_ns, opt.merge_ns, opt.max_gap_ns)
             out, _ = _evaluate(
                 state,
                 sub,
                 tau0_s[sel],
                 knot_s,
-                ka_[sel],
-                kb_[sel],
+                ka_s,
+                kb_s,
                 row_scale[sel],
                 detector_radius_m,
                 lay,
@@ -888,6 +934,73 @@ def joint_solve(
             return out
 
         return ev
+
+    def scan_offsets() -> None:
+        """Each sensor's clock offset by a grid search against the ball track of the
+        others (its pose refitted at every offset): a start the solve cannot miss."""
+        knots_only = _Layout(len(knots_ns), (), (), (), False)
+        tau_now = tau0_ns.astype(np.float64) - st.delta_s[obs.sensor] * 1e9
+        ka_n, kb_n, _ = _bracket(tau_now, knots_ns, opt.merge_ns, opt.max_gap_ns)
+        step_ns = 2_000_000
+        grid = np.arange(-opt.max_time_offset_ns, opt.max_time_offset_ns + 1, step_ns)
+        for i in lay.offset_sensors:
+            others = np.flatnonzero(usable & (obs.sensor != i))
+            mine = np.flatnonzero(usable & (obs.sensor == i))
+            rs = np.sqrt(robust_w) / sigma_s[obs.sensor]
+            track, _ = _levenberg_marquardt(
+                st.copy(), make_eval(ka_n, kb_n, rs, others, knots_only), knots_only, 10
+            )
+            costs = np.full(grid.size, np.inf)
+            base = tau0_ns[mine].astype(np.float64)
+            for g_i, off in enumerate(grid):
+                costs[g_i] = _offset_cost(
+                    track.knots_m,
+                    knots_ns,
+                    base - (st.delta_s[i] * 1e9 + off),
+                    obs.centre_m[mine],
+                    obs.whitener[mine],
+                    bool(obs.is_depth[mine][0]) if mine.size else False,
+                    st.rot[i],
+                    st.trans[i],
+                    st.rho,
+                    float(st.kscale[i]),
+                    detector_radius_m,
+                    opt.merge_ns,
+                    opt.max_gap_ns,
+                    float(sigma_s[i]),
+                )
+            if not np.isfinite(costs).any():
+                continue
+            kbest = int(np.argmin(costs))
+            best = float(grid[kbest])
+            if 0 < kbest < grid.size - 1 and np.all(np.isfinite(costs[kbest - 1 : kbest + 2])):
+                c0, c1, c2 = costs[kbest - 1 : kbest + 2]
+                den = c0 - 2 * c1 + c2
+                if den > 0:
+                    best += 0.5 * step_ns * (c0 - c2) / den
+            st.delta_s[i] += best * 1e-9
+
+    if opt.estimate_time_offsets and _scans > 0:
+        # clocks by a grid search against the others' ball track, then the whole solve
+        # afresh at those clocks: the ball knots, the poses and the outlier gate were all
+        # set up with the clocks wrong (knots split in two where stamps no longer merge)
+        scan_offsets()
+        scanned = {n: int(off0[i] + round(st.delta_s[i] * 1e9)) for i, n in enumerate(names)}
+        return _joint_solve(
+            tracks,
+            reference,
+            detector_radius_m=detector_radius_m,
+            depth_sensors=depth_sensors,
+            initial=None,
+            initial_time_offsets_ns=scanned,
+            focal_px=focal_px,
+            pair_fits=pair_fits,
+            options=opt,
+            min_pair_points=min_pair_points,
+            tolerance_ns=tolerance_ns,
+            _scans=_scans - 1,
+            _warnings=[],
+        )
 
     for rounds in range(1, opt.max_rounds + 1):
         if opt.estimate_time_offsets:
@@ -911,11 +1024,17 @@ def joint_solve(
         new_sigma = sigma_s.copy()
         if opt.variance_components:
             red = _redundancy(st, obs, tau0_s, knot_s, ka, kb, row_scale, usable, detector_radius_m)
-            q = ev_all.maha**2 * 3.0 / np.maximum(red, 0.05)
+            # Förstner: σ² = Σ r² / Σ redundancy over the detections that other sensors
+            # check (a detection alone on its knot has redundancy ~0 and says nothing
+            # about its noise); squared residuals winsorised at the robust-loss threshold
             for i in range(n_s):
-                m = q[usable & (obs.sensor == i)]
-                if m.size >= 3:
-                    new_sigma[i] = max(math.sqrt(float(np.median(m)) / CHI2_3_MEDIAN), 1e-6)
+                sel_i = usable & (obs.sensor == i) & (red > 0.3)
+                if int(sel_i.sum()) < 10:
+                    continue
+                cap = 3.0 * (opt.loss_scale * sigma_s[i]) ** 2
+                m2 = np.minimum(ev_all.maha[sel_i] ** 2, cap)
+                var = float(m2.sum()) / float(red[sel_i].sum())
+                new_sigma[i] = max(math.sqrt(var), MIN_NOISE_SCALE)
         z = ev_all.maha / new_sigma[obs.sensor]
         k = opt.loss_scale
         if opt.loss == "huber":
@@ -1054,6 +1173,111 @@ def joint_solve(
     )
 
 
+def _initial_track(
+    obs: _Obs,
+    tau_ns: npt.NDArray[np.int64] | Array,
+    knots_ns: npt.NDArray[np.int64],
+    ka: IntArray,
+    kb: IntArray,
+    valid: npt.NDArray[np.bool_],
+    rot: Array,
+    trans: Array,
+    rho: float,
+    r0_m: float,
+) -> tuple[Array, Array, Array]:
+    """(knots (K, 3), λ (N,), detections in the reference frame (N, 3)) at given poses:
+    every detection's model inverted, the median of those nearest each knot, knots
+    without any interpolated from their neighbours."""
+    c_obs = obs.centre_m
+    rng_m = np.linalg.norm(c_obs, axis=1)
+    c_true = np.where(
+        obs.is_depth[:, None],
+        c_obs / np.maximum(rng_m, 1e-9)[:, None] * (rng_m + (rho - 1.0) * r0_m)[:, None],
+        c_obs * rho,
+    )
+    in_ref = np.einsum("nij,nj->ni", rot[obs.sensor], c_true) + trans[obs.sensor]
+    span0 = (knots_ns[kb] - knots_ns[ka]).astype(np.float64)
+    lam0 = np.where(span0 > 0, (tau_ns - knots_ns[ka]) / np.where(span0 > 0, span0, 1.0), 0.0)
+    nearest = np.where(lam0 < 0.5, ka, kb)
+    knots0 = np.full((knots_ns.size, 3), np.nan)
+    order = np.argsort(nearest[valid], kind="stable")
+    nv, pv = nearest[valid][order], in_ref[valid][order]
+    if nv.size:
+        cuts = np.flatnonzero(np.diff(nv)) + 1
+        for grp_k, grp_p in zip(np.split(nv, cuts), np.split(pv, cuts), strict=True):
+            knots0[grp_k[0]] = np.median(grp_p, axis=0)
+    have = np.isfinite(knots0[:, 0])
+    if not have.any():
+        raise CalibrationError("joint: no detection could be placed on the ball track")
+    kt = knots_ns.astype(np.float64)
+    for dim in range(3):
+        knots0[~have, dim] = np.interp(kt[~have], kt[have], knots0[have, dim])
+    return knots0, np.asarray(lam0, dtype=np.float64), np.asarray(in_ref, dtype=np.float64)
+
+
+def _offset_cost(
+    knots_m: Array,
+    knots_ns: npt.NDArray[np.int64],
+    tau_ns: Array,
+    centre_m: Array,
+    whitener: Array,
+    is_depth: bool,
+    rot: Array,
+    trans: Array,
+    rho: float,
+    kscale: float,
+    r0_m: float,
+    merge_ns: int,
+    max_gap_ns: int,
+    noise_scale: float,
+) -> float:
+    """Robust cost (Cauchy at 3σ) of one sensor's detections at true times ``tau_ns``
+    against a fixed ball track, after refitting its pose (4 Gauss–Newton steps); inf
+    with fewer than 6 detections on the track."""
+    ka, kb, valid = _bracket(tau_ns, knots_ns, merge_ns, max_gap_ns)
+    if int(valid.sum()) < 6:
+        return float("inf")
+    k = knots_ns.astype(np.float64)
+    span = k[kb] - k[ka]
+    lam = np.where(span > 0, (tau_ns - k[ka]) / np.where(span > 0, span, 1.0), 0.0)
+    x = knots_m[ka] + lam[:, None] * (knots_m[kb] - knots_m[ka])
+    x, c, w = x[valid], centre_m[valid], whitener[valid]
+    eye = np.eye(3)
+    cost = float("inf")
+    for it in range(5):
+        p = (x - trans) @ rot
+        n = np.linalg.norm(p, axis=1)
+        u = p / np.maximum(n, 1e-9)[:, None]
+        if is_depth:
+            g = kscale * (n - rho * r0_m) + r0_m
+            pred = u * g[:, None]
+            uu = np.einsum("ni,nj->nij", u, u)
+            m = (g / np.maximum(n, 1e-9))[:, None, None] * (eye - uu) + kscale * uu
+        else:
+            pred = p / rho
+            m = np.broadcast_to(eye / rho, (p.shape[0], 3, 3))
+        r = np.einsum("nij,nj->ni", w, pred - c)
+        m2 = np.einsum("ni,ni->n", r, r)
+        scale2 = 9.0 * noise_scale**2
+        cost = float(np.sum(np.log1p(m2 / scale2)) * scale2)
+        if it == 4:
+            break
+        a = np.einsum("nij,njk->nik", w, m)
+        art = a @ rot.T
+        jac = np.concatenate([-art, np.einsum("nij,njk->nik", a, _skew(p))], axis=2)
+        h = np.einsum("nki,nkj->ij", jac, jac)
+        grad = np.einsum("nki,nk->i", jac, r)
+        try:
+            dx = -np.linalg.solve(h + 1e-9 * np.trace(h) * np.eye(6), grad)
+        except np.linalg.LinAlgError:
+            break
+        trans = trans + dx[:3]
+        rot = rot @ _exp_so3(dx[None, 3:])[0]
+    # the cost is compared across offsets: normalise by a common scale (the median at
+    # this offset would reward offsets that fit only a few detections)
+    return float(cost / max(int(valid.sum()), 1) * centre_m.shape[0])
+
+
 def _redundancy(
     st: _State,
     obs: _Obs,
@@ -1076,7 +1300,7 @@ def _redundancy(
     lay0 = _Layout(
         n_knots=knot_s.size, pose_sensors=(), scale_sensors=(), offset_sensors=(), radius=False
     )
-    ev, _ = _evaluate(st, obs, tau0_s, knot_s, ka, kb, row_scale, r0_m, lay0, True)
+    ev, _ = _evaluate(st, obs, tau0_s, knot_s, ka, kb, row_scale, r0_m, lay0, True, prior=False)
     jac = ev.jac.tocsr()
     jac = jac.multiply(np.repeat(usable.astype(np.float64), 3)[:, None]).tocsr()
     h = (jac.T @ jac).tocsr()

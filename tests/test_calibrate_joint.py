@@ -1,0 +1,317 @@
+"""calibrate.joint: the joint solve against synthetic ground truth (known answers)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import numpy.typing as npt
+import pytest
+import yaml
+
+from calibrate import (
+    CalibrationError,
+    CentreTrack,
+    JointOptions,
+    calibrate_rig,
+    calibration_document,
+    joint_solve,
+    simulate_rig_tracks,
+)
+from calibrate.transforms import from_xyz_rpy, invert
+
+Array = npt.NDArray[np.float64]
+D = np.radians
+POSES: dict[str, Array] = {
+    "rgb": np.eye(4),
+    "mono": from_xyz_rpy(0.45, 0.05, 0.10, D(1.5), D(-12.0), D(2.0)),
+    "ir": from_xyz_rpy(-0.50, -0.10, 0.15, D(-2.0), D(13.0), D(-3.0)),
+    "depth": from_xyz_rpy(0.95, -0.35, 0.35, D(3.0), D(-22.0), D(-6.0)),
+}
+DEPTH = ("depth",)
+R0 = 0.12
+
+
+def _err(est: Array, true: Array) -> tuple[float, float]:
+    """(rotation error deg, translation error mm)."""
+    d = est[:3, :3] @ true[:3, :3].T
+    ang = float(np.degrees(np.arccos(np.clip((np.trace(d) - 1.0) / 2.0, -1.0, 1.0))))
+    return ang, float(1e3 * np.linalg.norm(est[:3, 3] - true[:3, 3]))
+
+
+def _perturbed(poses: dict[str, Array], seed: int) -> dict[str, Array]:
+    rng = np.random.default_rng(seed)
+    out = {}
+    for n, p in poses.items():
+        if n == "rgb":
+            continue
+        d = from_xyz_rpy(*rng.normal(0, 0.02, 3), *rng.normal(0, 0.01, 3))
+        out[n] = p @ d
+    return out
+
+
+def test_noise_free_is_exact_with_every_unknown() -> None:
+    """No noise, radius 2.5 % off, depth 3 % long, clocks ±30 ms: everything recovered."""
+    tracks, _, _ = simulate_rig_tracks(
+        POSES,
+        depth_sensors=DEPTH,
+        bearing_sigma_rad=0.0,
+        range_sigma_rel=0.0,
+        depth_sigma_m=0.0,
+        radius_scale=1.025,
+        depth_scale={"depth": 1.03},
+        clock_offset_ns={"mono": 30_000_000, "ir": -30_000_000},
+        seed=0,
+    )
+    opts = JointOptions(estimate_radius=True, estimate_time_offsets=True)
+    # radius is estimated with depth's scale fixed; estimate the scale with the radius known
+    res = joint_solve(
+        tracks,
+        "rgb",
+        detector_radius_m=R0,
+        depth_sensors=DEPTH,
+        initial=_perturbed(POSES, 1),
+        initial_time_offsets_ns={"mono": 27_000_000, "ir": -26_000_000},
+        options=JointOptions(
+            radius_m=1.025 * R0, estimate_depth_scale=True, estimate_time_offsets=True
+        ),
+    )
+    for name, s in res.sensors.items():
+        np.testing.assert_allclose(s.ref_from_sensor, POSES[name], atol=1e-6)
+    assert res.sensors["depth"].depth_scale == pytest.approx(1.03, abs=1e-6)
+    assert res.sensors["mono"].time_offset_ns == pytest.approx(30_000_000, abs=1_000)
+    assert res.sensors["ir"].time_offset_ns == pytest.approx(-30_000_000, abs=1_000)
+    # radius estimated (depth scale 1): a radius fault alone
+    tracks, _, _ = simulate_rig_tracks(
+        POSES,
+        depth_sensors=DEPTH,
+        bearing_sigma_rad=0.0,
+        range_sigma_rel=0.0,
+        depth_sigma_m=0.0,
+        radius_scale=1.025,
+        seed=0,
+    )
+    res = joint_solve(
+        tracks,
+        "rgb",
+        detector_radius_m=R0,
+        depth_sensors=DEPTH,
+        initial=_perturbed(POSES, 2),
+        options=opts,
+    )
+    assert res.radius_m == pytest.approx(1.025 * R0, abs=1e-8)
+    for name, s in res.sensors.items():
+        np.testing.assert_allclose(s.ref_from_sensor, POSES[name], atol=1e-6)
+
+
+def test_relabelled_and_re_referenced_rig_gives_the_same_answer() -> None:
+    tracks, _, _ = simulate_rig_tracks(POSES, depth_sensors=DEPTH, seed=3)
+    base = joint_solve(tracks, "rgb", detector_radius_m=R0, depth_sensors=DEPTH)
+    # sensor order does not matter
+    shuffled = {n: tracks[n] for n in ("rgb", "depth", "ir", "mono")}
+    again = joint_solve(shuffled, "rgb", detector_radius_m=R0, depth_sensors=DEPTH)
+    for n, s in base.sensors.items():
+        np.testing.assert_allclose(again.sensors[n].ref_from_sensor, s.ref_from_sensor, atol=1e-7)
+    # another reference: the same rig, expressed in mono's frame
+    other = joint_solve(tracks, "mono", detector_radius_m=R0, depth_sensors=DEPTH)
+    mono_from_rgb = other.sensors["rgb"].ref_from_sensor
+    for n, s in base.sensors.items():
+        if n == "mono":
+            continue
+        expect = invert(base.sensors["mono"].ref_from_sensor) @ s.ref_from_sensor
+        rot, t = _err(other.sensors[n].ref_from_sensor, expect)
+        assert rot < 1e-5 and t < 1e-4, (n, rot, t)
+    rot, t = _err(invert(mono_from_rgb), base.sensors["mono"].ref_from_sensor)
+    assert rot < 1e-5 and t < 1e-4
+
+
+def test_unconnected_sensor_is_a_clear_error() -> None:
+    n = 300
+    vis = {"ir": np.arange(n) < 0}  # ir never sees the ball
+    tracks, _, _ = simulate_rig_tracks(POSES, depth_sensors=DEPTH, visible=vis, seed=0, n_points=n)
+    tracks["ir"] = CentreTrack(
+        "ir", np.array([1, 2, 3], dtype=np.int64), np.ones((3, 3)), np.tile(np.eye(3), (3, 1, 1))
+    )
+    with pytest.raises(CalibrationError, match=r"ir: not connected to rgb"):
+        joint_solve(tracks, "rgb", detector_radius_m=R0, depth_sensors=DEPTH)
+
+
+@pytest.mark.parametrize("seed", range(5))
+def test_anisotropic_noise_joint_beats_spw(seed: int) -> None:
+    """Range noise 0.4 % (16 mm at 4 m), bearing 0.1 mrad: the joint solve uses the
+    anisotropy, SPW cannot."""
+    tracks, _, _ = simulate_rig_tracks(POSES, depth_sensors=DEPTH, seed=seed)
+    calib = calibrate_rig(
+        tracks,
+        "rgb",
+        method="joint",
+        association="interpolate",
+        refine_rule="chauvenet",
+        depth_sensors=DEPTH,
+        detector_radius_m=R0,
+    )
+    for name, s in calib.sensors.items():
+        rot_j, t_j = _err(s.ref_from_sensor["joint"], POSES[name])
+        assert rot_j < 0.05 and t_j < 2.0, (name, rot_j, t_j)
+    worst_spw = max(_err(s.ref_from_sensor["spw"], POSES[n])[1] for n, s in calib.sensors.items())
+    worst_joint = max(
+        _err(s.ref_from_sensor["joint"], POSES[n])[1] for n, s in calib.sensors.items()
+    )
+    assert worst_joint < 0.5 * worst_spw
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_radius_depth_scale_and_clocks_recovered(seed: int) -> None:
+    tracks, _, _ = simulate_rig_tracks(POSES, depth_sensors=DEPTH, radius_scale=1.025, seed=seed)
+    res = joint_solve(
+        tracks,
+        "rgb",
+        detector_radius_m=R0,
+        depth_sensors=DEPTH,
+        options=JointOptions(estimate_radius=True),
+    )
+    assert abs(res.radius_m / (1.025 * R0) - 1.0) < 0.002
+    assert res.radius_sigma_m is not None and res.radius_sigma_m < 0.001 * R0
+    for name, s in res.sensors.items():
+        rot, t = _err(s.ref_from_sensor, POSES[name])
+        assert rot < 0.05 and t < 2.0, (name, rot, t)
+    tracks, _, _ = simulate_rig_tracks(
+        POSES, depth_sensors=DEPTH, depth_scale={"depth": 1.03}, seed=seed
+    )
+    res = joint_solve(
+        tracks,
+        "rgb",
+        detector_radius_m=R0,
+        depth_sensors=DEPTH,
+        options=JointOptions(estimate_depth_scale=True),
+    )
+    k = res.sensors["depth"].depth_scale
+    assert k is not None and abs(k / 1.03 - 1.0) < 0.001
+    assert any("depth reads +3.0" in w for w in res.warnings)
+    offsets = {"mono": 30_000_000, "ir": -30_000_000}
+    tracks, _, _ = simulate_rig_tracks(
+        POSES, depth_sensors=DEPTH, clock_offset_ns=offsets, seed=seed
+    )
+    res = joint_solve(
+        tracks,
+        "rgb",
+        detector_radius_m=R0,
+        depth_sensors=DEPTH,
+        options=JointOptions(estimate_time_offsets=True),
+    )
+    period_ns = 33_333_333
+    for name, off in offsets.items():
+        got = res.sensors[name].time_offset_ns
+        assert got is not None and abs(got - off) < 0.1 * period_ns, (name, got)
+    for name, s in res.sensors.items():
+        rot, t = _err(s.ref_from_sensor, POSES[name])
+        assert rot < 0.05 and t < 2.0, (name, rot, t)
+
+
+def test_unestimated_clock_offset_is_warned_not_silent() -> None:
+    tracks, _, _ = simulate_rig_tracks(
+        POSES, depth_sensors=DEPTH, clock_offset_ns={"mono": 30_000_000}, seed=0
+    )
+    res = joint_solve(tracks, "rgb", detector_radius_m=R0, depth_sensors=DEPTH)
+    assert any(w.startswith("mono: residuals follow the ball's velocity") for w in res.warnings)
+    assert not any(w.startswith("ir: residuals follow") for w in res.warnings)
+
+
+def test_radius_without_depth_is_not_estimated_and_says_so() -> None:
+    cams = {n: p for n, p in POSES.items() if n != "depth"}
+    tracks, _, _ = simulate_rig_tracks(cams, seed=0)
+    res = joint_solve(
+        tracks, "rgb", detector_radius_m=R0, options=JointOptions(estimate_radius=True)
+    )
+    assert not res.radius_estimated and res.radius_m == R0
+    assert any("radius not estimable without a depth sensor" in w for w in res.warnings)
+
+
+def test_uncertainty_is_honest_over_seeds() -> None:
+    """Normalised errors (true error / reported 1σ, per component) fall in the 1/2/3σ
+    bands at 68/95/99.7 % within ±10 points over 20 seeds × 3 sensors × 6 components."""
+    z = []
+    for seed in range(20):
+        tracks, _, _ = simulate_rig_tracks(POSES, depth_sensors=DEPTH, seed=100 + seed)
+        res = joint_solve(tracks, "rgb", detector_radius_m=R0, depth_sensors=DEPTH)
+        for n, s in res.sensors.items():
+            from scipy.spatial.transform import Rotation
+
+            e_rot = Rotation.from_matrix(s.ref_from_sensor[:3, :3] @ POSES[n][:3, :3].T)
+            err = np.r_[s.ref_from_sensor[:3, 3] - POSES[n][:3, 3], e_rot.as_rotvec()]
+            z.append(np.abs(err) / np.sqrt(np.diag(s.covariance)))
+    za = np.concatenate(z)
+    for k, expect in ((1, 68.3), (2, 95.4), (3, 99.7)):
+        assert abs(100 * float((za < k).mean()) - expect) <= 10.0, (k, (za < k).mean())
+
+
+def test_incomplete_overlap_corridor() -> None:
+    """5 cameras 1.2 m apart along a corridor, the middle one the reference; the ball
+    sweeps end to end and each camera sees it within 1.3 m of its axis, so the ends never
+    see it together. The joint solve chains through the neighbours."""
+    n = 600
+    poses = {f"c{i}": from_xyz_rpy(1.2 * (i - 2), 0.0, 0.0, 0.0, 0.0, 0.0) for i in range(5)}
+    k = np.arange(n)
+    x = -3.0 + 6.0 * (0.5 - 0.5 * np.cos(2 * np.pi * 2 * k / n))
+    truth = np.stack([x, 0.4 * np.sin(k * 0.05), 3.5 + 0.6 * np.sin(k * 0.031)], axis=1)
+    vis = {name: np.abs(x - p[0, 3]) < 1.3 for name, p in poses.items()}
+    assert not (vis["c0"] & vis["c4"]).any()
+    rng = np.random.default_rng(4)
+    stamps = k.astype(np.int64) * 33_333_333 + 1_000_000_000
+    tracks = {}
+    for name, pose in poses.items():
+        p = (invert(pose) @ np.c_[truth, np.ones(n)].T).T[:, :3]
+        d = np.linalg.norm(p, axis=1)
+        uu = np.einsum("ni,nj->nij", p / d[:, None], p / d[:, None])
+        cov = uu * ((0.004 * d) ** 2)[:, None, None]
+        cov += (np.eye(3) - uu) * ((1e-4 * d) ** 2)[:, None, None]
+        noise = np.einsum("nij,nj->ni", np.linalg.cholesky(cov), rng.normal(size=(n, 3)))
+        keep = vis[name]
+        tracks[name] = CentreTrack(name, stamps[keep], (p + noise)[keep], cov[keep])
+    res = joint_solve(tracks, "c2", detector_radius_m=R0)
+    for name, s in res.sensors.items():
+        true = invert(poses["c2"]) @ poses[name]
+        rot, terr = _err(s.ref_from_sensor, true)
+        # the far cameras sit at the end of a chain (1 sigma up to ~4 mm along x, 0.06 deg)
+        assert rot < 0.15 and terr < 8.0, (name, rot, terr)
+        t_err = np.abs(s.ref_from_sensor[:3, 3] - true[:3, 3])
+        assert np.all(t_err < 4.0 * np.sqrt(np.diag(s.covariance)[:3])), (name, t_err)
+    # the paper's procedure chains pairwise fits and is far worse on the far cameras
+    cal = calibrate_rig(tracks, "c2", association="interpolate", refine_rule="chauvenet")
+    far = max(_err(cal.sensors[n].final, invert(poses["c2"]) @ poses[n])[1] for n in ("c0", "c4"))
+    far_joint = max(
+        _err(res.sensors[n].ref_from_sensor, invert(poses["c2"]) @ poses[n])[1]
+        for n in ("c0", "c4")
+    )
+    assert far_joint < 0.5 * far
+
+
+def test_calibration_document_carries_the_joint_results(tmp_path: Path) -> None:
+    tracks, _, _ = simulate_rig_tracks(POSES, depth_sensors=DEPTH, radius_scale=1.02, seed=1)
+    calib = calibrate_rig(
+        tracks,
+        "rgb",
+        method="joint",
+        association="interpolate",
+        depth_sensors=DEPTH,
+        detector_radius_m=R0,
+        joint=JointOptions(estimate_radius=True),
+        focal_px={"rgb": 540.0, "mono": 620.0, "ir": 300.0},
+    )
+    doc = calibration_document(calib)
+    assert doc["method"] == "joint"
+    assert doc["ball_radius_m"] == pytest.approx(1.02 * R0, rel=0.002)
+    assert doc["ball_radius_sigma_m"] > 0 and doc["ball_radius_estimated"] is True
+    for s in doc["sensors"]:
+        assert s["method"] == "joint"
+        assert len(s["uncertainty"]["t_sigma_mm"]) == 3
+        assert all(v > 0 for v in s["uncertainty"]["rpy_sigma_deg"])
+        assert np.asarray(s["uncertainty"]["covariance_6x6"]).shape == (6, 6)
+        np.testing.assert_allclose(
+            s["parent_from_child"], s["methods"]["joint"]["parent_from_child"]
+        )
+    mono = next(s for s in doc["sensors"] if s["sensor"] == "mono")
+    assert mono["joint_residuals"]["bearing_rms_px"] > 0
+    depth = next(s for s in doc["sensors"] if s["sensor"] == "depth")
+    assert depth["joint_residuals"]["bearing_rms_px"] is None
+    (tmp_path / "c.yaml").write_text(yaml.safe_dump(doc))  # plain data, YAML-serialisable
