@@ -5,27 +5,52 @@ per-sensor values as ``key.SENSOR=value``; or the path of a YAML file holding
 the same keys as a mapping (per-sensor values as nested mappings)::
 
     drop=0.02,drop.ir=0.1,jitter_ms=1.5,offset_ms.depth=12,rate.ir=0.98,bursts=2,burst_s=1.5
+    radius_scale=1.025,depth_scale.depth=1.03
+
+or, as YAML::
+
+    drop: {"*": 0.02, ir: 0.1}
+    radius_scale: 1.025
+    depth_scale: {depth: 1.03}
 
 * ``drop``: probability that a frame is lost (never written);
 * ``jitter_ms``: std of Gaussian noise added to every timestamp;
 * ``offset_ms``: a constant clock offset (sensor clock = true time + offset);
 * ``rate``: frame-rate factor (actual rate = nominal x factor; 0.98 runs 2 % slow);
 * ``bursts``/``burst_s``/``burst_sensors``: how many windows (and how long) in which
-  the ball is hidden from some sensors (default: a random non-reference sensor each).
+  the ball is hidden from some sensors (default: a random non-reference sensor each);
+* ``radius_scale`` (global, in [0.5, 2]): the ball's TRUE radius is the rig's
+  ``ball.radius_m`` x this factor. Every sensor renders the true ball (depth
+  included) and the ground truth records it (``BallGroundTruth.radius_m`` on
+  ``/ground_truth/ball`` and ``ball_radius_m`` in the ``ballcal.ground_truth``
+  metadata record), while the rig embedded in the log keeps the nominal radius, so
+  the detector assumes a wrong one (a ball 2.5 % larger than its label says);
+* ``depth_scale.SENSOR`` (per depth sensor, in [0.8, 1.25]): the depths that sensor
+  writes are the true depths x this factor (a structured-light camera reading
+  F - 1 long: the whole point cloud scaled about the camera centre); recorded as
+  ``depth_scale.SENSOR`` in the ``ballcal.ground_truth`` metadata record.
+
+Neither changes the ball's path: the walk is planned with the rig's nominal radius,
+so a faulty and a fault-free log of the same seed see the same motion.
 """
 
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping
+from collections.abc import Collection, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 from capture.errors import CaptureError
 
-_PER_SENSOR = ("drop", "offset_ms", "rate", "jitter_ms")
-_GLOBAL = ("bursts", "burst_s", "burst_sensors")
+_PER_SENSOR = ("drop", "offset_ms", "rate", "jitter_ms", "depth_scale")
+_GLOBAL = ("bursts", "burst_s", "burst_sensors", "radius_scale")
+
+RADIUS_SCALE_RANGE = (0.5, 2.0)
+"""Accepted ``radius_scale`` factors (true radius / the rig's)."""
+DEPTH_SCALE_RANGE = (0.8, 1.25)
+"""Accepted ``depth_scale`` factors (measured depth / true depth)."""
 
 
 @dataclass(frozen=True)
@@ -41,6 +66,16 @@ class FaultSpec:
     bursts: int = 0
     burst_s: float = 1.0
     burst_sensors: tuple[str, ...] = ()
+    radius_scale: float = 1.0
+    depth_scale: Mapping[str, float] = field(default_factory=dict)
+
+    def true_radius_m(self, nominal_radius_m: float) -> float:
+        """The ball's true radius given the rig's (nominal) one."""
+        return float(nominal_radius_m) * self.radius_scale
+
+    def depth_scale_factor(self, sensor: str) -> float:
+        """Measured / true depth of a sensor (1.0: exact)."""
+        return float(self.depth_scale.get(sensor, 1.0))
 
     def drop_prob(self, sensor: str) -> float:
         """Frame-drop probability of a sensor."""
@@ -58,14 +93,18 @@ class FaultSpec:
         """Actual / nominal frame rate of a sensor."""
         return float(self.rate.get(sensor, 1.0))
 
-    def check(self, sensors: list[str]) -> None:
-        """Raise ``CaptureError`` for unknown sensors or out-of-range values."""
+    def check(self, sensors: list[str], depth_sensors: Collection[str] | None = None) -> None:
+        """Raise ``CaptureError`` for unknown sensors or out-of-range values.
+
+        ``depth_sensors``: the names of the rig's depth sensors (``depth_scale``
+        applies to those only); ``None`` skips that check."""
         known = set(sensors)
         for key, table in (
             ("drop", self.drop),
             ("jitter_ms", self.jitter_ms),
             ("offset_ms", self.offset_ms),
             ("rate", self.rate),
+            ("depth_scale", self.depth_scale),
         ):
             for name in table:
                 if name not in known:
@@ -87,6 +126,41 @@ class FaultSpec:
                 raise CaptureError(f"faults: rate for {name}: expected a factor in [0.2, 5]")
         if self.bursts < 0 or self.burst_s <= 0:
             raise CaptureError("faults: bursts >= 0 and burst_s > 0 expected")
+        lo, hi = RADIUS_SCALE_RANGE
+        if not lo <= self.radius_scale <= hi:
+            raise CaptureError(
+                f"faults: radius_scale {self.radius_scale:g}: expected a factor in [{lo:g}, {hi:g}]"
+            )
+        lo, hi = DEPTH_SCALE_RANGE
+        for name, factor in self.depth_scale.items():
+            if depth_sensors is not None and name not in depth_sensors:
+                which = ", ".join(sorted(depth_sensors)) or "none"
+                raise CaptureError(
+                    f"faults: depth_scale.{name}: {name} is not a depth sensor; depth_scale "
+                    f"applies to depth sensors only (this rig's: {which})"
+                )
+            if not lo <= factor <= hi:
+                raise CaptureError(
+                    f"faults: depth_scale.{name} {factor:g}: expected a factor in [{lo:g}, {hi:g}]"
+                )
+
+    @property
+    def changes_truth(self) -> bool:
+        """True when the faults change the physical truth (ball radius, depth scale)
+        beyond the rig's description, i.e. when the log records them as ground truth."""
+        return self.radius_scale != 1.0 or any(v != 1.0 for v in self.depth_scale.values())
+
+    def ground_truth_metadata(self, rig_radius_m: float) -> dict[str, str]:
+        """The ``ballcal.ground_truth`` metadata record of a log simulated with these
+        faults: ``ball_radius_m`` (the true radius), ``radius_scale`` and one
+        ``depth_scale.SENSOR`` per scaled sensor (``repr`` of the floats, exact)."""
+        out = {
+            "ball_radius_m": repr(self.true_radius_m(rig_radius_m)),
+            "radius_scale": repr(float(self.radius_scale)),
+        }
+        for name in sorted(self.depth_scale):
+            out[f"depth_scale.{name}"] = repr(float(self.depth_scale[name]))
+        return out
 
     @classmethod
     def parse(cls, text: str) -> FaultSpec:
@@ -151,6 +225,18 @@ class FaultSpec:
             raise CaptureError(
                 f"{origin}: offset_ms and rate are per sensor: write offset_ms.SENSOR=..."
             )
+        ds_all, depth_scale = split("depth_scale")
+        if ds_all is not None:
+            raise CaptureError(
+                f"{origin}: depth_scale is per sensor: write depth_scale.SENSOR=... "
+                "(each depth sensor's own factor)"
+            )
+        rs = m.get("radius_scale", 1.0)
+        if isinstance(rs, Mapping):
+            raise CaptureError(
+                f"{origin}: radius_scale is global (one ball): write radius_scale=F, "
+                "not radius_scale.SENSOR=F"
+            )
         sensors = m.get("burst_sensors", ())
         if isinstance(sensors, str):
             sensors = tuple(s for s in sensors.replace("+", " ").split() if s)
@@ -164,6 +250,8 @@ class FaultSpec:
             bursts=int(num("bursts", m.get("bursts", 0))),
             burst_s=num("burst_s", m.get("burst_s", 1.0)),
             burst_sensors=tuple(str(s) for s in sensors),
+            radius_scale=num("radius_scale", rs),
+            depth_scale=depth_scale,
         )
 
 

@@ -275,6 +275,7 @@ def render_frame(
     visible: bool = True,
     blur_path_sensor_m: Sequence[Sequence[float]] | F64 | None = None,
     gain: float = 1.0,
+    depth_scale: float = 1.0,
 ) -> npt.NDArray[Any]:
     """The image ``sensor`` would see of a ball at ``centre_sensor_m`` (3,) metres,
     sensor frame, radius ``radius_m``.
@@ -286,7 +287,9 @@ def render_frame(
     blur and depth dropouts (off gives the exact rendering); ``visible``: False
     renders the background only; ``blur_path_sensor_m``: (K, 3) ball centres
     over the exposure, averaged for motion blur (replaces ``centre_sensor_m``);
-    ``gain``: global lighting factor.
+    ``gain``: global lighting factor. ``depth_scale`` (depth only): the values
+    written are the true depths x this factor (noise included; a sensor reading
+    ``depth_scale`` - 1 long), before the working-range cut-off.
     """
     if not sensor.modality.is_camera:
         raise CaptureError(
@@ -317,7 +320,7 @@ def render_frame(
                     layers.append(lay)
     light = sensor_from_ref_matrix(sensor)[:3, :3] @ scn.light_dir_ref
     if sensor.modality is Modality.DEPTH:
-        return _render_depth(sensor, bg, layers, rng, noise)
+        return _render_depth(sensor, bg, layers, rng, noise, depth_scale)
     import cv2
 
     base = _base_image(sensor, bg)
@@ -389,6 +392,7 @@ def _render_depth(
     layers: list[BallLayer],
     rng: np.random.Generator,
     noise: bool,
+    depth_scale: float = 1.0,
 ) -> npt.NDArray[np.uint16]:
     lo, hi = sensor.working_range_m
     z_bg = bg.cache.get("depth_z")
@@ -421,6 +425,8 @@ def _render_depth(
             patch[(edge & (u < 0.6)) | (grazing & (u < 0.5))] = 0.0
     if noise:
         z[_noise(bg, z.shape, rng) > 2.878] = 0.0  # 0.2 % random dropouts (N(0,1) tail)
+    if depth_scale != 1.0:
+        z *= np.float32(depth_scale)  # what the sensor reads: the whole cloud scaled
     z[(z < lo) | (z > hi)] = 0.0
     out: npt.NDArray[np.uint16] = (z * 1000.0 + 0.5).astype(np.uint16)
     return out

@@ -7,7 +7,12 @@ holds, besides the frames:
 * each sensor's ``foxglove.CameraCalibration`` on ``sensor.topics.camera_info``;
 * ``/ground_truth/tf_static``: the rig's ``ref_from_sensor`` poses (the truth);
 * ``/ground_truth/ball``: ``ballcal.BallGroundTruth`` at every capture instant of
-  every sensor (``stamp_ns`` = the true capture time, centre in the reference frame).
+  every sensor (``stamp_ns`` = the true capture time, centre in the reference frame,
+  ``radius_m`` = the ball's true radius);
+* only when a fault changes the physics (``radius_scale``, ``depth_scale``): the
+  metadata record ``ballcal.ground_truth`` (``schemas.topics.GROUND_TRUTH_METADATA``) with the
+  true ``ball_radius_m``, the ``radius_scale`` and each ``depth_scale.SENSOR``
+  (read them with :func:`replay.evaluate.ground_truth_of`).
 
 Frame messages carry the sensor's (possibly faulty) timestamp, which is also
 their log time; their publish time is the true capture time, so a scorer can
@@ -151,7 +156,7 @@ def simulate(
         raise CaptureError(f"simulate: image format {image_format!r}: expected jpeg or png")
     faults = faults or FaultSpec()
     names = rig.sensor_names
-    faults.check(names)
+    faults.check(names, depth_sensors=[s.name for s in rig.sensors if s.modality is Modality.DEPTH])
     cams = [s for s in rig.sensors if s.modality.is_camera]
     if not cams:
         raise CaptureError(f"rig {rig.name}: no camera sensor to simulate")
@@ -168,7 +173,8 @@ def simulate(
             rig, trajectory, duration_s, seed=seed, speed_m_s=speed_m_s, floor_y_m=floor_y
         )
     )
-    radius = rig.ball.radius_m
+    # the ball's true radius (radius_scale fault); the rig in the log keeps the nominal one
+    radius = faults.true_radius_m(rig.ball.radius_m)
     colour = rig.ball.colour_hint_rgb
 
     # ------------------------------------------------------------ the capture plan
@@ -251,6 +257,10 @@ def simulate(
         },
         atomic=True,
     ) as writer:
+        if faults.changes_truth:
+            writer.add_metadata(
+                topics.GROUND_TRUTH_METADATA, faults.ground_truth_metadata(rig.ball.radius_m)
+            )
         for s in cams:
             writer.write(s.topics.camera_info, camera_calibration(s, start_ns), start_ns)
         writer.write(topics.GROUND_TRUTH_TF, rig_transforms(rig, start_ns), start_ns)
@@ -291,6 +301,7 @@ def simulate(
                 visible=visible,
                 blur_path_sensor_m=blur,
                 gain=float(gain),
+                depth_scale=faults.depth_scale_factor(s.name),
             )
             if s.modality is Modality.DEPTH:
                 msg = raw_image(img, s.frame_id, ev.stamp_ns)

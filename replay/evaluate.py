@@ -1,4 +1,9 @@
-"""Score a calibration against ground truth: rotation error in degrees, translation in mm."""
+"""Score a calibration against ground truth: rotation error in degrees, translation in mm.
+
+:func:`ground_truth_of` reads everything a simulated log knows to be true: the
+sensor poses, the ball's true radius and each depth sensor's depth scale (the
+last two differ from the rig only under the ``radius_scale`` / ``depth_scale``
+faults, see :mod:`capture.faults`)."""
 
 from __future__ import annotations
 
@@ -57,6 +62,94 @@ def ground_truth_poses(log_path: Path) -> dict[str, Matrix]:
                 poses[name] = pose_of(t).matrix
         break
     return poses
+
+
+@dataclass(frozen=True)
+class GroundTruth:
+    """What a simulated log knows to be true.
+
+    ``poses``: sensor name -> true ``ref_from_sensor`` (4, 4) (the reference is the
+    identity); ``ball_radius_m``: the ball's true radius; ``rig_ball_radius_m``: the
+    radius the rig (and so the detector) assumes; ``depth_scale``: every depth
+    sensor -> measured depth / true depth (1.0 where no fault scaled it).
+    """
+
+    poses: dict[str, Matrix]
+    ball_radius_m: float
+    rig_ball_radius_m: float
+    depth_scale: dict[str, float]
+
+    @property
+    def radius_scale(self) -> float:
+        """True radius / the rig's radius (1.0 without the ``radius_scale`` fault)."""
+        return self.ball_radius_m / self.rig_ball_radius_m
+
+    @property
+    def faulty(self) -> bool:
+        """True when the radius or a depth scale differs from the rig's description."""
+        return self.ball_radius_m != self.rig_ball_radius_m or any(
+            v != 1.0 for v in self.depth_scale.values()
+        )
+
+    def describe(self) -> str:
+        """One line: the true radius and depth scales (for the terminal)."""
+        scales = ", ".join(f"{k} x{v:.6g}" for k, v in self.depth_scale.items()) or "none"
+        return (
+            f"true ball radius {self.ball_radius_m:.6g} m (the rig says "
+            f"{self.rig_ball_radius_m:.6g} m: radius_scale {self.radius_scale:.6g}); "
+            f"depth scale (measured / true depth): {scales}"
+        )
+
+    def to_json(self) -> dict[str, object]:
+        """The radius and depth-scale truths as JSON-able values (poses left out)."""
+        return {
+            "ball_radius_m": self.ball_radius_m,
+            "rig_ball_radius_m": self.rig_ball_radius_m,
+            "radius_scale": self.radius_scale,
+            "depth_scale": dict(self.depth_scale),
+        }
+
+
+def ground_truth_of(log_path: Path) -> GroundTruth:
+    """The ground truth of a simulated log: poses, true ball radius, depth scales.
+
+    The radius and depth scales come from the ``ballcal.ground_truth`` metadata
+    record (``schemas.topics.GROUND_TRUTH_METADATA``) that the simulator writes
+    under the ``radius_scale`` / ``depth_scale`` faults; without it the true radius
+    is the rig's and every depth scale 1.0. Raises ``ReplayError`` when the log
+    carries no ground truth.
+    """
+    from schemas import open_log, topics
+    from schemas.rig import Modality
+
+    poses = ground_truth_poses(log_path)
+    log = open_log(log_path)
+    rig = log.require_rig()
+    meta = log.metadata.get(topics.GROUND_TRUTH_METADATA, {})
+    nominal = float(rig.ball.radius_m)
+
+    def number(key: str, default: float) -> float:
+        if key not in meta:
+            return default
+        try:
+            return float(meta[key])
+        except ValueError as exc:
+            raise ReplayError(
+                f"{log_path}: metadata {topics.GROUND_TRUTH_METADATA} {key}: expected a "
+                f"number, got {meta[key]!r}"
+            ) from exc
+
+    depth = {
+        s.name: number(f"depth_scale.{s.name}", 1.0)
+        for s in rig.sensors
+        if s.modality is Modality.DEPTH
+    }
+    return GroundTruth(
+        poses=poses,
+        ball_radius_m=number("ball_radius_m", nominal),
+        rig_ball_radius_m=nominal,
+        depth_scale=depth,
+    )
 
 
 def relative_to(truth: Mapping[str, Matrix], reference: str) -> dict[str, Matrix]:

@@ -32,6 +32,13 @@ RIG_ATTACHMENT = "rig.yaml"
 LOG_METADATA = "ballcal.log"
 """MCAP metadata record with log-level facts (``kind``, ``source_log``, ``parameters``)."""
 
+GROUND_TRUTH_METADATA = "ballcal.ground_truth"
+"""MCAP metadata record of a simulated log with the truths a fault changed: keys
+``ball_radius_m`` (the ball's true radius), ``radius_scale`` and one
+``depth_scale.SENSOR`` per depth sensor whose depths are scaled (values: Python
+float ``repr``). Absent when no such fault was given: then the true radius is the
+rig's and every depth scale 1."""
+
 
 def image_topic(sensor: str) -> str:
     """Colour / mono / IR frames: ``foxglove.CompressedImage`` or ``foxglove.RawImage``."""

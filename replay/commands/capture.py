@@ -186,7 +186,7 @@ def register(sub: Any) -> None:
         "--faults",
         default="",
         help="faults: 'drop=0.02,jitter_ms=1,offset_ms.SENSOR=10,rate.SENSOR=0.98,"
-        "bursts=2,burst_s=1' or a YAML file",
+        "bursts=2,burst_s=1,radius_scale=1.025,depth_scale.SENSOR=1.03' or a YAML file",
     )
     p.add_argument(
         "--clutter",

@@ -115,10 +115,11 @@ def _write_rrd(rrd: Path, result: Any) -> None:
 def _evaluate(args: argparse.Namespace) -> int:
     from replay.calibio import load_calibration
     from replay.errors import ReplayError
-    from replay.evaluate import evaluate_methods, format_table, ground_truth_poses, relative_to
+    from replay.evaluate import evaluate_methods, format_table, ground_truth_of, relative_to
 
     reference, estimates = load_calibration(Path(args.calib))
-    truth = ground_truth_poses(Path(args.log))
+    gt = ground_truth_of(Path(args.log))
+    truth = gt.poses
     if reference not in truth:
         raise ReplayError(
             f"{args.calib}: reference sensor {reference!r} is not a sensor of {args.log} "
@@ -136,13 +137,18 @@ def _evaluate(args: argparse.Namespace) -> int:
         m for m in estimates if m not in METHOD_ORDER
     ]
     if args.json:
-        print(json.dumps({"sensors": errors_json(errors), "reference": reference}, indent=2))
+        doc: dict[str, Any] = {"sensors": errors_json(errors), "reference": reference}
+        if gt.faulty:  # fault-free logs keep the output they always had
+            doc["ground_truth"] = gt.to_json()
+        print(json.dumps(doc, indent=2))
     else:
         print(
             f"calibration {args.calib} (reference {reference}) against the ground truth of "
             f"{args.log}"
         )
         print(format_table(errors, methods))
+        if gt.faulty:
+            print(gt.describe())
     return EXIT_OK
 
 
