@@ -2,7 +2,15 @@
 
 * ``walk``: a person walking the ball through the volume: a smooth (C2 cubic
   spline) path through well-spread random waypoints, each seen whole by as many
-  sensors as the rig allows, at a configurable speed.
+  sensors as the rig allows, at a configurable speed. On a rig without a view
+  common to every camera (some camera sees none of the reference-view points that
+  the most sensors see, e.g. a row of cameras along a corridor), the walk is a
+  ``sweep`` instead, so that every camera gets the ball.
+* ``sweep``: the ball carried along the rig's whole volume (the union of every
+  camera's view, where >= 2 cameras see it whole), end to end and back, through
+  random waypoints every ~0.5 m along the volume's long axis: every neighbouring
+  pair of cameras shares frames. At least one end-to-end pass fits the duration
+  (the ball moves faster than the speed asked if need be).
 * ``grid``: a grid of stops, as in the paper's Figure 12: the ball is held still
   at each grid node (serpentine order) and carried between them.
 * a waypoint file: text rows ``x y z`` (metres, reference frame; carried at
@@ -11,6 +19,7 @@
 
 from __future__ import annotations
 
+import itertools
 import math
 from dataclasses import dataclass
 from pathlib import Path
@@ -23,7 +32,7 @@ from capture.errors import CaptureError
 from schemas.rig import Rig, SensorSpec
 
 F64 = npt.NDArray[np.float64]
-TRAJECTORIES = ("walk", "grid")
+TRAJECTORIES = ("walk", "grid", "sweep")
 
 
 @dataclass(frozen=True)
@@ -123,6 +132,40 @@ def common_volume_samples(
     return pts, counts
 
 
+def union_volume_samples(
+    rig: Rig,
+    rng: np.random.Generator,
+    *,
+    n: int = 6000,
+    floor_y_m: float | None = None,
+) -> tuple[F64, F64]:
+    """Candidate ball centres anywhere in any camera's view and how many sensors see
+    each whole: ``(points (N, 3) reference frame, counts (N,))``. ``n`` points split
+    evenly over the cameras, each in that camera's frustum at distances within its
+    working range (capped at 8 m), above ``floor_y_m`` when given (y points down)."""
+    r = rig.ball.radius_m
+    cams = [s for s in rig.sensors if s.modality.is_camera]
+    k = max(1, n // max(1, len(cams)))
+    chunks = []
+    for s in cams:
+        lo, hi = s.working_range_m
+        hi = min(hi, 8.0, lo + 6.0)
+        grid = ray_grid(s)
+        u = rng.uniform(0, s.width_px - 1, k).round().astype(int)
+        v = rng.uniform(0, s.height_px - 1, k).round().astype(int)
+        dist = rng.uniform(lo + r, max(hi - r, lo + r), k)
+        rays = np.stack([grid.x[v, u], grid.y[v, u], np.ones(k)], axis=1)
+        rays /= np.linalg.norm(rays, axis=1, keepdims=True)
+        m = np.linalg.inv(sensor_from_ref_matrix(s))
+        ok = grid.valid[v, u]
+        chunks.append(((rays * dist[:, None]) @ m[:3, :3].T + m[:3, 3])[ok])
+    pts = np.concatenate(chunks) if chunks else np.zeros((0, 3))
+    if floor_y_m is not None:
+        pts = pts[pts[:, 1] < floor_y_m - r - 0.05]
+    counts = visibility_matrix(rig, pts, margin_px=2.0).sum(axis=1)
+    return pts, counts
+
+
 def _good_points(rig: Rig, rng: np.random.Generator, floor_y_m: float | None) -> F64:
     pts, counts = common_volume_samples(rig, rng, floor_y_m=floor_y_m)
     if pts.size == 0 or counts.max() < 1:
@@ -150,6 +193,9 @@ def walk(
     """A smooth random walk through the common view lasting ``duration_s``."""
     rng = np.random.default_rng([seed, 3])
     good = _good_points(rig, rng, floor_y_m)
+    if not visibility_matrix(rig, good, margin_px=2.0).any(axis=0).all():
+        # a camera sees none of the best-seen points: no common view, sweep the union
+        return sweep(rig, duration_s, seed=seed, speed_m_s=speed_m_s, floor_y_m=floor_y_m)
     centre = np.median(good, axis=0)
     start = good[np.argmin(np.linalg.norm(good - centre, axis=1))]
     knots = [start]
@@ -167,6 +213,72 @@ def walk(
         times.append(times[-1] + float(np.linalg.norm(nxt - cur)) / speed_m_s)
         knots.append(nxt)
     return Trajectory("walk", np.array(times), np.array(knots), smooth=True)
+
+
+def sweep(
+    rig: Rig,
+    duration_s: float,
+    *,
+    seed: int = 0,
+    speed_m_s: float = 0.6,
+    floor_y_m: float | None = None,
+    step_m: float = 0.5,
+    min_sensors: int = 2,
+) -> Trajectory:
+    """The ball carried end to end along the rig's whole volume and back (see the
+    module docstring) for ``duration_s``: one random waypoint per ``step_m`` along the
+    long axis of the points that >= ``min_sensors`` cameras see whole (fewer if no
+    point is seen by that many), each within ~1.2 m of the previous one."""
+    rng = np.random.default_rng([seed, 7])
+    pts, counts = union_volume_samples(rig, rng, floor_y_m=floor_y_m)
+    if pts.size == 0 or counts.max() < 1:
+        raise CaptureError(
+            f"rig {rig.name}: no ball position is seen whole by any sensor; check the poses "
+            "and working ranges"
+        )
+    good = pts[counts >= min(min_sensors, counts.max())]
+    mean = good.mean(axis=0)
+    axis = np.linalg.svd(good - mean, full_matrices=False)[2][0]
+    s = (good - mean) @ axis
+    nbins = max(2, int(np.ceil((s.max() - s.min()) / step_m)))
+    edges = np.linspace(s.min(), s.max(), nbins + 1)
+    which = np.clip(np.searchsorted(edges, s, side="right") - 1, 0, nbins - 1)
+    bins = [np.flatnonzero(which == b) for b in range(nbins)]
+    bins = [b for b in bins if b.size]
+
+    seen_by = counts[counts >= min(min_sensors, counts.max())]
+    n_pick = 0
+
+    def pick(members: npt.NDArray[np.int64], cur: F64 | None) -> F64:
+        nonlocal n_pick
+        if cur is not None:
+            near = members[np.linalg.norm(good[members] - cur, axis=1) < 0.9]
+            members = near if near.size else members
+        n_pick += 1
+        if n_pick % 2 == 0:  # every other waypoint where the most cameras see the ball
+            members = members[seen_by[members] == seen_by[members].max()]
+        return np.asarray(good[int(rng.choice(members))], dtype=np.float64)
+
+    # two waypoints in the end bin at the start and at each turn: the ends of the
+    # volume get as much time as its middle
+    knots = [pick(bins[0], None)]
+    for members in [*bins, bins[-1]]:
+        knots.append(pick(members, knots[-1]))
+    pass_len = float(np.linalg.norm(np.diff(np.array(knots), axis=0), axis=1).sum())
+    speed = max(speed_m_s, pass_len / max(duration_s, 1e-9))  # one whole pass fits
+    times = [0.0]
+    for p, q in itertools.pairwise(knots):
+        times.append(times[-1] + float(np.linalg.norm(q - p)) / speed)
+    order = list(range(len(bins)))
+    while times[-1] < duration_s + 1.0:
+        order = order[::-1]
+        for i in [*order[1:], order[-1]]:
+            nxt = pick(bins[i], knots[-1])
+            times.append(times[-1] + float(np.linalg.norm(nxt - knots[-1])) / speed)
+            knots.append(nxt)
+            if times[-1] >= duration_s + 1.0:
+                break
+    return Trajectory("sweep", np.array(times), np.array(knots), smooth=True)
 
 
 def grid(
@@ -272,15 +384,17 @@ def make_trajectory(
     speed_m_s: float = 0.6,
     floor_y_m: float | None = None,
 ) -> Trajectory:
-    """``walk``, ``grid`` or a waypoint file path."""
+    """``walk``, ``grid``, ``sweep`` or a waypoint file path."""
     if not math.isfinite(speed_m_s) or speed_m_s <= 0:
         raise CaptureError(f"trajectory speed {speed_m_s} m/s: expected a positive finite speed")
     if spec == "walk":
         return walk(rig, duration_s, seed=seed, speed_m_s=speed_m_s, floor_y_m=floor_y_m)
     if spec == "grid":
         return grid(rig, duration_s, seed=seed, speed_m_s=speed_m_s, floor_y_m=floor_y_m)
+    if spec == "sweep":
+        return sweep(rig, duration_s, seed=seed, speed_m_s=speed_m_s, floor_y_m=floor_y_m)
     if Path(spec).is_file():
         return from_file(spec, speed_m_s=speed_m_s)
     raise CaptureError(
-        f"trajectory {spec!r}: expected walk, grid or a waypoint file (no such file)"
+        f"trajectory {spec!r}: expected walk, grid or a waypoint file (no such file), or sweep"
     )
