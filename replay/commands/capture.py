@@ -164,7 +164,7 @@ def register(sub: Any) -> None:
         "ball moves through the common view, and write a capture log with the frames, "
         "the camera calibrations and the ground truth (sensor poses, ball centres).",
     )
-    p.add_argument("rig", help="rig YAML or preset name (lab4, atlascar2, ring8)")
+    p.add_argument("rig", help="rig YAML or preset name (lab4, atlascar2, ring8, corridor5)")
     p.add_argument("-o", "--output", required=True, help="output MCAP log")
     p.add_argument(
         "--frames",
