@@ -311,3 +311,36 @@ def test_corridor_simulates(corridor: Rig, tmp_path: Path) -> None:
     for s in corridor.sensors:
         assert t[s.topics.image].message_count == 2
     assert summary.trajectory == "sweep"
+
+
+def test_cli_evaluate_shows_the_faulty_truths(
+    pinhole_rig: Rig, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    import json
+
+    import yaml
+
+    truth = pinhole_rig.sensor("depth").ref_from_sensor.matrix  # type: ignore[union-attr]
+    calib = tmp_path / "c.yaml"
+    calib.write_text(
+        yaml.safe_dump(
+            {
+                "reference": "rgb",
+                "sensors": [{"sensor": "depth", "parent_from_child": truth.tolist()}],
+            }
+        )
+    )
+    plain = _sim(pinhole_rig, tmp_path / "plain.mcap")
+    faulty = _sim(pinhole_rig, tmp_path / "faulty.mcap", "radius_scale=1.1,depth_scale.depth=1.05")
+    assert main(["evaluate", str(calib), str(plain)]) == 0
+    assert "true ball radius" not in capsys.readouterr().out
+    assert main(["evaluate", str(calib), str(plain), "--json"]) == 0
+    assert "ground_truth" not in json.loads(capsys.readouterr().out)
+    assert main(["evaluate", str(calib), str(faulty)]) == 0
+    out = capsys.readouterr().out
+    assert "true ball radius 0.132 m (the rig says 0.12 m: radius_scale 1.1)" in out
+    assert "depth x1.05" in out
+    assert main(["evaluate", str(calib), str(faulty), "--json"]) == 0
+    gt = json.loads(capsys.readouterr().out)["ground_truth"]
+    assert gt["ball_radius_m"] == pytest.approx(0.132) and gt["rig_ball_radius_m"] == 0.12
+    assert gt["depth_scale"] == {"depth": 1.05}
