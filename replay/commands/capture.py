@@ -164,7 +164,7 @@ def register(sub: Any) -> None:
         "ball moves through the common view, and write a capture log with the frames, "
         "the camera calibrations and the ground truth (sensor poses, ball centres).",
     )
-    p.add_argument("rig", help="rig YAML or preset name (lab4, atlascar2, ring8)")
+    p.add_argument("rig", help="rig YAML or preset name (lab4, atlascar2, ring8, corridor5)")
     p.add_argument("-o", "--output", required=True, help="output MCAP log")
     p.add_argument(
         "--frames",
@@ -186,7 +186,7 @@ def register(sub: Any) -> None:
         "--faults",
         default="",
         help="faults: 'drop=0.02,jitter_ms=1,offset_ms.SENSOR=10,rate.SENSOR=0.98,"
-        "bursts=2,burst_s=1' or a YAML file",
+        "bursts=2,burst_s=1,radius_scale=1.025,depth_scale.SENSOR=1.03' or a YAML file",
     )
     p.add_argument(
         "--clutter",
