@@ -60,7 +60,10 @@ DETECTORS = ("auto", "onnx", "hough")
 class DetectConfig:
     """Tunables of :func:`detect_frame` (defaults are what the benchmarks report).
 
-    ``time_budget_s``: hard budget per frame; no new candidate is tried after it.
+    ``max_refinements``: work budget per frame: no new candidate is started once this
+    many refinements (calls of :func:`_refine`: each candidate's, its re-tries on an
+    outer circle, the shading fit's) have been made. A budget in work, not time, so the
+    result never depends on the machine's load or the worker count.
     ``min_inlier_fraction``: of silhouette rays within ``inlier_px`` of the fitted cone.
     ``max_rms_px``: RMS silhouette residual above which a fit is rejected (poor fit), for
     balls up to 30 px radius; larger balls get ×sqrt(r / 30 px).
@@ -137,7 +140,7 @@ class DetectConfig:
     edges from the gradient peaks (the limb term moves them ~0.1-0.3 px).
     """
 
-    time_budget_s: float = 0.200
+    max_refinements: int = 48
     max_candidates: int = 10
     min_inlier_fraction: float = 0.5
     inlier_px: float = 0.8
@@ -237,6 +240,8 @@ class Observation:
     ``reason``: a ``ballcal.RejectReason`` (``REJECT_NONE`` when detected); ``detector``: a
     ``ballcal.Detector``; ``fit_residual``: RMS silhouette residual in px (intensity) or the
     sphere-fit RMS in metres (depth); ``edge_px``: (N, 2) silhouette inlier points.
+    ``elapsed_s``: wall-clock time spent (reported only; no decision depends on it);
+    ``refinements``: the work done, in the unit of ``DetectConfig.max_refinements``.
     """
 
     sensor: str
@@ -251,6 +256,7 @@ class Observation:
     fit_residual: float = 0.0
     edge_px: F64 = field(default_factory=lambda: np.zeros((0, 2)))
     elapsed_s: float = 0.0
+    refinements: int = 0
 
     def to_proto(self, *, frame_index: int, source_stamp_ns: int, frame_id: str) -> Any:
         """The ``ballcal.BallObservation`` of this observation."""
@@ -373,6 +379,8 @@ class _Frame:
     rng: np.random.Generator
     f_px: float
     hint_rgb: tuple[int, int, int] | None = None
+    refinements: int = 0
+    """Calls of :func:`_refine` so far (``DetectConfig.max_refinements`` bounds them)."""
 
 
 def _profile_source(sensor: SensorSpec, image: npt.NDArray[Any]) -> npt.NDArray[np.float32]:
@@ -976,6 +984,7 @@ def _refine(
     shading inside the ball).
     """
     s, cfg = fr.sensor, fr.config
+    fr.refinements += 1
     h, w = s.height_px, s.width_px
     r = guess.r
     if not (r > 1.5 and math.isfinite(guess.cx) and math.isfinite(guess.cy)):
@@ -1386,7 +1395,7 @@ def detect_frame(
     best: _Fit | None = None
     best_det: int = pb.DETECTOR_UNSPECIFIED
     failures: list[tuple[int, str]] = []
-    timed_out = False
+    budget_spent = False
     # the shading fit tries the model's and the tracker's failed candidates, best score
     # first, once no candidate has passed (each try costs ~10 ms); not Hough's: with Hough
     # alone it made 1-2 false detections in 40 ball-less high-clutter frames
@@ -1401,7 +1410,7 @@ def detect_frame(
         for c, det, failed in queue:
             if best is not None or shaded_tries >= cfg.shaded_max_per_frame:
                 return
-            if time.perf_counter() - t0 > cfg.time_budget_s:
+            if fr.refinements >= cfg.max_refinements:
                 return
             res, tried = _refine_shaded(fr, c, failed)
             shaded_tries += int(tried)
@@ -1414,11 +1423,11 @@ def detect_frame(
 
     def consider(cands: list[Circle], det: int) -> bool:
         """Refine candidates; True when one was accepted."""
-        nonlocal best, best_det, timed_out
+        nonlocal best, best_det, budget_spent
         found = False
         for c in cands[: cfg.max_candidates]:
-            if time.perf_counter() - t0 > cfg.time_budget_s:
-                timed_out = True
+            if fr.refinements >= cfg.max_refinements:
+                budget_spent = True
                 break
             res = _refine(fr, c)
             if not isinstance(res, _Fit) and det != pb.DETECTOR_HOUGH:
@@ -1441,7 +1450,7 @@ def detect_frame(
     coarse_u8: npt.NDArray[np.uint8] | None = None
 
     def searching() -> bool:
-        return (best is None or best.quality < cfg.good_quality) and not timed_out
+        return (best is None or best.quality < cfg.good_quality) and not budget_spent
 
     if searching():
         if use_model and model is not None:
@@ -1477,10 +1486,10 @@ def detect_frame(
     if best is None:
         if state is not None:
             state.update(None, state.detector)
-        if timed_out and not failures:
+        if budget_spent and not failures:
             reason, detail = (
                 int(pb.REJECT_TIME_BUDGET),
-                f"time budget {cfg.time_budget_s * 1e3:.0f} ms",
+                f"work budget of {cfg.max_refinements} refinements spent",
             )
         elif failures:
             # the candidate that got furthest through the checks explains the frame best
@@ -1496,7 +1505,12 @@ def detect_frame(
         else:
             reason, detail = int(pb.REJECT_NOT_FOUND), "no circle found"
         return Observation(
-            sensor.name, False, reason, f"sensor {sensor.name}: {detail}", elapsed_s=elapsed
+            sensor.name,
+            False,
+            reason,
+            f"sensor {sensor.name}: {detail}",
+            elapsed_s=elapsed,
+            refinements=fr.refinements,
         )
     if state is not None:
         state.update(best.circle, best_det)
@@ -1519,4 +1533,5 @@ def detect_frame(
         fit_residual=best.rms,
         edge_px=best.edges,
         elapsed_s=elapsed,
+        refinements=fr.refinements,
     )

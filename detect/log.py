@@ -10,7 +10,9 @@ result depends only on its frames, so the output is identical for any worker cou
 
 from __future__ import annotations
 
+import dataclasses
 import json
+import math
 import os
 import time
 from collections import deque
@@ -45,7 +47,23 @@ SUMMARY_METADATA = "ballcal.detect"
 DEFAULT_MODEL = Path(__file__).resolve().parent / "models" / "ballnet.onnx"
 """The shipped ball detector (used by ``auto`` when present)."""
 
+RADIUS_RANGE_M = (0.005, 1.0)
+"""Accepted ball radii (m) for an override of the rig's (``detect_log(radius_m=...)``)."""
+
 ProgressFn = Callable[[int, int], None]
+
+
+def check_radius(radius_m: float, *, option: str = "radius_m") -> float:
+    """``radius_m`` if it is a finite ball radius within :data:`RADIUS_RANGE_M`, else a
+    one-line ``DetectError`` naming ``option``."""
+    lo, hi = RADIUS_RANGE_M
+    if isinstance(radius_m, bool) or not isinstance(radius_m, int | float):
+        raise DetectError(f"{option} {radius_m!r}: expected a ball radius in metres")
+    if not (math.isfinite(radius_m) and lo <= radius_m <= hi):
+        raise DetectError(
+            f"{option} {radius_m:g}: expected a ball radius in metres between {lo:g} and {hi:g}"
+        )
+    return float(radius_m)
 
 
 @dataclass
@@ -83,6 +101,10 @@ class DetectSummary:
     workers: int = 1
     detector: str = "auto"
     model_path: Path | None = None
+    radius_m: float = 0.0
+    """The ball radius detection assumed (the rig's, or the override)."""
+    radius_source: str = "rig"
+    """``rig`` (the radius of the rig in the log) or ``override`` (``radius_m=``)."""
     input_warning: str = ""
     """Set when the input log was truncated and read in recovery mode."""
 
@@ -104,6 +126,8 @@ class DetectSummary:
             "detector": self.detector,
             "model": None if self.model_path is None else str(self.model_path),
             "workers": self.workers,
+            "ball_radius_m": self.radius_m,
+            "ball_radius_source": self.radius_source,
             "elapsed_s": round(self.elapsed_s, 3),
             "input_warning": self.input_warning,
             "sensors": {
@@ -286,6 +310,7 @@ def detect_log(
     rerun_stream: Any = None,
     sensors: Iterable[str] | None = None,
     providers: Any = None,
+    radius_m: float | None = None,
 ) -> DetectSummary:
     """Detect the ball in every image frame of ``log_path``; write the centres log.
 
@@ -294,7 +319,10 @@ def detect_log(
     low confidence), ``onnx`` or ``hough``. ``workers``: processes (1 = in this process).
     ``progress(done, total)``: called after each written batch. ``rerun_stream``: a
     ``rerun.RecordingStream``; each frame's image, circle and 3D centre are logged to it.
-    ``sensors``: only these sensors (default: every camera of the rig). Raises
+    ``sensors``: only these sensors (default: every camera of the rig). ``radius_m``: the
+    ball radius to assume instead of the rig's (validated by :func:`check_radius`); the
+    centres log's rig and its ``ballcal.log`` metadata (``ball_radius_m``,
+    ``ball_radius_source``) record the radius used. Raises
     ``DetectError`` for a bad model or options; per-frame problems are recorded in the
     observations. The output is written atomically (``OUT.partial`` until complete).
     """
@@ -303,12 +331,16 @@ def detect_log(
         raise DetectError(f"detector {detector!r}: expected one of {', '.join(DETECTORS)}")
     if workers < 1:
         raise DetectError(f"workers must be >= 1, got {workers}")
+    if radius_m is not None:
+        radius_m = check_radius(radius_m)
     src = Path(log_path)
     out = Path(out_path) if out_path is not None else src.with_name(src.stem + ".centres.mcap")
     if out.resolve() == src.resolve():
         raise DetectError(f"{out}: the output would overwrite the input log")
     reader = open_log(src)
     rig = reader.require_rig()
+    if radius_m is not None:
+        rig = dataclasses.replace(rig, ball=dataclasses.replace(rig.ball, radius_m=radius_m))
     model: Path | None = None
     if detector in ("auto", "onnx"):
         model = Path(model_path) if model_path is not None else default_model_path()
@@ -339,6 +371,8 @@ def detect_log(
         workers=workers,
         detector=detector,
         model_path=model,
+        radius_m=rig.ball.radius_m,
+        radius_source="rig" if radius_m is None else "override",
         input_warning="" if reader.recovery is None else reader.recovery.describe(src),
     )
     init_args = (dump_rig(rig), detector, None if model is None else str(model), providers)
@@ -362,7 +396,12 @@ def detect_log(
     counters: dict[str, int] = {s.name: 0 for s in cams}
     done = 0
     max_inflight = 2 * workers + 2
-    extra = {"source_log": str(src), "detector": detector}
+    extra = {
+        "source_log": str(src),
+        "detector": detector,
+        "ball_radius_m": repr(rig.ball.radius_m),
+        "ball_radius_source": summary.radius_source,
+    }
     if model is not None:
         extra["model"] = str(model)
 

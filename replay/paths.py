@@ -76,3 +76,24 @@ def jpeg_quality(text: str) -> int:
     if value > 100:
         raise argparse.ArgumentTypeError(f"expected a JPEG quality 1-100, got {text!r}")
     return value
+
+
+def parse_radius(text: str | None) -> float | None:
+    """The value of ``--radius`` (``detect``, ``run``): a ball radius in metres replacing
+    the one of the rig embedded in the log, or None when the option is absent.
+
+    The one place the option is parsed (a word such as ``estimate`` would be added here).
+    A non-number, a non-finite value or one outside ``detect.RADIUS_RANGE_M`` is a
+    one-line error (``BallcalError``).
+    """
+    if text is None:
+        return None
+    from detect import check_radius
+
+    try:
+        value = float(text)
+    except ValueError as exc:
+        raise ReplayError(
+            f"--radius {text!r}: expected a ball radius in metres (e.g. --radius 0.12)"
+        ) from exc
+    return check_radius(value, option="--radius")

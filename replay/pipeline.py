@@ -41,6 +41,8 @@ class RunOptions:
     detector: str = "auto"
     model_path: Path | None = None
     workers: int = 1
+    radius_m: float | None = None
+    """Ball radius (m) for detection instead of the rig's (``--radius``); None: the rig's."""
     method: str = "mpw-refine"
     paths: str = "all"
     combine: str = "svd"
@@ -62,8 +64,10 @@ class RunOptions:
     def detect_params(self) -> dict[str, Any]:
         """The parameters the detection stage depends on.
 
-        Besides the options: the model actually used (the shipped one by default) and
-        a digest of the detector's code, so an upgrade or a new model re-runs detection.
+        Besides the options: the model actually used (the shipped one by default), the
+        ball radius override (None: the rig's, which the log's fingerprint covers) and a
+        digest of the detector's code, so an upgrade, a new model or another radius
+        re-runs detection.
         """
         from detect import default_model_path
 
@@ -73,7 +77,12 @@ class RunOptions:
         model = None
         if model_file is not None:
             model = {"path": str(model_file), "fingerprint": file_fingerprint(Path(model_file))}
-        return {"detector": self.detector, "model": model, "code": _detect_code_digest()}
+        return {
+            "detector": self.detector,
+            "model": model,
+            "radius_m": self.radius_m,
+            "code": _detect_code_digest(),
+        }
 
     def calibrate_params(self) -> dict[str, Any]:
         """The parameters the calibration stage depends on."""
@@ -260,6 +269,7 @@ def _run_detect(log_path: Path, centres: Path, options: RunOptions, rerun_stream
         workers=options.workers,
         progress=progress,
         rerun_stream=rerun_stream,
+        radius_m=options.radius_m,
     )
     progress.close()
 

@@ -4,6 +4,7 @@ JPEG, wrong image size) while the run continues, deterministic output with worke
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import numpy as np
@@ -195,3 +196,68 @@ def test_truncated_input_is_read_in_recovery_mode(capture_log: Path, tmp_path: P
     assert "truncated" in summary.input_warning and summary.describe().startswith("WARNING")
     recovered = sum(1 for _ in open_log(cut).messages(topics=["/ir/image"]))
     assert 0 < recovered == summary.frames == open_log(out).topics()["/ir/ball"].message_count
+
+
+def test_radius_override_scales_the_size_based_ranges(
+    capture_log: Path, tmp_path: Path, lab_rig: Rig
+) -> None:
+    """A camera's range comes from the ball's image size: R / sin(half-angle of the cone),
+    so assuming a 10 % larger ball puts every centre 10 % further along the same ray."""
+    cams = ["rgb", "mono", "ir"]
+    true_r = lab_rig.ball.radius_m
+    base, big = tmp_path / "base.centres.mcap", tmp_path / "big.centres.mcap"
+    first = detect_log(capture_log, base, sensors=cams)
+    assert (first.radius_m, first.radius_source) == (true_r, "rig")
+    summary = detect_log(capture_log, big, sensors=cams, radius_m=1.1 * true_r)
+    assert (summary.radius_m, summary.radius_source) == (1.1 * true_r, "override")
+    log = open_log(big)
+    assert log.rig is not None and log.rig.ball.radius_m == 1.1 * true_r
+    assert log.metadata["ballcal.log"]["ball_radius_m"] == repr(1.1 * true_r)
+    assert log.metadata["ballcal.log"]["ball_radius_source"] == "override"
+    assert open_log(base).metadata["ballcal.log"]["ball_radius_source"] == "rig"
+    for name in cams:
+        a = [m.message for m in open_log(base).messages(topics=[f"/{name}/ball"])]
+        b = [m.message for m in log.messages(topics=[f"/{name}/ball"])]
+        ratios = []
+        for x, y in zip(a, b, strict=True):
+            if x.detected and y.detected:
+                ca, cb = np.array(x.centre_m), np.array(y.centre_m)
+                ratios.append(np.linalg.norm(cb) / np.linalg.norm(ca))
+                # the same bearing
+                assert np.dot(ca, cb) / np.linalg.norm(ca) / np.linalg.norm(cb) > 1 - 1e-6
+        assert len(ratios) >= FRAMES * 0.7, name
+        assert np.median(ratios) == pytest.approx(1.1, abs=0.002), name
+        assert np.min(ratios) > 1.09 and np.max(ratios) < 1.11, name
+
+
+@pytest.mark.parametrize(
+    ("value", "message"),
+    [
+        ("0", "--radius 0: expected a ball radius in metres between 0.005 and 1"),
+        ("-0.1", "--radius -0.1: expected a ball radius in metres between 0.005 and 1"),
+        ("nan", "--radius nan: expected a ball radius in metres between 0.005 and 1"),
+        ("inf", "--radius inf: expected a ball radius in metres between 0.005 and 1"),
+        ("12", "--radius 12: expected a ball radius in metres between 0.005 and 1"),
+        ("big", "--radius 'big': expected a ball radius in metres (e.g. --radius 0.12)"),
+    ],
+)
+def test_cli_bad_radius_is_a_one_line_error(
+    capture_log: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str], value: str, message: str
+) -> None:
+    out = tmp_path / "x.centres.mcap"
+    code = main(["detect", str(capture_log), "--radius", value, "-o", str(out), "--quiet"])
+    assert code == 1
+    err = capsys.readouterr().err
+    assert err == f"ballcal detect: error: {message}\n"
+    assert not out.exists()
+    with pytest.raises(DetectError, match="expected a ball radius"):
+        detect_log(capture_log, out, radius_m=float(value) if value != "big" else 0.0)
+
+
+def test_cli_detect_radius(capture_log: Path, tmp_path: Path) -> None:
+    out = tmp_path / "r.centres.mcap"
+    argv = ["detect", str(capture_log), "--radius", "0.13", "--sensor", "ir", "-o", str(out)]
+    assert main([*argv, "--quiet"]) == 0
+    log = open_log(out)
+    assert log.rig is not None and log.rig.ball.radius_m == 0.13
+    assert json.loads(log.metadata["ballcal.detect"]["summary_json"])["ball_radius_m"] == 0.13

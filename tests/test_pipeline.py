@@ -250,3 +250,41 @@ def test_outputs_never_overwrite_inputs(
     assert main(["replay", str(log), "--rrd", str(log)]) == 1
     assert main(["detect", str(log), "--rerun", str(log), "--quiet"]) == 1
     assert log.read_bytes() == before
+
+
+def test_radius_is_part_of_the_detect_stage_key(tmp_path: Path) -> None:
+    from capture import simulate
+    from schemas import load_rig
+    from tests.conftest import RIGS
+
+    log = tmp_path / "small.mcap"
+    rig = load_rig(RIGS / "lab4.yaml")
+    simulate(rig, log, frames=24, seed=1)
+    ran = lambda r: [(s.name, s.ran) for s in r.stages]  # noqa: E731
+    first = run_pipeline(log, RunOptions(quiet=True, detector="hough"))
+    assert ran(first) == [("detect", True), ("calibrate", True)]
+    bigger = RunOptions(quiet=True, detector="hough", radius_m=1.1 * rig.ball.radius_m)
+    second = run_pipeline(log, bigger)
+    assert ran(second) == [("detect", True), ("calibrate", True)]
+    centres = open_log(second.centres)
+    assert centres.rig is not None and centres.rig.ball.radius_m == bigger.radius_m
+    assert centres.metadata["ballcal.log"]["ball_radius_source"] == "override"
+    report = json.loads(second.report.read_text())
+    assert report["stages"]["detect"]["params"]["radius_m"] == bigger.radius_m
+    assert ran(run_pipeline(log, bigger)) == [("detect", False), ("calibrate", False)]
+    back = run_pipeline(log, RunOptions(quiet=True, detector="hough"))
+    assert ran(back) == [("detect", True), ("calibrate", True)]
+    assert open_log(back.centres).metadata["ballcal.log"]["ball_radius_source"] == "rig"
+
+
+def test_cli_run_bad_radius_is_a_one_line_error(
+    sim_log: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    code = main(["run", str(sim_log), "-o", str(tmp_path), "--radius", "0.0001", "--quiet"])
+    assert code == 1
+    err = capsys.readouterr().err
+    assert err == (
+        "ballcal run: error: --radius 0.0001: expected a ball radius in metres "
+        "between 0.005 and 1\n"
+    )
+    assert not list(tmp_path.iterdir())

@@ -49,9 +49,10 @@ class _Progress:
 def _detect(args: argparse.Namespace) -> int:
     from detect import detect_log
     from replay.errors import ReplayError
-    from replay.paths import check_output
+    from replay.paths import check_output, parse_radius
     from schemas import open_log
 
+    radius_m = parse_radius(args.radius)
     log = open_log(args.log)
     if log.kind in ("centres", "calibration"):
         raise ReplayError(
@@ -78,6 +79,7 @@ def _detect(args: argparse.Namespace) -> int:
             progress=progress,
             rerun_stream=rec,
             sensors=args.sensor or None,
+            radius_m=radius_m,
         )
     finally:
         if progress is not None:
@@ -115,6 +117,11 @@ def register(sub: Any) -> None:
     p.add_argument("-o", "--output", help="output centres log (default: LOG.centres.mcap)")
     p.add_argument("--workers", type=positive_int, default=1, help="worker processes (default: 1)")
     p.add_argument("--sensor", action="append", help="only this sensor (repeatable)")
+    p.add_argument(
+        "--radius",
+        metavar="M",
+        help="ball radius in metres, replacing the rig's in the log (recorded in the output)",
+    )
     p.add_argument("--rerun", metavar="RRD", help="also write a Rerun recording to this file")
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
     p.add_argument("--quiet", action="store_true", help="no progress bar and no summary table")

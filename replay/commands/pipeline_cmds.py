@@ -36,12 +36,14 @@ def add_pipeline_options(p: argparse.ArgumentParser) -> None:
 def options_from_args(args: argparse.Namespace, out_dir: Path | None) -> Any:
     """``RunOptions`` from parsed arguments."""
     from replay.commands.calib import calibration_kwargs
+    from replay.paths import parse_radius
     from replay.pipeline import RunOptions
 
     return RunOptions(
         detector=args.detector,
         model_path=args.model,
         workers=args.workers,
+        radius_m=parse_radius(getattr(args, "radius", None)),
         out_dir=out_dir,
         force=frozenset(getattr(args, "force", None) or []),
         quiet=args.quiet or args.json,
@@ -172,6 +174,11 @@ def register(sub: Any) -> None:
         action="append",
         metavar="STAGE",
         help="re-run STAGE (detect, calibrate, all) and everything after it; repeatable",
+    )
+    p.add_argument(
+        "--radius",
+        metavar="M",
+        help="ball radius in metres for detection, replacing the rig's in the log",
     )
     add_pipeline_options(p)
     p.set_defaults(handler=_run)

@@ -1,0 +1,115 @@
+"""Detection is deterministic by construction: the same log gives the same centres log with
+1 or 2 workers, beside processes that keep every core busy, and with a clock that races.
+
+The files are compared record by record, not byte for byte: an MCAP file's bytes carry
+the wall clock in two places that are no detection result — the rig attachment's
+create/log time, and the chunk boundaries (``LogWriter`` writes the open chunk out at least
+once a second) — and the ``ballcal.detect`` summary reports timings and the worker count.
+Every message (topic, sequence, log and publish time, serialized bytes), every metadata
+record (the summary without ``elapsed_s``, ``ms_per_frame``, ``workers``, ``output``) and
+every attachment's name, type and content must be equal.
+"""
+
+from __future__ import annotations
+
+import itertools
+import json
+import subprocess
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+import capture
+from detect import detect_log
+from schemas import load_rig
+from tests.conftest import RIGS
+
+FRAMES = 36  # > one batch of 32 frames per sensor, so 2 workers split every sensor
+
+
+@pytest.fixture(scope="module")
+def small_log(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    path = tmp_path_factory.mktemp("determinism") / "lab.mcap"
+    capture.simulate(load_rig(RIGS / "lab4.yaml"), path, frames=FRAMES, seed=2, clutter="high")
+    return path
+
+
+@pytest.fixture(scope="module")
+def reference(small_log: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
+    out = tmp_path_factory.mktemp("determinism_ref") / "ref.centres.mcap"
+    detect_log(small_log, out, workers=1)
+    return out
+
+
+def _content(path: Path) -> dict[str, Any]:
+    """Everything in a centres log that detection decides (see the module docstring)."""
+    from mcap.reader import make_reader
+
+    with open(path, "rb") as f:
+        reader = make_reader(f)
+        messages = [
+            (channel.topic, m.sequence, m.log_time, m.publish_time, m.data)
+            for _, channel, m in reader.iter_messages(log_time_order=False)
+        ]
+        f.seek(0)
+        metadata = {md.name: dict(md.metadata) for md in make_reader(f).iter_metadata()}
+        f.seek(0)
+        attachments = [(a.name, a.media_type, a.data) for a in make_reader(f).iter_attachments()]
+    summary = json.loads(metadata["ballcal.detect"]["summary_json"])
+    for key in ("elapsed_s", "workers", "output"):
+        summary.pop(key)
+    for sensor in summary["sensors"].values():
+        sensor.pop("ms_per_frame")
+    metadata["ballcal.detect"] = summary
+    return {"messages": messages, "metadata": metadata, "attachments": attachments}
+
+
+def _assert_same(a: Path, b: Path) -> None:
+    ca, cb = _content(a), _content(b)
+    assert len(ca["messages"]) > 200
+    differ = [x[:2] for x, y in zip(ca["messages"], cb["messages"], strict=True) if x != y]
+    assert not differ, f"{len(differ)} messages differ, first {differ[:5]}"
+    assert ca == cb
+
+
+def test_same_centres_for_any_worker_count_and_under_load(
+    small_log: Path, reference: Path, tmp_path: Path
+) -> None:
+    two = tmp_path / "two.centres.mcap"
+    detect_log(small_log, two, workers=2)
+    _assert_same(reference, two)
+    # a busy loop on every core of the machine while detection runs
+    hogs = [
+        subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(2 + 1)
+    ]
+    try:
+        loaded = tmp_path / "loaded.centres.mcap"
+        detect_log(small_log, loaded, workers=1)
+        loaded2 = tmp_path / "loaded2.centres.mcap"
+        detect_log(small_log, loaded2, workers=2)
+    finally:
+        for p in hogs:
+            p.kill()
+            p.wait()
+    _assert_same(reference, loaded)
+    _assert_same(reference, loaded2)
+
+
+def test_no_decision_reads_the_clock(
+    small_log: Path, reference: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    # every reading of the clock is 10 s after the previous one: any budget or timeout in
+    # seconds runs out at once (the old 200 ms per-frame budget rejected most frames here)
+    ticks = itertools.count()
+    monkeypatch.setattr(time, "perf_counter", lambda: 10.0 * next(ticks))
+    monkeypatch.setattr(time, "monotonic", lambda: 10.0 * next(ticks))
+    monkeypatch.setattr(time, "perf_counter_ns", lambda: 10_000_000_000 * next(ticks))
+    monkeypatch.setattr(time, "monotonic_ns", lambda: 10_000_000_000 * next(ticks))
+    racing = tmp_path / "racing.centres.mcap"
+    summary = detect_log(small_log, racing, workers=1)
+    monkeypatch.undo()
+    assert summary.elapsed_s > 100.0  # the patched clock was read
+    _assert_same(reference, racing)
