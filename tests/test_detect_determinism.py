@@ -82,9 +82,7 @@ def test_same_centres_for_any_worker_count_and_under_load(
     detect_log(small_log, two, workers=2)
     _assert_same(reference, two)
     # a busy loop on every core of the machine while detection runs
-    hogs = [
-        subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(2 + 1)
-    ]
+    hogs = [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(2 + 1)]
     try:
         loaded = tmp_path / "loaded.centres.mcap"
         detect_log(small_log, loaded, workers=1)

@@ -207,11 +207,18 @@ def test_bad_images_are_marked(lab_rig: Rig, shape: tuple[int, ...], dtype: type
     assert "rgb" in obs.detail and ("640x480" in obs.detail or "uint8" in obs.detail)
 
 
-def test_time_budget_is_enforced(lab_rig: Rig) -> None:
+def test_work_budget_is_enforced(lab_rig: Rig) -> None:
     s = lab_rig.sensor("mono")
     img = capture.render_frame(s, [0, 0, 2.0], R, rng=np.random.default_rng(0), clutter="high")
-    obs = run(s, img, config=DetectConfig(time_budget_s=0.0))
+    obs = run(s, img, config=DetectConfig(max_refinements=0))
     assert not obs.detected and obs.reason == pb.REJECT_TIME_BUDGET
+    assert obs.refinements == 0 and "work budget of 0 refinements" in obs.detail
+    # a frame of clutter only: the search stops within the budget (a candidate started
+    # before it ran out may still re-try on its outer circles: at most 2 more)
+    empty = capture.render_frame(s, [0, 0, -5.0], R, rng=np.random.default_rng(1), clutter="high")
+    for budget in (1, 3, DetectConfig().max_refinements):
+        obs = run(s, empty, config=DetectConfig(max_refinements=budget))
+        assert not obs.detected and 0 < obs.refinements <= budget + 2, (budget, obs)
     # and a whole heavy-clutter search stays far below the seconds Hough can take
     state = TrackState()
     worst = max(run(s, img, state=state).elapsed_s for _ in range(3))
