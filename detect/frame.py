@@ -241,7 +241,8 @@ class Observation:
     ``ballcal.Detector``; ``fit_residual``: RMS silhouette residual in px (intensity) or the
     sphere-fit RMS in metres (depth); ``edge_px``: (N, 2) silhouette inlier points.
     ``elapsed_s``: wall-clock time spent (reported only; no decision depends on it);
-    ``refinements``: the work done, in the unit of ``DetectConfig.max_refinements``.
+    ``refinements``: the work done, in the unit of ``DetectConfig.max_refinements``;
+    ``budget_spent``: that budget ran out before every candidate was tried.
     """
 
     sensor: str
@@ -257,6 +258,7 @@ class Observation:
     edge_px: F64 = field(default_factory=lambda: np.zeros((0, 2)))
     elapsed_s: float = 0.0
     refinements: int = 0
+    budget_spent: bool = False
 
     def to_proto(self, *, frame_index: int, source_stamp_ns: int, frame_id: str) -> Any:
         """The ``ballcal.BallObservation`` of this observation."""
@@ -1404,13 +1406,14 @@ def detect_frame(
     use_model = model is not None and detector in ("auto", "onnx")
 
     def try_shaded() -> None:
-        nonlocal best, best_det, shaded_tries
+        nonlocal best, best_det, shaded_tries, budget_spent
         queue = sorted(shaded_queue, key=lambda q: -q[0].score)
         shaded_queue.clear()
         for c, det, failed in queue:
             if best is not None or shaded_tries >= cfg.shaded_max_per_frame:
                 return
             if fr.refinements >= cfg.max_refinements:
+                budget_spent = True
                 return
             res, tried = _refine_shaded(fr, c, failed)
             shaded_tries += int(tried)
@@ -1511,6 +1514,7 @@ def detect_frame(
             f"sensor {sensor.name}: {detail}",
             elapsed_s=elapsed,
             refinements=fr.refinements,
+            budget_spent=budget_spent,
         )
     if state is not None:
         state.update(best.circle, best_det)
@@ -1534,4 +1538,5 @@ def detect_frame(
         edge_px=best.edges,
         elapsed_s=elapsed,
         refinements=fr.refinements,
+        budget_spent=budget_spent,
     )

@@ -76,11 +76,20 @@ class SensorSummary:
     rejections: dict[str, int] = field(default_factory=dict)
     detectors: dict[str, int] = field(default_factory=dict)
     busy_s: float = 0.0
+    refinements: int = 0
+    """Candidate refinements over the frames (the work budget's unit)."""
+    max_refinements: int = 0
+    """The most refinements one frame made."""
+    budget_spent: int = 0
+    """Frames whose work budget ran out before every candidate was tried."""
 
     def add(self, obs: Observation) -> None:
         """Count one observation."""
         self.frames += 1
         self.busy_s += obs.elapsed_s
+        self.refinements += obs.refinements
+        self.max_refinements = max(self.max_refinements, obs.refinements)
+        self.budget_spent += int(obs.budget_spent)
         if obs.detected:
             self.detections += 1
             name = detector_name(obs.detector)
@@ -136,6 +145,9 @@ class DetectSummary:
                     "detections": s.detections,
                     "rejections": dict(sorted(s.rejections.items())),
                     "detectors": dict(sorted(s.detectors.items())),
+                    "refinements": s.refinements,
+                    "max_refinements": s.max_refinements,
+                    "budget_spent": s.budget_spent,
                     "ms_per_frame": round(1e3 * s.busy_s / max(s.frames, 1), 2),
                 }
                 for name, s in self.sensors.items()
