@@ -24,6 +24,7 @@ import pytest
 
 import capture
 from detect import detect_log
+from detect.log import cpu_count
 from schemas import load_rig
 from tests.conftest import RIGS
 
@@ -78,22 +79,21 @@ def _assert_same(a: Path, b: Path) -> None:
 def test_same_centres_for_any_worker_count_and_under_load(
     small_log: Path, reference: Path, tmp_path: Path
 ) -> None:
-    two = tmp_path / "two.centres.mcap"
-    detect_log(small_log, two, workers=2)
-    _assert_same(reference, two)
-    # a busy loop on every core of the machine while detection runs
-    hogs = [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(2 + 1)]
+    # the reference ran on an otherwise idle process; now a busy loop on every core this
+    # process may use runs beside detection, with 1 and with 2 workers
+    cores = min(cpu_count(), 4)
+    hogs = [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(cores)]
     try:
-        loaded = tmp_path / "loaded.centres.mcap"
-        detect_log(small_log, loaded, workers=1)
-        loaded2 = tmp_path / "loaded2.centres.mcap"
-        detect_log(small_log, loaded2, workers=2)
+        one = tmp_path / "one.centres.mcap"
+        detect_log(small_log, one, workers=1)
+        two = tmp_path / "two.centres.mcap"
+        detect_log(small_log, two, workers=2)
     finally:
         for p in hogs:
             p.kill()
             p.wait()
-    _assert_same(reference, loaded)
-    _assert_same(reference, loaded2)
+    _assert_same(reference, one)
+    _assert_same(reference, two)
 
 
 def test_no_decision_reads_the_clock(
