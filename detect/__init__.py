@@ -33,9 +33,11 @@ from detect.geometry import (
 from detect.log import (
     BATCH_FRAMES,
     DEFAULT_MODEL,
+    RADIUS_RANGE_M,
     DetectSummary,
     SensorSummary,
     annotation_message,
+    check_radius,
     default_model_path,
     detect_log,
 )
@@ -46,6 +48,7 @@ __all__ = [
     "COCO_SPORTS_BALL",
     "DEFAULT_MODEL",
     "DETECTORS",
+    "RADIUS_RANGE_M",
     "Circle",
     "ConeFit",
     "DetectConfig",
@@ -57,6 +60,7 @@ __all__ = [
     "SphereFit",
     "TrackState",
     "annotation_message",
+    "check_radius",
     "default_model_path",
     "detect_frame",
     "detect_log",
