@@ -14,7 +14,7 @@ import json
 import os
 import time
 from collections import deque
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Mapping
 from concurrent.futures import Executor, Future
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -286,6 +286,7 @@ def detect_log(
     rerun_stream: Any = None,
     sensors: Iterable[str] | None = None,
     providers: Any = None,
+    provenance: Mapping[str, str] | None = None,
 ) -> DetectSummary:
     """Detect the ball in every image frame of ``log_path``; write the centres log.
 
@@ -296,7 +297,10 @@ def detect_log(
     ``rerun.RecordingStream``; each frame's image, circle and 3D centre are logged to it.
     ``sensors``: only these sensors (default: every camera of the rig). Raises
     ``DetectError`` for a bad model or options; per-frame problems are recorded in the
-    observations. The output is written atomically (``OUT.partial`` until complete).
+    observations. ``provenance``: extra string facts stored in the output's ``ballcal.log``
+    metadata (the pipeline records its stage key and the input's digest there). The output
+    is written atomically (a unique ``OUT.<random>.partial``, created exclusively, until
+    complete).
     """
     t_start = time.perf_counter()
     if detector not in DETECTORS:
@@ -362,7 +366,7 @@ def detect_log(
     counters: dict[str, int] = {s.name: 0 for s in cams}
     done = 0
     max_inflight = 2 * workers + 2
-    extra = {"source_log": str(src), "detector": detector}
+    extra = {"source_log": str(src), "detector": detector, **dict(provenance or {})}
     if model is not None:
         extra["model"] = str(model)
 

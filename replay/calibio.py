@@ -16,12 +16,11 @@ Matrix = npt.NDArray[np.float64]
 
 
 def _write_atomic(path: Path, text: str) -> None:
-    tmp = path.with_name(path.name + ".partial")
+    from schemas.safeio import write_text_atomic
+
     try:
-        tmp.write_text(text, encoding="utf-8")
-        tmp.replace(path)
+        write_text_atomic(path, text)
     except OSError as exc:
-        tmp.unlink(missing_ok=True)
         raise ReplayError(f"{path}: cannot write calibration: {exc.strerror}") from exc
 
 
@@ -43,8 +42,12 @@ def write_calibration_files(
     source_log: Path,
     params: Mapping[str, Any],
     log_path: Path | None = None,
+    provenance: Mapping[str, str] | None = None,
 ) -> dict[str, dict[str, Matrix]]:
     """Write ``calib`` as YAML, JSON (with every method's poses) and, if given, an MCAP log.
+
+    ``provenance``: stored as the JSON's ``provenance`` (the pipeline's stage key and the
+    digest of the centres log it was calibrated from, checked before reuse).
 
     Returns method -> sensor -> ``ref_from_sensor``.
     """
@@ -55,6 +58,8 @@ def write_calibration_files(
     doc = calibration_document(calib, source=str(source_log))
     doc["final_method"] = calib.method
     doc["pipeline_parameters"] = dict(params)
+    if provenance is not None:
+        doc["provenance"] = dict(provenance)
     _write_atomic(json_path, json.dumps(doc, indent=2) + "\n")
     if log_path is not None:
         from replay.centres import calibration_message

@@ -6,10 +6,18 @@
 * ``LOG.calib.yaml`` — the calibration (and ``LOG.calib.json``),
 * ``LOG.run.json`` — the run report: each stage's key, parameters, output, time.
 
-A stage is keyed by the fingerprints of its inputs and its parameters
-(:mod:`replay.stages`); when the key is unchanged and the output exists the stage
-is reused, so changing a calibration parameter re-runs calibration only, and
-changing the detector re-runs detection and everything after it.
+A stage is keyed by the content digests (SHA-256) of its inputs and its parameters
+(:mod:`replay.stages`). Each output also carries its provenance: the centres log's
+``ballcal.log`` metadata and the calibration JSON's ``provenance`` hold the stage,
+its key and the digest of the input it was made from. A stage is reused only when
+the key is unchanged, its outputs have the digests the run report recorded, and
+their provenance names this key and this input; anything else (a foreign or edited
+output) is recomputed. So changing a calibration parameter re-runs calibration
+only, and changing the detector re-runs detection and everything after it.
+
+One run at a time per output folder and log: ``run_pipeline`` holds an advisory
+lock (``LOG.run.lock`` beside the run report) for the whole run, so a second run
+on the same log waits for the first and then reuses its outputs.
 """
 
 from __future__ import annotations
@@ -25,7 +33,7 @@ import numpy as np
 import numpy.typing as npt
 
 from replay.errors import ReplayError
-from replay.stages import RunReport, StageRecord, file_fingerprint, stage_key
+from replay.stages import RunReport, StageRecord, content_digest, stage_key
 
 STAGES = ["detect", "calibrate"]
 """Stage names in order; ``--force STAGE`` re-runs that stage and the ones after it."""
@@ -72,7 +80,7 @@ class RunOptions:
             model_file = default_model_path()
         model = None
         if model_file is not None:
-            model = {"path": str(model_file), "fingerprint": file_fingerprint(Path(model_file))}
+            model = {"path": str(model_file), "sha256": content_digest(Path(model_file))}
         return {"detector": self.detector, "model": model, "code": _detect_code_digest()}
 
     def calibrate_params(self) -> dict[str, Any]:
@@ -192,6 +200,59 @@ def run_pipeline(
     if out_dir is not None:
         out_dir.mkdir(parents=True, exist_ok=True)
     centres, calib_yaml, calib_json, report_path = output_paths(log_path, out_dir)
+    emit = say or (lambda _line: None)
+    from schemas.safeio import exclusive_lock, lock_path
+
+    def waiting(lock: Path) -> None:
+        emit(f"waiting for another run on {log_path} to finish (lock {lock})")
+
+    with exclusive_lock(lock_path(report_path.with_suffix("")), on_wait=waiting):
+        return _run_locked(
+            log_path, options, centres, calib_yaml, calib_json, report_path, emit, rerun_stream
+        )
+
+
+def _provenance(stage: str, key: str, input_digest: str) -> dict[str, str]:
+    """What a stage output records about how it was made (checked before reuse)."""
+    return {"stage": stage, "stage_key": key, "input_sha256": input_digest}
+
+
+def _centres_provenance_mismatch(centres: Path, expected: dict[str, str]) -> str:
+    """'' if the centres log records ``expected`` provenance, else why not."""
+    from schemas import open_log
+    from schemas.topics import LOG_METADATA
+
+    try:
+        meta = open_log(centres).metadata.get(LOG_METADATA, {})
+    except Exception:  # any damage means: not vouched for, recompute
+        return "unreadable"
+    if any(meta.get(k) != v for k, v in expected.items()):
+        return "it records another input or parameters"
+    return ""
+
+
+def _calib_provenance_mismatch(calib_json: Path, expected: dict[str, str]) -> str:
+    """'' if the calibration JSON records ``expected`` provenance, else why not."""
+    try:
+        doc = json.loads(calib_json.read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return "unreadable"
+    prov = doc.get("provenance") if isinstance(doc, dict) else None
+    if not isinstance(prov, dict) or any(prov.get(k) != v for k, v in expected.items()):
+        return "it records another input or parameters"
+    return ""
+
+
+def _run_locked(
+    log_path: Path,
+    options: RunOptions,
+    centres: Path,
+    calib_yaml: Path,
+    calib_json: Path,
+    report_path: Path,
+    emit: Log,
+    rerun_stream: Any,
+) -> RunResult:
     report = RunReport.load(report_path)
     report.source_log = str(log_path)
     result = RunResult(
@@ -202,30 +263,50 @@ def run_pipeline(
         report=report_path,
     )
     force = set(STAGES) if "all" in options.force else set(options.force)
-    emit = say or (lambda _line: None)
 
     # ---- detect
     d_params = options.detect_params()
-    d_key = stage_key("detect", {"log": file_fingerprint(log_path)}, d_params)
-    if "detect" not in force and report.reusable("detect", d_key):
+    log_digest = report.digest(log_path)
+    d_key = stage_key("detect", {"log": log_digest}, d_params)
+    d_prov = _provenance("detect", d_key, log_digest)
+    stale = "forced" if "detect" in force else report.stale_reason("detect", d_key)
+    if not stale:
+        mismatch = _centres_provenance_mismatch(centres, d_prov)
+        stale = f"{centres}: {mismatch}" if mismatch else ""
+    if not stale:
         result.stages.append(StageOutcome("detect", False, centres, 0.0, "inputs unchanged"))
         emit(f"detect     reused  {centres}")
     else:
+        if "detect" not in force and "detect" in report.stages:
+            emit(f"detect     stale   {stale}; re-running")
         t0 = time.monotonic()
-        _run_detect(log_path, centres, options, rerun_stream)
+        _run_detect(log_path, centres, options, rerun_stream, d_prov)
         dt = time.monotonic() - t0
         report.invalidate_after("detect", STAGES)
         report.record(
-            "detect", StageRecord(key=d_key, output=str(centres), params=d_params, seconds=dt)
+            "detect",
+            StageRecord(
+                key=d_key,
+                output=str(centres),
+                params=d_params,
+                seconds=dt,
+                digests={str(centres): report.digest(centres)},
+            ),
         )
         force.add("calibrate")
-        result.stages.append(StageOutcome("detect", True, centres, dt))
+        result.stages.append(StageOutcome("detect", True, centres, dt, stale))
         emit(f"detect     ran     {centres} ({dt:.1f} s)")
 
     # ---- calibrate
     c_params = options.calibrate_params()
-    c_key = stage_key("calibrate", {"centres": file_fingerprint(centres)}, c_params)
-    if "calibrate" not in force and report.reusable("calibrate", c_key) and calib_json.exists():
+    centres_digest = report.digest(centres)
+    c_key = stage_key("calibrate", {"centres": centres_digest}, c_params)
+    c_prov = _provenance("calibrate", c_key, centres_digest)
+    stale = "forced" if "calibrate" in force else report.stale_reason("calibrate", c_key)
+    if not stale:
+        mismatch = _calib_provenance_mismatch(calib_json, c_prov)
+        stale = f"{calib_json}: {mismatch}" if mismatch else ""
+    if not stale:
         from replay.calibio import load_calibration_estimates
 
         doc = json.loads(calib_json.read_text(encoding="utf-8"))
@@ -236,18 +317,34 @@ def run_pipeline(
         result.stages.append(StageOutcome("calibrate", False, calib_yaml, 0.0, "inputs unchanged"))
         emit(f"calibrate  reused  {calib_yaml}")
     else:
+        if "calibrate" not in force and "calibrate" in report.stages:
+            emit(f"calibrate  stale   {stale}; re-running")
         t0 = time.monotonic()
-        _run_calibrate(log_path, centres, calib_yaml, calib_json, options, result, emit)
+        _run_calibrate(log_path, centres, calib_yaml, calib_json, options, result, emit, c_prov)
         dt = time.monotonic() - t0
+        outputs = [calib_yaml, calib_json, calib_yaml.with_suffix(".mcap")]
         report.record(
-            "calibrate", StageRecord(key=c_key, output=str(calib_yaml), params=c_params, seconds=dt)
+            "calibrate",
+            StageRecord(
+                key=c_key,
+                output=str(calib_yaml),
+                params=c_params,
+                seconds=dt,
+                digests={str(p): report.digest(p) for p in outputs if p.is_file()},
+            ),
         )
-        result.stages.append(StageOutcome("calibrate", True, calib_yaml, dt))
+        result.stages.append(StageOutcome("calibrate", True, calib_yaml, dt, stale))
         emit(f"calibrate  ran     {calib_yaml} ({dt:.2f} s)")
     return result
 
 
-def _run_detect(log_path: Path, centres: Path, options: RunOptions, rerun_stream: Any) -> None:
+def _run_detect(
+    log_path: Path,
+    centres: Path,
+    options: RunOptions,
+    rerun_stream: Any,
+    provenance: dict[str, str],
+) -> None:
     from detect import detect_log
     from replay.progress import Progress
 
@@ -260,6 +357,7 @@ def _run_detect(log_path: Path, centres: Path, options: RunOptions, rerun_stream
         workers=options.workers,
         progress=progress,
         rerun_stream=rerun_stream,
+        provenance=provenance,
     )
     progress.close()
 
@@ -272,6 +370,7 @@ def _run_calibrate(
     options: RunOptions,
     result: RunResult,
     emit: Log,
+    provenance: dict[str, str],
 ) -> None:
     from calibrate import CalibrationError, calibrate_rig
     from replay.calibio import write_calibration_files
@@ -297,6 +396,7 @@ def _run_calibrate(
         source_log=log_path,
         params=options.calibrate_params(),
         log_path=calib_yaml.with_suffix(".mcap"),
+        provenance=provenance,
     )
     result.estimates = estimates
     result.final_method = options.method

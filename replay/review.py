@@ -25,6 +25,7 @@ and ``/review``. See ``docs/review.md``.
 
 from __future__ import annotations
 
+import os
 import uuid
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
@@ -926,8 +927,18 @@ def write_review(
         [rig.name, *(Path(p).name for p in (capture_log, centres_log) if p is not None)]
     )
     rec = open_recording(APPLICATION_ID, rid)
-    tmp = rrd_path.with_name(rrd_path.name + ".partial")
-    rec.save(tmp, default_blueprint=default_blueprint(rig))
+    from schemas.safeio import create_temp
+
+    try:
+        fd, tmp = create_temp(rrd_path)  # a new file of our own, never a planted one
+    except OSError as exc:
+        raise ReplayError(f"{rrd_path}: cannot write: {exc.strerror}") from exc
+    os.close(fd)
+    try:
+        rec.save(tmp, default_blueprint=default_blueprint(rig))
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
     try:
         stream_review(
             rec,

@@ -6,8 +6,11 @@ file with protobuf messages and the rig YAML stored inside it (metadata record
 
 * :class:`LogWriter` streams messages into 1 MiB zstd chunks and flushes the
   open chunk on a schedule (default every 1 s), so a crash loses at most that
-  much. With ``atomic=True`` it writes ``PATH.partial`` and renames on a clean
-  close, so a failed stage never leaves an output that looks complete.
+  much. With ``atomic=True`` it writes a temporary ``PATH.<random>.partial``
+  created exclusively beside ``PATH`` (:func:`schemas.safeio.create_temp`: never a
+  pre-existing file or symlink, never shared with a concurrent writer) and renames
+  it onto ``PATH`` on a clean close, so a failed stage never leaves an output that
+  looks complete.
 * :func:`open_log` reads with bounded memory (chunk by chunk), filtered by
   topic and time range. A file truncated by a crash is detected and read in
   recovery mode: every complete message is returned (complete chunks, plus the
@@ -30,6 +33,7 @@ from typing import Any, Protocol
 
 from schemas.errors import SchemaError
 from schemas.rig import Rig, dump_rig, parse_rig
+from schemas.safeio import create_temp
 from schemas.topics import LOG_METADATA, RIG_ATTACHMENT, RIG_METADATA
 
 
@@ -145,9 +149,13 @@ class LogWriter:
             )
         self.path = Path(path)
         self._atomic = atomic
-        self._target = self.path.with_name(self.path.name + ".partial") if atomic else self.path
         try:
-            self._file = open(self._target, "wb")  # noqa: SIM115 - closed in close()
+            if atomic:
+                fd, self._target = create_temp(self.path)
+                self._file = os.fdopen(fd, "wb")
+            else:
+                self._target = self.path
+                self._file = open(self._target, "wb")  # noqa: SIM115 - closed in close()
         except OSError as exc:
             raise SchemaError(f"{self.path}: cannot open for writing: {exc.strerror}") from exc
         self._writer = Writer(
@@ -649,34 +657,44 @@ def salvage_log(src: str | Path, dst: str | Path) -> RecoveryReport:
     report = RecoveryReport(file_bytes=0, recovered_bytes=0)
     schema_map: dict[int, int] = {}
     channel_map: dict[int, int] = {}
-    tmp_p = dst_p.with_name(dst_p.name + ".partial")
-    with open(tmp_p, "wb") as out:
-        writer = Writer(out)
-        writer.start(profile="", library="ballcal salvage")
-        for rec in _salvage_records(src_p, report):
-            kind = type(rec).__name__
-            if kind == "Schema":
-                schema_map[rec.id] = writer.register_schema(rec.name, rec.encoding, rec.data)
-            elif kind == "Channel":
-                channel_map[rec.id] = writer.register_channel(
-                    rec.topic, rec.message_encoding, schema_map.get(rec.schema_id, 0), rec.metadata
-                )
-            elif kind == "Message" and rec.channel_id in channel_map:
-                writer.add_message(
-                    channel_map[rec.channel_id],
-                    rec.log_time,
-                    rec.data,
-                    rec.publish_time,
-                    rec.sequence,
-                )
-            elif kind == "Metadata":
-                writer.add_metadata(rec.name, dict(rec.metadata))
-            elif kind == "Attachment":
-                writer.add_attachment(
-                    rec.create_time, rec.log_time, rec.name, rec.media_type, rec.data
-                )
-        writer.finish()
-    os.replace(tmp_p, dst_p)
+    try:
+        fd, tmp_p = create_temp(dst_p)
+    except OSError as exc:
+        raise SchemaError(f"{dst_p}: cannot open for writing: {exc.strerror}") from exc
+    try:
+        with os.fdopen(fd, "wb") as out:
+            writer = Writer(out)
+            writer.start(profile="", library="ballcal salvage")
+            for rec in _salvage_records(src_p, report):
+                kind = type(rec).__name__
+                if kind == "Schema":
+                    schema_map[rec.id] = writer.register_schema(rec.name, rec.encoding, rec.data)
+                elif kind == "Channel":
+                    channel_map[rec.id] = writer.register_channel(
+                        rec.topic,
+                        rec.message_encoding,
+                        schema_map.get(rec.schema_id, 0),
+                        rec.metadata,
+                    )
+                elif kind == "Message" and rec.channel_id in channel_map:
+                    writer.add_message(
+                        channel_map[rec.channel_id],
+                        rec.log_time,
+                        rec.data,
+                        rec.publish_time,
+                        rec.sequence,
+                    )
+                elif kind == "Metadata":
+                    writer.add_metadata(rec.name, dict(rec.metadata))
+                elif kind == "Attachment":
+                    writer.add_attachment(
+                        rec.create_time, rec.log_time, rec.name, rec.media_type, rec.data
+                    )
+            writer.finish()
+        os.replace(tmp_p, dst_p)
+    except BaseException:
+        tmp_p.unlink(missing_ok=True)
+        raise
     return report
 
 

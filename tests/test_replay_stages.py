@@ -10,7 +10,7 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from replay.evaluate import pose_error
-from replay.stages import RunReport, StageRecord, file_fingerprint, stage_key
+from replay.stages import RunReport, StageRecord, content_digest, file_fingerprint, stage_key
 
 
 def test_fingerprint_changes_with_content(tmp_path: Path) -> None:
@@ -39,15 +39,29 @@ def test_report_round_trip_and_reuse(tmp_path: Path) -> None:
     out.write_bytes(b"data")
     path = tmp_path / "x.run.json"
     r = RunReport(path=path, source_log="x.mcap")
-    r.record("detect", StageRecord(key="k1", output=str(out), params={"detector": "hough"}))
-    r.record("calibrate", StageRecord(key="k2", output=str(out), params={}))
+    digests = {str(out): content_digest(out)}
+    r.record(
+        "detect",
+        StageRecord(key="k1", output=str(out), params={"detector": "hough"}, digests=digests),
+    )
+    r.record("calibrate", StageRecord(key="k2", output=str(out), params={}, digests=digests))
     again = RunReport.load(path)
     assert again.reusable("detect", "k1")
     assert not again.reusable("detect", "other")
     again.invalidate_after("detect", ["detect", "calibrate"])
     assert "calibrate" not in again.stages
+    out.write_bytes(b"dat4")  # same size: content changed
+    assert "content changed" in again.stale_reason("detect", "k1")
     out.unlink()
     assert not again.reusable("detect", "k1")  # output gone
+
+
+def test_record_without_digests_is_not_reused(tmp_path: Path) -> None:
+    out = tmp_path / "out.mcap"
+    out.write_bytes(b"data")
+    r = RunReport(path=tmp_path / "x.run.json")
+    r.record("detect", StageRecord(key="k1", output=str(out), params={}))
+    assert not RunReport.load(r.path).reusable("detect", "k1")
 
 
 def test_corrupt_report_reuses_nothing(tmp_path: Path) -> None:

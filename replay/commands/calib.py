@@ -130,10 +130,10 @@ def _calibrate(args: argparse.Namespace) -> int:
 
 
 def _write_text(path: Path, text: str) -> None:
-    tmp = path.with_name(path.name + ".partial")
+    from schemas.safeio import write_text_atomic
+
     try:
-        tmp.write_text(text, encoding="utf-8")
-        tmp.replace(path)
+        write_text_atomic(path, text)
     except OSError as exc:
         raise ReplayError(f"{path}: cannot write calibration: {exc.strerror}") from exc
 
