@@ -322,7 +322,7 @@ class LogReader:
         meta = self.metadata.get(RIG_METADATA)
         if meta is None or "yaml" not in meta:
             return None
-        return parse_rig(meta["yaml"], origin=f"{self.path} (embedded rig)")
+        return parse_rig(meta["yaml"], origin=f"{self.path} (embedded rig)", files_allowed=False)
 
     def require_rig(self) -> Rig:
         """The embedded rig, or a ``SchemaError`` saying the log has none."""

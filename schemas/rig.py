@@ -1,6 +1,7 @@
 """Rig configuration: the ball, the reference sensor and every sensor.
 
-A rig is one YAML file, loaded with ``yaml.safe_load`` and validated in full:
+A rig is one YAML file, loaded with a ``yaml.SafeLoader`` that refuses aliases and
+deep nesting, from a regular file of at most 1 MiB, and validated in full:
 every error names the file, the key path and what was expected. Units are SI
 (metres, radians); a field holds degrees only when its name ends in ``_deg``.
 Intrinsics follow the ROS ``camera_info`` / OpenCV convention.
@@ -33,9 +34,44 @@ from typing import Any
 
 import numpy as np
 import numpy.typing as npt
+import yaml
 
 from schemas.errors import SchemaError
-from schemas.topics import ball_topic, camera_info_topic, depth_topic, image_topic
+from schemas.topics import (
+    CALIBRATION,
+    CAPTURE_SUMMARY,
+    GROUND_TRUTH_BALL,
+    GROUND_TRUTH_TF,
+    TF_STATIC,
+    annotations_topic,
+    ball_topic,
+    camera_info_topic,
+    depth_topic,
+    image_topic,
+)
+
+MAX_RIG_FILE_BYTES = 1 << 20
+"""Largest rig or camera YAML file read (1 MiB); larger files are refused unread."""
+
+MAX_YAML_DEPTH = 32
+"""Deepest nesting of YAML collections accepted in a rig or camera file."""
+
+MAX_ABS_VALUE = 1e6
+"""Largest magnitude of any number in a rig (metres, pixels, Hz, degrees, coefficients)."""
+
+MAX_RESOLUTION_PX = 16384
+"""Largest image width or height accepted."""
+
+MIN_BALL_RADIUS_M = 0.005
+MAX_BALL_RADIUS_M = 1.0
+"""Accepted ball radii (a 1 cm to 2 m ball)."""
+
+MAX_FRAME_RATE_HZ = 1000.0
+"""Largest frame rate accepted (a frame period of at least 1 ms)."""
+
+_RESERVED_TOPICS = frozenset(
+    {TF_STATIC, GROUND_TRUTH_TF, GROUND_TRUTH_BALL, CALIBRATION, CAPTURE_SUMMARY}
+)
 
 
 class Modality(StrEnum):
@@ -266,6 +302,8 @@ class _Where:
 def _describe(value: Any) -> str:
     if value is None:
         return "nothing (null)"
+    if isinstance(value, int) and not isinstance(value, bool) and value.bit_length() > 64:
+        return f"int of about {int(value.bit_length() * 0.30103) + 1} digits"
     text = repr(value)
     if len(text) > 60:
         text = text[:57] + "..."
@@ -303,25 +341,42 @@ def _str(node: Any, where: _Where) -> str:
 
 
 def _float(
-    node: Any, where: _Where, *, positive: bool = False, minimum: float | None = None
+    node: Any,
+    where: _Where,
+    *,
+    positive: bool = False,
+    minimum: float | None = None,
+    maximum: float | None = None,
+    limit: float = MAX_ABS_VALUE,
 ) -> float:
+    """A finite number with ``|value| <= limit`` (and the given bounds)."""
     if isinstance(node, bool) or not isinstance(node, int | float):
         raise where.error("a number", node)
-    value = float(node)
+    try:
+        value = float(node)
+    except OverflowError:
+        value = math.inf
     if not math.isfinite(value):
         raise where.error("a finite number", node)
     if positive and value <= 0:
         raise where.error("a positive number", node)
     if minimum is not None and value < minimum:
-        raise where.error(f"a number >= {minimum}", node)
+        raise where.error(f"a number >= {minimum:g}", node)
+    if maximum is not None and value > maximum:
+        raise where.error(f"a number <= {maximum:g}", node)
+    if abs(value) > limit:
+        raise where.error(f"a number of magnitude at most {limit:g}", node)
     return value
 
 
-def _int(node: Any, where: _Where, *, positive: bool = False) -> int:
+def _int(node: Any, where: _Where, *, positive: bool = False, maximum: int = 2**31 - 1) -> int:
+    """An integer, at most ``maximum`` (no huge integers reach the stages)."""
     if isinstance(node, bool) or not isinstance(node, int):
         raise where.error("an integer", node)
     if positive and node <= 0:
         raise where.error("a positive integer", node)
+    if node > maximum or node < -maximum:
+        raise where.error(f"an integer of magnitude at most {maximum}", node)
     return node
 
 
@@ -434,17 +489,25 @@ _SENSOR_OPTIONAL = [
 
 
 def _camera_file(path: Path, where: _Where) -> dict[str, Any]:
-    """Read a ROS ``camera_info`` YAML or an OpenCV FileStorage YAML into rig keys."""
-    if not path.is_file():
-        raise where.error("an existing camera YAML file", str(path))
+    """Read a ROS ``camera_info`` YAML or an OpenCV FileStorage YAML into rig keys.
+
+    The file must be a regular file of at most ``MAX_RIG_FILE_BYTES``; errors name
+    the file and the problem, never its content.
+    """
+    from schemas.safeio import read_regular_file
+
+    raw = read_regular_file(path, "camera file", MAX_RIG_FILE_BYTES)
     try:
-        text = path.read_text(encoding="utf-8")
+        text = raw.decode("utf-8")
     except UnicodeDecodeError as exc:
         raise SchemaError(f"{path}: not a camera YAML file (not UTF-8 text)") from exc
     if text.lstrip().startswith("%YAML:1.0") or "!!opencv-matrix" in text:
         import cv2
 
-        fs = cv2.FileStorage(str(path), cv2.FILE_STORAGE_READ)
+        try:
+            fs = cv2.FileStorage(text, cv2.FILE_STORAGE_READ | cv2.FILE_STORAGE_MEMORY)
+        except cv2.error as exc:
+            raise SchemaError(f"{path}: not a valid OpenCV camera YAML file") from exc
         try:
             k = fs.getNode("camera_matrix").mat()
             d = fs.getNode("distortion_coefficients").mat()
@@ -452,6 +515,8 @@ def _camera_file(path: Path, where: _Where) -> dict[str, Any]:
             h = int(fs.getNode("image_height").real())
             model_node = fs.getNode("distortion_model")
             model = model_node.string() if not model_node.empty() else "plumb_bob"
+        except (cv2.error, ValueError, OverflowError) as exc:
+            raise SchemaError(f"{path}: not a valid OpenCV camera YAML file") from exc
         finally:
             fs.release()
         if k is None or d is None:
@@ -464,13 +529,13 @@ def _camera_file(path: Path, where: _Where) -> dict[str, Any]:
             "distortion_model": model,
             "distortion_coefficients": d.astype(float).ravel().tolist(),
         }
-    import yaml
-
-    try:
-        data = yaml.safe_load(text)
-    except yaml.YAMLError as exc:
-        raise SchemaError(f"{path}: not valid YAML: {exc}") from exc
-    cam = _mapping(data, _Where(str(path)))
+    data = _load_yaml(text, str(path))
+    if not isinstance(data, Mapping):
+        raise SchemaError(
+            f"{path}: not a camera YAML file (expected a ROS camera_info mapping with "
+            "image_width, image_height, camera_matrix, distortion_coefficients)"
+        )
+    cam = data
     for key in ("image_width", "image_height", "camera_matrix", "distortion_coefficients"):
         if key not in cam:
             raise SchemaError(f"{path}: {key}: missing required key (ROS camera_info YAML)")
@@ -482,7 +547,7 @@ def _camera_file(path: Path, where: _Where) -> dict[str, Any]:
     }
 
 
-def _sensor(node: Any, where: _Where, base_dir: Path | None) -> SensorSpec:
+def _sensor(node: Any, where: _Where, base_dir: Path | None, files_allowed: bool) -> SensorSpec:
     m = dict(_mapping(node, where))
     _check_keys(m, where, _SENSOR_REQUIRED, _SENSOR_OPTIONAL)
     name = _str(m["name"], where.child("name"))
@@ -491,6 +556,13 @@ def _sensor(node: Any, where: _Where, base_dir: Path | None) -> SensorSpec:
     modality = _enum(Modality, m["modality"], where.child("modality"))
     if "camera_info_file" in m:
         cam_where = where.child("camera_info_file")
+        if not files_allowed:
+            raise cam_where.error(
+                "no camera_info_file in a rig embedded in a log (a log carries its "
+                "intrinsics inline; ballcal reads no file a log names)",
+                None,
+                show_got=False,
+            )
         cam_path = Path(_str(m["camera_info_file"], cam_where))
         if not cam_path.is_absolute() and base_dir is not None:
             cam_path = base_dir / cam_path
@@ -502,7 +574,10 @@ def _sensor(node: Any, where: _Where, base_dir: Path | None) -> SensorSpec:
                 None,
                 show_got=False,
             )
-        m.update(_camera_file(cam_path, cam_where))
+        try:
+            m.update(_camera_file(cam_path, cam_where))
+        except SchemaError as exc:
+            raise SchemaError(f"{cam_where.origin}: {cam_where.path}: {exc}") from exc
     if modality.is_camera:
         for key in ("resolution", "camera_matrix"):
             if key not in m:
@@ -515,14 +590,22 @@ def _sensor(node: Any, where: _Where, base_dir: Path | None) -> SensorSpec:
     res = m.get("resolution", [1, 1])
     if not isinstance(res, list | tuple) or len(res) != 2:
         raise res_where.error("[width, height] in pixels", res)
-    width = _int(res[0], res_where.child(0), positive=True)
-    height = _int(res[1], res_where.child(1), positive=True)
+    width = _int(res[0], res_where.child(0), positive=True, maximum=MAX_RESOLUTION_PX)
+    height = _int(res[1], res_where.child(1), positive=True, maximum=MAX_RESOLUTION_PX)
     k = _matrix3(m.get("camera_matrix", np.eye(3).tolist()), where.child("camera_matrix"))
     k_where = where.child("camera_matrix")
     if k[0, 0] <= 0 or k[1, 1] <= 0:
         raise k_where.error("positive focal lengths fx, fy", k.tolist())
     if not np.allclose(k[2], [0.0, 0.0, 1.0]) or abs(k[1, 0]) > 0 or abs(k[2, 0]) > 0:
         raise k_where.error("an upper-triangular K with last row [0, 0, 1]", k.tolist())
+    if modality.is_camera:
+        if not (k[0, 0] >= 1.0 and k[1, 1] >= 1.0):
+            raise k_where.error("focal lengths fx, fy of at least 1 pixel", k.tolist())
+        if not (0.0 <= k[0, 2] <= width and 0.0 <= k[1, 2] <= height):
+            raise k_where.error(
+                f"a principal point (cx, cy) inside the {width}x{height} image",
+                [float(k[0, 2]), float(k[1, 2])],
+            )
     model = _enum(
         DistortionModel, m.get("distortion_model", "none"), where.child("distortion_model")
     )
@@ -540,7 +623,12 @@ def _sensor(node: Any, where: _Where, base_dir: Path | None) -> SensorSpec:
     if model is DistortionModel.NONE:
         dist = np.zeros(0)
     frame_id = _str(m.get("frame_id", name), where.child("frame_id"))
-    rate = _float(m.get("frame_rate_hz", 30.0), where.child("frame_rate_hz"), positive=True)
+    rate = _float(
+        m.get("frame_rate_hz", 30.0),
+        where.child("frame_rate_hz"),
+        positive=True,
+        maximum=MAX_FRAME_RATE_HZ,
+    )
     default_image = depth_topic(name) if modality is Modality.DEPTH else image_topic(name)
     topics_node = _mapping(m.get("topics", {}), where.child("topics"))
     _check_keys(topics_node, where.child("topics"), [], ["image", "camera_info", "ball"])
@@ -579,11 +667,18 @@ def _sensor(node: Any, where: _Where, base_dir: Path | None) -> SensorSpec:
     )
 
 
-def rig_from_dict(data: Any, origin: str = "<rig>", base_dir: Path | None = None) -> Rig:
+def rig_from_dict(
+    data: Any,
+    origin: str = "<rig>",
+    base_dir: Path | None = None,
+    *,
+    files_allowed: bool = True,
+) -> Rig:
     """Validate a parsed rig document (the result of ``yaml.safe_load``) into a ``Rig``.
 
     ``origin`` names the file in error messages; ``base_dir`` resolves relative
-    ``camera_info_file`` paths.
+    ``camera_info_file`` paths. ``files_allowed=False`` (a rig embedded in a log)
+    refuses ``camera_info_file``, so such a rig never makes ballcal read a file.
     """
     where = _Where(origin)
     m = _mapping(data, where)
@@ -592,7 +687,13 @@ def rig_from_dict(data: Any, origin: str = "<rig>", base_dir: Path | None = None
     ball_where = where.child("ball")
     ball_node = _mapping(m["ball"], ball_where)
     _check_keys(ball_node, ball_where, ["radius_m"], ["colour_hint_rgb"])
-    radius = _float(ball_node["radius_m"], ball_where.child("radius_m"), positive=True)
+    radius = _float(
+        ball_node["radius_m"],
+        ball_where.child("radius_m"),
+        positive=True,
+        minimum=MIN_BALL_RADIUS_M,
+        maximum=MAX_BALL_RADIUS_M,
+    )
     hint: tuple[int, int, int] | None = None
     if "colour_hint_rgb" in ball_node:
         hw = ball_where.child("colour_hint_rgb")
@@ -607,9 +708,12 @@ def rig_from_dict(data: Any, origin: str = "<rig>", base_dir: Path | None = None
     nodes = m["sensors"]
     if not isinstance(nodes, list) or not nodes:
         raise sensors_where.error("a non-empty list of sensors", nodes)
-    sensors = tuple(_sensor(n, sensors_where.child(i), base_dir) for i, n in enumerate(nodes))
+    sensors = tuple(
+        _sensor(n, sensors_where.child(i), base_dir, files_allowed) for i, n in enumerate(nodes)
+    )
     seen: set[str] = set()
     frames: set[str] = set()
+    topic_owner: dict[str, str] = {}
     for i, s in enumerate(sensors):
         if s.name in seen:
             raise sensors_where.child(i).child("name").error("a unique sensor name", s.name)
@@ -617,10 +721,44 @@ def rig_from_dict(data: Any, origin: str = "<rig>", base_dir: Path | None = None
             raise sensors_where.child(i).child("frame_id").error("a unique frame id", s.frame_id)
         seen.add(s.name)
         frames.add(s.frame_id)
+        topics_where = sensors_where.child(i).child("topics")
+        own = {
+            "an image": s.topics.image,
+            "a camera_info": s.topics.camera_info,
+            "a ball": s.topics.ball,
+            "a ball annotations": annotations_topic(s.name),
+        }
+        for role, topic in own.items():
+            if topic in _RESERVED_TOPICS:
+                raise topics_where.error(
+                    f"{role} topic other than the reserved {topic}", topic, show_got=False
+                )
+            if topic in topic_owner:
+                raise topics_where.error(
+                    f"{role} topic of its own ({topic} is already {topic_owner[topic]})",
+                    topic,
+                    show_got=False,
+                )
+            topic_owner[topic] = f"the topic of sensor {s.name!r}"
+    for i, s in enumerate(sensors):
+        if s.modality.is_camera and s.working_range_m[0] <= radius:
+            raise (
+                sensors_where.child(i)
+                .child("working_range_m")
+                .error(
+                    f"a near limit larger than the ball radius ({radius:g} m): the ball's "
+                    "centre cannot be nearer to the camera than its radius",
+                    list(s.working_range_m),
+                )
+            )
     reference = _str(m["reference"], where.child("reference"))
     if reference not in seen:
         raise where.child("reference").error(
             f"the name of a sensor of this rig ({', '.join(s.name for s in sensors)})", reference
+        )
+    if not next(s for s in sensors if s.name == reference).modality.is_camera:
+        raise where.child("reference").error(
+            "a camera sensor (lidar is not handled by any stage yet)", reference
         )
     ref_pose = next(s.ref_from_sensor for s in sensors if s.name == reference)
     if ref_pose is not None and not np.allclose(ref_pose.matrix, np.eye(4), atol=1e-9):
@@ -643,26 +781,79 @@ def rig_from_dict(data: Any, origin: str = "<rig>", base_dir: Path | None = None
     )
 
 
-def parse_rig(text: str, origin: str = "<string>", base_dir: Path | None = None) -> Rig:
-    """Parse and validate rig YAML text."""
-    import yaml
+class _RigLoader(yaml.SafeLoader):
+    """``yaml.SafeLoader`` that refuses aliases (``*name``, merge keys) and deep nesting.
 
+    Aliases are what an alias bomb ("billion laughs") expands; a rig never needs
+    them. Nesting deeper than ``MAX_YAML_DEPTH`` is refused before recursion runs out.
+    """
+
+    _depth = 0
+
+    def compose_node(self, parent: Any, index: Any) -> Any:
+        if self.check_event(yaml.AliasEvent):
+            event = self.get_event()  # type: ignore[no-untyped-call]
+            raise yaml.composer.ComposerError(
+                None,
+                None,
+                f"found alias *{event.anchor}; aliases are not allowed",
+                event.start_mark,
+            )
+        self._depth += 1
+        try:
+            if self._depth > MAX_YAML_DEPTH:
+                raise yaml.composer.ComposerError(
+                    None,
+                    None,
+                    f"nested more than {MAX_YAML_DEPTH} levels deep",
+                    self.peek_event().start_mark,  # type: ignore[no-untyped-call]
+                )
+            return super().compose_node(parent, index)
+        finally:
+            self._depth -= 1
+
+
+def _load_yaml(text: str, origin: str) -> Any:
+    """Parse YAML with :class:`_RigLoader`; a one-line ``SchemaError`` without file content."""
     try:
-        data = yaml.safe_load(text)
+        return yaml.load(text, Loader=_RigLoader)
+    except yaml.MarkedYAMLError as exc:
+        mark = exc.problem_mark or exc.context_mark
+        where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark else ""
+        problem = exc.problem or exc.context or "syntax error"
+        raise SchemaError(f"{origin}: not valid YAML: {problem}{where}") from exc
     except yaml.YAMLError as exc:
-        raise SchemaError(f"{origin}: not valid YAML: {exc}") from exc
-    return rig_from_dict(data, origin=origin, base_dir=base_dir)
+        raise SchemaError(f"{origin}: not valid YAML: {type(exc).__name__}") from exc
+    except (ValueError, OverflowError, RecursionError) as exc:  # e.g. a 5,000-digit integer
+        reason = str(exc).split(":")[0]
+        raise SchemaError(f"{origin}: not valid YAML: a value cannot be read ({reason})") from exc
+
+
+def parse_rig(
+    text: str,
+    origin: str = "<string>",
+    base_dir: Path | None = None,
+    *,
+    files_allowed: bool = True,
+) -> Rig:
+    """Parse and validate rig YAML text (aliases refused, see :class:`_RigLoader`)."""
+    data = _load_yaml(text, origin)
+    return rig_from_dict(data, origin=origin, base_dir=base_dir, files_allowed=files_allowed)
 
 
 def load_rig(path: str | Path) -> Rig:
-    """Load and validate a rig YAML file; ``SchemaError`` naming the file on any problem."""
+    """Load and validate a rig YAML file; ``SchemaError`` naming the file on any problem.
+
+    Only a regular file of at most ``MAX_RIG_FILE_BYTES`` is read (a device, FIFO or
+    directory is refused without blocking). Relative ``camera_info_file`` paths are
+    resolved against the rig file's folder.
+    """
+    from schemas.safeio import read_regular_file
+
     p = Path(path)
+    raw = read_regular_file(p, "rig file", MAX_RIG_FILE_BYTES)
     try:
-        text = p.read_text(encoding="utf-8")
-    except FileNotFoundError as exc:
-        raise SchemaError(f"{p}: rig file not found") from exc
-    except OSError as exc:
-        raise SchemaError(f"{p}: cannot read rig file: {exc.strerror}") from exc
+        text = raw.decode("utf-8")
     except UnicodeDecodeError as exc:
         raise SchemaError(f"{p}: not a rig YAML file (not UTF-8 text)") from exc
     return parse_rig(text, origin=str(p), base_dir=p.parent)
