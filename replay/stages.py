@@ -25,7 +25,6 @@ from typing import Any
 from replay.errors import ReplayError
 from schemas.safeio import write_text_atomic
 
-_EDGE_BYTES = 1 << 20
 _HASH_BLOCK = 1 << 20
 
 
@@ -59,26 +58,6 @@ def content_digest(path: Path, cache: dict[str, Any] | None = None) -> str:
     if cache is not None and before == after:
         cache[key] = {"stat": after, "sha256": digest}
     return digest
-
-
-def file_fingerprint(path: Path) -> str:
-    """Quick hex digest of a file (size, mtime, first and last MiB); not a content hash.
-
-    Used only where a stale value costs a recomputation, never a wrong result (the
-    detector model's identity inside the detection parameters is its full digest).
-    """
-    try:
-        st = path.stat()
-        h = hashlib.sha256()
-        h.update(f"{st.st_size}:{st.st_mtime_ns}".encode())
-        with open(path, "rb") as f:
-            h.update(f.read(_EDGE_BYTES))
-            if st.st_size > _EDGE_BYTES:
-                f.seek(max(st.st_size - _EDGE_BYTES, _EDGE_BYTES))
-                h.update(f.read(_EDGE_BYTES))
-    except OSError as exc:
-        raise ReplayError(f"{path}: cannot read: {exc.strerror}") from exc
-    return h.hexdigest()
 
 
 def stage_key(name: str, inputs: dict[str, str], params: dict[str, Any]) -> str:

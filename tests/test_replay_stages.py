@@ -10,19 +10,19 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from replay.evaluate import pose_error
-from replay.stages import RunReport, StageRecord, content_digest, file_fingerprint, stage_key
+from replay.stages import RunReport, StageRecord, content_digest, stage_key
 
 
-def test_fingerprint_changes_with_content(tmp_path: Path) -> None:
+def test_digest_changes_with_content(tmp_path: Path) -> None:
     p = tmp_path / "a.bin"
     p.write_bytes(b"x" * 3_000_000)
-    f1 = file_fingerprint(p)
-    assert file_fingerprint(p) == f1
+    f1 = content_digest(p)
+    assert content_digest(p) == f1
     data = bytearray(p.read_bytes())
     data[-10] = ord("y")  # in the last MiB
     p.write_bytes(bytes(data))
     os.utime(p, ns=(1, 1))
-    f2 = file_fingerprint(p)
+    f2 = content_digest(p)
     assert f2 != f1
 
 
