@@ -198,7 +198,12 @@ def run_pipeline(
         say(f"warning: {log.recovery.describe(log_path)}")
     out_dir = options.out_dir
     if out_dir is not None:
-        out_dir.mkdir(parents=True, exist_ok=True)
+        try:
+            out_dir.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            raise ReplayError(
+                f"-o {out_dir}: cannot create the output folder: {exc.strerror}"
+            ) from exc
     centres, calib_yaml, calib_json, report_path = output_paths(log_path, out_dir)
     emit = say or (lambda _line: None)
     from schemas.safeio import exclusive_lock, lock_path

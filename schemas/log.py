@@ -251,10 +251,16 @@ class LogWriter:
         if self._closed:
             return
         self._closed = True
-        self._writer.finish()
-        self._file.close()
-        if self._atomic:
-            os.replace(self._target, self.path)
+        try:
+            self._writer.finish()
+            self._file.close()
+            if self._atomic:
+                os.replace(self._target, self.path)
+        except OSError as exc:
+            self._file.close()
+            if self._atomic:
+                self._target.unlink(missing_ok=True)
+            raise SchemaError(f"{self.path}: cannot write: {exc.strerror}") from exc
 
     def abort(self) -> None:
         """Close without completing; an atomic writer deletes its partial file."""
@@ -634,6 +640,8 @@ def open_log(path: str | Path) -> LogReader:
     """
     p = Path(path)
     if not p.is_file():
+        if p.exists():
+            raise SchemaError(f"{p}: not a log file (a directory, device or FIFO)")
         raise SchemaError(f"{p}: log file not found")
     with open(p, "rb") as f:
         magic = f.read(8)
@@ -651,6 +659,8 @@ def salvage_log(src: str | Path, dst: str | Path) -> RecoveryReport:
 
     src_p, dst_p = Path(src), Path(dst)
     if not src_p.is_file():
+        if src_p.exists():
+            raise SchemaError(f"{src_p}: not a log file (a directory, device or FIFO)")
         raise SchemaError(f"{src_p}: log file not found")
     if dst_p.exists() and os.path.samefile(src_p, dst_p):
         raise SchemaError(f"{dst_p}: the output is the input log; give another output path")
@@ -692,6 +702,9 @@ def salvage_log(src: str | Path, dst: str | Path) -> RecoveryReport:
                     )
             writer.finish()
         os.replace(tmp_p, dst_p)
+    except OSError as exc:
+        tmp_p.unlink(missing_ok=True)
+        raise SchemaError(f"{dst_p}: cannot write: {exc.strerror}") from exc
     except BaseException:
         tmp_p.unlink(missing_ok=True)
         raise

@@ -18,6 +18,7 @@
 
 from __future__ import annotations
 
+import errno
 import os
 import secrets
 import stat
@@ -36,9 +37,11 @@ def create_temp(target: str | Path) -> tuple[int, Path]:
 
     The name is ``TARGET.<16 hex>.partial``; creation is exclusive, so an existing file
     or symlink of that name is never opened. Permissions follow the umask (0o666 & ~umask).
-    Raises ``OSError`` (from ``os.open``) when the folder is not writable.
+    Raises ``OSError`` when the folder is not writable or ``target`` is a directory.
     """
     target = Path(target)
+    if target.is_dir():
+        raise IsADirectoryError(errno.EISDIR, "Is a directory (give a file name)", str(target))
     for _ in range(100):
         tmp = target.with_name(f"{target.name}.{secrets.token_hex(8)}.partial")
         try:

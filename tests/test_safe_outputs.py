@@ -237,3 +237,45 @@ def test_temporaries_are_exclusive_and_follow_the_umask(tmp_path: Path) -> None:
     umask = os.umask(0o022)
     os.umask(umask)
     assert tmp.stat().st_mode & 0o777 == 0o666 & ~umask
+
+
+# --------------------------------------------------------------------------- bad paths
+
+
+def _one_line_error(argv: list[str], capsys: pytest.CaptureFixture[str]) -> str:
+    capsys.readouterr()
+    code = main(argv)
+    err = capsys.readouterr().err
+    assert code == 1 and err.count("\n") == 1 and "Traceback" not in err, err
+    return err.strip()
+
+
+def test_output_that_is_a_directory(
+    logs: tuple[Path, Path], tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    log = _copy(logs[0], tmp_path / "in")
+    out = tmp_path / "out"
+    out.mkdir()
+    err = _one_line_error(["recover", str(log), "-o", str(out)], capsys)
+    assert f"{out}: cannot open for writing: Is a directory" in err
+    err = _one_line_error(["detect", str(log), "-o", str(out), "--quiet"], capsys)
+    assert "Is a directory" in err
+    assert not list(tmp_path.glob("*.partial")) and list(out.iterdir()) == []
+
+
+def test_run_output_folder_that_is_a_file(
+    logs: tuple[Path, Path], tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    log = _copy(logs[0], tmp_path)
+    err = _one_line_error(["run", str(log), "-o", str(log), "--quiet"], capsys)
+    assert "cannot create the output folder" in err
+
+
+@pytest.mark.parametrize("command", ["info", "recover"])
+def test_log_that_is_not_a_regular_file(
+    command: str, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    extra = ["-o", str(tmp_path / "o.mcap")] if command == "recover" else []
+    for path in ("/dev/zero", str(tmp_path)):
+        err = _one_line_error([command, path, *extra], capsys)
+        assert f"{path}: not a log file" in err
