@@ -175,7 +175,7 @@ def test_import_bad_input(lab_rig: Rig, tmp_path: Path, capsys: pytest.CaptureFi
     with pytest.raises(CaptureError, match=r"sensor ir .*image is 640x480, the rig says 320x256"):
         import_ros2_bag(bag, lab_rig, out, topics={"ir": "/cam_rgb/image_raw"})
     assert not out.exists()  # atomic: a failed import leaves no log
-    assert not (tmp_path / "bad.mcap.partial").exists()
+    assert not list(tmp_path.glob("bad.mcap*.partial"))
     code = main(["import", str(tmp_path / "missing.mcap"), "--rig", "lab4", "-o", str(out)])
     assert code == 1
     assert "bag file not found" in capsys.readouterr().err

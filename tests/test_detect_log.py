@@ -158,7 +158,7 @@ def test_cli_bad_model_is_a_one_line_error(
     assert code == 1
     err = capsys.readouterr().err
     assert "bad.onnx: not a loadable ONNX model" in err and err.count("\n") == 1
-    assert not out.exists() and not Path(str(out) + ".partial").exists()
+    assert not out.exists() and not list(out.parent.glob(out.name + "*.partial"))
 
 
 def test_bad_options(capture_log: Path, tmp_path: Path) -> None:

@@ -395,7 +395,7 @@ def test_bad_input_errors(tmp_path: Path, rig: Rig) -> None:
     with pytest.raises(ReplayError, match="lidar"):
         write_review(tmp_path / "y.rrd", rig=rig, review=bad)
     assert not (tmp_path / "y.rrd").exists()
-    assert not (tmp_path / "y.rrd.partial").exists()
+    assert not list(tmp_path.glob("y.rrd*.partial"))
     nonrot = ReviewData(rig=rig, calibrated={"mpw": {"mono": np.ones((4, 4))}}, final_method="mpw")
     with pytest.raises(ReplayError, match="mono"):
         write_review(tmp_path / "z.rrd", rig=rig, review=nonrot)

@@ -193,7 +193,7 @@ def test_atomic_writer_leaves_nothing_on_failure(tmp_path: Path) -> None:
     assert not list(tmp_path.iterdir())
     with LogWriter(path, atomic=True) as w:
         w.write("/x", _observation(0), 1)
-    assert path.exists() and not (tmp_path / "out.mcap.partial").exists()
+    assert path.exists() and not list(tmp_path.glob("out.mcap*.partial"))
 
 
 def test_not_mcap_and_missing_file(tmp_path: Path) -> None:
