@@ -16,7 +16,7 @@ import math
 import os
 import time
 from collections import deque
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Mapping
 from concurrent.futures import Executor, Future
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -323,6 +323,7 @@ def detect_log(
     sensors: Iterable[str] | None = None,
     providers: Any = None,
     radius_m: float | None = None,
+    provenance: Mapping[str, str] | None = None,
 ) -> DetectSummary:
     """Detect the ball in every image frame of ``log_path``; write the centres log.
 
@@ -336,7 +337,10 @@ def detect_log(
     centres log's rig and its ``ballcal.log`` metadata (``ball_radius_m``,
     ``ball_radius_source``) record the radius used. Raises
     ``DetectError`` for a bad model or options; per-frame problems are recorded in the
-    observations. The output is written atomically (``OUT.partial`` until complete).
+    observations. ``provenance``: extra string facts stored in the output's ``ballcal.log``
+    metadata (the pipeline records its stage key and the input's digest there). The output
+    is written atomically (a unique ``OUT.<random>.partial``, created exclusively, until
+    complete).
     """
     t_start = time.perf_counter()
     if detector not in DETECTORS:
@@ -413,6 +417,7 @@ def detect_log(
         "detector": detector,
         "ball_radius_m": repr(rig.ball.radius_m),
         "ball_radius_source": summary.radius_source,
+        **dict(provenance or {}),
     }
     if model is not None:
         extra["model"] = str(model)
