@@ -113,9 +113,7 @@ def run_accuracy(args: argparse.Namespace) -> dict[str, Any]:
                 rig = open_log(centres).require_rig()
                 truth = ground_truth_poses(log)
                 tracks = load_centres(centres)
-                truth_rel = {
-                    n: np.linalg.inv(truth[rig.reference]) @ m for n, m in truth.items()
-                }
+                truth_rel = {n: np.linalg.inv(truth[rig.reference]) @ m for n, m in truth.items()}
                 calib_opts = dict(SCENARIOS[scenario]["calib"])
                 t0 = time.perf_counter()
                 joint = calibrate_with_rig(
@@ -244,9 +242,7 @@ def run_speed(repeats: int) -> list[dict[str, Any]]:
             t_spw.append(time.perf_counter() - t0)
             init = {n: s.final for n, s in calib.sensors.items()}
             t0 = time.perf_counter()
-            joint_solve(
-                tracks, "s0", detector_radius_m=0.12, depth_sensors=depth, initial=init
-            )
+            joint_solve(tracks, "s0", detector_radius_m=0.12, depth_sensors=depth, initial=init)
             t_joint.append(time.perf_counter() - t0)
         out.append(
             {
@@ -306,7 +302,8 @@ def _print_accuracy(report: dict[str, Any], seeds: int) -> None:
     keys = dict.fromkeys((r["rig"], r["scenario"]) for r in rows)
     for rig_name, scenario in keys:
         print(f"\n{rig_name}, {scenario}, {report['frames']} frames, {seeds} seeds")
-        print(f"{'sensor':<10} {'method':<11} {'rot deg med':>11} {'max':>7} {'t mm med':>9} {'max':>7}")
+        head = f"{'sensor':<10} {'method':<11} {'rot deg med':>11} {'max':>7}"
+        print(f"{head} {'t mm med':>9} {'max':>7}")
         sensors = dict.fromkeys(
             r["sensor"] for r in rows if (r["rig"], r["scenario"]) == (rig_name, scenario)
         )

@@ -159,19 +159,13 @@ def _write_calibration_log(
         writer.write(topics.TF_STATIC, tf, stamp_ns)
 
 
-def _radius(text: str) -> str:
-    """``--radius``: 'rig', 'estimate' or a radius in metres (1 mm to 5 m)."""
+def _radius_text(text: str) -> str:
+    """``--radius``: 'rig', 'estimate' or a radius in metres (checked as ``detect`` does)."""
+    from replay.paths import parse_radius
+
     if text in ("rig", "estimate"):
         return text
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(
-            f"expected rig, estimate or a radius in metres, got {text!r}"
-        ) from None
-    if not (0.001 <= value <= 5.0):
-        raise argparse.ArgumentTypeError(f"radius {value} m out of range (0.001-5 m)")
-    return repr(value)
+    return repr(parse_radius(text))
 
 
 def _length_weights(text: str) -> str | None:
@@ -192,11 +186,11 @@ def add_calibration_options(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument(
         "--radius",
-        type=_radius,
         default="rig",
         metavar="rig|estimate|M",
-        help="joint: the ball radius the centres were detected with (rig, default), "
-        "estimated by the solve (needs a depth sensor), or the true radius in metres",
+        help="ball radius: the rig's (default); estimate (joint solve, needs a depth "
+        "sensor); or M metres (run/demo: detect with it; calibrate: the true radius of a "
+        "ball detected with the rig's, joint solve)",
     )
     p.add_argument(
         "--depth-scale",
@@ -292,7 +286,7 @@ def calibration_kwargs(args: argparse.Namespace) -> dict[str, Any]:
         "gross_outlier_rel": args.gross_outlier if args.gross_outlier > 0 else None,
         "time_offsets": args.time_offsets,
         "max_time_offset_ns": round(args.max_time_offset_ms * 1e6),
-        "radius": args.radius,
+        "radius": _radius_text(args.radius),
         "depth_scale": args.depth_scale,
     }
 

@@ -11,7 +11,7 @@ from typing import Any
 from replay.cli import EXIT_OK
 from replay.paths import positive_int
 
-METHOD_ORDER = ["spw", "mpw", "mpw-refine"]
+METHOD_ORDER = ["spw", "mpw", "mpw-refine", "joint"]
 
 
 def add_pipeline_options(p: argparse.ArgumentParser) -> None:
@@ -39,15 +39,22 @@ def options_from_args(args: argparse.Namespace, out_dir: Path | None) -> Any:
     from replay.paths import parse_radius
     from replay.pipeline import RunOptions
 
+    kwargs = calibration_kwargs(args)
+    # --radius M: detect with M (the centres log then records it, and calibration takes
+    # the radius the centres were detected with); --radius estimate: the joint solve's
+    radius_m = None
+    if kwargs.get("radius", "rig") not in ("rig", "estimate"):
+        radius_m = parse_radius(kwargs["radius"])
+        kwargs["radius"] = "rig"
     return RunOptions(
         detector=args.detector,
         model_path=args.model,
         workers=args.workers,
-        radius_m=parse_radius(getattr(args, "radius", None)),
+        radius_m=radius_m,
         out_dir=out_dir,
         force=frozenset(getattr(args, "force", None) or []),
         quiet=args.quiet or args.json,
-        **calibration_kwargs(args),
+        **kwargs,
     )
 
 
@@ -180,11 +187,6 @@ def register(sub: Any) -> None:
         action="append",
         metavar="STAGE",
         help="re-run STAGE (detect, calibrate, all) and everything after it; repeatable",
-    )
-    p.add_argument(
-        "--radius",
-        metavar="M",
-        help="ball radius in metres for detection, replacing the rig's in the log",
     )
     add_pipeline_options(p)
     p.set_defaults(handler=_run)
