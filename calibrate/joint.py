@@ -33,7 +33,6 @@ which includes the noise scales. Pure numpy/scipy: no I/O.
 
 from __future__ import annotations
 
-import itertools
 import math
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
@@ -52,13 +51,25 @@ IntArray = npt.NDArray[np.intp]
 JOINT_LOSSES = ("huber", "cauchy", "linear")
 CHI2_3_MEDIAN = 2.365973884375338
 """Median of the χ² distribution with 3 degrees of freedom."""
-COV_FLOOR_M2 = (1e-4) ** 2
-"""Added to each covariance's diagonal (0.1 mm): keeps a degenerate one invertible."""
+COV_FLOOR_M2 = (1e-5) ** 2
+"""Smallest variance (0.01 mm)² of a covariance's eigenvalues: keeps a degenerate one
+invertible."""
+COV_MAX_CONDITION = 1e6
+"""A covariance's eigenvalues are floored at its largest / this (σ ratio 1000)."""
 TRACK_PRIOR_PER_M = 1e-3
 """Weight (1/m) of a weak prior tying consecutive ball knots: it only keeps a knot that no
 detection constrains (a clock update moved its detections off it) from making the
 normal equations singular; its pull on a constrained knot is ~1e-10 of a detection's."""
+MIN_SPREAD_M = 0.05
+"""A sensor whose ball positions spread less than this (largest principal std) is refused."""
+MIN_CONDITIONING = 1e-3
+"""... or whose positions are this close to a line (σ2/σ1, as SPW's refusal)."""
+MAX_SIGMA_T_M = 0.02
+MAX_SIGMA_ROT_DEG = 0.5
+"""A result with a larger 1σ is reported as poorly determined."""
 MIN_NOISE_SCALE = 1e-3
+SOKAL_C = 5.0
+LAG_DIV = 4
 OFFSET_SCANS = 2
 """Clock grid searches (each followed by a fresh start) before the solve proper."""
 """Variance components never rate a sensor more than 1000x better than its covariances."""
@@ -162,13 +173,15 @@ class PairConsistency:
 
     ``d_rot_deg``/``d_t_mm``: rotation angle and translation norm of
     ``spw⁻¹ · joint`` (parent_from_child); ``sigma_rot_deg``/``sigma_t_mm``: their
-    expected size from the SPW fit's residuals (the joint result's own uncertainty is
-    far smaller); ``ratio``: the larger of d/σ over rotation and translation.
+    expected size from the SPW fit's residuals over its effective sample size
+    (``n_common`` divided by the residuals' autocorrelation time; the joint result's own
+    uncertainty is far smaller); ``ratio``: the larger of d/σ over rotation and
+    translation.
     """
 
     parent: str
     child: str
-    n_common: int
+    n_effective: int
     d_rot_deg: float
     d_t_mm: float
     sigma_rot_deg: float
@@ -240,9 +253,9 @@ def _log_so3(r: Array) -> Array:
 
 def _whiteners(cov: Array) -> Array:
     """(N, 3, 3) covariances (m²) → (N, 3, 3) W with Wᵀ W = Σ⁻¹ (W = L⁻¹, Σ = L Lᵀ)."""
-    c = 0.5 * (cov + np.transpose(cov, (0, 2, 1))) + COV_FLOOR_M2 * np.eye(3)
+    c = 0.5 * (cov + np.transpose(cov, (0, 2, 1)))
     w, v = np.linalg.eigh(c)
-    w = np.maximum(w, COV_FLOOR_M2)
+    w = np.maximum(w, np.maximum(COV_FLOOR_M2, w[:, -1:] / COV_MAX_CONDITION))
     # symmetric inverse square root: W = V diag(1/√λ) Vᵀ
     return np.asarray(np.einsum("nij,nj,nkj->nik", v, 1.0 / np.sqrt(w), v), dtype=np.float64)
 
@@ -266,36 +279,46 @@ def _cluster_knots(
 ) -> npt.NDArray[np.int64]:
     """Knot times (ns) of the ball track from all detections' true times.
 
-    Detections within ``merge_ns`` of a group's first form one group; a group seen
-    by two or more sensors is a knot (its time: the member of the lowest sensor
-    index, the reference first). A group seen by one sensor only becomes a knot
-    only where no shared knots bracket it within ``max_gap_ns`` (otherwise its
-    detections are interpolated between shared knots, so they still constrain
-    that sensor's pose).
+    Sensors are visited reference first, then by number of detections. A detection
+    becomes a knot unless it lies within ``merge_ns`` of a knot already placed, or
+    between two placed knots at most 1.5 periods of the densest sensor apart (then it
+    is interpolated between them). So the knots are the reference's detections (or the
+    densest sensor's), and another sensor adds knots only where those do not cover the
+    ball (a gap, or a stretch only it sees): every detection of a sensor at another
+    rate or phase (free-running cameras) is interpolated on a track the others
+    constrain too.
     """
-    order = np.lexsort((sensor, tau_ns))
-    t, s = tau_ns[order], sensor[order]
-    starts = [0]
-    for i in range(1, t.size):
-        if t[i] - t[starts[-1]] > merge_ns:
-            starts.append(i)
-    bounds = [*starts, t.size]
-    times: list[int] = []
-    shared: list[bool] = []
-    for a, b in itertools.pairwise(bounds):
-        ss = s[a:b]
-        times.append(int(t[a + int(np.argmin(ss))]))
-        shared.append(bool(np.unique(ss).size >= 2))
-    times_a = np.asarray(times, dtype=np.int64)
-    shared_a = np.asarray(shared, dtype=bool)
-    st = times_a[shared_a]
-    keep = shared_a.copy()
-    for g in np.flatnonzero(~shared_a):
-        j = int(np.searchsorted(st, int(times_a[g])))
-        bracketed = 0 < j < st.size and st[j] - st[j - 1] <= max_gap_ns
-        if not bracketed:
-            keep[g] = True
-    return np.asarray(times_a[keep], dtype=np.int64)
+    n_s = int(sensor.max()) + 1 if sensor.size else 0
+    counts = np.bincount(sensor, minlength=n_s)
+    order = [0, *sorted(range(1, n_s), key=lambda i: (-int(counts[i]), i))]
+    periods = []
+    for i in range(n_s):
+        t_i = np.sort(tau_ns[sensor == i])
+        if t_i.size >= 2:
+            periods.append(float(np.median(np.diff(t_i))))
+    dense = int(np.argmax(counts)) if n_s else 0
+    t_dense = np.sort(tau_ns[sensor == dense])
+    base_period = float(np.median(np.diff(t_dense))) if t_dense.size >= 2 else float(max_gap_ns)
+    bridge = min(1.5 * base_period, float(max_gap_ns))
+    knots = np.zeros(0, dtype=np.int64)
+    for i in order:
+        t_i = np.sort(tau_ns[sensor == i])
+        if knots.size == 0:
+            knots = np.unique(t_i)
+            continue
+        j = np.searchsorted(knots, t_i)
+        lo = knots[np.clip(j - 1, 0, knots.size - 1)]
+        hi = knots[np.clip(j, 0, knots.size - 1)]
+        near = (np.abs(t_i - lo) <= merge_ns) | (np.abs(hi - t_i) <= merge_ns)
+        inside = (j > 0) & (j < knots.size) & ((hi - lo) <= bridge)
+        new = t_i[~near & ~inside]
+        if new.size:
+            # new knots closer than merge_ns to each other: keep the first of each run
+            keep = np.ones(new.size, dtype=bool)
+            keep[1:] = np.diff(new) > merge_ns
+            knots = np.union1d(knots, new[keep])
+    del periods
+    return np.asarray(knots, dtype=np.int64)
 
 
 def _bracket(
@@ -327,15 +350,23 @@ def _bracket(
 
 
 def covisibility_counts(
-    tracks: Mapping[str, CentreTrack], names: Sequence[str], tolerance_ns: int
+    tracks: Mapping[str, CentreTrack],
+    names: Sequence[str],
+    tolerance_ns: int,
+    max_gap_ns: int = 100_000_000,
 ) -> npt.NDArray[np.int64]:
-    """(S, S) number of samples each pair of tracks shares (interpolated association)."""
+    """(S, S) number of samples each pair of tracks shares (interpolated association,
+    over gaps of at most ``max_gap_ns``)."""
     n = len(names)
     out = np.zeros((n, n), dtype=np.int64)
     for i in range(n):
         for j in range(i + 1, n):
             assoc = associate_points(
-                tracks[names[i]], tracks[names[j]], tolerance_ns=tolerance_ns, mode="interpolate"
+                tracks[names[i]],
+                tracks[names[j]],
+                tolerance_ns=tolerance_ns,
+                mode="interpolate",
+                max_gap_ns=max_gap_ns,
             )
             out[i, j] = out[j, i] = len(assoc)
     return out
@@ -395,6 +426,7 @@ def chain_initial_poses(
     parent: Mapping[int, int],
     tolerance_ns: int,
     known: Mapping[str, Array] | None = None,
+    max_gap_ns: int = 100_000_000,
 ) -> dict[str, Array]:
     """``ref_from_sensor`` for every node, chaining SPW (with Chauvenet) along the tree.
 
@@ -410,7 +442,11 @@ def chain_initial_poses(
             continue
         p = parent[c]
         assoc = associate_points(
-            tracks[names[p]], tracks[name], tolerance_ns=tolerance_ns, mode="interpolate"
+            tracks[names[p]],
+            tracks[name],
+            tolerance_ns=tolerance_ns,
+            mode="interpolate",
+            max_gap_ns=max_gap_ns,
         )
         fit = spw_chauvenet(
             assoc.points_a_m,
@@ -629,6 +665,19 @@ def _apply_step(st: _State, dx: Array, lay: _Layout) -> _State:
     return out
 
 
+def _spd_lu(a: Any) -> Any:
+    """SuperLU of a symmetric positive (semi)definite sparse matrix: symmetric ordering
+    and diagonal pivots (about 25x faster than partial pivoting on these systems)."""
+    import scipy.sparse.linalg as spla
+
+    return spla.splu(
+        a.tocsc(),
+        permc_spec="MMD_AT_PLUS_A",
+        diag_pivot_thresh=0.0,
+        options={"SymmetricMode": True},
+    )
+
+
 def _levenberg_marquardt(
     st: _State,
     evaluate: Callable[[_State, bool], _Eval],
@@ -637,7 +686,6 @@ def _levenberg_marquardt(
 ) -> tuple[_State, int]:
     """Minimise ½‖r‖² from ``st``; ``evaluate(state, with_jac)`` returns an :class:`_Eval`."""
     import scipy.sparse as sp
-    import scipy.sparse.linalg as spla
 
     ev = evaluate(st, True)
     cost = 0.5 * float(ev.r @ ev.r)
@@ -653,7 +701,7 @@ def _levenberg_marquardt(
         for _ in range(12):
             a = (h + sp.diags(mu * diag)).tocsc()
             try:
-                dx = -spla.splu(a, permc_spec="COLAMD").solve(g)
+                dx = -_spd_lu(a).solve(g)
             except RuntimeError:
                 mu *= 10.0
                 continue
@@ -766,7 +814,7 @@ def _joint_solve(
     init_tracks = {n: shifted(tracks[n], offsets0[n]) for n in names}
 
     # sensor graph → initial poses (and clock offsets, when estimated)
-    counts = covisibility_counts(init_tracks, names, tolerance_ns)
+    counts = covisibility_counts(init_tracks, names, tolerance_ns, opt.max_gap_ns)
     parent = spanning_tree(counts, names, min_common=min_pair_points)
     if opt.estimate_time_offsets:
         for c in _tree_order(parent):
@@ -786,7 +834,9 @@ def _joint_solve(
             # even where the pairwise cost curve alone is too flat to be trusted
             offsets0[name] = est.offset_ns  # the parent's track is already corrected
             init_tracks[name] = shifted(tracks[name], offsets0[name])
-    poses0 = chain_initial_poses(init_tracks, names, parent, tolerance_ns, known=initial)
+    poses0 = chain_initial_poses(
+        init_tracks, names, parent, tolerance_ns, known=initial, max_gap_ns=opt.max_gap_ns
+    )
 
     # observations
     sens_l, stamp_l, cen_l, cov_l, dep_l = [], [], [], [], []
@@ -823,7 +873,8 @@ def _joint_solve(
     # parameters and gauge
     rho0 = 1.0 if opt.radius_m is None else opt.radius_m / detector_radius_m
     depth_idx = [i for i, n in enumerate(names) if n in depth_set]
-    scale_sensors: list[int] = list(depth_idx) if opt.estimate_depth_scale else []
+    # the reference's range scale is part of the gauge (1, the frame's metre)
+    scale_sensors: list[int] = [i for i in depth_idx if i != 0] if opt.estimate_depth_scale else []
     radius_free = opt.estimate_radius
     if radius_free:
         if not depth_idx:
@@ -833,7 +884,7 @@ def _joint_solve(
                 f"{rho0 * detector_radius_m * 1e3:.1f} mm"
             )
             radius_free = False
-        elif opt.estimate_depth_scale:
+        elif opt.estimate_depth_scale and depth_idx[0] != 0:
             fixed = depth_idx[0]
             scale_sensors.remove(fixed)
             warnings.append(
@@ -870,6 +921,19 @@ def _joint_solve(
             raise CalibrationError(
                 f"joint: {name}: {int((usable & mine).sum())} usable detections on the ball "
                 "track (need >= 3)"
+            )
+        pts = in_ref[usable & mine]
+        sv = np.linalg.svd(pts - pts.mean(axis=0), compute_uv=False) / math.sqrt(pts.shape[0])
+        if sv[0] < MIN_SPREAD_M or sv[1] < MIN_CONDITIONING * sv[0]:
+            what = (
+                f"the ball hardly moved in its view (spread {1e3 * sv[0]:.0f} mm, need "
+                f"{1e3 * MIN_SPREAD_M:.0f})"
+                if sv[0] < MIN_SPREAD_M
+                else f"its ball positions lie on a line (σ2/σ1 = {sv[1] / sv[0]:.1e})"
+            )
+            raise CalibrationError(
+                f"joint: {name}: {what}: its pose is not determined; move the ball through "
+                "its whole view"
             )
         frac = float((gross & mine).sum()) / max(int(mine.sum()), 1)
         if frac > 0.25:
@@ -1065,7 +1129,28 @@ def _joint_solve(
         all_offset_cols=True,
     )
     cost = 0.5 * float(ev_fin.r @ ev_fin.r)
-    cov_cols = _marginal_covariance(ev_fin.jac, lay)
+    # uncertainty: each sensor's information divided by the integrated autocorrelation
+    # time of its residuals (consecutive detections share biases: the ball moves little
+    # between frames), so that N correlated detections count as N / τ independent ones
+    tau_int = np.ones(n_s)
+    whitened = np.einsum("nij,nj->ni", obs.whitener, ev_fin.e_m)
+    for i in range(n_s):
+        keep_i = np.flatnonzero(usable & (obs.sensor == i))
+        keep_i = keep_i[np.argsort(tau0_ns[keep_i], kind="stable")]
+        tau_int[i] = autocorrelation_time(whitened[keep_i] / sigma_s[i])
+    ev_cov, _ = _evaluate(
+        st,
+        obs,
+        tau0_s,
+        knot_s,
+        ka,
+        kb,
+        row_scale / np.sqrt(tau_int[obs.sensor]),
+        detector_radius_m,
+        lay,
+        True,
+    )
+    cov_cols = _marginal_covariance(ev_cov.jac, lay)
 
     # per-sensor results
     eye4 = np.eye(4)
@@ -1152,9 +1237,10 @@ def _joint_solve(
     for pc in consistency:
         if pc.ratio > 3.0:
             result_warnings.append(
-                f"{pc.parent}/{pc.child}: direct SPW differs from the joint result by "
+                f"{pc.parent}/{pc.child}: the pair's own SPW differs from the joint result by "
                 f"{pc.d_t_mm:.1f} mm / {pc.d_rot_deg:.3f} deg ({pc.ratio:.1f} sigma of that "
-                "pair's fit): check that pair's detections"
+                "fit): a range bias in one of the two (SPW takes ranges at face value), or "
+                "biased detections in one of them if the pair stands out in the table"
             )
     return JointResult(
         reference=reference,
@@ -1326,6 +1412,28 @@ def _redundancy(
     return np.clip(3.0 - lev, 0.0, 3.0)
 
 
+def autocorrelation_time(r: Array, max_lag: int = 50) -> float:
+    """Integrated autocorrelation time of (N, 3) residuals in time order (≥ 1).
+
+    τ = 1 + 2 Σₖ ρₖ over lags k = 1, 2, … with Sokal's window (stop once k ≥ 5τ, at most
+    ``max_lag``); ρₖ from the mean dot product of residuals k detections apart.
+    """
+    n = r.shape[0]
+    if n < 10:
+        return 1.0
+    c = r - r.mean(axis=0)
+    var = float(np.mean(np.einsum("ni,ni->n", c, c)))
+    if var <= 0.0:
+        return 1.0
+    tau = 1.0
+    for k in range(1, min(max_lag, n // LAG_DIV) + 1):
+        rho = float(np.mean(np.einsum("ni,ni->n", c[:-k], c[k:]))) / var
+        tau += 2.0 * rho
+        if k >= SOKAL_C * tau:
+            break
+    return max(tau, 1.0)
+
+
 def _rms(x: Array) -> float:
     return float(math.sqrt(float(np.mean(x**2)))) if x.size else float("nan")
 
@@ -1365,7 +1473,6 @@ class _MarginalCov:
 
 def _marginal_covariance(jac: Any, lay: _Layout) -> _MarginalCov:
     """Columns of (JᵀJ)⁻¹ for every non-knot parameter."""
-    import scipy.sparse.linalg as spla
 
     h = (jac.T @ jac).tocsc()
     n = lay.n
@@ -1374,8 +1481,7 @@ def _marginal_covariance(jac: Any, lay: _Layout) -> _MarginalCov:
     rhs = np.zeros((n, q))
     rhs[first + np.arange(q), np.arange(q)] = 1.0
     try:
-        lu = spla.splu(h, permc_spec="COLAMD")
-        cols = lu.solve(rhs)
+        cols = _spd_lu(h).solve(rhs)
     except RuntimeError as exc:
         raise CalibrationError(
             "joint: the problem is degenerate (singular normal equations): a sensor's "
@@ -1434,6 +1540,17 @@ def _diagnostic_warnings(
                 f"(depth scale {s.depth_scale:.4f} ± {s.depth_scale_sigma:.4f}, estimated "
                 "and corrected)"
             )
+        if max(s.t_sigma_mm) > 1e3 * MAX_SIGMA_T_M or max(s.rpy_sigma_deg) > MAX_SIGMA_ROT_DEG:
+            out.append(
+                f"{name}: pose poorly determined (1 sigma up to {max(s.t_sigma_mm):.1f} mm / "
+                f"{max(s.rpy_sigma_deg):.2f} deg): too few shared detections or too little "
+                "ball motion in its view"
+            )
+        if s.noise_scale <= MIN_NOISE_SCALE * 1.0001:
+            out.append(
+                f"{name}: residuals far below its detections' covariances (noise scale at the "
+                f"floor {MIN_NOISE_SCALE:g}): duplicated or constant detections?"
+            )
         if s.whitened_rms > 3.0:
             out.append(
                 f"{name}: residuals {s.whitened_rms:.1f}x the detector's covariance after "
@@ -1481,7 +1598,7 @@ def _consistency(
             PairConsistency(
                 parent=a,
                 child=b,
-                n_common=n_pts,
+                n_effective=n_pts,
                 d_rot_deg=d_rot,
                 d_t_mm=d_t,
                 sigma_rot_deg=math.degrees(sig_rot),

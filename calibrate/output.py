@@ -150,7 +150,12 @@ def calibration_document(result: RigCalibration, *, source: str = "") -> dict[st
         ],
         "uncalibrated": list(result.uncalibrated),
         "skipped_pairs": [
-            {"parent": p.parent, "child": p.child, "common_samples": p.n_common, "reason": p.reason}
+            {
+                "parent": p.parent,
+                "child": p.child,
+                "common_samples": p.n_common,
+                "reason": p.reason,
+            }
             for p in result.skipped_pairs
         ],
         "warnings": list(result.warnings),
@@ -178,7 +183,7 @@ def _joint_top(joint: JointResult | None) -> dict[str, Any]:
             {
                 "parent": p.parent,
                 "child": p.child,
-                "common_samples": p.n_common,
+                "effective_samples": p.n_effective,
                 "d_t_mm": _r(p.d_t_mm, 3),
                 "d_rot_deg": _r(p.d_rot_deg, 5),
                 "sigma_t_mm": _r(p.sigma_t_mm, 3),
@@ -317,6 +322,6 @@ def joint_report(joint: JointResult) -> list[str]:
         for p in joint.consistency[:6]:
             out.append(
                 f"  {p.parent}/{p.child}: {p.d_t_mm:.2f} mm / {p.d_rot_deg:.4f} deg "
-                f"({p.ratio:.1f} sigma, {p.n_common} points)"
+                f"({p.ratio:.1f} sigma, {p.n_effective} effective points)"
             )
     return out

@@ -33,7 +33,7 @@ import numpy.typing as npt
 from calibrate.allpaths import LengthWeights
 from calibrate.combine import COMBINE_METHODS
 from calibrate.errors import CalibrationError
-from calibrate.joint import JointOptions, JointResult, joint_solve
+from calibrate.joint import JointOptions, JointResult, autocorrelation_time, joint_solve
 from calibrate.mpw import mpw_estimates
 from calibrate.paths import PATH_STRATEGIES
 from calibrate.spw import (
@@ -383,9 +383,12 @@ def calibrate_rig(
                     tracks[reference], tracks[name], max_offset_ns=max_time_offset_ns
                 )
             except CalibrationError as exc:
-                warnings.append(f"{name}: clock offset not estimated ({exc})")
+                if method != "joint":  # the joint solve estimates every clock itself
+                    warnings.append(f"{name}: clock offset not estimated ({exc})")
                 continue
             if not est.identifiable:
+                if method == "joint":
+                    continue
                 warnings.append(
                     f"{name}: clock offset against {reference} not identifiable (cost curve "
                     "flat or ambiguous: ball too slow for the detection noise); stamps kept"
@@ -683,6 +686,8 @@ def calibrate_rig(
             "estimate_radius": jo.estimate_radius,
             "radius_m": jo.radius_m,
             "estimate_depth_scale": jo.estimate_depth_scale,
+            "estimate_time_offsets": jo.estimate_time_offsets or time_offsets == "estimate",
+            "max_time_offset_ns": jo.max_time_offset_ns,
             "loss": jo.loss,
             "loss_scale": jo.loss_scale,
             "variance_components": jo.variance_components,
@@ -703,6 +708,33 @@ def calibrate_rig(
     )
 
 
+def _solve_dropping_failures(
+    tracks: Mapping[str, CentreTrack],
+    reference: str,
+    names: list[str],
+    warnings: list[str],
+    **kwargs: Any,
+) -> JointResult:
+    """:func:`joint_solve` on ``names``; a sensor the solve names in its error (too few
+    usable detections, not connected, degenerate view) is left out and the rest solved
+    again, with a warning. Raises when the reference itself is the problem."""
+    todo = list(names)
+    while True:
+        try:
+            return joint_solve({n: tracks[n] for n in todo}, reference, **kwargs)
+        except CalibrationError as exc:
+            culprit = next(
+                (n for n in todo[1:] if str(exc).startswith((f"joint: {n}:", f"{n}:"))), None
+            )
+            if culprit is None or len(todo) <= 2:
+                raise
+            warnings.append(f"{culprit}: left out of the joint solve ({exc})")
+            todo.remove(culprit)
+            kwargs["initial"] = {
+                k: v for k, v in (kwargs.get("initial") or {}).items() if k != culprit
+            }
+
+
 def _joint_stage(
     tracks: Mapping[str, CentreTrack],
     reference: str,
@@ -717,8 +749,10 @@ def _joint_stage(
     min_pair_points: int,
     tolerance_ns: int,
     warnings: list[str],
-) -> JointResult:
-    """Joint solve from the MPW-refine poses; adds "joint" to every sensor (in place)."""
+) -> JointResult | None:
+    """Joint solve started from the MPW-refine poses (afresh when clocks are estimated);
+    adds "joint" to every sensor it solved (in place). None, with a warning, when it
+    fails for the reference (the other methods' results stand)."""
     from dataclasses import replace
 
     if detector_radius_m is None:  # checked by calibrate_rig
@@ -729,29 +763,57 @@ def _joint_stage(
     for (a, b), pr in pairs.items():
         if a in names and b in names:
             inl = pr.chauvenet.inliers
-            pb = pr.association.points_b_m[inl]
+            pa, pb = pr.association.points_a_m[inl], pr.association.points_b_m[inl]
+            res_m = pa - (pb @ pr.parent_from_child[:3, :3].T + pr.parent_from_child[:3, 3])
+            # effective sample size: consecutive residuals are correlated (shared biases)
+            n_eff = max(int(inl.sum() / autocorrelation_time(res_m)), 1)
             pair_fits[(a, b)] = (
                 pr.parent_from_child,
-                int(inl.sum()),
+                n_eff,
                 pr.chauvenet.fit.rms_m,
                 pb.mean(axis=0),
                 pr.chauvenet.fit.spread_m,
             )
-    opts = replace(options, estimate_time_offsets=estimate_offsets)
-    result = joint_solve(
-        {n: tracks[n] for n in names},
-        reference,
-        detector_radius_m=detector_radius_m,
-        depth_sensors=[n for n in depth_sensors if n in names],
-        initial=initial,
-        initial_time_offsets_ns=dict(offsets) if estimate_offsets else None,
-        focal_px=focal_px,
-        pair_fits=pair_fits,
-        options=opts,
-        min_pair_points=min_pair_points,
-        tolerance_ns=tolerance_ns,
+    opts = replace(
+        options,
+        estimate_time_offsets=options.estimate_time_offsets or estimate_offsets,
     )
+    try:
+        result = _solve_dropping_failures(
+            tracks,
+            reference,
+            names,
+            warnings,
+            detector_radius_m=detector_radius_m,
+            depth_sensors=[n for n in depth_sensors if n in names],
+            initial=initial,
+            initial_time_offsets_ns=dict(offsets) if opts.estimate_time_offsets else None,
+            focal_px=focal_px,
+            pair_fits=pair_fits,
+            options=opts,
+            min_pair_points=min_pair_points,
+            tolerance_ns=tolerance_ns,
+        )
+    except CalibrationError as exc:
+        warnings.append(f"joint solve not used ({exc}); keeping MPW-refine")
+        return None
+    if opts.estimate_time_offsets:
+        # pairs whose SPW ran on clocks the joint solve corrected are not comparable
+        moved = {
+            n
+            for n, js in result.sensors.items()
+            if abs((js.time_offset_ns or 0) - offsets.get(n, 0)) > 2_000_000
+        }
+        dropped = [c for c in result.consistency if c.parent in moved or c.child in moved]
+        prefixes = tuple(f"{c.parent}/{c.child}: the pair's own SPW" for c in dropped)
+        result = replace(
+            result,
+            consistency=[c for c in result.consistency if c not in dropped],
+            warnings=[w for w in result.warnings if not w.startswith(prefixes)],
+        )
     for name, sc in list(sensors.items()):
+        if name not in result.sensors:
+            continue
         js = result.sensors[name]
         ref_from = dict(sc.ref_from_sensor)
         ref_from["joint"] = js.ref_from_sensor

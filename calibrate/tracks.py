@@ -11,6 +11,8 @@ import numpy.typing as npt
 from calibrate.errors import CalibrationError
 
 ASSOCIATION_MODES = ("stamps", "frame-index", "interpolate")
+MAX_INTERP_GAP_NS = 200_000_000
+"""Longest gap interpolated over by default (a sparse track's median period is no guide)."""
 
 
 @dataclass(frozen=True, eq=False)
@@ -169,7 +171,7 @@ def associate_points(
     ``tolerance_ns`` of an ``a`` stamp is used as it is; otherwise ``b`` is
     interpolated linearly between the two samples bracketing the stamp when
     they are at most ``max_gap_ns`` apart (default 2.5 × the median period of
-    ``b``, so one missed detection is bridged). Covariances are interpolated as
+    ``b``, so one missed detection is bridged, and at most ``MAX_INTERP_GAP_NS``). Covariances are interpolated as
     ``(1−α)²Σ₀ + α²Σ₁``.
     """
     if mode != "interpolate":
@@ -189,7 +191,10 @@ def associate_points(
     ta, tb = a.stamps_ns, b.stamps_ns
     if len(ta) == 0 or len(tb) < 2:
         return associate_points(a, b, tolerance_ns=tolerance_ns, mode="stamps")
-    gap = int(2.5 * float(np.median(np.diff(tb)))) if max_gap_ns is None else int(max_gap_ns)
+    if max_gap_ns is None:
+        gap = min(int(2.5 * float(np.median(np.diff(tb)))), MAX_INTERP_GAP_NS)
+    else:
+        gap = int(max_gap_ns)
     near = _nearest(ta, tb)
     exact = np.abs(ta - tb[near]) <= tolerance_ns
     hi = np.searchsorted(tb, ta, side="left")

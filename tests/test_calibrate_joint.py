@@ -315,3 +315,91 @@ def test_calibration_document_carries_the_joint_results(tmp_path: Path) -> None:
     depth = next(s for s in doc["sensors"] if s["sensor"] == "depth")
     assert depth["joint_residuals"]["bearing_rms_px"] is None
     (tmp_path / "c.yaml").write_text(yaml.safe_dump(doc))  # plain data, YAML-serialisable
+
+
+def test_free_running_cameras_at_other_phases() -> None:
+    """Cameras whose frames fall 11 and 22 ms after the reference's (no common stamps):
+    every detection is interpolated on the shared ball track, none is left alone."""
+    from calibrate.synthetic import lissajous_m
+
+    rng = np.random.default_rng(2)
+    n = 300
+    phase = {"mono": 11_000_000, "ir": 22_000_000}
+    tracks = {}
+    for name, pose in POSES.items():
+        t = np.arange(n, dtype=np.int64) * 33_333_333 + 1_000_000_000 + phase.get(name, 0)
+        x = lissajous_m(t * 1e-9 * 1.5, (0.0, 0.0, 3.5), (1.0, 0.6, 1.0))
+        p = (invert(pose) @ np.c_[x, np.ones(n)].T).T[:, :3]
+        d = np.linalg.norm(p, axis=1)
+        uu = np.einsum("ni,nj->nij", p / d[:, None], p / d[:, None])
+        cov = (
+            uu * ((0.004 * d) ** 2)[:, None, None]
+            + (np.eye(3) - uu) * ((1e-4 * d) ** 2)[:, None, None]
+        )
+        noise = np.einsum("nij,nj->ni", np.linalg.cholesky(cov), rng.normal(size=(n, 3)))
+        tracks[name] = CentreTrack(name, t, p + noise, cov)
+    res = joint_solve(tracks, "rgb", detector_radius_m=R0)
+    assert res.knot_stamps_ns.size <= 310  # the reference's frames, not one per detection
+    for name, s in res.sensors.items():
+        rot, terr = _err(s.ref_from_sensor, POSES[name])
+        assert rot < 0.05 and terr < 2.0, (name, rot, terr)
+        assert max(s.t_sigma_mm) < 1.0
+
+
+@pytest.mark.parametrize("jitter_m", [0.0, 1e-4])
+def test_ball_held_still_is_refused(jitter_m: float) -> None:
+    rng = np.random.default_rng(0)
+    n = 200
+    stamps = np.arange(n, dtype=np.int64) * 33_333_333
+    ball_ref = np.array([0.1, 0.0, 3.0])
+    tracks = {}
+    for name, pose in POSES.items():
+        c = (invert(pose) @ np.r_[ball_ref, 1.0])[:3] + rng.normal(0, jitter_m + 1e-12, (n, 3))
+        tracks[name] = CentreTrack(name, stamps, c, np.tile(np.eye(3) * 1e-6, (n, 1, 1)))
+    with pytest.raises(CalibrationError, match="hardly moved in its view"):
+        joint_solve(tracks, "rgb", detector_radius_m=R0, depth_sensors=DEPTH)
+
+
+def test_calibrate_rig_joint_with_clock_estimation_has_no_false_warnings() -> None:
+    offsets = {"mono": 30_000_000, "ir": -30_000_000}
+    tracks, _, _ = simulate_rig_tracks(POSES, depth_sensors=DEPTH, clock_offset_ns=offsets, seed=5)
+    calib = calibrate_rig(
+        tracks,
+        "rgb",
+        method="joint",
+        association="interpolate",
+        time_offsets="estimate",
+        depth_sensors=DEPTH,
+        detector_radius_m=R0,
+    )
+    for name, off in offsets.items():
+        got = calib.sensors[name].time_offset_ns
+        assert got is not None and abs(got - off) < 3_333_333
+        rot, t = _err(calib.sensors[name].final, POSES[name])
+        assert rot < 0.05 and t < 2.0
+    assert not [w for w in calib.warnings if "not identifiable" in w or "own SPW" in w]
+
+
+def test_joint_leaves_out_a_sensor_it_cannot_solve_and_keeps_the_rest() -> None:
+    tracks, _, _ = simulate_rig_tracks(POSES, depth_sensors=DEPTH, seed=6)
+    ir = tracks["ir"]
+    keep = np.arange(40, 48)  # 8 consecutive frames: the ball hardly moves
+    tracks["ir"] = CentreTrack(
+        "ir", ir.stamps_ns[keep], ir.centres_m[keep], ir.covariances_m2[keep]
+    )  # type: ignore[index]
+    calib = calibrate_rig(
+        tracks,
+        "rgb",
+        method="joint",
+        association="interpolate",
+        depth_sensors=DEPTH,
+        detector_radius_m=R0,
+        min_pair_points=6,
+    )
+    assert calib.joint is not None
+    assert "ir" not in calib.joint.sensors
+    assert any(w.startswith("ir: left out of the joint solve") for w in calib.warnings)
+    for name in ("mono", "depth"):
+        assert calib.sensors[name].method == "joint"
+        rot, t = _err(calib.sensors[name].final, POSES[name])
+        assert rot < 0.05 and t < 2.0
