@@ -98,6 +98,7 @@ class JointOptions:
     estimate_radius: bool = False
     radius_m: float | None = None
     estimate_depth_scale: bool = False
+    estimate_range_scale: bool = False
     estimate_time_offsets: bool = False
     max_time_offset_ns: int = 100_000_000
     loss: str = "huber"
@@ -468,7 +469,7 @@ class _State:
     rot: Array  # (S, 3, 3) ref_from_sensor rotations
     trans: Array  # (S, 3) ref_from_sensor translations, m
     rho: float  # true radius / detector radius
-    kscale: Array  # (S,) depth range scale (1 for cameras)
+    kscale: Array  # (S,) range scale: measured / true range (depth or camera)
     delta_s: Array  # (S,) extra clock offset (s) on top of the initial one
 
     def copy(self) -> _State:
@@ -557,7 +558,7 @@ def _evaluate(
     dep = obs.is_depth
     k = st.kscale[s]
     g = k * (n - st.rho * r0_m) + r0_m
-    pred = np.where(dep[:, None], u * g[:, None], p / st.rho)
+    pred = np.where(dep[:, None], u * g[:, None], (k / st.rho)[:, None] * p)
     e = pred - obs.centre_m
     we = np.einsum("nij,nj->ni", obs.whitener, e)
     maha = np.linalg.norm(we, axis=1)
@@ -570,7 +571,7 @@ def _evaluate(
     eye = np.eye(3)
     uu = np.einsum("ni,nj->nij", u, u)
     m_dep = (g / np.maximum(n, 1e-9))[:, None, None] * (eye - uu) + k[:, None, None] * uu
-    m_cam = np.broadcast_to(eye / st.rho, m_dep.shape)
+    m_cam = (k / st.rho)[:, None, None] * eye
     m = np.where(dep[:, None, None], m_dep, m_cam)
     a = row_scale[:, None, None] * np.einsum("nij,njk->nik", obs.whitener, m)
     art = np.einsum("nij,nkj->nik", a, rs)  # A Rᵀ
@@ -616,7 +617,8 @@ def _evaluate(
         for i, si in enumerate(lay.scale_sensors):
             sc_index[si] = lay.scale0 + i
         mm = sc_index[s] >= 0
-        dk = np.einsum("nij,nj->ni", obs.whitener, u * (n - st.rho * r0_m)[:, None])
+        dk_dep = u * (n - st.rho * r0_m)[:, None]
+        dk = np.einsum("nij,nj->ni", obs.whitener, np.where(dep[:, None], dk_dep, p / st.rho))
         dk *= row_scale[:, None]
         add(dk[:, :, None], sc_index[s][:, None], mm)
     if lay.offset_sensors:
@@ -627,7 +629,7 @@ def _evaluate(
         dd = -np.einsum("nij,nj->ni", art, vel)
         add(dd[:, :, None], of_index[s][:, None], mo)
     if lay.radius:
-        dh = np.where(dep[:, None], -(k * r0_m)[:, None] * u, -p / (st.rho * st.rho))
+        dh = np.where(dep[:, None], -(k * r0_m)[:, None] * u, -(k / st.rho**2)[:, None] * p)
         dr = row_scale[:, None] * np.einsum("nij,nj->ni", obs.whitener, dh)
         add(dr[:, :, None], np.full((nobs, 1), lay.radius_col, dtype=np.intp), allm)
     n_rows = 3 * nobs
@@ -875,6 +877,9 @@ def _joint_solve(
     depth_idx = [i for i, n in enumerate(names) if n in depth_set]
     # the reference's range scale is part of the gauge (1, the frame's metre)
     scale_sensors: list[int] = [i for i in depth_idx if i != 0] if opt.estimate_depth_scale else []
+    if opt.estimate_range_scale:
+        scale_sensors += [i for i in range(1, n_s) if i not in depth_idx]
+        scale_sensors.sort()
     radius_free = opt.estimate_radius
     if radius_free:
         if not depth_idx:
@@ -1186,7 +1191,7 @@ def _joint_solve(
                 implied = float(-(col @ ev_fin.r) / jj) * 1e3
                 implied_sig = float(1.0 / math.sqrt(jj)) * 1e3
         d_scale = d_scale_sig = None
-        if name in depth_set:
+        if name in depth_set or i in scale_pos:
             d_scale = float(st.kscale[i])
             if i in scale_pos:
                 d_scale_sig = cov_cols.scalar_sigma(scale_pos[i])
@@ -1340,8 +1345,8 @@ def _offset_cost(
             uu = np.einsum("ni,nj->nij", u, u)
             m = (g / np.maximum(n, 1e-9))[:, None, None] * (eye - uu) + kscale * uu
         else:
-            pred = p / rho
-            m = np.broadcast_to(eye / rho, (p.shape[0], 3, 3))
+            pred = p * (kscale / rho)
+            m = np.broadcast_to(eye * (kscale / rho), (p.shape[0], 3, 3))
         r = np.einsum("nij,nj->ni", w, pred - c)
         m2 = np.einsum("ni,ni->n", r, r)
         scale2 = 9.0 * noise_scale**2

@@ -51,7 +51,7 @@ class RunOptions:
     workers: int = 1
     radius_m: float | None = None
     """Ball radius (m) for detection instead of the rig's (``--radius``); None: the rig's."""
-    method: str = "mpw-refine"
+    method: str = "joint"
     paths: str = "all"
     combine: str = "svd"
     tolerance_ns: int = 5_000_000

@@ -132,9 +132,9 @@ def test_cli_evaluate(sim_log: Path, tmp_path: Path, capsys: pytest.CaptureFixtu
     names = {s["name"] for s in doc["sensors"]}
     assert names == {"mono", "ir", "depth"}
     for s in doc["sensors"]:
-        assert set(s["methods"]) >= {"spw", "mpw", "mpw-refine", "final"}
+        assert set(s["methods"]) >= {"spw", "mpw", "mpw-refine", "joint", "final"}
         final = s["methods"]["final"]
-        assert final == s["methods"]["mpw-refine"]
+        assert final == s["methods"]["joint"]  # the default final method
 
 
 def test_log_without_rig_is_a_one_line_error(

@@ -179,10 +179,11 @@ def add_calibration_options(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--method",
         choices=["spw", "mpw", "mpw-refine", "joint"],
-        default="mpw-refine",
-        help="final result: spw (direct pairs with the reference), mpw (paths combined), "
-        "mpw-refine (the paper's procedure, default), joint (one covariance-weighted solve "
-        "over every sensor and ball position, with 1-sigma per pose; docs/calibration.md)",
+        default="joint",
+        help="final result: joint (default: one covariance-weighted solve over every sensor "
+        "and ball position, with 1-sigma per pose; docs/calibration.md), or the paper's: "
+        "spw (direct pairs with the reference), mpw (paths combined), mpw-refine (MPW-based "
+        "point removal, then SPW); all are computed and written",
     )
     p.add_argument(
         "--radius",
