@@ -171,8 +171,8 @@ def associate_points(
     ``tolerance_ns`` of an ``a`` stamp is used as it is; otherwise ``b`` is
     interpolated linearly between the two samples bracketing the stamp when
     they are at most ``max_gap_ns`` apart (default 2.5 × the median period of
-    ``b``, so one missed detection is bridged, and at most ``MAX_INTERP_GAP_NS``). Covariances are interpolated as
-    ``(1−α)²Σ₀ + α²Σ₁``.
+    ``b``, so one missed detection is bridged, and at most ``MAX_INTERP_GAP_NS``).
+    Covariances are interpolated as ``(1−α)²Σ₀ + α²Σ₁``.
     """
     if mode != "interpolate":
         ia, ib = associate(a, b, tolerance_ns=tolerance_ns, mode=mode)

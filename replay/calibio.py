@@ -211,7 +211,7 @@ def calibrate_with_rig(
         for s in rig.sensors
         if s.modality.is_intensity
     }
-    return calibrate_rig(
+    result = calibrate_rig(
         tracks,
         reference,
         **kwargs,
@@ -220,4 +220,18 @@ def calibrate_with_rig(
         depth_sensors=depth,
         detector_radius_m=float(rig.ball.radius_m),
         focal_px=focal,
+    )
+    # a rig sensor without a single detection is named, not silently absent
+    missing = [s.name for s in rig.sensors if s.name not in tracks and s.name != reference]
+    if not missing:
+        return result
+    from dataclasses import replace
+
+    return replace(
+        result,
+        uncalibrated=[*result.uncalibrated, *missing],
+        warnings=[
+            *result.warnings,
+            *(f"{n}: no detections in the centres log; not calibrated" for n in missing),
+        ],
     )

@@ -163,8 +163,9 @@ def relative_to(truth: Mapping[str, Matrix], reference: str) -> dict[str, Matrix
 def evaluate_methods(
     estimates: Mapping[str, Mapping[str, Matrix]], truth: Mapping[str, Matrix], reference: str
 ) -> dict[str, dict[str, PoseError]]:
-    """sensor -> method -> error, for every non-reference sensor with a true pose."""
-    out: dict[str, dict[str, PoseError]] = {}
+    """sensor -> method -> error, for every non-reference sensor with a true pose; a
+    sensor no method calibrated maps to an empty dict (a row of dashes, not no row)."""
+    out: dict[str, dict[str, PoseError]] = {s: {} for s in truth if s != reference}
     for method, poses in estimates.items():
         for sensor, est in poses.items():
             if sensor == reference or sensor not in truth:
@@ -181,6 +182,9 @@ def format_table(errors: Mapping[str, Mapping[str, PoseError]], methods: list[st
     lines = [top, sub, "-" * len(sub)]
     for sensor, per in errors.items():
         row = f"{sensor:<10}"
+        if not per:
+            lines.append(f"{row} | not calibrated (see the calibration's warnings)")
+            continue
         for m in methods:
             e = per.get(m)
             row += (

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import numpy.typing as npt
@@ -403,3 +404,48 @@ def test_joint_leaves_out_a_sensor_it_cannot_solve_and_keeps_the_rest() -> None:
         assert calib.sensors[name].method == "joint"
         rot, t = _err(calib.sensors[name].final, POSES[name])
         assert rot < 0.05 and t < 2.0
+
+
+def test_camera_range_scale_recovered_noise_free() -> None:
+    """``estimate_range_scale``: a camera whose size-based ranges read 0.4 % long."""
+    tracks, _, _ = simulate_rig_tracks(
+        POSES,
+        depth_sensors=DEPTH,
+        bearing_sigma_rad=0.0,
+        range_sigma_rel=0.0,
+        depth_sigma_m=0.0,
+        seed=0,
+    )
+    mono = tracks["mono"]
+    tracks["mono"] = CentreTrack(
+        "mono", mono.stamps_ns, 1.004 * mono.centres_m, mono.covariances_m2
+    )
+    res = joint_solve(
+        tracks,
+        "rgb",
+        detector_radius_m=R0,
+        depth_sensors=DEPTH,
+        initial=_perturbed(POSES, 3),
+        options=JointOptions(estimate_range_scale=True, variance_components=False),
+    )
+    assert res.sensors["mono"].depth_scale == pytest.approx(1.004, abs=1e-7)
+    for name, s in res.sensors.items():
+        np.testing.assert_allclose(s.ref_from_sensor, POSES[name], atol=1e-6)
+
+
+def test_rig_sensor_without_detections_is_named(lab_rig: object) -> None:
+    from replay.calibio import calibrate_with_rig
+    from replay.evaluate import evaluate_methods, format_table
+
+    rig: Any = lab_rig
+    truth = {s.name: s.ref_from_sensor.matrix for s in rig.sensors if s.ref_from_sensor}
+    seen = {n: p for n, p in truth.items() if n != "ir"}
+    tracks, _, _ = simulate_rig_tracks(seen, depth_sensors=DEPTH, seed=0)
+    calib = calibrate_with_rig(
+        tracks, rig, rig.reference, {"method": "joint", "association": "interpolate"}
+    )
+    assert "ir" in calib.uncalibrated
+    assert "ir: no detections in the centres log; not calibrated" in calib.warnings
+    estimates = {"joint": {n: s.final for n, s in calib.sensors.items()}}
+    table = format_table(evaluate_methods(estimates, truth, rig.reference), ["joint"])
+    assert any(line.startswith("ir") and "not calibrated" in line for line in table.splitlines())
