@@ -1,4 +1,9 @@
-"""Example rigs shipped in ``rigs/`` at the repository root, by preset name."""
+"""Example rigs shipped in ``rigs/`` at the repository root, by preset name.
+
+An installed wheel carries them as the data-only package ``replay.rigs`` (pyproject maps
+the top-level ``rigs/`` folder there); a checkout, editable install or ``PYTHONPATH``
+run has no ``replay/rigs/`` and uses the repository's ``rigs/``.
+"""
 
 from __future__ import annotations
 
@@ -6,7 +11,16 @@ from pathlib import Path
 
 from replay.errors import ReplayError
 
-RIGS_DIR = Path(__file__).resolve().parent.parent / "rigs"
+
+def _rigs_dir() -> Path:
+    here = Path(__file__).resolve().parent
+    installed = here / "rigs"  # site-packages/replay/rigs/ (wheel install)
+    if installed.is_dir():
+        return installed
+    return here.parent / "rigs"  # the checkout's top-level rigs/
+
+
+RIGS_DIR = _rigs_dir()
 
 
 def preset_names() -> list[str]:
@@ -24,7 +38,7 @@ def resolve_rig(name_or_path: str) -> Path:
     candidate = RIGS_DIR / f"{name_or_path}.yaml"
     if candidate.is_file():
         return candidate
+    names = ", ".join(preset_names()) or f"none found in {RIGS_DIR}"
     raise ReplayError(
-        f"unknown rig preset {name_or_path!r}; presets: {', '.join(preset_names())} "
-        "(or give a path to a rig YAML)"
+        f"unknown rig preset {name_or_path!r}; presets: {names} (or give a path to a rig YAML)"
     )
