@@ -118,12 +118,17 @@ class RunOptions:
 
 def _detect_code_digest() -> str:
     """SHA-256 (first 16 hex) of the ``detect`` package's Python sources."""
+    return _code_digest("detect")
+
+
+def _code_digest(package: str) -> str:
+    """SHA-256 (first 16 hex) of a package's Python sources (``detect``, ``calibrate``)."""
     import hashlib
+    import importlib
 
-    import detect
-
+    mod = importlib.import_module(package)
     h = hashlib.sha256()
-    for f in sorted(Path(detect.__file__).resolve().parent.glob("*.py")):
+    for f in sorted(Path(str(mod.__file__)).resolve().parent.glob("*.py")):
         h.update(f.name.encode())
         h.update(f.read_bytes())
     return h.hexdigest()[:16]
@@ -318,7 +323,12 @@ def _run_locked(
     # ---- calibrate
     c_params = options.calibrate_params()
     centres_digest = report.digest(centres)
-    c_key = stage_key("calibrate", {"centres": centres_digest}, c_params)
+    # the calibration code is part of the key: an upgrade re-runs the stage
+    c_key = stage_key(
+        "calibrate",
+        {"centres": centres_digest},
+        {**c_params, "code": _code_digest("calibrate")},
+    )
     c_prov = _provenance("calibrate", c_key, centres_digest)
     stale = "forced" if "calibrate" in force else report.stale_reason("calibrate", c_key)
     if not stale:

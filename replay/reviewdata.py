@@ -15,6 +15,7 @@ _SERIES = {
     "spw": ("spw", "chauvenet"),
     "mpw": ("mpw", "chauvenet"),
     "mpw-refine": ("mpw-refine", "refined"),
+    "joint": ("joint", "chauvenet"),
 }
 
 
@@ -52,6 +53,16 @@ def review_from_result(result: Any, rig: Rig) -> Any:
                 f"{int((chauv & ~refine).sum())} by MPW-based refinement, "
                 f"{s.points_used.get(s.method, 0)} used ({s.method}, {s.n_paths} paths)"
             )
+        joint = getattr(calib, "joint", None)
+        if joint is not None:
+            for name, js in joint.sensors.items():
+                decisions.append(
+                    f"{name}: joint solve, 1 sigma t "
+                    + " ".join(f"{v:.2f}" for v in js.t_sigma_mm)
+                    + " mm, rpy "
+                    + " ".join(f"{v:.4f}" for v in js.rpy_sigma_deg)
+                    + f" deg; {js.n_used} detections used, noise scale {js.noise_scale:.2f}"
+                )
         for p in calib.skipped_pairs:
             decisions.append(
                 f"pair {p.parent}-{p.child} skipped: {p.reason} ({p.n_common} common samples)"

@@ -89,6 +89,28 @@ def test_calibration_accuracy_against_ground_truth(sim_log: Path, tmp_path: Path
             assert e.trans_err_mm < max_mm, (sensor, method, e)
 
 
+def test_cli_run_prints_a_summary_not_the_whole_file(
+    sim_log: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    log = _fresh_copy(sim_log, tmp_path)
+    assert main(["run", str(log)]) == 0
+    out = capsys.readouterr().out.splitlines()
+    doc = json.loads(log.with_suffix(".calib.json").read_text())
+    assert out[0] == f"reference rgb, method {doc['method']}"
+    rows = {line.split()[0]: line.split() for line in out[2:5]}
+    assert set(rows) == {"mono", "ir", "depth"}
+    for s in doc["sensors"]:
+        row = rows[s["sensor"]]
+        np.testing.assert_allclose([float(v) for v in row[1:4]], s["t_m"], atol=1e-4)
+        assert float(row[7]) == pytest.approx(max(s["uncertainty"]["t_sigma_mm"]), abs=0.01)
+    assert sum(line.startswith("ros2 run tf2_ros") for line in out) == 3
+    assert not any(line.startswith("ballcal_calibration") for line in out)
+    assert out[-1].startswith("calibration: ")
+    assert main(["run", str(log), "--quiet"]) == 0
+    quiet = capsys.readouterr().out.splitlines()
+    assert all(line.startswith(("warning:", "calibration: ")) for line in quiet)
+
+
 def test_cli_run_json_and_rrd(
     sim_log: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:

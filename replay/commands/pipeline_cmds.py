@@ -102,8 +102,45 @@ def _run(args: argparse.Namespace) -> int:
     if args.json:
         print(json.dumps(summary, indent=2))
     else:
-        print(result.calib_yaml.read_text(encoding="utf-8"))
+        doc = json.loads(result.calib_json.read_text(encoding="utf-8"))
+        for line in calibration_summary(doc, quiet=args.quiet):
+            print(line)
+        print(f"calibration: {result.calib_yaml} (and {result.calib_json.name})")
     return EXIT_OK
+
+
+def calibration_summary(doc: dict[str, Any], *, quiet: bool = False) -> list[str]:
+    """A compact per-sensor table of a calibration document (pose, 1σ where the joint
+    solve gave one, points, residual), its warnings and one tf2 line per sensor; with
+    ``quiet`` the warnings only."""
+    warnings = [f"warning: {w}" for w in doc.get("warnings", [])]
+    if quiet:
+        return warnings
+    lines = [
+        f"reference {doc.get('reference')}, method {doc.get('method')}",
+        f"{'sensor':<12}{'x_m':>9}{'y_m':>9}{'z_m':>9}{'roll':>9}{'pitch':>9}{'yaw':>9}"
+        f"{'1sig_t_mm':>11}{'1sig_deg':>10}{'points':>8}{'rms_mm':>8}",
+    ]
+    for s in doc.get("sensors", []):
+        unc = s.get("uncertainty") or {}
+        sig_t = max(unc.get("t_sigma_mm") or [float("nan")])
+        sig_r = max(unc.get("rpy_sigma_deg") or [float("nan")])
+        jr = s.get("joint_residuals") or {}
+        rms = jr.get("rms_mm", (s.get("residuals") or {}).get("rms_mm", float("nan")))
+        lines.append(
+            f"{s['sensor']:<12}"
+            + "".join(f"{v:9.4f}" for v in s["t_m"])
+            + "".join(f"{v:9.3f}" for v in s["rpy_deg"])
+            + f"{sig_t:11.2f}{sig_r:10.4f}{s.get('points_used', 0):8d}{rms:8.2f}"
+        )
+    for name in doc.get("uncalibrated", []):
+        lines.append(f"{name:<12}not calibrated")
+    if doc.get("ball_radius_estimated"):
+        lines.append(
+            f"ball radius {1e3 * doc['ball_radius_m']:.2f} mm "
+            f"± {1e3 * (doc.get('ball_radius_sigma_m') or 0.0):.2f} (estimated)"
+        )
+    return lines + warnings + list(doc.get("tf2_static_transform_publisher", []))
 
 
 def _write_rrd(rrd: Path, result: Any) -> None:
