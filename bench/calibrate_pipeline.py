@@ -28,9 +28,12 @@ from typing import Any
 
 import numpy as np
 
-from calibrate import calibrate_rig, fit_pairwise, simulate_tracks
+from calibrate import CalibrationOptions, calibrate_rig, fit_pairwise, simulate_tracks
 from calibrate.transforms import from_xyz_rpy, rotation_angle_rad
 from schemas import load_rig
+
+PAPER_RULES = CalibrationOptions(method="mpw-refine", association="stamps", refine_rule="paper")
+"""The paper's pairing and refinement rule (with the gross gate and covariance weights)."""
 
 RIGS = Path(__file__).resolve().parent.parent / "rigs"
 NOISE_LAB4 = {"rgb": 0.004, "mono": 0.004, "ir": 0.010, "depth": 0.006}
@@ -84,7 +87,7 @@ def speed(repeat: int) -> list[dict[str, Any]]:
     rows.append(
         {
             "case": "calibrate_rig 4 sensors x 100 pts (SPW+Chauvenet+MPW+refine)",
-            "ms": best_ms(lambda: calibrate_rig(tracks, ref), repeat),
+            "ms": best_ms(lambda: calibrate_rig(tracks, ref, PAPER_RULES), repeat),
         }
     )
     for n in (8, 16):
@@ -93,7 +96,9 @@ def speed(repeat: int) -> list[dict[str, Any]]:
         rows.append(
             {
                 "case": f"calibrate_rig {n} sensors x 100 pts (all-paths DP)",
-                "ms": best_ms(lambda tk=tk, r=r: calibrate_rig(tk, r), max(1, repeat // 10)),
+                "ms": best_ms(
+                    lambda tk=tk, r=r: calibrate_rig(tk, r, PAPER_RULES), max(1, repeat // 10)
+                ),
             }
         )
     base = rows[0]["ms"]
@@ -128,7 +133,7 @@ def accuracy(seeds: int) -> list[dict[str, Any]]:
                 truth, n_points=100, noise_m=noise, outlier_fraction=0.05, seed=seed
             )
             for label, method, kw in variants:
-                res = calibrate_rig(tracks, ref, method=method, **kw)
+                res = calibrate_rig(tracks, ref, PAPER_RULES, method=method, **kw)
                 for name, s in res.sensors.items():
                     t = s.ref_from_sensor[method]
                     deg = float(np.degrees(rotation_angle_rad(t[:3, :3], truth[name][:3, :3])))
@@ -171,7 +176,9 @@ def sim_accuracy(folder: Path) -> list[dict[str, Any]]:
         tracks = load_centres(centres)
         for assoc in ("stamps", "interpolate"):
             for label, method, kw in variants:
-                res = calibrate_rig(tracks, rig.reference, method=method, association=assoc, **kw)
+                res = calibrate_rig(
+                    tracks, rig.reference, PAPER_RULES, method=method, association=assoc, **kw
+                )
                 for name, sres in res.sensors.items():
                     t = sres.ref_from_sensor[method]
                     rows.append(

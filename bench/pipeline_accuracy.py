@@ -66,7 +66,12 @@ def main() -> int:
             tracks = load_centres(result.centres)
         for assoc, rule in CONFIGS:
             calib = calibrate_rig(
-                tracks, rig.reference, association=assoc, refine_rule=rule, frame_ids=frame_ids
+                tracks,
+                rig.reference,
+                method="mpw-refine",
+                association=assoc,
+                refine_rule=rule,
+                frame_ids=frame_ids,
             )
             for sensor, s in calib.sensors.items():
                 for method, m in s.ref_from_sensor.items():

@@ -25,6 +25,7 @@ from calibrate.joint import (
     spanning_tree,
 )
 from calibrate.mpw import MpwEstimate, algorithm1, mpw_estimates
+from calibrate.options import METHODS, PAIRWISE_MODES, REFINE_RULES, CalibrationOptions
 from calibrate.output import (
     calibration_document,
     joint_report,
@@ -53,9 +54,6 @@ from calibrate.paths import (
     select_paths,
 )
 from calibrate.rig_calibration import (
-    METHODS,
-    PAIRWISE_MODES,
-    REFINE_RULES,
     PairResult,
     ResidualStats,
     RigCalibration,
@@ -97,6 +95,7 @@ __all__ = [
     "REFINE_RULES",
     "Association",
     "CalibrationError",
+    "CalibrationOptions",
     "CentreTrack",
     "ChauvenetResult",
     "JointOptions",

@@ -201,18 +201,19 @@ class JointResult:
     """Result of :func:`joint_solve`.
 
     ``sensors``: every sensor but the reference. ``radius_m``: the ball radius used
-    (estimated when ``radius_estimated``; ``radius_sigma_m`` then its 1σ).
-    ``detector_radius_m``: the radius the detector assumed. ``knot_stamps_ns``/
+    (estimated when ``radius_estimated``; ``radius_sigma_m`` then its 1σ; None when the
+    detector's radius was not given). ``detector_radius_m``: the radius the detector
+    assumed. ``knot_stamps_ns``/
     ``ball_ref_m``: the ball track (reference frame). ``consistency``: direct pairs
     vs the joint result, worst first. ``warnings``: one line each, naming the sensor.
     """
 
     reference: str
     sensors: dict[str, JointSensor]
-    radius_m: float
+    radius_m: float | None
     radius_sigma_m: float | None
     radius_estimated: bool
-    detector_radius_m: float
+    detector_radius_m: float | None
     knot_stamps_ns: npt.NDArray[np.int64]
     ball_ref_m: Array
     iterations: int
@@ -735,7 +736,7 @@ def joint_solve(
     tracks: Mapping[str, CentreTrack],
     reference: str,
     *,
-    detector_radius_m: float,
+    detector_radius_m: float | None = None,
     depth_sensors: Sequence[str] = (),
     initial: Mapping[str, Array] | None = None,
     initial_time_offsets_ns: Mapping[str, int] | None = None,
@@ -749,7 +750,8 @@ def joint_solve(
 
     ``tracks``: per sensor, ball centres (metres, sensor frame) with (N, 3, 3)
     covariances (m²; isotropic 1 cm assumed where missing, then rescaled by the
-    variance components). ``detector_radius_m``: the radius the detector assumed.
+    variance components). ``detector_radius_m``: the radius the detector assumed (only
+    needed to estimate the radius or a depth scale, or to apply ``options.radius_m``).
     ``depth_sensors``: names of the sensors whose centres come from depth (range
     model with a depth scale). ``initial``: ``ref_from_sensor`` (4, 4) to start from
     (e.g. MPW); sensors missing from it are initialised by chaining SPW along a
@@ -783,7 +785,7 @@ def _joint_solve(
     tracks: Mapping[str, CentreTrack],
     reference: str,
     *,
-    detector_radius_m: float,
+    detector_radius_m: float | None,
     depth_sensors: Sequence[str],
     initial: Mapping[str, Array] | None,
     initial_time_offsets_ns: Mapping[str, int] | None,
@@ -799,7 +801,16 @@ def _joint_solve(
     opt = options or JointOptions()
     if reference not in tracks:
         raise CalibrationError(f"joint: reference sensor {reference!r} has no track")
-    if not (math.isfinite(detector_radius_m) and detector_radius_m > 0):
+    radius_known = detector_radius_m is not None
+    if detector_radius_m is None:
+        if opt.estimate_radius or opt.estimate_depth_scale or opt.radius_m is not None:
+            raise CalibrationError(
+                "joint: estimating the radius or a depth scale, or a given radius, needs "
+                "the radius the detector assumed (detector_radius_m)"
+            )
+        # the radius enters only through the radius and depth-scale terms, both fixed
+        detector_radius_m = 0.0
+    elif not (math.isfinite(detector_radius_m) and detector_radius_m > 0):
         raise CalibrationError(f"joint: detector radius must be > 0, got {detector_radius_m}")
     names = [reference, *[n for n in tracks if n != reference]]
     empty = [n for n in names if len(tracks[n]) == 0]
@@ -1252,10 +1263,10 @@ def _joint_solve(
     return JointResult(
         reference=reference,
         sensors=sensors,
-        radius_m=float(st.rho * detector_radius_m),
+        radius_m=float(st.rho * detector_radius_m) if radius_known else None,
         radius_sigma_m=radius_sigma,
         radius_estimated=radius_free,
-        detector_radius_m=detector_radius_m,
+        detector_radius_m=detector_radius_m if radius_known else None,
         knot_stamps_ns=(knots_ns).astype(np.int64),
         ball_ref_m=st.knots_m.copy(),
         iterations=total_it,

@@ -167,12 +167,14 @@ def _joint_top(joint: JointResult | None) -> dict[str, Any]:
     if joint is None:
         return {}
     return {
-        "ball_radius_m": _r(joint.radius_m, 7),
+        "ball_radius_m": None if joint.radius_m is None else _r(joint.radius_m, 7),
         "ball_radius_sigma_m": (
             None if joint.radius_sigma_m is None else float(f"{joint.radius_sigma_m:.3e}")
         ),
         "ball_radius_estimated": joint.radius_estimated,
-        "detector_ball_radius_m": _r(joint.detector_radius_m, 7),
+        "detector_ball_radius_m": (
+            None if joint.detector_radius_m is None else _r(joint.detector_radius_m, 7)
+        ),
         "joint_solve": {
             "instants": int(joint.knot_stamps_ns.size),
             "iterations": joint.iterations,
@@ -298,12 +300,11 @@ def report_table(result: RigCalibration) -> str:
 
 def joint_report(joint: JointResult) -> list[str]:
     """Report lines of a joint solve: 1σ, residuals, noise scale, depth scale, clock."""
-    radius = f"ball radius {1e3 * joint.radius_m:.2f} mm"
+    radius = "" if joint.radius_m is None else f", ball radius {1e3 * joint.radius_m:.2f} mm"
     if joint.radius_estimated and joint.radius_sigma_m is not None:
         radius += f" ± {1e3 * joint.radius_sigma_m:.2f} (estimated)"
     out = [
-        f"joint solve: {joint.knot_stamps_ns.size} instants, {joint.iterations} iterations, "
-        f"{radius}",
+        f"joint solve: {joint.knot_stamps_ns.size} instants, {joint.iterations} iterations{radius}",
         f"{'sensor':<12}{'sig_t_mm (x y z)':>22}{'sig_rpy_deg (r p y)':>26}{'used':>7}"
         f"{'rms_px':>8}{'rms_mm':>8}{'noise':>7}{'depth_k':>9}{'clock_ms':>10}",
     ]

@@ -30,14 +30,11 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
-from calibrate.allpaths import LengthWeights
-from calibrate.combine import COMBINE_METHODS
 from calibrate.errors import CalibrationError
 from calibrate.joint import JointOptions, JointResult, autocorrelation_time, joint_solve
 from calibrate.mpw import mpw_estimates
-from calibrate.paths import PATH_STRATEGIES
+from calibrate.options import DEFAULTS, CalibrationOptions
 from calibrate.spw import (
-    MIN_CONDITIONING,
     ChauvenetResult,
     PairwiseFit,
     chauvenet_outliers,
@@ -59,9 +56,6 @@ from calibrate.transforms import invert
 Array = npt.NDArray[np.float64]
 BoolArray = npt.NDArray[np.bool_]
 
-METHODS = ("spw", "mpw", "mpw-refine", "joint")
-PAIRWISE_MODES = ("invert", "both")
-REFINE_RULES = ("paper", "chauvenet")
 WARN_CONDITIONING = 0.1
 """σ₂/σ₁ below which a pair's trajectory is reported as near-collinear."""
 WARN_SCALE = 0.01
@@ -273,84 +267,35 @@ def _pct(x: float) -> float:
 def calibrate_rig(
     tracks: Mapping[str, CentreTrack],
     reference: str,
+    options: CalibrationOptions | None = None,
     *,
-    method: str = "mpw-refine",
-    paths: str = "all",
-    combine: str = "svd",
-    tolerance_ns: int = 5_000_000,
-    chauvenet_iterations: int = 2,
-    association: str = "stamps",
-    pairwise: str = "invert",
-    point_weights: str = "covariance",
-    length_weights: LengthWeights = None,
-    min_pair_points: int = 6,
-    min_conditioning: float = MIN_CONDITIONING,
-    refine_rule: str = "paper",
-    gross_outlier_rel: float | None = 0.05,
-    time_offsets: str = "none",
-    max_time_offset_ns: int = 100_000_000,
     frame_ids: Mapping[str, str] | None = None,
-    joint: JointOptions | None = None,
     depth_sensors: Sequence[str] = (),
     detector_radius_m: float | None = None,
     focal_px: Mapping[str, float] | None = None,
+    **overrides: Any,
 ) -> RigCalibration:
     """Calibrate every sensor relative to ``reference`` from per-sensor ball-centre tracks.
 
-    ``method``: which result is "final" ("spw", "mpw", "mpw-refine"; all three
-    are computed). ``paths``: a :func:`calibrate.paths.select_paths` strategy
-    ("all", "max-length:L", "length2", "longest", "n-length3", "direct").
-    ``combine``: "svd" | "euler" | "quaternion". ``tolerance_ns``: max time
-    difference of associated samples. ``association``: "stamps" (nearest),
-    "interpolate" (the later sensor of a pair interpolated to the earlier
-    one's stamps — the reference's for reference pairs) or "frame-index".
-    ``pairwise``: "invert" (match each pair once, invert for the reverse) or
-    "both" (match both directions).
-    ``point_weights``: "covariance" (1 / (tr Σₐ + tr Σ_b) when both tracks
-    carry covariances) or "none". ``length_weights``: per-path weight by path
-    length (None/"uniform" = paper, "per-length", or a callable).
-    ``refine_rule``: MPW-based removal — "paper" drops every point with
-    ``e_MPW > e_SPW`` (section 5; about half the points); "chauvenet" drops
-    only points whose excess ``e_MPW − e_SPW`` is a Chauvenet outlier.
-    ``gross_outlier_rel``: before Chauvenet, drop gross outliers — relative
-    error above this under a seeded RANSAC consensus fit (0.05 = 5 % of the
-    range; wrong detections, distractors). ``None`` is the paper's procedure.
-    ``time_offsets``: "estimate" finds each sensor's clock offset against the
-    reference (within ``±max_time_offset_ns``, from the moving ball, see
-    :func:`calibrate.tracks.estimate_time_offset`) and corrects its stamps
-    before association; "none" (default) trusts the stamps.
-    ``method="joint"`` then runs :func:`calibrate.joint.joint_solve` from the MPW-refine
-    poses (``joint``: its options; ``depth_sensors``: which tracks come from depth;
-    ``detector_radius_m``: the radius the detector assumed, needed for the joint
-    solve; ``focal_px``: per camera, for residuals in pixels). With
-    ``time_offsets="estimate"`` the joint solve estimates the clocks too.
+    ``options``: a :class:`calibrate.CalibrationOptions` (default: its defaults, the
+    commands' too); ``overrides``: any of its fields by name, applied on top (e.g.
+    ``method="spw"``); :meth:`CalibrationOptions.paper` is the paper's procedure.
+    Stages: associate every sensor pair → gross-outlier gate and Chauvenet → SPW per
+    pair → MPW over the transformation paths → MPW-based refinement → (``method=
+    "joint"``) the joint solve started from MPW-refine → diagnostics (warnings, pair
+    consistency). ``depth_sensors``: which tracks come from depth; ``detector_radius_m``:
+    the ball radius the detector assumed (needed by the joint solve to estimate the
+    radius or a depth scale); ``focal_px``: per camera, for residuals in pixels;
+    ``frame_ids``: sensor → frame id for the outputs.
     """
-    if method not in METHODS:
-        raise CalibrationError(f"unknown method {method!r}: expected one of {', '.join(METHODS)}")
-    if combine not in COMBINE_METHODS:
-        raise CalibrationError(
-            f"unknown combine method {combine!r}: expected one of {', '.join(COMBINE_METHODS)}"
-        )
-    if paths.partition(":")[0] not in {s.partition(":")[0] for s in PATH_STRATEGIES}:
-        raise CalibrationError(
-            f"unknown path strategy {paths!r}: expected one of {', '.join(PATH_STRATEGIES)}"
-        )
-    if pairwise not in PAIRWISE_MODES:
-        raise CalibrationError(
-            f"unknown pairwise mode {pairwise!r}: expected one of {', '.join(PAIRWISE_MODES)}"
-        )
-    if refine_rule not in REFINE_RULES:
-        raise CalibrationError(
-            f"unknown refine rule {refine_rule!r}: expected one of {', '.join(REFINE_RULES)}"
-        )
-    if point_weights not in ("covariance", "none"):
-        raise CalibrationError(
-            f"unknown point weighting {point_weights!r}: expected 'covariance' or 'none'"
-        )
-    if time_offsets not in ("none", "estimate"):
-        raise CalibrationError(
-            f"unknown time_offsets {time_offsets!r}: expected 'none' or 'estimate'"
-        )
+    opt = (options or DEFAULTS).with_overrides(overrides)
+    method, paths, combine = opt.method, opt.paths, opt.combine
+    tolerance_ns, chauvenet_iterations = opt.tolerance_ns, opt.chauvenet_iterations
+    association, pairwise, point_weights = opt.association, opt.pairwise, opt.point_weights
+    length_weights, min_pair_points = opt.length_weights, opt.min_pair_points
+    min_conditioning, refine_rule = opt.min_conditioning, opt.refine_rule
+    gross_outlier_rel, time_offsets = opt.gross_outlier_rel, opt.time_offsets
+    max_time_offset_ns, joint = opt.max_time_offset_ns, opt.joint
     if reference not in tracks:
         raise CalibrationError(
             f"reference sensor {reference!r} has no track (tracks: {', '.join(tracks) or 'none'})"
@@ -373,8 +318,6 @@ def calibrate_rig(
             )
     offsets: dict[str, int] = {}
     tracks_in = tracks
-    if method == "joint" and detector_radius_m is None:
-        raise CalibrationError("method 'joint' needs detector_radius_m (the ball radius used)")
     if time_offsets == "estimate":
         corrected = dict(tracks)
         for name in names[1:]:
@@ -663,38 +606,11 @@ def calibrate_rig(
         )
     parameters: dict[str, Any] = {
         "reference": reference,
-        "method": method,
-        "paths": paths,
-        "combine": combine,
-        "tolerance_ns": tolerance_ns,
-        "chauvenet_iterations": chauvenet_iterations,
-        "association": association,
-        "pairwise": pairwise,
-        "point_weights": point_weights,
-        "length_weights": length_weights if isinstance(length_weights, str | None) else "custom",
-        "min_pair_points": min_pair_points,
-        "min_conditioning": min_conditioning,
-        "refine_rule": refine_rule,
-        "gross_outlier_rel": gross_outlier_rel,
-        "time_offsets": time_offsets,
-        "max_time_offset_ns": max_time_offset_ns,
+        **opt.parameters(),
         "exact_all_paths_dp": mpw.exact_dp,
     }
-    if method == "joint":
-        jo = joint or JointOptions()
-        parameters["joint"] = {
-            "estimate_radius": jo.estimate_radius,
-            "radius_m": jo.radius_m,
-            "estimate_depth_scale": jo.estimate_depth_scale,
-            "estimate_time_offsets": jo.estimate_time_offsets or time_offsets == "estimate",
-            "max_time_offset_ns": jo.max_time_offset_ns,
-            "loss": jo.loss,
-            "loss_scale": jo.loss_scale,
-            "variance_components": jo.variance_components,
-            "gross_outlier_rel": jo.gross_outlier_rel,
-            "merge_ns": jo.merge_ns,
-            "max_gap_ns": jo.max_gap_ns,
-        }
+    if method != "joint":
+        del parameters["joint"]
     return RigCalibration(
         reference=reference,
         method=method,
@@ -755,8 +671,6 @@ def _joint_stage(
     fails for the reference (the other methods' results stand)."""
     from dataclasses import replace
 
-    if detector_radius_m is None:  # checked by calibrate_rig
-        raise CalibrationError("method 'joint' needs detector_radius_m")
     names = [reference, *sensors]
     initial = {n: s.ref_from_sensor.get("mpw-refine", s.final) for n, s in sensors.items()}
     pair_fits = {}

@@ -32,6 +32,7 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
+from calibrate.options import CalibrationOptions
 from replay.errors import ReplayError
 from replay.stages import RunReport, StageRecord, content_digest, stage_key
 
@@ -40,6 +41,9 @@ STAGES = ["detect", "calibrate"]
 
 Matrix = npt.NDArray[np.float64]
 Log = Callable[[str], None]
+
+
+_CAL = CalibrationOptions()
 
 
 @dataclass(frozen=True)
@@ -51,20 +55,21 @@ class RunOptions:
     workers: int = 1
     radius_m: float | None = None
     """Ball radius (m) for detection instead of the rig's (``--radius``); None: the rig's."""
-    method: str = "joint"
-    paths: str = "all"
-    combine: str = "svd"
-    tolerance_ns: int = 5_000_000
-    chauvenet_iterations: int = 2
-    association: str = "interpolate"
-    refine_rule: str = "chauvenet"
-    pairwise: str = "invert"
-    point_weights: str = "covariance"
+    # calibration: the defaults of calibrate.CalibrationOptions (their one source)
+    method: str = _CAL.method
+    paths: str = _CAL.paths
+    combine: str = _CAL.combine
+    tolerance_ns: int = _CAL.tolerance_ns
+    chauvenet_iterations: int = _CAL.chauvenet_iterations
+    association: str = _CAL.association
+    refine_rule: str = _CAL.refine_rule
+    pairwise: str = _CAL.pairwise
+    point_weights: str = _CAL.point_weights
     length_weights: str | None = None
-    min_pair_points: int = 6
-    gross_outlier_rel: float | None = 0.05
-    time_offsets: str = "none"
-    max_time_offset_ns: int = 100_000_000
+    min_pair_points: int = _CAL.min_pair_points
+    gross_outlier_rel: float | None = _CAL.gross_outlier_rel
+    time_offsets: str = _CAL.time_offsets
+    max_time_offset_ns: int = _CAL.max_time_offset_ns
     radius: str = "rig"
     depth_scale: str = "fixed"
     out_dir: Path | None = None

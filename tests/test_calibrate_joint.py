@@ -278,7 +278,9 @@ def test_incomplete_overlap_corridor() -> None:
         t_err = np.abs(s.ref_from_sensor[:3, 3] - true[:3, 3])
         assert np.all(t_err < 4.0 * np.sqrt(np.diag(s.covariance)[:3])), (name, t_err)
     # the paper's procedure chains pairwise fits and is far worse on the far cameras
-    cal = calibrate_rig(tracks, "c2", association="interpolate", refine_rule="chauvenet")
+    cal = calibrate_rig(
+        tracks, "c2", method="mpw-refine", association="interpolate", refine_rule="chauvenet"
+    )
     far = max(_err(cal.sensors[n].final, invert(poses["c2"]) @ poses[n])[1] for n in ("c0", "c4"))
     far_joint = max(
         _err(res.sensors[n].ref_from_sensor, invert(poses["c2"]) @ poses[n])[1]

@@ -9,7 +9,7 @@ import numpy as np
 import yaml
 from scipy.spatial.transform import Rotation
 
-from calibrate import calibrate_rig, simulate_tracks
+from calibrate import CalibrationOptions, calibrate_rig, simulate_tracks
 from calibrate.output import (
     calibration_document,
     pose_fields,
@@ -22,12 +22,14 @@ from calibrate.transforms import from_xyz_rpy
 from replay.centres import calibration_message
 from schemas import Pose, Rig
 
+BASE = CalibrationOptions(method="mpw-refine", association="stamps", refine_rule="paper")
+
 
 def _result(rig: Rig):  # type: ignore[no-untyped-def]
     truth = {s.name: s.ref_from_sensor.matrix for s in rig.sensors if s.ref_from_sensor}
     tracks, _ = simulate_tracks(truth, n_points=60, noise_m=0.003, seed=11)
     frame_ids = {s.name: f"{s.name}_optical" for s in rig.sensors}
-    return calibrate_rig(tracks, rig.reference, frame_ids=frame_ids), truth
+    return calibrate_rig(tracks, rig.reference, BASE, frame_ids=frame_ids), truth
 
 
 def test_pose_fields_match_scipy_and_rig_conventions() -> None:

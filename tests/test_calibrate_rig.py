@@ -9,12 +9,17 @@ from hypothesis import strategies as st
 
 from calibrate import (
     CalibrationError,
+    CalibrationOptions,
     CentreTrack,
     calibrate_rig,
     simulate_tracks,
 )
 from calibrate.transforms import apply, from_xyz_rpy, invert, rotation_angle_rad
 from schemas import Rig
+
+BASE = CalibrationOptions(method="mpw-refine", association="stamps", refine_rule="paper")
+"""The paper's pairing and refinement rule, with the gross-outlier gate and covariance
+weights: what these tests exercise (the commands' defaults are the joint solve)."""
 
 
 def _truth(rig: Rig) -> dict[str, np.ndarray]:
@@ -41,7 +46,7 @@ def test_noise_free_exact(rig_name: str, paths: str, combine: str, request) -> N
     rig = request.getfixturevalue(rig_name)
     truth = _truth(rig)
     tracks, _ = simulate_tracks(truth, n_points=40, noise_m=0.0, seed=1)
-    res = calibrate_rig(tracks, rig.reference, paths=paths, combine=combine)
+    res = calibrate_rig(tracks, rig.reference, BASE, paths=paths, combine=combine)
     assert set(res.sensors) == set(truth) - {rig.reference}
     for name, s in res.sensors.items():
         for method in ("spw", "mpw", "mpw-refine"):
@@ -53,7 +58,7 @@ def test_lab4_noisy_with_outliers_accuracy(lab_rig: Rig) -> None:
     truth = _truth(lab_rig)
     noise = {"rgb": 0.004, "mono": 0.004, "ir": 0.010, "depth": 0.006}
     tracks, _ = simulate_tracks(truth, n_points=120, noise_m=noise, outlier_fraction=0.05, seed=3)
-    res = calibrate_rig(tracks, "rgb", method="spw")
+    res = calibrate_rig(tracks, "rgb", BASE, method="spw")
     assert not res.skipped_pairs and not res.uncalibrated
     for name, s in res.sensors.items():
         for method in ("spw", "mpw"):
@@ -76,8 +81,8 @@ def test_lab4_noisy_with_outliers_accuracy(lab_rig: Rig) -> None:
 def test_refine_rules_and_methods(car_rig: Rig) -> None:
     truth = _truth(car_rig)
     tracks, _ = simulate_tracks(truth, n_points=100, noise_m=0.01, seed=4)
-    paper = calibrate_rig(tracks, "s0", method="mpw-refine")
-    soft = calibrate_rig(tracks, "s0", method="mpw-refine", refine_rule="chauvenet")
+    paper = calibrate_rig(tracks, "s0", BASE, method="mpw-refine")
+    soft = calibrate_rig(tracks, "s0", BASE, method="mpw-refine", refine_rule="chauvenet")
     for name in paper.sensors:
         p, s = paper.sensors[name], soft.sensors[name]
         assert p.method == "mpw-refine"
@@ -95,7 +100,7 @@ def test_incomplete_overlap_uses_paths_through_other_sensors(lab_rig: Rig) -> No
     first, second = np.arange(n) < 80, np.arange(n) >= 70
     visible = {"rgb": first, "mono": np.ones(n, bool), "ir": np.ones(n, bool), "depth": second}
     tracks, _ = simulate_tracks(truth, n_points=n, noise_m=0.003, visible=visible, seed=5)
-    res = calibrate_rig(tracks, "rgb", method="mpw-refine", min_pair_points=15)
+    res = calibrate_rig(tracks, "rgb", BASE, method="mpw-refine", min_pair_points=15)
     skipped = {(p.parent, p.child): p for p in res.skipped_pairs}
     assert ("rgb", "depth") in skipped and skipped[("rgb", "depth")].n_common == 10
     assert "need 15" in skipped[("rgb", "depth")].reason
@@ -113,7 +118,7 @@ def test_disconnected_sensor_reported(lab_rig: Rig) -> None:
     visible = {"depth": np.zeros(n, bool)}
     visible["depth"][:2] = True
     tracks, _ = simulate_tracks(truth, n_points=n, noise_m=0.002, visible=visible, seed=6)
-    res = calibrate_rig(tracks, "rgb")
+    res = calibrate_rig(tracks, "rgb", BASE)
     assert res.uncalibrated == ["depth"]
     with pytest.raises(CalibrationError, match="'depth' was not calibrated"):
         res.ref_from_sensor("depth")
@@ -132,28 +137,28 @@ def test_near_collinear_trajectory_warns_and_collinear_is_skipped() -> None:
         }
         if expect_skip:
             with pytest.raises(CalibrationError, match="nearly collinear"):
-                calibrate_rig(tracks, "a")
+                calibrate_rig(tracks, "a", BASE)
         else:
-            res = calibrate_rig(tracks, "a")
+            res = calibrate_rig(tracks, "a", BASE)
             assert any("near-collinear" in w for w in res.warnings)
 
 
 def test_association_tolerance_with_jittered_stamps(lab_rig: Rig) -> None:
     truth = _truth(lab_rig)
     tracks, _ = simulate_tracks(truth, n_points=80, noise_m=0.0, stamp_jitter_ns=3_000_000, seed=7)
-    res = calibrate_rig(tracks, "rgb", tolerance_ns=7_000_000)
+    res = calibrate_rig(tracks, "rgb", BASE, tolerance_ns=7_000_000)
     assert all(p.n_common == 80 for p in res.pairs.values())
-    res = calibrate_rig(tracks, "rgb", tolerance_ns=1_000_000, min_pair_points=3)
+    res = calibrate_rig(tracks, "rgb", BASE, tolerance_ns=1_000_000, min_pair_points=3)
     assert all(p.n_common < 80 for p in res.pairs.values())
-    by_frame = calibrate_rig(tracks, "rgb", association="frame-index", tolerance_ns=0)
+    by_frame = calibrate_rig(tracks, "rgb", BASE, association="frame-index", tolerance_ns=0)
     assert all(p.n_common == 80 for p in by_frame.pairs.values())
 
 
 def test_pairwise_both_ways_equals_inversion_for_arun(car_rig: Rig) -> None:
     truth = _truth(car_rig)
     tracks, _ = simulate_tracks(truth, n_points=60, noise_m=0.01, seed=8, with_covariances=False)
-    inv = calibrate_rig(tracks, "s0", pairwise="invert", method="mpw", chauvenet_iterations=0)
-    both = calibrate_rig(tracks, "s0", pairwise="both", method="mpw", chauvenet_iterations=0)
+    inv = calibrate_rig(tracks, "s0", BASE, pairwise="invert", method="mpw", chauvenet_iterations=0)
+    both = calibrate_rig(tracks, "s0", BASE, pairwise="both", method="mpw", chauvenet_iterations=0)
     assert ("s2", "s1") in both.pairs and ("s2", "s1") not in inv.pairs
     for name in inv.sensors:  # unweighted Arun is symmetric: both ways = inverse
         np.testing.assert_allclose(inv.sensors[name].final, both.sensors[name].final, atol=1e-9)
@@ -168,13 +173,18 @@ def test_bad_arguments(lab_rig: Rig) -> None:
         ({"pairwise": "twice"}, "pairwise mode"),
         ({"point_weights": "x"}, "point weighting"),
         ({"refine_rule": "x"}, "refine rule"),
+        ({"association": "x"}, "association mode"),
+        ({"time_offsets": "x"}, "time_offsets"),
+        ({"min_pair_points": 0}, "min_pair_points"),
+        ({"gross_outlier_rel": float("nan")}, "gross_outlier_rel"),
+        ({"no_such_option": 1}, r"unknown calibration option\(s\) no_such_option"),
     ):
         with pytest.raises(CalibrationError, match=match):
-            calibrate_rig(tracks, "rgb", **kwargs)
+            calibrate_rig(tracks, "rgb", BASE, **kwargs)
     with pytest.raises(CalibrationError, match="reference sensor 'lidar' has no track"):
-        calibrate_rig(tracks, "lidar")
+        calibrate_rig(tracks, "lidar", BASE)
     with pytest.raises(CalibrationError, match="is for sensor"):
-        calibrate_rig({"rgb": tracks["rgb"], "x": tracks["ir"]}, "rgb")
+        calibrate_rig({"rgb": tracks["rgb"], "x": tracks["ir"]}, "rgb", BASE)
 
 
 _angles = st.floats(-np.pi, np.pi)
@@ -201,8 +211,8 @@ def test_equivariance_under_frame_changes(g, h, seed) -> None:  # type: ignore[n
         t = tracks[name]
         moved[name] = CentreTrack(name, t.stamps_ns, apply(mat, t.centres_m))
     off = {"chauvenet_iterations": 0, "gross_outlier_rel": None, "method": "mpw"}
-    base = calibrate_rig(tracks, "r", **off)  # type: ignore[arg-type]
-    new = calibrate_rig(moved, "r", **off)  # type: ignore[arg-type]
+    base = calibrate_rig(tracks, "r", BASE, **off)  # type: ignore[arg-type]
+    new = calibrate_rig(moved, "r", BASE, **off)  # type: ignore[arg-type]
     for name in "abc":
         post = invert(hm) if name == "b" else np.eye(4)
         for method in ("spw", "mpw"):
@@ -223,9 +233,9 @@ def test_relabelling_sensors_does_not_change_results(perm, seed) -> None:  # typ
         n: from_xyz_rpy(*rng.uniform(-1, 1, 3), *rng.uniform(-0.5, 0.5, 3)) for n in "abcd"
     }
     tracks, _ = simulate_tracks(truth, n_points=40, noise_m=0.01, outlier_fraction=0.05, seed=seed)
-    base = calibrate_rig(tracks, "r", paths="all", method="mpw-refine")
+    base = calibrate_rig(tracks, "r", BASE, paths="all", method="mpw-refine")
     shuffled = {"r": tracks["r"]} | {n: tracks[n] for n in perm}
-    other = calibrate_rig(shuffled, "r", paths="all", method="mpw-refine")
+    other = calibrate_rig(shuffled, "r", BASE, paths="all", method="mpw-refine")
     for name in "abcd":
         for method in ("spw", "mpw", "mpw-refine"):
             np.testing.assert_allclose(
@@ -242,9 +252,9 @@ def test_unsynchronised_rates_interpolation(lab_rig: Rig) -> None:
     kw = {"n_points": 90, "period_ns": 33_333_333, "noise_m": 0.0, "rates_hz": {"ir": 25.0}}
     tracks, _ = simulate_tracks(truth, seed=9, **kw)  # type: ignore[arg-type]
     assert len(tracks["ir"]) == 74  # 3 s at 25 Hz (90 x 33.33 ms, floor)
-    near = calibrate_rig(tracks, "rgb", method="spw", chauvenet_iterations=0)
+    near = calibrate_rig(tracks, "rgb", BASE, method="spw", chauvenet_iterations=0)
     interp = calibrate_rig(
-        tracks, "rgb", method="spw", chauvenet_iterations=0, association="interpolate"
+        tracks, "rgb", BASE, method="spw", chauvenet_iterations=0, association="interpolate"
     )
     assert near.pairs[("rgb", "ir")].n_common <= 20
     pair = interp.pairs[("rgb", "ir")]
@@ -260,7 +270,7 @@ def test_range_bias_in_one_sensor_is_reported(lab_rig: Rig) -> None:
     tracks, _ = simulate_tracks(truth, n_points=80, noise_m=0.002, seed=13)
     ir = tracks["ir"]
     tracks["ir"] = CentreTrack("ir", ir.stamps_ns, 1.021 * ir.centres_m)  # +2.1 % range
-    res = calibrate_rig(tracks, "rgb", method="spw")
+    res = calibrate_rig(tracks, "rgb", BASE, method="spw")
     assert res.sensors["ir"].scale_vs_reference == pytest.approx(1.021, abs=2e-3)
     assert res.sensors["mono"].scale_vs_reference == pytest.approx(1.0, abs=2e-3)
     assert [w for w in res.warnings if "range bias" in w] == [
@@ -272,7 +282,7 @@ def test_range_bias_in_one_sensor_is_reported(lab_rig: Rig) -> None:
 def test_point_masks_for_plotting(lab_rig: Rig) -> None:
     truth = _truth(lab_rig)
     tracks, _ = simulate_tracks(truth, n_points=100, noise_m=0.003, outlier_fraction=0.1, seed=14)
-    res = calibrate_rig(tracks, "rgb")
+    res = calibrate_rig(tracks, "rgb", BASE)
     for s in res.sensors.values():
         g, c, r = s.gross_inliers, s.chauvenet_inliers, s.refine_inliers
         assert g is not None and g.shape == c.shape == r.shape == s.stamps_ns.shape
@@ -295,8 +305,8 @@ def test_clock_offsets_estimated_and_corrected(lab_rig: Rig) -> None:
     late["ir"] = shifted(tracks["ir"], -15_000_000)
     late["mono"] = shifted(tracks["mono"], 7_000_000)
     kw = {"method": "spw", "association": "interpolate"}
-    naive = calibrate_rig(late, "rgb", **kw)  # type: ignore[arg-type]
-    fixed = calibrate_rig(late, "rgb", time_offsets="estimate", **kw)  # type: ignore[arg-type]
+    naive = calibrate_rig(late, "rgb", BASE, **kw)  # type: ignore[arg-type]
+    fixed = calibrate_rig(late, "rgb", BASE, time_offsets="estimate", **kw)  # type: ignore[arg-type]
     assert fixed.sensors["ir"].time_offset_ns == pytest.approx(15e6, abs=1.5e6)
     assert fixed.sensors["mono"].time_offset_ns == pytest.approx(-7e6, abs=1.5e6)
     assert fixed.sensors["depth"].time_offset_ns == pytest.approx(0, abs=1.5e6)
@@ -306,4 +316,4 @@ def test_clock_offsets_estimated_and_corrected(lab_rig: Rig) -> None:
         assert _err(fixed.sensors[name].final, truth[name])[1] < 5.0
     assert _err(naive.sensors["ir"].final, truth["ir"])[1] > 10.0
     with pytest.raises(CalibrationError, match="time_offsets"):
-        calibrate_rig(late, "rgb", time_offsets="guess")
+        calibrate_rig(late, "rgb", BASE, time_offsets="guess")

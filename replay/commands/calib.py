@@ -175,11 +175,16 @@ def _length_weights(text: str) -> str | None:
 
 
 def add_calibration_options(p: argparse.ArgumentParser) -> None:
-    """Calibration options shared by ``ballcal calibrate``, ``ballcal run`` and ``ballcal demo``."""
+    """Calibration options shared by ``ballcal calibrate``, ``ballcal run`` and ``ballcal demo``;
+    their defaults are ``calibrate.CalibrationOptions``'s."""
+    from calibrate import COMBINE_METHODS
+    from calibrate.options import DEFAULTS as D
+    from calibrate.options import METHODS, PAIRWISE_MODES
+
     p.add_argument(
         "--method",
-        choices=["spw", "mpw", "mpw-refine", "joint"],
-        default="joint",
+        choices=list(METHODS),
+        default=D.method,
         help="final result: joint (default: one covariance-weighted solve over every sensor "
         "and ball position, with 1-sigma per pose; docs/calibration.md), or the paper's: "
         "spw (direct pairs with the reference), mpw (paths combined), mpw-refine (MPW-based "
@@ -202,23 +207,26 @@ def add_calibration_options(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument(
         "--paths",
-        default="all",
+        default=D.paths,
         help="all | max-length:L | length2 | longest | n-length3 | direct (default all)",
     )
-    p.add_argument("--combine", choices=["svd", "euler", "quaternion"], default="svd")
+    p.add_argument("--combine", choices=list(COMBINE_METHODS), default=D.combine)
     p.add_argument(
         "--tolerance-ms",
         type=non_negative_float,
-        default=5.0,
-        help="max stamp difference of pairs (5 ms)",
+        default=D.tolerance_ns / 1e6,
+        help=f"max stamp difference of pairs ({D.tolerance_ns / 1e6:g} ms)",
     )
     p.add_argument(
-        "--chauvenet-iterations", type=non_negative_int, default=2, help="(default 2, as the paper)"
+        "--chauvenet-iterations",
+        type=non_negative_int,
+        default=D.chauvenet_iterations,
+        help=f"(default {D.chauvenet_iterations}, as the paper)",
     )
     p.add_argument(
         "--association",
         choices=["interpolate", "stamps", "frame-index"],
-        default="interpolate",
+        default=D.association,
         help=(
             "linear interpolation of the ball track (default, as `ballcal run`; sensors at "
             "different rates), nearest stamp within the tolerance (the paper's pairing), "
@@ -227,11 +235,17 @@ def add_calibration_options(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument(
         "--pairwise",
-        choices=["invert", "both"],
-        default="invert",
+        choices=list(PAIRWISE_MODES),
+        default=D.pairwise,
         help="match each pair once and invert, or match both ways",
     )
-    p.add_argument("--point-weights", choices=["covariance", "none"], default="covariance")
+    p.add_argument(
+        "--point-weights",
+        choices=["covariance", "none"],
+        default=D.point_weights,
+        help="SPW point weights 1 / (tr Σa + tr Σb) from the detections' covariances "
+        "(default), or none (the paper)",
+    )
     p.add_argument(
         "--length-weights",
         type=_length_weights,
@@ -239,34 +253,37 @@ def add_calibration_options(p: argparse.ArgumentParser) -> None:
         help="uniform (paper: every path weighs 1) or per-length (each length weighs 1)",
     )
     p.add_argument(
-        "--min-pair-points", type=positive_int, default=6, help="fewer: the pair is skipped"
+        "--min-pair-points",
+        type=positive_int,
+        default=D.min_pair_points,
+        help=f"fewer: the pair is skipped (default {D.min_pair_points})",
     )
     p.add_argument(
         "--refine-rule",
         choices=["chauvenet", "paper"],
-        default="chauvenet",
+        default=D.refine_rule,
         help="MPW-based removal: chauvenet (outlying excess only; default, as `ballcal run`) "
         "or paper (every point with e_MPW > e_SPW; docs/pipeline.md)",
     )
     p.add_argument(
         "--gross-outlier",
         type=non_negative_float,
-        default=0.05,
+        default=D.gross_outlier_rel,
         metavar="REL",
         help="drop points with relative error > REL under a RANSAC fit before Chauvenet "
-        "(default 0.05; 0 disables = the paper's procedure)",
+        f"(default {D.gross_outlier_rel}; 0 disables = the paper's procedure)",
     )
     p.add_argument(
         "--time-offsets",
         choices=["none", "estimate"],
-        default="none",
+        default=D.time_offsets,
         help="estimate and correct each sensor's clock offset against the reference",
     )
     p.add_argument(
         "--max-time-offset-ms",
         type=non_negative_float,
-        default=100.0,
-        help="offset search range (±100 ms)",
+        default=D.max_time_offset_ns / 1e6,
+        help=f"offset search range (±{D.max_time_offset_ns / 1e6:g} ms)",
     )
 
 
@@ -284,7 +301,7 @@ def calibration_kwargs(args: argparse.Namespace) -> dict[str, Any]:
         "length_weights": args.length_weights,
         "min_pair_points": args.min_pair_points,
         "refine_rule": args.refine_rule,
-        "gross_outlier_rel": args.gross_outlier if args.gross_outlier > 0 else None,
+        "gross_outlier_rel": args.gross_outlier if (args.gross_outlier or 0) > 0 else None,
         "time_offsets": args.time_offsets,
         "max_time_offset_ns": round(args.max_time_offset_ms * 1e6),
         "radius": _radius_text(args.radius),
