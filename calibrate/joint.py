@@ -523,6 +523,29 @@ class _Eval:
     jac: Any  # scipy.sparse csr (3N, n), or None without the Jacobian
 
 
+def _measure(
+    p: Array, is_depth: npt.NDArray[np.bool_], k: Array, rho: float, r0_m: float, with_m: bool
+) -> tuple[Array, Array, Array, Array]:
+    """The observation model: (N, 3) true centres ``p`` (sensor frame, m) → (predicted
+    detections (N, 3), their Jacobian ∂ĉ/∂p (N, 3, 3) (zeros without ``with_m``), ranges
+    ‖p‖ (N,), unit directions (N, 3)).
+
+    Camera: ĉ = k p / ρ (a size-based range scales with the assumed radius, and reads k
+    long); depth: ĉ = u (k (‖p‖ − ρ r₀) + r₀).
+    """
+    n = np.linalg.norm(p, axis=1)
+    u = p / np.maximum(n, 1e-9)[:, None]
+    g = k * (n - rho * r0_m) + r0_m
+    pred = np.where(is_depth[:, None], u * g[:, None], (k / rho)[:, None] * p)
+    if not with_m:
+        return pred, np.zeros((p.shape[0], 3, 3)), n, u
+    eye = np.eye(3)
+    uu = np.einsum("ni,nj->nij", u, u)
+    m_dep = (g / np.maximum(n, 1e-9))[:, None, None] * (eye - uu) + k[:, None, None] * uu
+    m_cam = (k / rho)[:, None, None] * eye
+    return pred, np.where(is_depth[:, None, None], m_dep, m_cam), n, u
+
+
 def _evaluate(
     st: _State,
     obs: _Obs,
@@ -554,12 +577,9 @@ def _evaluate(
     rs = st.rot[s]
     d = x - st.trans[s]
     p = np.einsum("nji,nj->ni", rs, d)
-    n = np.linalg.norm(p, axis=1)
-    u = p / np.maximum(n, 1e-9)[:, None]
     dep = obs.is_depth
     k = st.kscale[s]
-    g = k * (n - st.rho * r0_m) + r0_m
-    pred = np.where(dep[:, None], u * g[:, None], (k / st.rho)[:, None] * p)
+    pred, m, n, u = _measure(p, dep, k, st.rho, r0_m, with_jac or all_offset_cols)
     e = pred - obs.centre_m
     we = np.einsum("nij,nj->ni", obs.whitener, e)
     maha = np.linalg.norm(we, axis=1)
@@ -569,11 +589,6 @@ def _evaluate(
         r = np.concatenate([r, TRACK_PRIOR_PER_M * (st.knots_m[:-1] - st.knots_m[1:]).ravel()])
     if not with_jac and not all_offset_cols:
         return _Eval(r, e, maha, None), None
-    eye = np.eye(3)
-    uu = np.einsum("ni,nj->nij", u, u)
-    m_dep = (g / np.maximum(n, 1e-9))[:, None, None] * (eye - uu) + k[:, None, None] * uu
-    m_cam = (k / st.rho)[:, None, None] * eye
-    m = np.where(dep[:, None, None], m_dep, m_cam)
     a = row_scale[:, None, None] * np.einsum("nij,njk->nik", obs.whitener, m)
     art = np.einsum("nij,nkj->nik", a, rs)  # A Rᵀ
     off_cols = None
@@ -1346,20 +1361,12 @@ def _offset_cost(
     lam = np.where(span > 0, (tau_ns - k[ka]) / np.where(span > 0, span, 1.0), 0.0)
     x = knots_m[ka] + lam[:, None] * (knots_m[kb] - knots_m[ka])
     x, c, w = x[valid], centre_m[valid], whitener[valid]
-    eye = np.eye(3)
     cost = float("inf")
     for it in range(5):
         p = (x - trans) @ rot
-        n = np.linalg.norm(p, axis=1)
-        u = p / np.maximum(n, 1e-9)[:, None]
-        if is_depth:
-            g = kscale * (n - rho * r0_m) + r0_m
-            pred = u * g[:, None]
-            uu = np.einsum("ni,nj->nij", u, u)
-            m = (g / np.maximum(n, 1e-9))[:, None, None] * (eye - uu) + kscale * uu
-        else:
-            pred = p * (kscale / rho)
-            m = np.broadcast_to(eye * (kscale / rho), (p.shape[0], 3, 3))
+        pred, m, _, _ = _measure(
+            p, np.full(p.shape[0], is_depth), np.full(p.shape[0], kscale), rho, r0_m, True
+        )
         r = np.einsum("nij,nj->ni", w, pred - c)
         m2 = np.einsum("ni,ni->n", r, r)
         scale2 = 9.0 * noise_scale**2
