@@ -10,14 +10,17 @@ Depends on ``schemas`` only.
 """
 
 from detect.coarse import Circle
+from detect.config import config_overrides, load_detect_config, parse_detect_config
 from detect.errors import DetectError
 from detect.frame import (
     DETECTORS,
+    CandidateFailure,
     DetectConfig,
     Observation,
     TrackState,
     detect_frame,
     detector_name,
+    most_likely_failure,
     reason_name,
 )
 from detect.geometry import (
@@ -49,6 +52,7 @@ __all__ = [
     "DEFAULT_MODEL",
     "DETECTORS",
     "RADIUS_RANGE_M",
+    "CandidateFailure",
     "Circle",
     "ConeFit",
     "DetectConfig",
@@ -61,13 +65,17 @@ __all__ = [
     "TrackState",
     "annotation_message",
     "check_radius",
+    "config_overrides",
     "default_model_path",
     "detect_frame",
     "detect_log",
     "detector_name",
     "fit_cone",
     "fit_sphere_known_radius",
+    "load_detect_config",
     "load_model",
+    "most_likely_failure",
+    "parse_detect_config",
     "pixels_to_rays",
     "project_points",
     "radius_range_px",

@@ -243,6 +243,9 @@ class Observation:
     ``elapsed_s``: wall-clock time spent (reported only; no decision depends on it);
     ``refinements``: the work done, in the unit of ``DetectConfig.max_refinements``;
     ``budget_spent``: that budget ran out before every candidate was tried.
+    ``other_reasons``: a rejected frame's other candidates' rejections, as
+    (``ballcal.RejectReason``, count) pairs, most frequent first (``reason`` and ``detail``
+    are those of the candidate most likely to be the ball, see :func:`most_likely_failure`).
     """
 
     sensor: str
@@ -259,6 +262,7 @@ class Observation:
     elapsed_s: float = 0.0
     refinements: int = 0
     budget_spent: bool = False
+    other_reasons: tuple[tuple[int, int], ...] = ()
 
     def to_proto(self, *, frame_index: int, source_stamp_ns: int, frame_id: str) -> Any:
         """The ``ballcal.BallObservation`` of this observation."""
@@ -398,6 +402,67 @@ def _profile_source(sensor: SensorSpec, image: npt.NDArray[Any]) -> npt.NDArray[
 
 def _reject(reason: int, detail: str) -> tuple[int, str]:
     return reason, detail
+
+
+BALL_LIKE_SOURCES = ("track", "onnx")
+"""Candidate sources whose ``score`` says how likely the circle is the ball (the tracker's
+prediction carries the score of the circle it follows, the model's is its confidence);
+the other sources' scores (Hough, the disc filter, depth discs) are filter responses."""
+
+
+@dataclass(frozen=True)
+class CandidateFailure:
+    """One rejection of a frame: ``reason`` (a ``ballcal.RejectReason``) and ``detail``;
+    ``circle``: the candidate that was rejected (None: no candidate, e.g. "no circle
+    found"); ``order``: its position among the frame's tries (0 first)."""
+
+    reason: int
+    detail: str
+    circle: Circle | None = None
+    order: int = 0
+
+
+def _likelihood(f: CandidateFailure) -> tuple[int, float, int]:
+    if f.circle is None:
+        return (0, 0.0, -f.order)
+    rank = 2 if f.circle.source in BALL_LIKE_SOURCES else 1
+    return (rank, float(f.circle.score), -f.order)
+
+
+def most_likely_failure(failures: list[CandidateFailure]) -> CandidateFailure:
+    """The rejection that explains a frame: that of the candidate most likely to be the
+    ball. Tracker and model candidates (:data:`BALL_LIKE_SOURCES`) come before the
+    others; within each group the highest ``score`` wins, and equal scores go to the
+    candidate tried first (the tracker's, then the model's in its order, then Hough's).
+    Rejections without a candidate count only when no candidate was rejected."""
+    if not failures:
+        raise ValueError("no failures")
+    return max(failures, key=_likelihood)
+
+
+def _reason_counts(failures: list[CandidateFailure]) -> tuple[tuple[int, int], ...]:
+    counts: dict[int, int] = {}
+    for f in failures:
+        counts[f.reason] = counts.get(f.reason, 0) + 1
+    return tuple(sorted(counts.items(), key=lambda kv: (-kv[1], reason_name(kv[0]))))
+
+
+def _explain(failures: list[CandidateFailure]) -> tuple[int, str, tuple[tuple[int, int], ...]]:
+    """A rejected frame's reason, detail and the other candidates' reason counts."""
+    top = most_likely_failure(failures)
+    others = [f for f in failures if f is not top and f.circle is not None]
+    counts = _reason_counts(others)
+    detail = top.detail
+    c = top.circle
+    if c is not None:
+        detail += (
+            f" [most likely candidate: {c.source} score {c.score:.2f}, circle "
+            f"{c.cx:.0f},{c.cy:.0f} r={c.r:.1f}px"
+        )
+        if counts:
+            detail += "; other candidates: " + ", ".join(f"{n} {reason_name(r)}" for r, n in counts)
+        detail += "]"
+    return int(top.reason), detail, counts
 
 
 def _outer_circle(
@@ -1396,12 +1461,17 @@ def detect_frame(
     )
     best: _Fit | None = None
     best_det: int = pb.DETECTOR_UNSPECIFIED
-    failures: list[tuple[int, str]] = []
+    failures: list[CandidateFailure] = []
     budget_spent = False
     # the shading fit tries the model's and the tracker's failed candidates, best score
     # first, once no candidate has passed (each try costs ~10 ms); not Hough's: with Hough
     # alone it made 1-2 false detections in 40 ball-less high-clutter frames
-    shaded_queue: list[tuple[Circle, int, tuple[int, str]]] = []
+    shaded_queue: list[tuple[Circle, int, int]] = []  # candidate, detector, its failure
+
+    def fail(reason: int, detail: str, circle: Circle | None = None) -> int:
+        failures.append(CandidateFailure(int(reason), detail, circle, len(failures)))
+        return len(failures) - 1
+
     shaded_tries = 0
     use_model = model is not None and detector in ("auto", "onnx")
 
@@ -1409,20 +1479,23 @@ def detect_frame(
         nonlocal best, best_det, shaded_tries, budget_spent
         queue = sorted(shaded_queue, key=lambda q: -q[0].score)
         shaded_queue.clear()
-        for c, det, failed in queue:
+        for c, det, k in queue:
             if best is not None or shaded_tries >= cfg.shaded_max_per_frame:
                 return
             if fr.refinements >= cfg.max_refinements:
                 budget_spent = True
                 return
-            res, tried = _refine_shaded(fr, c, failed)
+            failed = failures[k]
+            res, tried = _refine_shaded(fr, c, (failed.reason, failed.detail))
             shaded_tries += int(tried)
             if res is None:
                 continue
             if isinstance(res, _Fit):
                 best, best_det = res, det
-            else:
-                failures.append((res[0], f"circle located by its shading: {res[1]}"))
+            else:  # the same candidate: its rejection stays, the shading's is added
+                failures[k] = dataclasses.replace(
+                    failed, detail=f"{failed.detail}; circle located by its shading: {res[1]}"
+                )
 
     def consider(cands: list[Circle], det: int) -> bool:
         """Refine candidates; True when one was accepted."""
@@ -1433,8 +1506,6 @@ def detect_frame(
                 budget_spent = True
                 break
             res = _refine(fr, c)
-            if not isinstance(res, _Fit) and det != pb.DETECTOR_HOUGH:
-                shaded_queue.append((c, det, res))
             if isinstance(res, _Fit):
                 if best is None or res.quality > best.quality:
                     best, best_det = res, det
@@ -1442,7 +1513,9 @@ def detect_frame(
                 if res.quality > 0.9:
                     break
             else:
-                failures.append(res)
+                k = fail(res[0], res[1], c)
+                if det != pb.DETECTOR_HOUGH:
+                    shaded_queue.append((c, det, k))
         return found
 
     # 1. the tracked position
@@ -1464,7 +1537,7 @@ def detect_frame(
             consider(cands, pb.DETECTOR_ONNX)
             try_shaded()  # before Hough's candidates, which are mostly clutter here
             if best is None and detector == "onnx" and not cands:
-                failures.append((pb.REJECT_NOT_FOUND, "the model found no ball"))
+                fail(pb.REJECT_NOT_FOUND, "the model found no ball")
         if searching() and detector in ("auto", "hough"):
             gray = intensity_u8(sensor, img, hint_rgb if sensor.modality is Modality.RGB else None)
             polarity = 1 if (sensor.modality is Modality.RGB and hint_rgb is not None) else 0
@@ -1483,28 +1556,21 @@ def detect_frame(
             if searching():
                 cands = coarse_candidates(sensor, gray, ball_radius_m, polarity=polarity)
                 if not consider(cands, pb.DETECTOR_HOUGH) and not cands:
-                    failures.append((pb.REJECT_NOT_FOUND, "no circle found"))
+                    fail(pb.REJECT_NOT_FOUND, "no circle found")
     try_shaded()
     elapsed = time.perf_counter() - t0
     if best is None:
         if state is not None:
             state.update(None, state.detector)
+        others: tuple[tuple[int, int], ...] = ()
         if budget_spent and not failures:
             reason, detail = (
                 int(pb.REJECT_TIME_BUDGET),
                 f"work budget of {cfg.max_refinements} refinements spent",
             )
         elif failures:
-            # the candidate that got furthest through the checks explains the frame best
-            order: list[int] = [
-                pb.REJECT_RADIUS_INCONSISTENT,
-                pb.REJECT_POOR_FIT,
-                pb.REJECT_BORDER,
-                pb.REJECT_LOW_CONFIDENCE,
-                pb.REJECT_NOT_FOUND,
-            ]
-            failures.sort(key=lambda f: order.index(f[0]) if f[0] in order else len(order))
-            reason, detail = int(failures[0][0]), failures[0][1]
+            # the candidate most likely to be the ball explains the frame, not the last
+            reason, detail, others = _explain(failures)
         else:
             reason, detail = int(pb.REJECT_NOT_FOUND), "no circle found"
         return Observation(
@@ -1515,6 +1581,7 @@ def detect_frame(
             elapsed_s=elapsed,
             refinements=fr.refinements,
             budget_spent=budget_spent,
+            other_reasons=others,
         )
     if state is not None:
         state.update(best.circle, best_det)

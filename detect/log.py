@@ -24,9 +24,11 @@ from typing import Any
 
 import numpy as np
 
+from detect.config import config_overrides
 from detect.errors import DetectError
 from detect.frame import (
     DETECTORS,
+    DetectConfig,
     Observation,
     TrackState,
     detect_frame,
@@ -184,12 +186,19 @@ class _WorkerContext:
     detector: str
     model: Any
     hint_rgb: tuple[int, int, int] | None
+    config: DetectConfig | None = None
 
 
 _CTX: _WorkerContext | None = None
 
 
-def _init_worker(rig_yaml: str, detector: str, model_path: str | None, providers: Any) -> None:
+def _init_worker(
+    rig_yaml: str,
+    detector: str,
+    model_path: str | None,
+    providers: Any,
+    config: DetectConfig | None = None,
+) -> None:
     """Process-pool initializer (also used in-process for workers=1)."""
     global _CTX
     import cv2
@@ -201,7 +210,7 @@ def _init_worker(rig_yaml: str, detector: str, model_path: str | None, providers
         from detect.onnx_model import load_model
 
         model = load_model(model_path, providers=providers)
-    _CTX = _WorkerContext(rig, detector, model, rig.ball.colour_hint_rgb)
+    _CTX = _WorkerContext(rig, detector, model, rig.ball.colour_hint_rgb, config)
 
 
 Item = tuple[int, int, str, bytes]  # frame index, log time ns, schema name, serialized image
@@ -247,6 +256,7 @@ def _process_batch(sensor_name: str, items: list[Item]) -> list[tuple[int, int, 
             state=state,
             model=ctx.model,
             hint_rgb=ctx.hint_rgb,
+            config=ctx.config,
             seed=frame_index,
         )
         decode_s = time.perf_counter() - t0 - obs.elapsed_s
@@ -324,6 +334,7 @@ def detect_log(
     providers: Any = None,
     radius_m: float | None = None,
     provenance: Mapping[str, str] | None = None,
+    config: DetectConfig | None = None,
 ) -> DetectSummary:
     """Detect the ball in every image frame of ``log_path``; write the centres log.
 
@@ -340,7 +351,9 @@ def detect_log(
     observations. ``provenance``: extra string facts stored in the output's ``ballcal.log``
     metadata (the pipeline records its stage key and the input's digest there). The output
     is written atomically (a unique ``OUT.<random>.partial``, created exclusively, until
-    complete).
+    complete). ``config``: the detection tunables (default ``DetectConfig()``; see
+    :func:`detect.config.load_detect_config`); the fields that differ from the defaults
+    are recorded in the metadata (``detect_config``, JSON).
     """
     t_start = time.perf_counter()
     if detector not in DETECTORS:
@@ -391,7 +404,7 @@ def detect_log(
         radius_source="rig" if radius_m is None else "override",
         input_warning="" if reader.recovery is None else reader.recovery.describe(src),
     )
-    init_args = (dump_rig(rig), detector, None if model is None else str(model), providers)
+    init_args = (dump_rig(rig), detector, None if model is None else str(model), providers, config)
     executor: Executor | _InlineExecutor
     if workers == 1:
         _init_worker(*init_args)
@@ -421,6 +434,9 @@ def detect_log(
     }
     if model is not None:
         extra["model"] = str(model)
+    overrides = config_overrides(config)
+    if overrides:
+        extra["detect_config"] = json.dumps(overrides, sort_keys=True)
 
     def drain(writer: LogWriter, keep: int) -> None:
         nonlocal done

@@ -27,13 +27,16 @@ import time
 from collections.abc import Callable, Collection
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import numpy.typing as npt
 
 from replay.errors import ReplayError
 from replay.stages import RunReport, StageRecord, content_digest, stage_key
+
+if TYPE_CHECKING:
+    from detect import DetectConfig
 
 STAGES = ["detect", "calibrate"]
 """Stage names in order; ``--force STAGE`` re-runs that stage and the ones after it."""
@@ -51,6 +54,8 @@ class RunOptions:
     workers: int = 1
     radius_m: float | None = None
     """Ball radius (m) for detection instead of the rig's (``--radius``); None: the rig's."""
+    detect_config: DetectConfig | None = None
+    """Detection tunables (``--detect-config``); None: the defaults."""
     method: str = "joint"
     paths: str = "all"
     combine: str = "svd"
@@ -77,9 +82,10 @@ class RunOptions:
         Besides the options: the model actually used (the shipped one by default), the
         ball radius override (None: the rig's, which the log's fingerprint covers) and a
         digest of the detector's code, so an upgrade, a new model or another radius
-        re-runs detection.
+        re-runs detection; and the detection options that differ from the defaults
+        (``config``), so a changed ``--detect-config`` re-runs it and an equal one does not.
         """
-        from detect import default_model_path
+        from detect import config_overrides, default_model_path
 
         model_file = self.model_path
         if model_file is None and self.detector in ("auto", "onnx"):
@@ -91,6 +97,7 @@ class RunOptions:
             "detector": self.detector,
             "model": model,
             "radius_m": self.radius_m,
+            "config": config_overrides(self.detect_config),
             "code": _detect_code_digest(),
         }
 
@@ -377,6 +384,7 @@ def _run_detect(
         rerun_stream=rerun_stream,
         radius_m=options.radius_m,
         provenance=provenance,
+        config=options.detect_config,
     )
     progress.close()
 

@@ -366,7 +366,15 @@ def test_circle_on_box_edges_is_rejected_as_not_radial(lab_rig: Rig) -> None:
     off = detect_frame(s, img, R, model=model, config=DetectConfig(max_tangential_gradient=()))
     assert off.detected
     on = detect_frame(s, img, R, model=model)
-    assert not on.detected and "not radial" in on.detail, on.detail
+    assert not on.detected and pb.REJECT_POOR_FIT in dict(on.other_reasons), on.detail
+    # the frame reports its most likely candidate's rejection (a disc-filter circle cut
+    # by the border); the circle that passed without the test, tried alone, names it
+    from detect import Circle
+
+    assert off.circle is not None
+    alone = _FixedModel([Circle(off.circle.cx, off.circle.cy, off.circle.r, 0.9, "onnx")])
+    one = detect_frame(s, img, R, model=alone, detector="onnx")  # type: ignore[arg-type]
+    assert not one.detected and "not radial" in one.detail, one.detail
 
 
 def test_half_hidden_rim_of_a_shaded_ball_is_enough_at_4m(lab_rig: Rig) -> None:
@@ -505,3 +513,63 @@ def test_ball_seen_all_round_needs_fewer_rim_rays(lab_rig: Rig) -> None:
         assert err < 0.002, (seed, err)
         found_old += int(detect_frame(s, img, R, model=model, seed=seed, config=old).detected)
     assert found_old <= 4
+
+
+class _FixedModel:
+    """A stand-in for the ONNX model that returns fixed candidates."""
+
+    def __init__(self, cands: list[object]) -> None:
+        self.cands = cands
+
+    def detect(self, u8: np.ndarray, img: np.ndarray) -> list[object]:
+        del u8, img
+        return list(self.cands)
+
+
+def test_reason_is_the_most_likely_candidates(lab_rig: Rig) -> None:
+    """A whole ball rejected for its colour and a clutter disc cut by the border: the
+    frame reports the ball's reason (the model's best candidate), whichever was tried
+    last and although ``border`` got further through the checks, and counts the other."""
+    import cv2
+
+    from detect import Circle
+    from detect.geometry import project_points
+
+    s = lab_rig.sensor("rgb")
+    c = np.array([0.0, 0.0, 2.0])
+    img = capture.render_frame(s, c, R, rng=np.random.default_rng(0), clutter="none")
+    cv2.circle(img, (s.width_px - 6, 100), 30, (200, 60, 40), thickness=-1)  # clutter
+    px = project_points(s, c[None, :])[0]
+    ball = Circle(float(px[0]), float(px[1]), float(s.camera_matrix[0, 0]) * R / 2.0, 0.9, "onnx")
+    clutter = Circle(s.width_px - 6.0, 100.0, 30.0, 0.4, "onnx")
+    for cands in ([ball, clutter], [clutter, ball]):
+        model = _FixedModel(cands)
+        obs = detect_frame(s, img, R, detector="onnx", model=model, hint_rgb=(0, 0, 255))  # type: ignore[arg-type]
+        assert not obs.detected
+        assert obs.reason == pb.REJECT_LOW_CONFIDENCE, obs.detail
+        assert "not the ball's colour" in obs.detail and "circle 320,240" in obs.detail
+        assert obs.other_reasons == ((pb.REJECT_BORDER, 1),), obs.detail
+        assert "other candidates: 1 border" in obs.detail
+    # the clutter alone: its own reason
+    alone = detect_frame(
+        s, img, R, detector="onnx", model=_FixedModel([clutter]), hint_rgb=(0, 0, 255)
+    )  # type: ignore[arg-type]
+    assert alone.reason == pb.REJECT_BORDER and alone.other_reasons == (), alone.detail
+
+
+def test_most_likely_failure_ranking() -> None:
+    from detect import CandidateFailure, Circle, most_likely_failure
+
+    def f(src: str, score: float, order: int) -> CandidateFailure:
+        return CandidateFailure(pb.REJECT_POOR_FIT, src, Circle(0, 0, 5, score, src), order)
+
+    hough = f("hough", 0.5, 2)
+    onnx = f("onnx", 0.4, 1)
+    track = f("track", 0.4, 0)
+    none = CandidateFailure(pb.REJECT_NOT_FOUND, "no circle found", None, 3)
+    # model and tracker candidates before Hough's whatever their scores; equal scores:
+    # the one tried first
+    assert most_likely_failure([hough, onnx, track, none]) is track
+    assert most_likely_failure([hough, onnx, none]) is onnx
+    assert most_likely_failure([hough, f("hough", 0.7, 5), none]).order == 5
+    assert most_likely_failure([none]) is none

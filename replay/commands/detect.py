@@ -47,12 +47,13 @@ class _Progress:
 
 
 def _detect(args: argparse.Namespace) -> int:
-    from detect import detect_log
+    from detect import detect_log, load_detect_config
     from replay.errors import ReplayError
     from replay.paths import check_output, parse_radius
     from schemas import open_log
 
     radius_m = parse_radius(args.radius)
+    config = None if args.detect_config is None else load_detect_config(args.detect_config)
     log = open_log(args.log)
     if log.kind in ("centres", "calibration"):
         raise ReplayError(
@@ -80,6 +81,7 @@ def _detect(args: argparse.Namespace) -> int:
             rerun_stream=rec,
             sensors=args.sensor or None,
             radius_m=radius_m,
+            config=config,
         )
     finally:
         if progress is not None:
@@ -121,6 +123,11 @@ def register(sub: Any) -> None:
         "--radius",
         metavar="M",
         help="ball radius in metres, replacing the rig's in the log (recorded in the output)",
+    )
+    p.add_argument(
+        "--detect-config",
+        metavar="FILE",
+        help="YAML mapping of detection options to values (see docs/detection.md)",
     )
     p.add_argument("--rerun", metavar="RRD", help="also write a Rerun recording to this file")
     p.add_argument("--json", action="store_true", help="print the summary as JSON")

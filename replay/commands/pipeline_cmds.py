@@ -26,6 +26,12 @@ def add_pipeline_options(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--workers", type=positive_int, default=1, help="detection worker processes (default 1)"
     )
+    p.add_argument(
+        "--detect-config",
+        metavar="FILE",
+        type=Path,
+        help="YAML mapping of detection options to values (docs/detection.md)",
+    )
     from replay.commands.calib import add_calibration_options
 
     add_calibration_options(p)
@@ -46,11 +52,17 @@ def options_from_args(args: argparse.Namespace, out_dir: Path | None) -> Any:
     if kwargs.get("radius", "rig") not in ("rig", "estimate"):
         radius_m = parse_radius(kwargs["radius"])
         kwargs["radius"] = "rig"
+    detect_config = None
+    if getattr(args, "detect_config", None) is not None:
+        from detect import load_detect_config
+
+        detect_config = load_detect_config(args.detect_config)
     return RunOptions(
         detector=args.detector,
         model_path=args.model,
         workers=args.workers,
         radius_m=radius_m,
+        detect_config=detect_config,
         out_dir=out_dir,
         force=frozenset(getattr(args, "force", None) or []),
         quiet=args.quiet or args.json,
