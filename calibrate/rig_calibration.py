@@ -32,7 +32,7 @@ import numpy.typing as npt
 
 from calibrate.errors import CalibrationError
 from calibrate.joint import JointOptions, JointResult, autocorrelation_time, joint_solve
-from calibrate.mpw import mpw_estimates
+from calibrate.mpw import MpwEstimate, mpw_estimates
 from calibrate.options import DEFAULTS, CalibrationOptions
 from calibrate.spw import (
     ChauvenetResult,
@@ -264,60 +264,17 @@ def _pct(x: float) -> float:
     return 100.0 * x
 
 
-def calibrate_rig(
+def _clock_stage(
     tracks: Mapping[str, CentreTrack],
-    reference: str,
-    options: CalibrationOptions | None = None,
-    *,
-    frame_ids: Mapping[str, str] | None = None,
-    depth_sensors: Sequence[str] = (),
-    detector_radius_m: float | None = None,
-    focal_px: Mapping[str, float] | None = None,
-    **overrides: Any,
-) -> RigCalibration:
-    """Calibrate every sensor relative to ``reference`` from per-sensor ball-centre tracks.
-
-    ``options``: a :class:`calibrate.CalibrationOptions` (default: its defaults, the
-    commands' too); ``overrides``: any of its fields by name, applied on top (e.g.
-    ``method="spw"``); :meth:`CalibrationOptions.paper` is the paper's procedure.
-    Stages: associate every sensor pair → gross-outlier gate and Chauvenet → SPW per
-    pair → MPW over the transformation paths → MPW-based refinement → (``method=
-    "joint"``) the joint solve started from MPW-refine → diagnostics (warnings, pair
-    consistency). ``depth_sensors``: which tracks come from depth; ``detector_radius_m``:
-    the ball radius the detector assumed (needed by the joint solve to estimate the
-    radius or a depth scale); ``focal_px``: per camera, for residuals in pixels;
-    ``frame_ids``: sensor → frame id for the outputs.
-    """
-    opt = (options or DEFAULTS).with_overrides(overrides)
-    method, paths, combine = opt.method, opt.paths, opt.combine
-    tolerance_ns, chauvenet_iterations = opt.tolerance_ns, opt.chauvenet_iterations
-    association, pairwise, point_weights = opt.association, opt.pairwise, opt.point_weights
-    length_weights, min_pair_points = opt.length_weights, opt.min_pair_points
-    min_conditioning, refine_rule = opt.min_conditioning, opt.refine_rule
-    gross_outlier_rel, time_offsets = opt.gross_outlier_rel, opt.time_offsets
-    max_time_offset_ns, joint = opt.max_time_offset_ns, opt.joint
-    if reference not in tracks:
-        raise CalibrationError(
-            f"reference sensor {reference!r} has no track (tracks: {', '.join(tracks) or 'none'})"
-        )
-    for key, track in tracks.items():
-        if track.sensor != key:
-            raise CalibrationError(f"track under key {key!r} is for sensor {track.sensor!r}")
-    names: list[str] = [reference, *[s for s in tracks if s != reference]]
-    if len(names) < 2:
-        raise CalibrationError("calibration needs at least two sensors")
-    n_sensors = len(names)
-    fids = dict(frame_ids or {})
-    warnings: list[str] = []
-    if point_weights == "covariance":
-        unweighted = [n for n in names if tracks[n].covariances_m2 is None]
-        if unweighted and len(unweighted) < len(names):
-            warnings.append(
-                f"{', '.join(unweighted)}: no per-point covariances; every pair with "
-                f"{'it' if len(unweighted) == 1 else 'them'} is fitted unweighted"
-            )
+    names: Sequence[str],
+    opt: CalibrationOptions,
+    warnings: list[str],
+) -> tuple[Mapping[str, CentreTrack], dict[str, int]]:
+    """Stage 1a: each sensor's clock offset against the reference (``time_offsets=
+    "estimate"``), tracks corrected; returns (tracks, sensor → offset ns applied)."""
+    reference = names[0]
+    method, time_offsets, max_time_offset_ns = opt.method, opt.time_offsets, opt.max_time_offset_ns
     offsets: dict[str, int] = {}
-    tracks_in = tracks
     if time_offsets == "estimate":
         corrected = dict(tracks)
         for name in names[1:]:
@@ -345,6 +302,33 @@ def calibrate_rig(
                     f"±{max_time_offset_ns / 1e6:g} ms search; widen it"
                 )
         tracks = corrected
+    return tracks, offsets
+
+
+@dataclass(frozen=True, eq=False)
+class _Pairwise:
+    """Stage 2's output: every pair's SPW, the skipped pairs, the path graph's edges and
+    the (S, S, 4, 4) pairwise transforms before (``tt_raw``) and after Chauvenet (``tt``)."""
+
+    pairs: dict[tuple[str, str], PairResult]
+    skipped: list[SkippedPair]
+    edges: list[tuple[int, int]]
+    tt_raw: Array
+    tt: Array
+
+
+def _pairwise_stage(
+    tracks: Mapping[str, CentreTrack],
+    names: Sequence[str],
+    opt: CalibrationOptions,
+    warnings: list[str],
+) -> _Pairwise:
+    """Stage 2: associate every pair, SPW, gross-outlier gate and Chauvenet."""
+    n_sensors = len(names)
+    tolerance_ns, chauvenet_iterations = opt.tolerance_ns, opt.chauvenet_iterations
+    association, pairwise, point_weights = opt.association, opt.pairwise, opt.point_weights
+    min_pair_points, min_conditioning = opt.min_pair_points, opt.min_conditioning
+    gross_outlier_rel = opt.gross_outlier_rel
     pairs: dict[tuple[str, str], PairResult] = {}
     skipped: list[SkippedPair] = []
     edges: list[tuple[int, int]] = []
@@ -425,15 +409,37 @@ def calibrate_rig(
             tt_raw[j, i] = invert(tt_raw[i, j])
             tt[j, i] = invert(tt[i, j])
 
-    mpw_kwargs: dict[str, Any] = {
-        "strategy": paths,
-        "combine": combine,
-        "edges": edges,
-        "length_weights": length_weights,
-    }
-    mpw_raw = mpw_estimates(tt_raw, 0, **mpw_kwargs)
-    mpw = mpw_estimates(tt, 0, **mpw_kwargs)
+    return _Pairwise(pairs, skipped, edges, tt_raw, tt)
 
+
+def _mpw_stage(pw: _Pairwise, opt: CalibrationOptions) -> tuple[MpwEstimate, MpwEstimate]:
+    """Stage 3: MPW (COMBINE over the chosen paths) of the raw and cleaned pairs."""
+    kwargs: dict[str, Any] = {
+        "strategy": opt.paths,
+        "combine": opt.combine,
+        "edges": pw.edges,
+        "length_weights": opt.length_weights,
+    }
+    return mpw_estimates(pw.tt_raw, 0, **kwargs), mpw_estimates(pw.tt, 0, **kwargs)
+
+
+def _sensor_stage(
+    names: Sequence[str],
+    pw: _Pairwise,
+    mpw_raw: MpwEstimate,
+    mpw: MpwEstimate,
+    opt: CalibrationOptions,
+    offsets: Mapping[str, int],
+    fids: Mapping[str, str],
+    depth_sensors: Sequence[str],
+    warnings: list[str],
+) -> tuple[dict[str, SensorCalibration], list[str]]:
+    """Stage 4: each sensor's SPW / MPW / MPW-refine result, residuals and Table 7;
+    returns (sensors, uncalibrated)."""
+    reference, n_sensors, pairs = names[0], len(names), pw.pairs
+    method, point_weights, joint = opt.method, opt.point_weights, opt.joint
+    min_pair_points, min_conditioning = opt.min_pair_points, opt.min_conditioning
+    refine_rule = opt.refine_rule
     sensors: dict[str, SensorCalibration] = {}
     uncalibrated: list[str] = []
     for m in range(1, n_sensors):
@@ -582,27 +588,83 @@ def calibrate_rig(
                 else np.ones(pair.n_common, dtype=bool)
             ),
         )
+    return sensors, uncalibrated
+
+
+def calibrate_rig(
+    tracks: Mapping[str, CentreTrack],
+    reference: str,
+    options: CalibrationOptions | None = None,
+    *,
+    frame_ids: Mapping[str, str] | None = None,
+    depth_sensors: Sequence[str] = (),
+    detector_radius_m: float | None = None,
+    focal_px: Mapping[str, float] | None = None,
+    **overrides: Any,
+) -> RigCalibration:
+    """Calibrate every sensor relative to ``reference`` from per-sensor ball-centre tracks.
+
+    ``options``: a :class:`calibrate.CalibrationOptions` (default: its defaults, the
+    commands' too); ``overrides``: any of its fields by name, applied on top (e.g.
+    ``method="spw"``); :meth:`CalibrationOptions.paper` is the paper's procedure.
+    Stages: associate every sensor pair → gross-outlier gate and Chauvenet → SPW per
+    pair → MPW over the transformation paths → MPW-based refinement → (``method=
+    "joint"``) the joint solve started from MPW-refine → diagnostics (warnings, pair
+    consistency). ``depth_sensors``: which tracks come from depth; ``detector_radius_m``:
+    the ball radius the detector assumed (needed by the joint solve to estimate the
+    radius or a depth scale); ``focal_px``: per camera, for residuals in pixels;
+    ``frame_ids``: sensor → frame id for the outputs.
+    """
+    opt = (options or DEFAULTS).with_overrides(overrides)
+    method, point_weights, joint = opt.method, opt.point_weights, opt.joint
+    if reference not in tracks:
+        raise CalibrationError(
+            f"reference sensor {reference!r} has no track (tracks: {', '.join(tracks) or 'none'})"
+        )
+    for key, track in tracks.items():
+        if track.sensor != key:
+            raise CalibrationError(f"track under key {key!r} is for sensor {track.sensor!r}")
+    names: list[str] = [reference, *[s for s in tracks if s != reference]]
+    if len(names) < 2:
+        raise CalibrationError("calibration needs at least two sensors")
+    fids = dict(frame_ids or {})
+    warnings: list[str] = []
+    if point_weights == "covariance":
+        unweighted = [n for n in names if tracks[n].covariances_m2 is None]
+        if unweighted and len(unweighted) < len(names):
+            warnings.append(
+                f"{', '.join(unweighted)}: no per-point covariances; every pair with "
+                f"{'it' if len(unweighted) == 1 else 'them'} is fitted unweighted"
+            )
+    # 1 clocks → 2 pairs (association, gate, Chauvenet, SPW) → 3 MPW → 4 per-sensor
+    # results and MPW refinement → 5 joint solve (method "joint") with its diagnostics
+    clocked, offsets = _clock_stage(tracks, names, opt, warnings)
+    pw = _pairwise_stage(clocked, names, opt, warnings)
+    mpw_raw, mpw = _mpw_stage(pw, opt)
+    sensors, uncalibrated = _sensor_stage(
+        names, pw, mpw_raw, mpw, opt, offsets, fids, depth_sensors, warnings
+    )
     joint_result: JointResult | None = None
     if method == "joint" and sensors:
         joint_result = _joint_stage(
-            tracks_in,
+            tracks,
             reference,
             sensors,
-            pairs,
+            pw.pairs,
             offsets,
             joint or JointOptions(),
-            time_offsets == "estimate",
+            opt.time_offsets == "estimate",
             depth_sensors,
             detector_radius_m,
             focal_px,
-            min_pair_points,
-            tolerance_ns,
+            opt.min_pair_points,
+            opt.tolerance_ns,
             warnings,
         )
     if not sensors:
         raise CalibrationError(
             f"no sensor could be calibrated against {reference!r}: "
-            + "; ".join(f"{s.parent}/{s.child}: {s.reason}" for s in skipped)
+            + "; ".join(f"{s.parent}/{s.child}: {s.reason}" for s in pw.skipped)
         )
     parameters: dict[str, Any] = {
         "reference": reference,
@@ -616,8 +678,8 @@ def calibrate_rig(
         method=method,
         sensors=sensors,
         uncalibrated=uncalibrated,
-        pairs=pairs,
-        skipped_pairs=skipped,
+        pairs=pw.pairs,
+        skipped_pairs=pw.skipped,
         warnings=warnings,
         parameters=parameters,
         joint=joint_result,
