@@ -489,6 +489,11 @@ def _sensor_stage(
                     tail = f"the joint solve estimates {name}'s depth scale (see below)"
                 elif method == "joint" and jo.estimate_radius:
                     tail = "the joint solve estimates the ball radius (see below)"
+                elif method == "joint":
+                    tail = (
+                        "the joint solve weighs ranges by their covariance; --depth-scale "
+                        "estimate or --radius estimate would estimate such a bias"
+                    )
                 else:
                     tail = (
                         "the rigid calibration absorbs it in the translation (estimate it "
