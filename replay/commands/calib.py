@@ -328,12 +328,15 @@ def register(sub: Any) -> None:
 
     p = sub.add_parser(
         "calibrate",
-        help="calibrate the rig from a centres log (SPW, MPW, MPW-refine)",
+        help="calibrate the rig from a centres log (joint solve; SPW, MPW, MPW-refine)",
         description=(
             "Compute every sensor's ref_from_sensor from the ball centres of a centres log: "
             "association by timestamps, SPW (Arun) per sensor pair, Chauvenet outlier removal, "
-            "multi-pairwise combination over transformation paths, MPW-based point refinement. "
-            "Prints a report table and one tf2 static_transform_publisher line per sensor."
+            "multi-pairwise combination over transformation paths, MPW-based point refinement "
+            "(the paper's procedure), then the joint solve over every sensor and ball position "
+            "(default final method; its 1-sigma per pose, optionally the ball radius, depth "
+            "scales and clocks). Prints a report table and one tf2 static_transform_publisher "
+            "line per sensor."
         ),
     )
     p.add_argument("centres", help="centres log (MCAP, from `ballcal detect`)")
