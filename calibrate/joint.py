@@ -16,7 +16,7 @@ Observation model, for a detection at stamp ``t`` of sensor ``s`` with centre ``
     depth:   ĉ = u · (kₛ (‖p‖ − ρ r₀) + r₀),  u = p / ‖p‖
                                          (surface range scaled by kₛ, plus the assumed
                                           radius r₀ the sphere fit adds back)
-    residual = σₛ⁻¹ · L⁻¹ (ĉ − c),     Σ = L Lᵀ
+    residual = σₛ⁻¹ · Σ^(−1/2) (ĉ − c)
 
 ``σₛ`` is each sensor's noise scale (variance components, estimated from the
 residuals, so a detector whose covariances are optimistic or pessimistic by a
@@ -28,7 +28,8 @@ at the initial poses) are dropped beforehand.
 Solver: Levenberg–Marquardt on the sparse normal equations (analytic Jacobian,
 block-sparse in poses × knots), factorised with SuperLU. Uncertainty: the inverse
 of the final Gauss–Newton matrix (pose blocks by solving against their columns),
-which includes the noise scales. Pure numpy/scipy: no I/O.
+which includes the noise scales, with each sensor's information divided by the
+integrated autocorrelation time of its residuals. Pure numpy/scipy: no I/O.
 """
 
 from __future__ import annotations
@@ -85,6 +86,8 @@ class JointOptions:
     scale is fixed, i.e. not estimated, to be identifiable). ``radius_m``: the true
     radius when known and different from the one the detector assumed (None = the
     detector's). ``estimate_depth_scale``: one range scale per depth sensor.
+    ``estimate_range_scale``: one range scale per non-reference camera (a size-based range
+    that reads a few 0.1 % long; library only: on the simulator it did not help).
     ``estimate_time_offsets``: one clock offset per non-reference sensor (initialised
     from the moving ball against a neighbour in the sensor graph).
     ``loss``/``loss_scale``: robust loss on each observation's Mahalanobis norm, in
