@@ -22,6 +22,7 @@ from calibrate.joint import (
     JointSensor,
     PairConsistency,
     joint_solve,
+    pair_consistency,
     spanning_tree,
 )
 from calibrate.mpw import MpwEstimate, algorithm1, mpw_estimates
@@ -142,6 +143,7 @@ __all__ = [
     "length_weight_vector",
     "lissajous_m",
     "mpw_estimates",
+    "pair_consistency",
     "path_product",
     "paths_per_length",
     "paths_per_sensor",

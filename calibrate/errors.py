@@ -10,4 +10,10 @@ class CalibrationError(BallcalError):
 
     Messages name the sensor, pair or argument and what was expected, e.g.
     ``SPW ir -> rgb: points are nearly collinear (σ2/σ1 = 2.1e-05 < 1e-03)``.
+    ``sensors``: the sensors the error is about, where it is about particular ones (a
+    caller can then leave them out and go on).
     """
+
+    def __init__(self, message: str, *, sensors: tuple[str, ...] = ()) -> None:
+        super().__init__(message)
+        self.sensors = sensors

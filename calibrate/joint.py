@@ -296,11 +296,6 @@ def _cluster_knots(
     n_s = int(sensor.max()) + 1 if sensor.size else 0
     counts = np.bincount(sensor, minlength=n_s)
     order = [0, *sorted(range(1, n_s), key=lambda i: (-int(counts[i]), i))]
-    periods = []
-    for i in range(n_s):
-        t_i = np.sort(tau_ns[sensor == i])
-        if t_i.size >= 2:
-            periods.append(float(np.median(np.diff(t_i))))
     dense = int(np.argmax(counts)) if n_s else 0
     t_dense = np.sort(tau_ns[sensor == dense])
     base_period = float(np.median(np.diff(t_dense))) if t_dense.size >= 2 else float(max_gap_ns)
@@ -322,8 +317,18 @@ def _cluster_knots(
             keep = np.ones(new.size, dtype=bool)
             keep[1:] = np.diff(new) > merge_ns
             knots = np.union1d(knots, new[keep])
-    del periods
     return np.asarray(knots, dtype=np.int64)
+
+
+def _interp_weight(
+    tau: Array, knots: npt.NDArray[Any], ka: IntArray, kb: IntArray
+) -> tuple[Array, Array, npt.NDArray[np.bool_]]:
+    """(λ, knot interval, interval > 0): X(τ) = (1 − λ) X_a + λ X_b; λ = 0 on one knot."""
+    k = knots.astype(np.float64)
+    span = k[kb] - k[ka]
+    has = span > 0
+    lam = np.where(has, (tau - k[ka]) / np.where(has, span, 1.0), 0.0)
+    return np.asarray(lam, dtype=np.float64), span, has
 
 
 def _bracket(
@@ -403,7 +408,8 @@ def spanning_tree(
             raise CalibrationError(
                 f"{', '.join(missing)}: not connected to {names[0]} through sensors that see "
                 f"the ball together (>= {min_common} shared samples per pair); record the ball "
-                "where these sensors overlap the others"
+                "where these sensors overlap the others",
+                sensors=tuple(missing),
             )
         _, neg_j, i = best
         parent[-neg_j] = i
@@ -571,9 +577,7 @@ def _evaluate(
     """
     s = obs.sensor
     tau = tau0_s - st.delta_s[s]
-    span = knot_s[kb] - knot_s[ka]
-    has = span > 0
-    lam = np.where(has, (tau - knot_s[ka]) / np.where(has, span, 1.0), 0.0)
+    lam, span, has = _interp_weight(tau, knot_s, ka, kb)
     xa, xb = st.knots_m[ka], st.knots_m[kb]
     x = xa + lam[:, None] * (xb - xa)
     vel = np.where(has[:, None], (xb - xa) / np.where(has, span, 1.0)[:, None], 0.0)
@@ -833,7 +837,7 @@ def _joint_solve(
     names = [reference, *[n for n in tracks if n != reference]]
     empty = [n for n in names if len(tracks[n]) == 0]
     if empty:
-        raise CalibrationError(f"joint: {', '.join(empty)}: no detections")
+        raise CalibrationError(f"joint: {', '.join(empty)}: no detections", sensors=tuple(empty))
     if len(names) < 2:
         raise CalibrationError("joint: calibration needs at least two sensors")
     warnings: list[str] = list(_warnings)
@@ -956,7 +960,8 @@ def _joint_solve(
         if int((usable & mine).sum()) < 3:
             raise CalibrationError(
                 f"joint: {name}: {int((usable & mine).sum())} usable detections on the ball "
-                "track (need >= 3)"
+                "track (need >= 3)",
+                sensors=(name,),
             )
         pts = in_ref[usable & mine]
         sv = np.linalg.svd(pts - pts.mean(axis=0), compute_uv=False) / math.sqrt(pts.shape[0])
@@ -969,7 +974,8 @@ def _joint_solve(
             )
             raise CalibrationError(
                 f"joint: {name}: {what}: its pose is not determined; move the ball through "
-                "its whole view"
+                "its whole view",
+                sensors=(name,),
             )
         frac = float((gross & mine).sum()) / max(int(mine.sum()), 1)
         if frac > 0.25:
@@ -1269,15 +1275,8 @@ def _joint_solve(
         detector_radius_m,
         radius_sigma,
     )
-    consistency = _consistency(sensors, reference, pair_fits or {})
-    for pc in consistency:
-        if pc.ratio > 3.0:
-            result_warnings.append(
-                f"{pc.parent}/{pc.child}: the pair's own SPW differs from the joint result by "
-                f"{pc.d_t_mm:.1f} mm / {pc.d_rot_deg:.3f} deg ({pc.ratio:.1f} sigma of that "
-                "fit): a range bias in one of the two (SPW takes ranges at face value), or "
-                "biased detections in one of them if the pair stands out in the table"
-            )
+    consistency, consistency_warnings = pair_consistency(sensors, reference, pair_fits or {})
+    result_warnings += consistency_warnings
     return JointResult(
         reference=reference,
         sensors=sensors,
@@ -1318,8 +1317,7 @@ def _initial_track(
         c_obs * rho,
     )
     in_ref = np.einsum("nij,nj->ni", rot[obs.sensor], c_true) + trans[obs.sensor]
-    span0 = (knots_ns[kb] - knots_ns[ka]).astype(np.float64)
-    lam0 = np.where(span0 > 0, (tau_ns - knots_ns[ka]) / np.where(span0 > 0, span0, 1.0), 0.0)
+    lam0, _, _ = _interp_weight(np.asarray(tau_ns, dtype=np.float64), knots_ns, ka, kb)
     nearest = np.where(lam0 < 0.5, ka, kb)
     knots0 = np.full((knots_ns.size, 3), np.nan)
     order = np.argsort(nearest[valid], kind="stable")
@@ -1359,9 +1357,7 @@ def _offset_cost(
     ka, kb, valid = _bracket(tau_ns, knots_ns, merge_ns, max_gap_ns)
     if int(valid.sum()) < 6:
         return float("inf")
-    k = knots_ns.astype(np.float64)
-    span = k[kb] - k[ka]
-    lam = np.where(span > 0, (tau_ns - k[ka]) / np.where(span > 0, span, 1.0), 0.0)
+    lam, _, _ = _interp_weight(tau_ns, knots_ns, ka, kb)
     x = knots_m[ka] + lam[:, None] * (knots_m[kb] - knots_m[ka])
     x, c, w = x[valid], centre_m[valid], whitener[valid]
     cost = float("inf")
@@ -1387,8 +1383,8 @@ def _offset_cost(
             break
         trans = trans + dx[:3]
         rot = rot @ _exp_so3(dx[None, 3:])[0]
-    # the cost is compared across offsets: normalise by a common scale (the median at
-    # this offset would reward offsets that fit only a few detections)
+    # compared across offsets, where different numbers of detections fall on the track:
+    # scaled to all of them
     return float(cost / max(int(valid.sum()), 1) * centre_m.shape[0])
 
 
@@ -1598,12 +1594,13 @@ def _period_ms(track: CentreTrack) -> float:
     return float(np.median(np.diff(track.stamps_ns))) / 1e6
 
 
-def _consistency(
+def pair_consistency(
     sensors: Mapping[str, JointSensor],
     reference: str,
     pair_fits: Mapping[tuple[str, str], tuple[Array, int, float, Array, Array]],
-) -> list[PairConsistency]:
-    """Direct pairs vs the joint result, worst (largest ratio) first."""
+) -> tuple[list[PairConsistency], list[str]]:
+    """Direct pairs vs the joint result, worst (largest ratio) first, and a warning for
+    each pair beyond 3σ. ``pair_fits`` as in :func:`joint_solve`."""
 
     def pose(n: str) -> Array:
         return np.eye(4) if n == reference else sensors[n].ref_from_sensor
@@ -1634,4 +1631,12 @@ def _consistency(
             )
         )
     out.sort(key=lambda p: -p.ratio)
-    return out
+    warnings = [
+        f"{pc.parent}/{pc.child}: the pair's own SPW differs from the joint result by "
+        f"{pc.d_t_mm:.1f} mm / {pc.d_rot_deg:.3f} deg ({pc.ratio:.1f} sigma of that "
+        "fit): a range bias in one of the two (SPW takes ranges at face value), or "
+        "biased detections in one of them if the pair stands out in the table"
+        for pc in out
+        if pc.ratio > 3.0
+    ]
+    return out, warnings

@@ -31,7 +31,13 @@ import numpy as np
 import numpy.typing as npt
 
 from calibrate.errors import CalibrationError
-from calibrate.joint import JointOptions, JointResult, autocorrelation_time, joint_solve
+from calibrate.joint import (
+    JointOptions,
+    JointResult,
+    autocorrelation_time,
+    joint_solve,
+    pair_consistency,
+)
 from calibrate.mpw import MpwEstimate, mpw_estimates
 from calibrate.options import DEFAULTS, CalibrationOptions
 from calibrate.spw import (
@@ -706,15 +712,14 @@ def _solve_dropping_failures(
         try:
             return joint_solve({n: tracks[n] for n in todo}, reference, **kwargs)
         except CalibrationError as exc:
-            culprit = next(
-                (n for n in todo[1:] if str(exc).startswith((f"joint: {n}:", f"{n}:"))), None
-            )
-            if culprit is None or len(todo) <= 2:
+            culprits = [n for n in exc.sensors if n in todo[1:]]
+            if not culprits or reference in exc.sensors or len(todo) - len(culprits) < 2:
                 raise
-            warnings.append(f"{culprit}: left out of the joint solve ({exc})")
-            todo.remove(culprit)
+            for n in culprits:
+                warnings.append(f"{n}: left out of the joint solve ({exc})")
+                todo.remove(n)
             kwargs["initial"] = {
-                k: v for k, v in (kwargs.get("initial") or {}).items() if k != culprit
+                k: v for k, v in (kwargs.get("initial") or {}).items() if k not in culprits
             }
 
 
@@ -759,6 +764,8 @@ def _joint_stage(
         options,
         estimate_time_offsets=options.estimate_time_offsets or estimate_offsets,
     )
+    # with clocks estimated, the pairs are checked afterwards, on those whose clocks the
+    # joint solve left where the pairwise SPW had them
     try:
         result = _solve_dropping_failures(
             tracks,
@@ -770,7 +777,7 @@ def _joint_stage(
             initial=initial,
             initial_time_offsets_ns=dict(offsets) if opts.estimate_time_offsets else None,
             focal_px=focal_px,
-            pair_fits=pair_fits,
+            pair_fits=None if opts.estimate_time_offsets else pair_fits,
             options=opts,
             min_pair_points=min_pair_points,
             tolerance_ns=tolerance_ns,
@@ -779,18 +786,15 @@ def _joint_stage(
         warnings.append(f"joint solve not used ({exc}); keeping MPW-refine")
         return None
     if opts.estimate_time_offsets:
-        # pairs whose SPW ran on clocks the joint solve corrected are not comparable
         moved = {
             n
             for n, js in result.sensors.items()
             if abs((js.time_offset_ns or 0) - offsets.get(n, 0)) > 2_000_000
         }
-        dropped = [c for c in result.consistency if c.parent in moved or c.child in moved]
-        prefixes = tuple(f"{c.parent}/{c.child}: the pair's own SPW" for c in dropped)
+        comparable = {k: v for k, v in pair_fits.items() if not moved & set(k)}
+        consistency, pair_warnings = pair_consistency(result.sensors, reference, comparable)
         result = replace(
-            result,
-            consistency=[c for c in result.consistency if c not in dropped],
-            warnings=[w for w in result.warnings if not w.startswith(prefixes)],
+            result, consistency=consistency, warnings=[*result.warnings, *pair_warnings]
         )
     for name, sc in list(sensors.items()):
         if name not in result.sensors:

@@ -181,6 +181,7 @@ def calibrate_with_rig(
     Raises ``calibrate.CalibrationError``.
     """
     from calibrate import CalibrationError, JointOptions, calibrate_rig
+    from calibrate.options import DEFAULTS
 
     kwargs = dict(params)
     radius = str(kwargs.pop("radius", "rig"))
@@ -193,7 +194,9 @@ def calibrate_with_rig(
             raise CalibrationError(
                 f"radius {radius!r}: expected 'rig', 'estimate' or a radius in metres"
             ) from exc
-    if kwargs.get("method") != "joint" and (radius != "rig" or depth_scale != "fixed"):
+    if kwargs.get("method", DEFAULTS.method) != "joint" and (
+        radius != "rig" or depth_scale != "fixed"
+    ):
         raise CalibrationError(
             "--radius and --depth-scale need --method joint (the other methods take the "
             "centres as they are)"

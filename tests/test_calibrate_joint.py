@@ -31,6 +31,7 @@ POSES: dict[str, Array] = {
 }
 DEPTH = ("depth",)
 R0 = 0.12
+NOISE_FREE = {"bearing_sigma_rad": 0.0, "range_sigma_rel": 0.0, "depth_sigma_m": 0.0}
 
 
 def _err(est: Array, true: Array) -> tuple[float, float]:
@@ -56,9 +57,7 @@ def test_noise_free_is_exact_with_every_unknown() -> None:
     tracks, _, _ = simulate_rig_tracks(
         POSES,
         depth_sensors=DEPTH,
-        bearing_sigma_rad=0.0,
-        range_sigma_rel=0.0,
-        depth_sigma_m=0.0,
+        **NOISE_FREE,
         radius_scale=1.025,
         depth_scale={"depth": 1.03},
         clock_offset_ns={"mono": 30_000_000, "ir": -30_000_000},
@@ -86,9 +85,7 @@ def test_noise_free_is_exact_with_every_unknown() -> None:
     tracks, _, _ = simulate_rig_tracks(
         POSES,
         depth_sensors=DEPTH,
-        bearing_sigma_rad=0.0,
-        range_sigma_rel=0.0,
-        depth_sigma_m=0.0,
+        **NOISE_FREE,
         radius_scale=1.025,
         seed=0,
     )
@@ -413,9 +410,7 @@ def test_camera_range_scale_recovered_noise_free() -> None:
     tracks, _, _ = simulate_rig_tracks(
         POSES,
         depth_sensors=DEPTH,
-        bearing_sigma_rad=0.0,
-        range_sigma_rel=0.0,
-        depth_sigma_m=0.0,
+        **NOISE_FREE,
         seed=0,
     )
     mono = tracks["mono"]
