@@ -48,7 +48,9 @@ class CalibrationOptions:
     points with relative error above this under a RANSAC consensus fit before Chauvenet
     (None: the paper's procedure). ``time_offsets``: "estimate" each sensor's clock
     offset (within ±``max_time_offset_ns``) or "none". ``joint``: the joint solve's own
-    options (:class:`calibrate.JointOptions`).
+    options (:class:`calibrate.JointOptions`); its clock search range and gross-outlier
+    gate are taken from ``max_time_offset_ns`` and ``gross_outlier_rel`` here, and
+    ``time_offsets="estimate"`` estimates the clocks in the joint solve too.
     """
 
     method: str = "joint"

@@ -32,7 +32,6 @@ import numpy.typing as npt
 
 from calibrate.errors import CalibrationError
 from calibrate.joint import (
-    JointOptions,
     JointResult,
     autocorrelation_time,
     joint_solve,
@@ -490,7 +489,7 @@ def _sensor_stage(
             conditioning = pair.raw.conditioning
             scale_vs_ref = 1.0 / pair.chauvenet.fit.scale
             if abs(scale_vs_ref - 1.0) > WARN_SCALE:
-                jo = joint or JointOptions()
+                jo = joint
                 if method == "joint" and jo.estimate_depth_scale and name in depth_sensors:
                     tail = f"the joint solve estimates {name}'s depth scale (see below)"
                 elif method == "joint" and jo.estimate_radius:
@@ -627,7 +626,7 @@ def calibrate_rig(
     ``frame_ids``: sensor → frame id for the outputs.
     """
     opt = (options or DEFAULTS).with_overrides(overrides)
-    method, point_weights, joint = opt.method, opt.point_weights, opt.joint
+    method, point_weights = opt.method, opt.point_weights
     if reference not in tracks:
         raise CalibrationError(
             f"reference sensor {reference!r} has no track (tracks: {', '.join(tracks) or 'none'})"
@@ -663,13 +662,10 @@ def calibrate_rig(
             sensors,
             pw.pairs,
             offsets,
-            joint or JointOptions(),
-            opt.time_offsets == "estimate",
+            opt,
             depth_sensors,
             detector_radius_m,
             focal_px,
-            opt.min_pair_points,
-            opt.tolerance_ns,
             warnings,
         )
     if not sensors:
@@ -729,13 +725,10 @@ def _joint_stage(
     sensors: dict[str, SensorCalibration],
     pairs: Mapping[tuple[str, str], PairResult],
     offsets: Mapping[str, int],
-    options: JointOptions,
-    estimate_offsets: bool,
+    cal: CalibrationOptions,
     depth_sensors: Sequence[str],
     detector_radius_m: float | None,
     focal_px: Mapping[str, float] | None,
-    min_pair_points: int,
-    tolerance_ns: int,
     warnings: list[str],
 ) -> JointResult | None:
     """Joint solve started from the MPW-refine poses (afresh when clocks are estimated);
@@ -760,9 +753,13 @@ def _joint_stage(
                 pb.mean(axis=0),
                 pr.chauvenet.fit.spread_m,
             )
+    # the rig-level clock search range and gross-outlier gate hold for the joint solve too
+    estimate_offsets = cal.time_offsets == "estimate"
     opts = replace(
-        options,
-        estimate_time_offsets=options.estimate_time_offsets or estimate_offsets,
+        cal.joint,
+        estimate_time_offsets=cal.joint.estimate_time_offsets or estimate_offsets,
+        max_time_offset_ns=cal.max_time_offset_ns,
+        gross_outlier_rel=cal.gross_outlier_rel,
     )
     # with clocks estimated, the pairs are checked afterwards, on those whose clocks the
     # joint solve left where the pairwise SPW had them
@@ -779,8 +776,8 @@ def _joint_stage(
             focal_px=focal_px,
             pair_fits=None if opts.estimate_time_offsets else pair_fits,
             options=opts,
-            min_pair_points=min_pair_points,
-            tolerance_ns=tolerance_ns,
+            min_pair_points=cal.min_pair_points,
+            tolerance_ns=cal.tolerance_ns,
         )
     except CalibrationError as exc:
         warnings.append(f"joint solve not used ({exc}); keeping MPW-refine")

@@ -205,8 +205,6 @@ def calibrate_with_rig(
         estimate_radius=radius == "estimate",
         radius_m=radius_m,
         estimate_depth_scale=depth_scale == "estimate",
-        max_time_offset_ns=int(kwargs.get("max_time_offset_ns", 100_000_000)),
-        gross_outlier_rel=kwargs.get("gross_outlier_rel", 0.05),
     )
     depth = [s.name for s in rig.sensors if s.modality.value == "depth"]
     focal = {
