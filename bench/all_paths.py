@@ -19,10 +19,10 @@ import time
 
 import numpy as np
 
-from calibrate.allpaths import combine_all_paths
-from calibrate.combine import combine_svd, combine_translations
-from calibrate.paths import enumerate_paths, full_total
-from calibrate.transforms import from_xyz_rpy
+from ballcal.calibrate.allpaths import combine_all_paths
+from ballcal.calibrate.combine import combine_svd, combine_translations
+from ballcal.calibrate.paths import enumerate_paths, full_total
+from ballcal.calibrate.transforms import from_xyz_rpy
 
 
 def noisy_pairwise(n: int, seed: int = 0) -> np.ndarray:

@@ -28,9 +28,9 @@ from typing import Any
 
 import numpy as np
 
-from calibrate import CalibrationOptions, calibrate_rig, fit_pairwise, simulate_tracks
-from calibrate.transforms import from_xyz_rpy, rotation_angle_rad
-from schemas import load_rig
+from ballcal.calibrate import CalibrationOptions, calibrate_rig, fit_pairwise, simulate_tracks
+from ballcal.calibrate.transforms import from_xyz_rpy, rotation_angle_rad
+from ballcal.schemas import load_rig
 
 PAPER_RULES = CalibrationOptions(method="mpw-refine", association="stamps", refine_rule="paper")
 """The paper's pairing and refinement rule (with the gross gate and covariance weights)."""
@@ -155,9 +155,9 @@ def accuracy(seeds: int) -> list[dict[str, Any]]:
 
 
 def sim_accuracy(folder: Path) -> list[dict[str, Any]]:
-    from replay.centres import load_centres
-    from replay.evaluate import ground_truth_poses
-    from schemas import open_log
+    from ballcal.replay.centres import load_centres
+    from ballcal.replay.evaluate import ground_truth_poses
+    from ballcal.schemas import open_log
 
     variants: list[tuple[str, str, dict[str, Any]]] = [
         ("SPW Chauvenet only (paper)", "spw", {"gross_outlier_rel": None}),

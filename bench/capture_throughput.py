@@ -26,9 +26,9 @@ from typing import Any
 
 import numpy as np
 
-from capture import ArraySource, Scene, record, render_frame
-from schemas import LogWriter, Rig, compressed_image, load_rig, raw_image
-from schemas.rig import BallSpec
+from ballcal.capture import ArraySource, Scene, record, render_frame
+from ballcal.schemas import LogWriter, Rig, compressed_image, load_rig, raw_image
+from ballcal.schemas.rig import BallSpec
 
 RIGS = Path(__file__).resolve().parent.parent / "rigs"
 RATE = 30.0

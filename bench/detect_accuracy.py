@@ -79,9 +79,9 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-import capture
-from detect import DetectConfig, default_model_path, detect_frame, load_model
-from schemas import load_rig
+from ballcal import capture
+from ballcal.detect import DetectConfig, default_model_path, detect_frame, load_model
+from ballcal.schemas import load_rig
 
 REPO = Path(__file__).resolve().parent.parent
 R = 0.12
@@ -222,7 +222,7 @@ def dump_false(out_dir: Path, s: Any, img: Any, o: Any, stem: str) -> None:
 
 def true_circle(s: Any, c: Any) -> tuple[float, float, float]:
     """The ball's image circle (distorted px): a circle through its projected rim."""
-    from detect.refine import fit_circle
+    from ballcal.detect.refine import fit_circle
 
     return fit_circle(capture.project_points(s, capture.sphere_rim_points(c, R, 180)))
 
@@ -230,9 +230,16 @@ def true_circle(s: Any, c: Any) -> tuple[float, float, float]:
 def diagnose(s: Any, img: Any, c: Any, model: Any, hint: Any, seed: int, cfg: DetectConfig) -> str:
     """Why a ball frame was missed: no coarse candidate near the true circle, or what
     the nearest one's refinement said (see the module docstring)."""
-    from detect.coarse import coarse_candidates, intensity_u8
-    from detect.frame import _check_image, _Fit, _Frame, _refine, _refine_shaded, reason_name
-    from schemas.rig import Modality
+    from ballcal.detect.coarse import coarse_candidates, intensity_u8
+    from ballcal.detect.frame import (
+        _check_image,
+        _Fit,
+        _Frame,
+        _refine,
+        _refine_shaded,
+        reason_name,
+    )
+    from ballcal.schemas.rig import Modality
 
     tx, ty, tr = true_circle(s, c)
     image, _ = _check_image(s, img)
@@ -333,7 +340,7 @@ def empty_scenes(
 def score_log(capture_path: str, centres_path: str, list_false: bool = False) -> list[str]:
     """Table rows scoring ``ballcal detect``'s centres against the capture's ground truth
     (see the module docstring)."""
-    from schemas import open_log, topics
+    from ballcal.schemas import open_log, topics
 
     cap = open_log(capture_path)
     rig = cap.require_rig()
@@ -533,7 +540,7 @@ def main(argv: list[str] | None = None) -> int:
         """The frame through the recorder's JPEG round trip (``--jpeg``), else as is."""
         if args.jpeg <= 0 or s.modality == "depth":
             return img
-        from schemas.messages import compressed_image, decode_image
+        from ballcal.schemas.messages import compressed_image, decode_image
 
         return decode_image(compressed_image(img, s.frame_id, 0, quality=args.jpeg))
 

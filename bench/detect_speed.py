@@ -26,10 +26,10 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-import capture
-from detect import TrackState, default_model_path, detect_frame, load_model
-from detect.coarse import coarse_candidates, intensity_u8
-from schemas import compressed_image, decode_image, load_rig, raw_image
+from ballcal import capture
+from ballcal.detect import TrackState, default_model_path, detect_frame, load_model
+from ballcal.detect.coarse import coarse_candidates, intensity_u8
+from ballcal.schemas import compressed_image, decode_image, load_rig, raw_image
 
 REPO = Path(__file__).resolve().parent.parent
 

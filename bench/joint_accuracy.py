@@ -67,10 +67,10 @@ Z_BANDS = (1.0, 2.0, 3.0)
 
 def _centres(rig_name: str, scenario: str, seed: int, frames: int, cache: Path) -> Path:
     """Simulate + detect once per (rig, scenario, seed, frames); returns the log path."""
-    from capture import FaultSpec, simulate
-    from replay.pipeline import RunOptions, run_pipeline
-    from replay.presets import resolve_rig
-    from schemas import load_rig
+    from ballcal.capture import FaultSpec, simulate
+    from ballcal.replay.pipeline import RunOptions, run_pipeline
+    from ballcal.replay.presets import resolve_rig
+    from ballcal.schemas import load_rig
 
     d = cache / f"{rig_name}-{scenario}-f{frames}-s{seed}"
     d.mkdir(parents=True, exist_ok=True)
@@ -95,10 +95,10 @@ def _rot_err_vec(est: np.ndarray, true: np.ndarray) -> np.ndarray:
 
 
 def run_accuracy(args: argparse.Namespace) -> dict[str, Any]:
-    from replay.calibio import calibrate_with_rig
-    from replay.centres import load_centres
-    from replay.evaluate import ground_truth_poses, pose_error
-    from schemas import open_log
+    from ballcal.replay.calibio import calibrate_with_rig
+    from ballcal.replay.centres import load_centres
+    from ballcal.replay.evaluate import ground_truth_poses, pose_error
+    from ballcal.schemas import open_log
 
     cache = Path(args.cache)
     samples: dict[tuple[str, str, str, str], list[tuple[float, float]]] = {}
@@ -207,7 +207,7 @@ def run_accuracy(args: argparse.Namespace) -> dict[str, Any]:
 
 def _synthetic_rig(n_sensors: int, seed: int) -> dict[str, np.ndarray]:
     """n cameras on a 1.5 m arc looking at the working volume 3.5 m ahead."""
-    from calibrate.transforms import from_xyz_rpy
+    from ballcal.calibrate.transforms import from_xyz_rpy
 
     rng = np.random.default_rng(seed)
     out = {"s0": np.eye(4)}
@@ -227,8 +227,8 @@ def _synthetic_rig(n_sensors: int, seed: int) -> dict[str, np.ndarray]:
 
 
 def run_speed(repeats: int) -> list[dict[str, Any]]:
-    from calibrate import calibrate_rig, joint_solve
-    from calibrate.synthetic import simulate_rig_tracks
+    from ballcal.calibrate import calibrate_rig, joint_solve
+    from ballcal.calibrate.synthetic import simulate_rig_tracks
 
     out = []
     for n_s, n_pts in ((4, 300), (16, 2000)):

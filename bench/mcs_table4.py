@@ -25,7 +25,7 @@ from collections.abc import Callable
 
 import numpy as np
 
-from calibrate.mcs import (
+from ballcal.calibrate.mcs import (
     CHUNK_SAMPLES,
     PAPER_SIGMAS,
     Sharing,
@@ -38,8 +38,8 @@ from calibrate.mcs import (
     n_noise_slots,
     run_mcs,
 )
-from calibrate.paths import enumerate_paths
-from calibrate.transforms import rpy_matrix
+from ballcal.calibrate.paths import enumerate_paths
+from ballcal.calibrate.transforms import rpy_matrix
 
 
 def _load() -> float:

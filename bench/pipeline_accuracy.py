@@ -35,13 +35,13 @@ CONFIGS = [
 
 
 def main() -> int:
-    from calibrate import calibrate_rig
-    from capture import simulate
-    from replay.centres import load_centres
-    from replay.evaluate import ground_truth_poses, pose_error
-    from replay.pipeline import RunOptions, run_pipeline
-    from replay.presets import resolve_rig
-    from schemas import load_rig
+    from ballcal.calibrate import calibrate_rig
+    from ballcal.capture import simulate
+    from ballcal.replay.centres import load_centres
+    from ballcal.replay.evaluate import ground_truth_poses, pose_error
+    from ballcal.replay.pipeline import RunOptions, run_pipeline
+    from ballcal.replay.presets import resolve_rig
+    from ballcal.schemas import load_rig
 
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--rig", default="lab4")

@@ -20,7 +20,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from capture import (
+from ballcal.capture import (
     Scene,
     ball_layer,
     make_trajectory,
@@ -28,7 +28,7 @@ from capture import (
     sensor_from_ref_matrix,
     simulate,
 )
-from schemas import SensorSpec, load_rig
+from ballcal.schemas import SensorSpec, load_rig
 
 RIGS = Path(__file__).resolve().parent.parent / "rigs"
 

@@ -4,8 +4,8 @@ Pure numpy; no I/O, CLI or Rerun imports. ``calibrate.mcs`` (Monte Carlo) is
 imported directly by its users and is not re-exported here.
 """
 
-from calibrate.allpaths import all_paths_sums, combine_all_paths, length_weight_vector
-from calibrate.combine import (
+from ballcal.calibrate.allpaths import all_paths_sums, combine_all_paths, length_weight_vector
+from ballcal.calibrate.combine import (
     COMBINE_METHODS,
     combine_euler,
     combine_quaternion,
@@ -14,8 +14,8 @@ from calibrate.combine import (
     combine_transforms,
     combine_translations,
 )
-from calibrate.errors import CalibrationError
-from calibrate.joint import (
+from ballcal.calibrate.errors import CalibrationError
+from ballcal.calibrate.joint import (
     JOINT_LOSSES,
     JointOptions,
     JointResult,
@@ -25,9 +25,9 @@ from calibrate.joint import (
     pair_consistency,
     spanning_tree,
 )
-from calibrate.mpw import MpwEstimate, algorithm1, mpw_estimates
-from calibrate.options import METHODS, PAIRWISE_MODES, REFINE_RULES, CalibrationOptions
-from calibrate.output import (
+from ballcal.calibrate.mpw import MpwEstimate, algorithm1, mpw_estimates
+from ballcal.calibrate.options import METHODS, PAIRWISE_MODES, REFINE_RULES, CalibrationOptions
+from ballcal.calibrate.output import (
     calibration_document,
     joint_report,
     pose_fields,
@@ -36,7 +36,7 @@ from calibrate.output import (
     to_json,
     to_yaml,
 )
-from calibrate.paths import (
+from ballcal.calibrate.paths import (
     PATH_STRATEGIES,
     derived_transformation,
     derived_transformation_simple,
@@ -54,7 +54,7 @@ from calibrate.paths import (
     permutations_count,
     select_paths,
 )
-from calibrate.rig_calibration import (
+from ballcal.calibrate.rig_calibration import (
     PairResult,
     ResidualStats,
     RigCalibration,
@@ -63,7 +63,7 @@ from calibrate.rig_calibration import (
     Table7,
     calibrate_rig,
 )
-from calibrate.spw import (
+from ballcal.calibrate.spw import (
     ChauvenetResult,
     PairwiseFit,
     chauvenet_outliers,
@@ -74,8 +74,8 @@ from calibrate.spw import (
     spw_chauvenet,
     symmetric_relative_errors,
 )
-from calibrate.synthetic import lissajous_m, simulate_rig_tracks, simulate_tracks
-from calibrate.tracks import (
+from ballcal.calibrate.synthetic import lissajous_m, simulate_rig_tracks, simulate_tracks
+from ballcal.calibrate.tracks import (
     ASSOCIATION_MODES,
     Association,
     CentreTrack,

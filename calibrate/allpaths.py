@@ -18,9 +18,9 @@ from collections.abc import Callable, Collection
 import numpy as np
 import numpy.typing as npt
 
-from calibrate.combine import combine_svd
-from calibrate.errors import CalibrationError
-from calibrate.transforms import homogeneous
+from ballcal.calibrate.combine import combine_svd
+from ballcal.calibrate.errors import CalibrationError
+from ballcal.calibrate.transforms import homogeneous
 
 Array = npt.NDArray[np.float64]
 

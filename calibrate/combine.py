@@ -24,8 +24,8 @@ from __future__ import annotations
 import numpy as np
 import numpy.typing as npt
 
-from calibrate.errors import CalibrationError
-from calibrate.transforms import (
+from ballcal.calibrate.errors import CalibrationError
+from ballcal.calibrate.transforms import (
     homogeneous,
     matrix_from_quat_xyzw,
     project_to_rotation,

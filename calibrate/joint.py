@@ -42,9 +42,9 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
-from calibrate.errors import CalibrationError
-from calibrate.tracks import CentreTrack, associate_points, estimate_time_offset, shifted
-from calibrate.transforms import homogeneous, invert, rpy_angles
+from ballcal.calibrate.errors import CalibrationError
+from ballcal.calibrate.tracks import CentreTrack, associate_points, estimate_time_offset, shifted
+from ballcal.calibrate.transforms import homogeneous, invert, rpy_angles
 
 Array = npt.NDArray[np.float64]
 IntArray = npt.NDArray[np.intp]
@@ -443,7 +443,7 @@ def chain_initial_poses(
 
     ``known`` poses (e.g. from MPW) are used as they are.
     """
-    from calibrate.spw import spw_chauvenet
+    from ballcal.calibrate.spw import spw_chauvenet
 
     out: dict[str, Array] = {names[0]: np.eye(4)}
     for c in _tree_order(parent):

@@ -56,16 +56,16 @@ from enum import StrEnum
 import numpy as np
 import numpy.typing as npt
 
-from calibrate.combine import (
+from ballcal.calibrate.combine import (
     combine_euler,
     combine_svd,
     combine_svd_polar,
     combine_translations,
     euler_mean_angles,
 )
-from calibrate.errors import CalibrationError
-from calibrate.paths import enumerate_paths
-from calibrate.transforms import from_xyz_rpy, invert, rpy_angles, rpy_matrix, to_xyz_rpy
+from ballcal.calibrate.errors import CalibrationError
+from ballcal.calibrate.paths import enumerate_paths
+from ballcal.calibrate.transforms import from_xyz_rpy, invert, rpy_angles, rpy_matrix, to_xyz_rpy
 
 Array = npt.NDArray[np.float64]
 PathT = tuple[int, ...]

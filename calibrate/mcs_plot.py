@@ -15,8 +15,8 @@ from pathlib import Path
 import numpy as np
 import numpy.typing as npt
 
-from calibrate.errors import CalibrationError
-from calibrate.mcs import VARIABLES, McsResult
+from ballcal.calibrate.errors import CalibrationError
+from ballcal.calibrate.mcs import VARIABLES, McsResult
 
 _COLOURS_BGR: dict[str, tuple[int, int, int]] = {
     "phi": (180, 90, 20),

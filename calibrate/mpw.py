@@ -8,10 +8,10 @@ from dataclasses import dataclass
 import numpy as np
 import numpy.typing as npt
 
-from calibrate.allpaths import LengthWeights, combine_all_paths, length_weight_vector
-from calibrate.combine import COMBINE_METHODS, combine_transforms
-from calibrate.errors import CalibrationError
-from calibrate.paths import path_product, select_paths
+from ballcal.calibrate.allpaths import LengthWeights, combine_all_paths, length_weight_vector
+from ballcal.calibrate.combine import COMBINE_METHODS, combine_transforms
+from ballcal.calibrate.errors import CalibrationError
+from ballcal.calibrate.paths import path_product, select_paths
 
 Array = npt.NDArray[np.float64]
 
@@ -115,7 +115,7 @@ def algorithm1(pairwise: npt.ArrayLike, combine: str = "svd") -> Array:
     (identity at 0). Same as ``mpw_estimates(..., strategy="length2")`` on a
     complete graph; kept as the reference implementation of the paper's text.
     """
-    from calibrate.paths import derived_transformation
+    from ballcal.calibrate.paths import derived_transformation
 
     tt = np.asarray(pairwise, dtype=np.float64)
     n_sensors = tt.shape[0]

@@ -12,13 +12,13 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field, fields, replace
 from typing import Any
 
-from calibrate.allpaths import LengthWeights
-from calibrate.combine import COMBINE_METHODS
-from calibrate.errors import CalibrationError
-from calibrate.joint import JointOptions
-from calibrate.paths import PATH_STRATEGIES
-from calibrate.spw import MIN_CONDITIONING
-from calibrate.tracks import ASSOCIATION_MODES
+from ballcal.calibrate.allpaths import LengthWeights
+from ballcal.calibrate.combine import COMBINE_METHODS
+from ballcal.calibrate.errors import CalibrationError
+from ballcal.calibrate.joint import JointOptions
+from ballcal.calibrate.paths import PATH_STRATEGIES
+from ballcal.calibrate.spw import MIN_CONDITIONING
+from ballcal.calibrate.tracks import ASSOCIATION_MODES
 
 METHODS = ("spw", "mpw", "mpw-refine", "joint")
 PAIRWISE_MODES = ("invert", "both")

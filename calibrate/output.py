@@ -16,9 +16,14 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
-from calibrate.joint import JointResult, JointSensor
-from calibrate.rig_calibration import ResidualStats, RigCalibration, SensorCalibration, Table7
-from calibrate.transforms import quat_xyzw_from_matrix, rpy_angles
+from ballcal.calibrate.joint import JointResult, JointSensor
+from ballcal.calibrate.rig_calibration import (
+    ResidualStats,
+    RigCalibration,
+    SensorCalibration,
+    Table7,
+)
+from ballcal.calibrate.transforms import quat_xyzw_from_matrix, rpy_angles
 
 FORMAT_VERSION = 1
 

@@ -29,7 +29,7 @@ from collections.abc import Collection, Iterator, Sequence
 import numpy as np
 import numpy.typing as npt
 
-from calibrate.errors import CalibrationError
+from ballcal.calibrate.errors import CalibrationError
 
 Path = tuple[int, ...]
 

@@ -30,16 +30,16 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
-from calibrate.errors import CalibrationError
-from calibrate.joint import (
+from ballcal.calibrate.errors import CalibrationError
+from ballcal.calibrate.joint import (
     JointResult,
     autocorrelation_time,
     joint_solve,
     pair_consistency,
 )
-from calibrate.mpw import MpwEstimate, mpw_estimates
-from calibrate.options import DEFAULTS, CalibrationOptions
-from calibrate.spw import (
+from ballcal.calibrate.mpw import MpwEstimate, mpw_estimates
+from ballcal.calibrate.options import DEFAULTS, CalibrationOptions
+from ballcal.calibrate.spw import (
     ChauvenetResult,
     PairwiseFit,
     chauvenet_outliers,
@@ -49,14 +49,14 @@ from calibrate.spw import (
     relative_errors,
     spw_chauvenet,
 )
-from calibrate.tracks import (
+from ballcal.calibrate.tracks import (
     Association,
     CentreTrack,
     associate_points,
     estimate_time_offset,
     shifted,
 )
-from calibrate.transforms import invert
+from ballcal.calibrate.transforms import invert
 
 Array = npt.NDArray[np.float64]
 BoolArray = npt.NDArray[np.bool_]

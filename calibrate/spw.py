@@ -14,8 +14,8 @@ from statistics import NormalDist
 import numpy as np
 import numpy.typing as npt
 
-from calibrate.errors import CalibrationError
-from calibrate.transforms import homogeneous
+from ballcal.calibrate.errors import CalibrationError
+from ballcal.calibrate.transforms import homogeneous
 
 Array = npt.NDArray[np.float64]
 

@@ -12,8 +12,8 @@ from collections.abc import Mapping
 import numpy as np
 import numpy.typing as npt
 
-from calibrate.tracks import CentreTrack
-from calibrate.transforms import apply, invert
+from ballcal.calibrate.tracks import CentreTrack
+from ballcal.calibrate.transforms import apply, invert
 
 Array = npt.NDArray[np.float64]
 

@@ -8,7 +8,7 @@ from typing import cast
 import numpy as np
 import numpy.typing as npt
 
-from calibrate.errors import CalibrationError
+from ballcal.calibrate.errors import CalibrationError
 
 ASSOCIATION_MODES = ("stamps", "frame-index", "interpolate")
 MAX_INTERP_GAP_NS = 200_000_000
@@ -278,7 +278,7 @@ def estimate_time_offset(
     towards both ends of the search or has another local minimum within 50 %
     of the best.
     """
-    from calibrate.spw import fit_pairwise, point_distances_m
+    from ballcal.calibrate.spw import fit_pairwise, point_distances_m
 
     if step_ns <= 0 or max_offset_ns < 0:
         raise CalibrationError(

@@ -6,7 +6,7 @@ per-pixel ray-sphere intersection through the distortion model);
 ``docs/capture.md``.
 """
 
-from capture.camera import (
+from ballcal.capture.camera import (
     RayGrid,
     distort,
     project_points,
@@ -15,9 +15,9 @@ from capture.camera import (
     sphere_rim_points,
     undistort_pixels,
 )
-from capture.errors import CaptureError
-from capture.faults import FaultSpec
-from capture.recorder import (
+from ballcal.capture.errors import CaptureError
+from ballcal.capture.faults import FaultSpec
+from ballcal.capture.recorder import (
     FRAME_SETS_TOPIC,
     CaptureResult,
     SensorStats,
@@ -25,17 +25,17 @@ from capture.recorder import (
     StatusSnapshot,
     record,
 )
-from capture.render import BallLayer, ball_bbox, ball_layer, depth_noise_std_m, render_frame
-from capture.ros2 import ImportResult, import_ros2_bag
-from capture.scene import BoxProp, Scene, SphereProp
-from capture.simulate import (
+from ballcal.capture.render import BallLayer, ball_bbox, ball_layer, depth_noise_std_m, render_frame
+from ballcal.capture.ros2 import ImportResult, import_ros2_bag
+from ballcal.capture.scene import BoxProp, Scene, SphereProp
+from ballcal.capture.simulate import (
     DEFAULT_START_NS,
     SensorSimCounts,
     SimulationSummary,
     capture_times_s,
     simulate,
 )
-from capture.sources import (
+from ballcal.capture.sources import (
     ArraySource,
     DeviceSource,
     Frame,
@@ -46,7 +46,7 @@ from capture.sources import (
     VideoFileSource,
     make_sources,
 )
-from capture.trajectory import (
+from ballcal.capture.trajectory import (
     Trajectory,
     common_volume_samples,
     make_trajectory,

@@ -15,7 +15,7 @@ from functools import lru_cache
 import numpy as np
 import numpy.typing as npt
 
-from schemas.rig import DistortionModel, SensorSpec
+from ballcal.schemas.rig import DistortionModel, SensorSpec
 
 F64 = npt.NDArray[np.float64]
 

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from schemas.errors import BallcalError
+from ballcal.schemas.errors import BallcalError
 
 
 class CaptureError(BallcalError):

@@ -42,7 +42,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from capture.errors import CaptureError
+from ballcal.capture.errors import CaptureError
 
 _PER_SENSOR = ("drop", "offset_ms", "rate", "jitter_ms", "depth_scale")
 _GLOBAL = ("bursts", "burst_s", "burst_sensors", "radius_scale")

@@ -34,9 +34,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from capture.errors import CaptureError
-from capture.sources import FrameSource
-from schemas.rig import Modality, Rig
+from ballcal.capture.errors import CaptureError
+from ballcal.capture.sources import FrameSource
+from ballcal.schemas.rig import Modality, Rig
 
 FRAME_SETS_TOPIC = "/capture/frame_sets"
 """``ballcal.FrameSet``: frames of several sensors taken at one instant."""
@@ -120,7 +120,7 @@ class CaptureResult:
 
 
 def _encode(src: FrameSource, image: Any, stamp_ns: int, fmt: str, quality: int) -> Any:
-    from schemas.messages import compressed_image, raw_image
+    from ballcal.schemas.messages import compressed_image, raw_image
 
     s = src.sensor
     if s.modality is Modality.DEPTH:
@@ -150,7 +150,7 @@ class _FrameSets:
 
     def close_before(self, t_ns: int | None) -> list[Any]:
         """Sets no frame can join any more (all sensors are past them), as messages."""
-        from schemas.gen import ballcal_pb2
+        from ballcal.schemas.gen import ballcal_pb2
 
         keep, out = [], []
         for t, members in self.open:
@@ -198,8 +198,8 @@ def record(
     JPEG frames barely compress). A source failing mid-capture stops the capture;
     the file is closed with everything written so far and ``CaptureError`` is raised.
     """
-    from schemas import LogWriter, camera_calibration, metadata_json, topics
-    from schemas.gen import ballcal_pb2
+    from ballcal.schemas import LogWriter, camera_calibration, metadata_json, topics
+    from ballcal.schemas.gen import ballcal_pb2
 
     if image_format not in ("jpeg", "png"):
         raise CaptureError(f"capture: image format {image_format!r}: expected jpeg or png")

@@ -19,10 +19,10 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
-from capture.camera import RayGrid, ray_grid, sensor_from_ref_matrix, sensor_key
-from capture.errors import CaptureError
-from capture.scene import Background, Scene
-from schemas.rig import Modality, SensorSpec
+from ballcal.capture.camera import RayGrid, ray_grid, sensor_from_ref_matrix, sensor_key
+from ballcal.capture.errors import CaptureError
+from ballcal.capture.scene import Background, Scene
+from ballcal.schemas.rig import Modality, SensorSpec
 
 F64 = npt.NDArray[np.float64]
 

@@ -21,8 +21,8 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
-from capture.errors import CaptureError
-from schemas.rig import Modality, Rig, SensorSpec
+from ballcal.capture.errors import CaptureError
+from ballcal.schemas.rig import Modality, Rig, SensorSpec
 
 _TIME = "int32 sec\nuint32 nanosec\n"
 _HEADER = "builtin_interfaces/Time stamp\nstring frame_id\n"
@@ -158,7 +158,7 @@ def _decode_compressed(msg: Any, where: str) -> tuple[npt.NDArray[Any], str]:
 
 def _fit(sensor: SensorSpec, img: npt.NDArray[Any], where: str) -> npt.NDArray[Any]:
     """Check/convert an image to the sensor's layout (like a capture source does)."""
-    from capture.sources import FrameSource
+    from ballcal.capture.sources import FrameSource
 
     class _Check(FrameSource):
         @property
@@ -188,7 +188,7 @@ def import_ros2_bag(
     from mcap.reader import make_reader
     from mcap_ros2.decoder import DecoderFactory
 
-    from schemas import LogWriter, camera_calibration, compressed_image, raw_image
+    from ballcal.schemas import LogWriter, camera_calibration, compressed_image, raw_image
 
     bag = Path(bag_path)
     if not bag.is_file():

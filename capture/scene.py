@@ -15,9 +15,9 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
-from capture.camera import ray_grid, ref_from_sensor_matrix, sensor_key
-from capture.errors import CaptureError
-from schemas.rig import Rig, SensorSpec
+from ballcal.capture.camera import ray_grid, ref_from_sensor_matrix, sensor_key
+from ballcal.capture.errors import CaptureError
+from ballcal.schemas.rig import Rig, SensorSpec
 
 F64 = npt.NDArray[np.float64]
 F32 = npt.NDArray[np.float32]

@@ -30,14 +30,14 @@ from pathlib import Path
 import numpy as np
 import numpy.typing as npt
 
-from capture.camera import sensor_from_ref_matrix
-from capture.errors import CaptureError
-from capture.faults import FaultSpec
-from capture.render import render_frame
-from capture.scene import Scene
-from capture.trajectory import Trajectory, make_trajectory, whole_ball_visible
-from schemas.log import LogWriter
-from schemas.rig import Modality, Rig
+from ballcal.capture.camera import sensor_from_ref_matrix
+from ballcal.capture.errors import CaptureError
+from ballcal.capture.faults import FaultSpec
+from ballcal.capture.render import render_frame
+from ballcal.capture.scene import Scene
+from ballcal.capture.trajectory import Trajectory, make_trajectory, whole_ball_visible
+from ballcal.schemas.log import LogWriter
+from ballcal.schemas.rig import Modality, Rig
 
 F64 = npt.NDArray[np.float64]
 ProgressFn = Callable[[int, int], None]
@@ -139,7 +139,7 @@ def simulate(
     and IR (depth is always lossless 16UC1). The rig's ``ref_from_sensor`` poses
     are the ground truth (a sensor without one sits at the reference).
     """
-    from schemas import (
+    from ballcal.schemas import (
         camera_calibration,
         compressed_image,
         raw_image,
@@ -326,8 +326,8 @@ def simulate(
 
 
 def _write_gt(writer: LogWriter, stamp_ns: int, centre_ref: F64, radius: float, frame: str) -> None:
-    from schemas import topics
-    from schemas.gen import ballcal_pb2
+    from ballcal.schemas import topics
+    from ballcal.schemas.gen import ballcal_pb2
 
     msg = ballcal_pb2.BallGroundTruth()
     msg.stamp_ns = stamp_ns

@@ -27,8 +27,8 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
-from capture.errors import CaptureError
-from schemas.rig import Modality, Rig, SensorSpec, SourceType
+from ballcal.capture.errors import CaptureError
+from ballcal.schemas.rig import Modality, Rig, SensorSpec, SourceType
 
 
 @dataclass(frozen=True)
@@ -324,8 +324,8 @@ class SimSource(FrameSource):
         return "simulator"
 
     def open(self) -> None:
-        from capture.scene import Scene
-        from capture.trajectory import make_trajectory
+        from ballcal.capture.scene import Scene
+        from ballcal.capture.trajectory import make_trajectory
 
         if "scene" not in self._shared:
             scene = Scene.for_rig(self.rig, seed=self.seed)
@@ -336,8 +336,8 @@ class SimSource(FrameSource):
         self._shared["scene"].background(self.sensor)  # trace the room now, not mid-capture
 
     def read(self) -> Frame | None:
-        from capture.camera import sensor_from_ref_matrix
-        from capture.render import render_frame
+        from ballcal.capture.camera import sensor_from_ref_matrix
+        from ballcal.capture.render import render_frame
 
         i = self.frames_read
         if self.frames is not None and i >= self.frames:

@@ -27,9 +27,14 @@ from pathlib import Path
 import numpy as np
 import numpy.typing as npt
 
-from capture.camera import project_points, ray_grid, sensor_from_ref_matrix, sphere_rim_points
-from capture.errors import CaptureError
-from schemas.rig import Rig, SensorSpec
+from ballcal.capture.camera import (
+    project_points,
+    ray_grid,
+    sensor_from_ref_matrix,
+    sphere_rim_points,
+)
+from ballcal.capture.errors import CaptureError
+from ballcal.schemas.rig import Rig, SensorSpec
 
 F64 = npt.NDArray[np.float64]
 TRAJECTORIES = ("walk", "grid", "sweep")

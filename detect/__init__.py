@@ -9,10 +9,10 @@ and rejection with a ``ballcal.RejectReason``. See ``docs/detection.md``.
 Depends on ``schemas`` only.
 """
 
-from detect.coarse import Circle
-from detect.config import config_overrides, load_detect_config, parse_detect_config
-from detect.errors import DetectError
-from detect.frame import (
+from ballcal.detect.coarse import Circle
+from ballcal.detect.config import config_overrides, load_detect_config, parse_detect_config
+from ballcal.detect.errors import DetectError
+from ballcal.detect.frame import (
     DETECTORS,
     CandidateFailure,
     DetectConfig,
@@ -23,7 +23,7 @@ from detect.frame import (
     most_likely_failure,
     reason_name,
 )
-from detect.geometry import (
+from ballcal.detect.geometry import (
     ConeFit,
     SphereFit,
     fit_cone,
@@ -33,7 +33,7 @@ from detect.geometry import (
     radius_range_px,
     ransac_cone,
 )
-from detect.log import (
+from ballcal.detect.log import (
     BATCH_FRAMES,
     DEFAULT_MODEL,
     RADIUS_RANGE_M,
@@ -44,7 +44,7 @@ from detect.log import (
     default_model_path,
     detect_log,
 )
-from detect.onnx_model import COCO_SPORTS_BALL, OnnxDetector, load_model, shipped_model
+from ballcal.detect.onnx_model import COCO_SPORTS_BALL, OnnxDetector, load_model, shipped_model
 
 __all__ = [
     "BATCH_FRAMES",

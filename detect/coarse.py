@@ -15,7 +15,7 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
-from schemas.rig import Modality, SensorSpec
+from ballcal.schemas.rig import Modality, SensorSpec
 
 
 @dataclass(frozen=True)
@@ -279,7 +279,7 @@ def coarse_candidates(
     candidates map back to metres, exact to the u8 step (far / 255: 25 mm for a 5 m
     range), far below the disc test's contrast.
     """
-    from detect.geometry import radius_range_px
+    from ballcal.detect.geometry import radius_range_px
 
     r_lo, r_hi = radius_range_px(sensor, radius_m)
     x0 = y0 = 0

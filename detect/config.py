@@ -20,9 +20,9 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
-from detect.errors import DetectError
-from detect.frame import DetectConfig
-from schemas.rig import Modality
+from ballcal.detect.errors import DetectError
+from ballcal.detect.frame import DetectConfig
+from ballcal.schemas.rig import Modality
 
 PAIRS = "tuple[tuple[str, float], ...]"
 """How :class:`DetectConfig` types its per-modality fields."""

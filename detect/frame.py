@@ -19,9 +19,9 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 import numpy.typing as npt
 
-from detect.coarse import Circle, coarse_candidates, depth_to_m, intensity_u8
-from detect.errors import DetectError
-from detect.geometry import (
+from ballcal.detect.coarse import Circle, coarse_candidates, depth_to_m, intensity_u8
+from ballcal.detect.errors import DetectError
+from ballcal.detect.geometry import (
     ConeFit,
     combine_estimates,
     cone_angles,
@@ -31,7 +31,7 @@ from detect.geometry import (
     pixels_to_rays,
     ransac_cone,
 )
-from detect.refine import (
+from ballcal.detect.refine import (
     SMOOTH_SIGMA_PX,
     Edges,
     fit_circle,
@@ -41,11 +41,11 @@ from detect.refine import (
     sample_rays,
     smooth,
 )
-from schemas.gen import ballcal_pb2 as pb
-from schemas.rig import Modality, SensorSpec
+from ballcal.schemas.gen import ballcal_pb2 as pb
+from ballcal.schemas.rig import Modality, SensorSpec
 
 if TYPE_CHECKING:
-    from detect.onnx_model import OnnxDetector
+    from ballcal.detect.onnx_model import OnnxDetector
 
 F64 = npt.NDArray[np.float64]
 
@@ -975,7 +975,7 @@ def _shaded_candidate(
         return None, False
     import cv2
 
-    from detect.shading import RING, fit_shaded_disc
+    from ballcal.detect.shading import RING, fit_shaded_disc
 
     s = fr.sensor
     pad = 1.5 * RING[1] * guess.r + 4.0
@@ -1303,7 +1303,7 @@ def _refine(
 
 def _colour_matches(fr: _Frame, cx: float, cy: float, r: float) -> bool:
     """True when most of the disc's inside has the hue of the ball's colour hint."""
-    from detect.coarse import hint_channel
+    from ballcal.detect.coarse import hint_channel
 
     if fr.hint_rgb is None:
         return True

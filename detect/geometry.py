@@ -18,8 +18,8 @@ from dataclasses import dataclass
 import numpy as np
 import numpy.typing as npt
 
-from detect.errors import DetectError
-from schemas.rig import DistortionModel, SensorSpec
+from ballcal.detect.errors import DetectError
+from ballcal.schemas.rig import DistortionModel, SensorSpec
 
 F64 = npt.NDArray[np.float64]
 

@@ -24,9 +24,9 @@ from typing import Any
 
 import numpy as np
 
-from detect.config import config_overrides
-from detect.errors import DetectError
-from detect.frame import (
+from ballcal.detect.config import config_overrides
+from ballcal.detect.errors import DetectError
+from ballcal.detect.frame import (
     DETECTORS,
     DetectConfig,
     Observation,
@@ -35,10 +35,10 @@ from detect.frame import (
     detector_name,
     reason_name,
 )
-from schemas import LogWriter, Rig, SchemaError, decode_image, dump_rig, open_log, parse_rig
-from schemas.gen import ballcal_pb2 as pb
-from schemas.rig import SensorSpec
-from schemas.topics import annotations_topic
+from ballcal.schemas import LogWriter, Rig, SchemaError, decode_image, dump_rig, open_log, parse_rig
+from ballcal.schemas.gen import ballcal_pb2 as pb
+from ballcal.schemas.rig import SensorSpec
+from ballcal.schemas.topics import annotations_topic
 
 BATCH_FRAMES = 32
 """Frames of one sensor processed together (tracking restarts at each batch)."""
@@ -207,7 +207,7 @@ def _init_worker(
     rig = parse_rig(rig_yaml, origin="<centres worker>")
     model = None
     if model_path is not None:
-        from detect.onnx_model import load_model
+        from ballcal.detect.onnx_model import load_model
 
         model = load_model(model_path, providers=providers)
     _CTX = _WorkerContext(rig, detector, model, rig.ball.colour_hint_rgb, config)
@@ -217,7 +217,7 @@ Item = tuple[int, int, str, bytes]  # frame index, log time ns, schema name, ser
 
 
 def _decode_item(schema_name: str, data: bytes) -> Any:
-    from schemas import message_classes
+    from ballcal.schemas import message_classes
 
     cls = message_classes()[schema_name]
     msg = cls()
@@ -378,7 +378,7 @@ def detect_log(
                 f"--detector onnx needs a model: pass --model PATH ({DEFAULT_MODEL} is absent)"
             )
         if model is not None:
-            from detect.onnx_model import load_model
+            from ballcal.detect.onnx_model import load_model
 
             load_model(model, providers=providers)  # fail early, in this process, on a bad file
     wanted = set(sensors) if sensors is not None else None

@@ -23,8 +23,8 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
-from detect.coarse import Circle
-from detect.errors import DetectError
+from ballcal.detect.coarse import Circle
+from ballcal.detect.errors import DetectError
 
 F32 = npt.NDArray[np.float32]
 

@@ -15,8 +15,8 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
-from detect.geometry import pixels_to_rays, project_points
-from schemas.rig import Modality, SensorSpec
+from ballcal.detect.geometry import pixels_to_rays, project_points
+from ballcal.schemas.rig import Modality, SensorSpec
 
 F64 = npt.NDArray[np.float64]
 

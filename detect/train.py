@@ -16,7 +16,7 @@ the convolutions), so export needs no torch exporter.
 
 Usage::
 
-    .venv/bin/python -m detect.train --logs /tmp/train/a.mcap /tmp/train/b.mcap \\
+    .venv/bin/python -m ballcal.detect.train --logs /tmp/train/a.mcap /tmp/train/b.mcap \\
         --heldout /tmp/train/heldout.mcap --minutes 10 --seed 0 \\
         --out detect/models/ballnet.onnx
 """
@@ -34,11 +34,11 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
-from detect.coarse import intensity_u8
-from detect.refine import fit_circle
-from detect.synth import render_frame, silhouette_points_px
-from schemas import Rig, SensorSpec, decode_image, load_rig, open_log
-from schemas.topics import GROUND_TRUTH_BALL
+from ballcal.detect.coarse import intensity_u8
+from ballcal.detect.refine import fit_circle
+from ballcal.detect.synth import render_frame, silhouette_points_px
+from ballcal.schemas import Rig, SensorSpec, decode_image, load_rig, open_log
+from ballcal.schemas.topics import GROUND_TRUTH_BALL
 
 INPUT_SCALE = 0.5
 CROP = 192
@@ -442,7 +442,7 @@ def evaluate(
     """Recall (top peak on the ball, centre within 0.5 r, radius within 30 %) and false
     detections (frames with a peak ≥ ``conf`` off the ball), on full frames. ``conf``:
     peak threshold (default: the model's own, metadata ``conf``, else 0.3)."""
-    from detect.onnx_model import load_model
+    from ballcal.detect.onnx_model import load_model
 
     det = load_model(model_path)
     det.input_scale = 1.0  # samples are already at the input scale

@@ -1,7 +1,7 @@
-"""``python -m replay`` runs the ``ballcal`` CLI."""
+"""``python -m ballcal.replay`` runs the ``ballcal`` CLI."""
 
 import sys
 
-from replay.cli import main
+from ballcal.replay.cli import main
 
 sys.exit(main())

@@ -10,13 +10,13 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
-from replay.errors import ReplayError
+from ballcal.replay.errors import ReplayError
 
 Matrix = npt.NDArray[np.float64]
 
 
 def _write_atomic(path: Path, text: str) -> None:
-    from schemas.safeio import write_text_atomic
+    from ballcal.schemas.safeio import write_text_atomic
 
     try:
         write_text_atomic(path, text)
@@ -51,7 +51,7 @@ def write_calibration_files(
 
     Returns method -> sensor -> ``ref_from_sensor``.
     """
-    from calibrate.output import calibration_document, to_yaml
+    from ballcal.calibrate.output import calibration_document, to_yaml
 
     estimates = estimates_of(calib)
     _write_atomic(yaml_path, to_yaml(calib, source=str(source_log)))
@@ -62,8 +62,8 @@ def write_calibration_files(
         doc["provenance"] = dict(provenance)
     _write_atomic(json_path, json.dumps(doc, indent=2) + "\n")
     if log_path is not None:
-        from replay.centres import calibration_message
-        from schemas import LogWriter, Pose, frame_transforms, topics
+        from ballcal.replay.centres import calibration_message
+        from ballcal.schemas import LogWriter, Pose, frame_transforms, topics
 
         msg = calibration_message(calib, source_log=str(source_log), stamp_ns=0)
         tf = frame_transforms(
@@ -99,7 +99,7 @@ def load_calibration_estimates(path: Path) -> dict[str, dict[str, Matrix]]:
 
 
 def _from_calibration_log(path: Path) -> tuple[str, dict[str, dict[str, Matrix]]]:
-    from schemas import open_log, topics
+    from ballcal.schemas import open_log, topics
 
     log = open_log(path)
     for m in log.messages(topics=[topics.CALIBRATION]):
@@ -180,8 +180,8 @@ def calibrate_with_rig(
     ``depth_scale`` ("fixed" | "estimate"), which become its ``joint`` options.
     Raises ``calibrate.CalibrationError``.
     """
-    from calibrate import CalibrationError, JointOptions, calibrate_rig
-    from calibrate.options import DEFAULTS
+    from ballcal.calibrate import CalibrationError, JointOptions, calibrate_rig
+    from ballcal.calibrate.options import DEFAULTS
 
     kwargs = dict(params)
     radius = str(kwargs.pop("radius", "rig"))

@@ -15,9 +15,9 @@ from typing import Any
 
 import numpy as np
 
-from calibrate import CentreTrack, RigCalibration
-from replay.errors import ReplayError
-from schemas.errors import SchemaError
+from ballcal.calibrate import CentreTrack, RigCalibration
+from ballcal.replay.errors import ReplayError
+from ballcal.schemas.errors import SchemaError
 
 BALL_SCHEMA = "ballcal.BallObservation"
 
@@ -40,7 +40,7 @@ def load_centres(
     track is loaded without covariances and ``warn`` is told how many lacked
     one, naming the sensor — the sensor is then calibrated unweighted.
     """
-    from schemas import open_log
+    from ballcal.schemas import open_log
 
     log = open_log(path)
     if log.kind not in ("centres", ""):
@@ -129,8 +129,8 @@ def calibration_message(
     """The ``ballcal.Calibration`` message of a result (one ``SensorCalibration`` per sensor)."""
     import json
 
-    from calibrate.transforms import quat_xyzw_from_matrix
-    from schemas.gen import ballcal_pb2 as pb
+    from ballcal.calibrate.transforms import quat_xyzw_from_matrix
+    from ballcal.schemas.gen import ballcal_pb2 as pb
 
     msg = pb.Calibration()
     msg.stamp_ns = time.time_ns() if stamp_ns is None else stamp_ns

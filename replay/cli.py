@@ -13,7 +13,7 @@ import pkgutil
 import sys
 from collections.abc import Sequence
 
-from schemas.errors import BallcalError
+from ballcal.schemas.errors import BallcalError
 
 EXIT_OK = 0
 EXIT_ERROR = 1
@@ -41,7 +41,7 @@ COMMAND_ORDER = [
 
 def build_parser() -> argparse.ArgumentParser:
     """The full argument parser, with every command module's subcommands."""
-    import replay.commands as commands_pkg
+    import ballcal.replay.commands as commands_pkg
 
     parser = argparse.ArgumentParser(
         prog="ballcal",
@@ -63,7 +63,7 @@ def build_parser() -> argparse.ArgumentParser:
     for info in sorted(pkgutil.iter_modules(commands_pkg.__path__), key=lambda m: m.name):
         if info.name.startswith("_"):
             continue
-        module = importlib.import_module(f"replay.commands.{info.name}")
+        module = importlib.import_module(f"ballcal.replay.commands.{info.name}")
         module.register(sub)
     rank = {name: i for i, name in enumerate(COMMAND_ORDER)}
     sub._choices_actions.sort(key=lambda a: rank.get(a.dest, len(rank)))

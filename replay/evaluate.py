@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 import numpy.typing as npt
 
-from replay.errors import ReplayError
+from ballcal.replay.errors import ReplayError
 
 Matrix = npt.NDArray[np.float64]
 
@@ -29,7 +29,7 @@ class PoseError:
 
 def pose_error(estimated_ref_from_sensor: Matrix, true_ref_from_sensor: Matrix) -> PoseError:
     """Geodesic rotation error (degrees) and translation error (mm) of a (4, 4) estimate."""
-    from calibrate.transforms import rotation_angle_rad
+    from ballcal.calibrate.transforms import rotation_angle_rad
 
     est = np.asarray(estimated_ref_from_sensor, dtype=np.float64)
     true = np.asarray(true_ref_from_sensor, dtype=np.float64)
@@ -44,7 +44,7 @@ def ground_truth_poses(log_path: Path) -> dict[str, Matrix]:
     Read from ``/ground_truth/tf_static``; the reference sensor is the identity.
     Raises ``ReplayError`` when the log carries no ground truth.
     """
-    from schemas import open_log, pose_of, topics
+    from ballcal.schemas import open_log, pose_of, topics
 
     log = open_log(log_path)
     rig = log.require_rig()
@@ -119,8 +119,8 @@ def ground_truth_of(log_path: Path) -> GroundTruth:
     is the rig's and every depth scale 1.0. Raises ``ReplayError`` when the log
     carries no ground truth.
     """
-    from schemas import open_log, topics
-    from schemas.rig import Modality
+    from ballcal.schemas import open_log, topics
+    from ballcal.schemas.rig import Modality
 
     poses = ground_truth_poses(log_path)
     log = open_log(log_path)
@@ -154,7 +154,7 @@ def ground_truth_of(log_path: Path) -> GroundTruth:
 
 def relative_to(truth: Mapping[str, Matrix], reference: str) -> dict[str, Matrix]:
     """True poses re-expressed relative to ``reference``: ref_from_s = (true ref)⁻¹ · true s."""
-    from calibrate.transforms import invert
+    from ballcal.calibrate.transforms import invert
 
     ref_inv = invert(truth[reference])
     return {name: ref_inv @ m for name, m in truth.items()}

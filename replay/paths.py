@@ -7,7 +7,7 @@ import math
 import os
 from pathlib import Path
 
-from replay.errors import ReplayError
+from ballcal.replay.errors import ReplayError
 
 
 def check_output(output: str | Path, *inputs: str | Path | None, option: str = "-o") -> Path:
@@ -88,7 +88,7 @@ def parse_radius(text: str | None) -> float | None:
     """
     if text is None:
         return None
-    from detect import check_radius
+    from ballcal.detect import check_radius
 
     try:
         value = float(text)

@@ -32,12 +32,12 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 import numpy.typing as npt
 
-from calibrate.options import CalibrationOptions
-from replay.errors import ReplayError
-from replay.stages import RunReport, StageRecord, content_digest, stage_key
+from ballcal.calibrate.options import CalibrationOptions
+from ballcal.replay.errors import ReplayError
+from ballcal.replay.stages import RunReport, StageRecord, content_digest, stage_key
 
 if TYPE_CHECKING:
-    from detect import DetectConfig
+    from ballcal.detect import DetectConfig
 
 STAGES = ["detect", "calibrate"]
 """Stage names in order; ``--force STAGE`` re-runs that stage and the ones after it."""
@@ -90,7 +90,7 @@ class RunOptions:
         re-runs detection; and the detection options that differ from the defaults
         (``config``), so a changed ``--detect-config`` re-runs it and an equal one does not.
         """
-        from detect import config_overrides, default_model_path
+        from ballcal.detect import config_overrides, default_model_path
 
         model_file = self.model_path
         if model_file is None and self.detector in ("auto", "onnx"):
@@ -129,16 +129,16 @@ class RunOptions:
 
 
 def _detect_code_digest() -> str:
-    """SHA-256 (first 16 hex) of the ``detect`` package's Python sources."""
+    """SHA-256 (first 16 hex) of the ``ballcal.detect`` package's Python sources."""
     return _code_digest("detect")
 
 
 def _code_digest(package: str) -> str:
-    """SHA-256 (first 16 hex) of a package's Python sources (``detect``, ``calibrate``)."""
+    """SHA-256 (first 16 hex) of a ballcal package's Python sources (``detect``, ``calibrate``)."""
     import hashlib
     import importlib
 
-    mod = importlib.import_module(package)
+    mod = importlib.import_module(f"ballcal.{package}")
     h = hashlib.sha256()
     for f in sorted(Path(str(mod.__file__)).resolve().parent.glob("*.py")):
         h.update(f.name.encode())
@@ -205,7 +205,7 @@ def run_pipeline(
     ``say`` receives one line per decision (which stages ran or were reused).
     ``rerun_stream``: optional ``rerun.RecordingStream`` for stage logging.
     """
-    from schemas import open_log
+    from ballcal.schemas import open_log
 
     log_path = Path(log_path)
     _check_force(options.force)
@@ -236,7 +236,7 @@ def run_pipeline(
             ) from exc
     centres, calib_yaml, calib_json, report_path = output_paths(log_path, out_dir)
     emit = say or (lambda _line: None)
-    from schemas.safeio import exclusive_lock, lock_path
+    from ballcal.schemas.safeio import exclusive_lock, lock_path
 
     def waiting(lock: Path) -> None:
         emit(f"waiting for another run on {log_path} to finish (lock {lock})")
@@ -254,8 +254,8 @@ def _provenance(stage: str, key: str, input_digest: str) -> dict[str, str]:
 
 def _centres_provenance_mismatch(centres: Path, expected: dict[str, str]) -> str:
     """'' if the centres log records ``expected`` provenance, else why not."""
-    from schemas import open_log
-    from schemas.topics import LOG_METADATA
+    from ballcal.schemas import open_log
+    from ballcal.schemas.topics import LOG_METADATA
 
     try:
         meta = open_log(centres).metadata.get(LOG_METADATA, {})
@@ -347,7 +347,7 @@ def _run_locked(
         mismatch = _calib_provenance_mismatch(calib_json, c_prov)
         stale = f"{calib_json}: {mismatch}" if mismatch else ""
     if not stale:
-        from replay.calibio import load_calibration_estimates
+        from ballcal.replay.calibio import load_calibration_estimates
 
         doc = json.loads(calib_json.read_text(encoding="utf-8"))
         estimates = load_calibration_estimates(calib_json)
@@ -385,8 +385,8 @@ def _run_detect(
     rerun_stream: Any,
     provenance: dict[str, str],
 ) -> None:
-    from detect import detect_log
-    from replay.progress import Progress
+    from ballcal.detect import detect_log
+    from ballcal.replay.progress import Progress
 
     progress = Progress("detect", quiet=options.quiet)
     detect_log(
@@ -414,10 +414,10 @@ def _run_calibrate(
     emit: Log,
     provenance: dict[str, str],
 ) -> None:
-    from calibrate import CalibrationError
-    from replay.calibio import calibrate_with_rig, write_calibration_files
-    from replay.centres import load_centres
-    from schemas import open_log
+    from ballcal.calibrate import CalibrationError
+    from ballcal.replay.calibio import calibrate_with_rig, write_calibration_files
+    from ballcal.replay.centres import load_centres
+    from ballcal.schemas import open_log
 
     rig = open_log(centres).require_rig()
     tracks = load_centres(centres, warn=lambda line: emit(f"warning: {line}"))

@@ -1,20 +1,20 @@
 """Example rigs shipped in ``rigs/`` at the repository root, by preset name.
 
-An installed wheel carries them as the data-only package ``replay.rigs`` (pyproject maps
-the top-level ``rigs/`` folder there); a checkout, editable install or ``PYTHONPATH``
-run has no ``replay/rigs/`` and uses the repository's ``rigs/``.
+An installed wheel carries them as the data-only package ``ballcal.replay.rigs`` (pyproject
+maps the top-level ``rigs/`` folder there); an editable install of a checkout has no
+``replay/rigs/`` and uses the repository's ``rigs/``.
 """
 
 from __future__ import annotations
 
 from pathlib import Path
 
-from replay.errors import ReplayError
+from ballcal.replay.errors import ReplayError
 
 
 def _rigs_dir() -> Path:
     here = Path(__file__).resolve().parent
-    installed = here / "rigs"  # site-packages/replay/rigs/ (wheel install)
+    installed = here / "rigs"  # site-packages/ballcal/replay/rigs/ (wheel install)
     if installed.is_dir():
         return installed
     return here.parent / "rigs"  # the checkout's top-level rigs/

@@ -35,10 +35,10 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 from numpy.typing import NDArray
 
-from replay.errors import ReplayError
-from schemas.errors import SchemaError
-from schemas.rig import Modality, Rig, SensorSpec
-from schemas.topics import image_plane_frame
+from ballcal.replay.errors import ReplayError
+from ballcal.schemas.errors import SchemaError
+from ballcal.schemas.rig import Modality, Rig, SensorSpec
+from ballcal.schemas.topics import image_plane_frame
 
 if TYPE_CHECKING:  # pragma: no cover
     import rerun as rr
@@ -318,8 +318,8 @@ def log_capture(
     """
     import rerun as rr
 
-    from schemas import open_log, topics
-    from schemas.messages import decode_image
+    from ballcal.schemas import open_log, topics
+    from ballcal.schemas.messages import decode_image
 
     if stride < 1:
         raise ReplayError(f"{capture_log}: stride must be >= 1, got {stride}")
@@ -456,8 +456,8 @@ def log_centres(
     """
     import rerun as rr
 
-    from schemas import open_log
-    from schemas.gen import ballcal_pb2
+    from ballcal.schemas import open_log
+    from ballcal.schemas.gen import ballcal_pb2
 
     log = open_log(centres_log)
     present = log.topics()
@@ -932,7 +932,7 @@ def write_review(
         [rig.name, *(Path(p).name for p in (capture_log, centres_log) if p is not None)]
     )
     rec = open_recording(APPLICATION_ID, rid)
-    from schemas.safeio import create_temp
+    from ballcal.schemas.safeio import create_temp
 
     try:
         fd, tmp = create_temp(rrd_path)  # a new file of our own, never a planted one
@@ -964,7 +964,7 @@ def write_review(
 
 def frames_by_stamp(centres_log: Path, rig: Rig) -> dict[str, dict[int, int]]:
     """Sensor -> source stamp (ns) -> frame index, from a centres log's observations."""
-    from schemas import open_log
+    from ballcal.schemas import open_log
 
     log = open_log(centres_log)
     by_topic = {t: s for t, s in _sensor_of_topic(rig).items() if t in log.topics()}

@@ -6,7 +6,7 @@ from typing import Any
 
 import numpy as np
 
-from schemas import Rig
+from ballcal.schemas import Rig
 
 # calibrate's per-point error series -> (method, stage) of the review plot
 _SERIES = {
@@ -25,9 +25,9 @@ def review_from_result(result: Any, rig: Rig) -> Any:
     Per-point errors and removed points are only known when calibration ran in
     this process (``result.calibration``); a reused calibration shows poses only.
     """
-    from replay.evaluate import ground_truth_poses
-    from replay.review import PointErrors, ReviewData
-    from schemas import open_log, topics
+    from ballcal.replay.evaluate import ground_truth_poses
+    from ballcal.replay.review import PointErrors, ReviewData
+    from ballcal.schemas import open_log, topics
 
     truth = None
     if topics.GROUND_TRUTH_TF in open_log(result.log).topics():

@@ -22,8 +22,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from replay.errors import ReplayError
-from schemas.safeio import write_text_atomic
+from ballcal.replay.errors import ReplayError
+from ballcal.schemas.safeio import write_text_atomic
 
 _HASH_BLOCK = 1 << 20
 

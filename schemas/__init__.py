@@ -3,9 +3,9 @@
 Depends on no other ballcal package. See ``schemas/README.md`` for topics.
 """
 
-from schemas import topics
-from schemas.errors import BallcalError, SchemaError
-from schemas.log import (
+from ballcal.schemas import topics
+from ballcal.schemas.errors import BallcalError, SchemaError
+from ballcal.schemas.log import (
     LogMessage,
     LogReader,
     LogWriter,
@@ -16,7 +16,7 @@ from schemas.log import (
     open_log,
     salvage_log,
 )
-from schemas.messages import (
+from ballcal.schemas.messages import (
     camera_calibration,
     compressed_image,
     decode_image,
@@ -27,7 +27,7 @@ from schemas.messages import (
     rig_transforms,
     stamp_ns_of,
 )
-from schemas.rig import (
+from ballcal.schemas.rig import (
     BallSpec,
     DistortionModel,
     Modality,

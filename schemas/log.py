@@ -31,10 +31,10 @@ from pathlib import Path
 from types import TracebackType
 from typing import Any, Protocol
 
-from schemas.errors import SchemaError
-from schemas.rig import Rig, dump_rig, parse_rig
-from schemas.safeio import create_temp
-from schemas.topics import LOG_METADATA, RIG_ATTACHMENT, RIG_METADATA
+from ballcal.schemas.errors import SchemaError
+from ballcal.schemas.rig import Rig, dump_rig, parse_rig
+from ballcal.schemas.safeio import create_temp
+from ballcal.schemas.topics import LOG_METADATA, RIG_ATTACHMENT, RIG_METADATA
 
 
 class ProtoMessage(Protocol):
@@ -60,7 +60,7 @@ def message_classes() -> dict[str, type[Any]]:
         RawImage_pb2,
     )
 
-    from schemas.gen import ballcal_pb2
+    from ballcal.schemas.gen import ballcal_pb2
 
     classes: list[type[Any]] = [
         CameraCalibration_pb2.CameraCalibration,

@@ -13,8 +13,8 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
-from schemas.errors import SchemaError
-from schemas.rig import DistortionModel, Pose, Rig, SensorSpec
+from ballcal.schemas.errors import SchemaError
+from ballcal.schemas.rig import DistortionModel, Pose, Rig, SensorSpec
 
 
 def _stamp(msg_stamp: Any, stamp_ns: int) -> None:

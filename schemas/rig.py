@@ -36,8 +36,8 @@ import numpy as np
 import numpy.typing as npt
 import yaml
 
-from schemas.errors import SchemaError
-from schemas.topics import (
+from ballcal.schemas.errors import SchemaError
+from ballcal.schemas.topics import (
     CALIBRATION,
     CAPTURE_SUMMARY,
     GROUND_TRUTH_BALL,
@@ -494,7 +494,7 @@ def _camera_file(path: Path, where: _Where) -> dict[str, Any]:
     The file must be a regular file of at most ``MAX_RIG_FILE_BYTES``; errors name
     the file and the problem, never its content.
     """
-    from schemas.safeio import read_regular_file
+    from ballcal.schemas.safeio import read_regular_file
 
     raw = read_regular_file(path, "camera file", MAX_RIG_FILE_BYTES)
     try:
@@ -848,7 +848,7 @@ def load_rig(path: str | Path) -> Rig:
     directory is refused without blocking). Relative ``camera_info_file`` paths are
     resolved against the rig file's folder.
     """
-    from schemas.safeio import read_regular_file
+    from ballcal.schemas.safeio import read_regular_file
 
     p = Path(path)
     raw = read_regular_file(p, "rig file", MAX_RIG_FILE_BYTES)

@@ -6,7 +6,7 @@ from pathlib import Path
 
 import pytest
 
-from schemas import Rig, load_rig
+from ballcal.schemas import Rig, load_rig
 
 REPO = Path(__file__).resolve().parent.parent
 RIGS = REPO / "rigs"

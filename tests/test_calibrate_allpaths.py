@@ -9,7 +9,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from calibrate import (
+from ballcal.calibrate import (
     CalibrationError,
     all_paths_sums,
     combine_all_paths,
@@ -20,7 +20,7 @@ from calibrate import (
     path_product,
     paths_per_length,
 )
-from calibrate.transforms import from_xyz_rpy, invert
+from ballcal.calibrate.transforms import from_xyz_rpy, invert
 
 
 def _noisy_pairwise(n: int, seed: int, noise: float = 0.2) -> np.ndarray:
@@ -160,7 +160,7 @@ def test_max_length_zero_is_an_error_on_every_route() -> None:
 
 @pytest.mark.parametrize("combine", ["svd", "euler", "quaternion"])
 def test_algorithm1_equals_length2_strategy(combine: str) -> None:
-    from calibrate.mpw import algorithm1
+    from ballcal.calibrate.mpw import algorithm1
 
     tt = _noisy_pairwise(6, seed=5, noise=0.05)
     np.testing.assert_allclose(

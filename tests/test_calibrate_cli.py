@@ -9,13 +9,13 @@ import numpy as np
 import pytest
 import yaml
 
-from calibrate import simulate_tracks
-from calibrate.transforms import rotation_angle_rad
-from replay.centres import load_centres
-from replay.cli import main
-from replay.errors import ReplayError
-from schemas import LogWriter, Rig, SchemaError, open_log
-from schemas.gen import ballcal_pb2 as pb
+from ballcal.calibrate import simulate_tracks
+from ballcal.calibrate.transforms import rotation_angle_rad
+from ballcal.replay.centres import load_centres
+from ballcal.replay.cli import main
+from ballcal.replay.errors import ReplayError
+from ballcal.schemas import LogWriter, Rig, SchemaError, open_log
+from ballcal.schemas.gen import ballcal_pb2 as pb
 
 
 def _write_centres(path: Path, rig: Rig, *, n: int = 80, seed: int = 0, detected: bool = True):  # type: ignore[no-untyped-def]

@@ -8,7 +8,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy.spatial.transform import Rotation
 
-from calibrate import (
+from ballcal.calibrate import (
     CalibrationError,
     combine_euler,
     combine_quaternion,
@@ -16,7 +16,7 @@ from calibrate import (
     combine_transforms,
     combine_translations,
 )
-from calibrate.transforms import (
+from ballcal.calibrate.transforms import (
     matrix_from_quat_xyzw,
     quat_xyzw_from_matrix,
     rotation_angle_rad,

@@ -10,7 +10,7 @@ import numpy.typing as npt
 import pytest
 import yaml
 
-from calibrate import (
+from ballcal.calibrate import (
     CalibrationError,
     CentreTrack,
     JointOptions,
@@ -19,7 +19,7 @@ from calibrate import (
     joint_solve,
     simulate_rig_tracks,
 )
-from calibrate.transforms import from_xyz_rpy, invert
+from ballcal.calibrate.transforms import from_xyz_rpy, invert
 
 Array = npt.NDArray[np.float64]
 D = np.radians
@@ -320,7 +320,7 @@ def test_calibration_document_carries_the_joint_results(tmp_path: Path) -> None:
 def test_free_running_cameras_at_other_phases() -> None:
     """Cameras whose frames fall 11 and 22 ms after the reference's (no common stamps):
     every detection is interpolated on the shared ball track, none is left alone."""
-    from calibrate.synthetic import lissajous_m
+    from ballcal.calibrate.synthetic import lissajous_m
 
     rng = np.random.default_rng(2)
     n = 300
@@ -431,8 +431,8 @@ def test_camera_range_scale_recovered_noise_free() -> None:
 
 
 def test_rig_sensor_without_detections_is_named(lab_rig: object) -> None:
-    from replay.calibio import calibrate_with_rig
-    from replay.evaluate import evaluate_methods, format_table
+    from ballcal.replay.calibio import calibrate_with_rig
+    from ballcal.replay.evaluate import evaluate_methods, format_table
 
     rig: Any = lab_rig
     truth = {s.name: s.ref_from_sensor.matrix for s in rig.sensors if s.ref_from_sensor}

@@ -9,8 +9,8 @@ import numpy as np
 import yaml
 from scipy.spatial.transform import Rotation
 
-from calibrate import CalibrationOptions, calibrate_rig, simulate_tracks
-from calibrate.output import (
+from ballcal.calibrate import CalibrationOptions, calibrate_rig, simulate_tracks
+from ballcal.calibrate.output import (
     calibration_document,
     pose_fields,
     report_table,
@@ -18,9 +18,9 @@ from calibrate.output import (
     to_json,
     to_yaml,
 )
-from calibrate.transforms import from_xyz_rpy
-from replay.centres import calibration_message
-from schemas import Pose, Rig
+from ballcal.calibrate.transforms import from_xyz_rpy
+from ballcal.replay.centres import calibration_message
+from ballcal.schemas import Pose, Rig
 
 BASE = CalibrationOptions(method="mpw-refine", association="stamps", refine_rule="paper")
 

@@ -7,15 +7,15 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from calibrate import (
+from ballcal.calibrate import (
     CalibrationError,
     CalibrationOptions,
     CentreTrack,
     calibrate_rig,
     simulate_tracks,
 )
-from calibrate.transforms import apply, from_xyz_rpy, invert, rotation_angle_rad
-from schemas import Rig
+from ballcal.calibrate.transforms import apply, from_xyz_rpy, invert, rotation_angle_rad
+from ballcal.schemas import Rig
 
 BASE = CalibrationOptions(method="mpw-refine", association="stamps", refine_rule="paper")
 """The paper's pairing and refinement rule, with the gross-outlier gate and covariance
@@ -295,7 +295,7 @@ def test_point_masks_for_plotting(lab_rig: Rig) -> None:
 def test_clock_offsets_estimated_and_corrected(lab_rig: Rig) -> None:
     """ir stamps 15 ms late, mono 7 ms early: at ~3 m/s the centres disagree by 2-5 cm
     (residuals; ir's pose is off by > 1 cm); estimating the offsets removes it."""
-    from calibrate.tracks import shifted
+    from ballcal.calibrate.tracks import shifted
 
     truth = _truth(lab_rig)
     tracks, _ = simulate_tracks(

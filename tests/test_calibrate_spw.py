@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from calibrate import (
+from ballcal.calibrate import (
     CalibrationError,
     CentreTrack,
     associate,
@@ -15,7 +15,7 @@ from calibrate import (
     relative_errors,
     spw_chauvenet,
 )
-from calibrate.transforms import apply, from_xyz_rpy, rotation_angle_rad
+from ballcal.calibrate.transforms import apply, from_xyz_rpy, rotation_angle_rad
 
 
 def _cloud(rng: np.random.Generator, n: int = 40) -> np.ndarray:
@@ -199,7 +199,7 @@ def test_track_validation() -> None:
 
 
 def test_associate_points_interpolates_between_bracketing_samples() -> None:
-    from calibrate.tracks import associate_points
+    from ballcal.calibrate.tracks import associate_points
 
     ms = 1_000_000
     a = CentreTrack("a", np.array([0, 10, 20, 95]) * ms, np.ones((4, 3)))
@@ -230,7 +230,7 @@ def test_similarity_scale_diagnostic() -> None:
 def test_gross_outlier_gate_beats_masked_chauvenet() -> None:
     """30 % of detections on a distractor 40-60 cm away: their spread masks Chauvenet's
     mean/std test; the RANSAC gate removes them and Chauvenet then cleans the rest."""
-    from calibrate.spw import ransac_inliers
+    from ballcal.calibrate.spw import ransac_inliers
 
     rng = np.random.default_rng(21)
     truth = from_xyz_rpy(0.45, 0.05, 0.1, 0.03, -0.2, 0.02)

@@ -7,10 +7,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from capture import CaptureError, Scene, import_ros2_bag, render_frame
-from capture.ros2 import CAMERA_INFO_MSGDEF, COMPRESSED_IMAGE_MSGDEF, IMAGE_MSGDEF
-from replay.cli import main
-from schemas import Rig, decode_image, open_log
+from ballcal.capture import CaptureError, Scene, import_ros2_bag, render_frame
+from ballcal.capture.ros2 import CAMERA_INFO_MSGDEF, COMPRESSED_IMAGE_MSGDEF, IMAGE_MSGDEF
+from ballcal.replay.cli import main
+from ballcal.schemas import Rig, decode_image, open_log
 
 T0 = 1_700_000_000_000_000_000
 

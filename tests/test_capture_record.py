@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import dataclasses
-import os
 import signal
 import subprocess
 import sys
@@ -16,7 +15,7 @@ import numpy as np
 import pytest
 import yaml
 
-from capture import (
+from ballcal.capture import (
     FRAME_SETS_TOPIC,
     ArraySource,
     CaptureError,
@@ -27,7 +26,7 @@ from capture import (
     record,
     render_frame,
 )
-from schemas import Rig, decode_image, load_rig, open_log, rig_to_dict, topics
+from ballcal.schemas import Rig, decode_image, load_rig, open_log, rig_to_dict, topics
 from tests.conftest import REPO
 
 
@@ -229,11 +228,9 @@ def _sim_rig(lab_rig: Rig, tmp_path: Path) -> Path:
 
 
 def _start_capture(rig_path: Path, out: Path) -> subprocess.Popen[bytes]:
-    env = dict(os.environ, PYTHONPATH=str(REPO))
     return subprocess.Popen(
-        [sys.executable, "-m", "replay", "capture", str(rig_path), "-o", str(out), "-q"],
+        [sys.executable, "-m", "ballcal.replay", "capture", str(rig_path), "-o", str(out), "-q"],
         cwd=REPO,
-        env=env,
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
     )
@@ -294,7 +291,7 @@ def test_software_sync_groups_frames_within_the_tolerance() -> None:
     """Three sensors at 30 Hz with +-3 ms receive jitter form one set per instant; a
     fourth sensor half a period (16.7 ms) out of phase, beyond the 8 ms tolerance of
     every set, joins none."""
-    from capture.recorder import _FrameSets
+    from ballcal.capture.recorder import _FrameSets
 
     rng = np.random.default_rng(0)
     sets = _FrameSets(8_000_000, "software")

@@ -7,7 +7,7 @@ import sys
 
 import pytest
 
-from replay.cli import COMMAND_ORDER, build_parser, main
+from ballcal.replay.cli import COMMAND_ORDER, build_parser, main
 
 
 def test_help_lists_every_command_in_workflow_order(capsys: pytest.CaptureFixture[str]) -> None:
@@ -40,7 +40,7 @@ def test_no_command_prints_help_and_exits_2(capsys: pytest.CaptureFixture[str]) 
 
 def test_known_error_is_one_line_without_traceback() -> None:
     proc = subprocess.run(
-        [sys.executable, "-m", "replay", "info", "/nonexistent/log.mcap"],
+        [sys.executable, "-m", "ballcal.replay", "info", "/nonexistent/log.mcap"],
         capture_output=True,
         text=True,
         timeout=60,
@@ -51,7 +51,10 @@ def test_known_error_is_one_line_without_traceback() -> None:
 
 def test_version() -> None:
     proc = subprocess.run(
-        [sys.executable, "-m", "replay", "--version"], capture_output=True, text=True, timeout=60
+        [sys.executable, "-m", "ballcal.replay", "--version"],
+        capture_output=True,
+        text=True,
+        timeout=60,
     )
     assert proc.returncode == 0 and proc.stdout.startswith("ballcal ")
 

@@ -8,18 +8,18 @@ import math
 import numpy as np
 import pytest
 
-import capture
-from detect import detect_frame
-from detect.coarse import (
+from ballcal import capture
+from ballcal.detect import detect_frame
+from ballcal.detect.coarse import (
     Circle,
     blob_candidates,
     coarse_candidates,
     depth_disc_candidates,
     intensity_u8,
 )
-from detect.refine import fit_circle
-from detect.synth import coverage, render_frame, silhouette_points_px
-from schemas import Rig, SensorSpec
+from ballcal.detect.refine import fit_circle
+from ballcal.detect.synth import coverage, render_frame, silhouette_points_px
+from ballcal.schemas import Rig, SensorSpec
 
 R = 0.12  # lab4 ball radius, metres
 HINT = (255, 110, 0)
@@ -126,7 +126,7 @@ def test_depth_disc_candidates_find_the_ball_at_4m(lab_rig: Rig) -> None:
     (constant depth, radius f R / z, nearer on all four sides) finds the ball in all
     (measured here: 24/24 disc candidates, 24/24 in the first three merged candidates).
     Ball-less frames give no accepted detection."""
-    from detect.geometry import radius_range_px
+    from ballcal.detect.geometry import radius_range_px
 
     s = lab_rig.sensor("depth")
     r_range, far_m = radius_range_px(s, R), s.working_range_m[1] * 1.25
@@ -191,7 +191,7 @@ def test_training_targets_and_ignore_regions() -> None:
     """detect.train's crop targets (no torch needed): a ball inside the crop is a
     heatmap peak with its offset and radius; a ball cut by the crop or marked ``ignore``
     is neither positive nor negative (zero weight on the negative term)."""
-    from detect.train import STRIDE, Sample, crop_targets
+    from ballcal.detect.train import STRIDE, Sample, crop_targets
 
     gray = np.full((240, 320), 100, np.uint8)
     s = Sample(gray, circles=[(60.0, 60.0, 10.0)], ignore=[(250.0, 200.0, 12.0)])

@@ -9,19 +9,19 @@ from pathlib import Path
 
 import pytest
 
-from detect import DetectConfig, DetectError, config_overrides, load_detect_config
-from detect.config import options_table
-from replay.cli import main
-from replay.pipeline import RunOptions, run_pipeline
-from schemas import open_log
+from ballcal.detect import DetectConfig, DetectError, config_overrides, load_detect_config
+from ballcal.detect.config import options_table
+from ballcal.replay.cli import main
+from ballcal.replay.pipeline import RunOptions, run_pipeline
+from ballcal.schemas import open_log
 
 DOCS = Path(__file__).resolve().parent.parent / "docs" / "detection.md"
 
 
 @pytest.fixture(scope="module")
 def small_log(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    from capture import simulate
-    from schemas import load_rig
+    from ballcal.capture import simulate
+    from ballcal.schemas import load_rig
     from tests.conftest import RIGS
 
     path = tmp_path_factory.mktemp("dcfg") / "small.mcap"

@@ -22,10 +22,10 @@ from typing import Any
 
 import pytest
 
-import capture
-from detect import detect_log
-from detect.log import cpu_count
-from schemas import load_rig
+from ballcal import capture
+from ballcal.detect import detect_log
+from ballcal.detect.log import cpu_count
+from ballcal.schemas import load_rig
 from tests.conftest import RIGS
 
 FRAMES = 36  # > one batch of 32 frames per sensor, so 2 workers split every sensor

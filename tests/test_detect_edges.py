@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 from scipy.integrate import quad
 
-from detect.refine import (
+from ballcal.detect.refine import (
     edge_model_basis,
     model_edges,
     radial_edges,
@@ -206,7 +206,7 @@ def test_limb_shift_recovers_the_rim_of_a_limb_darkened_disc(e: float, limb: flo
     radius), and a plain disc (limb 0) is left within 0.02 px."""
     import cv2
 
-    from detect.frame import _limb_shift
+    from ballcal.detect.frame import _limb_shift
 
     size = int(2 * e + 24)
     cx, cy = 0.5 * size + 0.37, 0.5 * size - 0.21
@@ -226,7 +226,7 @@ def test_limb_table_blur_matches_scipy() -> None:
     truncated at 4σ): the same ratios and shifts to 1e-9."""
     from scipy.ndimage import gaussian_filter1d
 
-    from detect.frame import _limb_table
+    from ballcal.detect.frame import _limb_table
 
     ratio, shift = _limb_table()
     ds = 0.01
@@ -248,7 +248,7 @@ def test_radial_edges_second_edge_is_the_other_step() -> None:
     first pass's 0.5 px sampling)."""
     import cv2
 
-    from detect.refine import radial_edges
+    from ballcal.detect.refine import radial_edges
 
     n, k = 80, 8
     yy, xx = (np.mgrid[0 : n * k, 0 : n * k] + 0.5) / k - 0.5
@@ -282,7 +282,7 @@ def test_tangential_gradient_is_zero_on_a_disc_and_analytic_on_a_corner() -> Non
     |t − r| / √(r² + (t − r)²) at the edge point t px from the corner (analytic)."""
     import cv2
 
-    from detect.frame import _tangential_gradient
+    from ballcal.detect.frame import _tangential_gradient
 
     # disc of radius 15 px at a sub-pixel centre, 8× supersampled coverage
     cx, cy, r = 47.3, 48.6, 15.0

@@ -6,8 +6,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-import capture
-from detect import (
+from ballcal import capture
+from ballcal.detect import (
     DetectConfig,
     Observation,
     OnnxDetector,
@@ -16,8 +16,8 @@ from detect import (
     reason_name,
     shipped_model,
 )
-from schemas import Rig, SensorSpec
-from schemas.gen import ballcal_pb2 as pb
+from ballcal.schemas import Rig, SensorSpec
+from ballcal.schemas.gen import ballcal_pb2 as pb
 
 R = 0.12  # lab4 ball radius, metres
 
@@ -44,7 +44,7 @@ def room_draws(
     ``Scene.default(clutter)``."""
     import dataclasses
 
-    from capture.scene import Scene
+    from ballcal.capture.scene import Scene
 
     s = dataclasses.replace(rig.sensor(sensor), working_range_m=(0.5, 9.0))
     scene = Scene.default(clutter=clutter)
@@ -251,8 +251,8 @@ SHADED_MONO = [
 
 @pytest.mark.parametrize("k", range(len(SHADED_MONO)))
 def test_shaded_ball_on_matching_wall_is_accurate_or_rejected(lab_rig: Rig, k: int) -> None:
-    from capture.scene import Scene
-    from detect.coarse import Circle
+    from ballcal.capture.scene import Scene
+    from ballcal.detect.coarse import Circle
 
     s = lab_rig.sensor("mono")
     c, (gx, gy, gr) = SHADED_MONO[k]
@@ -298,8 +298,8 @@ def test_lit_cap_contour_is_not_taken_for_the_rim(lab_rig: Rig) -> None:
     centre), where without it at least one is ≥ 5 % off."""
     import dataclasses
 
-    from capture.scene import Scene
-    from detect import shipped_model
+    from ballcal.capture.scene import Scene
+    from ballcal.detect import shipped_model
 
     s = dataclasses.replace(lab_rig.sensor("mono"), working_range_m=(0.5, 9.0))
     c = np.array([0.8038, 0.7776, 3.8405])
@@ -329,7 +329,7 @@ def test_reported_circle_is_the_silhouette(lab_rig: Rig, name: str) -> None:
     silhouette inliers: within 0.5 px of the ball's true image circle (a circle through
     its projected rim) for 60-80 px balls found without tracking. The first pass's circle
     it replaced was up to ~5 px off on such balls."""
-    from detect.refine import fit_circle
+    from ballcal.detect.refine import fit_circle
 
     s = lab_rig.sensor(name)
     rng = np.random.default_rng(5)
@@ -354,7 +354,7 @@ def test_circle_on_box_edges_is_rejected_as_not_radial(lab_rig: Rig) -> None:
     no ball in the frame."""
     import dataclasses
 
-    from detect import shipped_model
+    from ballcal.detect import shipped_model
 
     s = dataclasses.replace(lab_rig.sensor("ir"), working_range_m=(0.5, 9.0))
     scene = capture.Scene.default(clutter="high", seed=1104)
@@ -369,7 +369,7 @@ def test_circle_on_box_edges_is_rejected_as_not_radial(lab_rig: Rig) -> None:
     assert not on.detected and pb.REJECT_POOR_FIT in dict(on.other_reasons), on.detail
     # the frame reports its most likely candidate's rejection (a disc-filter circle cut
     # by the border); the circle that passed without the test, tried alone, names it
-    from detect import Circle
+    from ballcal.detect import Circle
 
     assert off.circle is not None
     alone = _FixedModel([Circle(off.circle.cx, off.circle.cy, off.circle.r, 0.9, "onnx")])
@@ -447,7 +447,7 @@ def test_rgb_ball_through_jpeg_passes_the_large_circle_rms_bound(lab_rig: Rig) -
     the small circles' 0.28 px bound half the draws were rejected; rgb circles
     ≥ ``large_ball_px`` have 0.30 px: 7 of 8 draws are detected (the 8th is at 0.31 px),
     each within 1 % of the range (truth: the rendered centre)."""
-    from schemas.messages import compressed_image, decode_image
+    from ballcal.schemas.messages import compressed_image, decode_image
 
     hint = lab_rig.ball.colour_hint_rgb
     c = np.array([-0.501, 0.812, 3.885])
@@ -479,7 +479,7 @@ def test_large_ball_near_the_border_is_not_rejected_for_its_coarse_circle(
     ``COARSE_BORDER_SLACK`` radii past it, the reported circle may not: every noise draw
     is detected within 0.1 % of the range (truth: the rendered centre), its circle
     inside the image; without the slack every draw is a ``border`` rejection."""
-    import detect.frame as frame_mod
+    import ballcal.detect.frame as frame_mod
 
     c = np.array([-0.411, -0.221, 0.885])
     s, model, imgs = room_draws(lab_rig, "mono", c, "moderate", 6)
@@ -532,8 +532,8 @@ def test_reason_is_the_most_likely_candidates(lab_rig: Rig) -> None:
     last and although ``border`` got further through the checks, and counts the other."""
     import cv2
 
-    from detect import Circle
-    from detect.geometry import project_points
+    from ballcal.detect import Circle
+    from ballcal.detect.geometry import project_points
 
     s = lab_rig.sensor("rgb")
     c = np.array([0.0, 0.0, 2.0])
@@ -558,7 +558,7 @@ def test_reason_is_the_most_likely_candidates(lab_rig: Rig) -> None:
 
 
 def test_most_likely_failure_ranking() -> None:
-    from detect import CandidateFailure, Circle, most_likely_failure
+    from ballcal.detect import CandidateFailure, Circle, most_likely_failure
 
     def f(src: str, score: float, order: int) -> CandidateFailure:
         return CandidateFailure(pb.REJECT_POOR_FIT, src, Circle(0, 0, 5, score, src), order)

@@ -8,10 +8,16 @@ import math
 import numpy as np
 import pytest
 
-from detect import DetectError, fit_cone, fit_sphere_known_radius, pixels_to_rays, ransac_cone
-from detect.geometry import combine_estimates, project_points
-from schemas import Rig
-from schemas.rig import DistortionModel
+from ballcal.detect import (
+    DetectError,
+    fit_cone,
+    fit_sphere_known_radius,
+    pixels_to_rays,
+    ransac_cone,
+)
+from ballcal.detect.geometry import combine_estimates, project_points
+from ballcal.schemas import Rig
+from ballcal.schemas.rig import DistortionModel
 
 
 def tangent_rays(centre_m: np.ndarray, radius_m: float, n: int, phase: float = 0.3) -> np.ndarray:

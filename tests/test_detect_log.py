@@ -10,11 +10,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-import capture
-from detect import DetectError, detect_log
-from replay.cli import main
-from schemas import LogWriter, Rig, compressed_image, open_log, topics
-from schemas.gen import ballcal_pb2 as pb
+from ballcal import capture
+from ballcal.detect import DetectError, detect_log
+from ballcal.replay.cli import main
+from ballcal.schemas import LogWriter, Rig, compressed_image, open_log, topics
+from ballcal.schemas.gen import ballcal_pb2 as pb
 
 FRAMES = 36  # > one batch of 32 frames, so batching is exercised
 
@@ -22,7 +22,7 @@ FRAMES = 36  # > one batch of 32 frames, so batching is exercised
 @pytest.fixture(scope="module")
 def capture_log(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """lab4 capture with two bad frames: rgb frame 5 a corrupt JPEG, mono frame 7 too small."""
-    from schemas import load_rig
+    from ballcal.schemas import load_rig
     from tests.conftest import RIGS
 
     rig = load_rig(RIGS / "lab4.yaml")

@@ -12,10 +12,10 @@ import pytest
 onnx = pytest.importorskip("onnx")
 from onnx import TensorProto, helper, numpy_helper  # noqa: E402
 
-import capture  # noqa: E402
-from detect import COCO_SPORTS_BALL, DetectError, detect_frame, load_model  # noqa: E402
-from schemas import Rig  # noqa: E402
-from schemas.gen import ballcal_pb2 as pb  # noqa: E402
+from ballcal import capture  # noqa: E402
+from ballcal.detect import COCO_SPORTS_BALL, DetectError, detect_frame, load_model  # noqa: E402
+from ballcal.schemas import Rig  # noqa: E402
+from ballcal.schemas.gen import ballcal_pb2 as pb  # noqa: E402
 
 N_ANCHORS = 120
 
@@ -205,7 +205,7 @@ def test_unexpected_inputs_and_outputs_are_named(tmp_path: Path) -> None:
 @pytest.mark.parametrize("name", ["rgb", "mono", "ir", "depth"])
 def test_shipped_ballnet_known_answer(lab_rig: Rig, name: str) -> None:
     """The shipped ballnet alone (no Hough) finds the ball on simulator frames."""
-    from detect import default_model_path
+    from ballcal.detect import default_model_path
 
     path = default_model_path()
     if path is None:
@@ -245,8 +245,8 @@ SHIPPED_MIN = {"rgb": (27, 27), "mono": (27, 27), "ir": (26, 26)}  # (top-1, top
 def test_shipped_ballnet_recall_on_seeded_frames(lab_rig: Rig, name: str) -> None:
     """Top-1 and top-5 recall of the shipped model alone: the ball (centre within 0.5 r,
     radius within 30 %) among its candidates."""
-    from detect import default_model_path
-    from detect.coarse import intensity_u8
+    from ballcal.detect import default_model_path
+    from ballcal.detect.coarse import intensity_u8
     from tests.test_detect_coarse import on_ball, seeded_frames
 
     path = default_model_path()
@@ -267,8 +267,8 @@ def test_shipped_ballnet_recall_on_seeded_frames(lab_rig: Rig, name: str) -> Non
 def test_shipped_ballnet_few_peaks_without_a_ball(lab_rig: Rig) -> None:
     """Ball-less frames (moderate clutter): few confident peaks (verification rejects
     the rest). Measured: 0 of 30 frames with a peak >= 0.35."""
-    from detect import default_model_path
-    from detect.coarse import intensity_u8
+    from ballcal.detect import default_model_path
+    from ballcal.detect.coarse import intensity_u8
 
     path = default_model_path()
     if path is None:

@@ -8,7 +8,7 @@ import numpy as np
 import numpy.typing as npt
 import pytest
 
-from detect.shading import fit_shaded_disc
+from ballcal.detect.shading import fit_shaded_disc
 
 F32 = npt.NDArray[np.float32]
 

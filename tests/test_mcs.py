@@ -15,8 +15,8 @@ import math
 import numpy as np
 import pytest
 
-from calibrate.errors import CalibrationError
-from calibrate.mcs import (
+from ballcal.calibrate.errors import CalibrationError
+from ballcal.calibrate.mcs import (
     PAPER_SIGMAS,
     Pdf,
     Sharing,
@@ -28,7 +28,7 @@ from calibrate.mcs import (
     run_mcs,
     sample_paths,
 )
-from calibrate.paths import enumerate_paths
+from ballcal.calibrate.paths import enumerate_paths
 
 Z = 4.0
 DEG = math.pi / 180.0
@@ -181,7 +181,7 @@ def test_sample_paths_without_noise_is_the_nominal_transform() -> None:
     paths = enumerate_paths(4, 0, 1)
     z = np.zeros((n_noise_slots(paths), 3, 6))
     r, t = sample_paths(poses, paths, 0.1, 0.1, z)
-    from calibrate.transforms import from_xyz_rpy
+    from ballcal.calibrate.transforms import from_xyz_rpy
 
     truth = from_xyz_rpy(*poses[0])
     np.testing.assert_allclose(r, np.broadcast_to(truth[:3, :3], r.shape), atol=1e-12)
@@ -329,8 +329,8 @@ def test_fast_sample_paths_close_to_reference_per_sample() -> None:
 
 def test_rpy_matrix_soa_equals_rpy_matrix() -> None:
     """Eq. 10's element formulas (shared by rpy_matrix) against rotz(φ)·roty(θ)·rotx(ψ)."""
-    from calibrate.mcs import rpy_matrix_soa
-    from calibrate.transforms import rpy_matrix
+    from ballcal.calibrate.mcs import rpy_matrix_soa
+    from ballcal.calibrate.transforms import rpy_matrix
 
     a = np.random.default_rng(3).uniform(-math.pi, math.pi, (3, 4, 5))
     cs = [(np.cos(x), np.sin(x)) for x in a]
@@ -348,7 +348,7 @@ def test_rpy_matrix_soa_equals_rpy_matrix() -> None:
 def _random_rotations(
     rng: np.random.Generator, shape: tuple[int, ...], spread: float
 ) -> np.ndarray:
-    from calibrate.transforms import rpy_matrix
+    from ballcal.calibrate.transforms import rpy_matrix
 
     a = rng.normal(0.0, spread, (*shape, 3)) + np.array([0.6, -0.2, 0.3])
     return rpy_matrix(a[..., 0], a[..., 1], a[..., 2])
@@ -358,7 +358,7 @@ def _random_rotations(
 def test_combine_svd_polar_equals_combine_svd(spread: float) -> None:
     """Newton polar factor = the SVD's nearest rotation to ~1e-13, including sums that are
     reflections or nearly singular (large spreads; those go to the SVD itself)."""
-    from calibrate.combine import combine_svd, combine_svd_polar
+    from ballcal.calibrate.combine import combine_svd, combine_svd_polar
 
     rng = np.random.default_rng(int(spread * 1000) + 1)
     r = _random_rotations(rng, (4000, 5), spread)
@@ -368,8 +368,8 @@ def test_combine_svd_polar_equals_combine_svd(spread: float) -> None:
 
 
 def test_combine_svd_polar_shapes_and_degenerate_sums() -> None:
-    from calibrate.combine import combine_svd, combine_svd_polar
-    from calibrate.transforms import rot_z
+    from ballcal.calibrate.combine import combine_svd, combine_svd_polar
+    from ballcal.calibrate.transforms import rot_z
 
     rng = np.random.default_rng(5)
     r = _random_rotations(rng, (3, 2, 4), 0.5)  # two leading dimensions
@@ -391,8 +391,8 @@ def test_combine_svd_polar_shapes_and_degenerate_sums() -> None:
 
 
 def test_euler_mean_angles_is_what_combine_euler_averages() -> None:
-    from calibrate.combine import combine_euler, euler_mean_angles
-    from calibrate.transforms import rpy_angles
+    from ballcal.calibrate.combine import combine_euler, euler_mean_angles
+    from ballcal.calibrate.transforms import rpy_angles
 
     r = _random_rotations(np.random.default_rng(8), (3000, 5), 1.0)
     mean = euler_mean_angles(rpy_angles(r))
@@ -404,7 +404,7 @@ def test_euler_mean_angles_is_what_combine_euler_averages() -> None:
 def test_fast_plan_gathers_are_views_for_independent_draws() -> None:
     """The renumbering makes every operand of the paper's set-up a slice (no copies),
     and the permuted noise gives back the reference's slot draws."""
-    from calibrate.mcs import _compile_plan, _make_plan, _plan_nominal
+    from ballcal.calibrate.mcs import _compile_plan, _make_plan, _plan_nominal
 
     plan = _make_plan(enumerate_paths(4, 0, 1), Sharing.INDEPENDENT)
     fp = _compile_plan(plan, _plan_nominal(plan, atlascar2_poses()))

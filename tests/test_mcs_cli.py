@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from replay.cli import EXIT_ERROR, EXIT_OK, main
+from ballcal.replay.cli import EXIT_ERROR, EXIT_OK, main
 
 FAST = ["--samples", "300", "--sigmas", "0.05,0.1"]
 

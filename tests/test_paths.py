@@ -8,7 +8,7 @@ import math
 import numpy as np
 import pytest
 
-from calibrate import (
+from ballcal.calibrate import (
     CalibrationError,
     derived_transformation,
     derived_transformation_simple,
@@ -24,7 +24,7 @@ from calibrate import (
     paths_per_sensor,
     select_paths,
 )
-from calibrate.transforms import from_xyz_rpy, invert
+from ballcal.calibrate.transforms import from_xyz_rpy, invert
 
 # Table 1 of Santos et al. 2020, transcribed: rows N = 3..10, counts per length, full total.
 TABLE1 = {

@@ -11,18 +11,18 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from replay.cli import main
-from replay.evaluate import evaluate_methods, ground_truth_poses
-from replay.pipeline import RunOptions, run_pipeline
-from schemas import LogWriter, Rig, SchemaError, camera_calibration, open_log
-from schemas.errors import BallcalError
+from ballcal.replay.cli import main
+from ballcal.replay.evaluate import evaluate_methods, ground_truth_poses
+from ballcal.replay.pipeline import RunOptions, run_pipeline
+from ballcal.schemas import LogWriter, Rig, SchemaError, camera_calibration, open_log
+from ballcal.schemas.errors import BallcalError
 
 
 @pytest.fixture(scope="module")
 def sim_log(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """A 90-frame simulated lab4 log (ground truth inside)."""
-    from capture import simulate
-    from schemas import load_rig
+    from ballcal.capture import simulate
+    from ballcal.schemas import load_rig
     from tests.conftest import RIGS
 
     path = tmp_path_factory.mktemp("pipe") / "lab.mcap"
@@ -127,7 +127,7 @@ def test_cli_run_json_and_rrd(
     proc = subprocess.run([str(rerun), "rrd", "verify", str(rrd)], capture_output=True, timeout=120)
     assert proc.returncode == 0, proc.stderr
     # The recording's calibrated transforms are the calibration file's poses.
-    from replay.calibio import load_calibration_estimates
+    from ballcal.replay.calibio import load_calibration_estimates
     from tests.test_review import _entities, _rows
 
     final = load_calibration_estimates(Path(doc["calibration"]))["final"]
@@ -275,8 +275,8 @@ def test_outputs_never_overwrite_inputs(
 
 
 def test_radius_is_part_of_the_detect_stage_key(tmp_path: Path) -> None:
-    from capture import simulate
-    from schemas import load_rig
+    from ballcal.capture import simulate
+    from ballcal.schemas import load_rig
     from tests.conftest import RIGS
 
     log = tmp_path / "small.mcap"

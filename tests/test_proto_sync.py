@@ -6,7 +6,7 @@ from pathlib import Path
 
 from google.protobuf import descriptor_pb2
 
-from schemas.gen import ballcal_pb2
+from ballcal.schemas.gen import ballcal_pb2
 from tests.conftest import REPO
 
 

@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from replay.evaluate import pose_error
-from replay.stages import RunReport, StageRecord, content_digest, stage_key
+from ballcal.replay.evaluate import pose_error
+from ballcal.replay.stages import RunReport, StageRecord, content_digest, stage_key
 
 
 def test_digest_changes_with_content(tmp_path: Path) -> None:

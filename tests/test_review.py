@@ -12,10 +12,10 @@ import numpy as np
 import pyarrow as pa
 import pytest
 
-from replay.errors import ReplayError
-from replay.review import PointErrors, ReviewData, write_review
-from schemas import LogWriter, Rig, load_rig, topics
-from schemas.messages import camera_calibration, compressed_image, raw_image, rig_transforms
+from ballcal.replay.errors import ReplayError
+from ballcal.replay.review import PointErrors, ReviewData, write_review
+from ballcal.schemas import LogWriter, Rig, load_rig, topics
+from ballcal.schemas.messages import camera_calibration, compressed_image, raw_image, rig_transforms
 
 ROOT = Path(__file__).resolve().parents[1]
 RERUN = Path(sys.executable).with_name("rerun")
@@ -34,7 +34,7 @@ def _stamp(i: int, k: int) -> int:
 
 
 def _write_capture(path: Path, rig: Rig) -> None:
-    from schemas.gen import ballcal_pb2
+    from ballcal.schemas.gen import ballcal_pb2
 
     with LogWriter(path, rig, kind="capture") as log:
         for s in rig.sensors:
@@ -69,7 +69,7 @@ def _detected(i: int, k: int) -> bool:
 
 
 def _write_centres(path: Path, rig: Rig) -> None:
-    from schemas.gen import ballcal_pb2
+    from ballcal.schemas.gen import ballcal_pb2
 
     with LogWriter(path, rig, kind="centres") as log:
         for i in range(N_FRAMES):
@@ -448,8 +448,9 @@ def test_transform_graph_connected(full_rrd: Path) -> None:
 
 def test_importing_costs_no_rerun() -> None:
     code = (
-        "import sys, replay.review, replay.commands.replay_cmd, replay.cli\n"
-        "replay.cli.build_parser()\n"
+        "import sys, ballcal.replay.review, ballcal.replay.commands.replay_cmd\n"
+        "import ballcal.replay.cli\n"
+        "ballcal.replay.cli.build_parser()\n"
         "assert 'rerun' not in sys.modules, 'rerun imported at module level'\n"
     )
     res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT)

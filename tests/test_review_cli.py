@@ -8,10 +8,10 @@ import numpy as np
 import pytest
 import yaml
 
-from replay.cli import main
-from replay.commands.replay_cmd import load_calibration_file
-from replay.errors import ReplayError
-from schemas import Rig, load_rig
+from ballcal.replay.cli import main
+from ballcal.replay.commands.replay_cmd import load_calibration_file
+from ballcal.replay.errors import ReplayError
+from ballcal.schemas import Rig, load_rig
 from tests.test_review import (
     N_FRAMES,
     ROOT,
@@ -207,7 +207,7 @@ def test_replay_serve_web_until_interrupted(
     monkeypatch: pytest.MonkeyPatch, logs: tuple[Path, Path], capsys: pytest.CaptureFixture[str]
 ) -> None:
     """--serve-web starts the gRPC server and web viewer, streams, then serves until Ctrl-C."""
-    import replay.commands.replay_cmd as cmd
+    import ballcal.replay.commands.replay_cmd as cmd
 
     def interrupt(_s: float) -> None:
         raise KeyboardInterrupt

@@ -4,14 +4,14 @@ from __future__ import annotations
 
 import pytest
 
-from schemas import parse_rig
-from schemas.rig import dump_rig
+from ballcal.schemas import parse_rig
+from ballcal.schemas.rig import dump_rig
 from tests.conftest import RIGS
 
 
 @pytest.mark.parametrize("path", sorted(RIGS.glob("*.yaml")), ids=lambda p: p.stem)
 def test_example_rig_round_trips(path: object) -> None:
-    from schemas import load_rig
+    from ballcal.schemas import load_rig
 
     rig = load_rig(str(path))
     again = parse_rig(dump_rig(rig))

@@ -16,9 +16,9 @@ from typing import Any
 import pytest
 import yaml
 
-from replay.cli import main
-from schemas import LogWriter, SchemaError, load_rig, parse_rig
-from schemas.topics import RIG_METADATA
+from ballcal.replay.cli import main
+from ballcal.schemas import LogWriter, SchemaError, load_rig, parse_rig
+from ballcal.schemas.topics import RIG_METADATA
 from tests.conftest import RIGS
 
 LAB = yaml.safe_load((RIGS / "lab4.yaml").read_text(encoding="utf-8"))

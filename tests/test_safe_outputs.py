@@ -19,18 +19,18 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from replay.cli import main
-from replay.pipeline import RunOptions, run_pipeline
-from replay.stages import content_digest
-from schemas import LogWriter, open_log
-from schemas.safeio import atomic_output, create_temp, exclusive_lock, write_text_atomic
+from ballcal.replay.cli import main
+from ballcal.replay.pipeline import RunOptions, run_pipeline
+from ballcal.replay.stages import content_digest
+from ballcal.schemas import LogWriter, open_log
+from ballcal.schemas.safeio import atomic_output, create_temp, exclusive_lock, write_text_atomic
 
 
 @pytest.fixture(scope="module")
 def logs(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path]:
     """Two 90-frame simulated lab4 logs of different seeds (different ball tracks)."""
-    from capture import simulate
-    from schemas import load_rig
+    from ballcal.capture import simulate
+    from ballcal.schemas import load_rig
     from tests.conftest import RIGS
 
     d = tmp_path_factory.mktemp("safe")
@@ -127,7 +127,7 @@ def test_swapped_capture_log_reruns_detection(logs: tuple[Path, Path], tmp_path:
 
 def _ballcal(*args: str) -> subprocess.Popen[str]:
     return subprocess.Popen(
-        [sys.executable, "-m", "replay", *args],
+        [sys.executable, "-m", "ballcal.replay", *args],
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,

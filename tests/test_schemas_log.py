@@ -11,7 +11,7 @@ from typing import Any
 import numpy as np
 import pytest
 
-from schemas import (
+from ballcal.schemas import (
     LogWriter,
     Pose,
     Rig,
@@ -27,7 +27,7 @@ from schemas import (
     salvage_log,
     topics,
 )
-from schemas.gen import ballcal_pb2
+from ballcal.schemas.gen import ballcal_pb2
 
 
 def _observation(i: int) -> Any:
@@ -206,7 +206,7 @@ def test_not_mcap_and_missing_file(tmp_path: Path) -> None:
 
 
 def test_writer_rejects_bad_times_and_topic_schema_clash(tmp_path: Path) -> None:
-    from schemas.gen.ballcal_pb2 import BallGroundTruth
+    from ballcal.schemas.gen.ballcal_pb2 import BallGroundTruth
 
     with LogWriter(tmp_path / "w.mcap") as w:
         with pytest.raises(SchemaError, match="log_time_ns must be a non-negative int"):

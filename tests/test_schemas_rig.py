@@ -11,7 +11,7 @@ import pytest
 import yaml
 from scipy.spatial.transform import Rotation
 
-from schemas import (
+from ballcal.schemas import (
     DistortionModel,
     Modality,
     SchemaError,

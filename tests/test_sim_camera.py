@@ -7,8 +7,8 @@ import dataclasses
 import numpy as np
 import pytest
 
-from capture import project_points, ray_grid, undistort_pixels
-from schemas import DistortionModel, Rig, SensorSpec
+from ballcal.capture import project_points, ray_grid, undistort_pixels
+from ballcal.schemas import DistortionModel, Rig, SensorSpec
 
 
 def _variant(sensor: SensorSpec, model: DistortionModel, coeffs: list[float]) -> SensorSpec:

@@ -8,11 +8,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from capture import CaptureError, FaultSpec, Scene, make_trajectory, render_frame, simulate
-from capture.trajectory import Trajectory, union_volume_samples, whole_ball_visible
-from replay.cli import main
-from replay.evaluate import ground_truth_of
-from schemas import Rig, decode_image, open_log, parse_rig, topics
+from ballcal.capture import CaptureError, FaultSpec, Scene, make_trajectory, render_frame, simulate
+from ballcal.capture.trajectory import Trajectory, union_volume_samples, whole_ball_visible
+from ballcal.replay.cli import main
+from ballcal.replay.evaluate import ground_truth_of
+from ballcal.schemas import Rig, decode_image, open_log, parse_rig, topics
 from tests.conftest import RIGS
 
 Z_M = 2.0  # the ball sits on the optical axis, 2 m away
@@ -252,7 +252,7 @@ def test_cli_rejects_depth_scale_on_a_colour_camera(
 
 @pytest.fixture(scope="module")
 def corridor() -> Rig:
-    from schemas import load_rig
+    from ballcal.schemas import load_rig
 
     return load_rig(RIGS / "corridor5.yaml")
 
@@ -262,8 +262,8 @@ def test_corridor_ends_never_see_the_ball_together(corridor: Rig) -> None:
     it whole; neighbours share a good part of their views."""
     import dataclasses
 
-    from capture.trajectory import visibility_matrix
-    from schemas.rig import BallSpec
+    from ballcal.capture.trajectory import visibility_matrix
+    from ballcal.schemas.rig import BallSpec
 
     small = dataclasses.replace(corridor, ball=BallSpec(radius_m=0.01))
     for rig in (corridor, small):

@@ -7,7 +7,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from capture import (
+from ballcal.capture import (
     CaptureError,
     FaultSpec,
     Scene,
@@ -16,8 +16,8 @@ from capture import (
     simulate,
     sphere_rim_points,
 )
-from replay.cli import main
-from schemas import Rig, decode_image, open_log, pose_of, topics
+from ballcal.replay.cli import main
+from ballcal.schemas import Rig, decode_image, open_log, pose_of, topics
 
 
 def _messages(path: Path) -> list[tuple[str, int, int, bytes]]:
@@ -30,7 +30,7 @@ def _messages(path: Path) -> list[tuple[str, int, int, bytes]]:
 
 @pytest.fixture(scope="module")
 def sim_log(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, object]:
-    from schemas import load_rig
+    from ballcal.schemas import load_rig
     from tests.conftest import RIGS
 
     rig = load_rig(RIGS / "lab4.yaml")
@@ -276,7 +276,7 @@ def test_cli_simulate(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> Non
 
 @pytest.mark.parametrize("preset", ["atlascar2", "ring8"])
 def test_other_presets_simulate(preset: str, tmp_path: Path) -> None:
-    from schemas import load_rig
+    from ballcal.schemas import load_rig
     from tests.conftest import RIGS
 
     rig = load_rig(RIGS / f"{preset}.yaml")

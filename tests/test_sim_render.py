@@ -17,8 +17,8 @@ import dataclasses
 import numpy as np
 import pytest
 
-from capture import Scene, ball_layer, depth_noise_std_m, render_frame, sphere_rim_points
-from schemas import DistortionModel, Rig, SensorSpec
+from ballcal.capture import Scene, ball_layer, depth_noise_std_m, render_frame, sphere_rim_points
+from ballcal.schemas import DistortionModel, Rig, SensorSpec
 
 
 def _pinhole(sensor: SensorSpec) -> SensorSpec:
@@ -316,7 +316,7 @@ def test_lighting_gain_scales_the_image(lab_rig: Rig) -> None:
 def test_occluder_hides_part_of_the_ball_and_distractors_are_other_balls(lab_rig: Rig) -> None:
     import cv2
 
-    from capture import BoxProp
+    from ballcal.capture import BoxProp
 
     sensor = _pinhole(lab_rig.sensor("rgb"))
     c_ref = np.array([0.0, 0.0, 2.6])

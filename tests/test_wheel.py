@@ -68,7 +68,7 @@ def wheel_file(tmp_path_factory: pytest.TempPathFactory) -> Path:
         REPO,
         src,
         ignore=shutil.ignore_patterns(
-            ".git", ".venv", "build", "dist", "*.egg-info", "__pycache__", ".*_cache",
+            ".git", ".venv", ".typecheck", "build", "dist", "*.egg-info", "__pycache__", ".*_cache",
             "tests", "bench", "demo_out", "*.rrd", "*.mcap", "*.partial",
         ),
     )  # fmt: skip
@@ -85,17 +85,19 @@ def wheel_file(tmp_path_factory: pytest.TempPathFactory) -> Path:
 def test_wheel_contents(wheel_file: Path) -> None:
     names = set(zipfile.ZipFile(wheel_file).namelist())
     modules = {
-        p.relative_to(REPO).as_posix()
+        "ballcal/" + p.relative_to(REPO).as_posix()
         for pkg in PACKAGES
         for p in (REPO / pkg).rglob("*.py")
         if "__pycache__" not in p.parts
     }
     assert modules - names == set(), "modules missing: list their package in pyproject"
-    rigs = {f"replay/rigs/{p.name}" for p in (REPO / "rigs").glob("*.yaml")}
+    rigs = {f"ballcal/replay/rigs/{p.name}" for p in (REPO / "rigs").glob("*.yaml")}
     assert rigs and rigs <= names
-    assert {"detect/models/ballnet.onnx", "schemas/proto/ballcal.proto"} <= names
+    assert {"ballcal/detect/models/ballnet.onnx", "ballcal/schemas/proto/ballcal.proto"} <= names
     tops = {n.split("/")[0] for n in names}
-    assert all(t in PACKAGES or t.endswith(".dist-info") for t in tops), tops  # no rigs/, tests/
+    assert all(t == "ballcal" or t.endswith(".dist-info") for t in tops), tops  # one namespace
+    subs = {n.split("/")[1] for n in names if n.startswith("ballcal/")}
+    assert subs == set(PACKAGES), subs  # no rigs/, tests/ beside the packages
     meta = zipfile.ZipFile(wheel_file).read(
         next(n for n in names if n.endswith(".dist-info/METADATA"))
     )
@@ -126,12 +128,12 @@ def test_installed_wheel_runs_outside_repo(wheel_file: Path, tmp_path: Path) -> 
     elsewhere.mkdir()
     where = _run(
         [str(py), "-c",
-         "import replay.presets as p, detect; print(p.RIGS_DIR);"
+         "import ballcal.replay.presets as p; from ballcal import detect; print(p.RIGS_DIR);"
          "print(detect.default_model_path()); print(' '.join(p.preset_names()))"],
         cwd=elsewhere,
     ).stdout.split("\n")  # fmt: skip
-    assert Path(where[0]) == site / "replay" / "rigs"
-    assert Path(where[1]) == site / "detect" / "models" / "ballnet.onnx"
+    assert Path(where[0]) == site / "ballcal" / "replay" / "rigs"
+    assert Path(where[1]) == site / "ballcal" / "detect" / "models" / "ballnet.onnx"
     assert "lab4" in where[2].split()
 
     ballcal = str(bindir / "ballcal")

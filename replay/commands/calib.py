@@ -9,9 +9,9 @@ import time
 from pathlib import Path
 from typing import Any
 
-from replay.cli import EXIT_OK
-from replay.errors import ReplayError
-from replay.paths import non_negative_float, non_negative_int, positive_int
+from ballcal.replay.cli import EXIT_OK
+from ballcal.replay.errors import ReplayError
+from ballcal.replay.paths import non_negative_float, non_negative_int, positive_int
 
 ENUMERATION_CHECK_LIMIT = 200_000
 """``ballcal paths`` counts by enumerating one target when Q_N is at most this."""
@@ -20,7 +20,7 @@ ENUMERATION_CHECK_LIMIT = 200_000
 def paths_row(n_sensors: int, max_length: int | None = None) -> dict[str, Any]:
     """Table 1 row for N: per-length counts (lengths 1…N−1, zero above ``max_length``),
     Q_N per sensor and the full total; counted by enumeration when small enough."""
-    from calibrate import enumerate_paths, paths_per_length, paths_per_sensor
+    from ballcal.calibrate import enumerate_paths, paths_per_length, paths_per_sensor
 
     if n_sensors < 3:
         raise ReplayError(f"paths: expected N >= 3 sensors (Table 1 starts at 3), got {n_sensors}")
@@ -70,13 +70,13 @@ def _paths(args: argparse.Namespace) -> int:
 
 
 def _calibrate(args: argparse.Namespace) -> int:
-    from calibrate import CalibrationError
-    from calibrate.output import calibration_document, report_table, tf2_commands
-    from replay.calibio import calibrate_with_rig
-    from replay.centres import calibration_message, load_centres
-    from replay.paths import check_output
-    from replay.progress import Progress
-    from schemas import open_log
+    from ballcal.calibrate import CalibrationError
+    from ballcal.calibrate.output import calibration_document, report_table, tf2_commands
+    from ballcal.replay.calibio import calibrate_with_rig
+    from ballcal.replay.centres import calibration_message, load_centres
+    from ballcal.replay.paths import check_output
+    from ballcal.replay.progress import Progress
+    from ballcal.schemas import open_log
 
     centres = Path(args.centres)
     if not centres.exists():
@@ -105,7 +105,7 @@ def _calibrate(args: argparse.Namespace) -> int:
     if as_json:
         text = json.dumps(doc, indent=2) + "\n"
     else:
-        from calibrate.output import to_yaml
+        from ballcal.calibrate.output import to_yaml
 
         text = to_yaml(result, source=str(centres))
     report_stream = sys.stderr if (args.output is None and args.json) else sys.stdout
@@ -130,7 +130,7 @@ def _calibrate(args: argparse.Namespace) -> int:
 
 
 def _write_text(path: Path, text: str) -> None:
-    from schemas.safeio import write_text_atomic
+    from ballcal.schemas.safeio import write_text_atomic
 
     try:
         write_text_atomic(path, text)
@@ -141,7 +141,7 @@ def _write_text(path: Path, text: str) -> None:
 def _write_calibration_log(
     path: Path, rig: Any, result: Any, centres: Path, calibration_message: Any
 ) -> None:
-    from schemas import LogWriter, Pose, frame_transforms, topics
+    from ballcal.schemas import LogWriter, Pose, frame_transforms, topics
 
     stamp_ns = time.time_ns()
     msg = calibration_message(result, source_log=str(centres), stamp_ns=stamp_ns)
@@ -161,7 +161,7 @@ def _write_calibration_log(
 
 def _radius_text(text: str) -> str:
     """``--radius``: 'rig', 'estimate' or a radius in metres (checked as ``detect`` does)."""
-    from replay.paths import parse_radius
+    from ballcal.replay.paths import parse_radius
 
     if text in ("rig", "estimate"):
         return text
@@ -177,9 +177,9 @@ def _length_weights(text: str) -> str | None:
 def add_calibration_options(p: argparse.ArgumentParser) -> None:
     """Calibration options shared by ``ballcal calibrate``, ``ballcal run`` and ``ballcal demo``;
     their defaults are ``calibrate.CalibrationOptions``'s."""
-    from calibrate import COMBINE_METHODS
-    from calibrate.options import DEFAULTS as D
-    from calibrate.options import METHODS, PAIRWISE_MODES
+    from ballcal.calibrate import COMBINE_METHODS
+    from ballcal.calibrate.options import DEFAULTS as D
+    from ballcal.calibrate.options import METHODS, PAIRWISE_MODES
 
     p.add_argument(
         "--method",

@@ -7,8 +7,8 @@ import sys
 import time
 from typing import Any, TextIO
 
-from replay.cli import EXIT_OK
-from replay.paths import (
+from ballcal.replay.cli import EXIT_OK
+from ballcal.replay.paths import (
     finite_float,
     jpeg_quality,
     non_negative_float,
@@ -57,9 +57,9 @@ class ProgressLine:
 
 
 def _simulate(args: argparse.Namespace) -> int:
-    from capture import FaultSpec, simulate
-    from replay.presets import resolve_rig
-    from schemas import load_rig
+    from ballcal.capture import FaultSpec, simulate
+    from ballcal.replay.presets import resolve_rig
+    from ballcal.schemas import load_rig
 
     rig = load_rig(resolve_rig(args.rig))
     faults = FaultSpec.parse(args.faults) if args.faults else None
@@ -89,9 +89,9 @@ def _simulate(args: argparse.Namespace) -> int:
 
 
 def _capture(args: argparse.Namespace) -> int:
-    from capture import make_sources, record
-    from replay.presets import resolve_rig
-    from schemas import load_rig
+    from ballcal.capture import make_sources, record
+    from ballcal.replay.presets import resolve_rig
+    from ballcal.schemas import load_rig
 
     rig = load_rig(resolve_rig(args.rig))
     sources = make_sources(rig, realtime=args.realtime, seed=args.seed, sim_frames=args.frames)
@@ -127,9 +127,9 @@ def _capture(args: argparse.Namespace) -> int:
 
 
 def _import(args: argparse.Namespace) -> int:
-    from capture import CaptureError, import_ros2_bag
-    from replay.presets import resolve_rig
-    from schemas import load_rig
+    from ballcal.capture import CaptureError, import_ros2_bag
+    from ballcal.replay.presets import resolve_rig
+    from ballcal.schemas import load_rig
 
     rig = load_rig(resolve_rig(args.rig))
     mapping: dict[str, str] = {}

@@ -10,18 +10,18 @@ import time
 from pathlib import Path
 from typing import Any
 
-from replay.cli import EXIT_OK
-from replay.paths import positive_int
+from ballcal.replay.cli import EXIT_OK
+from ballcal.replay.paths import positive_int
 
 
 def _demo(args: argparse.Namespace) -> int:
-    from capture import simulate
-    from replay.commands.pipeline_cmds import METHOD_ORDER, errors_json, options_from_args
-    from replay.evaluate import evaluate_methods, format_table, ground_truth_poses
-    from replay.pipeline import run_pipeline
-    from replay.presets import resolve_rig
-    from replay.progress import Progress
-    from schemas import load_rig
+    from ballcal.capture import simulate
+    from ballcal.replay.commands.pipeline_cmds import METHOD_ORDER, errors_json, options_from_args
+    from ballcal.replay.evaluate import evaluate_methods, format_table, ground_truth_poses
+    from ballcal.replay.pipeline import run_pipeline
+    from ballcal.replay.presets import resolve_rig
+    from ballcal.replay.progress import Progress
+    from ballcal.schemas import load_rig
 
     rig_path = resolve_rig(args.rig)
     rig = load_rig(rig_path)
@@ -48,7 +48,7 @@ def _demo(args: argparse.Namespace) -> int:
         rrd = Path(args.rrd)
         t0 = time.monotonic()
         if not args.no_rrd:
-            from replay.commands.pipeline_cmds import _write_rrd
+            from ballcal.replay.commands.pipeline_cmds import _write_rrd
 
             _write_rrd(rrd, result)
         timings["rrd_s"] = time.monotonic() - t0
@@ -83,7 +83,7 @@ def _demo(args: argparse.Namespace) -> int:
 
 def register(sub: Any) -> None:
     """Add ``demo``."""
-    from replay.commands.pipeline_cmds import add_pipeline_options
+    from ballcal.replay.commands.pipeline_cmds import add_pipeline_options
 
     p = sub.add_parser(
         "demo",

@@ -8,8 +8,8 @@ import sys
 import time
 from typing import Any
 
-from replay.cli import EXIT_OK
-from replay.paths import positive_int
+from ballcal.replay.cli import EXIT_OK
+from ballcal.replay.paths import positive_int
 
 
 class _Progress:
@@ -47,10 +47,10 @@ class _Progress:
 
 
 def _detect(args: argparse.Namespace) -> int:
-    from detect import detect_log, load_detect_config
-    from replay.errors import ReplayError
-    from replay.paths import check_output, parse_radius
-    from schemas import open_log
+    from ballcal.detect import detect_log, load_detect_config
+    from ballcal.replay.errors import ReplayError
+    from ballcal.replay.paths import check_output, parse_radius
+    from ballcal.schemas import open_log
 
     radius_m = parse_radius(args.radius)
     config = None if args.detect_config is None else load_detect_config(args.detect_config)

@@ -6,11 +6,11 @@ import argparse
 import json
 from typing import Any
 
-from replay.cli import EXIT_OK
+from ballcal.replay.cli import EXIT_OK
 
 
 def _info(args: argparse.Namespace) -> int:
-    from schemas import open_log
+    from ballcal.schemas import open_log
 
     log = open_log(args.log)
     topics = log.topics()
@@ -54,7 +54,7 @@ def _info(args: argparse.Namespace) -> int:
 
 
 def _recover(args: argparse.Namespace) -> int:
-    from schemas import salvage_log
+    from ballcal.schemas import salvage_log
 
     report = salvage_log(args.log, args.output)
     print(
@@ -66,7 +66,7 @@ def _recover(args: argparse.Namespace) -> int:
 
 
 def _check_rig(args: argparse.Namespace) -> int:
-    from schemas import load_rig
+    from ballcal.schemas import load_rig
 
     rig = load_rig(args.rig)
     print(

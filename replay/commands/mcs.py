@@ -27,8 +27,8 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
-from replay.cli import EXIT_OK
-from replay.errors import ReplayError
+from ballcal.replay.cli import EXIT_OK
+from ballcal.replay.errors import ReplayError
 
 Array = npt.NDArray[np.float64]
 
@@ -141,8 +141,8 @@ def load_pose_file(path: str | Path) -> tuple[list[str | None], Array]:
 
 def poses_from_rig(path: str | Path) -> tuple[list[str], Array]:
     """Names (reference first) and (N−1, 6) poses of the rig's non-reference sensors."""
-    from calibrate.transforms import to_xyz_rpy
-    from schemas.rig import load_rig
+    from ballcal.calibrate.transforms import to_xyz_rpy
+    from ballcal.schemas.rig import load_rig
 
     rig = load_rig(path)
     names = [rig.reference]
@@ -205,7 +205,7 @@ def _scale(var: int) -> float:
 
 
 def _print(result: Any, names: Sequence[str], detail: float, show: Sequence[str]) -> None:
-    from calibrate.mcs import VARIABLES, relative_deviation_pct
+    from ballcal.calibrate.mcs import VARIABLES, relative_deviation_pct
 
     unit = ["°", "°", "°", "m", "m", "m"]
     paths = [" ".join(names[i] if i < len(names) else str(i) for i in p) for p in result.paths]
@@ -274,7 +274,7 @@ def _print(result: Any, names: Sequence[str], detail: float, show: Sequence[str]
 
 
 def _write_csv(path: str, result: Any) -> None:
-    from calibrate.mcs import UNITS, VARIABLES
+    from ballcal.calibrate.mcs import UNITS, VARIABLES
 
     k = len(result.paths)
     header = ["pdf", "sigma_rad", "sigma_m", "variable", "unit", "truth"]
@@ -308,7 +308,7 @@ def _write_csv(path: str, result: Any) -> None:
 
 
 def _mcs(args: argparse.Namespace) -> int:
-    from calibrate.mcs import (
+    from ballcal.calibrate.mcs import (
         ATLASCAR2_TZ3_EQ17_M,
         PAPER_SIGMAS,
         VARIABLES,
@@ -316,8 +316,8 @@ def _mcs(args: argparse.Namespace) -> int:
         row_to_dict,
         run_mcs,
     )
-    from calibrate.paths import select_paths
-    from replay.paths import check_output
+    from ballcal.calibrate.paths import select_paths
+    from ballcal.replay.paths import check_output
 
     for option, out in (
         ("--json", args.json),
@@ -383,7 +383,7 @@ def _mcs(args: argparse.Namespace) -> int:
         print(f"wrote {args.csv}")
     image = None
     if args.png is not None or args.rrd is not None:
-        from calibrate.mcs_plot import figure7
+        from ballcal.calibrate.mcs_plot import figure7
 
         image = figure7(result, args.show.split(","))
     if args.png is not None and image is not None:
@@ -393,7 +393,7 @@ def _mcs(args: argparse.Namespace) -> int:
             raise ReplayError(f"{args.png}: cannot write PNG (check the folder and extension)")
         print(f"wrote {args.png}")
     if args.rrd is not None:
-        from calibrate.mcs_plot import log_rerun
+        from ballcal.calibrate.mcs_plot import log_rerun
 
         log_rerun(result, args.rrd, image_bgr=image)
         print(f"wrote {args.rrd}")

@@ -8,8 +8,8 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from replay.cli import EXIT_OK
-from replay.paths import positive_int
+from ballcal.replay.cli import EXIT_OK
+from ballcal.replay.paths import positive_int
 
 METHOD_ORDER = ["spw", "mpw", "mpw-refine", "joint"]
 
@@ -32,7 +32,7 @@ def add_pipeline_options(p: argparse.ArgumentParser) -> None:
         type=Path,
         help="YAML mapping of detection options to values (docs/detection.md)",
     )
-    from replay.commands.calib import add_calibration_options
+    from ballcal.replay.commands.calib import add_calibration_options
 
     add_calibration_options(p)
     p.add_argument("--quiet", action="store_true", help="no progress bars")
@@ -41,9 +41,9 @@ def add_pipeline_options(p: argparse.ArgumentParser) -> None:
 
 def options_from_args(args: argparse.Namespace, out_dir: Path | None) -> Any:
     """``RunOptions`` from parsed arguments."""
-    from replay.commands.calib import calibration_kwargs
-    from replay.paths import parse_radius
-    from replay.pipeline import RunOptions
+    from ballcal.replay.commands.calib import calibration_kwargs
+    from ballcal.replay.paths import parse_radius
+    from ballcal.replay.pipeline import RunOptions
 
     kwargs = calibration_kwargs(args)
     # --radius M: detect with M (the centres log then records it, and calibration takes
@@ -54,7 +54,7 @@ def options_from_args(args: argparse.Namespace, out_dir: Path | None) -> Any:
         kwargs["radius"] = "rig"
     detect_config = None
     if getattr(args, "detect_config", None) is not None:
-        from detect import load_detect_config
+        from ballcal.detect import load_detect_config
 
         detect_config = load_detect_config(args.detect_config)
     return RunOptions(
@@ -85,8 +85,8 @@ def errors_json(errors: Any) -> list[dict[str, Any]]:
 
 
 def _run(args: argparse.Namespace) -> int:
-    from replay.paths import check_output
-    from replay.pipeline import run_pipeline
+    from ballcal.replay.paths import check_output
+    from ballcal.replay.pipeline import run_pipeline
 
     if args.rrd is not None:
         check_output(args.rrd, args.log, option="--rrd")
@@ -156,9 +156,9 @@ def calibration_summary(doc: dict[str, Any], *, quiet: bool = False) -> list[str
 
 
 def _write_rrd(rrd: Path, result: Any) -> None:
-    from replay.review import write_review
-    from replay.reviewdata import review_from_result
-    from schemas import open_log
+    from ballcal.replay.review import write_review
+    from ballcal.replay.reviewdata import review_from_result
+    from ballcal.schemas import open_log
 
     rig = open_log(result.centres).require_rig()
     write_review(
@@ -171,9 +171,9 @@ def _write_rrd(rrd: Path, result: Any) -> None:
 
 
 def _evaluate(args: argparse.Namespace) -> int:
-    from replay.calibio import load_calibration
-    from replay.errors import ReplayError
-    from replay.evaluate import evaluate_methods, format_table, ground_truth_of, relative_to
+    from ballcal.replay.calibio import load_calibration
+    from ballcal.replay.errors import ReplayError
+    from ballcal.replay.evaluate import evaluate_methods, format_table, ground_truth_of, relative_to
 
     reference, estimates = load_calibration(Path(args.calib))
     gt = ground_truth_of(Path(args.log))

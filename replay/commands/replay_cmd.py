@@ -21,9 +21,9 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from replay.cli import EXIT_OK
-from replay.errors import ReplayError
-from schemas.rig import Rig
+from ballcal.replay.cli import EXIT_OK
+from ballcal.replay.errors import ReplayError
+from ballcal.schemas.rig import Rig
 
 Poses = dict[str, NDArray[np.float64]]
 
@@ -202,7 +202,7 @@ def load_calibration_file(path: Path, rig: Rig) -> LoadedCalibration:
 
 
 def _calibration_from_log(path: Path, rig: Rig) -> LoadedCalibration | None:
-    from schemas import open_log, topics
+    from ballcal.schemas import open_log, topics
 
     log = open_log(path)
     if topics.CALIBRATION not in log.topics():
@@ -225,8 +225,8 @@ def _calibration_from_log(path: Path, rig: Rig) -> LoadedCalibration | None:
 
 
 def _ground_truth(path: Path, rig: Rig) -> Poses | None:
-    from schemas import open_log, topics
-    from schemas.messages import pose_of
+    from ballcal.schemas import open_log, topics
+    from ballcal.schemas.messages import pose_of
 
     log = open_log(path)
     if topics.GROUND_TRUTH_TF not in log.topics():
@@ -249,8 +249,8 @@ def _nominal(rig: Rig) -> Poses:
 
 def _check_centres_match(centres_log: Path, log_path: Path, rig: Rig) -> None:
     """A ``--centres`` log must be a centres log made from ``log_path`` for this rig."""
-    from schemas import open_log
-    from schemas.topics import LOG_METADATA
+    from ballcal.schemas import open_log
+    from ballcal.schemas.topics import LOG_METADATA
 
     clog = open_log(centres_log)
     if clog.kind != "centres":
@@ -272,12 +272,12 @@ def _check_centres_match(centres_log: Path, log_path: Path, rig: Rig) -> None:
 
 
 def _replay(args: argparse.Namespace) -> int:
-    from replay.paths import check_output
-    from replay.review import (
+    from ballcal.replay.paths import check_output
+    from ballcal.replay.review import (
         ReviewData,
         write_review,
     )
-    from schemas import load_rig, open_log, topics
+    from ballcal.schemas import load_rig, open_log, topics
 
     log_path = Path(args.log)
     if not log_path.is_file():
@@ -358,7 +358,7 @@ def _view(
     """``--spawn`` / ``--serve-web``: stream to a viewer instead of a file."""
     import rerun as rr
 
-    from replay.review import default_blueprint, open_recording, stream_review
+    from ballcal.replay.review import default_blueprint, open_recording, stream_review
 
     rec = open_recording()
     blueprint = default_blueprint(rig)
