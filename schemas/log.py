@@ -526,8 +526,10 @@ def _stream(body: bytes) -> Any:
 
 
 def _salvage_records(path: Path, report: RecoveryReport | None) -> Iterator[Any]:
-    """Every complete record of a possibly truncated file, in file order."""
-    from mcap.records import Chunk, Footer
+    """Every complete record of the data section of a possibly truncated file, in file
+    order. The summary section (which repeats the schemas and channels) is read up to
+    the footer but not yielded; a file that ends with its footer and magic is whole."""
+    from mcap.records import Chunk, DataEnd, Footer
     from mcap.stream_reader import StreamReader, breakup_chunk
 
     size = path.stat().st_size
@@ -535,6 +537,7 @@ def _salvage_records(path: Path, report: RecoveryReport | None) -> Iterator[Any]
         reader = StreamReader(f, emit_chunks=True, validate_crcs=True)
         good_end = 0
         count = 0
+        in_summary = False
         it = reader.records
         while True:
             try:
@@ -542,6 +545,10 @@ def _salvage_records(path: Path, report: RecoveryReport | None) -> Iterator[Any]
             except StopIteration:
                 break
             except Exception as exc:
+                if in_summary:  # every message is in: only the summary was cut
+                    if report is not None:
+                        report.reason = f"summary section cut ({type(exc).__name__})"
+                    break
                 if report is not None:
                     report.reason = f"{type(exc).__name__} at byte {good_end}"
                 # Try the complete messages of a cut chunk.
@@ -571,7 +578,16 @@ def _salvage_records(path: Path, report: RecoveryReport | None) -> Iterator[Any]
                     yield r
             elif isinstance(rec, Footer):
                 good_end = f.tell()
+                f.seek(0, os.SEEK_END)
+                if size - good_end == len(MCAP_MAGIC):  # the trailing magic: a whole file
+                    f.seek(good_end)
+                    if f.read(len(MCAP_MAGIC)) == MCAP_MAGIC:
+                        good_end = size
                 break
+            elif isinstance(rec, DataEnd):
+                in_summary = True
+            elif in_summary:
+                pass  # summary records repeat the data section's schemas and channels
             else:
                 if type(rec).__name__ == "Message":
                     count += 1
@@ -631,6 +647,18 @@ def _scan_recovered(path: Path) -> LogReader:
     return log
 
 
+MCAP_MAGIC = b"\x89MCAP0\r\n"
+"""The 8 bytes every MCAP file starts (and, when complete, ends) with."""
+
+
+def _check_magic(p: Path) -> None:
+    """A ``SchemaError`` naming ``p`` unless it starts with the MCAP magic."""
+    with open(p, "rb") as f:
+        magic = f.read(len(MCAP_MAGIC))
+    if magic != MCAP_MAGIC:
+        raise SchemaError(f"{p}: not an MCAP file (bad magic bytes {magic[:8]!r})")
+
+
 def open_log(path: str | Path) -> LogReader:
     """Open a ballcal MCAP log for reading.
 
@@ -643,10 +671,7 @@ def open_log(path: str | Path) -> LogReader:
         if p.exists():
             raise SchemaError(f"{p}: not a log file (a directory, device or FIFO)")
         raise SchemaError(f"{p}: log file not found")
-    with open(p, "rb") as f:
-        magic = f.read(8)
-    if magic != b"\x89MCAP0\r\n":
-        raise SchemaError(f"{p}: not an MCAP file (bad magic bytes {magic[:8]!r})")
+    _check_magic(p)
     try:
         return _scan(p)
     except Exception:
@@ -664,6 +689,7 @@ def salvage_log(src: str | Path, dst: str | Path) -> RecoveryReport:
         raise SchemaError(f"{src_p}: log file not found")
     if dst_p.exists() and os.path.samefile(src_p, dst_p):
         raise SchemaError(f"{dst_p}: the output is the input log; give another output path")
+    _check_magic(src_p)  # before anything is written
     report = RecoveryReport(file_bytes=0, recovered_bytes=0)
     schema_map: dict[int, int] = {}
     channel_map: dict[int, int] = {}
@@ -677,9 +703,10 @@ def salvage_log(src: str | Path, dst: str | Path) -> RecoveryReport:
             writer.start(profile="", library="ballcal salvage")
             for rec in _salvage_records(src_p, report):
                 kind = type(rec).__name__
-                if kind == "Schema":
+                # A writer may repeat a schema or channel (e.g. in every chunk): one each.
+                if kind == "Schema" and rec.id not in schema_map:
                     schema_map[rec.id] = writer.register_schema(rec.name, rec.encoding, rec.data)
-                elif kind == "Channel":
+                elif kind == "Channel" and rec.id not in channel_map:
                     channel_map[rec.id] = writer.register_channel(
                         rec.topic,
                         rec.message_encoding,

@@ -3,10 +3,10 @@
 from __future__ import annotations
 
 import argparse
-import json
 from typing import Any
 
 from ballcal.replay.cli import EXIT_OK
+from ballcal.replay.cliopts import add_json, json_to_stdout, write_json
 
 
 def _info(args: argparse.Namespace) -> int:
@@ -34,9 +34,10 @@ def _info(args: argparse.Namespace) -> int:
             "lost_bytes": log.recovery.lost_bytes,
             "messages_recovered": log.recovery.messages_recovered,
         }
-    if args.json:
-        print(json.dumps(report, indent=2))
-        return EXIT_OK
+    if args.json is not None:
+        write_json(args.json, report)
+        if json_to_stdout(args.json):
+            return EXIT_OK
     print(f"log:   {log.path} ({log.kind or 'unknown kind'})")
     if log.recovery is not None:
         print(f"WARNING {log.recovery.describe(log.path)}")
@@ -57,6 +58,12 @@ def _recover(args: argparse.Namespace) -> int:
     from ballcal.schemas import salvage_log
 
     report = salvage_log(args.log, args.output)
+    if report.lost_bytes == 0 and not report.reason:
+        print(
+            f"wrote {args.output}: {args.log} is complete (nothing lost); "
+            f"copied {report.messages_recovered} messages"
+        )
+        return EXIT_OK
     print(
         f"wrote {args.output}: {report.messages_recovered} messages recovered, "
         f"{report.lost_bytes} of {report.file_bytes} bytes lost"
@@ -99,7 +106,7 @@ def register(sub: Any) -> None:
         "read in recovery mode and the loss is reported.",
     )
     p.add_argument("log", help="MCAP log")
-    p.add_argument("--json", action="store_true", help="print a JSON report")
+    add_json(p, "the report (path, kind, rig, topics with message counts, recovery)")
     p.set_defaults(handler=_info)
 
     p = sub.add_parser(
@@ -108,8 +115,8 @@ def register(sub: Any) -> None:
         description="Re-write every complete message of a log cut short by a "
         "crash or power loss into a new, indexed MCAP file.",
     )
-    p.add_argument("log", help="truncated MCAP log")
-    p.add_argument("-o", "--output", required=True, help="output MCAP path")
+    p.add_argument("log", help="MCAP log, truncated or not (a complete log is copied as is)")
+    p.add_argument("-o", "--output", required=True, help="output MCAP path (never the input)")
     p.set_defaults(handler=_recover)
 
     p = sub.add_parser(
