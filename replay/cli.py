@@ -65,6 +65,10 @@ def build_parser() -> argparse.ArgumentParser:
             continue
         module = importlib.import_module(f"ballcal.replay.commands.{info.name}")
         module.register(sub)
+    from ballcal.replay.cliopts import DefaultsFormatter
+
+    for command_parser in sub.choices.values():  # every option shows its default
+        command_parser.formatter_class = DefaultsFormatter
     rank = {name: i for i, name in enumerate(COMMAND_ORDER)}
     sub._choices_actions.sort(key=lambda a: rank.get(a.dest, len(rank)))
     return parser

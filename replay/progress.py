@@ -1,17 +1,33 @@
-"""A small progress bar on stderr: done/total, rate, ETA. Silent when ``quiet``."""
+"""Progress on stderr for the long stages, through ``tqdm``.
+
+On a terminal a ``tqdm`` bar redraws in place (done/total, rate, ETA). On anything
+else (a pipe, a log file, a test's captured stream) nothing is redrawn and no
+carriage return is written: :meth:`Progress.close` prints one plain summary line
+(``detect: 300/300 frames in 4.2 s (71.4 frames/s)``). ``quiet`` prints nothing.
+"""
 
 from __future__ import annotations
 
 import sys
 import time
-from typing import TextIO
+from types import TracebackType
+from typing import Any, TextIO
+
+
+def is_terminal(stream: Any) -> bool:
+    """True when ``stream`` is an interactive terminal (``isatty()``)."""
+    try:
+        return bool(stream.isatty())
+    except (AttributeError, ValueError):  # no isatty, or a closed stream
+        return False
 
 
 class Progress:
-    """Call ``update(done, total)`` as work advances; ``close()`` prints the final line.
+    """Call ``update(done, total)`` (or the object itself) as work advances, ``status(text)``
+    for a free-form status (e.g. capture's per-sensor rates), ``close()`` at the end.
 
-    Redraws at most every ``interval_s`` seconds. On a non-terminal stream it
-    prints one line per redraw instead of rewriting the line.
+    ``unit`` names what is counted (``frames``, ``messages``). Use as a context manager
+    or call :meth:`close`; closing twice is harmless.
     """
 
     def __init__(
@@ -21,57 +37,82 @@ class Progress:
         quiet: bool = False,
         stream: TextIO | None = None,
         unit: str = "frames",
-        interval_s: float = 0.5,
+        total: int | None = None,
     ) -> None:
         self.label = label
         self.quiet = quiet
         self.stream = stream if stream is not None else sys.stderr
         self.unit = unit
-        self.interval_s = interval_s
+        self.done = 0
+        self.total = total
+        self.text = ""
         self._start = time.monotonic()
-        self._last = 0.0
-        self._done = 0
-        self._total: int | None = None
-        self._tty = bool(getattr(self.stream, "isatty", lambda: False)())
+        self._closed = False
+        self._bar: Any = None
+        if not quiet and is_terminal(self.stream):
+            from tqdm import tqdm
+
+            self._bar = tqdm(
+                total=total,
+                desc=label,
+                unit=f" {unit}",
+                file=self.stream,
+                mininterval=0.25,
+                dynamic_ncols=True,
+                leave=True,
+            )
 
     def __call__(self, done: int, total: int | None = None) -> None:
         self.update(done, total)
 
     def update(self, done: int, total: int | None = None) -> None:
-        """Record progress; redraw if the interval has passed."""
-        self._done = done
-        if total is not None:
-            self._total = total
-        now = time.monotonic()
-        if not self.quiet and now - self._last >= self.interval_s:
-            self._last = now
-            self._draw(final=False)
+        """Record that ``done`` of ``total`` (None: unknown or unchanged) units are finished."""
+        if total is not None and total != self.total:
+            self.total = total
+            if self._bar is not None:
+                self._bar.total = total
+                self._bar.refresh()
+        step = done - self.done
+        self.done = done
+        if self._bar is not None and step:
+            self._bar.update(step)
+
+    def status(self, text: str) -> None:
+        """Show ``text`` after the counts (terminal) or in the final line (otherwise)."""
+        self.text = text.strip()
+        if self._bar is not None:
+            self._bar.set_postfix_str(self.text)
 
     def line(self) -> str:
-        """The current status line."""
+        """The plain summary line written by :meth:`close` off a terminal."""
         elapsed = max(time.monotonic() - self._start, 1e-9)
-        rate = self._done / elapsed
-        if self._total:
-            frac = min(self._done / self._total, 1.0)
-            width = 24
-            bar = "#" * int(frac * width) + "-" * (width - int(frac * width))
-            eta = (self._total - self._done) / rate if rate > 0 else float("inf")
-            eta_s = f"ETA {eta:4.0f}s" if eta != float("inf") else "ETA   ?s"
-            return (
-                f"{self.label}: [{bar}] {self._done}/{self._total} {self.unit} "
-                f"{rate:6.1f}/s {eta_s}"
-            )
-        return f"{self.label}: {self._done} {self.unit} {rate:6.1f}/s {elapsed:5.1f}s"
+        count = f"{self.done}/{self.total}" if self.total else f"{self.done}"
+        text = (
+            f"{self.label}: {count} {self.unit} in {elapsed:.1f} s "
+            f"({self.done / elapsed:.1f} {self.unit}/s)"
+        )
+        return f"{text}; {self.text}" if self.text else text
 
-    def _draw(self, *, final: bool) -> None:
-        text = self.line()
-        if self._tty:
-            self.stream.write("\r" + text + ("\n" if final else ""))
-        else:
-            self.stream.write(text + "\n")
-        self.stream.flush()
+    def close(self, *, ok: bool = True) -> None:
+        """Finish the bar (terminal) or print :meth:`line` (otherwise); nothing when quiet.
+        ``ok=False`` (the work failed; the context manager's exit on an exception): no
+        summary line, so that the error stays the only line."""
+        if self._closed:
+            return
+        self._closed = True
+        if self._bar is not None:
+            self._bar.close()
+        elif not self.quiet and ok:
+            self.stream.write(self.line() + "\n")
+            self.stream.flush()
 
-    def close(self) -> None:
-        """Print the final line (unless quiet)."""
-        if not self.quiet:
-            self._draw(final=True)
+    def __enter__(self) -> Progress:
+        return self
+
+    def __exit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        tb: TracebackType | None,
+    ) -> None:
+        self.close(ok=exc_type is None)

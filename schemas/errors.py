@@ -15,3 +15,11 @@ class SchemaError(BallcalError):
     topic, and what was expected, e.g.
     ``rig.yaml: sensors[1].camera_matrix: expected a 3x3 matrix, got 2 rows``.
     """
+
+    key_path: str | None
+    """The rig key path the error is about (``sensors[1].camera_matrix``; ``""`` for the
+    whole document), where the validator knows it; None otherwise."""
+
+    def __init__(self, *args: object, key_path: str | None = None) -> None:
+        super().__init__(*args)
+        self.key_path = key_path

@@ -296,7 +296,7 @@ class _Where:
         msg = f"{where}: expected {expected}"
         if show_got:
             msg += f", got {_describe(got)}"
-        return SchemaError(msg)
+        return SchemaError(msg, key_path=self.path)
 
 
 def _describe(value: Any) -> str:
@@ -324,13 +324,15 @@ def _check_keys(
         if key not in allowed:
             raise SchemaError(
                 f"{where.child(str(key)).origin}: {where.child(str(key)).path}: unknown key; "
-                f"expected one of {', '.join(sorted(allowed))}"
+                f"expected one of {', '.join(sorted(allowed))}",
+                key_path=where.child(str(key)).path,
             )
     for key in required:
         if key not in node:
             raise SchemaError(
                 f"{where.origin}: {where.child(key).path}: missing required key"
-                + (f" (in {where.path})" if where.path else "")
+                + (f" (in {where.path})" if where.path else ""),
+                key_path=where.child(key).path,
             )
 
 
@@ -432,7 +434,8 @@ def _pose(node: Any, where: _Where) -> Pose:
     if len(given) != 1:
         raise SchemaError(
             f"{where.origin}: {where.path}: expected exactly one of rpy_deg, rpy_rad, quat_xyzw, "
-            f"got {', '.join(given) or 'none'}"
+            f"got {', '.join(given) or 'none'}",
+            key_path=where.path,
         )
     key = given[0]
     if key == "quat_xyzw":
@@ -453,7 +456,10 @@ def _pose(node: Any, where: _Where) -> Pose:
 def _source(node: Any, where: _Where) -> SourceSpec:
     m = _mapping(node, where)
     if "type" not in m:
-        raise SchemaError(f"{where.origin}: {where.child('type').path}: missing required key")
+        raise SchemaError(
+            f"{where.origin}: {where.child('type').path}: missing required key",
+            key_path=where.child("type").path,
+        )
     stype = _enum(SourceType, m["type"], where.child("type"))
     spec = _SOURCE_KEYS[stype]
     _check_keys(
@@ -577,14 +583,17 @@ def _sensor(node: Any, where: _Where, base_dir: Path | None, files_allowed: bool
         try:
             m.update(_camera_file(cam_path, cam_where))
         except SchemaError as exc:
-            raise SchemaError(f"{cam_where.origin}: {cam_where.path}: {exc}") from exc
+            raise SchemaError(
+                f"{cam_where.origin}: {cam_where.path}: {exc}", key_path=cam_where.path
+            ) from exc
     if modality.is_camera:
         for key in ("resolution", "camera_matrix"):
             if key not in m:
                 raise SchemaError(
                     f"{where.origin}: {where.child(key).path}: missing required key "
                     f"(a {modality.value} camera needs resolution and camera_matrix, "
-                    "inline or via camera_info_file)"
+                    "inline or via camera_info_file)",
+                    key_path=where.child(key).path,
                 )
     res_where = where.child("resolution")
     res = m.get("resolution", [1, 1])

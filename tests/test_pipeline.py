@@ -270,7 +270,7 @@ def test_outputs_never_overwrite_inputs(
     assert "that is an input of this command" in capsys.readouterr().err
     assert main(["recover", str(log), "-o", str(log)]) == 1
     assert main(["replay", str(log), "--rrd", str(log)]) == 1
-    assert main(["detect", str(log), "--rerun", str(log), "--quiet"]) == 1
+    assert main(["detect", str(log), "--rrd", str(log), "--quiet"]) == 1
     assert log.read_bytes() == before
 
 

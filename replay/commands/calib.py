@@ -10,6 +10,7 @@ from pathlib import Path
 from typing import Any
 
 from ballcal.replay.cli import EXIT_OK
+from ballcal.replay.cliopts import add_json, add_quiet, json_to_stdout, write_json
 from ballcal.replay.errors import ReplayError
 from ballcal.replay.paths import non_negative_float, non_negative_int, positive_int
 
@@ -49,13 +50,11 @@ def paths_row(n_sensors: int, max_length: int | None = None) -> dict[str, Any]:
 
 def _paths(args: argparse.Namespace) -> int:
     row = paths_row(args.n_sensors, args.max_length)
-    if args.json:
-        print(
-            json.dumps(
-                {k: row[k] for k in ("N", "per_length", "per_sensor", "full_total")},
-            )
-        )
-        return EXIT_OK
+    if args.json is not None:
+        doc = {k: row[k] for k in ("N", "per_length", "per_sensor", "full_total")}
+        write_json(args.json, doc, indent=None)
+        if json_to_stdout(args.json):
+            return EXIT_OK
     n = row["N"]
     widths = [max(len(f"{c:,}"), 3) for c in row["per_length"]]
     head = "  ".join(f"{r:>{w}}" for r, w in zip(range(1, n), widths, strict=True))
@@ -85,6 +84,8 @@ def _calibrate(args: argparse.Namespace) -> int:
         check_output(args.output, centres, option="-o")
     if args.log is not None:
         check_output(args.log, centres, args.output, option="--log")
+    if args.json is not None and not json_to_stdout(args.json):
+        check_output(args.json, centres, args.output, args.log, option="--json")
     quiet = args.quiet
     progress = Progress("read centres", quiet=quiet, unit="messages")
     load_warnings: list[str] = []
@@ -101,18 +102,16 @@ def _calibrate(args: argparse.Namespace) -> int:
         raise ReplayError(f"{centres}: {exc}") from exc
     elapsed_s = time.perf_counter() - t0
     doc = calibration_document(result, source=str(centres))
-    as_json = args.json or (args.output is not None and args.output.suffix == ".json")
-    if as_json:
-        text = json.dumps(doc, indent=2) + "\n"
-    else:
-        from ballcal.calibrate.output import to_yaml
-
-        text = to_yaml(result, source=str(centres))
-    report_stream = sys.stderr if (args.output is None and args.json) else sys.stdout
     if args.output is not None:
+        if args.output.suffix == ".json":
+            text = json.dumps(doc, indent=2) + "\n"
+        else:
+            from ballcal.calibrate.output import to_yaml
+
+            text = to_yaml(result, source=str(centres))
         _write_text(args.output, text)
-    elif args.json:
-        sys.stdout.write(text)
+    write_json(args.json, doc)
+    report_stream = sys.stderr if json_to_stdout(args.json) else sys.stdout
     if args.log is not None:
         _write_calibration_log(args.log, rig, result, centres, calibration_message)
     if not quiet:
@@ -210,7 +209,14 @@ def add_calibration_options(p: argparse.ArgumentParser) -> None:
         default=D.paths,
         help="all | max-length:L | length2 | longest | n-length3 | direct (default all)",
     )
-    p.add_argument("--combine", choices=list(COMBINE_METHODS), default=D.combine)
+    p.add_argument(
+        "--combine",
+        choices=list(COMBINE_METHODS),
+        default=D.combine,
+        help="MPW: how the estimates of the transformation paths are averaged (eq. 12-16): "
+        "svd (rotation nearest the weighted mean of the matrices), euler (mean of the "
+        "angles, wrapped at 180 deg) or quaternion (weighted quaternion mean)",
+    )
     p.add_argument(
         "--tolerance-ms",
         type=non_negative_float,
@@ -322,8 +328,10 @@ def register(sub: Any) -> None:
         ),
     )
     p.add_argument("n_sensors", type=int, metavar="N", help="number of sensors (>= 3)")
-    p.add_argument("--max-length", type=int, default=None, metavar="L", help="only paths <= L")
-    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.add_argument(
+        "--max-length", type=int, default=None, metavar="L", help="only paths of length <= L"
+    )
+    add_json(p, "the row (N, per_length, per_sensor, full_total)")
     p.set_defaults(handler=_paths)
 
     p = sub.add_parser(
@@ -340,10 +348,16 @@ def register(sub: Any) -> None:
         ),
     )
     p.add_argument("centres", help="centres log (MCAP, from `ballcal detect`)")
-    p.add_argument("-o", "--output", type=Path, default=None, help="write calib.yaml (or .json)")
-    p.add_argument("--json", action="store_true", help="JSON instead of YAML (stdout without -o)")
+    p.add_argument(
+        "-o",
+        "--output",
+        type=Path,
+        default=None,
+        help="write the calibration to this file: YAML, or JSON when it ends in .json",
+    )
+    add_json(p, "the calibration document (the JSON form of calib.yaml)")
     p.add_argument("--log", type=Path, default=None, help="also write a calibration MCAP log")
     p.add_argument("--reference", default=None, help="reference sensor (default: the rig's)")
     add_calibration_options(p)
-    p.add_argument("--quiet", action="store_true", help="no progress or report")
+    add_quiet(p)
     p.set_defaults(handler=_calibrate)

@@ -3,11 +3,10 @@
 from __future__ import annotations
 
 import argparse
-import sys
-import time
-from typing import Any, TextIO
+from typing import Any
 
 from ballcal.replay.cli import EXIT_OK
+from ballcal.replay.cliopts import add_quiet
 from ballcal.replay.paths import (
     finite_float,
     jpeg_quality,
@@ -15,45 +14,7 @@ from ballcal.replay.paths import (
     non_negative_int,
     positive_int,
 )
-
-
-class ProgressLine:
-    """A one-line progress indication on stderr: done/total, rate, ETA (``--quiet`` off)."""
-
-    def __init__(
-        self, label: str, unit: str = "frames", *, quiet: bool = False, stream: TextIO | None = None
-    ) -> None:
-        self.label = label
-        self.unit = unit
-        self.quiet = quiet
-        self.stream = stream or sys.stderr
-        self._t0 = time.monotonic()
-        self._last = 0.0
-        self._shown = False
-
-    def __call__(self, done: int, total: int) -> None:
-        if self.quiet:
-            return
-        now = time.monotonic()
-        if done < total and now - self._last < 0.25:
-            return
-        self._last = now
-        elapsed = max(now - self._t0, 1e-9)
-        rate = done / elapsed
-        eta = (total - done) / rate if rate > 0 else float("inf")
-        text = (
-            f"\r{self.label}: {done}/{total} {self.unit}, {rate:.0f} {self.unit}/s, "
-            f"ETA {eta:.0f} s   "
-        )
-        self.stream.write(text)
-        self.stream.flush()
-        self._shown = True
-
-    def close(self) -> None:
-        """End the line."""
-        if self._shown and not self.quiet:
-            self.stream.write("\n")
-            self.stream.flush()
+from ballcal.replay.progress import Progress
 
 
 def _simulate(args: argparse.Namespace) -> int:
@@ -63,8 +24,8 @@ def _simulate(args: argparse.Namespace) -> int:
 
     rig = load_rig(resolve_rig(args.rig))
     faults = FaultSpec.parse(args.faults) if args.faults else None
-    progress = ProgressLine("simulate", quiet=args.quiet)
-    try:
+    progress = Progress("simulate", quiet=args.quiet)
+    with progress:
         summary = simulate(
             rig,
             args.output,
@@ -81,8 +42,6 @@ def _simulate(args: argparse.Namespace) -> int:
             lighting=args.lighting,
             image_format=args.format,
         )
-    finally:
-        progress.close()
     if not args.quiet:
         print(summary.describe())
     return EXIT_OK
@@ -95,16 +54,13 @@ def _capture(args: argparse.Namespace) -> int:
 
     rig = load_rig(resolve_rig(args.rig))
     sources = make_sources(rig, realtime=args.realtime, seed=args.seed, sim_frames=args.frames)
-    shown = False
+    progress = Progress("capture", quiet=args.quiet, total=args.frames)
 
     def status(snap: Any) -> None:
-        nonlocal shown
-        if not args.quiet:
-            sys.stderr.write("\rcapture: " + snap.line() + "   ")
-            sys.stderr.flush()
-            shown = True
+        progress.update(max((s.written for s in snap.sensors.values()), default=0))
+        progress.status(snap.line())
 
-    try:
+    with progress:
         result = record(
             rig,
             args.output,
@@ -118,9 +74,6 @@ def _capture(args: argparse.Namespace) -> int:
             status=status,
             compression=args.compression,
         )
-    finally:
-        if shown:
-            sys.stderr.write("\n")
     if not args.quiet:
         print(result.describe())
     return EXIT_OK
@@ -138,8 +91,8 @@ def _import(args: argparse.Namespace) -> int:
             raise CaptureError(f"--topic {item!r}: expected SENSOR=/bag/topic")
         name, topic = item.split("=", 1)
         mapping[name.strip()] = topic.strip()
-    progress = ProgressLine("import", quiet=args.quiet)
-    try:
+    progress = Progress("import", quiet=args.quiet)
+    with progress:
         result = import_ros2_bag(
             args.bag,
             rig,
@@ -148,8 +101,6 @@ def _import(args: argparse.Namespace) -> int:
             image_format=args.format,
             progress=progress,
         )
-    finally:
-        progress.close()
     if not args.quiet:
         print(result.describe())
     return EXIT_OK
@@ -207,7 +158,7 @@ def register(sub: Any) -> None:
     p.add_argument(
         "--format", default="jpeg", choices=["jpeg", "png"], help="colour/mono/IR encoding"
     )
-    p.add_argument("-q", "--quiet", action="store_true", help="no progress or summary")
+    add_quiet(p, "no progress and no summary")
     p.set_defaults(handler=_simulate)
 
     p = sub.add_parser(
@@ -257,7 +208,7 @@ def register(sub: Any) -> None:
     )
     p.add_argument("--realtime", action="store_true", help="pace file sources at their frame rates")
     p.add_argument("--seed", type=int, default=0, help="seed of sim sources")
-    p.add_argument("-q", "--quiet", action="store_true", help="no status or summary")
+    add_quiet(p, "no live status and no summary")
     p.set_defaults(handler=_capture)
 
     p = sub.add_parser(
@@ -277,5 +228,5 @@ def register(sub: Any) -> None:
     p.add_argument(
         "--format", default="jpeg", choices=["jpeg", "png"], help="encoding of raw colour frames"
     )
-    p.add_argument("-q", "--quiet", action="store_true", help="no progress or summary")
+    add_quiet(p, "no progress and no summary")
     p.set_defaults(handler=_import)

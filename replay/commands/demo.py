@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 import tempfile
 import time
@@ -11,6 +10,7 @@ from pathlib import Path
 from typing import Any
 
 from ballcal.replay.cli import EXIT_OK
+from ballcal.replay.cliopts import add_rrd, json_to_stdout, write_json
 from ballcal.replay.paths import positive_int
 
 
@@ -25,7 +25,7 @@ def _demo(args: argparse.Namespace) -> int:
 
     rig_path = resolve_rig(args.rig)
     rig = load_rig(rig_path)
-    quiet = args.quiet or args.json
+    quiet = args.quiet or json_to_stdout(args.json)
     t_start = time.monotonic()
     timings: dict[str, float] = {}
     with tempfile.TemporaryDirectory(prefix="ballcal-demo-") as tmp:
@@ -54,7 +54,7 @@ def _demo(args: argparse.Namespace) -> int:
         timings["rrd_s"] = time.monotonic() - t0
     timings["total_s"] = time.monotonic() - t_start
     methods = [m for m in METHOD_ORDER if m in result.estimates]
-    if args.json:
+    if args.json is not None:
         doc = {
             "rig": rig.name,
             "reference": rig.reference,
@@ -64,8 +64,9 @@ def _demo(args: argparse.Namespace) -> int:
             "rrd": None if args.no_rrd else str(rrd),
             "timings": timings,
         }
-        print(json.dumps(doc, indent=2))
-        return EXIT_OK
+        write_json(args.json, doc)
+        if json_to_stdout(args.json):
+            return EXIT_OK
     print(
         f"\nrig {rig.name}: {len(rig.sensors)} sensors, reference {rig.reference}, "
         f"{args.frames} frames, seed {args.seed}"
@@ -99,7 +100,7 @@ def register(sub: Any) -> None:
         "--frames", type=positive_int, default=200, help="simulated frames (default 200)"
     )
     p.add_argument("--seed", type=int, default=0, help="simulator seed (default 0)")
-    p.add_argument("--rrd", default="demo.rrd", help="Rerun recording to write (default demo.rrd)")
+    add_rrd(p, "Rerun recording to write (default demo.rrd)", default="demo.rrd")
     p.add_argument("--no-rrd", action="store_true", help="do not write a Rerun recording")
     add_pipeline_options(p)
     p.set_defaults(handler=_demo)

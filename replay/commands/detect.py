@@ -3,47 +3,19 @@
 from __future__ import annotations
 
 import argparse
-import json
-import sys
-import time
 from typing import Any
 
 from ballcal.replay.cli import EXIT_OK
+from ballcal.replay.cliopts import (
+    DeprecatedAlias,
+    add_json,
+    add_quiet,
+    add_rrd,
+    json_to_stdout,
+    write_json,
+)
 from ballcal.replay.paths import positive_int
-
-
-class _Progress:
-    """frames done/total, rate and ETA on stderr, at most ~5 updates per second."""
-
-    def __init__(self, label: str) -> None:
-        self.label = label
-        self.t0 = time.perf_counter()
-        self.last = 0.0
-        self.shown = False
-
-    def __call__(self, done: int, total: int) -> None:
-        now = time.perf_counter()
-        if now - self.last < 0.2 and done < total:
-            return
-        self.last = now
-        el = now - self.t0
-        rate = done / el if el > 0 else 0.0
-        eta = (total - done) / rate if rate > 0 and total >= done else 0.0
-        pct = 100.0 * done / total if total else 100.0
-        width = 24
-        fill = int(width * min(pct, 100.0) / 100.0)
-        bar = "#" * fill + "-" * (width - fill)
-        sys.stderr.write(
-            f"\r{self.label} [{bar}] {done}/{total} frames {pct:5.1f}% "
-            f"{rate:6.1f} frames/s ETA {eta:5.1f} s"
-        )
-        sys.stderr.flush()
-        self.shown = True
-
-    def close(self) -> None:
-        if self.shown:
-            sys.stderr.write("\n")
-            sys.stderr.flush()
+from ballcal.replay.progress import Progress
 
 
 def _detect(args: argparse.Namespace) -> int:
@@ -61,36 +33,36 @@ def _detect(args: argparse.Namespace) -> int:
         )
     if args.output is not None:
         check_output(args.output, args.log, option="-o")
-    if args.rerun:
-        check_output(args.rerun, args.log, args.output, option="--rerun")
-    progress = None if args.quiet else _Progress("detect")
+    if args.rrd:
+        check_output(args.rrd, args.log, args.output, option="--rrd")
+    if args.json is not None and not json_to_stdout(args.json):
+        check_output(args.json, args.log, args.output, args.rrd, option="--json")
+    progress = Progress("detect", quiet=args.quiet)
     rec: Any = None
-    if args.rerun:
+    if args.rrd:
         import rerun as rr
 
         rec = rr.RecordingStream("ballcal-detect")
-        rec.save(args.rerun)
+        rec.save(args.rrd)
     try:
-        summary = detect_log(
-            args.log,
-            args.output,
-            detector=args.detector,
-            model_path=args.model,
-            workers=args.workers,
-            progress=progress,
-            rerun_stream=rec,
-            sensors=args.sensor or None,
-            radius_m=radius_m,
-            config=config,
-        )
+        with progress:
+            summary = detect_log(
+                args.log,
+                args.output,
+                detector=args.detector,
+                model_path=args.model,
+                workers=args.workers,
+                progress=progress,
+                rerun_stream=rec,
+                sensors=args.sensor or None,
+                radius_m=radius_m,
+                config=config,
+            )
     finally:
-        if progress is not None:
-            progress.close()
         if rec is not None:
             rec.disconnect()
-    if args.json:
-        print(json.dumps(summary.to_dict(), indent=2))
-    elif not args.quiet:
+    write_json(args.json, summary.to_dict())
+    if not args.quiet and not json_to_stdout(args.json):
         print(summary.describe())
     return EXIT_OK
 
@@ -115,10 +87,20 @@ def register(sub: Any) -> None:
         help="coarse detector: auto = the ONNX model when present, Hough otherwise or on "
         "low confidence (default: auto)",
     )
-    p.add_argument("--model", help="ONNX model (ballnet or a YOLO export); default: shipped")
+    p.add_argument(
+        "--model",
+        metavar="FILE",
+        help="ONNX model, ballnet or a YOLO export (default: the shipped "
+        "detect/models/ballnet.onnx)",
+    )
     p.add_argument("-o", "--output", help="output centres log (default: LOG.centres.mcap)")
     p.add_argument("--workers", type=positive_int, default=1, help="worker processes (default: 1)")
-    p.add_argument("--sensor", action="append", help="only this sensor (repeatable)")
+    p.add_argument(
+        "--sensor",
+        action="append",
+        metavar="NAME",
+        help="only this sensor (repeatable; default: all)",
+    )
     p.add_argument(
         "--radius",
         metavar="M",
@@ -129,7 +111,8 @@ def register(sub: Any) -> None:
         metavar="FILE",
         help="YAML mapping of detection options to values (see docs/detection.md)",
     )
-    p.add_argument("--rerun", metavar="RRD", help="also write a Rerun recording to this file")
-    p.add_argument("--json", action="store_true", help="print the summary as JSON")
-    p.add_argument("--quiet", action="store_true", help="no progress bar and no summary table")
+    add_rrd(p, "also write a Rerun recording (image, circle and 3D centre per frame)")
+    p.add_argument("--rerun", dest="rrd", action=DeprecatedAlias, new="--rrd")
+    add_json(p, "the detection summary")
+    add_quiet(p, "no progress and no summary table")
     p.set_defaults(handler=_detect)

@@ -73,28 +73,46 @@ def _recover(args: argparse.Namespace) -> int:
 
 
 def _check_rig(args: argparse.Namespace) -> int:
-    from ballcal.schemas import load_rig
+    import sys
+    import warnings
 
-    rig = load_rig(args.rig)
+    from ballcal.replay.cli import EXIT_ERROR
+    from ballcal.replay.presets import resolve_rig
+    from ballcal.replay.rigviews import view_warnings
+    from ballcal.schemas.rigcheck import check_rig_file
+
+    path = resolve_rig(args.rig)
+    rig, errors = check_rig_file(path)
+    if rig is None:
+        for line in errors:
+            print(f"ballcal check-rig: error: {line}", file=sys.stderr)
+        if len(errors) > 1:
+            print(f"ballcal check-rig: {path}: {len(errors)} errors", file=sys.stderr)
+        return EXIT_ERROR
     print(
-        f"{args.rig}: rig {rig.name!r} OK, ball radius {rig.ball.radius_m * 1000:.1f} mm, "
+        f"{path}: rig {rig.name!r} OK, ball radius {rig.ball.radius_m * 1000:.1f} mm, "
         f"reference {rig.reference}"
     )
     for s in rig.sensors:
         k = s.camera_matrix
-        pose = (
-            ""
-            if s.ref_from_sensor is None
-            else (
-                "  t_m=[" + ", ".join(f"{v:.3f}" for v in s.ref_from_sensor.t_m) + "]"
-                " rpy_deg=[" + ", ".join(f"{v:.1f}" for v in s.ref_from_sensor.rpy_deg) + "]"
+        with warnings.catch_warnings():  # scipy's gimbal-lock note on pitch +-90 deg
+            warnings.simplefilter("ignore", UserWarning)
+            pose = (
+                ""
+                if s.ref_from_sensor is None
+                else (
+                    "  t_m=[" + ", ".join(f"{v:.3f}" for v in s.ref_from_sensor.t_m) + "]"
+                    " rpy_deg=[" + ", ".join(f"{v:.1f}" for v in s.ref_from_sensor.rpy_deg) + "]"
+                )
             )
-        )
         print(
             f"  {s.name:<10} {s.modality.value:<5} {s.width_px}x{s.height_px} "
             f"fx={k[0, 0]:.1f} fy={k[1, 1]:.1f} {s.frame_rate_hz:g} Hz{pose}"
         )
-    return EXIT_OK
+    cannot = view_warnings(rig)
+    for line in cannot:
+        print(f"warning: {line}", file=sys.stderr)
+    return EXIT_ERROR if cannot and args.strict else EXIT_OK
 
 
 def register(sub: Any) -> None:
@@ -121,9 +139,15 @@ def register(sub: Any) -> None:
 
     p = sub.add_parser(
         "check-rig",
-        help="validate a rig YAML and print its sensors",
-        description="Load a rig YAML with full validation; errors name the "
-        "file, the key path and what was expected.",
+        help="validate a rig YAML (every error at once), print its sensors and shared views",
+        description="Validate a rig YAML or preset in full and report every error at once; "
+        "each names the file, the key path and what was expected (docs/rig.md lists every "
+        "key). A valid rig is printed sensor by sensor, with a warning for each camera it "
+        "cannot calibrate at its nominal poses: one that shares no view with any other "
+        "sensor, or has no chain of shared views to the reference.",
     )
-    p.add_argument("rig", help="rig YAML")
+    p.add_argument("rig", help="rig YAML or preset name (lab4, atlascar2, ring8, corridor5)")
+    p.add_argument(
+        "--strict", action="store_true", help="exit with status 1 on warnings, not only errors"
+    )
     p.set_defaults(handler=_check_rig)

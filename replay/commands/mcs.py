@@ -17,9 +17,10 @@ pitch = θ, yaw = φ (about z).
 from __future__ import annotations
 
 import argparse
+import contextlib
 import csv
-import json
 import math
+import sys
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
@@ -28,6 +29,7 @@ import numpy as np
 import numpy.typing as npt
 
 from ballcal.replay.cli import EXIT_OK
+from ballcal.replay.cliopts import add_json, add_rrd, json_to_stdout, write_json
 from ballcal.replay.errors import ReplayError
 
 Array = npt.NDArray[np.float64]
@@ -320,7 +322,7 @@ def _mcs(args: argparse.Namespace) -> int:
     from ballcal.replay.paths import check_output
 
     for option, out in (
-        ("--json", args.json),
+        ("--json", None if json_to_stdout(args.json) else args.json),
         ("--csv", args.csv),
         ("--png", args.png),
         ("--rrd", args.rrd),
@@ -371,16 +373,20 @@ def _mcs(args: argparse.Namespace) -> int:
         paths=paths,
         sharing=args.sharing,
     )
-    _print(result, names, args.detail_sigma, args.show.split(","))
+    to_stdout = json_to_stdout(args.json)
+    if to_stdout:  # the JSON rows on stdout, the tables on stderr
+        with contextlib.redirect_stdout(sys.stderr):
+            _print(result, names, args.detail_sigma, args.show.split(","))
+    else:
+        _print(result, names, args.detail_sigma, args.show.split(","))
+    report = sys.stderr if to_stdout else sys.stdout
     if args.json is not None:
-        Path(args.json).write_text(
-            json.dumps([row_to_dict(r, result) for r in result.rows], indent=1) + "\n",
-            encoding="utf-8",
-        )
-        print(f"\nwrote {args.json}")
+        write_json(args.json, [row_to_dict(r, result) for r in result.rows], indent=1)
+        if not to_stdout:
+            print(f"\nwrote {args.json}")
     if args.csv is not None:
         _write_csv(args.csv, result)
-        print(f"wrote {args.csv}")
+        print(f"wrote {args.csv}", file=report)
     image = None
     if args.png is not None or args.rrd is not None:
         from ballcal.calibrate.mcs_plot import figure7
@@ -391,12 +397,12 @@ def _mcs(args: argparse.Namespace) -> int:
 
         if not cv2.imwrite(args.png, image):
             raise ReplayError(f"{args.png}: cannot write PNG (check the folder and extension)")
-        print(f"wrote {args.png}")
+        print(f"wrote {args.png}", file=report)
     if args.rrd is not None:
         from ballcal.calibrate.mcs_plot import log_rerun
 
         log_rerun(result, args.rrd, image_bgr=image)
-        print(f"wrote {args.rrd}")
+        print(f"wrote {args.rrd}", file=report)
     return EXIT_OK
 
 
@@ -425,7 +431,14 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     p.add_argument(
         "--target", default="1", help="target sensor: index or name (default 1; not the reference)"
     )
-    p.add_argument("--pdf", choices=["gaussian", "uniform", "uniform-width"], default="gaussian")
+    p.add_argument(
+        "--pdf",
+        choices=["gaussian", "uniform", "uniform-width"],
+        default="gaussian",
+        help="noise distribution of eq. 21: gaussian with standard deviation sigma, uniform "
+        "with standard deviation sigma (half-width sigma*sqrt(3)), or uniform-width "
+        "(sigma is the interval's width: the reading under which Table 6 reproduces)",
+    )
     p.add_argument(
         "--sigmas",
         default=None,
@@ -435,7 +448,7 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     p.add_argument("--sigmas-rad", default=None, metavar="LIST", help="angle sigmas (rad)")
     p.add_argument("--sigmas-m", default=None, metavar="LIST", help="translation sigmas (m)")
     p.add_argument("--samples", type=int, default=100_000, help="samples per path (default 1e5)")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=int, default=0, help="random seed of the samples (default 0)")
     p.add_argument(
         "--paths",
         default="all",
@@ -458,9 +471,14 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
         default=0.1,
         help="input sigma whose Tables 2 and 3 are printed (nearest row; default 0.1)",
     )
-    p.add_argument("--show", default="phi,ty", help="variables of the gain table and plot")
-    p.add_argument("--json", default=None, metavar="FILE")
-    p.add_argument("--csv", default=None, metavar="FILE")
+    p.add_argument(
+        "--show",
+        default="phi,ty",
+        metavar="VARS",
+        help="comma-separated variables of the gain table and plot (default phi,ty)",
+    )
+    add_json(p, "one row per input uncertainty (see docs/mcs.md)")
+    p.add_argument("--csv", default=None, metavar="FILE", help="write the gain rows as CSV to FILE")
     p.add_argument("--png", default=None, metavar="FILE", help="Figure 7: gain vs input sigma")
-    p.add_argument("--rrd", default=None, metavar="FILE", help="Rerun recording of the gains")
+    add_rrd(p, "write a Rerun recording of the gains (Figure 7)")
     p.set_defaults(handler=_mcs)

@@ -9,6 +9,7 @@ from pathlib import Path
 from typing import Any
 
 from ballcal.replay.cli import EXIT_OK
+from ballcal.replay.cliopts import add_json, add_quiet, add_rrd, json_to_stdout, write_json
 from ballcal.replay.paths import positive_int
 
 METHOD_ORDER = ["spw", "mpw", "mpw-refine", "joint"]
@@ -22,7 +23,13 @@ def add_pipeline_options(p: argparse.ArgumentParser) -> None:
         default="auto",
         help="ball detector: the ONNX model when present, else Hough (default: auto)",
     )
-    p.add_argument("--model", type=Path, default=None, help="ONNX model file for --detector onnx")
+    p.add_argument(
+        "--model",
+        type=Path,
+        default=None,
+        metavar="FILE",
+        help="ONNX model file (default: the shipped detect/models/ballnet.onnx)",
+    )
     p.add_argument(
         "--workers", type=positive_int, default=1, help="detection worker processes (default 1)"
     )
@@ -35,8 +42,8 @@ def add_pipeline_options(p: argparse.ArgumentParser) -> None:
     from ballcal.replay.commands.calib import add_calibration_options
 
     add_calibration_options(p)
-    p.add_argument("--quiet", action="store_true", help="no progress bars")
-    p.add_argument("--json", action="store_true", help="print a machine-readable summary")
+    add_quiet(p, "no progress and no report")
+    add_json(p, "a machine-readable summary")
 
 
 def options_from_args(args: argparse.Namespace, out_dir: Path | None) -> Any:
@@ -65,7 +72,7 @@ def options_from_args(args: argparse.Namespace, out_dir: Path | None) -> Any:
         detect_config=detect_config,
         out_dir=out_dir,
         force=frozenset(getattr(args, "force", None) or []),
-        quiet=args.quiet or args.json,
+        quiet=args.quiet or json_to_stdout(args.json),
         **kwargs,
     )
 
@@ -90,12 +97,15 @@ def _run(args: argparse.Namespace) -> int:
 
     if args.rrd is not None:
         check_output(args.rrd, args.log, option="--rrd")
+    if args.json is not None and not json_to_stdout(args.json):
+        check_output(args.json, args.log, args.rrd, option="--json")
     opts = options_from_args(args, args.output_dir)
     lines: list[str] = []
+    to_stdout = json_to_stdout(args.json)
 
     def say(line: str) -> None:
         lines.append(line)
-        if not args.json:
+        if not to_stdout:
             print(line, file=sys.stderr)
 
     # The review recording is built from the stage outputs afterwards (write_review), so no
@@ -111,9 +121,8 @@ def _run(args: argparse.Namespace) -> int:
         "stages": [{"name": s.name, "ran": s.ran, "seconds": s.seconds} for s in result.stages],
         "final_method": result.final_method,
     }
-    if args.json:
-        print(json.dumps(summary, indent=2))
-    else:
+    write_json(args.json, summary)
+    if not to_stdout:
         doc = json.loads(result.calib_json.read_text(encoding="utf-8"))
         for line in calibration_summary(doc, quiet=args.quiet):
             print(line)
@@ -194,12 +203,12 @@ def _evaluate(args: argparse.Namespace) -> int:
     methods = [m for m in METHOD_ORDER if m in estimates] + [
         m for m in estimates if m not in METHOD_ORDER
     ]
-    if args.json:
+    if args.json is not None:
         doc: dict[str, Any] = {"sensors": errors_json(errors), "reference": reference}
         if gt.faulty:  # fault-free logs keep the output they always had
             doc["ground_truth"] = gt.to_json()
-        print(json.dumps(doc, indent=2))
-    else:
+        write_json(args.json, doc)
+    if not json_to_stdout(args.json):
         print(
             f"calibration {args.calib} (reference {reference}) against the ground truth of "
             f"{args.log}"
@@ -230,7 +239,7 @@ def register(sub: Any) -> None:
         default=None,
         help="output folder (default: beside the log)",
     )
-    p.add_argument("--rrd", type=Path, default=None, help="write a Rerun recording of the run")
+    add_rrd(p, "write a Rerun recording of the run", type=Path)
     p.add_argument(
         "--force",
         action="append",
@@ -250,5 +259,5 @@ def register(sub: Any) -> None:
     )
     p.add_argument("calib", help="calibration file (LOG.calib.yaml or .json)")
     p.add_argument("log", help="simulated log with /ground_truth/tf_static")
-    p.add_argument("--json", action="store_true", help="print JSON")
+    add_json(p, "the errors per sensor and method")
     p.set_defaults(handler=_evaluate)

@@ -22,6 +22,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from ballcal.replay.cli import EXIT_OK
+from ballcal.replay.cliopts import add_rrd
 from ballcal.replay.errors import ReplayError
 from ballcal.schemas.rig import Rig
 
@@ -424,9 +425,16 @@ def register(sub: Any) -> None:
     p.add_argument("--max-frames", type=_positive, default=None, help="first N frames per sensor")
     p.add_argument("--stride", type=_positive, default=1, help="every Nth image (default 1)")
     out = p.add_mutually_exclusive_group(required=True)
-    out.add_argument("--rrd", default=None, help="write a .rrd file")
+    add_rrd(out, "write the review to a Rerun recording (.rrd)")
     out.add_argument("--spawn", action="store_true", help="spawn a native Rerun viewer")
     out.add_argument("--serve-web", action="store_true", help="serve a web viewer (until Ctrl-C)")
-    p.add_argument("--port", type=int, default=9876, help="gRPC port of the viewer / server (9876)")
-    p.add_argument("--web-port", type=int, default=None, help="web viewer port (--serve-web)")
+    p.add_argument(
+        "--port", type=int, default=9876, help="gRPC port of the viewer / server (default 9876)"
+    )
+    p.add_argument(
+        "--web-port",
+        type=int,
+        default=None,
+        help="web viewer port of --serve-web (default: Rerun's, 9090)",
+    )
     p.set_defaults(handler=_replay)
