@@ -94,6 +94,7 @@ def test_wheel_contents(wheel_file: Path) -> None:
     rigs = {f"ballcal/replay/rigs/{p.name}" for p in (REPO / "rigs").glob("*.yaml")}
     assert rigs and rigs <= names
     assert {"ballcal/detect/models/ballnet.onnx", "ballcal/schemas/proto/ballcal.proto"} <= names
+    assert "ballcal/schemas/rig.schema.json" in names  # docs/rig.md: for editors
     tops = {n.split("/")[0] for n in names}
     assert all(t == "ballcal" or t.endswith(".dist-info") for t in tops), tops  # one namespace
     subs = {n.split("/")[1] for n in names if n.startswith("ballcal/")}

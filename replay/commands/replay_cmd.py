@@ -283,6 +283,8 @@ def _replay(args: argparse.Namespace) -> int:
     log_path = Path(args.log)
     if not log_path.is_file():
         raise ReplayError(f"{log_path}: no such log")
+    if args.spawn:
+        check_can_spawn()  # fail before the work
     if args.rrd is not None:
         check_output(args.rrd, log_path, args.centres, args.calib, option="--rrd")
     log = open_log(log_path)
@@ -349,6 +351,47 @@ def _replay(args: argparse.Namespace) -> int:
     return _view(args, rig, capture_log, centres_log, review)
 
 
+def find_viewer() -> Path | None:
+    """The ``rerun`` viewer to spawn: the one beside this Python (a venv's ``bin/``, where
+    ``pip install rerun-sdk`` puts it, even when that folder is not on PATH), else the
+    first on PATH; None when there is none."""
+    import os
+    import shutil
+
+    name = "rerun.exe" if os.name == "nt" else "rerun"
+    beside = Path(sys.executable).parent / name  # not resolved: a venv's python is a link
+    if beside.is_file() and os.access(beside, os.X_OK):
+        return beside
+    found = shutil.which("rerun")
+    return Path(found) if found else None
+
+
+def _has_display() -> bool:
+    """False on Linux/BSD with neither X11 (DISPLAY) nor Wayland (WAYLAND_DISPLAY)."""
+    import os
+
+    if sys.platform.startswith(("win", "darwin")):
+        return True
+    return bool(os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"))
+
+
+def check_can_spawn() -> Path:
+    """The viewer for ``--spawn``; a one-line ``ReplayError`` (suggesting ``--serve-web``)
+    when there is no display or no viewer, before any work."""
+    alternatives = "use --serve-web (a web viewer on this machine's port) or --rrd FILE"
+    if not _has_display():
+        raise ReplayError(
+            f"--spawn needs a display (neither DISPLAY nor WAYLAND_DISPLAY is set); {alternatives}"
+        )
+    viewer = find_viewer()
+    if viewer is None:
+        raise ReplayError(
+            f"--spawn: no Rerun viewer found beside {sys.executable} or on PATH (pip install "
+            f"rerun-sdk provides it); {alternatives}"
+        )
+    return viewer
+
+
 def _view(
     args: argparse.Namespace,
     rig: Rig,
@@ -365,14 +408,23 @@ def _view(
     blueprint = default_blueprint(rig)
     try:
         if args.spawn:
-            rec.spawn(port=args.port, default_blueprint=blueprint)
+            rr.spawn(
+                port=args.port,
+                executable_path=str(check_can_spawn()),
+                default_blueprint=blueprint,
+                recording=rec,
+            )
         else:
             uri = rec.serve_grpc(grpc_port=args.port, default_blueprint=blueprint)
             rr.serve_web_viewer(connect_to=uri, open_browser=False, web_port=args.web_port)
             print(f"serving {uri}; web viewer on http://localhost:{args.web_port or 9090}")
-    except Exception as exc:  # no viewer binary, no display, port in use, ...
+    except ReplayError:
         rec.disconnect()
-        raise ReplayError(f"cannot start the Rerun viewer: {exc}") from exc
+        raise
+    except Exception as exc:  # the viewer failed to start, port in use, ...
+        rec.disconnect()
+        hint = "; on a machine without a screen use --serve-web" if args.spawn else ""
+        raise ReplayError(f"cannot start the Rerun viewer: {exc}{hint}") from exc
     try:
         stream_review(
             rec,
@@ -426,7 +478,12 @@ def register(sub: Any) -> None:
     p.add_argument("--stride", type=_positive, default=1, help="every Nth image (default 1)")
     out = p.add_mutually_exclusive_group(required=True)
     add_rrd(out, "write the review to a Rerun recording (.rrd)")
-    out.add_argument("--spawn", action="store_true", help="spawn a native Rerun viewer")
+    out.add_argument(
+        "--spawn",
+        action="store_true",
+        help="spawn a native Rerun viewer (the rerun beside this Python, else on PATH; needs a "
+        "display)",
+    )
     out.add_argument("--serve-web", action="store_true", help="serve a web viewer (until Ctrl-C)")
     p.add_argument(
         "--port", type=int, default=9876, help="gRPC port of the viewer / server (default 9876)"
