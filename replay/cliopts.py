@@ -1,6 +1,6 @@
 """The options every ``ballcal`` command spells the same way, and their output helpers.
 
-* ``-q/--quiet``: no progress and no human-readable report (warnings and errors stay).
+* ``-q/--quiet``: no progress and no human-readable report (errors stay).
 * ``--json [FILE]``: a machine-readable document, to FILE or, with no FILE, to stdout
   (the human-readable report then goes to stderr or is left out).
 * ``--rrd FILE``: a Rerun recording written to FILE.
@@ -25,7 +25,7 @@ STDOUT = "-"
 
 def add_quiet(p: argparse.ArgumentParser, what: str = "no progress and no report") -> None:
     """``-q/--quiet``."""
-    p.add_argument("-q", "--quiet", action="store_true", help=f"{what} (warnings still shown)")
+    p.add_argument("-q", "--quiet", action="store_true", help=what)
 
 
 def add_json(p: argparse.ArgumentParser, what: str) -> None:

@@ -167,3 +167,17 @@ def test_simulate_progress_into_a_file_has_no_carriage_return(tmp_path: Path) ->
     text = log.read_bytes()
     assert b"\r" not in text
     assert re.fullmatch(rb"simulate: (\d+)/\1 frames in [0-9.]+ s \([0-9.]+ frames/s\)\n", text)
+
+
+def test_mcs_json_on_stdout_is_the_file_and_tables_go_to_stderr(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    fast = ["mcs", "--samples", "200", "--sigmas", "0.1"]
+    out = tmp_path / "m.json"
+    assert main([*fast, "--json", str(out)]) == 0
+    with_file = capsys.readouterr()
+    assert "Table 4" in with_file.out
+    assert main([*fast, "--json"]) == 0
+    on_stdout = capsys.readouterr()
+    assert json.loads(on_stdout.out) == json.loads(out.read_text(encoding="utf-8"))  # seeded
+    assert "Table 4" in on_stdout.err and "Table 4" not in on_stdout.out
