@@ -43,6 +43,7 @@ from ballcal.schemas.rig import (
     rig_from_dict,
     rig_to_dict,
 )
+from ballcal.schemas.rigcheck import check_rig_file, rig_errors
 
 __all__ = [
     "BallSpec",
@@ -62,6 +63,7 @@ __all__ = [
     "SourceType",
     "TopicInfo",
     "camera_calibration",
+    "check_rig_file",
     "compressed_image",
     "decode_image",
     "dump_rig",
@@ -74,6 +76,7 @@ __all__ = [
     "parse_rig",
     "pose_of",
     "raw_image",
+    "rig_errors",
     "rig_from_dict",
     "rig_to_dict",
     "rig_transforms",
