@@ -8,6 +8,7 @@ carriage return is written: :meth:`Progress.close` prints one plain summary line
 
 from __future__ import annotations
 
+import os
 import sys
 import time
 from types import TracebackType
@@ -20,6 +21,20 @@ def is_terminal(stream: Any) -> bool:
         return bool(stream.isatty())
     except (AttributeError, ValueError):  # no isatty, or a closed stream
         return False
+
+
+FALLBACK_COLUMNS = 80
+FALLBACK_ROWS = 24
+"""Bar size on a terminal that reports no size (0 x 0: some serial consoles and ptys),
+where tqdm would otherwise draw nothing."""
+
+
+def _columns(stream: Any) -> int | None:
+    """The terminal's width in columns, None when it reports none."""
+    try:
+        return os.get_terminal_size(stream.fileno()).columns or None
+    except (AttributeError, OSError, ValueError):
+        return None
 
 
 class Progress:
@@ -52,13 +67,16 @@ class Progress:
         if not quiet and is_terminal(self.stream):
             from tqdm import tqdm
 
+            width = _columns(self.stream)  # None: a terminal that reports no size
             self._bar = tqdm(
                 total=total,
                 desc=label,
                 unit=f" {unit}",
                 file=self.stream,
                 mininterval=0.25,
-                dynamic_ncols=True,
+                ncols=None if width else FALLBACK_COLUMNS,
+                nrows=None if width else FALLBACK_ROWS,
+                dynamic_ncols=bool(width),
                 leave=True,
             )
 

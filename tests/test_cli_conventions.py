@@ -11,6 +11,7 @@ import argparse
 import io
 import json
 import re
+import sys
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -152,7 +153,6 @@ def test_progress_on_a_terminal_redraws_and_quiet_is_silent() -> None:
 
 def test_simulate_progress_into_a_file_has_no_carriage_return(tmp_path: Path) -> None:
     import subprocess
-    import sys
 
     out = tmp_path / "s.mcap"
     log = tmp_path / "stderr.log"
@@ -181,3 +181,38 @@ def test_mcs_json_on_stdout_is_the_file_and_tables_go_to_stderr(
     on_stdout = capsys.readouterr()
     assert json.loads(on_stdout.out) == json.loads(out.read_text(encoding="utf-8"))  # seeded
     assert "Table 4" in on_stdout.err and "Table 4" not in on_stdout.out
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="pseudo-terminal test")
+@pytest.mark.parametrize("columns", [0, 100])
+def test_progress_on_a_real_terminal_draws_a_bar(columns: int) -> None:
+    """A pseudo-terminal, also one that reports no size (0 x 0), gets a redrawn bar."""
+    import fcntl
+    import os
+    import pty
+    import struct
+    import subprocess
+    import termios
+
+    master, slave = pty.openpty()
+    fcntl.ioctl(slave, termios.TIOCSWINSZ, struct.pack("HHHH", 24 if columns else 0, columns, 0, 0))
+    code = (
+        "from ballcal.replay.progress import Progress\n"
+        "with Progress('detect') as p:\n"
+        "    for i in range(1, 11):\n"
+        "        p(i, 10)\n"
+    )
+    proc = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.DEVNULL, stderr=slave)
+    os.close(slave)
+    out = b""
+    while True:
+        try:
+            chunk = os.read(master, 4096)
+        except OSError:  # the child closed the terminal
+            break
+        if not chunk:
+            break
+        out += chunk
+    os.close(master)
+    assert proc.wait(timeout=60) == 0
+    assert b"detect: 100%" in out and b"10/10" in out and b"frames/s" in out
