@@ -197,3 +197,16 @@ def test_schema_refuses_what_the_validator_refuses() -> None:
 def test_readme_points_to_the_reference() -> None:
     readme = (ROOT / "README.md").read_text(encoding="utf-8")
     assert "docs/rig.md" in readme
+
+
+def test_schema_enums_are_the_validators() -> None:
+    from ballcal.schemas.rig import DistortionModel, Modality
+
+    sensor = _schema()["$defs"]["sensor"]["properties"]
+    assert sensor["modality"]["enum"] == [m.value for m in Modality]
+    assert sensor["distortion_model"]["enum"] == [d.value for d in DistortionModel]
+    types = [v["properties"]["type"]["const"] for v in sensor["source"]["oneOf"]]
+    assert types == [t.value for t in SourceType]
+    table = DOC.read_text(encoding="utf-8")
+    for m in Modality:  # the sensor table names every modality
+        assert f"`{m.value}`" in table, m
