@@ -808,8 +808,25 @@ def gain_pct(sigma_combined: npt.ArrayLike, sigma_input: npt.ArrayLike) -> Array
 # --------------------------------------------------------------------------- simulation
 
 
+def _wrap_angle_columns(d: Array) -> Array:
+    """``d`` with its first three columns (angle differences, rad) wrapped into [−π, π), in
+    place: a sensor facing backwards (ψ near ±π) scatters across the ±π cut, and its
+    deviations from the truth are the short way round the circle."""
+    a = d[..., :N_ANGLES]
+    np.add(a, math.pi, out=a)
+    np.remainder(a, 2.0 * math.pi, out=a)
+    np.subtract(a, math.pi, out=a)
+    return d
+
+
+def _wrap_to_pi(x: Array) -> Array:
+    """(..., 6) posture variables with the angles wrapped into [−π, π) (a copy)."""
+    return _wrap_angle_columns(np.array(x, dtype=np.float64))
+
+
 class _Moments:
-    """Running float64 sums of d and d² (d = value − truth) for a stable mean and std."""
+    """Running float64 sums of d and d² (d = value − truth, angles the short way round)
+    for a stable mean and std."""
 
     def __init__(self, shape: tuple[int, ...]) -> None:
         self.n = 0
@@ -853,6 +870,9 @@ def _accumulate_fast(
     angles = rpy_angles(rotations)  # (C, K, 3): eq. 11 on zero-copy views
     d_ang, d_t = ws.d_angles, ws.d_t
     np.subtract(angles, truth[:3], out=d_ang)
+    np.add(d_ang, math.pi, out=d_ang)  # the short way round the circle (_wrap_angle_columns)
+    np.remainder(d_ang, 2.0 * math.pi, out=d_ang)
+    np.subtract(d_ang, math.pi, out=d_ang)
     np.subtract(t, truth[3:, None, None], out=d_t)
     m = acc.per_path
     m.n += c
@@ -864,12 +884,12 @@ def _accumulate_fast(
         combined = np.empty((c, 6))
         combined[:, 3:] = t.mean(axis=1).T  # combine_translations (equal weights)
         combined[:, :3] = rpy_angles(combine_svd_polar(rotations))
-        acc.svd.add(combined - truth)
+        acc.svd.add(_wrap_angle_columns(combined - truth))
         # combine_euler = RPY(mean angles); eq. 11 of it is the mean with φ, ψ wrapped
         mean = euler_mean_angles(angles)
         mean[:, ::2] = np.remainder(mean[:, ::2] + math.pi, 2.0 * math.pi) - math.pi
         combined[:, :3] = mean
-        acc.euler.add(combined - truth)
+        acc.euler.add(_wrap_angle_columns(combined - truth))
 
 
 def _simulate(
@@ -919,11 +939,13 @@ def _simulate(
                 _accumulate_fast(acc[i], ws, r_soa, t_soa, truth, measured)
                 continue
             r, t = _sample(plan, nominal, sr, sm, z)
-            acc[i].per_path.add(path_variables(r, t) - truth)
+            acc[i].per_path.add(_wrap_angle_columns(path_variables(r, t) - truth))
             if measured:
                 t_mean = combine_translations(t)
-                acc[i].svd.add(path_variables(combine_svd(r), t_mean) - truth)
-                acc[i].euler.add(path_variables(combine_euler(r), t_mean) - truth)
+                acc[i].svd.add(_wrap_angle_columns(path_variables(combine_svd(r), t_mean) - truth))
+                acc[i].euler.add(
+                    _wrap_angle_columns(path_variables(combine_euler(r), t_mean) - truth)
+                )
         done += c
     nan = np.full(6, np.nan)
     rows: list[McsRow] = []
@@ -933,7 +955,7 @@ def _simulate(
         sigma_in = np.array([sr] * N_ANGLES + [sm] * N_ANGLES)
         std_svd = a.svd.std() if measured else nan
         std_euler = a.euler.std() if measured else nan
-        mean = a.per_path.mean() + truth
+        mean = _wrap_to_pi(a.per_path.mean() + truth)
         rows.append(
             McsRow(
                 pdf=pdf,
@@ -942,10 +964,10 @@ def _simulate(
                 n_samples=int(n_samples),
                 mean=mean,
                 std=std,
-                overall_mean=mean.mean(axis=0),
+                overall_mean=_overall_mean(a.per_path.mean(), truth),
                 sigma_eq22=sigma_eq22,
                 gain_pct=gain_pct(sigma_eq22, sigma_in),
-                mean_svd=a.svd.mean() + truth if measured else nan,
+                mean_svd=_wrap_to_pi(a.svd.mean() + truth) if measured else nan,
                 std_svd=std_svd,
                 std_euler=std_euler,
                 gain_svd_pct=gain_pct(std_svd, sigma_in),
@@ -1038,20 +1060,37 @@ UNITS: dict[str, str] = {
 }
 
 
+def _overall_mean(d_mean: Array, truth: Array) -> Array:
+    """(6,) mean over paths of the (K, 6) per-path mean deviations, added to the truth and
+    wrapped (averaging deviations, not angles, keeps ±π from averaging to 0)."""
+    return _wrap_to_pi(d_mean.mean(axis=0) + truth)
+
+
 def _num(x: float) -> float | None:
     return None if not math.isfinite(x) else float(x)
 
 
-def relative_deviation_pct(mean: float, truth: float) -> float:
-    """Tables 4–6's Δ_r in percent: ``100 · |x̄ − x| / |x̄|`` (NaN when x̄ = 0).
+def relative_deviation_pct(mean: float, truth: float, *, angle: bool = False) -> float:
+    """Tables 4–6's Δ_r in percent: ``100 · |x̄ − x| / |x̄|``; NaN when the truth is 0.
 
     The paper divides by the simulated mean x̄, not by the true value x: its
     Table 4 row σ = 0.3 (t̄_y = −0.72 m, truth −1 m) prints 39 % = 0.28 / 0.72,
-    not 28 %; every row of Tables 4–6 fits this definition.
+    not 28 %; every row of Tables 4–6 fits this definition. A variable whose truth
+    is 0 has no meaningful relative deviation (it would read 100 % for any x̄ ≠ 0):
+    NaN, and :func:`row_to_dict` reports the absolute deviation beside it. ``angle``:
+    the difference is taken the short way round the circle (rad).
     """
-    if mean == 0.0:
+    if truth == 0.0 or mean == 0.0:
         return math.nan
-    return 100.0 * abs(mean - truth) / abs(mean)
+    return 100.0 * absolute_deviation(mean, truth, angle=angle) / abs(mean)
+
+
+def absolute_deviation(mean: float, truth: float, *, angle: bool = False) -> float:
+    """``|x̄ − x|`` in the variable's unit; ``angle``: the short way round the circle (rad)."""
+    d = mean - truth
+    if angle:
+        d = (d + math.pi) % (2.0 * math.pi) - math.pi
+    return abs(d)
 
 
 def row_to_dict(row: McsRow, result: McsResult) -> dict[str, object]:
@@ -1079,7 +1118,10 @@ def row_to_dict(row: McsRow, result: McsResult) -> dict[str, object]:
             "mean": [float(x) for x in row.mean[:, v]],
             "std": [float(x) for x in row.std[:, v]],
             "overall_mean": overall,
-            "relative_deviation_pct": _num(relative_deviation_pct(overall, truth)),
+            "relative_deviation_pct": _num(
+                relative_deviation_pct(overall, truth, angle=v < N_ANGLES)
+            ),
+            "absolute_deviation": absolute_deviation(overall, truth, angle=v < N_ANGLES),
             "sigma_m": float(row.sigma_eq22[v]),
             "gain_pct": float(row.gain_pct[v]),
             "std_measured": {

@@ -25,6 +25,7 @@ from ballcal.calibrate.mcs import (
     gain_pct,
     n_noise_slots,
     relative_deviation_pct,
+    row_to_dict,
     run_mcs,
     sample_paths,
 )
@@ -412,3 +413,39 @@ def test_fast_plan_gathers_are_views_for_independent_draws() -> None:
     assert all(isinstance(i, slice) for i in indices)
     assert sorted(fp.slot_order.tolist()) == list(range(17))
     assert fp.angle_offset == (True, False, False)  # only φ has a nominal offset (eq. 17)
+
+
+@pytest.mark.parametrize("reference", [False, True])
+def test_rear_facing_sensor_angles_compared_on_the_circle(reference: bool) -> None:
+    """A sensor facing backwards (φ = 179.4°) with σ = 0.05 rad scatters across ±180°. With
+    one path 0→1 the path's φ is the nominal φ plus one N(0, σ) draw (eq. 21), so its mean
+    is the nominal angle and its spread σ, exactly as for a forward-facing sensor; gain 0."""
+    sigma, n = 0.05, 20_000
+    phi = math.pi - 0.01
+    poses = np.array([[0.3, -0.2, 0.1, phi, 0.0, 0.0], [0.0, 1.0, 0.0, 0.5, 0.0, 0.0]])
+    res = run_mcs(
+        poses, sigmas_rad=[sigma], n_samples=n, seed=5, paths=[(0, 1)], reference=reference
+    )
+    row = res.rows[0]
+    d = (row.overall_mean[0] - phi + math.pi) % (2 * math.pi) - math.pi
+    assert abs(d) < Z * sigma / math.sqrt(n)
+    assert -math.pi <= row.overall_mean[0] < math.pi
+    assert abs(row.std[0, 0] - sigma) < Z * se_std(sigma, n)
+    assert abs(row.gain_pct[0]) < 100.0 * Z * se_std(sigma, n) / sigma
+    assert abs(row.gain_euler_pct[0]) < 100.0 * Z * se_std(sigma, n) / sigma
+    assert abs(row.gain_svd_pct[0]) < 100.0 * Z * se_std(sigma, n) / sigma
+    assert relative_deviation_pct(row.overall_mean[0], phi, angle=True) < 1.0
+
+
+def test_zero_truth_has_absolute_not_relative_deviation() -> None:
+    """θ and ψ of atlascar2's F1 are 0: a relative deviation would read 100 % for any mean."""
+    res = run_mcs(sigmas_rad=[0.05], n_samples=2_000, seed=1)
+    out = row_to_dict(res.rows[0], res)
+    theta = out["theta"]
+    assert isinstance(theta, dict)
+    assert theta["truth"] == 0.0
+    assert theta["relative_deviation_pct"] is None
+    assert theta["absolute_deviation"] == pytest.approx(abs(theta["overall_mean"]))
+    assert math.isnan(relative_deviation_pct(0.01, 0.0))
+    ty = out["ty"]
+    assert isinstance(ty, dict) and ty["relative_deviation_pct"] is not None

@@ -205,7 +205,7 @@ def _scale(var: int) -> float:
 
 
 def _print(result: Any, names: Sequence[str], detail: float, show: Sequence[str]) -> None:
-    from ballcal.calibrate.mcs import VARIABLES, relative_deviation_pct
+    from ballcal.calibrate.mcs import VARIABLES, absolute_deviation, relative_deviation_pct
 
     unit = ["°", "°", "°", "m", "m", "m"]
     paths = [" ".join(names[i] if i < len(names) else str(i) for i in p) for p in result.paths]
@@ -257,7 +257,14 @@ def _print(result: Any, names: Sequence[str], detail: float, show: Sequence[str]
         line = [f"{math.degrees(r.sigma_rad):.1f}", f"{r.sigma_m:g}"]
         for i in idx:
             s = _scale(i)
-            rel = f"{relative_deviation_pct(r.overall_mean[i], result.truth[i]):.1f}%"
+            mean_i, truth_i, is_angle = r.overall_mean[i], result.truth[i], i < 3
+            pct = relative_deviation_pct(mean_i, truth_i, angle=is_angle)
+            # A truth of 0 has no relative deviation: the absolute one, in the column's unit.
+            rel = (
+                f"{pct:.1f}%"
+                if math.isfinite(pct)
+                else f"±{absolute_deviation(mean_i, truth_i, angle=is_angle) * s:.3g}"
+            )
             line += [f"{r.overall_mean[i] * s:.3f}", rel, f"{r.sigma_eq22[i] * s:.4f}"]
         line += [f"{r.gain_pct[i]:.1f}%" for i in idx]
         line += [f"{r.gain_svd_pct[i]:.1f}%" for i in idx]
