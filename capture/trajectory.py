@@ -268,7 +268,9 @@ def sweep(
     # volume get as much time as its middle
     knots = [pick(bins[0], None)]
     for members in [*bins, bins[-1]]:
-        knots.append(pick(members, knots[-1]))
+        nxt = pick(members, knots[-1])
+        if np.linalg.norm(nxt - knots[-1]) > 1e-3:  # a repeated point is no knot (spline)
+            knots.append(nxt)
     pass_len = float(np.linalg.norm(np.diff(np.array(knots), axis=0), axis=1).sum())
     speed = max(speed_m_s, pass_len / max(duration_s, 1e-9))  # one whole pass fits
     times = [0.0]
@@ -279,6 +281,8 @@ def sweep(
         order = order[::-1]
         for i in [*order[1:], order[-1]]:
             nxt = pick(bins[i], knots[-1])
+            if np.linalg.norm(nxt - knots[-1]) <= 1e-3:
+                continue
             times.append(times[-1] + float(np.linalg.norm(nxt - knots[-1])) / speed)
             knots.append(nxt)
             if times[-1] >= duration_s + 1.0:

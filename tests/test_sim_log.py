@@ -220,6 +220,35 @@ def test_walk_covers_the_lab_common_volume(lab_rig: Rig) -> None:
     assert step.max() < 1.5  # m/s: a person walking, no jumps
 
 
+@pytest.mark.parametrize("seed", [0, 1, 2, 3, 4])
+def test_rig_with_a_sensor_facing_away_still_simulates(lab_rig: Rig, seed: int) -> None:
+    """mono turned to face backwards shares no view with the others: the walk falls back to
+    the sweep over the views of two or more cameras, whose picks can repeat a point; the
+    trajectory must still be a valid spline (strictly increasing knot times)."""
+    import dataclasses
+
+    from ballcal.schemas.rig import Pose
+
+    mono = lab_rig.sensor("mono")
+    assert mono.ref_from_sensor is not None
+    back = Pose.from_rpy(mono.ref_from_sensor.t_m, np.radians([2.0, 170.0, 1.5]))
+    rig = dataclasses.replace(
+        lab_rig,
+        sensors=tuple(
+            dataclasses.replace(s, ref_from_sensor=back) if s.name == "mono" else s
+            for s in lab_rig.sensors
+        ),
+    )
+    traj = make_trajectory(rig, "walk", 10.0, seed=seed)
+    assert np.all(np.diff(traj.times_s) > 0)
+    pos = traj.position(np.arange(int(traj.duration_s * 30)) / 30.0)
+    assert np.all(np.isfinite(pos))
+    from ballcal.capture.trajectory import whole_ball_visible
+
+    seen = whole_ball_visible(rig.sensor("rgb"), pos, rig.ball.radius_m)
+    assert seen.mean() > 0.3  # the sweep stays where >= 2 cameras see the ball
+
+
 def test_grid_trajectory_holds_still_at_stops(lab_rig: Rig) -> None:
     traj = make_trajectory(lab_rig, "grid", 30.0, seed=0)
     assert traj.duration_s == pytest.approx(30.0, abs=0.5)
