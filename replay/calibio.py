@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import json
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -170,9 +170,14 @@ def calibrate_with_rig(
     rig: Any,
     reference: str,
     params: Mapping[str, Any],
+    *,
+    input_warnings: Sequence[str] = (),
 ) -> Any:
     """``calibrate.calibrate_rig`` with what the rig knows: depth sensors, focal lengths,
     the radius the detector assumed, and the joint options of ``params``.
+
+    ``input_warnings`` (e.g. ``replay.centres.centres_input_warnings``: a truncated input
+    log) are added to the result's warnings, first.
 
     ``params``: the keyword arguments of ``calibrate_rig`` (as from
     ``replay.commands.calib.calibration_kwargs`` or ``RunOptions.calibrate_params``)
@@ -224,7 +229,7 @@ def calibrate_with_rig(
     )
     # a rig sensor without a single detection is named, not silently absent
     missing = [s.name for s in rig.sensors if s.name not in tracks and s.name != reference]
-    if not missing:
+    if not missing and not input_warnings:
         return result
     from dataclasses import replace
 
@@ -232,6 +237,7 @@ def calibrate_with_rig(
         result,
         uncalibrated=[*result.uncalibrated, *missing],
         warnings=[
+            *input_warnings,
             *result.warnings,
             *(f"{n}: no detections in the centres log; not calibrated" for n in missing),
         ],

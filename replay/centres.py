@@ -22,6 +22,33 @@ from ballcal.schemas.errors import SchemaError
 BALL_SCHEMA = "ballcal.BallObservation"
 
 
+def centres_input_warnings(path: str | Path) -> list[str]:
+    """Warnings a calibration from this centres log must carry about its inputs: the capture
+    log it was detected from was truncated (recorded by the detection stage), or the centres
+    log itself is. Each line says what was recovered and how much was lost."""
+    import json
+
+    from ballcal.detect.log import SUMMARY_METADATA
+    from ballcal.schemas import open_log
+
+    log = open_log(path)
+    out: list[str] = []
+    raw = log.metadata.get(SUMMARY_METADATA, {}).get("summary_json", "")
+    try:
+        summary = json.loads(raw) if raw else {}
+    except ValueError:
+        summary = {}
+    upstream = summary.get("input_warning", "") if isinstance(summary, dict) else ""
+    if upstream:
+        out.append(
+            f"calibrated from a truncated capture log (the detections cover only what was "
+            f"recovered): {upstream}"
+        )
+    if log.recovery is not None:
+        out.append(f"calibrated from a truncated centres log: {log.recovery.describe(Path(path))}")
+    return out
+
+
 def load_centres(
     path: str | Path,
     *,

@@ -416,13 +416,19 @@ def _run_calibrate(
 ) -> None:
     from ballcal.calibrate import CalibrationError
     from ballcal.replay.calibio import calibrate_with_rig, write_calibration_files
-    from ballcal.replay.centres import load_centres
+    from ballcal.replay.centres import centres_input_warnings, load_centres
     from ballcal.schemas import open_log
 
     rig = open_log(centres).require_rig()
     tracks = load_centres(centres, warn=lambda line: emit(f"warning: {line}"))
     try:
-        calib = calibrate_with_rig(tracks, rig, rig.reference, options.calibrate_params())
+        calib = calibrate_with_rig(
+            tracks,
+            rig,
+            rig.reference,
+            options.calibrate_params(),
+            input_warnings=centres_input_warnings(centres),
+        )
     except CalibrationError as exc:
         raise ReplayError(f"{centres}: {exc}") from exc
     estimates = write_calibration_files(

@@ -310,3 +310,21 @@ def test_cli_run_bad_radius_is_a_one_line_error(
         "between 0.005 and 1\n"
     )
     assert not list(tmp_path.iterdir())
+
+
+def test_truncated_capture_log_warns_in_the_calibration(sim_log: Path, tmp_path: Path) -> None:
+    """A capture log cut at 60 % calibrates from what was recovered, and the calibration
+    files (not just the detect stage's console line) say so, with the amount lost."""
+    cut = tmp_path / "cut.mcap"
+    data = sim_log.read_bytes()
+    cut.write_bytes(data[: int(len(data) * 0.6)])
+    result = run_pipeline(cut, RunOptions(quiet=True, method="mpw-refine"))
+    assert result.calibration is not None
+    lines = [w for w in result.calibration.warnings if "truncated capture log" in w]
+    assert len(lines) == 1 and "recovered" in lines[0] and "bytes" in lines[0]
+    doc = json.loads(cut.with_suffix(".calib.json").read_text())
+    assert any("truncated capture log" in w for w in doc["warnings"])
+    # the complete log's calibration carries no such warning
+    whole = run_pipeline(_fresh_copy(sim_log, tmp_path), RunOptions(quiet=True, method="spw"))
+    assert whole.calibration is not None
+    assert not any("truncated" in w for w in whole.calibration.warnings)

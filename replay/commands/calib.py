@@ -73,7 +73,7 @@ def _calibrate(args: argparse.Namespace) -> int:
     from ballcal.calibrate import CalibrationError
     from ballcal.calibrate.output import calibration_document, report_table, tf2_commands
     from ballcal.replay.calibio import calibrate_with_rig
-    from ballcal.replay.centres import calibration_message, load_centres
+    from ballcal.replay.centres import calibration_message, centres_input_warnings, load_centres
     from ballcal.replay.paths import check_output
     from ballcal.replay.progress import Progress
     from ballcal.schemas import open_log
@@ -96,7 +96,13 @@ def _calibrate(args: argparse.Namespace) -> int:
     reference = args.reference or rig.reference
     t0 = time.perf_counter()
     try:
-        result = calibrate_with_rig(tracks, rig, reference, calibration_kwargs(args))
+        result = calibrate_with_rig(
+            tracks,
+            rig,
+            reference,
+            calibration_kwargs(args),
+            input_warnings=centres_input_warnings(centres),
+        )
     except CalibrationError as exc:
         raise ReplayError(f"{centres}: {exc}") from exc
     elapsed_s = time.perf_counter() - t0
