@@ -117,7 +117,8 @@ class DetectSummary:
     radius_source: str = "rig"
     """``rig`` (the radius of the rig in the log) or ``override`` (``radius_m=``)."""
     input_warning: str = ""
-    """Set when the input log was truncated and read in recovery mode."""
+    """Set when the input log was truncated (read in recovery mode) or damaged (chunks that
+    fail their CRC skipped)."""
 
     @property
     def frames(self) -> int:
@@ -480,6 +481,10 @@ def detect_log(
                     inflight.append((name, items, executor.submit(_process_batch, name, items)))
             drain(writer, 0)
             summary.elapsed_s = time.perf_counter() - t_start
+            if reader.damage:  # chunks skipped while reading: their frames are lost
+                summary.input_warning = "; ".join(
+                    [*([summary.input_warning] if summary.input_warning else []), *reader.damage]
+                )
             writer.add_metadata(SUMMARY_METADATA, {"summary_json": json.dumps(summary.to_dict())})
     finally:
         executor.shutdown(wait=True, cancel_futures=True)

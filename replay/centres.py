@@ -40,8 +40,9 @@ def centres_input_warnings(path: str | Path) -> list[str]:
         summary = {}
     upstream = summary.get("input_warning", "") if isinstance(summary, dict) else ""
     if upstream:
+        what = "truncated" if "truncated" in upstream else "damaged"
         out.append(
-            f"calibrated from a truncated capture log (the detections cover only what was "
+            f"calibrated from a {what} capture log (the detections cover only what was "
             f"recovered): {upstream}"
         )
     if log.recovery is not None:
@@ -62,7 +63,8 @@ def load_centres(
     ``ReplayError`` when the log has no detected observation at all.
     ``progress(done, total)`` is called as messages are read.
 
-    A track carries covariances only if every one of its detections has one
+    A damaged chunk (bad CRC or compression) is skipped and ``warn`` is told what was
+    lost. A track carries covariances only if every one of its detections has one
     (calibration weights a pair by them). When some do and some do not, the
     track is loaded without covariances and ``warn`` is told how many lacked
     one, naming the sensor — the sensor is then calibrated unweighted.
@@ -138,6 +140,9 @@ def load_centres(
             ),
             frame_index=np.array(r["frame"], dtype=np.int64),
         )
+    if warn is not None:
+        for line in log.damage:  # chunks skipped while reading: their detections are lost
+            warn(line)
     if not tracks:
         raise ReplayError(
             f"{path}: no detected ball observations on {', '.join(wanted)} "

@@ -420,14 +420,17 @@ def _run_calibrate(
     from ballcal.schemas import open_log
 
     rig = open_log(centres).require_rig()
-    tracks = load_centres(centres, warn=lambda line: emit(f"warning: {line}"))
+    load_warnings: list[str] = []
+    tracks = load_centres(centres, warn=load_warnings.append)
+    for line in load_warnings:
+        emit(f"warning: {line}")
     try:
         calib = calibrate_with_rig(
             tracks,
             rig,
             rig.reference,
             options.calibrate_params(),
-            input_warnings=centres_input_warnings(centres),
+            input_warnings=[*centres_input_warnings(centres), *load_warnings],
         )
     except CalibrationError as exc:
         raise ReplayError(f"{centres}: {exc}") from exc

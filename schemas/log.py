@@ -20,6 +20,7 @@ file with protobuf messages and the rig YAML stored inside it (metadata record
 
 from __future__ import annotations
 
+import hashlib
 import io
 import json
 import os
@@ -93,24 +94,39 @@ class LogMessage:
 
 @dataclass
 class RecoveryReport:
-    """What was salvaged from a truncated log."""
+    """What was salvaged from a truncated or damaged log (no readable summary)."""
 
     file_bytes: int
     recovered_bytes: int
     messages_recovered: int = 0
     messages_from_cut_chunk: int = 0
     reason: str = ""
+    chunks_skipped: int = 0
+    """Damaged stretches skipped before the end (a chunk failing its CRC, or bytes that
+    could not be parsed until the next whole chunk)."""
+    bytes_skipped: int = 0
 
     @property
     def lost_bytes(self) -> int:
         """Bytes after the last complete record (the cut chunk's complete messages aside)."""
         return self.file_bytes - self.recovered_bytes
 
+    @property
+    def damaged(self) -> bool:
+        """True when damaged parts were skipped before the end of the file."""
+        return self.chunks_skipped > 0
+
     def describe(self, path: str | Path) -> str:
         """One line for the user."""
+        what = "damaged" if self.damaged else "truncated"
+        skipped = (
+            f", {self.chunks_skipped} damaged part(s) of {self.bytes_skipped} bytes skipped"
+            if self.damaged
+            else ""
+        )
         return (
-            f"{path}: log is truncated ({self.reason}); recovered {self.messages_recovered} "
-            f"messages ({self.messages_from_cut_chunk} from the cut chunk), "
+            f"{path}: log is {what} ({self.reason}); recovered {self.messages_recovered} "
+            f"messages ({self.messages_from_cut_chunk} from the cut chunk){skipped}, "
             f"{self.lost_bytes} of {self.file_bytes} bytes after the last complete record"
         )
 
@@ -172,7 +188,10 @@ class LogWriter:
         self._writer.add_metadata(LOG_METADATA, meta)
         if rig is not None:
             text = dump_rig(rig)
-            self._writer.add_metadata(RIG_METADATA, {"yaml": text, "name": rig.name})
+            digest = hashlib.sha256(text.encode()).hexdigest()
+            self._writer.add_metadata(
+                RIG_METADATA, {"yaml": text, "name": rig.name, "sha256": digest}
+            )
             self._writer.add_attachment(
                 create_time=time.time_ns(),
                 log_time=time.time_ns(),
@@ -314,6 +333,9 @@ class LogReader:
     path: Path
     metadata: dict[str, dict[str, str]] = field(default_factory=dict)
     recovery: RecoveryReport | None = None
+    damage: list[str] = field(default_factory=list)
+    """One line per damaged part skipped so far by :meth:`messages` (a chunk whose CRC or
+    compression fails): filled as the messages are read, so check it after reading."""
     _topics: dict[str, TopicInfo] = field(default_factory=dict)
     _decoders: dict[str, Any] = field(default_factory=dict)
 
@@ -328,14 +350,29 @@ class LogReader:
         meta = self.metadata.get(RIG_METADATA)
         if meta is None or "yaml" not in meta:
             return None
+        # MCAP metadata records carry no CRC: the writer stores the rig's SHA-256 beside it
+        # (logs written before it have none), so that a changed digit is an error, not a
+        # silently moved sensor.
+        digest = meta.get("sha256")
+        if digest is not None and hashlib.sha256(meta["yaml"].encode()).hexdigest() != digest:
+            raise SchemaError(
+                f"{self.path}: the embedded rig is damaged (its SHA-256 does not match the one "
+                "written with it); pass the rig YAML explicitly or re-capture"
+            )
         return parse_rig(meta["yaml"], origin=f"{self.path} (embedded rig)", files_allowed=False)
 
     def require_rig(self) -> Rig:
         """The embedded rig, or a ``SchemaError`` saying the log has none."""
         rig = self.rig
         if rig is None:
+            lost = (
+                f" (the log is damaged or truncated, so it may have been lost: "
+                f"{self.recovery.reason})"
+                if self.recovery is not None
+                else ""
+            )
             raise SchemaError(
-                f"{self.path}: the log carries no rig (metadata '{RIG_METADATA}'); "
+                f"{self.path}: the log carries no rig (metadata '{RIG_METADATA}'){lost}; "
                 "pass the rig YAML explicitly"
             )
         return rig
@@ -409,27 +446,120 @@ class LogReader:
     def _messages_indexed(
         self, wanted: set[str] | None, start_ns: int | None, end_ns: int | None
     ) -> Iterator[LogMessage]:
-        from mcap.reader import make_reader
+        """Messages through the summary's chunk index, in log-time order (the order of
+        ``mcap``'s own reader: log time, then chunk offset, then position in the chunk).
+
+        Every chunk's CRC is checked; a chunk that cannot be read (bad CRC, corrupt
+        compression, bad lengths) is skipped and described in :attr:`damage`, never used
+        and never a traceback."""
+        from mcap._message_queue import make_message_queue
+        from mcap.data_stream import ReadDataStream
+        from mcap.reader import _chunks_matching_topics, make_reader
+        from mcap.records import Chunk, ChunkIndex, Message
+        from mcap.stream_reader import breakup_chunk
 
         with open(self.path, "rb") as f:
-            reader = make_reader(f)
-            kwargs: dict[str, Any] = {"log_time_order": True}
-            if start_ns is not None:
-                kwargs["starting_at"] = start_ns
-            if end_ns is not None:
-                kwargs["ending_before"] = end_ns
+            reader = make_reader(f, validate_crcs=True)
+            summary = reader.get_summary()
+            if summary is None or not summary.chunk_indexes:
+                yield from self._messages_unchunked(reader, wanted, start_ns, end_ns)
+                return
+            queue = make_message_queue(log_time_order=True)
+            topics = None if wanted is None else sorted(wanted)
+            for chunk_index in _chunks_matching_topics(summary, topics, start_ns, end_ns):
+                queue.push(chunk_index)
+            while queue:
+                item = queue.pop()
+                if not isinstance(item, ChunkIndex):
+                    yield self._log_message(*item[0])
+                    continue
+                try:
+                    f.seek(item.chunk_start_offset + 1 + 8)
+                    chunk = Chunk.read(ReadDataStream(f))
+                    records = list(breakup_chunk(chunk, validate_crc=True))
+                except Exception as exc:  # zstd/lz4 errors, CRC mismatch, bad lengths
+                    self._note_damage(item, exc)
+                    continue
+                for index, rec in enumerate(records):
+                    if not isinstance(rec, Message):
+                        continue
+                    channel = summary.channels.get(rec.channel_id)
+                    if channel is None:
+                        self._note_damage(item, KeyError(f"unknown channel {rec.channel_id}"))
+                        break
+                    if wanted is not None and channel.topic not in wanted:
+                        continue
+                    if start_ns is not None and rec.log_time < start_ns:
+                        continue
+                    if end_ns is not None and rec.log_time >= end_ns:
+                        continue
+                    schema = summary.schemas.get(channel.schema_id)
+                    queue.push(((schema, channel, rec), item.chunk_start_offset, index))
+
+    def _log_message(self, schema: Any, channel: Any, rec: Any) -> LogMessage:
+        name = schema.name if schema is not None else ""
+        data = schema.data if schema is not None else b""
+        return LogMessage(
+            topic=channel.topic,
+            log_time_ns=rec.log_time,
+            publish_time_ns=rec.publish_time,
+            schema_name=name,
+            message=self._decode(name, channel.message_encoding, data, rec.data),
+        )
+
+    def _messages_unchunked(
+        self, reader: Any, wanted: set[str] | None, start_ns: int | None, end_ns: int | None
+    ) -> Iterator[LogMessage]:
+        kwargs: dict[str, Any] = {"log_time_order": True}
+        if start_ns is not None:
+            kwargs["starting_at"] = start_ns
+        if end_ns is not None:
+            kwargs["ending_before"] = end_ns
+        try:
             for schema, channel, message in reader.iter_messages(
                 topics=None if wanted is None else sorted(wanted), **kwargs
             ):
-                name = schema.name if schema is not None else ""
-                data = schema.data if schema is not None else b""
-                yield LogMessage(
-                    topic=channel.topic,
-                    log_time_ns=message.log_time,
-                    publish_time_ns=message.publish_time,
-                    schema_name=name,
-                    message=self._decode(name, channel.message_encoding, data, message.data),
-                )
+                yield self._log_message(schema, channel, message)
+        except SchemaError:
+            raise
+        except Exception as exc:
+            raise SchemaError(f"{self.path}: unreadable log ({type(exc).__name__}: {exc})") from exc
+
+    def verify(self) -> list[str]:
+        """Read every chunk and check its CRC and compression, without decoding messages;
+        returns the damage found (one line per bad chunk, also kept in :attr:`damage`).
+        A log in recovery mode was checked while it was opened (see :attr:`recovery`)."""
+        if self.recovery is not None:
+            return []
+        from mcap.data_stream import ReadDataStream
+        from mcap.reader import make_reader
+        from mcap.records import Chunk
+        from mcap.stream_reader import breakup_chunk
+
+        found: list[str] = []
+        with open(self.path, "rb") as f:
+            summary = make_reader(f).get_summary()
+            for chunk_index in [] if summary is None else summary.chunk_indexes:
+                try:
+                    f.seek(chunk_index.chunk_start_offset + 1 + 8)
+                    chunk = Chunk.read(ReadDataStream(f))
+                    for _ in breakup_chunk(chunk, validate_crc=True):
+                        pass
+                except Exception as exc:
+                    self._note_damage(chunk_index, exc)
+                    found.append(self.damage[-1])
+        return found
+
+    def _note_damage(self, chunk_index: Any, exc: BaseException) -> None:
+        start_s = chunk_index.message_start_time * 1e-9
+        end_s = chunk_index.message_end_time * 1e-9
+        line = (
+            f"{self.path}: damaged chunk at byte {chunk_index.chunk_start_offset} skipped "
+            f"({type(exc).__name__}: {str(exc)[:80]}); its messages from t = {start_s:.3f} "
+            f"to {end_s:.3f} s ({chunk_index.chunk_length} bytes) are lost"
+        )
+        if line not in self.damage:
+            self.damage.append(line)
 
     def _messages_recovered(
         self, wanted: set[str] | None, start_ns: int | None, end_ns: int | None
@@ -525,58 +655,131 @@ def _stream(body: bytes) -> Any:
     return ReadDataStream(io.BytesIO(body))
 
 
+CHUNK_OPCODE = 0x06
+_COMPRESSIONS = (b"", b"zstd", b"lz4")
+
+
+def _chunk_at(buf: Any, pos: int, size: int) -> Any | None:
+    """The chunk record starting at ``pos`` of ``buf`` (mmap or bytes) if one is there
+    whole and its CRC holds, else None. Cheap checks first (opcode, length, compression
+    name), since resynchronisation tries many offsets."""
+    from mcap.data_stream import ReadDataStream
+    from mcap.records import Chunk
+    from mcap.stream_reader import breakup_chunk
+
+    if pos + 9 + 8 * 3 + 4 + 4 > size or buf[pos] != CHUNK_OPCODE:
+        return None
+    (length,) = struct.unpack_from("<Q", buf, pos + 1)
+    if length < 8 * 3 + 4 + 4 + 8 or pos + 9 + length > size:
+        return None
+    (clen,) = struct.unpack_from("<I", buf, pos + 9 + 28)
+    if clen > 4 or bytes(buf[pos + 9 + 32 : pos + 9 + 32 + clen]) not in _COMPRESSIONS:
+        return None
+    try:
+        chunk = Chunk.read(ReadDataStream(io.BytesIO(bytes(buf[pos + 9 : pos + 9 + length]))))
+        records = list(breakup_chunk(chunk, validate_crc=True))
+    except Exception:
+        return None
+    return records, pos + 9 + length
+
+
 def _salvage_records(path: Path, report: RecoveryReport | None) -> Iterator[Any]:
-    """Every complete record of a possibly truncated file, in file order."""
+    """Every readable record of a truncated or damaged file, in file order.
+
+    Records are read in sequence; a chunk whose CRC or compression fails is skipped, and
+    after a record that cannot be parsed at all (bytes zeroed or overwritten) the reader
+    resynchronises on the next whole chunk with a valid CRC. A chunk cut by the end of the
+    file gives its complete messages. ``report`` counts what was recovered and skipped.
+    """
+    import mmap
+
     from mcap.records import Chunk, Footer
     from mcap.stream_reader import StreamReader, breakup_chunk
 
     size = path.stat().st_size
+    count = 0
+
+    def messages_in(records: list[Any]) -> int:
+        return sum(1 for r in records if type(r).__name__ == "Message")
+
     with open(path, "rb") as f:
-        reader = StreamReader(f, emit_chunks=True, validate_crcs=True)
-        good_end = 0
-        count = 0
-        it = reader.records
-        while True:
-            try:
-                rec = next(it)
-            except StopIteration:
-                break
-            except Exception as exc:
-                if report is not None:
-                    report.reason = f"{type(exc).__name__} at byte {good_end}"
-                # Try the complete messages of a cut chunk.
-                f.seek(good_end)
-                head = f.read(9)
-                if len(head) == 9 and head[0] == 0x06:
-                    cut = _read_cut_chunk(f.read())
-                    n_msgs = 0
-                    for r in cut:
-                        if type(r).__name__ == "Message":
-                            n_msgs += 1
-                        yield r
-                    count += n_msgs
-                    if report is not None:
-                        report.messages_from_cut_chunk = n_msgs
-                break
-            if isinstance(rec, Chunk):
-                try:
-                    inner = breakup_chunk(rec, validate_crc=True)
-                except Exception as exc:
-                    if report is not None:
-                        report.reason = f"corrupt chunk at byte {good_end}: {exc}"
+        buf: Any = mmap.mmap(f.fileno(), 0, access=mmap.ACCESS_READ) if size else b""
+        try:
+            pos = 8  # after the magic
+            good_end = pos
+            finished = False
+            while not finished and pos < size:
+                f.seek(pos)
+                reader = StreamReader(f, skip_magic=True, emit_chunks=True, validate_crcs=True)
+                it = reader.records
+                while True:
+                    try:
+                        rec = next(it)
+                    except StopIteration:
+                        finished = True
+                        break
+                    except Exception as exc:
+                        if report is not None and not report.reason:
+                            report.reason = f"{type(exc).__name__} at byte {good_end}"
+                        break
+                    if isinstance(rec, Chunk):
+                        try:
+                            inner = list(breakup_chunk(rec, validate_crc=True))
+                        except Exception as exc:
+                            if report is not None:
+                                if not report.reason:
+                                    report.reason = f"corrupt chunk at byte {good_end}: {exc}"
+                                report.chunks_skipped += 1
+                                report.bytes_skipped += f.tell() - good_end
+                            good_end = f.tell()
+                            continue
+                        count += messages_in(inner)
+                        yield from inner
+                    elif isinstance(rec, Footer):
+                        good_end = f.tell()
+                        finished = True
+                        break
+                    else:
+                        if type(rec).__name__ == "Message":
+                            count += 1
+                        yield rec
+                    good_end = f.tell()
+                if finished:
                     break
-                for r in inner:
-                    if type(r).__name__ == "Message":
-                        count += 1
-                    yield r
-            elif isinstance(rec, Footer):
-                good_end = f.tell()
-                break
-            else:
-                if type(rec).__name__ == "Message":
-                    count += 1
-                yield rec
-            good_end = f.tell()
+                # A record at good_end cannot be read. A chunk cut by the end of the file?
+                if good_end + 9 <= size and buf[good_end] == CHUNK_OPCODE:
+                    (length,) = struct.unpack_from("<Q", buf, good_end + 1)
+                    if good_end + 9 + length > size:
+                        cut = _read_cut_chunk(bytes(buf[good_end + 9 :]))
+                        n_msgs = messages_in(cut)
+                        count += n_msgs
+                        yield from cut
+                        if report is not None:
+                            report.messages_from_cut_chunk = n_msgs
+                        break
+                # Damaged bytes: resynchronise on the next whole chunk with a valid CRC.
+                nxt = good_end + 1
+                found = None
+                while True:
+                    nxt = buf.find(bytes([CHUNK_OPCODE]), nxt)
+                    if nxt < 0:
+                        break
+                    found = _chunk_at(buf, nxt, size)
+                    if found is not None:
+                        break
+                    nxt += 1
+                if found is None:
+                    break  # nothing readable after the damage: the rest is lost
+                if report is not None:
+                    report.chunks_skipped += 1
+                    report.bytes_skipped += nxt - good_end
+                records, end = found
+                count += messages_in(records)
+                yield from records
+                pos = good_end = end
+        finally:
+            if size:
+                buf.close()
         if report is not None:
             report.file_bytes = size
             report.recovered_bytes = good_end

@@ -101,7 +101,7 @@ def _calibrate(args: argparse.Namespace) -> int:
             rig,
             reference,
             calibration_kwargs(args),
-            input_warnings=centres_input_warnings(centres),
+            input_warnings=[*centres_input_warnings(centres), *load_warnings],
         )
     except CalibrationError as exc:
         raise ReplayError(f"{centres}: {exc}") from exc

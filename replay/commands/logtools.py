@@ -11,14 +11,24 @@ from ballcal.replay.cli import EXIT_OK
 
 def _info(args: argparse.Namespace) -> int:
     from ballcal.schemas import open_log
+    from ballcal.schemas.errors import SchemaError
 
     log = open_log(args.log)
     topics = log.topics()
-    rig = log.rig
+    rig_error = ""
+    try:
+        rig = log.rig
+    except SchemaError as exc:  # a damaged embedded rig is part of the report
+        rig, rig_error = None, str(exc)
+    damage = log.verify()  # every chunk's CRC
+    if rig_error:
+        damage.append(rig_error)
     report: dict[str, Any] = {
         "path": str(log.path),
         "kind": log.kind,
         "truncated": log.truncated,
+        "damaged": bool(damage) or (log.recovery is not None and log.recovery.damaged),
+        "damage": damage,
         "rig": None
         if rig is None
         else {"name": rig.name, "reference": rig.reference, "sensors": rig.sensor_names},
@@ -40,9 +50,11 @@ def _info(args: argparse.Namespace) -> int:
     print(f"log:   {log.path} ({log.kind or 'unknown kind'})")
     if log.recovery is not None:
         print(f"WARNING {log.recovery.describe(log.path)}")
-    if rig is None:
+    for line in damage:
+        print(f"WARNING {line}")
+    if rig is None and not rig_error:
         print("rig:   none embedded")
-    else:
+    elif rig is not None:
         print(
             f"rig:   {rig.name}, reference {rig.reference}, sensors {', '.join(rig.sensor_names)}"
         )

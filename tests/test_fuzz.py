@@ -1,0 +1,147 @@
+"""Damaged logs: fuzzed inputs give a clean error or a recovered result with a warning,
+never a traceback and never a silently moved sensor (``tests/fuzzing.py``; the longer run
+with a table is ``bench/fuzz.py``)."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from tests.fuzzing import MUTATIONS, fuzz_file, mutate, run_cli
+
+
+@pytest.fixture(scope="module")
+def logs(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path, Path]:
+    """A 12-frame lab4 capture log, its centres log and the clean calibration JSON."""
+    from ballcal.capture import simulate
+    from ballcal.schemas import load_rig
+    from tests.conftest import RIGS
+
+    d = tmp_path_factory.mktemp("fuzz")
+    log = d / "clean.mcap"
+    simulate(load_rig(RIGS / "lab4.yaml"), log, frames=12, seed=1, clutter="none")
+    centres = d / "clean.centres.mcap"
+    calib = d / "clean.calib.json"
+    assert run_cli(["detect", str(log), "-o", str(centres), "--quiet"])[0] == 0
+    assert run_cli(["calibrate", str(centres), "-o", str(calib), "--quiet"])[0] == 0
+    return log, centres, calib
+
+
+@settings(
+    max_examples=30,
+    deadline=None,
+    derandomize=True,
+    suppress_health_check=[HealthCheck.function_scoped_fixture],
+)
+@given(kind=st.sampled_from(MUTATIONS), seed=st.integers(0, 10_000))
+def test_damaged_centres_logs(
+    logs: tuple[Path, Path, Path], tmp_path_factory: pytest.TempPathFactory, kind: str, seed: int
+) -> None:
+    _, centres, calib = logs
+    work = tmp_path_factory.mktemp("case")
+    cmds = {
+        "info": lambda f, w: ["info", str(f)],
+        "calibrate": lambda f, w: ["calibrate", str(f), "-o", str(w / "out.json"), "--quiet"],
+    }
+    for r in fuzz_file(centres, cmds, kind, seed, work, calib):
+        assert r.outcome in ("clean-error", "recovered"), r
+
+
+@pytest.mark.parametrize("kind", MUTATIONS)
+def test_damaged_capture_logs(logs: tuple[Path, Path, Path], tmp_path: Path, kind: str) -> None:
+    log = logs[0]
+    cmds = {
+        "info": lambda f, w: ["info", str(f)],
+        "detect": lambda f, w: ["detect", str(f), "-o", str(w / "c.centres.mcap"), "--quiet"],
+    }
+    for seed in range(2):
+        for r in fuzz_file(log, cmds, kind, seed, tmp_path / f"s{seed}"):
+            assert r.outcome in ("clean-error", "recovered"), r
+
+
+def _chunk_offsets(path: Path) -> list[tuple[int, int]]:
+    from mcap.reader import make_reader
+
+    with path.open("rb") as f:
+        summary = make_reader(f).get_summary()
+    assert summary is not None
+    return sorted((c.chunk_start_offset, c.chunk_length) for c in summary.chunk_indexes)
+
+
+def test_zeroed_chunk_is_skipped_and_named_through_to_the_calibration(
+    logs: tuple[Path, Path, Path], tmp_path: Path
+) -> None:
+    """A zeroed stretch inside one chunk of the capture log (its CRC now fails): detection
+    skips that chunk, names it, and the calibration carries the damage as a warning. Before
+    chunk CRCs were checked this was a zstd traceback, or, with uncompressed chunks,
+    detections from zeroed images used silently."""
+    log = logs[0]
+    chunks = _chunk_offsets(log)
+    assert len(chunks) >= 3
+    off, length = chunks[len(chunks) // 2]
+    data = bytearray(log.read_bytes())
+    data[off + length // 2 : off + length // 2 + 64] = bytes(64)
+    bad = tmp_path / "bad.mcap"
+    bad.write_bytes(bytes(data))
+    code, out, _ = run_cli(["info", str(bad)])
+    assert code == 0 and f"damaged chunk at byte {off}" in out
+    centres = tmp_path / "bad.centres.mcap"
+    code, _, err = run_cli(["detect", str(bad), "-o", str(centres), "--json"])
+    assert code == 0, err
+    calib = tmp_path / "bad.calib.json"
+    code, _, err = run_cli(["calibrate", str(centres), "-o", str(calib), "--quiet"])
+    assert code == 0, err
+    warnings = json.loads(calib.read_text())["warnings"]
+    assert any("damaged" in w and f"byte {off}" in w for w in warnings), warnings
+
+
+def test_changed_digit_in_the_embedded_rig_is_an_error(
+    logs: tuple[Path, Path, Path], tmp_path: Path
+) -> None:
+    """The rig metadata record has no CRC of its own: its SHA-256 catches one changed digit
+    (which used to move every sensor silently)."""
+    centres = logs[1]
+    data = centres.read_bytes()
+    at = data.index(b"t_m: [0.45")  # mono's nominal translation in the embedded rig YAML
+    bad = tmp_path / "rig.centres.mcap"
+    bad.write_bytes(data[:at] + b"t_m: [0.46" + data[at + 10 :])
+    code, _, err = run_cli(["calibrate", str(bad), "-o", str(tmp_path / "o.json"), "--quiet"])
+    assert code == 1 and "embedded rig is damaged" in err
+    code, out, _ = run_cli(["info", str(bad)])
+    assert code == 0 and "embedded rig is damaged" in out
+
+
+def test_recover_salvages_the_chunks_after_a_damaged_one(
+    logs: tuple[Path, Path, Path], tmp_path: Path
+) -> None:
+    """Zeroed bytes that break the record framing in the middle of the file (and the summary
+    gone): recovery resynchronises on the next whole chunk instead of stopping."""
+    from ballcal.schemas import open_log
+
+    log = logs[0]
+    chunks = _chunk_offsets(log)
+    off, _ = chunks[len(chunks) // 3]
+    data = bytearray(log.read_bytes())
+    data[off : off + 4096] = bytes(4096)  # the chunk's opcode and length are gone
+    cut = bytes(data)[: chunks[-1][0]]  # and the summary with the last chunk
+    bad = tmp_path / "bad.mcap"
+    bad.write_bytes(cut)
+    reader = open_log(bad)
+    assert reader.recovery is not None and reader.recovery.damaged
+    n_after = sum(1 for m in reader.messages() if m.topic.endswith("/image"))
+    total = sum(t.message_count for n, t in open_log(log).topics().items() if n.endswith("/image"))
+    before = sum(1 for m in open_log(log).messages() if m.topic.endswith("/image"))
+    assert before == total
+    # everything but the damaged chunk and the dropped last one is back
+    assert n_after >= total * (1 - 3 / len(chunks)), (n_after, total, len(chunks))
+    assert "damaged" in reader.recovery.describe(bad)
+
+
+def test_mutations_are_seeded() -> None:
+    data = bytes(range(256)) * 100
+    for kind in MUTATIONS:
+        assert mutate(data, kind, 3) == mutate(data, kind, 3)
