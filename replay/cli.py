@@ -93,6 +93,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         devnull = os.open(os.devnull, os.O_WRONLY)
         os.dup2(devnull, sys.stdout.fileno())
         return EXIT_OK
+    except OSError as exc:  # the file system refused: disk full, permissions, I/O error
+        where = f"{exc.filename}: " if exc.filename else ""
+        print(f"ballcal {args.command}: error: {where}{exc.strerror or exc}", file=sys.stderr)
+        return EXIT_ERROR
     return int(code)
 
 

@@ -145,3 +145,40 @@ def test_mutations_are_seeded() -> None:
     data = bytes(range(256)) * 100
     for kind in MUTATIONS:
         assert mutate(data, kind, 3) == mutate(data, kind, 3)
+
+
+@pytest.mark.parametrize("command", ["detect", "calibrate"])
+def test_disk_full_is_one_line_and_leaves_no_complete_looking_output(
+    logs: tuple[Path, Path, Path], tmp_path: Path, monkeypatch: pytest.MonkeyPatch, command: str
+) -> None:
+    """ENOSPC in the middle of writing: exit 1 with one line naming the problem, and no
+    output file (or temporary) left behind that could be taken for a finished one."""
+    import errno
+    import shutil
+
+    from ballcal.schemas import log as log_mod
+
+    log, centres, _ = logs
+    src = tmp_path / ("in.mcap" if command == "detect" else "in.centres.mcap")
+    shutil.copy(log if command == "detect" else centres, src)
+    out = tmp_path / ("out.centres.mcap" if command == "detect" else "out.calib.yaml")
+    calls = {"n": 0}
+    after = 3 if command == "detect" else 0  # the calibration log holds few messages
+    real_write = log_mod.LogWriter.write
+
+    def full(self: object, *args: object, **kwargs: object) -> None:
+        calls["n"] += 1
+        if calls["n"] > after:
+            raise OSError(errno.ENOSPC, "No space left on device")
+        real_write(self, *args, **kwargs)  # type: ignore[arg-type]
+
+    monkeypatch.setattr(log_mod.LogWriter, "write", full)
+    argv = [command, str(src), "-o", str(out), "--quiet"]
+    if command == "calibrate":
+        argv += ["--log", str(tmp_path / "out.calib.mcap")]
+    code, _, err = run_cli(argv)
+    assert code == 1, err
+    lines = [ln for ln in err.strip().splitlines() if ln]
+    assert len(lines) == 1 and "No space left on device" in lines[0], err
+    left = sorted(p.name for p in tmp_path.iterdir() if p != src)
+    assert left == [], left

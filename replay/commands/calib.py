@@ -115,12 +115,14 @@ def _calibrate(args: argparse.Namespace) -> int:
 
         text = to_yaml(result, source=str(centres))
     report_stream = sys.stderr if (args.output is None and args.json) else sys.stdout
+    # the log first: if it cannot be written (disk full), no calibration file is left
+    # that could be taken for the outcome of a successful run
+    if args.log is not None:
+        _write_calibration_log(args.log, rig, result, centres, calibration_message)
     if args.output is not None:
         _write_text(args.output, text)
     elif args.json:
         sys.stdout.write(text)
-    if args.log is not None:
-        _write_calibration_log(args.log, rig, result, centres, calibration_message)
     if not quiet:
         counts = ", ".join(f"{n} {len(t)}" for n, t in tracks.items())
         print(f"{centres}: detected centres per sensor: {counts}", file=report_stream)
