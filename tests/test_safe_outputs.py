@@ -279,3 +279,25 @@ def test_log_that_is_not_a_regular_file(
     for path in ("/dev/zero", str(tmp_path)):
         err = _one_line_error([command, path, *extra], capsys)
         assert f"{path}: not a log file" in err
+
+
+@pytest.mark.parametrize("which", ["rig", "trajectory", "faults"])
+def test_simulate_output_naming_its_own_input_is_refused(tmp_path: Path, which: str) -> None:
+    """`simulate -o` naming its own rig, waypoint or faults file would overwrite it."""
+    import shutil
+
+    from ballcal.replay.cli import main
+    from tests.conftest import RIGS
+
+    rig = tmp_path / "r.yaml"
+    shutil.copy(RIGS / "lab4.yaml", rig)
+    wp = tmp_path / "wp.txt"
+    wp.write_text("0 0 3\n0.5 0 3\n")
+    faults = tmp_path / "faults.yaml"
+    faults.write_text("drop: 0.01\n")
+    target = {"rig": rig, "trajectory": wp, "faults": faults}[which]
+    before = target.read_bytes()
+    argv = ["simulate", str(rig), "-o", str(target), "--frames", "3", "--quiet"]
+    argv += ["--trajectory", str(wp), "--faults", str(faults)]
+    assert main(argv) == 1
+    assert target.read_bytes() == before

@@ -56,11 +56,21 @@ class ProgressLine:
             self.stream.flush()
 
 
+def _check_inputs_survive(args: argparse.Namespace, *inputs: str | None) -> None:
+    """``-o`` must not name one of the command's input files (the rig, a trajectory or
+    faults file, the bag): writing the log would destroy it."""
+    from ballcal.replay.paths import check_output
+    from ballcal.replay.presets import resolve_rig
+
+    check_output(args.output, resolve_rig(args.rig), *inputs)
+
+
 def _simulate(args: argparse.Namespace) -> int:
     from ballcal.capture import FaultSpec, simulate
     from ballcal.replay.presets import resolve_rig
     from ballcal.schemas import load_rig
 
+    _check_inputs_survive(args, args.trajectory, args.faults)
     rig = load_rig(resolve_rig(args.rig))
     faults = FaultSpec.parse(args.faults) if args.faults else None
     progress = ProgressLine("simulate", quiet=args.quiet)
@@ -93,6 +103,7 @@ def _capture(args: argparse.Namespace) -> int:
     from ballcal.replay.presets import resolve_rig
     from ballcal.schemas import load_rig
 
+    _check_inputs_survive(args)
     rig = load_rig(resolve_rig(args.rig))
     sources = make_sources(rig, realtime=args.realtime, seed=args.seed, sim_frames=args.frames)
     shown = False
@@ -131,6 +142,7 @@ def _import(args: argparse.Namespace) -> int:
     from ballcal.replay.presets import resolve_rig
     from ballcal.schemas import load_rig
 
+    _check_inputs_survive(args, args.bag)
     rig = load_rig(resolve_rig(args.rig))
     mapping: dict[str, str] = {}
     for item in args.topic or []:
