@@ -26,7 +26,7 @@ from ballcal.capture.recorder import (
     record,
 )
 from ballcal.capture.render import BallLayer, ball_bbox, ball_layer, depth_noise_std_m, render_frame
-from ballcal.capture.ros2 import ImportResult, import_ros2_bag
+from ballcal.capture.ros2 import ImportResult, Ros2BagWriter, import_ros2_bag, read_tf_static
 from ballcal.capture.scene import BoxProp, Scene, SphereProp
 from ballcal.capture.simulate import (
     DEFAULT_START_NS,
@@ -70,6 +70,7 @@ __all__ = [
     "ImportResult",
     "RayGrid",
     "RealSenseSource",
+    "Ros2BagWriter",
     "Scene",
     "SensorSimCounts",
     "SensorStats",
@@ -91,6 +92,7 @@ __all__ = [
     "make_trajectory",
     "project_points",
     "ray_grid",
+    "read_tf_static",
     "record",
     "render_frame",
     "sensor_from_ref_matrix",
