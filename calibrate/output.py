@@ -208,14 +208,16 @@ def to_json(result: RigCalibration, *, source: str = "") -> str:
 
 
 def to_yaml(result: RigCalibration, *, source: str = "") -> str:
-    """The calibration document as YAML text (block style, keys in document order)."""
+    """The calibration document as YAML text (block style, keys in document order; number
+    lists as flow rows, text lists one plain string per line, never folded)."""
     import yaml
 
     class _Dumper(yaml.SafeDumper):
         pass
 
     def _list(dumper: yaml.SafeDumper, data: list[Any]) -> yaml.Node:
-        flat = all(not isinstance(v, list | dict) for v in data)
+        # numbers in one flow row; text (tf2 lines, warnings) one item per line
+        flat = all(not isinstance(v, list | dict | str) for v in data)
         return dumper.represent_sequence("tag:yaml.org,2002:seq", data, flow_style=flat)
 
     _Dumper.add_representer(list, _list)
@@ -225,7 +227,7 @@ def to_yaml(result: RigCalibration, *, source: str = "") -> str:
             Dumper=_Dumper,
             sort_keys=False,
             default_flow_style=False,
-            width=120,
+            width=1 << 16,  # never fold a line: each tf2 command stays one copyable string
             allow_unicode=True,
         )
     )

@@ -11,6 +11,7 @@ import numpy as np
 import numpy.typing as npt
 
 from ballcal.replay.errors import ReplayError
+from ballcal.schemas.errors import BallcalError
 
 Matrix = npt.NDArray[np.float64]
 
@@ -22,6 +23,18 @@ def _write_atomic(path: Path, text: str) -> None:
         write_text_atomic(path, text)
     except OSError as exc:
         raise ReplayError(f"{path}: cannot write calibration: {exc.strerror}") from exc
+
+
+def capture_start_ns(log_path: Path) -> int:
+    """Log time (ns) of the first message of a capture or centres log: the capture's start,
+    the stamp of a calibration's ``/calibration`` and ``/tf_static`` (0 for an empty log)."""
+    from ballcal.schemas import open_log
+
+    try:
+        log = open_log(log_path)
+        return next((m.log_time_ns for m in log.messages() if m.log_time_ns > 0), 0)
+    except (OSError, BallcalError):
+        return 0
 
 
 def estimates_of(calib: Any) -> dict[str, dict[str, Matrix]]:
@@ -44,7 +57,9 @@ def write_calibration_files(
     log_path: Path | None = None,
     provenance: Mapping[str, str] | None = None,
 ) -> dict[str, dict[str, Matrix]]:
-    """Write ``calib`` as YAML, JSON (with every method's poses) and, if given, an MCAP log.
+    """Write ``calib`` as YAML, JSON (with every method's poses) and, if given, an MCAP log
+    whose ``/calibration`` and ``/tf_static`` are stamped at the capture's start
+    (:func:`capture_start_ns` of ``source_log``).
 
     ``provenance``: stored as the JSON's ``provenance`` (the pipeline's stage key and the
     digest of the centres log it was calibrated from, checked before reuse).
@@ -65,19 +80,20 @@ def write_calibration_files(
         from ballcal.replay.centres import calibration_message
         from ballcal.schemas import LogWriter, Pose, frame_transforms, topics
 
-        msg = calibration_message(calib, source_log=str(source_log), stamp_ns=0)
+        stamp_ns = capture_start_ns(source_log)
+        msg = calibration_message(calib, source_log=str(source_log), stamp_ns=stamp_ns)
         tf = frame_transforms(
             [
                 (s.parent_frame, s.child_frame, Pose.from_matrix(s.final))
                 for s in calib.sensors.values()
             ],
-            0,
+            stamp_ns,
         )
         with LogWriter(
             log_path, rig, kind="calibration", extra={"source_log": str(source_log)}, atomic=True
         ) as w:
-            w.write(topics.CALIBRATION, msg, 0)
-            w.write(topics.TF_STATIC, tf, 0)
+            w.write(topics.CALIBRATION, msg, stamp_ns)
+            w.write(topics.TF_STATIC, tf, stamp_ns)
     return estimates
 
 

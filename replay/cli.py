@@ -30,6 +30,8 @@ COMMAND_ORDER = [
     "run",
     "replay",
     "evaluate",
+    "compare",
+    "export",
     "paths",
     "mcs",
     "info",

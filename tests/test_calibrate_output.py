@@ -85,3 +85,17 @@ def test_calibration_message(lab_rig: Rig) -> None:
         np.testing.assert_allclose(np.array(s.parent_from_child).reshape(4, 4), final.final)
         assert s.points_used == final.points_used["mpw-refine"]
         assert s.residual_rms_m == final.residuals["mpw-refine"].rms_m
+
+
+def test_yaml_tf2_lines_are_plain_copyable_strings(lab_rig: Rig) -> None:
+    """Each tf2 command is one YAML line ``- ros2 run …`` holding the whole command (not a
+    flow list folded over several lines), and reads back equal to ``tf2_commands``."""
+    res, _ = _result(lab_rig)
+    text = to_yaml(res, source="x.mcap")
+    lines = text.splitlines()
+    start = lines.index("tf2_static_transform_publisher:")
+    body = lines[start + 1 : start + 4]
+    assert body == [f"- {line}" for line in tf2_commands(res)]
+    for line in body:
+        assert len(line) > 120  # long enough that the old 120-column folding split it
+    assert sum(line.startswith("- ros2 run") for line in lines) == 3

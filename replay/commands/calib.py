@@ -147,9 +147,10 @@ def _write_text(path: Path, text: str) -> None:
 def _write_calibration_log(
     path: Path, rig: Any, result: Any, centres: Path, calibration_message: Any
 ) -> None:
+    from ballcal.replay.calibio import capture_start_ns
     from ballcal.schemas import LogWriter, Pose, frame_transforms, topics
 
-    stamp_ns = time.time_ns()
+    stamp_ns = capture_start_ns(centres)  # the capture's start, not the wall clock
     msg = calibration_message(result, source_log=str(centres), stamp_ns=stamp_ns)
     tf = frame_transforms(
         [
