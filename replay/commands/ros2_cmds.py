@@ -40,7 +40,7 @@ def _export(args: argparse.Namespace) -> int:
         if not log.exists():
             raise ReplayError(f"{log}: no such capture log")
     tree = load_mount_tree(args.mount) if args.mount is not None else []
-    progress = Progress("export", quiet=args.quiet, unit="images")
+    progress = Progress("export", quiet=args.quiet or log is None, unit="images")
     try:
         result = export_ros2(
             poses,
