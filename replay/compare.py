@@ -154,8 +154,8 @@ def _kalibr(doc: dict[str, Any], path: Path, names: Mapping[str, str]) -> RigPos
 
 
 def load_poses(path: str | Path, *, names: Mapping[str, str] | None = None) -> RigPoses:
-    """Poses from a ballcal calibration (YAML, JSON or calibration MCAP log), a rig YAML
-    (its nominal ``ref_from_sensor`` poses) or a Kalibr ``camchain.yaml``.
+    """Poses from a ballcal calibration (YAML, JSON or calibration MCAP log), a rig YAML or
+    preset name (its nominal ``ref_from_sensor`` poses) or a Kalibr ``camchain.yaml``.
 
     ``names``: Kalibr camera -> sensor name (``{"cam0": "rgb"}``); without it a camera is
     named by the first part of its ``rostopic`` (``/rgb/image_raw`` -> ``rgb``).
@@ -164,6 +164,11 @@ def load_poses(path: str | Path, *, names: Mapping[str, str] | None = None) -> R
     import yaml
 
     p = Path(path)
+    if not p.exists() and not p.suffix:
+        from ballcal.replay.presets import preset_names, resolve_rig
+
+        if str(path) in preset_names():  # a rig preset by name: its nominal poses
+            return _rig(resolve_rig(str(path)))
     if p.suffix == ".mcap":
         from ballcal.replay.calibio import load_calibration
         from ballcal.schemas import open_log

@@ -72,6 +72,8 @@ def test_compare_rig_with_a_perturbed_kalibr_camchain(
     assert main(["compare", str(LAB4), str(chain), "--json"]) == 0
     doc = json.loads(capsys.readouterr().out)
     assert doc["sensors"]["ir"]["rot_deg"] == pytest.approx(1.25)
+    assert main(["compare", "lab4", str(chain), "--json"]) == 0  # a preset name is a rig
+    assert json.loads(capsys.readouterr().out)["sensors"] == doc["sensors"]
     # the camchain as A with another reference: cam names mapped, B re-expressed in A's ref
     names = [
         "--name",

@@ -262,13 +262,15 @@ def register(sub: Any) -> None:
 
     p = sub.add_parser(
         "import",
-        help="convert a ROS 2 bag (MCAP) into a ballcal capture log",
+        help="convert a ROS 2 bag (directory, .db3 or .mcap) into a ballcal capture log",
         description="Read sensor_msgs/msg/Image, CompressedImage and CameraInfo from a "
-        "ROS 2 MCAP bag (no ROS needed) and write a ballcal capture log for RIG. Each "
+        "ROS 2 bag (what `ros2 bag record` writes: a directory with metadata.yaml, or one "
+        ".db3 or .mcap file; no ROS needed) and write a ballcal capture log for RIG. Each "
         "sensor's image topic is given with --topic SENSOR=/bag/topic or found among the "
-        "usual names (/SENSOR/image_raw, /SENSOR/color/image_raw, ...).",
+        "usual names (/SENSOR/image_raw, /SENSOR/color/image_raw, ...); the images' "
+        "header.frame_id becomes the sensor's frame in the log and every output after it.",
     )
-    p.add_argument("bag", help="ROS 2 bag (.mcap)")
+    p.add_argument("bag", help="ROS 2 bag: a bag directory, a .db3 or a .mcap file")
     p.add_argument("--rig", required=True, help="rig YAML or preset name")
     p.add_argument("-o", "--output", required=True, help="output MCAP log")
     p.add_argument(

@@ -138,13 +138,13 @@ def register(sub: Any) -> None:
             "Per sensor: rotation (degrees, geodesic) and translation (mm) between the "
             "ref_from_sensor poses of A and B, and both in units of the 1-sigma uncertainty "
             "(Mahalanobis, covariances of A and B summed) when a calibration carries one. "
-            "Either input may be a ballcal calibration (YAML, JSON, .mcap), a rig YAML (its "
-            "nominal poses) or a Kalibr camchain.yaml (T_cn_cnm1 chain, cam0 the reference). "
-            "B is re-expressed relative to A's reference sensor."
+            "Either input may be a ballcal calibration (YAML, JSON, .mcap), a rig YAML or "
+            "preset name (its nominal poses) or a Kalibr camchain.yaml (T_cn_cnm1 chain, "
+            "cam0 the reference). B is re-expressed relative to A's reference sensor."
         ),
     )
-    p.add_argument("a", type=Path, help="calibration A")
-    p.add_argument("b", type=Path, help="calibration B")
+    p.add_argument("a", type=Path, help="calibration A (calibration, rig YAML/preset, camchain)")
+    p.add_argument("b", type=Path, help="calibration B (calibration, rig YAML/preset, camchain)")
     p.add_argument(
         "--name",
         action="append",
