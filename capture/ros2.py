@@ -235,6 +235,10 @@ def _frame_ids(
                 f"keeping the rig's {s.frame_id!r}"
             )
             fid = s.frame_id
+        elif s.name in first and s.frame_id not in (s.name, fid):
+            warnings.append(
+                f"sensor {s.name}: the bag's frame id {fid!r} replaces the rig's {s.frame_id!r}"
+            )
         out[s.name] = fid
     return out
 

@@ -3,6 +3,7 @@ mcap storage), a bare .db3, a bare .mcap and a Humble-style .db3 (no message def
 
 from __future__ import annotations
 
+import dataclasses
 import sqlite3
 from pathlib import Path
 
@@ -225,6 +226,23 @@ def test_import_frame_id_clash_keeps_the_rigs(lab_rig: Rig, tmp_path: Path) -> N
         for w in result.warnings
     ), result.warnings
     assert len(result.warnings) == 1
+    # a rig that names its own frame: the bag's wins, with a warning naming both
+    named = dataclasses.replace(
+        lab_rig,
+        sensors=tuple(
+            dataclasses.replace(s, frame_id="mono_cam") if s.name == "mono" else s
+            for s in lab_rig.sensors
+        ),
+    )
+    bag2 = tmp_path / "named"
+    _write_bag(lab_rig, bag2, n=1)
+    result = import_ros2_bag(
+        bag2, named, tmp_path / "log2.mcap", topics={"mono": "/mono/image_raw/compressed"}
+    )
+    assert result.frame_ids == {"mono": "mono_optical_frame"}
+    assert result.warnings == [
+        "sensor mono: the bag's frame id 'mono_optical_frame' replaces the rig's 'mono_cam'"
+    ]
 
 
 def test_import_bad_input(lab_rig: Rig, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
