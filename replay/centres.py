@@ -22,6 +22,34 @@ from ballcal.schemas.errors import SchemaError
 BALL_SCHEMA = "ballcal.BallObservation"
 
 
+def centres_input_warnings(path: str | Path) -> list[str]:
+    """Warnings a calibration from this centres log must carry about its inputs: the capture
+    log it was detected from was truncated (recorded by the detection stage), or the centres
+    log itself is. Each line says what was recovered and how much was lost."""
+    import json
+
+    from ballcal.detect.log import SUMMARY_METADATA
+    from ballcal.schemas import open_log
+
+    log = open_log(path)
+    out: list[str] = []
+    raw = log.metadata.get(SUMMARY_METADATA, {}).get("summary_json", "")
+    try:
+        summary = json.loads(raw) if raw else {}
+    except ValueError:
+        summary = {}
+    upstream = summary.get("input_warning", "") if isinstance(summary, dict) else ""
+    if upstream:
+        what = "truncated" if "truncated" in upstream else "damaged"
+        out.append(
+            f"calibrated from a {what} capture log (the detections cover only what was "
+            f"recovered): {upstream}"
+        )
+    if log.recovery is not None:
+        out.append(f"calibrated from a truncated centres log: {log.recovery.describe(Path(path))}")
+    return out
+
+
 def load_centres(
     path: str | Path,
     *,
@@ -35,7 +63,8 @@ def load_centres(
     ``ReplayError`` when the log has no detected observation at all.
     ``progress(done, total)`` is called as messages are read.
 
-    A track carries covariances only if every one of its detections has one
+    A damaged chunk (bad CRC or compression) is skipped and ``warn`` is told what was
+    lost. A track carries covariances only if every one of its detections has one
     (calibration weights a pair by them). When some do and some do not, the
     track is loaded without covariances and ``warn`` is told how many lacked
     one, naming the sensor — the sensor is then calibrated unweighted.
@@ -111,6 +140,9 @@ def load_centres(
             ),
             frame_index=np.array(r["frame"], dtype=np.int64),
         )
+    if warn is not None:
+        for line in log.damage:  # chunks skipped while reading: their detections are lost
+            warn(line)
     if not tracks:
         raise ReplayError(
             f"{path}: no detected ball observations on {', '.join(wanted)} "

@@ -21,7 +21,16 @@ from ballcal.replay.cli import build_parser, main
 from ballcal.replay.cliopts import STDOUT, DefaultsFormatter, default_text, shows_default
 from ballcal.replay.progress import Progress
 
-PROGRESS_COMMANDS = {"demo", "simulate", "capture", "import", "detect", "calibrate", "run"}
+PROGRESS_COMMANDS = {
+    "demo",
+    "simulate",
+    "capture",
+    "import",
+    "export",
+    "detect",
+    "calibrate",
+    "run",
+}
 """Commands with a progress display: each must take -q/--quiet."""
 
 OLD_SPELLINGS = {"--rerun", "--no-progress", "--silent", "--recording"}

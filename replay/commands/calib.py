@@ -72,7 +72,7 @@ def _calibrate(args: argparse.Namespace) -> int:
     from ballcal.calibrate import CalibrationError
     from ballcal.calibrate.output import calibration_document, report_table, tf2_commands
     from ballcal.replay.calibio import calibrate_with_rig
-    from ballcal.replay.centres import calibration_message, load_centres
+    from ballcal.replay.centres import calibration_message, centres_input_warnings, load_centres
     from ballcal.replay.paths import check_output
     from ballcal.replay.progress import Progress
     from ballcal.schemas import open_log
@@ -97,11 +97,22 @@ def _calibrate(args: argparse.Namespace) -> int:
     reference = args.reference or rig.reference
     t0 = time.perf_counter()
     try:
-        result = calibrate_with_rig(tracks, rig, reference, calibration_kwargs(args))
+        result = calibrate_with_rig(
+            tracks,
+            rig,
+            reference,
+            calibration_kwargs(args),
+            input_warnings=[*centres_input_warnings(centres), *load_warnings],
+        )
     except CalibrationError as exc:
         raise ReplayError(f"{centres}: {exc}") from exc
     elapsed_s = time.perf_counter() - t0
     doc = calibration_document(result, source=str(centres))
+    report_stream = sys.stderr if json_to_stdout(args.json) else sys.stdout
+    # the log first: if it cannot be written (disk full), no calibration file is left
+    # that could be taken for the outcome of a successful run
+    if args.log is not None:
+        _write_calibration_log(args.log, rig, result, centres, calibration_message)
     if args.output is not None:
         if args.output.suffix == ".json":
             text = json.dumps(doc, indent=2) + "\n"
@@ -111,9 +122,6 @@ def _calibrate(args: argparse.Namespace) -> int:
             text = to_yaml(result, source=str(centres))
         _write_text(args.output, text)
     write_json(args.json, doc)
-    report_stream = sys.stderr if json_to_stdout(args.json) else sys.stdout
-    if args.log is not None:
-        _write_calibration_log(args.log, rig, result, centres, calibration_message)
     if not quiet:
         counts = ", ".join(f"{n} {len(t)}" for n, t in tracks.items())
         print(f"{centres}: detected centres per sensor: {counts}", file=report_stream)
@@ -140,9 +148,10 @@ def _write_text(path: Path, text: str) -> None:
 def _write_calibration_log(
     path: Path, rig: Any, result: Any, centres: Path, calibration_message: Any
 ) -> None:
+    from ballcal.replay.calibio import capture_start_ns
     from ballcal.schemas import LogWriter, Pose, frame_transforms, topics
 
-    stamp_ns = time.time_ns()
+    stamp_ns = capture_start_ns(centres)  # the capture's start, not the wall clock
     msg = calibration_message(result, source_log=str(centres), stamp_ns=stamp_ns)
     tf = frame_transforms(
         [

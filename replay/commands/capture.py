@@ -17,11 +17,21 @@ from ballcal.replay.paths import (
 from ballcal.replay.progress import Progress
 
 
+def _check_inputs_survive(args: argparse.Namespace, *inputs: str | None) -> None:
+    """``-o`` must not name one of the command's input files (the rig, a trajectory or
+    faults file, the bag): writing the log would destroy it."""
+    from ballcal.replay.paths import check_output
+    from ballcal.replay.presets import resolve_rig
+
+    check_output(args.output, resolve_rig(args.rig), *inputs)
+
+
 def _simulate(args: argparse.Namespace) -> int:
     from ballcal.capture import FaultSpec, simulate
     from ballcal.replay.presets import resolve_rig
     from ballcal.schemas import load_rig
 
+    _check_inputs_survive(args, args.trajectory, args.faults)
     rig = load_rig(resolve_rig(args.rig))
     faults = FaultSpec.parse(args.faults) if args.faults else None
     progress = Progress("simulate", quiet=args.quiet)
@@ -52,6 +62,7 @@ def _capture(args: argparse.Namespace) -> int:
     from ballcal.replay.presets import resolve_rig
     from ballcal.schemas import load_rig
 
+    _check_inputs_survive(args)
     rig = load_rig(resolve_rig(args.rig))
     sources = make_sources(rig, realtime=args.realtime, seed=args.seed, sim_frames=args.frames)
     progress = Progress("capture", quiet=args.quiet, total=args.frames)
@@ -84,6 +95,7 @@ def _import(args: argparse.Namespace) -> int:
     from ballcal.replay.presets import resolve_rig
     from ballcal.schemas import load_rig
 
+    _check_inputs_survive(args, args.bag)
     rig = load_rig(resolve_rig(args.rig))
     mapping: dict[str, str] = {}
     for item in args.topic or []:
@@ -213,13 +225,15 @@ def register(sub: Any) -> None:
 
     p = sub.add_parser(
         "import",
-        help="convert a ROS 2 bag (MCAP) into a ballcal capture log",
+        help="convert a ROS 2 bag (directory, .db3 or .mcap) into a ballcal capture log",
         description="Read sensor_msgs/msg/Image, CompressedImage and CameraInfo from a "
-        "ROS 2 MCAP bag (no ROS needed) and write a ballcal capture log for RIG. Each "
+        "ROS 2 bag (what `ros2 bag record` writes: a directory with metadata.yaml, or one "
+        ".db3 or .mcap file; no ROS needed) and write a ballcal capture log for RIG. Each "
         "sensor's image topic is given with --topic SENSOR=/bag/topic or found among the "
-        "usual names (/SENSOR/image_raw, /SENSOR/color/image_raw, ...).",
+        "usual names (/SENSOR/image_raw, /SENSOR/color/image_raw, ...); the images' "
+        "header.frame_id becomes the sensor's frame in the log and every output after it.",
     )
-    p.add_argument("bag", help="ROS 2 bag (.mcap)")
+    p.add_argument("bag", help="ROS 2 bag: a bag directory, a .db3 or a .mcap file")
     p.add_argument("--rig", required=True, help="rig YAML or preset name")
     p.add_argument("-o", "--output", required=True, help="output MCAP log")
     p.add_argument(

@@ -11,14 +11,24 @@ from ballcal.replay.cliopts import add_json, json_to_stdout, write_json
 
 def _info(args: argparse.Namespace) -> int:
     from ballcal.schemas import open_log
+    from ballcal.schemas.errors import SchemaError
 
     log = open_log(args.log)
     topics = log.topics()
-    rig = log.rig
+    rig_error = ""
+    try:
+        rig = log.rig
+    except SchemaError as exc:  # a damaged embedded rig is part of the report
+        rig, rig_error = None, str(exc)
+    damage = log.verify()  # every chunk's CRC
+    if rig_error:
+        damage.append(rig_error)
     report: dict[str, Any] = {
         "path": str(log.path),
         "kind": log.kind,
         "truncated": log.truncated,
+        "damaged": bool(damage) or (log.recovery is not None and log.recovery.damaged),
+        "damage": damage,
         "rig": None
         if rig is None
         else {"name": rig.name, "reference": rig.reference, "sensors": rig.sensor_names},
@@ -41,9 +51,11 @@ def _info(args: argparse.Namespace) -> int:
     print(f"log:   {log.path} ({log.kind or 'unknown kind'})")
     if log.recovery is not None:
         print(f"WARNING {log.recovery.describe(log.path)}")
-    if rig is None:
+    for line in damage:
+        print(f"WARNING {line}")
+    if rig is None and not rig_error:
         print("rig:   none embedded")
-    else:
+    elif rig is not None:
         print(
             f"rig:   {rig.name}, reference {rig.reference}, sensors {', '.join(rig.sensor_names)}"
         )
@@ -58,14 +70,19 @@ def _recover(args: argparse.Namespace) -> int:
     from ballcal.schemas import salvage_log
 
     report = salvage_log(args.log, args.output)
-    if report.lost_bytes == 0 and not report.reason:
+    if report.lost_bytes == 0 and not report.reason and not report.damaged:
         print(
             f"wrote {args.output}: {args.log} is complete (nothing lost); "
             f"copied {report.messages_recovered} messages"
         )
         return EXIT_OK
+    skipped = (
+        f", {report.chunks_skipped} damaged part(s) of {report.bytes_skipped} bytes skipped"
+        if report.damaged
+        else ""
+    )
     print(
-        f"wrote {args.output}: {report.messages_recovered} messages recovered, "
+        f"wrote {args.output}: {report.messages_recovered} messages recovered{skipped}, "
         f"{report.lost_bytes} of {report.file_bytes} bytes lost"
         + (f" ({report.reason})" if report.reason else "")
     )
