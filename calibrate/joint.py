@@ -96,6 +96,17 @@ class JointOptions:
     drop detections farther than this fraction of their range from the initial ball
     track (None: keep all). ``merge_ns``: stamps closer than this share one ball knot.
     ``max_gap_ns``: longest knot interval a detection is interpolated over.
+
+    Bias budget (the uncertainty only; never the estimate). Detections carry errors that
+    are the same for a whole recording: a range that reads a little long, a centre pulled
+    a fraction of a pixel one way by the shading. No residual shows them (a constant
+    bearing error is indistinguishable from a rotated sensor), so the reported covariance
+    adds their effect as consider parameters (Schmidt): per sensor, a range scale of 1σ
+    ``range_bias_sigma`` (cameras; ``depth_range_bias_sigma`` for depth sensors; left out
+    where the scale is estimated) and a bearing error of 1σ ``bearing_bias_sigma_px``
+    pixels about each image axis (needs ``focal_px``), propagated through the solve's own
+    sensitivity. Defaults: the per-recording biases of ballcal's detector on the simulator
+    (``docs/calibration.md``, "Honest uncertainty"); 0 turns a term off.
     """
 
     estimate_radius: bool = False
@@ -112,6 +123,9 @@ class JointOptions:
     max_gap_ns: int = 100_000_000
     max_iterations: int = 60
     max_rounds: int = 8
+    range_bias_sigma: float = 7e-4
+    depth_range_bias_sigma: float = 3e-4
+    bearing_bias_sigma_px: float = 0.03
 
     def __post_init__(self) -> None:
         if self.loss not in JOINT_LOSSES:
@@ -130,6 +144,10 @@ class JointOptions:
             raise CalibrationError("joint merge_ns must be >= 0 and max_gap_ns > 0")
         if self.max_iterations < 1 or self.max_rounds < 1:
             raise CalibrationError("joint max_iterations and max_rounds must be >= 1")
+        for name in ("range_bias_sigma", "depth_range_bias_sigma", "bearing_bias_sigma_px"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and 0.0 <= v <= 1.0):
+                raise CalibrationError(f"joint {name} must be in [0, 1], got {v}")
 
 
 @dataclass(frozen=True, eq=False)
@@ -1193,6 +1211,37 @@ def _joint_solve(
         True,
     )
     cov_cols = _marginal_covariance(ev_cov.jac, lay)
+    bias_sigma = np.zeros((n_s, 3))  # per sensor: range scale, bearing about x and y (rad)
+    for i, name in enumerate(names):
+        if i not in lay.scale_sensors:
+            is_dep = name in depth_set
+            bias_sigma[i, 0] = opt.depth_range_bias_sigma if is_dep else opt.range_bias_sigma
+        if focal_px is not None and name in focal_px and focal_px[name] > 0:
+            bias_sigma[i, 1:] = opt.bearing_bias_sigma_px / focal_px[name]
+    if np.any(bias_sigma > 0):
+        cov_cols = _with_bias_budget(
+            cov_cols,
+            ev_fin,
+            bias_sigma,
+            lambda k: (
+                _evaluate(
+                    _State(st.knots_m, st.rot, st.trans, st.rho, k, st.delta_s),
+                    obs,
+                    tau0_s,
+                    knot_s,
+                    ka,
+                    kb,
+                    row_scale,
+                    detector_radius_m,
+                    lay,
+                    False,
+                )[0].r
+            ),
+            st.kscale,
+            obs,
+            row_scale,
+            lay,
+        )
 
     # per-sensor results
     eye4 = np.eye(4)
@@ -1493,6 +1542,62 @@ class _MarginalCov:
     def scalar_sigma(self, index: int) -> float:
         q = index - self.first
         return float(math.sqrt(max(float(self.cols[index, q]), 0.0)))
+
+
+def _with_bias_budget(
+    cov: _MarginalCov,
+    ev: _Eval,
+    sigma: Array,
+    residual_at_scale: Any,
+    kscale: Array,
+    obs: _Obs,
+    row_scale: Array,
+    lay: _Layout,
+) -> _MarginalCov:
+    """``cov`` plus the effect of per-sensor biases held as consider parameters.
+
+    ``sigma``: (S, 3) 1σ of each sensor's range scale and bearing errors about its x and y
+    axes (rad). For a bias b with residual sensitivity ∂r/∂b, the estimate moves by
+    s = −(JᵀJ)⁻¹ Jᵀ ∂r/∂b (the solve's own response to it, with its weights), and the
+    covariance of the non-knot parameters grows by Σ σ_b² s sᵀ. ∂r/∂(range scale) is a
+    central difference of the residuals; a bearing error δ rotates the observed centres
+    (c → c + δ × c), so ∂r/∂δ = −W (eₐ × c) per row.
+    """
+    n_s = sigma.shape[0]
+    n_r = ev.r.size
+    cols: list[Array] = []
+    weights: list[float] = []
+    whitened_rows = obs.whitener * row_scale[:, None, None]  # (N, 3, 3)
+    for i in range(n_s):
+        if sigma[i, 0] > 0:
+            h = 1e-6
+            kp, km = kscale.copy(), kscale.copy()
+            kp[i] += h
+            km[i] -= h
+            cols.append((residual_at_scale(kp) - residual_at_scale(km)) / (2.0 * h))
+            weights.append(float(sigma[i, 0]) ** 2)
+        mine = obs.sensor == i
+        if sigma[i, 1] > 0 and mine.any():
+            c = obs.centre_m
+            for axis in (0, 1):
+                e_axis = np.zeros(3)
+                e_axis[axis] = 1.0
+                dc = np.cross(e_axis[None, :], c) * mine[:, None]
+                col = np.zeros(n_r)
+                col[: 3 * c.shape[0]] = -np.einsum("nij,nj->ni", whitened_rows, dc).ravel()
+                cols.append(col)
+                weights.append(float(sigma[i, 1 + axis]) ** 2)
+    if not cols:
+        return cov
+    d = np.stack(cols, axis=1)  # (rows, B)
+    g = np.asarray(ev.jac.T @ d)  # (n, B)
+    h_mat = (ev.jac.T @ ev.jac).tocsc()
+    s_full = -_spd_lu(h_mat).solve(g)  # (n, B)
+    s_q = s_full[cov.first :, :] * np.sqrt(np.array(weights))[None, :]
+    extra = s_q @ s_q.T  # (q, q)
+    out = cov.cols.copy()
+    out[cov.first :, :] += extra
+    return _MarginalCov(out, cov.first)
 
 
 def _marginal_covariance(jac: Any, lay: _Layout) -> _MarginalCov:

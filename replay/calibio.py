@@ -231,7 +231,7 @@ def calibrate_with_rig(
     focal = {
         s.name: float(np.sqrt(s.camera_matrix[0, 0] * s.camera_matrix[1, 1]))
         for s in rig.sensors
-        if s.modality.is_intensity
+        if s.modality.is_camera
     }
     result = calibrate_rig(
         tracks,

@@ -446,3 +446,42 @@ def test_rig_sensor_without_detections_is_named(lab_rig: object) -> None:
     estimates = {"joint": {n: s.final for n, s in calib.sensors.items()}}
     table = format_table(evaluate_methods(estimates, truth, rig.reference), ["joint"])
     assert any(line.startswith("ir") and "not calibrated" in line for line in table.splitlines())
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_bias_budget_covers_a_constant_bearing_error(seed: int) -> None:
+    """A constant bearing error δ in one camera's detections (a centre pulled the same way
+    in every frame) is invisible in the residuals: the solve rotates that sensor by δ. The
+    bias budget (consider parameters) adds exactly that to the reported covariance: the
+    error is ~1σ with a budget of δ, and many σ without one. The estimate is the same."""
+    from scipy.spatial.transform import Rotation
+
+    delta = 3e-4  # rad, about mono's x axis (0.19 px at f = 620 px)
+    focal = {"rgb": 540.0, "mono": 620.0, "ir": 300.0, "depth": 525.0}
+    tracks, _, _ = simulate_rig_tracks(
+        POSES, depth_sensors=DEPTH, seed=seed, bearing_sigma_rad=2e-5, range_sigma_rel=5e-4
+    )
+    rot = Rotation.from_rotvec([delta, 0.0, 0.0]).as_matrix()
+    m = tracks["mono"]
+    tracks["mono"] = CentreTrack(
+        "mono", m.stamps_ns, m.centres_m @ rot.T, m.covariances_m2, m.frame_index
+    )
+    z = {}
+    poses = {}
+    for budget in (0.0, delta * focal["mono"]):
+        opts = JointOptions(
+            bearing_bias_sigma_px=budget, range_bias_sigma=0.0, depth_range_bias_sigma=0.0
+        )
+        res = joint_solve(
+            tracks, "rgb", detector_radius_m=R0, depth_sensors=DEPTH, focal_px=focal,
+            options=opts,
+        )  # fmt: skip
+        s = res.sensors["mono"]
+        poses[budget] = s.ref_from_sensor
+        e = Rotation.from_matrix(s.ref_from_sensor[:3, :3] @ POSES["mono"][:3, :3].T).as_rotvec()
+        assert 0.8 * delta < np.linalg.norm(e) < 1.2 * delta  # the bias is absorbed
+        u = e / np.linalg.norm(e)
+        z[budget] = float(np.linalg.norm(e) / np.sqrt(u @ s.covariance[3:, 3:] @ u))
+    assert z[0.0] > 5.0
+    assert 0.6 < z[delta * focal["mono"]] < 1.4
+    np.testing.assert_allclose(poses[0.0], poses[delta * focal["mono"]], atol=1e-12)
