@@ -35,7 +35,7 @@ from pathlib import Path
 from typing import Any
 
 from ballcal.capture.errors import CaptureError
-from ballcal.capture.sources import FrameSource
+from ballcal.capture.sources import Frame, FrameSource
 from ballcal.schemas.rig import Modality, Rig
 
 FRAME_SETS_TOPIC = "/capture/frame_sets"
@@ -54,6 +54,9 @@ class SensorStats:
     drop_reasons: Counter[str] = field(default_factory=Counter)
     bytes: int = 0
     last_sync_ns: int = -1
+    in_frame_sets: int = 0
+    """Frames that joined a frame set (taken together with another sensor's)."""
+    first_sync_ns: int = -1
 
     @property
     def drop_detail(self) -> str:
@@ -101,6 +104,9 @@ class CaptureResult:
     frame_sets: int = 0
     interrupted: bool = False
     error: str | None = None
+    warnings: list[str] = field(default_factory=list)
+    """Sensors that joined no frame set, or few: their clocks do not line up with the
+    others' (``--strict`` makes them an error)."""
 
     def describe(self) -> str:
         """A few lines for the terminal."""
@@ -116,16 +122,50 @@ class CaptureResult:
                 f"  {n:<10} received {s.received:>6}  written {s.written:>6}  "
                 f"dropped {s.dropped:>4}" + (f" ({s.drop_detail})" if s.dropped else "")
             )
+        lines += [f"WARNING {w}" for w in self.warnings]
         return "\n".join(lines)
 
 
-def _encode(src: FrameSource, image: Any, stamp_ns: int, fmt: str, quality: int) -> Any:
-    from ballcal.schemas.messages import compressed_image, raw_image
+FEW_IN_SETS = 0.1
+"""A sensor whose frames joined frame sets less often than this is warned about."""
+
+
+def _frame_set_warnings(stats: Mapping[str, SensorStats], tol_ms: float) -> list[str]:
+    """A line per sensor that joined no frame set, or few, with the stamp ranges that
+    show why (a clock that does not line up: a video's wall-clock stamps against an image
+    folder's file-name stamps, say)."""
+    written = {n: st for n, st in stats.items() if st.written > 0}
+    if len(written) < 2:
+        return []
+    out = []
+    for n, st in written.items():
+        share = st.in_frame_sets / st.written
+        if share >= FEW_IN_SETS:
+            continue
+        others = [o for o in written.values() if o is not st]
+        lo = min(o.first_sync_ns for o in others)
+        hi = max(o.last_sync_ns for o in others)
+        what = "no frame set" if st.in_frame_sets == 0 else f"few frame sets ({100 * share:.0f} %)"
+        out.append(
+            f"{n} joined {what}: its frames are stamped {st.first_sync_ns * 1e-9:.3f} to "
+            f"{st.last_sync_ns * 1e-9:.3f} s, the other sensors' {lo * 1e-9:.3f} to "
+            f"{hi * 1e-9:.3f} s (sets need stamps within {tol_ms:g} ms); line the clocks up "
+            "with the source's offset_ns or start_ns in the rig"
+        )
+    return out
+
+
+def _encode(src: FrameSource, frame: Frame, stamp_ns: int, fmt: str, quality: int) -> Any:
+    """The image message of a frame: depth raw; a JPEG/PNG file already in ``fmt`` passed
+    through byte for byte (no re-encoding, no generation loss); anything else encoded."""
+    from ballcal.schemas.messages import compressed_image, compressed_image_bytes, raw_image
 
     s = src.sensor
     if s.modality is Modality.DEPTH:
-        return raw_image(image, s.frame_id, stamp_ns)
-    return compressed_image(image, s.frame_id, stamp_ns, fmt=fmt, quality=quality)
+        return raw_image(frame.image, s.frame_id, stamp_ns)
+    if frame.encoded is not None and frame.encoding == fmt:
+        return compressed_image_bytes(frame.encoded, s.frame_id, stamp_ns, fmt)
+    return compressed_image(frame.image, s.frame_id, stamp_ns, fmt=fmt, quality=quality)
 
 
 class _FrameSets:
@@ -136,6 +176,7 @@ class _FrameSets:
         self.sync = sync
         self.open: list[tuple[int, dict[str, tuple[int, int]]]] = []
         self.count = 0
+        self.members: Counter[str] = Counter()
 
     def add(self, sensor: str, t_ns: int, index: int) -> None:
         best = None
@@ -156,6 +197,8 @@ class _FrameSets:
         for t, members in self.open:
             if t_ns is None or t < t_ns - self.tol_ns:
                 if len(members) >= 2:
+                    for name in members:
+                        self.members[name] += 1
                     msg = ballcal_pb2.FrameSet(stamp_ns=t, sync=self.sync)
                     for name, (stamp, idx) in members.items():
                         msg.sensors.append(name)
@@ -245,9 +288,7 @@ def record(
                     st.received += 1
                 log_ns = frame.device_stamp_ns if sync == "hardware" else frame.host_stamp_ns
                 try:
-                    msg = _encode(
-                        src, frame.image, frame.device_stamp_ns, image_format, jpeg_quality
-                    )
+                    msg = _encode(src, frame, frame.device_stamp_ns, image_format, jpeg_quality)
                 except Exception as exc:  # an encoder failure loses that frame only
                     with lock:
                         st.dropped += 1
@@ -380,6 +421,8 @@ def record(
                     st.written += 1
                     st.bytes += msg.ByteSize()
                 st.last_sync_ns = log_ns
+                if st.first_sync_ns < 0:
+                    st.first_sync_ns = log_ns
                 sets.add(n, log_ns, index)
             now = time.monotonic()
             if got:
@@ -430,6 +473,9 @@ def record(
     result.bytes_written = path.stat().st_size
     result.frame_sets = sets.count
     result.interrupted = interrupted.is_set()
+    for n, st in stats.items():
+        st.in_frame_sets = sets.members[n]
+    result.warnings = _frame_set_warnings(stats, tol_ms)
     if errors:
         result.error = str(errors[0])
         raise CaptureError(

@@ -35,12 +35,16 @@ from ballcal.schemas.rig import Modality, Rig, SensorSpec, SourceType
 class Frame:
     """One frame: the image (RGB uint8 (H, W, 3), mono/IR uint8 (H, W) or depth
     uint16 (H, W) mm), the device timestamp and host receive time (integer ns)
-    and its index in the sensor's stream."""
+    and its index in the sensor's stream. ``encoded``/``encoding``: the file's own bytes
+    and format (``jpeg``, ``png``) when the frame came from an image file, so the
+    recorder can store them unchanged."""
 
     image: npt.NDArray[Any]
     device_stamp_ns: int
     host_stamp_ns: int
     index: int
+    encoded: bytes | None = None
+    encoding: str = ""
 
 
 class FrameSource:
@@ -111,12 +115,14 @@ class ImageFolderSource(FrameSource):
         pattern: str | None = None,
         *,
         start_ns: int | None = None,
+        offset_ns: int = 0,
         realtime: bool = False,
     ) -> None:
         super().__init__(sensor)
         self.path = Path(path)
         self.pattern = pattern
         self.start_ns = start_ns
+        self.offset_ns = offset_ns
         self.realtime = realtime
         self._files: list[Path] = []
         self._stamps: list[int] | None = None
@@ -159,9 +165,16 @@ class ImageFolderSource(FrameSource):
             delay = self._t0 + i / self.sensor.frame_rate_hz - time.monotonic()
             if delay > 0:
                 time.sleep(delay)
-        img = cv2.imread(str(f), cv2.IMREAD_UNCHANGED)
+        try:
+            data = f.read_bytes()
+        except OSError as exc:
+            raise self._error(f"{f.name}: cannot read: {exc.strerror}") from exc
+        img = cv2.imdecode(np.frombuffer(data, dtype=np.uint8), cv2.IMREAD_UNCHANGED)
         if img is None:
             raise self._error(f"{f.name}: cannot decode the image")
+        encoding = {b"\xff\xd8": "jpeg", b"\x89P": "png"}.get(data[:2], "")
+        if img.ndim == 3 and img.shape[2] == 4:
+            encoding = ""  # an alpha channel is dropped: the bytes are not the frame
         if img.ndim == 3 and img.shape[2] == 4:
             img = img[..., :3]
         if img.ndim == 3:
@@ -173,7 +186,7 @@ class ImageFolderSource(FrameSource):
         else:
             stamp = (self.start_ns or 0) + round(i * 1e9 / self.sensor.frame_rate_hz)
         self.frames_read += 1
-        return Frame(img, stamp, host, i)
+        return Frame(img, stamp + self.offset_ns, host, i, data if encoding else None, encoding)
 
 
 class VideoFileSource(FrameSource):
@@ -185,11 +198,13 @@ class VideoFileSource(FrameSource):
         path: str | Path,
         *,
         start_ns: int | None = None,
+        offset_ns: int = 0,
         realtime: bool = False,
     ) -> None:
         super().__init__(sensor)
         self.path = Path(path)
         self.start_ns = start_ns
+        self.offset_ns = offset_ns
         self.realtime = realtime
         self._cap: Any = None
         self._t0 = 0.0
@@ -235,7 +250,7 @@ class VideoFileSource(FrameSource):
         img = cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB) if bgr.ndim == 3 else bgr
         img = self.check(img, f"frame {i}: ")
         self.frames_read += 1
-        return Frame(img, (self.start_ns or 0) + offset_ns, time.time_ns(), i)
+        return Frame(img, (self.start_ns or 0) + offset_ns + self.offset_ns, time.time_ns(), i)
 
     def close(self) -> None:
         if self._cap is not None:
@@ -248,10 +263,18 @@ class DeviceSource(FrameSource):
 
     live = True
 
-    def __init__(self, sensor: SensorSpec, device: int | str, fourcc: str | None = None) -> None:
+    def __init__(
+        self,
+        sensor: SensorSpec,
+        device: int | str,
+        fourcc: str | None = None,
+        *,
+        offset_ns: int = 0,
+    ) -> None:
         super().__init__(sensor)
         self.device = device
         self.fourcc = fourcc
+        self.offset_ns = offset_ns
         self._cap: Any = None
 
     @property
@@ -283,7 +306,7 @@ class DeviceSource(FrameSource):
         img = self.check(img, f"frame {self.frames_read}: ")
         i = self.frames_read
         self.frames_read += 1
-        return Frame(img, host, host, i)
+        return Frame(img, host + self.offset_ns, host, i)
 
     def close(self) -> None:
         if self._cap is not None:
@@ -520,14 +543,21 @@ def make_sources(
                 s,
                 resolve(opts["path"]),
                 opts.get("pattern"),
-                start_ns=start_ns,
+                start_ns=opts.get("start_ns", start_ns),
+                offset_ns=opts.get("offset_ns", 0),
                 realtime=realtime,
             )
         elif s.source.type is SourceType.VIDEO:
-            src = VideoFileSource(s, resolve(opts["path"]), start_ns=start_ns, realtime=realtime)
+            src = VideoFileSource(
+                s,
+                resolve(opts["path"]),
+                start_ns=opts.get("start_ns", start_ns),
+                offset_ns=opts.get("offset_ns", 0),
+                realtime=realtime,
+            )
         elif s.source.type is SourceType.DEVICE:
             dev = opts["device"]
-            src = DeviceSource(s, dev, opts.get("fourcc"))
+            src = DeviceSource(s, dev, opts.get("fourcc"), offset_ns=opts.get("offset_ns", 0))
         else:
             src = RealSenseSource(s, opts.get("serial"), opts.get("stream"))
         out[s.name] = src

@@ -350,16 +350,27 @@ class LogReader:
         meta = self.metadata.get(RIG_METADATA)
         if meta is None or "yaml" not in meta:
             return None
-        # MCAP metadata records carry no CRC: the writer stores the rig's SHA-256 beside it
-        # (logs written before it have none), so that a changed digit is an error, not a
-        # silently moved sensor.
-        digest = meta.get("sha256")
-        if digest is not None and hashlib.sha256(meta["yaml"].encode()).hexdigest() != digest:
-            raise SchemaError(
-                f"{self.path}: the embedded rig is damaged (its SHA-256 does not match the one "
-                "written with it); pass the rig YAML explicitly or re-capture"
-            )
+        damaged = self.rig_damage
+        if damaged:
+            raise SchemaError(damaged)
         return parse_rig(meta["yaml"], origin=f"{self.path} (embedded rig)", files_allowed=False)
+
+    @property
+    def rig_damage(self) -> str:
+        """Why the embedded rig cannot be trusted (its SHA-256 does not match), or "".
+
+        MCAP metadata records carry no CRC: the writer stores the rig's SHA-256 beside it
+        (logs written before it have none), so that a changed digit is an error, not a
+        silently moved sensor."""
+        meta = self.metadata.get(RIG_METADATA)
+        if meta is None or "yaml" not in meta or "sha256" not in meta:
+            return ""
+        if hashlib.sha256(meta["yaml"].encode()).hexdigest() == meta["sha256"]:
+            return ""
+        return (
+            f"{self.path}: the embedded rig is damaged (its SHA-256 does not match the one "
+            "written with it); pass the rig YAML explicitly or re-capture"
+        )
 
     def require_rig(self) -> Rig:
         """The embedded rig, or a ``SchemaError`` saying the log has none."""

@@ -118,6 +118,21 @@ def compressed_image(
     return msg
 
 
+def compressed_image_bytes(data: bytes, frame_id: str, stamp_ns: int, fmt: str) -> Any:
+    """``foxglove.CompressedImage`` carrying already encoded JPEG or PNG bytes unchanged
+    (an image folder's files: no re-encoding, no generation loss)."""
+    from foxglove_schemas_protobuf.CompressedImage_pb2 import CompressedImage
+
+    if fmt not in ("jpeg", "png"):
+        raise SchemaError(f"compressed image for {frame_id}: format {fmt!r}: expected jpeg or png")
+    msg = CompressedImage()
+    _stamp(msg.timestamp, stamp_ns)
+    msg.frame_id = frame_id
+    msg.format = fmt
+    msg.data = data
+    return msg
+
+
 def raw_image(image: npt.NDArray[Any], frame_id: str, stamp_ns: int) -> Any:
     """``foxglove.RawImage``: uint16 -> 16UC1 (mm), float32 -> 32FC1 (m), uint8 -> mono8/rgb8."""
     from foxglove_schemas_protobuf.RawImage_pb2 import RawImage

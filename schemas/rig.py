@@ -124,13 +124,20 @@ class SourceType(StrEnum):
 
 
 # Allowed keys per source type: key -> (required, python types)
+# ``offset_ns`` (every source but sim): added to each frame's stamp, to line a source's
+# clock up with the others'; ``start_ns`` (files): the stamp of the first frame when the
+# files carry none (default: the capture's start on the host clock).
+_CLOCK_KEYS: dict[str, tuple[bool, tuple[type, ...]]] = {"offset_ns": (False, (int,))}
+_FILE_CLOCK_KEYS = {**_CLOCK_KEYS, "start_ns": (False, (int,))}
 _SOURCE_KEYS: dict[SourceType, dict[str, tuple[bool, tuple[type, ...]]]] = {
     SourceType.SIM: {},
-    SourceType.DEVICE: {"device": (True, (int, str)), "fourcc": (False, (str,))},
-    SourceType.VIDEO: {"path": (True, (str,))},
-    SourceType.IMAGES: {"path": (True, (str,)), "pattern": (False, (str,))},
-    SourceType.REALSENSE: {"serial": (False, (str,)), "stream": (False, (str,))},
+    SourceType.DEVICE: {"device": (True, (int, str)), "fourcc": (False, (str,)), **_CLOCK_KEYS},
+    SourceType.VIDEO: {"path": (True, (str,)), **_FILE_CLOCK_KEYS},
+    SourceType.IMAGES: {"path": (True, (str,)), "pattern": (False, (str,)), **_FILE_CLOCK_KEYS},
+    SourceType.REALSENSE: {"serial": (False, (str,)), "stream": (False, (str,)), **_CLOCK_KEYS},
 }
+MAX_ABS_STAMP_NS = 1 << 62
+"""Largest magnitude of a source's ``start_ns`` / ``offset_ns`` (about 146 years)."""
 
 
 @dataclass(frozen=True)
@@ -468,6 +475,10 @@ def _source(node: Any, where: _Where) -> SourceSpec:
             value = m[key]
             if isinstance(value, bool) or not isinstance(value, types):
                 raise where.child(key).error(" or ".join(t.__name__ for t in types), value)
+            if isinstance(value, int) and key.endswith("_ns") and abs(value) > MAX_ABS_STAMP_NS:
+                raise where.child(key).error(
+                    f"nanoseconds of magnitude at most {MAX_ABS_STAMP_NS}", value
+                )
             options[key] = value
     return SourceSpec(type=stype, options=options)
 

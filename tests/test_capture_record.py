@@ -309,3 +309,96 @@ def test_software_sync_groups_frames_within_the_tolerance() -> None:
     assert all(m.sync == "software" for m in msgs)
     spread = [max(m.frame_stamps_ns) - min(m.frame_stamps_ns) for m in msgs]
     assert max(spread) <= 6_000_000
+
+
+def _write_jpegs(folder: Path, images: list[np.ndarray], names: list[str]) -> list[bytes]:
+    import cv2
+
+    folder.mkdir(parents=True, exist_ok=True)
+    out = []
+    for img, name in zip(images, names, strict=True):
+        bgr = img if img.ndim == 2 else cv2.cvtColor(img, cv2.COLOR_RGB2BGR)
+        ok, buf = cv2.imencode(".jpg", bgr, [cv2.IMWRITE_JPEG_QUALITY, 85])
+        assert ok
+        (folder / name).write_bytes(buf.tobytes())
+        out.append(buf.tobytes())
+    return out
+
+
+@pytest.mark.parametrize("fmt", ["jpeg", "png"])
+def test_jpeg_folder_is_passed_through_byte_for_byte(
+    lab_rig: Rig, tmp_path: Path, fmt: str
+) -> None:
+    """JPEG files are stored as they are (no decode/re-encode generation loss) when the
+    capture format is JPEG; asked for PNG, they are decoded and stored losslessly."""
+    import cv2
+
+    files = _write_jpegs(
+        tmp_path / "rgb", _frames(lab_rig, "rgb", 6), [f"{i}.jpg" for i in range(6)]
+    )
+    rig = load_rig(_rig_with_sources(lab_rig, tmp_path, {"rgb": {"type": "images", "path": "rgb"}}))
+    out = tmp_path / "c.mcap"
+    record(rig, out, make_sources(rig), image_format=fmt)
+    stored = [m.message for m in open_log(out).messages(topics=["/rgb/image"])]
+    assert len(stored) == 6
+    for msg, data in zip(stored, files, strict=True):
+        assert msg.format == fmt
+        if fmt == "jpeg":
+            assert msg.data == data
+        else:
+            want = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR)
+            got = cv2.imdecode(np.frombuffer(msg.data, np.uint8), cv2.IMREAD_COLOR)
+            assert np.array_equal(want, got)  # the JPEG's pixels, losslessly
+
+
+def test_source_start_and_offset_line_the_clocks_up(lab_rig: Rig, tmp_path: Path) -> None:
+    """One folder with file-name stamps (ns) and one without (stamped from the capture's
+    start on the host clock): the second joins no frame set and the capture says so, naming
+    it; with its ``start_ns`` (and an ``offset_ns``) in the rig it lines up."""
+    t0 = 1_700_000_000_000_000_000
+    period = round(1e9 / 30)
+    _write_jpegs(
+        tmp_path / "rgb", _frames(lab_rig, "rgb", 8), [f"{t0 + i * period}.jpg" for i in range(8)]
+    )
+    _write_jpegs(tmp_path / "mono", _frames(lab_rig, "mono", 8), [f"{i:04d}.jpg" for i in range(8)])
+    plain = {"rgb": {"type": "images", "path": "rgb"}, "mono": {"type": "images", "path": "mono"}}
+    rig = load_rig(_rig_with_sources(lab_rig, tmp_path, plain))
+    res = record(rig, tmp_path / "a.mcap", make_sources(rig))
+    assert len(res.warnings) == 2 and res.frame_sets == 0
+    assert any(w.startswith("mono joined no frame set") for w in res.warnings)
+    assert "offset_ns or start_ns" in res.describe()
+    aligned = {
+        "rgb": {"type": "images", "path": "rgb"},
+        "mono": {"type": "images", "path": "mono", "start_ns": t0 - 5_000, "offset_ns": 5_000},
+    }
+    rig = load_rig(_rig_with_sources(lab_rig, tmp_path, aligned))
+    res = record(rig, tmp_path / "b.mcap", make_sources(rig))
+    assert res.warnings == [] and res.frame_sets == 8
+    stamps = [m.log_time_ns for m in open_log(tmp_path / "b.mcap").messages(topics=["/mono/image"])]
+    assert stamps == [t0 + round(i * 1e9 / 30) for i in range(8)]
+
+
+def test_capture_strict_fails_on_a_sensor_outside_every_frame_set(
+    lab_rig: Rig, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    from ballcal.replay.cli import main
+
+    t0 = 1_700_000_000_000_000_000
+    _write_jpegs(tmp_path / "rgb", _frames(lab_rig, "rgb", 4), [f"{t0 + i}.jpg" for i in range(4)])
+    _write_jpegs(tmp_path / "mono", _frames(lab_rig, "mono", 4), [f"{i}.jpg" for i in range(4)])
+    plain = {"rgb": {"type": "images", "path": "rgb"}, "mono": {"type": "images", "path": "mono"}}
+    rig_path = _rig_with_sources(lab_rig, tmp_path, plain)
+    assert main(["capture", str(rig_path), "-o", str(tmp_path / "s.mcap"), "--strict", "-q"]) == 1
+    assert "mono joined no frame set" in capsys.readouterr().err
+
+
+def test_source_clock_keys_are_validated(lab_rig: Rig, tmp_path: Path) -> None:
+    from ballcal.schemas import SchemaError
+
+    for bad, match in (
+        ({"type": "images", "path": "x", "start_ns": "soon"}, "start_ns: expected int"),
+        ({"type": "images", "path": "x", "offset_ns": 1 << 70}, "offset_ns: expected nano"),
+        ({"type": "sim", "offset_ns": 5}, "offset_ns"),
+    ):
+        with pytest.raises(SchemaError, match=match):
+            load_rig(_rig_with_sources(lab_rig, tmp_path, {"rgb": bad}))

@@ -7,7 +7,7 @@ import sys
 import time
 from typing import Any, TextIO
 
-from ballcal.replay.cli import EXIT_OK
+from ballcal.replay.cli import EXIT_ERROR, EXIT_OK
 from ballcal.replay.paths import (
     finite_float,
     jpeg_quality,
@@ -132,8 +132,15 @@ def _capture(args: argparse.Namespace) -> int:
     finally:
         if shown:
             sys.stderr.write("\n")
+    if args.strict and result.warnings:
+        for line in result.warnings:
+            print(f"ballcal capture: error: {line}", file=sys.stderr)
+        return EXIT_ERROR
     if not args.quiet:
         print(result.describe())
+    else:
+        for line in result.warnings:
+            print(f"warning: {line}", file=sys.stderr)
     return EXIT_OK
 
 
@@ -269,6 +276,12 @@ def register(sub: Any) -> None:
     )
     p.add_argument("--realtime", action="store_true", help="pace file sources at their frame rates")
     p.add_argument("--seed", type=int, default=0, help="seed of sim sources")
+    p.add_argument(
+        "--strict",
+        action="store_true",
+        help="exit non-zero when a sensor joined no frame set or few (clocks that do not "
+        "line up), instead of only warning",
+    )
     p.add_argument("-q", "--quiet", action="store_true", help="no status or summary")
     p.set_defaults(handler=_capture)
 

@@ -11,15 +11,11 @@ from ballcal.replay.cli import EXIT_OK
 
 def _info(args: argparse.Namespace) -> int:
     from ballcal.schemas import open_log
-    from ballcal.schemas.errors import SchemaError
 
     log = open_log(args.log)
     topics = log.topics()
-    rig_error = ""
-    try:
-        rig = log.rig
-    except SchemaError as exc:  # a damaged embedded rig is part of the report
-        rig, rig_error = None, str(exc)
+    rig_error = log.rig_damage  # a damaged embedded rig is part of the report
+    rig = None if rig_error else log.rig
     damage = log.verify()  # every chunk's CRC
     if rig_error:
         damage.append(rig_error)
