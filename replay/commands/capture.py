@@ -3,9 +3,10 @@
 from __future__ import annotations
 
 import argparse
+import sys
 from typing import Any
 
-from ballcal.replay.cli import EXIT_OK
+from ballcal.replay.cli import EXIT_ERROR, EXIT_OK
 from ballcal.replay.cliopts import add_quiet
 from ballcal.replay.paths import (
     finite_float,
@@ -85,8 +86,15 @@ def _capture(args: argparse.Namespace) -> int:
             status=status,
             compression=args.compression,
         )
+    if args.strict and result.warnings:
+        for line in result.warnings:
+            print(f"ballcal capture: error: {line}", file=sys.stderr)
+        return EXIT_ERROR
     if not args.quiet:
         print(result.describe())
+    else:
+        for line in result.warnings:
+            print(f"warning: {line}", file=sys.stderr)
     return EXIT_OK
 
 
@@ -220,6 +228,12 @@ def register(sub: Any) -> None:
     )
     p.add_argument("--realtime", action="store_true", help="pace file sources at their frame rates")
     p.add_argument("--seed", type=int, default=0, help="seed of sim sources")
+    p.add_argument(
+        "--strict",
+        action="store_true",
+        help="exit non-zero when a sensor joined no frame set or few (clocks that do not "
+        "line up), instead of only warning",
+    )
     add_quiet(p, "no live status and no summary")
     p.set_defaults(handler=_capture)
 
