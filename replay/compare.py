@@ -52,12 +52,10 @@ class RigPoses:
 
 
 def _matrix(node: Any, where: str) -> Matrix:
-    try:
-        m = np.asarray(node, dtype=np.float64)
-    except (TypeError, ValueError) as exc:
-        raise ReplayError(f"{where}: expected a 4x4 matrix of numbers") from exc
-    if m.shape != (4, 4) or not np.all(np.isfinite(m)):
-        raise ReplayError(f"{where}: expected a finite 4x4 matrix, got shape {m.shape}")
+    """A finite 4x4 rigid transform (``calibio``'s matrix check plus orthonormality)."""
+    from ballcal.replay.calibio import _matrix as finite_matrix
+
+    m: Matrix = finite_matrix(node, where)
     if not np.allclose(m[:3, :3] @ m[:3, :3].T, np.eye(3), atol=1e-5) or not np.allclose(
         m[3], [0, 0, 0, 1]
     ):
