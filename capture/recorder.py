@@ -243,6 +243,7 @@ def record(
     """
     from ballcal.schemas import LogWriter, camera_calibration, metadata_json, topics
     from ballcal.schemas.gen import ballcal_pb2
+    from ballcal.schemas.messages import rig_transforms
 
     if image_format not in ("jpeg", "png"):
         raise CaptureError(f"capture: image format {image_format!r}: expected jpeg or png")
@@ -397,6 +398,11 @@ def record(
             writer.write(
                 src.sensor.topics.camera_info, camera_calibration(src.sensor, start_ns), start_ns
             )
+        if rig.reference in rig.sensor_names and any(
+            s.ref_from_sensor is not None for s in rig.sensors if s.name != rig.reference
+        ):
+            # the rig's nominal poses, so that viewers place the sensors before calibration
+            writer.write(topics.TF_STATIC, rig_transforms(rig, start_ns), start_ns)
         for t in threads:
             t.start()
         active = set(sources)
@@ -462,7 +468,8 @@ def record(
         writer_alive.clear()
         stop.set()
         for t in threads:
-            t.join(timeout=5.0)
+            if t.ident is not None:  # started (a failure before the start leaves none)
+                t.join(timeout=5.0)
         for src in opened:
             with contextlib.suppress(Exception):
                 src.close()

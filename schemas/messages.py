@@ -27,7 +27,11 @@ def stamp_ns_of(timestamp: Any) -> int:
 
 
 def camera_calibration(sensor: SensorSpec, stamp_ns: int) -> Any:
-    """``foxglove.CameraCalibration`` of a sensor (K, D, R = I, P = [K | 0])."""
+    """``foxglove.CameraCalibration`` of a sensor (K, D, R = I, P = [K | 0]).
+
+    A sensor without distortion (``distortion_model: none``, e.g. a registered depth
+    image) is written as ``plumb_bob`` with five zeros, as ROS's ``camera_info`` consumers
+    expect (an empty model name is not one they know)."""
     from foxglove_schemas_protobuf.CameraCalibration_pb2 import CameraCalibration
 
     msg = CameraCalibration()
@@ -36,8 +40,12 @@ def camera_calibration(sensor: SensorSpec, stamp_ns: int) -> Any:
     msg.width = sensor.width_px
     msg.height = sensor.height_px
     model = sensor.distortion_model
-    msg.distortion_model = "" if model is DistortionModel.NONE else model.value
-    msg.D.extend(float(v) for v in sensor.distortion_coefficients)
+    if model is DistortionModel.NONE:
+        msg.distortion_model = DistortionModel.PLUMB_BOB.value
+        msg.D.extend([0.0] * 5)
+    else:
+        msg.distortion_model = model.value
+        msg.D.extend(float(v) for v in sensor.distortion_coefficients)
     msg.K.extend(float(v) for v in sensor.camera_matrix.ravel())
     msg.R.extend([1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0])
     p = np.zeros((3, 4))

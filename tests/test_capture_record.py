@@ -402,3 +402,31 @@ def test_source_clock_keys_are_validated(lab_rig: Rig, tmp_path: Path) -> None:
     ):
         with pytest.raises(SchemaError, match=match):
             load_rig(_rig_with_sources(lab_rig, tmp_path, {"rgb": bad}))
+
+
+def test_capture_log_carries_nominal_tf_static_and_plumb_bob_depth_info(
+    lab_rig: Rig, tmp_path: Path
+) -> None:
+    """The rig's nominal poses on /tf_static with the camera_info (viewers place the
+    sensors before any calibration), and the depth camera's camera_info as plumb_bob with
+    five zero coefficients (what ROS consumers expect of an undistorted image)."""
+    from ballcal.schemas import pose_of
+
+    imgs = {n: _frames(lab_rig, n, 3) for n in ("rgb", "depth")}
+    rig = load_rig(
+        _rig_with_sources(lab_rig, tmp_path, {n: {"type": "sim"} for n in ("rgb", "depth")})
+    )
+    sources = {n: ArraySource(rig.sensor(n), imgs[n], frames=3) for n in imgs}
+    out = tmp_path / "c.mcap"
+    record(rig, out, sources)
+    log = open_log(out)
+    (tf,) = [m for m in log.messages(topics=[topics.TF_STATIC])]
+    (info_msg,) = [m for m in log.messages(topics=[rig.sensor("depth").topics.camera_info])]
+    assert tf.log_time_ns == info_msg.log_time_ns  # both at the capture's start
+    (t,) = tf.message.transforms
+    assert (t.parent_frame_id, t.child_frame_id) == ("rgb", "depth")
+    want = rig.sensor("depth").ref_from_sensor
+    assert want is not None
+    np.testing.assert_allclose(pose_of(t).matrix, want.matrix, atol=1e-12)
+    info = info_msg.message
+    assert info.distortion_model == "plumb_bob" and list(info.D) == [0.0] * 5
