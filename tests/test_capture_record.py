@@ -252,8 +252,9 @@ def test_kill_9_leaves_a_recoverable_log(lab_rig: Rig, tmp_path: Path) -> None:
     out = tmp_path / "killed.mcap"
     proc = _start_capture(rig_path, out)
     try:
-        _wait_for_growth(proc, out, 300_000)  # a few flushed chunks
-        time.sleep(0.5)
+        # ~1 MB flushed: at least a dozen rgb frames whatever the machine's load (a
+        # fixed sleep would make the count depend on it)
+        _wait_for_growth(proc, out, 1_000_000)
     finally:
         proc.send_signal(signal.SIGKILL)
         proc.wait(timeout=10)
