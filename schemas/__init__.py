@@ -30,6 +30,7 @@ from ballcal.schemas.messages import (
 from ballcal.schemas.rig import (
     BallSpec,
     DistortionModel,
+    LidarSpec,
     Modality,
     Pose,
     Rig,
@@ -48,6 +49,7 @@ __all__ = [
     "BallSpec",
     "BallcalError",
     "DistortionModel",
+    "LidarSpec",
     "LogMessage",
     "LogReader",
     "LogWriter",

@@ -48,6 +48,8 @@ from ballcal.schemas.topics import (
     camera_info_topic,
     depth_topic,
     image_topic,
+    points_topic,
+    scan_topic,
 )
 
 MAX_RIG_FILE_BYTES = 1 << 20
@@ -69,24 +71,40 @@ MAX_BALL_RADIUS_M = 1.0
 MAX_FRAME_RATE_HZ = 1000.0
 """Largest frame rate accepted (a frame period of at least 1 ms)."""
 
+MAX_LIDAR_BEAMS = 256
+"""Most beams (rings) of a 3D LiDAR."""
+
+MAX_LIDAR_COLUMNS = 16384
+"""Most horizontal samples per sweep (3D) or per scan (2D)."""
+
+MAX_LIDAR_RANGE_M = 1000.0
+"""Largest LiDAR range accepted."""
+
 _RESERVED_TOPICS = frozenset(
     {TF_STATIC, GROUND_TRUTH_TF, GROUND_TRUTH_BALL, CALIBRATION, CAPTURE_SUMMARY}
 )
 
 
 class Modality(StrEnum):
-    """Kind of sensor. ``lidar`` is reserved: it parses but no stage handles it yet."""
+    """Kind of sensor: cameras (``rgb``, ``mono``, ``ir``, ``depth``) and LiDARs
+    (``lidar3d``: a spinning multi-beam scanner; ``lidar2d``: a planar scanner)."""
 
     RGB = "rgb"
     MONO = "mono"
     IR = "ir"
     DEPTH = "depth"
-    LIDAR = "lidar"
+    LIDAR3D = "lidar3d"
+    LIDAR2D = "lidar2d"
 
     @property
     def is_camera(self) -> bool:
         """True for modalities with an image and pinhole intrinsics."""
-        return self is not Modality.LIDAR
+        return not self.is_lidar
+
+    @property
+    def is_lidar(self) -> bool:
+        """True for the LiDAR modalities (a :class:`LidarSpec` instead of intrinsics)."""
+        return self in (Modality.LIDAR3D, Modality.LIDAR2D)
 
     @property
     def is_intensity(self) -> bool:
@@ -204,8 +222,52 @@ class BallSpec:
 
 
 @dataclass(frozen=True)
+class LidarSpec:
+    """A LiDAR's scan pattern and noise. Sensor frame (ROS convention): x forward, y left,
+    z up; a 3D LiDAR spins about z, a 2D LiDAR scans the x-y plane.
+
+    ``elevations_deg``: (B,) beam elevations above the x-y plane (``(0.0,)`` for 2D);
+    azimuth of column c: ``azimuth_start_deg + c · azimuth_step_deg`` (counter-clockwise
+    about z from x; a 3D sweep covers 360° starting behind the sensor at -180°);
+    ``columns``: samples per beam per sweep; ``range_noise_m``: 1σ range noise;
+    ``min_range_m``/``max_range_m``: returns outside are dropped; ``dropout``: probability
+    that a return is lost; ``beam_divergence_mrad``: full beam divergence (the width of
+    the ball's edge where mixed returns occur); ``mixed_pixels``: probability that a
+    beam straddling the ball's edge gives a mixed (ball/background) range. Samples
+    are taken at equal time steps over the sweep (period ``1 / frame_rate_hz``).
+    """
+
+    elevations_deg: tuple[float, ...]
+    azimuth_start_deg: float
+    azimuth_step_deg: float
+    columns: int
+    range_noise_m: float = 0.01
+    min_range_m: float = 0.3
+    max_range_m: float = 100.0
+    dropout: float = 0.0
+    beam_divergence_mrad: float = 3.0
+    mixed_pixels: float = 0.5
+
+    @property
+    def beams(self) -> int:
+        """Number of beams (rings)."""
+        return len(self.elevations_deg)
+
+    @property
+    def azimuths_rad(self) -> npt.NDArray[np.float64]:
+        """(C,) azimuth of every column, radians."""
+        return np.deg2rad(self.azimuth_start_deg + self.azimuth_step_deg * np.arange(self.columns))
+
+    @property
+    def elevations_rad(self) -> npt.NDArray[np.float64]:
+        """(B,) beam elevations, radians."""
+        return np.deg2rad(np.asarray(self.elevations_deg, dtype=np.float64))
+
+
+@dataclass(frozen=True)
 class SensorTopics:
-    """MCAP topics of one sensor."""
+    """MCAP topics of one sensor. ``image`` is the sensor's data topic: its images,
+    depth images, point clouds (``lidar3d``) or laser scans (``lidar2d``)."""
 
     image: str
     camera_info: str
@@ -235,6 +297,8 @@ class SensorSpec:
     working_range_m: tuple[float, float] = (0.3, 8.0)
     ref_from_sensor: Pose | None = None
     source: SourceSpec | None = None
+    lidar: LidarSpec | None = None
+    """The scan pattern of a ``lidar3d``/``lidar2d`` sensor (None for cameras)."""
 
     def __eq__(self, other: object) -> bool:
         if not isinstance(other, SensorSpec):
@@ -485,7 +549,17 @@ _SENSOR_OPTIONAL = [
     "working_range_m",
     "ref_from_sensor",
     "source",
+    "lidar",
 ]
+
+_CAMERA_ONLY_KEYS = (
+    "resolution",
+    "camera_matrix",
+    "distortion_model",
+    "distortion_coefficients",
+    "camera_info_file",
+    "working_range_m",
+)
 
 
 def _camera_file(path: Path, where: _Where) -> dict[str, Any]:
@@ -554,6 +628,15 @@ def _sensor(node: Any, where: _Where, base_dir: Path | None, files_allowed: bool
     if "/" in name or " " in name:
         raise where.child("name").error("a name without '/' or spaces", name)
     modality = _enum(Modality, m["modality"], where.child("modality"))
+    if modality.is_lidar:
+        return _lidar_sensor(m, where, name, modality)
+    if "lidar" in m:
+        raise where.child("lidar").error(
+            f"no lidar block for a {modality.value} camera (only lidar3d and lidar2d "
+            "sensors have one)",
+            None,
+            show_got=False,
+        )
     if "camera_info_file" in m:
         cam_where = where.child("camera_info_file")
         if not files_allowed:
@@ -667,6 +750,202 @@ def _sensor(node: Any, where: _Where, base_dir: Path | None, files_allowed: bool
     )
 
 
+_LIDAR3D_KEYS = (
+    ["beams"],
+    [
+        "vertical_fov_deg",
+        "vertical_angles_deg",
+        "columns",
+        "horizontal_resolution_deg",
+        "range_noise_m",
+        "range_m",
+        "dropout",
+        "beam_divergence_mrad",
+        "mixed_pixels",
+    ],
+)
+_LIDAR2D_KEYS = (
+    ["angle_range_deg", "angular_resolution_deg"],
+    ["range_noise_m", "range_m", "dropout", "beam_divergence_mrad", "mixed_pixels"],
+)
+
+
+def _lidar_spec(node: Any, where: _Where, modality: Modality) -> LidarSpec:
+    """Validate a sensor's ``lidar`` block (see :class:`LidarSpec` and ``schemas/README.md``)."""
+    m = _mapping(node, where)
+    required, optional = _LIDAR3D_KEYS if modality is Modality.LIDAR3D else _LIDAR2D_KEYS
+    _check_keys(m, where, required, optional)
+    noise = _float(
+        m.get("range_noise_m", 0.01), where.child("range_noise_m"), minimum=0.0, maximum=1.0
+    )
+    rw = where.child("range_m")
+    rng = _floats(m.get("range_m", [0.3, 100.0]), rw, 2)
+    if not 0 < rng[0] < rng[1] <= MAX_LIDAR_RANGE_M:
+        raise rw.error(f"[min, max] with 0 < min < max <= {MAX_LIDAR_RANGE_M:g} (metres)", rng)
+    dropout = _float(m.get("dropout", 0.0), where.child("dropout"), minimum=0.0, maximum=0.9)
+    div = _float(
+        m.get("beam_divergence_mrad", 3.0),
+        where.child("beam_divergence_mrad"),
+        minimum=0.0,
+        maximum=100.0,
+    )
+    mixed = _float(
+        m.get("mixed_pixels", 0.5), where.child("mixed_pixels"), minimum=0.0, maximum=1.0
+    )
+    if modality is Modality.LIDAR3D:
+        beams = _int(m["beams"], where.child("beams"), positive=True, maximum=MAX_LIDAR_BEAMS)
+        given = [k for k in ("vertical_fov_deg", "vertical_angles_deg") if k in m]
+        if len(given) != 1:
+            raise SchemaError(
+                f"{where.origin}: {where.path}: expected exactly one of vertical_fov_deg, "
+                f"vertical_angles_deg, got {', '.join(given) or 'none'}"
+            )
+        if given[0] == "vertical_fov_deg":
+            fw = where.child("vertical_fov_deg")
+            fov = _floats(m["vertical_fov_deg"], fw, 2)
+            if not -90.0 <= fov[0] < fov[1] <= 90.0:
+                raise fw.error(
+                    "[lowest, highest] beam elevation, -90 <= lowest < highest <= 90", fov
+                )
+            elev = (
+                [float(v) for v in np.linspace(fov[0], fov[1], beams)]
+                if beams > 1
+                else [0.5 * (fov[0] + fov[1])]
+            )
+        else:
+            aw = where.child("vertical_angles_deg")
+            elev = _floats(m["vertical_angles_deg"], aw)
+            if len(elev) != beams:
+                raise aw.error(f"one elevation per beam ({beams})", elev)
+            if any(not -90.0 <= e <= 90.0 for e in elev) or len(set(elev)) != len(elev):
+                raise aw.error("distinct elevations between -90 and 90 degrees", elev)
+        given = [k for k in ("columns", "horizontal_resolution_deg") if k in m]
+        if len(given) != 1:
+            raise SchemaError(
+                f"{where.origin}: {where.path}: expected exactly one of columns, "
+                f"horizontal_resolution_deg, got {', '.join(given) or 'none'}"
+            )
+        if given[0] == "columns":
+            cols = _int(
+                m["columns"], where.child("columns"), positive=True, maximum=MAX_LIDAR_COLUMNS
+            )
+        else:
+            hw = where.child("horizontal_resolution_deg")
+            res = _float(m["horizontal_resolution_deg"], hw, positive=True, maximum=90.0)
+            cols = round(360.0 / res)
+            if abs(cols * res - 360.0) > 1e-6 * 360.0 or cols > MAX_LIDAR_COLUMNS:
+                raise hw.error(
+                    f"a resolution dividing 360 degrees into at most {MAX_LIDAR_COLUMNS} columns",
+                    res,
+                )
+        if cols < 16:
+            raise where.child(given[0]).error("at least 16 columns per sweep", m[given[0]])
+        return LidarSpec(
+            elevations_deg=tuple(elev),
+            azimuth_start_deg=-180.0,
+            azimuth_step_deg=360.0 / cols,
+            columns=cols,
+            range_noise_m=noise,
+            min_range_m=rng[0],
+            max_range_m=rng[1],
+            dropout=dropout,
+            beam_divergence_mrad=div,
+            mixed_pixels=mixed,
+        )
+    aw = where.child("angle_range_deg")
+    ang = _floats(m["angle_range_deg"], aw, 2)
+    if not -180.0 <= ang[0] < ang[1] <= 180.0:
+        raise aw.error("[first, last] scan angle, -180 <= first < last <= 180", ang)
+    rw2 = where.child("angular_resolution_deg")
+    res = _float(m["angular_resolution_deg"], rw2, positive=True, maximum=90.0)
+    count = math.floor((ang[1] - ang[0]) / res + 1e-9) + 1
+    if not 16 <= count <= MAX_LIDAR_COLUMNS:
+        raise rw2.error(
+            f"between 16 and {MAX_LIDAR_COLUMNS} samples over angle_range_deg "
+            f"({count} at this resolution)",
+            res,
+        )
+    return LidarSpec(
+        elevations_deg=(0.0,),
+        azimuth_start_deg=ang[0],
+        azimuth_step_deg=res,
+        columns=count,
+        range_noise_m=noise,
+        min_range_m=rng[0],
+        max_range_m=rng[1],
+        dropout=dropout,
+        beam_divergence_mrad=div,
+        mixed_pixels=mixed,
+    )
+
+
+def _lidar_sensor(m: Mapping[str, Any], where: _Where, name: str, modality: Modality) -> SensorSpec:
+    """A ``lidar3d``/``lidar2d`` sensor: no intrinsics, a ``lidar`` block instead."""
+    for key in _CAMERA_ONLY_KEYS:
+        if key in m:
+            raise where.child(key).error(
+                f"no {key} for a {modality.value} sensor (its range is lidar.range_m; "
+                "intrinsics are for cameras)",
+                None,
+                show_got=False,
+            )
+    if "lidar" not in m:
+        raise SchemaError(
+            f"{where.origin}: {where.child('lidar').path}: missing required key "
+            f"(a {modality.value} sensor needs its scan pattern)"
+        )
+    spec = _lidar_spec(m["lidar"], where.child("lidar"), modality)
+    frame_id = _str(m.get("frame_id", name), where.child("frame_id"))
+    rate = _float(
+        m.get("frame_rate_hz", 10.0),
+        where.child("frame_rate_hz"),
+        positive=True,
+        maximum=MAX_FRAME_RATE_HZ,
+    )
+    data_key = "points" if modality is Modality.LIDAR3D else "scan"
+    default_data = points_topic(name) if modality is Modality.LIDAR3D else scan_topic(name)
+    tw = where.child("topics")
+    topics_node = _mapping(m.get("topics", {}), tw)
+    _check_keys(topics_node, tw, [], [data_key, "ball"])
+    topics = SensorTopics(
+        image=_str(topics_node.get(data_key, default_data), tw.child(data_key)),
+        camera_info=camera_info_topic(name),
+        ball=_str(topics_node.get("ball", ball_topic(name)), tw.child("ball")),
+    )
+    pose = (
+        _pose(m["ref_from_sensor"], where.child("ref_from_sensor"))
+        if "ref_from_sensor" in m
+        else None
+    )
+    source = _source(m["source"], where.child("source")) if "source" in m else None
+    if source is not None and source.type is not SourceType.SIM:
+        raise (
+            where.child("source")
+            .child("type")
+            .error(
+                f"sim for a {modality.value} sensor (LiDAR logs come from the simulator or a "
+                "ROS 2 bag import)",
+                source.type.value,
+            )
+        )
+    return SensorSpec(
+        name=name,
+        modality=modality,
+        width_px=1,
+        height_px=1,
+        camera_matrix=np.eye(3),
+        distortion_model=DistortionModel.NONE,
+        distortion_coefficients=np.zeros(0),
+        frame_id=frame_id,
+        frame_rate_hz=rate,
+        topics=topics,
+        working_range_m=(spec.min_range_m, spec.max_range_m),
+        ref_from_sensor=pose,
+        source=source,
+        lidar=spec,
+    )
+
+
 def rig_from_dict(
     data: Any,
     origin: str = "<rig>",
@@ -758,7 +1037,9 @@ def rig_from_dict(
         )
     if not next(s for s in sensors if s.name == reference).modality.is_camera:
         raise where.child("reference").error(
-            "a camera sensor (lidar is not handled by any stage yet)", reference
+            "a camera sensor (the simulator plans the ball's path in the reference camera's "
+            "view; a LiDAR cannot be the reference)",
+            reference,
         )
     ref_pose = next(s.ref_from_sensor for s in sensors if s.name == reference)
     if ref_pose is not None and not np.allclose(ref_pose.matrix, np.eye(4), atol=1e-9):
@@ -868,6 +1149,8 @@ def _pose_to_dict(pose: Pose) -> dict[str, Any]:
 
 def sensor_to_dict(s: SensorSpec) -> dict[str, Any]:
     """The rig-YAML mapping of one sensor (inverse of parsing; intrinsics inline)."""
+    if s.lidar is not None:
+        return _lidar_to_dict(s, s.lidar)
     out: dict[str, Any] = {
         "name": s.name,
         "modality": s.modality.value,
@@ -883,6 +1166,41 @@ def sensor_to_dict(s: SensorSpec) -> dict[str, Any]:
             "ball": s.topics.ball,
         },
         "working_range_m": list(s.working_range_m),
+    }
+    if s.ref_from_sensor is not None:
+        out["ref_from_sensor"] = _pose_to_dict(s.ref_from_sensor)
+    if s.source is not None:
+        out["source"] = {"type": s.source.type.value, **dict(s.source.options)}
+    return out
+
+
+def _lidar_to_dict(s: SensorSpec, lid: LidarSpec) -> dict[str, Any]:
+    block: dict[str, Any] = {}
+    if s.modality is Modality.LIDAR3D:
+        block["beams"] = lid.beams
+        block["vertical_angles_deg"] = list(lid.elevations_deg)
+        block["columns"] = lid.columns
+    else:
+        block["angle_range_deg"] = [
+            lid.azimuth_start_deg,
+            lid.azimuth_start_deg + lid.azimuth_step_deg * (lid.columns - 1),
+        ]
+        block["angular_resolution_deg"] = lid.azimuth_step_deg
+    block.update(
+        range_noise_m=lid.range_noise_m,
+        range_m=[lid.min_range_m, lid.max_range_m],
+        dropout=lid.dropout,
+        beam_divergence_mrad=lid.beam_divergence_mrad,
+        mixed_pixels=lid.mixed_pixels,
+    )
+    data_key = "points" if s.modality is Modality.LIDAR3D else "scan"
+    out: dict[str, Any] = {
+        "name": s.name,
+        "modality": s.modality.value,
+        "frame_id": s.frame_id,
+        "frame_rate_hz": s.frame_rate_hz,
+        "topics": {data_key: s.topics.image, "ball": s.topics.ball},
+        "lidar": block,
     }
     if s.ref_from_sensor is not None:
         out["ref_from_sensor"] = _pose_to_dict(s.ref_from_sensor)

@@ -50,6 +50,16 @@ def depth_topic(sensor: str) -> str:
     return f"/{sensor}/depth"
 
 
+def points_topic(sensor: str) -> str:
+    """3D LiDAR sweeps: ``foxglove.PointCloud`` (fields x, y, z, intensity, ring, t_ns)."""
+    return f"/{sensor}/points"
+
+
+def scan_topic(sensor: str) -> str:
+    """2D LiDAR scans: ``foxglove.LaserScan``."""
+    return f"/{sensor}/scan"
+
+
 def camera_info_topic(sensor: str) -> str:
     """``foxglove.CameraCalibration`` of the sensor."""
     return f"/{sensor}/camera_info"

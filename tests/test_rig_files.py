@@ -242,7 +242,7 @@ def test_embedded_rig_api_refuses_camera_files() -> None:
             {"sensors.1.working_range_m": [1e-9, 2e-9]},
             ["sensors[1].working_range_m", "larger than the ball radius"],
         ),
-        ({"sensors.0.modality": "lidar"}, ["reference", "a camera sensor"]),
+        ({"sensors.0.modality": "lidar3d"}, ["sensors[0].resolution", "lidar3d"]),
     ],
 )
 def test_check_rig_catches_what_fails_later(

@@ -71,7 +71,7 @@ def _error(data: Any, origin: str = "rig.yaml") -> str:
     return str(info.value)
 
 
-@pytest.mark.parametrize("modality", list(Modality))
+@pytest.mark.parametrize("modality", [m for m in Modality if m.is_camera])
 @pytest.mark.parametrize("model", list(DistortionModel))
 def test_round_trip_every_modality_and_distortion_model(
     modality: Modality, model: DistortionModel
@@ -153,7 +153,7 @@ def test_defaults_are_filled() -> None:
         (_rig(sensors__0__resolution=[640, 0]), ["sensors[0].resolution[1]", "positive integer"]),
         (
             _rig(sensors__0__modality="radar"),
-            ["sensors[0].modality", "rgb, mono, ir, depth, lidar"],
+            ["sensors[0].modality", "rgb, mono, ir, depth, lidar3d, lidar2d"],
         ),
         (
             _rig(sensors__0__distortion_coefficients=[0.1, 0.2]),
