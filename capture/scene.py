@@ -81,6 +81,8 @@ class Scene:
         default_factory=list, repr=False
     )
     _backgrounds: dict[tuple[object, ...], Background] = field(default_factory=dict, repr=False)
+    lidar_ranges: dict[tuple[object, ...], F64] = field(default_factory=dict, repr=False)
+    """Per-LiDAR cache of static ray ranges (see :func:`capture.lidar.static_ranges`)."""
 
     def __post_init__(self) -> None:
         if self.clutter not in CLUTTER_LEVELS:
@@ -168,6 +170,8 @@ class Scene:
         for s in rig.sensors:
             m = ref_from_sensor_matrix(s)
             pts.append(m[:3, 3])
+            if s.modality.is_lidar:  # a LiDAR sees all round; the cameras size the room
+                continue
             reach = min(s.working_range_m[1], 12.0)
             pts.append(m[:3, 3] + m[:3, 2] * reach)
         arr = np.array(pts)

@@ -33,6 +33,7 @@ import numpy.typing as npt
 from ballcal.capture.camera import sensor_from_ref_matrix
 from ballcal.capture.errors import CaptureError
 from ballcal.capture.faults import FaultSpec
+from ballcal.capture.lidar import ball_crossing_s, ball_positions, simulate_sweep, sweep_message
 from ballcal.capture.render import render_frame
 from ballcal.capture.scene import Scene
 from ballcal.capture.trajectory import Trajectory, make_trajectory, whole_ball_visible
@@ -45,6 +46,9 @@ ProgressFn = Callable[[int, int], None]
 
 DEFAULT_START_NS = 1_750_000_000_000_000_000
 """Log time of the first capture instant (a fixed epoch keeps logs reproducible)."""
+
+MIN_BALL_RETURNS = 5
+"""A LiDAR sweep counts as seeing the ball (``frames_ball_whole``) with this many returns."""
 
 
 @dataclass
@@ -158,6 +162,7 @@ def simulate(
     names = rig.sensor_names
     faults.check(names, depth_sensors=[s.name for s in rig.sensors if s.modality is Modality.DEPTH])
     cams = [s for s in rig.sensors if s.modality.is_camera]
+    lidars = [s for s in rig.sensors if s.modality.is_lidar]
     if not cams:
         raise CaptureError(f"rig {rig.name}: no camera sensor to simulate")
     max_rate = max(s.frame_rate_hz * faults.rate_factor(s.name) for s in cams)
@@ -180,8 +185,8 @@ def simulate(
     # ------------------------------------------------------------ the capture plan
     rng_plan = np.random.default_rng([seed, 1])
     events: list[_Event] = []
-    counts = {s.name: SensorSimCounts() for s in cams}
-    hidden: dict[str, list[tuple[float, float]]] = {s.name: [] for s in cams}
+    counts = {s.name: SensorSimCounts() for s in [*cams, *lidars]}
+    hidden: dict[str, list[tuple[float, float]]] = {s.name: [] for s in [*cams, *lidars]}
     burst_pool = list(faults.burst_sensors) or [s.name for s in cams if s.name != rig.reference]
     for _ in range(faults.bursts):
         if not burst_pool:
@@ -190,9 +195,8 @@ def simulate(
         t0 = float(rng_plan.uniform(0, max(duration_s - faults.burst_s, 0.0)))
         hidden[who].append((t0, t0 + faults.burst_s))
     true_times: set[int] = set()
+    lidar_gt: dict[tuple[int, int], int] = {}  # (sensor, sweep) -> true ns the ball is swept
     for si, s in enumerate(rig.sensors):
-        if not s.modality.is_camera:
-            continue
         rate = s.frame_rate_hz * faults.rate_factor(s.name)
         t_s = capture_times_s(rate, duration_s)
         rng_s = np.random.default_rng([seed, 2, si])
@@ -208,6 +212,11 @@ def simulate(
                 continue
             stamp = true_ns + offset + round(float(jitter[k]))
             events.append(_Event(max(stamp, 0), true_ns, si, k))
+            if s.modality.is_lidar:  # ground truth when the sweep passes the ball
+                crossing = ball_crossing_s(s, traj, float(t))
+                if crossing is not None:
+                    lidar_gt[(si, k)] = true_ns + round(crossing * 1e9)
+                    true_times.add(lidar_gt[(si, k)])
     events.sort(key=lambda e: (e.stamp_ns, e.sensor_index))
 
     # ------------------------------------------------------------ instants >= 3 sensors
@@ -231,7 +240,7 @@ def simulate(
         sensors=counts,
         instants_3plus=instants_3plus,
     )
-    sensor_from_ref = {s.name: sensor_from_ref_matrix(s) for s in cams}
+    sensor_from_ref = {s.name: sensor_from_ref_matrix(s) for s in [*cams, *lidars]}
     phase = {s.name: float(rng_plan.uniform(0, 2 * np.pi)) for s in cams}
     total = len(events)
     with LogWriter(
@@ -263,6 +272,8 @@ def simulate(
             )
         for s in cams:
             writer.write(s.topics.camera_info, camera_calibration(s, start_ns), start_ns)
+        # LiDAR sweeps: foxglove.PointCloud (3D) / foxglove.LaserScan (2D) on the data topic,
+        # stamped at the sweep's start; ground truth also when each sweep passes the ball
         writer.write(topics.GROUND_TRUTH_TF, rig_transforms(rig, start_ns), start_ns)
         ref_frame = ref.frame_id
         gt_times = sorted(true_times)
@@ -276,6 +287,27 @@ def simulate(
                 gt_iter += 1
             s = rig.sensors[ev.sensor_index]
             t_true = (ev.true_ns - start_ns) / 1e9
+            if s.modality.is_lidar:
+                sweep = simulate_sweep(
+                    s,
+                    scn,
+                    ball_positions(s, traj, t_true),
+                    radius,
+                    np.random.default_rng([seed, 4, ev.sensor_index, ev.frame_index]),
+                    noise=noise,
+                )
+                writer.write(
+                    s.topics.image,
+                    sweep_message(s, sweep, ev.stamp_ns),
+                    ev.stamp_ns,
+                    publish_time_ns=ev.true_ns,
+                )
+                c = counts[s.name]
+                c.frames_written += 1
+                c.frames_ball_whole += int(sweep.ball_points >= MIN_BALL_RETURNS)
+                if progress is not None:
+                    progress(n_done, total)
+                continue
             m = sensor_from_ref[s.name]
             centre_ref = ev_pos[n_done - 1]
             centre = m[:3, :3] @ centre_ref + m[:3, 3]

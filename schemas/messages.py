@@ -8,6 +8,7 @@ metres. All stamps are integer nanoseconds.
 from __future__ import annotations
 
 from collections.abc import Sequence
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -193,3 +194,153 @@ def decode_image(msg: Any) -> npt.NDArray[Any]:
         out = arr[:, :, 0] if ch == 1 else arr
         return np.ascontiguousarray(out.astype(np.dtype(dt).newbyteorder("=")))
     raise SchemaError(f"not an image message: {name}")
+
+
+# --------------------------------------------------------------------------- LiDAR
+
+POINT_CLOUD_DTYPE = np.dtype(
+    [
+        ("x", "<f4"),
+        ("y", "<f4"),
+        ("z", "<f4"),
+        ("intensity", "<f4"),
+        ("ring", "<u2"),
+        ("_pad", "<u2"),
+        ("t_ns", "<u4"),
+    ]
+)
+"""Point layout of ballcal's ``foxglove.PointCloud`` sweeps (24-byte stride): position in
+the sensor frame (m), intensity in [0, 1], beam index, time since the sweep's stamp (ns)."""
+
+
+@dataclass(frozen=True, eq=False)
+class PointCloudData:
+    """A decoded sweep. ``xyz_m``: (N, 3) sensor frame, metres; ``intensity``: (N,);
+    ``ring``: (N,) beam index (0 when the cloud has none); ``t_ns``: (N,) int64 time
+    since ``stamp_ns`` (0 when the cloud has none); ``stamp_ns``: the message time."""
+
+    xyz_m: npt.NDArray[np.float64]
+    intensity: npt.NDArray[np.float64]
+    ring: npt.NDArray[np.int64]
+    t_ns: npt.NDArray[np.int64]
+    stamp_ns: int
+    frame_id: str
+
+
+def point_cloud(
+    xyz_m: npt.NDArray[np.float64],
+    frame_id: str,
+    stamp_ns: int,
+    *,
+    intensity: npt.NDArray[np.float64] | None = None,
+    ring: npt.NDArray[np.integer[Any]] | None = None,
+    t_ns: npt.NDArray[np.integer[Any]] | None = None,
+) -> Any:
+    """``foxglove.PointCloud`` of (N, 3) points (sensor frame, m) in the
+    :data:`POINT_CLOUD_DTYPE` layout; ``t_ns``: per-point time since ``stamp_ns``."""
+    from foxglove_schemas_protobuf.PackedElementField_pb2 import PackedElementField
+    from foxglove_schemas_protobuf.PointCloud_pb2 import PointCloud
+
+    pts = np.asarray(xyz_m, dtype=np.float64).reshape(-1, 3)
+    n = pts.shape[0]
+    arr = np.zeros(n, dtype=POINT_CLOUD_DTYPE)
+    arr["x"], arr["y"], arr["z"] = pts[:, 0], pts[:, 1], pts[:, 2]
+    if intensity is not None:
+        arr["intensity"] = intensity
+    if ring is not None:
+        arr["ring"] = ring
+    if t_ns is not None:
+        if n and (int(np.min(t_ns)) < 0 or int(np.max(t_ns)) > 0xFFFFFFFF):
+            raise SchemaError(f"point cloud for {frame_id}: t_ns outside [0, 2^32) ns")
+        arr["t_ns"] = t_ns
+    msg = PointCloud()
+    _stamp(msg.timestamp, stamp_ns)
+    msg.frame_id = frame_id
+    msg.pose.orientation.w = 1.0
+    msg.point_stride = POINT_CLOUD_DTYPE.itemsize
+    types = {
+        "<f4": PackedElementField.FLOAT32,
+        "<u2": PackedElementField.UINT16,
+        "<u4": PackedElementField.UINT32,
+    }
+    for name in ("x", "y", "z", "intensity", "ring", "t_ns"):
+        dt, offset = POINT_CLOUD_DTYPE.fields[name][:2]
+        f = msg.fields.add()
+        f.name = name
+        f.offset = offset
+        f.type = types[dt.str]
+    msg.data = arr.tobytes()
+    return msg
+
+
+_PACKED_TYPES = {1: "u1", 2: "i1", 3: "u2", 4: "i2", 5: "u4", 6: "i4", 7: "f4", 8: "f8"}
+
+
+def decode_point_cloud(msg: Any) -> PointCloudData:
+    """The points of any ``foxglove.PointCloud`` with float x, y, z fields (optional
+    ``intensity``, ``ring``, ``t_ns``); a ``SchemaError`` naming the frame if malformed."""
+    fields = {f.name: (int(f.offset), int(f.type)) for f in msg.fields}
+    frame = msg.frame_id or "<no frame>"
+    stride = int(msg.point_stride)
+    if not all(k in fields for k in ("x", "y", "z")) or stride <= 0:
+        raise SchemaError(f"point cloud {frame}: expected x, y, z fields and a point stride > 0")
+    names, formats, offsets = [], [], []
+    for name, (offset, ftype) in fields.items():
+        code = _PACKED_TYPES.get(ftype)
+        if code is None or offset + np.dtype(code).itemsize > stride:
+            raise SchemaError(f"point cloud {frame}: field {name!r} has a bad type or offset")
+        names.append(name)
+        formats.append("<" + code)
+        offsets.append(offset)
+    if len(msg.data) % stride:
+        raise SchemaError(
+            f"point cloud {frame}: {len(msg.data)} data bytes is not a whole number of "
+            f"{stride}-byte points"
+        )
+    dt = np.dtype({"names": names, "formats": formats, "offsets": offsets, "itemsize": stride})
+    arr = np.frombuffer(msg.data, dtype=dt)
+    xyz = np.stack([arr[k].astype(np.float64) for k in ("x", "y", "z")], axis=1)
+    n = arr.shape[0]
+    return PointCloudData(
+        xyz_m=xyz,
+        intensity=arr["intensity"].astype(np.float64) if "intensity" in fields else np.zeros(n),
+        ring=arr["ring"].astype(np.int64) if "ring" in fields else np.zeros(n, dtype=np.int64),
+        t_ns=arr["t_ns"].astype(np.int64) if "t_ns" in fields else np.zeros(n, dtype=np.int64),
+        stamp_ns=stamp_ns_of(msg.timestamp),
+        frame_id=msg.frame_id,
+    )
+
+
+def laser_scan(
+    ranges_m: npt.NDArray[np.float64],
+    frame_id: str,
+    stamp_ns: int,
+    *,
+    start_angle_rad: float,
+    end_angle_rad: float,
+    intensities: npt.NDArray[np.float64] | None = None,
+) -> Any:
+    """``foxglove.LaserScan``: (N,) ranges (m; NaN = no return) at equal angle steps from
+    ``start_angle_rad`` to ``end_angle_rad`` (counter-clockwise about z from x)."""
+    from foxglove_schemas_protobuf.LaserScan_pb2 import LaserScan
+
+    msg = LaserScan()
+    _stamp(msg.timestamp, stamp_ns)
+    msg.frame_id = frame_id
+    msg.pose.orientation.w = 1.0
+    msg.start_angle = float(start_angle_rad)
+    msg.end_angle = float(end_angle_rad)
+    msg.ranges.extend(float(r) for r in np.asarray(ranges_m, dtype=np.float64))
+    if intensities is not None:
+        msg.intensities.extend(float(v) for v in intensities)
+    return msg
+
+
+def decode_laser_scan(msg: Any) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]:
+    """``(angles_rad (N,), ranges_m (N,))`` of a ``foxglove.LaserScan`` (NaN = no return)."""
+    ranges = np.asarray(msg.ranges, dtype=np.float64)
+    n = ranges.size
+    if n == 0:
+        return np.zeros(0), ranges
+    angles = np.linspace(float(msg.start_angle), float(msg.end_angle), n)
+    return angles, ranges

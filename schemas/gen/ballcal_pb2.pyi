@@ -14,6 +14,8 @@ class Detector(int, metaclass=_enum_type_wrapper.EnumTypeWrapper):
     DETECTOR_HOUGH: _ClassVar[Detector]
     DETECTOR_DEPTH: _ClassVar[Detector]
     DETECTOR_SIMULATED: _ClassVar[Detector]
+    DETECTOR_LIDAR: _ClassVar[Detector]
+    DETECTOR_LIDAR2D: _ClassVar[Detector]
 
 class RejectReason(int, metaclass=_enum_type_wrapper.EnumTypeWrapper):
     __slots__ = ()
@@ -31,6 +33,8 @@ DETECTOR_ONNX: Detector
 DETECTOR_HOUGH: Detector
 DETECTOR_DEPTH: Detector
 DETECTOR_SIMULATED: Detector
+DETECTOR_LIDAR: Detector
+DETECTOR_LIDAR2D: Detector
 REJECT_NONE: RejectReason
 REJECT_NOT_FOUND: RejectReason
 REJECT_BORDER: RejectReason
