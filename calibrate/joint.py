@@ -760,6 +760,7 @@ def joint_solve(
     *,
     detector_radius_m: float | None = None,
     depth_sensors: Sequence[str] = (),
+    lidar_sensors: Sequence[str] = (),
     initial: Mapping[str, Array] | None = None,
     initial_time_offsets_ns: Mapping[str, int] | None = None,
     focal_px: Mapping[str, float] | None = None,
@@ -775,8 +776,11 @@ def joint_solve(
     variance components). ``detector_radius_m``: the radius the detector assumed (only
     needed to estimate the radius or a depth scale, or to apply ``options.radius_m``).
     ``depth_sensors``: names of the sensors whose centres come from depth (range
-    model with a depth scale). ``initial``: ``ref_from_sensor`` (4, 4) to start from
-    (e.g. MPW); sensors missing from it are initialised by chaining SPW along a
+    model with a depth scale). ``lidar_sensors``: names of the sensors whose centres come
+    from a known-radius sphere fit on LiDAR returns: a 3D point, ĉ = p at the rig's radius
+    (the range model without a depth scale, so an estimated radius shifts them along the
+    line of sight as it does a depth sensor's). ``initial``: ``ref_from_sensor`` (4, 4)
+    to start from (e.g. MPW); sensors missing from it are initialised by chaining SPW along a
     maximum spanning tree of the co-visibility graph. ``initial_time_offsets_ns``:
     clock offsets already known (true time = stamp − offset). ``focal_px``: focal
     length per camera, for the residual in pixels. ``pair_fits``: direct SPW per pair
@@ -791,6 +795,7 @@ def joint_solve(
         reference,
         detector_radius_m=detector_radius_m,
         depth_sensors=depth_sensors,
+        lidar_sensors=lidar_sensors,
         initial=initial,
         initial_time_offsets_ns=initial_time_offsets_ns,
         focal_px=focal_px,
@@ -810,6 +815,7 @@ def _joint_solve(
     detector_radius_m: float | None,
     depth_sensors: Sequence[str],
     initial: Mapping[str, Array] | None,
+    lidar_sensors: Sequence[str] = (),
     initial_time_offsets_ns: Mapping[str, int] | None,
     focal_px: Mapping[str, float] | None,
     pair_fits: Mapping[tuple[str, str], tuple[Array, int, float, Array, Array]] | None,
@@ -846,6 +852,9 @@ def _joint_solve(
     unknown_depth = depth_set - set(names)
     if unknown_depth:
         depth_set -= unknown_depth
+    # LiDARs: the range model with no scale (k stays 1); a depth sensor named as both is depth
+    lidar_set = (set(lidar_sensors) & set(names)) - depth_set
+    range_set = depth_set | lidar_set
     offsets0 = {n: int((initial_time_offsets_ns or {}).get(n, 0)) for n in names}
     offsets0[reference] = 0
     init_tracks = {n: shifted(tracks[n], offsets0[n]) for n in names}
@@ -886,7 +895,7 @@ def _joint_solve(
             cov_l.append(np.tile(np.eye(3) * ISOTROPIC_SIGMA_M**2, (len(tr), 1, 1)))
         else:
             cov_l.append(tr.covariances_m2)
-        dep_l.append(np.full(len(tr), name in depth_set, dtype=bool))
+        dep_l.append(np.full(len(tr), name in range_set, dtype=bool))
     no_cov = [n for n in names if tracks[n].covariances_m2 is None]
     if no_cov:
         warnings.append(
@@ -910,21 +919,22 @@ def _joint_solve(
     # parameters and gauge
     rho0 = 1.0 if opt.radius_m is None else opt.radius_m / detector_radius_m
     depth_idx = [i for i, n in enumerate(names) if n in depth_set]
+    range_idx = [i for i, n in enumerate(names) if n in range_set]
     # the reference's range scale is part of the gauge (1, the frame's metre)
     scale_sensors: list[int] = [i for i in depth_idx if i != 0] if opt.estimate_depth_scale else []
     if opt.estimate_range_scale:
-        scale_sensors += [i for i in range(1, n_s) if i not in depth_idx]
+        scale_sensors += [i for i in range(1, n_s) if i not in range_idx]
         scale_sensors.sort()
     radius_free = opt.estimate_radius
     if radius_free:
-        if not depth_idx:
+        if not range_idx:
             warnings.append(
-                "ball radius not estimable without a depth sensor (with cameras alone it only "
-                "scales every translation); kept "
+                "ball radius not estimable without a depth sensor or LiDAR (with cameras alone "
+                "it only scales every translation); kept "
                 f"{rho0 * detector_radius_m * 1e3:.1f} mm"
             )
             radius_free = False
-        elif opt.estimate_depth_scale and depth_idx[0] != 0:
+        elif opt.estimate_depth_scale and depth_idx and depth_idx[0] != 0 and not lidar_set:
             fixed = depth_idx[0]
             scale_sensors.remove(fixed)
             warnings.append(
@@ -1097,6 +1107,7 @@ def _joint_solve(
             reference,
             detector_radius_m=detector_radius_m,
             depth_sensors=depth_sensors,
+            lidar_sensors=lidar_sensors,
             initial=None,
             initial_time_offsets_ns=scanned,
             focal_px=focal_px,
@@ -1218,7 +1229,7 @@ def _joint_solve(
         rpy_sig = _rpy_sigma_deg(m6, cov6[3:, 3:])
         rng_k = np.linalg.norm(obs.centre_m[keep], axis=1)
         bearing = None
-        if focal_px is not None and name in focal_px and name not in depth_set:
+        if focal_px is not None and name in focal_px and name not in range_set:
             bearing = float(focal_px[name] * math.sqrt(float(np.mean((e_lat[keep] / rng_k) ** 2))))
         implied = implied_sig = None
         if not opt.estimate_time_offsets and off_cols is not None:
@@ -1564,10 +1575,15 @@ def _diagnostic_warnings(
                 f"(depth scale {s.depth_scale:.4f} ± {s.depth_scale_sigma:.4f}, estimated "
                 "and corrected)"
             )
-        if max(s.t_sigma_mm) > 1e3 * MAX_SIGMA_T_M or max(s.rpy_sigma_deg) > MAX_SIGMA_ROT_DEG:
+        # the rotation's 1σ about its worst axis (roll/pitch/yaw σ blow up near pitch ±90°,
+        # e.g. a LiDAR frame (z up) against a camera's optical frame (y down))
+        rot_sig_deg = math.degrees(
+            math.sqrt(max(float(np.linalg.eigvalsh(s.covariance[3:, 3:])[-1]), 0.0))
+        )
+        if max(s.t_sigma_mm) > 1e3 * MAX_SIGMA_T_M or rot_sig_deg > MAX_SIGMA_ROT_DEG:
             out.append(
                 f"{name}: pose poorly determined (1 sigma up to {max(s.t_sigma_mm):.1f} mm / "
-                f"{max(s.rpy_sigma_deg):.2f} deg): too few shared detections or too little "
+                f"{rot_sig_deg:.2f} deg): too few shared detections or too little "
                 "ball motion in its view"
             )
         if s.noise_scale <= MIN_NOISE_SCALE * 1.0001:

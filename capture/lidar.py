@@ -18,6 +18,7 @@ weighted by the fraction of the footprint on the ball (a mixed pixel).
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 import numpy.typing as npt
@@ -158,7 +159,7 @@ class Sweep:
         if not sel.any():
             return None
         _, c = np.nonzero(sel)
-        return int(round(float(self.t_ns[c].mean())))
+        return round(float(self.t_ns[c].mean()))
 
 
 def simulate_sweep(
@@ -255,7 +256,7 @@ def simulate_sweep(
     )
 
 
-def sweep_message(sensor: SensorSpec, sweep: Sweep, stamp_ns: int) -> object:
+def sweep_message(sensor: SensorSpec, sweep: Sweep, stamp_ns: int) -> Any:
     """The log message of a sweep: ``foxglove.PointCloud`` (3D) or ``foxglove.LaserScan``
     (2D, NaN where no return), stamped at the sweep's start."""
     from ballcal.schemas.messages import laser_scan, point_cloud

@@ -27,9 +27,12 @@ Per sensor, over the whole sequence of sweeps:
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 import numpy.typing as npt
@@ -38,7 +41,7 @@ from ballcal.detect.errors import DetectError
 from ballcal.detect.frame import Observation
 from ballcal.schemas.gen import ballcal_pb2 as pb
 from ballcal.schemas.messages import PointCloudData
-from ballcal.schemas.rig import LidarSpec, Modality, SensorSpec
+from ballcal.schemas.rig import LidarSpec, Modality, Rig, SensorSpec
 
 F64 = npt.NDArray[np.float64]
 
@@ -84,6 +87,13 @@ class SphereFit:
     covariance_m2: F64
     inliers: npt.NDArray[np.bool_]
     rms_m: float
+
+
+def lidar_spec(sensor: SensorSpec) -> LidarSpec:
+    """The sensor's :class:`LidarSpec`; a ``DetectError`` for a camera."""
+    if sensor.lidar is None:
+        raise DetectError(f"sensor {sensor.name}: a {sensor.modality.value} is not a LiDAR")
+    return sensor.lidar
 
 
 # --------------------------------------------------------------------------- sphere fits
@@ -249,7 +259,7 @@ def ray_indices(spec: LidarSpec, xyz: F64, ring: npt.NDArray[np.int64]) -> npt.N
     col = col.astype(np.int64)
     col %= spec.columns
     beam = np.clip(ring, 0, spec.beams - 1)
-    return beam * spec.columns + col
+    return np.asarray(beam * spec.columns + col, dtype=np.int64)
 
 
 class Background:
@@ -474,3 +484,78 @@ def detect_sweep(
         elapsed_s=time.perf_counter() - t0,
     )
     return SweepDetection(obs, stamp, g, inl)
+
+
+# --------------------------------------------------------------------------- whole logs
+
+
+def detect_lidar_sweeps(
+    reader: Any,
+    rig: Rig,
+    sensors: Sequence[SensorSpec],
+    *,
+    config: LidarDetectConfig | None = None,
+) -> Iterator[tuple[SensorSpec, int, int, int, Observation]]:
+    """Detect the ball in every sweep of the given ``lidar3d`` sensors of an open log.
+
+    Two passes over the sensors' topics: the background (:class:`Background`, from at
+    most :data:`BACKGROUND_SWEEPS` sweeps evenly spread over each sensor's stream), then
+    detection in stream order. Yields ``(sensor, sweep index, sweep stamp ns,
+    observation stamp ns, observation)``; a sweep that cannot be decoded gives a
+    ``decode_error`` observation."""
+    from ballcal.schemas.errors import SchemaError
+    from ballcal.schemas.messages import decode_point_cloud
+
+    by_topic = {s.topics.image: s for s in sensors}
+    if not by_topic:
+        return
+    info = reader.topics()
+    counts = {t: (info[t].message_count if t in info else 0) for t in by_topic}
+    backgrounds = {s.name: Background(lidar_spec(s)) for s in sensors}
+    pick: dict[str, set[int]] = {}
+    for t, s in by_topic.items():
+        n = counts[t]
+        k = min(n, BACKGROUND_SWEEPS)
+        pick[s.name] = set(np.unique(np.linspace(0, n - 1, k).round().astype(int)).tolist())
+    seen = dict.fromkeys(backgrounds, 0)
+    for m in reader.messages(topics=list(by_topic)):
+        s = by_topic[m.topic]
+        i = seen[s.name]
+        seen[s.name] += 1
+        if i in pick[s.name]:
+            try:
+                backgrounds[s.name].add(decode_point_cloud(m.message))
+            except SchemaError:
+                continue
+    tracks = {s.name: LidarTrack() for s in sensors}
+    seen = dict.fromkeys(backgrounds, 0)
+    for m in reader.messages(topics=list(by_topic)):
+        s = by_topic[m.topic]
+        i = seen[s.name]
+        seen[s.name] += 1
+        t0 = time.perf_counter()
+        try:
+            cloud = decode_point_cloud(m.message)
+        except SchemaError as exc:
+            obs = Observation(
+                s.name,
+                False,
+                pb.REJECT_DECODE_ERROR,
+                f"sensor {s.name} sweep {i}: {exc}",
+                detector=pb.DETECTOR_LIDAR,
+                elapsed_s=time.perf_counter() - t0,
+            )
+            yield s, i, m.log_time_ns, m.log_time_ns, obs
+            continue
+        # the sweep's stamp is the log time (the device clock, as for camera frames)
+        cloud = dataclasses.replace(cloud, stamp_ns=m.log_time_ns)
+        det = detect_sweep(
+            s,
+            cloud,
+            backgrounds[s.name],
+            rig.ball.radius_m,
+            track=tracks[s.name],
+            config=config,
+            seed=i,
+        )
+        yield s, i, m.log_time_ns, det.stamp_ns, det.observation

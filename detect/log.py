@@ -35,9 +35,10 @@ from ballcal.detect.frame import (
     detector_name,
     reason_name,
 )
+from ballcal.detect.lidar import detect_lidar_sweeps
 from ballcal.schemas import LogWriter, Rig, SchemaError, decode_image, dump_rig, open_log, parse_rig
 from ballcal.schemas.gen import ballcal_pb2 as pb
-from ballcal.schemas.rig import SensorSpec
+from ballcal.schemas.rig import Modality, SensorSpec
 from ballcal.schemas.topics import annotations_topic
 
 BATCH_FRAMES = 32
@@ -343,10 +344,11 @@ def detect_log(
     low confidence), ``onnx`` or ``hough``. ``workers``: processes (1 = in this process).
     ``progress(done, total)``: called after each written batch. ``rerun_stream``: a
     ``rerun.RecordingStream``; each frame's image, circle and 3D centre are logged to it.
-    ``sensors``: only these sensors (default: every camera of the rig). ``radius_m``: the
-    ball radius to assume instead of the rig's (validated by :func:`check_radius`); the
-    centres log's rig and its ``ballcal.log`` metadata (``ball_radius_m``,
-    ``ball_radius_source``) record the radius used. Raises
+    ``sensors``: only these sensors (default: every camera and 3D LiDAR of the rig; LiDAR
+    sweeps are detected in this process by :func:`detect.lidar.detect_lidar_sweeps`,
+    after the cameras). ``radius_m``: the ball radius to assume instead of the rig's
+    (validated by :func:`check_radius`); the centres log's rig and its ``ballcal.log``
+    metadata (``ball_radius_m``, ``ball_radius_source``) record the radius used. Raises
     ``DetectError`` for a bad model or options; per-frame problems are recorded in the
     observations. ``provenance``: extra string facts stored in the output's ``ballcal.log``
     metadata (the pipeline records its stage key and the input's digest there). The output
@@ -383,6 +385,11 @@ def detect_log(
             load_model(model, providers=providers)  # fail early, in this process, on a bad file
     wanted = set(sensors) if sensors is not None else None
     cams = [s for s in rig.sensors if s.modality.is_camera and (wanted is None or s.name in wanted)]
+    lidars = [
+        s
+        for s in rig.sensors
+        if s.modality is Modality.LIDAR3D and (wanted is None or s.name in wanted)
+    ]
     if wanted is not None:
         unknown = wanted - {s.name for s in rig.sensors}
         if unknown:
@@ -392,11 +399,15 @@ def detect_log(
             )
     by_topic = {s.topics.image: s for s in cams}
     topic_info = reader.topics()
-    total = sum(topic_info[t].message_count for t in by_topic if t in topic_info)
+    total = sum(
+        topic_info[t].message_count
+        for t in [*by_topic, *(s.topics.image for s in lidars)]
+        if t in topic_info
+    )
     summary = DetectSummary(
         log_path=src,
         out_path=out,
-        sensors={s.name: SensorSummary(s.name) for s in cams},
+        sensors={s.name: SensorSummary(s.name) for s in [*cams, *lidars]},
         workers=workers,
         detector=detector,
         model_path=model,
@@ -479,6 +490,18 @@ def detect_log(
                 if items:
                     inflight.append((name, items, executor.submit(_process_batch, name, items)))
             drain(writer, 0)
+            # 3D LiDARs: in this process, two passes (background, then detection)
+            for sensor, index, sweep_ns, stamp_ns, obs in detect_lidar_sweeps(reader, rig, lidars):
+                msg = obs.to_proto(
+                    frame_index=index, source_stamp_ns=stamp_ns, frame_id=sensor.frame_id
+                )
+                writer.write(sensor.topics.ball, msg, sweep_ns)
+                summary.sensors[sensor.name].add(obs)
+                done += 1
+                if progress is not None and done % BATCH_FRAMES == 0:
+                    progress(done, total)
+            if progress is not None and lidars:
+                progress(done, total)
             summary.elapsed_s = time.perf_counter() - t_start
             writer.add_metadata(SUMMARY_METADATA, {"summary_json": json.dumps(summary.to_dict())})
     finally:

@@ -221,6 +221,7 @@ def calibrate_with_rig(
         depth_sensors=depth,
         detector_radius_m=float(rig.ball.radius_m),
         focal_px=focal,
+        lidar_sensors=[s.name for s in rig.sensors if s.modality.is_lidar],
     )
     # a rig sensor without a single detection is named, not silently absent
     missing = [s.name for s in rig.sensors if s.name not in tracks and s.name != reference]
@@ -233,6 +234,12 @@ def calibrate_with_rig(
         uncalibrated=[*result.uncalibrated, *missing],
         warnings=[
             *result.warnings,
-            *(f"{n}: no detections in the centres log; not calibrated" for n in missing),
+            *(
+                f"{n}: a 2D LiDAR; not calibrated (ballcal detects the ball in camera images "
+                "and 3D LiDAR sweeps only)"
+                if rig.sensor(n).modality.value == "lidar2d"
+                else f"{n}: no detections in the centres log; not calibrated"
+                for n in missing
+            ),
         ],
     )

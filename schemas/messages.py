@@ -264,7 +264,7 @@ def point_cloud(
         "<u4": PackedElementField.UINT32,
     }
     for name in ("x", "y", "z", "intensity", "ring", "t_ns"):
-        dt, offset = POINT_CLOUD_DTYPE.fields[name][:2]
+        dt, offset = POINT_CLOUD_DTYPE.fields[name][:2]  # type: ignore[index]
         f = msg.fields.add()
         f.name = name
         f.offset = offset

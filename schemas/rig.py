@@ -256,7 +256,8 @@ class LidarSpec:
     @property
     def azimuths_rad(self) -> npt.NDArray[np.float64]:
         """(C,) azimuth of every column, radians."""
-        return np.deg2rad(self.azimuth_start_deg + self.azimuth_step_deg * np.arange(self.columns))
+        deg = self.azimuth_start_deg + self.azimuth_step_deg * np.arange(self.columns)
+        return np.asarray(np.deg2rad(deg), dtype=np.float64)
 
     @property
     def elevations_rad(self) -> npt.NDArray[np.float64]:
