@@ -229,7 +229,7 @@ def simulate_sweep(
         ranges[:, cols] = r
         on_ball[:, cols] = on
         # Lambertian-ish intensity: cos of the incidence on the ball
-        p = d * r[..., None]
+        p = d * np.where(np.isfinite(r), r, 0.0)[..., None]
         nrm = p - centre
         nrm /= np.maximum(np.linalg.norm(nrm, axis=-1, keepdims=True), 1e-12)
         cos_i = np.clip(-np.einsum("bki,bki->bk", nrm, d), 0.0, 1.0)

@@ -48,6 +48,9 @@ F64 = npt.NDArray[np.float64]
 BACKGROUND_SWEEPS = 64
 """Most sweeps the per-ray background median is taken over."""
 
+MIN_CHORD_DEPTH = 0.3
+"""Rays this close (× radius) to the ball's silhouette are left out of the range fit."""
+
 
 @dataclass(frozen=True)
 class LidarDetectConfig:
@@ -156,6 +159,60 @@ def refine_sphere(
     return c, res, jac.T @ jac
 
 
+def refine_sphere_ranges(
+    points: F64,
+    radius_m: float,
+    centre0: F64,
+    *,
+    sensor_origin: F64 | None = None,
+    iterations: int = 10,
+    min_depth: float = MIN_CHORD_DEPTH,
+) -> tuple[F64, F64, F64, npt.NDArray[np.bool_]]:
+    """Gauss-Newton least squares of the *range* residuals: each point is a return
+    along the ray from ``sensor_origin`` (default the frame's origin) through it, and
+    the predicted range is the ray's first intersection with the sphere,
+    ``ρ̂ = a − √(r² − |c|² + a²)`` with ``a = d·c`` (c relative to the origin). This is
+    the maximum-likelihood fit for range noise: unlike ``‖p − c‖ − r`` it has no bias
+    towards the sensor (a return displaced along an oblique ray also moves sideways,
+    which lengthens ``‖p − c‖`` on average). Rays that pass the sphere's surface at less
+    than ``min_depth · r`` from its silhouette (``√(r² − miss²) < min_depth · r``) are
+    left out (their predicted range is unstable).
+
+    Returns ``(centre (3,), range residuals (N,) (NaN where left out), JᵀJ (3, 3),
+    used (N,))``."""
+    origin = np.zeros(3) if sensor_origin is None else np.asarray(sensor_origin)
+    rel = points - origin
+    rho = np.linalg.norm(rel, axis=1)
+    d = rel / np.maximum(rho, 1e-12)[:, None]
+    c = np.asarray(centre0, dtype=np.float64) - origin
+    q_min = (min_depth * radius_m) ** 2
+
+    def model(c: F64) -> tuple[F64, F64, npt.NDArray[np.bool_]]:
+        a = d @ c
+        q = radius_m * radius_m - float(c @ c) + a * a
+        ok = q >= q_min
+        sq = np.sqrt(np.maximum(q, q_min))
+        res = rho - (a - sq)
+        jac = -(d + (c[None, :] - a[:, None] * d) / sq[:, None])  # ∂res/∂c
+        return res, jac, ok
+
+    for _ in range(iterations):
+        res, jac, ok = model(c)
+        if int(ok.sum()) < 3:
+            break
+        j, r = jac[ok], res[ok]
+        try:
+            step = np.linalg.solve(j.T @ j + 1e-12 * np.eye(3), -j.T @ r)
+        except np.linalg.LinAlgError:
+            break
+        c = c + step
+        if float(step @ step) < 1e-16:
+            break
+    res, jac, ok = model(c)
+    j = jac[ok]
+    return c + origin, np.where(ok, res, np.nan), j.T @ j, ok
+
+
 def ransac_sphere(
     points: F64,
     radius_m: float,
@@ -235,10 +292,17 @@ def fit_sphere_known_radius(
         inl = np.abs(np.linalg.norm(points - c, axis=1) - radius_m) < band
     if int(inl.sum()) < 3:
         return None
-    c, res, jtj = refine_sphere(points[inl], radius_m, c)
-    n_in = int(inl.sum())
+    # final fit on the range residuals (unbiased for range noise, see refine_sphere_ranges)
+    c_r, res_r, jtj_r, used = refine_sphere_ranges(
+        points[inl], radius_m, c, sensor_origin=sensor_origin
+    )
+    if int(used.sum()) >= 4:
+        c, jtj = c_r, jtj_r
+        res = res_r[used]  # the inliers stay those on the surface, grazing ones too
+    else:
+        c, res, jtj = refine_sphere(points[inl], radius_m, c)
     rms = float(np.sqrt(np.mean(res**2)))
-    dof = max(n_in - 3, 1)
+    dof = max(res.size - 3, 1)
     sigma2 = max(float(res @ res) / dof, (0.5 * range_noise_m) ** 2, 1e-8)
     try:
         cov = sigma2 * np.linalg.inv(jtj)
