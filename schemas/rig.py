@@ -182,9 +182,13 @@ class Pose:
     @property
     def rpy_deg(self) -> tuple[float, float, float]:
         """Roll, pitch, yaw in degrees, ROS convention: R = Rz(yaw)·Ry(pitch)·Rx(roll)."""
+        import warnings
+
         from scipy.spatial.transform import Rotation
 
-        r, p, y = Rotation.from_quat(self.quat_xyzw).as_euler("xyz", degrees=True)
+        with warnings.catch_warnings():  # at pitch ±90° (gimbal lock) scipy sets yaw to 0
+            warnings.simplefilter("ignore", UserWarning)
+            r, p, y = Rotation.from_quat(self.quat_xyzw).as_euler("xyz", degrees=True)
         return (float(r), float(p), float(y))
 
     @classmethod

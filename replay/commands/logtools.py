@@ -83,6 +83,18 @@ def _check_rig(args: argparse.Namespace) -> int:
                 " rpy_deg=[" + ", ".join(f"{v:.1f}" for v in s.ref_from_sensor.rpy_deg) + "]"
             )
         )
+        if s.lidar is not None:  # LiDARs: the scan pattern instead of intrinsics
+            lid = s.lidar
+            what = (
+                f"{lid.beams} beams x {lid.columns} columns"
+                if s.modality.value == "lidar3d"
+                else f"{lid.columns} samples at {lid.azimuth_step_deg:g} deg"
+            )
+            print(
+                f"  {s.name:<10} {s.modality.value:<5} {what} "
+                f"range noise {lid.range_noise_m * 1e3:g} mm {s.frame_rate_hz:g} Hz{pose}"
+            )
+            continue
         print(
             f"  {s.name:<10} {s.modality.value:<5} {s.width_px}x{s.height_px} "
             f"fx={k[0, 0]:.1f} fy={k[1, 1]:.1f} {s.frame_rate_hz:g} Hz{pose}"
