@@ -32,7 +32,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from ballcal.capture.lidar import column_times_s, simulate_sweep, sweep_message
 from ballcal.capture.scene import Scene
-from ballcal.detect.lidar import Background, LidarTrack, detect_sweep
+from ballcal.detect.lidar import LidarBackground, LidarTrack, detect_sweep
 from ballcal.schemas import decode_point_cloud, rig_from_dict
 from ballcal.schemas.rig import SensorSpec
 
@@ -100,7 +100,7 @@ def run(sensor: SensorSpec, distance_m: float, seed: int, sweeps: int) -> tuple[
         paths.append(centre_ref)
     # the static background from sweeps with the ball elsewhere (out of the room), as a
     # long calibration sequence gives it; these few sweeps alone barely move the ball
-    bg = Background(sensor.lidar)  # type: ignore[arg-type]
+    bg = LidarBackground(sensor.lidar)  # type: ignore[arg-type]
     away = np.array([0.0, -50.0, 0.0])
     for k in range(8):
         sw = simulate_sweep(sensor, scene, away, RADIUS_M, np.random.default_rng([seed, 99, k]))
@@ -163,7 +163,7 @@ def speed(repeat: int) -> dict[str, float]:
         for k in range(20)
     ]
     clouds = [decode_point_cloud(m) for m in msgs]
-    bg = Background(s.lidar)  # type: ignore[arg-type]
+    bg = LidarBackground(s.lidar)  # type: ignore[arg-type]
     for c in clouds:
         bg.add(c)
     _ = bg.ranges_m

@@ -17,6 +17,7 @@ from ballcal.capture.camera import (
 )
 from ballcal.capture.errors import CaptureError
 from ballcal.capture.faults import FaultSpec
+from ballcal.capture.lidar import Sweep, cast_static, column_times_s, simulate_sweep, sweep_message
 from ballcal.capture.recorder import (
     FRAME_SETS_TOPIC,
     CaptureResult,
@@ -78,11 +79,14 @@ __all__ = [
     "SimulationSummary",
     "SphereProp",
     "StatusSnapshot",
+    "Sweep",
     "Trajectory",
     "VideoFileSource",
     "ball_bbox",
     "ball_layer",
     "capture_times_s",
+    "cast_static",
+    "column_times_s",
     "common_volume_samples",
     "depth_noise_std_m",
     "distort",
@@ -95,7 +99,9 @@ __all__ = [
     "render_frame",
     "sensor_from_ref_matrix",
     "simulate",
+    "simulate_sweep",
     "sphere_rim_points",
+    "sweep_message",
     "undistort_pixels",
     "visibility_matrix",
     "whole_ball_visible",

@@ -2,7 +2,7 @@
 
 Per sensor, over the whole sequence of sweeps:
 
-1. **Static background** (:class:`Background`): every ray (beam, column) of the scan
+1. **Static background** (:class:`LidarBackground`): every ray (beam, column) of the scan
    pattern gets the median of its ranges over up to :data:`BACKGROUND_SWEEPS` sweeps
    spread evenly over the log; a moving ball covers a ray in few of them.
 2. **Foreground**: returns nearer than the background by more than
@@ -82,7 +82,7 @@ class LidarDetectConfig:
 
 
 @dataclass(frozen=True, eq=False)
-class SphereFit:
+class LidarSphereFit:
     """A known-radius sphere fit. ``centre_m``: (3,); ``covariance_m2``: (3, 3);
     ``inliers``: (N,) bool over the points given; ``rms_m``: RMS of ``‖p − c‖ − r``."""
 
@@ -259,7 +259,7 @@ def ransac_sphere(
     return c, r[best] < band_m
 
 
-def fit_sphere_known_radius(
+def fit_lidar_sphere(
     points: F64,
     radius_m: float,
     rng: np.random.Generator,
@@ -267,7 +267,7 @@ def fit_sphere_known_radius(
     range_noise_m: float,
     config: LidarDetectConfig | None = None,
     sensor_origin: F64 | None = None,
-) -> SphereFit | None:
+) -> LidarSphereFit | None:
     """RANSAC (:func:`ransac_sphere`) then least squares on the inliers (two rounds, the
     inlier set re-taken at the refined centre). None when RANSAC finds nothing."""
     cfg = config or LidarDetectConfig()
@@ -309,7 +309,7 @@ def fit_sphere_known_radius(
     except np.linalg.LinAlgError:
         return None
     cov = 0.5 * (cov + cov.T)
-    return SphereFit(centre_m=c, covariance_m2=cov, inliers=inl, rms_m=rms)
+    return LidarSphereFit(centre_m=c, covariance_m2=cov, inliers=inl, rms_m=rms)
 
 
 # --------------------------------------------------------------------------- scan grid
@@ -326,7 +326,7 @@ def ray_indices(spec: LidarSpec, xyz: F64, ring: npt.NDArray[np.int64]) -> npt.N
     return np.asarray(beam * spec.columns + col, dtype=np.int64)
 
 
-class Background:
+class LidarBackground:
     """Per-ray static background range of one 3D LiDAR (median over sampled sweeps)."""
 
     def __init__(self, spec: LidarSpec) -> None:
@@ -422,7 +422,7 @@ class SweepDetection:
 def detect_sweep(
     sensor: SensorSpec,
     cloud: PointCloudData,
-    background: Background,
+    background: LidarBackground,
     radius_m: float,
     *,
     track: LidarTrack | None = None,
@@ -465,7 +465,7 @@ def detect_sweep(
     if pts.shape[0] == 0:
         return reject(pb.REJECT_NOT_FOUND, "no return in front of the static background")
     rng = np.random.default_rng([seed, 17])
-    best: tuple[tuple[int, float], SphereFit, npt.NDArray[np.intp]] | None = None
+    best: tuple[tuple[int, float], LidarSphereFit, npt.NDArray[np.intp]] | None = None
     reasons: list[tuple[int, str]] = []
     extent_limit = 2.0 * radius_m + 6.0 * sigma + 0.05
     for group in _clusters(pts, 1.5 * radius_m):
@@ -474,7 +474,7 @@ def detect_sweep(
             continue
         g = pts[group]
         extent = float(np.linalg.norm(g.max(axis=0) - g.min(axis=0)))
-        fit = fit_sphere_known_radius(g, radius_m, rng, range_noise_m=sigma, config=cfg)
+        fit = fit_lidar_sphere(g, radius_m, rng, range_noise_m=sigma, config=cfg)
         if fit is None or int(fit.inliers.sum()) < cfg.min_points:
             if extent > extent_limit:
                 reasons.append(
@@ -528,7 +528,7 @@ def detect_sweep(
         if v is not None:
             dt = (t_mean - g_t) * 1e-9
             moved = g + dt[:, None] * v[None, :]
-            refit = fit_sphere_known_radius(moved, radius_m, rng, range_noise_m=sigma, config=cfg)
+            refit = fit_lidar_sphere(moved, radius_m, rng, range_noise_m=sigma, config=cfg)
             if refit is not None and int(refit.inliers.sum()) >= cfg.min_points:
                 g, fit = moved, refit
                 inl, centre, cov, rms = fit.inliers, fit.centre_m, fit.covariance_m2, fit.rms_m
@@ -562,7 +562,7 @@ def detect_lidar_sweeps(
 ) -> Iterator[tuple[SensorSpec, int, int, int, Observation]]:
     """Detect the ball in every sweep of the given ``lidar3d`` sensors of an open log.
 
-    Two passes over the sensors' topics: the background (:class:`Background`, from at
+    Two passes over the sensors' topics: the background (:class:`LidarBackground`, from at
     most :data:`BACKGROUND_SWEEPS` sweeps evenly spread over each sensor's stream), then
     detection in stream order. Yields ``(sensor, sweep index, sweep stamp ns,
     observation stamp ns, observation)``; a sweep that cannot be decoded gives a
@@ -575,7 +575,7 @@ def detect_lidar_sweeps(
         return
     info = reader.topics()
     counts = {t: (info[t].message_count if t in info else 0) for t in by_topic}
-    backgrounds = {s.name: Background(lidar_spec(s)) for s in sensors}
+    backgrounds = {s.name: LidarBackground(lidar_spec(s)) for s in sensors}
     pick: dict[str, set[int]] = {}
     for t, s in by_topic.items():
         n = counts[t]

@@ -21,10 +21,10 @@ from ballcal.capture.lidar import (
 )
 from ballcal.capture.scene import Scene
 from ballcal.detect.lidar import (
-    Background,
+    LidarBackground,
     LidarTrack,
     detect_sweep,
-    fit_sphere_known_radius,
+    fit_lidar_sphere,
     ransac_sphere,
     refine_sphere,
     sphere_from_three,
@@ -346,7 +346,7 @@ def test_known_radius_fits_are_exact_on_noise_free_points(seed: int) -> None:
     found = ransac_sphere(mixed, r, rng, band_m=1e-6)
     assert found is not None
     assert found[1][:40].all() and not found[1][40:].any()
-    fit = fit_sphere_known_radius(mixed, r, rng, range_noise_m=1e-4)
+    fit = fit_lidar_sphere(mixed, r, rng, range_noise_m=1e-4)
     assert fit is not None
     np.testing.assert_allclose(fit.centre_m, centre, atol=1e-10)
     assert fit.inliers.sum() == 40
@@ -366,7 +366,7 @@ def test_fit_covariance_matches_the_scatter_of_range_noise() -> None:
         pts = _cap(centre, r, 60, rng)
         rays = pts / np.linalg.norm(pts, axis=1, keepdims=True)
         pts = pts + rays * rng.normal(0, sigma, (pts.shape[0], 1))  # range noise
-        fit = fit_sphere_known_radius(pts, r, rng, range_noise_m=sigma)
+        fit = fit_lidar_sphere(pts, r, rng, range_noise_m=sigma)
         assert fit is not None
         errs.append(fit.centre_m - centre)
         covs.append(fit.covariance_m2)
@@ -407,7 +407,7 @@ def _detect_run(seed: int, beams: int, distance_m: float) -> tuple[np.ndarray, d
         sw = simulate_sweep(s, scene, centre_ref, 0.2, np.random.default_rng([seed, k]))
         clouds.append(decode_point_cloud(sweep_message(s, sw, k * 100_000_000)))
         truth.append((centre_ref, m_inv))
-    bg = Background(s.lidar)
+    bg = LidarBackground(s.lidar)
     for c in clouds:
         bg.add(c)
     track = LidarTrack()
@@ -445,7 +445,7 @@ def test_no_ball_gives_not_found() -> None:
         )
         for k in range(5)
     ]
-    bg = Background(s.lidar)
+    bg = LidarBackground(s.lidar)
     for c in clouds:
         bg.add(c)
     det = detect_sweep(s, clouds[0], bg, 0.2)
