@@ -31,6 +31,10 @@ class CentreTrack:
     centres_m: npt.NDArray[np.float64]
     covariances_m2: npt.NDArray[np.float64] | None = None
     frame_index: npt.NDArray[np.int64] | None = None
+    alt_centres_m: npt.NDArray[np.float64] | None = None
+    """2D LiDAR: (N, 3) the other hemisphere hypothesis of each centre (mirrored across
+    the scan plane), resolved by :func:`calibrate.hemisphere.resolve_hemispheres`."""
+    alt_covariances_m2: npt.NDArray[np.float64] | None = None
 
     def __post_init__(self) -> None:
         name = self.sensor
@@ -66,11 +70,24 @@ class CentreTrack:
                 raise CalibrationError(
                     f"track {name!r}: frame_index must have shape ({n},), got {fidx.shape}"
                 )
+        alt = alt_cov = None
+        if self.alt_centres_m is not None or self.alt_covariances_m2 is not None:
+            alt = np.asarray(self.alt_centres_m, dtype=np.float64)
+            alt_cov = np.asarray(self.alt_covariances_m2, dtype=np.float64)
+            if alt.shape != (n, 3) or alt_cov.shape != (n, 3, 3):
+                raise CalibrationError(
+                    f"track {name!r}: alt_centres_m / alt_covariances_m2 must have shapes "
+                    f"({n}, 3) / ({n}, 3, 3), got {alt.shape} / {alt_cov.shape}"
+                )
+            if not (np.all(np.isfinite(alt)) and np.all(np.isfinite(alt_cov))):
+                raise CalibrationError(f"track {name!r}: alternative centres contain NaN or inf")
         order = np.argsort(stamps, kind="stable")
         object.__setattr__(self, "stamps_ns", stamps.astype(np.int64)[order])
         object.__setattr__(self, "centres_m", centres[order])
         object.__setattr__(self, "covariances_m2", None if cov is None else cov[order])
         object.__setattr__(self, "frame_index", None if fidx is None else fidx[order])
+        object.__setattr__(self, "alt_centres_m", None if alt is None else alt[order])
+        object.__setattr__(self, "alt_covariances_m2", None if alt_cov is None else alt_cov[order])
 
     def __len__(self) -> int:
         return int(self.stamps_ns.shape[0])

@@ -223,7 +223,8 @@ def simulate_sweep(
             edge = (frac > 0.0) & (frac < 1.0) & (tca > 0) & np.isfinite(bgc) & (tca < bgc)
             pick = edge & (rng.random(edge.shape) < spec.mixed_pixels)
             r_ball = np.where(np.isfinite(t), t, tca)
-            r = np.where(pick, frac * r_ball + (1.0 - frac) * bgc, r)
+            with np.errstate(invalid="ignore"):  # inf background off the edge
+                r = np.where(pick, frac * r_ball + (1.0 - frac) * bgc, r)
             mixed[:, cols] = pick
             on = on | pick
         ranges[:, cols] = r

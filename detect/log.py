@@ -36,6 +36,7 @@ from ballcal.detect.frame import (
     reason_name,
 )
 from ballcal.detect.lidar import detect_lidar_sweeps
+from ballcal.detect.lidar2d import detect_lidar2d_scans
 from ballcal.schemas import LogWriter, Rig, SchemaError, decode_image, dump_rig, open_log, parse_rig
 from ballcal.schemas.gen import ballcal_pb2 as pb
 from ballcal.schemas.rig import Modality, SensorSpec
@@ -344,11 +345,13 @@ def detect_log(
     low confidence), ``onnx`` or ``hough``. ``workers``: processes (1 = in this process).
     ``progress(done, total)``: called after each written batch. ``rerun_stream``: a
     ``rerun.RecordingStream``; each frame's image, circle and 3D centre are logged to it.
-    ``sensors``: only these sensors (default: every camera and 3D LiDAR of the rig; LiDAR
-    sweeps are detected in this process by :func:`detect.lidar.detect_lidar_sweeps`,
-    after the cameras). ``radius_m``: the ball radius to assume instead of the rig's
-    (validated by :func:`check_radius`); the centres log's rig and its ``ballcal.log``
-    metadata (``ball_radius_m``, ``ball_radius_source``) record the radius used. Raises
+    ``sensors``: only these sensors (default: every sensor of the rig; LiDAR sweeps and
+    scans are detected in this process, after the cameras, by
+    :func:`detect.lidar.detect_lidar_sweeps` and
+    :func:`detect.lidar2d.detect_lidar2d_scans`). ``radius_m``: the ball radius to assume
+    instead of the rig's (validated by :func:`check_radius`); the centres log's rig and its
+    ``ballcal.log`` metadata (``ball_radius_m``, ``ball_radius_source``) record the radius
+    used. Raises
     ``DetectError`` for a bad model or options; per-frame problems are recorded in the
     observations. ``provenance``: extra string facts stored in the output's ``ballcal.log``
     metadata (the pipeline records its stage key and the input's digest there). The output
@@ -390,6 +393,11 @@ def detect_log(
         for s in rig.sensors
         if s.modality is Modality.LIDAR3D and (wanted is None or s.name in wanted)
     ]
+    scanners = [
+        s
+        for s in rig.sensors
+        if s.modality is Modality.LIDAR2D and (wanted is None or s.name in wanted)
+    ]
     if wanted is not None:
         unknown = wanted - {s.name for s in rig.sensors}
         if unknown:
@@ -401,13 +409,13 @@ def detect_log(
     topic_info = reader.topics()
     total = sum(
         topic_info[t].message_count
-        for t in [*by_topic, *(s.topics.image for s in lidars)]
+        for t in [*by_topic, *(s.topics.image for s in [*lidars, *scanners])]
         if t in topic_info
     )
     summary = DetectSummary(
         log_path=src,
         out_path=out,
-        sensors={s.name: SensorSummary(s.name) for s in [*cams, *lidars]},
+        sensors={s.name: SensorSummary(s.name) for s in [*cams, *lidars, *scanners]},
         workers=workers,
         detector=detector,
         model_path=model,
@@ -500,7 +508,20 @@ def detect_log(
                 done += 1
                 if progress is not None and done % BATCH_FRAMES == 0:
                     progress(done, total)
-            if progress is not None and lidars:
+            # 2D LiDARs: both hemisphere hypotheses (the calibration chooses)
+            for sensor, index, scan_ns, det in detect_lidar2d_scans(reader, rig, scanners):
+                msg = det.observation.to_proto(
+                    frame_index=index, source_stamp_ns=det.stamp_ns, frame_id=sensor.frame_id
+                )
+                if det.alt_centre_m is not None and det.alt_covariance_m2 is not None:
+                    msg.alt_centre_m.extend(float(v) for v in det.alt_centre_m)
+                    msg.alt_covariance_m2.extend(float(v) for v in det.alt_covariance_m2.ravel())
+                writer.write(sensor.topics.ball, msg, scan_ns)
+                summary.sensors[sensor.name].add(det.observation)
+                done += 1
+                if progress is not None and done % BATCH_FRAMES == 0:
+                    progress(done, total)
+            if progress is not None and (lidars or scanners):
                 progress(done, total)
             summary.elapsed_s = time.perf_counter() - t_start
             writer.add_metadata(SUMMARY_METADATA, {"summary_json": json.dumps(summary.to_dict())})

@@ -165,6 +165,51 @@ def load_calibration(path: Path) -> tuple[str, dict[str, dict[str, Matrix]]]:
     return reference, out
 
 
+def _resolve_hemispheres(
+    tracks: Mapping[str, Any],
+    reference: str,
+    kwargs: Mapping[str, Any],
+    common: Mapping[str, Any],
+) -> tuple[dict[str, Any], list[str]]:
+    """2D LiDAR tracks (both hemisphere hypotheses) → one hypothesis per detection, chosen
+    against the ball track of the other sensors calibrated first
+    (:func:`calibrate.hemisphere.resolve_hemispheres`); a 2D LiDAR that cannot be
+    resolved is left out, with a note naming it and why."""
+    from ballcal.calibrate import CalibrationError, calibrate_rig
+    from ballcal.calibrate.hemisphere import ball_track_at, resolve_hemispheres
+
+    ambiguous = [n for n, t in tracks.items() if t.alt_centres_m is not None and n != reference]
+    if not ambiguous:
+        return dict(tracks), []
+    others = {n: t for n, t in tracks.items() if n not in ambiguous}
+    out = dict(others)
+    notes: list[str] = []
+    try:
+        base = calibrate_rig(others, reference, **kwargs, **common)
+    except CalibrationError as exc:
+        return out, [
+            f"{n}: a 2D LiDAR; not calibrated (the other sensors: {exc})" for n in ambiguous
+        ]
+    series = []
+    for name, t in others.items():
+        pose = np.eye(4) if name == reference else base.sensors[name].final
+        pts = t.centres_m @ pose[:3, :3].T + pose[:3, 3]
+        cov = t.covariances_m2
+        var = 1e-4 if cov is None else float(np.median(np.trace(cov, axis1=1, axis2=2)))
+        series.append((t.stamps_ns, pts, 1.0 / max(var, 1e-10)))
+    for name in ambiguous:
+        t = tracks[name]
+        q, found = ball_track_at(t.stamps_ns, series)
+        try:
+            chosen, report, _ = resolve_hemispheres(t, q, found)
+        except CalibrationError as exc:
+            notes.append(f"{name}: a 2D LiDAR; not calibrated ({exc})")
+            continue
+        out[name] = chosen
+        notes.append(report.describe())
+    return out, notes
+
+
 def calibrate_with_rig(
     tracks: Mapping[str, Any],
     rig: Any,
@@ -212,17 +257,20 @@ def calibrate_with_rig(
         for s in rig.sensors
         if s.modality.is_intensity
     }
-    result = calibrate_rig(
-        tracks,
-        reference,
-        **kwargs,
-        frame_ids={s.name: s.frame_id for s in rig.sensors},
-        joint=joint,
-        depth_sensors=depth,
-        detector_radius_m=float(rig.ball.radius_m),
-        focal_px=focal,
-        lidar_sensors=[s.name for s in rig.sensors if s.modality.is_lidar],
-    )
+    common: dict[str, Any] = {
+        "frame_ids": {s.name: s.frame_id for s in rig.sensors},
+        "joint": joint,
+        "depth_sensors": depth,
+        "detector_radius_m": float(rig.ball.radius_m),
+        "focal_px": focal,
+        "lidar_sensors": [s.name for s in rig.sensors if s.modality.is_lidar],
+    }
+    tracks, notes = _resolve_hemispheres(tracks, reference, kwargs, common)
+    result = calibrate_rig(tracks, reference, **kwargs, **common)
+    if notes:
+        from dataclasses import replace
+
+        result = replace(result, warnings=[*result.warnings, *notes])
     # a rig sensor without a single detection is named, not silently absent
     missing = [s.name for s in rig.sensors if s.name not in tracks and s.name != reference]
     if not missing:
@@ -235,8 +283,8 @@ def calibrate_with_rig(
         warnings=[
             *result.warnings,
             *(
-                f"{n}: a 2D LiDAR; not calibrated (ballcal detects the ball in camera images "
-                "and 3D LiDAR sweeps only)"
+                f"{n}: a 2D LiDAR without detections in the centres log (the ball never "
+                "crossed its scan plane?); not calibrated"
                 if rig.sensor(n).modality.value == "lidar2d"
                 else f"{n}: no detections in the centres log; not calibrated"
                 for n in missing

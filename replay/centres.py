@@ -64,7 +64,8 @@ def load_centres(
             )
     total = sum(present[t].message_count for t in wanted)
     rows: dict[str, dict[str, list[Any]]] = {
-        topic_of[t]: {"stamp": [], "centre": [], "cov": [], "frame": []} for t in wanted
+        topic_of[t]: {"stamp": [], "centre": [], "cov": [], "frame": [], "alt": [], "alt_cov": []}
+        for t in wanted
     }
     missing_cov: dict[str, int] = {name: 0 for name in rows}
     done = 0
@@ -85,6 +86,9 @@ def load_centres(
         r["stamp"].append(int(obs.source_stamp_ns))
         r["centre"].append(list(obs.centre_m))
         r["frame"].append(int(obs.frame_index))
+        if len(obs.alt_centre_m) == 3 and len(obs.alt_covariance_m2) == 9:  # 2D LiDAR
+            r["alt"].append(list(obs.alt_centre_m))
+            r["alt_cov"].append(list(obs.alt_covariance_m2))
         if len(obs.covariance_m2) == 9:
             r["cov"].append(list(obs.covariance_m2))
         else:
@@ -110,6 +114,17 @@ def load_centres(
                 np.array(r["cov"], dtype=np.float64).reshape(n, 3, 3) if has_cov else None
             ),
             frame_index=np.array(r["frame"], dtype=np.int64),
+            # both hemisphere hypotheses of a 2D LiDAR (every detection has them)
+            alt_centres_m=(
+                np.array(r["alt"], dtype=np.float64).reshape(n, 3)
+                if len(r["alt"]) == n and has_cov
+                else None
+            ),
+            alt_covariances_m2=(
+                np.array(r["alt_cov"], dtype=np.float64).reshape(n, 3, 3)
+                if len(r["alt"]) == n and has_cov
+                else None
+            ),
         )
     if not tracks:
         raise ReplayError(

@@ -1,10 +1,10 @@
 # A car rig in the spirit of ATLASCAR2 (Santos et al. 2020, section 4): four cameras, one
-# 3D LiDAR on the roof and two 2D LiDARs in the front bumper, all calibrated together.
+# 3D LiDAR on the roof and two 2D LiDARs at the front corners, all calibrated together.
 # The front camera is the reference. Frames: cameras use OpenCV optical frames (x right,
 # y down, z forward); LiDARs the ROS frame (x forward, y left, z up): a level LiDAR
 # looking forward has ref_from_sensor quat_xyzw [0.5, -0.5, 0.5, 0.5], one turned by
 # yaw about its up axis the product with Rz(yaw). The 2D LiDARs scan horizontal
-# planes 0.6 m below the front camera. Metres, degrees by name.
+# planes 0.35 m above the front camera, turned 25 deg inwards. Metres, degrees by name.
 name: car
 reference: front
 ball: {radius_m: 0.3, colour_hint_rgb: [255, 110, 0]}
@@ -61,7 +61,7 @@ sensors:
       dropout: 0.02
     ref_from_sensor: {t_m: [0.0, -0.45, -0.8], quat_xyzw: [0.5, -0.5, 0.5, 0.5]}
     source: {type: sim}
-  - name: bumper_left     # 2D scanner, 270 deg at 0.5 deg (an LMS151-like sensor)
+  - name: corner_left     # 2D scanner, 270 deg at 0.5 deg (an LMS151-like sensor)
     modality: lidar2d
     frame_rate_hz: 25
     lidar:
@@ -70,9 +70,9 @@ sensors:
       range_noise_m: 0.012
       range_m: [0.5, 50.0]
       dropout: 0.01
-    ref_from_sensor: {t_m: [-0.7, 0.6, 0.9], quat_xyzw: [0.596367811, -0.379928197, 0.379928197, 0.596367811]}
+    ref_from_sensor: {t_m: [-0.7, -0.35, 0.9], quat_xyzw: [0.596367811, -0.379928197, 0.379928197, 0.596367811]}
     source: {type: sim}
-  - name: bumper_right
+  - name: corner_right
     modality: lidar2d
     frame_rate_hz: 25
     lidar:
@@ -81,5 +81,5 @@ sensors:
       range_noise_m: 0.012
       range_m: [0.5, 50.0]
       dropout: 0.01
-    ref_from_sensor: {t_m: [0.7, 0.6, 0.9], quat_xyzw: [-0.379928197, 0.596367811, -0.596367811, -0.379928197]}
+    ref_from_sensor: {t_m: [0.7, -0.35, 0.9], quat_xyzw: [-0.379928197, 0.596367811, -0.596367811, -0.379928197]}
     source: {type: sim}

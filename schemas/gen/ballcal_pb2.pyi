@@ -46,7 +46,7 @@ REJECT_TIME_BUDGET: RejectReason
 REJECT_OTHER: RejectReason
 
 class BallObservation(_message.Message):
-    __slots__ = ("sensor", "source_stamp_ns", "frame_index", "detected", "reject_reason", "reject_detail", "detector", "confidence", "centre_x_px", "centre_y_px", "radius_px", "centre_m", "covariance_m2", "fit_residual", "frame_id")
+    __slots__ = ("sensor", "source_stamp_ns", "frame_index", "detected", "reject_reason", "reject_detail", "detector", "confidence", "centre_x_px", "centre_y_px", "radius_px", "centre_m", "covariance_m2", "fit_residual", "frame_id", "alt_centre_m", "alt_covariance_m2")
     SENSOR_FIELD_NUMBER: _ClassVar[int]
     SOURCE_STAMP_NS_FIELD_NUMBER: _ClassVar[int]
     FRAME_INDEX_FIELD_NUMBER: _ClassVar[int]
@@ -62,6 +62,8 @@ class BallObservation(_message.Message):
     COVARIANCE_M2_FIELD_NUMBER: _ClassVar[int]
     FIT_RESIDUAL_FIELD_NUMBER: _ClassVar[int]
     FRAME_ID_FIELD_NUMBER: _ClassVar[int]
+    ALT_CENTRE_M_FIELD_NUMBER: _ClassVar[int]
+    ALT_COVARIANCE_M2_FIELD_NUMBER: _ClassVar[int]
     sensor: str
     source_stamp_ns: int
     frame_index: int
@@ -77,7 +79,9 @@ class BallObservation(_message.Message):
     covariance_m2: _containers.RepeatedScalarFieldContainer[float]
     fit_residual: float
     frame_id: str
-    def __init__(self, sensor: _Optional[str] = ..., source_stamp_ns: _Optional[int] = ..., frame_index: _Optional[int] = ..., detected: _Optional[bool] = ..., reject_reason: _Optional[_Union[RejectReason, str]] = ..., reject_detail: _Optional[str] = ..., detector: _Optional[_Union[Detector, str]] = ..., confidence: _Optional[float] = ..., centre_x_px: _Optional[float] = ..., centre_y_px: _Optional[float] = ..., radius_px: _Optional[float] = ..., centre_m: _Optional[_Iterable[float]] = ..., covariance_m2: _Optional[_Iterable[float]] = ..., fit_residual: _Optional[float] = ..., frame_id: _Optional[str] = ...) -> None: ...
+    alt_centre_m: _containers.RepeatedScalarFieldContainer[float]
+    alt_covariance_m2: _containers.RepeatedScalarFieldContainer[float]
+    def __init__(self, sensor: _Optional[str] = ..., source_stamp_ns: _Optional[int] = ..., frame_index: _Optional[int] = ..., detected: _Optional[bool] = ..., reject_reason: _Optional[_Union[RejectReason, str]] = ..., reject_detail: _Optional[str] = ..., detector: _Optional[_Union[Detector, str]] = ..., confidence: _Optional[float] = ..., centre_x_px: _Optional[float] = ..., centre_y_px: _Optional[float] = ..., radius_px: _Optional[float] = ..., centre_m: _Optional[_Iterable[float]] = ..., covariance_m2: _Optional[_Iterable[float]] = ..., fit_residual: _Optional[float] = ..., frame_id: _Optional[str] = ..., alt_centre_m: _Optional[_Iterable[float]] = ..., alt_covariance_m2: _Optional[_Iterable[float]] = ...) -> None: ...
 
 class BallGroundTruth(_message.Message):
     __slots__ = ("stamp_ns", "centre_ref_m", "radius_m", "frame_id")
