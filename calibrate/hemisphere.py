@@ -13,12 +13,13 @@ with the ball track the other sensors see, in the reference frame:
    heights ``|h|``, and each detection's side the sign of its height; then a rigid fit
    (Arun) of the chosen hypotheses to the track alternates with choosing, per
    detection, the hypothesis nearer the track under that pose, until nothing changes.
-   The uniform starts (all above, all below) are tried too; the lowest median distance
-   wins;
-3. track continuity: the detections are cut into passes where the ball crosses the
-   plane (``h`` within 2σ of 0, where both hypotheses coincide anyway) or the track
-   has a gap; every detection of a pass takes the side its summed log-likelihood
-   ratio prefers, so a single ambiguous detection cannot flip alone.
+   The uniform starts (all above, all below) are tried too; the lowest mean squared
+   distance wins;
+3. track continuity: the height is continuous, so the detections are cut into passes
+   only where the ball can have crossed the plane between two consecutive detections
+   (``h₁ + h₂ <= max_speed · Δt + 2 (σ₁ + σ₂)``) or the track has a gap; every
+   detection of a pass takes the side its summed log-likelihood ratio prefers, so a
+   single ambiguous detection cannot flip alone.
 
 The report says how many were placed on each side and how sure: a pass's margin is its
 log-likelihood ratio, ``decided`` counts the detections in passes with a margin of at
@@ -129,6 +130,7 @@ def resolve_hemispheres(
     *,
     max_gap_ns: int = 150_000_000,
     min_points: int = 6,
+    max_speed_m_s: float = 2.0,
 ) -> tuple[CentreTrack, HemisphereReport, Array]:
     """Choose a hemisphere per detection of a 2D LiDAR track (module doc).
 
@@ -138,7 +140,8 @@ def resolve_hemispheres(
     (:func:`ball_track_at`). Returns ``(the chosen track (detections without the
     reference track left out), the report, the rigid ref_from_sensor (4, 4) of the final
     fit)``. Raises :class:`CalibrationError` when fewer than ``min_points`` detections
-    meet the reference track.
+    meet the reference track. ``max_speed_m_s``: the fastest the ball moves across the
+    plane (for the continuity rule).
     """
     n = len(track)
     alt_centres_m, alt_covariances_m2 = track.alt_centres_m, track.alt_covariances_m2
@@ -178,7 +181,7 @@ def resolve_hemispheres(
             above = new
         chosen = np.where(above[:, None], a, b)
         res = np.linalg.norm(qv - (chosen @ pose[:3, :3].T + pose[:3, 3]), axis=1)
-        cost = float(np.median(res))
+        cost = float(np.mean(res**2))  # a wrong side costs (2h)²: the mean sees it
         if best is None or cost < best[0]:
             best = (cost, above, pose)
     assert best is not None
@@ -191,13 +194,16 @@ def resolve_hemispheres(
     s2 = float(np.median(np.sum((qv - (chosen @ rot.T + t)) ** 2, axis=1))) / 3.0 + 1e-8
     cov_ok = cov_a[ok]
     llr = (np.sum(eb**2, axis=1) - np.sum(ea**2, axis=1)) / (2.0 * s2)  # > 0: above
-    # passes: cut where the ball crosses the plane (h within 2σ) or the track has a gap
+    # passes: the height is continuous, so the side can change between two consecutive
+    # detections only if the ball can have crossed the plane in between
+    # (h₁ + h₂ within max_speed · Δt + 2 (σ₁ + σ₂)), or across a gap in the track
     h = np.abs(a[:, 2])
     sd_h = np.sqrt(np.maximum(cov_ok[:, 2, 2], 0.0))
     stamps = track.stamps_ns[ok]
-    near = h < 2.0 * sd_h
+    dt_s = np.diff(stamps) * 1e-9
+    crossing = h[1:] + h[:-1] <= max_speed_m_s * dt_s + 2.0 * (sd_h[1:] + sd_h[:-1])
     cut = np.zeros(a.shape[0], dtype=bool)
-    cut[1:] = (np.diff(stamps) > max_gap_ns) | near[1:] | near[:-1]
+    cut[1:] = (np.diff(stamps) > max_gap_ns) | crossing
     pass_id = np.cumsum(cut)
     side = np.zeros(a.shape[0], dtype=bool)
     decided = 0

@@ -45,6 +45,7 @@ CAM = {
     "modality": "rgb",
     "resolution": [640, 480],
     "camera_matrix": [[500, 0, 319.5], [0, 500, 239.5], [0, 0, 1]],
+    "working_range_m": [0.5, 8.0],
 }
 # a level LiDAR looking where the camera looks (x_lidar = z_cam, z_lidar = -y_cam)
 LEVEL_QUAT = [0.5, -0.5, 0.5, 0.5]
@@ -494,3 +495,102 @@ def test_simulate_detect_calibrate_a_lidar_rig(tmp_path: Path) -> None:
     for name in ("roof", "left", "right"):
         err = pose_error(result.sensors[name].final, truth[name])
         assert err.trans_err_mm < 10.0 and err.rot_err_deg < 0.2, (name, err)
+
+
+# --------------------------------------------------------------------------- 2D LiDAR
+
+
+def _scanner(**lidar: Any) -> dict[str, Any]:
+    block = {"angle_range_deg": [-135, 135], "angular_resolution_deg": 0.25}
+    block.update(lidar)
+    return {"name": "scan", "modality": "lidar2d", "frame_rate_hz": 25, "lidar": block}
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_circle_fit_and_hypotheses_are_exact_on_noise_free_scans(seed: int) -> None:
+    from ballcal.detect.lidar2d import detect_scan
+
+    rng = np.random.default_rng(seed)
+    s = _sensor(_rig(_with_pose(_scanner(), [0, 0, 0], LEVEL_QUAT), radius=0.3), "scan")
+    centre_s = np.array([rng.uniform(2, 6), rng.uniform(-1, 1), rng.uniform(-0.25, 0.25)])
+    m = s.ref_from_sensor.matrix
+    sweep = simulate_sweep(s, None, m[:3, :3] @ centre_s + m[:3, 3], 0.3, rng, noise=False)
+    angles, ranges = decode_laser_scan(sweep_message(s, sweep, 0))
+    det = detect_scan(s, angles, ranges, 0, np.full(ranges.size, np.nan), 0.3)
+    assert det.observation.detected and det.alt_centre_m is not None
+    above, below = det.observation.centre_m, det.alt_centre_m
+    assert above is not None
+    mirrored = centre_s * [1, 1, -1]
+    # one hypothesis is the truth, the other its mirror image across the scan plane
+    truth_first = centre_s[2] >= 0
+    np.testing.assert_allclose(above, centre_s if truth_first else mirrored, atol=1e-6)
+    np.testing.assert_allclose(below, mirrored if truth_first else centre_s, atol=1e-6)
+
+
+def test_hemisphere_heights_follow_the_cut_circle() -> None:
+    from ballcal.detect.lidar2d import CircleFit, hemisphere_hypotheses
+
+    fit = CircleFit(np.array([3.0, 1.0]), 0.24, np.diag([1e-6, 1e-6, 1e-6]), 0.0, np.zeros(3))
+    above, below, cov_a, cov_b = hemisphere_hypotheses(fit, 0.3)
+    np.testing.assert_allclose(above, [3.0, 1.0, 0.18], atol=1e-12)  # 0.3² = 0.24² + 0.18²
+    np.testing.assert_allclose(below, [3.0, 1.0, -0.18], atol=1e-12)
+    assert cov_a[2, 2] == cov_b[2, 2] > 0
+    # a circle as wide as the ball: the centre is on the plane, h's variance stays finite
+    wide = CircleFit(np.array([3.0, 1.0]), 0.3, np.diag([1e-6, 1e-6, 1e-6]), 0.0, np.zeros(3))
+    a2, b2, c2, _ = hemisphere_hypotheses(wide, 0.3)
+    assert a2[2] == b2[2] == 0.0 and np.isfinite(c2).all()
+
+
+def test_ball_track_at_interpolates_between_samples() -> None:
+    from ballcal.calibrate.hemisphere import ball_track_at
+
+    ts = np.arange(0, 10, dtype=np.int64) * 10_000_000
+    pts = np.stack([ts * 1e-9, 2 * ts * 1e-9, np.ones(ts.size)], axis=1)
+    q, found = ball_track_at(np.array([5_000_000, 95_000_000, 200_000_000]), [(ts, pts, 1.0)])
+    np.testing.assert_allclose(q[0], [0.005, 0.01, 1.0], atol=1e-12)
+    assert found.tolist() == [True, False, False]
+
+
+@pytest.mark.parametrize("seed", range(5))
+def test_hemisphere_resolution_against_the_ball_track(seed: int) -> None:
+    from scipy.spatial.transform import Rotation
+
+    from ballcal.calibrate import CentreTrack
+    from ballcal.calibrate.hemisphere import resolve_hemispheres
+
+    rng = np.random.default_rng(seed)
+    ref_from_s = np.eye(4)
+    ref_from_s[:3, :3] = Rotation.from_rotvec(rng.normal(0, 1.0, 3)).as_matrix()
+    ref_from_s[:3, 3] = rng.uniform(-1, 1, 3)
+    # the ball wanders through the scan plane: heights within the ball's radius
+    n = 120
+    t = np.linspace(0, 12, n)
+    centre_s = np.stack(
+        [3 + 1.5 * np.sin(0.4 * t), 1.5 * np.cos(0.3 * t), 0.27 * np.sin(0.9 * t + seed)], axis=1
+    )
+    q = centre_s @ ref_from_s[:3, :3].T + ref_from_s[:3, 3] + rng.normal(0, 0.003, (n, 3))
+    h = np.abs(centre_s[:, 2])
+    noisy = centre_s[:, :2] + rng.normal(0, 0.01, (n, 2))
+    above = np.c_[noisy, h + rng.normal(0, 0.01, n)]
+    below = above * [1, 1, -1]
+    cov = np.tile(np.diag([1e-4, 1e-4, 1e-4]), (n, 1, 1))
+    track = CentreTrack(
+        sensor="scan",
+        stamps_ns=(t * 1e9).astype(np.int64),
+        centres_m=above,
+        covariances_m2=cov,
+        alt_centres_m=below,
+        alt_covariances_m2=cov,
+    )
+    chosen, report, pose = resolve_hemispheres(track, q, np.ones(n, dtype=bool))
+    off_plane = h >= 0.02
+    right = np.sign(chosen.centres_m[:, 2]) == np.sign(centre_s[:, 2])
+    assert right[off_plane].mean() >= 0.99
+    assert report.above + report.below == n and report.dropped == 0
+    assert report.above == int(np.all(chosen.centres_m == above, axis=1).sum())
+    assert (
+        np.degrees(
+            np.arccos(np.clip((np.trace(pose[:3, :3].T @ ref_from_s[:3, :3]) - 1) / 2, -1, 1))
+        )
+        < 2.0
+    )
