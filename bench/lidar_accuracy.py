@@ -14,7 +14,7 @@ Speed: sweeps/s of ``detect_sweep`` (and of decode + detect) on a 64-beam, 2048-
 sweep, single process, best of ``--repeat`` runs; the ratio is to the issue's floor of
 20 sweeps/s.
 
-Usage: ``.venv/bin/python bench/lidar_accuracy.py [--seeds 10] [--sweeps 6] [--json]``
+Usage: ``.venv/bin/python bench/lidar_accuracy.py [--seeds 10] [--sweeps 5] [--json]``
 """
 
 from __future__ import annotations
@@ -75,15 +75,39 @@ def lidar(beams: int, columns: int = 2048, noise_m: float = 0.02) -> SensorSpec:
     return rig.sensor("lidar")
 
 
-def run(sensor: SensorSpec, distance_m: float, seed: int, sweeps: int) -> tuple[list[float], int]:
-    """Per-detection centre errors (m) over ``sweeps`` sweeps, and the sweeps processed."""
-    rng = np.random.default_rng([seed, int(distance_m * 100)])
-    scene = Scene(
+def _scene(seed: int) -> Scene:
+    return Scene(
         room_lo_m=np.array([-6.0, -2.5, -2.0]),
         room_hi_m=np.array([6.0, 1.5, 13.0]),
         clutter="moderate",
         seed=seed,
     )
+
+
+_BACKGROUNDS: dict[tuple[int, int], LidarBackground] = {}
+
+
+def background(sensor: SensorSpec, seed: int) -> LidarBackground:
+    """The static background from 8 sweeps with the ball elsewhere (out of the room), as a
+    long calibration sequence gives it; cached per (beams, seed)."""
+    assert sensor.lidar is not None
+    key = (sensor.lidar.beams, seed)
+    if key not in _BACKGROUNDS:
+        bg = LidarBackground(sensor.lidar)
+        scene = _scene(seed)
+        away = np.array([0.0, -50.0, 0.0])
+        for k in range(8):
+            rng = np.random.default_rng([seed, 99, k])
+            sw = simulate_sweep(sensor, scene, away, RADIUS_M, rng)
+            bg.add(decode_point_cloud(sweep_message(sensor, sw, 0)))
+        _BACKGROUNDS[key] = bg
+    return _BACKGROUNDS[key]
+
+
+def run(sensor: SensorSpec, distance_m: float, seed: int, sweeps: int) -> tuple[list[float], int]:
+    """Per-detection centre errors (m) over ``sweeps`` sweeps, and the sweeps processed."""
+    rng = np.random.default_rng([seed, int(distance_m * 100)])
+    scene = _scene(seed)
     times = column_times_s(sensor)
     period = 1.0 / sensor.frame_rate_hz
     y0 = float(rng.uniform(-0.3, 0.3))
@@ -98,13 +122,8 @@ def run(sensor: SensorSpec, distance_m: float, seed: int, sweeps: int) -> tuple[
         sw = simulate_sweep(sensor, scene, centre_ref, RADIUS_M, np.random.default_rng([seed, k]))
         clouds.append(decode_point_cloud(sweep_message(sensor, sw, k * round(period * 1e9))))
         paths.append(centre_ref)
-    # the static background from sweeps with the ball elsewhere (out of the room), as a
-    # long calibration sequence gives it; these few sweeps alone barely move the ball
-    bg = LidarBackground(sensor.lidar)  # type: ignore[arg-type]
-    away = np.array([0.0, -50.0, 0.0])
-    for k in range(8):
-        sw = simulate_sweep(sensor, scene, away, RADIUS_M, np.random.default_rng([seed, 99, k]))
-        bg.add(decode_point_cloud(sweep_message(sensor, sw, 0)))
+    # these few sweeps barely move the ball: the background comes from others
+    bg = background(sensor, seed)
     track = LidarTrack()
     errs = []
     for k, cloud in enumerate(clouds):
@@ -188,7 +207,7 @@ def speed(repeat: int) -> dict[str, float]:
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--seeds", type=int, default=10, help="seeds per cell (default 10)")
-    ap.add_argument("--sweeps", type=int, default=6, help="sweeps per seed (default 6)")
+    ap.add_argument("--sweeps", type=int, default=5, help="sweeps per seed (default 5)")
     ap.add_argument("--repeat", type=int, default=3, help="speed runs, best kept (default 3)")
     ap.add_argument("--json", action="store_true", help="print JSON instead of tables")
     args = ap.parse_args(argv)

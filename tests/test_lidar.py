@@ -467,7 +467,11 @@ def _small_rig() -> Rig:
         if s.lidar is not None:  # lighter sweeps keep the test quick
             s = replace(s, lidar=replace(s.lidar, columns=512, azimuth_step_deg=360 / 512))
         sensors.append(s)
-    return replace(rig, sensors=tuple(sensors))
+    # and a 2D LiDAR scanning a level plane through the camera (the ball crosses it)
+    scan = rig_from_dict(
+        _rig(_with_pose(_scanner(angular_resolution_deg=0.5), [0.3, -0.4, 0.1], LEVEL_QUAT))
+    ).sensor("scan")
+    return replace(rig, sensors=(*sensors, scan))
 
 
 def test_simulate_detect_calibrate_a_lidar_rig(tmp_path: Path) -> None:
@@ -495,6 +499,11 @@ def test_simulate_detect_calibrate_a_lidar_rig(tmp_path: Path) -> None:
     for name in ("roof", "left", "right"):
         err = pose_error(result.sensors[name].final, truth[name])
         assert err.trans_err_mm < 10.0 and err.rot_err_deg < 0.2, (name, err)
+    # the 2D LiDAR: both hypotheses in the centres log, the side chosen by the calibration
+    assert tracks["scan"].alt_centres_m is not None
+    assert any(w.startswith("scan: hemisphere chosen") for w in result.warnings)
+    err = pose_error(result.sensors["scan"].final, truth["scan"])
+    assert err.trans_err_mm < 30.0 and err.rot_err_deg < 1.2, err  # 2D: h is noisy near the plane
 
 
 # --------------------------------------------------------------------------- 2D LiDAR
