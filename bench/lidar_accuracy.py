@@ -93,7 +93,7 @@ def background(sensor: SensorSpec, seed: int) -> LidarBackground:
     assert sensor.lidar is not None
     key = (sensor.lidar.beams, seed)
     if key not in _BACKGROUNDS:
-        bg = LidarBackground(sensor.lidar)
+        bg = LidarBackground(sensor)
         scene = _scene(seed)
         away = np.array([0.0, -50.0, 0.0])
         for k in range(8):
@@ -182,7 +182,7 @@ def speed(repeat: int) -> dict[str, float]:
         for k in range(20)
     ]
     clouds = [decode_point_cloud(m) for m in msgs]
-    bg = LidarBackground(s.lidar)  # type: ignore[arg-type]
+    bg = LidarBackground(s)
     for c in clouds:
         bg.add(c)
     _ = bg.ranges_m
@@ -210,9 +210,13 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--sweeps", type=int, default=5, help="sweeps per seed (default 5)")
     ap.add_argument("--repeat", type=int, default=3, help="speed runs, best kept (default 3)")
     ap.add_argument("--json", action="store_true", help="print JSON instead of tables")
+    ap.add_argument("--speed-only", action="store_true", help="only the speed measurement")
     args = ap.parse_args(argv)
-    rows = accuracy(args.seeds, args.sweeps)
     spd = speed(args.repeat)
+    if args.speed_only:
+        print(json.dumps(spd, indent=2) if args.json else _speed_line(spd))
+        return 0
+    rows = accuracy(args.seeds, args.sweeps)
     if args.json:
         print(json.dumps({"seeds": args.seeds, "accuracy": rows, "speed": spd}, indent=2))
         return 0
@@ -235,13 +239,17 @@ def main(argv: list[str] | None = None) -> int:
                     f" {100 * r['detected']:3.0f}%"
                 )
         print(f"{beams:>5} | " + " | ".join(cells))
-    print(
-        f"\nspeed, 64 x 2048 sweep ({spd['points_per_sweep']:.0f} points), one process: "
+    print("\n" + _speed_line(spd))
+    return 0
+
+
+def _speed_line(spd: dict[str, float]) -> str:
+    return (
+        f"speed, 64 x 2048 sweep ({spd['points_per_sweep']:.0f} points), one process: "
         f"detect {spd['detect_sweeps_per_s']:.1f} sweeps/s, decode + detect "
         f"{spd['decode_detect_sweeps_per_s']:.1f} sweeps/s "
         f"({spd['ratio_to_floor']:.2f} x the 20 sweeps/s floor)"
     )
-    return 0
 
 
 if __name__ == "__main__":

@@ -2,14 +2,15 @@
 
 Per sensor, over the whole sequence of sweeps:
 
-1. **Static background** (:class:`LidarBackground`): every ray (beam, column) of the scan
-   pattern gets the median of its ranges over up to :data:`BACKGROUND_SWEEPS` sweeps
-   spread evenly over the log; a moving ball covers a ray in few of them.
+1. **Static background** (:class:`LidarBackground`): every ray (beam, column — the column
+   from the return's time in the sweep, or its azimuth without times) gets the median of
+   its ranges over up to :data:`BACKGROUND_SWEEPS` sweeps spread evenly over the log; a
+   moving ball covers a ray in few of them.
 2. **Foreground**: returns nearer than the background by more than
    ``4 σ + 5 cm`` (σ = the rig's ``range_noise_m``), or on rays with no background.
-3. **Clustering**: connected components of the foreground points with links
-   shorter than 1.5 ball radii (``scipy.spatial.cKDTree``); clusters wider than the
-   ball (plus noise) are rejected (``radius_inconsistent``), smaller ones than
+3. **Clustering**: connected components of the foreground points (0.5-radius voxels,
+   linked within 1.5 ball radii, ``scipy.spatial.cKDTree``); a cluster wider than the
+   ball with no ball in it is rejected (``radius_inconsistent``), smaller ones than
    :attr:`LidarDetectConfig.min_points` too (``low_confidence``).
 4. **RANSAC** sphere fit with the known radius, radius-bounded sampling as in Tóth,
    Pusztai & Hajder (ICRA 2020): three points whose pairwise distances are below the
@@ -315,12 +316,23 @@ def fit_lidar_sphere(
 # --------------------------------------------------------------------------- scan grid
 
 
-def ray_indices(spec: LidarSpec, xyz: F64, ring: npt.NDArray[np.int64]) -> npt.NDArray[np.int64]:
-    """(N,) flat ray index ``beam · C + column`` of each point (column from its azimuth)."""
-    xy = xyz[:, :2].astype(np.float32)  # float32 azimuths: ample for a column index
-    az = np.rad2deg(np.arctan2(xy[:, 1], xy[:, 0]), dtype=np.float32)
-    col = np.round((az - np.float32(spec.azimuth_start_deg)) / np.float32(spec.azimuth_step_deg))
-    col = col.astype(np.int64)
+def ray_indices(
+    spec: LidarSpec,
+    xyz: F64,
+    ring: npt.NDArray[np.int64],
+    t_ns: npt.NDArray[np.int64] | None = None,
+    rate_hz: float | None = None,
+) -> npt.NDArray[np.int64]:
+    """(N,) flat ray index ``beam · C + column`` of each point: the column from the point's
+    time in the sweep (``t_ns · C · rate``) when the cloud has times and the rate is
+    given, else from its azimuth."""
+    if t_ns is not None and rate_hz is not None and t_ns.size and int(t_ns.max()) > 0:
+        col = np.rint(t_ns * (spec.columns * rate_hz * 1e-9)).astype(np.int64)
+    else:
+        xy = xyz[:, :2].astype(np.float32)  # float32 azimuths: ample for a column index
+        az = np.rad2deg(np.arctan2(xy[:, 1], xy[:, 0]), dtype=np.float32)
+        step = np.float32(spec.azimuth_step_deg)
+        col = np.round((az - np.float32(spec.azimuth_start_deg)) / step).astype(np.int64)
     col %= spec.columns
     beam = np.clip(ring, 0, spec.beams - 1)
     return np.asarray(beam * spec.columns + col, dtype=np.int64)
@@ -329,15 +341,16 @@ def ray_indices(spec: LidarSpec, xyz: F64, ring: npt.NDArray[np.int64]) -> npt.N
 class LidarBackground:
     """Per-ray static background range of one 3D LiDAR (median over sampled sweeps)."""
 
-    def __init__(self, spec: LidarSpec) -> None:
-        self.spec = spec
+    def __init__(self, sensor: SensorSpec) -> None:
+        self.spec = lidar_spec(sensor)
+        self.rate_hz = sensor.frame_rate_hz
         self._samples: list[F64] = []
         self._ranges: F64 | None = None
 
     def add(self, cloud: PointCloudData) -> None:
         """Add one sweep to the median."""
         rays = np.full(self.spec.beams * self.spec.columns, np.nan)
-        idx = ray_indices(self.spec, cloud.xyz_m, cloud.ring)
+        idx = ray_indices(self.spec, cloud.xyz_m, cloud.ring, cloud.t_ns, self.rate_hz)
         rays[idx] = np.linalg.norm(cloud.xyz_m, axis=1)
         self._samples.append(rays)
         self._ranges = None
@@ -445,7 +458,7 @@ def detect_sweep(
     xyz, t_ns = cloud.xyz_m, cloud.t_ns
     rng_m = np.sqrt(np.einsum("ij,ij->i", xyz, xyz))
     ok = np.isfinite(rng_m) & (rng_m > 0)
-    bg = background.ranges_m[ray_indices(spec, xyz, cloud.ring)]
+    bg = background.ranges_m[ray_indices(spec, xyz, cloud.ring, t_ns, background.rate_hz)]
     margin = cfg.foreground_sigmas * sigma + cfg.foreground_margin_m
     fg = ok & ~(np.isfinite(bg) & (rng_m >= bg - margin))
     pts, pts_t, pts_ring = xyz[fg], t_ns[fg], cloud.ring[fg]
@@ -575,7 +588,7 @@ def detect_lidar_sweeps(
         return
     info = reader.topics()
     counts = {t: (info[t].message_count if t in info else 0) for t in by_topic}
-    backgrounds = {s.name: LidarBackground(lidar_spec(s)) for s in sensors}
+    backgrounds = {s.name: LidarBackground(s) for s in sensors}
     pick: dict[str, set[int]] = {}
     for t, s in by_topic.items():
         n = counts[t]

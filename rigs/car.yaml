@@ -16,7 +16,7 @@ sensors:
     distortion_model: plumb_bob
     distortion_coefficients: [-0.05, 0.02, 0.0, 0.0, 0.0]
     frame_rate_hz: 30
-    working_range_m: [2.0, 12.0]
+    working_range_m: [1.5, 7.0]
     ref_from_sensor: {t_m: [0.0, 0.0, 0.0], rpy_deg: [0.0, 0.0, 0.0]}
     source: {type: sim}
   - name: left            # left mirror camera, turned 20 deg inwards
@@ -26,7 +26,7 @@ sensors:
     distortion_model: plumb_bob
     distortion_coefficients: [-0.05, 0.02, 0.0, 0.0, 0.0]
     frame_rate_hz: 30
-    working_range_m: [2.0, 12.0]
+    working_range_m: [1.5, 12.0]
     ref_from_sensor: {t_m: [-1.0, 0.25, -0.5], rpy_deg: [0.0, 20.0, 0.0]}
     source: {type: sim}
   - name: right           # right mirror camera, turned 20 deg inwards
@@ -36,7 +36,7 @@ sensors:
     distortion_model: plumb_bob
     distortion_coefficients: [-0.05, 0.02, 0.0, 0.0, 0.0]
     frame_rate_hz: 30
-    working_range_m: [2.0, 12.0]
+    working_range_m: [1.5, 12.0]
     ref_from_sensor: {t_m: [1.0, 0.25, -0.5], rpy_deg: [0.0, -20.0, 0.0]}
     source: {type: sim}
   - name: thermal         # infrared camera in the grille
@@ -46,7 +46,7 @@ sensors:
     distortion_model: plumb_bob
     distortion_coefficients: [-0.15, 0.05, 0.0, 0.0, 0.0]
     frame_rate_hz: 30
-    working_range_m: [2.0, 12.0]
+    working_range_m: [1.5, 12.0]
     ref_from_sensor: {t_m: [0.3, 0.45, 0.6], rpy_deg: [-3.0, 2.0, 0.0]}
     source: {type: sim}
   - name: roof            # 64 beams, 40 deg vertical FOV, 1024 columns

@@ -17,7 +17,7 @@ sensors:
     distortion_model: plumb_bob
     distortion_coefficients: [-0.05, 0.02, 0.0, 0.0, 0.0]
     frame_rate_hz: 30
-    working_range_m: [2.0, 9.0]
+    working_range_m: [1.5, 6.0]
     ref_from_sensor: {t_m: [0.0, 0.0, 0.0], rpy_deg: [0.0, 0.0, 0.0]}
     source: {type: sim}
   - name: roof            # 64 beams, 45 deg vertical FOV, 1024 columns (an OS1-64 in 1024x10 mode)

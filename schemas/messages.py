@@ -274,6 +274,15 @@ def point_cloud(
 
 
 _PACKED_TYPES = {1: "u1", 2: "i1", 3: "u2", 4: "i2", 5: "u4", 6: "i4", 7: "f4", 8: "f8"}
+_OWN_LAYOUT = {
+    "x": (0, 7),
+    "y": (4, 7),
+    "z": (8, 7),
+    "intensity": (12, 7),
+    "ring": (16, 3),
+    "t_ns": (20, 5),
+}
+"""Field offsets and PackedElementField types of :data:`POINT_CLOUD_DTYPE`."""
 
 
 def decode_point_cloud(msg: Any) -> PointCloudData:
@@ -298,8 +307,28 @@ def decode_point_cloud(msg: Any) -> PointCloudData:
             f"{stride}-byte points"
         )
     dt = np.dtype({"names": names, "formats": formats, "offsets": offsets, "itemsize": stride})
+    layout = {k: (int(f.offset), int(f.type)) for f in msg.fields for k in (f.name,)}
+    if stride == POINT_CLOUD_DTYPE.itemsize and layout == _OWN_LAYOUT:
+        # ballcal's own layout: aligned 32-bit columns, no structured (slow) field copies
+        words = np.frombuffer(msg.data, dtype="<u4").reshape(-1, stride // 4)
+        return PointCloudData(
+            xyz_m=words[:, :3].view("<f4").astype(np.float64),
+            intensity=words[:, 3].view("<f4").astype(np.float64),
+            ring=(words[:, 4] & 0xFFFF).astype(np.int64),
+            t_ns=words[:, 5].astype(np.int64),
+            stamp_ns=stamp_ns_of(msg.timestamp),
+            frame_id=msg.frame_id,
+        )
     arr = np.frombuffer(msg.data, dtype=dt)
-    xyz = np.stack([arr[k].astype(np.float64) for k in ("x", "y", "z")], axis=1)
+    if (
+        stride % 4 == 0
+        and all(fields[k][1] == 7 for k in ("x", "y", "z"))
+        and (fields["x"][0], fields["y"][0], fields["z"][0]) == (0, 4, 8)
+    ):  # x, y, z as the first three float32s (ballcal's layout, most drivers'): one view
+        flat = np.frombuffer(msg.data, dtype="<f4").reshape(-1, stride // 4)
+        xyz = flat[:, :3].astype(np.float64)
+    else:
+        xyz = np.stack([arr[k].astype(np.float64) for k in ("x", "y", "z")], axis=1)
     n = arr.shape[0]
     return PointCloudData(
         xyz_m=xyz,

@@ -408,7 +408,7 @@ def _detect_run(seed: int, beams: int, distance_m: float) -> tuple[np.ndarray, d
         sw = simulate_sweep(s, scene, centre_ref, 0.2, np.random.default_rng([seed, k]))
         clouds.append(decode_point_cloud(sweep_message(s, sw, k * 100_000_000)))
         truth.append((centre_ref, m_inv))
-    bg = LidarBackground(s.lidar)
+    bg = LidarBackground(s)
     for c in clouds:
         bg.add(c)
     track = LidarTrack()
@@ -446,7 +446,7 @@ def test_no_ball_gives_not_found() -> None:
         )
         for k in range(5)
     ]
-    bg = LidarBackground(s.lidar)
+    bg = LidarBackground(s)
     for c in clouds:
         bg.add(c)
     det = detect_sweep(s, clouds[0], bg, 0.2)
