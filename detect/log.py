@@ -35,9 +35,11 @@ from ballcal.detect.frame import (
     detector_name,
     reason_name,
 )
+from ballcal.detect.lidar import detect_lidar_sweeps
+from ballcal.detect.lidar2d import detect_lidar2d_scans
 from ballcal.schemas import LogWriter, Rig, SchemaError, decode_image, dump_rig, open_log, parse_rig
 from ballcal.schemas.gen import ballcal_pb2 as pb
-from ballcal.schemas.rig import SensorSpec
+from ballcal.schemas.rig import Modality, SensorSpec
 from ballcal.schemas.topics import annotations_topic
 
 BATCH_FRAMES = 32
@@ -344,10 +346,13 @@ def detect_log(
     low confidence), ``onnx`` or ``hough``. ``workers``: processes (1 = in this process).
     ``progress(done, total)``: called after each written batch. ``rerun_stream``: a
     ``rerun.RecordingStream``; each frame's image, circle and 3D centre are logged to it.
-    ``sensors``: only these sensors (default: every camera of the rig). ``radius_m``: the
-    ball radius to assume instead of the rig's (validated by :func:`check_radius`); the
-    centres log's rig and its ``ballcal.log`` metadata (``ball_radius_m``,
-    ``ball_radius_source``) record the radius used. Raises
+    ``sensors``: only these sensors (default: every sensor of the rig; LiDAR sweeps and
+    scans are detected in this process, after the cameras, by
+    :func:`detect.lidar.detect_lidar_sweeps` and
+    :func:`detect.lidar2d.detect_lidar2d_scans`). ``radius_m``: the ball radius to assume
+    instead of the rig's (validated by :func:`check_radius`); the centres log's rig and its
+    ``ballcal.log`` metadata (``ball_radius_m``, ``ball_radius_source``) record the radius
+    used. Raises
     ``DetectError`` for a bad model or options; per-frame problems are recorded in the
     observations. ``provenance``: extra string facts stored in the output's ``ballcal.log``
     metadata (the pipeline records its stage key and the input's digest there). The output
@@ -384,6 +389,16 @@ def detect_log(
             load_model(model, providers=providers)  # fail early, in this process, on a bad file
     wanted = set(sensors) if sensors is not None else None
     cams = [s for s in rig.sensors if s.modality.is_camera and (wanted is None or s.name in wanted)]
+    lidars = [
+        s
+        for s in rig.sensors
+        if s.modality is Modality.LIDAR3D and (wanted is None or s.name in wanted)
+    ]
+    scanners = [
+        s
+        for s in rig.sensors
+        if s.modality is Modality.LIDAR2D and (wanted is None or s.name in wanted)
+    ]
     if wanted is not None:
         unknown = wanted - {s.name for s in rig.sensors}
         if unknown:
@@ -393,11 +408,15 @@ def detect_log(
             )
     by_topic = {s.topics.image: s for s in cams}
     topic_info = reader.topics()
-    total = sum(topic_info[t].message_count for t in by_topic if t in topic_info)
+    total = sum(
+        topic_info[t].message_count
+        for t in [*by_topic, *(s.topics.image for s in [*lidars, *scanners])]
+        if t in topic_info
+    )
     summary = DetectSummary(
         log_path=src,
         out_path=out,
-        sensors={s.name: SensorSummary(s.name) for s in cams},
+        sensors={s.name: SensorSummary(s.name) for s in [*cams, *lidars, *scanners]},
         workers=workers,
         detector=detector,
         model_path=model,
@@ -480,6 +499,31 @@ def detect_log(
                 if items:
                     inflight.append((name, items, executor.submit(_process_batch, name, items)))
             drain(writer, 0)
+            # 3D LiDARs: in this process, two passes (background, then detection)
+            for sensor, index, sweep_ns, stamp_ns, obs in detect_lidar_sweeps(reader, rig, lidars):
+                msg = obs.to_proto(
+                    frame_index=index, source_stamp_ns=stamp_ns, frame_id=sensor.frame_id
+                )
+                writer.write(sensor.topics.ball, msg, sweep_ns)
+                summary.sensors[sensor.name].add(obs)
+                done += 1
+                if progress is not None and done % BATCH_FRAMES == 0:
+                    progress(done, total)
+            # 2D LiDARs: both hemisphere hypotheses (the calibration chooses)
+            for sensor, index, scan_ns, det in detect_lidar2d_scans(reader, rig, scanners):
+                msg = det.observation.to_proto(
+                    frame_index=index, source_stamp_ns=det.stamp_ns, frame_id=sensor.frame_id
+                )
+                if det.alt_centre_m is not None and det.alt_covariance_m2 is not None:
+                    msg.alt_centre_m.extend(float(v) for v in det.alt_centre_m)
+                    msg.alt_covariance_m2.extend(float(v) for v in det.alt_covariance_m2.ravel())
+                writer.write(sensor.topics.ball, msg, scan_ns)
+                summary.sensors[sensor.name].add(det.observation)
+                done += 1
+                if progress is not None and done % BATCH_FRAMES == 0:
+                    progress(done, total)
+            if progress is not None and (lidars or scanners):
+                progress(done, total)
             summary.elapsed_s = time.perf_counter() - t_start
             if reader.damage:  # chunks skipped while reading: their frames are lost
                 summary.input_warning = "; ".join(
