@@ -102,11 +102,12 @@ class JointOptions:
     a fraction of a pixel one way by the shading. No residual shows them (a constant
     bearing error is indistinguishable from a rotated sensor), so the reported covariance
     adds their effect as consider parameters (Schmidt): per sensor, a range scale of 1σ
-    ``range_bias_sigma`` (cameras; ``depth_range_bias_sigma`` for depth sensors; left out
-    where the scale is estimated) and a bearing error of 1σ ``bearing_bias_sigma_px``
-    pixels about each image axis (needs ``focal_px``), propagated through the solve's own
-    sensitivity. Defaults: the per-recording biases of ballcal's detector on the simulator
-    (``docs/calibration.md``, "Honest uncertainty"); 0 turns a term off.
+    ``range_bias_sigma`` (cameras; ``depth_range_bias_sigma`` for depth sensors and
+    LiDARs; left out where the scale is estimated) and a bearing error of 1σ
+    ``bearing_bias_sigma_px`` pixels about each image axis (needs ``focal_px``), propagated
+    through the solve's own sensitivity. Defaults: the per-recording biases of ballcal's
+    detector on the simulator (``docs/calibration.md``, "Honest uncertainty"); 0 turns a
+    term off.
     """
 
     estimate_radius: bool = False
@@ -1225,7 +1226,7 @@ def _joint_solve(
     bias_sigma = np.zeros((n_s, 3))  # per sensor: range scale, bearing about x and y (rad)
     for i, name in enumerate(names):
         if i not in lay.scale_sensors:
-            is_dep = name in depth_set
+            is_dep = name in range_set  # depth sensors and LiDARs: a surface range
             bias_sigma[i, 0] = opt.depth_range_bias_sigma if is_dep else opt.range_bias_sigma
         if focal_px is not None and name in focal_px and focal_px[name] > 0:
             bias_sigma[i, 1:] = opt.bearing_bias_sigma_px / focal_px[name]
