@@ -54,12 +54,32 @@ the cells' own ball-less frames are noise draws of one room. ``--dump DIR`` writ
 missed ball frame (and, with ``--empty-scenes``, every false detection) as PNG;
 ``--list-false`` with ``--score-log`` lists each false detection of a log.
 
+``--classes [LIST]`` instead measures the real-footage failure classes (issue 20), each
+rendered by the simulator with its ground truth: ``plain`` (the reference: moderate
+clutter, no holder), ``stick`` and ``hand`` (``capture.Holder``: a holder attached to
+the ball and crossing its rim, drawn per frame: down, tilted ±40° towards/away from the
+camera, swung ±45°), ``textured`` (``Scene(backdrop="textured")``: checkerboards,
+stripes and people right behind the ball), ``overexposed`` (exposure gain 1.8–2.6,
+clipped channels; not depth), ``large_border`` (image radius 60–120 px, at most 0.35 ×
+the image's short side, the rim 2.5–12 px from a random image border) and ``bleed``
+(depth only: 3–5 px structured-light edge bleeding, ``render_frame(depth_bleed_px=)``).
+Ranges 1–4 m (``large_border``: the range of its radius), ``--frames`` ball frames and
+half as many ball-less frames (the holder alone, the same scene and exposure) per seed
+and sensor, seeds ``--seed`` … ``--seed`` + ``--seeds`` − 1, JPEG q90 for rgb/mono/ir
+(as the recorder writes them), ``auto`` detector without tracking. Per class and sensor:
+``recall`` of the whole-ball frames (the whole ball inside the image and not hidden by the
+static scene; a holder may cover part of it), detected with a 3D error < 5 % of the
+range; ``false``: detections ≥ 5 % off plus detections on ball-less frames, over all
+frames; ``|rng| med`` / ``p95`` / ``max``: the absolute range error of the correct
+detections, % of the range; ``med mm``: their median 3D error.
+
 ``--set FIELD=VALUE`` (repeatable) overrides a numeric ``DetectConfig`` field (a
 per-modality one as ``MOD:X,MOD:X``) and
 ``--edge-model ir:5.5,mono:5.5`` its ``edge_model``, to measure a change of threshold
 without editing the code.
 
 Usage: ``.venv/bin/python bench/detect_accuracy.py [--frames 12] [--quick] [--why]
+[--classes stick,hand --seeds 5]
 [--sensors ir,rgb] [--clutter moderate] [--detectors auto] [--no-edge-model]
 [--jpeg 90] [--set max_rms_px=0.3] [--score-log run.mcap run.centres.mcap]``
 """
@@ -353,6 +373,7 @@ def score_log(capture_path: str, centres_path: str, list_false: bool = False) ->
             seed=int(meta["seed"]),
             distractors=int(meta.get("distractors", "0")),
             occluders=int(meta.get("occluders", "0")),
+            backdrop=meta.get("background", "plain"),
         )
     gt = {
         m.log_time_ns: np.array(m.message.centre_ref_m)
@@ -424,6 +445,187 @@ def score_log(capture_path: str, centres_path: str, list_false: bool = False) ->
     return rows
 
 
+CLASSES = ("plain", "stick", "hand", "textured", "overexposed", "large_border", "bleed")
+"""The real-footage failure classes of ``--classes`` (see the module docstring)."""
+
+
+def _whole_clear(s: Any, c: Any, scene: Any, margin_px: float) -> bool:
+    """The whole ball inside the image by ``margin_px`` and not hidden by ``scene``."""
+    px = capture.project_points(s, capture.sphere_rim_points(c, R, 48))
+    if not np.all(np.isfinite(px)):
+        return False
+    lo = margin_px - 0.5
+    if px[:, 0].min() < lo or px[:, 1].min() < lo:
+        return False
+    if (
+        px[:, 0].max() > s.width_px - 0.5 - margin_px
+        or px[:, 1].max() > s.height_px - 0.5 - margin_px
+    ):
+        return False
+    return hidden_fraction(s, scene, c) <= 0.0
+
+
+def _ray(s: Any, u: float, v: float) -> Any:
+    x, y, _ok = capture.undistort_pixels(s, np.array([u]), np.array([v]))
+    ray = np.array([float(x[0]), float(y[0]), 1.0])
+    return ray / np.linalg.norm(ray)
+
+
+def class_centre(s: Any, cls: str, rng: np.random.Generator, scene: Any) -> Any:
+    """A ball centre (sensor frame, m) for one frame of class ``cls``: 1–4 m anywhere in
+    the image, or (``large_border``) 60–120 px radius with its rim 2.5–12 px from a
+    random border; the whole ball in view and not hidden by the scene."""
+    f = float(s.camera_matrix[0, 0])
+    for _ in range(2000):
+        if cls == "large_border":
+            r_max = min(120.0, 0.35 * min(s.width_px, s.height_px))
+            if s.modality == "depth":  # the near surface inside the sensor's range
+                r_max = min(r_max, f * R / (s.working_range_m[0] + R + 0.05))
+            r_px = float(rng.uniform(60.0, r_max))
+            dist = f * R / r_px
+            gap = float(rng.uniform(2.5, 12.0))
+            side = int(rng.integers(4))
+            along = float(
+                rng.uniform(r_px + 3, (s.width_px if side >= 2 else s.height_px) - r_px - 3)
+            )
+            u, v = (gap + r_px, along) if side == 0 else (s.width_px - 1 - gap - r_px, along)
+            if side >= 2:
+                u, v = along, (gap + r_px if side == 2 else s.height_px - 1 - gap - r_px)
+            c = dist * _ray(s, u, v)
+            for _it in range(4):  # move the rim to the drawn gap (distortion, off-axis)
+                px = capture.project_points(s, capture.sphere_rim_points(c, R, 48))
+                if not np.all(np.isfinite(px)):
+                    break
+                if side == 0:
+                    u += gap - (px[:, 0].min() + 0.5)
+                elif side == 1:
+                    u += (s.width_px - 0.5 - gap) - px[:, 0].max()
+                elif side == 2:
+                    v += gap - (px[:, 1].min() + 0.5)
+                else:
+                    v += (s.height_px - 0.5 - gap) - px[:, 1].max()
+                c = dist * _ray(s, u, v)
+            if _whole_clear(s, c, scene, 2.0):
+                return c
+            continue
+        dist = float(rng.uniform(1.0, 4.0))
+        c = dist * _ray(s, rng.uniform(0, s.width_px), rng.uniform(0, s.height_px))
+        if _whole_clear(s, c, scene, 4.0):
+            return c
+    raise RuntimeError(f"{s.name}: no ball position for class {cls}")
+
+
+def class_render(
+    s: Any, cls: str, c: Any, rng: np.random.Generator, scene: Any, *, visible: bool = True
+) -> Any:
+    """Render one frame of class ``cls`` with the ball at ``c`` (``visible`` False: the
+    ball left out, its holder kept). JPEG q90 for rgb/mono/ir."""
+    from ballcal.schemas.messages import compressed_image, decode_image
+
+    holder = None
+    if cls in ("stick", "hand"):
+        down = capture.sensor_from_ref_matrix(s)[:3, :3] @ np.array([0.0, 1.0, 0.0])
+        holder = capture.Holder.random(
+            cls, rng, down=down, towards_camera=-np.asarray(c) / np.linalg.norm(c)
+        )
+    gain = float(rng.uniform(1.8, 2.6)) if cls == "overexposed" else 1.0
+    bleed = int(rng.integers(3, 6)) if cls == "bleed" else 0
+    img = capture.render_frame(
+        s,
+        c,
+        R,
+        rng=rng,
+        scene=scene,
+        visible=visible,
+        holder=holder,
+        gain=gain,
+        depth_bleed_px=bleed,
+    )
+    if s.modality == "depth":
+        return img
+    return decode_image(compressed_image(img, s.frame_id, 0, quality=90))
+
+
+def class_rows(rig: Any, args: Any, classes: list[str], model: Any, cfg: Any) -> list[str]:
+    """``--classes``: one row per class and sensor (see the module docstring)."""
+    seeds = list(range(args.seed, args.seed + args.seeds))
+    rows = [
+        f"real-footage classes vs simulator ground truth, lab4 sensors, {args.frames} ball + "
+        f"{max(args.frames // 2, 1)} ball-less frames per seed, seeds {seeds[0]}-{seeds[-1]}, "
+        "auto, no tracking",
+        f"{'class':<13} {'sensor':<6} {'frames':>6} {'recall':>7} {'false':>9} "
+        f"{'|rng| med':>9} {'p95':>6} {'max':>6} {'med mm':>7}",
+    ]
+    print("\n".join(rows), flush=True)
+    scenes = {
+        "textured": capture.Scene.default(backdrop="textured"),
+        "other": capture.Scene.default(),
+    }
+    for cls in classes:
+        scene = scenes["textured" if cls == "textured" else "other"]
+        for s0 in rig.sensors:
+            if args.sensors and s0.name not in args.sensors.split(","):
+                continue
+            depth = s0.modality == "depth"
+            if (cls == "overexposed" and depth) or (cls == "bleed" and not depth):
+                continue
+            s = dataclasses.replace(s0, working_range_m=(0.5, 9.0))
+            hint = rig.ball.colour_hint_rgb if s.modality == "rgb" else None
+            n_ball = n_ok = n_wrong = n_empty = n_empty_det = 0
+            rng_err: list[float] = []
+            mm: list[float] = []
+            for seed in seeds:
+                rng = np.random.default_rng([seed, CLASSES.index(cls), s.width_px])
+                for i in range(args.frames + max(args.frames // 2, 1)):
+                    c = class_centre(s, cls, rng, scene)
+                    ball = i < args.frames
+                    img = class_render(s, cls, c, rng, scene, visible=ball)
+                    o = detect_frame(
+                        s, img, R, detector="auto", model=model, hint_rgb=hint, seed=i, config=cfg
+                    )
+                    if not ball:
+                        n_empty += 1
+                        n_empty_det += int(o.detected)
+                        if o.detected and args.dump is not None:
+                            dump_false(args.dump, s, img, o, f"{cls}_s{seed}_{i}")
+                        continue
+                    n_ball += 1
+                    dist = float(np.linalg.norm(c))
+                    e = (
+                        float(np.linalg.norm(o.centre_m - c))
+                        if o.detected and o.centre_m is not None
+                        else np.inf
+                    )
+                    if e < 0.05 * dist and o.centre_m is not None:
+                        n_ok += 1
+                        rng_err.append(abs(100 * (float(np.linalg.norm(o.centre_m)) / dist - 1)))
+                        mm.append(e * 1e3)
+                    else:
+                        n_wrong += int(o.detected)
+                        if args.dump is not None:
+                            dump_frame(args.dump, s, img, c, f"{cls}_s{seed}_{i}")
+                        if args.why:
+                            print(
+                                f"  miss {cls} {s.name} seed {seed} frame {i} "
+                                f"({dist:.2f} m): {o.detail or 'wrong centre'}",
+                                flush=True,
+                            )
+            n_false = n_wrong + n_empty_det
+            err = np.array(rng_err)
+            stats = (
+                f"{np.median(err):9.3f} {np.percentile(err, 95):6.3f} {err.max():6.3f} "
+                f"{np.median(mm):7.2f}"
+                if err.size
+                else f"{'-':>9} {'-':>6} {'-':>6} {'-':>7}"
+            )
+            rows.append(
+                f"{cls:<13} {s.name:<6} {n_ball:>6} {n_ok / max(n_ball, 1):>7.1%} "
+                f"{n_false:>3} {n_false / max(n_ball + n_empty, 1):>5.1%} {stats}"
+            )
+            print(rows[-1], flush=True)
+    return rows
+
+
 def main(argv: list[str] | None = None) -> int:
     import cv2
 
@@ -483,6 +685,15 @@ def main(argv: list[str] | None = None) -> int:
         default=0,
         help="encode rgb/mono/ir frames as JPEG of this quality first, as the recorder does",
     )
+    p.add_argument(
+        "--classes",
+        nargs="?",
+        const=",".join(CLASSES),
+        default=None,
+        metavar="LIST",
+        help=f"instead: the real-footage failure classes ({', '.join(CLASSES)}; default all)",
+    )
+    p.add_argument("--seeds", type=int, default=5, help="with --classes: seeds (default 5)")
     p.add_argument(
         "--score-log",
         nargs=2,
@@ -554,6 +765,17 @@ def main(argv: list[str] | None = None) -> int:
         clutters = args.clutter.split(",")
     if args.detectors:
         detectors = [d for d in args.detectors.split(",") if d == "hough" or model is not None]
+    if args.classes is not None:
+        classes = [c for c in args.classes.split(",") if c]
+        unknown = [c for c in classes if c not in CLASSES]
+        if unknown:
+            p.error(
+                f"--classes: unknown class(es) {', '.join(unknown)}; expected {', '.join(CLASSES)}"
+            )
+        t_cls = time.perf_counter()
+        class_rows(rig, args, classes, model, cfg)
+        print(f"({time.perf_counter() - t_cls:.0f} s)")
+        return 0
     if args.empty_scenes > 0:
         for row in empty_scenes(rig, args, clutters, detectors, model, cfg, jpeg):
             print(row, flush=True)

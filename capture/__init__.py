@@ -17,6 +17,7 @@ from ballcal.capture.camera import (
 )
 from ballcal.capture.errors import CaptureError
 from ballcal.capture.faults import FaultSpec
+from ballcal.capture.props import HOLDERS, Capsule, Holder, capsule_layer
 from ballcal.capture.recorder import (
     FRAME_SETS_TOPIC,
     CaptureResult,
@@ -27,7 +28,7 @@ from ballcal.capture.recorder import (
 )
 from ballcal.capture.render import BallLayer, ball_bbox, ball_layer, depth_noise_std_m, render_frame
 from ballcal.capture.ros2 import ImportResult, import_ros2_bag
-from ballcal.capture.scene import BoxProp, Scene, SphereProp
+from ballcal.capture.scene import BACKGROUNDS, BoxProp, Scene, SphereProp
 from ballcal.capture.simulate import (
     DEFAULT_START_NS,
     SensorSimCounts,
@@ -55,17 +56,21 @@ from ballcal.capture.trajectory import (
 )
 
 __all__ = [
+    "BACKGROUNDS",
     "DEFAULT_START_NS",
     "FRAME_SETS_TOPIC",
+    "HOLDERS",
     "ArraySource",
     "BallLayer",
     "BoxProp",
+    "Capsule",
     "CaptureError",
     "CaptureResult",
     "DeviceSource",
     "FaultSpec",
     "Frame",
     "FrameSource",
+    "Holder",
     "ImageFolderSource",
     "ImportResult",
     "RayGrid",
@@ -82,6 +87,7 @@ __all__ = [
     "VideoFileSource",
     "ball_bbox",
     "ball_layer",
+    "capsule_layer",
     "capture_times_s",
     "common_volume_samples",
     "depth_noise_std_m",

@@ -28,7 +28,13 @@ or, as YAML::
 * ``depth_scale.SENSOR`` (per depth sensor, in [0.8, 1.25]): the depths that sensor
   writes are the true depths x this factor (a structured-light camera reading
   F - 1 long: the whole point cloud scaled about the camera centre); recorded as
-  ``depth_scale.SENSOR`` in the ``ballcal.ground_truth`` metadata record.
+  ``depth_scale.SENSOR`` in the ``ballcal.ground_truth`` metadata record;
+* ``exposure`` (global or per sensor, in [0.25, 4]; rgb, mono and IR): the exposure
+  factor of the camera; above 1 the image overexposes and clips at 255 (an orange ball's
+  red channel saturates first and its colour turns yellow-white);
+* ``depth_bleed_px.SENSOR`` (per depth sensor, an integer 0-8): structured-light edge
+  bleeding: the nearer side of every depth edge spreads this many pixels outwards (a
+  ball's depth disc 3-5 px fatter than its silhouette).
 
 Neither changes the ball's path: the walk is planned with the rig's nominal radius,
 so a faulty and a fault-free log of the same seed see the same motion.
@@ -44,13 +50,25 @@ from typing import Any
 
 from ballcal.capture.errors import CaptureError
 
-_PER_SENSOR = ("drop", "offset_ms", "rate", "jitter_ms", "depth_scale")
+_PER_SENSOR = (
+    "drop",
+    "offset_ms",
+    "rate",
+    "jitter_ms",
+    "depth_scale",
+    "exposure",
+    "depth_bleed_px",
+)
 _GLOBAL = ("bursts", "burst_s", "burst_sensors", "radius_scale")
 
 RADIUS_SCALE_RANGE = (0.5, 2.0)
 """Accepted ``radius_scale`` factors (true radius / the rig's)."""
 DEPTH_SCALE_RANGE = (0.8, 1.25)
 """Accepted ``depth_scale`` factors (measured depth / true depth)."""
+EXPOSURE_RANGE = (0.25, 4.0)
+"""Accepted ``exposure`` factors."""
+DEPTH_BLEED_MAX_PX = 8
+"""Largest accepted ``depth_bleed_px``."""
 
 
 @dataclass(frozen=True)
@@ -68,6 +86,17 @@ class FaultSpec:
     burst_sensors: tuple[str, ...] = ()
     radius_scale: float = 1.0
     depth_scale: Mapping[str, float] = field(default_factory=dict)
+    exposure_all: float = 1.0
+    exposure: Mapping[str, float] = field(default_factory=dict)
+    depth_bleed_px: Mapping[str, float] = field(default_factory=dict)
+
+    def exposure_factor(self, sensor: str) -> float:
+        """Exposure factor of a sensor (1.0: nominal; > 1 overexposes)."""
+        return float(self.exposure.get(sensor, self.exposure_all))
+
+    def bleed_px(self, sensor: str) -> int:
+        """Depth edge bleeding of a sensor, pixels (0: none)."""
+        return int(self.depth_bleed_px.get(sensor, 0))
 
     def true_radius_m(self, nominal_radius_m: float) -> float:
         """The ball's true radius given the rig's (nominal) one."""
@@ -105,6 +134,8 @@ class FaultSpec:
             ("offset_ms", self.offset_ms),
             ("rate", self.rate),
             ("depth_scale", self.depth_scale),
+            ("exposure", self.exposure),
+            ("depth_bleed_px", self.depth_bleed_px),
         ):
             for name in table:
                 if name not in known:
@@ -131,6 +162,25 @@ class FaultSpec:
             raise CaptureError(
                 f"faults: radius_scale {self.radius_scale:g}: expected a factor in [{lo:g}, {hi:g}]"
             )
+        lo, hi = EXPOSURE_RANGE
+        for name in sensors:
+            if not lo <= self.exposure_factor(name) <= hi:
+                raise CaptureError(
+                    f"faults: exposure for {name} {self.exposure_factor(name):g}: expected a "
+                    f"factor in [{lo:g}, {hi:g}]"
+                )
+        for name, px in self.depth_bleed_px.items():
+            if depth_sensors is not None and name not in depth_sensors:
+                which = ", ".join(sorted(depth_sensors)) or "none"
+                raise CaptureError(
+                    f"faults: depth_bleed_px.{name}: {name} is not a depth sensor (this "
+                    f"rig's: {which})"
+                )
+            if px != int(px) or not 0 <= px <= DEPTH_BLEED_MAX_PX:
+                raise CaptureError(
+                    f"faults: depth_bleed_px.{name} {px:g}: expected an integer 0-"
+                    f"{DEPTH_BLEED_MAX_PX}"
+                )
         lo, hi = DEPTH_SCALE_RANGE
         for name, factor in self.depth_scale.items():
             if depth_sensors is not None and name not in depth_sensors:
@@ -231,6 +281,12 @@ class FaultSpec:
                 f"{origin}: depth_scale is per sensor: write depth_scale.SENSOR=... "
                 "(each depth sensor's own factor)"
             )
+        bleed_all, bleed = split("depth_bleed_px")
+        if bleed_all is not None:
+            raise CaptureError(
+                f"{origin}: depth_bleed_px is per sensor: write depth_bleed_px.SENSOR=N"
+            )
+        exp_all, exposure = split("exposure")
         rs = m.get("radius_scale", 1.0)
         if isinstance(rs, Mapping):
             raise CaptureError(
@@ -252,6 +308,9 @@ class FaultSpec:
             burst_sensors=tuple(str(s) for s in sensors),
             radius_scale=num("radius_scale", rs),
             depth_scale=depth_scale,
+            exposure_all=1.0 if exp_all is None else exp_all,
+            exposure=exposure,
+            depth_bleed_px=bleed,
         )
 
 

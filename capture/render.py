@@ -21,6 +21,7 @@ import numpy.typing as npt
 
 from ballcal.capture.camera import RayGrid, ray_grid, sensor_from_ref_matrix, sensor_key
 from ballcal.capture.errors import CaptureError
+from ballcal.capture.props import CapsuleLayer, Holder, capsule_layer
 from ballcal.capture.scene import Background, Scene
 from ballcal.schemas.rig import Modality, SensorSpec
 
@@ -276,6 +277,8 @@ def render_frame(
     blur_path_sensor_m: Sequence[Sequence[float]] | F64 | None = None,
     gain: float = 1.0,
     depth_scale: float = 1.0,
+    holder: Holder | None = None,
+    depth_bleed_px: int = 0,
 ) -> npt.NDArray[Any]:
     """The image ``sensor`` would see of a ball at ``centre_sensor_m`` (3,) metres,
     sensor frame, radius ``radius_m``.
@@ -289,7 +292,13 @@ def render_frame(
     over the exposure, averaged for motion blur (replaces ``centre_sensor_m``);
     ``gain``: global lighting factor. ``depth_scale`` (depth only): the values
     written are the true depths x this factor (noise included; a sensor reading
-    ``depth_scale`` - 1 long), before the working-range cut-off.
+    ``depth_scale`` - 1 long), before the working-range cut-off. ``gain`` above 1
+    overexposes: channels clip at 255 (an orange ball turns yellow-white). ``holder``:
+    a stick or a hand attached to the ball (:class:`capture.props.Holder`, its direction
+    in the sensor frame), rendered in every modality, also when ``visible`` is False (a
+    holder without its ball). ``depth_bleed_px`` (depth only): structured-light edge
+    bleeding: pixels up to this many px beyond a depth edge take the nearer surface's
+    depth (a min filter over a disc, applied where it is nearer by > max(0.1 m, 5 %)).
     """
     if not sensor.modality.is_camera:
         raise CaptureError(
@@ -319,14 +328,24 @@ def render_frame(
                 if lay is not None:
                     layers.append(lay)
     light = sensor_from_ref_matrix(sensor)[:3, :3] @ scn.light_dir_ref
+    caps: list[CapsuleLayer] = []
+    if holder is not None and holder.kind != "none":
+        mid = centres[len(centres) // 2]
+        caps = [
+            cl
+            for cl in (capsule_layer(sensor, cap) for cap in holder.capsules(mid, radius_m))
+            if cl is not None
+        ]
     if sensor.modality is Modality.DEPTH:
-        return _render_depth(sensor, bg, layers, rng, noise, depth_scale)
+        return _render_depth(sensor, bg, layers, rng, noise, depth_scale, caps, depth_bleed_px)
     import cv2
 
     base = _base_image(sensor, bg)
     base_u8 = _base_u8(sensor, bg, base)
     img = base_u8.copy() if gain == 1.0 else cv2.convertScaleAbs(base_u8, alpha=gain)
-    if layers:
+    if caps:
+        _composite_props(sensor, img, base, bg, layers, caps, albedo, light, gain)
+    elif layers:
         lay0 = layers[0]
         h, w = lay0.shape
         sl = (slice(lay0.y0, lay0.y0 + h), slice(lay0.x0, lay0.x0 + w))
@@ -393,6 +412,8 @@ def _render_depth(
     rng: np.random.Generator,
     noise: bool,
     depth_scale: float = 1.0,
+    caps: Sequence[CapsuleLayer] = (),
+    bleed_px: int = 0,
 ) -> npt.NDArray[np.uint16]:
     lo, hi = sensor.working_range_m
     z_bg = bg.cache.get("depth_z")
@@ -423,10 +444,157 @@ def _render_depth(
             u = rng.random((h, w))
             patch = z[sl]
             patch[(edge & (u < 0.6)) | (grazing & (u < 0.5))] = 0.0
+    if caps:
+        _depth_props(bg, z, layers, caps, rng, noise)
+    if bleed_px > 0:
+        z = _bleed_depth(z, bleed_px)
     if noise:
         z[_noise(bg, z.shape, rng) > 2.878] = 0.0  # 0.2 % random dropouts (N(0,1) tail)
     if depth_scale != 1.0:
         z *= np.float32(depth_scale)  # what the sensor reads: the whole cloud scaled
     z[(z < lo) | (z > hi)] = 0.0
     out: npt.NDArray[np.uint16] = (z * 1000.0 + 0.5).astype(np.uint16)
+    return out
+
+
+def _shade_matte(normal: F64, albedo: F64, light_sensor: F64, ambient: float = 0.35) -> F64:
+    lam = np.clip(normal @ light_sensor, 0.0, 1.0)
+    out: F64 = albedo[None, None, :] * (ambient + (1 - ambient) * lam)[..., None]
+    return out
+
+
+def _composite_props(
+    sensor: SensorSpec,
+    img: npt.NDArray[Any],
+    base: npt.NDArray[np.float32],
+    bg: Background,
+    layers: list[BallLayer],
+    caps: list[CapsuleLayer],
+    albedo: F64,
+    light: F64,
+    gain: float,
+) -> None:
+    """Composite the ball (motion-blur layers averaged) and the holder's capsules over
+    the background in ``img`` (in place), per pixel in depth order, back to front."""
+    boxes = [(c.x0, c.y0, c.x0 + c.coverage.shape[1], c.y0 + c.coverage.shape[0]) for c in caps]
+    if layers:
+        lh, lw = layers[0].shape
+        boxes.append((layers[0].x0, layers[0].y0, layers[0].x0 + lw, layers[0].y0 + lh))
+    x0, y0 = min(b[0] for b in boxes), min(b[1] for b in boxes)
+    x1, y1 = max(b[2] for b in boxes), max(b[3] for b in boxes)
+    h, w = y1 - y0, x1 - x0
+    z_bg = bg.z_m[y0:y1, x0:x1].astype(np.float64)
+    colour = base.ndim == 3
+    nch = 3 if colour else 1
+
+    def value(normal: F64, cos_view: F64, alb: F64, ir: float, ball: bool) -> F64:
+        if sensor.modality is Modality.IR:
+            flat: F64 = (ir * (0.8 + 0.2 * cos_view))[..., None]
+            return flat
+        shaded = (
+            _shaded_ball_normals(normal, alb, light) if ball else _shade_matte(normal, alb, light)
+        )
+        if sensor.modality is Modality.MONO:
+            grey: F64 = (shaded @ MONO_RESPONSE)[..., None]
+            return grey
+        return shaded
+
+    alphas, premult, depths = [], [], []
+    if layers:
+        lay0 = layers[0]
+        lh, lw = lay0.shape
+        a = np.zeros((h, w))
+        col = np.zeros((h, w, nch))
+        sl = (slice(lay0.y0 - y0, lay0.y0 - y0 + lh), slice(lay0.x0 - x0, lay0.x0 - x0 + lw))
+        for lay in layers:
+            cov = np.where(lay.z_m < z_bg[sl], lay.coverage, 0.0)
+            a[sl] += cov / len(layers)
+            col[sl] += (
+                cov[..., None] * value(lay.normal, lay.cos_view, albedo, 0.86, True) / len(layers)
+            )
+        zz = np.full((h, w), np.inf)
+        zz[sl] = lay0.z_m
+        alphas.append(a)
+        premult.append(col)
+        depths.append(zz)
+    for cl in caps:
+        ch, cw = cl.coverage.shape
+        sl = (slice(cl.y0 - y0, cl.y0 - y0 + ch), slice(cl.x0 - x0, cl.x0 - x0 + cw))
+        a = np.zeros((h, w))
+        col = np.zeros((h, w, nch))
+        cov = np.where(cl.z_m < z_bg[sl], cl.coverage, 0.0)
+        a[sl] = cov
+        alb = np.asarray(cl.capsule.colour, dtype=np.float64)
+        col[sl] = cov[..., None] * value(cl.normal, cl.cos_view, alb, cl.capsule.ir, False)
+        zz = np.full((h, w), np.inf)
+        zz[sl] = np.where(cov > 0, cl.z_m, np.inf)
+        alphas.append(a)
+        premult.append(col)
+        depths.append(zz)
+    out = base[y0:y1, x0:x1].astype(np.float64).reshape(h, w, nch)
+    z_stack = np.stack(depths)
+    order = np.argsort(-z_stack, axis=0, kind="stable")  # farthest first
+    a_stack = np.stack(alphas)
+    c_stack = np.stack(premult)
+    for k in range(order.shape[0]):
+        idx = order[k]
+        a = np.take_along_axis(a_stack, idx[None], axis=0)[0]
+        col = np.take_along_axis(c_stack, idx[None, ..., None], axis=0)[0]
+        out = out * (1.0 - a[..., None]) + col
+    res = np.clip(out * (255.0 * gain) + 0.5, 0, 255).astype(np.uint8)
+    img[y0:y1, x0:x1] = res if colour else res[..., 0]
+
+
+def _shaded_ball_normals(normal: F64, albedo: F64, light_sensor: F64) -> F64:
+    """:func:`_shaded_ball` on an array of normals (h, w, 3)."""
+    lam = np.clip(normal @ light_sensor, 0.0, 1.0)
+    half = light_sensor + np.array([0.0, 0.0, -1.0])
+    half = half / max(float(np.linalg.norm(half)), 1e-9)
+    spec = np.clip(normal @ half, 0.0, 1.0) ** 40 * 0.25
+    shade = 0.35 + 0.65 * lam
+    out: F64 = np.clip(albedo[None, None, :] * shade[..., None] + spec[..., None], 0.0, 1.0)
+    return out
+
+
+def _depth_props(
+    bg: Background,
+    z: npt.NDArray[np.float32],
+    layers: list[BallLayer],
+    caps: Sequence[CapsuleLayer],
+    rng: np.random.Generator,
+    noise: bool,
+) -> None:
+    """Write the holder's capsules into the depth image ``z`` (metres, in place) where
+    they are nearer than the background and the ball."""
+    near = bg.z_m.astype(np.float64)  # a copy
+    if layers:
+        lay = layers[len(layers) // 2]
+        lh, lw = lay.shape
+        sl = (slice(lay.y0, lay.y0 + lh), slice(lay.x0, lay.x0 + lw))
+        near[sl] = np.where(lay.coverage >= 0.5, np.minimum(lay.z_m, near[sl]), near[sl])
+    for cl in caps:
+        ch, cw = cl.coverage.shape
+        sl = (slice(cl.y0, cl.y0 + ch), slice(cl.x0, cl.x0 + cw))
+        front = cl.z_m < near[sl]
+        on = (cl.coverage >= 0.5) & front
+        zc = cl.z_m + _noise(bg, (ch, cw), rng) * depth_noise_std_m(cl.z_m) if noise else cl.z_m
+        patch = z[sl]
+        patch[on] = zc[on]
+        if noise:
+            edge = (cl.coverage > 0.0) & (cl.coverage < 1.0) & front
+            patch[edge & (rng.random((ch, cw)) < 0.6)] = 0.0
+        near[sl] = np.where(on, np.minimum(cl.z_m, near[sl]), near[sl])
+
+
+def _bleed_depth(z: npt.NDArray[np.float32], bleed_px: int) -> npt.NDArray[np.float32]:
+    """Structured-light edge bleeding: each pixel within ``bleed_px`` of a nearer surface
+    (by more than max(0.1 m, 5 %)) takes that surface's depth (the nearest within the
+    disc); holes next to it are filled the same way."""
+    import cv2
+
+    zz = np.where(z > 0, z, np.inf).astype(np.float32)
+    k = 2 * int(bleed_px) + 1
+    zmin = cv2.erode(zz, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (k, k)))
+    jump = np.isfinite(zmin) & (zmin < zz - np.maximum(0.1, 0.05 * zmin))
+    out: npt.NDArray[np.float32] = np.where(jump, zmin, z).astype(np.float32)
     return out

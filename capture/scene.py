@@ -23,6 +23,10 @@ F64 = npt.NDArray[np.float64]
 F32 = npt.NDArray[np.float32]
 
 CLUTTER_LEVELS = ("none", "low", "moderate", "high")
+BACKGROUNDS = ("plain", "textured")
+"""``plain``: the walls' low-contrast texture and posters; ``textured``: besides, high-
+contrast panels right behind the working volume: checkerboards (2-15 cm squares, tilted),
+stripes (tripod legs, railings) and skin- and cloth-coloured blobs (people)."""
 _POSTERS = {"none": 0, "low": 3, "moderate": 8, "high": 20}
 _BOXES = {"none": 0, "low": 1, "moderate": 3, "high": 8}
 _CONTRAST = {"none": 0.0, "low": 0.4, "moderate": 0.8, "high": 1.2}
@@ -76,6 +80,10 @@ class Scene:
     boxes: list[BoxProp] = field(default_factory=list)
     spheres: list[SphereProp] = field(default_factory=list)
     light_dir_ref: F64 = field(default_factory=lambda: _unit_vec([0.3, -1.0, -0.6]))
+    backdrop: str = "plain"
+    _panels: list[tuple[int, float, float, float, float, str, float, float, F64, F64]] = field(
+        default_factory=list, repr=False
+    )
     _textures: dict[int, F64] = field(default_factory=dict, repr=False)
     _posters: list[tuple[int, float, float, float, float, F64]] = field(
         default_factory=list, repr=False
@@ -87,6 +95,12 @@ class Scene:
             raise CaptureError(
                 f"scene clutter {self.clutter!r}: expected one of {', '.join(CLUTTER_LEVELS)}"
             )
+        if self.backdrop not in BACKGROUNDS:
+            raise CaptureError(
+                f"scene background {self.backdrop!r}: expected one of {', '.join(BACKGROUNDS)}"
+            )
+        if self.backdrop == "textured":
+            self._make_panels()
         rng = np.random.default_rng([self.seed, 7])
         for face in range(6):
             self._textures[face] = rng.uniform(0.0, 1.0, (48, 48))
@@ -134,16 +148,63 @@ class Scene:
                     )
                 )
 
+    def _make_panels(self) -> None:
+        """High-contrast panels on the walls and floor (``backdrop="textured"``), drawn
+        from their own random stream (a plain scene of the same seed is unchanged)."""
+        rng = np.random.default_rng([self.seed, 17])
+        lo, hi = self.room_lo_m, self.room_hi_m
+        for _ in range(60):
+            face = int(rng.choice([0, 1, 3, 5, 5, 5]))  # mostly the far wall (+z)
+            a_axis, b_axis = _face_axes(face)
+            kind = str(rng.choice(["checker", "checker", "stripes", "blob"]))
+            wa = float(rng.uniform(0.4, 2.0))
+            wb = float(rng.uniform(0.4, 2.0)) if kind != "blob" else float(rng.uniform(0.5, 1.6))
+            a0 = float(rng.uniform(lo[a_axis], hi[a_axis] - wa))
+            b0 = float(rng.uniform(lo[b_axis], hi[b_axis] - wb))
+            cell = float(rng.uniform(0.02, 0.15))
+            angle = float(rng.uniform(0, np.pi))
+            if kind == "blob":  # a person: skin or clothing
+                palette = [(0.8, 0.56, 0.45), (0.15, 0.15, 0.3), (0.7, 0.1, 0.1), (0.9, 0.9, 0.9)]
+                col_a = np.array(palette[int(rng.integers(len(palette)))])
+                col_b = col_a
+            elif rng.random() < 0.5:
+                col_a, col_b = np.array([0.05, 0.05, 0.05]), np.array([0.95, 0.95, 0.95])
+            else:
+                col_a, col_b = rng.uniform(0.0, 1.0, 3), rng.uniform(0.0, 1.0, 3)
+            self._panels.append((face, a0, a0 + wa, b0, b0 + wb, kind, cell, angle, col_a, col_b))
+
+    def _draw_panels(self, f: int, a: F64, b: F64, col: F64) -> None:
+        """Paint the textured panels of face ``f`` onto ``col`` (N, 3) at (a, b) (N,)."""
+        for pf, a0, a1, b0, b1, kind, cell, angle, col_a, col_b in self._panels:
+            if pf != f:
+                continue
+            inside = (a >= a0) & (a <= a1) & (b >= b0) & (b <= b1)
+            if not inside.any():
+                continue
+            if kind == "blob":
+                ca, cb = (a0 + a1) / 2, (b0 + b1) / 2
+                ra, rb = (a1 - a0) / 2, (b1 - b0) / 2
+                inside &= ((a - ca) / ra) ** 2 + ((b - cb) / rb) ** 2 <= 1.0
+                col[inside] = col_a
+                continue
+            ca, sa = np.cos(angle), np.sin(angle)
+            u = (a[inside] * ca + b[inside] * sa) / cell
+            v = (-a[inside] * sa + b[inside] * ca) / cell
+            checker = (np.floor(u) + np.floor(v)) % 2 > 0
+            odd = checker if kind == "checker" else np.floor(u) % 3 == 0
+            col[inside] = np.where(odd[:, None], col_a, col_b)
+
     # ------------------------------------------------------------------ construction
 
     @classmethod
-    def default(cls, clutter: str = "moderate", seed: int = 0) -> Scene:
+    def default(cls, clutter: str = "moderate", seed: int = 0, backdrop: str = "plain") -> Scene:
         """A 8 x 3.3 x 10 m room around a camera at the origin (floor 1.3 m below it)."""
         return cls(
             room_lo_m=np.array([-4.0, -2.0, -2.0]),
             room_hi_m=np.array([4.0, 1.3, 8.0]),
             clutter=clutter,
             seed=seed,
+            backdrop=backdrop,
         )
 
     @classmethod
@@ -156,13 +217,15 @@ class Scene:
         distractors: int = 0,
         occluders: int = 0,
         working_centre_ref_m: Sequence[float] | None = None,
+        backdrop: str = "plain",
     ) -> Scene:
         """A room holding every sensor and its working range: the floor 1.3 m below
         the lowest sensor, walls 1 m beyond the far end of the sensors' views.
 
         ``distractors``: static balls of other colours placed near the floor and
         walls; ``occluders``: thin vertical poles between the rig and
-        ``working_centre_ref_m`` (partial occlusion of the ball).
+        ``working_centre_ref_m`` (partial occlusion of the ball); ``backdrop``: see
+        :data:`BACKGROUNDS`.
         """
         pts = []
         for s in rig.sensors:
@@ -179,7 +242,7 @@ class Scene:
         positions = np.array([ref_from_sensor_matrix(s)[:3, 3] for s in rig.sensors])
         hi[1] = positions[:, 1].max() + 1.3
         lo[1] = min(lo[1], positions[:, 1].min() - 2.0)
-        scene = cls(room_lo_m=lo, room_hi_m=hi, clutter=clutter, seed=seed)
+        scene = cls(room_lo_m=lo, room_hi_m=hi, clutter=clutter, seed=seed, backdrop=backdrop)
         rng = np.random.default_rng([seed, 11])
         palette = [(0.1, 0.35, 0.9), (0.1, 0.75, 0.2), (0.85, 0.85, 0.9), (0.9, 0.1, 0.5)]
         r_ball = rig.ball.radius_m
@@ -272,6 +335,8 @@ class Scene:
                     continue
                 inside = (a >= a0) & (a <= a1) & (b >= b0) & (b <= b1)
                 col[inside] = pcol
+            if self._panels:
+                self._draw_panels(f, a, b, col)
             colour[sel] = col
             ir[sel] = 0.28 + 0.08 * (tex - 0.5) + (0.04 if f == 3 else 0.0)
         for box in self.boxes:

@@ -33,6 +33,7 @@ import numpy.typing as npt
 from ballcal.capture.camera import sensor_from_ref_matrix
 from ballcal.capture.errors import CaptureError
 from ballcal.capture.faults import FaultSpec
+from ballcal.capture.props import HOLDERS, Holder
 from ballcal.capture.render import render_frame
 from ballcal.capture.scene import Scene
 from ballcal.capture.trajectory import Trajectory, make_trajectory, whole_ball_visible
@@ -128,6 +129,8 @@ def simulate(
     image_format: str = "jpeg",
     start_ns: int = DEFAULT_START_NS,
     scene: Scene | None = None,
+    holder: str = "none",
+    background: str = "plain",
 ) -> SimulationSummary:
     """Render ``rig`` capturing a moving ball and write the MCAP log ``out_path``.
 
@@ -137,7 +140,12 @@ def simulate(
     :class:`FaultSpec`. ``lighting``: ``constant`` or ``varying`` (slow gain
     changes per sensor). ``image_format``: ``jpeg`` or ``png`` for colour, mono
     and IR (depth is always lossless 16UC1). The rig's ``ref_from_sensor`` poses
-    are the ground truth (a sensor without one sits at the reference).
+    are the ground truth (a sensor without one sits at the reference). ``holder``:
+    ``none``, ``stick`` or ``hand`` (:class:`capture.props.Holder`: one direction per
+    log, drawn from the seed, pointing down and tilted up to 40 deg towards or away from
+    the reference camera); ``background``: ``plain`` or ``textured`` (high-contrast
+    panels behind the working volume, :data:`capture.scene.BACKGROUNDS`). Overexposure and
+    depth edge bleeding are faults (``exposure``, ``depth_bleed_px``).
     """
     from ballcal.schemas import (
         camera_calibration,
@@ -154,6 +162,8 @@ def simulate(
         raise CaptureError(f"simulate: lighting {lighting!r}: expected constant or varying")
     if image_format not in ("jpeg", "png"):
         raise CaptureError(f"simulate: image format {image_format!r}: expected jpeg or png")
+    if holder not in HOLDERS:
+        raise CaptureError(f"simulate: holder {holder!r}: expected one of {', '.join(HOLDERS)}")
     faults = faults or FaultSpec()
     names = rig.sensor_names
     faults.check(names, depth_sensors=[s.name for s in rig.sensors if s.modality is Modality.DEPTH])
@@ -163,7 +173,12 @@ def simulate(
     max_rate = max(s.frame_rate_hz * faults.rate_factor(s.name) for s in cams)
     duration_s = frames / max_rate
     scn = scene or Scene.for_rig(
-        rig, clutter=clutter, seed=seed, distractors=distractors, occluders=occluders
+        rig,
+        clutter=clutter,
+        seed=seed,
+        distractors=distractors,
+        occluders=occluders,
+        backdrop=background,
     )
     floor_y = float(scn.room_hi_m[1])
     traj = (
@@ -232,6 +247,12 @@ def simulate(
         instants_3plus=instants_3plus,
     )
     sensor_from_ref = {s.name: sensor_from_ref_matrix(s) for s in cams}
+    holders: dict[str, Holder | None] = {s.name: None for s in cams}
+    if holder != "none":
+        # the reference optical axis, in the reference frame
+        axis_ref = np.asarray(np.linalg.inv(sensor_from_ref[ref.name])[:3, 2], dtype=np.float64)
+        held = Holder.random(holder, np.random.default_rng([seed, 13]), towards_camera=-axis_ref)
+        holders = {s.name: held.rotated(sensor_from_ref[s.name][:3, :3]) for s in cams}
     phase = {s.name: float(rng_plan.uniform(0, 2 * np.pi)) for s in cams}
     total = len(events)
     with LogWriter(
@@ -254,6 +275,8 @@ def simulate(
                 if scene is None
                 else {"scene": "custom"}
             ),
+            **({"holder": holder} if holder != "none" else {}),
+            **({"background": background} if background != "plain" and scene is None else {}),
         },
         atomic=True,
     ) as writer:
@@ -288,7 +311,7 @@ def simulate(
                 1.0 + 0.2 * np.sin(2 * np.pi * t_true / 6.0 + phase[s.name])
                 if lighting == "varying"
                 else 1.0
-            )
+            ) * faults.exposure_factor(s.name)
             rng = np.random.default_rng([seed, 4, ev.sensor_index, ev.frame_index])
             img = render_frame(
                 s,
@@ -302,6 +325,8 @@ def simulate(
                 blur_path_sensor_m=blur,
                 gain=float(gain),
                 depth_scale=faults.depth_scale_factor(s.name),
+                holder=holders[s.name],
+                depth_bleed_px=faults.bleed_px(s.name),
             )
             if s.modality is Modality.DEPTH:
                 msg = raw_image(img, s.frame_id, ev.stamp_ns)

@@ -80,6 +80,8 @@ def _simulate(args: argparse.Namespace) -> int:
             motion_blur=args.motion_blur,
             lighting=args.lighting,
             image_format=args.format,
+            holder=args.holder,
+            background=args.background,
         )
     finally:
         progress.close()
@@ -186,7 +188,8 @@ def register(sub: Any) -> None:
         "--faults",
         default="",
         help="faults: 'drop=0.02,jitter_ms=1,offset_ms.SENSOR=10,rate.SENSOR=0.98,"
-        "bursts=2,burst_s=1,radius_scale=1.025,depth_scale.SENSOR=1.03' or a YAML file",
+        "bursts=2,burst_s=1,radius_scale=1.025,depth_scale.SENSOR=1.03,exposure=2,"
+        "depth_bleed_px.SENSOR=4' or a YAML file",
     )
     p.add_argument(
         "--clutter",
@@ -199,6 +202,19 @@ def register(sub: Any) -> None:
     )
     p.add_argument(
         "--occluders", type=non_negative_int, default=0, help="poles that partly hide the ball"
+    )
+    p.add_argument(
+        "--holder",
+        default="none",
+        choices=["none", "stick", "hand"],
+        help="what holds the ball: nothing, a stick or a hand crossing its rim (default none)",
+    )
+    p.add_argument(
+        "--background",
+        default="plain",
+        choices=["plain", "textured"],
+        help="plain walls, or high-contrast checkerboards, stripes and people behind the "
+        "working volume (default plain)",
     )
     p.add_argument("--motion-blur", action="store_true", help="blur the ball over 8 ms")
     p.add_argument(
