@@ -67,11 +67,14 @@ Ranges 1–4 m (``large_border``: the range of its radius), ``--frames`` ball fr
 half as many ball-less frames (the holder alone, the same scene and exposure) per seed
 and sensor, seeds ``--seed`` … ``--seed`` + ``--seeds`` − 1, JPEG q90 for rgb/mono/ir
 (as the recorder writes them), ``auto`` detector without tracking. Per class and sensor:
-``recall`` of the whole-ball frames (the whole ball inside the image and not hidden by the
-static scene; a holder may cover part of it), detected with a 3D error < 5 % of the
-range; ``false``: detections ≥ 5 % off plus detections on ball-less frames, over all
-frames; ``|rng| med`` / ``p95`` / ``max``: the absolute range error of the correct
-detections, % of the range; ``med mm``: their median 3D error.
+``frames``: whole-ball frames (the whole ball inside the image and not hidden by the
+static scene; a holder may cover part of it) whose rim is visible over ≥ 210° in the
+class's noise-free rendering (:func:`rim_visible_in`; ``hid``: those where it is not —
+e.g. an overexposed ball clipped white in front of a wall clipped white: no camera sees
+it); ``recall``: of those, detected with a 3D error < 5 % of the range; ``false``:
+detections ≥ 5 % off plus detections on ball-less frames, over all frames; ``|rng|
+med`` / ``p95`` / ``max``: the absolute range error of the correct detections, % of the
+range; ``med mm``: their median 3D error.
 
 ``--set FIELD=VALUE`` (repeatable) overrides a numeric ``DetectConfig`` field (a
 per-modality one as ``MOD:X,MOD:X``) and
@@ -515,35 +518,70 @@ def class_centre(s: Any, cls: str, rng: np.random.Generator, scene: Any) -> Any:
     raise RuntimeError(f"{s.name}: no ball position for class {cls}")
 
 
-def class_render(
-    s: Any, cls: str, c: Any, rng: np.random.Generator, scene: Any, *, visible: bool = True
-) -> Any:
-    """Render one frame of class ``cls`` with the ball at ``c`` (``visible`` False: the
-    ball left out, its holder kept). JPEG q90 for rgb/mono/ir."""
-    from ballcal.schemas.messages import compressed_image, decode_image
-
+def class_params(s: Any, cls: str, c: Any, rng: np.random.Generator) -> dict[str, Any]:
+    """The class's rendering options for one frame: ``holder`` (drawn per frame: down
+    the sensor's gravity, towards/away from the camera), ``gain``, ``depth_bleed_px``."""
     holder = None
     if cls in ("stick", "hand"):
         down = capture.sensor_from_ref_matrix(s)[:3, :3] @ np.array([0.0, 1.0, 0.0])
         holder = capture.Holder.random(
             cls, rng, down=down, towards_camera=-np.asarray(c) / np.linalg.norm(c)
         )
-    gain = float(rng.uniform(1.8, 2.6)) if cls == "overexposed" else 1.0
-    bleed = int(rng.integers(3, 6)) if cls == "bleed" else 0
+    return {
+        "holder": holder,
+        "gain": float(rng.uniform(1.8, 2.6)) if cls == "overexposed" else 1.0,
+        "depth_bleed_px": int(rng.integers(3, 6)) if cls == "bleed" else 0,
+    }
+
+
+def class_render(
+    s: Any,
+    c: Any,
+    rng: np.random.Generator,
+    scene: Any,
+    params: dict[str, Any],
+    *,
+    visible: bool = True,
+    noise: bool = True,
+) -> Any:
+    """Render one frame with the ball at ``c`` and the class's ``params`` (``visible``
+    False: the ball left out, its holder kept). JPEG q90 for rgb/mono/ir with noise."""
+    from ballcal.schemas.messages import compressed_image, decode_image
+
     img = capture.render_frame(
-        s,
-        c,
-        R,
-        rng=rng,
-        scene=scene,
-        visible=visible,
-        holder=holder,
-        gain=gain,
-        depth_bleed_px=bleed,
+        s, c, R, rng=rng, scene=scene, visible=visible, noise=noise, **params
     )
-    if s.modality == "depth":
+    if s.modality == "depth" or not noise:
         return img
     return decode_image(compressed_image(img, s.frame_id, 0, quality=90))
+
+
+def rim_visible_in(s: Any, img: Any, c: Any) -> float:
+    """:func:`rim_visible_deg` on a given noise-free rendering ``img``."""
+    import cv2
+
+    if s.modality == "depth":
+        return 360.0
+    f = img.astype(np.float32)
+    tx, ty, tr = true_circle(s, c)
+    phi = np.radians(np.arange(0.0, 360.0, 2.0))
+
+    def at(k: float) -> Any:
+        mx = (tx + k * tr * np.cos(phi)).astype(np.float32).reshape(1, -1)
+        my = (ty + k * tr * np.sin(phi)).astype(np.float32).reshape(1, -1)
+        out = cv2.remap(f, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+        return out.reshape(phi.size, -1)
+
+    seen = np.linalg.norm(at(0.85) - at(1.15), axis=1) >= RIM_STEP_GREY
+    if seen.all():
+        return 360.0
+    if not seen.any():
+        return 0.0
+    run, longest = 0, 0
+    for v in np.concatenate([seen, seen]):
+        run = 0 if v else run + 1
+        longest = max(longest, run)
+    return float(360.0 - 2.0 * min(longest, int(phi.size)))
 
 
 def class_rows(rig: Any, args: Any, classes: list[str], model: Any, cfg: Any) -> list[str]:
@@ -553,7 +591,7 @@ def class_rows(rig: Any, args: Any, classes: list[str], model: Any, cfg: Any) ->
         f"real-footage classes vs simulator ground truth, lab4 sensors, {args.frames} ball + "
         f"{max(args.frames // 2, 1)} ball-less frames per seed, seeds {seeds[0]}-{seeds[-1]}, "
         "auto, no tracking",
-        f"{'class':<13} {'sensor':<6} {'frames':>6} {'recall':>7} {'false':>9} "
+        f"{'class':<13} {'sensor':<6} {'frames':>6} {'hid':>4} {'recall':>7} {'false':>9} "
         f"{'|rng| med':>9} {'p95':>6} {'max':>6} {'med mm':>7}",
     ]
     print("\n".join(rows), flush=True)
@@ -571,7 +609,7 @@ def class_rows(rig: Any, args: Any, classes: list[str], model: Any, cfg: Any) ->
                 continue
             s = dataclasses.replace(s0, working_range_m=(0.5, 9.0))
             hint = rig.ball.colour_hint_rgb if s.modality == "rgb" else None
-            n_ball = n_ok = n_wrong = n_empty = n_empty_det = 0
+            n_ball = n_ok = n_wrong = n_empty = n_empty_det = n_hid = 0
             rng_err: list[float] = []
             mm: list[float] = []
             for seed in seeds:
@@ -579,7 +617,8 @@ def class_rows(rig: Any, args: Any, classes: list[str], model: Any, cfg: Any) ->
                 for i in range(args.frames + max(args.frames // 2, 1)):
                     c = class_centre(s, cls, rng, scene)
                     ball = i < args.frames
-                    img = class_render(s, cls, c, rng, scene, visible=ball)
+                    params = class_params(s, cls, c, rng)
+                    img = class_render(s, c, rng, scene, params, visible=ball)
                     o = detect_frame(
                         s, img, R, detector="auto", model=model, hint_rgb=hint, seed=i, config=cfg
                     )
@@ -588,9 +627,24 @@ def class_rows(rig: Any, args: Any, classes: list[str], model: Any, cfg: Any) ->
                         n_empty_det += int(o.detected)
                         if o.detected and args.dump is not None:
                             dump_false(args.dump, s, img, o, f"{cls}_s{seed}_{i}")
+                        if o.detected and args.why:
+                            print(
+                                f"  false {cls} {s.name} seed {seed} frame {i} (no ball): "
+                                f"{o.circle}",
+                                flush=True,
+                            )
+                        continue
+                    dist = float(np.linalg.norm(c))
+                    clean = class_render(s, c, np.random.default_rng(0), scene, params, noise=False)
+                    if rim_visible_in(s, clean, c) < VISIBLE_ARC_DEG:
+                        n_hid += 1  # no camera sees this rim: not counted
+                        n_wrong += int(
+                            o.detected
+                            and o.centre_m is not None
+                            and float(np.linalg.norm(o.centre_m - c)) >= 0.05 * dist
+                        )
                         continue
                     n_ball += 1
-                    dist = float(np.linalg.norm(c))
                     e = (
                         float(np.linalg.norm(o.centre_m - c))
                         if o.detected and o.centre_m is not None
@@ -619,8 +673,8 @@ def class_rows(rig: Any, args: Any, classes: list[str], model: Any, cfg: Any) ->
                 else f"{'-':>9} {'-':>6} {'-':>6} {'-':>7}"
             )
             rows.append(
-                f"{cls:<13} {s.name:<6} {n_ball:>6} {n_ok / max(n_ball, 1):>7.1%} "
-                f"{n_false:>3} {n_false / max(n_ball + n_empty, 1):>5.1%} {stats}"
+                f"{cls:<13} {s.name:<6} {n_ball:>6} {n_hid:>4} {n_ok / max(n_ball, 1):>7.1%} "
+                f"{n_false:>3} {n_false / max(n_ball + n_hid + n_empty, 1):>5.1%} {stats}"
             )
             print(rows[-1], flush=True)
     return rows

@@ -10,9 +10,11 @@ towards the camera, fingers wrapped round the ball's lower half).
 
 * ``stick``: a 1.5 m pole of radius 0.1 R from inside the ball along the holder's
   direction (R: the ball's radius), crossing the ball's rim where it leaves it;
-* ``hand``: a palm (a sphere of 0.45 R) under the ball along the holder's direction,
-  a forearm (radius 0.33 R) beyond it, four fingers (radius 0.08 R) lying on the ball's
-  lower half, spread over its camera-facing side, and a thumb behind; skin colour.
+* ``hand``: a palm (a slab: two side-by-side capsules of radius 0.25 R, 0.7 R long,
+  0.44 R apart) under the ball along the holder's direction, a forearm (radius 0.33 R,
+  2 m long: the arm and the body it leads to, no round end in view) beyond it, four
+  fingers (radius 0.08 R) lying on the ball's lower half, spread over its
+  camera-facing side, and a thumb behind; skin colour.
 """
 
 from __future__ import annotations
@@ -112,16 +114,26 @@ class Holder:
             return [
                 _capsule(c + 0.5 * r * d, c + (0.5 * r + 1.5) * d, 0.1 * r, self.colour, STICK_IR)
             ]
-        # hand: palm under the ball, forearm beyond, fingers on the ball's lower half
-        palm = c + 1.3 * r * d
-        caps = [
-            _capsule(palm, palm, 0.45 * r, SKIN_RGB, SKIN_IR),
-            _capsule(palm + 0.3 * r * d, palm + 2.8 * r * d, 0.33 * r, SKIN_RGB, SKIN_IR),
-        ]
+        # hand: the palm under the ball, a slab of two side-by-side capsules (a real palm
+        # is flat, its outline no circle from any side), the forearm beyond it, fingers
+        # on the ball's lower half
         v = -c / max(float(np.linalg.norm(c)), 1e-9)  # towards the camera
         e1 = v - (v @ d) * d
         e1 = _unit(e1) if np.linalg.norm(e1) > 1e-6 else _unit(np.cross(d, [1.0, 0.0, 0.0]))
         e2 = np.cross(d, e1)
+        caps = [
+            _capsule(
+                c + 1.1 * r * d + k * 0.22 * r * e2,
+                c + 1.8 * r * d + k * 0.22 * r * e2,
+                0.25 * r,
+                SKIN_RGB,
+                SKIN_IR,
+            )
+            for k in (-1.0, 1.0)
+        ]
+        caps.append(
+            _capsule(c + 2.0 * r * d, c + 2.0 * r * d + 2.0 * d, 0.33 * r, SKIN_RGB, SKIN_IR)
+        )
         fr = 0.08 * r
 
         def on_ball(theta_deg: float, phi_deg: float) -> F64:

@@ -23,6 +23,7 @@ from ballcal.detect.coarse import Circle, coarse_candidates, depth_to_m, intensi
 from ballcal.detect.errors import DetectError
 from ballcal.detect.geometry import (
     ConeFit,
+    SphereFit,
     combine_estimates,
     cone_angles,
     fit_cone,
@@ -138,6 +139,18 @@ class DetectConfig:
     refitted cone's inliers as a fraction of the verified fit's, for the model's
     silhouette to replace it; ``edge_model_max_shift_px``: largest median move of the
     edges from the gradient peaks (the limb term moves them ~0.1-0.3 px).
+    ``depth_bleed_min_px``, ``depth_max_bleed_px``: depth, the silhouette's cone wider
+    than the depth sphere's by this much (px; structured-light edge bleeding, see
+    :func:`_depth_fit`): the sphere is refitted on the disc shrunk by the estimate and
+    gives the centre alone; wider than the maximum is ``radius_inconsistent``.
+    ``trim_sigmas``, ``trim_floor_px``, ``trim_keep``: intensity cameras, a fit whose
+    silhouette RMS fails is refitted without the inliers beyond ``trim_sigmas`` robust
+    σ (1.4826 × MAD, at least ``trim_floor_px``; :func:`_trim_cone`): the rays a holder
+    crossing the rim touches; it passes if its RMS does and it keeps at least
+    ``trim_keep`` of the inliers (and every other check). 0 sigmas turns it off.
+    ``two_peak_retry``: intensity cameras, a fit rejected for too few rays on the cone
+    or its RMS is tried again on each ray's better of its two strongest edges
+    (:func:`_narrow_retry`: texture right behind the ball).
     """
 
     max_refinements: int = 48
@@ -188,6 +201,12 @@ class DetectConfig:
     edge_model_min_rays: float = 0.5
     edge_model_min_inliers: float = 0.8
     edge_model_max_shift_px: float = 0.5
+    depth_bleed_min_px: float = 1.5
+    depth_max_bleed_px: float = 6.0
+    trim_sigmas: float = 2.5
+    trim_floor_px: float = 0.08
+    trim_keep: float = 0.75
+    two_peak_retry: bool = True
 
 
 @dataclass
@@ -890,9 +909,28 @@ def _precise(fr: _Frame, fit: _Fit) -> _Fit:
     if m.sigma_px < SMOOTH_SIGMA_PX:
         return fit
     d = p.edges.pts_px[p.use] - np.array([p.cx, p.cy])
-    shift = float(np.median(m.radius_px[ok] - np.hypot(d[ok, 0], d[ok, 1])))
+    moved = m.radius_px - np.hypot(d[:, 0], d[:, 1])
+    shift = float(np.median(moved[ok]))
     if abs(shift) > cfg.edge_model_max_shift_px:
         return fit
+    if cfg.trim_sigmas > 0:
+        # rays the model does not explain (a holder or clutter next to the rim: no flat
+        # outside) are outliers of the per-ray residual and of the per-ray move
+        rms_ok = m.rms[ok]
+        med_rms = float(np.median(rms_ok))
+        sig_rms = 1.4826 * float(np.median(np.abs(rms_ok - med_rms)))
+        sig_mv = max(1.4826 * float(np.median(np.abs(moved[ok] - shift))), cfg.trim_floor_px)
+        ok &= (m.rms <= med_rms + 2 * cfg.trim_sigmas * max(sig_rms, 1e-9)) & (
+            np.abs(moved - shift) <= cfg.trim_sigmas * sig_mv
+        )
+        # a weak step (the rim against a holder of nearly the ball's brightness): the
+        # model's flat outside is the holder's edge a pixel further out
+        inside = prof[:, (radii >= p.rr - 3.0) & (radii <= p.rr - 1.5)].mean(axis=1)
+        outside = prof[:, (radii >= p.rr + 1.5) & (radii <= p.rr + 3.0)].mean(axis=1)
+        step = np.linalg.norm(inside - outside, axis=-1)
+        ok &= step >= cfg.min_edge_strength * float(np.median(step[ok]))
+        if np.count_nonzero(ok) < max(12, cfg.edge_model_min_rays * phi.size):
+            return fit
     u = np.stack([np.cos(phi[ok]), np.sin(phi[ok])], axis=1)
     pts = np.array([p.cx, p.cy]) + u * m.radius_px[ok][:, None] + p.offset
     rays = pixels_to_rays(s, pts)
@@ -910,6 +948,12 @@ def _precise(fr: _Frame, fit: _Fit) -> _Fit:
                 inl = np.abs(cone_angles(rays, cone.w)[0]) < threshold
     except DetectError:
         return fit
+    if cfg.trim_sigmas > 0:
+        # edges next to a holder or clutter sit up to the inlier distance outside the
+        # rim: outliers of the robust scale of the model edges
+        trimmed = _trim_cone(rays, cone, inl, fr)
+        if trimmed is not None and trimmed[1].sum() >= cfg.trim_keep * inl.sum():
+            cone, inl = trimmed[0], trimmed[1]
     res_all, _alpha = cone_angles(rays, cone.w)
     res_px = res_all[inl] * fr.f_px
     cov = _cone_covariance_m2(cone, fr.radius_m, p.rr, p.n_rays)
@@ -1040,6 +1084,7 @@ def _refine(
     grow: int = 2,
     exact_guess: bool = False,
     near_px: float = 0.0,
+    narrow: bool = False,
 ) -> _Fit | tuple[int, str]:
     """Sub-pixel silhouette + 3D fit around one circle guess.
 
@@ -1048,7 +1093,9 @@ def _refine(
     a silhouette circle: the first, wide pass is skipped. ``near_px`` > 0: only edge
     points within this distance of the guess circle are fitted (a circle located by the
     shading model, :func:`_shaded_candidate`: the rest of the profiles' peaks are the
-    shading inside the ball).
+    shading inside the ball). ``narrow``: each dense profile's edge is the one of its two
+    strongest gradient peaks nearer a circle through them all (:func:`_two_peak_edges`,
+    :func:`_narrow_retry`).
     """
     s, cfg = fr.sensor, fr.config
     fr.refinements += 1
@@ -1129,6 +1176,8 @@ def _refine(
         step_px=0.25,
         measure_blur=not fr.is_depth,
     )
+    if narrow:
+        e2 = _two_peak_edges(fr, win, cx, cy, rr, e2)
     # inside / outside contrast (a filled disc, not a ring)
     phi = e2.phi
     inner = _sample(win, cx + 0.55 * rr * np.cos(phi), cy + 0.55 * rr * np.sin(phi))
@@ -1197,13 +1246,30 @@ def _refine(
         and _arc_gap_deg(e2.phi[use][inl]) <= cfg.round_gap_deg
     ):
         min_rim = min(min_rim, cfg.min_rim_fraction_round)
+    retry = not (narrow or is_depth or near_px > 0 or not cfg.two_peak_retry)
     if frac < min_frac or (not is_depth and frac_all < min_rim):
-        return _reject(
+        rejection = _reject(
             pb.REJECT_POOR_FIT,
             f"{frac_all:.0%} of silhouette rays on the cone ({frac:.0%} of the rim-like edges)",
         )
+        return _narrow_retry(fr, cxg, cyg, rr, guess, rejection) if retry else rejection
+    if rms > max_rms and not is_depth and cfg.trim_sigmas > 0:
+        # a holder (stick, fingers) crossing the rim: the rays it touches are off the
+        # cone by a fraction of a pixel; trimmed as outliers of the robust scale
+        trimmed = _trim_cone(rays, cone, inl, fr)
+        if trimmed is not None:
+            t_cone, t_inl, t_rms = trimmed
+            t_frac = float(t_inl.sum()) / float(max(n_use, 1))
+            if (
+                t_rms <= max_rms
+                and t_frac >= min_frac
+                and float(t_inl.sum()) / float(n2) >= min_rim
+                and t_inl.sum() >= cfg.trim_keep * inl.sum()
+            ):
+                cone, inl, rms, frac = t_cone, t_inl, t_rms, t_frac
     if rms > max_rms:
-        return _reject(pb.REJECT_POOR_FIT, f"silhouette residual {rms:.2f}px rms")
+        rejection = _reject(pb.REJECT_POOR_FIT, f"silhouette residual {rms:.2f}px rms")
+        return _narrow_retry(fr, cxg, cyg, rr, guess, rejection) if retry else rejection
     # the inliers must go round the ball, not sit on one corner or one straight edge
     max_gap_deg = _arc_gap_deg(e2.phi[use][inl])
     prof: _Profile | None = _Profile(win, cx, cy, rr, e2, use, inl, offset, inlier_px, n2)
@@ -1301,10 +1367,152 @@ def _refine(
     return fit
 
 
-def _colour_matches(fr: _Frame, cx: float, cy: float, r: float) -> bool:
-    """True when most of the disc's inside has the hue of the ball's colour hint."""
+CLIP_LEVEL = 250
+"""A channel at or above this (uint8) is taken as clipped by overexposure."""
+
+
+@functools.lru_cache(maxsize=16)
+def _clipped_path_hues(hint_rgb: tuple[int, int, int]) -> npt.NDArray[np.int16]:
+    """Hues (OpenCV ``HSV_FULL``, 0-255) of the hint colour overexposed: clip(k · hint)
+    for k from 1 to 16 (the red channel of an orange ball clips first, then green: its
+    hue walks to yellow)."""
+    import cv2
+
+    k = np.geomspace(1.0, 16.0, 48)[:, None]
+    path = np.clip(np.round(k * np.asarray(hint_rgb, dtype=np.float64)), 0, 255).astype(np.uint8)
+    hsv = cv2.cvtColor(path.reshape(1, -1, 3), cv2.COLOR_RGB2HSV_FULL)[0]
+    return np.asarray(np.unique(hsv[:, 0]), dtype=np.int16)
+
+
+def _hint_similarity(
+    patch: npt.NDArray[np.uint8], hint_rgb: tuple[int, int, int]
+) -> npt.NDArray[np.float64]:
+    """Per-pixel similarity (0-255) of ``patch`` (h, w, 3) to the ball's colour, aware of
+    overexposure: a pixel with a clipped channel (>= :data:`CLIP_LEVEL`) is compared
+    with the hint's overexposed hues (:func:`_clipped_path_hues`) and keeps the better
+    of the two; a pixel with all three channels clipped carries no colour and is NaN."""
+    import cv2
+
     from ballcal.detect.coarse import hint_channel
 
+    sim = hint_channel(patch, hint_rgb).astype(np.float64)
+    top = patch.max(axis=2)
+    clipped = top >= CLIP_LEVEL
+    if not clipped.any():
+        return sim
+    hsv = cv2.cvtColor(patch, cv2.COLOR_RGB2HSV_FULL)
+    hues = _clipped_path_hues(hint_rgb)
+    h = hsv[..., 0][clipped].astype(np.int16)
+    dh = np.abs(h[:, None] - hues[None, :])
+    dh = np.minimum(dh, 256 - dh).min(axis=1).astype(np.float64)
+    sat = hsv[..., 1][clipped].astype(np.float64) / 255.0
+    sim[clipped] = np.maximum(sim[clipped], np.clip(255.0 - 4.0 * dh, 0, 255) * sat)
+    sim[patch.min(axis=2) >= CLIP_LEVEL] = np.nan
+    return sim
+
+
+def _two_peak_edges(
+    fr: _Frame, win: npt.NDArray[np.float32], cx: float, cy: float, r: float, e2: Edges
+) -> Edges:
+    """Each ray's strongest or second-strongest gradient peak (more than 2 px apart),
+    whichever is nearer the circle that RANSAC fits through all of them (400 samples;
+    the rim is a circle through most rays, a texture's edges are lines)."""
+    e2b = radial_edges(
+        win,
+        cx,
+        cy,
+        r,
+        n_rays=e2.phi.size,
+        r_lo=0.8,
+        r_hi=1.2,
+        step_px=0.25,
+        measure_blur=True,
+        second_px=2.0,
+    )
+    ok1, ok2 = e2.valid, e2b.valid
+    pts = np.concatenate([e2.pts_px[ok1], e2b.pts_px[ok2]])
+    if pts.shape[0] < 12:
+        return e2
+    (gx, gy, gr), _m = ransac_circle(
+        pts, threshold_px=max(0.8, 0.03 * r), rng=fr.rng, iterations=400
+    )
+    if not math.isfinite(gr):
+        return e2
+    d1 = np.abs(np.hypot(e2.pts_px[:, 0] - gx, e2.pts_px[:, 1] - gy) - gr)
+    d2 = np.abs(np.hypot(e2b.pts_px[:, 0] - gx, e2b.pts_px[:, 1] - gy) - gr)
+    second = ok2 & (~ok1 | (d2 < d1))
+    width = None
+    if e2.width_px is not None and e2b.width_px is not None:
+        width = np.where(second, e2b.width_px, e2.width_px)
+    return Edges(
+        pts_px=np.where(second[:, None], e2b.pts_px, e2.pts_px),
+        strength=np.where(second, e2b.strength, e2.strength),
+        valid=ok1 | ok2,
+        phi=e2.phi,
+        width_px=width,
+        blur_px=e2.blur_px,
+    )
+
+
+def _narrow_retry(
+    fr: _Frame, cx: float, cy: float, r: float, guess: Circle, rejection: tuple[int, str]
+) -> _Fit | tuple[int, str]:
+    """A fit that failed on the fraction of rays on the cone or its RMS, tried again on
+    each ray's better of its two strongest edges (:func:`_two_peak_edges`), around the
+    coarse guess and, if it differs by over 10 % of the radius, around the first pass's
+    circle (cx, cy, r; image px). Texture right behind the ball (a checkerboard, a
+    striped shirt) has edges stronger than the rim just outside it: each ray's strongest
+    gradient is then often the texture's, and the first pass may fit a circle of the
+    texture's edges. Every check applies to the retried fit; when it fails too, the
+    first rejection stands."""
+    circles = [Circle(cx=guess.cx, cy=guess.cy, r=guess.r, score=guess.score, source=guess.source)]
+    if math.hypot(cx - guess.cx, cy - guess.cy) + abs(r - guess.r) > 0.1 * guess.r:
+        circles.append(Circle(cx=cx, cy=cy, r=r, score=guess.score, source=guess.source))
+    for c in circles:
+        if fr.refinements >= fr.config.max_refinements:
+            break
+        res = _refine(fr, c, grow=0, exact_guess=True, narrow=True)
+        if isinstance(res, _Fit):
+            return res
+    return rejection
+
+
+def _trim_cone(
+    rays: F64, cone: ConeFit, inl: npt.NDArray[np.bool_], fr: _Frame
+) -> tuple[ConeFit, npt.NDArray[np.bool_], float] | None:
+    """Robust refit of a silhouette cone: inliers further than ``trim_sigmas`` robust σ
+    (1.4826 × MAD of the inliers' residuals, at least ``trim_floor_px``) from their
+    median residual are dropped and the cone is refitted by least squares, twice.
+    Returns (cone, inliers, RMS px) or ``None``."""
+    cfg = fr.config
+    for _ in range(2):
+        res_px = cone_angles(rays, cone.w)[0] * fr.f_px
+        r_in = res_px[inl]
+        if r_in.size < 12:
+            return None
+        med = float(np.median(r_in))
+        sigma = max(1.4826 * float(np.median(np.abs(r_in - med))), cfg.trim_floor_px)
+        keep = inl & (np.abs(res_px - med) <= cfg.trim_sigmas * sigma)
+        if keep.sum() < 12:
+            return None
+        try:
+            cone = fit_cone(rays[keep], sigma_floor_rad=cfg.sigma_floor_px / fr.f_px)
+        except DetectError:
+            return None
+        inl = keep
+    res_px = cone_angles(rays, cone.w)[0][inl] * fr.f_px
+    return cone, inl, float(np.sqrt(np.mean(res_px * res_px)))
+
+
+def _colour_matches(fr: _Frame, cx: float, cy: float, r: float) -> bool:
+    """True when most of the disc's inside has the hue of the ball's colour hint.
+
+    Overexposure: pixels with a clipped channel are compared with the hint's
+    overexposed hues, white (all channels clipped) pixels are left out; when over
+    three quarters of the disc is white there is no colour left to check and the disc
+    is not the ball's colour. Where at least :data:`UNCLIPPED_MIN` of the disc is
+    unclipped, those pixels alone must have the hint's hue (the dim side of an
+    overexposed ball keeps its true colour; a yellow object's does not)."""
     if fr.hint_rgb is None:
         return True
     a = max(int(0.6 * r), 1)
@@ -1312,8 +1520,20 @@ def _colour_matches(fr: _Frame, cx: float, cy: float, r: float) -> bool:
     patch = fr.image[y0 : int(cy) + a + 1, x0 : int(cx) + a + 1]
     if patch.size == 0:
         return False
-    sim = hint_channel(np.ascontiguousarray(patch), fr.hint_rgb)
-    return float(np.median(sim)) >= fr.config.min_hint_similarity
+    patch = np.ascontiguousarray(patch)
+    sim = _hint_similarity(patch, fr.hint_rgb)
+    informative = np.isfinite(sim)
+    if informative.mean() < 0.25:
+        return False
+    unclipped = patch.max(axis=2) < CLIP_LEVEL
+    if unclipped.mean() >= UNCLIPPED_MIN:
+        return float(np.median(sim[unclipped])) >= fr.config.min_hint_similarity
+    return float(np.median(sim[informative])) >= fr.config.min_hint_similarity
+
+
+UNCLIPPED_MIN = 0.2
+"""Fraction of unclipped disc pixels above which :func:`_colour_matches` checks those
+alone."""
 
 
 def _tangential_gradient(win: npt.NDArray[np.float32], pts: F64, cx: float, cy: float) -> float:
@@ -1348,17 +1568,13 @@ def _sample(img: npt.NDArray[np.float32], xs: F64, ys: F64) -> npt.NDArray[np.fl
     return out
 
 
-def _depth_fit(fr: _Frame, sil: _Fit) -> _Fit | tuple[int, str]:
-    """Sphere of known radius on the depth pixels inside the silhouette, combined with it."""
-    if not fr.is_depth:
-        return sil
+def _depth_sphere(fr: _Frame, cx: float, cy: float, rin: float) -> SphereFit | tuple[int, str]:
+    """Sphere of known radius on the depth pixels within ``rin`` px of (cx, cy)."""
     s, cfg = fr.sensor, fr.config
-    c = sil.circle
-    rin = 0.85 * c.r
-    x0, y0 = max(int(c.cx - rin), 0), max(int(c.cy - rin), 0)
-    x1, y1 = min(int(c.cx + rin) + 2, s.width_px), min(int(c.cy + rin) + 2, s.height_px)
+    x0, y0 = max(int(cx - rin), 0), max(int(cy - rin), 0)
+    x1, y1 = min(int(cx + rin) + 2, s.width_px), min(int(cy + rin) + 2, s.height_px)
     gx, gy = np.meshgrid(np.arange(x0, x1, dtype=np.float64), np.arange(y0, y1, dtype=np.float64))
-    inside = (gx - c.cx) ** 2 + (gy - c.cy) ** 2 <= rin * rin
+    inside = (gx - cx) ** 2 + (gy - cy) ** 2 <= rin * rin
     z = depth_to_m(fr.image[y0:y1, x0:x1]).astype(np.float64)
     ok = inside & np.isfinite(z)
     if ok.sum() < 8:
@@ -1381,15 +1597,64 @@ def _depth_fit(fr: _Frame, sil: _Fit) -> _Fit | tuple[int, str]:
     frac = float(sph.inliers.mean())
     if frac < 0.6:
         return _reject(pb.REJECT_POOR_FIT, f"{frac:.0%} of depth pixels on the sphere")
+    return sph
+
+
+def _bleed_px(fr: _Frame, d_sil_m: float, d_depth_m: float) -> float:
+    """How much wider (px) the depth silhouette is than the sphere fitted to the depth
+    pixels: f · (asin(R / d_silhouette) − asin(R / d_depth)), the half-angles of the
+    two cones."""
+    r = fr.radius_m
+    return fr.f_px * (
+        math.asin(min(r / max(d_sil_m, r), 1.0)) - math.asin(min(r / max(d_depth_m, r), 1.0))
+    )
+
+
+def _depth_fit(fr: _Frame, sil: _Fit) -> _Fit | tuple[int, str]:
+    """Sphere of known radius on the depth pixels inside the silhouette, combined with it.
+
+    Structured-light cameras bleed the nearer side of a depth edge outwards: the disc is
+    a few px fatter than the sphere's silhouette, which puts the silhouette's range too
+    near and the disc's outer ring off the sphere. The bleed is estimated from the two
+    cones (:func:`_bleed_px`); between ``depth_bleed_min_px`` and
+    ``depth_max_bleed_px`` the sphere is refitted on the disc shrunk by it and the
+    centre is the sphere fit's alone (the silhouette's range is biased by the bleed)."""
+    if not fr.is_depth:
+        return sil
+    cfg = fr.config
+    c = sil.circle
+    sph = _depth_sphere(fr, c.cx, c.cy, 0.85 * c.r)
+    if not isinstance(sph, SphereFit):
+        return sph
     d_depth = float(np.linalg.norm(sph.centre_m))
     d_sil = float(np.linalg.norm(sil.centre_m))
+    bleed = _bleed_px(fr, d_sil, d_depth)
+    if cfg.depth_bleed_min_px <= bleed <= cfg.depth_max_bleed_px:
+        shrunk = _depth_sphere(fr, c.cx, c.cy, 0.85 * (c.r - bleed))
+        if isinstance(shrunk, SphereFit):
+            d_shrunk = float(np.linalg.norm(shrunk.centre_m))
+            again = _bleed_px(fr, d_sil, d_shrunk)
+            if cfg.depth_bleed_min_px <= again <= cfg.depth_max_bleed_px:
+                circle = dataclasses.replace(c, r=c.r - again)
+                return _Fit(
+                    circle,
+                    shrunk.centre_m,
+                    shrunk.cov_m2,
+                    shrunk.rms_m,
+                    min(float(shrunk.inliers.mean()), sil.inlier_fraction),
+                    sil.contrast,
+                    sil.edges,
+                    detector_depth=True,
+                )
     sd = math.sqrt(max(float(np.trace(sil.cov_m2)), 0.0))
     if abs(d_depth - d_sil) > max(0.08 * d_depth, 6.0 * sd, 0.03):
         return _reject(
             pb.REJECT_RADIUS_INCONSISTENT,
             f"silhouette radius {sil.circle.r:.1f}px puts the ball at {d_sil:.3f} m, "
-            f"depth at {d_depth:.3f} m",
+            f"depth at {d_depth:.3f} m (silhouette {bleed:+.1f}px wider than the depth "
+            "sphere's)",
         )
+    frac = float(sph.inliers.mean())
     centre, cov = combine_estimates(sph.centre_m, sph.cov_m2, sil.centre_m, sil.cov_m2)
     return _Fit(
         sil.circle,
