@@ -26,7 +26,8 @@ CLUTTER_LEVELS = ("none", "low", "moderate", "high")
 BACKGROUNDS = ("plain", "textured")
 """``plain``: the walls' low-contrast texture and posters; ``textured``: besides, high-
 contrast panels right behind the working volume: checkerboards (2-15 cm squares, tilted),
-stripes (tripod legs, railings) and skin- and cloth-coloured blobs (people)."""
+stripes (tripod legs, railings) and upright skin- and cloth-coloured ellipses (people, over
+twice as tall as wide)."""
 _POSTERS = {"none": 0, "low": 3, "moderate": 8, "high": 20}
 _BOXES = {"none": 0, "low": 1, "moderate": 3, "high": 8}
 _CONTRAST = {"none": 0.0, "low": 0.4, "moderate": 0.8, "high": 1.2}
@@ -157,8 +158,9 @@ class Scene:
             face = int(rng.choice([0, 1, 3, 5, 5, 5]))  # mostly the far wall (+z)
             a_axis, b_axis = _face_axes(face)
             kind = str(rng.choice(["checker", "checker", "stripes", "blob"]))
-            wa = float(rng.uniform(0.4, 2.0))
-            wb = float(rng.uniform(0.4, 2.0)) if kind != "blob" else float(rng.uniform(0.5, 1.6))
+            wa = float(rng.uniform(0.4, 2.0)) if kind != "blob" else float(rng.uniform(0.35, 0.6))
+            # a person: upright, over twice as tall as wide (no ball-like disc)
+            wb = float(rng.uniform(0.4, 2.0)) if kind != "blob" else float(rng.uniform(1.3, 1.8))
             a0 = float(rng.uniform(lo[a_axis], hi[a_axis] - wa))
             b0 = float(rng.uniform(lo[b_axis], hi[b_axis] - wb))
             cell = float(rng.uniform(0.02, 0.15))

@@ -920,7 +920,7 @@ def _precise(fr: _Frame, fit: _Fit) -> _Fit:
         med_rms = float(np.median(rms_ok))
         sig_rms = 1.4826 * float(np.median(np.abs(rms_ok - med_rms)))
         sig_mv = max(1.4826 * float(np.median(np.abs(moved[ok] - shift))), cfg.trim_floor_px)
-        ok &= (m.rms <= med_rms + 2 * cfg.trim_sigmas * max(sig_rms, 1e-9)) & (
+        ok &= (m.rms <= med_rms + cfg.trim_sigmas * max(sig_rms, 1e-9)) & (
             np.abs(moved - shift) <= cfg.trim_sigmas * sig_mv
         )
         # a weak step (the rim against a holder of nearly the ball's brightness): the
@@ -982,6 +982,23 @@ def _near_px(fr: _Frame, located: Circle) -> float:
     """How far from a circle located by the shading fit its edge points may lie: the
     inlier threshold, scaled by the fit's downscaling of a large ball."""
     return fr.config.inlier_px * max(1.0, located.r / SHADED_FIT_RADIUS_PX)
+
+
+BORDER_OVAL_PX = 1.0
+"""How much closer to the border than the edge points' margin a fitted circle may come
+(see :func:`_refine`: a distorted large ball is not a circle)."""
+
+
+def _points_near_border(pts: F64, w: int, h: int, margin: float) -> bool:
+    """Whether any of the (N, 2) px points lies within ``margin`` of the image edge."""
+    if pts.size == 0:
+        return True
+    return bool(
+        pts[:, 0].min() < margin
+        or pts[:, 1].min() < margin
+        or pts[:, 0].max() > w - 1 - margin
+        or pts[:, 1].max() > h - 1 - margin
+    )
 
 
 def _cut_by_border(cx: float, cy: float, r: float, w: int, h: int, margin: float) -> bool:
@@ -1186,10 +1203,14 @@ def _refine(
     # per-ray magnitude: a shaded ball can be brighter than the background on its lit side
     # and darker on the other, so a signed median can vanish on a perfectly visible disc
     per_ray = np.linalg.norm(diff, axis=1)
-    contrast = float(np.median(per_ray))
+    # rays clipped on both sides (an overexposed ball against a wall clipped white) can
+    # show no contrast: they count neither way
+    blind = (inner.min(axis=1) >= CLIP_LEVEL) & (outer.min(axis=1) >= CLIP_LEVEL)
+    seen = ~blind if not fr.is_depth and blind.any() and not blind.all() else np.ones_like(blind)
+    contrast = float(np.median(per_ray[seen]))
     if contrast < cfg.min_contrast:
         return _reject(pb.REJECT_LOW_CONFIDENCE, f"no filled disc (contrast {contrast:.1f})")
-    contrasted = float(np.mean(per_ray > cfg.min_contrast))
+    contrasted = float(np.mean(per_ray[seen] > cfg.min_contrast))
     if contrasted < cfg.min_contrasted_rays:  # e.g. a circle centred on a poster's corner
         return _reject(
             pb.REJECT_LOW_CONFIDENCE, f"inside differs from outside on {contrasted:.0%} of rays"
@@ -1309,7 +1330,14 @@ def _refine(
     ex, ey, er = fit_circle(pts2[inl]) if not is_depth else (cxg, cyg, rr)
     if not (math.isfinite(er) and abs(er - rr) < 0.2 * rr):
         ex, ey, er = cxg, cyg, rr
-    if _cut_by_border(ex, ey, er, w, h, margin):
+    # a large ball near a border, through the lens distortion, is an oval: its fitted
+    # circle can reach past the edge points by a pixel; the edge points must keep the
+    # margin, the circle may reach BORDER_OVAL_PX closer
+    inl_pts = pts2[inl]
+    if _cut_by_border(ex, ey, er, w, h, margin) and (
+        _cut_by_border(ex, ey, er, w, h, margin - BORDER_OVAL_PX)
+        or _points_near_border(inl_pts, w, h, margin)
+    ):
         return _reject(
             pb.REJECT_BORDER,
             f"ball cut by the image border (circle {ex:.0f},{ey:.0f} r={er:.1f}px in {w}x{h})",
