@@ -406,6 +406,9 @@ class _Frame:
     hint_rgb: tuple[int, int, int] | None = None
     refinements: int = 0
     """Calls of :func:`_refine` so far (``DetectConfig.max_refinements`` bounds them)."""
+    retries: list[tuple[float, float, float, Circle]] = field(default_factory=list)
+    """Candidates rejected on their rays on the cone or RMS, with their first-pass circle
+    (cx, cy, r, guess), for :func:`_narrow_retry` once every other stage has failed."""
 
 
 def _profile_source(sensor: SensorSpec, image: npt.NDArray[Any]) -> npt.NDArray[np.float32]:
@@ -1269,11 +1272,12 @@ def _refine(
         min_rim = min(min_rim, cfg.min_rim_fraction_round)
     retry = not (narrow or is_depth or near_px > 0 or not cfg.two_peak_retry)
     if frac < min_frac or (not is_depth and frac_all < min_rim):
-        rejection = _reject(
+        if retry and guess.source in BALL_LIKE_SOURCES:
+            fr.retries.append((cxg, cyg, rr, guess))
+        return _reject(
             pb.REJECT_POOR_FIT,
             f"{frac_all:.0%} of silhouette rays on the cone ({frac:.0%} of the rim-like edges)",
         )
-        return _narrow_retry(fr, cxg, cyg, rr, guess, rejection) if retry else rejection
     if rms > max_rms and not is_depth and cfg.trim_sigmas > 0:
         # a holder (stick, fingers) crossing the rim: the rays it touches are off the
         # cone by a fraction of a pixel; trimmed as outliers of the robust scale
@@ -1289,8 +1293,9 @@ def _refine(
             ):
                 cone, inl, rms, frac = t_cone, t_inl, t_rms, t_frac
     if rms > max_rms:
-        rejection = _reject(pb.REJECT_POOR_FIT, f"silhouette residual {rms:.2f}px rms")
-        return _narrow_retry(fr, cxg, cyg, rr, guess, rejection) if retry else rejection
+        if retry and guess.source in BALL_LIKE_SOURCES:
+            fr.retries.append((cxg, cyg, rr, guess))
+        return _reject(pb.REJECT_POOR_FIT, f"silhouette residual {rms:.2f}px rms")
     # the inliers must go round the ball, not sit on one corner or one straight edge
     max_gap_deg = _arc_gap_deg(e2.phi[use][inl])
     prof: _Profile | None = _Profile(win, cx, cy, rr, e2, use, inl, offset, inlier_px, n2)
@@ -1482,27 +1487,26 @@ def _two_peak_edges(
     )
 
 
-def _narrow_retry(
-    fr: _Frame, cx: float, cy: float, r: float, guess: Circle, rejection: tuple[int, str]
-) -> _Fit | tuple[int, str]:
-    """A fit that failed on the fraction of rays on the cone or its RMS, tried again on
-    each ray's better of its two strongest edges (:func:`_two_peak_edges`), around the
-    coarse guess and, if it differs by over 10 % of the radius, around the first pass's
-    circle (cx, cy, r; image px). Texture right behind the ball (a checkerboard, a
-    striped shirt) has edges stronger than the rim just outside it: each ray's strongest
-    gradient is then often the texture's, and the first pass may fit a circle of the
-    texture's edges. Every check applies to the retried fit; when it fails too, the
-    first rejection stands."""
+def _narrow_retry(fr: _Frame, cx: float, cy: float, r: float, guess: Circle) -> _Fit | None:
+    """A tracker or model candidate that failed on the fraction of rays on the cone or
+    its RMS, tried again on each ray's better of its two strongest edges
+    (:func:`_two_peak_edges`), around the coarse guess and, if it differs by over 10 %
+    of the radius, around the first pass's circle (cx, cy, r; image px). Texture right
+    behind the ball (a checkerboard, a striped shirt) has edges stronger than the rim
+    just outside it: each ray's strongest gradient is then often the texture's, and the
+    first pass may fit a circle of the texture's edges. Run once every other stage has
+    failed (:func:`detect_frame`), so frames those explain are unchanged; every check
+    applies to the retried fit, and when it fails too the first rejection stands."""
     circles = [Circle(cx=guess.cx, cy=guess.cy, r=guess.r, score=guess.score, source=guess.source)]
     if math.hypot(cx - guess.cx, cy - guess.cy) + abs(r - guess.r) > 0.1 * guess.r:
         circles.append(Circle(cx=cx, cy=cy, r=r, score=guess.score, source=guess.source))
     for c in circles:
         if fr.refinements >= fr.config.max_refinements:
             break
-        res = _refine(fr, c, grow=0, exact_guess=True, narrow=True)
+        res = _refine(fr, c, grow=1, exact_guess=True, narrow=True)
         if isinstance(res, _Fit):
             return res
-    return rejection
+    return None
 
 
 def _trim_cone(
@@ -1851,6 +1855,22 @@ def detect_frame(
                 if not consider(cands, pb.DETECTOR_HOUGH) and not cands:
                     fail(pb.REJECT_NOT_FOUND, "no circle found")
     try_shaded()
+    # texture behind the ball: the model's failed candidates on their two strongest edges
+    retries = sorted(fr.retries, key=lambda q: -q[3].score)[: cfg.max_candidates]
+    for cx_, cy_, r_, guess_ in retries:
+        if best is not None:
+            break
+        if fr.refinements >= cfg.max_refinements:
+            budget_spent = True
+            break
+        again = _narrow_retry(fr, cx_, cy_, r_, guess_)
+        if again is not None:
+            best = again
+            best_det = (
+                pb.DETECTOR_ONNX
+                if guess_.source == "onnx"
+                else (state.detector if state is not None else pb.DETECTOR_ONNX)
+            )
     elapsed = time.perf_counter() - t0
     if best is None:
         if state is not None:

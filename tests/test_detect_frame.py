@@ -446,13 +446,15 @@ def test_rgb_ball_through_jpeg_passes_the_large_circle_rms_bound(lab_rig: Rig) -
     its edge points, and correct fits (0.2-0.3 % off) come out at 0.29-0.30 px RMS. With
     the small circles' 0.28 px bound half the draws were rejected; rgb circles
     ≥ ``large_ball_px`` have 0.30 px: 7 of 8 draws are detected (the 8th is at 0.31 px),
-    each within 1 % of the range (truth: the rendered centre)."""
+    each within 1 % of the range (truth: the rendered centre). The old bound is measured
+    without the robust trim and the two-peak retry (which rescue such fits on their
+    own)."""
     from ballcal.schemas.messages import compressed_image, decode_image
 
     hint = lab_rig.ball.colour_hint_rgb
     c = np.array([-0.501, 0.812, 3.885])
     s, model, raws = room_draws(lab_rig, "rgb", c, "moderate", 8)
-    old = DetectConfig(large_max_rms_px=(("mono", 0.34),))
+    old = DetectConfig(large_max_rms_px=(("mono", 0.34),), trim_sigmas=0, two_peak_retry=False)
     found, found_old = 0, 0
     for seed, raw in enumerate(raws):
         img = decode_image(compressed_image(raw, s.frame_id, 0, quality=90))
@@ -501,10 +503,12 @@ def test_ball_seen_all_round_needs_fewer_rim_rays(lab_rig: Rig) -> None:
     poster's or a tile's, 8-13 px outside the rim, and only 32-34 % of the rays are on
     the cone — under ``min_rim_fraction`` (35 %), though the inliers go all round the
     ball. With no gap over ``round_gap_deg`` 25 % suffice: every noise draw is detected
-    within 0.2 % of the range (truth: the rendered centre); with 35 % half were not."""
+    within 0.2 % of the range (truth: the rendered centre); with 35 % half were not
+    (measured without the two-peak retry and the robust trim, which find these rims on
+    their own: each ray's second edge is the rim)."""
     c = np.array([-0.134, 0.181, 0.974])
     s, model, imgs = room_draws(lab_rig, "mono", c, "moderate", 6)
-    old = DetectConfig(min_rim_fraction_round=0.35)
+    old = DetectConfig(min_rim_fraction_round=0.35, trim_sigmas=0, two_peak_retry=False)
     found_old = 0
     for seed, img in enumerate(imgs):
         now = detect_frame(s, img, R, model=model, seed=seed)
