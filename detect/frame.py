@@ -1152,6 +1152,23 @@ def _refine(
             # clutter edges stronger than the rim on many rays (a large ball against a wall
             # of its brightness): each ray's second edge joins, a ray counts once
             (cx, cy, rr), on_circle = _second_edge_circle(fr, win, guess, x0, y0, e1)
+        if (
+            not math.isfinite(rr) or on_circle < cfg.min_circle_rays * 48 or rr < 2.0
+        ) and guess.source in BALL_LIKE_SOURCES:
+            # texture right behind the ball: its edges are stronger than the rim on most
+            # rays; in the colour hint's channel only the ball stands out
+            hinted = _hint_window(fr, x0, y0, x1, y1)
+            if hinted is not None:
+                eh = radial_edges(
+                    hinted, guess.cx - x0, guess.cy - y0, r, n_rays=48, r_lo=0.45, r_hi=1.6
+                )
+                ph = eh.pts_px[eh.valid]
+                if ph.shape[0] >= 12:
+                    (hx, hy, hr), mh = ransac_circle(
+                        ph, threshold_px=max(1.0, 0.06 * r), rng=fr.rng
+                    )
+                    if math.isfinite(hr) and int(mh.sum()) >= cfg.min_circle_rays * 48:
+                        (cx, cy, rr), on_circle = (hx, hy, hr), int(mh.sum())
         if not math.isfinite(rr) or on_circle < cfg.min_circle_rays * 48 or rr < 2.0:
             return _reject(pb.REJECT_NOT_FOUND, f"no circle on the profiles ({on_circle}/48)")
     if grow > 0 and not fr.is_depth and not exact_guess:
@@ -1278,7 +1295,9 @@ def _refine(
             pb.REJECT_POOR_FIT,
             f"{frac_all:.0%} of silhouette rays on the cone ({frac:.0%} of the rim-like edges)",
         )
-    if rms > max_rms and not is_depth and cfg.trim_sigmas > 0:
+    # (tracker and model candidates only: on Hough's clutter circles it let one through
+    # in 50 ball-less mono frames)
+    if rms > max_rms and not is_depth and cfg.trim_sigmas > 0 and guess.source in BALL_LIKE_SOURCES:
         # a holder (stick, fingers) crossing the rim: the rays it touches are off the
         # cone by a fraction of a pixel; trimmed as outliers of the robust scale
         trimmed = _trim_cone(rays, cone, inl, fr)
@@ -1352,6 +1371,12 @@ def _refine(
         max_tan = max(max_tan, cfg.shaded_max_tangential_gradient)
     if max_tan is not None:
         tan = _tangential_gradient(win, pts2[inl] - offset, ex - x0, ey - y0)
+        if tan > max_tan and guess.source in BALL_LIKE_SOURCES:
+            # texture edges next to the rim turn its gradients; the colour hint's channel
+            # sees the ball's outline alone (a box of the ball's colour stays straight)
+            hinted = _hint_window(fr, x0, y0, x1, y1)
+            if hinted is not None:
+                tan = min(tan, _tangential_gradient(hinted, pts2[inl] - offset, ex - x0, ey - y0))
         if tan > max_tan:
             return _reject(
                 pb.REJECT_POOR_FIT,
@@ -1442,6 +1467,18 @@ def _hint_similarity(
     sim[clipped] = np.maximum(sim[clipped], np.clip(255.0 - 4.0 * dh, 0, 255) * sat)
     sim[patch.min(axis=2) >= CLIP_LEVEL] = np.nan
     return sim
+
+
+def _hint_window(fr: _Frame, x0: int, y0: int, x1: int, y1: int) -> npt.NDArray[np.float32] | None:
+    """rgb with a colour hint: the window's hue similarity to the hint
+    (:func:`detect.coarse.hint_channel`, 0-255), smoothed like the profiles' window;
+    ``None`` without a hint."""
+    if fr.hint_rgb is None:
+        return None
+    from ballcal.detect.coarse import hint_channel
+
+    patch = np.ascontiguousarray(fr.image[y0:y1, x0:x1])
+    return smooth(hint_channel(patch, fr.hint_rgb).astype(np.float32))
 
 
 def _two_peak_edges(
