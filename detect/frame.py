@@ -1164,8 +1164,12 @@ def _refine(
                 )
                 ph = eh.pts_px[eh.valid]
                 if ph.shape[0] >= 12:
+                    # its own generator: the frame's stream (the later candidates'
+                    # RANSAC) stays as it was
                     (hx, hy, hr), mh = ransac_circle(
-                        ph, threshold_px=max(1.0, 0.06 * r), rng=fr.rng
+                        ph,
+                        threshold_px=max(1.0, 0.06 * r),
+                        rng=np.random.default_rng([fr.refinements, 1]),
                     )
                     if math.isfinite(hr) and int(mh.sum()) >= cfg.min_circle_rays * 48:
                         (cx, cy, rr), on_circle = (hx, hy, hr), int(mh.sum())
@@ -1504,7 +1508,10 @@ def _two_peak_edges(
     if pts.shape[0] < 12:
         return e2
     (gx, gy, gr), _m = ransac_circle(
-        pts, threshold_px=max(0.8, 0.03 * r), rng=fr.rng, iterations=400
+        pts,
+        threshold_px=max(0.8, 0.03 * r),
+        rng=np.random.default_rng([fr.refinements, 2]),
+        iterations=400,
     )
     if not math.isfinite(gr):
         return e2
