@@ -28,7 +28,7 @@ from ballcal.capture.recorder import (
 )
 from ballcal.capture.render import BallLayer, ball_bbox, ball_layer, depth_noise_std_m, render_frame
 from ballcal.capture.ros2 import ImportResult, import_ros2_bag
-from ballcal.capture.scene import BACKGROUNDS, BoxProp, Scene, SphereProp
+from ballcal.capture.scene import BoxProp, Scene, SphereProp
 from ballcal.capture.simulate import (
     DEFAULT_START_NS,
     SensorSimCounts,
@@ -56,7 +56,6 @@ from ballcal.capture.trajectory import (
 )
 
 __all__ = [
-    "BACKGROUNDS",
     "DEFAULT_START_NS",
     "FRAME_SETS_TOPIC",
     "HOLDERS",
