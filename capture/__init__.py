@@ -18,6 +18,7 @@ from ballcal.capture.camera import (
 from ballcal.capture.errors import CaptureError
 from ballcal.capture.faults import FaultSpec
 from ballcal.capture.lidar import Sweep, cast_static, column_times_s, simulate_sweep, sweep_message
+from ballcal.capture.props import HOLDERS, Capsule, Holder, capsule_layer
 from ballcal.capture.recorder import (
     FRAME_SETS_TOPIC,
     CaptureResult,
@@ -58,15 +59,18 @@ from ballcal.capture.trajectory import (
 __all__ = [
     "DEFAULT_START_NS",
     "FRAME_SETS_TOPIC",
+    "HOLDERS",
     "ArraySource",
     "BallLayer",
     "BoxProp",
+    "Capsule",
     "CaptureError",
     "CaptureResult",
     "DeviceSource",
     "FaultSpec",
     "Frame",
     "FrameSource",
+    "Holder",
     "ImageFolderSource",
     "ImportResult",
     "RayGrid",
@@ -85,6 +89,7 @@ __all__ = [
     "VideoFileSource",
     "ball_bbox",
     "ball_layer",
+    "capsule_layer",
     "capture_times_s",
     "cast_static",
     "column_times_s",
