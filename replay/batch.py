@@ -141,7 +141,9 @@ def item_id(log: Path) -> str:
     return f"{log.name.removesuffix('.mcap')}-{digest}"
 
 
-def make_item(log: Path, *, rig: Path | None = None, tags: dict[str, str] | None = None) -> BatchItem:
+def make_item(
+    log: Path, *, rig: Path | None = None, tags: dict[str, str] | None = None
+) -> BatchItem:
     """A :class:`BatchItem` with absolute paths and its id."""
     log = Path(os.path.abspath(log))
     return BatchItem(
@@ -186,7 +188,9 @@ def _manifest_rows(path: Path) -> list[dict[str, Any]]:
         if isinstance(entry, str):
             entry = {"log": entry}
         if not isinstance(entry, dict):
-            raise ReplayError(f"{path}: entry {i + 1}: expected a mapping with 'log', got {entry!r}")
+            raise ReplayError(
+                f"{path}: entry {i + 1}: expected a mapping with 'log', got {entry!r}"
+            )
         rows.append(entry)
     return rows
 
@@ -529,48 +533,20 @@ def run_local(
         for item in items:
             on_done(item, process_item(item, options, out_dir))
         return
-    from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
-    from concurrent.futures.process import BrokenProcessPool
-
     deaths: dict[str, int] = {}
     todo = list(items)
     while todo:
-        pending: dict[Future[dict[str, Any]], BatchItem] = {}
-        broken: list[BatchItem] = []
-        with ProcessPoolExecutor(max_workers=workers, mp_context=_local_context()) as pool:
-            queue = list(todo)
-            todo = []
-
-            def submit() -> None:
-                # at most 2 logs per worker in flight: a pool that breaks loses few submissions
-                while queue and len(pending) < 2 * workers:
-                    it = queue.pop(0)
-                    pending[pool.submit(process_item, it, options, out_dir)] = it
-
-            try:
-                submit()
-            except BrokenProcessPool:
-                pass
-            while pending:
-                finished, _ = wait(pending, return_when=FIRST_COMPLETED)
-                for fut in finished:
-                    it = pending.pop(fut)
-                    try:
-                        record = fut.result()
-                    except BrokenProcessPool:
-                        broken.append(it)
-                        continue
-                    on_done(it, record)
-                if not broken:
-                    try:
-                        submit()
-                    except BrokenProcessPool:
-                        pass
-            broken.extend(queue)
+        since = time.time()
+        broken, unsubmitted = _pool_round(todo, options, out_dir, workers=workers, on_done=on_done)
+        todo = unsubmitted
         for it in broken:
             result_file = out_dir / RUNS_DIR / it.id / RESULT_FILE
             recorded = _read_json(result_file)
-            if isinstance(recorded, dict) and recorded.get("id") == it.id and _fresh(result_file):
+            if (
+                isinstance(recorded, dict)
+                and recorded.get("id") == it.id
+                and _fresh(result_file, since)
+            ):
                 on_done(it, recorded)  # it finished (and wrote its result) before the pool broke
                 continue
             deaths[it.id] = deaths.get(it.id, 0) + 1
@@ -583,13 +559,48 @@ def run_local(
                 todo.append(it)
 
 
-_BATCH_START = time.time()
+def _pool_round(
+    items: Sequence[BatchItem],
+    options: RunOptions,
+    out_dir: Path,
+    *,
+    workers: int,
+    on_done: Done,
+) -> tuple[list[BatchItem], list[BatchItem]]:
+    """Run ``items`` on one process pool: (the items in flight when it broke, the items
+    not submitted)."""
+    import contextlib
+    from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
+    from concurrent.futures.process import BrokenProcessPool
+
+    pending: dict[Future[dict[str, Any]], BatchItem] = {}
+    broken: list[BatchItem] = []
+    queue = list(items)
+    with ProcessPoolExecutor(max_workers=workers, mp_context=_local_context()) as pool:
+        while queue or pending:
+            # at most 2 logs per worker in flight: a pool that breaks loses few submissions
+            with contextlib.suppress(BrokenProcessPool):
+                while queue and not broken and len(pending) < 2 * workers:
+                    it = queue.pop(0)
+                    pending[pool.submit(process_item, it, options, out_dir)] = it
+            if not pending:
+                break
+            finished, _ = wait(pending, return_when=FIRST_COMPLETED)
+            for fut in finished:
+                it = pending.pop(fut)
+                try:
+                    record = fut.result()
+                except BrokenProcessPool:
+                    broken.append(it)
+                    continue
+                on_done(it, record)
+    return broken, queue
 
 
-def _fresh(path: Path) -> bool:
-    """True if ``path`` was written by this batch (after this module was loaded)."""
+def _fresh(path: Path, since: float) -> bool:
+    """True if ``path`` was written at or after ``since`` (``time.time()``)."""
     try:
-        return path.stat().st_mtime >= _BATCH_START
+        return path.stat().st_mtime >= since
     except OSError:
         return False
 
@@ -684,8 +695,7 @@ def load_plan(out_dir: Path) -> list[BatchItem]:
     doc = _read_json(plan_path)
     if not isinstance(doc, dict) or not isinstance(doc.get("items"), list):
         raise ReplayError(
-            f"{plan_path}: no previous batch here (run `ballcal batch INPUT... -o {out_dir}` "
-            "first)"
+            f"{plan_path}: no previous batch here (run `ballcal batch INPUT... -o {out_dir}` first)"
         )
     return [BatchItem.from_json(d, str(plan_path)) for d in doc["items"]]
 
@@ -712,6 +722,7 @@ def run_batch(
     address: str | None = None,
     retry_failed: bool = False,
     progress: bool | None = None,
+    quiet: bool = False,
     stream: TextIO | None = None,
 ) -> BatchSummary:
     """Process every item (or, with ``retry_failed``, the failed and unfinished items of
@@ -720,7 +731,7 @@ def run_batch(
     ``options``: the pipeline options of every log (their ``out_dir`` and ``workers``
     are replaced: each log gets its run folder and one detection process). ``progress``:
     draw a progress bar (None: when ``stream`` is a terminal); without one, one line per
-    finished log is printed instead.
+    finished log is printed instead; ``quiet``: neither.
     """
     if engine not in ENGINES:
         raise ReplayError(f"--engine {engine!r}: expected one of {', '.join(ENGINES)}")
@@ -757,7 +768,7 @@ def run_batch(
     records: dict[str, dict[str, Any]] = dict(done_before)
     t0 = time.monotonic()
     frames = 0
-    with _BatchProgress(len(todo), stream=stream, enabled=progress) as bar:
+    with _BatchProgress(len(todo), stream=stream, enabled=progress, quiet=quiet) as bar:
 
         def on_done(it: BatchItem, record: dict[str, Any]) -> None:
             nonlocal frames
@@ -785,13 +796,16 @@ class _BatchProgress:
     """Progress over the batch: a tqdm bar (logs done, rate, ETA, frames) on a terminal;
     elsewhere one line per finished log."""
 
-    def __init__(self, total: int, *, stream: TextIO, enabled: bool | None) -> None:
+    def __init__(
+        self, total: int, *, stream: TextIO, enabled: bool | None, quiet: bool = False
+    ) -> None:
         self.total = total
+        self.quiet = quiet
         self.stream = stream
         self.done = 0
         self.failed = 0
         tty = bool(getattr(stream, "isatty", lambda: False)())
-        self.bar_on = tty if enabled is None else enabled
+        self.bar_on = not quiet and (tty if enabled is None else enabled)
         self.bar: Any = None
 
     def __enter__(self) -> _BatchProgress:
@@ -813,7 +827,7 @@ class _BatchProgress:
                 self.bar.write(line, file=self.stream)
             self.bar.set_postfix(frames=frames, failed=self.failed, refresh=False)
             self.bar.update(1)
-        else:
+        elif not self.quiet:
             self.stream.write(line + "\n")
             self.stream.flush()
 

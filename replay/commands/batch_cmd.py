@@ -38,7 +38,7 @@ def _batch(args: argparse.Namespace) -> int:
         workers=args.workers,
         address=args.address,
         retry_failed=args.retry_failed,
-        progress=False if args.quiet or args.json else None,
+        quiet=args.quiet or args.json,
         stream=sys.stderr,
     )
     failed = summary.failed

@@ -1,0 +1,347 @@
+"""``ballcal batch``: many logs on a local process pool and on a real local Ray (2 CPUs).
+
+The truth for every log is a sequential ``ballcal run`` of it: each engine must give the
+same centres logs (every message, metadata record and attachment; see ``_content``) and
+the same calibration. Bad logs (truncated, no rig, not MCAP) fail with one line while the
+others succeed; a killed worker loses no finished result.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from ballcal import capture
+from ballcal.replay.batch import (
+    RESULT_FILE,
+    RUNS_DIR,
+    BatchItem,
+    collect_items,
+    copy_log_with_rig,
+    make_item,
+    run_batch,
+)
+from ballcal.replay.cli import main
+from ballcal.replay.errors import ReplayError
+from ballcal.replay.pipeline import RunOptions
+from ballcal.schemas import load_rig, open_log
+from tests.conftest import RIGS
+
+FRAMES = 20
+GOOD = 3
+
+
+def _simulate(path: Path, seed: int, rig: Path = RIGS / "lab4.yaml", **kw: Any) -> Path:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    capture.simulate(load_rig(rig), path, frames=kw.pop("frames", FRAMES), seed=seed, **kw)
+    return path
+
+
+@pytest.fixture(scope="module")
+def logs(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
+    """Three good logs, a truncated one and one without a rig, in one folder."""
+    d = tmp_path_factory.mktemp("batch_logs")
+    out = {f"good{i}": _simulate(d / f"good{i}.mcap", seed=10 + i) for i in range(GOOD)}
+    data = out["good0"].read_bytes()
+    (d / "truncated.mcap").write_bytes(data[: len(data) // 25])
+    out["truncated"] = d / "truncated.mcap"
+    copy_log_with_rig(out["good1"], d / "norig.mcap", None)
+    out["norig"] = d / "norig.mcap"
+    return out
+
+
+def _content(path: Path) -> dict[str, Any]:
+    """Everything in a centres log that detection decides: every message (topic, sequence,
+    log/publish time, bytes), every metadata record (the detection summary without its
+    timings, worker count and output path) and every attachment's name, type and bytes.
+
+    Not the file's bytes: MCAP chunk boundaries follow the writer's wall-clock flush, the
+    rig attachment carries its creation time and the summary its timings."""
+    from mcap.reader import make_reader
+
+    with open(path, "rb") as f:
+        reader = make_reader(f)
+        messages = [
+            (ch.topic, m.sequence, m.log_time, m.publish_time, m.data)
+            for _, ch, m in reader.iter_messages(log_time_order=False)
+        ]
+        f.seek(0)
+        metadata = {md.name: dict(md.metadata) for md in make_reader(f).iter_metadata()}
+        f.seek(0)
+        attachments = [(a.name, a.media_type, a.data) for a in make_reader(f).iter_attachments()]
+    summary = json.loads(metadata["ballcal.detect"]["summary_json"])
+    for key in ("elapsed_s", "workers", "output"):
+        summary.pop(key)
+    for sensor in summary["sensors"].values():
+        sensor.pop("ms_per_frame")
+    metadata["ballcal.detect"] = summary
+    return {"messages": messages, "metadata": metadata, "attachments": attachments}
+
+
+def _poses(record: dict[str, Any]) -> dict[str, Any]:
+    return {s["sensor"]: (s["parent_from_child"], s["uncertainty"]) for s in record["sensors"]}
+
+
+@pytest.fixture(scope="module")
+def sequential(logs: dict[str, Path], tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """``ballcal run`` of each good log, one after the other."""
+    out = tmp_path_factory.mktemp("batch_seq")
+    for i in range(GOOD):
+        assert main(["run", str(logs[f"good{i}"]), "-o", str(out), "--quiet"]) == 0
+    return out
+
+
+@pytest.fixture(scope="module")
+def batches(
+    logs: dict[str, Path], tmp_path_factory: pytest.TempPathFactory
+) -> dict[str, list[dict[str, Any]]]:
+    """The folder of logs through ``ballcal batch`` on both engines, 2 workers each."""
+    folder = logs["good0"].parent
+    out: dict[str, list[dict[str, Any]]] = {}
+    for engine in ("local", "ray"):
+        d = tmp_path_factory.mktemp(f"batch_{engine}")
+        code = main(
+            ["batch", str(folder), "-o", str(d), "--engine", engine, "--workers", "2", "--quiet"]
+        )
+        assert code == 1  # two logs failed
+        out[engine] = json.loads((d / "results.json").read_text())
+        out[f"{engine}_dir"] = d  # type: ignore[assignment]
+    return out
+
+
+def test_engines_match_sequential_runs(
+    logs: dict[str, Path], sequential: Path, batches: dict[str, Any]
+) -> None:
+    for engine in ("local", "ray"):
+        by_log = {r["log"]: r for r in batches[engine]}
+        for i in range(GOOD):
+            log = logs[f"good{i}"]
+            rec = by_log[str(log)]
+            assert rec["status"] == "ok" and rec["error"] is None
+            centres = Path(rec["outputs"]["centres"])
+            assert centres.parent == batches[f"{engine}_dir"] / RUNS_DIR / rec["id"]
+            assert _content(centres) == _content(sequential / f"good{i}.centres.mcap")
+            seq_doc = json.loads((sequential / f"good{i}.calib.json").read_text())
+            assert _poses(rec) == {
+                s["sensor"]: (s["parent_from_child"], s.get("uncertainty"))
+                for s in seq_doc["sensors"]
+            }
+    # the same records, but for the output folder named in paths
+    local, ray = (
+        json.loads(json.dumps(batches[e]).replace(str(batches[f"{e}_dir"]), "OUT"))
+        for e in ("local", "ray")
+    )
+    assert local == ray
+
+
+def test_bad_logs_fail_with_one_line_and_the_rest_succeed(
+    logs: dict[str, Path], batches: dict[str, Any]
+) -> None:
+    for engine in ("local", "ray"):
+        by_log = {Path(r["log"]).name: r for r in batches[engine]}
+        assert sorted(by_log) == sorted(p.name for p in logs.values())  # input order: sorted
+        assert [Path(r["log"]).name for r in batches[engine]] == sorted(by_log)
+        assert {n for n, r in by_log.items() if r["status"] == "ok"} == {
+            f"good{i}.mcap" for i in range(GOOD)
+        }
+        for name in ("truncated.mcap", "norig.mcap"):
+            rec = by_log[name]
+            assert rec["status"] == "failed" and rec["sensors"] == []
+            assert rec["error"] and "\n" not in rec["error"]
+        assert "carries no rig" in by_log["norig.mcap"]["error"]
+        # the truncated log was salvaged (a warning says so) but holds too little to calibrate
+        assert any("truncated" in w for w in by_log["truncated.mcap"]["warnings"])
+
+
+def test_results_hold_every_sensor_with_pose_uncertainty_detections(
+    logs: dict[str, Path], batches: dict[str, Any]
+) -> None:
+    rig = load_rig(RIGS / "lab4.yaml")
+    for rec in batches["local"]:
+        if rec["status"] != "ok":
+            continue
+        assert rec["reference"] == rig.reference
+        names = {s["sensor"] for s in rec["sensors"]}
+        assert names == set(rig.sensor_names) - {rig.reference}
+        summary = json.loads(
+            open_log(rec["outputs"]["centres"]).metadata["ballcal.detect"]["summary_json"]
+        )
+        for s in rec["sensors"]:
+            assert len(s["t_m"]) == 3 and len(s["rpy_deg"]) == 3 and len(s["quat_xyzw"]) == 4
+            assert len(s["uncertainty"]["covariance_6x6"]) == 6
+            assert s["detections"]["frames"] == summary["sensors"][s["sensor"]]["frames"]
+            assert s["detections"]["detections"] == summary["sensors"][s["sensor"]]["detections"]
+            assert all(s["sensor"] in w.split(":")[0].split("/") for w in s["warnings"])
+    rows = list(csv.DictReader((batches["local_dir"] / "results.csv").open()))
+    n_rows = sum(max(len(r["sensors"]), 1) for r in batches["local"])
+    assert len(rows) == n_rows
+    first = next(r for r in batches["local"] if r["status"] == "ok")
+    row = next(r for r in rows if r["log"] == first["log"])
+    s0 = first["sensors"][0]
+    assert row["sensor"] == s0["sensor"] and float(row["x_m"]) == s0["t_m"][0]
+    assert float(row["t_sigma_x_mm"]) == s0["uncertainty"]["t_sigma_mm"][0]
+
+
+def test_rerun_reuses_every_stage_and_retry_runs_only_the_failed(
+    logs: dict[str, Path], tmp_path: Path
+) -> None:
+    folder = tmp_path / "in"
+    folder.mkdir()
+    for name in ("good0", "norig"):
+        shutil.copy(logs[name], folder / f"{name}.mcap")
+    out = tmp_path / "out"
+    opts = RunOptions()
+    first = run_batch(collect_items([folder]), opts, out, quiet=True)
+    assert [r["status"] for r in first.results] == ["ok", "failed"]
+    assert first.results[0]["stages"] == {"detect": "ran", "calibrate": "ran"}
+    again = run_batch(collect_items([folder]), opts, out, quiet=True)
+    assert again.results[0]["stages"] == {"detect": "reused", "calibrate": "reused"}
+    ok_file = out / RUNS_DIR / first.results[0]["id"] / RESULT_FILE
+    before = ok_file.stat().st_mtime_ns
+    # the rig-less log is fixed in place; --retry-failed runs it alone
+    copy_log_with_rig(logs["good1"], folder / "norig.mcap", load_rig(RIGS / "lab4.yaml"))
+    retry = run_batch(None, opts, out, retry_failed=True, quiet=True)
+    assert retry.processed == 1
+    assert [r["status"] for r in retry.results] == ["ok", "ok"]
+    assert retry.results[1]["stages"] == {"detect": "ran", "calibrate": "ran"}
+    assert ok_file.stat().st_mtime_ns == before
+    assert json.loads((out / "results.json").read_text()) == retry.results
+
+
+def test_manifest_rig_override_and_tags(logs: dict[str, Path], tmp_path: Path) -> None:
+    shutil.copy(logs["norig"], tmp_path / "norig.mcap")
+    shutil.copy(RIGS / "lab4.yaml", tmp_path / "lab4.yaml")
+    manifest = tmp_path / "fleet.csv"
+    manifest.write_text(
+        f"log,rig,vehicle,date\nnorig.mcap,lab4.yaml,van7,2026-03-01\n{logs['good2']},,van8,\n"
+    )
+    yaml_manifest = tmp_path / "fleet.yaml"
+    yaml_manifest.write_text(
+        "logs:\n  - {log: norig.mcap, rig: lab4.yaml, tags: {vehicle: van7, date: 2026-03-01}}\n"
+        f"  - {{log: {logs['good2']}, vehicle: van8}}\n"
+    )
+    assert collect_items([yaml_manifest]) == collect_items([manifest])
+    out = tmp_path / "out"
+    assert main(["batch", str(manifest), "-o", str(out), "--quiet"]) == 0
+    results = json.loads((out / "results.json").read_text())
+    assert [r["tags"] for r in results] == [
+        {"vehicle": "van7", "date": "2026-03-01"},
+        {"vehicle": "van8"},
+    ]
+    assert results[0]["rig"] == str(tmp_path / "lab4.yaml")
+    assert all(r["status"] == "ok" for r in results)
+    rows = list(csv.DictReader((out / "results.csv").open()))
+    assert {r["tag.vehicle"] for r in rows} == {"van7", "van8"}
+    # the override's copy is made once: a re-run reuses it and every stage
+    again = run_batch(collect_items([manifest]), RunOptions(), out, quiet=True)
+    assert again.results[0]["stages"] == {"detect": "reused", "calibrate": "reused"}
+
+
+def test_collect_items_skips_outputs_and_reports_missing(
+    tmp_path: Path, logs: dict[str, Path]
+) -> None:
+    shutil.copy(logs["good0"], tmp_path / "a.mcap")
+    assert main(["run", str(tmp_path / "a.mcap"), "--quiet"]) == 0  # outputs beside it
+    items = collect_items([tmp_path, tmp_path / "missing.mcap", tmp_path / "a.mcap"])
+    assert [i.log.name for i in items] == ["a.mcap", "missing.mcap"]
+    assert items[0] == make_item(tmp_path / "a.mcap")
+    assert BatchItem.from_json(items[0].to_json(), "x") == items[0]
+    (tmp_path / "empty").mkdir()
+    with pytest.raises(ReplayError, match="no capture logs"):
+        collect_items([tmp_path / "empty"])
+    (tmp_path / "m.csv").write_text("path\nx.mcap\n")
+    with pytest.raises(ReplayError, match="'log' column"):
+        collect_items([tmp_path / "m.csv"])
+
+
+@pytest.mark.parametrize(
+    ("argv", "message"),
+    [
+        (["batch"], "give INPUT"),
+        (["batch", "x.mcap", "--address", "auto"], "--address needs --engine ray"),
+        (["batch", "--retry-failed", "-o", "nowhere"], "no previous batch"),
+        (["batch", "x.mcap", "--retry-failed"], "no INPUT"),
+    ],
+)
+def test_cli_errors_are_one_line(
+    argv: list[str],
+    message: str,
+    tmp_path: Path,
+    capsys: pytest.CaptureFixture[str],
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    monkeypatch.chdir(tmp_path)
+    assert main(argv) == 1
+    err = capsys.readouterr().err.strip()
+    assert err.count("\n") == 0 and message in err
+
+
+def _descendants(pid: int) -> dict[int, int]:
+    """pid -> depth below ``pid`` of every descendant process (from /proc)."""
+    out: dict[int, int] = {}
+    frontier = [(pid, 0)]
+    while frontier:
+        p, depth = frontier.pop()
+        try:
+            kids = Path(f"/proc/{p}/task/{p}/children").read_text().split()
+        except OSError:
+            continue
+        for k in kids:
+            out[int(k)] = depth + 1
+            frontier.append((int(k), depth + 1))
+    return out
+
+
+@pytest.mark.skipif(not Path("/proc/self/task").is_dir(), reason="needs /proc")
+def test_killed_worker_loses_no_finished_result(logs: dict[str, Path], tmp_path: Path) -> None:
+    folder = tmp_path / "in"
+    folder.mkdir()
+    for i in range(6):
+        shutil.copy(logs[f"good{i % GOOD}"], folder / f"log{i}.mcap")
+    out = tmp_path / "out"
+    proc = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "ballcal.replay",
+            "batch",
+            str(folder),
+            "-o",
+            str(out),
+            "--quiet",
+            "--workers",
+            "2",
+        ],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+    )
+    try:
+        deadline = time.monotonic() + 120
+        while not list(out.glob(f"{RUNS_DIR}/*/{RESULT_FILE}")) and time.monotonic() < deadline:
+            time.sleep(0.05)
+        finished = {p: p.read_bytes() for p in out.glob(f"{RUNS_DIR}/*/{RESULT_FILE}")}
+        assert finished, "no log finished in time"
+        # pool workers are the forkserver's children: depth 2 below the batch process
+        workers = [p for p, depth in _descendants(proc.pid).items() if depth == 2]
+        assert workers
+        os.kill(workers[0], signal.SIGKILL)
+        _, err = proc.communicate(timeout=300)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    assert proc.returncode == 0, err.decode()
+    for path, data in finished.items():
+        assert path.read_bytes() == data
+    results = json.loads((out / "results.json").read_text())
+    assert len(results) == 6 and all(r["status"] == "ok" for r in results)
