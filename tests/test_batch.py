@@ -302,39 +302,52 @@ def _descendants(pid: int) -> dict[int, int]:
     return out
 
 
+def _cmdline(pid: int) -> str:
+    try:
+        return Path(f"/proc/{pid}/cmdline").read_bytes().replace(b"\0", b" ").decode()
+    except OSError:
+        return ""
+
+
+def _a_worker(pid: int, engine: str) -> int | None:
+    """A worker process of the batch running as ``pid``: a pool worker (the forkserver's
+    child, depth 2) or a Ray worker running a log (``ray::process_item``)."""
+    for p, depth in sorted(_descendants(pid).items()):
+        if engine == "local" and depth == 2:
+            return p
+        if engine == "ray" and _cmdline(p).startswith("ray::process_item"):
+            return p
+    return None
+
+
 @pytest.mark.skipif(not Path("/proc/self/task").is_dir(), reason="needs /proc")
-def test_killed_worker_loses_no_finished_result(logs: dict[str, Path], tmp_path: Path) -> None:
+@pytest.mark.parametrize("engine", ["local", "ray"])
+def test_killed_worker_loses_no_finished_result(
+    logs: dict[str, Path], tmp_path: Path, engine: str
+) -> None:
     folder = tmp_path / "in"
     folder.mkdir()
     for i in range(6):
         shutil.copy(logs[f"good{i % GOOD}"], folder / f"log{i}.mcap")
     out = tmp_path / "out"
+    argv = ["batch", str(folder), "-o", str(out), "--quiet", "--workers", "2", "--engine", engine]
     proc = subprocess.Popen(
-        [
-            sys.executable,
-            "-m",
-            "ballcal.replay",
-            "batch",
-            str(folder),
-            "-o",
-            str(out),
-            "--quiet",
-            "--workers",
-            "2",
-        ],
+        [sys.executable, "-m", "ballcal.replay", *argv],
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
     )
     try:
-        deadline = time.monotonic() + 120
-        while not list(out.glob(f"{RUNS_DIR}/*/{RESULT_FILE}")) and time.monotonic() < deadline:
+        deadline = time.monotonic() + 180
+        victim = None
+        while time.monotonic() < deadline:
+            if list(out.glob(f"{RUNS_DIR}/*/{RESULT_FILE}")):
+                victim = _a_worker(proc.pid, engine)
+                if victim is not None:
+                    break
             time.sleep(0.05)
+        assert victim is not None, "no log finished, or no worker busy, in time"
         finished = {p: p.read_bytes() for p in out.glob(f"{RUNS_DIR}/*/{RESULT_FILE}")}
-        assert finished, "no log finished in time"
-        # pool workers are the forkserver's children: depth 2 below the batch process
-        workers = [p for p, depth in _descendants(proc.pid).items() if depth == 2]
-        assert workers
-        os.kill(workers[0], signal.SIGKILL)
+        os.kill(victim, signal.SIGKILL)
         _, err = proc.communicate(timeout=300)
     finally:
         if proc.poll() is None:
