@@ -5,9 +5,11 @@ then runs the whole batch four times (``--repeat`` rounds, best wall time kept) 
 output folders: ``--engine local`` with 1 worker (in this process: the sequential
 baseline) and 2 workers (a process pool), and ``--engine ray`` on a local Ray with 1 and
 2 CPUs (started before the clock, its start-up reported apart). Prints wall time, logs/s,
-the speed-up of 2 workers over 1 on each engine, Ray's overhead per log (Ray with 1 CPU
-against the local engine with 1 worker, divided by the logs) and whether every run gave
-the same calibrations as the baseline.
+the speed-up of 2 workers over 1 on each engine, the wall time of a second run into the
+same folder (every stage reused: what is left is the per-log cost of the engine, the
+digest check and the result files), Ray's overhead per log (Ray with 1 CPU against the
+local engine with 1 worker, divided by the logs; from the fresh runs and from the re-runs)
+and whether every run gave the same calibrations as the baseline.
 
     python bench/batch_scaling.py                  # 20 logs of 20 frames
     python bench/batch_scaling.py --logs 8 --frames 30 --json
@@ -42,8 +44,9 @@ def poses(results: list[dict[str, Any]]) -> list[Any]:
     ]
 
 
-def run(engine: str, workers: int, logs: Path, out: Path) -> tuple[float, float, list[Any]]:
-    """(wall s, Ray start-up s, calibrations) of one batch."""
+def run(engine: str, workers: int, logs: Path, out: Path) -> tuple[float, float, float, list[Any]]:
+    """(wall s, wall s of the re-run with every stage reused, Ray start-up s, calibrations)
+    of one batch."""
     from ballcal.replay.batch import collect_items, run_batch
     from ballcal.replay.pipeline import RunOptions
 
@@ -59,10 +62,15 @@ def run(engine: str, workers: int, logs: Path, out: Path) -> tuple[float, float,
         t0 = time.monotonic()
         summary = run_batch(items, RunOptions(), out, engine=engine, workers=workers, quiet=True)
         wall = time.monotonic() - t0
+        t0 = time.monotonic()
+        again = run_batch(items, RunOptions(), out, engine=engine, workers=workers, quiet=True)
+        rerun = time.monotonic() - t0
+        if any(r["stages"].get("detect") != "reused" for r in again.results):
+            raise SystemExit(f"{engine}: the re-run did not reuse every stage")
     finally:
         if engine == "ray":
             ray.shutdown()
-    return wall, start_s, poses(summary.results)
+    return wall, rerun, start_s, poses(summary.results)
 
 
 def main() -> int:
@@ -85,23 +93,26 @@ def main() -> int:
         run("local", 1, warm, root / "out-warm")  # imports, model, page cache
         configs = (("local", 1), ("local", 2), ("ray", 1), ("ray", 2))
         best: dict[tuple[str, int], tuple[float, float]] = {}
+        best_rerun: dict[tuple[str, int], float] = {}
         same: dict[tuple[str, int], bool] = {}
         baseline: list[Any] | None = None
         for rnd in range(args.repeat):
             for engine, workers in configs:
                 out = root / f"out-{engine}-{workers}-{rnd}"
-                wall, start_s, got = run(engine, workers, logs, out)
+                wall, rerun, start_s, got = run(engine, workers, logs, out)
                 baseline = got if baseline is None else baseline
                 key = (engine, workers)
                 same[key] = same.get(key, True) and got == baseline
                 if key not in best or wall < best[key][0]:
                     best[key] = (wall, start_s)
+                best_rerun[key] = min(rerun, best_rerun.get(key, rerun))
         rows: list[dict[str, Any]] = [
             {
                 "engine": engine,
                 "workers": workers,
                 "wall_s": round(best[(engine, workers)][0], 2),
                 "logs_per_s": round(args.logs / best[(engine, workers)][0], 3),
+                "rerun_s": round(best_rerun[(engine, workers)], 2),
                 "ray_start_s": round(best[(engine, workers)][1], 2) if engine == "ray" else None,
                 "same_calibrations": same[(engine, workers)],
             }
@@ -110,7 +121,9 @@ def main() -> int:
     by = {(r["engine"], r["workers"]): r["wall_s"] for r in rows}
     for r in rows:
         r["speedup_vs_1_worker"] = round(by[(r["engine"], 1)] / r["wall_s"], 2)
+    rerun = {(r["engine"], r["workers"]): r["rerun_s"] for r in rows}
     overhead = (by[("ray", 1)] - by[("local", 1)]) / args.logs
+    overhead_cached = (rerun[("ray", 1)] - rerun[("local", 1)]) / args.logs
     doc = {
         "logs": args.logs,
         "frames": args.frames,
@@ -119,6 +132,7 @@ def main() -> int:
         "repeat": args.repeat,
         "rows": rows,
         "ray_overhead_per_log_s": round(overhead, 3),
+        "ray_overhead_per_log_cached_s": round(overhead_cached, 3),
     }
     if args.json:
         print(json.dumps(doc, indent=2))
@@ -128,16 +142,19 @@ def main() -> int:
     )
     print(
         f"{'engine':<8}{'workers':>8}{'wall_s':>9}{'logs/s':>9}{'x vs 1':>8}"
-        f"{'ray_init_s':>12}  same"
+        f"{'rerun_s':>9}{'ray_init_s':>12}  same"
     )
     for r in rows:
         init = "-" if r["ray_start_s"] is None else f"{r['ray_start_s']:.2f}"
         print(
             f"{r['engine']:<8}{r['workers']:>8}{r['wall_s']:>9.2f}{r['logs_per_s']:>9.3f}"
-            f"{r['speedup_vs_1_worker']:>8.2f}{init:>12}  "
+            f"{r['speedup_vs_1_worker']:>8.2f}{r['rerun_s']:>9.2f}{init:>12}  "
             + ("yes" if r["same_calibrations"] else "NO")
         )
-    print(f"Ray overhead per log (ray 1 CPU vs local 1 worker): {overhead:.3f} s")
+    print(
+        f"Ray overhead per log (ray 1 CPU vs local 1 worker): {overhead:.3f} s fresh, "
+        f"{overhead_cached:.3f} s when every stage is reused"
+    )
     return 0 if all(r["same_calibrations"] for r in rows) else 1
 
 
