@@ -163,7 +163,7 @@ def _manifest_rows(path: Path) -> list[dict[str, Any]]:
         text = path.read_text(encoding="utf-8")
     except (OSError, UnicodeDecodeError) as exc:
         raise ReplayError(f"{path}: cannot read the manifest: {exc}") from exc
-    if path.suffix == ".csv":
+    if path.suffix.lower() == ".csv":
         reader = csv.DictReader(io.StringIO(text))
         if reader.fieldnames is None or "log" not in reader.fieldnames:
             raise ReplayError(
