@@ -9,7 +9,9 @@ the speed-up of 2 workers over 1 on each engine, the wall time of a second run i
 same folder (every stage reused: what is left is the per-log cost of the engine, the
 digest check and the result files), Ray's overhead per log (Ray with 1 CPU against the
 local engine with 1 worker, divided by the logs; from the fresh runs and from the re-runs)
-and whether every run gave the same calibrations as the baseline.
+and whether every run gave the same calibrations as the baseline. ``task_s/log`` is the
+wall time one log spends inside its task (from its ``result.json``): when it grows with
+the workers, the workers are waiting for CPU (other load on the machine), not for the engine.
 
     python bench/batch_scaling.py                  # 20 logs of 20 frames
     python bench/batch_scaling.py --logs 8 --frames 30 --json
@@ -44,9 +46,16 @@ def poses(results: list[dict[str, Any]]) -> list[Any]:
     ]
 
 
-def run(engine: str, workers: int, logs: Path, out: Path) -> tuple[float, float, float, list[Any]]:
-    """(wall s, wall s of the re-run with every stage reused, Ray start-up s, calibrations)
-    of one batch."""
+def task_seconds(out: Path) -> float:
+    """Sum over the logs of the wall time spent inside each log's task (``result.json``)."""
+    return sum(json.loads(p.read_text())["seconds"] for p in out.glob("runs/*/result.json"))
+
+
+def run(
+    engine: str, workers: int, logs: Path, out: Path
+) -> tuple[float, float, float, float, list[Any]]:
+    """(wall s, summed per-log task s, wall s of the re-run with every stage reused, Ray
+    start-up s, calibrations) of one batch."""
     from ballcal.replay.batch import collect_items, run_batch
     from ballcal.replay.pipeline import RunOptions
 
@@ -62,6 +71,7 @@ def run(engine: str, workers: int, logs: Path, out: Path) -> tuple[float, float,
         t0 = time.monotonic()
         summary = run_batch(items, RunOptions(), out, engine=engine, workers=workers, quiet=True)
         wall = time.monotonic() - t0
+        busy = task_seconds(out)
         t0 = time.monotonic()
         again = run_batch(items, RunOptions(), out, engine=engine, workers=workers, quiet=True)
         rerun = time.monotonic() - t0
@@ -70,7 +80,7 @@ def run(engine: str, workers: int, logs: Path, out: Path) -> tuple[float, float,
     finally:
         if engine == "ray":
             ray.shutdown()
-    return wall, rerun, start_s, poses(summary.results)
+    return wall, busy, rerun, start_s, poses(summary.results)
 
 
 def main() -> int:
@@ -92,19 +102,19 @@ def main() -> int:
         os.link(logs / "log000.mcap", warm / "log000.mcap")
         run("local", 1, warm, root / "out-warm")  # imports, model, page cache
         configs = (("local", 1), ("local", 2), ("ray", 1), ("ray", 2))
-        best: dict[tuple[str, int], tuple[float, float]] = {}
+        best: dict[tuple[str, int], tuple[float, float, float]] = {}
         best_rerun: dict[tuple[str, int], float] = {}
         same: dict[tuple[str, int], bool] = {}
         baseline: list[Any] | None = None
         for rnd in range(args.repeat):
             for engine, workers in configs:
                 out = root / f"out-{engine}-{workers}-{rnd}"
-                wall, rerun, start_s, got = run(engine, workers, logs, out)
+                wall, busy, rerun, start_s, got = run(engine, workers, logs, out)
                 baseline = got if baseline is None else baseline
                 key = (engine, workers)
                 same[key] = same.get(key, True) and got == baseline
                 if key not in best or wall < best[key][0]:
-                    best[key] = (wall, start_s)
+                    best[key] = (wall, start_s, busy)
                 best_rerun[key] = min(rerun, best_rerun.get(key, rerun))
         rows: list[dict[str, Any]] = [
             {
@@ -112,6 +122,7 @@ def main() -> int:
                 "workers": workers,
                 "wall_s": round(best[(engine, workers)][0], 2),
                 "logs_per_s": round(args.logs / best[(engine, workers)][0], 3),
+                "s_per_log_in_task": round(best[(engine, workers)][2] / args.logs, 2),
                 "rerun_s": round(best_rerun[(engine, workers)], 2),
                 "ray_start_s": round(best[(engine, workers)][1], 2) if engine == "ray" else None,
                 "same_calibrations": same[(engine, workers)],
@@ -138,18 +149,19 @@ def main() -> int:
         print(json.dumps(doc, indent=2))
         return 0
     print(
-        f"ballcal batch: {args.logs} lab4 logs x {args.frames} frames, {doc['cpus']} CPUs available"
+        f"ballcal batch: {args.logs} lab4 logs x {args.frames} frames, {doc['cpus']} CPUs, "
+        f"load average {doc['load_average_1min']} at the end, best of {args.repeat}"
     )
     print(
         f"{'engine':<8}{'workers':>8}{'wall_s':>9}{'logs/s':>9}{'x vs 1':>8}"
-        f"{'rerun_s':>9}{'ray_init_s':>12}  same"
+        f"{'task_s/log':>11}{'rerun_s':>9}{'ray_init_s':>12}  same"
     )
     for r in rows:
         init = "-" if r["ray_start_s"] is None else f"{r['ray_start_s']:.2f}"
         print(
             f"{r['engine']:<8}{r['workers']:>8}{r['wall_s']:>9.2f}{r['logs_per_s']:>9.3f}"
-            f"{r['speedup_vs_1_worker']:>8.2f}{r['rerun_s']:>9.2f}{init:>12}  "
-            + ("yes" if r["same_calibrations"] else "NO")
+            f"{r['speedup_vs_1_worker']:>8.2f}{r['s_per_log_in_task']:>11.2f}"
+            f"{r['rerun_s']:>9.2f}{init:>12}  " + ("yes" if r["same_calibrations"] else "NO")
         )
     print(
         f"Ray overhead per log (ray 1 CPU vs local 1 worker): {overhead:.3f} s fresh, "
