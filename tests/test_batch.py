@@ -358,3 +358,24 @@ def test_killed_worker_loses_no_finished_result(
         assert path.read_bytes() == data
     results = json.loads((out / "results.json").read_text())
     assert len(results) == 6 and all(r["status"] == "ok" for r in results)
+
+
+def test_progress_is_a_bar_on_a_terminal_and_lines_elsewhere(tmp_path: Path) -> None:
+    import io
+
+    bad = tmp_path / "bad.mcap"
+    bad.write_text("not a log")
+
+    class Terminal(io.StringIO):
+        def isatty(self) -> bool:
+            return True
+
+    for stream, bar in ((io.StringIO(), False), (Terminal(), True)):
+        summary = run_batch(collect_items([bad]), RunOptions(), tmp_path / "out", stream=stream)
+        assert [r["status"] for r in summary.results] == ["failed"]
+        text = stream.getvalue()
+        assert "[1/1] failed" in text and "not an MCAP file" in text
+        assert ("batch: 100%" in text and "failed=1" in text) == bar
+    quiet = io.StringIO()
+    run_batch(collect_items([bad]), RunOptions(), tmp_path / "out", stream=quiet, quiet=True)
+    assert quiet.getvalue() == ""

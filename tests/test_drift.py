@@ -128,3 +128,17 @@ def test_drift_flags_exactly_the_moved_sensor(
     assert main(["drift", *files]) == 0
     out = capsys.readouterr().out
     assert "1 sensor change(s) above 3 sigma: ir in" in out
+
+
+def test_cli_errors_are_one_line(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    one = tmp_path / "a.calib.json"
+    one.write_text(json.dumps({"reference": "rgb", "sensors": []}))
+    for argv, message in (
+        (["drift", str(one)], "at least two calibrations"),
+        (["drift", str(one), "--table", str(one)], "not both"),
+        (["drift", str(one), str(tmp_path / "missing.json")], "not found"),
+        (["drift", "--table", str(one)], "not a results.json"),
+    ):
+        assert main(argv) == 1
+        err = capsys.readouterr().err.strip()
+        assert err.count("\n") == 0 and message in err, (argv, err)
