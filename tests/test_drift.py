@@ -95,7 +95,7 @@ def drift_batch(tmp_path_factory: pytest.TempPathFactory) -> Path:
             (("2026-01-01", RIGS / "lab4.yaml"), ("2026-02-01", moved))
         ):
             log = d / f"pair{seed}_{when}.mcap"
-            # 40 frames of a fast ball: about 1 mm / 0.01 deg 1-sigma per sensor
+            # 40 frames of a fast ball: 0.3-2.7 mm / 0.007-0.036 deg 1-sigma per sensor
             capture.simulate(load_rig(rig), log, frames=40, seed=seed + 100 * i, speed_m_s=2.5)
             rows.append(f"{log.name},p{seed},{when}")
     (d / "manifest.csv").write_text("\n".join(rows) + "\n")
