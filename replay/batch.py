@@ -455,6 +455,23 @@ def process_item(item: BatchItem, options: RunOptions, out_dir: Path) -> dict[st
     """Run the pipeline on one log and write its ``result.json``; never raises for a
     bad log (the record says ``failed`` and why). Returns the record, with ``seconds``
     (wall time of this log) and ``frames`` (image frames detected or reused)."""
+    with _one_thread_per_log():
+        return _process_item(item, options, out_dir)
+
+
+def _one_thread_per_log() -> Any:
+    """Limit the BLAS/OpenMP thread pools (numpy's and scipy's OpenBLAS) to one thread for
+    one log: the batch's parallelism is across logs, and two workers each spinning two BLAS
+    threads on two cores run slower than one worker (Ray sets ``OMP_NUM_THREADS=1`` in its
+    workers likewise). The libraries are loaded first so that the limit reaches them."""
+    import numpy  # noqa: F401 - loads numpy's BLAS
+    import scipy.linalg  # noqa: F401 - loads scipy's BLAS (the joint solve's)
+    from threadpoolctl import threadpool_limits
+
+    return threadpool_limits(limits=1)
+
+
+def _process_item(item: BatchItem, options: RunOptions, out_dir: Path) -> dict[str, Any]:
     t0 = time.monotonic()
     run_dir = out_dir / RUNS_DIR / item.id
     lines: list[str] = []
