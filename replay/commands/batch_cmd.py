@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 from pathlib import Path
 from typing import Any
@@ -38,24 +37,23 @@ def _batch(args: argparse.Namespace) -> int:
         workers=args.workers,
         address=args.address,
         retry_failed=args.retry_failed,
-        quiet=args.quiet or args.json,
+        quiet=args.quiet or args.json is not None,
         stream=sys.stderr,
     )
     failed = summary.failed
-    if args.json:
-        print(
-            json.dumps(
-                {
-                    "out_dir": str(summary.out_dir),
-                    "logs": len(summary.results),
-                    "processed": summary.processed,
-                    "failed": [{"log": r["log"], "error": r["error"]} for r in failed],
-                    "results": str(summary.out_dir / "results.json"),
-                },
-                indent=2,
-            )
-        )
-    else:
+    from ballcal.replay.cliopts import STDOUT, write_json
+
+    write_json(
+        args.json,
+        {
+            "out_dir": str(summary.out_dir),
+            "logs": len(summary.results),
+            "processed": summary.processed,
+            "failed": [{"log": r["log"], "error": r["error"]} for r in failed],
+            "results": str(summary.out_dir / "results.json"),
+        },
+    )
+    if args.json is None or str(args.json) != STDOUT:
         rate = summary.processed / summary.seconds if summary.seconds > 0 else 0.0
         print(
             f"{len(summary.results) - len(failed)} of {len(summary.results)} logs calibrated "

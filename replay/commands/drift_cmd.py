@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import json
 from pathlib import Path
 from typing import Any
 
@@ -29,9 +28,10 @@ def _drift(args: argparse.Namespace) -> int:
     if len(cals) < 2:
         raise ReplayError(f"drift needs at least two calibrations, got {len(cals)}")
     rows = compute_drift(cals, k=args.k, group_tag=args.group, date_tag=args.date_tag)
-    if args.json:
-        print(json.dumps({"k": args.k, "rows": [r.to_json() for r in rows]}, indent=2))
-    else:
+    from ballcal.replay.cliopts import STDOUT, write_json
+
+    write_json(args.json, {"k": args.k, "rows": [r.to_json() for r in rows]})
+    if args.json is None or str(args.json) != STDOUT:
         print(format_drift(rows, args.k))
     return EXIT_OK
 
@@ -79,5 +79,7 @@ def register(sub: Any) -> None:
         metavar="TAG",
         help="--table: order by this tag when every log has it (default: date)",
     )
-    p.add_argument("--json", action="store_true", help="print JSON")
+    from ballcal.replay.cliopts import add_json
+
+    add_json(p, "the drift rows (per sensor: change in mm, deg and sigma, flag)")
     p.set_defaults(handler=_drift)
