@@ -375,7 +375,73 @@ def _run_locked(
         )
         result.stages.append(StageOutcome("calibrate", True, calib_yaml, dt, stale))
         emit(f"calibrate  ran     {calib_yaml} ({dt:.2f} s)")
+    report.summary = run_summary(calib_json, centres)
+    report.save()
     return result
+
+
+TOP_REASONS = 3
+"""Rejection reasons listed per sensor in a run summary (the most frequent)."""
+
+
+def run_summary(calib_json: Path, centres: Path) -> dict[str, Any]:
+    """The numbers of a run: per rig sensor its status, pose (``t_m``, ``rpy_deg``,
+    ``quat_xyzw``), 1σ where the joint solve gave one, points used, residual rms, and the
+    frames detected and rejected with the top reasons; plus the calibration's warnings.
+    (``ballcal run --json`` and ``LOG.run.json``'s ``summary``.)"""
+    import json as _json
+
+    from ballcal.detect.log import SUMMARY_METADATA
+    from ballcal.schemas import open_log
+
+    doc = _json.loads(calib_json.read_text(encoding="utf-8"))
+    log = open_log(centres)
+    try:
+        det = _json.loads(log.metadata.get(SUMMARY_METADATA, {}).get("summary_json", "{}"))
+    except ValueError:
+        det = {}
+    det_sensors = det.get("sensors", {}) if isinstance(det, dict) else {}
+    by_name = {s["sensor"]: s for s in doc.get("sensors", [])}
+    rig = log.require_rig()
+    sensors = []
+    for spec in rig.sensors:
+        name = spec.name
+        d = det_sensors.get(name, {})
+        reasons = sorted(d.get("rejections", {}).items(), key=lambda kv: (-kv[1], kv[0]))
+        row: dict[str, Any] = {
+            "sensor": name,
+            "frames": d.get("frames"),
+            "detected": d.get("detections"),
+            "rejected": None if "frames" not in d else d["frames"] - d.get("detections", 0),
+            "top_rejections": dict(reasons[:TOP_REASONS]),
+        }
+        s = by_name.get(name)
+        if name == doc.get("reference"):
+            row["status"] = "reference"
+        elif s is None:
+            row["status"] = "uncalibrated"
+        else:
+            unc = s.get("uncertainty") or {}
+            jr = s.get("joint_residuals") or {}
+            row.update(
+                status="calibrated",
+                method=s.get("method"),
+                t_m=s.get("t_m"),
+                rpy_deg=s.get("rpy_deg"),
+                quat_xyzw=s.get("quat_xyzw"),
+                t_sigma_mm=unc.get("t_sigma_mm"),
+                rpy_sigma_deg=unc.get("rpy_sigma_deg"),
+                points_used=s.get("points_used"),
+                rms_mm=jr.get("rms_mm", (s.get("residuals") or {}).get("rms_mm")),
+            )
+        sensors.append(row)
+    return {
+        "reference": doc.get("reference"),
+        "method": doc.get("final_method", doc.get("method")),
+        "sensors": sensors,
+        "uncalibrated": list(doc.get("uncalibrated", [])),
+        "warnings": list(doc.get("warnings", [])),
+    }
 
 
 def _run_detect(

@@ -328,3 +328,35 @@ def test_truncated_capture_log_warns_in_the_calibration(sim_log: Path, tmp_path:
     whole = run_pipeline(_fresh_copy(sim_log, tmp_path), RunOptions(quiet=True, method="spw"))
     assert whole.calibration is not None
     assert not any("truncated" in w for w in whole.calibration.warnings)
+
+
+def test_run_json_and_run_report_carry_the_numbers(
+    sim_log: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """`run --json` (and LOG.run.json's summary) name every rig sensor with its status,
+    pose and 1σ as in the calibration file, and its frames detected and rejected as the
+    centres log holds them."""
+    log = _fresh_copy(sim_log, tmp_path)
+    assert main(["run", str(log), "-q", "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    rig = open_log(log).require_rig()
+    assert [s["sensor"] for s in out["sensors"]] == rig.sensor_names
+    calib = json.loads(log.with_suffix(".calib.json").read_text())
+    by_name = {s["sensor"]: s for s in calib["sensors"]}
+    centres = open_log(log.with_suffix(".centres.mcap"))
+    for row in out["sensors"]:
+        name = row["sensor"]
+        topic = rig.sensor(name).topics.ball
+        msgs = [m.message for m in centres.messages(topics=[topic])]
+        assert row["frames"] == len(msgs)
+        assert row["detected"] == sum(1 for m in msgs if m.detected)
+        assert row["rejected"] == row["frames"] - row["detected"]
+        if name == rig.reference:
+            assert row["status"] == "reference"
+            continue
+        assert row["status"] == "calibrated"
+        assert row["t_m"] == by_name[name]["t_m"] and row["rpy_deg"] == by_name[name]["rpy_deg"]
+        assert row["t_sigma_mm"] == by_name[name]["uncertainty"]["t_sigma_mm"]
+    assert out["warnings"] == calib["warnings"]
+    report = json.loads(log.with_suffix(".run.json").read_text())
+    assert report["summary"]["sensors"] == out["sensors"]

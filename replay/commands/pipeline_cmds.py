@@ -93,7 +93,7 @@ def errors_json(errors: Any) -> list[dict[str, Any]]:
 
 def _run(args: argparse.Namespace) -> int:
     from ballcal.replay.paths import check_output
-    from ballcal.replay.pipeline import run_pipeline
+    from ballcal.replay.pipeline import run_pipeline, run_summary
 
     if args.rrd is not None:
         check_output(args.rrd, args.log, option="--rrd")
@@ -120,6 +120,7 @@ def _run(args: argparse.Namespace) -> int:
         "report": str(result.report),
         "stages": [{"name": s.name, "ran": s.ran, "seconds": s.seconds} for s in result.stages],
         "final_method": result.final_method,
+        **run_summary(result.calib_json, result.centres),
     }
     write_json(args.json, summary)
     if not to_stdout:
