@@ -22,8 +22,9 @@ _SERIES = {
 def review_from_result(result: Any, rig: Rig) -> Any:
     """``ReviewData`` of a ``replay.pipeline.RunResult``.
 
-    Per-point errors and removed points are only known when calibration ran in
-    this process (``result.calibration``); a reused calibration shows poses only.
+    Per-point errors and removed points come from ``result.calibration``; ``ballcal run
+    --rrd`` recomputes it when the calibration stage was reused (without it, the
+    recording shows the poses only).
     """
     from ballcal.replay.evaluate import ground_truth_poses
     from ballcal.replay.review import PointErrors, ReviewData

@@ -360,3 +360,24 @@ def test_run_json_and_run_report_carry_the_numbers(
     assert out["warnings"] == calib["warnings"]
     report = json.loads(log.with_suffix(".run.json").read_text())
     assert report["summary"]["sensors"] == out["sensors"]
+
+
+def test_run_rrd_with_a_reused_calibration_still_reviews_errors(
+    sim_log: Path, tmp_path: Path
+) -> None:
+    """A second `run --rrd` reuses both stages; its recording still carries the per-point
+    errors and removed points (the calibration is recomputed for the review and checked
+    against the stored one), so it shows what the first one showed."""
+    from rerun.chunk import RrdReader
+
+    log = _fresh_copy(sim_log, tmp_path)
+    seen = []
+    for name in ("first.rrd", "second.rrd"):
+        rrd = tmp_path / name
+        assert main(["run", str(log), "-q", "--rrd", str(rrd)]) == 0
+        ents = {str(p) for p in RrdReader(str(rrd)).store().schema().entity_paths()}
+        seen.append({e for e in ents if e.startswith("/review/")})
+    report = json.loads(log.with_suffix(".run.json").read_text())
+    assert "calibrate" in report["stages"]
+    assert any(e.startswith("/review/errors/") for e in seen[0])
+    assert seen[1] == seen[0]

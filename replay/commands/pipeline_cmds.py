@@ -112,7 +112,7 @@ def _run(args: argparse.Namespace) -> int:
     # stream is handed to the stages: nothing is held in memory while they run.
     result = run_pipeline(Path(args.log), opts, say=say)
     if args.rrd is not None:
-        _write_rrd(args.rrd, result)
+        _write_rrd(args.rrd, result, opts)
     summary = {
         "log": str(result.log),
         "centres": str(result.centres),
@@ -165,12 +165,19 @@ def calibration_summary(doc: dict[str, Any], *, quiet: bool = False) -> list[str
     return lines + warnings + list(doc.get("tf2_static_transform_publisher", []))
 
 
-def _write_rrd(rrd: Path, result: Any) -> None:
+def _write_rrd(rrd: Path, result: Any, options: Any = None) -> None:
+    """The review recording of a run. When the calibration stage was reused (no
+    calibration in memory), it is computed again from the centres with the run's options,
+    so the review still shows the per-point errors, removed points and decisions; the
+    calibration is deterministic, and a result that differs from the stored one (beyond
+    1e-9) is an error, not a silently different review."""
     from ballcal.replay.review import write_review
     from ballcal.replay.reviewdata import review_from_result
     from ballcal.schemas import open_log
 
     rig = open_log(result.centres).require_rig()
+    if result.calibration is None and options is not None:
+        result.calibration = _recompute_calibration(result, rig, options)
     write_review(
         rrd,
         rig=rig,
@@ -178,6 +185,39 @@ def _write_rrd(rrd: Path, result: Any) -> None:
         centres_log=result.centres,
         review=review_from_result(result, rig),
     )
+
+
+def _recompute_calibration(result: Any, rig: Any, options: Any) -> Any:
+    import numpy as np
+
+    from ballcal.calibrate import CalibrationError
+    from ballcal.replay.calibio import calibrate_with_rig
+    from ballcal.replay.centres import centres_input_warnings, load_centres
+    from ballcal.replay.errors import ReplayError
+
+    load_warnings: list[str] = []
+    tracks = load_centres(result.centres, warn=load_warnings.append)
+    try:
+        calib = calibrate_with_rig(
+            tracks,
+            rig,
+            rig.reference,
+            options.calibrate_params(),
+            input_warnings=[*centres_input_warnings(result.centres), *load_warnings],
+        )
+    except CalibrationError as exc:
+        raise ReplayError(f"{result.centres}: {exc}") from exc
+    stored = json.loads(result.calib_json.read_text(encoding="utf-8"))
+    for s in stored.get("sensors", []):
+        mine = calib.sensors.get(s["sensor"])
+        if mine is None or not np.allclose(
+            mine.final, np.asarray(s["parent_from_child"]), rtol=0.0, atol=1e-9
+        ):
+            raise ReplayError(
+                f"{result.calib_json}: the reused calibration differs from the one its centres "
+                f"give now ({s['sensor']}); run again with --force calibrate"
+            )
+    return calib
 
 
 def _evaluate(args: argparse.Namespace) -> int:
