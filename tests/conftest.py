@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
+from typing import Any
 
 import pytest
 
@@ -22,3 +24,31 @@ def lab_rig() -> Rig:
 def car_rig() -> Rig:
     """The ATLASCAR2-like car rig of the paper's section 4."""
     return load_rig(RIGS / "atlascar2.yaml")
+
+
+def centres_log_content(path: Path) -> dict[str, Any]:
+    """Everything in a centres log that detection decides: every message (topic, sequence,
+    log/publish time, bytes), every metadata record (the detection summary without its
+    timings, worker count and output path) and every attachment's name, type and bytes.
+
+    Not the file's bytes: MCAP chunk boundaries follow the writer's wall-clock flush, the
+    rig attachment carries its creation time and the summary its timings."""
+    from mcap.reader import make_reader
+
+    with open(path, "rb") as f:
+        reader = make_reader(f)
+        messages = [
+            (ch.topic, m.sequence, m.log_time, m.publish_time, m.data)
+            for _, ch, m in reader.iter_messages(log_time_order=False)
+        ]
+        f.seek(0)
+        metadata = {md.name: dict(md.metadata) for md in make_reader(f).iter_metadata()}
+        f.seek(0)
+        attachments = [(a.name, a.media_type, a.data) for a in make_reader(f).iter_attachments()]
+    summary = json.loads(metadata["ballcal.detect"]["summary_json"])
+    for key in ("elapsed_s", "workers", "output"):
+        summary.pop(key)
+    for sensor in summary["sensors"].values():
+        sensor.pop("ms_per_frame")
+    metadata["ballcal.detect"] = summary
+    return {"messages": messages, "metadata": metadata, "attachments": attachments}

@@ -35,7 +35,7 @@ from ballcal.replay.cli import main
 from ballcal.replay.errors import ReplayError
 from ballcal.replay.pipeline import RunOptions
 from ballcal.schemas import load_rig, open_log
-from tests.conftest import RIGS
+from tests.conftest import RIGS, centres_log_content
 
 FRAMES = 20
 GOOD = 3
@@ -58,34 +58,6 @@ def logs(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
     copy_log_with_rig(out["good1"], d / "norig.mcap", None)
     out["norig"] = d / "norig.mcap"
     return out
-
-
-def _content(path: Path) -> dict[str, Any]:
-    """Everything in a centres log that detection decides: every message (topic, sequence,
-    log/publish time, bytes), every metadata record (the detection summary without its
-    timings, worker count and output path) and every attachment's name, type and bytes.
-
-    Not the file's bytes: MCAP chunk boundaries follow the writer's wall-clock flush, the
-    rig attachment carries its creation time and the summary its timings."""
-    from mcap.reader import make_reader
-
-    with open(path, "rb") as f:
-        reader = make_reader(f)
-        messages = [
-            (ch.topic, m.sequence, m.log_time, m.publish_time, m.data)
-            for _, ch, m in reader.iter_messages(log_time_order=False)
-        ]
-        f.seek(0)
-        metadata = {md.name: dict(md.metadata) for md in make_reader(f).iter_metadata()}
-        f.seek(0)
-        attachments = [(a.name, a.media_type, a.data) for a in make_reader(f).iter_attachments()]
-    summary = json.loads(metadata["ballcal.detect"]["summary_json"])
-    for key in ("elapsed_s", "workers", "output"):
-        summary.pop(key)
-    for sensor in summary["sensors"].values():
-        sensor.pop("ms_per_frame")
-    metadata["ballcal.detect"] = summary
-    return {"messages": messages, "metadata": metadata, "attachments": attachments}
 
 
 def _poses(record: dict[str, Any]) -> dict[str, Any]:
@@ -130,7 +102,9 @@ def test_engines_match_sequential_runs(
             assert rec["status"] == "ok" and rec["error"] is None
             centres = Path(rec["outputs"]["centres"])
             assert centres.parent == batches[f"{engine}_dir"] / RUNS_DIR / rec["id"]
-            assert _content(centres) == _content(sequential / f"good{i}.centres.mcap")
+            assert centres_log_content(centres) == centres_log_content(
+                sequential / f"good{i}.centres.mcap"
+            )
             seq_doc = json.loads((sequential / f"good{i}.calib.json").read_text())
             assert _poses(rec) == {
                 s["sensor"]: (s["parent_from_child"], s.get("uncertainty"))

@@ -13,12 +13,10 @@ every attachment's name, type and content must be equal.
 from __future__ import annotations
 
 import itertools
-import json
 import subprocess
 import sys
 import time
 from pathlib import Path
-from typing import Any
 
 import pytest
 
@@ -26,7 +24,7 @@ from ballcal import capture
 from ballcal.detect import detect_log
 from ballcal.detect.log import cpu_count
 from ballcal.schemas import load_rig
-from tests.conftest import RIGS
+from tests.conftest import RIGS, centres_log_content
 
 FRAMES = 36  # > one batch of 32 frames per sensor, so 2 workers split every sensor
 
@@ -45,31 +43,8 @@ def reference(small_log: Path, tmp_path_factory: pytest.TempPathFactory) -> Path
     return out
 
 
-def _content(path: Path) -> dict[str, Any]:
-    """Everything in a centres log that detection decides (see the module docstring)."""
-    from mcap.reader import make_reader
-
-    with open(path, "rb") as f:
-        reader = make_reader(f)
-        messages = [
-            (channel.topic, m.sequence, m.log_time, m.publish_time, m.data)
-            for _, channel, m in reader.iter_messages(log_time_order=False)
-        ]
-        f.seek(0)
-        metadata = {md.name: dict(md.metadata) for md in make_reader(f).iter_metadata()}
-        f.seek(0)
-        attachments = [(a.name, a.media_type, a.data) for a in make_reader(f).iter_attachments()]
-    summary = json.loads(metadata["ballcal.detect"]["summary_json"])
-    for key in ("elapsed_s", "workers", "output"):
-        summary.pop(key)
-    for sensor in summary["sensors"].values():
-        sensor.pop("ms_per_frame")
-    metadata["ballcal.detect"] = summary
-    return {"messages": messages, "metadata": metadata, "attachments": attachments}
-
-
 def _assert_same(a: Path, b: Path) -> None:
-    ca, cb = _content(a), _content(b)
+    ca, cb = centres_log_content(a), centres_log_content(b)
     assert len(ca["messages"]) > 200
     differ = [x[:2] for x, y in zip(ca["messages"], cb["messages"], strict=True) if x != y]
     assert not differ, f"{len(differ)} messages differ, first {differ[:5]}"
