@@ -188,6 +188,33 @@ class JointSensor:
     time_offset_sigma_ns: float | None = None
     implied_time_offset_ms: float | None = None
     implied_time_offset_sigma_ms: float | None = None
+    weakest_link: tuple[str, str, int] | None = None
+    """The weakest pair on the sensor's chain to the reference through the maximum spanning
+    tree of the co-visibility graph (the chain whose weakest pair is strongest): (sensor,
+    sensor, ball samples they share). None for the reference."""
+
+
+def weakest_links(
+    counts: npt.NDArray[np.int64], names: Sequence[str], parent: Mapping[int, int]
+) -> dict[str, tuple[str, str, int]]:
+    """Per non-reference sensor, the pair with the fewest shared samples on its chain to
+    ``names[0]`` along ``parent`` (a maximum spanning tree: no other chain has a stronger
+    weakest pair)."""
+    out: dict[str, tuple[str, str, int]] = {}
+    for i in range(1, len(names)):
+        if i not in parent:
+            continue
+        best: tuple[str, str, int] | None = None
+        c = i
+        while c != 0:
+            q = parent[c]
+            n = int(counts[c, q])
+            if best is None or n < best[2]:
+                best = (names[q], names[c], n)
+            c = q
+        if best is not None:
+            out[names[i]] = best
+    return out
 
 
 @dataclass(frozen=True)
@@ -881,6 +908,7 @@ def _joint_solve(
     # sensor graph → initial poses (and clock offsets, when estimated)
     counts = covisibility_counts(init_tracks, names, tolerance_ns, opt.max_gap_ns)
     parent = spanning_tree(counts, names, min_common=min_pair_points)
+    links = weakest_links(counts, names, parent)
     if opt.estimate_time_offsets:
         for c in _tree_order(parent):
             name = names[c]
@@ -1319,6 +1347,7 @@ def _joint_solve(
             depth_scale_sigma=d_scale_sig,
             time_offset_ns=t_off,
             time_offset_sigma_ns=t_off_sig,
+            weakest_link=links.get(name),
             implied_time_offset_ms=implied,
             implied_time_offset_sigma_ms=implied_sig,
         )
@@ -1687,10 +1716,16 @@ def _diagnostic_warnings(
             math.sqrt(max(float(np.linalg.eigvalsh(s.covariance[3:, 3:])[-1]), 0.0))
         )
         if max(s.t_sigma_mm) > 1e3 * MAX_SIGMA_T_M or rot_sig_deg > MAX_SIGMA_ROT_DEG:
+            link = (
+                f"; the weakest link of its chain to the reference is {s.weakest_link[0]}-"
+                f"{s.weakest_link[1]} with {s.weakest_link[2]} shared ball samples"
+                if s.weakest_link is not None
+                else ""
+            )
             out.append(
                 f"{name}: pose poorly determined (1 sigma up to {max(s.t_sigma_mm):.1f} mm / "
                 f"{rot_sig_deg:.2f} deg): too few shared detections or too little "
-                "ball motion in its view"
+                f"ball motion in its view{link}"
             )
         if s.noise_scale <= MIN_NOISE_SCALE * 1.0001:
             out.append(

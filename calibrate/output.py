@@ -88,6 +88,11 @@ def joint_fields(js: JointSensor) -> dict[str, Any]:
         "time_offset_sigma_ms": (
             None if js.time_offset_sigma_ns is None else _r(js.time_offset_sigma_ns / 1e6, 4)
         ),
+        "weakest_link": (
+            None
+            if js.weakest_link is None
+            else {"pair": list(js.weakest_link[:2]), "shared_samples": js.weakest_link[2]}
+        ),
     }
 
 

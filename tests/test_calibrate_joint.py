@@ -485,3 +485,26 @@ def test_bias_budget_covers_a_constant_bearing_error(seed: int) -> None:
     assert z[0.0] > 5.0
     assert 0.6 < z[delta * focal["mono"]] < 1.4
     np.testing.assert_allclose(poses[0.0], poses[delta * focal["mono"]], atol=1e-12)
+
+
+def test_weakest_link_of_each_chain_is_reported() -> None:
+    """ir never sees the ball with the reference and shares 40 samples with mono, which
+    shares 80 with rgb: ir's chain is rgb-mono-ir and its weakest link mono-ir (40); mono's
+    is rgb-mono (80). The calibration document carries it."""
+    n = 300
+    t = np.arange(n)
+    visible = {
+        "rgb": t < 150,
+        "mono": (t >= 70) & (t < 190),
+        "ir": t >= 150,
+    }
+    poses = {k: POSES[k] for k in visible}
+    tracks, _, _ = simulate_rig_tracks(poses, seed=4, visible=visible)
+    res = joint_solve(tracks, "rgb")
+    assert res.sensors["ir"].weakest_link == ("mono", "ir", 40)
+    assert res.sensors["mono"].weakest_link == ("rgb", "mono", 80)
+    assert "rgb" not in res.sensors  # the reference has no chain
+    from ballcal.calibrate.output import joint_fields
+
+    doc = joint_fields(res.sensors["ir"])
+    assert doc["weakest_link"] == {"pair": ["mono", "ir"], "shared_samples": 40}
