@@ -508,3 +508,28 @@ def test_weakest_link_of_each_chain_is_reported() -> None:
 
     doc = joint_fields(res.sensors["ir"])
     assert doc["weakest_link"] == {"pair": ["mono", "ir"], "shared_samples": 40}
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2, 3, 4])
+def test_far_cameras_through_a_few_shared_points_are_not_silently_wrong(seed: int) -> None:
+    """mono and ir overlap the reference rgb only through 12 shared samples (the issue's
+    far cameras): their weakest link says so, and each pose is either within its reported
+    uncertainty (Mahalanobis distance inside the 99.9 % bound of 6 degrees of freedom) or
+    carries a warning naming the sensor — never a confident wrong pose."""
+    from scipy.spatial.transform import Rotation
+    from scipy.stats import chi2
+
+    n = 300
+    t = np.arange(n)
+    visible = {"rgb": t < 160, "mono": t >= 148, "ir": t >= 148}
+    poses = {k: POSES[k] for k in visible}
+    tracks, _, _ = simulate_rig_tracks(poses, seed=seed, visible=visible)
+    res = joint_solve(tracks, "rgb")
+    for name in ("mono", "ir"):
+        s = res.sensors[name]
+        assert s.weakest_link is not None and s.weakest_link[2] == 12
+        e_rot = Rotation.from_matrix(s.ref_from_sensor[:3, :3] @ poses[name][:3, :3].T)
+        err = np.r_[s.ref_from_sensor[:3, 3] - poses[name][:3, 3], e_rot.as_rotvec()]
+        d2 = float(err @ np.linalg.solve(s.covariance, err))
+        warned = any(w.startswith(f"{name}:") for w in res.warnings)
+        assert d2 < chi2.ppf(0.999, 6) or warned, (name, d2, res.warnings)
