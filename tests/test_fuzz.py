@@ -182,3 +182,53 @@ def test_disk_full_is_one_line_and_leaves_no_complete_looking_output(
     assert len(lines) == 1 and "No space left on device" in lines[0], err
     left = sorted(p.name for p in tmp_path.iterdir() if p != src)
     assert left == [], left
+
+
+def _leaves(node: object, path: tuple[object, ...] = ()) -> list[tuple[object, ...]]:
+    if isinstance(node, dict):
+        return [p for k, v in node.items() for p in _leaves(v, (*path, k))] + [path]
+    if isinstance(node, list):
+        return [p for i, v in enumerate(node) for p in _leaves(v, (*path, i))] + [path]
+    return [path]
+
+
+_ODD_VALUES = [None, 0, -1, 1e308, -1e308, 2**70, float("nan"), "x", "", [], {}, True, 0.5, 1e-9]
+
+
+@settings(max_examples=40, deadline=None, derandomize=True)
+@given(data=st.data())
+def test_a_rig_check_rig_accepts_simulates_and_runs_or_fails_cleanly(data: st.DataObject) -> None:
+    """Mutated rig YAML (a value replaced by an odd one, or a key deleted): either the
+    validator (what `check-rig` runs) refuses it in one clean error, or `simulate` and `run`
+    on it end with exit 0 or one clean error — never a traceback."""
+    import tempfile
+
+    import yaml
+
+    from ballcal.schemas import SchemaError, load_rig, parse_rig, rig_to_dict
+    from tests.conftest import RIGS
+
+    doc = rig_to_dict(load_rig(RIGS / "lab4.yaml"))
+    paths = [p for p in _leaves(doc) if p]
+    path = data.draw(st.sampled_from(paths))
+    parent: object = doc
+    for key in path[:-1]:
+        parent = parent[key]  # type: ignore[index]
+    if data.draw(st.booleans()) and isinstance(parent, dict):
+        del parent[path[-1]]
+    else:
+        parent[path[-1]] = data.draw(st.sampled_from(_ODD_VALUES))  # type: ignore[index]
+    text = yaml.safe_dump(doc, sort_keys=False)
+    try:
+        parse_rig(text, origin="fuzzed")
+    except SchemaError:
+        return  # refused up front: what check-rig reports
+    with tempfile.TemporaryDirectory() as tmp:
+        rig = Path(tmp) / "rig.yaml"
+        rig.write_text(text)
+        log = Path(tmp) / "x.mcap"
+        code, _, err = run_cli(["simulate", str(rig), "-o", str(log), "--frames", "3", "-q"])
+        assert code in (0, 1) and "Traceback" not in err, err
+        if code == 0:
+            code, _, err = run_cli(["run", str(log), "-q"])
+            assert code in (0, 1) and "Traceback" not in err, err
