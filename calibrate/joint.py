@@ -1215,19 +1215,16 @@ def _joint_solve(
             break
     # final evaluation with the final weights (covariance and diagnostics)
     row_scale = np.sqrt(robust_w) / sigma_s[obs.sensor]
-    ev_fin, off_cols = _evaluate(
-        st,
-        obs,
-        tau0_s,
-        knot_s,
-        ka,
-        kb,
-        row_scale,
-        detector_radius_m,
-        lay,
-        True,
-        all_offset_cols=True,
-    )
+
+    def final_eval(
+        state: _State, scale: Array, with_jac: bool, **kw: bool
+    ) -> tuple[_Eval, Array | None]:
+        """``_evaluate`` on every detection at the final knots and brackets."""
+        return _evaluate(
+            state, obs, tau0_s, knot_s, ka, kb, scale, detector_radius_m, lay, with_jac, **kw
+        )
+
+    ev_fin, off_cols = final_eval(st, row_scale, True, all_offset_cols=True)
     cost = 0.5 * float(ev_fin.r @ ev_fin.r)
     # uncertainty: each sensor's information divided by the integrated autocorrelation
     # time of its residuals (consecutive detections share biases: the ball moves little
@@ -1238,18 +1235,7 @@ def _joint_solve(
         keep_i = np.flatnonzero(usable & (obs.sensor == i))
         keep_i = keep_i[np.argsort(tau0_ns[keep_i], kind="stable")]
         tau_int[i] = autocorrelation_time(whitened[keep_i] / sigma_s[i])
-    ev_cov, _ = _evaluate(
-        st,
-        obs,
-        tau0_s,
-        knot_s,
-        ka,
-        kb,
-        row_scale / np.sqrt(tau_int[obs.sensor]),
-        detector_radius_m,
-        lay,
-        True,
-    )
+    ev_cov, _ = final_eval(st, row_scale / np.sqrt(tau_int[obs.sensor]), True)
     cov_cols = _marginal_covariance(ev_cov.jac, lay)
     bias_sigma = np.zeros((n_s, 3))  # per sensor: range scale, bearing about x and y (rad)
     for i, name in enumerate(names):
@@ -1264,23 +1250,13 @@ def _joint_solve(
             ev_fin,
             bias_sigma,
             lambda k: (
-                _evaluate(
-                    _State(st.knots_m, st.rot, st.trans, st.rho, k, st.delta_s),
-                    obs,
-                    tau0_s,
-                    knot_s,
-                    ka,
-                    kb,
-                    row_scale,
-                    detector_radius_m,
-                    lay,
-                    False,
+                final_eval(
+                    _State(st.knots_m, st.rot, st.trans, st.rho, k, st.delta_s), row_scale, False
                 )[0].r
             ),
             st.kscale,
             obs,
             row_scale,
-            lay,
         )
 
     # per-sensor results
@@ -1593,7 +1569,6 @@ def _with_bias_budget(
     kscale: Array,
     obs: _Obs,
     row_scale: Array,
-    lay: _Layout,
 ) -> _MarginalCov:
     """``cov`` plus the effect of per-sensor biases held as consider parameters.
 

@@ -870,9 +870,7 @@ def _accumulate_fast(
     angles = rpy_angles(rotations)  # (C, K, 3): eq. 11 on zero-copy views
     d_ang, d_t = ws.d_angles, ws.d_t
     np.subtract(angles, truth[:3], out=d_ang)
-    np.add(d_ang, math.pi, out=d_ang)  # the short way round the circle (_wrap_angle_columns)
-    np.remainder(d_ang, 2.0 * math.pi, out=d_ang)
-    np.subtract(d_ang, math.pi, out=d_ang)
+    _wrap_angle_columns(d_ang)  # (C, K, 3): every column an angle, the short way round
     np.subtract(t, truth[3:, None, None], out=d_t)
     m = acc.per_path
     m.n += c

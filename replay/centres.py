@@ -22,23 +22,30 @@ from ballcal.schemas.errors import SchemaError
 BALL_SCHEMA = "ballcal.BallObservation"
 
 
+def detect_summary(log: Any) -> dict[str, Any]:
+    """The detection summary a centres log records (``DetectSummary.to_dict``), or {} when
+    it has none (or an unreadable one)."""
+    import json
+
+    from ballcal.detect.log import SUMMARY_METADATA
+
+    raw = log.metadata.get(SUMMARY_METADATA, {}).get("summary_json", "")
+    try:
+        doc = json.loads(raw) if raw else {}
+    except ValueError:
+        return {}
+    return doc if isinstance(doc, dict) else {}
+
+
 def centres_input_warnings(path: str | Path) -> list[str]:
     """Warnings a calibration from this centres log must carry about its inputs: the capture
     log it was detected from was truncated (recorded by the detection stage), or the centres
     log itself is. Each line says what was recovered and how much was lost."""
-    import json
-
-    from ballcal.detect.log import SUMMARY_METADATA
     from ballcal.schemas import open_log
 
     log = open_log(path)
     out: list[str] = []
-    raw = log.metadata.get(SUMMARY_METADATA, {}).get("summary_json", "")
-    try:
-        summary = json.loads(raw) if raw else {}
-    except ValueError:
-        summary = {}
-    upstream = summary.get("input_warning", "") if isinstance(summary, dict) else ""
+    upstream = str(detect_summary(log).get("input_warning", ""))
     if upstream:
         what = "truncated" if "truncated" in upstream else "damaged"
         out.append(

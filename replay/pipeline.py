@@ -391,16 +391,12 @@ def run_summary(calib_json: Path, centres: Path) -> dict[str, Any]:
     (``ballcal run --json`` and ``LOG.run.json``'s ``summary``.)"""
     import json as _json
 
-    from ballcal.detect.log import SUMMARY_METADATA
+    from ballcal.replay.centres import detect_summary
     from ballcal.schemas import open_log
 
     doc = _json.loads(calib_json.read_text(encoding="utf-8"))
     log = open_log(centres)
-    try:
-        det = _json.loads(log.metadata.get(SUMMARY_METADATA, {}).get("summary_json", "{}"))
-    except ValueError:
-        det = {}
-    det_sensors = det.get("sensors", {}) if isinstance(det, dict) else {}
+    det_sensors = detect_summary(log).get("sensors", {})
     by_name = {s["sensor"]: s for s in doc.get("sensors", [])}
     rig = log.require_rig()
     sensors = []
@@ -470,6 +466,31 @@ def _run_detect(
     progress.close()
 
 
+def calibrate_centres(centres: Path, rig: Any, options: RunOptions, emit: Log | None = None) -> Any:
+    """The calibration stage's computation: the centres log's tracks calibrated with the
+    run's options, its load warnings (``emit``-ted when given) and input warnings (a
+    truncated or damaged log) carried in the result. Raises ``ReplayError``."""
+    from ballcal.calibrate import CalibrationError
+    from ballcal.replay.calibio import calibrate_with_rig
+    from ballcal.replay.centres import centres_input_warnings, load_centres
+
+    load_warnings: list[str] = []
+    tracks = load_centres(centres, warn=load_warnings.append)
+    if emit is not None:
+        for line in load_warnings:
+            emit(f"warning: {line}")
+    try:
+        return calibrate_with_rig(
+            tracks,
+            rig,
+            rig.reference,
+            options.calibrate_params(),
+            input_warnings=[*centres_input_warnings(centres), *load_warnings],
+        )
+    except CalibrationError as exc:
+        raise ReplayError(f"{centres}: {exc}") from exc
+
+
 def _run_calibrate(
     log_path: Path,
     centres: Path,
@@ -480,26 +501,11 @@ def _run_calibrate(
     emit: Log,
     provenance: dict[str, str],
 ) -> None:
-    from ballcal.calibrate import CalibrationError
-    from ballcal.replay.calibio import calibrate_with_rig, write_calibration_files
-    from ballcal.replay.centres import centres_input_warnings, load_centres
+    from ballcal.replay.calibio import write_calibration_files
     from ballcal.schemas import open_log
 
     rig = open_log(centres).require_rig()
-    load_warnings: list[str] = []
-    tracks = load_centres(centres, warn=load_warnings.append)
-    for line in load_warnings:
-        emit(f"warning: {line}")
-    try:
-        calib = calibrate_with_rig(
-            tracks,
-            rig,
-            rig.reference,
-            options.calibrate_params(),
-            input_warnings=[*centres_input_warnings(centres), *load_warnings],
-        )
-    except CalibrationError as exc:
-        raise ReplayError(f"{centres}: {exc}") from exc
+    calib = calibrate_centres(centres, rig, options, emit)
     estimates = write_calibration_files(
         calib,
         rig,

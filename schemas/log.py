@@ -466,10 +466,8 @@ class LogReader:
         compression, bad lengths) is skipped and described in :attr:`damage`, never used
         and never a traceback."""
         from mcap._message_queue import make_message_queue
-        from mcap.data_stream import ReadDataStream
         from mcap.reader import _chunks_matching_topics, make_reader
-        from mcap.records import Chunk, ChunkIndex, Message
-        from mcap.stream_reader import breakup_chunk
+        from mcap.records import ChunkIndex, Message
 
         with open(self.path, "rb") as f:
             reader = make_reader(f, validate_crcs=True)
@@ -486,12 +484,8 @@ class LogReader:
                 if not isinstance(item, ChunkIndex):
                     yield self._log_message(*item[0])
                     continue
-                try:
-                    f.seek(item.chunk_start_offset + 1 + 8)
-                    chunk = Chunk.read(ReadDataStream(f))
-                    records = list(breakup_chunk(chunk, validate_crc=True))
-                except Exception as exc:  # zstd/lz4 errors, CRC mismatch, bad lengths
-                    self._note_damage(item, exc)
+                records = self._read_chunk(f, item)
+                if records is None:
                     continue
                 for index, rec in enumerate(records):
                     if not isinstance(rec, Message):
@@ -544,24 +538,30 @@ class LogReader:
         A log in recovery mode was checked while it was opened (see :attr:`recovery`)."""
         if self.recovery is not None:
             return []
-        from mcap.data_stream import ReadDataStream
         from mcap.reader import make_reader
-        from mcap.records import Chunk
-        from mcap.stream_reader import breakup_chunk
 
         found: list[str] = []
         with open(self.path, "rb") as f:
             summary = make_reader(f).get_summary()
             for chunk_index in [] if summary is None else summary.chunk_indexes:
-                try:
-                    f.seek(chunk_index.chunk_start_offset + 1 + 8)
-                    chunk = Chunk.read(ReadDataStream(f))
-                    for _ in breakup_chunk(chunk, validate_crc=True):
-                        pass
-                except Exception as exc:
-                    self._note_damage(chunk_index, exc)
+                if self._read_chunk(f, chunk_index) is None:
                     found.append(self.damage[-1])
         return found
+
+    def _read_chunk(self, f: Any, chunk_index: Any) -> list[Any] | None:
+        """The records of the chunk ``chunk_index`` points to, CRC checked; None (and the
+        damage noted) when it cannot be read: zstd/lz4 errors, CRC mismatch, bad lengths."""
+        from mcap.data_stream import ReadDataStream
+        from mcap.records import Chunk
+        from mcap.stream_reader import breakup_chunk
+
+        try:
+            f.seek(chunk_index.chunk_start_offset + 1 + 8)
+            chunk = Chunk.read(ReadDataStream(f))
+            return list(breakup_chunk(chunk, validate_crc=True))
+        except Exception as exc:
+            self._note_damage(chunk_index, exc)
+            return None
 
     def _note_damage(self, chunk_index: Any, exc: BaseException) -> None:
         start_s = chunk_index.message_start_time * 1e-9

@@ -190,23 +190,10 @@ def _write_rrd(rrd: Path, result: Any, options: Any = None) -> None:
 def _recompute_calibration(result: Any, rig: Any, options: Any) -> Any:
     import numpy as np
 
-    from ballcal.calibrate import CalibrationError
-    from ballcal.replay.calibio import calibrate_with_rig
-    from ballcal.replay.centres import centres_input_warnings, load_centres
     from ballcal.replay.errors import ReplayError
+    from ballcal.replay.pipeline import calibrate_centres
 
-    load_warnings: list[str] = []
-    tracks = load_centres(result.centres, warn=load_warnings.append)
-    try:
-        calib = calibrate_with_rig(
-            tracks,
-            rig,
-            rig.reference,
-            options.calibrate_params(),
-            input_warnings=[*centres_input_warnings(result.centres), *load_warnings],
-        )
-    except CalibrationError as exc:
-        raise ReplayError(f"{result.centres}: {exc}") from exc
+    calib = calibrate_centres(result.centres, rig, options)
     stored = json.loads(result.calib_json.read_text(encoding="utf-8"))
     for s in stored.get("sensors", []):
         mine = calib.sensors.get(s["sensor"])
