@@ -51,7 +51,6 @@ import itertools
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
-from enum import StrEnum
 
 import numpy as np
 import numpy.typing as npt
@@ -66,6 +65,7 @@ from ballcal.calibrate.combine import (
 from ballcal.calibrate.errors import CalibrationError
 from ballcal.calibrate.paths import enumerate_paths
 from ballcal.calibrate.transforms import from_xyz_rpy, invert, rpy_angles, rpy_matrix, to_xyz_rpy
+from ballcal.schemas._compat import StrEnum
 
 Array = npt.NDArray[np.float64]
 PathT = tuple[int, ...]

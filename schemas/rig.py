@@ -28,7 +28,6 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
-from enum import StrEnum
 from pathlib import Path
 from typing import Any
 
@@ -36,6 +35,7 @@ import numpy as np
 import numpy.typing as npt
 import yaml
 
+from ballcal.schemas._compat import StrEnum
 from ballcal.schemas.errors import SchemaError
 from ballcal.schemas.topics import (
     CALIBRATION,
