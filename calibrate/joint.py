@@ -61,13 +61,19 @@ TRACK_PRIOR_PER_M = 1e-3
 """Weight (1/m) of a weak prior tying consecutive ball knots: it only keeps a knot that no
 detection constrains (a clock update moved its detections off it) from making the
 normal equations singular; its pull on a constrained knot is ~1e-10 of a detection's."""
-MIN_SPREAD_M = 0.05
-"""A sensor whose ball positions spread less than this (largest principal std) is refused."""
+MIN_SPREAD_SIGMAS = 3.0
+"""A sensor whose ball positions spread (largest principal std) less than this many times
+its detections' own noise (the median of each covariance's largest σ) is refused: the
+motion is indistinguishable from noise, so there is nothing to estimate a pose from."""
 MIN_CONDITIONING = 1e-3
 """... or whose positions are this close to a line (σ2/σ1, as SPW's refusal)."""
-MAX_SIGMA_T_M = 0.02
-MAX_SIGMA_ROT_DEG = 0.5
-"""A result with a larger 1σ is reported as poorly determined."""
+MAX_ERROR_T_M = 0.02
+MAX_ERROR_ROT_DEG = 0.5
+RELIABLE_SIGMAS = 3.0
+"""A pose whose error may exceed 20 mm or 0.5° at ``RELIABLE_SIGMAS`` σ of the solve's
+covariance is ``unreliable``: kept in the result, marked so in every output, and warned
+about with the reason. (At 1σ the covariance of a short track is too optimistic to
+bound the error; at 3σ no pose over 135 short-track cases was off by more, unmarked.)"""
 MIN_NOISE_SCALE = 1e-3
 SOKAL_C = 5.0
 LAG_DIV = 4
@@ -192,6 +198,9 @@ class JointSensor:
     """The weakest pair on the sensor's chain to the reference through the maximum spanning
     tree of the co-visibility graph (the chain whose weakest pair is strongest): (sensor,
     sensor, ball samples they share). None for the reference."""
+    unreliable: str | None = None
+    """Why the pose is not to be trusted (3σ of its covariance exceeds 20 mm or 0.5°, see
+    ``RELIABLE_SIGMAS``), in words; None for a well-determined pose and the reference."""
 
 
 def weakest_links(
@@ -1022,11 +1031,12 @@ def _joint_solve(
             )
         pts = in_ref[usable & mine]
         sv = np.linalg.svd(pts - pts.mean(axis=0), compute_uv=False) / math.sqrt(pts.shape[0])
-        if sv[0] < MIN_SPREAD_M or sv[1] < MIN_CONDITIONING * sv[0]:
+        min_spread_m = MIN_SPREAD_SIGMAS * _median_noise_m(obs.whitener[usable & mine])
+        if sv[0] < min_spread_m or sv[1] < MIN_CONDITIONING * sv[0]:
             what = (
-                f"the ball hardly moved in its view (spread {1e3 * sv[0]:.0f} mm, need "
-                f"{1e3 * MIN_SPREAD_M:.0f})"
-                if sv[0] < MIN_SPREAD_M
+                f"the ball hardly moved in its view (spread {1e3 * sv[0]:.1f} mm, need "
+                f"{1e3 * min_spread_m:.1f}: {MIN_SPREAD_SIGMAS:g}x its detections' noise)"
+                if sv[0] < min_spread_m
                 else f"its ball positions lie on a line (σ2/σ1 = {sv[1] / sv[0]:.1e})"
             )
             raise CalibrationError(
@@ -1303,6 +1313,7 @@ def _joint_solve(
             if i in off_pos:
                 t_off_sig = cov_cols.scalar_sigma(off_pos[i]) * 1e9
         sensors[name] = JointSensor(
+            unreliable=_unreliable_reason(cov6, t_sig, links.get(name)) if i else None,
             sensor=name,
             ref_from_sensor=m6 if i else eye4,
             covariance=cov6,
@@ -1641,6 +1652,41 @@ def _marginal_covariance(jac: Any, lay: _Layout) -> _MarginalCov:
     return _MarginalCov(np.asarray(cols, dtype=np.float64), first)
 
 
+def _median_noise_m(whitener: Array) -> float:
+    """Median over detections of the largest σ (m) of each covariance, from the whiteners
+    (Σ⁻¹ = WᵀW, so the largest σ² is 1 / the smallest eigenvalue of WᵀW). (N, 3, 3)."""
+    if whitener.shape[0] == 0:
+        return 0.0
+    info = np.einsum("nki,nkj->nij", whitener, whitener)
+    smallest = np.linalg.eigvalsh(info)[:, 0]
+    return float(np.median(1.0 / np.sqrt(np.maximum(smallest, 1e-300))))
+
+
+def _unreliable_reason(
+    cov6: Array, t_sigma_mm: Sequence[float], link: tuple[str, str, int] | None
+) -> str | None:
+    """The words for a pose whose ``RELIABLE_SIGMAS`` σ exceeds ``MAX_ERROR_T_M`` or
+    ``MAX_ERROR_ROT_DEG``, or None. The rotation's σ is about its worst axis (roll/pitch/
+    yaw σ blow up near pitch ±90°, e.g. a LiDAR frame (z up) against a camera's optical
+    frame (y down))."""
+    rot_sig_deg = math.degrees(math.sqrt(max(float(np.linalg.eigvalsh(cov6[3:, 3:])[-1]), 0.0)))
+    k = RELIABLE_SIGMAS
+    if k * max(t_sigma_mm) <= 1e3 * MAX_ERROR_T_M and k * rot_sig_deg <= MAX_ERROR_ROT_DEG:
+        return None
+    where = (
+        f"; the weakest link of its chain to the reference is {link[0]}-{link[1]} with "
+        f"{link[2]} shared ball samples"
+        if link is not None
+        else ""
+    )
+    return (
+        f"pose poorly determined (1 sigma up to {max(t_sigma_mm):.1f} mm / "
+        f"{rot_sig_deg:.2f} deg; {k:g} sigma exceeds {1e3 * MAX_ERROR_T_M:.0f} mm / "
+        f"{MAX_ERROR_ROT_DEG:g} deg): too few shared detections or too little ball motion "
+        f"in its view{where}"
+    )
+
+
 def _diagnostic_warnings(
     sensors: Mapping[str, JointSensor],
     names: Sequence[str],
@@ -1685,23 +1731,8 @@ def _diagnostic_warnings(
                 f"(depth scale {s.depth_scale:.4f} ± {s.depth_scale_sigma:.4f}, estimated "
                 "and corrected)"
             )
-        # the rotation's 1σ about its worst axis (roll/pitch/yaw σ blow up near pitch ±90°,
-        # e.g. a LiDAR frame (z up) against a camera's optical frame (y down))
-        rot_sig_deg = math.degrees(
-            math.sqrt(max(float(np.linalg.eigvalsh(s.covariance[3:, 3:])[-1]), 0.0))
-        )
-        if max(s.t_sigma_mm) > 1e3 * MAX_SIGMA_T_M or rot_sig_deg > MAX_SIGMA_ROT_DEG:
-            link = (
-                f"; the weakest link of its chain to the reference is {s.weakest_link[0]}-"
-                f"{s.weakest_link[1]} with {s.weakest_link[2]} shared ball samples"
-                if s.weakest_link is not None
-                else ""
-            )
-            out.append(
-                f"{name}: pose poorly determined (1 sigma up to {max(s.t_sigma_mm):.1f} mm / "
-                f"{rot_sig_deg:.2f} deg): too few shared detections or too little "
-                f"ball motion in its view{link}"
-            )
+        if s.unreliable is not None:
+            out.append(f"{name}: {s.unreliable}")
         if s.noise_scale <= MIN_NOISE_SCALE * 1.0001:
             out.append(
                 f"{name}: residuals far below its detections' covariances (noise scale at the "

@@ -104,6 +104,8 @@ def sensor_document(s: SensorCalibration, joint: JointSensor | None = None) -> d
         "parent_frame": s.parent_frame,
         "child_frame": s.child_frame,
         "method": s.method,
+        "status": "unreliable" if s.unreliable else "calibrated",
+        "unreliable_reason": s.unreliable,
         **pose_fields(s.final),
         "points_used": s.points_used.get(s.method, 0),
         "residuals": residual_fields(s.residuals[s.method]) if s.method in s.residuals else None,

@@ -207,6 +207,10 @@ class SensorCalibration:
     scale_vs_reference: float | None = None
     """Size of this sensor's centre cloud relative to the reference's (Umeyama, after
     Chauvenet): 1.02 = centres 2 % farther out — a range bias in detection."""
+    unreliable: str | None = None
+    """Why the final pose is not to be trusted, in words (the joint solve found it poorly
+    determined, or could not determine it and the MPW-refine pose is kept unchecked);
+    None for a pose the joint solve determined within its limits, or another method."""
 
     @property
     def final(self) -> Array:
@@ -701,11 +705,13 @@ def _solve_dropping_failures(
     reference: str,
     names: list[str],
     warnings: list[str],
+    left_out: dict[str, str],
     **kwargs: Any,
 ) -> JointResult:
     """:func:`joint_solve` on ``names``; a sensor the solve names in its error (too few
-    usable detections, not connected, degenerate view) is left out and the rest solved
-    again, with a warning. Raises when the reference itself is the problem."""
+    usable detections, not connected, degenerate view) is left out (into ``left_out``,
+    with the reason) and the rest solved again, with a warning. Raises when the reference
+    itself is the problem."""
     todo = list(names)
     while True:
         try:
@@ -716,6 +722,7 @@ def _solve_dropping_failures(
                 raise
             for n in culprits:
                 warnings.append(f"{n}: left out of the joint solve ({exc})")
+                left_out[n] = f"left out of the joint solve ({exc}); MPW-refine pose kept"
                 todo.remove(n)
             kwargs["initial"] = {
                 k: v for k, v in (kwargs.get("initial") or {}).items() if k not in culprits
@@ -767,12 +774,14 @@ def _joint_stage(
     )
     # with clocks estimated, the pairs are checked afterwards, on those whose clocks the
     # joint solve left where the pairwise SPW had them
+    left_out: dict[str, str] = {}
     try:
         result = _solve_dropping_failures(
             tracks,
             reference,
             names,
             warnings,
+            left_out,
             detector_radius_m=detector_radius_m,
             depth_sensors=[n for n in depth_sensors if n in names],
             lidar_sensors=[n for n in lidar_sensors if n in names],
@@ -785,8 +794,23 @@ def _joint_stage(
             tolerance_ns=cal.tolerance_ns,
         )
     except CalibrationError as exc:
-        warnings.append(f"joint solve not used ({exc}); keeping MPW-refine")
+        # the sensors its error names (all, when it names the reference) keep a pose that
+        # nothing checked; a failure that names no sensor leaves the statuses alone
+        named = set(sensors) if reference in exc.sensors else set(exc.sensors) | set(left_out)
+        marked = [n for n in sensors if n in named]
+        warnings.append(
+            f"joint solve not used ({exc}); keeping MPW-refine"
+            + (f", unchecked: {', '.join(marked)} marked unreliable" if marked else "")
+        )
+        for name in named & set(sensors):
+            why = left_out.get(
+                name, f"the joint solve could not determine it ({exc}); MPW-refine pose kept"
+            )
+            sensors[name] = replace(sensors[name], unreliable=why)
         return None
+    for name, why in left_out.items():
+        if name in sensors:
+            sensors[name] = replace(sensors[name], unreliable=why)
     if opts.estimate_time_offsets:
         moved = {
             n
@@ -822,6 +846,7 @@ def _joint_stage(
             residuals=resid,
             errors=errors,
             time_offset_ns=js.time_offset_ns if estimate_offsets else sc.time_offset_ns,
+            unreliable=js.unreliable,
         )
     warnings.extend(result.warnings)
     return result

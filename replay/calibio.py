@@ -137,6 +137,23 @@ def _from_calibration_log(path: Path) -> tuple[str, dict[str, dict[str, Matrix]]
     raise ReplayError(f"{path}: no {topics.CALIBRATION} message in this log")
 
 
+def unreliable_sensors(path: Path) -> dict[str, str]:
+    """sensor -> reason, for the sensors a calibration YAML/JSON marks ``unreliable``
+    (none for an MCAP calibration log, whose message carries no status). Call after
+    :func:`load_calibration` has validated the file."""
+    import yaml
+
+    if path.suffix == ".mcap":
+        return {}
+    text = path.read_text(encoding="utf-8")
+    doc = json.loads(text) if path.suffix == ".json" else yaml.safe_load(text)
+    return {
+        str(s["sensor"]): str(s.get("unreliable_reason") or "unreliable")
+        for s in doc.get("sensors", [])
+        if isinstance(s, dict) and s.get("status") == "unreliable" and "sensor" in s
+    }
+
+
 def load_calibration(path: Path) -> tuple[str, dict[str, dict[str, Matrix]]]:
     """(reference sensor, method -> sensor -> ``ref_from_sensor``) of a calibration file.
 

@@ -8,6 +8,7 @@ faults, see :mod:`capture.faults`)."""
 from __future__ import annotations
 
 from collections.abc import Mapping
+from collections.abc import Set as AbstractSet
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -174,8 +175,14 @@ def evaluate_methods(
     return out
 
 
-def format_table(errors: Mapping[str, Mapping[str, PoseError]], methods: list[str]) -> str:
-    """A terminal table: one row per sensor, rotation (deg) and translation (mm) per method."""
+def format_table(
+    errors: Mapping[str, Mapping[str, PoseError]],
+    methods: list[str],
+    *,
+    unreliable: AbstractSet[str] = frozenset(),
+) -> str:
+    """A terminal table: one row per sensor, rotation (deg) and translation (mm) per method;
+    a sensor in ``unreliable`` (its final pose poorly determined) is marked UNRELIABLE."""
     width = 7
     top = f"{'':<10}" + "".join(f" | {m:^{width + 8}}" for m in methods)
     sub = f"{'sensor':<10}" + "".join(f" | {'rot deg':>{width}} {'t mm':>7}" for _ in methods)
@@ -192,5 +199,5 @@ def format_table(errors: Mapping[str, Mapping[str, PoseError]], methods: list[st
                 if e
                 else f" | {'-':>{width}} {'-':>7}"
             )
-        lines.append(row)
+        lines.append(row + ("  UNRELIABLE" if sensor in unreliable else ""))
     return "\n".join(lines)

@@ -533,3 +533,70 @@ def test_far_cameras_through_a_few_shared_points_are_not_silently_wrong(seed: in
         d2 = float(err @ np.linalg.solve(s.covariance, err))
         warned = any(w.startswith(f"{name}:") for w in res.warnings)
         assert d2 < chi2.ppf(0.999, 6) or warned, (name, d2, res.warnings)
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_spread_threshold_follows_the_detections_noise(seed: int) -> None:
+    """The same small motion (about 1 cm of spread) carries a pose when the detections are
+    precise (0.1 mm) and is refused when its spread is within 3x their noise (1 cm): the
+    refusal is derived from the covariances, not a fixed length."""
+    amp = (0.012, 0.008, 0.006)
+    precise, _, _ = simulate_rig_tracks(
+        POSES,
+        depth_sensors=DEPTH,
+        bearing_sigma_rad=3e-6,
+        range_sigma_rel=3e-5,
+        depth_sigma_m=1e-4,
+        amplitude_m=amp,
+        seed=seed,
+    )
+    res = joint_solve(precise, "rgb", detector_radius_m=R0, depth_sensors=DEPTH)
+    for name, s in res.sensors.items():
+        _rot, terr = _err(s.ref_from_sensor, POSES[name])
+        # precise but tiny: a pose comes out, its error within its own 4 sigma
+        assert terr < 4.0 * max(s.t_sigma_mm) + 0.5, (name, terr, s.t_sigma_mm)
+    noisy, _, _ = simulate_rig_tracks(
+        POSES,
+        depth_sensors=DEPTH,
+        range_sigma_rel=0.01,
+        depth_sigma_m=0.01,
+        amplitude_m=amp,
+        seed=seed,
+    )
+    with pytest.raises(CalibrationError, match=r"hardly moved in its view .*x its detections"):
+        joint_solve(noisy, "rgb", detector_radius_m=R0, depth_sensors=DEPTH)
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2, 3, 4])
+@pytest.mark.parametrize("n_points", [40, 100])
+@pytest.mark.parametrize("amplitude_m", [(0.15, 0.08, 0.05), (1.0, 0.6, 1.0)])
+def test_poorly_determined_pose_is_marked_unreliable_never_silently_wrong(
+    seed: int, n_points: int, amplitude_m: tuple[float, float, float]
+) -> None:
+    """Short tracks (1.3-3.3 s), small or large motion: every pose off by more than the
+    reliability limits (20 mm / 0.5 deg) is marked ``unreliable`` (in the result, the
+    calibration document's ``status`` and a warning naming the sensor); a pose marked
+    ``calibrated`` is within those limits."""
+    tracks, _, _ = simulate_rig_tracks(
+        POSES, depth_sensors=DEPTH, n_points=n_points, amplitude_m=amplitude_m, seed=seed
+    )
+    calib = calibrate_rig(
+        tracks, "rgb", method="joint", association="interpolate", depth_sensors=DEPTH
+    )
+    doc = calibration_document(calib)
+    status = {s["sensor"]: s["status"] for s in doc["sensors"]}
+    assert set(status) == set(POSES) - {"rgb"}
+    assert calib.sensors.keys() == status.keys()
+    for name, s in calib.sensors.items():
+        rot, terr = _err(s.final, POSES[name])
+        if rot > 0.5 or terr > 20.0:
+            assert s.unreliable is not None, (name, rot, terr)
+        if s.unreliable is not None:
+            assert status[name] == "unreliable"
+            assert any(
+                w.startswith(f"{name}: ") or (name in w and "marked unreliable" in w)
+                for w in doc["warnings"]
+            ), doc["warnings"]
+        else:
+            assert status[name] == "calibrated"
+            assert rot <= 0.5 and terr <= 20.0, (name, rot, terr)

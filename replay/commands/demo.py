@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import json
 import sys
 import tempfile
 import time
@@ -43,6 +44,7 @@ def _demo(args: argparse.Namespace) -> int:
         )
         for stage in result.stages:
             timings[f"{stage.name}_s"] = stage.seconds
+        calib_doc = json.loads(result.calib_json.read_text())
         truth = ground_truth_poses(log_path)
         errors = evaluate_methods(result.estimates, truth, rig.reference)
         rrd = Path(args.rrd)
@@ -54,6 +56,12 @@ def _demo(args: argparse.Namespace) -> int:
         timings["rrd_s"] = time.monotonic() - t0
     timings["total_s"] = time.monotonic() - t_start
     methods = [m for m in METHOD_ORDER if m in result.estimates]
+    unreliable = {
+        s["sensor"]: s.get("unreliable_reason") or "unreliable"
+        for s in calib_doc.get("sensors", [])
+        if s.get("status") == "unreliable"
+    }
+    calib_warnings = [str(w) for w in calib_doc.get("warnings", [])]
     if args.json is not None:
         doc = {
             "rig": rig.name,
@@ -61,6 +69,9 @@ def _demo(args: argparse.Namespace) -> int:
             "frames": args.frames,
             "seed": args.seed,
             "sensors": errors_json(errors),
+            "final_method": result.final_method,
+            "unreliable": unreliable,
+            "warnings": calib_warnings,
             "rrd": None if args.no_rrd else str(rrd),
             "timings": timings,
         }
@@ -75,7 +86,11 @@ def _demo(args: argparse.Namespace) -> int:
         "calibration error against simulator ground truth "
         "(rotation: geodesic angle; translation: Euclidean distance)"
     )
-    print(format_table(errors, methods))
+    print(format_table(errors, methods, unreliable=set(unreliable)))
+    if calib_warnings:
+        print(f"\ncalibration warnings ({result.final_method}):")
+        for w in calib_warnings:
+            print(f"  {w}")
     if not args.no_rrd:
         print(f"\nRerun recording: {rrd}  (view with: .venv/bin/rerun {rrd})")
     print(f"done in {timings['total_s']:.1f} s")

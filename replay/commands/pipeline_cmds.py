@@ -154,6 +154,7 @@ def calibration_summary(doc: dict[str, Any], *, quiet: bool = False) -> list[str
             + "".join(f"{v:9.4f}" for v in s["t_m"])
             + "".join(f"{v:9.3f}" for v in s["rpy_deg"])
             + f"{sig_t:11.2f}{sig_r:10.4f}{s.get('points_used', 0):8d}{rms:8.2f}"
+            + ("  UNRELIABLE" if s.get("status") == "unreliable" else "")
         )
     for name in doc.get("uncalibrated", []):
         lines.append(f"{name:<12}not calibrated")
@@ -208,11 +209,12 @@ def _recompute_calibration(result: Any, rig: Any, options: Any) -> Any:
 
 
 def _evaluate(args: argparse.Namespace) -> int:
-    from ballcal.replay.calibio import load_calibration
+    from ballcal.replay.calibio import load_calibration, unreliable_sensors
     from ballcal.replay.errors import ReplayError
     from ballcal.replay.evaluate import evaluate_methods, format_table, ground_truth_of, relative_to
 
     reference, estimates = load_calibration(Path(args.calib))
+    unreliable = unreliable_sensors(Path(args.calib))
     gt = ground_truth_of(Path(args.log))
     truth = gt.poses
     if reference not in truth:
@@ -232,7 +234,11 @@ def _evaluate(args: argparse.Namespace) -> int:
         m for m in estimates if m not in METHOD_ORDER
     ]
     if args.json is not None:
-        doc: dict[str, Any] = {"sensors": errors_json(errors), "reference": reference}
+        doc: dict[str, Any] = {
+            "sensors": errors_json(errors),
+            "reference": reference,
+            "unreliable": unreliable,
+        }
         if gt.faulty:  # fault-free logs keep the output they always had
             doc["ground_truth"] = gt.to_json()
         write_json(args.json, doc)
@@ -241,7 +247,9 @@ def _evaluate(args: argparse.Namespace) -> int:
             f"calibration {args.calib} (reference {reference}) against the ground truth of "
             f"{args.log}"
         )
-        print(format_table(errors, methods))
+        print(format_table(errors, methods, unreliable=set(unreliable)))
+        for name, why in unreliable.items():
+            print(f"  {name}: {why}")
         if gt.faulty:
             print(gt.describe())
     return EXIT_OK
