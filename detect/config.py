@@ -36,7 +36,7 @@ def _field_types() -> dict[str, str]:
     out: dict[str, str] = {}
     for f in dataclasses.fields(DetectConfig):
         t = hints[f.name]
-        out[f.name] = t.__name__ if isinstance(t, type) else str(t)
+        out[f.name] = t.__name__ if isinstance(t, type) and typing.get_origin(t) is None else str(t)
     return out
 
 
