@@ -22,8 +22,6 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
 from ballcal.detect.config import config_overrides
 from ballcal.detect.errors import DetectError
 from ballcal.detect.frame import (
@@ -332,7 +330,6 @@ def detect_log(
     model_path: str | Path | None = None,
     workers: int = 1,
     progress: ProgressFn | None = None,
-    rerun_stream: Any = None,
     sensors: Iterable[str] | None = None,
     providers: Any = None,
     radius_m: float | None = None,
@@ -344,8 +341,8 @@ def detect_log(
     ``out_path``: default ``LOG.centres.mcap`` next to the input. ``detector``: ``auto``
     (the model — ``model_path`` or the shipped one — when present, Hough otherwise or on
     low confidence), ``onnx`` or ``hough``. ``workers``: processes (1 = in this process).
-    ``progress(done, total)``: called after each written batch. ``rerun_stream``: a
-    ``rerun.RecordingStream``; each frame's image, circle and 3D centre are logged to it.
+    ``progress(done, total)``: called after each written batch (the Rerun review of a
+    centres log is ``replay.review``'s, from the written log).
     ``sensors``: only these sensors (default: every sensor of the rig; LiDAR sweeps and
     scans are detected in this process, after the cameras, by
     :func:`detect.lidar.detect_lidar_sweeps` and
@@ -439,7 +436,6 @@ def detect_log(
         executor = ProcessPoolExecutor(
             max_workers=workers, mp_context=ctx, initializer=_init_worker, initargs=init_args
         )
-    rr_log = _RerunLogger(rerun_stream, rig, cams) if rerun_stream is not None else None
     inflight: deque[tuple[str, list[Item], Future[Any]]] = deque()
     pending: dict[str, list[Item]] = {s.name: [] for s in cams}
     counters: dict[str, int] = {s.name: 0 for s in cams}
@@ -464,7 +460,7 @@ def detect_log(
             name, items, fut = inflight.popleft()
             sensor = rig.sensor(name)
             results = fut.result()
-            for (frame_index, stamp_ns, obs), item in zip(results, items, strict=True):
+            for (frame_index, stamp_ns, obs), _item in zip(results, items, strict=True):
                 msg = obs.to_proto(
                     frame_index=frame_index, source_stamp_ns=stamp_ns, frame_id=sensor.frame_id
                 )
@@ -473,8 +469,6 @@ def detect_log(
                     annotations_topic(name), annotation_message(sensor, obs, stamp_ns), stamp_ns
                 )
                 summary.sensors[name].add(obs)
-                if rr_log is not None:
-                    rr_log.log(sensor, item, obs)
             done += len(results)
             if progress is not None:
                 progress(done, total)
@@ -542,56 +536,3 @@ def cpu_count() -> int:
         return len(os.sched_getaffinity(0))
     except AttributeError:  # pragma: no cover - non-Linux
         return os.cpu_count() or 1
-
-
-class _RerunLogger:
-    """Logs each frame's image, circle and 3D centre to a Rerun recording."""
-
-    def __init__(self, rec: Any, rig: Rig, cams: list[SensorSpec]) -> None:
-        import rerun as rr
-
-        self.rec = rec
-        self.rr = rr
-        self.radius_m = rig.ball.radius_m
-        for s in cams:
-            rec.log(
-                f"{s.name}/image",
-                rr.Pinhole(image_from_camera=s.camera_matrix, resolution=[s.width_px, s.height_px]),
-                static=True,
-            )
-
-    def log(self, sensor: SensorSpec, item: Item, obs: Observation) -> None:
-        rr = self.rr
-        frame_index, stamp_ns, schema_name, data = item
-        self.rec.set_time("message_log_time", timestamp=np.datetime64(int(stamp_ns), "ns"))
-        self.rec.set_time(f"{sensor.name}_frame", sequence=int(frame_index))
-        base = f"{sensor.name}/image"
-        try:
-            if schema_name == "foxglove.CompressedImage":
-                from foxglove_schemas_protobuf.CompressedImage_pb2 import CompressedImage
-
-                cm = CompressedImage()
-                cm.ParseFromString(data)
-                media = "image/png" if cm.format == "png" else "image/jpeg"
-                self.rec.log(base, rr.EncodedImage(contents=cm.data, media_type=media))
-            else:
-                img = _decode_item(schema_name, data)
-                if img.dtype == np.uint16:
-                    self.rec.log(base, rr.DepthImage(img, meter=1000.0))
-                else:
-                    self.rec.log(base, rr.Image(img))
-        except (SchemaError, ValueError):
-            pass
-        if obs.detected and obs.circle is not None and obs.centre_m is not None:
-            c = obs.circle
-            self.rec.log(
-                f"{base}/ball",
-                rr.Ellipses2D(centers=[[c.cx, c.cy]], half_sizes=[[c.r, c.r]], colors=[0, 255, 0]),
-            )
-            self.rec.log(
-                f"{sensor.name}/ball_centre",
-                rr.Points3D([obs.centre_m], radii=[self.radius_m], colors=[255, 140, 0]),
-            )
-        else:
-            self.rec.log(f"{base}/ball", rr.Clear(recursive=False))
-            self.rec.log(f"{sensor.name}/ball_centre", rr.Clear(recursive=False))

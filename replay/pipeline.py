@@ -198,12 +198,12 @@ def run_pipeline(
     options: RunOptions,
     *,
     say: Log | None = None,
-    rerun_stream: Any = None,
 ) -> RunResult:
     """Run detect → calibrate over a recorded log, reusing unchanged stages.
 
-    ``say`` receives one line per decision (which stages ran or were reused).
-    ``rerun_stream``: optional ``rerun.RecordingStream`` for stage logging.
+    ``say`` receives one line per decision (which stages ran or were reused). The
+    review recording is written from the stage outputs afterwards
+    (``ballcal run --rrd``: ``replay.review.write_review``).
     """
     from ballcal.schemas import open_log
 
@@ -242,9 +242,7 @@ def run_pipeline(
         emit(f"waiting for another run on {log_path} to finish (lock {lock})")
 
     with exclusive_lock(lock_path(report_path.with_suffix("")), on_wait=waiting):
-        return _run_locked(
-            log_path, options, centres, calib_yaml, calib_json, report_path, emit, rerun_stream
-        )
+        return _run_locked(log_path, options, centres, calib_yaml, calib_json, report_path, emit)
 
 
 def _provenance(stage: str, key: str, input_digest: str) -> dict[str, str]:
@@ -286,7 +284,6 @@ def _run_locked(
     calib_json: Path,
     report_path: Path,
     emit: Log,
-    rerun_stream: Any,
 ) -> RunResult:
     report = RunReport.load(report_path)
     report.source_log = str(log_path)
@@ -315,7 +312,7 @@ def _run_locked(
         if "detect" not in force and "detect" in report.stages:
             emit(f"detect     stale   {stale}; re-running")
         t0 = time.monotonic()
-        _run_detect(log_path, centres, options, rerun_stream, d_prov)
+        _run_detect(log_path, centres, options, d_prov)
         dt = time.monotonic() - t0
         report.invalidate_after("detect", STAGES)
         report.record(
@@ -444,7 +441,6 @@ def _run_detect(
     log_path: Path,
     centres: Path,
     options: RunOptions,
-    rerun_stream: Any,
     provenance: dict[str, str],
 ) -> None:
     from ballcal.detect import detect_log
@@ -458,7 +454,6 @@ def _run_detect(
         model_path=options.model_path,
         workers=options.workers,
         progress=progress,
-        rerun_stream=rerun_stream,
         radius_m=options.radius_m,
         provenance=provenance,
         config=options.detect_config,

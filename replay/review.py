@@ -35,6 +35,12 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 from numpy.typing import NDArray
 
+from ballcal.replay.blueprint import (
+    has_calibration,
+    review_blueprint,
+    review_contents,
+    review_is_empty,
+)
 from ballcal.replay.errors import ReplayError
 from ballcal.schemas.errors import SchemaError
 from ballcal.schemas.rig import Modality, Rig, SensorSpec
@@ -52,6 +58,9 @@ ROOT_FRAME = "tf#/"
 
 GROUND_TRUTH_SUFFIX = "_ground_truth"
 REMOVED_KINDS = ("chauvenet", "mpw-refine")
+
+LIDAR_POINT_RADIUS = -1.5
+"""LiDAR returns are drawn 1.5 UI points wide (a negative radius is in UI points)."""
 
 GROUND_TRUTH_RGB = (255, 0, 255)
 NO_DETECTION_RGB = (255, 40, 40)
@@ -206,7 +215,7 @@ def _log_pinhole(
 
 
 def _log_pinholes_from_rig(rec: rr.RecordingStream, rig: Rig) -> None:
-    for s in rig.sensors:
+    for s in _cameras(rig):
         _log_pinhole(
             rec, s.topics.camera_info, s.frame_id, s.camera_matrix, s.width_px, s.height_px
         )
@@ -264,6 +273,62 @@ def _log_pose(
     )
 
 
+_LIDAR_BALL = ("sphere", "sphere_below")
+"""Children of a LiDAR's ball entity: the fitted sphere (a 2D LiDAR's hypothesis above
+its scan plane) and a 2D LiDAR's hypothesis below it."""
+
+
+def _dim(colour: tuple[int, int, int]) -> tuple[int, int, int]:
+    """The colour halfway to white (a 2D LiDAR's second hemisphere hypothesis)."""
+    return (
+        (colour[0] + 255) // 2,
+        (colour[1] + 255) // 2,
+        (colour[2] + 255) // 2,
+    )
+
+
+def _log_spheres(
+    rec: rr.RecordingStream,
+    base: str,
+    sensor: SensorSpec,
+    obs: Any,
+    detector: str,
+    colour: tuple[int, int, int],
+    radius_m: float,
+) -> None:
+    """A LiDAR detection's fitted ball (wire sphere of the known radius) in the sensor's
+    frame: ``<ball>/sphere`` and, for a 2D LiDAR, ``<ball>/sphere_below`` (the hypothesis
+    mirrored below the scan plane; ``sphere`` is the one above it)."""
+    import rerun as rr
+
+    centre = np.asarray(obs.centre_m, dtype=np.float64)
+    alt = np.asarray(obs.alt_centre_m, dtype=np.float64)
+    label = f"{detector} {obs.confidence:.2f}" + (
+        f", fit rms {1e3 * obs.fit_residual:.1f} mm" if obs.fit_residual else ""
+    )
+    two = alt.shape == (3,)
+    frame = rr.CoordinateFrame(sensor.frame_id)
+    for child, c, rgb, text in (
+        (_LIDAR_BALL[0], centre, colour, label + (" (above the scan plane)" if two else "")),
+        (_LIDAR_BALL[1], alt, _dim(colour), label + " (below the scan plane)"),
+    ):
+        if c.shape != (3,) or not np.all(np.isfinite(c)):
+            continue
+        rec.log(
+            f"{base}/{child}",
+            rr.Ellipsoids3D(
+                centers=[c],
+                half_sizes=[[radius_m, radius_m, radius_m]],
+                colors=[rgb],
+                labels=[text],
+                line_radii=-1.0,
+                fill_mode="MajorWireframe",
+            ),
+            rr.AnyValues(detector=detector, confidence=float(obs.confidence), radius_m=radius_m),
+            frame,
+        )
+
+
 def _enum_name(enum: Any, value: int, prefix: str) -> str:
     """``HOUGH`` for ``DETECTOR_HOUGH``; the number for a value this build does not know."""
     try:
@@ -274,6 +339,27 @@ def _enum_name(enum: Any, value: int, prefix: str) -> str:
 
 def _sensor_of_topic(rig: Rig) -> dict[str, SensorSpec]:
     return {s.topics.ball: s for s in rig.sensors}
+
+
+def _cameras(rig: Rig) -> list[SensorSpec]:
+    return [s for s in rig.sensors if s.modality.is_camera]
+
+
+def _lidar_points_m(sensor: SensorSpec, message: Any) -> NDArray[np.float32]:
+    """(N, 3) float32 returns of a sweep (``foxglove.PointCloud``) or a scan
+    (``foxglove.LaserScan``, in its x-y plane) in the sensor frame, metres; no-return
+    samples (NaN, or a non-positive range) dropped. Raises ``SchemaError`` if malformed."""
+    from ballcal.schemas.messages import decode_laser_scan, decode_point_cloud
+
+    if sensor.modality is Modality.LIDAR3D:
+        xyz = decode_point_cloud(message).xyz_m
+    else:
+        angles, ranges = decode_laser_scan(message)
+        ok = np.isfinite(ranges) & (ranges > 0)
+        a, r = angles[ok], ranges[ok]
+        xyz = np.stack([r * np.cos(a), r * np.sin(a), np.zeros_like(r)], axis=1)
+    xyz = xyz[np.all(np.isfinite(xyz), axis=1)]
+    return np.ascontiguousarray(xyz, dtype=np.float32)
 
 
 # --------------------------------------------------------------------------- public API
@@ -307,13 +393,16 @@ def log_capture(
     max_frames: int | None = None,
     stride: int = 1,
 ) -> None:
-    """Log a capture log's images (on their topic paths) and pinholes.
+    """Log a capture log's images, LiDAR sweeps and scans (on their topic paths) and
+    the cameras' pinholes.
 
-    Each sensor's frame ``i`` (its ``i``-th image, ``frame`` timeline) is logged
-    if ``i % stride == 0`` and ``i < max_frames``. JPEG/PNG frames are passed
-    through undecoded; ``16UC1``/``32FC1`` become depth images. The pinhole is
-    taken from the sensor's first ``camera_info`` (the rig's intrinsics when the
-    log has none). ``/ground_truth/ball`` is logged as points in the reference
+    Each sensor's frame ``i`` (its ``i``-th image, sweep or scan, ``frame``
+    timeline) is logged if ``i % stride == 0`` and ``i < max_frames``. JPEG/PNG
+    frames are passed through undecoded; ``16UC1``/``32FC1`` become depth images.
+    A 3D LiDAR's ``foxglove.PointCloud`` and a 2D LiDAR's ``foxglove.LaserScan``
+    (in its x-y plane) become ``Points3D`` in the sensor's frame ``F``. The pinhole
+    is taken from the camera's first ``camera_info`` (the rig's intrinsics when
+    the log has none). ``/ground_truth/ball`` is logged as points in the reference
     frame. A log without any of these logs nothing.
     """
     import rerun as rr
@@ -328,12 +417,12 @@ def log_capture(
     log = open_log(capture_log)
     present = log.topics()
     by_image = {s.topics.image: s for s in rig.sensors if s.topics.image in present}
-    by_info = {s.topics.camera_info: s for s in rig.sensors if s.topics.camera_info in present}
+    by_info = {s.topics.camera_info: s for s in _cameras(rig) if s.topics.camera_info in present}
     want_gt = topics.GROUND_TRUTH_BALL in present
     if not by_image and not by_info and not want_gt:
         return
     _log_root(rec, rig)
-    for s in rig.sensors:
+    for s in _cameras(rig):
         if s.topics.camera_info not in by_info:
             _log_pinhole(
                 rec, s.topics.camera_info, s.frame_id, s.camera_matrix, s.width_px, s.height_px
@@ -394,6 +483,18 @@ def log_capture(
         if i % stride:
             continue
         _set_time(rec, m.log_time_ns, i)
+        if s.modality.is_lidar:
+            try:
+                xyz = _lidar_points_m(s, m.message)
+            except SchemaError as exc:
+                rec.log("/capture/log", rr.TextLog(f"{s.name} frame {i}: {exc}", level="WARN"))
+                continue
+            rec.log(
+                m.topic,
+                rr.Points3D(xyz, colors=[_sensor_rgb(rig, s.name)], radii=LIDAR_POINT_RADIUS),
+                rr.CoordinateFrame(m.message.frame_id or s.frame_id),
+            )
+            continue
         plane = rr.CoordinateFrame(image_plane_frame(m.message.frame_id or s.frame_id))
         name = m.message.DESCRIPTOR.full_name
         if name == "foxglove.CompressedImage":
@@ -442,12 +543,17 @@ def log_centres(
     """Log a centres log's detections (those with ``frame_index < max_frames``).
 
     Per observation (``frame`` = its ``frame_index``, ``message_log_time`` = its
-    ``source_stamp_ns``, so it lines up with the image): the circle and centre
-    in the image plane (``<ball topic>/circle``, ``/centre_px``, labelled with
-    detector and confidence), or a red "no detection" box with the reject
-    reason (``<ball topic>/no_detection``); the 3D centre
-    (``/centres_3d/<sensor>/current``) and, static, every detected centre
-    (``/centres_3d/<sensor>/track``). With ``ref_from_sensor`` for a sensor its
+    ``source_stamp_ns``, so it lines up with the image): for a camera, the circle
+    and centre in the image plane (``<ball topic>/circle``, ``/centre_px``,
+    labelled with detector and confidence), or a red "no detection" box with the
+    reject reason (``<ball topic>/no_detection``); for a LiDAR, the fitted ball as
+    a wire sphere of the ball's radius in the sensor frame (``<ball topic>/sphere``;
+    a 2D LiDAR's second hemisphere hypothesis, below its scan plane, as
+    ``<ball topic>/sphere_below``), or a red point at the sensor's origin labelled
+    with the reject reason (``<ball topic>/no_detection``); the 3D centre
+    (``/centres_3d/<sensor>/current``, both hypotheses for a 2D LiDAR) and, static,
+    every detected centre (``/centres_3d/<sensor>/track``; a 2D LiDAR's other
+    hypotheses in ``/centres_3d/<sensor>/track_below``). With ``ref_from_sensor`` for a sensor its
     centres are transformed into the reference frame (misalignment between
     sensors is then visible); otherwise they stay in the sensor frame. The
     confidence series (``/confidence/<sensor>``) is sent in bulk. ``removed``
@@ -474,6 +580,7 @@ def log_centres(
     confidence: dict[str, tuple[list[int], list[int], list[float]]] = {}
     rejected: dict[str, tuple[list[int], list[int]]] = {}
     track: dict[str, tuple[list[int], list[NDArray[np.float64]]]] = {}
+    track_below: dict[str, tuple[list[int], list[NDArray[np.float64]]]] = {}
     shown: dict[str, bool | None] = {}  # last state logged per sensor: detected?
     reasons = ballcal_pb2.RejectReason
     detectors = ballcal_pb2.Detector
@@ -493,65 +600,92 @@ def log_centres(
         base = m.topic
         centre = np.asarray(obs.centre_m, dtype=np.float64)
         prev = shown.get(s.name)
+        lidar = s.modality.is_lidar
         if obs.detected:
             detector = _enum_name(detectors, obs.detector, "DETECTOR_")
             label = f"{detector} {obs.confidence:.2f}"
             colour = _sensor_rgb(rig, s.name)
-            rec.log(
-                f"{base}/circle",
-                rr.Ellipses2D(
-                    centers=[[obs.centre_x_px, obs.centre_y_px]],
-                    half_sizes=[[obs.radius_px, obs.radius_px]],
-                    colors=[colour],
-                    labels=[label],
-                    line_radii=1.5,
-                ),
-                rr.AnyValues(detector=detector, confidence=float(obs.confidence)),
-                plane,
-            )
-            rec.log(
-                f"{base}/centre_px",
-                rr.Points2D([[obs.centre_x_px, obs.centre_y_px]], colors=[colour], radii=3.0),
-                plane,
-            )
+            if lidar:
+                _log_spheres(rec, base, s, obs, detector, colour, rig.ball.radius_m)
+            else:
+                rec.log(
+                    f"{base}/circle",
+                    rr.Ellipses2D(
+                        centers=[[obs.centre_x_px, obs.centre_y_px]],
+                        half_sizes=[[obs.radius_px, obs.radius_px]],
+                        colors=[colour],
+                        labels=[label],
+                        line_radii=1.5,
+                    ),
+                    rr.AnyValues(detector=detector, confidence=float(obs.confidence)),
+                    plane,
+                )
+                rec.log(
+                    f"{base}/centre_px",
+                    rr.Points2D([[obs.centre_x_px, obs.centre_y_px]], colors=[colour], radii=3.0),
+                    plane,
+                )
             if prev is False:
                 rec.log(f"{base}/no_detection", rr.Clear(recursive=False))
             if centre.shape == (3,) and np.all(np.isfinite(centre)):
                 pose = poses.get(s.name)
-                point = centre if pose is None else _transform_points(pose, centre[None, :])[0]
+                alt = np.asarray(obs.alt_centre_m, dtype=np.float64)
+                both = np.stack([centre, alt]) if lidar and alt.shape == (3,) else centre[None]
+                pts = both if pose is None else _transform_points(pose, both)
                 rec.log(
                     f"/centres_3d/{s.name}/current",
                     rr.Points3D(
-                        [point], colors=[colour], radii=0.02, labels=[s.name], show_labels=False
+                        pts,
+                        colors=[colour, _dim(colour)][: len(pts)],
+                        radii=0.02,
+                        labels=[s.name, f"{s.name} (below the scan plane)"][: len(pts)],
+                        show_labels=False,
                     ),
                     rr.CoordinateFrame(ref_frame if pose is not None else s.frame_id),
                 )
                 tr = track.setdefault(s.name, ([], []))
                 tr[0].append(stamp_ns)
-                tr[1].append(point)
+                tr[1].append(pts[0])
+                if len(pts) == 2:
+                    below = track_below.setdefault(s.name, ([], []))
+                    below[0].append(stamp_ns)
+                    below[1].append(pts[1])
             shown[s.name] = True
         else:
             reason = _enum_name(reasons, obs.reject_reason, "REJECT_")
             text = f"no detection: {reason}" + (
                 f" ({obs.reject_detail})" if obs.reject_detail else ""
             )
-            rec.log(
-                f"{base}/no_detection",
-                rr.Boxes2D(
-                    mins=[[0.0, 0.0]],
-                    sizes=[[s.width_px, s.height_px]],
-                    colors=[NO_DETECTION_RGB],
-                    labels=[text],
-                    radii=3.0,
-                ),
-                plane,
-            )
+            if lidar:  # the reason, written at the sensor's origin
+                rec.log(
+                    f"{base}/no_detection",
+                    rr.Points3D(
+                        [[0.0, 0.0, 0.0]],
+                        colors=[NO_DETECTION_RGB],
+                        radii=-4.0,
+                        labels=[f"{s.name}: {text}"],
+                        show_labels=True,
+                    ),
+                    rr.CoordinateFrame(s.frame_id),
+                )
+            else:
+                rec.log(
+                    f"{base}/no_detection",
+                    rr.Boxes2D(
+                        mins=[[0.0, 0.0]],
+                        sizes=[[s.width_px, s.height_px]],
+                        colors=[NO_DETECTION_RGB],
+                        labels=[text],
+                        radii=3.0,
+                    ),
+                    plane,
+                )
             rej = rejected.setdefault(s.name, ([], []))
             rej[0].append(frame)
             rej[1].append(stamp_ns)
             if prev is True:
-                rec.log(f"{base}/circle", rr.Clear(recursive=False))
-                rec.log(f"{base}/centre_px", rr.Clear(recursive=False))
+                for child in _LIDAR_BALL if lidar else ("circle", "centre_px"):
+                    rec.log(f"{base}/{child}", rr.Clear(recursive=False))
                 rec.log(f"/centres_3d/{s.name}/current", rr.Clear(recursive=False))
             shown[s.name] = False
     rec.reset_time()
@@ -587,6 +721,14 @@ def log_centres(
             rr.Points3D(np.asarray(points), colors=[_sensor_rgb(rig, name)], radii=0.008),
             rr.AnyValues(source_stamp_ns=np.asarray(stamps, dtype=np.int64)),
             rr.CoordinateFrame(ref_frame if in_ref else rig.sensor(name).frame_id),
+            static=True,
+        )
+    for name, (stamps, points) in track_below.items():
+        rec.log(
+            f"/centres_3d/{name}/track_below",
+            rr.Points3D(np.asarray(points), colors=[_dim(_sensor_rgb(rig, name))], radii=0.008),
+            rr.AnyValues(source_stamp_ns=np.asarray(stamps, dtype=np.int64)),
+            rr.CoordinateFrame(ref_frame if name in poses else rig.sensor(name).frame_id),
             static=True,
         )
     for name, kinds in (removed or {}).items():
@@ -676,8 +818,9 @@ def log_review(
     (``/calibration/<sensor>``, axes + frustum), every other method's pose
     (``/calibration/<method>/<sensor>``, frame ``<frame_id>_<method>``), the
     ground-truth pose in magenta (``/ground_truth/poses/<sensor>``, frame
-    ``<frame_id>_ground_truth``, with its own frustum), a markdown summary
-    (``/review/summary``). Series (bulk, ``message_log_time`` = point stamp):
+    ``<frame_id>_ground_truth``, with its own frustum for a camera), a markdown
+    summary (``/review/summary``) when ``review`` holds a calibration (a method other
+    than the rig's ``nominal`` poses). Series (bulk, ``message_log_time`` = point stamp):
     e_i per sensor, method and stage (``/review/errors/<sensor>/<method>/<stage>``)
     and the removed points marked on them
     (``/review/errors/<sensor>/removed/<kind>``). Text log: one row per
@@ -702,14 +845,7 @@ def log_review(
             f"review: final method {review.final_method!r} is not among the calibrated "
             f"methods ({', '.join(review.calibrated)})"
         )
-    empty = (
-        not review.calibrated
-        and not review.ground_truth
-        and not review.point_errors
-        and not review.decisions
-        and not any(len(v) for kinds in review.removed.values() for v in kinds.values())
-    )
-    if empty:
+    if review_is_empty(review):
         return
     ref = rig.sensor(rig.reference)
     ref_frame = ref.frame_id
@@ -752,6 +888,8 @@ def log_review(
         entity = f"/ground_truth/poses/{name}"
         _log_pose(rec, entity, ref_frame, child, m, "ground_truth")
         _axes(rec, f"{entity}/axes", child, 0.12, GROUND_TRUTH_RGB, f"{name} (GT)")
+        if s.modality.is_lidar:
+            continue
         _log_pinhole(
             rec,
             f"{entity}/camera",
@@ -849,55 +987,12 @@ def log_review(
                 text=list(review.decisions), level=[_level(d) for d in review.decisions]
             ),
         )
-    rec.log(
-        "/review/summary",
-        rr.TextDocument(_summary_markdown(review), media_type=rr.MediaType.MARKDOWN),
-        static=True,
-    )
-
-
-def default_blueprint(rig: Rig) -> Any:
-    """The review layout: 3D view in the reference frame, a 2D view per camera,
-    e_i per sensor, detection confidence, decisions and summary."""
-    import rerun.blueprint as rrb
-
-    ref_frame = _ref_frame(rig)
-    view3d = rrb.Spatial3DView(
-        origin="/",
-        name=f"3D (reference frame {ref_frame})",
-        spatial_information=rrb.SpatialInformation(target_frame=ref_frame, show_axes=True),
-    )
-    views2d = [
-        rrb.Spatial2DView(
-            origin=f"/{s.name}",
-            contents=[
-                f"+ {s.topics.image}",
-                f"+ {s.topics.ball}/**",
-            ],
-            name=f"{s.name} ({s.modality.value})",
-            spatial_information=rrb.SpatialInformation(target_frame=image_plane_frame(s.frame_id)),
+    if has_calibration(review):
+        rec.log(
+            "/review/summary",
+            rr.TextDocument(_summary_markdown(review), media_type=rr.MediaType.MARKDOWN),
+            static=True,
         )
-        for s in rig.sensors
-    ]
-    errors = [
-        rrb.TimeSeriesView(origin=f"/review/errors/{s.name}", name=f"e_i {s.name}")
-        for s in rig.sensors
-        if s.name != rig.reference
-    ]
-    confidence = rrb.TimeSeriesView(origin="/confidence", name="detection confidence")
-    text = rrb.Tabs(
-        rrb.TextLogView(origin="/review/log", name="decisions"),
-        rrb.TextDocumentView(origin="/review/summary", name="summary"),
-    )
-    return rrb.Blueprint(
-        rrb.Horizontal(
-            rrb.Vertical(view3d, rrb.Grid(*views2d), row_shares=[3, 2]),
-            rrb.Vertical(rrb.Tabs(*errors, confidence), text, row_shares=[3, 2]),
-            column_shares=[3, 2],
-        ),
-        rrb.TimePanel(timeline=LOG_TIME_TIMELINE),
-        collapse_panels=False,
-    )
 
 
 def _default_recording_id(parts: Iterable[str]) -> str:
@@ -915,7 +1010,8 @@ def write_review(
     recording_id: str | None = None,
     stride: int = 1,
 ) -> None:
-    """Write capture, centres and review into one ``.rrd`` with the default blueprint.
+    """Write capture, centres and review into one ``.rrd`` with its blueprint
+    (:func:`replay.blueprint.review_blueprint` of what these inputs hold).
 
     The centres are placed with the final method's poses when ``review`` has
     them. The file is written to a temporary name and renamed when complete.
@@ -940,7 +1036,16 @@ def write_review(
         raise ReplayError(f"{rrd_path}: cannot write: {exc.strerror}") from exc
     os.close(fd)
     try:
-        rec.save(tmp, default_blueprint=default_blueprint(rig))
+        blueprint = review_blueprint(
+            review_contents(
+                rig,
+                capture_log=capture_log,
+                centres_log=centres_log,
+                review=review,
+                max_frames=max_frames,
+            )
+        )
+        rec.save(tmp, default_blueprint=blueprint)
     except BaseException:
         tmp.unlink(missing_ok=True)
         raise

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+from pathlib import Path
 from typing import Any
 
 from ballcal.replay.cli import EXIT_OK
@@ -38,33 +39,37 @@ def _detect(args: argparse.Namespace) -> int:
     if args.json is not None and not json_to_stdout(args.json):
         check_output(args.json, args.log, args.output, args.rrd, option="--json")
     progress = Progress("detect", quiet=args.quiet)
-    rec: Any = None
+    with progress:
+        summary = detect_log(
+            args.log,
+            args.output,
+            detector=args.detector,
+            model_path=args.model,
+            workers=args.workers,
+            progress=progress,
+            sensors=args.sensor or None,
+            radius_m=radius_m,
+            config=config,
+        )
     if args.rrd:
-        import rerun as rr
-
-        rec = rr.RecordingStream("ballcal-detect")
-        rec.save(args.rrd)
-    try:
-        with progress:
-            summary = detect_log(
-                args.log,
-                args.output,
-                detector=args.detector,
-                model_path=args.model,
-                workers=args.workers,
-                progress=progress,
-                rerun_stream=rec,
-                sensors=args.sensor or None,
-                radius_m=radius_m,
-                config=config,
-            )
-    finally:
-        if rec is not None:
-            rec.disconnect()
+        _write_rrd(Path(args.rrd), Path(args.log), summary.out_path)
     write_json(args.json, summary.to_dict())
     if not args.quiet and not json_to_stdout(args.json):
         print(summary.describe())
     return EXIT_OK
+
+
+def _write_rrd(rrd: Path, log_path: Path, centres_log: Path) -> None:
+    """The review recording of a detection run (``replay.review.write_review``, the
+    layout of ``ballcal replay LOG --centres CENTRES``): images, LiDAR points, detections,
+    3D centres at the rig's nominal poses; no calibration panels."""
+    from ballcal.replay.commands.replay_cmd import review_of_logs
+    from ballcal.replay.review import write_review
+    from ballcal.schemas import open_log
+
+    rig = open_log(centres_log).require_rig()  # the radius the detector used
+    review, _ = review_of_logs(rig, log_path, centres_log, None)
+    write_review(rrd, rig=rig, capture_log=log_path, centres_log=centres_log, review=review)
 
 
 def register(sub: Any) -> None:
@@ -111,7 +116,7 @@ def register(sub: Any) -> None:
         metavar="FILE",
         help="YAML mapping of detection options to values (see docs/detection.md)",
     )
-    add_rrd(p, "also write a Rerun recording (image, circle and 3D centre per frame)")
+    add_rrd(p, "also write the Rerun review of the detections (the layout of `ballcal replay`)")
     p.add_argument("--rerun", dest="rrd", action=DeprecatedAlias, new="--rrd")
     add_json(p, "the detection summary")
     add_quiet(p, "no progress and no summary table")

@@ -272,12 +272,46 @@ def _check_centres_match(centres_log: Path, log_path: Path, rig: Rig) -> None:
         )
 
 
+def review_of_logs(
+    rig: Rig, log_path: Path, centres_log: Path | None, calib: Path | None
+) -> tuple[Any, bool]:
+    """``(ReviewData, calibrated)`` of a log and its stage outputs, recomputing nothing:
+    poses from ``calib`` (a calibration file or log), else the log's ``/calibration``,
+    else the rig's nominal poses (method ``nominal``, a decision line saying so); ground
+    truth from ``/ground_truth/tf_static`` of the log (or of the centres log)."""
+    from ballcal.replay.blueprint import NOMINAL_METHOD
+    from ballcal.replay.review import ReviewData
+
+    decisions: list[str] = []
+    loaded = (
+        load_calibration_file(calib, rig)
+        if calib is not None
+        else _calibration_from_log(log_path, rig)
+    )
+    if loaded is not None:
+        calibrated, final = loaded.calibrated, loaded.final_method
+        source = calib if calib is not None else f"{log_path} /calibration"
+        decisions.append(f"calibration from {source}: final method {final}")
+        decisions += loaded.notes
+    else:
+        calibrated, final = {NOMINAL_METHOD: _nominal(rig)}, NOMINAL_METHOD
+        decisions.append("no calibration given: sensor frames at the rig's nominal poses")
+    ground_truth = _ground_truth(log_path, rig)
+    if ground_truth is None and centres_log is not None and centres_log != log_path:
+        ground_truth = _ground_truth(centres_log, rig)
+    review = ReviewData(
+        rig=rig,
+        calibrated=calibrated,
+        final_method=final,
+        ground_truth=ground_truth,
+        decisions=decisions,
+    )
+    return review, loaded is not None
+
+
 def _replay(args: argparse.Namespace) -> int:
     from ballcal.replay.paths import check_output
-    from ballcal.replay.review import (
-        ReviewData,
-        write_review,
-    )
+    from ballcal.replay.review import write_review
     from ballcal.schemas import load_rig, open_log, topics
 
     log_path = Path(args.log)
@@ -303,32 +337,9 @@ def _replay(args: argparse.Namespace) -> int:
         _check_centres_match(centres_log, log_path, rig)
     elif has_centres:
         centres_log = log_path
-
-    decisions: list[str] = []
-    loaded = (
-        load_calibration_file(Path(args.calib), rig)
-        if args.calib is not None
-        else _calibration_from_log(log_path, rig)
-    )
-    if loaded is not None:
-        calibrated, final = loaded.calibrated, loaded.final_method
-        source = args.calib if args.calib is not None else f"{log_path} /calibration"
-        decisions.append(f"calibration from {source}: final method {final}")
-        decisions += loaded.notes
-    else:
-        calibrated, final = {"nominal": _nominal(rig)}, "nominal"
-        decisions.append("no calibration given: sensor frames at the rig's nominal poses")
-    ground_truth = _ground_truth(log_path, rig)
-    if ground_truth is None and centres_log is not None and centres_log != log_path:
-        ground_truth = _ground_truth(centres_log, rig)
-    review = ReviewData(
-        rig=rig,
-        calibrated=calibrated,
-        final_method=final,
-        ground_truth=ground_truth,
-        decisions=decisions,
-    )
-    if capture_log is None and centres_log is None and loaded is None:
+    calib = Path(args.calib) if args.calib is not None else None
+    review, calibrated = review_of_logs(rig, log_path, centres_log, calib)
+    if capture_log is None and centres_log is None and not calibrated:
         print(f"ballcal replay: {log_path} has no images or detections", file=sys.stderr)
 
     started = time.perf_counter()
@@ -402,10 +413,19 @@ def _view(
     """``--spawn`` / ``--serve-web``: stream to a viewer instead of a file."""
     import rerun as rr
 
-    from ballcal.replay.review import default_blueprint, open_recording, stream_review
+    from ballcal.replay.blueprint import review_blueprint, review_contents
+    from ballcal.replay.review import open_recording, stream_review
 
     rec = open_recording()
-    blueprint = default_blueprint(rig)
+    blueprint = review_blueprint(
+        review_contents(
+            rig,
+            capture_log=capture_log,
+            centres_log=centres_log,
+            review=review,
+            max_frames=args.max_frames,
+        )
+    )
     try:
         if args.spawn:
             rr.spawn(
