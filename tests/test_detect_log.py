@@ -171,20 +171,33 @@ def test_bad_options(capture_log: Path, tmp_path: Path) -> None:
         detect_log(capture_log, capture_log)
 
 
-def test_rerun_recording(capture_log: Path, tmp_path: Path) -> None:
-    import rerun as rr
-
-    rrd = tmp_path / "d.rrd"
-    rec = rr.RecordingStream("ballcal-test", recording_id="t")
-    rec.save(str(rrd))
-    detect_log(
-        capture_log, tmp_path / "r.mcap", detector="hough", sensors=["rgb"], rerun_stream=rec
-    )
-    rec.disconnect()
+def test_detect_rrd_is_the_review_layout(capture_log: Path, tmp_path: Path) -> None:
+    """``detect --rrd`` writes the review of ``ballcal replay LOG --centres CENTRES``: the
+    images with their detections, 3D centres at the nominal poses, a saved blueprint,
+    and no calibration panels (no e_i series, no summary)."""
     from rerun.chunk import RrdReader
 
-    paths = {str(p) for p in RrdReader(str(rrd)).store().schema().entity_paths()}
-    assert {"/rgb/image", "/rgb/image/ball", "/rgb/ball_centre"} <= paths
+    rrd = tmp_path / "d.rrd"
+    out = tmp_path / "r.mcap"
+    args = ["detect", str(capture_log), "-o", str(out), "--sensor", "rgb", "--rrd", str(rrd)]
+    assert main([*args, "--detector", "hough", "-q"]) == 0
+    rd = RrdReader(str(rrd))
+    paths = {str(p) for p in rd.store().schema().entity_paths()}
+    assert {"/rgb/image", "/rgb/ball/circle", "/centres_3d/rgb/track", "/confidence/rgb"} <= paths
+    assert not any(p.startswith(("/review/errors", "/review/summary")) for p in paths)
+    (bp,) = rd.blueprints()
+    origins = set()
+    for ch in rd.stream(store=bp):
+        batch = ch.to_record_batch()
+        if "ViewBlueprint:space_origin" in batch.schema.names:
+            origins.add(batch.column("ViewBlueprint:space_origin").to_pylist()[-1][0])
+    assert {"/", "/rgb/image", "/confidence", "/review/log"} <= origins
+    assert not any(o.startswith("/review/errors") or o == "/review/summary" for o in origins)
+    track = next(
+        ch.to_record_batch() for ch in rd.stream() if ch.entity_path == "/centres_3d/rgb/track"
+    )
+    n_detected = sum(1 for m in open_log(out).messages(topics=["/rgb/ball"]) if m.message.detected)
+    assert len(track.column("Points3D:positions").to_pylist()[0]) == n_detected > 0
 
 
 def test_truncated_input_is_read_in_recovery_mode(capture_log: Path, tmp_path: Path) -> None:

@@ -9,6 +9,7 @@ import sys
 from pathlib import Path
 
 import numpy as np
+import pyarrow as pa
 import pytest
 
 from ballcal.replay.cli import main
@@ -362,22 +363,55 @@ def test_run_json_and_run_report_carry_the_numbers(
     assert report["summary"]["sensors"] == out["sensors"]
 
 
+def _rounded(value: object) -> object:
+    """Floats to 9 significant digits (a reused stage's poses are read back from the
+    calibration file, which holds 12), recursively."""
+    if isinstance(value, float):
+        return float(f"{value:.9g}")
+    if isinstance(value, list | tuple):
+        return [_rounded(v) for v in value]
+    return value
+
+
+def _review_content(rrd: Path) -> dict[str, list[str]]:
+    """Entity -> sorted rows (every column but rerun's row id, floats to 9 digits) of the
+    review's derived data: poses, 3D centres, outliers, confidence, e_i series, decisions,
+    summary."""
+    from rerun.chunk import RrdReader
+
+    prefixes = ("/review/", "/calibration/", "/centres_3d/", "/confidence/", "/ground_truth/")
+    out: dict[str, list[str]] = {}
+    for ch in RrdReader(str(rrd)).stream():
+        if not ch.entity_path.startswith(prefixes):
+            continue
+        batch = ch.to_record_batch()
+        keep = [n for n in batch.schema.names if "RowId" not in n]
+        cols = []
+        for n in keep:
+            col = batch.column(n)
+            if pa.types.is_timestamp(col.type):  # nanoseconds as int
+                col = col.cast(pa.int64())
+            cols.append(_rounded(col.to_pylist()))
+        rows = out.setdefault(ch.entity_path, [])
+        rows += [repr(sorted(zip(keep, r, strict=True))) for r in zip(*cols, strict=True)]
+    return {e: sorted(v) for e, v in out.items()}
+
+
 def test_run_rrd_with_a_reused_calibration_still_reviews_errors(
     sim_log: Path, tmp_path: Path
 ) -> None:
     """A second `run --rrd` reuses both stages; its recording still carries the per-point
-    errors and removed points (the calibration is recomputed for the review and checked
-    against the stored one), so it shows what the first one showed."""
-    from rerun.chunk import RrdReader
-
+    errors, removed points, decisions and warnings (the calibration is recomputed for the
+    review and checked against the stored one): the same review, value for value, as the
+    first run's."""
     log = _fresh_copy(sim_log, tmp_path)
     seen = []
     for name in ("first.rrd", "second.rrd"):
         rrd = tmp_path / name
         assert main(["run", str(log), "-q", "--rrd", str(rrd)]) == 0
-        ents = {str(p) for p in RrdReader(str(rrd)).store().schema().entity_paths()}
-        seen.append({e for e in ents if e.startswith("/review/")})
+        seen.append(_review_content(rrd))
     report = json.loads(log.with_suffix(".run.json").read_text())
     assert "calibrate" in report["stages"]
     assert any(e.startswith("/review/errors/") for e in seen[0])
+    assert {"/review/log", "/review/summary"} <= set(seen[0])
     assert seen[1] == seen[0]

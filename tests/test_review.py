@@ -410,8 +410,9 @@ def test_blueprint_saved(full_rrd: Path, rig: Rig) -> None:
     assert bp.application_id == recording.application_id == "ballcal"
     ents = {ch.entity_path for ch in rd.stream(store=bp)}
     views = {e for e in ents if e.startswith("/view/") and e.count("/") == 2}
-    # 3D + a 2D view per camera + e_i per non-reference sensor + confidence + log + summary
-    assert len(views) == 1 + len(rig.sensors) + (len(rig.sensors) - 1) + 3
+    # 3D + a 2D view per camera + e_i of the one sensor with errors (mono) + confidence +
+    # log + summary
+    assert len(views) == 1 + len(rig.sensors) + 1 + 3
     spatial = [e for e in ents if e.endswith("/SpatialInformation")]
     assert len(spatial) == 1 + len(rig.sensors)
 
