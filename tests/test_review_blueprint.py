@@ -319,9 +319,7 @@ def test_lidar_points_scans_and_fitted_spheres(
     r = rig.ball.radius_m
     lidars = [(k, s) for k, s in enumerate(rig.sensors) if s.modality.is_lidar]
     assert {s.modality for _, s in lidars} == {Modality.LIDAR3D, Modality.LIDAR2D}
-    detected_2d = [
-        s for k, s in lidars if s.modality is Modality.LIDAR2D and _detected(rig, 0, k)
-    ]
+    detected_2d = [s for k, s in lidars if s.modality is Modality.LIDAR2D and _detected(rig, 0, k)]
     assert detected_2d and _never_detected(rig) in [s.name for _, s in lidars]
     entities = _data_entities(rrd)
     for k, s in lidars:
@@ -374,9 +372,7 @@ def test_lidar_points_scans_and_fitted_spheres(
         else:
             assert not below
         misses = [
-            row
-            for row in _rows(rrd, f"{s.topics.ball}/no_detection")
-            if row.get("Points3D:labels")
+            row for row in _rows(rrd, f"{s.topics.ball}/no_detection") if row.get("Points3D:labels")
         ]
         assert sorted(row["frame"] for row in misses) == sorted(
             set(range(N_FRAMES)) - set(detected)
@@ -398,3 +394,58 @@ def test_lidar_points_scans_and_fitted_spheres(
     k, s = next((k, s) for k, s in lidars if _detected(rig, 0, k) and not _detected(rig, 1, k))
     cleared = [row for row in _rows(rrd, f"{s.topics.ball}/sphere") if row["frame"] == 1]
     assert cleared and not cleared[0].get("Ellipsoids3D:centers")
+
+
+@pytest.fixture(scope="module")
+def figure1_run(tmp_path_factory: pytest.TempPathFactory) -> tuple[Rig, Path]:
+    """``ballcal run --rrd`` on a simulated figure1 log (three 3D LiDARs and a camera)."""
+    from ballcal.capture import simulate
+    from ballcal.replay.cli import main
+
+    rig = load_rig(ROOT / "rigs" / "figure1.yaml")
+    d = tmp_path_factory.mktemp("figure1")
+    log = d / "fig.mcap"
+    simulate(rig, log, frames=60, seed=0)
+    assert main(["run", str(log), "-q", "--rrd", str(d / "fig.rrd")]) == 0
+    return rig, d / "fig.rrd"
+
+
+def _matrix(rrd: Path, entity: str) -> np.ndarray:
+    (row,) = [r for r in _rows(rrd, entity) if r.get("parent_from_child")]
+    return np.asarray(row["parent_from_child"], dtype=np.float64).reshape(4, 4)
+
+
+def test_simulated_lidar_review_places_spheres_on_the_ball(
+    figure1_run: tuple[Rig, Path],
+) -> None:
+    """Each fitted sphere, taken through its sensor frame's logged pose (ground truth, and
+    the calibration), lands on the simulator's ball; the sweep's returns lie on it."""
+    rig, rrd = figure1_run
+    truth = [r for r in _rows(rrd, "/ground_truth/ball") if r.get("Points3D:positions")]
+    t_ns = np.asarray([r["message_log_time"] for r in truth])
+    ball = np.asarray([r["Points3D:positions"][0] for r in truth], dtype=np.float64)
+    r_m = rig.ball.radius_m
+    for s in rig.sensors:
+        if not s.modality.is_lidar:
+            continue
+        spheres = [
+            r for r in _rows(rrd, f"{s.topics.ball}/sphere") if r.get("Ellipsoids3D:centers")
+        ]
+        clouds = {r["frame"]: r for r in _rows(rrd, s.topics.image)}
+        assert len(spheres) >= 5, s.name
+        for pose, bound_mm in (
+            (_matrix(rrd, f"/ground_truth/poses/{s.name}"), 10.0),
+            (_matrix(rrd, f"/calibration/{s.name}"), 25.0),
+        ):
+            err = []
+            for row in spheres:
+                c = np.asarray(row["Ellipsoids3D:centers"][0], dtype=np.float64)
+                j = int(np.argmin(np.abs(t_ns - row["message_log_time"])))
+                err.append(np.linalg.norm(pose[:3, :3] @ c + pose[:3, 3] - ball[j]))
+            assert 1e3 * np.median(err) < bound_mm, (s.name, np.median(err))
+            assert 1e3 * np.max(err) < 3 * bound_mm, (s.name, np.max(err))
+        for row in spheres:
+            c = np.asarray(row["Ellipsoids3D:centers"][0])
+            pts = np.asarray(clouds[row["frame"]]["Points3D:positions"])
+            on_ball = np.abs(np.linalg.norm(pts - c, axis=1) - r_m) < 0.05
+            assert on_ball.sum() >= 6, (s.name, row["frame"])
