@@ -15,7 +15,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from ballcal.schemas.rig import Modality, Rig, SensorSpec
-from ballcal.schemas.topics import image_plane_frame
+from ballcal.schemas.topics import GROUND_TRUTH_BALL, image_plane_frame
 
 if TYPE_CHECKING:  # pragma: no cover
     from ballcal.replay.review import ReviewData
@@ -34,9 +34,10 @@ class ReviewContents:
     (``lidar2d``) are logged; ``observed``: sensors with at least one observation from
     the detect stage (a detection or a miss with its reason); ``detected``: sensors with
     at least one detected 3D centre (a ball track); ``errors``: sensors with per-point
-    error series (calibrate stage); ``poses``: the review places the sensor frames
-    (calibrated or nominal poses); ``decisions``: a text log of decisions and warnings;
-    ``summary``: a calibration summary (a calibration was given, not nominal poses).
+    error series (calibrate stage); ``ball_truth``: the simulator's ball positions;
+    ``poses``: sensor frames placed at calibrated, nominal or ground-truth poses;
+    ``decisions``: a text log of decisions and warnings; ``summary``: a calibration
+    summary (a calibration was given, not only the rig's nominal poses).
     """
 
     rig: Rig
@@ -44,6 +45,7 @@ class ReviewContents:
     observed: frozenset[str] = frozenset()
     detected: frozenset[str] = frozenset()
     errors: frozenset[str] = frozenset()
+    ball_truth: bool = False
     poses: bool = False
     decisions: bool = False
     summary: bool = False
@@ -51,7 +53,7 @@ class ReviewContents:
     @property
     def empty(self) -> bool:
         """True when nothing but the blueprint would be recorded."""
-        return not (self.data or self.observed or self.poses or self.errors or self.decisions)
+        return not (self.data or self.observed or self.ball_truth or self.poses or self.errors)
 
     def sensors(self) -> list[SensorSpec]:
         """The rig's sensors with data or observations, in rig order."""
@@ -100,9 +102,11 @@ def review_contents(
     images); ``max_frames`` as given to ``stream_review``.
     """
     data: set[str] = set()
+    ball_truth = False
     if capture_log is not None:
         counts = _topic_counts(Path(capture_log))
         data = {s.name for s in rig.sensors if counts.get(s.topics.image, 0) > 0}
+        ball_truth = counts.get(GROUND_TRUTH_BALL, 0) > 0
     observed: set[str] = set()
     detected: set[str] = set()
     if centres_log is not None:
@@ -111,7 +115,7 @@ def review_contents(
     poses = decisions = summary = False
     if review is not None and not review_is_empty(review):
         errors = {pe.sensor for pe in review.point_errors if len(pe.stamps_ns)}
-        poses = bool(review.calibrated.get(review.final_method))
+        poses = True  # the reference frame's axes at least
         decisions = bool(review.decisions)
         summary = has_calibration(review)
     return ReviewContents(
@@ -120,6 +124,7 @@ def review_contents(
         observed=frozenset(observed),
         detected=frozenset(detected),
         errors=frozenset(errors),
+        ball_truth=ball_truth,
         poses=poses,
         decisions=decisions,
         summary=summary,
@@ -187,10 +192,14 @@ def review_blueprint(contents: ReviewContents) -> Any:
     misses labelled with their reason and its ball track, in its own frame ``F``).
     Right: tabs of e_i per sensor with error series and the detection confidence (when
     observed), over tabs of the decisions log and the calibration summary (when
-    present). The time panel starts on ``message_log_time``.
+    present). The time panel starts on ``message_log_time``. A recording of nothing
+    has no panel.
     """
     import rerun.blueprint as rrb
 
+    time_panel = rrb.TimePanel(timeline=LOG_TIME_TIMELINE)
+    if contents.empty:
+        return rrb.Blueprint(time_panel, collapse_panels=False)
     rig = contents.rig
     ref_frame = rig.sensor(rig.reference).frame_id
     left: list[Any] = [
@@ -222,7 +231,7 @@ def review_blueprint(contents: ReviewContents) -> Any:
     main = _stack(rrb.Vertical, left, [3, 2])
     if right:
         main = rrb.Horizontal(main, _stack(rrb.Vertical, right, [3, 2]), column_shares=[3, 2])
-    return rrb.Blueprint(main, rrb.TimePanel(timeline=LOG_TIME_TIMELINE), collapse_panels=False)
+    return rrb.Blueprint(main, time_panel, collapse_panels=False)
 
 
 def _stack(kind: Any, parts: list[Any], shares: list[int]) -> Any:

@@ -373,6 +373,11 @@ def test_nothing_to_log_costs_nothing(tmp_path: Path, rig: Rig) -> None:
     _verify(out)
     with pytest.raises(ValueError, match="No recording store"):  # only the blueprint
         _entities(out)
+    from rerun.chunk import RrdReader
+
+    rd = RrdReader(str(out))
+    (bp,) = rd.blueprints()
+    assert not [ch for ch in rd.stream(store=bp) if ch.entity_path.startswith("/view/")]
 
 
 def test_deterministic(tmp_path: Path, rig: Rig, logs: tuple[Path, Path]) -> None:

@@ -15,6 +15,7 @@ from typing import Any
 import numpy as np
 import pyarrow as pa
 import pytest
+import yaml
 
 from ballcal.replay.commands.replay_cmd import review_of_logs
 from ballcal.replay.review import PointErrors, ReviewData, write_review
@@ -40,6 +41,7 @@ STAGES = {
     "capture+detect": ("capture", "detect"),
     "run": ("capture", "detect", "calibrate"),
     "calibrate": ("calibrate",),
+    "replay --calib": ("capture", "detect", "calib-file"),
 }
 
 
@@ -179,6 +181,16 @@ def _write(
     centres_log = centres if "detect" in stages else None
     if "calibrate" in stages:
         review = _calibration_review(rig)
+    elif "calib-file" in stages:  # `ballcal replay LOG --centres C --calib FILE`: no errors
+        calib = out.with_suffix(".calib.yaml")
+        poses = {
+            s.name: {"parent_from_child": s.ref_from_sensor.matrix.tolist()}
+            for s in rig.sensors
+            if s.ref_from_sensor is not None
+        }
+        calib.write_text(yaml.safe_dump({"method": "mpw", "sensors": poses}), encoding="utf-8")
+        review, calibrated = review_of_logs(rig, cap, centres_log, calib)
+        assert calibrated and not review.point_errors
     else:  # as `ballcal replay` and `ballcal detect --rrd` do without a calibration
         review, calibrated = review_of_logs(rig, capture_log or centres, centres_log, None)
         assert not calibrated
@@ -289,6 +301,7 @@ def test_every_panel_shows_logged_data_and_only_existing_data_has_panels(
         want.append("/confidence")
     if "calibrate" in stages:
         want += [f"/review/errors/{pe.sensor}" for pe in review.point_errors]
+    if "calibrate" in stages or "calib-file" in stages:
         want.append("/review/summary")
     assert origins == sorted(want)
     names = " ".join(n for n, _, _ in views.values())
