@@ -415,3 +415,37 @@ def test_run_rrd_with_a_reused_calibration_still_reviews_errors(
     assert any(e.startswith("/review/errors/") for e in seen[0])
     assert {"/review/log", "/review/summary"} <= set(seen[0])
     assert seen[1] == seen[0]
+
+
+def test_run_rrd_refuses_a_reused_calibration_its_centres_no_longer_give(
+    sim_log: Path,
+    tmp_path: Path,
+    monkeypatch: pytest.MonkeyPatch,
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    """The review of a reused calibration recomputes it; a result that differs from the
+    stored one (here: moved by 1 µm) is one clear line and no recording, not a review of
+    other numbers than the file's."""
+    from ballcal.replay import pipeline
+
+    log = _fresh_copy(sim_log, tmp_path)
+    assert main(["run", str(log), "-q"]) == 0
+    original = pipeline.calibrate_centres
+
+    def moved(*args: object, **kwargs: object) -> object:
+        calib = original(*args, **kwargs)
+        s = next(iter(calib.sensors.values()))
+        s.ref_from_sensor[s.method][0, 3] += 1e-6
+        return calib
+
+    monkeypatch.setattr(pipeline, "calibrate_centres", moved)
+    capsys.readouterr()
+    rrd = tmp_path / "x.rrd"
+    assert main(["run", str(log), "-q", "--rrd", str(rrd)]) == 1
+    err = capsys.readouterr().err.strip().splitlines()
+    assert [line.split()[:2] for line in err[:-1]] == [
+        ["detect", "reused"],
+        ["calibrate", "reused"],
+    ]
+    assert "differs" in err[-1] and "--force calibrate" in err[-1]
+    assert not rrd.exists() and not list(tmp_path.glob("x.rrd*"))
