@@ -7,10 +7,12 @@ inside the functions so that importing this module costs nothing.
 Frames (named transform frames, the names ``rerun mcap convert`` uses for
 foxglove data):
 
-* ``<frame_id>``: a sensor's OpenCV optical frame at its calibrated pose (the
-  final method; for a replay without a calibration, the rig's nominal pose);
-  the reference sensor's frame is connected to the 3D view root ``tf#/``.
-* ``<frame_id>_image_plane``: its image plane (``Pinhole`` on
+* ``<frame_id>``: a sensor's frame (a camera's OpenCV optical frame, a LiDAR's
+  x forward, y left, z up) at its calibrated pose (the final method; for a
+  replay without a calibration, the rig's nominal pose); the reference sensor's
+  frame is connected to the 3D view root ``tf#/``. LiDAR points, scans and
+  fitted spheres live there.
+* ``<frame_id>_image_plane``: a camera's image plane (``Pinhole`` on
   ``/<sensor>/camera_info``); images and 2D overlays live there.
 * ``<frame_id>_ground_truth`` (+ ``_image_plane``): the ground-truth pose.
 * ``<frame_id>_<method>``: the pose of every other calibration method.
@@ -18,7 +20,8 @@ foxglove data):
 Timelines: ``message_log_time`` (timestamp, the source frame's device stamp,
 as in the converted capture log) and ``frame`` (the frame index in that
 sensor's stream). Entity paths of raw data are the topic names
-(``/rgb/image``, ``/rgb/camera_info``, ``/rgb/ball/...``); derived data lives
+(``/rgb/image``, ``/rgb/camera_info``, ``/roof/points``, ``/rgb/ball/...``);
+the layout is ``replay.blueprint``'s. Derived data lives
 under ``/centres_3d``, ``/confidence``, ``/calibration``, ``/ground_truth``
 and ``/review``. See ``docs/review.md``.
 """
