@@ -165,3 +165,31 @@ def fuzz_file(
                 outcome, detail = "silent-wrong", moved
         results.append(CaseResult(name, kind, seed, outcome, detail))
     return results
+
+
+ODD_VALUES: list[object] = [
+    None,
+    0,
+    -1,
+    1e308,
+    -1e308,
+    2**70,
+    float("nan"),
+    "x",
+    "",
+    [],
+    {},
+    True,
+    0.5,
+    1e-9,
+]
+"""Values a mutated rig file gets in place of one of its values."""
+
+
+def rig_leaves(node: object, path: tuple[object, ...] = ()) -> list[tuple[object, ...]]:
+    """Every key path of a parsed YAML document (mappings, lists and their scalars)."""
+    if isinstance(node, dict):
+        return [p for k, v in node.items() for p in rig_leaves(v, (*path, k))] + [path]
+    if isinstance(node, list):
+        return [p for i, v in enumerate(node) for p in rig_leaves(v, (*path, i))] + [path]
+    return [path]

@@ -11,7 +11,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from tests.fuzzing import MUTATIONS, fuzz_file, mutate, run_cli
+from tests.fuzzing import MUTATIONS, ODD_VALUES, fuzz_file, mutate, rig_leaves, run_cli
 
 
 @pytest.fixture(scope="module")
@@ -184,17 +184,6 @@ def test_disk_full_is_one_line_and_leaves_no_complete_looking_output(
     assert left == [], left
 
 
-def _leaves(node: object, path: tuple[object, ...] = ()) -> list[tuple[object, ...]]:
-    if isinstance(node, dict):
-        return [p for k, v in node.items() for p in _leaves(v, (*path, k))] + [path]
-    if isinstance(node, list):
-        return [p for i, v in enumerate(node) for p in _leaves(v, (*path, i))] + [path]
-    return [path]
-
-
-_ODD_VALUES = [None, 0, -1, 1e308, -1e308, 2**70, float("nan"), "x", "", [], {}, True, 0.5, 1e-9]
-
-
 @settings(max_examples=40, deadline=None, derandomize=True)
 @given(data=st.data())
 def test_a_rig_check_rig_accepts_simulates_and_runs_or_fails_cleanly(data: st.DataObject) -> None:
@@ -209,7 +198,7 @@ def test_a_rig_check_rig_accepts_simulates_and_runs_or_fails_cleanly(data: st.Da
     from tests.conftest import RIGS
 
     doc = rig_to_dict(load_rig(RIGS / "lab4.yaml"))
-    paths = [p for p in _leaves(doc) if p]
+    paths = [p for p in rig_leaves(doc) if p]
     path = data.draw(st.sampled_from(paths))
     parent: object = doc
     for key in path[:-1]:
@@ -217,7 +206,7 @@ def test_a_rig_check_rig_accepts_simulates_and_runs_or_fails_cleanly(data: st.Da
     if data.draw(st.booleans()) and isinstance(parent, dict):
         del parent[path[-1]]
     else:
-        parent[path[-1]] = data.draw(st.sampled_from(_ODD_VALUES))  # type: ignore[index]
+        parent[path[-1]] = data.draw(st.sampled_from(ODD_VALUES))  # type: ignore[index]
     text = yaml.safe_dump(doc, sort_keys=False)
     try:
         parse_rig(text, origin="fuzzed")
