@@ -48,6 +48,7 @@ from ballcal.capture.sources import (
     VideoFileSource,
     make_sources,
 )
+from ballcal.capture.tap import FrameTap, LiveMessage
 from ballcal.capture.trajectory import (
     Trajectory,
     common_volume_samples,
@@ -70,9 +71,11 @@ __all__ = [
     "FaultSpec",
     "Frame",
     "FrameSource",
+    "FrameTap",
     "Holder",
     "ImageFolderSource",
     "ImportResult",
+    "LiveMessage",
     "RayGrid",
     "RealSenseSource",
     "Ros2BagWriter",

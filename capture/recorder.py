@@ -36,6 +36,7 @@ from typing import Any
 
 from ballcal.capture.errors import CaptureError
 from ballcal.capture.sources import Frame, FrameSource
+from ballcal.capture.tap import FrameTap
 from ballcal.schemas.rig import Modality, Rig
 
 FRAME_SETS_TOPIC = "/capture/frame_sets"
@@ -230,6 +231,7 @@ def record(
     flush_interval_s: float = 1.0,
     handle_signals: bool = True,
     compression: str = "zstd",
+    tap: FrameTap | None = None,
 ) -> CaptureResult:
     """Capture from ``sources`` (sensor name -> source) into ``out_path``.
 
@@ -240,6 +242,9 @@ def record(
     is live). ``compression``: MCAP chunk compression (``zstd``, ``lz4``, ``none``;
     JPEG frames barely compress). A source failing mid-capture stops the capture;
     the file is closed with everything written so far and ``CaptureError`` is raised.
+    ``tap``: a live monitor (:class:`capture.tap.FrameTap`) offered every frame by the
+    reader threads before encoding; its messages are written at each status interval and
+    at the end; when it asks to stop, the capture stops as on ``stop_event``.
     """
     from ballcal.schemas import LogWriter, camera_calibration, metadata_json, topics
     from ballcal.schemas.gen import ballcal_pb2
@@ -288,6 +293,8 @@ def record(
                 with lock:
                     st.received += 1
                 log_ns = frame.device_stamp_ns if sync == "hardware" else frame.host_stamp_ns
+                if tap is not None:
+                    tap.offer(name, frame.index, max(log_ns, 0), frame.image)
                 try:
                     msg = _encode(src, frame, frame.device_stamp_ns, image_format, jpeg_quality)
                 except Exception as exc:  # an encoder failure loses that frame only
@@ -447,6 +454,11 @@ def record(
             if now - last_summary >= 2.0:
                 writer.write(topics.CAPTURE_SUMMARY, summary_msg(), time.time_ns())
                 last_summary = now
+            if tap is not None and now - last_status >= status_interval_s:
+                for topic, live_msg, live_ns in tap.poll():
+                    writer.write(topic, live_msg, live_ns)
+                if tap.stop_requested:
+                    stop.set()
             if status is not None and now - last_status >= status_interval_s:
                 dt = now - last_status
                 snap = {}
@@ -461,8 +473,13 @@ def record(
                     last_counts[n] = st.written
                 status(StatusSnapshot(now - t0, writer.bytes_written(), snap))
                 last_status = now
+            elif now - last_status >= status_interval_s:
+                last_status = now
         for fs in sets.close_before(None):
             writer.write(FRAME_SETS_TOPIC, fs, fs.stamp_ns)
+        if tap is not None:
+            for topic, live_msg, live_ns in tap.finish():
+                writer.write(topic, live_msg, live_ns)
         writer.write(topics.CAPTURE_SUMMARY, summary_msg(), time.time_ns())
     finally:
         writer_alive.clear()

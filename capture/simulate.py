@@ -37,6 +37,7 @@ from ballcal.capture.lidar import ball_crossing_s, ball_positions, simulate_swee
 from ballcal.capture.props import HOLDERS, Holder
 from ballcal.capture.render import render_frame
 from ballcal.capture.scene import Scene
+from ballcal.capture.tap import FrameTap, LiveMessage
 from ballcal.capture.trajectory import Trajectory, make_trajectory, whole_ball_visible
 from ballcal.schemas.log import LogWriter
 from ballcal.schemas.rig import Modality, Rig
@@ -135,6 +136,7 @@ def simulate(
     scene: Scene | None = None,
     holder: str = "none",
     background: str = "plain",
+    tap: FrameTap | None = None,
 ) -> SimulationSummary:
     """Render ``rig`` capturing a moving ball and write the MCAP log ``out_path``.
 
@@ -150,6 +152,11 @@ def simulate(
     the reference camera); ``background``: ``plain`` or ``textured`` (high-contrast
     panels behind the working volume, :data:`capture.scene.BACKGROUNDS`). Overexposure and
     depth edge bleeding are faults (``exposure``, ``depth_bleed_px``).
+
+    ``tap``: a live monitor (:class:`capture.tap.FrameTap`) offered every camera frame as
+    rendered; its messages are written into the log (sorted by log time, after the frames,
+    so the log's bytes depend only on what the tap computed); when it asks to stop, the
+    capture ends after the frame being rendered (the summary counts what was written).
     """
     from ballcal.schemas import (
         camera_calibration,
@@ -303,7 +310,12 @@ def simulate(
         gt_pos = traj.position((np.array(gt_times) - start_ns) / 1e9)
         gt_iter = 0
         ev_pos = traj.position(np.array([(e.true_ns - start_ns) / 1e9 for e in events]))
+        live: list[LiveMessage] = []
+        stopped_at_ns: int | None = None
         for n_done, ev in enumerate(events, 1):
+            if tap is not None and tap.stop_requested:
+                stopped_at_ns = events[n_done - 2].stamp_ns if n_done > 1 else 0
+                break
             # ground truth up to this frame's log time, in time order
             while gt_iter < len(gt_times) and gt_times[gt_iter] <= ev.stamp_ns:
                 _write_gt(writer, gt_times[gt_iter], gt_pos[gt_iter], radius, ref_frame)
@@ -367,16 +379,26 @@ def simulate(
                     img, s.frame_id, ev.stamp_ns, fmt=image_format, quality=jpeg_quality
                 )
             writer.write(s.topics.image, msg, ev.stamp_ns, publish_time_ns=ev.true_ns)
+            if tap is not None:
+                tap.offer(s.name, ev.frame_index, ev.stamp_ns, img)
+                live += tap.poll()
             c = counts[s.name]
             c.frames_written += 1
             if visible and bool(whole_ball_visible(s, centre_ref[None], radius)[0]):
                 c.frames_ball_whole += 1
             if progress is not None:
                 progress(n_done, total)
-        while gt_iter < len(gt_times):
+        last_ns = gt_times[-1] if gt_times else 0
+        if tap is not None:
+            live += tap.finish()
+            if stopped_at_ns is not None:  # ended early: ground truth up to the last frame
+                last_ns = stopped_at_ns
+            for topic, live_msg, live_ns in sorted(live, key=lambda m: m[2]):
+                writer.write(topic, live_msg, live_ns)
+        while gt_iter < len(gt_times) and gt_times[gt_iter] <= last_ns:
             _write_gt(writer, gt_times[gt_iter], gt_pos[gt_iter], radius, ref_frame)
             gt_iter += 1
-        summary.ground_truth_messages = len(gt_times)
+        summary.ground_truth_messages = gt_iter
     summary.bytes_written = Path(out_path).stat().st_size
     summary.elapsed_s = time.perf_counter() - t_start
     return summary

@@ -8,6 +8,7 @@ from typing import Any
 
 from ballcal.replay.cli import EXIT_ERROR, EXIT_OK
 from ballcal.replay.cliopts import add_quiet
+from ballcal.replay.livecli import add_live_options
 from ballcal.replay.paths import (
     finite_float,
     jpeg_quality,
@@ -29,32 +30,45 @@ def _check_inputs_survive(args: argparse.Namespace, *inputs: str | None) -> None
 
 def _simulate(args: argparse.Namespace) -> int:
     from ballcal.capture import FaultSpec, simulate
+    from ballcal.replay import livecli
     from ballcal.replay.presets import resolve_rig
     from ballcal.schemas import load_rig
 
+    livecli.check_live_args(args)
     _check_inputs_survive(args, args.trajectory, args.faults)
     rig = load_rig(resolve_rig(args.rig))
     faults = FaultSpec.parse(args.faults) if args.faults else None
     progress = Progress("simulate", quiet=args.quiet)
-    with progress:
-        summary = simulate(
-            rig,
-            args.output,
-            frames=args.frames,
-            seed=args.seed,
-            trajectory=args.trajectory,
-            faults=faults,
-            progress=progress,
-            speed_m_s=args.speed,
-            clutter=args.clutter,
-            distractors=args.distractors,
-            occluders=args.occluders,
-            motion_blur=args.motion_blur,
-            lighting=args.lighting,
-            image_format=args.format,
-            holder=args.holder,
-            background=args.background,
-        )
+    tap = (
+        livecli.make_tap(args, rig, progress, simulated=True) if livecli.live_wanted(args) else None
+    )
+    try:
+        with progress:
+            summary = simulate(
+                rig,
+                args.output,
+                frames=args.frames,
+                seed=args.seed,
+                trajectory=args.trajectory,
+                faults=faults,
+                progress=progress,
+                speed_m_s=args.speed,
+                clutter=args.clutter,
+                distractors=args.distractors,
+                occluders=args.occluders,
+                motion_blur=args.motion_blur,
+                lighting=args.lighting,
+                image_format=args.format,
+                holder=args.holder,
+                background=args.background,
+                tap=tap,
+            )
+    except BaseException:
+        if tap is not None:
+            tap.abort()
+        raise
+    if tap is not None:
+        livecli.report(tap, args)
     if not args.quiet:
         print(summary.describe())
     return EXIT_OK
@@ -62,32 +76,47 @@ def _simulate(args: argparse.Namespace) -> int:
 
 def _capture(args: argparse.Namespace) -> int:
     from ballcal.capture import make_sources, record
+    from ballcal.replay import livecli
     from ballcal.replay.presets import resolve_rig
     from ballcal.schemas import load_rig
 
+    livecli.check_live_args(args)
     _check_inputs_survive(args)
     rig = load_rig(resolve_rig(args.rig))
     sources = make_sources(rig, realtime=args.realtime, seed=args.seed, sim_frames=args.frames)
     progress = Progress("capture", quiet=args.quiet, total=args.frames)
+    tap = (
+        livecli.make_tap(args, rig, progress, simulated=False)
+        if livecli.live_wanted(args)
+        else None
+    )
 
     def status(snap: Any) -> None:
         progress.update(max((s.written for s in snap.sensors.values()), default=0))
         progress.status(snap.line())
 
-    with progress:
-        result = record(
-            rig,
-            args.output,
-            sources,
-            sync=args.sync,
-            tolerance_ms=args.tolerance_ms,
-            duration_s=args.duration,
-            max_frames=args.frames,
-            image_format=args.format,
-            jpeg_quality=args.quality,
-            status=status,
-            compression=args.compression,
-        )
+    try:
+        with progress:
+            result = record(
+                rig,
+                args.output,
+                sources,
+                sync=args.sync,
+                tolerance_ms=args.tolerance_ms,
+                duration_s=args.duration,
+                max_frames=args.frames,
+                image_format=args.format,
+                jpeg_quality=args.quality,
+                status=status,
+                compression=args.compression,
+                tap=tap,
+            )
+    except BaseException:
+        if tap is not None:
+            tap.abort()
+        raise
+    if tap is not None:
+        livecli.report(tap, args)
     if args.strict and result.warnings:
         for line in result.warnings:
             print(f"ballcal capture: error: {line}", file=sys.stderr)
@@ -195,6 +224,7 @@ def register(sub: Any) -> None:
         "--format", default="jpeg", choices=["jpeg", "png"], help="colour/mono/IR encoding"
     )
     add_quiet(p, "no progress and no summary")
+    add_live_options(p)
     p.set_defaults(handler=_simulate)
 
     p = sub.add_parser(
@@ -251,6 +281,7 @@ def register(sub: Any) -> None:
         "line up), instead of only warning",
     )
     add_quiet(p, "no live status and no summary")
+    add_live_options(p)
     p.set_defaults(handler=_capture)
 
     p = sub.add_parser(
