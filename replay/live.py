@@ -4,8 +4,10 @@
 of a capture (already decimated, :class:`Decimator`), runs the detector on each
 (:func:`detect.detect_frame`, one tracking state per sensor) and keeps
 
-* per sensor, an image-plane **coverage grid** (detections per cell) and the span of the
-  detected centres across the image (fraction of the width and of the height);
+* per sensor, an image-plane **coverage grid** (detections per cell), the span of the
+  detected centres across the image (fraction of the width and of the height) and the
+  thirds of the image the ball never reached (hints: ``mono: ball never in the left
+  third``);
 * the **co-visibility graph**: per sensor pair, the detections taken together (stamps
   within half the fastest frame period) and the 3D spread of those shared ball centres
   (principal standard deviations in the first sensor's frame, and σ2/σ1, the conditioning
@@ -17,11 +19,13 @@ of a capture (already decimated, :class:`Decimator`), runs the detector on each
   same detections;
 * a **readiness verdict** per sensor: ready when its pose 1σ (largest of the three
   translation axes, largest of roll/pitch/yaw) is at most ``target_mm`` / ``target_deg``,
-  the detections span at least ``min_span`` of the image width and height, and the
-  residuals point to no clock offset; otherwise the reasons, in words (``mono: ball never
-  in the left third``, ``ir–depth: only 14 shared points``, ``ir: clock looks 30 ms
-  late``). The reference sensor has no pose to determine: it is ready when its coverage
-  is spread.
+  the detections span at least ``min_span`` of the image width or height (the ball
+  moved across the image, not only about one spot), and the residuals point to no clock
+  offset; otherwise the reasons, in words (``mono: ball seen over only 4 % x 3 % of the
+  image ..., never in the left third``, ``ir–depth: only 14 shared points``, ``ir: clock
+  looks 30 ms late``). The verdict follows the calibration's own uncertainty, so it does
+  not demand image thirds the working volume never reaches; those are hints. The
+  reference sensor has no pose to determine: it is ready when its coverage is spread.
 
 The same frames in the same order give the same verdicts (detection is seeded by the
 frame index, the calibration is deterministic).
@@ -68,7 +72,7 @@ class LiveOptions:
     first frame of each sensor in every slot of ``decimate`` frame periods of the fastest
     sensor. ``solve_every``: new detections between two quick calibrations.
     ``grid_cols``: coverage grid columns (rows follow the image's aspect). ``min_span``:
-    fraction of the image width and height the detected centres must span.
+    fraction of the image width or height the detected centres must span.
     ``detector``: as :func:`detect.detect_frame` (``auto``: the shipped model when present).
     """
 
@@ -77,7 +81,7 @@ class LiveOptions:
     decimate: int = 2
     solve_every: int = 12
     grid_cols: int = 16
-    min_span: float = 0.2
+    min_span: float = 0.1
     detector: str = "auto"
 
     def __post_init__(self) -> None:
@@ -152,6 +156,7 @@ class SensorReadiness:
     rot_sigma_deg: float | None
     clock_offset_ms: float | None
     reasons: tuple[str, ...]
+    hints: tuple[str, ...] = ()
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready fields."""
@@ -165,6 +170,7 @@ class SensorReadiness:
             "rot_sigma_deg": self.rot_sigma_deg,
             "clock_offset_ms": self.clock_offset_ms,
             "reasons": list(self.reasons),
+            "hints": list(self.hints),
         }
 
 
@@ -449,19 +455,19 @@ class LiveMonitor:
             )
             if n == 0:
                 reasons.append(f"{name}: ball not seen yet")
-            elif span[0] < o.min_span or span[1] < o.min_span:
-                for axis, (what, counts) in enumerate(
-                    zip(("width", "height"), thirds, strict=True)
-                ):
-                    if span[axis] >= o.min_span:
-                        continue
-                    never = [THIRDS[axis][k] for k in range(3) if counts[k] == 0]
-                    where = " or ".join(f"the {w} third" for w in never)
-                    reasons.append(
-                        f"{name}: ball seen over {100 * span[axis]:.0f} % of the image {what} "
-                        f"(needs {100 * o.min_span:.0f} %)"
-                        + (f", never in {where}" if never else "")
-                    )
+            never = [
+                f"the {THIRDS[axis][k]} third"
+                for axis in (0, 1)
+                for k in range(3)
+                if thirds[axis][k] == 0
+            ]
+            hints = [f"{name}: ball never in {' or '.join(never)}"] if n and never else []
+            if n and max(span) < o.min_span:
+                reasons.append(
+                    f"{name}: ball seen over only {100 * span[0]:.0f} % x {100 * span[1]:.0f} % "
+                    f"of the image (needs {100 * o.min_span:.0f} % across)"
+                    + (f", never in {' or '.join(never)}" if never else "")
+                )
             t_sig: float | None = None
             r_sig: float | None = None
             clock: float | None = None
@@ -503,6 +509,7 @@ class LiveMonitor:
                 rot_sigma_deg=r_sig,
                 clock_offset_ms=clock,
                 reasons=tuple(reasons),
+                hints=tuple(hints),
             )
         return LiveStatus(
             stamp_ns=self.stamp_ns,

@@ -23,7 +23,6 @@ from ballcal.replay.live import (
     LiveMonitor,
     LiveOptions,
     coverage_topic,
-    spread_of,
 )
 from ballcal.replay.livetap import LiveTap
 from ballcal.schemas import Rig, open_log
@@ -82,9 +81,7 @@ def offline_meets(
 
 
 @pytest.mark.parametrize("seed", [0, 1, 2])
-def test_ready_verdict_matches_offline_calibration(
-    lab_rig: Rig, tmp_path: Path, seed: int
-) -> None:
+def test_ready_verdict_matches_offline_calibration(lab_rig: Rig, tmp_path: Path, seed: int) -> None:
     from ballcal.detect import default_model_path, detect_log
     from ballcal.replay.centres import load_centres
 
@@ -116,12 +113,12 @@ def test_ready_verdict_matches_offline_calibration(
     period = round(1e9 / 30)
 
     assert offline_meets(tracks, lab_rig, ready, start_ns, period), (
-        f"seed {seed}: live ready at frame {ready} before the offline calibration meets "
-        "the target"
+        f"seed {seed}: live ready at frame {ready} before the offline calibration meets the target"
     )
     first = next(
         k for k in range(10, ready + 1) if offline_meets(tracks, lab_rig, k, start_ns, period)
     )
+    print(f"seed {seed}: live ready at frame {ready}, offline first meets the target at {first}")
     assert ready <= 1.1 * first, f"seed {seed}: live ready at {ready}, offline at {first}"
     assert first > CENTRAL_S * 30  # the central phase alone never meets the target
 
@@ -193,6 +190,7 @@ def test_coverage_reasons_name_the_missing_thirds(lab_rig: Rig) -> None:
     assert not rgb.ready
     assert rgb.thirds[0] == (0, 30, 0)
     assert any("never in the left third or the right third" in r for r in rgb.reasons)
+    assert rgb.hints and "left third" in rgb.hints[0]
     assert st.sensors["ir"].reasons == ("ir: ball not seen yet",)
     assert not st.all_ready
 
@@ -207,8 +205,7 @@ def test_pairs_count_shared_detections_and_spread(lab_rig: Rig) -> None:
             mon.add_observation("mono", k, k * period + 3_000_000, _observation(lab_rig, "mono", p))
     link = next(p for p in mon.pairs() if {p.a, p.b} == {"rgb", "mono"})
     assert link.shared == 20
-    expected, cond = spread_of(pts[::2])  # rgb is the reference: its frame = the reference
-    np.testing.assert_allclose(link.spread_m, expected, rtol=1e-9)
+    # rgb is the reference, so its frame is the reference frame of the points
     sv = np.linalg.svd(pts[::2] - pts[::2].mean(axis=0), compute_uv=False) / np.sqrt(20)
     np.testing.assert_allclose(link.spread_m, sv, rtol=1e-9)
     assert link.conditioning == pytest.approx(sv[1] / sv[0])
