@@ -21,11 +21,12 @@ of a capture (already decimated, :class:`Decimator`), runs the detector on each
   translation axes, largest of roll/pitch/yaw) is at most ``target_mm`` / ``target_deg``,
   the detections span at least ``min_span`` of the image width or height (the ball
   moved across the image, not only about one spot), and the residuals point to no clock
-  offset; otherwise the reasons, in words (``mono: ball seen over only 4 % x 3 % of the
-  image ..., never in the left third``, ``ir–depth: only 14 shared points``, ``ir: clock
-  looks 30 ms late``). The verdict follows the calibration's own uncertainty, so it does
-  not demand image thirds the working volume never reaches; those are hints. The
-  reference sensor has no pose to determine: it is ready when its coverage is spread.
+  offset (its size from a second solve that estimates the clocks); otherwise the
+  reasons, in words (``mono: ball seen over only 4 % x 3 % of the image ..., never in
+  the left third``, ``ir–depth: only 14 shared points``, ``ir: clock looks 30 ms
+  late``). The verdict follows the calibration's own uncertainty, so it does not demand
+  image thirds the working volume never reaches; those are hints. The reference sensor
+  has no pose to determine: it is ready when its coverage is spread.
 
 The same frames in the same order give the same verdicts (detection is seeded by the
 frame index, the calibration is deterministic).
@@ -312,6 +313,7 @@ class LiveMonitor:
         self.solved_at_frame = -1
         self.calibration: Any = None
         self.calibration_error = "no calibration yet"
+        self.clock_ms: dict[str, float] = {}
 
     # ------------------------------------------------------------------ input
     def add_frame(self, sensor: str, frame_index: int, stamp_ns: int, image: Any) -> Any:
@@ -404,12 +406,30 @@ class LiveMonitor:
             self.calibration = None
             self.calibration_error = f"reference {self.rig.reference} has not seen the ball yet"
             return
+        self.clock_ms = {}
         try:
             self.calibration = calibrate_with_rig(tracks, self.rig, self.rig.reference, self.params)
             self.calibration_error = ""
         except (CalibrationError, ReplayError) as exc:
             self.calibration = None
             self.calibration_error = str(exc)
+            return
+        joint = self.calibration.joint
+        late = [n for n, js in ({} if joint is None else joint.sensors).items() if _clock_alarm(js)]
+        if late:  # the size of the offset: a solve that estimates the clocks
+            try:
+                fit = calibrate_with_rig(
+                    tracks,
+                    self.rig,
+                    self.rig.reference,
+                    {**self.params, "time_offsets": "estimate"},
+                )
+            except (CalibrationError, ReplayError):
+                return
+            for n in late:
+                js = fit.joint.sensors.get(n) if fit.joint is not None else None
+                if js is not None and js.time_offset_ns is not None:
+                    self.clock_ms[n] = js.time_offset_ns / 1e6
 
     # ------------------------------------------------------------------ verdicts
     def pairs(self) -> list[PairLink]:
@@ -484,8 +504,8 @@ class LiveMonitor:
                     if js.weakest_link is not None and js.weakest_link[2] < WEAK_LINK_POINTS:
                         a, b, k = js.weakest_link
                         reasons.append(f"{a}–{b}: only {k} shared points")
-                off, sig = js.implied_time_offset_ms, js.implied_time_offset_sigma_ms
-                if off is not None and sig is not None and abs(off) > max(CLOCK_MIN_MS, 3 * sig):
+                if _clock_alarm(js):
+                    off = self.clock_ms.get(name, js.implied_time_offset_ms or 0.0)
                     clock = float(off)
                     reasons.append(
                         f"{name}: clock looks {abs(off):.0f} ms {'late' if off > 0 else 'early'}"
@@ -532,6 +552,12 @@ class LiveMonitor:
             seen = g > 0
             out[seen] = (64 + 191 * g[seen] / g.max()).astype(np.uint8)
         return out
+
+
+def _clock_alarm(js: Any) -> bool:
+    """True when a joint result's residuals point to a clock offset (> 5 ms and > 3σ)."""
+    off, sig = js.implied_time_offset_ms, js.implied_time_offset_sigma_ms
+    return off is not None and sig is not None and abs(off) > max(CLOCK_MIN_MS, 3 * sig)
 
 
 def is_depth(sensor: SensorSpec) -> bool:

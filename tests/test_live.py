@@ -128,8 +128,9 @@ def test_live_messages_in_the_log(lab_rig: Rig, tmp_path: Path) -> None:
     the last status is the tap's last update."""
     from ballcal.replay.cli import main
 
-    log = tmp_path / "s.mcap"
-    rc = main(["simulate", "lab4", "-o", str(log), "--frames", "24", "--live", "-q"])
+    log, rrd = tmp_path / "s.mcap", tmp_path / "live.rrd"
+    argv = ["simulate", "lab4", "-o", str(log), "--frames", "24", "--live", "--rrd", str(rrd)]
+    rc = main([*argv, "-q"])
     assert rc == 0
     reader = open_log(log)
     statuses = [json.loads(m.message.message) for m in reader.messages(topics=[LIVE_STATUS_TOPIC])]
@@ -140,6 +141,21 @@ def test_live_messages_in_the_log(lab_rig: Rig, tmp_path: Path) -> None:
     topics = reader.topics()
     for s in cams:
         assert topics[coverage_topic(s)].message_count == len(statuses)
+    from rerun.chunk import RrdReader
+
+    paths = set(RrdReader(rrd).store().schema().entity_paths())
+    for s in cams:
+        assert {f"/live/{s.name}/image", f"/live/{s.name}/coverage"} <= paths
+    assert {"/live/covisibility", "/live/readiness", "/live/log"} <= paths
+
+
+def test_live_flags_need_live(tmp_path: Path, capsys: Any) -> None:
+    from ballcal.replay.cli import main
+
+    rc = main(["simulate", "lab4", "-o", str(tmp_path / "s.mcap"), "--rrd", "x.rrd"])
+    assert rc != 0
+    assert "add --live" in capsys.readouterr().err
+    assert not (tmp_path / "s.mcap").exists()
 
 
 def test_non_tty_status_is_line_per_update(tmp_path: Path, capsys: Any) -> None:
@@ -230,3 +246,28 @@ def test_live_options_refuse_bad_values() -> None:
         LiveOptions(target_mm=0.0)
     with pytest.raises(ReplayError, match="decimate"):
         LiveOptions(decimate=0)
+
+
+def test_clock_offset_is_named(lab_rig: Rig) -> None:
+    """Exact detections of a ball moving through the volume; the IR camera's stamps are
+    30 ms late (its frames show the ball where it was 30 ms before the stamp): the verdict
+    names the clock, the others are ready."""
+    mon = LiveMonitor(lab_rig, LiveOptions(solve_every=10**6))
+    period = round(1e9 / 30)
+    t = np.arange(150) / 30.0
+    path = np.stack(
+        [0.5 * np.sin(1.3 * t), 0.25 * np.sin(2.1 * t + 0.5), 2.4 + 0.6 * np.sin(0.9 * t)], axis=1
+    )
+    for k, p in enumerate(path):
+        stamp = 10**9 + k * period
+        for s in ("rgb", "mono", "ir", "depth"):
+            late = 30_000_000 if s == "ir" else 0
+            mon.add_observation(s, k, stamp + late, _observation(lab_rig, s, p))
+    mon.solve()
+    st = mon.status()
+    assert st.calibration_error == ""
+    ir = st.sensors["ir"]
+    assert ir.clock_offset_ms is not None and ir.clock_offset_ms == pytest.approx(30.0, abs=3.0)
+    assert "ir: clock looks 30 ms late" in ir.reasons
+    assert not ir.ready and not st.all_ready
+    assert st.sensors["mono"].clock_offset_ms is None
