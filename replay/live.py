@@ -198,8 +198,8 @@ class LiveStatus:
         return bool(self.sensors) and all(s.ready for s in self.sensors.values())
 
     def reasons(self) -> list[str]:
-        """Every sensor's reasons, in the rig's order."""
-        return [r for s in self.sensors.values() for r in s.reasons]
+        """Every sensor's reasons, in the rig's order (each once)."""
+        return list(dict.fromkeys(r for s in self.sensors.values() for r in s.reasons))
 
     def line(self) -> str:
         """One compact status line (for a non-terminal: one per update)."""

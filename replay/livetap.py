@@ -22,6 +22,7 @@ import json
 import multiprocessing as mp
 import queue
 import threading
+import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -37,6 +38,8 @@ from ballcal.replay.live import (
 )
 from ballcal.schemas.rig import Rig
 
+START_TIMEOUT_S = 120.0
+"""How long :meth:`LiveTap.start` waits for the worker to load the detector."""
 QUEUE_FRAMES = 4
 """Frames waiting for the worker; beyond them a non-blocking tap skips."""
 APPLICATION_ID = "ballcal-live"
@@ -274,6 +277,7 @@ def _worker(
     except Exception as exc:  # reported once; the capture goes on without live feedback
         outbox.put(("error", f"live monitor could not start: {type(exc).__name__}: {exc}"))
         return
+    outbox.put(("started", None))
     try:
         while True:
             item = inbox.get()
@@ -360,7 +364,8 @@ class LiveTap:
         self._finished = False
 
     def start(self) -> LiveTap:
-        """Start the worker process."""
+        """Start the worker process and wait until its detector is loaded (a worker that
+        cannot start sets :attr:`error`; the capture then goes on without live feedback)."""
         self._inbox = self._ctx.Queue(maxsize=QUEUE_FRAMES)
         self._outbox = self._ctx.Queue()
         self._proc = self._ctx.Process(
@@ -377,6 +382,19 @@ class LiveTap:
             daemon=True,
         )
         self._proc.start()
+        # wait until the detector is loaded, so the first frames are not skipped
+        deadline = time.monotonic() + START_TIMEOUT_S
+        while time.monotonic() < deadline:
+            try:
+                kind, payload = self._outbox.get(timeout=0.5)
+            except queue.Empty:
+                if not self._proc.is_alive():
+                    self.error = "live monitor ended before it started"
+                    break
+                continue
+            if kind == "error":
+                self.error = str(payload)
+            break
         return self
 
     # ------------------------------------------------------------------ FrameTap
@@ -495,6 +513,8 @@ class LiveTap:
         if kind == "error":
             self.error = str(payload)
             return []
+        if kind == "started":  # after a start that stopped waiting
+            return []
         if kind != "final":
             self.processed += 1
         if payload is None:
@@ -527,5 +547,7 @@ def wait_ready_line(tap: LiveTap) -> str:
         return f"live: every sensor ready at frame {tap.ready_at_frame}"
     if tap.last is None:
         return "live: no update (too few frames for a quick calibration)"
-    missing = [r for s in tap.last.status["sensors"].values() for r in s["reasons"]]
+    missing = list(
+        dict.fromkeys(r for s in tap.last.status["sensors"].values() for r in s["reasons"])
+    )
     return "live: not ready: " + "; ".join(missing)

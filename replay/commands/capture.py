@@ -93,7 +93,8 @@ def _capture(args: argparse.Namespace) -> int:
 
     def status(snap: Any) -> None:
         progress.update(max((s.written for s in snap.sensors.values()), default=0))
-        progress.status(snap.line())
+        live = f" | {tap.last.line}" if tap is not None and tap.last is not None else ""
+        progress.status(snap.line() + live)
 
     try:
         with progress:
