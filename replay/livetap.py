@@ -259,7 +259,11 @@ def _worker(
     inbox: Any,
     outbox: Any,
 ) -> None:
-    """The worker process: frames in, updates out; ``None`` in ends it."""
+    """The worker process: frames in, updates out; ``None`` in ends it. Ctrl-C is the
+    capture's to handle (it stops the recording, then ends the worker through the queue)."""
+    import signal
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
     try:
         import cv2
 

@@ -271,3 +271,26 @@ def test_clock_offset_is_named(lab_rig: Rig) -> None:
     assert "ir: clock looks 30 ms late" in ir.reasons
     assert not ir.ready and not st.all_ready
     assert st.sensors["mono"].clock_offset_ms is None
+
+
+def test_simulate_live_is_deterministic(tmp_path: Path) -> None:
+    """Same arguments, same log: the frames and every live message (the simulator waits
+    for the live worker, so its verdicts depend on the frames only)."""
+    from mcap.reader import make_reader
+
+    from ballcal.replay.cli import main
+
+    def content(path: Path) -> list[tuple[str, int, bytes]]:
+        with open(path, "rb") as f:
+            return [
+                (ch.topic, m.log_time, m.data)
+                for _, ch, m in make_reader(f).iter_messages(log_time_order=False)
+            ]
+
+    logs = [tmp_path / "a.mcap", tmp_path / "b.mcap"]
+    for log in logs:
+        argv = ["simulate", "lab4", "-o", str(log), "--frames", "20", "--seed", "3", "--live"]
+        assert main([*argv, "--live-every", "8", "-q"]) == 0
+    a, b = (content(p) for p in logs)
+    assert any(t == LIVE_STATUS_TOPIC for t, _, _ in a)
+    assert a == b
