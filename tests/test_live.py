@@ -294,3 +294,24 @@ def test_simulate_live_is_deterministic(tmp_path: Path) -> None:
     a, b = (content(p) for p in logs)
     assert any(t == LIVE_STATUS_TOPIC for t, _, _ in a)
     assert a == b
+
+
+def test_stop_when_ready_ends_the_simulation(tmp_path: Path, capsys: Any) -> None:
+    """Loose targets: every sensor is ready early; the simulation stops at the next frame
+    (lockstep), writes no frame or ground truth after it, and says so."""
+    from ballcal.replay.cli import main
+
+    log = tmp_path / "s.mcap"
+    argv = ["simulate", "lab4", "-o", str(log), "--frames", "150", "--stop-when-ready"]
+    assert main([*argv, "--target-mm", "30", "--target-deg", "0.6"]) == 0
+    err = capsys.readouterr().err
+    assert "live: EVERY SENSOR READY at frame" in err
+    reader = open_log(log)
+    statuses = [json.loads(m.message.message) for m in reader.messages(topics=[LIVE_STATUS_TOPIC])]
+    ready = next(s["frame"] for s in statuses if s["all_ready"])
+    assert not any(s["all_ready"] for s in statuses if s["frame"] < ready)
+    rgb = reader.topics()["/rgb/image"].message_count
+    assert ready + 1 <= rgb <= ready + 3 < 150  # the frame being processed, then stop
+    last_image = max(m.log_time_ns for m in reader.messages(topics=["/rgb/image"]))
+    last_truth = max(m.log_time_ns for m in reader.messages(topics=["/ground_truth/ball"]))
+    assert last_truth <= last_image
