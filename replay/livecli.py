@@ -82,7 +82,7 @@ def add_live_options(p: argparse.ArgumentParser) -> None:
         "--serve-web",
         action="store_true",
         help="serve the live view to a web browser (no display needed); after the capture it "
-        "is served until Ctrl-C",
+        "is served until Ctrl-C or SIGTERM",
     )
     add_rrd(view, "write the live view to a Rerun recording (.rrd)")
     g.add_argument(
@@ -197,9 +197,17 @@ def report(tap: LiveTap, args: argparse.Namespace) -> None:
             f"live view served on http://localhost:{args.web_port or 9090} until Ctrl-C",
             file=sys.stderr,
         )
+        import signal
+
+        def stop(_signum: int, _frame: object) -> None:
+            raise KeyboardInterrupt
+
+        previous = signal.signal(signal.SIGTERM, stop)
         try:
             while tap.serving():
                 time.sleep(0.5)
         except KeyboardInterrupt:
             print("stopped serving", file=sys.stderr)
+        finally:
+            signal.signal(signal.SIGTERM, previous)
     tap.close()

@@ -284,7 +284,7 @@ def _worker(
     outbox.put(("started", None))
     try:
         while True:
-            item = inbox.get()
+            item = _get(inbox)
             if item is None:
                 break
             sensor, frame_index, stamp_ns, image = item
@@ -299,10 +299,22 @@ def _worker(
         outbox.put(("final", _update(mon, view)))
         if view is not None:
             if viewer is not None and viewer.mode == "serve":
-                inbox.get()  # the web viewer is served until the tap lets it go
+                _get(inbox)  # the web viewer is served until the tap lets it go
             view.close()
     except Exception as exc:
         outbox.put(("error", f"live monitor stopped: {type(exc).__name__}: {exc}"))
+
+
+def _get(inbox: Any) -> Any:
+    """The next item of the worker's queue; ``None`` (the end) when the capture's process
+    is gone (killed: nothing will come)."""
+    parent = mp.parent_process()
+    while True:
+        try:
+            return inbox.get(timeout=1.0)
+        except queue.Empty:
+            if parent is not None and not parent.is_alive():
+                return None
 
 
 def _update(mon: LiveMonitor, view: _Viewer | None) -> LiveUpdate:
