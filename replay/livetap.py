@@ -40,6 +40,9 @@ from ballcal.schemas.rig import Rig
 
 START_TIMEOUT_S = 120.0
 """How long :meth:`LiveTap.start` waits for the worker to load the detector."""
+WORKER_NICE = 19
+"""The worker's scheduling priority drop: on a busy machine the recorder gets the CPU and
+the live monitor skips frames instead."""
 QUEUE_FRAMES = 4
 """Frames waiting for the worker; beyond them a non-blocking tap skips."""
 APPLICATION_ID = "ballcal-live"
@@ -261,9 +264,12 @@ def _worker(
 ) -> None:
     """The worker process: frames in, updates out; ``None`` in ends it. Ctrl-C is the
     capture's to handle (it stops the recording, then ends the worker through the queue)."""
+    import os
     import signal
 
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    with contextlib.suppress(AttributeError, OSError):  # the recording first, always
+        os.nice(WORKER_NICE)
     try:
         import cv2
 
