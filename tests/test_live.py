@@ -315,3 +315,23 @@ def test_stop_when_ready_ends_the_simulation(tmp_path: Path, capsys: Any) -> Non
     last_image = max(m.log_time_ns for m in reader.messages(topics=["/rgb/image"]))
     last_truth = max(m.log_time_ns for m in reader.messages(topics=["/ground_truth/ball"]))
     assert last_truth <= last_image
+
+
+def test_capture_live_records_everything(tmp_path: Path, capsys: Any) -> None:
+    """`ballcal capture --live` on the rig's sim sources: every frame is recorded (the live
+    worker never holds the recorder back; what it could not take it skipped and said so),
+    and its status goes into the capture log."""
+    from ballcal.replay.cli import main
+
+    log = tmp_path / "c.mcap"
+    assert main(["capture", "lab4", "-o", str(log), "--frames", "30", "--live"]) == 0
+    err = capsys.readouterr().err
+    assert "live: " in err
+    reader = open_log(log)
+    topics = reader.topics()
+    rig = reader.require_rig()
+    for sensor in rig.sensors:
+        assert topics[sensor.topics.image].message_count == 30
+    assert topics[LIVE_STATUS_TOPIC].message_count >= 1
+    last = [json.loads(m.message.message) for m in reader.messages(topics=[LIVE_STATUS_TOPIC])]
+    assert set(last[-1]["sensors"]) == {"rgb", "mono", "ir", "depth"}
