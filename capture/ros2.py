@@ -6,18 +6,21 @@ file on its own (``.db3``: sqlite3, Humble's default; ``.mcap``). Messages are
 CDR; a bag without embedded message definitions (Humble's sqlite3) is read with
 the Humble type store. It takes ``sensor_msgs/msg/Image`` (rgb8, bgr8, rgba8,
 bgra8, mono8, mono16, 16UC1, 32FC1), ``sensor_msgs/msg/CompressedImage`` (jpeg,
-png, and ``compressedDepth`` PNG) and ``sensor_msgs/msg/CameraInfo``. Each rig
-sensor's image topic is given (``SENSOR=/bag/topic``) or found among the usual
-names. Every frame is checked against the rig (size, layout); colour JPEG/PNG
-data is passed through unchanged when it already matches the sensor. The log
+png, and ``compressedDepth`` PNG) and ``sensor_msgs/msg/CameraInfo`` for the cameras,
+``sensor_msgs/msg/PointCloud2`` for a ``lidar3d`` and ``sensor_msgs/msg/LaserScan`` for a
+``lidar2d`` (converted as :mod:`capture.ros2lidar` describes). Each rig sensor's topic is
+given (``SENSOR=/bag/topic``) or found among the usual names. Every frame is checked
+against the rig (size, layout); colour JPEG/PNG data is passed through unchanged when it
+already matches the sensor. The log
 time of each frame is its header stamp (device clock); the publish time is the
 bag's log time (receive time). The images' ``header.frame_id`` becomes the rig
 sensor's ``frame_id`` in the written log (so every later output names the
-user's frames). The output is written atomically: a failed import leaves no
+user's frames); so does a LiDAR's. The output is written atomically: a failed import leaves no
 log behind.
 
 Writing (:class:`Ros2BagWriter`) makes a rosbag2 directory (format version 8,
-``sqlite3`` or ``mcap`` storage) of ``sensor_msgs`` images, ``CameraInfo`` and
+``sqlite3`` or ``mcap`` storage) of ``sensor_msgs`` images, ``CameraInfo``,
+``PointCloud2`` and ``LaserScan``, and
 a ``tf2_msgs/msg/TFMessage`` on ``/tf_static`` (transient-local QoS, as
 ``static_transform_publisher`` offers it).
 """
@@ -35,6 +38,16 @@ import numpy as np
 import numpy.typing as npt
 
 from ballcal.capture.errors import CaptureError
+from ballcal.capture.ros2lidar import (
+    LIDAR_TYPES,
+    POINT_CLOUD2_TYPE,
+    candidate_lidar_topics,
+    laser_scan_from_ros,
+    laser_scan_ros_of,
+    point_cloud2_of,
+    point_cloud_from_ros,
+    scan_angles_warning,
+)
 from ballcal.schemas.rig import DistortionModel, Modality, Pose, Rig, SensorSpec
 
 IMAGE_TYPE = "sensor_msgs/msg/Image"
@@ -47,7 +60,10 @@ BAG_STORAGES = ("sqlite3", "mcap")
 
 
 def candidate_topics(sensor: SensorSpec) -> list[str]:
-    """Bag topics tried, in order, for a sensor's images when none is given."""
+    """Bag topics tried, in order, for a sensor's images (a LiDAR's sweeps or scans) when
+    none is given."""
+    if sensor.modality.is_lidar:
+        return candidate_lidar_topics(sensor)
     n = sensor.name
     kind = "depth" if sensor.modality is Modality.DEPTH else "color"
     names = [
@@ -62,6 +78,12 @@ def candidate_topics(sensor: SensorSpec) -> list[str]:
         f"/{n}/depth/image_rect_raw" if kind == "depth" else f"/{n}/infra1/image_rect_raw",
     ]
     return list(dict.fromkeys(names))
+
+
+def expected_types(sensor: SensorSpec) -> tuple[str, ...]:
+    """The bag message types a sensor's topic may carry."""
+    lidar = LIDAR_TYPES.get(sensor.modality)
+    return (lidar,) if lidar is not None else IMAGE_TYPES
 
 
 def camera_info_topic(image_topic: str) -> str:
@@ -83,12 +105,16 @@ class ImportResult:
     passed_through: int = 0
     warnings: list[str] = field(default_factory=list)
 
+    units: dict[str, str] = field(default_factory=dict)
+    """sensor -> what a message is (``frames``, ``sweeps``, ``scans``)."""
+
     def describe(self) -> str:
         """A few lines for the terminal."""
-        lines = [f"{self.path}: {sum(self.frames.values())} frames imported"]
+        lines = [f"{self.path}: {sum(self.frames.values())} messages imported"]
         for s, t in self.topics.items():
             fid = self.frame_ids.get(s, "")
-            lines.append(f"  {s:<10} {self.frames.get(s, 0):>6} frames from {t} (frame {fid})")
+            unit = self.units.get(s, "frames")
+            lines.append(f"  {s:<10} {self.frames.get(s, 0):>6} {unit} from {t} (frame {fid})")
         lines.extend(f"  warning: {w}" for w in self.warnings)
         return "\n".join(lines)
 
@@ -255,14 +281,15 @@ def import_ros2_bag(
 ) -> ImportResult:
     """Convert a ROS 2 bag (directory, ``.db3`` or ``.mcap``) into a ballcal capture log.
 
-    ``topics``: sensor name -> bag image topic. Without it every camera sensor
-    is looked up among :func:`candidate_topics`; sensors not found are skipped
-    (with a warning), and it is an error if none is found. A named topic that
-    the bag lacks, or that is not an image, is an error naming sensor and bag.
+    ``topics``: sensor name -> bag topic (images; a LiDAR's ``PointCloud2`` or
+    ``LaserScan``). Without it every sensor is looked up among
+    :func:`candidate_topics`; sensors not found are skipped (with a warning), and
+    it is an error if none is found. A named topic that the bag lacks, or that
+    carries another type than the sensor's, is an error naming sensor and bag.
     The log's rig is ``rig`` with each imported sensor's ``frame_id`` set to the
     bag's ``header.frame_id``.
     """
-    from ballcal.schemas import LogWriter, camera_calibration
+    from ballcal.schemas import LogWriter, camera_calibration, stamp_ns_of
 
     bag = Path(bag_path)
     with open_bag(bag) as reader:
@@ -281,25 +308,27 @@ def import_ros2_bag(
                         f"{bag}: sensor {sensor.name}: topic {topic} is not in the bag; "
                         f"bag has {have}"
                     )
-                if bag_topics[topic] not in IMAGE_TYPES:
+                if bag_topics[topic] not in expected_types(sensor):
                     raise CaptureError(
                         f"{bag}: sensor {sensor.name}: topic {topic} carries "
-                        f"{bag_topics[topic]}, expected {' or '.join(IMAGE_TYPES)}"
+                        f"{bag_topics[topic]}, expected {' or '.join(expected_types(sensor))} "
+                        f"for a {sensor.modality.value}"
                     )
                 chosen[name] = topic
         else:
             for s in rig.sensors:
-                if not s.modality.is_camera:
-                    continue
-                found = [t for t in candidate_topics(s) if bag_topics.get(t) in IMAGE_TYPES]
+                want = expected_types(s)
+                found = [t for t in candidate_topics(s) if bag_topics.get(t) in want]
                 if found:
                     chosen[s.name] = found[0]
                 else:
                     tried = ", ".join(candidate_topics(s))
-                    warnings.append(f"sensor {s.name}: no image topic found (tried {tried})")
+                    what = "image" if s.modality.is_camera else want[0]
+                    warnings.append(f"sensor {s.name}: no {what} topic found (tried {tried})")
             if not chosen:
                 raise CaptureError(
-                    f"{bag}: no image topic for any sensor of rig {rig.name}; bag has {have}; "
+                    f"{bag}: no image or LiDAR topic for any sensor of rig {rig.name}; "
+                    f"bag has {have}; "
                     "name them with --topic SENSOR=/bag/topic"
                 )
         fids = _frame_ids(reader, {t: rig.sensor(n) for n, t in chosen.items()}, rig, warnings)
@@ -309,6 +338,8 @@ def import_ros2_bag(
         by_topic = {t: rig.sensor(n) for n, t in chosen.items()}
         info_topics = {}
         for n, t in chosen.items():
+            if not rig.sensor(n).modality.is_camera:
+                continue
             cand = camera_info_topic(t)
             if bag_topics.get(cand) == CAMERA_INFO_TYPE:
                 info_topics[cand] = rig.sensor(n)
@@ -320,6 +351,12 @@ def import_ros2_bag(
             frame_ids={n: fids[n] for n in chosen},
         )
         result.frames = {n: 0 for n in chosen}
+        result.units = {
+            n: {Modality.LIDAR3D: "sweeps", Modality.LIDAR2D: "scans"}.get(
+                rig.sensor(n).modality, "frames"
+            )
+            for n in chosen
+        }
         checked_info: set[str] = set()
         done = 0
         wanted = [c for c in reader.connections if c.topic in by_topic or c.topic in info_topics]
@@ -336,6 +373,8 @@ def import_ros2_bag(
                 if first:
                     for n in chosen:
                         s = rig.sensor(n)
+                        if not s.modality.is_camera:
+                            continue
                         writer.write(
                             s.topics.camera_info, camera_calibration(s, log_time), log_time
                         )
@@ -351,6 +390,23 @@ def import_ros2_bag(
                 stamp = _stamp_ns(ros.header)
                 if stamp <= 0:
                     stamp = int(log_time)
+                if s.modality.is_lidar:
+                    if conn.msgtype == POINT_CLOUD2_TYPE:
+                        out = point_cloud_from_ros(ros, s, stamp, where)
+                        stamp = stamp_ns_of(out.timestamp)  # moved to the earliest point
+                    else:
+                        if s.name not in checked_info:
+                            checked_info.add(s.name)
+                            w = scan_angles_warning(ros, s, conn.topic)
+                            if w is not None:
+                                warnings.append(w)
+                        out = laser_scan_from_ros(ros, s, stamp, where)
+                    writer.write(s.topics.image, out, stamp, publish_time_ns=int(log_time))
+                    result.frames[s.name] += 1
+                    done += 1
+                    if progress is not None:
+                        progress(done, total)
+                    continue
                 out = _to_log_image(s, ros, conn.msgtype, stamp, where, image_format, jpeg_quality)
                 if out is None:
                     out = _passthrough(bytes(ros.data), _compressed_kind(ros), s.frame_id, stamp)
@@ -538,6 +594,24 @@ class Ros2BagWriter:
             data=np.frombuffer(data, dtype=np.uint8),
         )
         self._write(topic, IMAGE_TYPE, msg, log_time_ns)
+
+    def write_lidar(self, topic: str, message: Any, sensor: SensorSpec, log_time_ns: int) -> None:
+        """One ballcal LiDAR message as ``sensor_msgs``: a ``foxglove.PointCloud`` as a
+        ``PointCloud2`` (the same point bytes and fields), a ``foxglove.LaserScan`` as a
+        ``LaserScan`` (the rig's timing and range limits), stamped with the sweep's stamp
+        in ``sensor.frame_id``; ``log_time_ns``: the bag's receive time."""
+        from ballcal.schemas import stamp_ns_of
+
+        header = self._header(stamp_ns_of(message.timestamp), sensor.frame_id)
+        name = message.DESCRIPTOR.full_name
+        if name == "foxglove.PointCloud":
+            msg = point_cloud2_of(self._store, message, header)
+            self._write(topic, POINT_CLOUD2_TYPE, msg, log_time_ns)
+        elif name == "foxglove.LaserScan":
+            msg = laser_scan_ros_of(self._store, message, sensor, header)
+            self._write(topic, LIDAR_TYPES[Modality.LIDAR2D], msg, log_time_ns)
+        else:
+            raise CaptureError(f"{topic}: cannot write a {name} as a ROS LiDAR message")
 
     def write_camera_info(self, topic: str, sensor: SensorSpec, stamp_ns: int) -> None:
         """``sensor_msgs/msg/CameraInfo`` of a rig sensor: K, D (``none`` -> ``plumb_bob``

@@ -6,6 +6,8 @@
   every image of a ballcal log (the same JPEG/PNG bytes as ``sensor_msgs/CompressedImage``
   on ``/<sensor>/image_raw/compressed``, depth and raw images as ``sensor_msgs/Image`` on
   ``/<sensor>/image_raw``), a ``CameraInfo`` with each image on ``/<sensor>/camera_info``,
+  every LiDAR sweep as ``sensor_msgs/PointCloud2`` on ``/<sensor>/points`` and scan as
+  ``sensor_msgs/LaserScan`` on ``/<sensor>/scan`` (:mod:`capture.ros2lidar`),
   and ``/tf_static`` with the calibrated transforms, stamped at the capture's start;
 * ``calibration.urdf``: a complete URDF of the transforms (links and fixed joints);
 * ``calibration.urdf.xacro``: the same joints as the macro ``ballcal_calibration`` to
@@ -70,9 +72,15 @@ class Transform:
     @property
     def rpy_rad(self) -> tuple[float, float, float]:
         """URDF ``rpy``: roll, pitch, yaw about fixed axes, R = Rz(yaw)·Ry(pitch)·Rx(roll)."""
+        import warnings
+
         from scipy.spatial.transform import Rotation
 
-        r, p, y = Rotation.from_matrix(self.parent_from_child[:3, :3]).as_euler("xyz")
+        with warnings.catch_warnings():
+            # at pitch ±90° (a LiDAR beside a camera) roll and yaw are not unique; scipy's
+            # choice (yaw 0) still gives the same rotation, so its warning is noise here
+            warnings.filterwarnings("ignore", "Gimbal lock detected", UserWarning)
+            r, p, y = Rotation.from_matrix(self.parent_from_child[:3, :3]).as_euler("xyz")
         return float(r), float(p), float(y)
 
 
@@ -462,16 +470,16 @@ def _write_bag(
     progress: Callable[[int, int], None] | None,
 ) -> dict[str, int]:
     from ballcal.capture import Ros2BagWriter
-    from ballcal.schemas import Pose, open_log
+    from ballcal.schemas import Modality, Pose, open_log
 
     log = open_log(log_path)
     rig = log.require_rig()
-    by_topic = {s.topics.image: s for s in rig.sensors if s.modality.is_camera}
+    by_topic = {s.topics.image: s for s in rig.sensors}
     have = log.topics()
     if not any(t in have for t in by_topic):
         raise ReplayError(
-            f"{log_path}: no image topic of rig {rig.name} ({', '.join(by_topic)}): not a "
-            "capture log (export needs the images; --no-bag writes the rest)"
+            f"{log_path}: no image or LiDAR topic of rig {rig.name} ({', '.join(by_topic)}): "
+            "not a capture log (export needs the images; --no-bag writes the rest)"
         )
     total = sum(have[t].message_count for t in by_topic if t in have)
     done = 0
@@ -484,6 +492,14 @@ def _write_bag(
                 bag.write_tf_static(triples, m.log_time_ns)
                 first = False
             frame = poses.frames.get(s.name, s.frame_id)
+            if s.modality.is_lidar:
+                kind = "points" if s.modality is Modality.LIDAR3D else "scan"
+                lidar = dataclasses.replace(s, frame_id=frame)
+                bag.write_lidar(f"/{s.name}/{kind}", m.message, lidar, m.publish_time_ns)
+                done += 1
+                if progress is not None:
+                    progress(done, total)
+                continue
             base = f"/{s.name}/image_raw"
             compressed = m.message.DESCRIPTOR.full_name == "foxglove.CompressedImage"
             topic = f"{base}/compressed" if compressed else base

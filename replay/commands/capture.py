@@ -256,18 +256,24 @@ def register(sub: Any) -> None:
     p = sub.add_parser(
         "import",
         help="convert a ROS 2 bag (directory, .db3 or .mcap) into a ballcal capture log",
-        description="Read sensor_msgs/msg/Image, CompressedImage and CameraInfo from a "
-        "ROS 2 bag (what `ros2 bag record` writes: a directory with metadata.yaml, or one "
-        ".db3 or .mcap file; no ROS needed) and write a ballcal capture log for RIG. Each "
-        "sensor's image topic is given with --topic SENSOR=/bag/topic or found among the "
-        "usual names (/SENSOR/image_raw, /SENSOR/color/image_raw, ...); the images' "
-        "header.frame_id becomes the sensor's frame in the log and every output after it.",
+        description="Read sensor_msgs/msg/Image, CompressedImage and CameraInfo (cameras), "
+        "PointCloud2 (lidar3d) and LaserScan (lidar2d) from a ROS 2 bag (what `ros2 bag "
+        "record` writes: a directory with metadata.yaml, or one .db3 or .mcap file; no ROS "
+        "needed) and write a ballcal capture log for RIG. Each sensor's topic is given with "
+        "--topic SENSOR=/bag/topic or found among the usual names (/SENSOR/image_raw, "
+        "/SENSOR/color/image_raw, /SENSOR/points, /SENSOR/velodyne_points, /SENSOR/scan, "
+        "...); the messages' header.frame_id becomes the sensor's frame in the log and "
+        "every output after it.",
     )
     p.add_argument("bag", help="ROS 2 bag: a bag directory, a .db3 or a .mcap file")
     p.add_argument("--rig", required=True, help="rig YAML or preset name")
     p.add_argument("-o", "--output", required=True, help="output MCAP log")
     p.add_argument(
-        "--topic", action="append", metavar="SENSOR=TOPIC", help="bag image topic of a sensor"
+        "--topic",
+        action="append",
+        metavar="SENSOR=TOPIC",
+        help="bag topic of a sensor (images, PointCloud2 or LaserScan; repeatable; default: "
+        "found among the usual names)",
     )
     p.add_argument(
         "--format", default="jpeg", choices=["jpeg", "png"], help="encoding of raw colour frames"

@@ -40,7 +40,7 @@ def _export(args: argparse.Namespace) -> int:
         if not log.exists():
             raise ReplayError(f"{log}: no such capture log")
     tree = load_mount_tree(args.mount) if args.mount is not None else []
-    progress = Progress("export", quiet=args.quiet or log is None, unit="images")
+    progress = Progress("export", quiet=args.quiet or log is None, unit="messages")
     try:
         result = export_ros2(
             poses,
@@ -96,8 +96,8 @@ def register(sub: Any) -> None:
         "--log",
         type=Path,
         default=None,
-        help="capture log whose images go into the bag (default: the calibration's source, "
-        "followed through its centres log)",
+        help="capture log whose images and LiDAR sweeps go into the bag (default: the "
+        "calibration's source, followed through its centres log)",
     )
     p.add_argument("--no-bag", action="store_true", help="write no bag, only URDF and launch")
     p.add_argument(
