@@ -346,6 +346,7 @@ class LidarBackground:
         self.rate_hz = sensor.frame_rate_hz
         self._samples: list[F64] = []
         self._ranges: F64 | None = None
+        self._thresholds: dict[float, F64] = {}
 
     def add(self, cloud: PointCloudData) -> None:
         """Add one sweep to the median."""
@@ -354,6 +355,7 @@ class LidarBackground:
         rays[idx] = np.linalg.norm(cloud.xyz_m, axis=1)
         self._samples.append(rays)
         self._ranges = None
+        self._thresholds = {}
 
     @property
     def ranges_m(self) -> F64:
@@ -369,8 +371,85 @@ class LidarBackground:
                     self._ranges = np.nanmedian(np.stack(self._samples), axis=0)
         return self._ranges
 
+    def foreground_below_m2(self, margin_m: float) -> F64:
+        """(B · C,) per ray, the squared range below which a return is foreground: ``(bg −
+        margin)²``; ``inf`` on rays without background, 0 where ``bg <= margin``."""
+        hit = self._thresholds.get(margin_m)
+        if hit is None:
+            bg = self.ranges_m
+            thr = bg - margin_m
+            with np.errstate(invalid="ignore"):
+                hit = np.where(np.isnan(bg), np.inf, np.where(thr > 0, thr * thr, 0.0))
+            self._thresholds[margin_m] = hit
+        return hit
+
     def __len__(self) -> int:
         return len(self._samples)
+
+
+def foreground_mask(
+    spec: LidarSpec,
+    background: LidarBackground,
+    xyz: F64,
+    ring: npt.NDArray[np.int64],
+    t_ns: npt.NDArray[np.int64],
+    margin_m: float,
+) -> npt.NDArray[np.bool_]:
+    """(N,) the returns nearer than the background by more than ``margin_m`` (module doc,
+    step 2), or on rays without background; never a return at range 0 or not finite."""
+    r2 = np.einsum("ij,ij->i", xyz, xyz)
+    below = background.foreground_below_m2(margin_m)
+    idx = ray_indices(spec, xyz, ring, t_ns, background.rate_hz)
+    return np.asarray((r2 > 0) & (r2 < below[idx]), dtype=bool)
+
+
+def foreground_cloud(
+    msg: Any,
+    sensor: SensorSpec,
+    background: LidarBackground,
+    config: LidarDetectConfig | None = None,
+) -> PointCloudData:
+    """The returns of a ``foxglove.PointCloud`` sweep that can be foreground (step 2),
+    decoded: what :func:`detect_sweep` needs of a sweep. In ballcal's own point layout
+    with point times (:func:`schemas.messages.own_layout_words`) the whole-sweep pass
+    runs on the raw 32-bit words (float32 squared ranges, ray indices from the ``t_ns`` words, one
+    gather of the background's thresholds, widened by 1e-5 so the set is never smaller
+    than the float64 test's) and only the points kept are converted; other layouts are
+    decoded in full. A ``SchemaError`` when the cloud is malformed."""
+    from ballcal.schemas.messages import decode_point_cloud, own_layout_words, stamp_ns_of
+
+    spec = lidar_spec(sensor)
+    cfg = config or LidarDetectConfig()
+    margin = cfg.foreground_sigmas * max(spec.range_noise_m, 1e-3) + cfg.foreground_margin_m
+    words = own_layout_words(msg)
+    if words is None or not (words.shape[0] and int(words[:, 5].max()) > 0):
+        cloud = decode_point_cloud(msg)
+        fg = foreground_mask(spec, background, cloud.xyz_m, cloud.ring, cloud.t_ns, margin)
+        return dataclasses.replace(
+            cloud,
+            xyz_m=cloud.xyz_m[fg],
+            intensity=cloud.intensity[fg],
+            ring=cloud.ring[fg],
+            t_ns=cloud.t_ns[fg],
+        )
+    f = words[:, :3].view("<f4")
+    x, y, z = f[:, 0], f[:, 1], f[:, 2]
+    r2 = x * x + y * y + z * z
+    # the column from the point's time, as ray_indices computes it
+    col = np.rint(words[:, 5] * (spec.columns * background.rate_hz * 1e-9)).astype(np.int64)
+    col %= spec.columns
+    ring = np.minimum(words[:, 4] & 0xFFFF, spec.beams - 1).astype(np.int64)
+    below = background.foreground_below_m2(margin)[ring * spec.columns + col]
+    keep = np.flatnonzero((r2 > 0) & (r2 < below * (1 + 1e-5)))
+    kw = words[keep]
+    return PointCloudData(
+        xyz_m=kw[:, :3].view("<f4").astype(np.float64),
+        intensity=kw[:, 3].view("<f4").astype(np.float64),
+        ring=(kw[:, 4] & 0xFFFF).astype(np.int64),
+        t_ns=kw[:, 5].astype(np.int64),
+        stamp_ns=stamp_ns_of(msg.timestamp),
+        frame_id=msg.frame_id,
+    )
 
 
 @dataclass
@@ -456,11 +535,8 @@ def detect_sweep(
     spec = sensor.lidar
     sigma = max(spec.range_noise_m, 1e-3)
     xyz, t_ns = cloud.xyz_m, cloud.t_ns
-    rng_m = np.sqrt(np.einsum("ij,ij->i", xyz, xyz))
-    ok = np.isfinite(rng_m) & (rng_m > 0)
-    bg = background.ranges_m[ray_indices(spec, xyz, cloud.ring, t_ns, background.rate_hz)]
     margin = cfg.foreground_sigmas * sigma + cfg.foreground_margin_m
-    fg = ok & ~(np.isfinite(bg) & (rng_m >= bg - margin))
+    fg = foreground_mask(spec, background, xyz, cloud.ring, t_ns, margin)
     pts, pts_t, pts_ring = xyz[fg], t_ns[fg], cloud.ring[fg]
     empty = np.zeros((0, 3))
 
@@ -611,8 +687,8 @@ def detect_lidar_sweeps(
         i = seen[s.name]
         seen[s.name] += 1
         t0 = time.perf_counter()
-        try:
-            cloud = decode_point_cloud(m.message)
+        try:  # only the returns in front of the background are decoded
+            cloud = foreground_cloud(m.message, s, backgrounds[s.name], config)
         except SchemaError as exc:
             obs = Observation(
                 s.name,

@@ -308,6 +308,21 @@ _OWN_LAYOUT = {
 """Field offsets and PackedElementField types of :data:`POINT_CLOUD_DTYPE`."""
 
 
+def own_layout_words(msg: Any) -> npt.NDArray[np.uint32] | None:
+    """(N, 6) little-endian 32-bit words of a ``foxglove.PointCloud`` in ballcal's own
+    layout (:data:`POINT_CLOUD_DTYPE`: x, y, z, intensity as float32 bits, ring in the
+    low 16 bits of word 4, t_ns in word 5), a view without copies; None for any other
+    layout or a malformed cloud (:func:`decode_point_cloud` says what is wrong)."""
+    stride = int(msg.point_stride)
+    if stride != POINT_CLOUD_DTYPE.itemsize:
+        return None
+    layout = {f.name: (int(f.offset), int(f.type)) for f in msg.fields}
+    data = msg.data
+    if layout != _OWN_LAYOUT or len(data) % stride:
+        return None
+    return np.frombuffer(data, dtype="<u4").reshape(-1, stride // 4)
+
+
 def decode_point_cloud(msg: Any) -> PointCloudData:
     """The points of any ``foxglove.PointCloud`` with float x, y, z fields (optional
     ``intensity``, ``ring``, ``t_ns``); a ``SchemaError`` naming the frame if malformed."""
