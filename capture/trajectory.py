@@ -2,7 +2,11 @@
 
 * ``walk``: a person walking the ball through the volume: a smooth (C2 cubic
   spline) path through well-spread random waypoints, each seen whole by as many
-  sensors as the rig allows, at a configurable speed. On a rig without a view
+  sensors as the rig allows, at a configurable speed. With 2D LiDARs in the rig
+  each waypoint is on the other side of a scan plane (taking the planes in turn)
+  from the last one, between 0.5 and 3 ball radii from it, so that the ball crosses
+  every plane again and again at well-spread places, as someone calibrating a
+  planar scanner would carry it (:func:`scan_planes`). On a rig without a view
   common to every camera (some camera sees none of the reference-view points that
   the most sensors see, e.g. a row of cameras along a corridor), the walk is a
   ``sweep`` instead, so that every camera gets the ball.
@@ -187,6 +191,19 @@ def _good_points(rig: Rig, rng: np.random.Generator, floor_y_m: float | None) ->
     return np.asarray(good, dtype=np.float64)
 
 
+def scan_planes(rig: Rig) -> list[tuple[F64, float]]:
+    """Every ``lidar2d`` sensor's scan plane in the reference frame as ``(unit normal
+    (3,), offset m)``: a point ``x`` is at height ``normal · x − offset`` above it."""
+    out = []
+    for s in rig.sensors:
+        if s.modality.value != "lidar2d":
+            continue
+        m = np.linalg.inv(sensor_from_ref_matrix(s))  # ref_from_sensor
+        normal = np.asarray(m[:3, 2], dtype=np.float64)
+        out.append((normal, float(normal @ m[:3, 3])))
+    return out
+
+
 def walk(
     rig: Rig,
     duration_s: float,
@@ -205,12 +222,24 @@ def walk(
     start = good[np.argmin(np.linalg.norm(good - centre, axis=1))]
     knots = [start]
     times = [0.0]
+    planes = scan_planes(rig)
+    r = rig.ball.radius_m
+    turn = 0
     while times[-1] < duration_s + 1.0:
         cur = knots[-1]
         d = np.linalg.norm(good - cur, axis=1)
         band = np.flatnonzero((d > 0.5) & (d < 1.6))
         if band.size == 0:
             band = np.argsort(d)[-max(1, len(d) // 4) :]
+        if planes:  # across the next scan plane, near it
+            normal, offset = planes[turn % len(planes)]
+            turn += 1
+            h = good @ normal - offset
+            h_cur = float(cur @ normal - offset)
+            other = (np.sign(h) != np.sign(h_cur)) & (np.abs(h) > 0.5 * r) & (np.abs(h) < 3 * r)
+            cross = np.flatnonzero(other & (d > 0.3) & (d < 2.0))
+            if cross.size:
+                band = cross
         cand = rng.choice(band, size=min(40, band.size), replace=False)
         prev = np.array(knots)
         spread = np.min(np.linalg.norm(good[cand][:, None, :] - prev[None], axis=2), axis=1)
