@@ -33,8 +33,8 @@ with the ball track the other sensors see, in the reference frame:
 
 Choosing sides by alternating a rigid fit of the chosen hypotheses with re-choosing the
 nearer one gives every detection a free sign: over a thin slab of centres some wrong
-pose with wrong sides fits about as well as the truth, and whole sequences came out
-mirrored (4 of 10 seeds of ``bench/lidar_accuracy.py --hemisphere-only``); the
+pose with wrong sides fits about as well as the truth, and whole short captures came
+out mirrored without a warning (docs/lidar.md, "The 2D hemisphere ambiguity"); the
 side-free fit has no such freedom.
 
 The report says how many were placed on each side and how sure: a pass's margin is its

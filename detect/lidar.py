@@ -7,7 +7,10 @@ Per sensor, over the whole sequence of sweeps:
    its ranges over up to :data:`BACKGROUND_SWEEPS` sweeps spread evenly over the log; a
    moving ball covers a ray in few of them.
 2. **Foreground**: returns nearer than the background by more than
-   ``4 σ + 5 cm`` (σ = the rig's ``range_noise_m``), or on rays with no background.
+   ``4 σ + 5 cm`` (σ = the rig's ``range_noise_m``), or on rays with no background
+   (squared ranges against per-ray thresholds cached in the background); on a log,
+   :func:`foreground_cloud` runs this pass on the sweep's raw point words and decodes
+   only the points kept.
 3. **Clustering**: connected components of the foreground points (0.5-radius voxels,
    linked within 1.5 ball radii, ``scipy.spatial.cKDTree``); a cluster wider than the
    ball with no ball in it is rejected (``radius_inconsistent``), smaller ones than
