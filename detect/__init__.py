@@ -10,12 +10,17 @@ Depends on ``schemas`` only.
 """
 
 from ballcal.detect.coarse import Circle
-from ballcal.detect.config import config_overrides, load_detect_config, parse_detect_config
+from ballcal.detect.config import (
+    DetectConfig,
+    PerModality,
+    config_overrides,
+    load_detect_config,
+    parse_detect_config,
+)
 from ballcal.detect.errors import DetectError
 from ballcal.detect.frame import (
     DETECTORS,
     CandidateFailure,
-    DetectConfig,
     Observation,
     TrackState,
     detect_frame,
@@ -75,6 +80,7 @@ __all__ = [
     "LidarTrack",
     "Observation",
     "OnnxDetector",
+    "PerModality",
     "SensorSummary",
     "SphereFit",
     "SweepDetection",

@@ -1,12 +1,18 @@
-"""``DetectConfig`` from a YAML file (``--detect-config``): validation and the stage key.
+"""The detection options (:class:`DetectConfig`), per-modality values
+(:class:`PerModality`), and ``DetectConfig`` from a YAML file (``--detect-config``):
+validation and the stage key.
 
-The file is one YAML mapping whose keys are :class:`detect.frame.DetectConfig` field
-names; fields it does not name keep their defaults. Values have the field's type: an
-integer, a number (``.inf`` allowed), ``true``/``false``, or, for the per-modality
-fields (``tuple[tuple[str, float], ...]``), a mapping of camera modality to number
-(``{rgb: 0.30, mono: 0.34}``) or a list of ``[modality, number]`` pairs; ``{}`` or
-``[]`` empties it (turns that feature off). Any other key or value is a one-line
-``DetectError`` naming the file and the key.
+The file is one YAML mapping whose keys are :class:`DetectConfig` field names; fields it
+does not name keep their defaults. Values have the field's type: an integer, a number
+(``.inf`` allowed), ``true``/``false``, or, for the per-modality fields
+(:class:`PerModality`), a mapping of camera modality to number (``{rgb: 0.30, mono:
+0.34}``) or a list of ``[modality, number]`` pairs; ``{}`` or ``[]`` empties it (turns
+that feature off). Any other key or value is a one-line ``DetectError`` naming the file
+and the key.
+
+Each detection stage reads its own typed view of these options (``SilhouetteConfig``,
+``VerifyConfig``, ... in the stage modules, :func:`stage_config`), with the per-modality
+values resolved for the sensor's modality.
 """
 
 from __future__ import annotations
@@ -16,18 +22,339 @@ import difflib
 import functools
 import math
 import typing
-from collections.abc import Mapping
+from collections.abc import Iterable, Iterator, Mapping
+from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeVar, cast
 
 from ballcal.detect.errors import DetectError
-from ballcal.detect.frame import DetectConfig
 from ballcal.schemas.rig import Modality
 
-PAIRS = "tuple[tuple[str, float], ...]"
-"""How :class:`DetectConfig` types its per-modality fields."""
+_T = TypeVar("_T")
 
-_MODALITIES = tuple(m.value for m in Modality if m.is_camera)
+CAMERA_MODALITIES = tuple(m for m in Modality if m.is_camera)
+"""The modalities a :class:`PerModality` may name, in the order it lists them."""
+
+_MODALITIES = tuple(m.value for m in CAMERA_MODALITIES)
+
+
+def _number(v: Any) -> bool:
+    return isinstance(v, int | float) and not isinstance(v, bool)
+
+
+@dataclass(frozen=True, init=False)
+class PerModality:
+    """A number per camera :class:`~ballcal.schemas.rig.Modality` (a feature on for
+    the modalities it names, with that value; off for the others), e.g.
+    ``PerModality({Modality.MONO: 11.0})``. Keys are ``Modality`` members (or their
+    names, converted); an unknown or non-camera modality, a modality twice or a value
+    that is not a number raises ``DetectError``, so a typo cannot silently turn a
+    feature off. Listed, compared and hashed in the order of ``Modality``."""
+
+    items: tuple[tuple[Modality, float], ...]
+
+    def __init__(
+        self, values: Mapping[Modality, float] | Iterable[tuple[Modality, float]] = ()
+    ) -> None:
+        pairs = list(values.items()) if isinstance(values, Mapping) else list(values)
+        out: dict[Modality, float] = {}
+        for pair in pairs:
+            if not (isinstance(pair, tuple | list) and len(pair) == 2):
+                raise DetectError(f"per-modality value {pair!r}: expected (modality, number)")
+            key, v = pair
+            try:
+                m = Modality(key)
+            except ValueError:
+                m = None
+            if m is None or not m.is_camera:
+                raise DetectError(f"unknown modality {key!r} (expected {', '.join(_MODALITIES)})")
+            if m in out:
+                raise DetectError(f"modality {m.value!r} twice")
+            if not _number(v) or math.isnan(v):
+                raise DetectError(f"{m.value}: expected a number, got {v!r}")
+            out[m] = float(v)
+        object.__setattr__(self, "items", tuple((m, out[m]) for m in CAMERA_MODALITIES if m in out))
+
+    def get(self, modality: Modality) -> float | None:
+        """The value for ``modality``, or None when the feature is off for it."""
+        for m, v in self.items:
+            if m is modality:
+                return v
+        return None
+
+    def __iter__(self) -> Iterator[tuple[Modality, float]]:
+        return iter(self.items)
+
+    def __len__(self) -> int:
+        return len(self.items)
+
+    def __repr__(self) -> str:
+        return "PerModality({" + ", ".join(f"{m.value!r}: {v!r}" for m, v in self.items) + "})"
+
+
+def _opt(default: _T, doc: str) -> _T:
+    """A :class:`DetectConfig` field with its one-paragraph reference text (the options
+    table of ``docs/detection.md``, :func:`options_table`)."""
+    out: _T = field(default=default, metadata={"doc": doc})
+    return out
+
+
+def _pm(**values: float) -> PerModality:
+    return PerModality({Modality(k): v for k, v in values.items()})
+
+
+_DEFAULT_LARGE_MAX_RMS_PX = _pm(rgb=0.30, mono=0.34)
+_DEFAULT_MAX_TANGENTIAL_GRADIENT = _pm(rgb=0.18, mono=0.18, ir=0.1)
+_DEFAULT_SHADED_FIT = _pm(mono=11.0)
+_DEFAULT_LIMB_CORRECTION = _pm(mono=14.0)
+_DEFAULT_EDGE_MODEL = _pm(ir=5.5)
+
+
+@dataclass(frozen=True)
+class DetectConfig:
+    """Tunables of :func:`detect.frame.detect_frame` (defaults are what the benchmarks
+    report): the user-facing options, one flat set whose names are the keys of a
+    ``--detect-config`` file. What each does is its field's ``doc`` (``options_table``,
+    ``docs/detection.md``). Per-modality fields are :class:`PerModality`; a tuple of
+    (modality, number) pairs or a mapping is converted (and validated) on construction.
+    """
+
+    max_refinements: int = _opt(
+        48,
+        "Work budget per frame: no new candidate is started once this many refinements "
+        "(silhouette fits: each candidate's, its re-tries on an outer circle, the shading "
+        "fit's, the two-peak retries) have been made; a frame with no candidate tried is "
+        "`time_budget`. Work, not time: no result depends on the machine's load.",
+    )
+    max_candidates: int = _opt(
+        10, "Candidates refined per coarse detector call (tracker, model, Hough ROI, Hough)."
+    )
+    min_inlier_fraction: float = _opt(
+        0.5,
+        "Fraction of the rim-like silhouette edges (all edges for depth: 0.45, fixed) "
+        "that must be on the fitted cone.",
+    )
+    inlier_px: float = _opt(
+        0.8,
+        "Distance (px) from the cone within which a silhouette edge is an inlier "
+        "(depth: 1.2 px, fixed).",
+    )
+    max_rms_px: float = _opt(
+        0.28,
+        "RMS silhouette residual (px) above which a fit is `poor_fit`, for balls up to "
+        "30 px radius; larger balls get ×sqrt(r / 30 px) (depth: 1 px, fixed).",
+    )
+    min_contrast: float = _opt(
+        6.0,
+        "Median inside/outside contrast of the disc (grey levels; millimetres for depth) "
+        "below which a candidate is `low_confidence`.",
+    )
+    onnx_min_confidence: float = _opt(
+        0.35, "`auto`: model candidates below this confidence are dropped."
+    )
+    sigma_floor_px: float = _opt(
+        0.05, "Smallest per-ray silhouette noise (px) assumed for the covariance."
+    )
+    depth_sigma_floor_m: float = _opt(
+        0.0005, "Depth: smallest per-pixel range noise (m) assumed for the sphere fit."
+    )
+    depth_inlier_m: float = _opt(
+        0.015, "Depth: distance (m) from the sphere within which a depth pixel is an inlier."
+    )
+    track_max_misses: int = _opt(
+        4, "Frames without a detection after which the tracked circle is no longer tried."
+    )
+    good_quality: float = _opt(
+        0.7,
+        "A fit at least this good (inlier fraction × contrast factor × seen fraction) ends "
+        "the search; a poorer one is kept only if the later candidates find nothing better.",
+    )
+    max_arc_gap_deg: float = _opt(
+        150.0,
+        "Largest angular gap (degrees) between silhouette inliers (a corner or a straight "
+        "edge fits a short arc only); above it the gap search (`gap_search_px`) runs.",
+    )
+    large_ball_px: float = _opt(
+        11.0,
+        "Intensity-camera circles at least this large (px) may leave a gap up to "
+        "`large_max_arc_gap_deg` and have the RMS bound `large_max_rms_px`.",
+    )
+    large_max_arc_gap_deg: float = _opt(
+        210.0,
+        "Largest inlier gap (degrees) of a large circle: a shaded ball's dark side against "
+        "a background of its grey hides up to half its rim.",
+    )
+    large_max_rms_px: PerModality = _opt(  # noqa: RUF009 (PerModality is frozen)
+        _DEFAULT_LARGE_MAX_RMS_PX,
+        "RMS bound (px, ×sqrt(r / 30 px) above 30 px) of large circles, per modality, "
+        "instead of `max_rms_px` (rgb: JPEG q90's 8×8 blocks move the edge points).",
+    )
+    max_tangential_gradient: PerModality = _opt(  # noqa: RUF009 (PerModality is frozen)
+        _DEFAULT_MAX_TANGENTIAL_GRADIENT,
+        "Largest median |sin| of the angle between the image gradient and the radial "
+        "direction at the inliers: a circle fitted to straight edges or a box's corner "
+        "keeps their gradient directions. Modalities not named skip the check.",
+    )
+    min_hint_similarity: float = _opt(
+        110.0,
+        "rgb with a colour hint: median hue similarity (0-255) inside the disc "
+        "(overexposure-aware) below which it is `low_confidence`.",
+    )
+    min_contrasted_rays: float = _opt(
+        0.65,
+        "Fraction of rays whose inside and outside differ by more than `min_contrast` "
+        "(a filled disc differs on most of them).",
+    )
+    min_edge_strength: float = _opt(
+        0.5,
+        "Intensity cameras: an edge point is rim-like when its gradient peak is at least "
+        "this × the 90th percentile over the rays (or it steps off a plateau, "
+        "`max_inner_ramp`).",
+    )
+    min_rim_fraction: float = _opt(
+        0.35, "Intensity cameras: fraction of all rays that must be on the cone."
+    )
+    max_inner_ramp: float = _opt(
+        0.2,
+        "An edge point steps off a plateau (rim-like) when the profile changes from 4σ to "
+        "2σ inside it by at most this × the step across it.",
+    )
+    min_circle_rays: float = _opt(
+        0.5,
+        "Fraction of the 48 first-pass rays on the 2D circle (RANSAC) for a candidate to "
+        "be refined further (`not_found` otherwise).",
+    )
+    min_rim_fraction_round: float = _opt(
+        0.25,
+        "`min_rim_fraction` when the inliers leave no gap over `round_gap_deg`: a ball "
+        "seen all round, the rest of its rim the background's grey.",
+    )
+    round_gap_deg: float = _opt(
+        90.0, "Largest inlier gap (degrees) for `min_rim_fraction_round` to apply."
+    )
+    second_edge_min_radius_px: float = _opt(
+        20.0,
+        "A model candidate at least this large (px) whose rays' strongest edges fit no "
+        "circle is tried on each ray's two strongest edges (a large ball against a wall "
+        "of its brightness); `.inf` turns it off.",
+    )
+    shaded_fit: PerModality = _opt(  # noqa: RUF009 (PerModality is frozen)
+        _DEFAULT_SHADED_FIT,
+        "Modalities (with the smallest circle radius, px) for which a frame whose "
+        "candidates all failed has its best model or tracker candidates located by the "
+        "shading of a matte sphere (a ball whose dark side has the background's grey). "
+        "`{}` turns it off.",
+    )
+    shaded_blur_px: float = _opt(1.0, "Shading fit: the camera's blur σ (px) it assumes.")
+    shaded_max_per_frame: int = _opt(2, "Shading fits tried per frame at most.")
+    shaded_max_residual: float = _opt(
+        2.0,
+        "Shading fit: largest robust residual, × the background ring's own, for the "
+        "shaded disc to explain the window.",
+    )
+    shaded_min_shading: float = _opt(
+        1.0, "Shading fit: smallest diffuse gain, × the ambient level (strong shading)."
+    )
+    shaded_min_rim_fraction: float = _opt(
+        0.25, "`min_rim_fraction` of a circle located by the shading fit."
+    )
+    shaded_max_tangential_gradient: float = _opt(
+        0.3, "Smallest `max_tangential_gradient` of a circle located by the shading fit."
+    )
+    gap_search_px: float = _opt(
+        1.5,
+        "Intensity cameras, a fit whose inliers leave a gap over `max_arc_gap_deg`: the "
+        "rays without an inlier are searched again within ± this (px) of the fitted circle "
+        "for a weaker rim-like edge; 0 turns it off.",
+    )
+    outer_rim_px: float = _opt(
+        4.0,
+        "Intensity cameras: the rays an accepted fit does not cover are searched up to "
+        "this far (px) outside it for a rim (an inner shading contour was fitted); 0 "
+        "turns it off.",
+    )
+    limb_correction: PerModality = _opt(  # noqa: RUF009 (PerModality is frozen)
+        _DEFAULT_LIMB_CORRECTION,
+        "Modalities (with the smallest circle radius, px) whose accepted fit's gradient "
+        "peaks are moved by the limb shift read from each profile.",
+    )
+    edge_model: PerModality = _opt(  # noqa: RUF009 (PerModality is frozen)
+        _DEFAULT_EDGE_MODEL,
+        "Modalities (with the smallest circle radius, px) whose accepted silhouette is "
+        "relocated by the per-ray edge model (a limb-darkened rim convolved with a "
+        "Gaussian); others keep the gradient peaks.",
+    )
+    edge_model_window_px: float = _opt(
+        4.0, "Edge model: profile half-length (px) around the circle."
+    )
+    edge_model_search_px: float = _opt(
+        1.5, "Edge model: candidate edges within ± this (px) of the circle."
+    )
+    edge_model_ramp: bool = _opt(False, "Edge model: add a linear inside term.")
+    edge_model_step_px: float = _opt(0.5, "Edge model: profile sample spacing (px).")
+    edge_model_min_rays: float = _opt(
+        0.5, "Edge model: fraction of the rim rays that must be located."
+    )
+    edge_model_min_inliers: float = _opt(
+        0.8,
+        "Edge model: the refitted cone's inliers, as a fraction of the verified fit's, "
+        "for the model's silhouette to replace it.",
+    )
+    edge_model_max_shift_px: float = _opt(
+        0.5, "Edge model: largest median move (px) of the edges from the gradient peaks."
+    )
+    depth_bleed_min_px: float = _opt(
+        1.5,
+        "Depth: a silhouette cone wider than the depth sphere's by at least this (px; "
+        "structured-light edge bleeding) has the sphere refitted on the disc shrunk by "
+        "the estimate, which then gives the centre alone.",
+    )
+    depth_max_bleed_px: float = _opt(
+        6.0, "Depth: a wider bleed estimate (px) is `radius_inconsistent`."
+    )
+    trim_sigmas: float = _opt(
+        2.5,
+        "Intensity cameras, a fit whose RMS fails: refitted without the inliers beyond "
+        "this many robust σ (1.4826 × MAD) of the residuals (the rays a holder crossing "
+        "the rim touches); also trims the edge model's rays. 0 turns it off.",
+    )
+    trim_floor_px: float = _opt(0.08, "Trim: smallest robust σ (px).")
+    trim_keep: float = _opt(0.75, "Trim: fraction of the inliers the trimmed fit must keep.")
+    two_peak_retry: bool = _opt(
+        True,
+        "Intensity cameras: a model or tracker candidate rejected for too few rays on "
+        "the cone or its RMS is tried again, once every other stage has failed, on each "
+        "ray's better of its two strongest edges (texture right behind the ball).",
+    )
+
+    def __post_init__(self) -> None:
+        for f in dataclasses.fields(self):
+            v = getattr(self, f.name)
+            if f.type in ("PerModality", PerModality) and not isinstance(v, PerModality):
+                try:
+                    object.__setattr__(self, f.name, PerModality(v))
+                except DetectError as exc:
+                    raise DetectError(f"detect option {f.name!r}: {exc}") from None
+
+
+_S = TypeVar("_S")
+
+
+@functools.lru_cache(maxsize=64)
+def _stage_config_cached(cls: Any, cfg: DetectConfig, modality: Modality) -> Any:
+    values: dict[str, Any] = {}
+    for f in dataclasses.fields(cls):
+        v = getattr(cfg, f.name)
+        values[f.name] = v.get(modality) if isinstance(v, PerModality) else v
+    return cls(**values)
+
+
+def stage_config(cls: type[_S], cfg: DetectConfig, modality: Modality) -> _S:
+    """The stage config ``cls`` (a frozen dataclass whose fields are named like
+    :class:`DetectConfig`'s) with the values of ``cfg``, the per-modality ones resolved
+    for ``modality`` (``None``: off for it)."""
+    out: _S = _stage_config_cached(cast(Any, cls), cfg, modality)
+    return out
 
 
 @functools.cache
@@ -40,8 +367,8 @@ def _field_types() -> dict[str, str]:
     return out
 
 
-def _number(v: Any) -> bool:
-    return isinstance(v, int | float) and not isinstance(v, bool)
+PAIRS = "PerModality"
+"""How :func:`_field_types` names the per-modality fields."""
 
 
 def _value(origin: str, key: str, kind: str, v: Any) -> Any:
@@ -84,7 +411,7 @@ def _value(origin: str, key: str, kind: str, v: Any) -> Any:
                 )
             seen.add(m)
             pairs.append((str(m), float(x)))
-        return tuple(pairs)
+        return PerModality([(Modality(m), x) for m, x in pairs])
     raise DetectError(
         f"{origin}: detect option {key!r} cannot be set from a file"
     )  # pragma: no cover
@@ -146,25 +473,25 @@ def config_overrides(cfg: DetectConfig | None) -> dict[str, Any]:
     for f in sorted(dataclasses.fields(DetectConfig), key=lambda f: f.name):
         v = getattr(cfg, f.name)
         if v != getattr(default, f.name):
-            out[f.name] = [list(p) for p in v] if isinstance(v, tuple) else v
+            out[f.name] = [[m.value, x] for m, x in v] if isinstance(v, PerModality) else v
     return out
 
 
 def options_table() -> str:
-    """The Markdown table of every option (name, type, default) that
+    """The Markdown table of every option (name, type, default, what it does) that
     ``docs/detection.md`` holds (a test keeps the two equal)."""
-    rows = ["| option | type | default |", "|---|---|---|"]
+    rows = ["| option | type | default | what it does |", "|---|---|---|---|"]
     types = _field_types()
     default = DetectConfig()
     for f in dataclasses.fields(DetectConfig):
         v = getattr(default, f.name)
         kind = types[f.name]
-        if kind == PAIRS:
-            shown = "{" + ", ".join(f"{m}: {x:g}" for m, x in v) + "}" if v else "{}"
+        if isinstance(v, PerModality):
+            shown = "{" + ", ".join(f"{m.value}: {x:g}" for m, x in v) + "}" if len(v) else "{}"
             kind = "modality → number"
         elif isinstance(v, bool):
             shown = str(v).lower()
         else:
             shown = f"{v:g}" if isinstance(v, float) else str(v)
-        rows.append(f"| `{f.name}` | {kind} | `{shown}` |")
+        rows.append(f"| `{f.name}` | {kind} | `{shown}` | {f.metadata['doc']} |")
     return "\n".join(rows)

@@ -20,6 +20,7 @@ import numpy as np
 import numpy.typing as npt
 
 from ballcal.detect.coarse import Circle, coarse_candidates, depth_to_m, intensity_u8
+from ballcal.detect.config import DetectConfig
 from ballcal.detect.errors import DetectError
 from ballcal.detect.geometry import (
     ConeFit,
@@ -48,6 +49,19 @@ from ballcal.schemas.rig import Modality, SensorSpec
 if TYPE_CHECKING:
     from ballcal.detect.onnx_model import OnnxDetector
 
+__all__ = [
+    "BALL_LIKE_SOURCES",
+    "DETECTORS",
+    "CandidateFailure",
+    "DetectConfig",
+    "Observation",
+    "TrackState",
+    "detect_frame",
+    "detector_name",
+    "most_likely_failure",
+    "reason_name",
+]
+
 F64 = npt.NDArray[np.float64]
 
 EDGE_CORRELATION_PX = 2.5
@@ -55,158 +69,6 @@ EDGE_CORRELATION_PX = 2.5
 
 DETECTORS = ("auto", "onnx", "hough")
 """Accepted values of the ``detector`` option."""
-
-
-@dataclass(frozen=True)
-class DetectConfig:
-    """Tunables of :func:`detect_frame` (defaults are what the benchmarks report).
-
-    ``max_refinements``: work budget per frame: no new candidate is started once this
-    many refinements (calls of :func:`_refine`: each candidate's, its re-tries on an
-    outer circle, the shading fit's) have been made. A budget in work, not time, so the
-    result never depends on the machine's load or the worker count.
-    ``min_inlier_fraction``: of silhouette rays within ``inlier_px`` of the fitted cone.
-    ``max_rms_px``: RMS silhouette residual above which a fit is rejected (poor fit), for
-    balls up to 30 px radius; larger balls get ×sqrt(r / 30 px).
-    ``min_contrast``: inside/outside contrast (grey levels; metres ×1000 for depth).
-    ``onnx_min_confidence``: in ``auto``, model answers below this fall back to Hough.
-    ``sigma_floor_px``: smallest per-ray silhouette noise assumed for the covariance.
-    ``min_contrasted_rays``: fraction of rays whose inside and outside samples differ by
-    more than ``min_contrast`` (a filled disc differs on most of them).
-    ``min_hint_similarity``: rgb with a colour hint: median hue similarity (0-255, see
-    :func:`detect.coarse.hint_channel`) inside the disc.
-    ``max_arc_gap_deg``: largest angular gap between silhouette inliers (a corner or a
-    straight edge fits a short arc only).
-    ``large_ball_px``: intensity-camera circles at least this large (px) may leave a
-    gap of up to ``large_max_arc_gap_deg``, and those of the modalities in
-    ``large_max_rms_px`` ((modality, px) pairs; mono) have that RMS bound instead of
-    ``max_rms_px`` (×sqrt(r / 30 px) above 30 px): a shaded ball's dark side against a
-    background of its grey hides up to half its rim, and a larger circle's longer
-    visible arc still fixes it (its covariance, from the fit, grows as the arc
-    shrinks). On smaller circles the looser limits let in wrong fits (9.3 px: 1.5 %).
-    rgb has 0.30 px: through the recorder's JPEG q90 correct 16-17 px fits come out at
-    0.29-0.30 px (its 8×8 blocks move the edge points), and a circle inscribed in a
-    yellow box passes at 0.312 px (0.32 px let it through, 0.34 px another).
-    ``max_tangential_gradient``: (modality, limit) pairs: a fit whose median |sin| of
-    the angle between the image gradient and the radial direction at its inliers
-    (:func:`_tangential_gradient`) exceeds the limit is rejected — a circle fitted to
-    straight edges or a box's corner keeps their gradient directions. IR's ball is a
-    uniform emitter (≤ 0.05 measured); shading rotates rgb/mono gradients near a weak
-    rim (≤ 0.15 measured).
-    ``min_edge_strength``, ``max_inner_ramp``: intensity cameras: only rim-like edge points
-    are fitted — a gradient peak at least ``min_edge_strength`` × the 90th percentile over
-    the rays, or a step off a plateau (see :func:`_rim_edges`); ``min_inlier_fraction``
-    is then of those, and at least ``min_rim_fraction`` of all rays must be on the cone
-    (``min_rim_fraction_round`` when the inliers leave no gap over ``round_gap_deg``:
-    a ball seen all round, the rest of its rim the background's grey).
-    ``min_circle_rays``: fraction of the 48 first-pass rays on its 2D circle (RANSAC) for
-    a candidate to be refined further. ``second_edge_min_radius_px``: a model candidate
-    at least this large (px) whose rays' strongest edges fit no such circle is tried on
-    each ray's two strongest edges (:func:`_second_edge_circle`; a large ball against a
-    wall of its brightness); ``inf`` turns it off.
-    ``shaded_fit``: (modality, smallest circle radius in px) pairs for which a frame
-    whose candidates all failed (``poor_fit`` / ``not_found``) has its best-scoring
-    model or tracker candidates (not Hough's; at most ``shaded_max_per_frame``)
-    located by the shading of a matte sphere
-    (:func:`_shaded_candidate`, :mod:`detect.shading`; ``shaded_blur_px``: the
-    camera's blur σ it assumes): a ball whose dark side has the background's grey.
-    Accepted when the shading is strong (diffuse gain ≥ ``shaded_min_shading`` × the
-    ambient level) and explains the window (robust residual ≤ ``shaded_max_residual``
-    × the background ring's); its silhouette is then the edges near that circle, with
-    ``shaded_min_rim_fraction`` of the rays on the cone and a radial-gradient limit of
-    at least ``shaded_max_tangential_gradient``. Mono only by default (rgb and IR reach
-    their recall without it); ``()`` turns it off.
-    ``gap_search_px``: intensity cameras, a fit whose inliers leave a gap over
-    ``max_arc_gap_deg``: the rays without an inlier are searched again within ± this of
-    the fitted circle for a weaker rim-like edge (see :func:`_close_gap`); 0 turns it off.
-    ``outer_rim_px``: intensity cameras, the rays an accepted fit does not cover are
-    searched up to this far outside it for a rim (an inner shading contour was fitted,
-    see :func:`_outer_rim`); 0 turns it off.
-    ``limb_correction``: (modality, smallest circle radius in px) pairs whose accepted
-    fit's gradient peaks are moved by the limb shift read from each profile
-    (:func:`_limb_corrected`); mono only by default (rgb was measured worse at 1-2 m).
-    ``good_quality``: a fit at least this good (inlier fraction × contrast factor) ends
-    the search; a poorer one is kept only if the later stages find nothing better.
-    ``edge_model``: (modality, smallest circle radius in px) pairs whose accepted
-    silhouette is relocated by the per-ray edge model (:func:`detect.refine.model_edges`);
-    other modalities and smaller circles keep the gradient peaks, measured better there
-    (mono; rgb through JPEG, whose half-resolution chroma the one-σ model does not fit,
-    and its luma alone; IR at 4.5 px). ``edge_model_window_px``:
-    profile half-length around the circle (px); ``edge_model_search_px``: candidate
-    edges within ± this of it (px); ``edge_model_step_px``: profile sample spacing (px);
-    ``edge_model_ramp``: add a linear inside term to the model; ``edge_model_min_rays``:
-    fraction of the rim rays that must be located, and ``edge_model_min_inliers``: the
-    refitted cone's inliers as a fraction of the verified fit's, for the model's
-    silhouette to replace it; ``edge_model_max_shift_px``: largest median move of the
-    edges from the gradient peaks (the limb term moves them ~0.1-0.3 px).
-    ``depth_bleed_min_px``, ``depth_max_bleed_px``: depth, the silhouette's cone wider
-    than the depth sphere's by this much (px; structured-light edge bleeding, see
-    :func:`_depth_fit`): the sphere is refitted on the disc shrunk by the estimate and
-    gives the centre alone; wider than the maximum is ``radius_inconsistent``.
-    ``trim_sigmas``, ``trim_floor_px``, ``trim_keep``: intensity cameras, a fit whose
-    silhouette RMS fails is refitted without the inliers beyond ``trim_sigmas`` robust
-    σ (1.4826 × MAD, at least ``trim_floor_px``; :func:`_trim_cone`): the rays a holder
-    crossing the rim touches; it passes if its RMS does and it keeps at least
-    ``trim_keep`` of the inliers (and every other check). 0 sigmas turns it off.
-    ``two_peak_retry``: intensity cameras, a fit rejected for too few rays on the cone
-    or its RMS is tried again on each ray's better of its two strongest edges
-    (:func:`_narrow_retry`: texture right behind the ball).
-    """
-
-    max_refinements: int = 48
-    max_candidates: int = 10
-    min_inlier_fraction: float = 0.5
-    inlier_px: float = 0.8
-    max_rms_px: float = 0.28
-    min_contrast: float = 6.0
-    onnx_min_confidence: float = 0.35
-    sigma_floor_px: float = 0.05
-    depth_sigma_floor_m: float = 0.0005
-    depth_inlier_m: float = 0.015
-    track_max_misses: int = 4
-    good_quality: float = 0.7
-    max_arc_gap_deg: float = 150.0
-    large_ball_px: float = 11.0
-    large_max_arc_gap_deg: float = 210.0
-    large_max_rms_px: tuple[tuple[str, float], ...] = (("rgb", 0.30), ("mono", 0.34))
-    max_tangential_gradient: tuple[tuple[str, float], ...] = (
-        ("rgb", 0.18),
-        ("mono", 0.18),
-        ("ir", 0.1),
-    )
-    min_hint_similarity: float = 110.0
-    min_contrasted_rays: float = 0.65
-    min_edge_strength: float = 0.5
-    min_rim_fraction: float = 0.35
-    max_inner_ramp: float = 0.2
-    min_circle_rays: float = 0.5
-    min_rim_fraction_round: float = 0.25
-    round_gap_deg: float = 90.0
-    second_edge_min_radius_px: float = 20.0
-    shaded_fit: tuple[tuple[str, float], ...] = (("mono", 11.0),)
-    shaded_blur_px: float = 1.0
-    shaded_max_per_frame: int = 2
-    shaded_max_residual: float = 2.0
-    shaded_min_shading: float = 1.0
-    shaded_min_rim_fraction: float = 0.25
-    shaded_max_tangential_gradient: float = 0.3
-    gap_search_px: float = 1.5
-    outer_rim_px: float = 4.0
-    limb_correction: tuple[tuple[str, float], ...] = (("mono", 14.0),)
-    edge_model: tuple[tuple[str, float], ...] = (("ir", 5.5),)
-    edge_model_window_px: float = 4.0
-    edge_model_search_px: float = 1.5
-    edge_model_ramp: bool = False
-    edge_model_step_px: float = 0.5
-    edge_model_min_rays: float = 0.5
-    edge_model_min_inliers: float = 0.8
-    edge_model_max_shift_px: float = 0.5
-    depth_bleed_min_px: float = 1.5
-    depth_max_bleed_px: float = 6.0
-    trim_sigmas: float = 2.5
-    trim_floor_px: float = 0.08
-    trim_keep: float = 0.75
-    two_peak_retry: bool = True
 
 
 @dataclass
@@ -890,7 +752,7 @@ def _precise(fr: _Frame, fit: _Fit) -> _Fit:
     ``edge_model_min_inliers`` × the verified one's.
     """
     p, cfg, s = fit.profile, fr.config, fr.sensor
-    min_r = dict(cfg.edge_model).get(s.modality.value)
+    min_r = cfg.edge_model.get(s.modality)
     if p is None or min_r is None or p.rr < min_r:
         return fit
     w = cfg.edge_model_window_px
@@ -1032,7 +894,7 @@ def _shaded_candidate(
       guess and 0.7-1.5 times its size.
     """
     cfg = fr.config
-    min_r = dict(cfg.shaded_fit).get(fr.sensor.modality.value)
+    min_r = cfg.shaded_fit.get(fr.sensor.modality)
     if min_r is None or fr.is_depth or guess.r < SHADED_GUESS_SHARE * min_r:
         return None, False
     if failed[0] not in (pb.REJECT_POOR_FIT, pb.REJECT_NOT_FOUND):
@@ -1249,8 +1111,9 @@ def _refine(
     # modalities in large_max_rms_px a larger RMS
     large = not is_depth and rr >= cfg.large_ball_px
     max_rms_px = cfg.max_rms_px
-    if large:
-        max_rms_px = dict(cfg.large_max_rms_px).get(s.modality.value, max_rms_px)
+    large_rms = cfg.large_max_rms_px.get(s.modality) if large else None
+    if large_rms is not None:
+        max_rms_px = large_rms
     max_rms = 1.0 if is_depth else max_rms_px * max(1.0, math.sqrt(rr / 30.0))
     max_gap = cfg.large_max_arc_gap_deg if large else cfg.max_arc_gap_deg
 
@@ -1370,7 +1233,7 @@ def _refine(
             pb.REJECT_BORDER,
             f"ball cut by the image border (circle {ex:.0f},{ey:.0f} r={er:.1f}px in {w}x{h})",
         )
-    max_tan = dict(cfg.max_tangential_gradient).get(s.modality.value)
+    max_tan = cfg.max_tangential_gradient.get(s.modality)
     if max_tan is not None and near_px > 0:
         max_tan = max(max_tan, cfg.shaded_max_tangential_gradient)
     if max_tan is not None:
@@ -1944,7 +1807,7 @@ def detect_frame(
         state.update(best.circle, best_det)
     if not best.detector_depth:
         best = _precise(fr, best)
-        min_r = dict(cfg.limb_correction).get(sensor.modality.value)
+        min_r = cfg.limb_correction.get(sensor.modality)
         if min_r is not None and best.circle.r >= min_r:
             best = _limb_corrected(fr, best)
         elapsed = time.perf_counter() - t0

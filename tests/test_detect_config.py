@@ -9,11 +9,18 @@ from pathlib import Path
 
 import pytest
 
-from ballcal.detect import DetectConfig, DetectError, config_overrides, load_detect_config
+from ballcal.detect import (
+    DetectConfig,
+    DetectError,
+    PerModality,
+    config_overrides,
+    load_detect_config,
+)
 from ballcal.detect.config import options_table
 from ballcal.replay.cli import main
 from ballcal.replay.pipeline import RunOptions, run_pipeline
 from ballcal.schemas import open_log
+from ballcal.schemas.rig import Modality
 
 DOCS = Path(__file__).resolve().parent.parent / "docs" / "detection.md"
 
@@ -49,8 +56,8 @@ def test_file_values_are_applied_with_the_fields_types(tmp_path: Path) -> None:
         max_rms_px=1.0,
         edge_model_ramp=True,
         second_edge_min_radius_px=float("inf"),
-        large_max_rms_px=(("rgb", 0.31),),
-        shaded_fit=(),
+        large_max_rms_px=PerModality({Modality.RGB: 0.31}),
+        shaded_fit=PerModality(),
         edge_model=(("ir", 6.0),),
     )
     assert isinstance(cfg.max_rms_px, float)
@@ -90,10 +97,33 @@ def test_bad_files_are_one_line_errors_naming_file_and_key(
     assert msg.startswith(f"{p}: ") and message in msg and "\n" not in msg, msg
 
 
+def test_per_modality_values_are_keyed_by_modality() -> None:
+    """A per-modality option names camera modalities: a typo or a LiDAR is an error at
+    construction (a string-keyed tuple once turned the feature off silently); equal
+    values in another order are the same option; stages see the sensor's value."""
+    from ballcal.detect.config import stage_config
+    from ballcal.detect.verify import VerifyConfig
+
+    with pytest.raises(DetectError, match="unknown modality 'mnoo'"):
+        DetectConfig(shaded_fit=PerModality({"mnoo": 11.0}))  # type: ignore[dict-item]
+    with pytest.raises(DetectError, match="detect option 'edge_model': unknown modality"):
+        DetectConfig(edge_model=(("lidar3d", 5.0),))  # type: ignore[arg-type]
+    with pytest.raises(DetectError, match="'rgb' twice"):
+        PerModality([(Modality.RGB, 1.0), (Modality.RGB, 2.0)])
+    a = PerModality({Modality.MONO: 0.34, Modality.RGB: 0.3})
+    assert a == PerModality({Modality.RGB: 0.3, Modality.MONO: 0.34})
+    assert list(a) == [(Modality.RGB, 0.3), (Modality.MONO, 0.34)]
+    assert a.get(Modality.IR) is None and a.get(Modality.MONO) == 0.34
+    cfg = DetectConfig(max_tangential_gradient=PerModality({Modality.IR: 0.2}))
+    assert stage_config(VerifyConfig, cfg, Modality.IR).max_tangential_gradient == 0.2
+    assert stage_config(VerifyConfig, cfg, Modality.RGB).max_tangential_gradient is None
+
+
 def test_docs_list_every_option() -> None:
     assert options_table() in DOCS.read_text(encoding="utf-8")
     for f in dataclasses.fields(DetectConfig):
         assert f"| `{f.name}` |" in options_table()
+        assert len(f.metadata["doc"]) > 20, f.name
 
 
 def test_cli_detect_applies_the_config(

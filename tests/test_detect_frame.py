@@ -11,6 +11,7 @@ from ballcal.detect import (
     DetectConfig,
     Observation,
     OnnxDetector,
+    PerModality,
     TrackState,
     detect_frame,
     reason_name,
@@ -18,6 +19,7 @@ from ballcal.detect import (
 )
 from ballcal.schemas import Rig, SensorSpec
 from ballcal.schemas.gen import ballcal_pb2 as pb
+from ballcal.schemas.rig import Modality
 
 R = 0.12  # lab4 ball radius, metres
 
@@ -116,7 +118,7 @@ def test_ir_range_bias_at_2m(lab_rig: Rig) -> None:
         return out
 
     model = range_errors(DetectConfig())
-    grad = range_errors(DetectConfig(edge_model=()))
+    grad = range_errors(DetectConfig(edge_model=PerModality()))
     assert abs(float(np.median(model))) < 0.0015 * 2.0, model
     assert 0.004 * 2.0 < float(np.median(grad)) < 0.008 * 2.0, grad
 
@@ -279,7 +281,7 @@ def test_dark_side_rim_closes_the_arc_gap(lab_rig: Rig) -> None:
     rejected = 0
     for seed, img in enumerate(imgs):
         # (the shading fit, which finds these frames too, off)
-        off_cfg = DetectConfig(gap_search_px=0.0, shaded_fit=())
+        off_cfg = DetectConfig(gap_search_px=0.0, shaded_fit=PerModality())
         off = detect_frame(s, img, R, model=model, config=off_cfg)
         rejected += int(not off.detected and "too short an arc" in off.detail)
         on = detect_frame(s, img, R, model=model)
@@ -363,7 +365,9 @@ def test_circle_on_box_edges_is_rejected_as_not_radial(lab_rig: Rig) -> None:
     )
     model = shipped_model()
     assert model is not None
-    off = detect_frame(s, img, R, model=model, config=DetectConfig(max_tangential_gradient=()))
+    off = detect_frame(
+        s, img, R, model=model, config=DetectConfig(max_tangential_gradient=PerModality())
+    )
     assert off.detected
     on = detect_frame(s, img, R, model=model)
     assert not on.detected and pb.REJECT_POOR_FIT in dict(on.other_reasons), on.detail
@@ -385,7 +389,9 @@ def test_half_hidden_rim_of_a_shaded_ball_is_enough_at_4m(lab_rig: Rig) -> None:
     the range (truth: the rendered centre)."""
     c = np.array([0.371, 1.270, 3.775])
     s, model, imgs = room_draws(lab_rig, "mono", c, "moderate", 6)
-    old = DetectConfig(large_max_arc_gap_deg=150.0, large_max_rms_px=(), shaded_fit=())
+    old = DetectConfig(
+        large_max_arc_gap_deg=150.0, large_max_rms_px=PerModality(), shaded_fit=PerModality()
+    )
     short_arc = 0
     for seed, img in enumerate(imgs):
         before = detect_frame(s, img, R, model=model, seed=seed, config=old)
@@ -429,7 +435,7 @@ def test_ball_whose_dark_side_is_the_floor_is_located_by_its_shading(lab_rig: Ri
     1 % of the range (truth: the rendered centre); without it at most 2 of 6 are found."""
     c = np.array([-0.117, 1.200, 5.878])
     s, model, imgs = room_draws(lab_rig, "mono", c, "moderate", 6)
-    without = DetectConfig(shaded_fit=())
+    without = DetectConfig(shaded_fit=PerModality())
     found_without = 0
     for seed, img in enumerate(imgs):
         now = detect_frame(s, img, R, model=model, seed=seed)
@@ -454,7 +460,9 @@ def test_rgb_ball_through_jpeg_passes_the_large_circle_rms_bound(lab_rig: Rig) -
     hint = lab_rig.ball.colour_hint_rgb
     c = np.array([-0.501, 0.812, 3.885])
     s, model, raws = room_draws(lab_rig, "rgb", c, "moderate", 8)
-    old = DetectConfig(large_max_rms_px=(("mono", 0.34),), trim_sigmas=0, two_peak_retry=False)
+    old = DetectConfig(
+        large_max_rms_px=PerModality({Modality.MONO: 0.34}), trim_sigmas=0, two_peak_retry=False
+    )
     found, found_old = 0, 0
     for seed, raw in enumerate(raws):
         img = decode_image(compressed_image(raw, s.frame_id, 0, quality=90))
