@@ -1,0 +1,364 @@
+"""3D centre stage: an accepted silhouette -> the ball centre and its covariance.
+
+Intensity cameras: the cone's centre at the ball's radius (:meth:`ConeFit.centre_m`),
+with its covariance scaled for edge errors correlated along the rim
+(:func:`cone_covariance_m2`); then, per modality, the silhouette relocated by the
+per-ray edge model (:func:`edge_model_fit`, ``edge_model``) or its gradient peaks moved
+by the limb shift (:func:`limb_corrected`, ``limb_correction``). Depth: a sphere of
+known radius fitted to the depth pixels inside the silhouette, corrected for edge
+bleeding and combined with the silhouette's cone (:func:`depth_fit`). Which candidate is
+accepted, and every rejection but depth's, is decided before this stage.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import numpy.typing as npt
+
+from ballcal.detect.coarse import depth_to_m
+from ballcal.detect.context import Fit, FrameContext, Rejection
+from ballcal.detect.errors import DetectError
+from ballcal.detect.geometry import (
+    ConeFit,
+    SphereFit,
+    combine_estimates,
+    cone_angles,
+    fit_cone,
+    fit_sphere_known_radius,
+    pixels_to_normalized,
+    pixels_to_rays,
+)
+from ballcal.detect.refine import SMOOTH_SIGMA_PX, Edges, model_edges, sample_rays
+from ballcal.detect.repair import trim_cone
+from ballcal.detect.silhouette import edge_samples, refit
+from ballcal.schemas.gen import ballcal_pb2 as pb
+
+F64 = npt.NDArray[np.float64]
+
+EDGE_CORRELATION_PX = 2.5
+"""Length along the silhouette over which edge errors are correlated (covariance scaling)."""
+
+
+@dataclass(frozen=True)
+class CentreConfig:
+    """The 3D-centre stage's options (see :class:`detect.config.DetectConfig`)."""
+
+    edge_model: float | None
+    edge_model_window_px: float
+    edge_model_search_px: float
+    edge_model_ramp: bool
+    edge_model_step_px: float
+    edge_model_min_rays: float
+    edge_model_min_inliers: float
+    edge_model_max_shift_px: float
+    limb_correction: float | None
+    min_edge_strength: float
+    sigma_floor_px: float
+    trim_sigmas: float
+    trim_floor_px: float
+    trim_keep: float
+    depth_inlier_m: float
+    depth_sigma_floor_m: float
+    depth_bleed_min_px: float
+    depth_max_bleed_px: float
+
+
+def refine_centre(ctx: FrameContext, fit: Fit) -> Fit:
+    """The accepted intensity-camera fit with the modality's sub-pixel corrections: the
+    edge model (circles of at least ``edge_model`` px), then the limb shift (circles of
+    at least ``limb_correction`` px). Depth fits are returned as they are."""
+    if fit.detector_depth:
+        return fit
+    fit = edge_model_fit(ctx, fit)
+    min_r = ctx.centre.limb_correction
+    if min_r is not None and fit.circle.r >= min_r:
+        fit = limb_corrected(ctx, fit)
+    return fit
+
+
+@functools.lru_cache(maxsize=1)
+def limb_table() -> tuple[F64, F64]:
+    """(ramp/step ratio, gradient-peak shift in σ) of a blurred edge whose inside goes as
+    H + K·√(u/σ) (u: px inside the edge), for K from -0.5 to 1.2, both increasing in K.
+
+    The blur is a Gaussian truncated at 4σ on a 0.01σ grid with reflected ends (what
+    ``scipy.ndimage.gaussian_filter1d`` computes), done by FFT: ~10 ms, where importing
+    scipy.ndimage alone cost ~0.4 s per process."""
+    ds = 0.01
+    s = np.arange(-30.0, 30.0, ds)
+    near = np.abs(s) < 5.0
+    rad = int(4.0 / ds + 0.5)
+    x = np.arange(-rad, rad + 1) * ds
+    ker = np.exp(-0.5 * x * x)
+    ker /= ker.sum()
+    nfft = 1 << int(np.ceil(np.log2(s.size + 2 * rad + ker.size - 1)))
+    ker_f = np.fft.rfft(ker, nfft)
+    ratio, shift = [], []
+    for k in np.linspace(-0.5, 1.2, 35):
+        p = np.where(s < 0, 1.0 + k * np.sqrt(np.maximum(-s, 0.0)), 0.0)
+        padded = np.concatenate([p[rad - 1 :: -1], p, p[: -rad - 1 : -1]])
+        q = np.fft.irfft(np.fft.rfft(padded, nfft) * ker_f, nfft)[2 * rad : 2 * rad + s.size]
+        g = -np.gradient(q, ds)
+        i = int(np.argmax(np.where(near, g, -np.inf)))
+        a, b, c = g[i - 1], g[i], g[i + 1]
+        peak = s[i] + 0.5 * (a - c) / (a - 2 * b + c) * ds
+        q4, q2, qo = np.interp([peak - 4.0, peak - 2.0, peak + 2.0], s, q)
+        ratio.append(float((q4 - q2) / (q2 - qo)))
+        shift.append(float(peak))
+    return np.asarray(ratio), np.asarray(shift)
+
+
+def limb_shift(e: Edges, win: npt.NDArray[np.float32], cx: float, cy: float) -> F64:
+    """(N, 2) px to add to the gradient-peak edge points: the shift of a gradient peak by a
+    limb term inside the edge, read from the profile's ramp (4σ to 2σ inside) over its
+    step (±2σ), σ the measured blur (:func:`limb_table`)."""
+    i2, o2, i4, u = edge_samples(e, win, cx, cy)
+    sg = e.blur_px
+    step = i2 - o2
+    num = np.sum((i4 - i2) * step, axis=1)
+    den = np.maximum(np.sum(step * step, axis=1), 1e-9)
+    ratio_tab, shift_tab = limb_table()
+    rho = np.clip(num / den, ratio_tab[0], LIMB_MAX_RATIO)
+    out: F64 = -np.interp(rho, ratio_tab, shift_tab)[:, None] * sg * u  # outwards
+    return out
+
+
+def limb_corrected(ctx: FrameContext, fit: Fit) -> Fit:
+    """The verified fit with its edge points moved by :func:`limb_shift` and the cone
+    refitted by least squares from the verified inliers (re-thresholded twice); which
+    candidate is accepted, and every rejection, is decided on the gradient peaks. A fit
+    without a pass-2 profile (its arc gap was closed by :func:`detect.repair.close_gap`) is kept."""
+    p = fit.profile
+    if p is None:
+        return fit
+    shift = limb_shift(p.edges, p.win, p.cx, p.cy)
+    pts = p.edges.pts_px[p.use] + shift[p.use] + p.offset
+    rays = pixels_to_rays(ctx.sensor, pts)
+    try:
+        cone, inl = refit(ctx, rays, p.inliers, p.inlier_px / ctx.f_px)
+    except DetectError:
+        return fit
+    res_px = cone_angles(rays, cone.w)[0][inl] * ctx.f_px
+    return dataclasses.replace(
+        fit,
+        centre_m=cone.centre_m(ctx.radius_m),
+        cov_m2=cone_covariance_m2(cone, ctx.radius_m, p.rr, p.n_rays),
+        rms=float(np.sqrt(np.mean(res_px * res_px))),
+        edges=pts[inl],
+    )
+
+
+LIMB_MAX_RATIO = 0.22
+"""Ramp/step ratios above this (the table flattens: shifts over ~0.25 σ) are clipped."""
+
+
+def cone_covariance_m2(cone: ConeFit, radius_m: float, r_px: float, n_rays: int) -> F64:
+    """(3, 3) centre covariance (m², sensor frame) of a cone fitted to ``n_rays`` rays
+    around an ``r_px`` circle: edge errors are correlated over ~EDGE_CORRELATION_PX, so
+    fewer rays are independent than were fitted."""
+    spacing_px = 2.0 * math.pi * r_px / n_rays
+    return cone.centre_covariance_m2(radius_m) * max(1.0, EDGE_CORRELATION_PX / spacing_px)
+
+
+def edge_model_fit(ctx: FrameContext, fit: Fit) -> Fit:
+    """The verified fit with its silhouette relocated by the edge model.
+
+    Verification (which candidate, rejection) uses the gradient-peak edges; the accepted
+    fit's rim-like edges are then located by :func:`detect.refine.model_edges` and the
+    cone refitted on them (least squares from the verified inliers, re-thresholded).
+    The gradient-peak fit is kept where the circle is below the modality's radius in
+    ``edge_model``, fewer than ``edge_model_min_rays`` of the rays are located, the
+    fitted blur is below the smoothing's, the edges move by more than
+    ``edge_model_max_shift_px`` (median) or the refitted cone keeps fewer inliers than
+    ``edge_model_min_inliers`` × the verified one's.
+    """
+    p, cfg, s = fit.profile, ctx.centre, ctx.sensor
+    min_r = cfg.edge_model
+    if p is None or min_r is None or p.rr < min_r:
+        return fit
+    w = cfg.edge_model_window_px
+    radii = np.arange(max(p.rr - w, 1.0), p.rr + w + 1e-9, cfg.edge_model_step_px)
+    phi = p.edges.phi[p.use]
+    prof = sample_rays(p.win, p.cx, p.cy, phi, radii)
+    m = model_edges(
+        prof,
+        radii,
+        p.rr,
+        sigma0_px=p.edges.blur_px,
+        search_px=cfg.edge_model_search_px,
+        ramp=cfg.edge_model_ramp,
+    )
+    ok = m.ok & np.isfinite(m.radius_px)
+    if np.count_nonzero(ok) < max(12, cfg.edge_model_min_rays * phi.size):
+        return fit
+    # the profiles were smoothed with SMOOTH_SIGMA_PX: a narrower fitted blur is no edge
+    if m.sigma_px < SMOOTH_SIGMA_PX:
+        return fit
+    d = p.edges.pts_px[p.use] - np.array([p.cx, p.cy])
+    moved = m.radius_px - np.hypot(d[:, 0], d[:, 1])
+    shift = float(np.median(moved[ok]))
+    if abs(shift) > cfg.edge_model_max_shift_px:
+        return fit
+    if cfg.trim_sigmas > 0:
+        # rays the model does not explain (a holder or clutter next to the rim: no flat
+        # outside) are outliers of the per-ray residual and of the per-ray move
+        rms_ok = m.rms[ok]
+        med_rms = float(np.median(rms_ok))
+        sig_rms = 1.4826 * float(np.median(np.abs(rms_ok - med_rms)))
+        sig_mv = max(1.4826 * float(np.median(np.abs(moved[ok] - shift))), cfg.trim_floor_px)
+        ok &= (m.rms <= med_rms + cfg.trim_sigmas * max(sig_rms, 1e-9)) & (
+            np.abs(moved - shift) <= cfg.trim_sigmas * sig_mv
+        )
+        # a weak step (the rim against a holder of nearly the ball's brightness): the
+        # model's flat outside is the holder's edge a pixel further out
+        inside = prof[:, (radii >= p.rr - 3.0) & (radii <= p.rr - 1.5)].mean(axis=1)
+        outside = prof[:, (radii >= p.rr + 1.5) & (radii <= p.rr + 3.0)].mean(axis=1)
+        step = np.linalg.norm(inside - outside, axis=-1)
+        ok &= step >= cfg.min_edge_strength * float(np.median(step[ok]))
+        if np.count_nonzero(ok) < max(12, cfg.edge_model_min_rays * phi.size):
+            return fit
+    u = np.stack([np.cos(phi[ok]), np.sin(phi[ok])], axis=1)
+    pts = np.array([p.cx, p.cy]) + u * m.radius_px[ok][:, None] + p.offset
+    rays = pixels_to_rays(s, pts)
+    # no new RANSAC: start from the verified cone's inliers, re-threshold twice; the
+    # last fit is on the last inlier set
+    inl = p.inliers[ok]
+    threshold, floor = p.inlier_px / ctx.f_px, cfg.sigma_floor_px / ctx.f_px
+    min_inliers = max(12.0, cfg.edge_model_min_inliers * fit.edges.shape[0])
+    try:
+        for it in range(3):
+            if inl.sum() < min_inliers:
+                return fit
+            cone = fit_cone(rays[inl], sigma_floor_rad=floor)
+            if it < 2:
+                inl = np.abs(cone_angles(rays, cone.w)[0]) < threshold
+    except DetectError:
+        return fit
+    if cfg.trim_sigmas > 0:
+        # edges next to a holder or clutter sit up to the inlier distance outside the
+        # rim: outliers of the robust scale of the model edges
+        trimmed = trim_cone(rays, cone, inl, ctx)
+        if trimmed is not None and trimmed[1].sum() >= cfg.trim_keep * inl.sum():
+            cone, inl = trimmed[0], trimmed[1]
+    res_all, _alpha = cone_angles(rays, cone.w)
+    res_px = res_all[inl] * ctx.f_px
+    cov = cone_covariance_m2(cone, ctx.radius_m, p.rr, p.n_rays)
+    return dataclasses.replace(
+        fit,
+        centre_m=cone.centre_m(ctx.radius_m),
+        cov_m2=cov,
+        rms=float(np.sqrt(np.mean(res_px * res_px))),
+        edges=pts[inl],
+    )
+
+
+def depth_sphere(ctx: FrameContext, cx: float, cy: float, rin: float) -> SphereFit | Rejection:
+    """Sphere of known radius on the depth pixels within ``rin`` px of (cx, cy)."""
+    s, cfg = ctx.sensor, ctx.centre
+    x0, y0 = max(int(cx - rin), 0), max(int(cy - rin), 0)
+    x1, y1 = min(int(cx + rin) + 2, s.width_px), min(int(cy + rin) + 2, s.height_px)
+    gx, gy = np.meshgrid(np.arange(x0, x1, dtype=np.float64), np.arange(y0, y1, dtype=np.float64))
+    inside = (gx - cx) ** 2 + (gy - cy) ** 2 <= rin * rin
+    z = depth_to_m(ctx.image[y0:y1, x0:x1]).astype(np.float64)
+    ok = inside & np.isfinite(z)
+    if ok.sum() < 8:
+        return Rejection(
+            pb.REJECT_POOR_FIT,
+            f"only {int(ok.sum())} valid depth pixels on the ball",
+            "depth_pixels",
+        )
+    # thin out large balls (bounded cost): at most ~800 points, on a regular stride
+    idx = np.flatnonzero(ok)
+    if idx.size > 800:
+        idx = idx[:: math.ceil(idx.size / 800)]
+    px = np.stack([gx.ravel()[idx], gy.ravel()[idx]], axis=1)
+    xy = pixels_to_normalized(s, px)
+    zz = z.ravel()[idx]
+    pts = np.concatenate([xy * zz[:, None], zz[:, None]], axis=1)
+    sph = fit_sphere_known_radius(
+        pts,
+        ctx.radius_m,
+        rng=ctx.rng,
+        threshold_m=cfg.depth_inlier_m,
+        sigma_floor_m=cfg.depth_sigma_floor_m,
+    )
+    frac = float(sph.inliers.mean())
+    if frac < 0.6:
+        return Rejection(
+            pb.REJECT_POOR_FIT, f"{frac:.0%} of depth pixels on the sphere", "depth_sphere"
+        )
+    return sph
+
+
+def bleed_px(ctx: FrameContext, d_sil_m: float, d_depth_m: float) -> float:
+    """How much wider (px) the depth silhouette is than the sphere fitted to the depth
+    pixels: f · (asin(R / d_silhouette) − asin(R / d_depth)), the half-angles of the
+    two cones."""
+    r = ctx.radius_m
+    return ctx.f_px * (
+        math.asin(min(r / max(d_sil_m, r), 1.0)) - math.asin(min(r / max(d_depth_m, r), 1.0))
+    )
+
+
+def depth_fit(ctx: FrameContext, sil: Fit) -> Fit | Rejection:
+    """Sphere of known radius on the depth pixels inside the silhouette, combined with it.
+
+    Structured-light cameras bleed the nearer side of a depth edge outwards: the disc is
+    a few px fatter than the sphere's silhouette, which puts the silhouette's range too
+    near and the disc's outer ring off the sphere. The bleed is estimated from the two
+    cones (:func:`bleed_px`); between ``depth_bleed_min_px`` and
+    ``depth_max_bleed_px`` the sphere is refitted on the disc shrunk by it and the
+    centre is the sphere fit's alone (the silhouette's range is biased by the bleed)."""
+    if not ctx.is_depth:
+        return sil
+    cfg = ctx.centre
+    c = sil.circle
+    sph = depth_sphere(ctx, c.cx, c.cy, 0.85 * c.r)
+    if not isinstance(sph, SphereFit):
+        return sph
+    d_depth = float(np.linalg.norm(sph.centre_m))
+    d_sil = float(np.linalg.norm(sil.centre_m))
+    bleed = bleed_px(ctx, d_sil, d_depth)
+    if cfg.depth_bleed_min_px <= bleed <= cfg.depth_max_bleed_px:
+        shrunk = depth_sphere(ctx, c.cx, c.cy, 0.85 * (c.r - bleed))
+        if isinstance(shrunk, SphereFit):
+            d_shrunk = float(np.linalg.norm(shrunk.centre_m))
+            again = bleed_px(ctx, d_sil, d_shrunk)
+            if cfg.depth_bleed_min_px <= again <= cfg.depth_max_bleed_px:
+                circle = dataclasses.replace(c, r=c.r - again)
+                return Fit(
+                    circle,
+                    shrunk.centre_m,
+                    shrunk.cov_m2,
+                    shrunk.rms_m,
+                    min(float(shrunk.inliers.mean()), sil.inlier_fraction),
+                    sil.contrast,
+                    sil.edges,
+                    detector_depth=True,
+                )
+    sd = math.sqrt(max(float(np.trace(sil.cov_m2)), 0.0))
+    if abs(d_depth - d_sil) > max(0.08 * d_depth, 6.0 * sd, 0.03):
+        return Rejection(
+            pb.REJECT_RADIUS_INCONSISTENT,
+            f"silhouette radius {sil.circle.r:.1f}px puts the ball at {d_sil:.3f} m, "
+            f"depth at {d_depth:.3f} m (silhouette {bleed:+.1f}px wider than the depth "
+            "sphere's)",
+            "depth_range",
+        )
+    frac = float(sph.inliers.mean())
+    centre, cov = combine_estimates(sph.centre_m, sph.cov_m2, sil.centre_m, sil.cov_m2)
+    return Fit(
+        sil.circle,
+        centre,
+        cov,
+        sph.rms_m,
+        min(frac, sil.inlier_fraction),
+        sil.contrast,
+        sil.edges,
+        detector_depth=True,
+    )

@@ -1,0 +1,377 @@
+"""Repair stage: what is tried when a candidate's fit fails, or may be an inner contour.
+
+Each repair is named (the trace's ``repair`` events): ``trim`` (a holder crossing the
+rim: the silhouette refitted without the robust outliers, :func:`trim_cone`),
+``close_gap`` (a shaded ball's dark side: weaker rim edges searched where the inliers
+leave a gap, :func:`close_gap`), ``outer_circle`` and ``outer_rim`` (the fit found an
+inner shading contour: a circle outside it to refine instead, :func:`outer_circle`,
+:func:`outer_rim`), ``shaded`` (a ball whose dark side has the background's grey: its
+circle located by the shading of a matte sphere, :func:`shaded_circle`), ``two_peak``
+(texture right behind the ball: the candidate refined again on each ray's better of its
+two strongest edges, :func:`two_peak_circles`). The silhouette stage's own fallbacks
+(``second_edge``, ``hint_channel``) are in :mod:`detect.silhouette`. A repair returns a
+changed silhouette or a circle to refine; :func:`detect.frame.detect_frame` refines it
+and every check applies again.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import numpy.typing as npt
+
+from ballcal.detect.coarse import Circle
+from ballcal.detect.context import FrameContext, Rejection
+from ballcal.detect.errors import DetectError
+from ballcal.detect.geometry import ConeFit, cone_angles, fit_cone, pixels_to_rays
+from ballcal.detect.refine import Edges, fit_circle, radial_edges, ransac_circle
+from ballcal.detect.silhouette import Silhouette, profile_source, refit, rim_edges
+from ballcal.schemas.gen import ballcal_pb2 as pb
+
+F64 = npt.NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class RepairConfig:
+    """The repair stage's options (see :class:`detect.config.DetectConfig`)."""
+
+    trim_sigmas: float
+    trim_floor_px: float
+    sigma_floor_px: float
+    gap_search_px: float
+    min_contrast: float
+    outer_rim_px: float
+    inlier_px: float
+    shaded_fit: float | None
+    shaded_blur_px: float
+    shaded_max_residual: float
+    shaded_min_shading: float
+    shaded_max_per_frame: int
+    two_peak_retry: bool
+
+
+def two_peak_circles(cx: float, cy: float, r: float, guess: Circle) -> list[Circle]:
+    """The circles a failed tracker or model candidate is refined again round on each
+    ray's better of its two strongest edges (:func:`detect.silhouette.two_peak_edges`):
+    the coarse guess and, if it differs by over 10 % of the radius, the first pass's
+    circle (cx, cy, r; image px). Texture right behind the ball (a checkerboard, a
+    striped shirt) has edges stronger than the rim just outside it: each ray's strongest
+    gradient is then often the texture's, and the first pass may fit a circle of the
+    texture's edges. Tried once every other stage has failed, so frames those explain
+    are unchanged; every check applies to the retried fit."""
+    circles = [Circle(cx=guess.cx, cy=guess.cy, r=guess.r, score=guess.score, source=guess.source)]
+    if math.hypot(cx - guess.cx, cy - guess.cy) + abs(r - guess.r) > 0.1 * guess.r:
+        circles.append(Circle(cx=cx, cy=cy, r=r, score=guess.score, source=guess.source))
+    return circles
+
+
+def outer_circle(
+    win: npt.NDArray[np.float32], cx: float, cy: float, rr: float, rng: np.random.Generator
+) -> tuple[float, float, float] | None:
+    """A concentric circle of strong edges outside (cx, cy, rr), or None.
+
+    A shaded ball's lit cap (or its dark side) has an inner contour of strong gradient
+    that is itself nearly a circle; the silhouette is the outermost such circle. Probes
+    rays over 1.1-1.75 rr; a circle with most rays on it, roughly concentric, wins.
+    """
+    h, w = win.shape[:2]
+    reach = min(cx, cy, w - 1 - cx, h - 1 - cy)
+    if reach < 1.25 * rr:
+        return None
+    hi = min(1.75, (reach - 1.0) / rr)
+    e = radial_edges(win, cx, cy, rr, n_rays=48, r_lo=1.1, r_hi=hi)
+    pts = e.pts_px[e.valid]
+    if pts.shape[0] < 24:
+        return None
+    (ox, oy, orr), m = ransac_circle(pts, threshold_px=max(1.0, 0.06 * rr), rng=rng)
+    if not math.isfinite(orr) or m.sum() < GROW_MIN_RAYS:
+        return None
+    if not (1.08 * rr < orr < 1.8 * rr) or math.hypot(ox - cx, oy - cy) > 0.5 * rr:
+        return None
+    return ox, oy, orr
+
+
+GROW_MIN_RAYS = 20
+"""Rays (of 48) that must lie on an outer concentric circle for the silhouette to grow."""
+
+
+GAP_INWARD = 0.4
+"""The gap search reaches this fraction of ``gap_search_px`` inside the fitted circle (the
+shading that hides a weak rim lies inside it; the rim may lie outside a fit that is
+slightly small)."""
+
+
+def close_gap(
+    ctx: FrameContext,
+    win: npt.NDArray[np.float32],
+    offset: F64,
+    e2: Edges,
+    sil: Silhouette,
+    threshold: float,
+) -> Silhouette | None:
+    """The silhouette with weaker rim edges added where the inliers leave a gap, or None.
+
+    A shaded ball's dark side against a background of nearly its grey has a rim step of
+    ~10-20 grey levels, while the terminator's shading gradient just inside it is
+    stronger: each profile's strongest peak is then the shading (not rim-like, dropped),
+    and the inliers cover the lit side only. Those rays are profiled again within
+    ± ``gap_search_px`` of the fitted circle; a gradient peak there that is rim-like
+    (:func:`detect.silhouette.rim_edges`, with a step of at least ``min_contrast`` across
+    it) and on the cone (within the inlier threshold) joins the fit, which is then
+    refitted. A fit to the lit cap's contour instead of the rim (a smaller circle)
+    finds no rim within the search window on its dark side and keeps its gap.
+    """
+    cfg = ctx.repair
+    n2 = e2.phi.size
+    on = np.zeros(n2, dtype=bool)
+    on[sil.ray_index[sil.inliers]] = True
+    if on.all():
+        return None
+    gx, gy, gr = fit_circle(sil.pts_px[sil.inliers] - offset)
+    if not (math.isfinite(gr) and gr > 2.0 * cfg.gap_search_px):
+        return None
+    band = cfg.gap_search_px / gr
+    g = radial_edges(
+        win,
+        gx,
+        gy,
+        gr,
+        n_rays=n2,
+        r_lo=1.0 - GAP_INWARD * band,
+        r_hi=1.0 + band,
+        step_px=0.25,
+        measure_blur=True,
+    )
+    take = ~on & g.valid & rim_edges(ctx, g, win, gx, gy, min_step=cfg.min_contrast)
+    if not take.any():
+        return None
+    g_pts = g.pts_px[take] + offset
+    g_rays = pixels_to_rays(ctx.sensor, g_pts)
+    near = np.abs(cone_angles(g_rays, sil.cone.w)[0]) < threshold
+    if not near.any():
+        return None
+    # rays with an added edge drop their old (off-cone) one
+    added = np.flatnonzero(take)[near]
+    keep = ~np.isin(sil.ray_index, added)
+    pts = np.concatenate([sil.pts_px[keep], g_pts[near]])
+    rays = np.concatenate([sil.rays[keep], g_rays[near]])
+    idx = np.concatenate([sil.ray_index[keep], added])
+    inl0 = np.concatenate([sil.inliers[keep], np.ones(added.size, dtype=bool)])
+    try:
+        cone, inl = refit(ctx, rays, inl0, threshold)
+    except DetectError:
+        return None
+    return Silhouette(pts, rays, cone, inl, idx)
+
+
+OUTER_RIM_MIN_STEP = 4.0
+"""Grey levels across a rim edge searched outside a fit (:func:`outer_rim`)."""
+OUTER_RIM_SAME = 0.0025
+"""A refinement from the outer circle whose ball centre is within this fraction of the
+range of the fit's found the same silhouette: the fit is kept."""
+OUTER_RIM_MIN_UNCOVERED = 0.15
+"""Fraction of the rays without an inlier below which :func:`outer_rim` is skipped."""
+OUTER_RIM_MIN_RAYS = 6
+"""Outer rim edges that must lie on the larger circle (:func:`outer_rim`)."""
+
+
+def outer_rim(
+    ctx: FrameContext,
+    win: npt.NDArray[np.float32],
+    offset: F64,
+    e2: Edges,
+    sil: Silhouette,
+    guess: Circle,
+) -> Circle | None:
+    """A larger circle through the fit's inliers on one side and rim edges found outside
+    the fitted circle on the rays it does not cover, or None.
+
+    A shaded ball lit from one side, its dark side about the background's grey: the lit
+    cap's contour (the silhouette on the lit side, the terminator on the other) is nearly
+    a circle, smaller than the silhouette and off-centre towards the light; its dark-side
+    part is strong shading and can pass as the rim. The real rim there is a weak step
+    further out. When at least ``OUTER_RIM_MIN_UNCOVERED`` of the rays have no inlier,
+    those rays are profiled from 0.5 px outside the fitted circle to ``outer_rim_px``
+    beyond it; rim-like steps there (:func:`detect.silhouette.rim_edges`, at least
+    ``OUTER_RIM_MIN_STEP`` grey levels across) and the inliers are tried against 96
+    circles, each through two inliers and one outer edge. The circle with the most
+    points on it (within ``inlier_px``) among those larger by over 0.5 px with
+    ≥ ``OUTER_RIM_MIN_RAYS`` outer edges and ≥ 60 % of the inliers on them is refitted
+    on its points and returned (image px) for a refinement from it.
+    """
+    cfg = ctx.repair
+    n2 = e2.phi.size
+    on = np.zeros(n2, dtype=bool)
+    on[sil.ray_index[sil.inliers]] = True
+    # an inner contour leaves the dark side uncovered (20-60 % of the rays when this
+    # test moved a fit on the benchmarks, 11 % at least); most good fits leave < 15 %
+    if np.count_nonzero(~on) < max(8, OUTER_RIM_MIN_UNCOVERED * n2):
+        return None
+    inner = sil.pts_px[sil.inliers] - offset
+    gx, gy, gr = fit_circle(inner)
+    if not (math.isfinite(gr) and gr > 4.0):
+        return None
+    h, w = win.shape[:2]
+    reach = min(gx, gy, w - 1 - gx, h - 1 - gy) - 1.0
+    hi = min(gr + cfg.outer_rim_px, reach)
+    lo = gr + 0.5
+    if hi - lo < 1.5:
+        return None
+    g = radial_edges(
+        win, gx, gy, gr, n_rays=n2, r_lo=lo / gr, r_hi=hi / gr, step_px=0.25, measure_blur=True
+    )
+    take = ~on & g.valid & rim_edges(ctx, g, win, gx, gy, min_step=OUTER_RIM_MIN_STEP)
+    if np.count_nonzero(take) < OUTER_RIM_MIN_RAYS:
+        return None
+    outer = g.pts_px[take]
+    thr = cfg.inlier_px
+    # hypotheses through two inliers and one outer edge: the inliers alone would just
+    # give the fitted circle back (its own generator: whether this runs must not change
+    # the frame's other RANSACs)
+    n_h = 96
+    rng = np.random.default_rng(n2 * 1000 + inner.shape[0])
+    i_in = rng.integers(0, inner.shape[0], size=(n_h, 2))
+    a, b = inner[i_in[:, 0]], inner[i_in[:, 1]]
+    c = outer[rng.integers(0, outer.shape[0], size=n_h)]
+    # circumcircles, closed form
+    d = 2.0 * (a[:, 0] * (b[:, 1] - c[:, 1]) + b[:, 0] * (c[:, 1] - a[:, 1]))
+    d += 2.0 * c[:, 0] * (a[:, 1] - b[:, 1])
+    ok = np.abs(d) > 1e-9
+    d = np.where(ok, d, 1.0)
+    a2, b2, c2 = (np.einsum("ij,ij->i", v, v) for v in (a, b, c))
+    ux = (a2 * (b[:, 1] - c[:, 1]) + b2 * (c[:, 1] - a[:, 1]) + c2 * (a[:, 1] - b[:, 1])) / d
+    uy = (a2 * (c[:, 0] - b[:, 0]) + b2 * (a[:, 0] - c[:, 0]) + c2 * (b[:, 0] - a[:, 0])) / d
+    ur = np.hypot(a[:, 0] - ux, a[:, 1] - uy)
+    ok &= (ur > gr + 0.5) & (ur < 1.5 * gr)
+    if not ok.any():
+        return None
+    ux, uy, ur = ux[ok], uy[ok], ur[ok]
+    on_in = np.abs(np.hypot(inner[:, None, 0] - ux, inner[:, None, 1] - uy) - ur) < thr
+    on_out = np.abs(np.hypot(outer[:, None, 0] - ux, outer[:, None, 1] - uy) - ur) < thr
+    n_in, n_out = on_in.sum(axis=0), on_out.sum(axis=0)
+    good = (n_out >= OUTER_RIM_MIN_RAYS) & (n_in >= 0.6 * inner.shape[0])
+    if not good.any():
+        return None
+    k = int(np.argmax(np.where(good, n_in + n_out, -1)))
+    cx, cy, rr = fit_circle(np.concatenate([inner[on_in[:, k]], outer[on_out[:, k]]]))
+    if not (math.isfinite(rr) and gr + 0.5 < rr < 1.5 * gr):
+        return None
+    return Circle(
+        cx=cx + offset[0], cy=cy + offset[1], r=rr, score=guess.score, source=guess.source
+    )
+
+
+SHADED_FIT_RADIUS_PX = 16.0
+"""Guesses larger than this are fitted by :func:`shaded_circle` on a downscaled copy."""
+SHADED_GUESS_SHARE = 0.75
+"""A coarse guess of at least this share of ``DetectConfig.shaded_fit``'s radius is tried
+(the model's radii are up to ~25 % small); the located circle must reach the radius."""
+
+
+def shaded_near_px(ctx: FrameContext, located: Circle) -> float:
+    """How far from a circle located by the shading fit its edge points may lie: the
+    inlier threshold, scaled by the fit's downscaling of a large ball."""
+    return ctx.repair.inlier_px * max(1.0, located.r / SHADED_FIT_RADIUS_PX)
+
+
+def shaded_circle(
+    ctx: FrameContext, guess: Circle, failed: Rejection
+) -> tuple[Circle | None, bool]:
+    """The circle of a shaded ball located by its shading (:mod:`detect.shading`), for a
+    candidate whose edge refinement failed, or None; and whether the fit was tried.
+
+    For the modalities of ``DetectConfig.shaded_fit`` (with their minimum radius), after
+    a ``poor_fit`` or ``not_found``: a ball whose dark side has the background's grey
+    shows no rim there, and its profiles find the lit cap's contour (too small) or no
+    circle. The Lambertian disc fitted to the window must explain it:
+
+    * strong shading: a diffuse gain of at least 3 × ``min_contrast`` and at least
+      ``shaded_min_shading`` × the ambient level (the case this is for), the ambient
+      level non-negative;
+    * the light on the camera's side of the silhouette's plane (a ball lit from behind
+      is a dark disc with a lit crescent, which fits any ringed blob);
+    * a robust residual of at most ``shaded_max_residual`` × the background ring's own
+      (texture and noise);
+    * a circle of at least the modality's radius, within half a guess radius of the
+      guess and 0.7-1.5 times its size.
+    """
+    cfg = ctx.repair
+    min_r = cfg.shaded_fit
+    if min_r is None or ctx.is_depth or guess.r < SHADED_GUESS_SHARE * min_r:
+        return None, False
+    if failed.reason not in (pb.REJECT_POOR_FIT, pb.REJECT_NOT_FOUND):
+        return None, False
+    import cv2
+
+    from ballcal.detect.shading import RING, fit_shaded_disc
+
+    s = ctx.sensor
+    pad = 1.5 * RING[1] * guess.r + 4.0
+    x0, y0 = max(int(guess.cx - pad), 0), max(int(guess.cy - pad), 0)
+    x1, y1 = min(int(guess.cx + pad) + 2, s.width_px), min(int(guess.cy + pad) + 2, s.height_px)
+    win = profile_source(s, ctx.image[y0:y1, x0:x1])
+    grey = np.ascontiguousarray(win.mean(axis=2) if win.ndim == 3 else win, dtype=np.float32)
+    # a large ball is fitted on a copy downscaled to ~SHADED_FIT_RADIUS_PX (the fit's cost
+    # grows with its area; its shading has no finer detail)
+    scale = max(1.0, guess.r / SHADED_FIT_RADIUS_PX)
+    if scale > 1.0:
+        size = (
+            max(round(grey.shape[1] / scale), 1),
+            max(round(grey.shape[0] / scale), 1),
+        )
+        grey = np.asarray(cv2.resize(grey, size, interpolation=cv2.INTER_AREA), dtype=np.float32)
+    sx, sy = (x1 - x0) / grey.shape[1], (y1 - y0) / grey.shape[0]
+    sf = fit_shaded_disc(
+        grey,
+        (guess.cx - x0 + 0.5) / sx - 0.5,
+        (guess.cy - y0 + 0.5) / sy - 0.5,
+        guess.r / sx,
+        blur_px=max(cfg.shaded_blur_px / scale, 0.5),
+    )
+    if sf is None:
+        return None, True
+    fcx, fcy = (sf.cx + 0.5) * sx - 0.5 + x0, (sf.cy + 0.5) * sy - 0.5 + y0
+    fr_px = sf.r * sx
+    moved = math.hypot(fcx - guess.cx, fcy - guess.cy)
+    if (
+        sf.diffuse < 3.0 * cfg.min_contrast
+        or sf.diffuse < cfg.shaded_min_shading * sf.ambient
+        or sf.ambient < 0.0
+        or sf.light[2] > 0.0
+        or sf.residual_mad > cfg.shaded_max_residual * max(sf.noise_mad, 1.0)
+        or moved > 0.5 * guess.r
+        or not (0.7 * guess.r <= fr_px <= 1.5 * guess.r)
+        or fr_px < min_r
+    ):
+        return None, True
+    located = Circle(cx=fcx, cy=fcy, r=fr_px, score=guess.score, source=guess.source)
+    return located, True
+
+
+def trim_cone(
+    rays: F64, cone: ConeFit, inl: npt.NDArray[np.bool_], ctx: FrameContext
+) -> tuple[ConeFit, npt.NDArray[np.bool_], float] | None:
+    """Robust refit of a silhouette cone: inliers further than ``trim_sigmas`` robust σ
+    (1.4826 × MAD of the inliers' residuals, at least ``trim_floor_px``) from their
+    median residual are dropped and the cone is refitted by least squares, twice.
+    Returns (cone, inliers, RMS px) or ``None``."""
+    cfg = ctx.repair
+    for _ in range(2):
+        res_px = cone_angles(rays, cone.w)[0] * ctx.f_px
+        r_in = res_px[inl]
+        if r_in.size < 12:
+            return None
+        med = float(np.median(r_in))
+        sigma = max(1.4826 * float(np.median(np.abs(r_in - med))), cfg.trim_floor_px)
+        keep = inl & (np.abs(res_px - med) <= cfg.trim_sigmas * sigma)
+        if keep.sum() < 12:
+            return None
+        try:
+            cone = fit_cone(rays[keep], sigma_floor_rad=cfg.sigma_floor_px / ctx.f_px)
+        except DetectError:
+            return None
+        inl = keep
+    res_px = cone_angles(rays, cone.w)[0][inl] * ctx.f_px
+    return cone, inl, float(np.sqrt(np.mean(res_px * res_px)))
