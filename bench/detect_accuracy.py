@@ -29,11 +29,12 @@ Per cell:
 * ``med %``: median 3D centre error as a percentage of the range; ``med mm`` the same in mm;
   ``range %``: median signed range error (positive: too far).
 
-``--why``: for every ball frame that is not a correct detection, whether the coarse
-stage (the model's candidates at the ``auto`` confidence, Hough's) offered a circle near
-the true one (centre within 0.35 r, radius within 30 %), and if so what the refinement
-and verification of the nearest such candidate said (the rejection reason, numbers
-stripped), or that it passed there but another candidate or the budget won.
+``--why``: for every ball frame that is not a correct detection, from the trace of its
+detection (``detect_frame(..., trace=)``): whether a candidate tried (the tracker's, the
+model's at the ``auto`` confidence, Hough's) was near the true circle (centre within
+0.35 r, radius within 30 %), and if so how the nearest one ended: the reason and the
+check or step of its last rejection (numbers stripped) with the repairs tried, or that
+it passed but another candidate won.
 
 ``--score-log CAPTURE CENTRES`` (repeatable) instead scores a whole log: the centres
 ``ballcal detect`` wrote for a simulated capture log against the capture's ground truth
@@ -103,8 +104,18 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from ballcal import capture
-from ballcal.detect import DetectConfig, default_model_path, detect_frame, load_model
+from ballcal.detect import (
+    DetectConfig,
+    DetectError,
+    PerModality,
+    StageEvent,
+    default_model_path,
+    detect_frame,
+    load_model,
+    parse_detect_config,
+)
 from ballcal.schemas import load_rig
+from ballcal.schemas.gen import ballcal_pb2 as pb
 
 REPO = Path(__file__).resolve().parent.parent
 R = 0.12
@@ -250,67 +261,38 @@ def true_circle(s: Any, c: Any) -> tuple[float, float, float]:
     return fit_circle(capture.project_points(s, capture.sphere_rim_points(c, R, 180)))
 
 
-def diagnose(s: Any, img: Any, c: Any, model: Any, hint: Any, seed: int, cfg: DetectConfig) -> str:
-    """Why a ball frame was missed: no coarse candidate near the true circle, or what
-    the nearest one's refinement said (see the module docstring)."""
-    from ballcal.detect.coarse import coarse_candidates, intensity_u8
-    from ballcal.detect.frame import (
-        _check_image,
-        _Fit,
-        _Frame,
-        _refine,
-        _refine_shaded,
-        reason_name,
-    )
-    from ballcal.schemas.rig import Modality
+def diagnose(s: Any, c: Any, events: list[StageEvent]) -> str:
+    """Why a ball frame was missed, from the trace of its detection (see the module
+    docstring): the tried candidate nearest the true circle and how it ended."""
+    from ballcal.detect import reason_name
 
     tx, ty, tr = true_circle(s, c)
-    image, _ = _check_image(s, img)
-    assert image is not None
-    cands = []
-    if model is not None:
-        u8 = intensity_u8(s, image, None)
-        cands += [
-            ("onnx", k) for k in model.detect(u8, image) if k.score >= cfg.onnx_min_confidence
-        ]
-    gray = intensity_u8(s, image, hint if s.modality is Modality.RGB else None)
-    polarity = 1 if (s.modality is Modality.RGB and hint is not None) else 0
-    cands += [("hough", k) for k in coarse_candidates(s, gray, R, polarity=polarity)]
     near = [
-        (np.hypot(k.cx - tx, k.cy - ty) / tr, src, k)
-        for src, k in cands
-        if np.hypot(k.cx - tx, k.cy - ty) < 0.35 * tr and abs(k.r / tr - 1.0) < 0.3
+        (float(np.hypot(e.circle.cx - tx, e.circle.cy - ty)) / tr, e)
+        for e in events
+        if e.stage == "candidates"
+        and e.circle is not None
+        and np.hypot(e.circle.cx - tx, e.circle.cy - ty) < 0.35 * tr
+        and abs(e.circle.r / tr - 1.0) < 0.3
     ]
     if not near:
-        return "no coarse candidate near the ball"
-    near.sort(key=lambda t: t[0])
-    _, src, k = near[0]
-    fr = _Frame(
-        sensor=s,
-        image=image,
-        is_depth=s.modality is Modality.DEPTH,
-        radius_m=R,
-        config=cfg,
-        rng=np.random.default_rng(seed),
-        f_px=0.5 * float(s.camera_matrix[0, 0] + s.camera_matrix[1, 1]),
-        hint_rgb=hint if s.modality is Modality.RGB and image.ndim == 3 else None,
-    )
-    res = _refine(fr, k)
-    shaded = ""
-    if not isinstance(res, _Fit) and src == "onnx":
-        again, tried = _refine_shaded(fr, k, res)
-        if isinstance(again, _Fit):
-            res = again
-        elif again is not None:
-            shaded = f" (shading fit located a circle, then {reason_name(again[0])}: {again[1]})"
-        elif tried:
-            shaded = " (shading fit: no shaded ball)"
-    if isinstance(res, _Fit):
-        e = float(np.linalg.norm(res.centre_m - c))
-        ok = "right" if e < 0.05 * float(np.linalg.norm(c)) else "wrong"
-        return f"{src} candidate passes alone ({ok} centre); another candidate or the budget won"
-    detail = re.sub(r"-?\d+(\.\d+)?", "#", res[1] + shaded)
-    return f"{src} candidate rejected: {reason_name(res[0])}: {detail}"
+        return "no coarse candidate near the ball was tried"
+    _, first = min(near, key=lambda t: t[0])
+    src = first.name
+    mine = [e for e in events if e.candidate == first.candidate and e.stage != "candidates"]
+    accepted = [e for e in mine if e.name == "accepted" and e.centre_m is not None]
+    if accepted and accepted[-1].centre_m is not None:
+        err = float(np.linalg.norm(accepted[-1].centre_m - c))
+        ok = "right" if err < 0.05 * float(np.linalg.norm(c)) else "wrong"
+        return f"{src} candidate passes ({ok} centre); another candidate won"
+    rejected = [e for e in mine if e.reason != pb.REJECT_NONE]
+    if not rejected:
+        return f"{src} candidate: no rejection traced"
+    last = rejected[-1]
+    repairs = sorted({e.name for e in mine if e.stage == "repair"})
+    tried = f" (repairs tried: {', '.join(repairs)})" if repairs else ""
+    detail = re.sub(r"-?\d+(\.\d+)?", "#", last.detail)
+    return f"{src} candidate rejected: {reason_name(last.reason)} at {last.name}: {detail}{tried}"
 
 
 def empty_scenes(
@@ -766,40 +748,43 @@ def main(argv: list[str] | None = None) -> int:
             for row in score_log(cap_path, cen_path, list_false=args.list_false):
                 print(row, flush=True)
         return 0
-    cfg = DetectConfig(edge_model=()) if args.no_edge_model else DetectConfig()
+
+    def modality_map(text: str, what: str, default: float | None = None) -> dict[str, float]:
+        """``MOD:X,MOD:X`` -> {MOD: X} (``MOD`` alone: ``default``)."""
+        out: dict[str, float] = {}
+        for item in filter(None, text.split(",")):
+            mod, sep, x = item.partition(":")
+            try:
+                out[mod] = float(x) if sep or default is None else default
+            except ValueError:
+                p.error(f"{what} {item!r}: expected MODALITY:NUMBER")
+        return out
+
+    options: dict[str, Any] = {}
+    if args.no_edge_model:
+        options["edge_model"] = {}
     if args.edge_model is not None:
-        pairs = []
-        for item in filter(None, args.edge_model.split(",")):
-            mod, sep, px = item.partition(":")
-            try:
-                pairs.append((mod, float(px)))
-            except ValueError:
-                p.error(f"--edge-model {item!r}: expected MODALITY:RADIUS_PX")
-        cfg = dataclasses.replace(cfg, edge_model=tuple(pairs))
+        options["edge_model"] = modality_map(args.edge_model, "--edge-model")
     if args.limb_correction is not None:
-        pairs = []
-        for item in filter(None, args.limb_correction.split(",")):
-            mod, sep, px = item.partition(":")
-            try:
-                pairs.append((mod, float(px) if sep else 0.0))
-            except ValueError:
-                p.error(f"--limb-correction {item!r}: expected MODALITY[:MIN_RADIUS_PX]")
-        cfg = dataclasses.replace(cfg, limb_correction=tuple(pairs))
+        options["limb_correction"] = modality_map(args.limb_correction, "--limb-correction", 0.0)
     fields = {f.name: f for f in dataclasses.fields(DetectConfig)}
+    default = DetectConfig()
     for item in args.set:
         key, sep, value = item.partition("=")
-        current = getattr(cfg, key, None) if sep and key in fields else None
-        if isinstance(current, tuple):  # (modality, number) pairs: MOD:X,MOD:X
-            try:
-                items = (v.partition(":") for v in filter(None, value.split(",")))
-                pairs = [(m, float(x)) for m, _, x in items]
-            except ValueError:
-                p.error(f"--set {item!r}: expected FIELD=MODALITY:NUMBER,...")
-            cfg = dataclasses.replace(cfg, **{key: tuple(pairs)})
+        current = getattr(default, key, None) if sep and key in fields else None
+        if isinstance(current, PerModality):
+            options[key] = modality_map(value, "--set")
             continue
-        if not isinstance(current, (int, float)):
+        if isinstance(current, bool) or not isinstance(current, (int, float)):
             p.error(f"--set {item!r}: expected FIELD=NUMBER with a numeric DetectConfig field")
-        cfg = dataclasses.replace(cfg, **{key: type(current)(float(value))})
+        try:
+            options[key] = type(current)(float(value))
+        except ValueError:
+            p.error(f"--set {item!r}: expected FIELD=NUMBER")
+    try:
+        cfg = parse_detect_config(options, "bench options")
+    except DetectError as exc:
+        p.error(str(exc))
 
     def jpeg(s: Any, img: Any) -> Any:
         """The frame through the recorder's JPEG round trip (``--jpeg``), else as is."""
@@ -885,8 +870,17 @@ def main(argv: list[str] | None = None) -> int:
                         vis = rim_visible_deg(s, scene, c) >= VISIBLE_ARC_DEG
                         n_vis += int(vis)
                         img = jpeg(s, capture.render_frame(s, c, R, rng=rng, scene=scene))
+                        events: list[StageEvent] = []
                         o = detect_frame(
-                            s, img, R, detector=det, model=model, hint_rgb=hint, seed=i, config=cfg
+                            s,
+                            img,
+                            R,
+                            detector=det,
+                            model=model,
+                            hint_rgb=hint,
+                            seed=i,
+                            config=cfg,
+                            trace=events.append if args.why else None,
                         )
                         ms.append(o.elapsed_s * 1e3)
                         e = (
@@ -906,7 +900,7 @@ def main(argv: list[str] | None = None) -> int:
                                 dump_frame(args.dump, s, img, c, f"{det}_{clutter}_{dist:.0f}m_{i}")
                             if args.why:
                                 key = (s.name, det, clutter)
-                                label = diagnose(s, img, c, model, hint, i, cfg)
+                                label = diagnose(s, c, events)
                                 if not vis:
                                     label = "rim not visible; " + label
                                 if o.detected:

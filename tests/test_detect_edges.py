@@ -199,14 +199,14 @@ def test_tabulated_model_matches_the_quadrature_one(
 @pytest.mark.parametrize("e", [14.0, 18.0, 30.7])
 @pytest.mark.parametrize("limb", [0.0, 0.2, 0.4])
 def test_limb_shift_recovers_the_rim_of_a_limb_darkened_disc(e: float, limb: float) -> None:
-    """``detect.frame._limb_shift`` (the mono limb correction): on the area-sampled disc
+    """``detect.centre.limb_shift`` (the mono limb correction): on the area-sampled disc
     above, radiance (1 − limb) + limb·√(1 − ρ²/e²), blurred σ 0.8 px and smoothed, the
     gradient peaks lie up to 0.2 px inside the rim; moved by the shift read from each
     profile's ramp over its step they are within 0.03 px of it (truth: the disc's
     radius), and a plain disc (limb 0) is left within 0.02 px."""
     import cv2
 
-    from ballcal.detect.frame import _limb_shift
+    from ballcal.detect.centre import limb_shift
 
     size = int(2 * e + 24)
     cx, cy = 0.5 * size + 0.37, 0.5 * size - 0.21
@@ -214,7 +214,7 @@ def test_limb_shift_recovers_the_rim_of_a_limb_darkened_disc(e: float, limb: flo
     sm = smooth(np.asarray(cv2.GaussianBlur(img, (0, 0), 0.8), dtype=np.float32))
     g = radial_edges(sm, cx, cy, e, n_rays=96, r_lo=0.8, r_hi=1.2, step_px=0.25, measure_blur=True)
     before = float(np.median(np.hypot(g.pts_px[:, 0] - cx, g.pts_px[:, 1] - cy))) - e
-    moved = g.pts_px + _limb_shift(g, sm, cx, cy)
+    moved = g.pts_px + limb_shift(g, sm, cx, cy)
     after = float(np.median(np.hypot(moved[:, 0] - cx, moved[:, 1] - cy))) - e
     assert abs(after) < (0.02 if limb == 0 else 0.03), (before, after)
     if limb >= 0.4:
@@ -226,9 +226,9 @@ def test_limb_table_blur_matches_scipy() -> None:
     truncated at 4σ): the same ratios and shifts to 1e-9."""
     from scipy.ndimage import gaussian_filter1d
 
-    from ballcal.detect.frame import _limb_table
+    from ballcal.detect.centre import limb_table
 
-    ratio, shift = _limb_table()
+    ratio, shift = limb_table()
     ds = 0.01
     s = np.arange(-30.0, 30.0, ds)
     for j, k in enumerate(np.linspace(-0.5, 1.2, 35)):
@@ -282,7 +282,7 @@ def test_tangential_gradient_is_zero_on_a_disc_and_analytic_on_a_corner() -> Non
     |t − r| / √(r² + (t − r)²) at the edge point t px from the corner (analytic)."""
     import cv2
 
-    from ballcal.detect.frame import _tangential_gradient
+    from ballcal.detect.verify import tangential_gradient
 
     # disc of radius 15 px at a sub-pixel centre, 8× supersampled coverage
     cx, cy, r = 47.3, 48.6, 15.0
@@ -290,7 +290,7 @@ def test_tangential_gradient_is_zero_on_a_disc_and_analytic_on_a_corner() -> Non
     disc = np.asarray(cv2.GaussianBlur(disc, (0, 0), 0.8), dtype=np.float32)
     phi = np.linspace(0, 2 * np.pi, 60, endpoint=False)
     pts = np.stack([cx + r * np.cos(phi), cy + r * np.sin(phi)], axis=1)
-    assert _tangential_gradient(disc, pts, cx, cy) < 0.03
+    assert tangential_gradient(disc, pts, cx, cy) < 0.03
     # a square's corner at (30, 30), edges along x and y; circle of radius 12 inside it
     sq = _blurred_square(96, 30, 80, 0.8)
     t = np.linspace(0.5, 12.0, 24)
@@ -298,6 +298,6 @@ def test_tangential_gradient_is_zero_on_a_disc_and_analytic_on_a_corner() -> Non
         [np.stack([np.full_like(t, 29.5), 30 + t], 1), np.stack([30 + t, np.full_like(t, 29.5)], 1)]
     )
     expected = float(np.median(np.abs(t - 12.0) / np.hypot(12.0, t - 12.0)))
-    got = _tangential_gradient(sq, edge_pts, 42.0, 42.0)
+    got = tangential_gradient(sq, edge_pts, 42.0, 42.0)
     assert expected > 0.3
     assert abs(got - expected) < 0.05, (got, expected)

@@ -489,7 +489,7 @@ def test_large_ball_near_the_border_is_not_rejected_for_its_coarse_circle(
     ``COARSE_BORDER_SLACK`` radii past it, the reported circle may not: every noise draw
     is detected within 0.1 % of the range (truth: the rendered centre), its circle
     inside the image; without the slack every draw is a ``border`` rejection."""
-    import ballcal.detect.frame as frame_mod
+    import ballcal.detect.silhouette as silhouette_mod
 
     c = np.array([-0.411, -0.221, 0.885])
     s, model, imgs = room_draws(lab_rig, "mono", c, "moderate", 6)
@@ -499,7 +499,7 @@ def test_large_ball_near_the_border_is_not_rejected_for_its_coarse_circle(
         err = float(np.linalg.norm(now.centre_m - c)) / float(np.linalg.norm(c))
         assert err < 0.001, (seed, err)
         assert now.circle.cy - now.circle.r > 1.5 and now.circle.cx - now.circle.r > 1.5
-    monkeypatch.setattr(frame_mod, "COARSE_BORDER_SLACK", 0.0)
+    monkeypatch.setattr(silhouette_mod, "COARSE_BORDER_SLACK", 0.0)
     for seed, img in enumerate(imgs):
         before = detect_frame(s, img, R, model=model, seed=seed)
         assert not before.detected and before.reason == pb.REJECT_BORDER, before.detail

@@ -160,18 +160,18 @@ def test_overexposed_ball_keeps_its_colour() -> None:
     (clip(k · hint), the hue walking from orange to yellow): an orange ball at 2-4×
     exposure matches as well as at 1×; white (all channels clipped) carries no colour;
     a blue disc matches at no exposure."""
-    from ballcal.detect.frame import _hint_similarity
+    from ballcal.detect.verify import hint_similarity
 
     def disc(rgb: tuple[float, float, float], k: float) -> np.ndarray:
         px = np.clip(np.round(k * np.asarray(rgb)), 0, 255).astype(np.uint8)
         return np.ascontiguousarray(np.broadcast_to(px, (4, 4, 3)))
 
-    base = float(np.median(_hint_similarity(disc(HINT, 1.0), HINT)))
+    base = float(np.median(hint_similarity(disc(HINT, 1.0), HINT)))
     assert base > 200
     for k in (1.5, 2.0, 2.5, 3.0, 4.0):
-        assert float(np.median(_hint_similarity(disc(HINT, k), HINT))) >= 0.9 * base, k
-        assert float(np.median(_hint_similarity(disc((30, 60, 220), k), HINT))) < 60, k
-    assert np.isnan(_hint_similarity(disc((255, 255, 255), 1.0), HINT)).all()
+        assert float(np.median(hint_similarity(disc(HINT, k), HINT))) >= 0.9 * base, k
+        assert float(np.median(hint_similarity(disc((30, 60, 220), k), HINT))) < 60, k
+    assert np.isnan(hint_similarity(disc((255, 255, 255), 1.0), HINT)).all()
 
 
 def test_overexposed_ball_is_detected(lab_rig: Rig) -> None:
