@@ -50,8 +50,10 @@ __all__ = [
     "TrackState",
     "detect_frame",
     "detector_name",
+    "frame_context",
     "most_likely_failure",
     "reason_name",
+    "refine_candidate",
 ]
 
 F64 = npt.NDArray[np.float64]
@@ -225,7 +227,7 @@ def _explain(failures: list[CandidateFailure]) -> tuple[int, str, tuple[tuple[in
 # --------------------------------------------------------------------------- one candidate
 
 
-def _refine(
+def refine_candidate(
     ctx: FrameContext,
     guess: Circle,
     *,
@@ -234,7 +236,8 @@ def _refine(
     near_px: float = 0.0,
     narrow: bool = False,
 ) -> Fit | Rejection:
-    """One refinement: silhouette → verify (with repairs) → depth fit, round ``guess``.
+    """One refinement of one candidate: silhouette → verify (with repairs) → depth fit,
+    round ``guess``; counts as one of the frame's ``max_refinements``.
 
     ``grow``: how many times the silhouette may still move out to a circle found outside
     it (repairs ``outer_circle``, ``outer_rim``). ``exact_guess``: the guess is already a
@@ -286,7 +289,7 @@ def _silhouette_and_checks(
             if ring is not None:  # the profiles found an inner (shading) contour
                 bigger = Circle(ring[0] + w.x0, ring[1] + w.y0, ring[2], guess.score, guess.source)
                 ctx.emit("repair", "outer_circle", bigger)
-                grown = _refine(ctx, bigger, grow=grow - 1)
+                grown = refine_candidate(ctx, bigger, grow=grow - 1)
                 if isinstance(grown, Fit):
                     return grown
                 # the outer circle was clutter round the ball (a box edge, the floor's
@@ -316,7 +319,7 @@ def _silhouette_and_checks(
         rim = repair.outer_rim(ctx, w.win, w.offset, st.e2, st.silhouette(), guess)
         if rim is not None:  # the fit is an inner (shading) contour: the rim is outside
             ctx.emit("repair", "outer_rim", rim)
-            res = _refine(ctx, rim, grow=grow - 1, exact_guess=True)
+            res = refine_candidate(ctx, rim, grow=grow - 1, exact_guess=True)
             if isinstance(res, Fit):
                 # the same ball centre again: the outer edges were clutter, keep this fit
                 dist = float(np.linalg.norm(fit.centre_m))
@@ -342,7 +345,7 @@ def _refine_shaded(
         return None, tried
     ctx.emit("repair", "shaded", located)
     near = repair.shaded_near_px(ctx, located)
-    return _refine(ctx, located, grow=0, exact_guess=True, near_px=near), tried
+    return refine_candidate(ctx, located, grow=0, exact_guess=True, near_px=near), tried
 
 
 # --------------------------------------------------------------------------- entry point
@@ -351,7 +354,7 @@ def _refine_shaded(
 _DEFAULT_CONFIG = DetectConfig()
 
 
-def _context(
+def frame_context(
     sensor: SensorSpec,
     image: npt.NDArray[Any],
     ball_radius_m: float,
@@ -360,6 +363,9 @@ def _context(
     hint_rgb: tuple[int, int, int] | None,
     trace: Trace | None,
 ) -> FrameContext:
+    """The context the stages share for one frame of ``sensor`` (``image`` already
+    checked: :func:`detect_frame` does that), each stage's options resolved for its
+    modality, the RANSAC generator seeded by ``seed``."""
     m = sensor.modality
     return FrameContext(
         sensor=sensor,
@@ -419,7 +425,7 @@ def detect_frame(
         return Observation(
             sensor.name, False, pb.REJECT_OTHER, problem, elapsed_s=time.perf_counter() - t0
         )
-    ctx = _context(sensor, img, ball_radius_m, cfg, seed, hint_rgb, trace)
+    ctx = frame_context(sensor, img, ball_radius_m, cfg, seed, hint_rgb, trace)
     ccfg = stage_config(CandidatesConfig, cfg, sensor.modality)
     run = _FrameRun(ctx, ccfg)
     pred = state.predicted(ccfg.track_max_misses) if state is not None else None
@@ -493,7 +499,7 @@ class _FrameRun:
             ctx.candidate = self.n_candidates
             self.n_candidates += 1
             ctx.emit("candidates", c.source, c)
-            res = _refine(ctx, c)
+            res = refine_candidate(ctx, c)
             if isinstance(res, Fit):
                 if self.best is None or res.quality > self.best.quality:
                     self.best, self.best_det = res, det
@@ -544,7 +550,7 @@ class _FrameRun:
                 if ctx.refinements >= self.cfg.max_refinements:
                     break
                 ctx.emit("repair", "two_peak", c)
-                res = _refine(ctx, c, grow=1, exact_guess=True, narrow=True)
+                res = refine_candidate(ctx, c, grow=1, exact_guess=True, narrow=True)
                 if isinstance(res, Fit):
                     again = res
                     break

@@ -25,7 +25,7 @@ from ballcal.detect import (
 )
 from ballcal.detect.coarse import Circle
 from ballcal.detect.config import stage_config
-from ballcal.detect.frame import _context
+from ballcal.detect.frame import frame_context
 from ballcal.schemas import Rig
 from ballcal.schemas.gen import ballcal_pb2 as pb
 from ballcal.schemas.rig import Modality
@@ -75,7 +75,7 @@ def test_silhouette_stage_alone_finds_the_rendered_ball(lab_rig: Rig, name: str)
     c = np.array([0.15, -0.1, 1.8])
     for seed in range(4):
         img = capture.render_frame(s, c, R, rng=np.random.default_rng(seed))
-        ctx = _context(s, img, R, DetectConfig(), seed, None, None)
+        ctx = frame_context(s, img, R, DetectConfig(), seed, None, None)
         guess = _true_circle(s, c)
         w = silhouette.window(ctx, guess)
         assert isinstance(w, silhouette.Window)
@@ -124,10 +124,10 @@ def test_checks_name_their_rejection(lab_rig: Rig) -> None:
     guess = _true_circle(s, c)
     events: list[StageEvent] = []
     # the same image with a ball of 1.2 m declared: the cone's centre is 20 m away
-    ctx = _context(s, img, 10 * R, DetectConfig(), 0, None, events.append)
-    from ballcal.detect.frame import _refine
+    ctx = frame_context(s, img, 10 * R, DetectConfig(), 0, None, events.append)
+    from ballcal.detect.frame import refine_candidate
 
-    rej = _refine(ctx, guess)
+    rej = refine_candidate(ctx, guess)
     assert isinstance(rej, context.Rejection)
     assert rej.step == "working_range" and rej.reason == pb.REJECT_RADIUS_INCONSISTENT
     assert [(e.stage, e.name) for e in events] == [
@@ -135,15 +135,15 @@ def test_checks_name_their_rejection(lab_rig: Rig) -> None:
         ("verify", "working_range"),
     ]
     # a guess beyond the border
-    ctx = _context(s, img, R, DetectConfig(), 0, None, None)
+    ctx = frame_context(s, img, R, DetectConfig(), 0, None, None)
     off = Circle(-guess.r, guess.cy, guess.r, 1.0, "onnx")
-    rej = _refine(ctx, off)
+    rej = refine_candidate(ctx, off)
     assert isinstance(rej, context.Rejection) and rej.step == "guess_border"
     assert rej.reason == pb.REJECT_BORDER
     # nothing there: a uniform grey image
     flat = np.full_like(img, 120)
-    ctx = _context(s, flat, R, DetectConfig(), 0, None, None)
-    rej = _refine(ctx, guess)
+    ctx = frame_context(s, flat, R, DetectConfig(), 0, None, None)
+    rej = refine_candidate(ctx, guess)
     assert isinstance(rej, context.Rejection) and rej.reason == pb.REJECT_NOT_FOUND
 
 
