@@ -10,7 +10,8 @@ frame), ``onnx coarse`` (decode + ballnet, when ``detect/models/ballnet.onnx`` e
 ``full, no tracking`` (every frame searched from scratch), ``full hough`` and
 ``full auto`` (decode + coarse + refine + 3D with tracking, as ``ballcal detect`` runs).
 
-Usage: ``.venv/bin/python bench/detect_speed.py [--frames 60] [--repeat 3]``
+Usage: ``.venv/bin/python bench/detect_speed.py [--frames 60] [--repeat 3] [--clock cpu]``
+(``--clock cpu``: this process's CPU time, for a machine other jobs share).
 """
 
 from __future__ import annotations
@@ -56,13 +57,20 @@ def make_frames(rig: Any, name: str, n: int, seed: int) -> list[Any]:
     return out
 
 
-def rate(fn: Callable[[], int], repeat: int) -> float:
+CLOCKS: dict[str, Callable[[], float]] = {"wall": time.perf_counter, "cpu": time.process_time}
+"""``--clock``: wall-clock time, or this process's CPU time (what the frames cost whatever
+else runs on the machine; detection is single-threaded here)."""
+
+
+def rate(
+    fn: Callable[[], int], repeat: int, clock: Callable[[], float] = time.perf_counter
+) -> float:
     """Best frames/s over ``repeat`` runs of ``fn`` (which returns frames processed)."""
     best = 0.0
     for _ in range(repeat):
-        t0 = time.perf_counter()
+        t0 = clock()
         n = fn()
-        best = max(best, n / (time.perf_counter() - t0))
+        best = max(best, n / max(clock() - t0, 1e-9))
     return best
 
 
@@ -72,7 +80,14 @@ def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--frames", type=int, default=60)
     p.add_argument("--repeat", type=int, default=3)
+    p.add_argument(
+        "--clock",
+        choices=sorted(CLOCKS),
+        default="wall",
+        help="wall-clock time or this process's CPU time (default wall; cpu on a shared machine)",
+    )
     args = p.parse_args(argv)
+    clock = CLOCKS[args.clock]
     cv2.setNumThreads(1)
     rig = load_rig(REPO / "rigs" / "lab4.yaml")
     radius = rig.ball.radius_m
@@ -119,17 +134,20 @@ def main(argv: list[str] | None = None) -> int:
                 )
             return len(frames)
 
-        r: dict[str, float] = {"decode": rate(decode, args.repeat)}
-        r["hough coarse"] = rate(hough, args.repeat)
+        r: dict[str, float] = {"decode": rate(decode, args.repeat, clock)}
+        r["hough coarse"] = rate(hough, args.repeat, clock)
         if model is not None:
-            r["onnx coarse"] = rate(onnx, args.repeat)
-        r["full, no tracking"] = rate(lambda: full(track=False), args.repeat)
-        r["full hough"] = rate(full, args.repeat)
+            r["onnx coarse"] = rate(onnx, args.repeat, clock)
+        r["full, no tracking"] = rate(lambda: full(track=False), args.repeat, clock)
+        r["full hough"] = rate(full, args.repeat, clock)
         if model is not None:
-            r["full auto (onnx)"] = rate(lambda: full(det="auto"), args.repeat)
+            r["full auto (onnx)"] = rate(lambda: full(det="auto"), args.repeat, clock)
         rows[f"{s.name} {s.width_px}x{s.height_px}"] = r
     names = list(next(iter(rows.values())).keys())
-    print(f"detection speed, frames/s (x = ratio to decode-only), {args.frames} frames, 1 thread")
+    print(
+        f"detection speed, frames/s (x = ratio to decode-only), {args.frames} frames, "
+        f"1 thread, {args.clock} clock"
+    )
     print(f"{'sensor':<16}" + "".join(f"{n:>22}" for n in names))
     for sensor, r in rows.items():
         cells = []

@@ -1,10 +1,13 @@
 """Ball detection: every frame of a log -> one ball observation per sensor.
 
-Coarse circle (tracking, the shipped ONNX ball net or a YOLO model, Hough and a
-filled-disc filter), sub-pixel silhouette on radial profiles, undistortion with the
-sensor's model, RANSAC + least squares, the exact cone fit (intensity cameras) or a
-sphere-of-known-radius fit on depth pixels, a 3×3 covariance in the sensor frame,
-and rejection with a ``ballcal.RejectReason``. See ``docs/detection.md``.
+``detect_frame`` runs five stages, each a module with its own typed options:
+candidates (tracking, the shipped ONNX ball net or a YOLO model, Hough and a filled-disc
+filter), silhouette (sub-pixel edges on radial profiles, undistorted to rays, a RANSAC
+cone), verify (named checks, each a rejection or nothing), repair (what is tried when a
+check fails) and the 3D centre (the exact cone fit for intensity cameras, a
+sphere-of-known-radius fit on depth pixels, a 3×3 covariance in the sensor frame); a
+rejected frame carries a ``ballcal.RejectReason``, and a trace hook receives every
+stage's events. See ``docs/detection.md``.
 
 Depends on ``schemas`` only.
 """

@@ -328,6 +328,8 @@ class DetectConfig:
     )
 
     def __post_init__(self) -> None:
+        # the stages' views of this config (stage_config); not a field: not compared
+        object.__setattr__(self, "_stage_views", {})
         for f in dataclasses.fields(self):
             v = getattr(self, f.name)
             if f.type in ("PerModality", PerModality) and not isinstance(v, PerModality):
@@ -340,21 +342,21 @@ class DetectConfig:
 _S = TypeVar("_S")
 
 
-@functools.lru_cache(maxsize=64)
-def _stage_config_cached(cls: Any, cfg: DetectConfig, modality: Modality) -> Any:
-    values: dict[str, Any] = {}
-    for f in dataclasses.fields(cls):
-        v = getattr(cfg, f.name)
-        values[f.name] = v.get(modality) if isinstance(v, PerModality) else v
-    return cls(**values)
-
-
 def stage_config(cls: type[_S], cfg: DetectConfig, modality: Modality) -> _S:
     """The stage config ``cls`` (a frozen dataclass whose fields are named like
     :class:`DetectConfig`'s) with the values of ``cfg``, the per-modality ones resolved
-    for ``modality`` (``None``: off for it)."""
-    out: _S = _stage_config_cached(cast(Any, cls), cfg, modality)
-    return out
+    for ``modality`` (``None``: off for it). Built once per config, class and modality
+    (kept on the config object: a frame's detection asks for five)."""
+    views: dict[tuple[type[Any], Modality], Any] = cfg.__dict__["_stage_views"]
+    key = (cls, modality)
+    out = views.get(key)
+    if out is None:
+        values: dict[str, Any] = {}
+        for f in dataclasses.fields(cast(Any, cls)):
+            v = getattr(cfg, f.name)
+            values[f.name] = v.get(modality) if isinstance(v, PerModality) else v
+        out = views[key] = cls(**values)
+    return cast(_S, out)
 
 
 @functools.cache
