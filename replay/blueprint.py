@@ -19,6 +19,7 @@ from ballcal.schemas.topics import GROUND_TRUTH_BALL, image_plane_frame
 
 if TYPE_CHECKING:  # pragma: no cover
     from ballcal.replay.review import ReviewData
+    from ballcal.replay.reviewlive import LiveContents
 
 NOMINAL_METHOD = "nominal"
 """The method name of the rig's nominal poses (a review without a calibration)."""
@@ -37,7 +38,8 @@ class ReviewContents:
     error series (calibrate stage); ``ball_truth``: the simulator's ball positions;
     ``poses``: sensor frames placed at calibrated, nominal or ground-truth poses;
     ``decisions``: a text log of decisions and warnings; ``summary``: a calibration
-    summary (a calibration was given, not only the rig's nominal poses).
+    summary (a calibration was given, not only the rig's nominal poses); ``live``: the
+    capture log's live topics (``replay.reviewlive.LiveContents``; None: none).
     """
 
     rig: Rig
@@ -49,11 +51,15 @@ class ReviewContents:
     poses: bool = False
     decisions: bool = False
     summary: bool = False
+    live: LiveContents | None = None
 
     @property
     def empty(self) -> bool:
         """True when nothing but the blueprint would be recorded."""
-        return not (self.data or self.observed or self.ball_truth or self.poses or self.errors)
+        has_live = self.live is not None and not self.live.empty
+        return not (
+            self.data or self.observed or self.ball_truth or self.poses or self.errors or has_live
+        )
 
     def sensors(self) -> list[SensorSpec]:
         """The rig's sensors with data or observations, in rig order."""
@@ -101,12 +107,16 @@ def review_contents(
     Reads the capture log's topic counts and the centres log's observations (not the
     images); ``max_frames`` as given to ``stream_review``.
     """
+    from ballcal.replay.reviewlive import live_contents
+
     data: set[str] = set()
     ball_truth = False
+    live = None
     if capture_log is not None:
         counts = _topic_counts(Path(capture_log))
         data = {s.name for s in rig.sensors if counts.get(s.topics.image, 0) > 0}
         ball_truth = counts.get(GROUND_TRUTH_BALL, 0) > 0
+        live = live_contents(Path(capture_log), rig, max_frames)
     observed: set[str] = set()
     detected: set[str] = set()
     if centres_log is not None:
@@ -128,6 +138,7 @@ def review_contents(
         poses=poses,
         decisions=decisions,
         summary=summary,
+        live=None if live is None or live.empty else live,
     )
 
 
@@ -182,6 +193,37 @@ def _lidar_view(s: SensorSpec, c: ReviewContents) -> Any:
     )
 
 
+def _live_panel(c: LiveContents, rig: Rig) -> Any:
+    """The live capture's panel: coverage maps over tabs of readiness, series and log."""
+    import rerun.blueprint as rrb
+
+    from ballcal.replay.reviewlive import LIVE_ROOT, LIVE_SERIES, coverage_entity
+
+    parts: list[Any] = []
+    maps = [
+        rrb.Spatial2DView(origin=coverage_entity(s.name), name=f"{s.name} live coverage")
+        for s in rig.sensors
+        if s.name in c.coverage
+    ]
+    if maps:
+        parts.append(rrb.Grid(*maps))
+    tabs: list[Any] = []
+    if c.status:
+        tabs.append(rrb.TextDocumentView(origin=f"{LIVE_ROOT}/readiness", name="live readiness"))
+    tabs += [
+        rrb.TimeSeriesView(origin=f"{LIVE_ROOT}/{name}", name=f"live {title}")
+        for name, title in LIVE_SERIES.items()
+        if name in c.series
+    ]
+    if c.status:
+        tabs.append(rrb.TextLogView(origin=f"{LIVE_ROOT}/log", name="live updates"))
+    if tabs:
+        parts.append(rrb.Tabs(*tabs))
+    if len(parts) == 1:
+        return parts[0]
+    return rrb.Vertical(*parts, row_shares=[1, 2], name="live")
+
+
 def review_blueprint(contents: ReviewContents) -> Any:
     """The review layout (a ``rerun.blueprint.Blueprint``) for what ``contents`` holds.
 
@@ -192,7 +234,9 @@ def review_blueprint(contents: ReviewContents) -> Any:
     misses labelled with their reason and its ball track, in its own frame ``F``).
     Right: tabs of e_i per sensor with error series and the detection confidence (when
     observed), over tabs of the decisions log and the calibration summary (when
-    present). The time panel starts on ``message_log_time``. A recording of nothing
+    present), over the live panel (a capture log with live topics: its coverage maps
+    over tabs of the readiness table, the 1σ / detections / ready series and the
+    update log). The time panel starts on ``message_log_time``. A recording of nothing
     has no panel.
     """
     import rerun.blueprint as rrb
@@ -228,9 +272,12 @@ def review_blueprint(contents: ReviewContents) -> Any:
     if contents.summary:
         text.append(rrb.TextDocumentView(origin="/review/summary", name="summary"))
     right = [rrb.Tabs(*group) for group in (series, text) if group]
+    if contents.live is not None and not contents.live.empty:
+        right.append(_live_panel(contents.live, rig))
     main = _stack(rrb.Vertical, left, [3, 2])
     if right:
-        main = rrb.Horizontal(main, _stack(rrb.Vertical, right, [3, 2]), column_shares=[3, 2])
+        shares = [3, 2, 3][: len(right)]
+        main = rrb.Horizontal(main, _stack(rrb.Vertical, right, shares), column_shares=[3, 2])
     return rrb.Blueprint(main, time_panel, collapse_panels=False)
 
 

@@ -23,7 +23,8 @@ sensor's stream). Entity paths of raw data are the topic names
 (``/rgb/image``, ``/rgb/camera_info``, ``/roof/points``, ``/rgb/ball/...``);
 the layout is ``replay.blueprint``'s. Derived data lives
 under ``/centres_3d``, ``/confidence``, ``/calibration``, ``/ground_truth``
-and ``/review``. See ``docs/review.md``.
+and ``/review``; a live capture's coverage maps and readiness under ``/live``
+(``replay.reviewlive``). See ``docs/review.md``.
 """
 
 from __future__ import annotations
@@ -1102,7 +1103,10 @@ def stream_review(
             poses.setdefault(rig.reference, np.eye(4))
         removed = review.removed
     if capture_log is not None:
+        from ballcal.replay.reviewlive import log_live
+
         log_capture(rec, Path(capture_log), rig, max_frames=max_frames, stride=stride)
+        log_live(rec, Path(capture_log), rig, max_frames=max_frames)
     if centres_log is not None:
         log_centres(rec, Path(centres_log), rig, poses, removed=removed, max_frames=max_frames)
     if review is not None:

@@ -1,5 +1,6 @@
 """The review layout: one blueprint builder, whose panels show only what a recording holds;
-LiDAR points, scans and fitted spheres in the review.
+LiDAR points, scans and fitted spheres in the review; a live capture's coverage maps and
+readiness in the review.
 
 Each case writes a capture log and a centres log for a preset rig (synthetic frames, so
 the expected content is known exactly), writes the review for one set of stages, and
@@ -8,6 +9,7 @@ own reader."""
 
 from __future__ import annotations
 
+import json
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
@@ -18,7 +20,15 @@ import pytest
 import yaml
 
 from ballcal.replay.commands.replay_cmd import review_of_logs
+from ballcal.replay.live import (
+    LIVE_STATUS_TOPIC,
+    LiveStatus,
+    SensorReadiness,
+    coverage_topic,
+    grid_shape,
+)
 from ballcal.replay.review import PointErrors, ReviewData, write_review
+from ballcal.replay.reviewlive import LIVE_SERIES
 from ballcal.schemas import LogWriter, Rig, load_rig, topics
 from ballcal.schemas.messages import (
     camera_calibration,
@@ -42,6 +52,8 @@ STAGES = {
     "run": ("capture", "detect", "calibrate"),
     "calibrate": ("calibrate",),
     "replay --calib": ("capture", "detect", "calib-file"),
+    "capture --live": ("capture", "live"),
+    "run of a live capture": ("capture", "live", "detect", "calibrate"),
 }
 
 
@@ -81,8 +93,10 @@ def _scan_ranges_m(rig: Rig, k: int, i: int) -> np.ndarray:
     return r
 
 
-def _write_capture(path: Path, rig: Rig) -> None:
+def _write_capture(path: Path, rig: Rig, *, live: bool = False) -> None:
     with LogWriter(path, rig, kind="capture") as log:
+        if live:
+            _write_live(log, rig)
         for s in rig.sensors:
             if s.modality.is_camera:
                 log.write(s.topics.camera_info, camera_calibration(s, T0_NS), log_time_ns=T0_NS)
@@ -108,6 +122,59 @@ def _write_capture(path: Path, rig: Rig) -> None:
                     img = np.full((s.height_px, s.width_px), 30 * i, dtype=np.uint8)
                     msg = compressed_image(img, s.frame_id, stamp)
                 log.write(s.topics.image, msg, log_time_ns=stamp)
+
+
+def _live_status(rig: Rig, i: int) -> LiveStatus:
+    """Update ``i`` of a synthetic live capture: no quick calibration at update 0, every
+    camera ready from update 2 on but the last camera, ready at update 3."""
+    cams = [s for s in rig.sensors if s.modality.is_camera]
+    sensors = {}
+    for k, s in enumerate(cams):
+        ready = i >= (3 if k == len(cams) - 1 else 2)
+        sigma = None if i == 0 else (0.0 if s.name == rig.reference else 5.0 / (i + k))
+        sensors[s.name] = SensorReadiness(
+            sensor=s.name,
+            ready=ready,
+            detections=7 * i + k,
+            span=(0.1 * i, 0.05 * i),
+            thirds=((i, k, 0), (0, i, k)),
+            t_sigma_mm=sigma,
+            rot_sigma_deg=None if sigma is None else sigma / 40.0,
+            clock_offset_ms=None,
+            reasons=() if ready else (f"{s.name}: pose 1σ {sigma} mm",),
+        )
+    return LiveStatus(
+        stamp_ns=_stamp(i, 0),
+        frame=2 * i,
+        frames_seen=i,
+        solved_at_frame=-1,
+        sensors=sensors,
+        pairs=[],
+    )
+
+
+def _coverage(s: Any, i: int) -> np.ndarray:
+    rows, cols = grid_shape(s, 16)
+    cov = np.zeros((rows, cols), dtype=np.uint8)
+    cov[: i + 1, : 2 * i + 1] = 64 + 40 * i + np.arange(2 * i + 1, dtype=np.uint8)
+    return cov
+
+
+LIVE_UPDATES = 4
+
+
+def _write_live(log: LogWriter, rig: Rig) -> None:
+    """A live capture's topics: per update, each camera's coverage map and the status."""
+    from foxglove_schemas_protobuf.Log_pb2 import Log
+
+    for i in range(LIVE_UPDATES):
+        st = _live_status(rig, i)
+        for s in rig.sensors:
+            if s.modality.is_camera:
+                msg = raw_image(_coverage(s, i), s.frame_id, st.stamp_ns)
+                log.write(coverage_topic(s), msg, log_time_ns=st.stamp_ns)
+        m = Log(message=json.dumps(st.to_dict()), name="ballcal.live")
+        log.write(LIVE_STATUS_TOPIC, m, log_time_ns=st.stamp_ns)
 
 
 def _write_centres(path: Path, rig: Rig) -> None:
@@ -171,6 +238,17 @@ def logs(tmp_path_factory: pytest.TempPathFactory) -> dict[str, tuple[Rig, Path,
         _write_capture(cap, rig)
         _write_centres(centres, rig)
         out[name] = (rig, cap, centres)
+    return out
+
+
+@pytest.fixture(scope="module")
+def live_logs(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
+    """Per rig, the capture of ``logs`` with a live capture's topics."""
+    out = {}
+    for name in RIGS:
+        rig = load_rig(ROOT / "rigs" / f"{name}.yaml")
+        out[name] = tmp_path_factory.mktemp(f"live_{name}") / "live.mcap"
+        _write_capture(out[name], rig, live=True)
     return out
 
 
@@ -274,10 +352,13 @@ def test_every_panel_shows_logged_data_and_only_existing_data_has_panels(
     rig_name: str,
     stage_set: str,
     logs: dict[str, tuple[Rig, Path, Path]],
+    live_logs: dict[str, Path],
     tmp_path: Path,
 ) -> None:
     rig, cap, centres = logs[rig_name]
     stages = STAGES[stage_set]
+    if "live" in stages:
+        cap = live_logs[rig_name]
     rrd, review = _write(tmp_path / "r.rrd", rig, cap, centres, stages)
     entities = _data_entities(rrd)
     views = _views(rrd)
@@ -303,6 +384,9 @@ def test_every_panel_shows_logged_data_and_only_existing_data_has_panels(
         want += [f"/review/errors/{pe.sensor}" for pe in review.point_errors]
     if "calibrate" in stages or "calib-file" in stages:
         want.append("/review/summary")
+    if "live" in stages:
+        want += [f"/live/coverage/{s.name}" for s in rig.sensors if s.modality.is_camera]
+        want += ["/live/readiness", "/live/log", *(f"/live/{n}" for n in LIVE_SERIES)]
     assert origins == sorted(want)
     names = " ".join(n for n, _, _ in views.values())
     has_depth = any(s.modality is Modality.DEPTH for s in rig.sensors)
@@ -462,3 +546,120 @@ def test_simulated_lidar_review_places_spheres_on_the_ball(
             pts = np.asarray(clouds[row["frame"]]["Points3D:positions"])
             on_ball = np.abs(np.linalg.norm(pts - c, axis=1) - r_m) < 0.05
             assert on_ball.sum() >= 6, (s.name, row["frame"])
+
+
+# ------------------------------------------------------------------ a live capture's data
+
+
+def _live_rows(rrd: Path, rig: Rig) -> dict[str, list[dict[str, Any]]]:
+    cams = [s.name for s in rig.sensors if s.modality.is_camera]
+    paths = [f"/live/coverage/{n}" for n in cams] + ["/live/log", "/live/readiness"]
+    paths += [f"/live/{series}/{n}" for series in LIVE_SERIES for n in cams]
+    out = {p: sorted(_rows(rrd, p), key=lambda r: r["message_log_time"]) for p in paths}
+    return out
+
+
+def _series(rows: list[dict[str, Any]]) -> list[tuple[int, float]]:
+    return [(r["message_log_time"], r["Scalars:scalars"][0]) for r in rows]
+
+
+def _assert_live_equals_log(rrd: Path, rig: Rig, log_path: Path, max_frame: int | None) -> None:
+    """The recording's live entities hold exactly the log's maps and statuses (those of
+    updates with ``frame < max_frame``)."""
+    from ballcal.schemas import open_log
+    from ballcal.schemas.messages import decode_image
+
+    log = open_log(log_path)
+    statuses = [
+        (m.log_time_ns, json.loads(m.message.message))
+        for m in log.messages(topics=[LIVE_STATUS_TOPIC])
+    ]
+    statuses = [(t, d) for t, d in statuses if max_frame is None or d["frame"] < max_frame]
+    assert statuses
+    last_ns = statuses[-1][0]
+    rows = _live_rows(rrd, rig)
+    for s in rig.sensors:
+        if not s.modality.is_camera:
+            continue
+        maps = [
+            (m.log_time_ns, decode_image(m.message))
+            for m in log.messages(topics=[coverage_topic(s)])
+            if m.log_time_ns <= last_ns
+        ]
+        got = rows[f"/live/coverage/{s.name}"]
+        assert [r["message_log_time"] for r in got] == [t for t, _ in maps]
+        for r, (_, cov) in zip(got, maps, strict=True):
+            assert r["coverage"] == cov.ravel().tolist()
+            fmt = r["Image:format"][0]
+            assert (fmt["height"], fmt["width"]) == cov.shape
+            heat = np.asarray(r["Image:buffer"][0], dtype=np.uint8).reshape(*cov.shape, 3)
+            assert np.array_equal(heat[..., 1], cov)  # green: the map's value
+            assert np.all(heat[..., 0][cov == 0] == 90)  # unseen cells dark red
+            assert np.all(heat[..., 2] == 0)
+        for series, key in (("sigma_mm", "t_sigma_mm"), ("sigma_deg", "rot_sigma_deg")):
+            want = [(t, d["sensors"][s.name][key]) for t, d in statuses]
+            assert _series(rows[f"/live/{series}/{s.name}"]) == [
+                (t, v) for t, v in want if v is not None
+            ]
+        want_det = [(t, float(d["sensors"][s.name]["detections"])) for t, d in statuses]
+        assert _series(rows[f"/live/detections/{s.name}"]) == want_det
+        want_ready = [(t, float(d["sensors"][s.name]["ready"])) for t, d in statuses]
+        assert _series(rows[f"/live/ready/{s.name}"]) == want_ready
+    docs = rows["/live/readiness"]
+    assert [r["message_log_time"] for r in docs] == [t for t, _ in statuses]
+    for r, (_, d) in zip(docs, statuses, strict=True):
+        text = r["TextDocument:text"][0]
+        assert text.startswith("# ALL SENSORS READY") == d["all_ready"]
+        for name, sd in d["sensors"].items():
+            assert (
+                f"| {name} | {'ready' if sd['ready'] else 'not ready'} | {sd['detections']} |"
+                in text
+            )
+
+
+def test_live_capture_in_the_review_holds_the_log_s_maps_and_readiness(
+    live_logs: dict[str, Path], tmp_path: Path
+) -> None:
+    """A live capture (synthetic statuses: the last camera turns ready one update after
+    the others): maps, readiness series and table as in the log; the moments each sensor
+    and the whole rig turned ready in the update log, once; ``max_frames`` cuts all."""
+    rig = load_rig(ROOT / "rigs" / "lab4.yaml")
+    cams = [s.name for s in rig.sensors if s.modality.is_camera]
+    rrd = tmp_path / "live.rrd"
+    write_review(rrd, rig=rig, capture_log=live_logs["lab4"])
+    _assert_live_equals_log(rrd, rig, live_logs["lab4"], None)
+    lines = [r["TextLog:text"][0] for r in _live_rows(rrd, rig)["/live/log"]]
+    frames = [_live_status(rig, i).frame for i in range(LIVE_UPDATES)]
+    first = [f"{n} ready at frame {frames[2]}" for n in cams[:-1]]
+    first.append(f"{cams[-1]} ready at frame {frames[3]}")
+    assert sorted(ln for ln in lines if " ready at frame " in ln and "EVERY" not in ln) == sorted(
+        first
+    )
+    assert [ln for ln in lines if ln.startswith("EVERY")] == [
+        f"EVERY SENSOR READY at frame {frames[3]}"
+    ]
+    assert sum(ln.startswith("live frame ") for ln in lines) == LIVE_UPDATES
+
+    cut = tmp_path / "cut.rrd"  # the updates before frame 6: nobody all ready yet
+    write_review(cut, rig=rig, capture_log=live_logs["lab4"], max_frames=frames[3])
+    _assert_live_equals_log(cut, rig, live_logs["lab4"], frames[3])
+    lines = [r["TextLog:text"][0] for r in _live_rows(cut, rig)["/live/log"]]
+    assert not any(ln.startswith("EVERY") for ln in lines)
+    assert sum(ln.startswith("live frame ") for ln in lines) == LIVE_UPDATES - 1
+
+
+def test_replay_of_a_simulated_live_log_draws_its_live_topics(tmp_path: Path) -> None:
+    """``ballcal simulate --live`` then ``ballcal replay LOG --rrd``: every coverage map
+    and every status of the log is in the recording, and the live panel is laid out; a
+    log without live topics has none (the matrix above)."""
+    from ballcal.replay.cli import main
+
+    log, rrd = tmp_path / "s.mcap", tmp_path / "s.rrd"
+    argv = ["simulate", "lab4", "-o", str(log), "--frames", "24", "--live"]
+    assert main([*argv, "--live-every", "8", "-q"]) == 0
+    assert main(["replay", str(log), "--rrd", str(rrd)]) == 0
+    rig = load_rig(ROOT / "rigs" / "lab4.yaml")
+    _assert_live_equals_log(rrd, rig, log, None)
+    origins = {o for _, o, _ in _views(rrd).values()}
+    assert {"/live/readiness", "/live/log", "/live/detections"} <= origins
+    assert {f"/live/coverage/{s.name}" for s in rig.sensors} <= origins

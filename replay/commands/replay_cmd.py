@@ -310,6 +310,7 @@ def review_of_logs(
 
 
 def _replay(args: argparse.Namespace) -> int:
+    from ballcal.replay.live import LIVE_STATUS_TOPIC
     from ballcal.replay.paths import check_output
     from ballcal.replay.review import write_review
     from ballcal.schemas import load_rig, open_log, topics
@@ -328,7 +329,10 @@ def _replay(args: argparse.Namespace) -> int:
     present = log.topics()
     has_images = any(s.topics.image in present for s in rig.sensors)
     has_centres = any(s.topics.ball in present for s in rig.sensors)
-    capture_log = log_path if has_images or topics.GROUND_TRUTH_BALL in present else None
+    has_live = LIVE_STATUS_TOPIC in present
+    capture_log = (
+        log_path if has_images or has_live or topics.GROUND_TRUTH_BALL in present else None
+    )
     centres_log: Path | None = None
     if args.centres is not None:
         centres_log = Path(args.centres)
