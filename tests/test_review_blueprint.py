@@ -649,9 +649,9 @@ def test_live_capture_in_the_review_holds_the_log_s_maps_and_readiness(
 
 
 def test_replay_of_a_simulated_live_log_draws_its_live_topics(tmp_path: Path) -> None:
-    """``ballcal simulate --live`` then ``ballcal replay LOG --rrd``: every coverage map
-    and every status of the log is in the recording, and the live panel is laid out; a
-    log without live topics has none (the matrix above)."""
+    """``ballcal simulate --live`` then ``ballcal replay LOG --rrd`` and ``ballcal run LOG
+    --rrd``: every coverage map and every status of the log is in the recording, and the
+    live panel is laid out; a log without live topics has none (the matrix above)."""
     from ballcal.replay.cli import main
 
     log, rrd = tmp_path / "s.mcap", tmp_path / "s.rrd"
@@ -663,3 +663,9 @@ def test_replay_of_a_simulated_live_log_draws_its_live_topics(tmp_path: Path) ->
     origins = {o for _, o, _ in _views(rrd).values()}
     assert {"/live/readiness", "/live/log", "/live/detections"} <= origins
     assert {f"/live/coverage/{s.name}" for s in rig.sensors} <= origins
+    run_rrd = tmp_path / "run.rrd"  # `ballcal run LOG --rrd` shows them too
+    assert main(["run", str(log), "--rrd", str(run_rrd), "-q"]) == 0
+    _assert_live_equals_log(run_rrd, rig, log, None)
+    assert {f"/live/coverage/{s.name}" for s in rig.sensors} <= {
+        o for _, o, _ in _views(run_rrd).values()
+    }
