@@ -186,17 +186,13 @@ class _Viewer:
         del spec
 
     def update(self, mon: LiveMonitor, status: LiveStatus) -> None:
-        import numpy as np
+        from ballcal.replay.reviewlive import coverage_heat
 
         rr = self.rr
         self.rec.set_time("frame", sequence=status.frame)
         for name in mon.sensors:
             cov = mon.coverage_image(name)
-            heat = np.zeros((*cov.shape, 3), dtype=np.uint8)
-            heat[..., 0] = np.where(cov > 0, 255 - cov // 2, 90)  # unseen cells: dark red
-            heat[..., 1] = cov
-            heat[..., 2] = np.where(cov > 0, 0, 0)
-            self.rec.log(f"live/{name}/coverage", rr.Image(heat))
+            self.rec.log(f"live/{name}/coverage", rr.Image(coverage_heat(cov)))
         names = list(mon.sensors)
         labels = [f"{n}: {'READY' if s.ready else 'not ready'}" for n, s in status.sensors.items()]
         self.rec.log(
