@@ -40,7 +40,7 @@ from ballcal.capture.scene import Scene
 from ballcal.capture.tap import FrameTap, LiveMessage
 from ballcal.capture.trajectory import Trajectory, make_trajectory, whole_ball_visible
 from ballcal.schemas.log import LogWriter
-from ballcal.schemas.rig import Modality, Rig
+from ballcal.schemas.rig import Modality, Rig, rgbd_streams
 
 F64 = npt.NDArray[np.float64]
 ProgressFn = Callable[[int, int], None]
@@ -177,7 +177,7 @@ def simulate(
         raise CaptureError(f"simulate: holder {holder!r}: expected one of {', '.join(HOLDERS)}")
     faults = faults or FaultSpec()
     names = rig.sensor_names
-    faults.check(names, depth_sensors=[s.name for s in rig.sensors if s.modality is Modality.DEPTH])
+    faults.check(names, depth_sensors=[s.name for s in rig.sensors if s.modality.has_depth])
     cams = [s for s in rig.sensors if s.modality.is_camera]
     lidars = [s for s in rig.sensors if s.modality.is_lidar]
     if not cams:
@@ -357,8 +357,9 @@ def simulate(
                 else 1.0
             ) * faults.exposure_factor(s.name)
             rng = np.random.default_rng([seed, 4, ev.sensor_index, ev.frame_index])
+            view = rgbd_streams(s)[0] if s.modality is Modality.RGBD else s
             img = render_frame(
-                s,
+                view,
                 centre,
                 radius,
                 rng=rng,
@@ -382,6 +383,27 @@ def simulate(
             if tap is not None:
                 tap.offer(s.name, ev.frame_index, ev.stamp_ns, img)
                 live += tap.poll()
+            if s.modality is Modality.RGBD:  # the registered depth stream: same pose and stamp
+                depth_view = rgbd_streams(s)[1]
+                depth_img = render_frame(
+                    depth_view,
+                    centre,
+                    radius,
+                    rng=np.random.default_rng([seed, 4, ev.sensor_index, ev.frame_index, 1]),
+                    scene=scn,
+                    noise=noise,
+                    visible=visible,
+                    blur_path_sensor_m=blur,
+                    depth_scale=faults.depth_scale_factor(s.name),
+                    holder=holders[s.name],
+                    depth_bleed_px=faults.bleed_px(s.name),
+                )
+                writer.write(
+                    depth_view.topics.image,
+                    raw_image(depth_img, s.frame_id, ev.stamp_ns),
+                    ev.stamp_ns,
+                    publish_time_ns=ev.true_ns,
+                )
             c = counts[s.name]
             c.frames_written += 1
             if visible and bool(whole_ball_visible(s, centre_ref[None], radius)[0]):

@@ -265,6 +265,62 @@ def _process_batch(sensor_name: str, items: list[Item]) -> list[tuple[int, int, 
     return out
 
 
+RgbdItem = tuple[int, int, tuple[str, bytes] | None, tuple[str, bytes] | None]
+"""An rgbd frame: frame index, log time ns, (schema name, serialized image) of the colour and
+of the depth stream (None where that stream has no frame at this stamp)."""
+
+
+def _process_rgbd_batch(
+    sensor_name: str, items: list[RgbdItem]
+) -> list[tuple[int, int, Observation]]:
+    """Detect the ball in one batch of consecutive frames of one rgbd sensor (both streams)."""
+    from ballcal.detect.rgbd import RgbdTrack, detect_rgbd_frame
+
+    ctx = _CTX
+    if ctx is None:  # pragma: no cover - initializer always runs first
+        raise DetectError("detection worker used before initialisation")
+    sensor = ctx.rig.sensor(sensor_name)
+    state = RgbdTrack()
+    out: list[tuple[int, int, Observation]] = []
+    for frame_index, stamp_ns, colour_msg, depth_msg in items:
+        t0 = time.perf_counter()
+        images: list[Any] = []
+        problem = ""
+        for what, msg in (("colour", colour_msg), ("depth", depth_msg)):
+            try:
+                images.append(None if msg is None else _decode_item(*msg))
+            except (SchemaError, KeyError, ValueError) as exc:
+                images.append(None)
+                problem = f"sensor {sensor_name} frame {frame_index}: {what}: {exc}"
+        if problem and colour_msg is not None and images[0] is None:
+            obs = Observation(
+                sensor_name,
+                False,
+                pb.REJECT_DECODE_ERROR,
+                problem,
+                elapsed_s=time.perf_counter() - t0,
+            )
+            state.colour.update(None, state.colour.detector)
+            out.append((frame_index, stamp_ns, obs))
+            continue
+        det = detect_rgbd_frame(
+            sensor,
+            images[0],
+            images[1],
+            ctx.rig.ball.radius_m,
+            detector=ctx.detector,
+            state=state,
+            model=ctx.model,
+            hint_rgb=ctx.hint_rgb,
+            config=ctx.config,
+            seed=frame_index,
+        )
+        out.append(
+            (frame_index, stamp_ns, _with_elapsed(det.observation, time.perf_counter() - t0))
+        )
+    return out
+
+
 def _with_elapsed(obs: Observation, elapsed_s: float) -> Observation:
     from dataclasses import replace
 
@@ -404,12 +460,15 @@ def detect_log(
                 f"{', '.join(rig.sensor_names)}"
             )
     by_topic = {s.topics.image: s for s in cams}
+    # rgbd sensors: both streams, paired by stamp into one frame (:class:`_RgbdPairs`)
+    pairs = {s.name: _RgbdPairs() for s in cams if s.modality is Modality.RGBD}
+    depth_of = {s.topics.depth: s for s in cams if s.topics.depth is not None and s.name in pairs}
     topic_info = reader.topics()
     total = sum(
         topic_info[t].message_count
         for t in [*by_topic, *(s.topics.image for s in [*lidars, *scanners])]
         if t in topic_info
-    )
+    )  # an rgbd sensor's frames: its colour frames (a depth frame joins its colour frame)
     summary = DetectSummary(
         log_path=src,
         out_path=out,
@@ -436,8 +495,8 @@ def detect_log(
         executor = ProcessPoolExecutor(
             max_workers=workers, mp_context=ctx, initializer=_init_worker, initargs=init_args
         )
-    inflight: deque[tuple[str, list[Item], Future[Any]]] = deque()
-    pending: dict[str, list[Item]] = {s.name: [] for s in cams}
+    inflight: deque[tuple[str, list[Any], Future[Any]]] = deque()
+    pending: dict[str, list[Any]] = {s.name: [] for s in cams}  # Item or RgbdItem
     counters: dict[str, int] = {s.name: 0 for s in cams}
     done = 0
     max_inflight = 2 * workers + 2
@@ -475,7 +534,30 @@ def detect_log(
 
     try:
         with LogWriter(out, rig, kind="centres", extra=extra, atomic=True) as writer:
-            for m in reader.messages(topics=list(by_topic)):
+            for m in reader.messages(topics=[*by_topic, *depth_of]):
+                if m.topic in depth_of or by_topic[m.topic].name in pairs:
+                    sensor = depth_of[m.topic] if m.topic in depth_of else by_topic[m.topic]
+                    frames = pairs[sensor.name].add(
+                        m.topic in depth_of,
+                        m.log_time_ns,
+                        (m.schema_name, m.message.SerializeToString()),
+                    )
+                    for stamp_ns, colour_msg, depth_msg in frames:
+                        idx = counters[sensor.name]
+                        counters[sensor.name] += 1
+                        pending[sensor.name].append((idx, stamp_ns, colour_msg, depth_msg))
+                    if len(pending[sensor.name]) >= BATCH_FRAMES:
+                        items = pending[sensor.name]
+                        pending[sensor.name] = []
+                        inflight.append(
+                            (
+                                sensor.name,
+                                items,
+                                executor.submit(_process_rgbd_batch, sensor.name, items),
+                            )
+                        )
+                        drain(writer, max_inflight)
+                    continue
                 sensor = by_topic[m.topic]
                 idx = counters[sensor.name]
                 counters[sensor.name] += 1
@@ -489,9 +571,14 @@ def detect_log(
                         (sensor.name, items, executor.submit(_process_batch, sensor.name, items))
                     )
                     drain(writer, max_inflight)
+            for name, rgbd_pairs in pairs.items():
+                for stamp_ns, colour_msg, depth_msg in rgbd_pairs.flush():
+                    pending[name].append((counters[name], stamp_ns, colour_msg, depth_msg))
+                    counters[name] += 1
             for name, items in pending.items():
                 if items:
-                    inflight.append((name, items, executor.submit(_process_batch, name, items)))
+                    batch_fn = _process_rgbd_batch if name in pairs else _process_batch
+                    inflight.append((name, items, executor.submit(batch_fn, name, items)))
             drain(writer, 0)
             # 3D LiDARs: in this process, two passes (background, then detection)
             for sensor, index, sweep_ns, stamp_ns, obs in detect_lidar_sweeps(reader, rig, lidars):
@@ -528,6 +615,45 @@ def detect_log(
         executor.shutdown(wait=True, cancel_futures=True)
     summary.elapsed_s = time.perf_counter() - t_start
     return summary
+
+
+class _RgbdPairs:
+    """Pairs an rgbd sensor's colour and depth frames by stamp (both streams of a registered
+    RGB-D camera are stamped alike). Each stream's frames arrive in log-time order, so a frame
+    older than the newest stamp seen on both streams gets no partner any more: it leaves
+    alone (the other stream's frame of that instant is missing)."""
+
+    MAX_OPEN = 4 * BATCH_FRAMES
+    """Most frames waiting for a partner; beyond, the oldest leaves alone."""
+
+    def __init__(self) -> None:
+        self.open: dict[int, list[tuple[str, bytes] | None]] = {}
+        self.last: list[int | None] = [None, None]  # newest stamp per stream: colour, depth
+
+    def add(
+        self, is_depth: bool, stamp_ns: int, msg: tuple[str, bytes]
+    ) -> list[tuple[int, tuple[str, bytes] | None, tuple[str, bytes] | None]]:
+        """Add one frame; the frames now complete (or partnerless), in stamp order."""
+        slot = self.open.setdefault(stamp_ns, [None, None])
+        slot[int(is_depth)] = msg
+        self.last[int(is_depth)] = stamp_ns
+        out = []
+        c_last, d_last = self.last
+        lo = None if c_last is None or d_last is None else min(c_last, d_last)
+        for stamp in sorted(self.open):
+            c, d = self.open[stamp]
+            waiting = len(self.open) <= self.MAX_OPEN  # one stream absent: memory stays bounded
+            if (c is None or d is None) and (lo is None or stamp >= lo) and waiting:
+                break
+            del self.open[stamp]
+            out.append((stamp, c, d))
+        return out
+
+    def flush(self) -> list[tuple[int, tuple[str, bytes] | None, tuple[str, bytes] | None]]:
+        """Every frame still waiting, in stamp order (the end of the log)."""
+        out = [(stamp, self.open[stamp][0], self.open[stamp][1]) for stamp in sorted(self.open)]
+        self.open.clear()
+        return out
 
 
 def cpu_count() -> int:

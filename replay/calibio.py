@@ -289,7 +289,7 @@ def calibrate_with_rig(
         radius_m=radius_m,
         estimate_depth_scale=depth_scale == "estimate",
     )
-    depth = [s.name for s in rig.sensors if s.modality.value == "depth"]
+    depth = [s.name for s in rig.sensors if s.modality.has_depth]
     focal = {
         s.name: float(np.sqrt(s.camera_matrix[0, 0] * s.camera_matrix[1, 1]))
         for s in rig.sensors

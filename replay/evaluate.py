@@ -121,7 +121,6 @@ def ground_truth_of(log_path: Path) -> GroundTruth:
     carries no ground truth.
     """
     from ballcal.schemas import open_log, topics
-    from ballcal.schemas.rig import Modality
 
     poses = ground_truth_poses(log_path)
     log = open_log(log_path)
@@ -141,9 +140,7 @@ def ground_truth_of(log_path: Path) -> GroundTruth:
             ) from exc
 
     depth = {
-        s.name: number(f"depth_scale.{s.name}", 1.0)
-        for s in rig.sensors
-        if s.modality is Modality.DEPTH
+        s.name: number(f"depth_scale.{s.name}", 1.0) for s in rig.sensors if s.modality.has_depth
     }
     return GroundTruth(
         poses=poses,

@@ -48,6 +48,7 @@ from ballcal.schemas.rig import (
     dump_rig,
     load_rig,
     parse_rig,
+    rgbd_streams,
     rig_from_dict,
     rig_to_dict,
 )
@@ -92,6 +93,7 @@ __all__ = [
     "point_cloud",
     "pose_of",
     "raw_image",
+    "rgbd_streams",
     "rig_errors",
     "rig_from_dict",
     "rig_to_dict",

@@ -86,13 +86,15 @@ _RESERVED_TOPICS = frozenset(
 
 
 class Modality(StrEnum):
-    """Kind of sensor: cameras (``rgb``, ``mono``, ``ir``, ``depth``) and LiDARs
+    """Kind of sensor: cameras (``rgb``, ``mono``, ``ir``, ``depth``; ``rgbd``: a colour
+    stream and a depth stream registered to it, one pinhole and one pose) and LiDARs
     (``lidar3d``: a spinning multi-beam scanner; ``lidar2d``: a planar scanner)."""
 
     RGB = "rgb"
     MONO = "mono"
     IR = "ir"
     DEPTH = "depth"
+    RGBD = "rgbd"
     LIDAR3D = "lidar3d"
     LIDAR2D = "lidar2d"
 
@@ -110,6 +112,12 @@ class Modality(StrEnum):
     def is_intensity(self) -> bool:
         """True for colour, mono and IR cameras (silhouette-based 3D centre)."""
         return self in (Modality.RGB, Modality.MONO, Modality.IR)
+
+    @property
+    def has_depth(self) -> bool:
+        """True for the modalities with a depth image (``depth``, ``rgbd``): their centre is a
+        sphere fit on depth pixels, calibrated with the depth range model (a depth scale)."""
+        return self in (Modality.DEPTH, Modality.RGBD)
 
 
 class DistortionModel(StrEnum):
@@ -279,11 +287,14 @@ class LidarSpec:
 @dataclass(frozen=True)
 class SensorTopics:
     """MCAP topics of one sensor. ``image`` is the sensor's data topic: its images,
-    depth images, point clouds (``lidar3d``) or laser scans (``lidar2d``)."""
+    depth images, point clouds (``lidar3d``) or laser scans (``lidar2d``); an ``rgbd``
+    sensor's colour images. ``depth``: an ``rgbd`` sensor's registered depth images (None
+    for every other modality)."""
 
     image: str
     camera_info: str
     ball: str
+    depth: str | None = None
 
 
 @dataclass(frozen=True)
@@ -350,6 +361,34 @@ class Rig:
         raise SchemaError(
             f"{self.origin}: no sensor named {name!r}; the rig has {', '.join(self.sensor_names)}"
         )
+
+
+def rgbd_streams(sensor: SensorSpec) -> tuple[SensorSpec, SensorSpec]:
+    """The two streams of an ``rgbd`` sensor as single-stream views: ``(colour, depth)``.
+
+    Both keep the sensor's name, frame id, intrinsics and pose (registered depth is the
+    same pinhole); the colour view is an ``rgb`` camera on ``topics.image``, the depth view
+    a ``depth`` camera on ``topics.depth``. Renderers and per-stream detectors take them
+    as they take any camera. Raises ``SchemaError`` for a sensor of another modality.
+    """
+    import dataclasses
+
+    if sensor.modality is not Modality.RGBD or sensor.topics.depth is None:
+        raise SchemaError(
+            f"sensor {sensor.name}: {sensor.modality.value} is not an rgbd sensor (no depth "
+            "stream registered to a colour stream)"
+        )
+    colour = dataclasses.replace(
+        sensor,
+        modality=Modality.RGB,
+        topics=dataclasses.replace(sensor.topics, depth=None),
+    )
+    depth = dataclasses.replace(
+        sensor,
+        modality=Modality.DEPTH,
+        topics=dataclasses.replace(sensor.topics, image=sensor.topics.depth, depth=None),
+    )
+    return colour, depth
 
 
 # --------------------------------------------------------------------------- parsing
@@ -739,7 +778,13 @@ def _sensor(node: Any, where: _Where, base_dir: Path | None, files_allowed: bool
     )
     default_image = depth_topic(name) if modality is Modality.DEPTH else image_topic(name)
     topics_node = _mapping(m.get("topics", {}), where.child("topics"))
-    _check_keys(topics_node, where.child("topics"), [], ["image", "camera_info", "ball"])
+    rgbd = modality is Modality.RGBD
+    _check_keys(
+        topics_node,
+        where.child("topics"),
+        [],
+        ["image", "camera_info", "ball", *(["depth"] if rgbd else [])],
+    )
     topics = SensorTopics(
         image=_str(topics_node.get("image", default_image), where.child("topics").child("image")),
         camera_info=_str(
@@ -747,6 +792,11 @@ def _sensor(node: Any, where: _Where, base_dir: Path | None, files_allowed: bool
             where.child("topics").child("camera_info"),
         ),
         ball=_str(topics_node.get("ball", ball_topic(name)), where.child("topics").child("ball")),
+        depth=(
+            _str(topics_node.get("depth", depth_topic(name)), where.child("topics").child("depth"))
+            if rgbd
+            else None
+        ),
     )
     wr_where = where.child("working_range_m")
     wr = _floats(m.get("working_range_m", [0.3, 8.0]), wr_where, 2)
@@ -758,6 +808,16 @@ def _sensor(node: Any, where: _Where, base_dir: Path | None, files_allowed: bool
         else None
     )
     source = _source(m["source"], where.child("source")) if "source" in m else None
+    if rgbd and source is not None and source.type is not SourceType.SIM:
+        raise (
+            where.child("source")
+            .child("type")
+            .error(
+                "sim for an rgbd sensor (its two streams are rendered together; a real "
+                "RGB-D camera's logs come from a ROS 2 bag import or a capture log)",
+                source.type.value,
+            )
+        )
     return SensorSpec(
         name=name,
         modality=modality,
@@ -1031,6 +1091,7 @@ def rig_from_dict(
             "a camera_info": s.topics.camera_info,
             "a ball": s.topics.ball,
             "a ball annotations": annotations_topic(s.name),
+            **({"a depth": s.topics.depth} if s.topics.depth is not None else {}),
         }
         for role, topic in own.items():
             if topic in _RESERVED_TOPICS:
@@ -1189,6 +1250,7 @@ def sensor_to_dict(s: SensorSpec) -> dict[str, Any]:
             "image": s.topics.image,
             "camera_info": s.topics.camera_info,
             "ball": s.topics.ball,
+            **({"depth": s.topics.depth} if s.topics.depth is not None else {}),
         },
         "working_range_m": list(s.working_range_m),
     }

@@ -1,0 +1,444 @@
+"""RGB-D cameras as one sensor: the colour circle selects the depth pixels, and the centre
+fuses the colour bearing with the depth sphere fit by their covariances.
+
+An ``rgbd`` sensor (``schemas.rig.Modality.RGBD``) has a colour stream and a depth stream
+registered to it: the same pinhole, the same pixels, one pose. Per frame:
+
+1. **Colour part.** :func:`detect.frame.detect_frame` on the colour image (the sensor's
+   colour view, :func:`schemas.rig.rgbd_streams`): the ball's circle and the cone fit's
+   centre with its 3×3 covariance, precise across the line of sight (the bearing) and
+   less so along it (a size-based range).
+2. **Depth part.** A sphere of the rig's radius fitted
+   (:func:`detect.geometry.fit_sphere_known_radius`) to the depth pixels whose rays lie
+   inside the colour cone narrowed to ``disc_fraction`` of its half-angle (the colour
+   circle shrunk, exact for an off-axis ball): the colour part chooses the pixels, so the
+   depth image's own silhouette — fattened by structured-light edge bleeding, merged with a
+   holder or a background at a similar depth — never enters, nor do the rim's pixels, where
+   the surface turns away and the depth noise along the ray biases the fit. Its covariance
+   is precise along the line of sight (the range), and correlates the range with the
+   lateral position.
+3. **Fusion.** The information-form mean of the two: ``Σ = (Σc⁻¹ + Σd⁻¹)⁻¹``,
+   ``c = Σ (Σc⁻¹ cc + Σd⁻¹ cd)``. Before it, two gates compare the parts: the depth centre's
+   offset from the colour ray (in σ of the two covariances across the ray) and their
+   difference in range (in σ along it). Off the ray: the parts see different things and the
+   colour part is kept alone. A range difference alone (a depth scale fault, a radius that is
+   not the ball's): the colour part is fused as a bearing only (its information across the
+   ray; the range is the depth part's), so the centre stays a depth measurement, the model
+   the calibration's depth scale expects.
+
+When the colour detector rejects the frame, the depth detector runs on the depth image
+(:func:`detect_frame` on the depth view, with its own tracker) and its centre is the
+frame's; when the depth part fails, the colour part is. The observation's ``detail`` (a
+detected frame's ``reject_detail`` in the centres log) says which: ``rgbd fused``,
+``rgbd fused, colour bearing only: ...``, ``rgbd colour only: ...`` or
+``rgbd depth only: ...``, with the reason the other part failed.
+
+Depends on ``schemas`` and the public API of :mod:`detect.frame` and
+:mod:`detect.geometry` only.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+
+from ballcal.detect.coarse import Circle, depth_to_m
+from ballcal.detect.errors import DetectError
+from ballcal.detect.frame import (
+    DetectConfig,
+    Observation,
+    TrackState,
+    detect_frame,
+    reason_name,
+)
+from ballcal.detect.geometry import (
+    SphereFit,
+    fit_sphere_known_radius,
+    pixels_to_normalized,
+)
+from ballcal.detect.onnx_model import OnnxDetector
+from ballcal.schemas.gen import ballcal_pb2 as pb
+from ballcal.schemas.rig import Modality, SensorSpec, rgbd_streams
+
+F64 = npt.NDArray[np.float64]
+
+PARTS = ("fused", "bearing", "colour", "depth")
+"""What an rgbd centre is made of: both parts fused, the colour part as a bearing fused with
+the depth part's range, the colour part alone, the depth part alone."""
+
+
+@dataclass(frozen=True)
+class RgbdConfig:
+    """Tunables of the rgbd fusion (the per-stream detectors take :class:`DetectConfig`).
+
+    ``disc_fraction``: the depth pixels used lie within this fraction of the colour cone's
+    half-angle of its axis (see :func:`depth_on_disc`); ``max_points``: at most this many
+    depth pixels are fitted (a regular stride over the disc); ``min_points``: fewer valid
+    depth pixels than this and the depth part fails; ``min_inlier_fraction``: the sphere
+    must explain at least this share of them; ``depth_inlier_m`` / ``depth_sigma_floor_m``:
+    the sphere fit's inlier band and per-pixel σ floor; ``bearing_gate_sigma``: the depth
+    centre may lie at most this many σ off the colour ray; ``range_gate_sigma``: the two
+    ranges may differ by at most this many σ before the colour is used as a bearing only.
+    """
+
+    disc_fraction: float = 0.6
+    max_points: int = 800
+    min_points: int = 8
+    min_inlier_fraction: float = 0.6
+    depth_inlier_m: float = 0.015
+    depth_sigma_floor_m: float = 0.0005
+    bearing_gate_sigma: float = 6.0
+    range_gate_sigma: float = 4.0
+
+    def __post_init__(self) -> None:
+        if not 0.1 <= self.disc_fraction <= 1.0:
+            raise DetectError(f"rgbd disc_fraction {self.disc_fraction}: expected 0.1-1")
+        if self.max_points < self.min_points or self.min_points < 6:
+            raise DetectError(
+                f"rgbd min_points {self.min_points} / max_points {self.max_points}: expected "
+                "6 <= min_points <= max_points"
+            )
+        for name in ("bearing_gate_sigma", "range_gate_sigma", "depth_inlier_m"):
+            v = float(getattr(self, name))
+            if not (math.isfinite(v) and v > 0):
+                raise DetectError(f"rgbd {name} {v}: expected a positive number")
+
+
+@dataclass
+class RgbdTrack:
+    """Per-sensor tracking state of an rgbd sensor: one tracker per stream (the depth
+    tracker follows the depth detector, which runs only when the colour part fails)."""
+
+    colour: TrackState = field(default_factory=TrackState)
+    depth: TrackState = field(default_factory=TrackState)
+
+
+@dataclass(frozen=True)
+class DepthPart:
+    """The depth part of one frame: the sphere fitted to the depth pixels inside the
+    colour circle. ``centre_m`` (3,) and ``covariance_m2`` (3, 3) in the sensor frame;
+    ``rms_m``: the fit's inlier RMS; ``points``: depth pixels fitted; ``inlier_fraction``."""
+
+    centre_m: F64
+    covariance_m2: F64
+    rms_m: float
+    points: int
+    inlier_fraction: float
+
+
+@dataclass(frozen=True)
+class RgbdDetection:
+    """The result of :func:`detect_rgbd_frame`.
+
+    ``observation``: the sensor's one observation of the frame (what the centres log
+    holds: the fused centre and covariance, or the part that worked); ``part``: one of
+    :data:`PARTS` (``""`` when both parts failed); ``colour``: the colour detector's
+    observation; ``depth``: the depth part on the colour disc (None when it was not fitted or
+    failed); ``depth_observation``: the depth detector's observation on the depth image when
+    it ran (the colour part failed), else None.
+    """
+
+    observation: Observation
+    part: str
+    colour: Observation
+    depth: DepthPart | None = None
+    depth_observation: Observation | None = None
+
+
+def depth_on_disc(
+    sensor: SensorSpec,
+    depth_image: npt.NDArray[Any],
+    circle: Circle,
+    colour_centre_m: F64,
+    radius_m: float,
+    *,
+    rng: np.random.Generator,
+    config: RgbdConfig | None = None,
+) -> DepthPart | str:
+    """Fit a sphere of radius ``radius_m`` to the depth pixels the colour part selects.
+
+    The pixels are those whose rays lie within ``disc_fraction`` of the colour cone's
+    half-angle (asin(R / ‖c‖), ``colour_centre_m`` (3,) the colour centre, sensor frame, m)
+    of its axis — the colour circle shrunk, exact for an off-axis ball's ellipse — searched
+    inside ``circle``'s box (image px; registered depth shares the colour pixels). Inner
+    pixels only: towards the rim the surface turns away from the camera, and the depth
+    noise along the ray turns into a biased residual of the sphere fit there.
+    ``depth_image``: (H, W) uint16 millimetres or float32 metres. Returns the
+    :class:`DepthPart` or a sentence saying why there is none.
+    """
+    cfg = config or RgbdConfig()
+    h, w = depth_image.shape[:2]
+    dist = float(np.linalg.norm(colour_centre_m))
+    if not (math.isfinite(dist) and dist > radius_m):
+        return "the colour centre lies inside the ball's radius"
+    axis = colour_centre_m / dist
+    cos_max = math.cos(cfg.disc_fraction * math.asin(radius_m / dist))
+    rbox = 1.1 * float(circle.r) + 2.0
+    cx, cy = float(circle.cx), float(circle.cy)
+    x0, y0 = max(math.floor(cx - rbox), 0), max(math.floor(cy - rbox), 0)
+    x1, y1 = min(math.ceil(cx + rbox) + 1, w), min(math.ceil(cy + rbox) + 1, h)
+    if x1 <= x0 or y1 <= y0:
+        return "the colour circle lies outside the depth image"
+    gx, gy = np.meshgrid(np.arange(x0, x1, dtype=np.float64), np.arange(y0, y1, dtype=np.float64))
+    z = depth_to_m(depth_image[y0:y1, x0:x1]).astype(np.float64).ravel()
+    px = np.stack([gx.ravel(), gy.ravel()], axis=1)
+    xy = pixels_to_normalized(sensor, px)
+    cos_ray = (xy @ axis[:2] + axis[2]) / np.sqrt(1.0 + np.einsum("ij,ij->i", xy, xy))
+    idx = np.flatnonzero((cos_ray >= cos_max) & np.isfinite(z))
+    if idx.size < cfg.min_points:
+        return f"only {idx.size} valid depth pixels inside the colour circle"
+    if idx.size > cfg.max_points:
+        idx = idx[:: math.ceil(idx.size / cfg.max_points)]
+    zz = z[idx]
+    pts = np.concatenate([xy[idx] * zz[:, None], zz[:, None]], axis=1)
+    sph: SphereFit = fit_sphere_known_radius(
+        pts,
+        radius_m,
+        rng=rng,
+        threshold_m=cfg.depth_inlier_m,
+        sigma_floor_m=cfg.depth_sigma_floor_m,
+    )
+    frac = float(sph.inliers.mean())
+    if frac < cfg.min_inlier_fraction:
+        return f"{frac:.0%} of the depth pixels inside the colour circle on the sphere"
+    if not (np.all(np.isfinite(sph.centre_m)) and np.all(np.isfinite(sph.cov_m2))):
+        return "the depth sphere fit did not converge"
+    return DepthPart(
+        centre_m=sph.centre_m,
+        covariance_m2=sph.cov_m2,
+        rms_m=sph.rms_m,
+        points=int(idx.size),
+        inlier_fraction=frac,
+    )
+
+
+def _ray_basis(direction_m: F64) -> F64:
+    """(3, 3) orthonormal columns ``[e1, e2, u]`` with ``u`` along ``direction_m``."""
+    u = direction_m / max(float(np.linalg.norm(direction_m)), 1e-12)
+    a = np.array([1.0, 0.0, 0.0]) if abs(u[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
+    e1 = np.cross(u, a)
+    e1 /= float(np.linalg.norm(e1))
+    e2 = np.cross(u, e1)
+    return np.stack([e1, e2, u], axis=1)
+
+
+@dataclass(frozen=True)
+class Fusion:
+    """The result of :func:`fuse_centres`: ``centre_m`` (3,), ``covariance_m2`` (3, 3);
+    ``part``: ``fused``, ``bearing`` or ``colour`` (see :data:`PARTS`); ``off_ray_sigma``:
+    the depth centre's distance from the colour ray in σ; ``range_sigma``: the range
+    difference (depth − colour) in σ; ``range_diff_m``: that difference in metres; ``detail``:
+    a sentence for the centres log."""
+
+    centre_m: F64
+    covariance_m2: F64
+    part: str
+    off_ray_sigma: float
+    range_sigma: float
+    range_diff_m: float
+    detail: str
+
+
+def fuse_centres(
+    colour_m: F64,
+    colour_cov_m2: F64,
+    depth_m: F64,
+    depth_cov_m2: F64,
+    *,
+    config: RgbdConfig | None = None,
+) -> Fusion:
+    """Fuse the colour centre (3,) and the depth centre (3,) by their (3, 3) covariances (m²).
+
+    In the basis of the colour ray (``e1``, ``e2`` across it, ``u`` along it) the two are
+    compared: ``off_ray_sigma`` = √(Δ⊥ᵀ (Σc⊥ + Σd⊥)⁻¹ Δ⊥) and ``range_sigma`` =
+    Δu / √(σc,u² + σd,u²) (the marginals). Both within their gates: the information-form
+    mean of the two. Off the ray: the colour part alone. Only the range off: the colour's
+    information across the ray (the inverse of its marginal there) plus the depth's.
+    """
+    cfg = config or RgbdConfig()
+    e = _ray_basis(colour_m)
+    cc = e.T @ colour_cov_m2 @ e  # covariances in the ray basis
+    cd = e.T @ depth_cov_m2 @ e
+    delta = e.T @ (depth_m - colour_m)
+    perp = cc[:2, :2] + cd[:2, :2]
+    off = float(math.sqrt(max(float(delta[:2] @ np.linalg.solve(perp, delta[:2])), 0.0)))
+    range_sd = math.sqrt(max(float(cc[2, 2] + cd[2, 2]), 1e-30))
+    rsig = float(delta[2]) / range_sd
+    info_d = np.linalg.inv(depth_cov_m2)
+    if off > cfg.bearing_gate_sigma:
+        return Fusion(
+            colour_m.copy(),
+            colour_cov_m2.copy(),
+            "colour",
+            off,
+            rsig,
+            float(delta[2]),
+            f"the depth sphere lies {off:.1f} sigma off the colour ray "
+            f"({1e3 * float(np.linalg.norm(delta[:2])):.1f} mm)",
+        )
+    if abs(rsig) > cfg.range_gate_sigma:
+        across = e[:, :2]
+        info_c: F64 = across @ np.linalg.inv(cc[:2, :2]) @ across.T  # none along u
+        detail = (
+            f"colour and depth ranges differ by {1e3 * float(delta[2]):+.1f} mm "
+            f"({rsig:+.1f} sigma; a depth scale or a radius off?)"
+        )
+        part = "bearing"
+    else:
+        info_c = np.asarray(np.linalg.inv(colour_cov_m2), dtype=np.float64)
+        detail = ""
+        part = "fused"
+    cov = np.linalg.inv(info_c + info_d)
+    cov = 0.5 * (cov + cov.T)
+    centre = cov @ (info_c @ colour_m + info_d @ depth_m)
+    return Fusion(centre, cov, part, off, rsig, float(delta[2]), detail)
+
+
+def _detected(base: Observation, centre: F64, cov: F64, detail: str, **kw: Any) -> Observation:
+    return dataclasses.replace(
+        base, detected=True, centre_m=centre, covariance_m2=cov, detail=detail, **kw
+    )
+
+
+def detect_rgbd_frame(
+    sensor: SensorSpec,
+    colour_image: npt.NDArray[Any] | None,
+    depth_image: npt.NDArray[Any] | None,
+    ball_radius_m: float,
+    *,
+    detector: str = "auto",
+    state: RgbdTrack | None = None,
+    model: OnnxDetector | None = None,
+    hint_rgb: tuple[int, int, int] | None = None,
+    config: DetectConfig | None = None,
+    rgbd_config: RgbdConfig | None = None,
+    seed: int = 0,
+) -> RgbdDetection:
+    """Detect the ball in one frame of an ``rgbd`` sensor (both streams of one instant).
+
+    ``colour_image``: (H, W, 3) uint8 RGB; ``depth_image``: (H, W) uint16 mm or float32 m,
+    registered to it; either may be None (that stream's frame is missing). ``detector``,
+    ``model``, ``hint_rgb``, ``config``, ``seed``: as for :func:`detect_frame` (the colour
+    detector gets the hint; the depth detector, when it runs, the same seed). ``state``:
+    the sensor's :class:`RgbdTrack`, updated in place. Never raises for a bad frame: the
+    observation then says why, naming the sensor and both parts.
+    """
+    if sensor.modality is not Modality.RGBD:
+        raise DetectError(f"sensor {sensor.name}: {sensor.modality.value} is not an rgbd sensor")
+    colour_view, depth_view = rgbd_streams(sensor)
+    rcfg = rgbd_config or RgbdConfig()
+    track = state if state is not None else RgbdTrack()
+    if colour_image is not None:
+        colour = detect_frame(
+            colour_view,
+            colour_image,
+            ball_radius_m,
+            detector=detector,
+            state=track.colour,
+            model=model,
+            hint_rgb=hint_rgb,
+            config=config,
+            seed=seed,
+        )
+    else:
+        track.colour.update(None, track.colour.detector)
+        colour = Observation(
+            sensor.name,
+            False,
+            pb.REJECT_OTHER,
+            f"sensor {sensor.name}: no colour frame at this instant",
+        )
+    colour_why = colour.detail.removeprefix(f"sensor {sensor.name}: ")
+    if colour.detected and colour.centre_m is not None and colour.covariance_m2 is not None:
+        if depth_image is None:
+            part: DepthPart | str = "no depth frame at this instant"
+        else:
+            checked = _depth_array(depth_view, depth_image)
+            part = (
+                depth_on_disc(
+                    depth_view,
+                    checked,
+                    colour.circle if colour.circle is not None else Circle(0, 0, 0),
+                    colour.centre_m,
+                    ball_radius_m,
+                    rng=np.random.default_rng([seed, 7]),
+                    config=rcfg,
+                )
+                if not isinstance(checked, str)
+                else checked
+            )
+        if isinstance(part, str):
+            obs = _detected(
+                colour, colour.centre_m, colour.covariance_m2, f"rgbd colour only: {part}"
+            )
+            return RgbdDetection(obs, "colour", colour)
+        fusion = fuse_centres(
+            colour.centre_m, colour.covariance_m2, part.centre_m, part.covariance_m2, config=rcfg
+        )
+        label = {
+            "fused": "rgbd fused",
+            "bearing": "rgbd fused, colour bearing only",
+            "colour": "rgbd colour only",
+        }[fusion.part]
+        obs = _detected(
+            colour,
+            fusion.centre_m,
+            fusion.covariance_m2,
+            f"{label}: {fusion.detail}" if fusion.detail else label,
+        )
+        return RgbdDetection(obs, fusion.part, colour, part)
+    # the colour part failed: the depth detector on the depth image
+    if depth_image is None:
+        track.depth.update(None, track.depth.detector)
+        obs = dataclasses.replace(
+            colour,
+            detail=f"sensor {sensor.name}: colour: {colour_why}; depth: no depth frame at this "
+            "instant",
+        )
+        return RgbdDetection(obs, "", colour)
+    depth_obs = detect_frame(
+        depth_view,
+        depth_image,
+        ball_radius_m,
+        detector=detector,
+        state=track.depth,
+        model=model,
+        config=config,
+        seed=seed,
+    )
+    if depth_obs.detected:
+        obs = dataclasses.replace(
+            depth_obs,
+            detail=f"rgbd depth only: colour {reason_name(colour.reason)}: {colour_why}",
+        )
+        return RgbdDetection(obs, "depth", colour, None, depth_obs)
+    depth_why = depth_obs.detail.removeprefix(f"sensor {sensor.name}: ")
+    obs = dataclasses.replace(
+        colour,
+        detail=f"sensor {sensor.name}: colour: {colour_why}; depth "
+        f"{reason_name(depth_obs.reason)}: {depth_why}",
+        elapsed_s=colour.elapsed_s + depth_obs.elapsed_s,
+    )
+    return RgbdDetection(obs, "", colour, None, depth_obs)
+
+
+def _depth_array(sensor: SensorSpec, image: Any) -> npt.NDArray[Any] | str:
+    """The depth image as (H, W) uint16 / float32 of the sensor's size, or why it is not."""
+    if not isinstance(image, np.ndarray):
+        return f"depth frame is not an image array ({type(image).__name__})"
+    if image.ndim == 3 and image.shape[2] == 1:
+        image = image[:, :, 0]
+    if image.ndim != 2 or image.shape != (sensor.height_px, sensor.width_px):
+        return (
+            f"depth frame is {image.shape}, expected ({sensor.height_px}, {sensor.width_px}) "
+            "registered to the colour frame"
+        )
+    if image.dtype not in (np.uint16, np.float32):
+        return f"depth frame is {image.dtype}, expected uint16 millimetres or float32 metres"
+    out: npt.NDArray[Any] = image
+    return out
