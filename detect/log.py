@@ -638,15 +638,15 @@ class _RgbdPairs:
         slot[int(is_depth)] = msg
         self.last[int(is_depth)] = stamp_ns
         out = []
-        c_last, d_last = self.last
-        lo = None if c_last is None or d_last is None else min(c_last, d_last)
         for stamp in sorted(self.open):
-            c, d = self.open[stamp]
-            waiting = len(self.open) <= self.MAX_OPEN  # one stream absent: memory stays bounded
-            if (c is None or d is None) and (lo is None or stamp >= lo) and waiting:
-                break
+            pair = self.open[stamp]
+            if pair[0] is None or pair[1] is None:
+                last = self.last[0 if pair[0] is None else 1]  # the missing stream's newest
+                passed = last is not None and last > stamp
+                if not passed and len(self.open) <= self.MAX_OPEN:
+                    break  # its partner may still come (memory stays bounded)
             del self.open[stamp]
-            out.append((stamp, c, d))
+            out.append((stamp, pair[0], pair[1]))
         return out
 
     def flush(self) -> list[tuple[int, tuple[str, bytes] | None, tuple[str, bytes] | None]]:

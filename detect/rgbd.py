@@ -20,11 +20,13 @@ registered to it: the same pinhole, the same pixels, one pose. Per frame:
 3. **Fusion.** The information-form mean of the two: ``Σ = (Σc⁻¹ + Σd⁻¹)⁻¹``,
    ``c = Σ (Σc⁻¹ cc + Σd⁻¹ cd)``. Before it, two gates compare the parts: the depth centre's
    offset from the colour ray (in σ of the two covariances across the ray) and their
-   difference in range (in σ along it). Off the ray: the parts see different things and the
-   colour part is kept alone. A range difference alone (a depth scale fault, a radius that is
-   not the ball's): the colour part is fused as a bearing only (its information across the
-   ray; the range is the depth part's), so the centre stays a depth measurement, the model
-   the calibration's depth scale expects.
+   difference in range (in σ along it). Outside either (a depth scale fault or a radius
+   that is not the ball's puts the ranges apart; a far ball's small depth cap fixes the
+   sphere's lateral position poorly), the colour part enters as a bearing only: its
+   information across the ray, none along it. The range is then the depth part's on the
+   colour ray (through the sphere fit's range–lateral correlation), so the centre stays a
+   depth measurement, the model the calibration's depth scale expects. A depth centre more
+   than half a ball radius off the colour ray is another surface: the colour part alone.
 
 When the colour detector rejects the frame, the depth detector runs on the depth image
 (:func:`detect_frame` on the depth view, with its own tracker) and its centre is the
@@ -82,8 +84,10 @@ class RgbdConfig:
     depth pixels than this and the depth part fails; ``min_inlier_fraction``: the sphere
     must explain at least this share of them; ``depth_inlier_m`` / ``depth_sigma_floor_m``:
     the sphere fit's inlier band and per-pixel σ floor; ``bearing_gate_sigma``: the depth
-    centre may lie at most this many σ off the colour ray; ``range_gate_sigma``: the two
-    ranges may differ by at most this many σ before the colour is used as a bearing only.
+    centre may lie at most this many σ off the colour ray, ``range_gate_sigma``: the two
+    ranges may differ by at most this many σ, before the colour is used as a bearing only;
+    ``max_off_ray_radii``: a depth centre farther off the colour ray than this many ball
+    radii is another surface (the colour part alone).
     """
 
     disc_fraction: float = 0.6
@@ -94,6 +98,7 @@ class RgbdConfig:
     depth_sigma_floor_m: float = 0.0005
     bearing_gate_sigma: float = 6.0
     range_gate_sigma: float = 4.0
+    max_off_ray_radii: float = 0.5
 
     def __post_init__(self) -> None:
         if not 0.1 <= self.disc_fraction <= 1.0:
@@ -103,7 +108,12 @@ class RgbdConfig:
                 f"rgbd min_points {self.min_points} / max_points {self.max_points}: expected "
                 "6 <= min_points <= max_points"
             )
-        for name in ("bearing_gate_sigma", "range_gate_sigma", "depth_inlier_m"):
+        for name in (
+            "bearing_gate_sigma",
+            "range_gate_sigma",
+            "depth_inlier_m",
+            "max_off_ray_radii",
+        ):
             v = float(getattr(self, name))
             if not (math.isfinite(v) and v > 0):
                 raise DetectError(f"rgbd {name} {v}: expected a positive number")
@@ -250,6 +260,7 @@ def fuse_centres(
     depth_m: F64,
     depth_cov_m2: F64,
     *,
+    radius_m: float | None = None,
     config: RgbdConfig | None = None,
 ) -> Fusion:
     """Fuse the colour centre (3,) and the depth centre (3,) by their (3, 3) covariances (m²).
@@ -257,8 +268,11 @@ def fuse_centres(
     In the basis of the colour ray (``e1``, ``e2`` across it, ``u`` along it) the two are
     compared: ``off_ray_sigma`` = √(Δ⊥ᵀ (Σc⊥ + Σd⊥)⁻¹ Δ⊥) and ``range_sigma`` =
     Δu / √(σc,u² + σd,u²) (the marginals). Both within their gates: the information-form
-    mean of the two. Off the ray: the colour part alone. Only the range off: the colour's
-    information across the ray (the inverse of its marginal there) plus the depth's.
+    mean of the two. Either outside: the colour's information across the ray (the inverse
+    of its marginal there) plus the depth's — the colour as a bearing; the range, through the
+    depth fit's range–lateral correlation, the depth's on the colour ray. The depth centre
+    more than ``max_off_ray_radii`` × ``radius_m`` (m) off the colour ray: another surface,
+    the colour part alone.
     """
     cfg = config or RgbdConfig()
     e = _ray_basis(colour_m)
@@ -270,7 +284,8 @@ def fuse_centres(
     range_sd = math.sqrt(max(float(cc[2, 2] + cd[2, 2]), 1e-30))
     rsig = float(delta[2]) / range_sd
     info_d = np.linalg.inv(depth_cov_m2)
-    if off > cfg.bearing_gate_sigma:
+    off_m = float(np.linalg.norm(delta[:2]))
+    if radius_m is not None and off_m > cfg.max_off_ray_radii * radius_m:
         return Fusion(
             colour_m.copy(),
             colour_cov_m2.copy(),
@@ -278,15 +293,17 @@ def fuse_centres(
             off,
             rsig,
             float(delta[2]),
-            f"the depth sphere lies {off:.1f} sigma off the colour ray "
-            f"({1e3 * float(np.linalg.norm(delta[:2])):.1f} mm)",
+            f"the depth sphere lies {1e3 * off_m:.1f} mm off the colour ray (more than "
+            f"{cfg.max_off_ray_radii:g} ball radii: another surface)",
         )
-    if abs(rsig) > cfg.range_gate_sigma:
+    if off > cfg.bearing_gate_sigma or abs(rsig) > cfg.range_gate_sigma:
         across = e[:, :2]
         info_c: F64 = across @ np.linalg.inv(cc[:2, :2]) @ across.T  # none along u
         detail = (
             f"colour and depth ranges differ by {1e3 * float(delta[2]):+.1f} mm "
             f"({rsig:+.1f} sigma; a depth scale or a radius off?)"
+            if abs(rsig) > cfg.range_gate_sigma
+            else f"the depth sphere lies {1e3 * off_m:.1f} mm ({off:.1f} sigma) off the colour ray"
         )
         part = "bearing"
     else:
@@ -378,7 +395,12 @@ def detect_rgbd_frame(
             )
             return RgbdDetection(obs, "colour", colour)
         fusion = fuse_centres(
-            colour.centre_m, colour.covariance_m2, part.centre_m, part.covariance_m2, config=rcfg
+            colour.centre_m,
+            colour.covariance_m2,
+            part.centre_m,
+            part.covariance_m2,
+            radius_m=ball_radius_m,
+            config=rcfg,
         )
         label = {
             "fused": "rgbd fused",

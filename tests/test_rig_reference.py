@@ -55,6 +55,9 @@ def _probe(level: str) -> set[str]:
         sensor[UNKNOWN] = 1
     elif level == "topics":
         sensor["topics"] = {UNKNOWN: "/x"}
+    elif level == "topics.rgbd":  # an rgbd sensor's topics: its depth stream's too
+        sensor["modality"] = "rgbd"
+        sensor["topics"] = {UNKNOWN: "/x"}
     elif level == "pose":
         sensor["ref_from_sensor"][UNKNOWN] = 1
     elif level == "camera_matrix":
@@ -72,6 +75,7 @@ LEVELS = [
     "ball",
     "sensor",
     "topics",
+    "topics.rgbd",
     "pose",
     "camera_matrix",
     *(f"source.{t.value}" for t in SourceType),
@@ -115,6 +119,7 @@ def _schema_keys(level: str) -> set[str]:
         "ball": s["properties"]["ball"],
         "sensor": defs["sensor"],
         "topics": defs["sensor"]["properties"]["topics"],
+        "topics.rgbd": defs["sensor"]["properties"]["topics"],
         "pose": defs["pose"],
     }.get(level)
     if level == "camera_matrix":
@@ -132,6 +137,8 @@ def _schema_keys(level: str) -> set[str]:
         )
     assert node is not None, level
     assert node.get("additionalProperties") is False, level  # unknown keys refused too
+    if level == "topics":  # the schema refuses depth unless the modality is rgbd
+        return set(node["properties"]) - {"depth"}
     return set(node["properties"])
 
 
@@ -182,6 +189,15 @@ def test_schema_refuses_what_the_validator_refuses() -> None:
         (("sensors", 1, "source"), {"type": "images"}),
         (("sensors", 1, "camera_info_file"), "cam.yaml"),  # beside inline intrinsics
         (("sensors", 1, "distortion_model"), "fisheye"),
+        (("sensors", 1, "topics"), {"depth": "/mono/depth"}),  # rgbd sensors only
+        (  # lab4's depth camera as an rgbd sensor: both streams come from the simulator
+            ("sensors", 3),
+            {
+                **_lab4()["sensors"][3],
+                "modality": "rgbd",
+                "source": {"type": "device", "device": 0},
+            },
+        ),
     ]
     for path, value in faults:
         doc = copy.deepcopy(_lab4())
