@@ -7,7 +7,8 @@ cone), verify (named checks, each a rejection or nothing), repair (what is tried
 check fails) and the 3D centre (the exact cone fit for intensity cameras, a
 sphere-of-known-radius fit on depth pixels, a 3×3 covariance in the sensor frame); a
 rejected frame carries a ``ballcal.RejectReason``, and a trace hook receives every
-stage's events. See ``docs/detection.md``.
+stage's events. An RGB-D camera's two streams are fused into one centre
+(:mod:`detect.rgbd`). See ``docs/detection.md`` and ``docs/rgbd.md``.
 
 Depends on ``schemas`` only.
 """
@@ -66,6 +67,16 @@ from ballcal.detect.log import (
     detect_log,
 )
 from ballcal.detect.onnx_model import COCO_SPORTS_BALL, OnnxDetector, load_model, shipped_model
+from ballcal.detect.rgbd import (
+    DepthPart,
+    Fusion,
+    RgbdConfig,
+    RgbdDetection,
+    RgbdTrack,
+    depth_on_disc,
+    detect_rgbd_frame,
+    fuse_centres,
+)
 
 __all__ = [
     "BATCH_FRAMES",
@@ -76,9 +87,11 @@ __all__ = [
     "CandidateFailure",
     "Circle",
     "ConeFit",
+    "DepthPart",
     "DetectConfig",
     "DetectError",
     "DetectSummary",
+    "Fusion",
     "LidarBackground",
     "LidarDetectConfig",
     "LidarSphereFit",
@@ -86,6 +99,9 @@ __all__ = [
     "Observation",
     "OnnxDetector",
     "PerModality",
+    "RgbdConfig",
+    "RgbdDetection",
+    "RgbdTrack",
     "SensorSummary",
     "SphereFit",
     "StageEvent",
@@ -96,14 +112,17 @@ __all__ = [
     "check_radius",
     "config_overrides",
     "default_model_path",
+    "depth_on_disc",
     "detect_frame",
     "detect_lidar_sweeps",
     "detect_log",
+    "detect_rgbd_frame",
     "detect_sweep",
     "detector_name",
     "fit_cone",
     "fit_lidar_sphere",
     "fit_sphere_known_radius",
+    "fuse_centres",
     "load_detect_config",
     "load_model",
     "most_likely_failure",

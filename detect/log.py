@@ -35,6 +35,7 @@ from ballcal.detect.frame import (
 )
 from ballcal.detect.lidar import detect_lidar_sweeps
 from ballcal.detect.lidar2d import detect_lidar2d_scans
+from ballcal.detect.rgbd import part_of
 from ballcal.schemas import LogWriter, Rig, SchemaError, decode_image, dump_rig, open_log, parse_rig
 from ballcal.schemas.gen import ballcal_pb2 as pb
 from ballcal.schemas.rig import Modality, SensorSpec
@@ -84,6 +85,8 @@ class SensorSummary:
     """The most refinements one frame made."""
     budget_spent: int = 0
     """Frames whose work budget ran out before every candidate was tried."""
+    rgbd_parts: dict[str, int] = field(default_factory=dict)
+    """An rgbd sensor's detections by what the centre is made of (``detect.rgbd.PARTS``)."""
 
     def add(self, obs: Observation) -> None:
         """Count one observation."""
@@ -96,6 +99,9 @@ class SensorSummary:
             self.detections += 1
             name = detector_name(obs.detector)
             self.detectors[name] = self.detectors.get(name, 0) + 1
+            part = part_of(obs.detail)
+            if part:
+                self.rgbd_parts[part] = self.rgbd_parts.get(part, 0) + 1
         else:
             name = reason_name(obs.reason)
             self.rejections[name] = self.rejections.get(name, 0) + 1
@@ -152,6 +158,7 @@ class DetectSummary:
                     "max_refinements": s.max_refinements,
                     "budget_spent": s.budget_spent,
                     "ms_per_frame": round(1e3 * s.busy_s / max(s.frames, 1), 2),
+                    **({"rgbd_parts": dict(sorted(s.rgbd_parts.items()))} if s.rgbd_parts else {}),
                 }
                 for name, s in self.sensors.items()
             },
@@ -165,6 +172,8 @@ class DetectSummary:
         ]
         for name, s in self.sensors.items():
             dets = ", ".join(f"{k} {v}" for k, v in sorted(s.detectors.items())) or "-"
+            if s.rgbd_parts:
+                dets += " (" + ", ".join(f"{k} {v}" for k, v in sorted(s.rgbd_parts.items())) + ")"
             rej = ", ".join(f"{k} {v}" for k, v in sorted(s.rejections.items()))
             lines.append(
                 f"{name:<10} {s.frames:>6} {s.detections:>6} "

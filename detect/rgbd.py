@@ -74,6 +74,23 @@ PARTS = ("fused", "bearing", "colour", "depth")
 the depth part's range, the colour part alone, the depth part alone."""
 
 
+_LABELS = {
+    "rgbd fused, colour bearing only": "bearing",
+    "rgbd fused": "fused",
+    "rgbd colour only": "colour",
+    "rgbd depth only": "depth",
+}
+
+
+def part_of(detail: str) -> str:
+    """The :data:`PARTS` entry a detected rgbd frame's ``detail`` names (``""`` for any
+    other detail): what the centre is made of, as the centres log records it."""
+    for label, part in _LABELS.items():  # the longer label first
+        if detail == label or detail.startswith(label + ":"):
+            return part
+    return ""
+
+
 @dataclass(frozen=True)
 class RgbdConfig:
     """Tunables of the rgbd fusion (the per-stream detectors take :class:`DetectConfig`).
@@ -402,11 +419,7 @@ def detect_rgbd_frame(
             radius_m=ball_radius_m,
             config=rcfg,
         )
-        label = {
-            "fused": "rgbd fused",
-            "bearing": "rgbd fused, colour bearing only",
-            "colour": "rgbd colour only",
-        }[fusion.part]
+        label = next(k for k, v in _LABELS.items() if v == fusion.part)
         obs = _detected(
             colour,
             fusion.centre_m,

@@ -18,6 +18,7 @@ from ballcal.detect.rgbd import (
     RgbdTrack,
     detect_rgbd_frame,
     fuse_centres,
+    part_of,
 )
 from ballcal.schemas import Modality, SchemaError, dump_rig, open_log, parse_rig, rgbd_streams
 from ballcal.schemas.messages import compressed_image, decode_image
@@ -318,6 +319,14 @@ def test_each_part_stands_in_for_the_other(model: Any) -> None:
     assert track.colour.circle is not None and track.colour.misses == 0
 
 
+def test_part_of_reads_the_label_back() -> None:
+    assert part_of("rgbd fused") == "fused"
+    assert part_of("rgbd fused, colour bearing only: colour and depth ranges ...") == "bearing"
+    assert part_of("rgbd colour only: only 3 valid depth pixels") == "colour"
+    assert part_of("rgbd depth only: colour not_found: no circle found") == "depth"
+    assert part_of("") == part_of("sensor rgbd: no circle found") == ""
+
+
 def test_rgbd_frame_refuses_another_modality() -> None:
     from ballcal.detect import DetectError
 
@@ -355,12 +364,16 @@ def test_detect_log_gives_one_centre_per_rgbd_frame(tmp_path: Path) -> None:
     capture.simulate(rig, log, frames=10, seed=2)
     summary = detect_log(log, tmp_path / "c.mcap", sensors=["rgbd", "rgb"])
     assert summary.sensors["rgbd"].frames == 10 and summary.sensors["rgbd"].detections == 10
+    parts = summary.sensors["rgbd"].rgbd_parts
+    assert sum(parts.values()) == 10 and set(parts) <= {"fused", "bearing"}, parts
+    assert summary.to_dict()["sensors"]["rgbd"]["rgbd_parts"] == dict(sorted(parts.items()))
+    assert "rgbd_parts" not in summary.to_dict()["sensors"]["rgb"]
     reader = open_log(tmp_path / "c.mcap")
     topics = set(reader.topics())
     assert "/rgbd/ball" in topics and not any("depth" in t for t in topics)
     msgs = list(reader.messages(topics=["/rgbd/ball"]))
     assert len(msgs) == 10 and all(m.message.detected for m in msgs)
-    assert all(m.message.reject_detail.startswith("rgbd fused") for m in msgs)
+    assert all(part_of(m.message.reject_detail) in ("fused", "bearing") for m in msgs)
     # against the truth: the ball's centre (reference frame) at each frame's true time
     truth = {
         m.message.stamp_ns: np.array(m.message.centre_ref_m)
