@@ -48,7 +48,7 @@ from ballcal.capture.ros2lidar import (
     point_cloud_from_ros,
     scan_angles_warning,
 )
-from ballcal.schemas.rig import DistortionModel, Modality, Pose, Rig, SensorSpec
+from ballcal.schemas.rig import DistortionModel, Modality, Pose, Rig, SensorSpec, rgbd_streams
 
 IMAGE_TYPE = "sensor_msgs/msg/Image"
 COMPRESSED_IMAGE_TYPE = "sensor_msgs/msg/CompressedImage"
@@ -84,6 +84,21 @@ def expected_types(sensor: SensorSpec) -> tuple[str, ...]:
     """The bag message types a sensor's topic may carry."""
     lidar = LIDAR_TYPES.get(sensor.modality)
     return (lidar,) if lidar is not None else IMAGE_TYPES
+
+
+def registered_depth_topics(sensor: SensorSpec) -> list[str]:
+    """Bag topics tried, in order, for an ``rgbd`` sensor's depth stream when none is given:
+    depth registered to the colour image only (realsense-ros ``aligned_depth_to_color``,
+    openni ``depth_registered``), never a depth camera's own unregistered image."""
+    n = sensor.name
+    names = [
+        *([sensor.topics.depth] if sensor.topics.depth is not None else []),
+        f"/{n}/aligned_depth_to_color/image_raw",
+        f"/{n}/depth_registered/image_raw",
+        f"/{n}/depth_registered/image_rect",
+        f"/{n}/depth_registered/image_rect_raw",
+    ]
+    return list(dict.fromkeys(names))
 
 
 def camera_info_topic(image_topic: str) -> str:
@@ -282,9 +297,10 @@ def import_ros2_bag(
     """Convert a ROS 2 bag (directory, ``.db3`` or ``.mcap``) into a ballcal capture log.
 
     ``topics``: sensor name -> bag topic (images; a LiDAR's ``PointCloud2`` or
-    ``LaserScan``). Without it every sensor is looked up among
-    :func:`candidate_topics`; sensors not found are skipped (with a warning), and
-    it is an error if none is found. A named topic that the bag lacks, or that
+    ``LaserScan``; ``NAME.depth``: an ``rgbd`` sensor's registered depth stream). Without it
+    every sensor is looked up among :func:`candidate_topics` (an ``rgbd`` sensor's depth
+    stream among :func:`registered_depth_topics`); sensors not found are skipped (with a
+    warning), and it is an error if none is found. A named topic that the bag lacks, or that
     carries another type than the sensor's, is an error naming sensor and bag.
     The log's rig is ``rig`` with each imported sensor's ``frame_id`` set to the
     bag's ``header.frame_id``.
@@ -299,9 +315,25 @@ def import_ros2_bag(
             counts[c.topic] = counts.get(c.topic, 0) + int(c.msgcount)
         have = ", ".join(f"{t} ({s})" for t, s in sorted(bag_topics.items())) or "none"
         chosen: dict[str, str] = {}
+        depth_chosen: dict[str, str] = {}  # rgbd sensor -> its registered depth topic
         warnings: list[str] = []
         if topics:
             for name, topic in topics.items():
+                base = name.removesuffix(".depth")
+                if name not in rig.sensor_names and base != name and base in rig.sensor_names:
+                    sensor = rig.sensor(base)
+                    if sensor.modality is not Modality.RGBD:
+                        raise CaptureError(
+                            f"{bag}: {name}: sensor {base} is {sensor.modality.value}; only an "
+                            "rgbd sensor has a depth stream of its own"
+                        )
+                    if bag_topics.get(topic) not in IMAGE_TYPES:
+                        raise CaptureError(
+                            f"{bag}: sensor {base}: depth topic {topic} is not an image topic "
+                            f"of the bag; bag has {have}"
+                        )
+                    depth_chosen[base] = topic
+                    continue
                 sensor = rig.sensor(name)
                 if topic not in bag_topics:
                     raise CaptureError(
@@ -331,11 +363,26 @@ def import_ros2_bag(
                     f"bag has {have}; "
                     "name them with --topic SENSOR=/bag/topic"
                 )
+        for n in chosen:
+            s = rig.sensor(n)
+            if s.modality is not Modality.RGBD or n in depth_chosen:
+                continue
+            found = [t for t in registered_depth_topics(s) if bag_topics.get(t) in IMAGE_TYPES]
+            if found:
+                depth_chosen[n] = found[0]
+            else:
+                tried = ", ".join(registered_depth_topics(s))
+                warnings.append(
+                    f"sensor {n}: no registered depth topic found (tried {tried}); its colour "
+                    f"stream alone (name it with --topic {n}.depth=/bag/topic)"
+                )
         fids = _frame_ids(reader, {t: rig.sensor(n) for n, t in chosen.items()}, rig, warnings)
         rig = dataclasses.replace(
             rig, sensors=tuple(dataclasses.replace(s, frame_id=fids[s.name]) for s in rig.sensors)
         )
         by_topic = {t: rig.sensor(n) for n, t in chosen.items()}
+        for n, t in depth_chosen.items():  # written through its depth view, on topics.depth
+            by_topic[t] = rgbd_streams(rig.sensor(n))[1]
         info_topics = {}
         for n, t in chosen.items():
             if not rig.sensor(n).modality.is_camera:
@@ -346,7 +393,7 @@ def import_ros2_bag(
         total = sum(counts.get(t, 0) for t in by_topic)
         result = ImportResult(
             path=Path(out_path),
-            topics=chosen,
+            topics={**chosen, **{f"{n}.depth": t for n, t in depth_chosen.items()}},
             warnings=warnings,
             frame_ids={n: fids[n] for n in chosen},
         )
@@ -412,7 +459,8 @@ def import_ros2_bag(
                     out = _passthrough(bytes(ros.data), _compressed_kind(ros), s.frame_id, stamp)
                     result.passed_through += 1
                 writer.write(s.topics.image, out, stamp, publish_time_ns=int(log_time))
-                result.frames[s.name] += 1
+                if conn.topic not in depth_chosen.values():  # an rgbd frame counts once
+                    result.frames[s.name] += 1
                 done += 1
                 if progress is not None:
                     progress(done, total)

@@ -5,7 +5,10 @@
 * ``bag/``: a rosbag2 directory (``sqlite3`` or ``mcap`` storage, written by rosbags) with
   every image of a ballcal log (the same JPEG/PNG bytes as ``sensor_msgs/CompressedImage``
   on ``/<sensor>/image_raw/compressed``, depth and raw images as ``sensor_msgs/Image`` on
-  ``/<sensor>/image_raw``), a ``CameraInfo`` with each image on ``/<sensor>/camera_info``,
+  ``/<sensor>/image_raw``; an ``rgbd`` sensor's depth stream on
+  ``/<sensor>/aligned_depth_to_color/image_raw``, realsense-ros's name for depth registered
+  to colour), a ``CameraInfo`` with each image on ``/<sensor>/camera_info`` (beside the
+  depth stream: ``/<sensor>/aligned_depth_to_color/camera_info``),
   every LiDAR sweep as ``sensor_msgs/PointCloud2`` on ``/<sensor>/points`` and scan as
   ``sensor_msgs/LaserScan`` on ``/<sensor>/scan`` (:mod:`capture.ros2lidar`),
   and ``/tf_static`` with the calibrated transforms, stamped at the capture's start;
@@ -475,18 +478,20 @@ def _write_bag(
     log = open_log(log_path)
     rig = log.require_rig()
     by_topic = {s.topics.image: s for s in rig.sensors}
+    # an rgbd sensor's depth stream: realsense-ros's name for depth registered to colour
+    depth_of = {s.topics.depth: s for s in rig.sensors if s.topics.depth is not None}
     have = log.topics()
     if not any(t in have for t in by_topic):
         raise ReplayError(
             f"{log_path}: no image or LiDAR topic of rig {rig.name} ({', '.join(by_topic)}): "
             "not a capture log (export needs the images; --no-bag writes the rest)"
         )
-    total = sum(have[t].message_count for t in by_topic if t in have)
+    total = sum(have[t].message_count for t in [*by_topic, *depth_of] if t in have)
     done = 0
     with Ros2BagWriter(bag_dir, storage) as bag:
         first = True
-        for m in log.messages(topics=list(by_topic)):
-            s = by_topic[m.topic]
+        for m in log.messages(topics=[*by_topic, *depth_of]):
+            s = depth_of[m.topic] if m.topic in depth_of else by_topic[m.topic]
             if first:
                 triples = [(t.parent, t.child, Pose.from_matrix(t.parent_from_child)) for t in tf]
                 bag.write_tf_static(triples, m.log_time_ns)
@@ -500,12 +505,13 @@ def _write_bag(
                 if progress is not None:
                     progress(done, total)
                 continue
-            base = f"/{s.name}/image_raw"
+            stream = f"/{s.name}/aligned_depth_to_color" if m.topic in depth_of else f"/{s.name}"
+            base = f"{stream}/image_raw"
             compressed = m.message.DESCRIPTOR.full_name == "foxglove.CompressedImage"
             topic = f"{base}/compressed" if compressed else base
             bag.write_image(topic, m.message, frame, m.publish_time_ns)
             info = dataclasses.replace(s, frame_id=frame)
-            bag.write_camera_info(f"/{s.name}/camera_info", info, m.log_time_ns)
+            bag.write_camera_info(f"{stream}/camera_info", info, m.log_time_ns)
             done += 1
             if progress is not None:
                 progress(done, total)

@@ -404,3 +404,73 @@ def test_rgbd_sensor_calibrates_with_its_depth_scale(tmp_path: Path) -> None:
     assert abs(est.depth_scale - 1.02) < max(4 * est.depth_scale_sigma, 0.002)
     err = pose_error(res.estimates["joint"]["rgbd"], ground_truth_poses(log)["rgbd"])
     assert err.rot_err_deg < 0.1 and err.trans_err_mm < 5.0, err
+
+
+# --------------------------------------------------------------------------- ROS 2
+
+
+def test_ros2_bag_round_trip_keeps_both_streams(tmp_path: Path) -> None:
+    """A simulated rgbd log exported to a ROS 2 bag (depth on realsense-ros's
+    ``aligned_depth_to_color``) and imported back: the same frames on both topics, paired by
+    stamp, and detection fuses them."""
+    from ballcal.capture import import_ros2_bag
+    from ballcal.detect import detect_log
+    from ballcal.replay.compare import RigPoses
+    from ballcal.replay.ros2export import export_ros2
+
+    rig = _rig()
+    log = tmp_path / "sim.mcap"
+    capture.simulate(rig, log, frames=6, seed=3)
+    poses = RigPoses(
+        source="rig",
+        kind="rig",
+        reference="rgb",
+        poses={
+            s.name: np.eye(4) if s.ref_from_sensor is None else s.ref_from_sensor.matrix
+            for s in rig.sensors
+        },
+    )
+    result = export_ros2(poses, tmp_path / "out", log_path=log)
+    assert result.bag is not None
+    counts = result.bag_messages
+    assert counts["/rgbd/image_raw/compressed"] == counts["/rgbd/aligned_depth_to_color/image_raw"]
+    assert counts["/rgbd/aligned_depth_to_color/camera_info"] == 6
+    imported = import_ros2_bag(result.bag, rig, tmp_path / "back.mcap")
+    assert imported.topics["rgbd"] == "/rgbd/image_raw/compressed"
+    assert imported.topics["rgbd.depth"] == "/rgbd/aligned_depth_to_color/image_raw"
+    assert imported.frames["rgbd"] == 6
+    back = open_log(tmp_path / "back.mcap")
+    orig = open_log(log)
+    for topic in ("/rgbd/image", "/rgbd/depth"):
+        a = [decode_image(m.message) for m in orig.messages(topics=[topic])]
+        b = [decode_image(m.message) for m in back.messages(topics=[topic])]
+        assert len(a) == len(b) == 6
+        if topic == "/rgbd/depth":  # lossless: the same millimetres
+            assert all(np.array_equal(x, y) for x, y in zip(a, b, strict=True))
+    stamps = [
+        [m.log_time_ns for m in back.messages(topics=[t])] for t in ("/rgbd/image", "/rgbd/depth")
+    ]
+    assert stamps[0] == stamps[1]
+    summary = detect_log(tmp_path / "back.mcap", tmp_path / "c.mcap", sensors=["rgbd"])
+    assert summary.sensors["rgbd"].detections == 6
+    assert sum(summary.sensors["rgbd"].rgbd_parts.get(k, 0) for k in ("fused", "bearing")) == 6
+
+
+def test_ros2_import_names_a_depth_topic_only_for_rgbd(tmp_path: Path) -> None:
+    from ballcal.capture import CaptureError, Ros2BagWriter, import_ros2_bag
+    from ballcal.schemas import compressed_image
+
+    rig = _rig()
+    bag = tmp_path / "bag"
+    img = np.zeros((480, 640, 3), np.uint8)
+    with Ros2BagWriter(bag) as w:
+        w.write_image(
+            "/rgbd/color/image_raw/compressed", compressed_image(img, "rgbd", 1), "rgbd", 1
+        )
+    with pytest.raises(CaptureError, match="only an rgbd sensor has a depth stream"):
+        import_ros2_bag(bag, rig, tmp_path / "a.mcap", topics={"mono.depth": "/x"})
+    with pytest.raises(CaptureError, match="depth topic /x is not an image topic"):
+        import_ros2_bag(bag, rig, tmp_path / "a.mcap", topics={"rgbd.depth": "/x"})
+    res = import_ros2_bag(bag, rig, tmp_path / "b.mcap")  # colour only: said so
+    assert res.topics == {"rgbd": "/rgbd/color/image_raw/compressed"}
+    assert any("no registered depth topic found" in w for w in res.warnings)

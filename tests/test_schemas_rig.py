@@ -153,7 +153,7 @@ def test_defaults_are_filled() -> None:
         (_rig(sensors__0__resolution=[640, 0]), ["sensors[0].resolution[1]", "positive integer"]),
         (
             _rig(sensors__0__modality="radar"),
-            ["sensors[0].modality", "rgb, mono, ir, depth, lidar3d, lidar2d"],
+            ["sensors[0].modality", "rgb, mono, ir, depth, rgbd, lidar3d, lidar2d"],
         ),
         (
             _rig(sensors__0__distortion_coefficients=[0.1, 0.2]),

@@ -294,8 +294,10 @@ def register(sub: Any) -> None:
         "needed) and write a ballcal capture log for RIG. Each sensor's topic is given with "
         "--topic SENSOR=/bag/topic or found among the usual names (/SENSOR/image_raw, "
         "/SENSOR/color/image_raw, /SENSOR/points, /SENSOR/velodyne_points, /SENSOR/scan, "
-        "...); the messages' header.frame_id becomes the sensor's frame in the log and "
-        "every output after it.",
+        "...); an rgbd sensor's registered depth stream with --topic SENSOR.depth=/bag/topic "
+        "or among /SENSOR/aligned_depth_to_color/image_raw, /SENSOR/depth_registered/"
+        "image_raw, ...; the messages' header.frame_id becomes the sensor's frame in the log "
+        "and every output after it.",
     )
     p.add_argument("bag", help="ROS 2 bag: a bag directory, a .db3 or a .mcap file")
     p.add_argument("--rig", required=True, help="rig YAML or preset name")
@@ -304,8 +306,9 @@ def register(sub: Any) -> None:
         "--topic",
         action="append",
         metavar="SENSOR=TOPIC",
-        help="bag topic of a sensor (images, PointCloud2 or LaserScan; repeatable; default: "
-        "found among the usual names)",
+        help="bag topic of a sensor (images, PointCloud2 or LaserScan; SENSOR.depth=TOPIC: an "
+        "rgbd sensor's registered depth stream; repeatable; default: found among the usual "
+        "names)",
     )
     p.add_argument(
         "--format", default="jpeg", choices=["jpeg", "png"], help="encoding of raw colour frames"
