@@ -37,8 +37,13 @@ errors of the calibrated ``ref_from_sensor`` against the simulator's truth, medi
 worst over the seeds, and for the two-sensor declaration the error of the estimated
 transform between its two streams (the identity by construction).
 
+``--faults`` (e.g. ``depth_scale.rgbd=1.02``: both declarations' depth stream reads 2 %
+long) and ``--depth-scale estimate`` (the joint solve estimates it) measure the same with a
+depth scale fault.
+
 Usage: ``.venv/bin/python bench/rgbd_accuracy.py [--frames 40] [--seeds 5]
-[--classes plain,bleed,stick] [--calibration --cal-frames 200]``
+[--classes plain,bleed,stick] [--calibration --cal-frames 200 [--faults
+depth_scale.rgbd=1.02 --depth-scale estimate]]``
 """
 
 from __future__ import annotations
@@ -256,8 +261,10 @@ def two_sensor_rig(rig: Any) -> Any:
     return rig_from_dict(doc, "lab4_rgbd_as_two")
 
 
-def calibration_rows(seeds: int, frames: int, seed0: int) -> list[str]:
-    from ballcal.capture import Scene, make_trajectory, simulate
+def calibration_rows(
+    seeds: int, frames: int, seed0: int, faults: str = "", depth_scale: str = "fixed"
+) -> list[str]:
+    from ballcal.capture import FaultSpec, Scene, make_trajectory, simulate
     from ballcal.replay.evaluate import ground_truth_poses, pose_error
     from ballcal.replay.pipeline import RunOptions, run_pipeline
 
@@ -271,8 +278,11 @@ def calibration_rows(seeds: int, frames: int, seed0: int) -> list[str]:
         for label, r in (("rgbd (one sensor)", rig), ("colour + depth (two)", two)):
             with tempfile.TemporaryDirectory() as tmp:
                 log = Path(tmp) / "sim.mcap"
-                simulate(r, log, frames=frames, seed=seed, trajectory=traj, scene=scene)
-                res = run_pipeline(log, RunOptions(quiet=True))
+                spec = FaultSpec.parse(faults) if faults else None
+                simulate(
+                    r, log, frames=frames, seed=seed, trajectory=traj, scene=scene, faults=spec
+                )
+                res = run_pipeline(log, RunOptions(quiet=True, depth_scale=depth_scale))
                 truth = ground_truth_poses(log)
             est = res.estimates[res.final_method]
             for name, m in est.items():
@@ -308,14 +318,28 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument(
         "--cal-frames", type=int, default=200, help="frames per simulated log (calibration)"
     )
+    p.add_argument(
+        "--faults",
+        default="",
+        help="simulator faults of both declarations (calibration), e.g. depth_scale.rgbd=1.02",
+    )
+    p.add_argument(
+        "--depth-scale",
+        default="fixed",
+        choices=["fixed", "estimate"],
+        help="the joint solve's depth scale (calibration; default fixed)",
+    )
     args = p.parse_args(argv)
     t0 = time.perf_counter()
     if args.calibration:
         print(
             f"calibration, lab4_rgbd, {args.cal_frames} frames, seeds {args.seed}.."
-            f"{args.seed + args.seeds - 1}"
+            f"{args.seed + args.seeds - 1}, faults {args.faults or 'none'}, depth scale "
+            f"{args.depth_scale}"
         )
-        lines = calibration_rows(args.seeds, args.cal_frames, args.seed)
+        lines = calibration_rows(
+            args.seeds, args.cal_frames, args.seed, args.faults, args.depth_scale
+        )
     else:
         classes = [c for c in args.classes.split(",") if c]
         bad = [c for c in classes if c not in CLASSES]
