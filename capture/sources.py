@@ -524,6 +524,12 @@ def make_sources(
     for s in rig.sensors:
         if not s.modality.is_camera:
             continue
+        if s.modality is Modality.RGBD:
+            raise CaptureError(
+                f"{rig.origin}: sensor {s.name}: an rgbd sensor's two streams are not recorded "
+                "by ballcal capture (one stream per sensor); simulate them with ballcal "
+                "simulate, or record the camera to a ROS 2 bag and ballcal import it"
+            )
         if s.source is None:
             raise CaptureError(
                 f"{rig.origin}: sensor {s.name}: no source; add e.g. "

@@ -294,24 +294,13 @@ def _process_rgbd_batch(
     for frame_index, stamp_ns, colour_msg, depth_msg in items:
         t0 = time.perf_counter()
         images: list[Any] = []
-        problem = ""
-        for what, msg in (("colour", colour_msg), ("depth", depth_msg)):
+        missing = ["no colour frame at this stamp", "no depth frame at this stamp"]
+        for k, msg in enumerate((colour_msg, depth_msg)):
             try:
                 images.append(None if msg is None else _decode_item(*msg))
             except (SchemaError, KeyError, ValueError) as exc:
                 images.append(None)
-                problem = f"sensor {sensor_name} frame {frame_index}: {what}: {exc}"
-        if problem and colour_msg is not None and images[0] is None:
-            obs = Observation(
-                sensor_name,
-                False,
-                pb.REJECT_DECODE_ERROR,
-                problem,
-                elapsed_s=time.perf_counter() - t0,
-            )
-            state.colour.update(None, state.colour.detector)
-            out.append((frame_index, stamp_ns, obs))
-            continue
+                missing[k] = f"{('colour', 'depth')[k]} frame {frame_index} not decoded: {exc}"
         det = detect_rgbd_frame(
             sensor,
             images[0],
@@ -323,10 +312,13 @@ def _process_rgbd_batch(
             hint_rgb=ctx.hint_rgb,
             config=ctx.config,
             seed=frame_index,
+            missing_colour=missing[0],
+            missing_depth=missing[1],
         )
-        out.append(
-            (frame_index, stamp_ns, _with_elapsed(det.observation, time.perf_counter() - t0))
-        )
+        obs = det.observation
+        if not obs.detected and colour_msg is not None and images[0] is None:
+            obs = dataclasses.replace(obs, reason=pb.REJECT_DECODE_ERROR)
+        out.append((frame_index, stamp_ns, _with_elapsed(obs, time.perf_counter() - t0)))
     return out
 
 

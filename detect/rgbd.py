@@ -352,14 +352,18 @@ def detect_rgbd_frame(
     config: DetectConfig | None = None,
     rgbd_config: RgbdConfig | None = None,
     seed: int = 0,
+    missing_colour: str = "no colour frame at this instant",
+    missing_depth: str = "no depth frame at this instant",
 ) -> RgbdDetection:
     """Detect the ball in one frame of an ``rgbd`` sensor (both streams of one instant).
 
     ``colour_image``: (H, W, 3) uint8 RGB; ``depth_image``: (H, W) uint16 mm or float32 m,
-    registered to it; either may be None (that stream's frame is missing). ``detector``,
+    registered to it; either may be None (that stream's frame is missing, for the reason
+    ``missing_colour`` / ``missing_depth`` the observation then gives). ``detector``,
     ``model``, ``hint_rgb``, ``config``, ``seed``: as for :func:`detect_frame` (the colour
     detector gets the hint; the depth detector, when it runs, the same seed). ``state``:
-    the sensor's :class:`RgbdTrack`, updated in place. Never raises for a bad frame: the
+    the sensor's :class:`RgbdTrack`, updated in place (the colour circle also moves the
+    depth tracker: registered depth has the same pixels). Never raises for a bad frame: the
     observation then says why, naming the sensor and both parts.
     """
     if sensor.modality is not Modality.RGBD:
@@ -385,12 +389,13 @@ def detect_rgbd_frame(
             sensor.name,
             False,
             pb.REJECT_OTHER,
-            f"sensor {sensor.name}: no colour frame at this instant",
+            f"sensor {sensor.name}: {missing_colour}",
         )
     colour_why = colour.detail.removeprefix(f"sensor {sensor.name}: ")
     if colour.detected and colour.centre_m is not None and colour.covariance_m2 is not None:
+        track.depth.update(colour.circle, pb.DETECTOR_DEPTH)
         if depth_image is None:
-            part: DepthPart | str = "no depth frame at this instant"
+            part: DepthPart | str = missing_depth
         else:
             checked = _depth_array(depth_view, depth_image)
             part = (
@@ -432,8 +437,7 @@ def detect_rgbd_frame(
         track.depth.update(None, track.depth.detector)
         obs = dataclasses.replace(
             colour,
-            detail=f"sensor {sensor.name}: colour: {colour_why}; depth: no depth frame at this "
-            "instant",
+            detail=f"sensor {sensor.name}: colour: {colour_why}; depth: {missing_depth}",
         )
         return RgbdDetection(obs, "", colour)
     depth_obs = detect_frame(

@@ -21,6 +21,7 @@ from ballcal.detect.rgbd import (
     part_of,
 )
 from ballcal.schemas import Modality, SchemaError, dump_rig, open_log, parse_rig, rgbd_streams
+from ballcal.schemas.gen import ballcal_pb2 as pb
 from ballcal.schemas.messages import compressed_image, decode_image
 from ballcal.schemas.rig import rig_from_dict
 
@@ -100,6 +101,11 @@ def test_simulator_writes_both_streams_from_one_pose(tmp_path: Path) -> None:
     pose = rig.sensor("rgbd").ref_from_sensor
     assert pose is not None
     np.testing.assert_allclose(truth["rgbd"], pose.matrix, atol=1e-9)
+
+
+def test_capture_refuses_an_rgbd_sensor_in_one_line() -> None:
+    with pytest.raises(capture.CaptureError, match="sensor rgbd: an rgbd sensor's two streams"):
+        capture.make_sources(_rig())
 
 
 def test_depth_faults_apply_to_an_rgbd_sensor() -> None:
@@ -474,3 +480,28 @@ def test_ros2_import_names_a_depth_topic_only_for_rgbd(tmp_path: Path) -> None:
     res = import_ros2_bag(bag, rig, tmp_path / "b.mcap")  # colour only: said so
     assert res.topics == {"rgbd": "/rgbd/color/image_raw/compressed"}
     assert any("no registered depth topic found" in w for w in res.warnings)
+
+
+def test_an_undecodable_stream_is_named_and_the_other_used(model: Any) -> None:
+    from foxglove_schemas_protobuf.CompressedImage_pb2 import CompressedImage
+
+    from ballcal.detect.log import _init_worker, _process_rgbd_batch
+    from ballcal.schemas import raw_image
+
+    rig = _rig()
+    _init_worker(dump_rig(rig), "auto", None, None)
+    c, col, dep = _frames(31, 1)[0]
+    bad = CompressedImage(format="jpeg", data=b"not a jpeg").SerializeToString()
+    good_depth = ("foxglove.RawImage", raw_image(dep, "rgbd", 1).SerializeToString())
+    good_colour = ("foxglove.CompressedImage", compressed_image(col, "rgbd", 1).SerializeToString())
+    bad_colour = ("foxglove.CompressedImage", bad)
+    ((_, _, obs),) = _process_rgbd_batch("rgbd", [(0, 1, bad_colour, good_depth)])
+    assert obs.detected and obs.detail.startswith("rgbd depth only: colour other: colour frame 0")
+    assert obs.centre_m is not None and np.linalg.norm(obs.centre_m - c) < 0.01
+    ((_, _, obs),) = _process_rgbd_batch("rgbd", [(0, 1, good_colour, ("foxglove.RawImage", bad))])
+    assert obs.detected and obs.detail.startswith("rgbd colour only: depth frame 0 not decoded")
+    ((_, _, obs),) = _process_rgbd_batch("rgbd", [(0, 1, bad_colour, None)])
+    assert not obs.detected and obs.reason == pb.REJECT_DECODE_ERROR
+    assert (
+        "colour frame 0 not decoded" in obs.detail and "no depth frame at this stamp" in obs.detail
+    )
