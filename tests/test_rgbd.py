@@ -361,13 +361,19 @@ def test_rgbd_pairs_frames_by_stamp() -> None:
     assert rest and all(x[2] is None for x in rest) and not p.open
 
 
-def test_detect_log_gives_one_centre_per_rgbd_frame(tmp_path: Path) -> None:
+@pytest.fixture(scope="module")
+def sim_log(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """10 frames of lab4_rgbd (seed 2)."""
+    log = tmp_path_factory.mktemp("rgbd") / "sim.mcap"
+    capture.simulate(_rig(), log, frames=10, seed=2)
+    return log
+
+
+def test_detect_log_gives_one_centre_per_rgbd_frame(sim_log: Path, tmp_path: Path) -> None:
     from ballcal.detect import detect_log
     from ballcal.replay.evaluate import ground_truth_poses
 
-    rig = _rig()
-    log = tmp_path / "sim.mcap"
-    capture.simulate(rig, log, frames=10, seed=2)
+    log = sim_log
     summary = detect_log(log, tmp_path / "c.mcap", sensors=["rgbd", "rgb"])
     assert summary.sensors["rgbd"].frames == 10 and summary.sensors["rgbd"].detections == 10
     parts = summary.sensors["rgbd"].rgbd_parts
@@ -410,6 +416,15 @@ def test_rgbd_sensor_calibrates_with_its_depth_scale(tmp_path: Path) -> None:
     assert abs(est.depth_scale - 1.02) < max(4 * est.depth_scale_sigma, 0.002)
     err = pose_error(res.estimates["joint"]["rgbd"], ground_truth_poses(log)["rgbd"])
     assert err.rot_err_deg < 0.1 and err.trans_err_mm < 5.0, err
+
+
+def test_rgbd_centres_are_the_same_for_any_worker_count(sim_log: Path, tmp_path: Path) -> None:
+    from ballcal.detect import detect_log
+    from tests.conftest import centres_log_content
+
+    detect_log(sim_log, tmp_path / "w1.mcap", sensors=["rgbd"], workers=1)
+    detect_log(sim_log, tmp_path / "w2.mcap", sensors=["rgbd"], workers=2)
+    assert centres_log_content(tmp_path / "w1.mcap") == centres_log_content(tmp_path / "w2.mcap")
 
 
 # --------------------------------------------------------------------------- ROS 2
