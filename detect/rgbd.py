@@ -138,8 +138,9 @@ class RgbdConfig:
 
 @dataclass
 class RgbdTrack:
-    """Per-sensor tracking state of an rgbd sensor: one tracker per stream (the depth
-    tracker follows the depth detector, which runs only when the colour part fails)."""
+    """Per-sensor tracking state of an rgbd sensor: one tracker per stream. The depth
+    tracker follows the colour circle while the colour part detects (registered depth has
+    the same pixels), and the depth detector when it runs (the colour part failed)."""
 
     colour: TrackState = field(default_factory=TrackState)
     depth: TrackState = field(default_factory=TrackState)
