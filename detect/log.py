@@ -5,7 +5,10 @@ frames in flight), processes each sensor's frames in batches of :data:`BATCH_FRA
 consecutive frames (tracking restarts at each batch), optionally in worker processes,
 and writes the observations, ``foxglove.ImageAnnotations`` overlays and a summary
 into a ``centres`` log. Batches are written in submission order and every batch's
-result depends only on its frames, so the output is identical for any worker count.
+result depends only on its frames, so the output is identical for any worker count; the
+centres log holds no wall-clock fact (``LogWriter(reproducible=True)``, a summary without
+timings), so it is identical byte for byte. :mod:`detect.shards` detects the batches of
+one log's time shards in separate processes and merges them through :func:`detect_log`.
 """
 
 from __future__ import annotations
@@ -132,9 +135,11 @@ class DetectSummary:
         """Frames with a detected ball over all sensors."""
         return sum(s.detections for s in self.sensors.values())
 
-    def to_dict(self) -> dict[str, Any]:
-        """JSON-ready summary."""
-        return {
+    def to_dict(self, *, timings: bool = True) -> dict[str, Any]:
+        """JSON-ready summary. ``timings=False``: only what detection decided, without
+        this run's facts (``output``, ``workers``, ``elapsed_s``, ``ms_per_frame``): the
+        record stored in the centres log, the same for every run of the same inputs."""
+        doc: dict[str, Any] = {
             "log": str(self.log_path),
             "output": str(self.out_path),
             "detector": self.detector,
@@ -158,6 +163,12 @@ class DetectSummary:
                 for name, s in self.sensors.items()
             },
         }
+        if not timings:
+            for key in ("output", "workers", "elapsed_s"):
+                del doc[key]
+            for sensor in doc["sensors"].values():
+                del sensor["ms_per_frame"]
+        return doc
 
     def describe(self) -> str:
         """A table for the terminal."""
@@ -338,6 +349,7 @@ def detect_log(
     radius_m: float | None = None,
     provenance: Mapping[str, str] | None = None,
     config: DetectConfig | None = None,
+    executor: Executor | None = None,
 ) -> DetectSummary:
     """Detect the ball in every image frame of ``log_path``; write the centres log.
 
@@ -359,7 +371,10 @@ def detect_log(
     is written atomically (a unique ``OUT.<random>.partial``, created exclusively, until
     complete). ``config``: the detection tunables (default ``DetectConfig()``; see
     :func:`detect.config.load_detect_config`); the fields that differ from the defaults
-    are recorded in the metadata (``detect_config``, JSON).
+    are recorded in the metadata (``detect_config``, JSON). ``executor``: runs the camera
+    frame batches (``submit(_process_batch, sensor, items)``) instead of this process or a
+    pool of ``workers``; the caller owns it (:func:`detect.shards.merge_shards` passes one
+    that answers with the batches its shards detected).
     """
     t_start = time.perf_counter()
     if detector not in DETECTORS:
@@ -425,10 +440,13 @@ def detect_log(
         input_warning="" if reader.recovery is None else reader.recovery.describe(src),
     )
     init_args = (dump_rig(rig), detector, None if model is None else str(model), providers, config)
-    executor: Executor | _InlineExecutor
-    if workers == 1:
+    owned = executor is None
+    pool: Executor | _InlineExecutor
+    if executor is not None:
+        pool = executor
+    elif workers == 1:
         _init_worker(*init_args)
-        executor = _InlineExecutor()
+        pool = _InlineExecutor()
     else:
         import multiprocessing as mp
         from concurrent.futures import ProcessPoolExecutor
@@ -436,7 +454,7 @@ def detect_log(
         ctx = mp.get_context(
             "forkserver" if "forkserver" in mp.get_all_start_methods() else "spawn"
         )
-        executor = ProcessPoolExecutor(
+        pool = ProcessPoolExecutor(
             max_workers=workers, mp_context=ctx, initializer=_init_worker, initargs=init_args
         )
     rr_log = _RerunLogger(rerun_stream, rig, cams) if rerun_stream is not None else None
@@ -480,7 +498,9 @@ def detect_log(
                 progress(done, total)
 
     try:
-        with LogWriter(out, rig, kind="centres", extra=extra, atomic=True) as writer:
+        with LogWriter(
+            out, rig, kind="centres", extra=extra, atomic=True, reproducible=True
+        ) as writer:
             for m in reader.messages(topics=list(by_topic)):
                 sensor = by_topic[m.topic]
                 idx = counters[sensor.name]
@@ -492,12 +512,12 @@ def detect_log(
                     items = pending[sensor.name]
                     pending[sensor.name] = []
                     inflight.append(
-                        (sensor.name, items, executor.submit(_process_batch, sensor.name, items))
+                        (sensor.name, items, pool.submit(_process_batch, sensor.name, items))
                     )
                     drain(writer, max_inflight)
             for name, items in pending.items():
                 if items:
-                    inflight.append((name, items, executor.submit(_process_batch, name, items)))
+                    inflight.append((name, items, pool.submit(_process_batch, name, items)))
             drain(writer, 0)
             # 3D LiDARs: in this process, two passes (background, then detection)
             for sensor, index, sweep_ns, stamp_ns, obs in detect_lidar_sweeps(reader, rig, lidars):
@@ -529,9 +549,12 @@ def detect_log(
                 summary.input_warning = "; ".join(
                     [*([summary.input_warning] if summary.input_warning else []), *reader.damage]
                 )
-            writer.add_metadata(SUMMARY_METADATA, {"summary_json": json.dumps(summary.to_dict())})
+            writer.add_metadata(
+                SUMMARY_METADATA, {"summary_json": json.dumps(summary.to_dict(timings=False))}
+            )
     finally:
-        executor.shutdown(wait=True, cancel_futures=True)
+        if owned:
+            pool.shutdown(wait=True, cancel_futures=True)
     summary.elapsed_s = time.perf_counter() - t_start
     return summary
 

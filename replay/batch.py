@@ -64,6 +64,8 @@ OUTPUT_SUFFIXES = (".centres.mcap", ".calib.mcap")
 
 STATUS_OK = "ok"
 STATUS_FAILED = "failed"
+STATUS_SHARDED = "sharded"
+"""A log task's answer (never final): its detection waits for its time shards."""
 
 RESULT_FORMAT = 1
 """Version of the ``results.json`` objects."""
@@ -451,12 +453,190 @@ def one_line(exc: BaseException) -> str:
     return f"{type(exc).__name__}: {text}" if text else type(exc).__name__
 
 
-def process_item(item: BatchItem, options: RunOptions, out_dir: Path) -> dict[str, Any]:
+SHARDS_DIR = "shards"
+"""Under a log's run folder: its shard plan (``plan.json``) and detected shards."""
+
+FAULT_ENV = "BALLCAL_BATCH_FAULT"
+"""Test hook: ``NAME[:TIMES]`` makes the worker detecting the log named ``NAME`` (or one of
+its shards) exit abruptly (``os._exit``) after its first frame batch, the first ``TIMES``
+times (default 1; counted by ``fault-died-K`` files in the log's run folder)."""
+
+FAULT_EXIT = 70
+
+
+class ShardsPendingError(Exception):
+    """A long log's detection waits for its time shards (raised through ``run_pipeline``
+    by the batch's detection stage; the driver runs the shards, then the log again)."""
+
+    def __init__(self, shards: int, missing: list[int]) -> None:
+        super().__init__(f"{len(missing)} of {shards} shards to detect")
+        self.shards = shards
+        self.missing = missing
+
+
+def _fault_progress(item: BatchItem, run_dir: Path) -> Callable[[int, int], None] | None:
+    """The progress callback of :data:`FAULT_ENV` for this item (None: not armed)."""
+    spec = os.environ.get(FAULT_ENV, "")
+    name, _, times = spec.partition(":")
+    if not spec or name != item.log.name:
+        return None
+    limit = int(times or 1)
+
+    def progress(done: int, total: int) -> None:
+        died = len(list(run_dir.glob("fault-died-*")))
+        if died < limit and done < total:
+            (run_dir / f"fault-died-{died}").write_text(f"{os.getpid()}\n")
+            os._exit(FAULT_EXIT)
+
+    return progress
+
+
+def _log_span_ns(path: Path) -> int | None:
+    """Log time from the first to the last message (from the MCAP summary), or None."""
+    from mcap.reader import make_reader
+
+    try:
+        with open(path, "rb") as f:
+            summary = make_reader(f).get_summary()
+    except Exception:  # no or damaged summary: the planner reads the messages
+        return None
+    stats = None if summary is None else summary.statistics
+    if stats is None or not stats.message_count:
+        return None
+    return int(stats.message_end_time - stats.message_start_time)
+
+
+class _BatchDetect:
+    """The batch's detection stage of one log (``run_pipeline(detect=...)``): the whole
+    log in this process, or — with ``shard_s`` and a longer log — its time shards, which
+    the driver runs as separate tasks (:class:`ShardsPendingError`) and this merges when they
+    are all there (:func:`detect.shards.merge_shards`: the same file as one run)."""
+
+    def __init__(self, item: BatchItem, run_dir: Path, shard_s: float | None) -> None:
+        self.item = item
+        self.run_dir = run_dir
+        self.shard_s = shard_s
+
+    def __call__(
+        self, log_path: Path, centres: Path, options: RunOptions, provenance: dict[str, str]
+    ) -> None:
+        from ballcal.detect import detect_log
+
+        kwargs = _detect_kwargs(options, provenance)
+        shards = None
+        if self.shard_s is not None:
+            span = _log_span_ns(log_path)
+            if span is None or span >= self.shard_s * 1e9:
+                shards = _load_or_plan(log_path, self.run_dir, provenance, self.shard_s)
+        if shards is None or len(shards[1]) <= 1:
+            detect_log(
+                log_path, centres, progress=_fault_progress(self.item, self.run_dir), **kwargs
+            )
+            return
+        from ballcal.detect.shards import load_shard, merge_shards
+
+        key, plan = shards
+        results, missing = [], []
+        for shard in plan:
+            got = load_shard(_shard_file(self.run_dir, shard.index), key)
+            if got is None:
+                missing.append(shard.index)
+            else:
+                results.append(got)
+        if missing:
+            raise ShardsPendingError(len(plan), missing)
+        merge_shards(log_path, centres, results, **kwargs)
+        import shutil
+
+        shutil.rmtree(self.run_dir / SHARDS_DIR, ignore_errors=True)  # kept in the centres log
+
+
+def _detect_kwargs(options: RunOptions, provenance: dict[str, str]) -> dict[str, Any]:
+    """``detect_log`` keywords of the pipeline's detection stage (one process)."""
+    return {
+        "detector": options.detector,
+        "model_path": options.model_path,
+        "radius_m": options.radius_m,
+        "config": options.detect_config,
+        "provenance": provenance,
+    }
+
+
+def _shard_file(run_dir: Path, index: int) -> Path:
+    return run_dir / SHARDS_DIR / f"{index:05d}.pkl"
+
+
+def _load_or_plan(
+    log_path: Path, run_dir: Path, provenance: dict[str, str], shard_s: float
+) -> tuple[str, list[Any]]:
+    """(plan key, shards) of this log for this detection stage: ``shards/plan.json``
+    when it was made for the same stage key, log and shard length, else a new plan."""
+    from ballcal.detect.shards import plan_key, plan_shards, shard_from_json
+    from ballcal.schemas.safeio import write_text_atomic
+
+    path = run_dir / SHARDS_DIR / "plan.json"
+    stage_key = provenance.get("stage_key", "")
+    want: dict[str, Any] = {"stage_key": stage_key, "log": str(log_path), "shard_s": shard_s}
+    doc = _read_json(path)
+    if isinstance(doc, dict) and all(doc.get(k) == v for k, v in want.items()):
+        try:
+            return str(doc["key"]), [shard_from_json(s) for s in doc["shards"]]
+        except (KeyError, TypeError, ValueError):
+            pass
+    shards = plan_shards(log_path, shard_s)
+    key = plan_key(stage_key, shards)
+    (run_dir / SHARDS_DIR).mkdir(parents=True, exist_ok=True)
+    doc = {**want, "key": key, "shards": [s.to_json() for s in shards]}
+    write_text_atomic(path, json.dumps(doc) + "\n")
+    return key, shards
+
+
+def process_item(
+    item: BatchItem, options: RunOptions, out_dir: Path, shard_s: float | None = None
+) -> dict[str, Any]:
     """Run the pipeline on one log and write its ``result.json``; never raises for a
     bad log (the record says ``failed`` and why). Returns the record, with ``seconds``
-    (wall time of this log) and ``frames`` (image frames detected or reused)."""
+    (wall time of this log) and ``frames`` (image frames detected or reused). With
+    ``shard_s``, a log longer than that whose detection is stale returns instead a
+    record with ``status: sharded`` and the ``missing`` shards (nothing written): the
+    driver detects them (:func:`process_shard`) and calls this again to merge them."""
     with _one_thread_per_log():
-        return _process_item(item, options, out_dir)
+        return _process_item(item, options, out_dir, shard_s)
+
+
+def process_shard(
+    item: BatchItem, options: RunOptions, out_dir: Path, index: int
+) -> dict[str, Any]:
+    """Detect shard ``index`` of a log planned by :func:`process_item` and save it in
+    the log's run folder. Returns ``{id, shard, frames, seconds}``, and ``error`` (one
+    line) when it failed; a shard already saved for this plan is not detected again."""
+    from ballcal.detect.shards import detect_shard, load_shard, save_shard, shard_from_json
+
+    t0 = time.monotonic()
+    run_dir = out_dir / RUNS_DIR / item.id
+    rec: dict[str, Any] = {"id": item.id, "shard": index, "frames": 0}
+    try:
+        with _one_thread_per_log():
+            doc = _read_json(run_dir / SHARDS_DIR / "plan.json")
+            if not isinstance(doc, dict):
+                raise ReplayError(f"{run_dir / SHARDS_DIR}: the shard plan is gone")
+            key = str(doc["key"])
+            path = _shard_file(run_dir, index)
+            if load_shard(path, key) is None:
+                shard = shard_from_json(doc["shards"][index])
+                opts = replace(options, out_dir=None)
+                results = detect_shard(
+                    Path(doc["log"]),
+                    shard,
+                    progress=_fault_progress(item, run_dir),
+                    **{k: v for k, v in _detect_kwargs(opts, {}).items() if k != "provenance"},
+                )
+                save_shard(path, key, results)
+                rec["frames"] = shard.frames
+    except Exception as exc:  # reported as the log's failure
+        rec["error"] = one_line(exc)
+    rec["seconds"] = round(time.monotonic() - t0, 3)
+    return rec
 
 
 def _one_thread_per_log() -> Any:
@@ -471,7 +651,9 @@ def _one_thread_per_log() -> Any:
     return threadpool_limits(limits=1)
 
 
-def _process_item(item: BatchItem, options: RunOptions, out_dir: Path) -> dict[str, Any]:
+def _process_item(
+    item: BatchItem, options: RunOptions, out_dir: Path, shard_s: float | None = None
+) -> dict[str, Any]:
     t0 = time.monotonic()
     run_dir = out_dir / RUNS_DIR / item.id
     lines: list[str] = []
@@ -481,7 +663,12 @@ def _process_item(item: BatchItem, options: RunOptions, out_dir: Path) -> dict[s
 
         run_dir.mkdir(parents=True, exist_ok=True)
         log = _rigged_log(item, run_dir)
-        result = run_pipeline(log, replace(options, out_dir=run_dir, quiet=True), say=lines.append)
+        result = run_pipeline(
+            log,
+            replace(options, out_dir=run_dir, quiet=True),
+            say=lines.append,
+            detect=_BatchDetect(item, run_dir, shard_s),
+        )
         doc = json.loads(result.calib_json.read_text(encoding="utf-8"))
         detections = _detections(result.centres)
         record = result_record(
@@ -498,6 +685,13 @@ def _process_item(item: BatchItem, options: RunOptions, out_dir: Path) -> dict[s
             },
         )
         record["frames"] = sum(d["frames"] for d in detections.values())
+    except ShardsPendingError as pending:
+        return {
+            "id": item.id,
+            "status": STATUS_SHARDED,
+            "shards": pending.shards,
+            "missing": pending.missing,
+        }
     except Exception as exc:  # one log's failure (any cause) must not end the batch
         record = result_record(
             item,
@@ -529,6 +723,94 @@ Done = Callable[[BatchItem, dict[str, Any]], None]
 WORKER_DIED = "the worker process died while processing this log (killed or out of memory)"
 
 
+@dataclass(frozen=True)
+class Task:
+    """One unit of work on a worker: a log (``shard`` None: :func:`process_item`) or one
+    time shard of a log's detection (:func:`process_shard`)."""
+
+    item: BatchItem
+    shard: int | None = None
+
+
+def run_task(
+    task: Task, options: RunOptions, out_dir: Path, shard_s: float | None
+) -> dict[str, Any]:
+    """What a worker runs for a :class:`Task` (both engines)."""
+    if task.shard is None:
+        return process_item(task.item, options, out_dir, shard_s)
+    return process_shard(task.item, options, out_dir, task.shard)
+
+
+class Scheduler:
+    """The driver's queue of :class:`Task` s: a log's record is final (``on_done``)
+    unless it asks for shards; the shards go first in the queue (a long log spreads over
+    the free workers), and when the last of them is detected the log is queued again to
+    merge them and calibrate. A task whose worker died is given one more try, then its
+    log is reported failed."""
+
+    def __init__(self, items: Sequence[BatchItem], out_dir: Path, on_done: Done) -> None:
+        from collections import deque
+
+        self.queue: deque[Task] = deque(Task(it) for it in items)
+        self.out_dir = out_dir
+        self.on_done = on_done
+        self.deaths: dict[Task, int] = {}
+        self.shards_left: dict[str, set[int]] = {}
+        self.finished: set[str] = set()
+
+    def result(self, task: Task, record: dict[str, Any]) -> None:
+        """A task's return value."""
+        it = task.item
+        if it.id in self.finished:
+            return
+        if task.shard is None and record.get("status") == STATUS_SHARDED:
+            missing = [int(i) for i in record["missing"]]
+            self.shards_left[it.id] = set(missing)
+            self.queue.extendleft(Task(it, i) for i in reversed(missing))
+        elif task.shard is None:
+            self._final(it, record)
+        elif record.get("error"):
+            self._fail(it, f"shard {task.shard}: {record['error']}")
+        else:
+            left = self.shards_left.get(it.id, set())
+            left.discard(task.shard)
+            if not left:
+                self.queue.appendleft(Task(it))
+
+    def died(self, task: Task, since: float, *, final: bool = False) -> None:
+        """The worker running ``task`` died (a pool broken since ``since``,
+        ``time.time()``); ``final``: the engine already retried it."""
+        it = task.item
+        if it.id in self.finished:
+            return
+        result_file = self.out_dir / RUNS_DIR / it.id / RESULT_FILE
+        recorded = _read_json(result_file)
+        if (
+            task.shard is None
+            and isinstance(recorded, dict)
+            and recorded.get("id") == it.id
+            and _fresh(result_file, since)
+        ):
+            self._final(it, recorded)  # it finished (and wrote its result) before the pool broke
+            return
+        self.deaths[task] = self.deaths.get(task, 0) + 1
+        if final or self.deaths[task] >= 2:
+            self._fail(it, WORKER_DIED)
+        else:
+            self.queue.appendleft(task)
+
+    def _fail(self, it: BatchItem, error: str) -> None:
+        record = result_record(it, None, error=error)
+        record.update(frames=0, seconds=0.0)
+        _write_result(self.out_dir / RUNS_DIR / it.id, record)
+        self._final(it, record)
+
+    def _final(self, it: BatchItem, record: dict[str, Any]) -> None:
+        self.finished.add(it.id)
+        self.shards_left.pop(it.id, None)
+        self.on_done(it, record)
+
+
 def _local_context() -> Any:
     import multiprocessing as mp
 
@@ -542,76 +824,62 @@ def run_local(
     *,
     workers: int,
     on_done: Done,
+    shard_s: float | None = None,
 ) -> None:
     """Process ``items`` on a pool of ``workers`` processes (``workers == 1``: in this
-    process). A pool broken by a dying worker is restarted for the unfinished logs;
-    a log whose worker died twice is reported failed."""
+    process). A pool broken by a dying worker is restarted for the unfinished tasks;
+    a task whose worker died twice fails its log."""
+    sched = Scheduler(items, out_dir, on_done)
     if workers == 1:
-        for item in items:
-            on_done(item, process_item(item, options, out_dir))
+        while sched.queue:
+            task = sched.queue.popleft()
+            sched.result(task, run_task(task, options, out_dir, shard_s))
         return
-    deaths: dict[str, int] = {}
-    todo = list(items)
-    while todo:
+    while sched.queue:
         since = time.time()
-        broken, unsubmitted = _pool_round(todo, options, out_dir, workers=workers, on_done=on_done)
-        todo = unsubmitted
-        for it in broken:
-            result_file = out_dir / RUNS_DIR / it.id / RESULT_FILE
-            recorded = _read_json(result_file)
-            if (
-                isinstance(recorded, dict)
-                and recorded.get("id") == it.id
-                and _fresh(result_file, since)
-            ):
-                on_done(it, recorded)  # it finished (and wrote its result) before the pool broke
-                continue
-            deaths[it.id] = deaths.get(it.id, 0) + 1
-            if deaths[it.id] >= 2:
-                record = result_record(it, None, error=WORKER_DIED)
-                record.update(frames=0, seconds=0.0)
-                _write_result(out_dir / RUNS_DIR / it.id, record)
-                on_done(it, record)
-            else:
-                todo.append(it)
+        for task in _pool_round(sched, options, out_dir, workers=workers, shard_s=shard_s):
+            sched.died(task, since)
 
 
 def _pool_round(
-    items: Sequence[BatchItem],
+    sched: Scheduler,
     options: RunOptions,
     out_dir: Path,
     *,
     workers: int,
-    on_done: Done,
-) -> tuple[list[BatchItem], list[BatchItem]]:
-    """Run ``items`` on one process pool: (the items in flight when it broke, the items
-    not submitted)."""
+    shard_s: float | None,
+) -> list[Task]:
+    """Run the scheduler's tasks on one process pool until the queue is empty or the
+    pool breaks; returns the tasks in flight when it broke."""
     import contextlib
     from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
     from concurrent.futures.process import BrokenProcessPool
 
-    pending: dict[Future[dict[str, Any]], BatchItem] = {}
-    broken: list[BatchItem] = []
-    queue = list(items)
+    pending: dict[Future[dict[str, Any]], Task] = {}
+    broken: list[Task] = []
     with ProcessPoolExecutor(max_workers=workers, mp_context=_local_context()) as pool:
-        while queue or pending:
-            # at most 2 logs per worker in flight: a pool that breaks loses few submissions
+        while sched.queue or pending:
+            # at most 2 tasks per worker in flight: a pool that breaks loses few submissions,
+            # and shards queued later still go first
             with contextlib.suppress(BrokenProcessPool):
-                while queue and not broken and len(pending) < 2 * workers:
-                    it = queue.pop(0)
-                    pending[pool.submit(process_item, it, options, out_dir)] = it
+                while sched.queue and not broken and len(pending) < 2 * workers:
+                    task = sched.queue.popleft()
+                    pending[pool.submit(run_task, task, options, out_dir, shard_s)] = task
             if not pending:
                 break
             finished, _ = wait(pending, return_when=FIRST_COMPLETED)
             for fut in finished:
-                it = pending.pop(fut)
+                task = pending.pop(fut)
                 try:
                     record = fut.result()
                 except BrokenProcessPool:
-                    broken.append(it)
+                    broken.append(task)
                     continue
-                on_done(it, record)
-    return broken, queue
+                sched.result(task, record)
+            if broken:
+                broken.extend(pending.values())  # the pool is gone: nothing else comes back
+                break
+    return broken
 
 
 def _fresh(path: Path, since: float) -> bool:
@@ -630,11 +898,12 @@ def run_ray(
     address: str | None,
     workers: int,
     on_done: Done,
+    shard_s: float | None = None,
 ) -> None:
     """Process ``items`` as Ray tasks (one CPU each). ``address``: a running cluster
     (``ray://HOST:10001`` or ``HOST:6379``, or ``auto``); None: a local Ray with
     ``workers`` CPUs, started for this batch and stopped after it. A task whose worker
-    dies is retried once by Ray, then reported failed."""
+    dies is retried once by Ray, then its log is reported failed."""
     try:
         import ray
     except ImportError as exc:
@@ -658,21 +927,25 @@ def run_ray(
             raise ReplayError(f"cannot start {where}: {one_line(exc)}") from exc
         started = True
     try:
-        task = ray.remote(num_cpus=1, max_retries=1)(process_item)
+        sched = Scheduler(items, out_dir, on_done)
+        remote = ray.remote(num_cpus=1, max_retries=1)(run_task)
         opts_ref = ray.put(options)
-        refs = {task.remote(it, opts_ref, out_dir): it for it in items}
-        left = list(refs)
-        while left:
-            ready, left = ray.wait(left, num_returns=1)
+        # 2 tasks per CPU in flight, so that shards queued later go before the other logs
+        cap = 2 * max(int(ray.cluster_resources().get("CPU", workers)), 1)
+        pending: dict[Any, Task] = {}
+        while sched.queue or pending:
+            while sched.queue and len(pending) < cap:
+                task = sched.queue.popleft()
+                pending[remote.remote(task, opts_ref, out_dir, shard_s)] = task
+            ready, _ = ray.wait(list(pending), num_returns=1)
             for ref in ready:
-                it = refs[ref]
+                task = pending.pop(ref)
                 try:
                     record = ray.get(ref)
-                except ray.exceptions.RayError as exc:
-                    record = result_record(it, None, error=f"{WORKER_DIED}: {one_line(exc)}")
-                    record.update(frames=0, seconds=0.0)
-                    _write_result(out_dir / RUNS_DIR / it.id, record)
-                on_done(it, record)
+                except ray.exceptions.RayError:
+                    sched.died(task, time.time(), final=True)
+                    continue
+                sched.result(task, record)
     finally:
         if started:
             ray.shutdown()
@@ -741,6 +1014,7 @@ def run_batch(
     progress: bool | None = None,
     quiet: bool = False,
     stream: TextIO | None = None,
+    shard_s: float | None = None,
 ) -> BatchSummary:
     """Process every item (or, with ``retry_failed``, the failed and unfinished items of
     the batch already in ``out_dir``) and write ``results.json`` / ``results.csv``.
@@ -748,12 +1022,16 @@ def run_batch(
     ``options``: the pipeline options of every log (their ``out_dir`` and ``workers``
     are replaced: each log gets its run folder and one detection process). ``progress``:
     draw a progress bar (None: when ``stream`` is a terminal); without one, one line per
-    finished log is printed instead; ``quiet``: neither.
+    finished log is printed instead; ``quiet``: neither. ``shard_s``: detect each log
+    longer than this many seconds (log time) in time shards of that length, spread over
+    the workers (:mod:`detect.shards`; the centres log is the same file as without).
     """
     if engine not in ENGINES:
         raise ReplayError(f"--engine {engine!r}: expected one of {', '.join(ENGINES)}")
     if workers < 1:
         raise ReplayError(f"--workers must be >= 1, got {workers}")
+    if shard_s is not None and not (shard_s > 0 and shard_s < float("inf")):
+        raise ReplayError(f"--shard-s {shard_s}: expected a positive number of seconds")
     out_dir = Path(os.path.abspath(out_dir))  # Ray workers may run in another folder
     stream = stream if stream is not None else sys.stderr
     if retry_failed:
@@ -795,9 +1073,17 @@ def run_batch(
 
         if todo:
             if engine == "local":
-                run_local(todo, opts, out_dir, workers=workers, on_done=on_done)
+                run_local(todo, opts, out_dir, workers=workers, on_done=on_done, shard_s=shard_s)
             else:
-                run_ray(todo, opts, out_dir, address=address, workers=workers, on_done=on_done)
+                run_ray(
+                    todo,
+                    opts,
+                    out_dir,
+                    address=address,
+                    workers=workers,
+                    on_done=on_done,
+                    shard_s=shard_s,
+                )
     results = [_public(records[it.id]) for it in plan if it.id in records]
     write_results(out_dir, results)
     return BatchSummary(

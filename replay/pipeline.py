@@ -44,6 +44,9 @@ STAGES = ["detect", "calibrate"]
 
 Matrix = npt.NDArray[np.float64]
 Log = Callable[[str], None]
+DetectFn = Callable[[Path, Path, "RunOptions", dict[str, str]], None]
+"""Runs the detection stage: (capture log, centres log to write, options, provenance to
+record in it). ``run_pipeline(detect=...)``; the default is :func:`detect_log`."""
 
 
 _CAL = CalibrationOptions()
@@ -199,11 +202,15 @@ def run_pipeline(
     *,
     say: Log | None = None,
     rerun_stream: Any = None,
+    detect: DetectFn | None = None,
 ) -> RunResult:
     """Run detect → calibrate over a recorded log, reusing unchanged stages.
 
     ``say`` receives one line per decision (which stages ran or were reused).
     ``rerun_stream``: optional ``rerun.RecordingStream`` for stage logging.
+    ``detect``: runs the detection stage when it is stale instead of :func:`detect_log`
+    in this process (``ballcal batch`` detects a long log's time shards on several workers
+    and merges them into the same file); it must write the same centres log.
     """
     from ballcal.schemas import open_log
 
@@ -243,7 +250,15 @@ def run_pipeline(
 
     with exclusive_lock(lock_path(report_path.with_suffix("")), on_wait=waiting):
         return _run_locked(
-            log_path, options, centres, calib_yaml, calib_json, report_path, emit, rerun_stream
+            log_path,
+            options,
+            centres,
+            calib_yaml,
+            calib_json,
+            report_path,
+            emit,
+            rerun_stream,
+            detect,
         )
 
 
@@ -287,6 +302,7 @@ def _run_locked(
     report_path: Path,
     emit: Log,
     rerun_stream: Any,
+    detect: DetectFn | None = None,
 ) -> RunResult:
     report = RunReport.load(report_path)
     report.source_log = str(log_path)
@@ -315,7 +331,10 @@ def _run_locked(
         if "detect" not in force and "detect" in report.stages:
             emit(f"detect     stale   {stale}; re-running")
         t0 = time.monotonic()
-        _run_detect(log_path, centres, options, rerun_stream, d_prov)
+        if detect is None:
+            _run_detect(log_path, centres, options, rerun_stream, d_prov)
+        else:
+            detect(log_path, centres, options, d_prov)
         dt = time.monotonic() - t0
         report.invalidate_after("detect", STAGES)
         report.record(

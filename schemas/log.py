@@ -6,7 +6,9 @@ file with protobuf messages and the rig YAML stored inside it (metadata record
 
 * :class:`LogWriter` streams messages into 1 MiB zstd chunks and flushes the
   open chunk on a schedule (default every 1 s), so a crash loses at most that
-  much. With ``atomic=True`` it writes a temporary ``PATH.<random>.partial``
+  much; with ``reproducible=True`` it reads no clock (chunks close by size only, the
+  rig attachment's times are 0), so the same messages give the same bytes. With
+  ``atomic=True`` it writes a temporary ``PATH.<random>.partial``
   created exclusively beside ``PATH`` (:func:`schemas.safeio.create_temp`: never a
   pre-existing file or symlink, never shared with a concurrent writer) and renames
   it onto ``PATH`` on a clean close, so a failed stage never leaves an output that
@@ -23,6 +25,7 @@ from __future__ import annotations
 import hashlib
 import io
 import json
+import math
 import os
 import struct
 import time
@@ -139,7 +142,10 @@ class LogWriter:
     ``rig``: stored in the log (metadata + attachment). ``kind``: what the log
     holds (``capture``, ``centres``, ``calibration``), stored with ``extra``
     facts in the ``ballcal.log`` metadata record. ``flush_interval_s``: the open
-    chunk is written out at least this often (bounding crash loss).
+    chunk is written out at least this often (bounding crash loss). ``reproducible``: no
+    wall-clock fact in the file (no timed flush, attachment times 0): the file's bytes
+    depend only on what is written (for outputs that must be byte-identical, such as a
+    centres log; an atomic writer loses nothing by it, its partial file is never used).
     """
 
     def __init__(
@@ -153,6 +159,7 @@ class LogWriter:
         compression: str = "zstd",
         flush_interval_s: float = 1.0,
         atomic: bool = False,
+        reproducible: bool = False,
     ) -> None:
         from mcap.writer import CompressionType, Writer
 
@@ -182,7 +189,7 @@ class LogWriter:
         self._writer.start(profile="", library="ballcal")
         self._schemas: dict[str, int] = {}
         self._channels: dict[str, tuple[int, str]] = {}
-        self._flush_interval_s = flush_interval_s
+        self._flush_interval_s = math.inf if reproducible else flush_interval_s
         self._last_flush = time.monotonic()
         self._closed = False
         self.messages_written = 0
@@ -194,9 +201,10 @@ class LogWriter:
             self._writer.add_metadata(
                 RIG_METADATA, {"yaml": text, "name": rig.name, "sha256": digest}
             )
+            now_ns = 0 if reproducible else time.time_ns()
             self._writer.add_attachment(
-                create_time=time.time_ns(),
-                log_time=time.time_ns(),
+                create_time=now_ns,
+                log_time=now_ns,
                 name=RIG_ATTACHMENT,
                 media_type="application/yaml",
                 data=text.encode("utf-8"),

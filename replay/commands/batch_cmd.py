@@ -8,9 +8,17 @@ from pathlib import Path
 from typing import Any
 
 from ballcal.replay.cli import EXIT_ERROR, EXIT_OK
-from ballcal.replay.paths import positive_int
+from ballcal.replay.paths import finite_float, positive_int
 
 DEFAULT_OUT_DIR = Path("ballcal-batch")
+
+
+def positive_float(text: str) -> float:
+    """argparse type: a finite number > 0."""
+    value = finite_float(text)
+    if value <= 0:
+        raise argparse.ArgumentTypeError(f"expected a number > 0, got {text!r}")
+    return value
 
 
 def _batch(args: argparse.Namespace) -> int:
@@ -39,6 +47,7 @@ def _batch(args: argparse.Namespace) -> int:
         retry_failed=args.retry_failed,
         quiet=args.quiet or args.json is not None,
         stream=sys.stderr,
+        shard_s=args.shard_s,
     )
     failed = summary.failed
     from ballcal.replay.cliopts import STDOUT, write_json
@@ -121,6 +130,15 @@ def register(sub: Any) -> None:
         default=1,
         help="logs processed at once (local processes, or the CPUs of a local Ray); "
         "each log is detected in one process (default 1)",
+    )
+    p.add_argument(
+        "--shard-s",
+        type=positive_float,
+        default=None,
+        metavar="SECONDS",
+        help="detect each log longer than SECONDS (log time) in time shards of that length, "
+        "spread over the workers; the centres log is the same file as without "
+        "(default: every log in one task)",
     )
     p.add_argument(
         "--address",
