@@ -516,6 +516,8 @@ class _BatchDetect:
         self.item = item
         self.run_dir = run_dir
         self.shard_s = shard_s
+        self.shards = 0
+        """Shards merged by this call (0: the whole log in one task, or not run)."""
 
     def __call__(
         self, log_path: Path, centres: Path, options: RunOptions, provenance: dict[str, str]
@@ -546,6 +548,7 @@ class _BatchDetect:
         if missing:
             raise ShardsPendingError(len(plan), missing)
         merge_shards(log_path, centres, results, **kwargs)
+        self.shards = len(plan)
         import shutil
 
         shutil.rmtree(self.run_dir / SHARDS_DIR, ignore_errors=True)  # kept in the centres log
@@ -663,11 +666,9 @@ def _process_item(
 
         run_dir.mkdir(parents=True, exist_ok=True)
         log = _rigged_log(item, run_dir)
+        detect = _BatchDetect(item, run_dir, shard_s)
         result = run_pipeline(
-            log,
-            replace(options, out_dir=run_dir, quiet=True),
-            say=lines.append,
-            detect=_BatchDetect(item, run_dir, shard_s),
+            log, replace(options, out_dir=run_dir, quiet=True), say=lines.append, detect=detect
         )
         doc = json.loads(result.calib_json.read_text(encoding="utf-8"))
         detections = _detections(result.centres)
@@ -685,6 +686,7 @@ def _process_item(
             },
         )
         record["frames"] = sum(d["frames"] for d in detections.values())
+        record["shards"] = detect.shards
     except ShardsPendingError as pending:
         return {
             "id": item.id,
@@ -745,8 +747,10 @@ class Scheduler:
     """The driver's queue of :class:`Task` s: a log's record is final (``on_done``)
     unless it asks for shards; the shards go first in the queue (a long log spreads over
     the free workers), and when the last of them is detected the log is queued again to
-    merge them and calibrate. A task whose worker died is given one more try, then its
-    log is reported failed."""
+    merge them and calibrate. A task whose worker died is given one more try; one that
+    was in flight when a worker died twice is run alone (``isolate``: a local pool cannot
+    tell which of its workers died), and its log fails if it dies there too (or at once
+    when the engine knows the task and has retried it: Ray)."""
 
     def __init__(self, items: Sequence[BatchItem], out_dir: Path, on_done: Done) -> None:
         from collections import deque
@@ -754,8 +758,9 @@ class Scheduler:
         self.queue: deque[Task] = deque(Task(it) for it in items)
         self.out_dir = out_dir
         self.on_done = on_done
-        self.deaths: dict[Task, int] = {}
+        self.deaths: dict[tuple[str, int | None], int] = {}
         self.shards_left: dict[str, set[int]] = {}
+        self.isolate: list[Task] = []
         self.finished: set[str] = set()
 
     def result(self, task: Task, record: dict[str, Any]) -> None:
@@ -777,9 +782,10 @@ class Scheduler:
             if not left:
                 self.queue.appendleft(Task(it))
 
-    def died(self, task: Task, since: float, *, final: bool = False) -> None:
-        """The worker running ``task`` died (a pool broken since ``since``,
-        ``time.time()``); ``final``: the engine already retried it."""
+    def died(self, task: Task, since: float, *, final: bool = False, alone: bool = False) -> None:
+        """The worker running ``task`` died, or a worker of its pool (broken since
+        ``since``, ``time.time()``); ``final``: the engine already retried it; ``alone``:
+        it was the only task in flight."""
         it = task.item
         if it.id in self.finished:
             return
@@ -793,9 +799,12 @@ class Scheduler:
         ):
             self._final(it, recorded)  # it finished (and wrote its result) before the pool broke
             return
-        self.deaths[task] = self.deaths.get(task, 0) + 1
-        if final or self.deaths[task] >= 2:
+        key = (it.id, task.shard)
+        self.deaths[key] = self.deaths.get(key, 0) + 1
+        if final or (alone and self.deaths[key] >= 2):
             self._fail(it, WORKER_DIED)
+        elif self.deaths[key] >= 2:
+            self.isolate.append(task)
         else:
             self.queue.appendleft(task)
 
@@ -835,10 +844,12 @@ def run_local(
             task = sched.queue.popleft()
             sched.result(task, run_task(task, options, out_dir, shard_s))
         return
-    while sched.queue:
+    while sched.queue or sched.isolate:
         since = time.time()
-        for task in _pool_round(sched, options, out_dir, workers=workers, shard_s=shard_s):
-            sched.died(task, since)
+        alone = sched.isolate.pop(0) if sched.isolate else None
+        broken = _pool_round(sched, options, out_dir, workers=workers, shard_s=shard_s, alone=alone)
+        for task in broken:
+            sched.died(task, since, alone=alone is not None)
 
 
 def _pool_round(
@@ -848,21 +859,27 @@ def _pool_round(
     *,
     workers: int,
     shard_s: float | None,
+    alone: Task | None = None,
 ) -> list[Task]:
     """Run the scheduler's tasks on one process pool until the queue is empty or the
-    pool breaks; returns the tasks in flight when it broke."""
+    pool breaks (``alone``: only that task, on a pool of one); returns the tasks in
+    flight when it broke."""
     import contextlib
     from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
     from concurrent.futures.process import BrokenProcessPool
 
     pending: dict[Future[dict[str, Any]], Task] = {}
     broken: list[Task] = []
+    if alone is not None:
+        workers = 1
     with ProcessPoolExecutor(max_workers=workers, mp_context=_local_context()) as pool:
-        while sched.queue or pending:
+        if alone is not None:
+            pending[pool.submit(run_task, alone, options, out_dir, shard_s)] = alone
+        while (sched.queue and alone is None) or pending:
             # at most 2 tasks per worker in flight: a pool that breaks loses few submissions,
             # and shards queued later still go first
             with contextlib.suppress(BrokenProcessPool):
-                while sched.queue and not broken and len(pending) < 2 * workers:
+                while sched.queue and alone is None and len(pending) < 2 * workers:
                     task = sched.queue.popleft()
                     pending[pool.submit(run_task, task, options, out_dir, shard_s)] = task
             if not pending:
@@ -998,8 +1015,9 @@ def _prepare_out_dir(out_dir: Path) -> None:
 
 
 def _public(record: dict[str, Any]) -> dict[str, Any]:
-    """A record as in ``results.json``: without this run's timings."""
-    return {k: v for k, v in record.items() if k not in ("seconds", "frames")}
+    """A record as in ``results.json``: without this run's facts (timings, frames
+    detected in this run, shards merged)."""
+    return {k: v for k, v in record.items() if k not in ("seconds", "frames", "shards")}
 
 
 def run_batch(

@@ -27,12 +27,10 @@ def car_rig() -> Rig:
 
 
 def centres_log_content(path: Path) -> dict[str, Any]:
-    """Everything in a centres log that detection decides: every message (topic, sequence,
-    log/publish time, bytes), every metadata record (the detection summary without its
-    timings, worker count and output path) and every attachment's name, type and bytes.
-
-    Not the file's bytes: MCAP chunk boundaries follow the writer's wall-clock flush, the
-    rig attachment carries its creation time and the summary its timings."""
+    """Everything in a centres log: every message (topic, sequence, log/publish time,
+    bytes), every metadata record (the detection summary parsed) and every attachment's
+    name, type and bytes: a readable diff where two files that should be equal byte for
+    byte are not."""
     from mcap.reader import make_reader
 
     with open(path, "rb") as f:
@@ -45,10 +43,5 @@ def centres_log_content(path: Path) -> dict[str, Any]:
         metadata = {md.name: dict(md.metadata) for md in make_reader(f).iter_metadata()}
         f.seek(0)
         attachments = [(a.name, a.media_type, a.data) for a in make_reader(f).iter_attachments()]
-    summary = json.loads(metadata["ballcal.detect"]["summary_json"])
-    for key in ("elapsed_s", "workers", "output"):
-        summary.pop(key)
-    for sensor in summary["sensors"].values():
-        sensor.pop("ms_per_frame")
-    metadata["ballcal.detect"] = summary
+    metadata["ballcal.detect"] = json.loads(metadata["ballcal.detect"]["summary_json"])
     return {"messages": messages, "metadata": metadata, "attachments": attachments}

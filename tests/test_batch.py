@@ -1,9 +1,10 @@
 """``ballcal batch``: many logs on a local process pool and on a real local Ray (2 CPUs).
 
 The truth for every log is a sequential ``ballcal run`` of it: each engine must give the
-same centres logs (every message, metadata record and attachment; see ``_content``) and
-the same calibration. Bad logs (truncated, no rig, not MCAP) fail with one line while the
-others succeed; a killed worker loses no finished result.
+same centres logs, byte for byte, and the same calibration; so must a long log detected in
+time shards on several workers. Bad logs (truncated, no rig, not MCAP) fail with one line
+while the others succeed; a worker that dies mid-log (``BALLCAL_BATCH_FAULT``) loses no
+finished result and the batch completes, or completes on ``--retry-failed``.
 """
 
 from __future__ import annotations
@@ -12,19 +13,21 @@ import csv
 import json
 import os
 import shutil
-import signal
 import subprocess
 import sys
-import time
 from pathlib import Path
 from typing import Any
 
 import pytest
 
 from ballcal import capture
+from ballcal.detect import DetectError
+from ballcal.detect.shards import detect_shard, merge_shards, plan_shards
 from ballcal.replay.batch import (
+    FAULT_ENV,
     RESULT_FILE,
     RUNS_DIR,
+    WORKER_DIED,
     BatchItem,
     collect_items,
     copy_log_with_rig,
@@ -102,9 +105,9 @@ def test_engines_match_sequential_runs(
             assert rec["status"] == "ok" and rec["error"] is None
             centres = Path(rec["outputs"]["centres"])
             assert centres.parent == batches[f"{engine}_dir"] / RUNS_DIR / rec["id"]
-            assert centres_log_content(centres) == centres_log_content(
-                sequential / f"good{i}.centres.mcap"
-            )
+            truth = sequential / f"good{i}.centres.mcap"
+            assert centres_log_content(centres) == centres_log_content(truth)
+            assert centres.read_bytes() == truth.read_bytes()
             seq_doc = json.loads((sequential / f"good{i}.calib.json").read_text())
             assert _poses(rec) == {
                 s["sensor"]: (s["parent_from_child"], s.get("uncertainty"))
@@ -260,78 +263,154 @@ def test_cli_errors_are_one_line(
     assert err.count("\n") == 0 and message in err
 
 
-def _descendants(pid: int) -> dict[int, int]:
-    """pid -> depth below ``pid`` of every descendant process (from /proc)."""
-    out: dict[int, int] = {}
-    frontier = [(pid, 0)]
-    while frontier:
-        p, depth = frontier.pop()
-        try:
-            kids = Path(f"/proc/{p}/task/{p}/children").read_text().split()
-        except OSError:
-            continue
-        for k in kids:
-            out[int(k)] = depth + 1
-            frontier.append((int(k), depth + 1))
-    return out
+def _batch_cli(argv: list[str], fault: str | None = None) -> subprocess.CompletedProcess[str]:
+    """``ballcal batch ARGV`` in a fresh process (its pool workers and Ray see ``fault``
+    as ``BALLCAL_BATCH_FAULT``)."""
+    env = {k: v for k, v in os.environ.items() if k != FAULT_ENV}
+    if fault is not None:
+        env[FAULT_ENV] = fault
+    return subprocess.run(
+        [sys.executable, "-m", "ballcal.replay", "batch", *argv, "--quiet"],
+        capture_output=True,
+        text=True,
+        env=env,
+        timeout=600,
+    )
 
 
-def _cmdline(pid: int) -> str:
-    try:
-        return Path(f"/proc/{pid}/cmdline").read_bytes().replace(b"\0", b" ").decode()
-    except OSError:
-        return ""
+def _died(out: Path) -> list[Path]:
+    """The marker files of the workers that the fault hook made exit."""
+    return sorted(out.glob(f"{RUNS_DIR}/*/fault-died-*"))
 
 
-def _a_worker(pid: int, engine: str) -> int | None:
-    """A worker process of the batch running as ``pid``: a pool worker (the forkserver's
-    child, depth 2) or a Ray worker running a log (``ray::process_item``)."""
-    for p, depth in sorted(_descendants(pid).items()):
-        if engine == "local" and depth == 2:
-            return p
-        if engine == "ray" and _cmdline(p).startswith("ray::process_item"):
-            return p
-    return None
-
-
-@pytest.mark.skipif(not Path("/proc/self/task").is_dir(), reason="needs /proc")
 @pytest.mark.parametrize("engine", ["local", "ray"])
-def test_killed_worker_loses_no_finished_result(
+def test_worker_dying_mid_log_loses_no_finished_result(
     logs: dict[str, Path], tmp_path: Path, engine: str
 ) -> None:
     folder = tmp_path / "in"
     folder.mkdir()
-    for i in range(6):
+    for i in range(4):
         shutil.copy(logs[f"good{i % GOOD}"], folder / f"log{i}.mcap")
     out = tmp_path / "out"
-    argv = ["batch", str(folder), "-o", str(out), "--quiet", "--workers", "2", "--engine", engine]
-    proc = subprocess.Popen(
-        [sys.executable, "-m", "ballcal.replay", *argv],
-        stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
-    )
-    try:
-        deadline = time.monotonic() + 180
-        victim = None
-        while time.monotonic() < deadline:
-            if list(out.glob(f"{RUNS_DIR}/*/{RESULT_FILE}")):
-                victim = _a_worker(proc.pid, engine)
-                if victim is not None:
-                    break
-            time.sleep(0.05)
-        assert victim is not None, "no log finished, or no worker busy, in time"
-        finished = {p: p.read_bytes() for p in out.glob(f"{RUNS_DIR}/*/{RESULT_FILE}")}
-        os.kill(victim, signal.SIGKILL)
-        _, err = proc.communicate(timeout=300)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.wait()
-    assert proc.returncode == 0, err.decode()
-    for path, data in finished.items():
-        assert path.read_bytes() == data
+    # the worker detecting log3 exits after its first frame batch; log3 starts only once
+    # log0 or log1 (the first two, one per worker) has finished
+    argv = [str(folder), "-o", str(out), "--workers", "2", "--engine", engine]
+    run = _batch_cli(argv, fault="log3.mcap:1")
+    assert run.returncode == 0, run.stderr
+    [marker] = _died(out)
+    assert marker.parent.name.startswith("log3-")
+    died_ns = marker.stat().st_mtime_ns
     results = json.loads((out / "results.json").read_text())
-    assert len(results) == 6 and all(r["status"] == "ok" for r in results)
+    assert [Path(r["log"]).name for r in results] == [f"log{i}.mcap" for i in range(4)]
+    assert all(r["status"] == "ok" for r in results)
+    # a log finished before the death kept its result: not run again afterwards
+    before = [
+        r for r in results if (out / RUNS_DIR / r["id"] / RESULT_FILE).stat().st_mtime_ns < died_ns
+    ]
+    assert before and all(r["stages"] == {"detect": "ran", "calibrate": "ran"} for r in before)
+    # the dead worker's log was run again (on the remaining or a new worker) to the same result
+    by_name = {Path(r["log"]).name: r for r in results}
+    assert by_name["log3.mcap"]["sensors"] == by_name["log0.mcap"]["sensors"]
+
+
+def test_log_whose_worker_died_twice_completes_on_retry_failed(
+    logs: dict[str, Path], tmp_path: Path
+) -> None:
+    folder = tmp_path / "in"
+    folder.mkdir()
+    for i in range(3):
+        shutil.copy(logs[f"good{i}"], folder / f"log{i}.mcap")
+    out = tmp_path / "out"
+    # log1's worker dies three times: with log0 or log2 in flight twice (the pool cannot
+    # tell whose worker died, so both get another try), then run alone
+    run = _batch_cli([str(folder), "-o", str(out), "--workers", "2"], fault="log1.mcap:3")
+    assert run.returncode == 1
+    assert len(_died(out)) == 3
+    results = json.loads((out / "results.json").read_text())
+    assert [r["status"] for r in results] == ["ok", "failed", "ok"]
+    assert results[1]["error"] == WORKER_DIED
+    kept = {r["id"]: (out / RUNS_DIR / r["id"] / RESULT_FILE).read_bytes() for r in results}
+    retry = _batch_cli(["--retry-failed", "-o", str(out), "--workers", "2"])
+    assert retry.returncode == 0, retry.stderr
+    again = json.loads((out / "results.json").read_text())
+    assert [r["status"] for r in again] == ["ok", "ok", "ok"]
+    for r in (again[0], again[2]):
+        assert (out / RUNS_DIR / r["id"] / RESULT_FILE).read_bytes() == kept[r["id"]]
+
+
+LONG_FRAMES = 70  # 2.3 s of lab4 at 30 fps: 3 batches per camera
+SHARD_S = 0.8
+
+
+@pytest.fixture(scope="module")
+def long_log(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
+    """A long log and its centres log from one ``ballcal run`` (the truth)."""
+    d = tmp_path_factory.mktemp("batch_long")
+    log = _simulate(d / "in" / "long.mcap", seed=7, frames=LONG_FRAMES)
+    assert main(["run", str(log), "-o", str(d / "seq"), "--quiet"]) == 0
+    return {"log": log, "centres": d / "seq" / "long.centres.mcap", "calib": d / "seq"}
+
+
+def test_shards_merge_into_the_single_run_bit_for_bit(
+    long_log: dict[str, Path], tmp_path: Path
+) -> None:
+    truth = long_log["centres"].read_bytes()
+    rig = open_log(long_log["log"]).require_rig()
+    cams = [s.name for s in rig.sensors if s.modality.is_camera]
+    meta = open_log(long_log["centres"]).metadata["ballcal.log"]
+    prov = {k: meta[k] for k in ("stage", "stage_key", "input_sha256")}
+    counts = {n: 0 for n in cams}
+    for shard_s in (0.8, 0.35, 10.0):
+        shards = plan_shards(long_log["log"], shard_s)
+        batches = [b for s in shards for b in s.batches]
+        # every frame of every camera in exactly one batch of 32 (the last one shorter)
+        for name in cams:
+            mine = sorted((b.first_index, b.frames) for b in batches if b.sensor == name)
+            assert [f for f, _ in mine] == list(range(0, 32 * len(mine), 32))
+            counts[name] = sum(n for _, n in mine)
+        assert counts == {
+            n: open_log(long_log["log"]).topics()[rig.sensor(n).topics.image].message_count
+            for n in cams
+        }
+        assert (len(shards) == 1) == (shard_s == 10.0)
+        results = [detect_shard(long_log["log"], s) for s in reversed(shards)]
+        out = tmp_path / f"merged-{shard_s}.centres.mcap"
+        merge_shards(long_log["log"], out, results, provenance=prov)
+        assert centres_log_content(out) == centres_log_content(long_log["centres"])
+        assert out.read_bytes() == truth
+    # a missing shard is an error, never a centres log with a hole
+    shards = plan_shards(long_log["log"], SHARD_S)
+    partial = [detect_shard(long_log["log"], s) for s in shards[1:]]
+    with pytest.raises(DetectError, match="no shard detected this batch"):
+        merge_shards(long_log["log"], tmp_path / "hole.centres.mcap", partial, provenance=prov)
+    assert not (tmp_path / "hole.centres.mcap").exists()
+
+
+@pytest.mark.parametrize("engine", ["local", "ray"])
+def test_long_log_in_shards_on_both_engines_with_a_dying_worker(
+    long_log: dict[str, Path], logs: dict[str, Path], tmp_path: Path, engine: str
+) -> None:
+    out = tmp_path / "out"
+    short = logs["good0"]  # 0.7 s: one task
+    argv = [str(long_log["log"]), str(short), "-o", str(out), "--workers", "2", "--engine", engine]
+    # one shard's worker dies after its first batch: the shard runs again
+    run = _batch_cli([*argv, "--shard-s", str(SHARD_S)], fault="long.mcap:1")
+    assert run.returncode == 0, run.stderr
+    assert len(_died(out)) == 1
+    results = {Path(r["log"]).name: r for r in json.loads((out / "results.json").read_text())}
+    rec = results["long.mcap"]
+    task = json.loads((out / RUNS_DIR / rec["id"] / RESULT_FILE).read_text())
+    assert task["shards"] == 3
+    centres = Path(rec["outputs"]["centres"])
+    assert centres_log_content(centres) == centres_log_content(long_log["centres"])
+    assert centres.read_bytes() == long_log["centres"].read_bytes()
+    seq_doc = json.loads((long_log["calib"] / "long.calib.json").read_text())
+    assert _poses(rec) == {
+        s["sensor"]: (s["parent_from_child"], s.get("uncertainty")) for s in seq_doc["sensors"]
+    }
+    one = json.loads((out / RUNS_DIR / results[short.name]["id"] / RESULT_FILE).read_text())
+    assert one["shards"] == 0 and one["status"] == "ok"
+    assert not (centres.parent / "shards").exists()  # merged, then removed
 
 
 def test_progress_is_a_bar_on_a_terminal_and_lines_elsewhere(tmp_path: Path) -> None:

@@ -1,13 +1,9 @@
 """Detection is deterministic by construction: the same log gives the same centres log with
 1 or 2 workers, beside processes that keep every core busy, and with a clock that races.
 
-The files are compared record by record, not byte for byte: an MCAP file's bytes carry
-the wall clock in two places that are no detection result — the rig attachment's
-create/log time, and the chunk boundaries (``LogWriter`` writes the open chunk out at least
-once a second) — and the ``ballcal.detect`` summary reports timings and the worker count.
-Every message (topic, sequence, log and publish time, serialized bytes), every metadata
-record (the summary without ``elapsed_s``, ``ms_per_frame``, ``workers``, ``output``) and
-every attachment's name, type and content must be equal.
+The files must be equal byte for byte (a centres log carries no wall-clock fact: no timed
+chunk flush, attachment times 0, a summary without timings or worker count); record by
+record first (every message, metadata record and attachment), for a readable failure.
 """
 
 from __future__ import annotations
@@ -49,6 +45,7 @@ def _assert_same(a: Path, b: Path) -> None:
     differ = [x[:2] for x, y in zip(ca["messages"], cb["messages"], strict=True) if x != y]
     assert not differ, f"{len(differ)} messages differ, first {differ[:5]}"
     assert ca == cb
+    assert a.read_bytes() == b.read_bytes()
 
 
 def test_same_centres_for_any_worker_count_and_under_load(
