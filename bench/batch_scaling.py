@@ -10,11 +10,19 @@ same folder (every stage reused: what is left is the per-log cost of the engine,
 digest check and the result files), Ray's overhead per log (Ray with 1 CPU against the
 local engine with 1 worker, divided by the logs; from the fresh runs and from the re-runs)
 and whether every run gave the same calibrations as the baseline. ``task_s/log`` is the
-wall time one log spends inside its task (from its ``result.json``): when it grows with
-the workers, the workers are waiting for CPU (other load on the machine), not for the engine.
+wall time one log spends inside its task (from its ``result.json``) and ``cpu_s/log`` the
+CPU time of that task: when the task time grows with the workers while the CPU time
+does not, the workers are waiting for a core (other load on the machine), not for the
+engine. The load average is printed before and after.
+
+``--long-frames N`` adds a second table: one log of N frames detected in time shards of
+``--shard-s`` seconds (``ballcal batch --shard-s``) with 1 and 2 workers on both engines,
+against the same log in one task, and whether every centres log is the same file, byte
+for byte, as the one-task run's.
 
     python bench/batch_scaling.py                  # 20 logs of 20 frames
     python bench/batch_scaling.py --logs 8 --frames 30 --json
+    python bench/batch_scaling.py --logs 20 --long-frames 180 --shard-s 1
 """
 
 from __future__ import annotations
@@ -46,16 +54,17 @@ def poses(results: list[dict[str, Any]]) -> list[Any]:
     ]
 
 
-def task_seconds(out: Path) -> float:
-    """Sum over the logs of the wall time spent inside each log's task (``result.json``)."""
-    return sum(json.loads(p.read_text())["seconds"] for p in out.glob("runs/*/result.json"))
+def task_seconds(out: Path, key: str = "seconds") -> float:
+    """Sum over the logs of the wall (or ``cpu_s``: CPU) time spent inside each log's
+    task (``result.json``)."""
+    return sum(json.loads(p.read_text())[key] for p in out.glob("runs/*/result.json"))
 
 
 def run(
     engine: str, workers: int, logs: Path, out: Path
-) -> tuple[float, float, float, float, list[Any]]:
+) -> tuple[float, float, float, float, list[Any], float]:
     """(wall s, summed per-log task s, wall s of the re-run with every stage reused, Ray
-    start-up s, calibrations) of one batch."""
+    start-up s, calibrations, summed per-log task CPU s) of one batch."""
     from ballcal.replay.batch import collect_items, run_batch
     from ballcal.replay.pipeline import RunOptions
 
@@ -72,6 +81,7 @@ def run(
         summary = run_batch(items, RunOptions(), out, engine=engine, workers=workers, quiet=True)
         wall = time.monotonic() - t0
         busy = task_seconds(out)
+        cpu = task_seconds(out, "cpu_s")
         t0 = time.monotonic()
         again = run_batch(items, RunOptions(), out, engine=engine, workers=workers, quiet=True)
         rerun = time.monotonic() - t0
@@ -80,7 +90,68 @@ def run(
     finally:
         if engine == "ray":
             ray.shutdown()
-    return wall, busy, rerun, start_s, poses(summary.results)
+    return wall, busy, rerun, start_s, poses(summary.results), cpu
+
+
+def run_long(
+    engine: str, workers: int, log: Path, out: Path, shard_s: float | None
+) -> tuple[float, bytes]:
+    """(wall s, centres log bytes) of one long log through ``run_batch``."""
+    from ballcal.replay.batch import collect_items, run_batch
+    from ballcal.replay.pipeline import RunOptions
+
+    if engine == "ray":
+        import ray
+
+        ray.init(num_cpus=workers, include_dashboard=False, log_to_driver=False)
+    try:
+        t0 = time.monotonic()
+        summary = run_batch(
+            collect_items([log]),
+            RunOptions(),
+            out,
+            engine=engine,
+            workers=workers,
+            quiet=True,
+            shard_s=shard_s,
+        )
+        wall = time.monotonic() - t0
+    finally:
+        if engine == "ray":
+            ray.shutdown()
+    [rec] = summary.results
+    if rec["status"] != "ok":
+        raise SystemExit(f"{engine} {workers}: {rec['error']}")
+    return wall, Path(rec["outputs"]["centres"]).read_bytes()
+
+
+def long_table(root: Path, frames: int, shard_s: float) -> dict[str, Any]:
+    """The second table (``--long-frames``)."""
+    from ballcal.capture import simulate
+    from ballcal.detect.shards import plan_shards
+    from ballcal.schemas import load_rig
+
+    log = root / "long" / "long.mcap"
+    log.parent.mkdir()
+    simulate(load_rig(REPO / "rigs" / "lab4.yaml"), log, frames=frames, seed=1)
+    n_shards = len(plan_shards(log, shard_s))
+    base_wall, truth = run_long("local", 1, log, root / "long-base", None)
+    rows = [{"engine": "local", "workers": 1, "shard_s": None, "wall_s": round(base_wall, 2)}]
+    for engine in ("local", "ray"):
+        for workers in (1, 2):
+            wall, data = run_long(engine, workers, log, root / f"long-{engine}-{workers}", shard_s)
+            rows.append(
+                {
+                    "engine": engine,
+                    "workers": workers,
+                    "shard_s": shard_s,
+                    "wall_s": round(wall, 2),
+                    "same_bytes": data == truth,
+                }
+            )
+    for r in rows:
+        r["speedup_vs_one_task"] = round(base_wall / r["wall_s"], 2)
+    return {"frames": frames, "shards": n_shards, "rows": rows}
 
 
 def main() -> int:
@@ -90,8 +161,18 @@ def main() -> int:
     parser.add_argument(
         "--repeat", type=int, default=1, help="rounds; the best wall time is kept (default 1)"
     )
+    parser.add_argument(
+        "--long-frames",
+        type=int,
+        default=0,
+        help="also one log of this many frames in time shards (default 0: not run)",
+    )
+    parser.add_argument(
+        "--shard-s", type=float, default=1.0, help="shard length for --long-frames (default 1)"
+    )
     parser.add_argument("--json", action="store_true", help="print JSON")
     args = parser.parse_args()
+    load_before = round(os.getloadavg()[0], 2)
     with tempfile.TemporaryDirectory(prefix="ballcal-batch-bench-") as tmp:
         root = Path(tmp)
         logs = root / "logs"
@@ -102,19 +183,19 @@ def main() -> int:
         os.link(logs / "log000.mcap", warm / "log000.mcap")
         run("local", 1, warm, root / "out-warm")  # imports, model, page cache
         configs = (("local", 1), ("local", 2), ("ray", 1), ("ray", 2))
-        best: dict[tuple[str, int], tuple[float, float, float]] = {}
+        best: dict[tuple[str, int], tuple[float, float, float, float]] = {}
         best_rerun: dict[tuple[str, int], float] = {}
         same: dict[tuple[str, int], bool] = {}
         baseline: list[Any] | None = None
         for rnd in range(args.repeat):
             for engine, workers in configs:
                 out = root / f"out-{engine}-{workers}-{rnd}"
-                wall, busy, rerun, start_s, got = run(engine, workers, logs, out)
+                wall, busy, rerun, start_s, got, cpu = run(engine, workers, logs, out)
                 baseline = got if baseline is None else baseline
                 key = (engine, workers)
                 same[key] = same.get(key, True) and got == baseline
                 if key not in best or wall < best[key][0]:
-                    best[key] = (wall, start_s, busy)
+                    best[key] = (wall, start_s, busy, cpu)
                 best_rerun[key] = min(rerun, best_rerun.get(key, rerun))
         rows: list[dict[str, Any]] = [
             {
@@ -123,12 +204,14 @@ def main() -> int:
                 "wall_s": round(best[(engine, workers)][0], 2),
                 "logs_per_s": round(args.logs / best[(engine, workers)][0], 3),
                 "s_per_log_in_task": round(best[(engine, workers)][2] / args.logs, 2),
+                "cpu_s_per_log": round(best[(engine, workers)][3] / args.logs, 2),
                 "rerun_s": round(best_rerun[(engine, workers)], 2),
                 "ray_start_s": round(best[(engine, workers)][1], 2) if engine == "ray" else None,
                 "same_calibrations": same[(engine, workers)],
             }
             for engine, workers in configs
         ]
+        long = long_table(root, args.long_frames, args.shard_s) if args.long_frames else None
     by = {(r["engine"], r["workers"]): r["wall_s"] for r in rows}
     for r in rows:
         r["speedup_vs_1_worker"] = round(by[(r["engine"], 1)] / r["wall_s"], 2)
@@ -139,35 +222,56 @@ def main() -> int:
         "logs": args.logs,
         "frames": args.frames,
         "cpus": len(os.sched_getaffinity(0)),
+        "load_average_1min_before": load_before,
         "load_average_1min": round(os.getloadavg()[0], 2),
         "repeat": args.repeat,
         "rows": rows,
         "ray_overhead_per_log_s": round(overhead, 3),
         "ray_overhead_per_log_cached_s": round(overhead_cached, 3),
+        "long_log": long,
     }
     if args.json:
         print(json.dumps(doc, indent=2))
         return 0
     print(
         f"ballcal batch: {args.logs} lab4 logs x {args.frames} frames, {doc['cpus']} CPUs, "
-        f"load average {doc['load_average_1min']} at the end, best of {args.repeat}"
+        f"load average {load_before} before, {doc['load_average_1min']} at the end, "
+        f"best of {args.repeat}"
     )
     print(
         f"{'engine':<8}{'workers':>8}{'wall_s':>9}{'logs/s':>9}{'x vs 1':>8}"
-        f"{'task_s/log':>11}{'rerun_s':>9}{'ray_init_s':>12}  same"
+        f"{'task_s/log':>11}{'cpu_s/log':>10}{'rerun_s':>9}{'ray_init_s':>12}  same"
     )
     for r in rows:
         init = "-" if r["ray_start_s"] is None else f"{r['ray_start_s']:.2f}"
         print(
             f"{r['engine']:<8}{r['workers']:>8}{r['wall_s']:>9.2f}{r['logs_per_s']:>9.3f}"
             f"{r['speedup_vs_1_worker']:>8.2f}{r['s_per_log_in_task']:>11.2f}"
+            f"{r['cpu_s_per_log']:>10.2f}"
             f"{r['rerun_s']:>9.2f}{init:>12}  " + ("yes" if r["same_calibrations"] else "NO")
         )
     print(
         f"Ray overhead per log (ray 1 CPU vs local 1 worker): {overhead:.3f} s fresh, "
         f"{overhead_cached:.3f} s when every stage is reused"
     )
-    return 0 if all(r["same_calibrations"] for r in rows) else 1
+    ok = all(r["same_calibrations"] for r in rows)
+    if long is not None:
+        print(
+            f"\none log of {long['frames']} frames, {long['shards']} shards of "
+            f"{args.shard_s:g} s (--shard-s), against the log in one task (local, 1 worker)"
+        )
+        print(
+            f"{'engine':<8}{'workers':>8}{'shard_s':>9}{'wall_s':>9}{'x vs 1 task':>13}  same bytes"
+        )
+        for r in long["rows"]:
+            shard = "-" if r["shard_s"] is None else f"{r['shard_s']:g}"
+            same_bytes = "-" if "same_bytes" not in r else ("yes" if r["same_bytes"] else "NO")
+            print(
+                f"{r['engine']:<8}{r['workers']:>8}{shard:>9}{r['wall_s']:>9.2f}"
+                f"{r['speedup_vs_one_task']:>13.2f}  {same_bytes}"
+            )
+        ok = ok and all(r.get("same_bytes", True) for r in long["rows"])
+    return 0 if ok else 1
 
 
 if __name__ == "__main__":

@@ -616,6 +616,7 @@ def process_shard(
     from ballcal.detect.shards import detect_shard, load_shard, save_shard, shard_from_json
 
     t0 = time.monotonic()
+    cpu0 = time.process_time()
     run_dir = out_dir / RUNS_DIR / item.id
     rec: dict[str, Any] = {"id": item.id, "shard": index, "frames": 0}
     try:
@@ -639,6 +640,7 @@ def process_shard(
     except Exception as exc:  # reported as the log's failure
         rec["error"] = one_line(exc)
     rec["seconds"] = round(time.monotonic() - t0, 3)
+    rec["cpu_s"] = round(time.process_time() - cpu0, 3)
     return rec
 
 
@@ -658,6 +660,7 @@ def _process_item(
     item: BatchItem, options: RunOptions, out_dir: Path, shard_s: float | None = None
 ) -> dict[str, Any]:
     t0 = time.monotonic()
+    cpu0 = time.process_time()
     run_dir = out_dir / RUNS_DIR / item.id
     lines: list[str] = []
     record: dict[str, Any]
@@ -703,6 +706,7 @@ def _process_item(
         )
         record["frames"] = 0
     record["seconds"] = round(time.monotonic() - t0, 3)
+    record["cpu_s"] = round(time.process_time() - cpu0, 3)
     _write_result(run_dir, record)
     return record
 
@@ -820,10 +824,32 @@ class Scheduler:
         self.on_done(it, record)
 
 
+PRELOAD = (
+    "numpy",
+    "scipy.linalg",
+    "scipy.sparse",
+    "scipy.optimize",
+    "cv2",
+    "onnxruntime",
+    "mcap.reader",
+    "ballcal.replay.batch",
+    "ballcal.replay.pipeline",
+    "ballcal.replay.calibio",
+    "ballcal.detect",
+    "ballcal.calibrate",
+)
+"""Modules the forkserver imports once, so that every pool worker (and a worker that
+replaces a dead one) starts with them loaded instead of importing them again."""
+
+
 def _local_context() -> Any:
     import multiprocessing as mp
 
-    return mp.get_context("forkserver" if "forkserver" in mp.get_all_start_methods() else "spawn")
+    if "forkserver" not in mp.get_all_start_methods():
+        return mp.get_context("spawn")
+    ctx = mp.get_context("forkserver")
+    ctx.set_forkserver_preload(list(PRELOAD))  # takes effect when the forkserver starts
+    return ctx
 
 
 def run_local(
@@ -1014,10 +1040,15 @@ def _prepare_out_dir(out_dir: Path) -> None:
         raise ReplayError(f"-o {out_dir}: cannot create the output folder: {exc.strerror}") from exc
 
 
+RUN_FACTS = ("seconds", "cpu_s", "frames", "shards")
+"""Keys of a log's ``result.json`` that describe this run, not the result (not in
+``results.json``): wall and CPU seconds of its task, frames detected, shards merged."""
+
+
 def _public(record: dict[str, Any]) -> dict[str, Any]:
     """A record as in ``results.json``: without this run's facts (timings, frames
     detected in this run, shards merged)."""
-    return {k: v for k, v in record.items() if k not in ("seconds", "frames", "shards")}
+    return {k: v for k, v in record.items() if k not in RUN_FACTS}
 
 
 def run_batch(

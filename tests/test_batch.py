@@ -32,6 +32,8 @@ from ballcal.replay.batch import (
     collect_items,
     copy_log_with_rig,
     make_item,
+    process_item,
+    process_shard,
     run_batch,
 )
 from ballcal.replay.cli import main
@@ -432,3 +434,26 @@ def test_progress_is_a_bar_on_a_terminal_and_lines_elsewhere(tmp_path: Path) -> 
     quiet = io.StringIO()
     run_batch(collect_items([bad]), RunOptions(), tmp_path / "out", stream=quiet, quiet=True)
     assert quiet.getvalue() == ""
+
+
+def test_saved_shards_are_kept_and_only_missing_ones_detected(
+    long_log: dict[str, Path], tmp_path: Path
+) -> None:
+    # the tasks of one sharded log, driven by hand as the scheduler does, with a driver
+    # that "dies" after two shards: the next call asks only for the third
+    item = make_item(long_log["log"])
+    opts = RunOptions(quiet=True)
+    first = process_item(item, opts, tmp_path, SHARD_S)
+    assert first["status"] == "sharded" and first["missing"] == [0, 1, 2]
+    assert not (tmp_path / RUNS_DIR / item.id / RESULT_FILE).exists()
+    done = [process_shard(item, opts, tmp_path, i) for i in (0, 1)]
+    assert all(d["frames"] > 0 and "error" not in d for d in done)
+    assert process_shard(item, opts, tmp_path, 0)["frames"] == 0  # saved: not detected again
+    assert process_item(item, opts, tmp_path, SHARD_S)["missing"] == [2]
+    process_shard(item, opts, tmp_path, 2)
+    rec = process_item(item, opts, tmp_path, SHARD_S)
+    assert rec["status"] == "ok" and rec["shards"] == 3
+    assert Path(rec["outputs"]["centres"]).read_bytes() == long_log["centres"].read_bytes()
+    # the merged centres log is the detection stage's output: a re-run reuses it
+    again = process_item(item, opts, tmp_path, SHARD_S)
+    assert again["stages"] == {"detect": "reused", "calibrate": "reused"}
