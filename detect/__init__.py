@@ -56,6 +56,7 @@ from ballcal.detect.log import (
     detect_log,
 )
 from ballcal.detect.onnx_model import COCO_SPORTS_BALL, OnnxDetector, load_model, shipped_model
+from ballcal.detect.shards import Shard, detect_shard, merge_shards, plan_shards
 
 __all__ = [
     "BATCH_FRAMES",
@@ -76,6 +77,7 @@ __all__ = [
     "Observation",
     "OnnxDetector",
     "SensorSummary",
+    "Shard",
     "SphereFit",
     "SweepDetection",
     "TrackState",
@@ -86,6 +88,7 @@ __all__ = [
     "detect_frame",
     "detect_lidar_sweeps",
     "detect_log",
+    "detect_shard",
     "detect_sweep",
     "detector_name",
     "fit_cone",
@@ -93,9 +96,11 @@ __all__ = [
     "fit_sphere_known_radius",
     "load_detect_config",
     "load_model",
+    "merge_shards",
     "most_likely_failure",
     "parse_detect_config",
     "pixels_to_rays",
+    "plan_shards",
     "project_points",
     "radius_range_px",
     "ransac_cone",

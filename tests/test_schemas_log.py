@@ -339,3 +339,30 @@ def test_rerun_mcap_convert_gives_images_and_pinholes(tmp_path: Path, lab_rig: R
     assert image_entities, flat
     assert depth_entities, flat
     assert len(pinholes) == len(lab_rig.sensors), flat
+
+
+def test_reproducible_writer_reads_no_clock(
+    tmp_path: Path, lab_rig: Rig, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    # a clock that jumps 2 s at every reading: a timed flush closes a chunk after each
+    # message and the attachment's time changes from one file to the next
+    import itertools
+    import time
+
+    ticks = itertools.count()
+    monkeypatch.setattr(time, "monotonic", lambda: 2.0 * next(ticks))
+    monkeypatch.setattr(time, "time_ns", lambda: 2_000_000_000 * next(ticks))
+
+    def write(name: str, reproducible: bool) -> bytes:
+        path = tmp_path / name
+        with LogWriter(path, lab_rig, kind="centres", reproducible=reproducible) as w:
+            for i in range(50):
+                w.write(topics.ball_topic("rgb"), _observation(i), 1_000_000 * i)
+        return path.read_bytes()
+
+    a, b = write("a.mcap", True), write("b.mcap", True)
+    assert a == b
+    assert write("c.mcap", False) != write("d.mcap", False)  # the clock does reach the file
+    assert [m.message.frame_index for m in open_log(tmp_path / "a.mcap").messages()] == list(
+        range(50)
+    )
