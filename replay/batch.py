@@ -15,16 +15,21 @@ cluster, and writes into the output folder ``OUTDIR``:
 * ``OUTDIR/results.json`` — a list with one object per input log, in input order
   (:func:`result_record`), and ``OUTDIR/results.csv`` — one row per log and sensor.
 
+With ``shard_s``, a log longer than that is detected in time shards, each a task of its
+own (:func:`process_shard`), and merged into the centres log a single run writes, byte for
+byte (:mod:`detect.shards`); :class:`Scheduler` runs the tasks on either engine.
+
 A log that fails (unreadable, truncated beyond use, no rig, calibration impossible) gets
 ``status: failed`` and a one-line ``error``; the others go on. A worker process that dies
-(killed, out of memory) loses only the log it was working on: the logs it had finished
-have their ``result.json``; the local engine restarts its pool and gives each unfinished
-log one more try, Ray retries the task (``max_retries=1``); a log whose worker died twice
-is reported failed. ``--retry-failed`` re-runs the failed and the unfinished logs of a
-previous batch and keeps the rest.
+(killed, out of memory) loses only the task it was working on: the logs it had finished
+have their ``result.json``, the shards it had detected their file; the local engine
+restarts its pool and gives each unfinished task one more try (then runs it alone), Ray
+retries the task (``max_retries=1``); a task whose worker died again fails its log.
+``--retry-failed`` re-runs the failed and the unfinished logs of a previous batch and
+keeps the rest.
 
-The results do not depend on the engine or the worker count: each log is processed by
-the same function, alone, with one detection process, and the tables are ordered by input.
+The results do not depend on the engine or the worker count: each task is processed by
+the same function with one detection process, and the tables are ordered by input.
 """
 
 from __future__ import annotations
@@ -765,6 +770,7 @@ class Scheduler:
         self.deaths: dict[tuple[str, int | None], int] = {}
         self.shards_left: dict[str, set[int]] = {}
         self.isolate: list[Task] = []
+        self.shard_rounds: dict[str, int] = {}
         self.finished: set[str] = set()
 
     def result(self, task: Task, record: dict[str, Any]) -> None:
@@ -774,6 +780,11 @@ class Scheduler:
             return
         if task.shard is None and record.get("status") == STATUS_SHARDED:
             missing = [int(i) for i in record["missing"]]
+            rounds = self.shard_rounds[it.id] = self.shard_rounds.get(it.id, 0) + 1
+            if rounds > 2:  # its shards were detected and saved, yet are not read back
+                where = self.out_dir / RUNS_DIR / it.id / SHARDS_DIR
+                self._fail(it, f"{where}: the detected shards cannot be read back")
+                return
             self.shards_left[it.id] = set(missing)
             self.queue.extendleft(Task(it, i) for i in reversed(missing))
         elif task.shard is None:
