@@ -201,16 +201,16 @@ def run_pipeline(
     options: RunOptions,
     *,
     say: Log | None = None,
-    rerun_stream: Any = None,
     detect: DetectFn | None = None,
 ) -> RunResult:
     """Run detect → calibrate over a recorded log, reusing unchanged stages.
 
-    ``say`` receives one line per decision (which stages ran or were reused).
-    ``rerun_stream``: optional ``rerun.RecordingStream`` for stage logging.
-    ``detect``: runs the detection stage when it is stale instead of :func:`detect_log`
-    in this process (``ballcal batch`` detects a long log's time shards on several workers
-    and merges them into the same file); it must write the same centres log.
+    ``say`` receives one line per decision (which stages ran or were reused). The
+    review recording is written from the stage outputs afterwards
+    (``ballcal run --rrd``: ``replay.review.write_review``). ``detect``: runs the
+    detection stage when it is stale instead of :func:`detect_log` in this process
+    (``ballcal batch`` detects a long log's time shards on several workers and merges
+    them into the same file); it must write the same centres log.
     """
     from ballcal.schemas import open_log
 
@@ -250,15 +250,7 @@ def run_pipeline(
 
     with exclusive_lock(lock_path(report_path.with_suffix("")), on_wait=waiting):
         return _run_locked(
-            log_path,
-            options,
-            centres,
-            calib_yaml,
-            calib_json,
-            report_path,
-            emit,
-            rerun_stream,
-            detect,
+            log_path, options, centres, calib_yaml, calib_json, report_path, emit, detect
         )
 
 
@@ -301,7 +293,6 @@ def _run_locked(
     calib_json: Path,
     report_path: Path,
     emit: Log,
-    rerun_stream: Any,
     detect: DetectFn | None = None,
 ) -> RunResult:
     report = RunReport.load(report_path)
@@ -332,7 +323,7 @@ def _run_locked(
             emit(f"detect     stale   {stale}; re-running")
         t0 = time.monotonic()
         if detect is None:
-            _run_detect(log_path, centres, options, rerun_stream, d_prov)
+            _run_detect(log_path, centres, options, d_prov)
         else:
             detect(log_path, centres, options, d_prov)
         dt = time.monotonic() - t0
@@ -463,7 +454,6 @@ def _run_detect(
     log_path: Path,
     centres: Path,
     options: RunOptions,
-    rerun_stream: Any,
     provenance: dict[str, str],
 ) -> None:
     from ballcal.detect import detect_log
@@ -477,7 +467,6 @@ def _run_detect(
         model_path=options.model_path,
         workers=options.workers,
         progress=progress,
-        rerun_stream=rerun_stream,
         radius_m=options.radius_m,
         provenance=provenance,
         config=options.detect_config,
