@@ -77,6 +77,7 @@ from ballcal.detect.rgbd import (
     detect_rgbd_frame,
     fuse_centres,
 )
+from ballcal.detect.shards import Shard, detect_shard, merge_shards, plan_shards
 
 __all__ = [
     "BATCH_FRAMES",
@@ -103,6 +104,7 @@ __all__ = [
     "RgbdDetection",
     "RgbdTrack",
     "SensorSummary",
+    "Shard",
     "SphereFit",
     "StageEvent",
     "SweepDetection",
@@ -117,6 +119,7 @@ __all__ = [
     "detect_lidar_sweeps",
     "detect_log",
     "detect_rgbd_frame",
+    "detect_shard",
     "detect_sweep",
     "detector_name",
     "fit_cone",
@@ -125,9 +128,11 @@ __all__ = [
     "fuse_centres",
     "load_detect_config",
     "load_model",
+    "merge_shards",
     "most_likely_failure",
     "parse_detect_config",
     "pixels_to_rays",
+    "plan_shards",
     "project_points",
     "radius_range_px",
     "ransac_cone",

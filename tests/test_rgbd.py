@@ -520,3 +520,19 @@ def test_an_undecodable_stream_is_named_and_the_other_used(model: Any) -> None:
     assert (
         "colour frame 0 not decoded" in obs.detail and "no depth frame at this stamp" in obs.detail
     )
+
+
+def test_an_rgbd_log_is_one_time_shard(tmp_path: Path) -> None:
+    """Shards replay camera batches one stream at a time; an rgbd sensor pairs two, so its
+    log is planned as one shard (detected whole, the same as `ballcal run`)."""
+    from ballcal.capture import simulate
+    from ballcal.detect import plan_shards
+    from ballcal.replay.presets import resolve_rig
+    from ballcal.schemas import load_rig
+
+    log = tmp_path / "rgbd.mcap"
+    simulate(load_rig(resolve_rig("lab4_rgbd")), log, frames=40, seed=0)
+    assert len(plan_shards(log, 0.3)) == 1
+    plain = tmp_path / "lab4.mcap"
+    simulate(load_rig(resolve_rig("lab4")), plain, frames=40, seed=0)
+    assert len(plan_shards(plain, 0.3)) > 1
