@@ -9,8 +9,10 @@ every sensor is ready a line says so once (``live: EVERY SENSOR READY at frame 2
 from __future__ import annotations
 
 import argparse
+import contextlib
 import sys
 import time
+from collections.abc import Iterator
 from pathlib import Path
 from typing import TextIO
 
@@ -177,6 +179,20 @@ def make_tap(
         on_update=LiveDisplay(progress, quiet=args.quiet),
     )
     return tap.start()
+
+
+@contextlib.contextmanager
+def tapped(tap: LiveTap | None, args: argparse.Namespace) -> Iterator[None]:
+    """Around a recording with an optional tap: an exception (Ctrl-C included) aborts the
+    tap's worker and propagates; a recording that ends reports the tap's verdict."""
+    try:
+        yield
+    except BaseException:
+        if tap is not None:
+            tap.abort()
+        raise
+    if tap is not None:
+        report(tap, args)
 
 
 def report(tap: LiveTap, args: argparse.Namespace) -> None:

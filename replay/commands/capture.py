@@ -42,33 +42,26 @@ def _simulate(args: argparse.Namespace) -> int:
     tap = (
         livecli.make_tap(args, rig, progress, simulated=True) if livecli.live_wanted(args) else None
     )
-    try:
-        with progress:
-            summary = simulate(
-                rig,
-                args.output,
-                frames=args.frames,
-                seed=args.seed,
-                trajectory=args.trajectory,
-                faults=faults,
-                progress=progress,
-                speed_m_s=args.speed,
-                clutter=args.clutter,
-                distractors=args.distractors,
-                occluders=args.occluders,
-                motion_blur=args.motion_blur,
-                lighting=args.lighting,
-                image_format=args.format,
-                holder=args.holder,
-                background=args.background,
-                tap=tap,
-            )
-    except BaseException:
-        if tap is not None:
-            tap.abort()
-        raise
-    if tap is not None:
-        livecli.report(tap, args)
+    with livecli.tapped(tap, args), progress:
+        summary = simulate(
+            rig,
+            args.output,
+            frames=args.frames,
+            seed=args.seed,
+            trajectory=args.trajectory,
+            faults=faults,
+            progress=progress,
+            speed_m_s=args.speed,
+            clutter=args.clutter,
+            distractors=args.distractors,
+            occluders=args.occluders,
+            motion_blur=args.motion_blur,
+            lighting=args.lighting,
+            image_format=args.format,
+            holder=args.holder,
+            background=args.background,
+            tap=tap,
+        )
     if not args.quiet:
         print(summary.describe())
     return EXIT_OK
@@ -96,28 +89,21 @@ def _capture(args: argparse.Namespace) -> int:
         live = f" | {tap.last.line}" if tap is not None and tap.last is not None else ""
         progress.status(snap.line() + live)
 
-    try:
-        with progress:
-            result = record(
-                rig,
-                args.output,
-                sources,
-                sync=args.sync,
-                tolerance_ms=args.tolerance_ms,
-                duration_s=args.duration,
-                max_frames=args.frames,
-                image_format=args.format,
-                jpeg_quality=args.quality,
-                status=status,
-                compression=args.compression,
-                tap=tap,
-            )
-    except BaseException:
-        if tap is not None:
-            tap.abort()
-        raise
-    if tap is not None:
-        livecli.report(tap, args)
+    with livecli.tapped(tap, args), progress:
+        result = record(
+            rig,
+            args.output,
+            sources,
+            sync=args.sync,
+            tolerance_ms=args.tolerance_ms,
+            duration_s=args.duration,
+            max_frames=args.frames,
+            image_format=args.format,
+            jpeg_quality=args.quality,
+            status=status,
+            compression=args.compression,
+            tap=tap,
+        )
     if args.strict and result.warnings:
         for line in result.warnings:
             print(f"ballcal capture: error: {line}", file=sys.stderr)
