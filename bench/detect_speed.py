@@ -35,15 +35,18 @@ from ballcal.schemas import compressed_image, decode_image, load_rig, raw_image
 REPO = Path(__file__).resolve().parent.parent
 
 
-def make_frames(rig: Any, name: str, n: int, seed: int) -> list[Any]:
-    """``n`` encoded frames of sensor ``name``: the ball moving on a smooth loop."""
+def make_frames(rig: Any, name: str, n: int, seed: int, distance_m: float = 2.6) -> list[Any]:
+    """``n`` encoded frames of sensor ``name``: the ball moving on a smooth loop around
+    ``distance_m`` in front of the reference (the loop scaled with the distance, so that
+    the ball stays in view: 2.6 m gives lab4's 10-20 px balls, 0.9 m 40-100 px)."""
     s = rig.sensor(name)
     rng = np.random.default_rng(seed)
     out = []
     inv = np.linalg.inv(s.ref_from_sensor.matrix)
+    k = distance_m / 2.6
     for i in range(n):
         t = i / 30.0
-        c_ref = np.array(
+        c_ref = k * np.array(
             [0.5 * np.sin(0.9 * t), 0.25 * np.cos(1.3 * t), 2.6 + 0.6 * np.sin(0.5 * t)]
         )
         c = inv[:3, :3] @ c_ref + inv[:3, 3]
@@ -86,6 +89,13 @@ def main(argv: list[str] | None = None) -> int:
         default="wall",
         help="wall-clock time or this process's CPU time (default wall; cpu on a shared machine)",
     )
+    p.add_argument(
+        "--distance-m",
+        type=float,
+        default=2.6,
+        help="mean ball distance from the reference (m; default 2.6: 10-20 px balls on lab4; "
+        "0.9: large balls, 40-100 px)",
+    )
     args = p.parse_args(argv)
     clock = CLOCKS[args.clock]
     cv2.setNumThreads(1)
@@ -96,7 +106,7 @@ def main(argv: list[str] | None = None) -> int:
     model = load_model(model_path) if model_path is not None else None
     rows: dict[str, dict[str, float]] = {}
     for s in rig.sensors:
-        frames = make_frames(rig, s.name, args.frames, seed=1)
+        frames = make_frames(rig, s.name, args.frames, seed=1, distance_m=args.distance_m)
         h = hint if s.modality == "rgb" else None
 
         def decode(frames: list[Any] = frames) -> int:
