@@ -20,21 +20,11 @@ from ballcal.replay.cliopts import add_rrd
 from ballcal.replay.errors import ReplayError
 from ballcal.replay.live import LiveOptions
 from ballcal.replay.livetap import LiveTap, LiveUpdate, ViewerSpec
-from ballcal.replay.paths import positive_int
+from ballcal.replay.paths import positive_float, positive_int
 from ballcal.replay.progress import Progress, is_terminal
 from ballcal.schemas.rig import Rig
 
 _D = LiveOptions()
-
-
-def _positive_float(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError as exc:
-        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from exc
-    if not (value > 0 and value < float("inf")):
-        raise argparse.ArgumentTypeError(f"expected a positive number, got {text}")
-    return value
 
 
 def add_live_options(p: argparse.ArgumentParser) -> None:
@@ -53,13 +43,13 @@ def add_live_options(p: argparse.ArgumentParser) -> None:
     )
     g.add_argument(
         "--target-mm",
-        type=_positive_float,
+        type=positive_float,
         default=_D.target_mm,
         help=f"pose 1-sigma a sensor must reach, translation (default {_D.target_mm:g})",
     )
     g.add_argument(
         "--target-deg",
-        type=_positive_float,
+        type=positive_float,
         default=_D.target_deg,
         help=f"pose 1-sigma a sensor must reach, rotation (default {_D.target_deg:g})",
     )

@@ -8,17 +8,9 @@ from pathlib import Path
 from typing import Any
 
 from ballcal.replay.cli import EXIT_ERROR, EXIT_OK
-from ballcal.replay.paths import finite_float, positive_int
+from ballcal.replay.paths import positive_float, positive_int
 
 DEFAULT_OUT_DIR = Path("ballcal-batch")
-
-
-def positive_float(text: str) -> float:
-    """argparse type: a finite number > 0."""
-    value = finite_float(text)
-    if value <= 0:
-        raise argparse.ArgumentTypeError(f"expected a number > 0, got {text!r}")
-    return value
 
 
 def _batch(args: argparse.Namespace) -> int:
