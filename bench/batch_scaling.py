@@ -4,7 +4,10 @@ Simulates ``--logs`` small lab4 logs and warms this process up on one of them (u
 then runs the whole batch four times (``--repeat`` rounds, best wall time kept) into fresh
 output folders: ``--engine local`` with 1 worker (in this process: the sequential
 baseline) and 2 workers (a process pool), and ``--engine ray`` on a local Ray with 1 and
-2 CPUs (started before the clock, its start-up reported apart). Prints wall time, logs/s,
+2 CPUs. Each engine is started before the clock and its start-up reported apart
+(``init_s``: ``ray.init`` of a local Ray; the local pool's forkserver, which imports the
+workers' modules once, :func:`replay.batch.start_local_engine`), as the warm-up run
+starts the baseline's process. Prints wall time, logs/s,
 the speed-up of 2 workers over 1 on each engine, the wall time of a second run into the
 same folder (every stage reused: what is left is the per-log cost of the engine, the
 digest check and the result files), Ray's overhead per log (Ray with 1 CPU against the
@@ -15,6 +18,13 @@ CPU time of that task: when the task time grows with the workers while the CPU t
 does not, the workers are waiting for a core (other load on the machine), not for the
 engine. The load average is printed before and after.
 
+``--threads`` adds a table of the thread limits: the logs run in a process pool of 1 and of
+2 workers (forkserver, as ``--engine local``) with the batch's limits (one BLAS/OpenMP
+thread per log through ``threadpoolctl``, ``cv2.setNumThreads(1)``, onnxruntime with one
+intra- and inter-op thread) and with each library's defaults, printing the CPU seconds per
+log (alone and beside a second worker), the threads the worker process runs and the
+speed-up of 2 workers over 1.
+
 ``--long-frames N`` adds a second table: one log of N frames detected in time shards of
 ``--shard-s`` seconds (``ballcal batch --shard-s``) with 1 and 2 workers on both engines,
 against the same log in one task, and whether every centres log is the same file, byte
@@ -23,11 +33,13 @@ for byte, as the one-task run's.
     python bench/batch_scaling.py                  # 20 logs of 20 frames
     python bench/batch_scaling.py --logs 8 --frames 30 --json
     python bench/batch_scaling.py --logs 20 --long-frames 180 --shard-s 1
+    python bench/batch_scaling.py --logs 8 --threads
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import os
 import tempfile
@@ -74,6 +86,12 @@ def run(
 
         t0 = time.monotonic()
         ray.init(num_cpus=workers, include_dashboard=False, log_to_driver=False)
+        start_s = time.monotonic() - t0
+    elif workers > 1:
+        from ballcal.replay.batch import start_local_engine
+
+        t0 = time.monotonic()
+        start_local_engine()  # once per process: 0 s in later rounds
         start_s = time.monotonic() - t0
     try:
         items = collect_items([logs])
@@ -125,6 +143,76 @@ def run_long(
     return wall, Path(rec["outputs"]["centres"]).read_bytes()
 
 
+def _default_threads() -> None:
+    """In a pool worker: undo the batch's per-library thread limits for this process
+    (each library keeps its default thread count)."""
+    import cv2
+    import onnxruntime as ort
+
+    import ballcal.replay.batch as batch
+
+    setattr(batch, "_one_thread_per_log", contextlib.nullcontext)  # noqa: B010
+    setattr(cv2, "setNumThreads", lambda nthreads: None)  # noqa: B010 - detect.log sets 1
+
+    class Options(ort.SessionOptions):  # type: ignore[misc]
+        def __setattr__(self, name: str, value: Any) -> None:
+            if name not in ("intra_op_num_threads", "inter_op_num_threads"):
+                super().__setattr__(name, value)
+
+    setattr(ort, "SessionOptions", Options)  # noqa: B010 - detect.onnx_model sets 1
+
+
+def _thread_task(args: tuple[str, str, bool]) -> tuple[float, int, int]:
+    """One log in a pool worker: (its task's CPU s, OS threads of the worker process at
+    the end, worker pid)."""
+    from dataclasses import replace
+
+    from ballcal.replay.batch import make_item, process_item
+    from ballcal.replay.pipeline import RunOptions
+
+    log, out, limited = args
+    if not limited:
+        _default_threads()
+    opts = replace(RunOptions(), workers=1, quiet=True, out_dir=None)
+    rec = process_item(make_item(Path(log)), opts, Path(out))
+    if rec["status"] != "ok":
+        raise SystemExit(f"{log}: {rec['error']}")
+    return float(rec["cpu_s"]), len(os.listdir("/proc/self/task")), os.getpid()
+
+
+def threads_table(logs: Path, root: Path) -> list[dict[str, Any]]:
+    """The ``--threads`` table: limits on and off, a pool of 1 and of 2 workers."""
+    from concurrent.futures import ProcessPoolExecutor
+
+    from ballcal.replay.batch import _local_context
+
+    paths = sorted(logs.glob("*.mcap"))
+    rows: list[dict[str, Any]] = []
+    for limited in (True, False):
+        for workers in (1, 2):
+            out = root / f"threads-{int(limited)}-{workers}"
+            tasks = [(str(p), str(out), limited) for p in paths]
+            t0 = time.monotonic()
+            # a fresh pool per row: the limits, once set in a worker, stay set
+            with ProcessPoolExecutor(workers, mp_context=_local_context()) as pool:
+                got = list(pool.map(_thread_task, tasks))
+            wall = time.monotonic() - t0
+            rows.append(
+                {
+                    "limits": "one thread" if limited else "defaults",
+                    "workers": workers,
+                    "wall_s": round(wall, 2),
+                    "cpu_s_per_log": round(sum(g[0] for g in got) / len(got), 3),
+                    "threads_per_worker": max(g[1] for g in got),
+                    "worker_processes": len({g[2] for g in got}),
+                }
+            )
+    by = {(r["limits"], r["workers"]): r["wall_s"] for r in rows}
+    for r in rows:
+        r["speedup_vs_1_worker"] = round(by[(r["limits"], 1)] / r["wall_s"], 2)
+    return rows
+
+
 def long_table(root: Path, frames: int, shard_s: float) -> dict[str, Any]:
     """The second table (``--long-frames``)."""
     from ballcal.capture import simulate
@@ -170,6 +258,11 @@ def main() -> int:
     parser.add_argument(
         "--shard-s", type=float, default=1.0, help="shard length for --long-frames (default 1)"
     )
+    parser.add_argument(
+        "--threads",
+        action="store_true",
+        help="also the table of the thread limits (pool of 1 and 2, limits on and off)",
+    )
     parser.add_argument("--json", action="store_true", help="print JSON")
     args = parser.parse_args()
     load_before = round(os.getloadavg()[0], 2)
@@ -206,12 +299,15 @@ def main() -> int:
                 "s_per_log_in_task": round(best[(engine, workers)][2] / args.logs, 2),
                 "cpu_s_per_log": round(best[(engine, workers)][3] / args.logs, 2),
                 "rerun_s": round(best_rerun[(engine, workers)], 2),
-                "ray_start_s": round(best[(engine, workers)][1], 2) if engine == "ray" else None,
+                "init_s": round(best[(engine, workers)][1], 2)
+                if (engine, workers) != ("local", 1)
+                else None,
                 "same_calibrations": same[(engine, workers)],
             }
             for engine, workers in configs
         ]
         long = long_table(root, args.long_frames, args.shard_s) if args.long_frames else None
+        threads = threads_table(logs, root) if args.threads else None
     by = {(r["engine"], r["workers"]): r["wall_s"] for r in rows}
     for r in rows:
         r["speedup_vs_1_worker"] = round(by[(r["engine"], 1)] / r["wall_s"], 2)
@@ -229,6 +325,7 @@ def main() -> int:
         "ray_overhead_per_log_s": round(overhead, 3),
         "ray_overhead_per_log_cached_s": round(overhead_cached, 3),
         "long_log": long,
+        "threads": threads,
     }
     if args.json:
         print(json.dumps(doc, indent=2))
@@ -240,21 +337,36 @@ def main() -> int:
     )
     print(
         f"{'engine':<8}{'workers':>8}{'wall_s':>9}{'logs/s':>9}{'x vs 1':>8}"
-        f"{'task_s/log':>11}{'cpu_s/log':>10}{'rerun_s':>9}{'ray_init_s':>12}  same"
+        f"{'task_s/log':>11}{'cpu_s/log':>10}{'rerun_s':>9}{'init_s':>8}  same"
     )
     for r in rows:
-        init = "-" if r["ray_start_s"] is None else f"{r['ray_start_s']:.2f}"
+        init = "-" if r["init_s"] is None else f"{r['init_s']:.2f}"
         print(
             f"{r['engine']:<8}{r['workers']:>8}{r['wall_s']:>9.2f}{r['logs_per_s']:>9.3f}"
             f"{r['speedup_vs_1_worker']:>8.2f}{r['s_per_log_in_task']:>11.2f}"
             f"{r['cpu_s_per_log']:>10.2f}"
-            f"{r['rerun_s']:>9.2f}{init:>12}  " + ("yes" if r["same_calibrations"] else "NO")
+            f"{r['rerun_s']:>9.2f}{init:>8}  " + ("yes" if r["same_calibrations"] else "NO")
         )
     print(
         f"Ray overhead per log (ray 1 CPU vs local 1 worker): {overhead:.3f} s fresh, "
         f"{overhead_cached:.3f} s when every stage is reused"
     )
     ok = all(r["same_calibrations"] for r in rows)
+    if threads is not None:
+        print(
+            f"\nthread limits: the {args.logs} logs in a process pool (forkserver), "
+            "each library's threads limited to one per log or left at its defaults"
+        )
+        print(
+            f"{'limits':<12}{'workers':>8}{'wall_s':>9}{'x vs 1':>8}{'cpu_s/log':>10}"
+            f"{'threads/worker':>16}"
+        )
+        for r in threads:
+            print(
+                f"{r['limits']:<12}{r['workers']:>8}{r['wall_s']:>9.2f}"
+                f"{r['speedup_vs_1_worker']:>8.2f}{r['cpu_s_per_log']:>10.3f}"
+                f"{r['threads_per_worker']:>16}"
+            )
     if long is not None:
         print(
             f"\none log of {long['frames']} frames, {long['shards']} shards of "

@@ -7,10 +7,14 @@ with its frame index, so a batch's observations are a function of its frames and
 indices alone. A shard is a set of whole batches, so no tracker state crosses a shard
 boundary and no warm-up frames are needed:
 
-* :func:`plan_shards` reads the log's camera frames once (log-time order, as
-  :func:`detect_log` does) and assigns each batch to the time shard of ``shard_s`` seconds
-  that holds its first frame. A shard records the log-time window that holds its batches
-  and, per camera, the index of the first frame of that camera in the window.
+* :func:`plan_shards` takes each camera frame's log time, in the order :func:`detect_log`
+  reads them, from the MCAP message index (:func:`indexed_stamps`: the summary's chunk
+  index and each chunk's message index records; no chunk is read) or, for a log without
+  a usable index (truncated, written without message indexes), by reading the camera
+  messages once; and assigns each batch to the time shard of ``shard_s`` seconds (or
+  :data:`AUTO`: sized from the log and the worker count, :func:`auto_shard_ns`) that
+  holds its first frame. A shard records the log-time window that holds its batches and,
+  per camera, the index of the first frame of that camera in the window.
 * :func:`detect_shard` reads only the shard's window, rebuilds the frame indices, detects
   its batches exactly as a worker of :func:`detect_log` does (:func:`detect.log._process_batch`)
   and saves them (:func:`save_shard`).
@@ -25,15 +29,18 @@ from __future__ import annotations
 
 import dataclasses
 import hashlib
+import io
 import json
+import math
 import os
 import pickle
+import struct
 from bisect import bisect_left
 from collections.abc import Callable, Mapping, Sequence
 from concurrent.futures import Executor, Future
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 from ballcal.detect.errors import DetectError
 from ballcal.detect.frame import DetectConfig, Observation
@@ -52,6 +59,14 @@ from ballcal.schemas.rig import Modality
 
 SHARD_FORMAT = 1
 """Version of a saved shard (:func:`save_shard`)."""
+
+AUTO: Literal["auto"] = "auto"
+"""``shard_s`` of :func:`plan_shards` (``--shard-s auto``): the shard length from the log
+and the worker count (:func:`auto_shard_ns`)."""
+
+AUTO_MIN_SHARD_IMAGES = 16 * BATCH_FRAMES
+"""``auto``: a shard holds at least this many camera images (512: several seconds of
+detection, against about 0.2 s of a shard task's start-up and its own read)."""
 
 BatchResult = list[tuple[int, int, Observation]]
 """A batch's observations: (frame index, log time ns, observation) per frame."""
@@ -108,26 +123,95 @@ def shard_from_json(doc: Mapping[str, Any]) -> Shard:
     )
 
 
-def plan_shards(log_path: str | Path, shard_s: float) -> list[Shard]:
-    """The time shards of a log's camera detection, ``shard_s`` seconds each (measured
-    from the first camera frame; a batch belongs to the shard of its first frame).
+def indexed_stamps(log_path: str | Path, topics: Mapping[str, str]) -> dict[str, list[int]] | None:
+    """name -> the log times (ns) of the messages on each of ``topics`` (topic -> name), in
+    the order :meth:`LogReader.messages` yields them (log time, then chunk offset, then
+    place in the chunk), from the MCAP index alone: the summary's chunk indexes point at
+    each chunk's message index records (a log time and an offset per message), so no
+    chunk is read or decompressed. None when the log has no usable index (no summary or
+    chunk index, a message index missing or damaged, or counts that disagree with the
+    summary's statistics): then the messages must be read."""
+    from mcap.data_stream import ReadDataStream
+    from mcap.exceptions import McapError
+    from mcap.opcode import Opcode
+    from mcap.reader import make_reader
+    from mcap.records import MessageIndex
 
-    One read of the log's camera topics (no detection). A log shorter than ``shard_s``
-    is one shard, and so is a log whose rig has an ``rgbd`` sensor (its colour and depth
-    streams are paired across batches, which shards do not replay: such a log is
-    detected in one task, with the same result). Raises ``DetectError`` for
-    ``shard_s <= 0``; a log without a rig raises the schema error of
+    try:
+        with open(log_path, "rb") as f:
+            summary = make_reader(f).get_summary()
+            if summary is None or not summary.chunk_indexes or summary.statistics is None:
+                return None
+            ids = {cid: c.topic for cid, c in summary.channels.items() if c.topic in topics}
+            entries: dict[int, list[tuple[int, int, int]]] = {cid: [] for cid in ids}
+            for chunk in summary.chunk_indexes:
+                for cid, offset in chunk.message_index_offsets.items():
+                    if cid not in ids:
+                        continue
+                    f.seek(offset)
+                    head = f.read(9)
+                    if len(head) != 9 or head[0] != Opcode.MESSAGE_INDEX:
+                        return None
+                    body = f.read(int.from_bytes(head[1:], "little"))
+                    record = MessageIndex.read(ReadDataStream(io.BytesIO(body)))
+                    if record.channel_id != cid:
+                        return None
+                    start = chunk.chunk_start_offset
+                    entries[cid].extend((t, start, pos) for t, pos in record.records)
+    except (OSError, McapError, ValueError, IndexError, struct.error):
+        return None  # a damaged index: the messages are read instead
+    counts = summary.statistics.channel_message_counts
+    if any(len(entries[cid]) != counts.get(cid, 0) for cid in ids):
+        return None  # a chunk without a message index for its channel
+    out: dict[str, list[tuple[int, int, int]]] = {name: [] for name in topics.values()}
+    for cid, topic in ids.items():
+        out[topics[topic]].extend(entries[cid])
+    return {name: [t for t, _, _ in sorted(e)] for name, e in out.items()}
+
+
+def auto_shard_ns(times: Mapping[str, Sequence[int]], workers: int) -> int | None:
+    """``--shard-s auto``: the shard length (ns) for a log whose cameras logged frames at
+    ``times`` (name -> log times) on ``workers`` workers, or None for one task: the log
+    in ``k = min(workers, images // AUTO_MIN_SHARD_IMAGES)`` shards of equal log time
+    (k <= 1: one task). A function of the log and the worker count alone."""
+    images = sum(len(t) for t in times.values())
+    k = min(workers, images // AUTO_MIN_SHARD_IMAGES)
+    stamps = [t for ts in times.values() for t in ts]
+    if k <= 1 or not stamps:
+        return None
+    return max(math.ceil((max(stamps) - min(stamps) + 1) / k), 1)
+
+
+def plan_shards(
+    log_path: str | Path, shard_s: float | Literal["auto"], *, workers: int = 1
+) -> list[Shard]:
+    """The time shards of a log's camera detection, ``shard_s`` seconds each (measured
+    from the first camera frame; a batch belongs to the shard of its first frame), or
+    with :data:`AUTO` as many as :func:`auto_shard_ns` gives for ``workers``.
+
+    The frame times come from the MCAP message index (:func:`indexed_stamps`) or, when
+    the log has none usable (a truncated log read in recovery mode, a log written
+    without message indexes), from one read of the camera topics (no detection). A log
+    shorter than ``shard_s`` is one shard, and so is a log whose rig has an ``rgbd``
+    sensor (its colour and depth streams are paired across batches, which shards do not
+    replay: such a log is detected in one task, with the same result). Raises
+    ``DetectError`` for ``shard_s <= 0``; a log without a rig raises the schema error of
     :meth:`LogReader.require_rig`.
     """
-    if not shard_s > 0:
-        raise DetectError(f"shard length {shard_s!r} s: expected a positive number of seconds")
+    if shard_s != AUTO and not (isinstance(shard_s, (int, float)) and shard_s > 0):
+        raise DetectError(
+            f"shard length {shard_s!r} s: expected a positive number of seconds or 'auto'"
+        )
     reader = open_log(log_path)
     rig = reader.require_rig()
     cams = [s for s in rig.sensors if s.modality.is_camera]
     by_topic = {s.topics.image: s.name for s in cams}
-    times: dict[str, list[int]] = {s.name: [] for s in cams}
-    for m in reader.messages(topics=list(by_topic)):
-        times[by_topic[m.topic]].append(m.log_time_ns)
+    got = None if reader.truncated else indexed_stamps(log_path, by_topic)
+    if got is None:
+        got = {s.name: [] for s in cams}
+        for m in reader.messages(topics=list(by_topic)):
+            got[by_topic[m.topic]].append(m.log_time_ns)
+    times = {s.name: got.get(s.name, []) for s in cams}
     batches: list[BatchRef] = []
     for name, stamps in times.items():
         for first in range(0, len(stamps), BATCH_FRAMES):
@@ -136,9 +220,13 @@ def plan_shards(log_path: str | Path, shard_s: float) -> list[Shard]:
     if not batches:
         return []
     t0 = min(b.first_ns for b in batches)
-    shard_ns = max(round(shard_s * 1e9), 1)
+    whole = max(b.last_ns for b in batches) - t0 + 1  # one shard: the whole log
+    if shard_s == AUTO:
+        shard_ns = auto_shard_ns(times, workers) or whole
+    else:
+        shard_ns = max(round(shard_s * 1e9), 1)
     if any(s.modality is Modality.RGBD for s in rig.sensors):
-        shard_ns = max(b.last_ns for b in batches) - t0 + 1  # one shard: the whole log
+        shard_ns = whole
     groups: dict[int, list[BatchRef]] = {}
     for b in batches:
         groups.setdefault((b.first_ns - t0) // shard_ns, []).append(b)
@@ -147,10 +235,23 @@ def plan_shards(log_path: str | Path, shard_s: float) -> list[Shard]:
         group = groups[key]
         start_ns = min(b.first_ns for b in group)
         end_ns = max(b.last_ns for b in group) + 1
-        # frames are read in log-time order, so each camera's stamps are sorted
+        # each camera's stamps are in the order detection reads them: sorted by log time
         first_index = {name: bisect_left(stamps, start_ns) for name, stamps in times.items()}
         shards.append(Shard(index, start_ns, end_ns, first_index, tuple(group)))
     return shards
+
+
+def warm_up() -> None:
+    """Build what detection builds once per process on first use (the edge refinement's
+    blur table, :func:`detect.refine._g_table`: about 0.5-0.8 s of CPU, 5.8 MB,
+    deterministic) and load the message classes, so that a process forked after this
+    call (a batch worker forked from a warmed-up forkserver) starts its first log warm.
+    Detection results are the same with or without it."""
+    from ballcal.detect.refine import _g_table
+    from ballcal.schemas import message_classes
+
+    _g_table()
+    message_classes()
 
 
 def _model_for(detector: str, model_path: str | Path | None) -> str | None:

@@ -44,13 +44,16 @@ import time
 from collections.abc import Callable, Iterable, Iterator, Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, TextIO
+from typing import TYPE_CHECKING, Any, Literal, TextIO
 
 from ballcal.replay.errors import ReplayError
 
 if TYPE_CHECKING:
     from ballcal.replay.pipeline import RunOptions
     from ballcal.schemas import Rig
+
+AUTO: Literal["auto"] = "auto"
+"""``--shard-s auto``: the shard length from each log and the worker count."""
 
 ENGINES = ("local", "ray")
 """``--engine`` choices."""
@@ -469,6 +472,22 @@ times (default 1; counted by ``fault-died-K`` files in the log's run folder)."""
 FAULT_EXIT = 70
 
 
+@dataclass(frozen=True)
+class Sharding:
+    """How the batch shards a long log's detection: ``length`` seconds of log time per
+    shard (a log longer than that), or :data:`AUTO`: as many shards as the log and
+    ``workers`` (the batch's requested worker count) give
+    (:func:`detect.shards.auto_shard_ns`). A function of the log and these alone."""
+
+    length: float | Literal["auto"]
+    workers: int = 1
+
+
+def _sharding(shard_s: float | Sharding | None) -> Sharding | None:
+    """``shard_s`` as a :class:`Sharding` (a bare number: that length)."""
+    return shard_s if shard_s is None or isinstance(shard_s, Sharding) else Sharding(shard_s)
+
+
 class ShardsPendingError(Exception):
     """A long log's detection waits for its time shards (raised through ``run_pipeline``
     by the batch's detection stage; the driver runs the shards, then the log again)."""
@@ -515,27 +534,39 @@ class _BatchDetect:
     """The batch's detection stage of one log (``run_pipeline(detect=...)``): the whole
     log in this process, or — with ``shard_s`` and a longer log — its time shards, which
     the driver runs as separate tasks (:class:`ShardsPendingError`) and this merges when they
-    are all there (:func:`detect.shards.merge_shards`: the same file as one run)."""
+    are all there (:func:`detect.shards.merge_shards`: the same file as one run). Shards
+    that disagree with the log as the merge reads it (say a damaged chunk the index-based
+    plan could not see) are dropped and the log is detected whole: sharding never changes
+    the centres log."""
 
-    def __init__(self, item: BatchItem, run_dir: Path, shard_s: float | None) -> None:
+    def __init__(self, item: BatchItem, run_dir: Path, shard_s: float | Sharding | None) -> None:
         self.item = item
         self.run_dir = run_dir
-        self.shard_s = shard_s
+        self.sharding = _sharding(shard_s)
         self.shards = 0
         """Shards merged by this call (0: the whole log in one task, or not run)."""
 
     def __call__(
         self, log_path: Path, centres: Path, options: RunOptions, provenance: dict[str, str]
     ) -> None:
-        from ballcal.detect import detect_log
+        import shutil
+
+        from ballcal.detect import DetectError, detect_log
 
         kwargs = _detect_kwargs(options, provenance)
         shards = None
-        if self.shard_s is not None:
-            span = _log_span_ns(log_path)
-            if span is None or span >= self.shard_s * 1e9:
-                shards = _load_or_plan(log_path, self.run_dir, provenance, self.shard_s)
+        sharding = self.sharding
+        if sharding is not None:
+            if sharding.length == AUTO:
+                worth = sharding.workers > 1  # else one task (the planner says how many)
+            else:
+                span = _log_span_ns(log_path)
+                worth = span is None or span >= sharding.length * 1e9
+            if worth:
+                shards = _load_or_plan(log_path, self.run_dir, provenance, sharding)
         if shards is None or len(shards[1]) <= 1:
+            # a plan of one shard, or (a whole task) shards that failed: none are used
+            shutil.rmtree(self.run_dir / SHARDS_DIR, ignore_errors=True)
             detect_log(
                 log_path, centres, progress=_fault_progress(self.item, self.run_dir), **kwargs
             )
@@ -552,10 +583,11 @@ class _BatchDetect:
                 results.append(got)
         if missing:
             raise ShardsPendingError(len(plan), missing)
-        merge_shards(log_path, centres, results, **kwargs)
-        self.shards = len(plan)
-        import shutil
-
+        try:
+            merge_shards(log_path, centres, results, **kwargs)
+            self.shards = len(plan)
+        except DetectError:  # the shards disagree with the log's read: detect it whole
+            detect_log(log_path, centres, **kwargs)
         shutil.rmtree(self.run_dir / SHARDS_DIR, ignore_errors=True)  # kept in the centres log
 
 
@@ -575,23 +607,30 @@ def _shard_file(run_dir: Path, index: int) -> Path:
 
 
 def _load_or_plan(
-    log_path: Path, run_dir: Path, provenance: dict[str, str], shard_s: float
+    log_path: Path, run_dir: Path, provenance: dict[str, str], sharding: Sharding
 ) -> tuple[str, list[Any]]:
     """(plan key, shards) of this log for this detection stage: ``shards/plan.json``
-    when it was made for the same stage key, log and shard length, else a new plan."""
+    when it was made for the same stage key, log and shard length (with ``auto``: worker
+    count), else a new plan."""
     from ballcal.detect.shards import plan_key, plan_shards, shard_from_json
     from ballcal.schemas.safeio import write_text_atomic
 
     path = run_dir / SHARDS_DIR / "plan.json"
     stage_key = provenance.get("stage_key", "")
-    want: dict[str, Any] = {"stage_key": stage_key, "log": str(log_path), "shard_s": shard_s}
+    auto = sharding.length == AUTO
+    want: dict[str, Any] = {
+        "stage_key": stage_key,
+        "log": str(log_path),
+        "shard_s": sharding.length,
+        "workers": sharding.workers if auto else None,
+    }
     doc = _read_json(path)
     if isinstance(doc, dict) and all(doc.get(k) == v for k, v in want.items()):
         try:
             return str(doc["key"]), [shard_from_json(s) for s in doc["shards"]]
         except (KeyError, TypeError, ValueError):
             pass
-    shards = plan_shards(log_path, shard_s)
+    shards = plan_shards(log_path, sharding.length, workers=sharding.workers)
     key = plan_key(stage_key, shards)
     (run_dir / SHARDS_DIR).mkdir(parents=True, exist_ok=True)
     doc = {**want, "key": key, "shards": [s.to_json() for s in shards]}
@@ -600,7 +639,7 @@ def _load_or_plan(
 
 
 def process_item(
-    item: BatchItem, options: RunOptions, out_dir: Path, shard_s: float | None = None
+    item: BatchItem, options: RunOptions, out_dir: Path, shard_s: float | Sharding | None = None
 ) -> dict[str, Any]:
     """Run the pipeline on one log and write its ``result.json``; never raises for a
     bad log (the record says ``failed`` and why). Returns the record, with ``seconds``
@@ -662,7 +701,7 @@ def _one_thread_per_log() -> Any:
 
 
 def _process_item(
-    item: BatchItem, options: RunOptions, out_dir: Path, shard_s: float | None = None
+    item: BatchItem, options: RunOptions, out_dir: Path, shard_s: float | Sharding | None = None
 ) -> dict[str, Any]:
     t0 = time.monotonic()
     cpu0 = time.process_time()
@@ -741,14 +780,16 @@ class Task:
 
     item: BatchItem
     shard: int | None = None
+    whole: bool = False
+    """A log task that detects the log in one task (its shards failed)."""
 
 
 def run_task(
-    task: Task, options: RunOptions, out_dir: Path, shard_s: float | None
+    task: Task, options: RunOptions, out_dir: Path, shard_s: float | Sharding | None
 ) -> dict[str, Any]:
     """What a worker runs for a :class:`Task` (both engines)."""
     if task.shard is None:
-        return process_item(task.item, options, out_dir, shard_s)
+        return process_item(task.item, options, out_dir, None if task.whole else shard_s)
     return process_shard(task.item, options, out_dir, task.shard)
 
 
@@ -756,7 +797,10 @@ class Scheduler:
     """The driver's queue of :class:`Task` s: a log's record is final (``on_done``)
     unless it asks for shards; the shards go first in the queue (a long log spreads over
     the free workers), and when the last of them is detected the log is queued again to
-    merge them and calibrate. A task whose worker died is given one more try; one that
+    merge them and calibrate. When a shard fails (an error, not a dying worker: e.g. a
+    damaged chunk in its window, which the index-based plan could not see), its log is
+    detected in one task instead (``whole``), which gives the single run's result or the
+    log's own error. A task whose worker died is given one more try; one that
     was in flight when a worker died twice is run alone (``isolate``: a local pool cannot
     tell which of its workers died), and its log fails if it dies there too (or at once
     when the engine knows the task and has retried it: Ray)."""
@@ -772,11 +816,13 @@ class Scheduler:
         self.isolate: list[Task] = []
         self.shard_rounds: dict[str, int] = {}
         self.finished: set[str] = set()
+        self.whole: set[str] = set()
+        """Logs detected in one task because a shard failed."""
 
     def result(self, task: Task, record: dict[str, Any]) -> None:
         """A task's return value."""
         it = task.item
-        if it.id in self.finished:
+        if it.id in self.finished or (task.shard is not None and it.id in self.whole):
             return
         if task.shard is None and record.get("status") == STATUS_SHARDED:
             missing = [int(i) for i in record["missing"]]
@@ -790,7 +836,7 @@ class Scheduler:
         elif task.shard is None:
             self._final(it, record)
         elif record.get("error"):
-            self._fail(it, f"shard {task.shard}: {record['error']}")
+            self._whole(it)
         else:
             left = self.shards_left.get(it.id, set())
             left.discard(task.shard)
@@ -802,7 +848,7 @@ class Scheduler:
         ``since``, ``time.time()``); ``final``: the engine already retried it; ``alone``:
         it was the only task in flight."""
         it = task.item
-        if it.id in self.finished:
+        if it.id in self.finished or (task.shard is not None and it.id in self.whole):
             return
         result_file = self.out_dir / RUNS_DIR / it.id / RESULT_FILE
         recorded = _read_json(result_file)
@@ -822,6 +868,15 @@ class Scheduler:
             self.isolate.append(task)
         else:
             self.queue.appendleft(task)
+
+    def _whole(self, it: BatchItem) -> None:
+        """Detect ``it`` in one task: drop its queued shards, queue the log first."""
+        from collections import deque
+
+        self.whole.add(it.id)
+        self.shards_left.pop(it.id, None)
+        self.queue = deque(t for t in self.queue if t.item.id != it.id)
+        self.queue.appendleft(Task(it, whole=True))
 
     def _fail(self, it: BatchItem, error: str) -> None:
         record = result_record(it, None, error=error)
@@ -848,9 +903,11 @@ PRELOAD = (
     "ballcal.replay.calibio",
     "ballcal.detect",
     "ballcal.calibrate",
+    "ballcal.replay.batch_worker",
 )
 """Modules the forkserver imports once, so that every pool worker (and a worker that
-replaces a dead one) starts with them loaded instead of importing them again."""
+replaces a dead one) starts with them loaded instead of importing them again; the last,
+:mod:`replay.batch_worker`, also builds the detector's per-process tables."""
 
 
 def _local_context() -> Any:
@@ -863,6 +920,18 @@ def _local_context() -> Any:
     return ctx
 
 
+def start_local_engine() -> None:
+    """Start the local engine's forkserver now (it imports :data:`PRELOAD` once), rather
+    than when the first pool of ``workers > 1`` starts; a no-op when it runs already or
+    where there is no forkserver. ``bench/batch_scaling.py`` times it apart, as it times
+    ``ray.init``."""
+    ctx = _local_context()
+    if ctx.get_start_method() == "forkserver":
+        from multiprocessing import forkserver
+
+        forkserver.ensure_running()
+
+
 def run_local(
     items: Sequence[BatchItem],
     options: RunOptions,
@@ -870,7 +939,7 @@ def run_local(
     *,
     workers: int,
     on_done: Done,
-    shard_s: float | None = None,
+    shard_s: float | Sharding | None = None,
 ) -> None:
     """Process ``items`` on a pool of ``workers`` processes (``workers == 1``: in this
     process). A pool broken by a dying worker is restarted for the unfinished tasks;
@@ -895,7 +964,7 @@ def _pool_round(
     out_dir: Path,
     *,
     workers: int,
-    shard_s: float | None,
+    shard_s: float | Sharding | None,
     alone: Task | None = None,
 ) -> list[Task]:
     """Run the scheduler's tasks on one process pool until the queue is empty or the
@@ -952,7 +1021,7 @@ def run_ray(
     address: str | None,
     workers: int,
     on_done: Done,
-    shard_s: float | None = None,
+    shard_s: float | Sharding | None = None,
 ) -> None:
     """Process ``items`` as Ray tasks (one CPU each). ``address``: a running cluster
     (``ray://HOST:10001`` or ``HOST:6379``, or ``auto``); None: a local Ray with
@@ -1074,7 +1143,7 @@ def run_batch(
     progress: bool | None = None,
     quiet: bool = False,
     stream: TextIO | None = None,
-    shard_s: float | None = None,
+    shard_s: float | Literal["auto"] | None = None,
 ) -> BatchSummary:
     """Process every item (or, with ``retry_failed``, the failed and unfinished items of
     the batch already in ``out_dir``) and write ``results.json`` / ``results.csv``.
@@ -1084,14 +1153,17 @@ def run_batch(
     draw a progress bar (None: when ``stream`` is a terminal); without one, one line per
     finished log is printed instead; ``quiet``: neither. ``shard_s``: detect each log
     longer than this many seconds (log time) in time shards of that length, spread over
-    the workers (:mod:`detect.shards`; the centres log is the same file as without).
+    the workers (:mod:`detect.shards`; the centres log is the same file as without);
+    :data:`AUTO`: each log in as many shards as its length and ``workers`` give (one
+    task for a short log or one worker), the same plan under any load.
     """
     if engine not in ENGINES:
         raise ReplayError(f"--engine {engine!r}: expected one of {', '.join(ENGINES)}")
     if workers < 1:
         raise ReplayError(f"--workers must be >= 1, got {workers}")
-    if shard_s is not None and not (shard_s > 0 and shard_s < float("inf")):
-        raise ReplayError(f"--shard-s {shard_s}: expected a positive number of seconds")
+    if shard_s is not None and shard_s != AUTO and not (0 < shard_s < float("inf")):
+        raise ReplayError(f"--shard-s {shard_s}: expected a positive number of seconds or auto")
+    sharding = None if shard_s is None else Sharding(shard_s, workers)
     out_dir = Path(os.path.abspath(out_dir))  # Ray workers may run in another folder
     stream = stream if stream is not None else sys.stderr
     if retry_failed:
@@ -1133,7 +1205,7 @@ def run_batch(
 
         if todo:
             if engine == "local":
-                run_local(todo, opts, out_dir, workers=workers, on_done=on_done, shard_s=shard_s)
+                run_local(todo, opts, out_dir, workers=workers, on_done=on_done, shard_s=sharding)
             else:
                 run_ray(
                     todo,
@@ -1142,7 +1214,7 @@ def run_batch(
                     address=address,
                     workers=workers,
                     on_done=on_done,
-                    shard_s=shard_s,
+                    shard_s=sharding,
                 )
     results = [_public(records[it.id]) for it in plan if it.id in records]
     write_results(out_dir, results)

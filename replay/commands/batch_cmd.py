@@ -5,12 +5,19 @@ from __future__ import annotations
 import argparse
 import sys
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 from ballcal.replay.cli import EXIT_ERROR, EXIT_OK
 from ballcal.replay.paths import positive_float, positive_int
 
 DEFAULT_OUT_DIR = Path("ballcal-batch")
+
+
+def shard_length(text: str) -> float | Literal["auto"]:
+    """argparse type of ``--shard-s``: ``auto`` or a finite number of seconds > 0."""
+    if text.strip().lower() == "auto":
+        return "auto"
+    return positive_float(text)
 
 
 def _batch(args: argparse.Namespace) -> int:
@@ -125,12 +132,13 @@ def register(sub: Any) -> None:
     )
     p.add_argument(
         "--shard-s",
-        type=positive_float,
+        type=shard_length,
         default=None,
-        metavar="SECONDS",
+        metavar="SECONDS|auto",
         help="detect each log longer than SECONDS (log time) in time shards of that length, "
-        "spread over the workers; the centres log is the same file as without "
-        "(default: every log in one task)",
+        "spread over the workers; auto: each log in as many equal shards as --workers, "
+        "but at least 512 camera images each (a shorter log, or --workers 1: one task); "
+        "the centres log is the same file as without (default: every log in one task)",
     )
     p.add_argument(
         "--address",
