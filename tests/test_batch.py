@@ -16,13 +16,20 @@ import shutil
 import subprocess
 import sys
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 import pytest
 
 from ballcal import capture
 from ballcal.detect import DetectError
-from ballcal.detect.shards import detect_shard, merge_shards, plan_shards
+from ballcal.detect.shards import (
+    AUTO_MIN_SHARD_IMAGES,
+    auto_shard_ns,
+    detect_shard,
+    indexed_stamps,
+    merge_shards,
+    plan_shards,
+)
 from ballcal.replay.batch import (
     FAULT_ENV,
     RESULT_FILE,
@@ -457,3 +464,174 @@ def test_saved_shards_are_kept_and_only_missing_ones_detected(
     # the merged centres log is the detection stage's output: a re-run reuses it
     again = process_item(item, opts, tmp_path, SHARD_S)
     assert again["stages"] == {"detect": "reused", "calibrate": "reused"}
+
+
+def _without_message_index(src: Path, dst: Path) -> None:
+    """A copy of ``src`` (every schema, channel, message, metadata record and attachment)
+    written with chunk indexes but no message index records."""
+    from mcap.records import Attachment, Channel, Message, Metadata, Schema
+    from mcap.stream_reader import StreamReader
+    from mcap.writer import IndexType, Writer
+
+    with open(src, "rb") as f, open(dst, "wb") as out:
+        writer = Writer(out, index_types=IndexType.CHUNK | IndexType.METADATA)
+        writer.start(profile="", library="test")
+        schemas: dict[int, int] = {}
+        channels: dict[int, int] = {}
+        for rec in StreamReader(f).records:
+            if isinstance(rec, Schema) and rec.id not in schemas:
+                schemas[rec.id] = writer.register_schema(rec.name, rec.encoding, rec.data)
+            elif isinstance(rec, Channel) and rec.id not in channels:
+                channels[rec.id] = writer.register_channel(
+                    rec.topic, rec.message_encoding, schemas.get(rec.schema_id, 0), rec.metadata
+                )
+            elif isinstance(rec, Message):
+                writer.add_message(
+                    channels[rec.channel_id], rec.log_time, rec.data, rec.publish_time, rec.sequence
+                )
+            elif isinstance(rec, Metadata):
+                writer.add_metadata(rec.name, rec.metadata)
+            elif isinstance(rec, Attachment):
+                writer.add_attachment(
+                    rec.create_time, rec.log_time, rec.name, rec.media_type, rec.data
+                )
+        writer.finish()
+
+
+def _read_stamps(log: Path) -> dict[str, list[int]]:
+    """Each camera's log times in the order the log reader yields them (the truth)."""
+    reader = open_log(log)
+    rig = reader.require_rig()
+    by_topic = {s.topics.image: s.name for s in rig.sensors if s.modality.is_camera}
+    out: dict[str, list[int]] = {n: [] for n in by_topic.values()}
+    for m in reader.messages(topics=list(by_topic)):
+        out[by_topic[m.topic]].append(m.log_time_ns)
+    return out
+
+
+def test_shard_plan_from_the_message_index_equals_the_plan_from_reading(
+    long_log: dict[str, Path],
+    logs: dict[str, Path],
+    tmp_path: Path,
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    from ballcal.detect import shards as shards_mod
+
+    log = long_log["log"]
+    rig = open_log(log).require_rig()
+    topics = {s.topics.image: s.name for s in rig.sensors if s.modality.is_camera}
+    truth = _read_stamps(log)
+    assert indexed_stamps(log, topics) == truth
+    assert sum(map(len, truth.values())) > 4 * 32  # several batches per camera
+    monkeypatch.setattr(shards_mod, "AUTO_MIN_SHARD_IMAGES", 64)
+    lengths: list[tuple[float | Literal["auto"], int]] = [(0.35, 1), (0.8, 1), (10.0, 1)]
+    lengths += [("auto", 2), ("auto", 3)]
+    indexed = {k: plan_shards(log, k[0], workers=k[1]) for k in lengths}
+    # the same plans when the planner has to read the log's messages
+    with monkeypatch.context() as m:
+        m.setattr(shards_mod, "indexed_stamps", lambda *a: None)
+        assert {k: plan_shards(log, k[0], workers=k[1]) for k in lengths} == indexed
+    # a log written without message indexes: no index to use, the messages are read
+    bare = tmp_path / "bare.mcap"
+    _without_message_index(log, bare)
+    assert indexed_stamps(bare, topics) is None
+    assert _read_stamps(bare) == truth
+    assert plan_shards(bare, SHARD_S) == indexed[(0.8, 1)]
+    # a truncated log has no summary: no index
+    cut = open_log(logs["good0"]).require_rig()
+    cut_topics = {s.topics.image: s.name for s in cut.sensors if s.modality.is_camera}
+    assert indexed_stamps(logs["truncated"], cut_topics) is None
+
+
+def test_auto_shard_length_depends_on_the_log_and_worker_count_only(
+    long_log: dict[str, Path], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    from ballcal.detect import shards as shards_mod
+
+    period = 33_333_333  # 30 fps
+    times = {f"cam{c}": [c * 1000 + i * period for i in range(600)] for c in range(4)}
+    span = 3 * 1000 + 599 * period + 1
+    assert AUTO_MIN_SHARD_IMAGES == 512
+    # k = min(workers, 2400 images // 512 = 4) shards of equal log time; k = 1: one task
+    assert auto_shard_ns(times, 1) is None
+    for workers, k in ((2, 2), (3, 3), (4, 4), (16, 4)):
+        assert auto_shard_ns(times, workers) == -(-span // k)
+    few = {name: t[:100] for name, t in times.items()}  # 400 images: less than one shard
+    assert auto_shard_ns(few, 8) is None
+    # on a real log (shards of at least 64 images here): k equal shards, whole batches,
+    # every frame once; the same plan every time
+    monkeypatch.setattr(shards_mod, "AUTO_MIN_SHARD_IMAGES", 64)
+    log = long_log["log"]
+    images = sum(map(len, _read_stamps(log).values()))
+    for workers in (1, 2, 3, 16):
+        plan = plan_shards(log, "auto", workers=workers)
+        assert len(plan) == max(1, min(workers, images // 64))
+        assert sum(s.frames for s in plan) == images
+        assert plan == plan_shards(log, "auto", workers=workers)
+
+
+def test_auto_shards_merge_bit_for_bit(
+    long_log: dict[str, Path], tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    from ballcal.detect import shards as shards_mod
+    from ballcal.replay.batch import Sharding
+
+    monkeypatch.setattr(shards_mod, "AUTO_MIN_SHARD_IMAGES", 64)
+    item = make_item(long_log["log"])
+    opts = RunOptions(quiet=True)
+    auto = Sharding("auto", 2)
+    first = process_item(item, opts, tmp_path, auto)
+    assert first["status"] == "sharded" and first["missing"] == [0, 1]
+    for i in first["missing"]:
+        assert "error" not in process_shard(item, opts, tmp_path, i)
+    rec = process_item(item, opts, tmp_path, auto)
+    assert rec["status"] == "ok" and rec["shards"] == 2
+    assert Path(rec["outputs"]["centres"]).read_bytes() == long_log["centres"].read_bytes()
+
+
+def test_shard_s_auto_on_the_cli(long_log: dict[str, Path], tmp_path: Path) -> None:
+    # 70 frames of lab4 (< 1024 camera images): one task on any worker count
+    out = tmp_path / "out"
+    run = _batch_cli([str(long_log["log"]), "-o", str(out), "--workers", "2", "--shard-s", "auto"])
+    assert run.returncode == 0, run.stderr
+    [rec] = json.loads((out / "results.json").read_text())
+    task = json.loads((out / RUNS_DIR / rec["id"] / RESULT_FILE).read_text())
+    assert task["status"] == "ok" and task["shards"] == 0
+    assert Path(rec["outputs"]["centres"]).read_bytes() == long_log["centres"].read_bytes()
+    bad = _batch_cli([str(long_log["log"]), "-o", str(out), "--shard-s", "soon"])
+    assert bad.returncode == 2 and "--shard-s" in bad.stderr and "Traceback" not in bad.stderr
+
+
+def test_a_failed_shard_detects_its_log_in_one_task(
+    long_log: dict[str, Path], tmp_path: Path
+) -> None:
+    from mcap.reader import make_reader
+
+    # a chunk of camera images damaged in the middle of the log: the index-based plan
+    # still counts its frames, so the shard over it fails; the log is detected whole,
+    # as `ballcal run` does (skipping the chunk, with a warning)
+    data = bytearray(long_log["log"].read_bytes())
+    with open(long_log["log"], "rb") as f:
+        summary = make_reader(f).get_summary()
+    assert summary is not None
+    image_ids = {cid for cid, ch in summary.channels.items() if ch.topic.endswith("/image")}
+    chunks = sorted(
+        (c for c in summary.chunk_indexes if image_ids & set(c.message_index_offsets)),
+        key=lambda c: c.chunk_start_offset,
+    )
+    chunk = chunks[len(chunks) // 2]
+    data[chunk.chunk_start_offset + chunk.chunk_length // 2] ^= 0xFF
+    log = tmp_path / "in" / "damaged.mcap"
+    log.parent.mkdir()
+    log.write_bytes(bytes(data))
+    assert main(["run", str(log), "-o", str(tmp_path / "seq"), "--quiet"]) == 0
+    truth = (tmp_path / "seq" / "damaged.centres.mcap").read_bytes()
+    assert len(plan_shards(log, SHARD_S)) == 3
+    summary_b = run_batch([make_item(log)], RunOptions(), tmp_path / "out", shard_s=SHARD_S)
+    [rec] = summary_b.results
+    assert rec["status"] == "ok", rec["error"]
+    assert any("damaged chunk" in w for w in rec["warnings"])
+    task = json.loads((tmp_path / "out" / RUNS_DIR / rec["id"] / RESULT_FILE).read_text())
+    assert task["shards"] == 0  # detected in one task
+    assert Path(rec["outputs"]["centres"]).read_bytes() == truth
+    assert not (Path(rec["outputs"]["centres"]).parent / "shards").exists()
