@@ -22,13 +22,15 @@ engine. The load average is printed before and after.
 2 workers (forkserver, as ``--engine local``) with the batch's limits (one BLAS/OpenMP
 thread per log through ``threadpoolctl``, ``cv2.setNumThreads(1)``, onnxruntime with one
 intra- and inter-op thread) and with each library's defaults, printing the CPU seconds per
-log (alone and beside a second worker), the threads the worker process runs and the
+log (alone and beside a second worker), the OS threads of a worker process, the CPU
+seconds its threads other than the main one used (all workers, whole run) and the
 speed-up of 2 workers over 1.
 
 ``--long-frames N`` adds a second table: one log of N frames detected in time shards of
 ``--shard-s`` seconds (``ballcal batch --shard-s``) with 1 and 2 workers on both engines,
 against the same log in one task, and whether every centres log is the same file, byte
-for byte, as the one-task run's.
+for byte, as the one-task run's; and the CPU time of planning the shards from the MCAP
+message index against planning them by reading the camera messages (the same plan).
 
     python bench/batch_scaling.py                  # 20 logs of 20 frames
     python bench/batch_scaling.py --logs 8 --frames 30 --json
@@ -162,9 +164,22 @@ def _default_threads() -> None:
     setattr(ort, "SessionOptions", Options)  # noqa: B010 - detect.onnx_model sets 1
 
 
-def _thread_task(args: tuple[str, str, bool]) -> tuple[float, int, int]:
+def _other_threads_cpu_s() -> float:
+    """CPU seconds used so far by the threads of this process other than the main one."""
+    tick = os.sysconf("SC_CLK_TCK")
+    total = 0
+    for tid in os.listdir("/proc/self/task"):
+        if int(tid) == os.getpid():
+            continue
+        with contextlib.suppress(OSError):
+            fields = Path(f"/proc/self/task/{tid}/stat").read_text().rsplit(")", 1)[1].split()
+            total += int(fields[11]) + int(fields[12])  # utime, stime
+    return total / tick
+
+
+def _thread_task(args: tuple[str, str, bool]) -> tuple[float, int, int, float]:
     """One log in a pool worker: (its task's CPU s, OS threads of the worker process at
-    the end, worker pid)."""
+    the end, worker pid, CPU s of the worker's other threads so far)."""
     from dataclasses import replace
 
     from ballcal.replay.batch import make_item, process_item
@@ -177,7 +192,8 @@ def _thread_task(args: tuple[str, str, bool]) -> tuple[float, int, int]:
     rec = process_item(make_item(Path(log)), opts, Path(out))
     if rec["status"] != "ok":
         raise SystemExit(f"{log}: {rec['error']}")
-    return float(rec["cpu_s"]), len(os.listdir("/proc/self/task")), os.getpid()
+    threads = len(os.listdir("/proc/self/task"))
+    return float(rec["cpu_s"]), threads, os.getpid(), _other_threads_cpu_s()
 
 
 def threads_table(logs: Path, root: Path) -> list[dict[str, Any]]:
@@ -205,6 +221,11 @@ def threads_table(logs: Path, root: Path) -> list[dict[str, Any]]:
                     "cpu_s_per_log": round(sum(g[0] for g in got) / len(got), 3),
                     "threads_per_worker": max(g[1] for g in got),
                     "worker_processes": len({g[2] for g in got}),
+                    # the threads other than the main one, over each worker's life
+                    "other_threads_cpu_s": round(
+                        sum(max(g[3] for g in got if g[2] == pid) for pid in {g[2] for g in got}),
+                        2,
+                    ),
                 }
             )
     by = {(r["limits"], r["workers"]): r["wall_s"] for r in rows}
@@ -222,7 +243,20 @@ def long_table(root: Path, frames: int, shard_s: float) -> dict[str, Any]:
     log = root / "long" / "long.mcap"
     log.parent.mkdir()
     simulate(load_rig(REPO / "rigs" / "lab4.yaml"), log, frames=frames, seed=1)
-    n_shards = len(plan_shards(log, shard_s))
+    import ballcal.detect.shards as shards_mod
+
+    cpu0 = time.process_time()
+    plan = plan_shards(log, shard_s)  # from the MCAP message index
+    plan_s = time.process_time() - cpu0
+    index = shards_mod.indexed_stamps
+    setattr(shards_mod, "indexed_stamps", lambda *a: None)  # noqa: B010 - read the messages
+    try:
+        cpu0 = time.process_time()
+        same_plan = plan_shards(log, shard_s) == plan
+        plan_read_s = time.process_time() - cpu0
+    finally:
+        setattr(shards_mod, "indexed_stamps", index)  # noqa: B010
+    n_shards = len(plan)
     base_wall, truth = run_long("local", 1, log, root / "long-base", None)
     rows = [{"engine": "local", "workers": 1, "shard_s": None, "wall_s": round(base_wall, 2)}]
     for engine in ("local", "ray"):
@@ -239,7 +273,14 @@ def long_table(root: Path, frames: int, shard_s: float) -> dict[str, Any]:
             )
     for r in rows:
         r["speedup_vs_one_task"] = round(base_wall / r["wall_s"], 2)
-    return {"frames": frames, "shards": n_shards, "rows": rows}
+    return {
+        "frames": frames,
+        "shards": n_shards,
+        "plan_cpu_s": round(plan_s, 4),
+        "plan_by_reading_cpu_s": round(plan_read_s, 4),
+        "same_plan": same_plan,
+        "rows": rows,
+    }
 
 
 def main() -> int:
@@ -359,13 +400,13 @@ def main() -> int:
         )
         print(
             f"{'limits':<12}{'workers':>8}{'wall_s':>9}{'x vs 1':>8}{'cpu_s/log':>10}"
-            f"{'threads/worker':>16}"
+            f"{'threads/worker':>16}{'cpu_s other threads':>21}"
         )
         for r in threads:
             print(
                 f"{r['limits']:<12}{r['workers']:>8}{r['wall_s']:>9.2f}"
                 f"{r['speedup_vs_1_worker']:>8.2f}{r['cpu_s_per_log']:>10.3f}"
-                f"{r['threads_per_worker']:>16}"
+                f"{r['threads_per_worker']:>16}{r['other_threads_cpu_s']:>21.2f}"
             )
     if long is not None:
         print(
@@ -382,7 +423,12 @@ def main() -> int:
                 f"{r['engine']:<8}{r['workers']:>8}{shard:>9}{r['wall_s']:>9.2f}"
                 f"{r['speedup_vs_one_task']:>13.2f}  {same_bytes}"
             )
-        ok = ok and all(r.get("same_bytes", True) for r in long["rows"])
+        print(
+            f"shard plan from the MCAP message index: {long['plan_cpu_s']:.4f} CPU s; by "
+            f"reading the camera messages: {long['plan_by_reading_cpu_s']:.4f} CPU s; "
+            "same plan: " + ("yes" if long["same_plan"] else "NO")
+        )
+        ok = ok and long["same_plan"] and all(r.get("same_bytes", True) for r in long["rows"])
     return 0 if ok else 1
 
 

@@ -921,15 +921,14 @@ def _local_context() -> Any:
 
 
 def start_local_engine() -> None:
-    """Start the local engine's forkserver now (it imports :data:`PRELOAD` once), rather
-    than when the first pool of ``workers > 1`` starts; a no-op when it runs already or
-    where there is no forkserver. ``bench/batch_scaling.py`` times it apart, as it times
-    ``ray.init``."""
-    ctx = _local_context()
-    if ctx.get_start_method() == "forkserver":
-        from multiprocessing import forkserver
+    """Start the local engine's forkserver now and wait until it has imported
+    :data:`PRELOAD` (it forks one process), rather than when the first pool of
+    ``workers > 1`` starts; quick when it runs already. ``bench/batch_scaling.py`` times
+    it apart, as it times ``ray.init``."""
+    from concurrent.futures import ProcessPoolExecutor
 
-        forkserver.ensure_running()
+    with ProcessPoolExecutor(max_workers=1, mp_context=_local_context()) as pool:
+        pool.submit(os.getpid).result()
 
 
 def run_local(

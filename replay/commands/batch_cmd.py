@@ -128,7 +128,8 @@ def register(sub: Any) -> None:
         type=positive_int,
         default=1,
         help="logs processed at once (local processes, or the CPUs of a local Ray); "
-        "each log is detected in one process (default 1)",
+        "each log is detected in one process; --shard-s auto cuts a long log into at most "
+        "this many shards, also with --address (default 1)",
     )
     p.add_argument(
         "--shard-s",
