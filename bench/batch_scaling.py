@@ -28,13 +28,15 @@ speed-up of 2 workers over 1.
 
 ``--long-frames N`` adds a second table: one log of N frames detected in time shards of
 ``--shard-s`` seconds (``ballcal batch --shard-s``) with 1 and 2 workers on both engines,
-against the same log in one task, and whether every centres log is the same file, byte
-for byte, as the one-task run's; and the CPU time of planning the shards from the MCAP
-message index against planning them by reading the camera messages (the same plan).
+and with ``--shard-s auto`` on 2 workers (2 shards from 1024 camera images on: about
+270 frames of lab4's four cameras), against the same log in one task, and whether every
+centres log is the same file, byte for byte, as the one-task run's; and the CPU time of
+planning the shards from the MCAP message index against planning them by reading the
+camera messages (the same plan).
 
     python bench/batch_scaling.py                  # 20 logs of 20 frames
     python bench/batch_scaling.py --logs 8 --frames 30 --json
-    python bench/batch_scaling.py --logs 20 --long-frames 180 --shard-s 1
+    python bench/batch_scaling.py --logs 20 --long-frames 300 --shard-s 1
     python bench/batch_scaling.py --logs 8 --threads
 """
 
@@ -47,7 +49,7 @@ import os
 import tempfile
 import time
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 REPO = Path(__file__).resolve().parent.parent
 
@@ -71,7 +73,7 @@ def poses(results: list[dict[str, Any]]) -> list[Any]:
 def task_seconds(out: Path, key: str = "seconds") -> float:
     """Sum over the logs of the wall (or ``cpu_s``: CPU) time spent inside each log's
     task (``result.json``)."""
-    return sum(json.loads(p.read_text())[key] for p in out.glob("runs/*/result.json"))
+    return float(sum(json.loads(p.read_text())[key] for p in out.glob("runs/*/result.json")))
 
 
 def run(
@@ -114,9 +116,9 @@ def run(
 
 
 def run_long(
-    engine: str, workers: int, log: Path, out: Path, shard_s: float | None
-) -> tuple[float, bytes]:
-    """(wall s, centres log bytes) of one long log through ``run_batch``."""
+    engine: str, workers: int, log: Path, out: Path, shard_s: float | Literal["auto"] | None
+) -> tuple[float, bytes, int]:
+    """(wall s, centres log bytes, shards merged) of one long log through ``run_batch``."""
     from ballcal.replay.batch import collect_items, run_batch
     from ballcal.replay.pipeline import RunOptions
 
@@ -142,7 +144,8 @@ def run_long(
     [rec] = summary.results
     if rec["status"] != "ok":
         raise SystemExit(f"{engine} {workers}: {rec['error']}")
-    return wall, Path(rec["outputs"]["centres"]).read_bytes()
+    task = json.loads((out / "runs" / rec["id"] / "result.json").read_text())
+    return wall, Path(rec["outputs"]["centres"]).read_bytes(), int(task["shards"])
 
 
 def _default_threads() -> None:
@@ -257,20 +260,27 @@ def long_table(root: Path, frames: int, shard_s: float) -> dict[str, Any]:
     finally:
         setattr(shards_mod, "indexed_stamps", index)  # noqa: B010
     n_shards = len(plan)
-    base_wall, truth = run_long("local", 1, log, root / "long-base", None)
-    rows = [{"engine": "local", "workers": 1, "shard_s": None, "wall_s": round(base_wall, 2)}]
-    for engine in ("local", "ray"):
-        for workers in (1, 2):
-            wall, data = run_long(engine, workers, log, root / f"long-{engine}-{workers}", shard_s)
-            rows.append(
-                {
-                    "engine": engine,
-                    "workers": workers,
-                    "shard_s": shard_s,
-                    "wall_s": round(wall, 2),
-                    "same_bytes": data == truth,
-                }
-            )
+    base_wall, truth, _ = run_long("local", 1, log, root / "long-base", None)
+    rows: list[dict[str, Any]] = [
+        {"engine": "local", "workers": 1, "shard_s": None, "wall_s": round(base_wall, 2)}
+    ]
+    runs: list[tuple[str, int, float | Literal["auto"]]] = [
+        (e, w, shard_s) for e in ("local", "ray") for w in (1, 2)
+    ]
+    runs += [("local", 2, "auto"), ("ray", 2, "auto")]
+    for engine, workers, length in runs:
+        out = root / f"long-{engine}-{workers}-{length}"
+        wall, data, merged = run_long(engine, workers, log, out, length)
+        rows.append(
+            {
+                "engine": engine,
+                "workers": workers,
+                "shard_s": length,
+                "shards": merged,
+                "wall_s": round(wall, 2),
+                "same_bytes": data == truth,
+            }
+        )
     for r in rows:
         r["speedup_vs_one_task"] = round(base_wall / r["wall_s"], 2)
     return {
@@ -352,9 +362,9 @@ def main() -> int:
     by = {(r["engine"], r["workers"]): r["wall_s"] for r in rows}
     for r in rows:
         r["speedup_vs_1_worker"] = round(by[(r["engine"], 1)] / r["wall_s"], 2)
-    rerun = {(r["engine"], r["workers"]): r["rerun_s"] for r in rows}
+    reruns = {(r["engine"], r["workers"]): r["rerun_s"] for r in rows}
     overhead = (by[("ray", 1)] - by[("local", 1)]) / args.logs
-    overhead_cached = (rerun[("ray", 1)] - rerun[("local", 1)]) / args.logs
+    overhead_cached = (reruns[("ray", 1)] - reruns[("local", 1)]) / args.logs
     doc = {
         "logs": args.logs,
         "frames": args.frames,
@@ -411,16 +421,19 @@ def main() -> int:
     if long is not None:
         print(
             f"\none log of {long['frames']} frames, {long['shards']} shards of "
-            f"{args.shard_s:g} s (--shard-s), against the log in one task (local, 1 worker)"
+            f"{args.shard_s:g} s (--shard-s) or auto, against the log in one task "
+            "(local, 1 worker)"
         )
         print(
-            f"{'engine':<8}{'workers':>8}{'shard_s':>9}{'wall_s':>9}{'x vs 1 task':>13}  same bytes"
+            f"{'engine':<8}{'workers':>8}{'shard_s':>9}{'shards':>8}{'wall_s':>9}"
+            f"{'x vs 1 task':>13}  same bytes"
         )
         for r in long["rows"]:
-            shard = "-" if r["shard_s"] is None else f"{r['shard_s']:g}"
+            shard = "-" if r["shard_s"] is None else str(r["shard_s"])
+            merged = "-" if "shards" not in r else str(r["shards"])
             same_bytes = "-" if "same_bytes" not in r else ("yes" if r["same_bytes"] else "NO")
             print(
-                f"{r['engine']:<8}{r['workers']:>8}{shard:>9}{r['wall_s']:>9.2f}"
+                f"{r['engine']:<8}{r['workers']:>8}{shard:>9}{merged:>8}{r['wall_s']:>9.2f}"
                 f"{r['speedup_vs_one_task']:>13.2f}  {same_bytes}"
             )
         print(
