@@ -15,9 +15,10 @@ cluster, and writes into the output folder ``OUTDIR``:
 * ``OUTDIR/results.json`` — a list with one object per input log, in input order
   (:func:`result_record`), and ``OUTDIR/results.csv`` — one row per log and sensor.
 
-With ``shard_s``, a log longer than that is detected in time shards, each a task of its
-own (:func:`process_shard`), and merged into the centres log a single run writes, byte for
-byte (:mod:`detect.shards`); :class:`Scheduler` runs the tasks on either engine.
+With ``shard_s``, a log longer than that is detected in time shards (``auto``: as many
+as the log and the worker count give), each a task of its own (:func:`process_shard`),
+and merged into the centres log a single run writes, byte for byte
+(:mod:`detect.shards`); :class:`Scheduler` runs the tasks on either engine.
 
 A log that fails (unreadable, truncated beyond use, no rig, calibration impossible) gets
 ``status: failed`` and a one-line ``error``; the others go on. A worker process that dies
@@ -644,9 +645,10 @@ def process_item(
     """Run the pipeline on one log and write its ``result.json``; never raises for a
     bad log (the record says ``failed`` and why). Returns the record, with ``seconds``
     (wall time of this log) and ``frames`` (image frames detected or reused). With
-    ``shard_s``, a log longer than that whose detection is stale returns instead a
-    record with ``status: sharded`` and the ``missing`` shards (nothing written): the
-    driver detects them (:func:`process_shard`) and calls this again to merge them."""
+    ``shard_s`` (seconds, or a :class:`Sharding`), a log longer than that whose detection
+    is stale returns instead a record with ``status: sharded`` and the ``missing``
+    shards (nothing written): the driver detects them (:func:`process_shard`) and calls
+    this again to merge them."""
     with _one_thread_per_log():
         return _process_item(item, options, out_dir, shard_s)
 
