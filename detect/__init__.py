@@ -76,6 +76,7 @@ from ballcal.detect.rgbd import (
     depth_on_disc,
     detect_rgbd_frame,
     fuse_centres,
+    rgbd_options,
 )
 from ballcal.detect.shards import Shard, detect_shard, merge_shards, plan_shards
 
@@ -138,5 +139,6 @@ __all__ = [
     "ransac_cone",
     "ransac_sphere",
     "reason_name",
+    "rgbd_options",
     "shipped_model",
 ]

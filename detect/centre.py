@@ -28,6 +28,7 @@ from ballcal.detect.geometry import (
     SphereFit,
     combine_estimates,
     cone_angles,
+    disc_lattice,
     fit_cone,
     fit_sphere_known_radius,
     pixels_to_normalized,
@@ -42,6 +43,10 @@ F64 = npt.NDArray[np.float64]
 
 EDGE_CORRELATION_PX = 2.5
 """Length along the silhouette over which edge errors are correlated (covariance scaling)."""
+
+DEPTH_MAX_POINTS = 800
+"""About this many depth pixels are fitted by the depth sphere fit at most (a regular
+lattice over a larger disc, :func:`detect.geometry.disc_lattice`)."""
 
 
 @dataclass(frozen=True)
@@ -258,27 +263,23 @@ def edge_model_fit(ctx: FrameContext, fit: Fit) -> Fit:
 
 
 def depth_sphere(ctx: FrameContext, cx: float, cy: float, rin: float) -> SphereFit | Rejection:
-    """Sphere of known radius on the depth pixels within ``rin`` px of (cx, cy)."""
+    """Sphere of known radius on the depth pixels within ``rin`` px of (cx, cy): all of
+    them, or for a large disc about ``DEPTH_MAX_POINTS`` on a regular lattice
+    (:func:`detect.geometry.disc_lattice`: bounded cost, the same pixels for the same
+    disc)."""
     s, cfg = ctx.sensor, ctx.centre
-    x0, y0 = max(int(cx - rin), 0), max(int(cy - rin), 0)
-    x1, y1 = min(int(cx + rin) + 2, s.width_px), min(int(cy + rin) + 2, s.height_px)
-    gx, gy = np.meshgrid(np.arange(x0, x1, dtype=np.float64), np.arange(y0, y1, dtype=np.float64))
-    inside = (gx - cx) ** 2 + (gy - cy) ** 2 <= rin * rin
-    z = depth_to_m(ctx.image[y0:y1, x0:x1]).astype(np.float64)
-    ok = inside & np.isfinite(z)
+    xs, ys = disc_lattice(cx, cy, rin, s.width_px, s.height_px, DEPTH_MAX_POINTS)
+    z_all = depth_to_m(ctx.image[ys, xs]).astype(np.float64)
+    ok = np.isfinite(z_all)
     if ok.sum() < 8:
         return Rejection(
             pb.REJECT_POOR_FIT,
             f"only {int(ok.sum())} valid depth pixels on the ball",
             "depth_pixels",
         )
-    # thin out large balls (bounded cost): at most ~800 points, on a regular stride
-    idx = np.flatnonzero(ok)
-    if idx.size > 800:
-        idx = idx[:: math.ceil(idx.size / 800)]
-    px = np.stack([gx.ravel()[idx], gy.ravel()[idx]], axis=1)
+    px = np.stack([xs[ok], ys[ok]], axis=1).astype(np.float64)
     xy = pixels_to_normalized(s, px)
-    zz = z.ravel()[idx]
+    zz = z_all[ok]
     pts = np.concatenate([xy * zz[:, None], zz[:, None]], axis=1)
     sph = fit_sphere_known_radius(
         pts,
@@ -336,7 +337,7 @@ def depth_fit(ctx: FrameContext, sil: Fit) -> Fit | Rejection:
                     shrunk.centre_m,
                     shrunk.cov_m2,
                     shrunk.rms_m,
-                    min(float(shrunk.inliers.mean()), sil.inlier_fraction),
+                    float(shrunk.inliers.mean()),
                     sil.contrast,
                     sil.edges,
                     detector_depth=True,
@@ -357,7 +358,7 @@ def depth_fit(ctx: FrameContext, sil: Fit) -> Fit | Rejection:
         centre,
         cov,
         sph.rms_m,
-        min(frac, sil.inlier_fraction),
+        frac,
         sil.contrast,
         sil.edges,
         detector_depth=True,

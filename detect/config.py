@@ -327,6 +327,40 @@ class DetectConfig:
         "ray's better of its two strongest edges (texture right behind the ball).",
     )
 
+    # ---- rgbd fusion (detect/rgbd.py, RgbdConfig; also depth_inlier_m, depth_sigma_floor_m)
+    rgbd_disc_fraction: float = _opt(
+        0.6,
+        "rgbd: the depth pixels fitted lie within this fraction (0.1-1) of the colour "
+        "cone's half-angle of its axis (the colour circle shrunk: the rim's pixels and the "
+        "depth image's own, bled silhouette are left out).",
+    )
+    rgbd_max_points: int = _opt(
+        800, "rgbd: about this many depth pixels are fitted at most (a regular lattice)."
+    )
+    rgbd_min_points: int = _opt(
+        8, "rgbd: fewer valid depth pixels (at least 6) than this and the depth part fails."
+    )
+    rgbd_min_inlier_fraction: float = _opt(
+        0.6,
+        "rgbd: the depth sphere must explain at least this fraction of the depth pixels, "
+        "else the depth part fails (the colour part alone).",
+    )
+    rgbd_bearing_gate_sigma: float = _opt(
+        6.0,
+        "rgbd: a depth centre more than this many σ off the colour ray has the colour "
+        "used as a bearing only (no range).",
+    )
+    rgbd_range_gate_sigma: float = _opt(
+        4.0,
+        "rgbd: colour and depth ranges more than this many σ apart (a depth scale or a "
+        "radius off) have the colour used as a bearing only.",
+    )
+    rgbd_max_off_ray_radii: float = _opt(
+        0.5,
+        "rgbd: a depth centre farther off the colour ray than this many ball radii is "
+        "another surface: the colour part alone.",
+    )
+
     def __post_init__(self) -> None:
         # the stages' views of this config (stage_config); not a field: not compared
         object.__setattr__(self, "_stage_views", {})
@@ -440,7 +474,14 @@ def parse_detect_config(
             hint = f" (did you mean {near[0]!r}?)" if near else ""
             raise DetectError(f"{origin}: unknown detect option {key!r}{hint}")
         changes[key] = _value(origin, key, types[key], v)
-    return dataclasses.replace(cfg, **changes)
+    out = dataclasses.replace(cfg, **changes)
+    from ballcal.detect.rgbd import rgbd_options  # here: detect.rgbd imports this module
+
+    try:  # the rgbd options are checked for range too
+        rgbd_options(out)
+    except DetectError as exc:
+        raise DetectError(f"{origin}: {exc}") from None
+    return out
 
 
 def load_detect_config(path: str | Path) -> DetectConfig:

@@ -267,6 +267,40 @@ def _spheres_from_triples(tri: F64, radius_m: float) -> F64:
     return out
 
 
+def lattice_nodes(lo: int, hi: int, step: float) -> npt.NDArray[np.intp]:
+    """The integer coordinates in [``lo``, ``hi``) nearest to the multiples of ``step``
+    (≥ 1 px: distinct, increasing; every one for a step of 1)."""
+    k = np.arange(math.ceil((lo - 0.5) / step), math.floor((hi - 0.5) / step) + 1)
+    v = np.rint(k * step).astype(np.intp)
+    out: npt.NDArray[np.intp] = np.unique(v[(v >= lo) & (v < hi)])
+    return out
+
+
+def lattice_step(expected_px: float, max_points: int) -> float:
+    """The lattice step (px, ≥ 1) that keeps about ``max_points`` of a region of
+    ``expected_px`` pixels: √(expected / max_points), 1 (every pixel) for a smaller one."""
+    return max(1.0, math.sqrt(expected_px / max(max_points, 1)))
+
+
+def disc_lattice(
+    cx: float, cy: float, rin: float, width: int, height: int, max_points: int
+) -> tuple[npt.NDArray[np.intp], npt.NDArray[np.intp]]:
+    """The pixels (x, y), (N,) integer arrays in row-major order, of a regular lattice over
+    the disc of radius ``rin`` px round (cx, cy) inside a ``width`` × ``height`` image.
+
+    The lattice step is chosen from the disc's expected pixel count (:func:`lattice_step`
+    of π rin²), so that about ``max_points`` pixels are kept however large the disc (all of
+    them when it has fewer); its nodes are the pixels nearest to (i·g, j·g), anchored at the
+    image origin: the same disc gives the same pixels, and the cost of a large disc is that
+    of ``max_points`` pixels, not of its box."""
+    step = lattice_step(math.pi * rin * rin, max_points)
+    x0, y0 = max(int(cx - rin), 0), max(int(cy - rin), 0)
+    x1, y1 = min(int(cx + rin) + 2, width), min(int(cy + rin) + 2, height)
+    gx, gy = np.meshgrid(lattice_nodes(x0, x1, step), lattice_nodes(y0, y1, step))
+    inside = (gx - cx) ** 2 + (gy - cy) ** 2 <= rin * rin
+    return gx[inside], gy[inside]
+
+
 def fit_sphere_known_radius(
     points_m: F64,
     radius_m: float,
@@ -290,13 +324,22 @@ def fit_sphere_known_radius(
     # first guess: the median point pushed back by R along its ray
     med = np.median(p, axis=0)
     best = med + radius_m * med / max(float(np.linalg.norm(med)), 1e-9)
-    best_count = int(np.sum(np.abs(np.linalg.norm(p - best, axis=1) - radius_m) < threshold_m))
+    # |‖p − c‖ − R| < t  ⇔  (R − t)² < ‖p − c‖² < (R + t)², with ‖p − c‖² = ‖p‖² + ‖c‖² − 2 p·c:
+    # the hypotheses are scored by one (I, 3) × (3, N) product, no (I, N, 3) differences
+    lo2 = (radius_m - threshold_m) ** 2 if radius_m > threshold_m else -1.0
+    hi2 = (radius_m + threshold_m) ** 2
+    pp = np.einsum("ij,ij->i", p, p)
+
+    def counts(c: F64) -> npt.NDArray[np.int64]:
+        d2 = pp[None, :] + np.einsum("ij,ij->i", c, c)[:, None] - 2.0 * (c @ p.T)
+        return np.count_nonzero((d2 > lo2) & (d2 < hi2), axis=1)
+
+    best_count = int(counts(best[None, :])[0])
     cands = _spheres_from_triples(p[rng.integers(0, n, size=(iterations, 3))], radius_m)
     if cands.shape[0]:
-        d = np.linalg.norm(p[None, :, :] - cands[:, None, :], axis=2)  # (I, N)
-        counts = (np.abs(d - radius_m) < threshold_m).sum(axis=1)
-        k = int(np.argmax(counts))
-        if counts[k] > best_count:
+        cnt = counts(cands)
+        k = int(np.argmax(cnt))
+        if cnt[k] > best_count:
             best = cands[k]
     centre = best.copy()
     res0 = np.linalg.norm(p - centre, axis=1) - radius_m
@@ -306,10 +349,10 @@ def fit_sphere_known_radius(
         band = max(threshold_m, 3.5 * 1.4826 * mad)
         mask = np.abs(res0) < band
     jtj = np.eye(3)
+    q = p[mask]
     for _ in range(10):
-        if mask.sum() < 4:
+        if q.shape[0] < 4:
             break
-        q = p[mask]
         diff = centre[None, :] - q
         dist = np.linalg.norm(diff, axis=1)
         r = dist - radius_m

@@ -50,6 +50,7 @@ import numpy as np
 import numpy.typing as npt
 
 from ballcal.detect.coarse import Circle, depth_to_m
+from ballcal.detect.config import stage_config
 from ballcal.detect.errors import DetectError
 from ballcal.detect.frame import (
     DetectConfig,
@@ -61,6 +62,8 @@ from ballcal.detect.frame import (
 from ballcal.detect.geometry import (
     SphereFit,
     fit_sphere_known_radius,
+    lattice_nodes,
+    lattice_step,
     pixels_to_normalized,
 )
 from ballcal.detect.onnx_model import OnnxDetector
@@ -93,47 +96,62 @@ def part_of(detail: str) -> str:
 
 @dataclass(frozen=True)
 class RgbdConfig:
-    """Tunables of the rgbd fusion (the per-stream detectors take :class:`DetectConfig`).
+    """Tunables of the rgbd fusion (the per-stream detectors take the rest of
+    :class:`DetectConfig`): the ``rgbd_*`` options of :class:`DetectConfig` and its depth
+    sphere fit's ``depth_inlier_m`` / ``depth_sigma_floor_m``, the fields named alike
+    (``detect.config.stage_config(RgbdConfig, cfg, Modality.RGBD)``; a ``--detect-config``
+    file sets them). Checked for range on construction (``DetectError``).
 
-    ``disc_fraction``: the depth pixels used lie within this fraction of the colour cone's
-    half-angle of its axis (see :func:`depth_on_disc`); ``max_points``: at most this many
-    depth pixels are fitted (a regular stride over the disc); ``min_points``: fewer valid
-    depth pixels than this and the depth part fails; ``min_inlier_fraction``: the sphere
-    must explain at least this share of them; ``depth_inlier_m`` / ``depth_sigma_floor_m``:
-    the sphere fit's inlier band and per-pixel σ floor; ``bearing_gate_sigma``: the depth
-    centre may lie at most this many σ off the colour ray, ``range_gate_sigma``: the two
-    ranges may differ by at most this many σ, before the colour is used as a bearing only;
-    ``max_off_ray_radii``: a depth centre farther off the colour ray than this many ball
-    radii is another surface (the colour part alone).
+    ``rgbd_disc_fraction``: the depth pixels used lie within this fraction of the colour
+    cone's half-angle of its axis (see :func:`depth_on_disc`); ``rgbd_max_points``: about
+    this many depth pixels are fitted at most (a regular lattice over the disc);
+    ``rgbd_min_points``: fewer valid depth pixels than this and the depth part fails;
+    ``rgbd_min_inlier_fraction``: the sphere must explain at least this share of them;
+    ``depth_inlier_m`` / ``depth_sigma_floor_m``: the sphere fit's inlier band and
+    per-pixel σ floor; ``rgbd_bearing_gate_sigma``: the depth centre may lie at most this
+    many σ off the colour ray, ``rgbd_range_gate_sigma``: the two ranges may differ by at
+    most this many σ, before the colour is used as a bearing only;
+    ``rgbd_max_off_ray_radii``: a depth centre farther off the colour ray than this many
+    ball radii is another surface (the colour part alone).
     """
 
-    disc_fraction: float = 0.6
-    max_points: int = 800
-    min_points: int = 8
-    min_inlier_fraction: float = 0.6
+    rgbd_disc_fraction: float = 0.6
+    rgbd_max_points: int = 800
+    rgbd_min_points: int = 8
+    rgbd_min_inlier_fraction: float = 0.6
     depth_inlier_m: float = 0.015
     depth_sigma_floor_m: float = 0.0005
-    bearing_gate_sigma: float = 6.0
-    range_gate_sigma: float = 4.0
-    max_off_ray_radii: float = 0.5
+    rgbd_bearing_gate_sigma: float = 6.0
+    rgbd_range_gate_sigma: float = 4.0
+    rgbd_max_off_ray_radii: float = 0.5
 
     def __post_init__(self) -> None:
-        if not 0.1 <= self.disc_fraction <= 1.0:
-            raise DetectError(f"rgbd disc_fraction {self.disc_fraction}: expected 0.1-1")
-        if self.max_points < self.min_points or self.min_points < 6:
-            raise DetectError(
-                f"rgbd min_points {self.min_points} / max_points {self.max_points}: expected "
-                "6 <= min_points <= max_points"
+        def bad(name: str, expected: str) -> DetectError:
+            return DetectError(
+                f"detect option {name!r}: expected {expected}, got {getattr(self, name)!r}"
             )
-        for name in (
-            "bearing_gate_sigma",
-            "range_gate_sigma",
-            "depth_inlier_m",
-            "max_off_ray_radii",
-        ):
-            v = float(getattr(self, name))
-            if not (math.isfinite(v) and v > 0):
-                raise DetectError(f"rgbd {name} {v}: expected a positive number")
+
+        if not 0.1 <= self.rgbd_disc_fraction <= 1.0:
+            raise bad("rgbd_disc_fraction", "a number from 0.1 to 1")
+        if self.rgbd_min_points < 6:
+            raise bad("rgbd_min_points", "an integer of at least 6")
+        if self.rgbd_max_points < self.rgbd_min_points:
+            raise bad("rgbd_max_points", f"at least rgbd_min_points ({self.rgbd_min_points})")
+        if not 0.0 < self.rgbd_min_inlier_fraction <= 1.0:
+            raise bad("rgbd_min_inlier_fraction", "a number above 0, at most 1")
+        for name in ("rgbd_bearing_gate_sigma", "rgbd_range_gate_sigma", "rgbd_max_off_ray_radii"):
+            if not float(getattr(self, name)) > 0:  # .inf: no gate
+                raise bad(name, "a positive number (or .inf)")
+        if not (math.isfinite(self.depth_inlier_m) and self.depth_inlier_m > 0):
+            raise bad("depth_inlier_m", "a positive number")
+        if not (math.isfinite(self.depth_sigma_floor_m) and self.depth_sigma_floor_m >= 0):
+            raise bad("depth_sigma_floor_m", "a number of at least 0")
+
+
+def rgbd_options(config: DetectConfig | None) -> RgbdConfig:
+    """The :class:`RgbdConfig` view of ``config`` (default: the defaults); ``DetectError``
+    for an option out of range."""
+    return stage_config(RgbdConfig, config or DetectConfig(), Modality.RGBD)
 
 
 @dataclass
@@ -205,23 +223,25 @@ def depth_on_disc(
     if not (math.isfinite(dist) and dist > radius_m):
         return "the colour centre lies inside the ball's radius"
     axis = colour_centre_m / dist
-    cos_max = math.cos(cfg.disc_fraction * math.asin(radius_m / dist))
+    cos_max = math.cos(cfg.rgbd_disc_fraction * math.asin(radius_m / dist))
     rbox = 1.1 * float(circle.r) + 2.0
     cx, cy = float(circle.cx), float(circle.cy)
     x0, y0 = max(math.floor(cx - rbox), 0), max(math.floor(cy - rbox), 0)
     x1, y1 = min(math.ceil(cx + rbox) + 1, w), min(math.ceil(cy + rbox) + 1, h)
     if x1 <= x0 or y1 <= y0:
         return "the colour circle lies outside the depth image"
-    gx, gy = np.meshgrid(np.arange(x0, x1, dtype=np.float64), np.arange(y0, y1, dtype=np.float64))
-    z = depth_to_m(depth_image[y0:y1, x0:x1]).astype(np.float64).ravel()
-    px = np.stack([gx.ravel(), gy.ravel()], axis=1)
+    # a regular lattice with about max_points nodes on the selection (the colour circle
+    # shrunk to disc_fraction): bounded cost, the same pixels for the same circle
+    disc_px = math.pi * (cfg.rgbd_disc_fraction * float(circle.r)) ** 2
+    step = lattice_step(disc_px, cfg.rgbd_max_points)
+    gx, gy = np.meshgrid(lattice_nodes(x0, x1, step), lattice_nodes(y0, y1, step))
+    z = depth_to_m(depth_image[gy.ravel(), gx.ravel()]).astype(np.float64)
+    px = np.stack([gx.ravel(), gy.ravel()], axis=1).astype(np.float64)
     xy = pixels_to_normalized(sensor, px)
     cos_ray = (xy @ axis[:2] + axis[2]) / np.sqrt(1.0 + np.einsum("ij,ij->i", xy, xy))
     idx = np.flatnonzero((cos_ray >= cos_max) & np.isfinite(z))
-    if idx.size < cfg.min_points:
+    if idx.size < cfg.rgbd_min_points:
         return f"only {idx.size} valid depth pixels inside the colour circle"
-    if idx.size > cfg.max_points:
-        idx = idx[:: math.ceil(idx.size / cfg.max_points)]
     zz = z[idx]
     pts = np.concatenate([xy[idx] * zz[:, None], zz[:, None]], axis=1)
     sph: SphereFit = fit_sphere_known_radius(
@@ -232,7 +252,7 @@ def depth_on_disc(
         sigma_floor_m=cfg.depth_sigma_floor_m,
     )
     frac = float(sph.inliers.mean())
-    if frac < cfg.min_inlier_fraction:
+    if frac < cfg.rgbd_min_inlier_fraction:
         return f"{frac:.0%} of the depth pixels inside the colour circle on the sphere"
     if not (np.all(np.isfinite(sph.centre_m)) and np.all(np.isfinite(sph.cov_m2))):
         return "the depth sphere fit did not converge"
@@ -303,7 +323,7 @@ def fuse_centres(
     rsig = float(delta[2]) / range_sd
     info_d = np.linalg.inv(depth_cov_m2)
     off_m = float(np.linalg.norm(delta[:2]))
-    if radius_m is not None and off_m > cfg.max_off_ray_radii * radius_m:
+    if radius_m is not None and off_m > cfg.rgbd_max_off_ray_radii * radius_m:
         return Fusion(
             colour_m.copy(),
             colour_cov_m2.copy(),
@@ -312,15 +332,15 @@ def fuse_centres(
             rsig,
             float(delta[2]),
             f"the depth sphere lies {1e3 * off_m:.1f} mm off the colour ray (more than "
-            f"{cfg.max_off_ray_radii:g} ball radii: another surface)",
+            f"{cfg.rgbd_max_off_ray_radii:g} ball radii: another surface)",
         )
-    if off > cfg.bearing_gate_sigma or abs(rsig) > cfg.range_gate_sigma:
+    if off > cfg.rgbd_bearing_gate_sigma or abs(rsig) > cfg.rgbd_range_gate_sigma:
         across = e[:, :2]
         info_c: F64 = across @ np.linalg.inv(cc[:2, :2]) @ across.T  # none along u
         detail = (
             f"colour and depth ranges differ by {1e3 * float(delta[2]):+.1f} mm "
             f"({rsig:+.1f} sigma; a depth scale or a radius off?)"
-            if abs(rsig) > cfg.range_gate_sigma
+            if abs(rsig) > cfg.rgbd_range_gate_sigma
             else f"the depth sphere lies {1e3 * off_m:.1f} mm ({off:.1f} sigma) off the colour ray"
         )
         part = "bearing"
@@ -362,7 +382,9 @@ def detect_rgbd_frame(
     registered to it; either may be None (that stream's frame is missing, for the reason
     ``missing_colour`` / ``missing_depth`` the observation then gives). ``detector``,
     ``model``, ``hint_rgb``, ``config``, ``seed``: as for :func:`detect_frame` (the colour
-    detector gets the hint; the depth detector, when it runs, the same seed). ``state``:
+    detector gets the hint; the depth detector, when it runs, the same seed); the fusion
+    reads the ``rgbd_*`` options of ``config`` (:func:`rgbd_options`), or ``rgbd_config``
+    when given. ``state``:
     the sensor's :class:`RgbdTrack`, updated in place (the colour circle also moves the
     depth tracker: registered depth has the same pixels). Never raises for a bad frame: the
     observation then says why, naming the sensor and both parts.
@@ -370,7 +392,7 @@ def detect_rgbd_frame(
     if sensor.modality is not Modality.RGBD:
         raise DetectError(f"sensor {sensor.name}: {sensor.modality.value} is not an rgbd sensor")
     colour_view, depth_view = rgbd_streams(sensor)
-    rcfg = rgbd_config or RgbdConfig()
+    rcfg = rgbd_config or rgbd_options(config)
     track = state if state is not None else RgbdTrack()
     if colour_image is not None:
         colour = detect_frame(

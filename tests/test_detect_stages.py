@@ -13,6 +13,7 @@ from ballcal import capture
 from ballcal.detect import (
     DetectConfig,
     PerModality,
+    RgbdConfig,
     StageEvent,
     candidates,
     centre,
@@ -37,6 +38,7 @@ STAGE_CONFIGS = (
     verify.VerifyConfig,
     repair.RepairConfig,
     centre.CentreConfig,
+    RgbdConfig,  # the rgbd fusion (detect/rgbd.py)
 )
 
 

@@ -131,7 +131,7 @@ def test_fusion_is_the_information_form_mean() -> None:
         a = truth + rng.multivariate_normal(np.zeros(3), ca)
         b = truth + rng.multivariate_normal(np.zeros(3), cb)
         f = fuse_centres(
-            a, ca, b, cb, config=RgbdConfig(bearing_gate_sigma=50, range_gate_sigma=50)
+            a, ca, b, cb, config=RgbdConfig(rgbd_bearing_gate_sigma=50, rgbd_range_gate_sigma=50)
         )
         ia, ib = np.linalg.inv(ca), np.linalg.inv(cb)
         cov = np.linalg.inv(ia + ib)
