@@ -254,8 +254,9 @@ def main(argv: list[str] | None = None) -> int:
         ]
         label = f"{s.name} {s.width_px}x{s.height_px}"
         rows[label] = r
-        extra[label] = f"{rpx.min():4.0f}-{rpx.max():<4.0f} {len(err):>3}/{len(found):<3} " + (
-            f"{np.median(err):6.2f} {max(err):6.2f}" if err else f"{'-':>6} {'-':>6}"
+        extra[label] = (
+            f"{dist:6.2f} {rpx.min():4.0f}-{rpx.max():<4.0f} {len(err):>3}/{len(found):<3} "
+            + (f"{np.median(err):6.2f} {max(err):6.2f}" if err else f"{'-':>6} {'-':>6}")
         )
     names = list(next(iter(rows.values())).keys())
     where_text = (
@@ -270,7 +271,7 @@ def main(argv: list[str] | None = None) -> int:
     print(
         f"{'sensor':<16}"
         + "".join(f"{n:>22}" for n in names)
-        + f"  {'r px':>9} {'found':>7} {'err mm':>6} {'max':>6}"
+        + f"  {'dist m':>6} {'r px':>9} {'found':>7} {'err mm':>6} {'max':>6}"
     )
     for sensor, r in rows.items():
         cells = []

@@ -504,6 +504,23 @@ class RealSenseSource(FrameSource):  # pragma: no cover - needs pyrealsense2 and
             self._pipe = None
 
 
+def rgbd_capture_refusal(rig: Rig, sensor: SensorSpec) -> str:
+    """The one line ``ballcal capture`` refuses an ``rgbd`` sensor with: what to do instead
+    (record colour and registered depth to a ROS 2 bag with the camera's driver, then
+    ``ballcal import`` it), with the depth topics the import looks for."""
+    n = sensor.name
+    return (
+        f"{rig.origin}: sensor {n}: ballcal capture records one stream per sensor, not an "
+        f"rgbd sensor's colour and registered depth; record both to a ROS 2 bag with the "
+        f"camera's driver, depth aligned to colour (e.g. realsense2_camera with "
+        f"align_depth.enable:=true and camera_name:={n}: ros2 bag record "
+        f"/{n}/color/image_raw /{n}/color/camera_info "
+        f"/{n}/aligned_depth_to_color/image_raw), then run ballcal import BAG --rig "
+        f"{rig.origin} -o LOG.mcap (--topic {n}=/colour/topic --topic "
+        f"{n}.depth=/depth/topic for other topic names)"
+    )
+
+
 def make_sources(
     rig: Rig,
     *,
@@ -525,11 +542,7 @@ def make_sources(
         if not s.modality.is_camera:
             continue
         if s.modality is Modality.RGBD:
-            raise CaptureError(
-                f"{rig.origin}: sensor {s.name}: an rgbd sensor's two streams are not recorded "
-                "by ballcal capture (one stream per sensor); simulate them with ballcal "
-                "simulate, or record the camera to a ROS 2 bag and ballcal import it"
-            )
+            raise CaptureError(rgbd_capture_refusal(rig, s))
         if s.source is None:
             raise CaptureError(
                 f"{rig.origin}: sensor {s.name}: no source; add e.g. "

@@ -166,8 +166,9 @@ class DetectConfig:
     )
     good_quality: float = _opt(
         0.7,
-        "A fit at least this good (inlier fraction × contrast factor × seen fraction) ends "
-        "the search; a poorer one is kept only if the later candidates find nothing better.",
+        "A fit at least this good (inlier fraction × contrast factor × seen fraction; "
+        "depth: the fraction of the depth pixels on the sphere) ends the search; a poorer "
+        "one is kept only if the later candidates find nothing better.",
     )
     max_arc_gap_deg: float = _opt(
         150.0,

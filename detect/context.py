@@ -107,7 +107,8 @@ class Profile:
 class Fit:
     """A candidate's accepted fit: the reported circle, the 3D centre (m, sensor frame)
     and its (3, 3) covariance (m²), the silhouette RMS (px; depth: the sphere's, m), the
-    inlier fraction, the disc contrast, the (N, 2) inlier edge points (px)."""
+    inlier fraction (depth: of the depth pixels on the sphere), the disc contrast, the
+    (N, 2) inlier edge points (px)."""
 
     circle: Circle
     centre_m: F64

@@ -8,6 +8,7 @@ import json
 from pathlib import Path
 
 import pytest
+import yaml
 
 from ballcal.detect import (
     DetectConfig,
@@ -172,3 +173,40 @@ def test_config_is_part_of_the_detect_stage_key(small_log: Path, tmp_path: Path)
     back = run_pipeline(log, RunOptions(quiet=True, detector="hough", detect_config=default))
     assert ran(back)[0] == ("detect", True)
     assert ran(run_pipeline(log, RunOptions(quiet=True, detector="hough")))[0] == ("detect", False)
+
+
+def test_rgbd_options_reach_the_fusion_through_a_file(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """The ``rgbd_*`` options of a ``--detect-config`` file reach the rgbd fusion: a range
+    gate of ~0 σ makes every fused centre a colour bearing with the depth's range, no gate
+    fuses them all; an option out of range is a one-line error before any work."""
+    from ballcal.capture import simulate
+    from ballcal.schemas import load_rig
+    from tests.conftest import RIGS
+
+    log = tmp_path / "rgbd.mcap"
+    simulate(load_rig(RIGS / "lab4_rgbd.yaml"), log, frames=12, seed=2)
+    args = ["detect", str(log), "--sensor", "rgbd", "--detector", "hough", "--quiet", "--json"]
+
+    def parts(text: str, name: str) -> dict[str, int]:
+        out = tmp_path / f"{name}.centres.mcap"
+        cfg = _write(tmp_path, text, f"{name}.yaml")
+        assert main([*args, "-o", str(out), "--detect-config", str(cfg)]) == 0
+        summary = json.loads(capsys.readouterr().out)["sensors"]["rgbd"]
+        recorded = json.loads(open_log(out).metadata["ballcal.log"]["detect_config"])
+        assert recorded == yaml.safe_load(text)  # recorded: part of the stage key
+        return dict(summary["rgbd_parts"])
+
+    loose = parts("rgbd_bearing_gate_sigma: .inf\nrgbd_range_gate_sigma: .inf", "loose")
+    tight = parts("rgbd_bearing_gate_sigma: .inf\nrgbd_range_gate_sigma: 1.0e-9", "tight")
+    assert loose.get("fused", 0) >= 8 and "bearing" not in loose, loose
+    assert tight.get("bearing", 0) == loose["fused"] and "fused" not in tight, tight
+    bad = _write(tmp_path, "rgbd_disc_fraction: 1.5\n", "bad.yaml")
+    out = tmp_path / "bad.centres.mcap"
+    assert main([*args, "-o", str(out), "--detect-config", str(bad)]) == 1
+    assert capsys.readouterr().err == (
+        f"ballcal detect: error: {bad}: detect option 'rgbd_disc_fraction': expected a number "
+        "from 0.1 to 1, got 1.5\n"
+    )
+    assert not out.exists()

@@ -104,8 +104,22 @@ def test_simulator_writes_both_streams_from_one_pose(tmp_path: Path) -> None:
 
 
 def test_capture_refuses_an_rgbd_sensor_in_one_line() -> None:
-    with pytest.raises(capture.CaptureError, match="sensor rgbd: an rgbd sensor's two streams"):
-        capture.make_sources(_rig())
+    """The refusal says what to do instead, and the topics it tells the user to record
+    are the ones ``ballcal import`` finds without ``--topic``."""
+    from ballcal.capture.ros2 import camera_info_topic, candidate_topics, registered_depth_topics
+
+    rig = _rig()
+    with pytest.raises(capture.CaptureError) as err:
+        capture.make_sources(rig)
+    msg = str(err.value)
+    assert "\n" not in msg and "sensor rgbd: ballcal capture records one stream" in msg
+    assert "ros2 bag record" in msg and "ballcal import BAG" in msg
+    recorded = msg.split("ros2 bag record ")[1].split(")")[0].split()
+    sensor = rig.sensor("rgbd")
+    colour = [t for t in recorded if t in candidate_topics(sensor)]
+    depth = [t for t in recorded if t in registered_depth_topics(sensor)]
+    assert len(colour) == 1 and len(depth) == 1, recorded
+    assert camera_info_topic(colour[0]) in recorded
 
 
 def test_depth_faults_apply_to_an_rgbd_sensor() -> None:
