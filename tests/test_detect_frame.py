@@ -150,6 +150,24 @@ def test_depth_known_answer(lab_rig: Rig) -> None:
     assert max(errs) < 0.012
 
 
+def test_large_depth_ball_ends_the_search_on_its_tracked_circle(lab_rig: Rig) -> None:
+    """A 90-100 px depth ball: the rim's grazing-angle dropouts leave about half its rays
+    on the cone, yet its depth pixels lie on the sphere: the tracked circle's fit is good
+    enough to end the search (one refinement per tracked frame), and the centre is right."""
+    s = lab_rig.sensor("depth")
+    rng = np.random.default_rng(3)
+    state = TrackState()
+    for i in range(4):
+        c = np.array([0.01 * i, 0.03, 0.66])  # 95 px radius
+        img = capture.render_frame(s, c, R, rng=rng, clutter="moderate")
+        obs = detect_frame(s, img, R, detector="hough", state=state, seed=i)
+        assert obs.detected and obs.centre_m is not None and obs.circle is not None, obs.detail
+        assert obs.circle.r > 85
+        assert np.linalg.norm(obs.centre_m - c) < 0.003
+        if i > 0:
+            assert obs.refinements == 1 and obs.confidence >= DetectConfig().good_quality
+
+
 def test_tracking_follows_and_recovers(lab_rig: Rig) -> None:
     s = lab_rig.sensor("mono")
     rng = np.random.default_rng(2)

@@ -158,6 +158,67 @@ def test_sphere_fit_on_synthetic_depth() -> None:
     assert w[0] > 0.0 and math.sqrt(w[-1]) < 0.005
 
 
+def test_sphere_fit_scores_hypotheses_like_the_distances(monkeypatch: pytest.MonkeyPatch) -> None:
+    """The RANSAC score from ‖p‖² + ‖c‖² − 2 p·c against (R ± t)² picks the sphere the
+    explicit distances |‖p − c‖ − R| < t pick (the same fit as counting them one by one),
+    and finds a sphere among 22 % wild points."""
+    rng = np.random.default_rng(4)
+    c = np.array([-0.2, 0.1, 1.4])
+    pts = sphere_cap_points(c, 0.12, 900, rng)
+    pts *= 1 + rng.normal(0, 0.0015, (900, 1)) / np.linalg.norm(pts, axis=1, keepdims=True)
+    wild = rng.choice(900, 200, replace=False)
+    pts[wild] *= rng.uniform(1.05, 1.5, (200, 1))
+    fit = fit_sphere_known_radius(pts, 0.12, rng=np.random.default_rng(1), threshold_m=0.01)
+    assert np.linalg.norm(fit.centre_m - c) < 0.001
+    assert fit.inliers[wild].mean() < 0.1
+    # the hypotheses the fit drew, scored by explicit distances, choose the same sphere
+    from ballcal.detect import geometry
+
+    drawn: list[np.ndarray] = []
+    real = geometry._spheres_from_triples
+
+    def spy(tri: np.ndarray, radius_m: float) -> np.ndarray:
+        drawn.append(real(tri, radius_m))
+        return drawn[-1]
+
+    monkeypatch.setattr(geometry, "_spheres_from_triples", spy)
+    again = geometry.fit_sphere_known_radius(
+        pts, 0.12, rng=np.random.default_rng(1), threshold_m=0.01
+    )
+    assert np.array_equal(again.centre_m, fit.centre_m)
+    cands = drawn[0]
+    d = np.abs(np.linalg.norm(pts[None] - cands[:, None], axis=2) - 0.12)
+    best = cands[int(np.argmax((d < 0.01).sum(axis=1)))]
+    start = np.abs(np.linalg.norm(pts - best, axis=1) - 0.12) < 0.01
+    assert start[fit.inliers].mean() > 0.97  # the explicit count's sphere seeds this fit
+
+
+def test_disc_lattice_keeps_every_pixel_of_a_small_disc_and_800_of_a_large_one() -> None:
+    from ballcal.detect.geometry import disc_lattice
+
+    w, h = 640, 480
+    yy, xx = np.mgrid[0:h, 0:w]
+
+    def disc(cx: float, cy: float, r: float) -> set[tuple[int, int]]:
+        m = (xx - cx) ** 2 + (yy - cy) ** 2 <= r * r
+        return set(zip(xx[m].tolist(), yy[m].tolist(), strict=True))
+
+    xs, ys = disc_lattice(100.4, 50.7, 15.0, w, h, 800)  # π·15² = 707 px: all of them
+    assert set(zip(xs.tolist(), ys.tolist(), strict=True)) == disc(100.4, 50.7, 15.0)
+    for cx, cy, r in ((320.3, 240.8, 90.0), (20.5, 460.2, 70.0)):  # one cut by the border
+        xs, ys = disc_lattice(cx, cy, r, w, h, 800)
+        got = set(zip(xs.tolist(), ys.tolist(), strict=True))
+        full = disc(cx, cy, r)
+        assert got <= full and len(got) == xs.size  # inside, distinct
+        expected = 800 * len(full) / (math.pi * r * r)  # the part inside the image
+        assert abs(xs.size - expected) < 0.08 * expected, (xs.size, expected)
+        step = math.sqrt(math.pi * r * r / 800)
+        gaps = np.diff(np.unique(xs))
+        assert gaps.min() >= math.floor(step) and gaps.max() <= math.ceil(step)
+        again = disc_lattice(cx, cy, r, w, h, 800)
+        assert np.array_equal(again[0], xs) and np.array_equal(again[1], ys)
+
+
 def test_sphere_fit_needs_points() -> None:
     with pytest.raises(DetectError, match="at least 6"):
         fit_sphere_known_radius(np.zeros((3, 3)), 0.1, rng=np.random.default_rng(0))
