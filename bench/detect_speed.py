@@ -14,9 +14,9 @@ frame; rgbd: on its colour image), ``onnx coarse`` (decode + ballnet, when
 ``detect/models/ballnet.onnx`` exists), ``full, no tracking`` (every frame searched from
 scratch), ``full hough`` and ``full auto`` (decode + coarse + refine + 3D with tracking, as
 ``ballcal detect`` runs; rgbd: ``detect_rgbd_frame``, the colour part, the depth sphere on
-the colour disc and the fusion). Per sensor also the ball's image radius (px, truth) and,
-for ``full auto``, the frames detected and the median / largest 3D centre error (mm)
-against the simulator's truth.
+the colour disc and the fusion). Per sensor also the loop's mean distance (m), the ball's
+image radius (px, truth) and, for ``full auto``, the frames detected and the median /
+largest 3D centre error (mm) against the simulator's truth.
 
 Usage: ``.venv/bin/python bench/detect_speed.py [--frames 60] [--repeat 3] [--clock cpu]
 [--distance-m 2.6 | --radius-px 100]`` (``--clock cpu``: this process's CPU time, for a

@@ -332,7 +332,8 @@ def fit_sphere_known_radius(
 
     def counts(c: F64) -> npt.NDArray[np.int64]:
         d2 = pp[None, :] + np.einsum("ij,ij->i", c, c)[:, None] - 2.0 * (c @ p.T)
-        return np.count_nonzero((d2 > lo2) & (d2 < hi2), axis=1)
+        out: npt.NDArray[np.int64] = np.count_nonzero((d2 > lo2) & (d2 < hi2), axis=1)
+        return out
 
     best_count = int(counts(best[None, :])[0])
     cands = _spheres_from_triples(p[rng.integers(0, n, size=(iterations, 3))], radius_m)

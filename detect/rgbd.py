@@ -10,7 +10,7 @@ registered to it: the same pinhole, the same pixels, one pose. Per frame:
    less so along it (a size-based range).
 2. **Depth part.** A sphere of the rig's radius fitted
    (:func:`detect.geometry.fit_sphere_known_radius`) to the depth pixels whose rays lie
-   inside the colour cone narrowed to ``disc_fraction`` of its half-angle (the colour
+   inside the colour cone narrowed to ``rgbd_disc_fraction`` of its half-angle (the colour
    circle shrunk, exact for an off-axis ball): the colour part chooses the pixels, so the
    depth image's own silhouette — fattened by structured-light edge bleeding, merged with a
    holder or a background at a similar depth — never enters, nor do the rim's pixels, where
@@ -208,12 +208,14 @@ def depth_on_disc(
 ) -> DepthPart | str:
     """Fit a sphere of radius ``radius_m`` to the depth pixels the colour part selects.
 
-    The pixels are those whose rays lie within ``disc_fraction`` of the colour cone's
+    The pixels are those whose rays lie within ``rgbd_disc_fraction`` of the colour cone's
     half-angle (asin(R / ‖c‖), ``colour_centre_m`` (3,) the colour centre, sensor frame, m)
     of its axis — the colour circle shrunk, exact for an off-axis ball's ellipse — searched
     inside ``circle``'s box (image px; registered depth shares the colour pixels). Inner
     pixels only: towards the rim the surface turns away from the camera, and the depth
-    noise along the ray turns into a biased residual of the sphere fit there.
+    noise along the ray turns into a biased residual of the sphere fit there. A large
+    selection is thinned to a regular lattice of about ``rgbd_max_points`` pixels (its
+    step from the expected count, :func:`detect.geometry.lattice_step`).
     ``depth_image``: (H, W) uint16 millimetres or float32 metres. Returns the
     :class:`DepthPart` or a sentence saying why there is none.
     """
