@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import math
 import shutil
 import subprocess
 import sys
@@ -363,24 +364,23 @@ def test_run_json_and_run_report_carry_the_numbers(
     assert report["summary"]["sensors"] == out["sensors"]
 
 
-def _rounded(value: object) -> object:
-    """Floats to 9 significant digits (a reused stage's poses are read back from the
-    calibration file, which holds 12), recursively."""
+def _rounded(value: object, digits: int = 9) -> object:
+    """Floats to ``digits`` significant digits, recursively."""
     if isinstance(value, float):
-        return float(f"{value:.9g}")
+        return float(f"{value:.{digits}g}")
     if isinstance(value, list | tuple):
-        return [_rounded(v) for v in value]
+        return [_rounded(v, digits) for v in value]
     return value
 
 
-def _review_content(rrd: Path) -> dict[str, list[str]]:
-    """Entity -> sorted rows (every column but rerun's row id, floats to 9 digits) of the
-    review's derived data: poses, 3D centres, outliers, confidence, e_i series, decisions,
-    summary."""
+def _review_content(rrd: Path) -> dict[str, list[list[tuple[str, object]]]]:
+    """Entity -> rows (each row: (column, value) pairs, every column but rerun's row id),
+    sorted by their values to 6 significant digits, of the review's derived data: poses,
+    3D centres, outliers, confidence, e_i series, decisions, summary."""
     from rerun.chunk import RrdReader
 
     prefixes = ("/review/", "/calibration/", "/centres_3d/", "/confidence/", "/ground_truth/")
-    out: dict[str, list[str]] = {}
+    out: dict[str, list[list[tuple[str, object]]]] = {}
     for ch in RrdReader(str(rrd)).stream():
         if not ch.entity_path.startswith(prefixes):
             continue
@@ -391,10 +391,23 @@ def _review_content(rrd: Path) -> dict[str, list[str]]:
             col = batch.column(n)
             if pa.types.is_timestamp(col.type):  # nanoseconds as int
                 col = col.cast(pa.int64())
-            cols.append(_rounded(col.to_pylist()))
+            cols.append(col.to_pylist())
         rows = out.setdefault(ch.entity_path, [])
-        rows += [repr(sorted(zip(keep, r, strict=True))) for r in zip(*cols, strict=True)]
-    return {e: sorted(v) for e, v in out.items()}
+        rows += [sorted(zip(keep, r, strict=True)) for r in zip(*cols, strict=True)]
+    return {e: sorted(v, key=lambda row: repr(_rounded(row, 6))) for e, v in out.items()}
+
+
+def _same_values(a: object, b: object) -> bool:
+    """Equal structures, floats within 1e-8 relative or 1e-9 absolute: a reused stage's
+    poses are read back from the calibration file, which holds 12 significant digits (a
+    comparison by rounding would flip at digit boundaries, and near zero)."""
+    if isinstance(a, float) or isinstance(b, float):
+        if not (isinstance(a, int | float) and isinstance(b, int | float)):
+            return False
+        return math.isclose(float(a), float(b), rel_tol=1e-8, abs_tol=1e-9)
+    if isinstance(a, list | tuple) and isinstance(b, list | tuple):
+        return len(a) == len(b) and all(_same_values(x, y) for x, y in zip(a, b, strict=True))
+    return a == b
 
 
 def test_run_rrd_with_a_reused_calibration_still_reviews_errors(
@@ -414,7 +427,9 @@ def test_run_rrd_with_a_reused_calibration_still_reviews_errors(
     assert "calibrate" in report["stages"]
     assert any(e.startswith("/review/errors/") for e in seen[0])
     assert {"/review/log", "/review/summary"} <= set(seen[0])
-    assert seen[1] == seen[0]
+    assert set(seen[1]) == set(seen[0])
+    differ = [e for e in seen[0] if not _same_values(seen[1][e], seen[0][e])]
+    assert not differ, differ
 
 
 def test_run_rrd_refuses_a_reused_calibration_its_centres_no_longer_give(
