@@ -20,6 +20,7 @@ from ballcal.detect.config import (
     config_overrides,
     load_detect_config,
     parse_detect_config,
+    sensor_config,
 )
 from ballcal.detect.errors import DetectError
 from ballcal.detect.frame import (
@@ -140,5 +141,6 @@ __all__ = [
     "ransac_sphere",
     "reason_name",
     "rgbd_options",
+    "sensor_config",
     "shipped_model",
 ]

@@ -20,6 +20,7 @@ from __future__ import annotations
 import dataclasses
 import difflib
 import functools
+import json
 import math
 import typing
 from collections.abc import Iterable, Iterator, Mapping
@@ -28,7 +29,7 @@ from pathlib import Path
 from typing import Any, TypeVar, cast
 
 from ballcal.detect.errors import DetectError
-from ballcal.schemas.rig import Modality
+from ballcal.schemas.rig import Modality, SensorSpec
 
 _T = TypeVar("_T")
 
@@ -539,3 +540,40 @@ def options_table() -> str:
             shown = f"{v:g}" if isinstance(v, float) else str(v)
         rows.append(f"| `{f.name}` | {kind} | `{shown}` | {f.metadata['doc']} |")
     return "\n".join(rows)
+
+
+def sensor_config(base: DetectConfig | None, sensor: SensorSpec) -> DetectConfig | None:
+    """The options ``sensor`` is detected with: ``base`` (the run's ``--detect-config``;
+    None: the defaults) with the sensor's ``detect:`` block from the rig applied over it
+    (``base`` itself when the sensor has none).
+
+    The block takes the keys and values of a ``--detect-config`` file; a per-modality
+    option may also be a plain number, which sets it for this sensor's modality (an
+    ``rgbd`` sensor names its streams instead: ``{rgb: x, depth: y}``). A bad key or value
+    is a one-line ``DetectError`` naming the sensor. Built once per base and block."""
+    if not sensor.detect:
+        return base
+    block = json.dumps(sensor.detect, sort_keys=True, allow_nan=True)
+    return _sensor_config(base or DetectConfig(), sensor.name, sensor.modality, block)
+
+
+@functools.lru_cache(maxsize=256)
+def _sensor_config(
+    base: DetectConfig, name: str, modality: Modality, block_json: str
+) -> DetectConfig:
+    origin = f"rig sensor {name!r}: detect"
+    types = _field_types()
+    data: dict[str, Any] = {}
+    for key, v in json.loads(block_json).items():
+        if types.get(key) == PAIRS and _number(v):
+            if modality is Modality.RGBD:
+                raise DetectError(
+                    f"{origin}: detect option {key!r}: an rgbd sensor has two streams; "
+                    f"give a mapping of stream modality to number (e.g. {{rgb: {v}, "
+                    f"depth: {v}}}), got {v!r}"
+                )
+            values = dict(getattr(base, key))
+            values[modality] = float(v)
+            v = [[m.value, x] for m, x in PerModality(values)]
+        data[key] = v
+    return parse_detect_config(data, origin, base=base)

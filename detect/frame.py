@@ -23,7 +23,7 @@ from ballcal.detect import candidates as cand
 from ballcal.detect import centre, repair, silhouette, verify
 from ballcal.detect.candidates import CandidatesConfig, TrackState
 from ballcal.detect.coarse import Circle
-from ballcal.detect.config import DetectConfig, stage_config
+from ballcal.detect.config import DetectConfig, sensor_config, stage_config
 from ballcal.detect.context import (
     BALL_LIKE_SOURCES,
     Fit,
@@ -411,7 +411,7 @@ def detect_frame(
     detail naming the sensor and the problem.
     """
     t0 = time.perf_counter()
-    cfg = config or _DEFAULT_CONFIG
+    cfg = sensor_config(config, sensor) or _DEFAULT_CONFIG
     if detector not in DETECTORS:
         raise DetectError(f"detector {detector!r}: expected one of {', '.join(DETECTORS)}")
     if detector == "onnx" and model is None:

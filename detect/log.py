@@ -25,7 +25,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from ballcal.detect.config import config_overrides
+from ballcal.detect.config import config_overrides, sensor_config
 from ballcal.detect.errors import DetectError
 from ballcal.detect.frame import (
     DETECTORS,
@@ -458,6 +458,8 @@ def detect_log(
             load_model(model, providers=providers)  # fail early, in this process, on a bad file
     wanted = set(sensors) if sensors is not None else None
     cams = [s for s in rig.sensors if s.modality.is_camera and (wanted is None or s.name in wanted)]
+    for s in cams:  # a bad detect: block in the rig fails here, in one line, not per frame
+        sensor_config(config, s)
     lidars = [
         s
         for s in rig.sensors

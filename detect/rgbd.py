@@ -50,7 +50,7 @@ import numpy as np
 import numpy.typing as npt
 
 from ballcal.detect.coarse import Circle, depth_to_m
-from ballcal.detect.config import stage_config
+from ballcal.detect.config import sensor_config, stage_config
 from ballcal.detect.errors import DetectError
 from ballcal.detect.frame import (
     DetectConfig,
@@ -394,6 +394,7 @@ def detect_rgbd_frame(
     if sensor.modality is not Modality.RGBD:
         raise DetectError(f"sensor {sensor.name}: {sensor.modality.value} is not an rgbd sensor")
     colour_view, depth_view = rgbd_streams(sensor)
+    config = sensor_config(config, sensor)  # the rig's detect: block (its streams inherit it)
     rcfg = rgbd_config or rgbd_options(config)
     track = state if state is not None else RgbdTrack()
     if colour_image is not None:

@@ -25,6 +25,7 @@ Example (see ``rigs/`` for complete files)::
 
 from __future__ import annotations
 
+import copy
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
@@ -322,6 +323,10 @@ class SensorSpec:
     source: SourceSpec | None = None
     lidar: LidarSpec | None = None
     """The scan pattern of a ``lidar3d``/``lidar2d`` sensor (None for cameras)."""
+    detect: Mapping[str, Any] = field(default_factory=dict)
+    """This camera's detection options (the rig's ``detect:`` block): ``DetectConfig``
+    field names to values, applied over ``--detect-config`` for this sensor alone
+    (validated by ``ballcal.detect.sensor_config``; empty: the run's options)."""
 
     def __eq__(self, other: object) -> bool:
         if not isinstance(other, SensorSpec):
@@ -611,6 +616,7 @@ _SENSOR_OPTIONAL = [
     "ref_from_sensor",
     "source",
     "lidar",
+    "detect",
 ]
 
 _CAMERA_ONLY_KEYS = (
@@ -832,7 +838,33 @@ def _sensor(node: Any, where: _Where, base_dir: Path | None, files_allowed: bool
         working_range_m=(wr[0], wr[1]),
         ref_from_sensor=pose,
         source=source,
+        detect=_detect_block(m["detect"], where.child("detect")) if "detect" in m else {},
     )
+
+
+def _plain(node: Any, where: _Where) -> Any:
+    """``node`` (YAML) as plain data: mappings with string keys, lists and scalars."""
+    if isinstance(node, Mapping):
+        out: dict[str, Any] = {}
+        for k, v in node.items():
+            if not isinstance(k, str):
+                raise where.error("a mapping with string keys", k)
+            out[k] = _plain(v, where.child(k))
+        return out
+    if isinstance(node, list):
+        return [_plain(v, where.child(i)) for i, v in enumerate(node)]
+    if node is None or isinstance(node, bool | int | float | str):
+        return node
+    raise where.error("a number, true/false, a list or a mapping", node)
+
+
+def _detect_block(node: Any, where: _Where) -> dict[str, Any]:
+    """A camera's ``detect:`` block: a mapping of detection option names to values. Its
+    names and values are checked against ``DetectConfig`` by the detector
+    (``ballcal.detect.sensor_config``; ``check-rig`` runs that check too), since the rig
+    schema does not depend on the detector."""
+    out = _plain(_mapping(node, where), where)
+    return dict(out)
 
 
 _LIDAR3D_KEYS = (
@@ -966,6 +998,13 @@ def _lidar_spec(node: Any, where: _Where, modality: Modality) -> LidarSpec:
 
 def _lidar_sensor(m: Mapping[str, Any], where: _Where, name: str, modality: Modality) -> SensorSpec:
     """A ``lidar3d``/``lidar2d`` sensor: no intrinsics, a ``lidar`` block instead."""
+    if "detect" in m:
+        raise where.child("detect").error(
+            f"no detect block for a {modality.value} sensor (the detect options are the "
+            "cameras' image detector's)",
+            None,
+            show_got=False,
+        )
     for key in _CAMERA_ONLY_KEYS:
         if key in m:
             raise where.child(key).error(
@@ -1258,6 +1297,8 @@ def sensor_to_dict(s: SensorSpec) -> dict[str, Any]:
         out["ref_from_sensor"] = _pose_to_dict(s.ref_from_sensor)
     if s.source is not None:
         out["source"] = {"type": s.source.type.value, **dict(s.source.options)}
+    if s.detect:
+        out["detect"] = copy.deepcopy(dict(s.detect))
     return out
 
 

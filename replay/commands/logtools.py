@@ -96,6 +96,16 @@ def _check_rig(args: argparse.Namespace) -> int:
 
     path = resolve_rig(args.rig)
     rig, errors = check_rig_file(path)
+    if rig is not None:  # the cameras' detect: blocks, against the detector's options
+        from ballcal.detect import DetectError, sensor_config
+
+        for s in rig.sensors:
+            try:
+                sensor_config(None, s)
+            except DetectError as exc:
+                errors.append(f"{path}: {exc}")
+        if errors:
+            rig = None
     if rig is None:
         for line in errors:
             print(f"ballcal check-rig: error: {line}", file=sys.stderr)
