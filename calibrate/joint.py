@@ -13,9 +13,11 @@ Observation model, for a detection at stamp ``t`` of sensor ``s`` with centre ``
     p = Rₛᵀ (X − tₛ)                   (true ball centre, sensor frame)
     camera:  ĉ = p / ρ                  (ρ = true radius / radius the detector assumed:
                                           a size-based range scales with the radius)
-    depth:   ĉ = u · (kₛ (‖p‖ − ρ r₀) + r₀),  u = p / ‖p‖
+    depth:   ĉ = u · (kₛ (‖p‖ − ρ r₀) + r₀ − η (kₛρ − 1) r₀),  u = p / ‖p‖
                                          (surface range scaled by kₛ, plus the assumed
-                                          radius r₀ the sphere fit adds back)
+                                          radius r₀ the sphere fit adds back, less the
+                                          pull η of a sphere of radius r₀ fitted to a
+                                          cap of radius kₛρr₀: DEPTH_CAP_GAIN)
     residual = σₛ⁻¹ · Σ^(−1/2) (ĉ − c)
 
 ``σₛ`` is each sensor's noise scale (variance components, estimated from the
@@ -81,6 +83,18 @@ OFFSET_SCANS = 2
 """Clock grid searches (each followed by a fresh start) before the solve proper."""
 """Variance components never rate a sensor more than 1000x better than its covariances."""
 ISOTROPIC_SIGMA_M = 0.01
+DEPTH_CAP_FRACTION = 0.85
+"""ballcal's depth detector fits its sphere of the assumed radius r₀ to the depth pixels
+within this fraction of the ball's image radius (``detect.centre.depth_fit``)."""
+DEPTH_CAP_GAIN = 2.0 * (1.0 - math.sqrt(1.0 - DEPTH_CAP_FRACTION**2)) / DEPTH_CAP_FRACTION**2 - 1.0
+"""η = 0.31: a sphere of radius r₀ fitted (range along each ray) to the cap of a sphere
+whose measured radius is R ≠ r₀ (true radius ρr₀, depth read k× long: R = kρr₀) matches
+the cap's mean depth, not its nearest point, so its centre lies η(R − r₀) nearer than the
+nearest point + r₀. With the pixels uniform over the disc of fraction a of the image
+radius (sin θ = s, s² uniform on [0, a²]), the cap's depth at s is R(1 − √(1 − s²)) and
+η = E[1/√(1 − s²)] − 1 = 2(1 − √(1 − a²))/a² − 1. On the simulator (``radius_scale=1.025``
+and ``depth_scale.depth=1.03``, lab4, 10 seeds) the detected centres sit 0.26–0.38 of
+R − r₀ nearer than the nearest point + r₀."""
 """Per-axis σ assumed for a track without covariances (its noise scale is then estimated)."""
 
 
@@ -102,6 +116,8 @@ class JointOptions:
     drop detections farther than this fraction of their range from the initial ball
     track (None: keep all). ``merge_ns``: stamps closer than this share one ball knot.
     ``max_gap_ns``: longest knot interval a detection is interpolated over.
+    ``depth_cap_gain``: η of the depth model (see :data:`DEPTH_CAP_GAIN`; 0 for a depth
+    detector whose centre is the visible surface's nearest point plus the assumed radius).
 
     Bias budget (the uncertainty only; never the estimate). Detections carry errors that
     are the same for a whole recording: a range that reads a little long, a centre pulled
@@ -130,6 +146,7 @@ class JointOptions:
     max_gap_ns: int = 100_000_000
     max_iterations: int = 60
     max_rounds: int = 8
+    depth_cap_gain: float = DEPTH_CAP_GAIN
     range_bias_sigma: float = 7e-4
     depth_range_bias_sigma: float = 3e-4
     bearing_bias_sigma_px: float = 0.03
@@ -151,6 +168,10 @@ class JointOptions:
             raise CalibrationError("joint merge_ns must be >= 0 and max_gap_ns > 0")
         if self.max_iterations < 1 or self.max_rounds < 1:
             raise CalibrationError("joint max_iterations and max_rounds must be >= 1")
+        if not (math.isfinite(self.depth_cap_gain) and 0.0 <= self.depth_cap_gain <= 1.0):
+            raise CalibrationError(
+                f"joint depth_cap_gain must be in [0, 1], got {self.depth_cap_gain}"
+            )
         for name in ("range_bias_sigma", "depth_range_bias_sigma", "bearing_bias_sigma_px"):
             v = getattr(self, name)
             if not (math.isfinite(v) and 0.0 <= v <= 1.0):
@@ -332,6 +353,7 @@ class _Obs:
     centre_m: Array
     whitener: Array
     is_depth: npt.NDArray[np.bool_]
+    cap_gain: Array  # (N,) η of the depth model (0 for cameras and LiDARs)
 
 
 def _cluster_knots(
@@ -588,18 +610,25 @@ class _Eval:
 
 
 def _measure(
-    p: Array, is_depth: npt.NDArray[np.bool_], k: Array, rho: float, r0_m: float, with_m: bool
+    p: Array,
+    is_depth: npt.NDArray[np.bool_],
+    k: Array,
+    rho: float,
+    r0_m: float,
+    with_m: bool,
+    cap_gain: Array | float = 0.0,
 ) -> tuple[Array, Array, Array, Array]:
     """The observation model: (N, 3) true centres ``p`` (sensor frame, m) → (predicted
     detections (N, 3), their Jacobian ∂ĉ/∂p (N, 3, 3) (zeros without ``with_m``), ranges
     ‖p‖ (N,), unit directions (N, 3)).
 
     Camera: ĉ = k p / ρ (a size-based range scales with the assumed radius, and reads k
-    long); depth: ĉ = u (k (‖p‖ − ρ r₀) + r₀).
+    long); depth: ĉ = u (k (‖p‖ − ρ r₀) + r₀ − η (kρ − 1) r₀), η = ``cap_gain``
+    (:data:`DEPTH_CAP_GAIN`).
     """
     n = np.linalg.norm(p, axis=1)
     u = p / np.maximum(n, 1e-9)[:, None]
-    g = k * (n - rho * r0_m) + r0_m
+    g = k * (n - rho * r0_m) + r0_m - cap_gain * (k * rho - 1.0) * r0_m
     pred = np.where(is_depth[:, None], u * g[:, None], (k / rho)[:, None] * p)
     if not with_m:
         return pred, np.zeros((p.shape[0], 3, 3)), n, u
@@ -641,7 +670,8 @@ def _evaluate(
     p = np.einsum("nji,nj->ni", rs, d)
     dep = obs.is_depth
     k = st.kscale[s]
-    pred, m, n, u = _measure(p, dep, k, st.rho, r0_m, with_jac or all_offset_cols)
+    eta = obs.cap_gain
+    pred, m, n, u = _measure(p, dep, k, st.rho, r0_m, with_jac or all_offset_cols, eta)
     e = pred - obs.centre_m
     we = np.einsum("nij,nj->ni", obs.whitener, e)
     maha = np.linalg.norm(we, axis=1)
@@ -695,7 +725,7 @@ def _evaluate(
         for i, si in enumerate(lay.scale_sensors):
             sc_index[si] = lay.scale0 + i
         mm = sc_index[s] >= 0
-        dk_dep = u * (n - st.rho * r0_m)[:, None]
+        dk_dep = u * (n - st.rho * r0_m * (1.0 + eta))[:, None]
         dk = np.einsum("nij,nj->ni", obs.whitener, np.where(dep[:, None], dk_dep, p / st.rho))
         dk *= row_scale[:, None]
         add(dk[:, :, None], sc_index[s][:, None], mm)
@@ -707,7 +737,9 @@ def _evaluate(
         dd = -np.einsum("nij,nj->ni", art, vel)
         add(dd[:, :, None], of_index[s][:, None], mo)
     if lay.radius:
-        dh = np.where(dep[:, None], -(k * r0_m)[:, None] * u, -(k / st.rho**2)[:, None] * p)
+        dh = np.where(
+            dep[:, None], -(k * r0_m * (1.0 + eta))[:, None] * u, -(k / st.rho**2)[:, None] * p
+        )
         dr = row_scale[:, None] * np.einsum("nij,nj->ni", obs.whitener, dh)
         add(dr[:, :, None], np.full((nobs, 1), lay.radius_col, dtype=np.intp), allm)
     n_rows = 3 * nobs
@@ -941,7 +973,7 @@ def _joint_solve(
     )
 
     # observations
-    sens_l, stamp_l, cen_l, cov_l, dep_l = [], [], [], [], []
+    sens_l, stamp_l, cen_l, cov_l, dep_l, cap_l = [], [], [], [], [], []
     for i, name in enumerate(names):
         tr = tracks[name]
         sens_l.append(np.full(len(tr), i, dtype=np.intp))
@@ -952,6 +984,7 @@ def _joint_solve(
         else:
             cov_l.append(tr.covariances_m2)
         dep_l.append(np.full(len(tr), name in range_set, dtype=bool))
+        cap_l.append(np.full(len(tr), name in depth_set, dtype=bool))
     no_cov = [n for n in names if tracks[n].covariances_m2 is None]
     if no_cov:
         warnings.append(
@@ -964,6 +997,7 @@ def _joint_solve(
         centre_m=np.concatenate(cen_l),
         whitener=_whiteners(np.concatenate(cov_l)),
         is_depth=np.concatenate(dep_l),
+        cap_gain=np.where(np.concatenate(cap_l), opt.depth_cap_gain, 0.0),
     )
     off0 = np.asarray([offsets0[n] for n in names], dtype=np.int64)
     tau0_ns = obs.stamp_ns - off0[obs.sensor]
@@ -1083,6 +1117,7 @@ def _joint_solve(
             obs.centre_m[sel],
             obs.whitener[sel],
             obs.is_depth[sel],
+            obs.cap_gain[sel],
         )
 
         def ev(state: _State, with_jac: bool) -> _Eval:
@@ -1133,6 +1168,7 @@ def _joint_solve(
                     obs.centre_m[mine],
                     obs.whitener[mine],
                     bool(obs.is_depth[mine][0]) if mine.size else False,
+                    float(obs.cap_gain[mine][0]) if mine.size else 0.0,
                     st.rot[i],
                     st.trans[i],
                     st.rho,
@@ -1419,6 +1455,7 @@ def _offset_cost(
     centre_m: Array,
     whitener: Array,
     is_depth: bool,
+    cap_gain: float,
     rot: Array,
     trans: Array,
     rho: float,
@@ -1441,7 +1478,13 @@ def _offset_cost(
     for it in range(5):
         p = (x - trans) @ rot
         pred, m, _, _ = _measure(
-            p, np.full(p.shape[0], is_depth), np.full(p.shape[0], kscale), rho, r0_m, True
+            p,
+            np.full(p.shape[0], is_depth),
+            np.full(p.shape[0], kscale),
+            rho,
+            r0_m,
+            True,
+            cap_gain,
         )
         r = np.einsum("nij,nj->ni", w, pred - c)
         m2 = np.einsum("ni,ni->n", r, r)

@@ -12,6 +12,7 @@ from collections.abc import Mapping
 import numpy as np
 import numpy.typing as npt
 
+from ballcal.calibrate.joint import DEPTH_CAP_GAIN
 from ballcal.calibrate.tracks import CentreTrack
 from ballcal.calibrate.transforms import apply, invert
 
@@ -105,6 +106,7 @@ def simulate_rig_tracks(
     detector_radius_m: float = 0.12,
     radius_scale: float = 1.0,
     depth_scale: Mapping[str, float] | None = None,
+    depth_cap_gain: float = DEPTH_CAP_GAIN,
     clock_offset_ns: Mapping[str, int] | None = None,
     visible: Mapping[str, npt.NDArray[np.bool_]] | None = None,
     centre_m: tuple[float, float, float] = (0.0, 0.0, 3.5),
@@ -120,7 +122,9 @@ def simulate_rig_tracks(
     (``depth_sensors``); each track carries that covariance. Faults: the true ball
     radius is ``radius_scale`` × ``detector_radius_m`` (camera centres come out
     1/radius_scale as far, depth centres ``r₀ − r`` farther); ``depth_scale[name]``
-    scales a depth sensor's surface range; ``clock_offset_ns[name]`` is added to its
+    scales a depth sensor's surface range; a depth sensor's centre is pulled
+    ``depth_cap_gain`` × (k·r − r₀) nearer, as ballcal's sphere fit of radius r₀ on a cap
+    of radius k·r is (:data:`calibrate.joint.DEPTH_CAP_GAIN`); ``clock_offset_ns[name]`` is added to its
     stamps (stamp = true time + offset). ``visible[name]``: (n_points,) mask.
     Returns (tracks, (n_points, 3) true centres in the reference frame, (n_points,)
     true times in ns).
@@ -137,7 +141,7 @@ def simulate_rig_tracks(
         u = p / d[:, None]
         if name in depth_sensors:
             k = float((depth_scale or {}).get(name, 1.0))
-            rng_meas = k * (d - r_true) + r0
+            rng_meas = k * (d - r_true) + r0 - depth_cap_gain * (k * r_true - r0)
             sig_r = np.full(n_points, depth_sigma_m)
         else:
             rng_meas = d / radius_scale

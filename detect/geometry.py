@@ -267,6 +267,25 @@ def _spheres_from_triples(tri: F64, radius_m: float) -> F64:
     return out
 
 
+def _ray_residuals(
+    p: F64, s_m: F64, v: F64, centre: F64, radius_m: float
+) -> tuple[F64, F64, npt.NDArray[np.bool_]]:
+    """Range residuals of (N, 3) points ``p`` (ranges ``s_m``, unit rays ``v``) against the
+    near surface of the sphere (``centre``, ``radius_m``) along their own rays: (N,)
+    measured − predicted range (m), (N, 3) their Jacobian in the centre, and (N,) whether
+    the ray meets the sphere (residual and Jacobian 0 where it does not)."""
+    b = v @ centre
+    disc = b * b - (float(centre @ centre) - radius_m * radius_m)
+    hits = disc > (1e-3 * radius_m) ** 2
+    s_hit = b - np.sqrt(np.maximum(disc, 0.0))
+    h = s_hit[:, None] * v - centre[None, :]  # centre -> surface point, |h| = R
+    hv = np.einsum("ni,ni->n", h, v)  # < 0 on the near surface
+    ok = hits & (hv < -1e-3 * radius_m)
+    jac = np.where(ok[:, None], h / np.where(ok, hv, -1.0)[:, None], 0.0)
+    # d(s_hit)/dc = h / (h·v); the residual s − s_hit has the opposite sign
+    return np.where(ok, s_m - s_hit, 0.0), -jac, ok
+
+
 def fit_sphere_known_radius(
     points_m: F64,
     radius_m: float,
@@ -305,27 +324,46 @@ def fit_sphere_known_radius(
         mad = float(np.median(np.abs(res0[mask] - np.median(res0[mask]))))
         band = max(threshold_m, 3.5 * 1.4826 * mad)
         mask = np.abs(res0) < band
+    # Gauss-Newton on the range along each pixel's ray (the direction of depth noise):
+    # the surface distance |p - c| - R of a point displaced along a ray tilted by θ from
+    # the surface normal grows as ε² sin²θ / 2R, so minimising it (errors in the
+    # variables) pulls the centre towards the camera by ~0.2 σ²/R: -1.3 mm at 4 m for a
+    # 0.12 m ball under Kinect-like noise (σ ≈ 23 mm), a range scale of -0.1 % that the
+    # range residual does not have
+    s_m = np.linalg.norm(p, axis=1)
+    v = p / np.maximum(s_m, 1e-12)[:, None]
     jtj = np.eye(3)
-    for _ in range(10):
-        if mask.sum() < 4:
+    for _round in range(4):  # refit, then re-derive the inlier band about the new centre
+        for _ in range(10):
+            ray, jac, hits = _ray_residuals(p, s_m, v, centre, radius_m)
+            use = mask & hits
+            if use.sum() < 4:
+                break
+            jtj = jac[use].T @ jac[use]
+            try:
+                step = np.linalg.solve(jtj, -(jac[use].T @ ray[use]))
+            except np.linalg.LinAlgError:
+                break
+            centre = centre + step
+            if float(np.linalg.norm(step)) < 1e-9:
+                break
+        ray, _jac, hits = _ray_residuals(p, s_m, v, centre, radius_m)
+        use = mask & hits
+        if use.sum() < 6:
             break
-        q = p[mask]
-        diff = centre[None, :] - q
-        dist = np.linalg.norm(diff, axis=1)
-        r = dist - radius_m
-        jac = diff / np.maximum(dist, 1e-12)[:, None]
-        jtj = jac.T @ jac
-        try:
-            step = np.linalg.solve(jtj, -(jac.T @ r))
-        except np.linalg.LinAlgError:
+        mad = float(np.median(np.abs(ray[use] - np.median(ray[use]))))
+        new_mask = hits & (np.abs(ray) < max(threshold_m, 3.5 * 1.4826 * mad))
+        if new_mask.sum() < 6 or np.array_equal(new_mask, mask):
             break
-        centre = centre + step
-        if float(np.linalg.norm(step)) < 1e-9:
-            break
+        mask = new_mask
+    ray, jac, hits = _ray_residuals(p, s_m, v, centre, radius_m)
+    use = mask & hits
+    if use.sum() >= 4:
+        jtj = jac[use].T @ jac[use]
     res = np.linalg.norm(p - centre, axis=1) - radius_m
     inl = mask if mask.sum() >= 4 else np.ones(n, dtype=bool)
-    ri = res[inl]
-    dof = max(int(inl.sum()) - 3, 1)
+    ri = ray[use] if use.sum() >= 4 else res[inl]
+    dof = max(int(ri.size) - 3, 1)
     sigma = max(math.sqrt(float(ri @ ri) / dof), sigma_floor_m)
     try:
         cov = sigma**2 * np.linalg.inv(jtj)
