@@ -86,7 +86,16 @@ ISOTROPIC_SIGMA_M = 0.01
 DEPTH_CAP_FRACTION = 0.85
 """ballcal's depth detector fits its sphere of the assumed radius r₀ to the depth pixels
 within this fraction of the ball's image radius (``detect.centre.depth_fit``)."""
-DEPTH_CAP_GAIN = 2.0 * (1.0 - math.sqrt(1.0 - DEPTH_CAP_FRACTION**2)) / DEPTH_CAP_FRACTION**2 - 1.0
+
+
+def cap_gain(fraction: float) -> float:
+    """η of :data:`DEPTH_CAP_GAIN` for a sphere fitted to the depth pixels within
+    ``fraction`` (0–1] of the ball's image radius: 2(1 − √(1 − a²))/a² − 1."""
+    a2 = min(max(fraction, 1e-6), 1.0) ** 2
+    return 2.0 * (1.0 - math.sqrt(1.0 - a2)) / a2 - 1.0
+
+
+DEPTH_CAP_GAIN = cap_gain(DEPTH_CAP_FRACTION)
 """η = 0.31: a sphere of radius r₀ fitted (range along each ray) to the cap of a sphere
 whose measured radius is R ≠ r₀ (true radius ρr₀, depth read k× long: R = kρr₀) matches
 the cap's mean depth, not its nearest point, so its centre lies η(R − r₀) nearer than the
@@ -117,7 +126,9 @@ class JointOptions:
     track (None: keep all). ``merge_ns``: stamps closer than this share one ball knot.
     ``max_gap_ns``: longest knot interval a detection is interpolated over.
     ``depth_cap_gain``: η of the depth model (see :data:`DEPTH_CAP_GAIN`; 0 for a depth
-    detector whose centre is the visible surface's nearest point plus the assumed radius).
+    detector whose centre is the visible surface's nearest point plus the assumed radius);
+    ``depth_cap_gains``: per sensor, instead (an RGB-D sensor's depth part is fitted on a
+    narrower disc: :func:`cap_gain` of its fraction).
 
     Bias budget (the uncertainty only; never the estimate). Detections carry errors that
     are the same for a whole recording: a range that reads a little long, a centre pulled
@@ -147,6 +158,7 @@ class JointOptions:
     max_iterations: int = 60
     max_rounds: int = 8
     depth_cap_gain: float = DEPTH_CAP_GAIN
+    depth_cap_gains: Mapping[str, float] = field(default_factory=dict)
     range_bias_sigma: float = 7e-4
     depth_range_bias_sigma: float = 3e-4
     bearing_bias_sigma_px: float = 0.03
@@ -168,10 +180,9 @@ class JointOptions:
             raise CalibrationError("joint merge_ns must be >= 0 and max_gap_ns > 0")
         if self.max_iterations < 1 or self.max_rounds < 1:
             raise CalibrationError("joint max_iterations and max_rounds must be >= 1")
-        if not (math.isfinite(self.depth_cap_gain) and 0.0 <= self.depth_cap_gain <= 1.0):
-            raise CalibrationError(
-                f"joint depth_cap_gain must be in [0, 1], got {self.depth_cap_gain}"
-            )
+        for gain in (self.depth_cap_gain, *self.depth_cap_gains.values()):
+            if not (math.isfinite(gain) and 0.0 <= gain <= 1.0):
+                raise CalibrationError(f"joint depth_cap_gain must be in [0, 1], got {gain}")
         for name in ("range_bias_sigma", "depth_range_bias_sigma", "bearing_bias_sigma_px"):
             v = getattr(self, name)
             if not (math.isfinite(v) and 0.0 <= v <= 1.0):
@@ -984,7 +995,8 @@ def _joint_solve(
         else:
             cov_l.append(tr.covariances_m2)
         dep_l.append(np.full(len(tr), name in range_set, dtype=bool))
-        cap_l.append(np.full(len(tr), name in depth_set, dtype=bool))
+        gain = opt.depth_cap_gains.get(name, opt.depth_cap_gain) if name in depth_set else 0.0
+        cap_l.append(np.full(len(tr), gain))
     no_cov = [n for n in names if tracks[n].covariances_m2 is None]
     if no_cov:
         warnings.append(
@@ -997,7 +1009,7 @@ def _joint_solve(
         centre_m=np.concatenate(cen_l),
         whitener=_whiteners(np.concatenate(cov_l)),
         is_depth=np.concatenate(dep_l),
-        cap_gain=np.where(np.concatenate(cap_l), opt.depth_cap_gain, 0.0),
+        cap_gain=np.concatenate(cap_l),
     )
     off0 = np.asarray([offsets0[n] for n in names], dtype=np.int64)
     tau0_ns = obs.stamp_ns - off0[obs.sensor]

@@ -124,8 +124,8 @@ def simulate_rig_tracks(
     1/radius_scale as far, depth centres ``r₀ − r`` farther); ``depth_scale[name]``
     scales a depth sensor's surface range; a depth sensor's centre is pulled
     ``depth_cap_gain`` × (k·r − r₀) nearer, as ballcal's sphere fit of radius r₀ on a cap
-    of radius k·r is (:data:`calibrate.joint.DEPTH_CAP_GAIN`); ``clock_offset_ns[name]`` is added to its
-    stamps (stamp = true time + offset). ``visible[name]``: (n_points,) mask.
+    of radius k·r is (:data:`calibrate.joint.DEPTH_CAP_GAIN`); ``clock_offset_ns[name]``
+    is added to its stamps (stamp = true time + offset). ``visible[name]``: (n_points,) mask.
     Returns (tracks, (n_points, 3) true centres in the reference frame, (n_points,)
     true times in ns).
     """

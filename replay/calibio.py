@@ -243,6 +243,17 @@ def _resolve_hemispheres(
     return out, notes
 
 
+def _rgbd_cap_gains(rig: Any) -> dict[str, float]:
+    """The joint depth model's cap gain of each RGB-D sensor: its depth part is fitted on
+    the disc of ``RgbdConfig.disc_fraction`` of the colour cone (``detect.rgbd``), not the
+    depth detector's 0.85 (``calibrate.joint.DEPTH_CAP_GAIN``)."""
+    from ballcal.calibrate.joint import cap_gain
+    from ballcal.detect.rgbd import RgbdConfig
+
+    gain = cap_gain(RgbdConfig().disc_fraction)
+    return {s.name: gain for s in rig.sensors if s.modality.value == "rgbd"}
+
+
 def calibrate_with_rig(
     tracks: Mapping[str, Any],
     rig: Any,
@@ -288,6 +299,7 @@ def calibrate_with_rig(
         estimate_radius=radius == "estimate",
         radius_m=radius_m,
         estimate_depth_scale=depth_scale == "estimate",
+        depth_cap_gains=_rgbd_cap_gains(rig),
     )
     depth = [s.name for s in rig.sensors if s.modality.has_depth]
     focal = {

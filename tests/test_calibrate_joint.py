@@ -102,6 +102,35 @@ def test_noise_free_is_exact_with_every_unknown() -> None:
         np.testing.assert_allclose(s.ref_from_sensor, POSES[name], atol=1e-6)
 
 
+def test_depth_model_includes_the_cap_fit_pull() -> None:
+    """Noise-free depth centres as ballcal's sphere fit of radius r₀ gives them on a
+    sphere of radius k·ρ·r₀ (pulled η (kρ − 1) r₀ nearer, ``DEPTH_CAP_GAIN``): with the
+    pull modelled the depth scale and the radius come out exact; leaving it out
+    (``depth_cap_gain=0``) biases them by about η (kρ − 1) r₀ / range (~0.03 %)."""
+    for kwargs, opts in (
+        ({"depth_scale": {"depth": 1.03}}, {"estimate_depth_scale": True}),
+        ({"radius_scale": 1.025}, {"estimate_radius": True}),
+    ):
+        tracks, _, _ = simulate_rig_tracks(POSES, depth_sensors=DEPTH, **NOISE_FREE, **kwargs)
+        out = []
+        for gain in (None, 0.0):
+            extra = {} if gain is None else {"depth_cap_gain": gain}
+            res = joint_solve(
+                tracks,
+                "rgb",
+                detector_radius_m=R0,
+                depth_sensors=DEPTH,
+                initial=_perturbed(POSES, 3),
+                options=JointOptions(**opts, **extra),
+            )
+            k = res.sensors["depth"].depth_scale
+            assert k is not None and res.radius_m is not None
+            out.append((k, res.radius_m / R0))
+        truth = (kwargs.get("depth_scale", {}).get("depth", 1.0), kwargs.get("radius_scale", 1.0))
+        np.testing.assert_allclose(out[0], truth, atol=1e-7)
+        assert max(abs(out[1][0] - truth[0]), abs(out[1][1] - truth[1])) > 1e-4, out
+
+
 def test_relabelled_and_re_referenced_rig_gives_the_same_answer() -> None:
     tracks, _, _ = simulate_rig_tracks(POSES, depth_sensors=DEPTH, seed=3)
     base = joint_solve(tracks, "rgb", detector_radius_m=R0, depth_sensors=DEPTH)

@@ -158,6 +158,68 @@ def test_sphere_fit_on_synthetic_depth() -> None:
     assert w[0] > 0.0 and math.sqrt(w[-1]) < 0.005
 
 
+def _disc_cap(
+    centre: np.ndarray, radius: float, sphere_radius: float, n: int, rng: np.random.Generator
+) -> np.ndarray:
+    """(n, 3) points where rays through the central 85 % of the ball's image disc (as the
+    depth detector samples it) meet the near surface of a sphere of ``sphere_radius``."""
+    d = float(np.linalg.norm(centre))
+    u = centre / d
+    e1 = np.cross(u, [0.0, 1.0, 0.0])
+    e1 /= np.linalg.norm(e1)
+    e2 = np.cross(u, e1)
+    ang = 0.85 * math.asin(radius / d) * np.sqrt(rng.random(n))
+    phi = 2 * math.pi * rng.random(n)
+    v = u + np.tan(ang)[:, None] * (np.cos(phi)[:, None] * e1 + np.sin(phi)[:, None] * e2)
+    v /= np.linalg.norm(v, axis=1, keepdims=True)
+    b = v @ centre
+    s = b - np.sqrt(b * b - (d * d - sphere_radius**2))
+    pts: np.ndarray = v * s[:, None]
+    return pts
+
+
+def test_sphere_fit_range_is_unbiased_under_depth_noise() -> None:
+    """Kinect-like depth noise (σ = 1.2 mm + 1.9 mm/m² (z − 0.4)², 23 mm at 4 m) along the
+    rays: the fitted centre's range is unbiased (the surface-distance fit it replaces came
+    out 2.9 mm short at 4 m, 9 mm at 4.75 m), over 3 seeds × 150 fits."""
+    for seed in range(3):
+        rng = np.random.default_rng(seed)
+        for d in (2.0, 4.0):
+            c = np.array([0.2, -0.1, 1.0])
+            c *= d / np.linalg.norm(c)
+            errs = []
+            for _ in range(150):
+                pts = _disc_cap(c, 0.12, 0.12, 300, rng)
+                sig = 0.0012 + 0.0019 * (pts[:, 2] - 0.4) ** 2
+                noisy = pts * (1 + rng.normal(size=300) * sig / pts[:, 2])[:, None]
+                fit = fit_sphere_known_radius(noisy, 0.12, rng=rng)
+                errs.append(float(np.linalg.norm(fit.centre_m)) - d)
+            e = np.array(errs)
+            sem = float(e.std()) / math.sqrt(e.size)
+            assert abs(float(e.mean())) < max(3 * sem, 1e-4), (seed, d, e.mean(), sem)
+            assert float(e.std()) < (0.0005 if d < 3 else 0.003), (seed, d, e.std())
+
+
+def test_sphere_fit_on_a_sphere_of_another_radius_matches_the_cap_gain() -> None:
+    """A sphere of radius r₀ fitted to the cap of a sphere of radius R (a depth image read
+    3 % long, or a ball 2.5 % larger than assumed): its centre lies η (R − r₀) nearer than
+    the nearest surface point + r₀, with the η the joint solve's depth model uses
+    (analytic, :data:`calibrate.joint.DEPTH_CAP_GAIN`), within 20 %."""
+    from ballcal.calibrate.joint import DEPTH_CAP_GAIN
+
+    rng = np.random.default_rng(4)
+    for d, big in ((2.5, 1.03), (4.0, 1.025), (3.0, 0.97)):
+        c = np.array([0.1, 0.2, 1.0])
+        c *= d / np.linalg.norm(c)
+        radius = 0.12 * big
+        pts = _disc_cap(c, radius, radius, 800, rng)
+        fit = fit_sphere_known_radius(pts, 0.12, rng=rng)
+        nearest_plus_r0 = d - radius + 0.12
+        pull = nearest_plus_r0 - float(np.linalg.norm(fit.centre_m))
+        eta = pull / (radius - 0.12)
+        assert eta == pytest.approx(DEPTH_CAP_GAIN, rel=0.2), (d, big, eta)
+
+
 def test_sphere_fit_needs_points() -> None:
     with pytest.raises(DetectError, match="at least 6"):
         fit_sphere_known_radius(np.zeros((3, 3)), 0.1, rng=np.random.default_rng(0))
