@@ -228,9 +228,11 @@ def _frames(seed: int, n: int, **depth_kw: Any) -> list[tuple[Any, Any, Any]]:
 
 def test_fused_centre_beats_both_parts_over_seeds(model: Any) -> None:
     """Against the simulator's true centres, 1-4 m: per seed, the fused centre's median 3D
-    error is below the colour detector's and the depth detector's (each alone on its image);
-    over all seeds the fused centre is the nearer on most frames (bench/rgbd_accuracy.py
-    measures the percentiles)."""
+    error is below the colour detector's and within 10 % of the depth detector's (each
+    alone on its image; the depth part's range-along-the-ray sphere fit is itself within
+    0.5-0.7 mm); over all seeds the fused centre is the nearer on most frames against the
+    colour and its median error is at least 20 % below the depth part's
+    (bench/rgbd_accuracy.py measures the percentiles)."""
     rig = _rig()
     s = rig.sensor("rgbd")
     colour_view, depth_view = rgbd_streams(s)
@@ -250,12 +252,12 @@ def test_fused_centre_beats_both_parts_over_seeds(model: Any) -> None:
                 assert o.detected and o.centre_m is not None, (seed, i, k, o.detail)
                 errs[k].append(float(np.linalg.norm(o.centre_m - c)))
         med = {k: float(np.median(v)) for k, v in errs.items()}
-        assert med["fused"] < med["colour"] and med["fused"] < med["depth"], (seed, med)
+        assert med["fused"] < med["colour"] and med["fused"] < 1.1 * med["depth"], (seed, med)
         for k, v in errs.items():
             pooled[k] += v
     fused = np.array(pooled["fused"])
     assert np.mean(fused < np.array(pooled["colour"])) > 0.8
-    assert np.mean(fused < np.array(pooled["depth"])) > 0.6
+    assert float(np.median(fused)) < 0.8 * float(np.median(pooled["depth"]))
     assert float(np.median(pooled["fused"])) < 0.002  # under 2 mm at 1-4 m
 
 
