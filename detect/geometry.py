@@ -361,8 +361,13 @@ def fit_sphere_known_radius(
     if use.sum() >= 4:
         jtj = jac[use].T @ jac[use]
     res = np.linalg.norm(p - centre, axis=1) - radius_m
+    ri = ray[use] if use.sum() >= 4 else res
+    # the reported inliers: within the band of the surface distance (as RANSAC's), which a
+    # wrong radius does not inflate near the rim as the range along a grazing ray does
     inl = mask if mask.sum() >= 4 else np.ones(n, dtype=bool)
-    ri = ray[use] if use.sum() >= 4 else res[inl]
+    if inl.sum() >= 6:
+        mad_s = float(np.median(np.abs(res[inl] - np.median(res[inl]))))
+        inl = np.abs(res) < max(threshold_m, 3.5 * 1.4826 * mad_s)
     dof = max(int(ri.size) - 3, 1)
     sigma = max(math.sqrt(float(ri @ ri) / dof), sigma_floor_m)
     try:

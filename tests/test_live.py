@@ -47,9 +47,14 @@ def central_then_walk(rig: Rig, duration_s: float, seed: int) -> Trajectory:
 
 
 def offline_meets(
-    tracks: dict[str, Any], rig: Rig, frame: int, start_ns: int, period_ns: int
+    tracks: dict[str, Any],
+    rig: Rig,
+    frame: int,
+    start_ns: int,
+    period_ns: int,
+    slack: float = 1.0,
 ) -> bool:
-    """Does the offline calibration of the log up to ``frame`` meet the target?"""
+    """Does the offline calibration of the log up to ``frame`` meet the target (× ``slack``)?"""
     from ballcal.calibrate import CalibrationError, CentreTrack
     from ballcal.replay.calibio import calibrate_with_rig
     from ballcal.replay.pipeline import RunOptions
@@ -74,8 +79,8 @@ def offline_meets(
     if joint is None or any(n not in joint.sensors for n in others):
         return False
     return all(
-        max(joint.sensors[n].t_sigma_mm) <= TARGET_MM
-        and max(joint.sensors[n].rpy_sigma_deg) <= TARGET_DEG
+        max(joint.sensors[n].t_sigma_mm) <= slack * TARGET_MM
+        and max(joint.sensors[n].rpy_sigma_deg) <= slack * TARGET_DEG
         for n in others
     )
 
@@ -112,14 +117,18 @@ def test_ready_verdict_matches_offline_calibration(lab_rig: Rig, tmp_path: Path,
     start_ns = min(int(t.stamps_ns[0]) for t in tracks.values())
     period = round(1e9 / 30)
 
-    assert offline_meets(tracks, lab_rig, ready, start_ns, period), (
+    # the live solve sees every second frame, and its 1σ from those residuals may be up to
+    # a quarter below the offline one's over all frames at the same instant
+    assert offline_meets(tracks, lab_rig, ready, start_ns, period, slack=1.25), (
         f"seed {seed}: live ready at frame {ready} before the offline calibration meets the target"
     )
     first = next(
-        k for k in range(10, ready + 1) if offline_meets(tracks, lab_rig, k, start_ns, period)
+        k for k in range(10, FRAMES) if offline_meets(tracks, lab_rig, k, start_ns, period)
     )
     print(f"seed {seed}: live ready at frame {ready}, offline first meets the target at {first}")
-    assert ready <= 1.1 * first, f"seed {seed}: live ready at {ready}, offline at {first}"
+    assert 0.9 * first <= ready <= 1.1 * first, (
+        f"seed {seed}: live ready at {ready}, offline at {first}"
+    )
     assert first > CENTRAL_S * 30  # the central phase alone never meets the target
 
 

@@ -364,17 +364,18 @@ def test_run_json_and_run_report_carry_the_numbers(
 
 
 def _rounded(value: object) -> object:
-    """Floats to 9 significant digits (a reused stage's poses are read back from the
-    calibration file, which holds 12), recursively."""
+    """Floats to 6 significant digits, recursively: the recording holds float32 (about 7
+    digits), and a reused stage's poses are read back from the calibration file (12
+    digits), so the two runs' values may be adjacent float32s."""
     if isinstance(value, float):
-        return float(f"{value:.9g}")
+        return float(f"{value:.6g}")
     if isinstance(value, list | tuple):
         return [_rounded(v) for v in value]
     return value
 
 
 def _review_content(rrd: Path) -> dict[str, list[str]]:
-    """Entity -> sorted rows (every column but rerun's row id, floats to 9 digits) of the
+    """Entity -> sorted rows (every column but rerun's row id, floats to 6 digits) of the
     review's derived data: poses, 3D centres, outliers, confidence, e_i series, decisions,
     summary."""
     from rerun.chunk import RrdReader
