@@ -398,13 +398,14 @@ def _review_content(rrd: Path) -> dict[str, list[list[tuple[str, object]]]]:
 
 
 def _same_values(a: object, b: object) -> bool:
-    """Equal structures, floats within 1e-8 relative or 1e-9 absolute: a reused stage's
-    poses are read back from the calibration file, which holds 12 significant digits (a
+    """Equal structures, floats within 1e-6 relative or 1e-9 absolute: a reused stage's
+    poses are read back from the calibration file, which holds 12 significant digits, and
+    the recording holds float32, so the two runs' values may be adjacent float32s (a
     comparison by rounding would flip at digit boundaries, and near zero)."""
     if isinstance(a, float) or isinstance(b, float):
         if not (isinstance(a, int | float) and isinstance(b, int | float)):
             return False
-        return math.isclose(float(a), float(b), rel_tol=1e-8, abs_tol=1e-9)
+        return math.isclose(float(a), float(b), rel_tol=1e-6, abs_tol=1e-9)
     if isinstance(a, list | tuple) and isinstance(b, list | tuple):
         return len(a) == len(b) and all(_same_values(x, y) for x, y in zip(a, b, strict=True))
     return a == b
