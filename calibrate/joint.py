@@ -43,6 +43,7 @@ import numpy as np
 import numpy.typing as npt
 
 from ballcal.calibrate.errors import CalibrationError
+from ballcal.calibrate.joint_scan import scan_observations, scan_predict
 from ballcal.calibrate.tracks import CentreTrack, associate_points, estimate_time_offset, shifted
 from ballcal.calibrate.transforms import homogeneous, invert, rpy_angles
 
@@ -332,6 +333,8 @@ class _Obs:
     centre_m: Array
     whitener: Array
     is_depth: npt.NDArray[np.bool_]
+    is_scan: npt.NDArray[np.bool_] | None = None
+    """2D LiDAR rows: centre (x, y, ρ) of the cut circle (``calibrate.joint_scan``)."""
 
 
 def _cluster_knots(
@@ -588,26 +591,39 @@ class _Eval:
 
 
 def _measure(
-    p: Array, is_depth: npt.NDArray[np.bool_], k: Array, rho: float, r0_m: float, with_m: bool
+    p: Array,
+    is_depth: npt.NDArray[np.bool_],
+    k: Array,
+    rho: float,
+    r0_m: float,
+    with_m: bool,
+    is_scan: npt.NDArray[np.bool_] | None = None,
 ) -> tuple[Array, Array, Array, Array]:
     """The observation model: (N, 3) true centres ``p`` (sensor frame, m) → (predicted
     detections (N, 3), their Jacobian ∂ĉ/∂p (N, 3, 3) (zeros without ``with_m``), ranges
     ‖p‖ (N,), unit directions (N, 3)).
 
     Camera: ĉ = k p / ρ (a size-based range scales with the assumed radius, and reads k
-    long); depth: ĉ = u (k (‖p‖ − ρ r₀) + r₀).
+    long); depth: ĉ = u (k (‖p‖ − ρ r₀) + r₀); 2D LiDAR (``is_scan``): the cut circle
+    ĉ = k (p_x, p_y, √((ρ r₀)² − p_z²)) (:func:`calibrate.joint_scan.scan_predict`).
     """
     n = np.linalg.norm(p, axis=1)
     u = p / np.maximum(n, 1e-9)[:, None]
     g = k * (n - rho * r0_m) + r0_m
     pred = np.where(is_depth[:, None], u * g[:, None], (k / rho)[:, None] * p)
+    scan = is_scan if is_scan is not None and is_scan.any() else None
     if not with_m:
+        if scan is not None:
+            pred[scan] = scan_predict(p[scan], k[scan], rho * r0_m, False)[0]
         return pred, np.zeros((p.shape[0], 3, 3)), n, u
     eye = np.eye(3)
     uu = np.einsum("ni,nj->nij", u, u)
     m_dep = (g / np.maximum(n, 1e-9))[:, None, None] * (eye - uu) + k[:, None, None] * uu
     m_cam = (k / rho)[:, None, None] * eye
-    return pred, np.where(is_depth[:, None, None], m_dep, m_cam), n, u
+    m = np.where(is_depth[:, None, None], m_dep, m_cam)
+    if scan is not None:
+        pred[scan], m[scan], _, _ = scan_predict(p[scan], k[scan], rho * r0_m, True)
+    return pred, m, n, u
 
 
 def _evaluate(
@@ -641,7 +657,7 @@ def _evaluate(
     p = np.einsum("nji,nj->ni", rs, d)
     dep = obs.is_depth
     k = st.kscale[s]
-    pred, m, n, u = _measure(p, dep, k, st.rho, r0_m, with_jac or all_offset_cols)
+    pred, m, n, u = _measure(p, dep, k, st.rho, r0_m, with_jac or all_offset_cols, obs.is_scan)
     e = pred - obs.centre_m
     we = np.einsum("nij,nj->ni", obs.whitener, e)
     maha = np.linalg.norm(we, axis=1)
@@ -708,6 +724,9 @@ def _evaluate(
         add(dd[:, :, None], of_index[s][:, None], mo)
     if lay.radius:
         dh = np.where(dep[:, None], -(k * r0_m)[:, None] * u, -(k / st.rho**2)[:, None] * p)
+        if obs.is_scan is not None and obs.is_scan.any():  # 2D LiDAR: the cut circle's ρ
+            sc = obs.is_scan
+            dh[sc] = r0_m * scan_predict(p[sc], k[sc], st.rho * r0_m, False)[2]
         dr = row_scale[:, None] * np.einsum("nij,nj->ni", obs.whitener, dh)
         add(dr[:, :, None], np.full((nobs, 1), lay.radius_col, dtype=np.intp), allm)
     n_rows = 3 * nobs
@@ -816,6 +835,7 @@ def joint_solve(
     detector_radius_m: float | None = None,
     depth_sensors: Sequence[str] = (),
     lidar_sensors: Sequence[str] = (),
+    scan_sensors: Sequence[str] = (),
     initial: Mapping[str, Array] | None = None,
     initial_time_offsets_ns: Mapping[str, int] | None = None,
     focal_px: Mapping[str, float] | None = None,
@@ -834,7 +854,11 @@ def joint_solve(
     model with a depth scale). ``lidar_sensors``: names of the sensors whose centres come
     from a known-radius sphere fit on LiDAR returns: a 3D point, ĉ = p at the rig's radius
     (the range model without a depth scale, so an estimated radius shifts them along the
-    line of sight as it does a depth sensor's). ``initial``: ``ref_from_sensor`` (4, 4)
+    line of sight as it does a depth sensor's). ``scan_sensors``: those of
+    ``lidar_sensors`` that are 2D LiDARs, their tracks one hemisphere hypothesis per
+    detection (the start): their residual is the cut circle's centre and radius against
+    the ball track, which no side enters (:mod:`calibrate.joint_scan`; needs
+    ``detector_radius_m``). ``initial``: ``ref_from_sensor`` (4, 4)
     to start from (e.g. MPW); sensors missing from it are initialised by chaining SPW along a
     maximum spanning tree of the co-visibility graph. ``initial_time_offsets_ns``:
     clock offsets already known (true time = stamp − offset). ``focal_px``: focal
@@ -851,6 +875,7 @@ def joint_solve(
         detector_radius_m=detector_radius_m,
         depth_sensors=depth_sensors,
         lidar_sensors=lidar_sensors,
+        scan_sensors=scan_sensors,
         initial=initial,
         initial_time_offsets_ns=initial_time_offsets_ns,
         focal_px=focal_px,
@@ -871,6 +896,7 @@ def _joint_solve(
     depth_sensors: Sequence[str],
     initial: Mapping[str, Array] | None,
     lidar_sensors: Sequence[str] = (),
+    scan_sensors: Sequence[str] = (),
     initial_time_offsets_ns: Mapping[str, int] | None,
     focal_px: Mapping[str, float] | None,
     pair_fits: Mapping[tuple[str, str], tuple[Array, int, float, Array, Array]] | None,
@@ -909,6 +935,12 @@ def _joint_solve(
         depth_set -= unknown_depth
     # LiDARs: the range model with no scale (k stays 1); a depth sensor named as both is depth
     lidar_set = (set(lidar_sensors) & set(names)) - depth_set
+    scan_set = lidar_set & set(scan_sensors)
+    if scan_set and not radius_known:
+        raise CalibrationError(
+            f"joint: {', '.join(sorted(scan_set))}: a 2D LiDAR needs the radius the detector "
+            "assumed (detector_radius_m)"
+        )
     range_set = depth_set | lidar_set
     offsets0 = {n: int((initial_time_offsets_ns or {}).get(n, 0)) for n in names}
     offsets0[reference] = 0
@@ -958,11 +990,12 @@ def _joint_solve(
             f"{', '.join(no_cov)}: no per-detection covariances; isotropic weights "
             "(noise level estimated from the residuals)"
         )
+    cov_all = np.concatenate(cov_l)
     obs = _Obs(
         sensor=np.concatenate(sens_l),
         stamp_ns=np.concatenate(stamp_l),
         centre_m=np.concatenate(cen_l),
-        whitener=_whiteners(np.concatenate(cov_l)),
+        whitener=_whiteners(cov_all),
         is_depth=np.concatenate(dep_l),
     )
     off0 = np.asarray([offsets0[n] for n in names], dtype=np.int64)
@@ -1056,6 +1089,10 @@ def _joint_solve(
             f"{opt.max_gap_ns / 1e6:g} ms) left out"
         )
 
+    if scan_set:
+        # 2D LiDARs: from here on, the cut circle (x, y, ρ) instead of a chosen side's centre
+        scan_idx = [names.index(n) for n in scan_set]
+        obs = _with_scan_observations(obs, cov_all, scan_idx, detector_radius_m)
     st = _State(
         knots_m=knots0,
         rot=rot0,
@@ -1083,6 +1120,7 @@ def _joint_solve(
             obs.centre_m[sel],
             obs.whitener[sel],
             obs.is_depth[sel],
+            None if obs.is_scan is None else obs.is_scan[sel],
         )
 
         def ev(state: _State, with_jac: bool) -> _Eval:
@@ -1141,6 +1179,7 @@ def _joint_solve(
                     opt.merge_ns,
                     opt.max_gap_ns,
                     float(sigma_s[i]),
+                    is_scan=names[i] in scan_set,
                 )
             if not np.isfinite(costs).any():
                 continue
@@ -1165,6 +1204,7 @@ def _joint_solve(
             detector_radius_m=detector_radius_m,
             depth_sensors=depth_sensors,
             lidar_sensors=lidar_sensors,
+            scan_sensors=scan_sensors,
             initial=None,
             initial_time_offsets_ns=scanned,
             focal_px=focal_px,
@@ -1371,6 +1411,20 @@ def _joint_solve(
     )
 
 
+def _with_scan_observations(
+    obs: _Obs, cov_m2: Array, scan_idx: Sequence[int], r0_m: float
+) -> _Obs:
+    """``obs`` (covariances ``cov_m2`` (N, 3, 3)) with the rows of the 2D LiDARs
+    ``scan_idx`` as their cut circles (x, y, ρ) and its whiteners
+    (:func:`calibrate.joint_scan.scan_observations`)."""
+    is_scan = np.isin(obs.sensor, np.asarray(scan_idx, dtype=np.intp))
+    centre, whitener = obs.centre_m.copy(), obs.whitener.copy()
+    circles, cov = scan_observations(centre[is_scan], cov_m2[is_scan], r0_m)
+    centre[is_scan] = circles
+    whitener[is_scan] = _whiteners(cov)
+    return _Obs(obs.sensor, obs.stamp_ns, centre, whitener, obs.is_depth, is_scan)
+
+
 def _initial_track(
     obs: _Obs,
     tau_ns: npt.NDArray[np.int64] | Array,
@@ -1427,10 +1481,11 @@ def _offset_cost(
     merge_ns: int,
     max_gap_ns: int,
     noise_scale: float,
+    is_scan: bool = False,
 ) -> float:
     """Robust cost (Cauchy at 3σ) of one sensor's detections at true times ``tau_ns``
     against a fixed ball track, after refitting its pose (4 Gauss–Newton steps); inf
-    with fewer than 6 detections on the track."""
+    with fewer than 6 detections on the track. ``is_scan``: a 2D LiDAR's (x, y, ρ)."""
     ka, kb, valid = _bracket(tau_ns, knots_ns, merge_ns, max_gap_ns)
     if int(valid.sum()) < 6:
         return float("inf")
@@ -1441,7 +1496,13 @@ def _offset_cost(
     for it in range(5):
         p = (x - trans) @ rot
         pred, m, _, _ = _measure(
-            p, np.full(p.shape[0], is_depth), np.full(p.shape[0], kscale), rho, r0_m, True
+            p,
+            np.full(p.shape[0], is_depth),
+            np.full(p.shape[0], kscale),
+            rho,
+            r0_m,
+            True,
+            np.full(p.shape[0], is_scan),
         )
         r = np.einsum("nij,nj->ni", w, pred - c)
         m2 = np.einsum("ni,ni->n", r, r)

@@ -615,6 +615,7 @@ def calibrate_rig(
     detector_radius_m: float | None = None,
     focal_px: Mapping[str, float] | None = None,
     lidar_sensors: Sequence[str] = (),
+    scan_sensors: Sequence[str] = (),
     **overrides: Any,
 ) -> RigCalibration:
     """Calibrate every sensor relative to ``reference`` from per-sensor ball-centre tracks.
@@ -629,7 +630,9 @@ def calibrate_rig(
     the ball radius the detector assumed (needed by the joint solve to estimate the
     radius or a depth scale); ``focal_px``: per camera, for residuals in pixels;
     ``frame_ids``: sensor → frame id for the outputs; ``lidar_sensors``: which tracks come
-    from LiDAR sphere fits (the joint solve's 3D point model, see :func:`joint_solve`).
+    from LiDAR sphere fits (the joint solve's 3D point model, see :func:`joint_solve`);
+    ``scan_sensors``: which of them are 2D LiDARs with one hemisphere hypothesis per
+    detection (the joint solve's cut-circle model, :mod:`calibrate.joint_scan`).
     """
     opt = (options or DEFAULTS).with_overrides(overrides)
     method, point_weights = opt.method, opt.point_weights
@@ -674,6 +677,7 @@ def calibrate_rig(
             focal_px,
             warnings,
             lidar_sensors,
+            scan_sensors,
         )
     if not sensors:
         raise CalibrationError(
@@ -741,6 +745,7 @@ def _joint_stage(
     focal_px: Mapping[str, float] | None,
     warnings: list[str],
     lidar_sensors: Sequence[str] = (),
+    scan_sensors: Sequence[str] = (),
 ) -> JointResult | None:
     """Joint solve started from the MPW-refine poses (afresh when clocks are estimated);
     adds "joint" to every sensor it solved (in place). None, with a warning, when it
@@ -785,6 +790,7 @@ def _joint_stage(
             detector_radius_m=detector_radius_m,
             depth_sensors=[n for n in depth_sensors if n in names],
             lidar_sensors=[n for n in lidar_sensors if n in names],
+            scan_sensors=[n for n in scan_sensors if n in names],
             initial=initial,
             initial_time_offsets_ns=dict(offsets) if opts.estimate_time_offsets else None,
             focal_px=focal_px,

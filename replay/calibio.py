@@ -302,6 +302,7 @@ def calibrate_with_rig(
         "detector_radius_m": float(rig.ball.radius_m),
         "focal_px": focal,
         "lidar_sensors": [s.name for s in rig.sensors if s.modality.is_lidar],
+        "scan_sensors": [s.name for s in rig.sensors if s.modality.value == "lidar2d"],
     }
     tracks, notes = _resolve_hemispheres(tracks, reference, kwargs, common)
     result = calibrate_rig(tracks, reference, **kwargs, **common)

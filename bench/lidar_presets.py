@@ -1,0 +1,218 @@
+"""LiDAR presets end to end: ``ballcal demo --rig car|figure1`` over several seeds.
+
+For each rig and seed the preset is simulated (``capture.simulate``, 200 frames by
+default, as the demo), detected (``detect.detect_log``) and calibrated with the demo's
+defaults (``replay.pipeline.calibrate_centres``: SPW, MPW, MPW-refine, the joint solve).
+Per sensor it prints the joint solve's rotation (deg) and translation (mm) error
+against the simulator's truth, median and worst over the seeds, against the issue's
+target (cameras and 3D LiDARs 0.1 deg / 5 mm, 2D LiDARs 0.3 deg / 10 mm); how often the
+sensor was marked unreliable; and how honest the joint solve's 6x6 pose covariance is:
+the normalised error ``e' Sigma^-1 e`` of ``e = (t_est - t_true, log(R_est R_true'))``
+(chi-square with 6 degrees of freedom if the covariance is right: mean 6, median 5.35)
+and the translation error over its 1 sigma along the error's direction.
+
+    .venv/bin/python bench/lidar_presets.py                       # car and figure1, 5 seeds
+    .venv/bin/python bench/lidar_presets.py --rig car --seeds 10 --json
+    .venv/bin/python bench/lidar_presets.py --cache-dir /tmp/lp   # keep the detected logs
+
+``--cache-dir`` keeps each seed's simulated and detected logs and reuses them (the
+calibration alone is rerun), for work on the calibration; without it they are written
+to a temporary folder and removed.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+REPO = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(REPO))
+
+TARGETS = {"lidar2d": (0.3, 10.0)}
+"""Per modality (rotation deg, translation mm); every other sensor: DEFAULT_TARGET."""
+DEFAULT_TARGET = (0.1, 5.0)
+CHI2_6_MEDIAN = 5.348120627447116
+
+
+def _centres(rig_name: str, seed: int, frames: int, folder: Path) -> tuple[Path, Path]:
+    """(capture log, centres log) of one seed, simulated and detected unless present."""
+    from ballcal.capture import simulate
+    from ballcal.detect import detect_log
+    from ballcal.replay.presets import resolve_rig
+    from ballcal.schemas import load_rig
+
+    log = folder / f"{rig_name}-{frames}-{seed}.mcap"
+    centres = folder / f"{rig_name}-{frames}-{seed}.centres.mcap"
+    if not (log.exists() and centres.exists()):
+        rig = load_rig(resolve_rig(rig_name))
+        simulate(rig, log, frames=frames, seed=seed)
+        detect_log(log, centres, detector="auto", workers=1)
+    return log, centres
+
+
+def _normalised(est: np.ndarray, true: np.ndarray, cov6: np.ndarray) -> tuple[float, float]:
+    """(e' Sigma^-1 e over the 6 pose errors, |dt| / its 1 sigma along dt)."""
+    from scipy.spatial.transform import Rotation
+
+    dt = est[:3, 3] - true[:3, 3]
+    dw = Rotation.from_matrix(est[:3, :3] @ true[:3, :3].T).as_rotvec()
+    e = np.concatenate([dt, dw])
+    m2 = float(e @ np.linalg.solve(cov6, e))
+    n = dt / max(float(np.linalg.norm(dt)), 1e-12)
+    sd_t = math.sqrt(max(float(n @ cov6[:3, :3] @ n), 1e-30))
+    return m2, float(np.linalg.norm(dt)) / sd_t
+
+
+def run_rig(rig_name: str, seeds: int, frames: int, cache: Path | None) -> dict[str, Any]:
+    """Every seed's joint errors per sensor of one preset."""
+    from ballcal.replay.evaluate import ground_truth_poses, pose_error
+    from ballcal.replay.pipeline import RunOptions, calibrate_centres
+    from ballcal.replay.presets import resolve_rig
+    from ballcal.schemas import load_rig
+
+    rig = load_rig(resolve_rig(rig_name))
+    per_seed: list[dict[str, Any]] = []
+    with tempfile.TemporaryDirectory(prefix="ballcal-lidar-presets-") as tmp:
+        folder = cache if cache is not None else Path(tmp)
+        folder.mkdir(parents=True, exist_ok=True)
+        for seed in range(seeds):
+            log, centres = _centres(rig_name, seed, frames, folder)
+            calib = calibrate_centres(centres, rig, RunOptions(quiet=True))
+            truth = ground_truth_poses(log)
+            row: dict[str, Any] = {"seed": seed, "sensors": {}, "warnings": list(calib.warnings)}
+            for name, sc in calib.sensors.items():
+                est = sc.final
+                err = pose_error(est, truth[name])
+                entry: dict[str, Any] = {
+                    "method": sc.method,
+                    "rot_err_deg": err.rot_err_deg,
+                    "trans_err_mm": err.trans_err_mm,
+                    "unreliable": sc.unreliable is not None,
+                }
+                if calib.joint is not None and name in calib.joint.sensors:
+                    js = calib.joint.sensors[name]
+                    m2, t_ratio = _normalised(est, truth[name], js.covariance)
+                    entry.update(
+                        {
+                            "nees6": m2,
+                            "t_over_sigma": t_ratio,
+                            "t_sigma_mm": max(js.t_sigma_mm),
+                            "rot_sigma_deg": math.degrees(
+                                math.sqrt(max(np.linalg.eigvalsh(js.covariance[3:, 3:])[-1], 0))
+                            ),
+                        }
+                    )
+                row["sensors"][name] = entry
+            for name in calib.uncalibrated:
+                row["sensors"][name] = {"uncalibrated": True}
+            per_seed.append(row)
+    modality = {s.name: s.modality.value for s in rig.sensors}
+    return {"rig": rig_name, "frames": frames, "modality": modality, "seeds": per_seed}
+
+
+def summarise(res: dict[str, Any]) -> list[dict[str, Any]]:
+    """Per sensor: median and worst errors over the seeds, target, met, marks, NEES."""
+    names = [n for n in res["modality"] if any(n in s["sensors"] for s in res["seeds"])]
+    out = []
+    for name in names:
+        rows = [s["sensors"].get(name, {"uncalibrated": True}) for s in res["seeds"]]
+        ok = [r for r in rows if not r.get("uncalibrated")]
+        rot = np.array([r["rot_err_deg"] for r in ok])
+        tr = np.array([r["trans_err_mm"] for r in ok])
+        target = TARGETS.get(res["modality"][name], DEFAULT_TARGET)
+        nees = np.array([r["nees6"] for r in ok if "nees6" in r])
+        out.append(
+            {
+                "sensor": name,
+                "modality": res["modality"][name],
+                "calibrated": len(ok),
+                "seeds": len(rows),
+                "rot_median_deg": float(np.median(rot)) if ok else None,
+                "rot_worst_deg": float(rot.max()) if ok else None,
+                "t_median_mm": float(np.median(tr)) if ok else None,
+                "t_worst_mm": float(tr.max()) if ok else None,
+                "target": target,
+                "met": int(np.sum((rot <= target[0]) & (tr <= target[1]))),
+                "unreliable": int(sum(bool(r.get("unreliable")) for r in ok)),
+                "nees6_median": float(np.median(nees)) if nees.size else None,
+                "nees6_mean": float(np.mean(nees)) if nees.size else None,
+                "per_seed": [
+                    None
+                    if r.get("uncalibrated")
+                    else (r["rot_err_deg"], r["trans_err_mm"], bool(r["unreliable"]))
+                    for r in rows
+                ],
+            }
+        )
+    return out
+
+
+def table(res: dict[str, Any], summary: list[dict[str, Any]]) -> str:
+    n = len(res["seeds"])
+    lines = [
+        f"{res['rig']}: joint-solve error over {n} seeds x {res['frames']} frames "
+        "(median / worst); met = seeds within the target; NEES: e' Sigma^-1 e of the "
+        f"6 pose errors, median (chi2_6: {CHI2_6_MEDIAN:.2f})",
+        f"{'sensor':<13}| {'modality':<8}| {'rot deg med/worst':>17} | {'t mm med/worst':>14} | "
+        f"{'target':>10} | met | unrel | NEES med",
+    ]
+    for s in summary:
+        if s["calibrated"] == 0:
+            lines.append(f"{s['sensor']:<13}| {s['modality']:<8}| not calibrated in any seed")
+            continue
+        tgt = f"{s['target'][0]:g}/{s['target'][1]:g}"
+        nees = "-" if s["nees6_median"] is None else f"{s['nees6_median']:.1f}"
+        lines.append(
+            f"{s['sensor']:<13}| {s['modality']:<8}| {s['rot_median_deg']:7.3f} / "
+            f"{s['rot_worst_deg']:5.3f} | {s['t_median_mm']:5.1f} / {s['t_worst_mm']:5.1f} | "
+            f"{tgt:>10} | {s['met']}/{s['seeds']} | {s['unreliable']:>5} | {nees:>8}"
+        )
+    lines.append("per seed (rot deg / t mm, U = marked unreliable):")
+    for s in summary:
+        cells = [
+            "-" if c is None else f"{c[0]:.3f}/{c[1]:.1f}{' U' if c[2] else ''}"
+            for c in s["per_seed"]
+        ]
+        lines.append(f"  {s['sensor']:<13} " + "  ".join(cells))
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument(
+        "--rig", action="append", help="preset (repeatable; default: car and figure1)"
+    )
+    ap.add_argument("--seeds", type=int, default=5, help="seeds 0..N-1 per rig (default 5)")
+    ap.add_argument("--frames", type=int, default=200, help="frames per seed (default 200)")
+    ap.add_argument(
+        "--cache-dir", type=Path, default=None, help="keep and reuse the logs here (default: none)"
+    )
+    ap.add_argument("--json", action="store_true", help="print JSON instead of tables")
+    args = ap.parse_args(argv)
+    rigs = args.rig or ["car", "figure1"]
+    t0 = time.monotonic()
+    docs = []
+    for name in rigs:
+        res = run_rig(name, args.seeds, args.frames, args.cache_dir)
+        summ = summarise(res)
+        docs.append({"result": res, "summary": summ})
+        if not args.json:
+            print(table(res, summ), flush=True)
+            print()
+    if args.json:
+        print(json.dumps(docs, indent=1))
+    else:
+        print(f"done in {time.monotonic() - t0:.0f} s")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
