@@ -304,7 +304,7 @@ def hemisphere_run(seed: int, duration_s: float = HEMISPHERE_S) -> dict[str, Any
         track.stamps_ns, [(np.round(t_ref * 1e9).astype(np.int64), ref_pts, 1.0)]
     )
     try:
-        chosen, _report, pose = resolve_hemispheres(track, q, found)
+        chosen, _report, pose = resolve_hemispheres(track, q, found, radius_m=SCAN_RADIUS_M)
     except CalibrationError:  # refused as ambiguous: no side chosen, none wrong
         h = np.array(h_true)[found]
         return {"h_m": h, "right": None, "rot_deg": None, "trans_mm": None}

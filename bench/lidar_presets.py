@@ -11,9 +11,18 @@ the normalised error ``e' Sigma^-1 e`` of ``e = (t_est - t_true, log(R_est R_tru
 (chi-square with 6 degrees of freedom if the covariance is right: mean 6, median 5.35)
 and the translation error over its 1 sigma along the error's direction.
 
+With ``--detections``, also each LiDAR's detections against the simulator's ball
+(``/ground_truth/ball`` interpolated at each detection's stamp, mapped into the sensor
+with its true pose), pooled over the seeds: the mean error along the line of sight
+(a range bias or a sphere-fit bias) and along the ball's velocity (a timing or skew
+bias) with their standard errors, the time offset that best explains the errors, and
+chi-square / 3 of the errors against the detections' covariances (1 if they are
+right); a 2D LiDAR's in ``(x, y, rho)`` against the true ``(p_x, p_y, sqrt(R^2 - p_z^2))``.
+
     .venv/bin/python bench/lidar_presets.py                       # car and figure1, 5 seeds
     .venv/bin/python bench/lidar_presets.py --rig car --seeds 10 --json
     .venv/bin/python bench/lidar_presets.py --cache-dir /tmp/lp   # keep the detected logs
+    .venv/bin/python bench/lidar_presets.py --rig car --detections  # detection biases too
 
 ``--cache-dir`` keeps each seed's simulated and detected logs and reuses them (the
 calibration alone is rerun), for work on the calibration; without it they are written
@@ -71,8 +80,91 @@ def _normalised(est: np.ndarray, true: np.ndarray, cov6: np.ndarray) -> tuple[fl
     return m2, float(np.linalg.norm(dt)) / sd_t
 
 
-def run_rig(rig_name: str, seeds: int, frames: int, cache: Path | None) -> dict[str, Any]:
-    """Every seed's joint errors per sensor of one preset."""
+def detection_errors(log: Path, centres: Path) -> dict[str, dict[str, np.ndarray]]:
+    """Per LiDAR of a simulated log: its detections' errors against the true ball, in
+    the sensor frame: ``e`` (N, 3) (a 2D LiDAR's in x, y, rho), the unit line of sight
+    ``u`` (N, 3), the ball's velocity ``v`` (N, 3, m/s), the covariances ``cov`` (N, 3, 3)."""
+    from ballcal.calibrate.joint_scan import cut_radius, scan_observations
+    from ballcal.replay.centres import load_centres
+    from ballcal.replay.evaluate import ground_truth_poses
+    from ballcal.schemas import open_log, topics
+
+    truth = ground_truth_poses(log)
+    reader = open_log(log)
+    rig = reader.require_rig()
+    gt = sorted(
+        (int(m.message.stamp_ns), tuple(m.message.centre_ref_m))
+        for m in reader.messages(topics=[topics.GROUND_TRUTH_BALL])
+    )
+    gt_t = np.array([g[0] for g in gt], dtype=np.float64)
+    gt_p = np.array([g[1] for g in gt])
+    tracks = load_centres(centres)
+    out: dict[str, dict[str, np.ndarray]] = {}
+
+    def ball(t: np.ndarray) -> np.ndarray:
+        return np.stack([np.interp(t, gt_t, gt_p[:, k]) for k in range(3)], axis=1)
+
+    for s in rig.sensors:
+        if not s.modality.is_lidar or s.name not in tracks:
+            continue
+        tr = tracks[s.name]
+        pose = truth[s.name]
+        t = tr.stamps_ns.astype(np.float64)
+        p = (ball(t) - pose[:3, 3]) @ pose[:3, :3]
+        v = ((ball(t + 5e6) - ball(t - 5e6)) @ pose[:3, :3]) / 1e-2
+        cov = tr.covariances_m2
+        assert cov is not None
+        if s.modality.value == "lidar2d":
+            r = float(rig.ball.radius_m)
+            obs, cov = scan_observations(tr.centres_m, cov, r)
+            p = np.c_[p[:, :2], cut_radius(p[:, 2], r)[0]]
+            v = np.c_[v[:, :2], np.zeros(len(v))]
+            e = obs - p
+            u = np.c_[p[:, :2], np.zeros(len(p))]
+        else:
+            e = tr.centres_m - p
+            u = p.copy()
+        u /= np.maximum(np.linalg.norm(u, axis=1), 1e-9)[:, None]
+        out[s.name] = {"e": e, "u": u, "v": v, "cov": cov}
+    return out
+
+
+def _bias_lines(rig_name: str, pooled: dict[str, list[dict[str, np.ndarray]]]) -> list[str]:
+    lines = [
+        f"{rig_name}: LiDAR detections against the simulator's ball, pooled over the seeds "
+        "(mean +- standard error, mm; a 2D LiDAR's line of sight in its plane)",
+        f"{'sensor':<13}| {'n':>4} | {'along sight':>13} | {'along velocity':>14} | "
+        f"{'time offset ms':>14} | chi2/3",
+    ]
+    for name, parts in pooled.items():
+        e = np.concatenate([q["e"] for q in parts])
+        u = np.concatenate([q["u"] for q in parts])
+        v = np.concatenate([q["v"] for q in parts])
+        cov = np.concatenate([q["cov"] for q in parts])
+        sight = np.einsum("ni,ni->n", e, u)
+        speed = np.linalg.norm(v, axis=1)
+        vel = np.einsum("ni,ni->n", e, v / np.maximum(speed, 1e-9)[:, None])
+        moving = speed > 0.05
+        dt_ms = 1e3 * float(np.sum(e[moving] * v[moving]) / np.sum(v[moving] * v[moving]))
+        dt_se = 1e3 * float(np.std(vel[moving] / speed[moving]) / math.sqrt(moving.sum()))
+        chi2 = float(np.mean(np.einsum("ni,nij,nj->n", e, np.linalg.inv(cov), e))) / 3.0
+        n = e.shape[0]
+
+        def ms(x: np.ndarray, k: int = n) -> str:
+            return f"{1e3 * x.mean():+5.2f} +- {1e3 * x.std() / math.sqrt(k):4.2f}"
+
+        lines.append(
+            f"{name:<13}| {n:>4} | {ms(sight):>13} | {ms(vel):>14} | "
+            f"{dt_ms:+6.2f} +- {dt_se:4.2f} | {chi2:5.2f}"
+        )
+    return lines
+
+
+def run_rig(
+    rig_name: str, seeds: int, frames: int, cache: Path | None, detections: bool = False
+) -> dict[str, Any]:
+    """Every seed's joint errors per sensor of one preset (and, with ``detections``,
+    the LiDAR detection bias lines under ``bias``)."""
     from ballcal.replay.evaluate import ground_truth_poses, pose_error
     from ballcal.replay.pipeline import RunOptions, calibrate_centres
     from ballcal.replay.presets import resolve_rig
@@ -80,11 +172,15 @@ def run_rig(rig_name: str, seeds: int, frames: int, cache: Path | None) -> dict[
 
     rig = load_rig(resolve_rig(rig_name))
     per_seed: list[dict[str, Any]] = []
+    pooled: dict[str, list[dict[str, np.ndarray]]] = {}
     with tempfile.TemporaryDirectory(prefix="ballcal-lidar-presets-") as tmp:
         folder = cache if cache is not None else Path(tmp)
         folder.mkdir(parents=True, exist_ok=True)
         for seed in range(seeds):
             log, centres = _centres(rig_name, seed, frames, folder)
+            if detections:
+                for name, part in detection_errors(log, centres).items():
+                    pooled.setdefault(name, []).append(part)
             calib = calibrate_centres(centres, rig, RunOptions(quiet=True))
             truth = ground_truth_poses(log)
             row: dict[str, Any] = {"seed": seed, "sensors": {}, "warnings": list(calib.warnings)}
@@ -115,7 +211,14 @@ def run_rig(rig_name: str, seeds: int, frames: int, cache: Path | None) -> dict[
                 row["sensors"][name] = {"uncalibrated": True}
             per_seed.append(row)
     modality = {s.name: s.modality.value for s in rig.sensors}
-    return {"rig": rig_name, "frames": frames, "modality": modality, "seeds": per_seed}
+    bias = _bias_lines(rig_name, pooled) if detections else []
+    return {
+        "rig": rig_name,
+        "frames": frames,
+        "modality": modality,
+        "seeds": per_seed,
+        "bias": bias,
+    }
 
 
 def summarise(res: dict[str, Any]) -> list[dict[str, Any]]:
@@ -195,17 +298,22 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument(
         "--cache-dir", type=Path, default=None, help="keep and reuse the logs here (default: none)"
     )
+    ap.add_argument(
+        "--detections", action="store_true", help="also the LiDAR detections' biases vs truth"
+    )
     ap.add_argument("--json", action="store_true", help="print JSON instead of tables")
     args = ap.parse_args(argv)
     rigs = args.rig or ["car", "figure1"]
     t0 = time.monotonic()
     docs = []
     for name in rigs:
-        res = run_rig(name, args.seeds, args.frames, args.cache_dir)
+        res = run_rig(name, args.seeds, args.frames, args.cache_dir, args.detections)
         summ = summarise(res)
         docs.append({"result": res, "summary": summ})
         if not args.json:
             print(table(res, summ), flush=True)
+            if res["bias"]:
+                print("\n".join(res["bias"]))
             print()
     if args.json:
         print(json.dumps(docs, indent=1))

@@ -8,10 +8,12 @@ with the ball track the other sensors see, in the reference frame:
 
 1. each detection is paired with the reference track interpolated at its stamp;
 2. the sensor's pose is *estimated* from what has no ambiguity, the in-plane centre
-   ``(x, y)`` and the height's magnitude ``|h|``: a robust weighted least squares
-   (:func:`fit_scan_pose`) of ``(x, y, |h|)`` against the track mapped into the
-   sensor, ``(p_x, p_y, |p_z|)``, each residual over its 1σ (the detection's
-   covariance and the track's noise). No side is chosen while fitting, so no
+   ``(x, y)`` and the height's magnitude: a robust weighted least squares
+   (:func:`fit_scan_pose`) of the cut circle ``(x, y, ρ̂)`` the detector fitted against
+   the track mapped into the sensor, ``(p_x, p_y, √(r² − p_z²))`` (the joint solve's
+   model, :mod:`calibrate.joint_scan`), whitened by the fit's covariance plus the
+   track's noise; without the ball radius, of ``(x, y, |h|)`` against
+   ``(p_x, p_y, |p_z|)``, each over its 1σ. No side is chosen while fitting, so no
    combination of wrong sides can fit better than the truth. Starts: the
    scan-plane start (the in-plane axes by linear least squares against the track, the
    normal their cross product, a rotation and never a mirror, its offset the one
@@ -210,6 +212,7 @@ def fit_scan_pose(
     start_ref_from_sensor: Array,
     *,
     track_sd_m: float = 0.003,
+    radius_m: float | None = None,
 ) -> tuple[Array, float, Array]:
     """The 2D LiDAR's ``ref_from_sensor`` from its detections without choosing sides.
 
@@ -218,10 +221,17 @@ def fit_scan_pose(
     ball at each detection from the other sensors (reference frame). Robust (soft-L1,
     scale 3σ) least squares of ``((x − p_x)/σ_xy, (y − p_y)/σ_xy, (|h| − |p_z|)/σ_h)``,
     ``p = sensor_from_ref · q``, σ² the detection's variance plus ``track_sd_m²``, over a
-    rotation vector and translation from ``start_ref_from_sensor``. Returns ``(pose
-    (4, 4), robust cost per detection, predicted heights p_z (N,))``."""
+    rotation vector and translation from ``start_ref_from_sensor``. With the ball's
+    ``radius_m``: the cut circle's ``(x, y, ρ̂)`` instead, whitened by its covariance plus
+    ``track_sd_m²`` (:mod:`calibrate.joint_scan`, the joint solve's model). Returns
+    ``(pose (4, 4), robust cost per detection, predicted heights p_z (N,))``."""
     from scipy.optimize import least_squares
     from scipy.spatial.transform import Rotation
+
+    if radius_m is not None:
+        return _fit_scan_pose_circles(
+            centres_m, covariances_m2, ref_points_m, start_ref_from_sensor, track_sd_m, radius_m
+        )
 
     h = np.abs(centres_m[:, 2])
     t2 = track_sd_m * track_sd_m
@@ -249,6 +259,42 @@ def fit_scan_pose(
     return homogeneous(rot, t), float(sol.cost) / max(h.size, 1), p[:, 2]
 
 
+def _fit_scan_pose_circles(
+    centres_m: Array,
+    covariances_m2: Array,
+    ref_points_m: Array,
+    start_ref_from_sensor: Array,
+    track_sd_m: float,
+    radius_m: float,
+) -> tuple[Array, float, Array]:
+    """:func:`fit_scan_pose` with the cut-circle model."""
+    from scipy.optimize import least_squares
+    from scipy.spatial.transform import Rotation
+
+    from ballcal.calibrate.joint_scan import ScanRows, scan_observations, scan_predict
+
+    obs, cov = scan_observations(centres_m, covariances_m2, radius_m)
+    rows = ScanRows.of(np.ones(obs.shape[0], dtype=bool), cov)
+    total = cov + track_sd_m * track_sd_m * np.eye(3)
+    chol = np.linalg.cholesky(np.linalg.inv(total))  # Lᵀ L = Σ⁻¹ with L = cholᵀ
+    ones = np.ones(obs.shape[0])
+    r0, t0 = start_ref_from_sensor[:3, :3], start_ref_from_sensor[:3, 3]
+
+    def pose(x: Array) -> tuple[Array, Array]:
+        return Rotation.from_rotvec(x[:3]).as_matrix() @ r0, t0 + x[3:]
+
+    def fun(x: Array) -> Array:
+        rot, t = pose(x)
+        p = (ref_points_m - t) @ rot
+        pred = scan_predict(p, ones, radius_m, False, rows.gain, rows.sigma_m)[0]
+        return np.asarray(np.einsum("nji,nj->ni", chol, obs - pred).ravel(), dtype=np.float64)
+
+    sol = least_squares(fun, np.zeros(6), loss="soft_l1", f_scale=3.0, x_scale=0.1)
+    rot, t = pose(np.asarray(sol.x, dtype=np.float64))
+    p = (ref_points_m - t) @ rot
+    return homogeneous(rot, t), float(sol.cost) / max(obs.shape[0], 1), p[:, 2]
+
+
 def resolve_hemispheres(
     track: CentreTrack,
     ref_points_m: Array,
@@ -258,13 +304,16 @@ def resolve_hemispheres(
     min_points: int = 6,
     max_speed_m_s: float = 2.0,
     track_sd_m: float = 0.003,
+    radius_m: float | None = None,
 ) -> tuple[CentreTrack, HemisphereReport, Array]:
     """Choose a hemisphere per detection of a 2D LiDAR track (module doc).
 
     ``track``: ``centres_m`` the above-the-plane hypotheses, ``alt_centres_m`` the below
     ones (sensor frame, both with covariances); ``ref_points_m`` (N, 3) / ``ref_found``
     (N,): the ball in the reference frame at the track's stamps from the other sensors
-    (:func:`ball_track_at`). Returns ``(the chosen track (detections without the
+    (:func:`ball_track_at`). ``radius_m``: the ball radius the detector assumed, for the
+    cut-circle model of :func:`fit_scan_pose` (None: the ``|h|`` model). Returns
+    ``(the chosen track (detections without the
     reference track left out), the report, the ref_from_sensor (4, 4) of the side-free
     pose fit, :func:`fit_scan_pose`)``. Raises :class:`CalibrationError` when fewer than
     ``min_points`` detections meet the reference track. ``max_speed_m_s``: the fastest
@@ -299,7 +348,10 @@ def resolve_hemispheres(
         except CalibrationError:
             continue
     starts.extend(_normal_search(a, cov_ok, qv, track_sd_m=track_sd_m))
-    fits = [fit_scan_pose(a, cov_ok, qv, st, track_sd_m=track_sd_m) for st in starts]
+    fits = [
+        fit_scan_pose(a, cov_ok, qv, st, track_sd_m=track_sd_m, radius_m=radius_m)
+        for st in starts
+    ]
     fits.sort(key=lambda f: f[1])
     pose, cost, p_z = fits[0]
     # another minimum that puts the ball on other sides and fits about as well (a

@@ -43,7 +43,7 @@ import numpy as np
 import numpy.typing as npt
 
 from ballcal.calibrate.errors import CalibrationError
-from ballcal.calibrate.joint_scan import scan_observations, scan_predict
+from ballcal.calibrate.joint_scan import ScanRows, scan_observations, scan_predict
 from ballcal.calibrate.tracks import CentreTrack, associate_points, estimate_time_offset, shifted
 from ballcal.calibrate.transforms import homogeneous, invert, rpy_angles
 
@@ -333,7 +333,7 @@ class _Obs:
     centre_m: Array
     whitener: Array
     is_depth: npt.NDArray[np.bool_]
-    is_scan: npt.NDArray[np.bool_] | None = None
+    scan: ScanRows | None = None
     """2D LiDAR rows: centre (x, y, ρ) of the cut circle (``calibrate.joint_scan``)."""
 
 
@@ -597,32 +597,36 @@ def _measure(
     rho: float,
     r0_m: float,
     with_m: bool,
-    is_scan: npt.NDArray[np.bool_] | None = None,
+    scan: ScanRows | None = None,
 ) -> tuple[Array, Array, Array, Array]:
     """The observation model: (N, 3) true centres ``p`` (sensor frame, m) → (predicted
     detections (N, 3), their Jacobian ∂ĉ/∂p (N, 3, 3) (zeros without ``with_m``), ranges
     ‖p‖ (N,), unit directions (N, 3)).
 
     Camera: ĉ = k p / ρ (a size-based range scales with the assumed radius, and reads k
-    long); depth: ĉ = u (k (‖p‖ − ρ r₀) + r₀); 2D LiDAR (``is_scan``): the cut circle
-    ĉ = k (p_x, p_y, √((ρ r₀)² − p_z²)) (:func:`calibrate.joint_scan.scan_predict`).
+    long); depth: ĉ = u (k (‖p‖ − ρ r₀) + r₀); 2D LiDAR (``scan`` rows): the cut circle
+    ĉ = k (p_x, p_y, √((ρ r₀)² − p_z²)) − g m (:func:`calibrate.joint_scan.scan_predict`).
     """
     n = np.linalg.norm(p, axis=1)
     u = p / np.maximum(n, 1e-9)[:, None]
     g = k * (n - rho * r0_m) + r0_m
     pred = np.where(is_depth[:, None], u * g[:, None], (k / rho)[:, None] * p)
-    scan = is_scan if is_scan is not None and is_scan.any() else None
+    sc = scan.mask if scan is not None and scan.mask.any() else None
     if not with_m:
-        if scan is not None:
-            pred[scan] = scan_predict(p[scan], k[scan], rho * r0_m, False)[0]
+        if scan is not None and sc is not None:
+            pred[sc] = scan_predict(
+                p[sc], k[sc], rho * r0_m, False, scan.gain[sc], scan.sigma_m[sc]
+            )[0]
         return pred, np.zeros((p.shape[0], 3, 3)), n, u
     eye = np.eye(3)
     uu = np.einsum("ni,nj->nij", u, u)
     m_dep = (g / np.maximum(n, 1e-9))[:, None, None] * (eye - uu) + k[:, None, None] * uu
     m_cam = (k / rho)[:, None, None] * eye
     m = np.where(is_depth[:, None, None], m_dep, m_cam)
-    if scan is not None:
-        pred[scan], m[scan], _, _ = scan_predict(p[scan], k[scan], rho * r0_m, True)
+    if scan is not None and sc is not None:
+        pred[sc], m[sc], _, _ = scan_predict(
+            p[sc], k[sc], rho * r0_m, True, scan.gain[sc], scan.sigma_m[sc]
+        )
     return pred, m, n, u
 
 
@@ -657,7 +661,7 @@ def _evaluate(
     p = np.einsum("nji,nj->ni", rs, d)
     dep = obs.is_depth
     k = st.kscale[s]
-    pred, m, n, u = _measure(p, dep, k, st.rho, r0_m, with_jac or all_offset_cols, obs.is_scan)
+    pred, m, n, u = _measure(p, dep, k, st.rho, r0_m, with_jac or all_offset_cols, obs.scan)
     e = pred - obs.centre_m
     we = np.einsum("nij,nj->ni", obs.whitener, e)
     maha = np.linalg.norm(we, axis=1)
@@ -724,9 +728,9 @@ def _evaluate(
         add(dd[:, :, None], of_index[s][:, None], mo)
     if lay.radius:
         dh = np.where(dep[:, None], -(k * r0_m)[:, None] * u, -(k / st.rho**2)[:, None] * p)
-        if obs.is_scan is not None and obs.is_scan.any():  # 2D LiDAR: the cut circle's ρ
-            sc = obs.is_scan
-            dh[sc] = r0_m * scan_predict(p[sc], k[sc], st.rho * r0_m, False)[2]
+        if obs.scan is not None and obs.scan.mask.any():  # 2D LiDAR: the cut circle's ρ
+            sc, g_s, s_s = obs.scan.mask, obs.scan.gain, obs.scan.sigma_m
+            dh[sc] = r0_m * scan_predict(p[sc], k[sc], st.rho * r0_m, False, g_s[sc], s_s[sc])[2]
         dr = row_scale[:, None] * np.einsum("nij,nj->ni", obs.whitener, dh)
         add(dr[:, :, None], np.full((nobs, 1), lay.radius_col, dtype=np.intp), allm)
     n_rows = 3 * nobs
@@ -1120,7 +1124,7 @@ def _joint_solve(
             obs.centre_m[sel],
             obs.whitener[sel],
             obs.is_depth[sel],
-            None if obs.is_scan is None else obs.is_scan[sel],
+            None if obs.scan is None else obs.scan.take(sel),
         )
 
         def ev(state: _State, with_jac: bool) -> _Eval:
@@ -1179,7 +1183,7 @@ def _joint_solve(
                     opt.merge_ns,
                     opt.max_gap_ns,
                     float(sigma_s[i]),
-                    is_scan=names[i] in scan_set,
+                    scan=None if obs.scan is None else obs.scan.take(mine),
                 )
             if not np.isfinite(costs).any():
                 continue
@@ -1422,7 +1426,10 @@ def _with_scan_observations(
     circles, cov = scan_observations(centre[is_scan], cov_m2[is_scan], r0_m)
     centre[is_scan] = circles
     whitener[is_scan] = _whiteners(cov)
-    return _Obs(obs.sensor, obs.stamp_ns, centre, whitener, obs.is_depth, is_scan)
+    cov_rows = cov_m2.copy()
+    cov_rows[is_scan] = cov
+    scan = ScanRows.of(is_scan, cov_rows)
+    return _Obs(obs.sensor, obs.stamp_ns, centre, whitener, obs.is_depth, scan)
 
 
 def _initial_track(
@@ -1481,17 +1488,18 @@ def _offset_cost(
     merge_ns: int,
     max_gap_ns: int,
     noise_scale: float,
-    is_scan: bool = False,
+    scan: ScanRows | None = None,
 ) -> float:
     """Robust cost (Cauchy at 3σ) of one sensor's detections at true times ``tau_ns``
     against a fixed ball track, after refitting its pose (4 Gauss–Newton steps); inf
-    with fewer than 6 detections on the track. ``is_scan``: a 2D LiDAR's (x, y, ρ)."""
+    with fewer than 6 detections on the track. ``scan``: a 2D LiDAR's rows (x, y, ρ)."""
     ka, kb, valid = _bracket(tau_ns, knots_ns, merge_ns, max_gap_ns)
     if int(valid.sum()) < 6:
         return float("inf")
     lam, _, _ = _interp_weight(tau_ns, knots_ns, ka, kb)
     x = knots_m[ka] + lam[:, None] * (knots_m[kb] - knots_m[ka])
     x, c, w = x[valid], centre_m[valid], whitener[valid]
+    scan_v = None if scan is None else scan.take(valid)
     cost = float("inf")
     for it in range(5):
         p = (x - trans) @ rot
@@ -1502,7 +1510,7 @@ def _offset_cost(
             rho,
             r0_m,
             True,
-            np.full(p.shape[0], is_scan),
+            scan_v,
         )
         r = np.einsum("nij,nj->ni", w, pred - c)
         m2 = np.einsum("ni,ni->n", r, r)

@@ -234,7 +234,9 @@ def _resolve_hemispheres(
         t = tracks[name]
         q, found = ball_track_at(t.stamps_ns, series)
         try:
-            chosen, report, _ = resolve_hemispheres(t, q, found)
+            chosen, report, _ = resolve_hemispheres(
+                t, q, found, radius_m=common.get("detector_radius_m")
+            )
         except CalibrationError as exc:
             notes.append(f"{name}: a 2D LiDAR; not calibrated ({exc})")
             continue

@@ -33,14 +33,15 @@ def _track(
     rng: np.random.Generator,
     dt_ns: int = 40_000_000,
     stamps_ns: np.ndarray | None = None,
+    sd_floor_m: float = 1e-3,
 ) -> CentreTrack:
     """Detections ``dt_ns`` apart (1 s: independent positions, any side may follow any),
-    or at ``stamps_ns``."""
+    or at ``stamps_ns``; covariances of 1σ ``max(noise_m, sd_floor_m)``."""
     n = centre_s.shape[0]
     h = np.abs(centre_s[:, 2])
     above = np.c_[centre_s[:, :2], h] + rng.normal(0, noise_m, (n, 3))
     above[:, 2] = np.abs(above[:, 2])
-    cov = np.tile(np.eye(3) * max(noise_m, 1e-3) ** 2, (n, 1, 1))
+    cov = np.tile(np.eye(3) * max(noise_m, sd_floor_m) ** 2, (n, 1, 1))
     return CentreTrack(
         sensor="scan",
         stamps_ns=np.arange(n, dtype=np.int64) * dt_ns if stamps_ns is None else stamps_ns,
@@ -51,34 +52,48 @@ def _track(
     )
 
 
+RADII = (None, 0.3)
+"""The ``|h|`` model and the cut-circle model (ball radius 0.3 m) of ``fit_scan_pose``."""
+
+
+@pytest.mark.parametrize("radius_m", RADII)
 @pytest.mark.parametrize("seed", range(5))
-def test_side_free_pose_fit_is_exact_on_noise_free_detections(seed: int) -> None:
+def test_side_free_pose_fit_is_exact_on_noise_free_detections(
+    seed: int, radius_m: float | None
+) -> None:
     rng = np.random.default_rng(seed)
     truth = _pose(rng)
     n = 60
     centre_s = np.c_[rng.uniform(2, 6, n), rng.uniform(-2, 2, n), rng.uniform(-0.28, 0.28, n)]
     q = centre_s @ truth[:3, :3].T + truth[:3, 3]
-    track = _track(centre_s, 0.0, rng, dt_ns=1_000_000_000)
+    # the cut-circle model's mean includes the fit's bound, exact as the noise vanishes
+    floor = 1e-3 if radius_m is None else 1e-6
+    track = _track(centre_s, 0.0, rng, dt_ns=1_000_000_000, sd_floor_m=floor)
     assert track.covariances_m2 is not None
     start = truth.copy()  # 4 deg and 10 cm off
     start[:3, :3] = Rotation.from_rotvec(rng.normal(0, 1, 3) * 0.04).as_matrix() @ truth[:3, :3]
     start[:3, 3] += rng.normal(0, 0.06, 3)
     pose, _cost, p_z = fit_scan_pose(
-        track.centres_m, track.covariances_m2, q, start, track_sd_m=0.0
+        track.centres_m, track.covariances_m2, q, start, track_sd_m=0.0, radius_m=radius_m
     )
     assert _angle_deg(pose, truth) < 1e-5
     np.testing.assert_allclose(pose[:3, 3], truth[:3, 3], atol=1e-7)
     np.testing.assert_allclose(p_z, centre_s[:, 2], atol=1e-7)  # the sides, signed
     # and resolve_hemispheres finds it without a start, every side right
-    chosen, report, found = resolve_hemispheres(track, q, np.ones(n, dtype=bool))
+    chosen, report, found = resolve_hemispheres(
+        track, q, np.ones(n, dtype=bool), radius_m=radius_m
+    )
     assert _angle_deg(found, truth) < 1e-4
     off = np.abs(centre_s[:, 2]) >= 0.02
     assert np.all(np.sign(chosen.centres_m[off, 2]) == np.sign(centre_s[off, 2]))
     assert report.above + report.below == n
 
 
+@pytest.mark.parametrize("radius_m", RADII)
 @pytest.mark.parametrize("seed", range(5))
-def test_noisy_crossings_spread_over_the_plane_are_resolved(seed: int) -> None:
+def test_noisy_crossings_spread_over_the_plane_are_resolved(
+    seed: int, radius_m: float | None
+) -> None:
     """The ball carried through the plane at well-spread places, 1 cm detection noise,
     3 mm track noise: >= 99 % of the sides >= 2 cm off the plane right, pose within
     0.5 deg / 20 mm."""
@@ -95,7 +110,9 @@ def test_noisy_crossings_spread_over_the_plane_are_resolved(seed: int) -> None:
     centre_s = np.concatenate(parts)
     q = centre_s @ truth[:3, :3].T + truth[:3, 3] + rng.normal(0, 0.003, centre_s.shape)
     track = _track(centre_s, 0.01, rng, stamps_ns=np.concatenate(stamps).astype(np.int64))
-    chosen, _report, pose = resolve_hemispheres(track, q, np.ones(len(track), dtype=bool))
+    chosen, _report, pose = resolve_hemispheres(
+        track, q, np.ones(len(track), dtype=bool), radius_m=radius_m
+    )
     off = np.abs(centre_s[:, 2]) >= 0.02
     right = np.sign(chosen.centres_m[:, 2]) == np.sign(centre_s[:, 2])
     assert right[off].mean() >= 0.99
@@ -103,7 +120,8 @@ def test_noisy_crossings_spread_over_the_plane_are_resolved(seed: int) -> None:
     assert np.linalg.norm(pose[:3, 3] - truth[:3, 3]) < 0.02
 
 
-def test_crossings_along_one_line_are_refused_as_ambiguous() -> None:
+@pytest.mark.parametrize("radius_m", RADII)
+def test_crossings_along_one_line_are_refused_as_ambiguous(radius_m: float | None) -> None:
     """Every crossing on the sensor's x axis (y = 0): turning the sensor 180 deg about x
     maps (x, 0, h) to (x, 0, -h), the same (x, y, |h|) with every side flipped. The
     choice must be refused, not guessed."""
@@ -114,7 +132,7 @@ def test_crossings_along_one_line_are_refused_as_ambiguous() -> None:
     q = centre_s @ truth[:3, :3].T + truth[:3, 3]
     track = _track(centre_s, 0.002, rng, dt_ns=1_000_000_000)
     with pytest.raises(CalibrationError, match=r"scan: the hemisphere is ambiguous") as e:
-        resolve_hemispheres(track, q, np.ones(n, dtype=bool))
+        resolve_hemispheres(track, q, np.ones(n, dtype=bool), radius_m=radius_m)
     assert "\n" not in str(e.value)
 
 
