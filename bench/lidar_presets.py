@@ -290,9 +290,7 @@ def table(res: dict[str, Any], summary: list[dict[str, Any]]) -> str:
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument(
-        "--rig", action="append", help="preset (repeatable; default: car and figure1)"
-    )
+    ap.add_argument("--rig", action="append", help="preset (repeatable; default: car and figure1)")
     ap.add_argument("--seeds", type=int, default=5, help="seeds 0..N-1 per rig (default 5)")
     ap.add_argument("--frames", type=int, default=200, help="frames per seed (default 200)")
     ap.add_argument(

@@ -349,8 +349,7 @@ def resolve_hemispheres(
             continue
     starts.extend(_normal_search(a, cov_ok, qv, track_sd_m=track_sd_m))
     fits = [
-        fit_scan_pose(a, cov_ok, qv, st, track_sd_m=track_sd_m, radius_m=radius_m)
-        for st in starts
+        fit_scan_pose(a, cov_ok, qv, st, track_sd_m=track_sd_m, radius_m=radius_m) for st in starts
     ]
     fits.sort(key=lambda f: f[1])
     pose, cost, p_z = fits[0]

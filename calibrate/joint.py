@@ -1415,9 +1415,7 @@ def _joint_solve(
     )
 
 
-def _with_scan_observations(
-    obs: _Obs, cov_m2: Array, scan_idx: Sequence[int], r0_m: float
-) -> _Obs:
+def _with_scan_observations(obs: _Obs, cov_m2: Array, scan_idx: Sequence[int], r0_m: float) -> _Obs:
     """``obs`` (covariances ``cov_m2`` (N, 3, 3)) with the rows of the 2D LiDARs
     ``scan_idx`` as their cut circles (x, y, ρ) and its whiteners
     (:func:`calibrate.joint_scan.scan_observations`)."""

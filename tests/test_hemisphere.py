@@ -80,9 +80,7 @@ def test_side_free_pose_fit_is_exact_on_noise_free_detections(
     np.testing.assert_allclose(pose[:3, 3], truth[:3, 3], atol=1e-7)
     np.testing.assert_allclose(p_z, centre_s[:, 2], atol=1e-7)  # the sides, signed
     # and resolve_hemispheres finds it without a start, every side right
-    chosen, report, found = resolve_hemispheres(
-        track, q, np.ones(n, dtype=bool), radius_m=radius_m
-    )
+    chosen, report, found = resolve_hemispheres(track, q, np.ones(n, dtype=bool), radius_m=radius_m)
     assert _angle_deg(found, truth) < 1e-4
     off = np.abs(centre_s[:, 2]) >= 0.02
     assert np.all(np.sign(chosen.centres_m[off, 2]) == np.sign(centre_s[off, 2]))
