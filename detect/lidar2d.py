@@ -61,7 +61,11 @@ def fit_circle_ranges(
     """Circle through (N, 2) returns (N >= 3) seen from the origin, radius at most
     ``max_radius_m`` (the ball's): bounded least squares (``scipy.optimize.least_squares``)
     of the distances ``‖p − c‖ − ρ``, from three starts behind the arc's middle (ρ at
-    30, 60 and 95 % of the bound), the best kept. None when degenerate."""
+    30, 60 and 95 % of the bound), the best kept. The covariance is ``σ̂² (JᵀJ)⁻¹`` with
+    ``σ̂²`` the residuals' variance but at least ``range_noise_m²``: a fit of a few
+    returns (n − 3 degrees of freedom, 1 for four returns) estimates its own noise
+    poorly, and a small cut circle seen by four or five rays would otherwise claim
+    a precision it does not have. None when degenerate."""
     from scipy.optimize import least_squares
 
     n = points_xy.shape[0]
@@ -93,7 +97,7 @@ def fit_circle_ranges(
     res = fun(p)
     j = jac(p)
     rms = float(np.sqrt(np.mean(res**2)))
-    sigma2 = max(float(res @ res) / max(n - 3, 1), (0.5 * range_noise_m) ** 2, 1e-8)
+    sigma2 = max(float(res @ res) / max(n - 3, 1), range_noise_m * range_noise_m, 1e-8)
     jtj = j.T @ j
     if np.linalg.cond(jtj) > 1e12:
         return None

@@ -8,6 +8,9 @@ carry the detector's real noise, correlation and clipping at the ball's equator.
 
 from __future__ import annotations
 
+from pathlib import Path
+from typing import Any
+
 import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
@@ -226,3 +229,56 @@ def test_cut_circle_model_against_the_true_pose(seed: int) -> None:
     assert 0.6 < js.noise_scale < 1.4, js.noise_scale  # the fit's covariances hold
     p_rot, p_t = _errors(point.sensors["scan"].ref_from_sensor, truth)
     assert rot <= p_rot + 0.02 and t_mm <= p_t + 1.0, ((rot, t_mm), (p_rot, p_t))
+
+
+# --------------------------------------------------------------------------- end to end
+
+
+def _scanner_rig() -> Any:
+    """The ``car`` preset's front and left cameras (at half resolution, to keep the test
+    quick) and its two corner 2D LiDARs."""
+    from dataclasses import replace
+
+    from ballcal.replay.presets import resolve_rig
+    from ballcal.schemas import load_rig
+
+    rig = load_rig(resolve_rig("car"))
+    sensors = []
+    for s in rig.sensors:
+        if s.name not in ("front", "left", "corner_left", "corner_right"):
+            continue
+        if s.modality.is_camera:
+            k = s.camera_matrix.copy()
+            k[:2] *= 0.5
+            k[0, 2], k[1, 2] = 319.5, 179.5
+            s = replace(s, width_px=640, height_px=360, camera_matrix=k)
+        sensors.append(s)
+    return replace(rig, sensors=tuple(sensors))
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_simulated_scanners_calibrate_against_the_simulator_truth(
+    seed: int, tmp_path: Path
+) -> None:
+    """Simulate, detect and calibrate two cameras and two 2D LiDARs: each 2D LiDAR is
+    calibrated (hemisphere chosen, cut-circle model in the joint solve) within 0.6° /
+    15 mm of the simulator's pose. (Two half-resolution cameras give a poorer ball
+    track than the preset's four; the chosen sides as 3D points missed 15 mm on seed 0.)"""
+    from ballcal.capture import simulate
+    from ballcal.detect.log import detect_log
+    from ballcal.replay.calibio import calibrate_with_rig
+    from ballcal.replay.centres import load_centres
+    from ballcal.replay.evaluate import ground_truth_poses, pose_error
+
+    rig = _scanner_rig()
+    log, centres = tmp_path / "scan.mcap", tmp_path / "scan.centres.mcap"
+    simulate(rig, log, frames=200, seed=seed)
+    detect_log(log, centres, detector="hough")
+    result = calibrate_with_rig(load_centres(centres), rig, "front", {})
+    truth = ground_truth_poses(log)
+    assert result.joint is not None
+    for name in ("corner_left", "corner_right"):
+        assert any(w.startswith(f"{name}: hemisphere chosen") for w in result.warnings)
+        assert name in result.joint.sensors
+        err = pose_error(result.sensors[name].final, truth[name])
+        assert err.rot_err_deg < 0.6 and err.trans_err_mm < 15.0, (name, err)
