@@ -49,6 +49,7 @@ TARGETS = {"lidar2d": (0.3, 10.0)}
 """Per modality (rotation deg, translation mm); every other sensor: DEFAULT_TARGET."""
 DEFAULT_TARGET = (0.1, 5.0)
 CHI2_6_MEDIAN = 5.348120627447116
+CHI2_6_95 = 12.591587243743977
 
 
 def _centres(rig_name: str, seed: int, frames: int, folder: Path) -> tuple[Path, Path]:
@@ -247,6 +248,8 @@ def summarise(res: dict[str, Any]) -> list[dict[str, Any]]:
                 "unreliable": int(sum(bool(r.get("unreliable")) for r in ok)),
                 "nees6_median": float(np.median(nees)) if nees.size else None,
                 "nees6_mean": float(np.mean(nees)) if nees.size else None,
+                "nees6_over_95": int(np.sum(nees > CHI2_6_95)),
+                "nees6": [float(v) for v in nees],
                 "per_seed": [
                     None
                     if r.get("uncalibrated")
@@ -263,9 +266,10 @@ def table(res: dict[str, Any], summary: list[dict[str, Any]]) -> str:
     lines = [
         f"{res['rig']}: joint-solve error over {n} seeds x {res['frames']} frames "
         "(median / worst); met = seeds within the target; NEES: e' Sigma^-1 e of the "
-        f"6 pose errors, median (chi2_6: {CHI2_6_MEDIAN:.2f})",
+        f"6 pose errors, median (chi2_6: {CHI2_6_MEDIAN:.2f}) and how many above the chi2_6 "
+        f"95 % point {CHI2_6_95:.1f} (expected 5 %)",
         f"{'sensor':<13}| {'modality':<8}| {'rot deg med/worst':>17} | {'t mm med/worst':>14} | "
-        f"{'target':>10} | met | unrel | NEES med",
+        f"{'target':>10} | met | unrel | NEES med | >95%",
     ]
     for s in summary:
         if s["calibrated"] == 0:
@@ -276,9 +280,10 @@ def table(res: dict[str, Any], summary: list[dict[str, Any]]) -> str:
         lines.append(
             f"{s['sensor']:<13}| {s['modality']:<8}| {s['rot_median_deg']:7.3f} / "
             f"{s['rot_worst_deg']:5.3f} | {s['t_median_mm']:5.1f} / {s['t_worst_mm']:5.1f} | "
-            f"{tgt:>10} | {s['met']}/{s['seeds']} | {s['unreliable']:>5} | {nees:>8}"
+            f"{tgt:>10} | {s['met']}/{s['seeds']} | {s['unreliable']:>5} | {nees:>8} | "
+            f"{s['nees6_over_95']:>4}"
         )
-    lines.append("per seed (rot deg / t mm, U = marked unreliable):")
+    lines.append("per seed (rot deg / t mm, U = marked unreliable, - = not calibrated):")
     for s in summary:
         cells = [
             "-" if c is None else f"{c[0]:.3f}/{c[1]:.1f}{' U' if c[2] else ''}"
