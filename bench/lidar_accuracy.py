@@ -20,8 +20,8 @@ true centre at 30 Hz with 2 mm Gaussian noise. Every scan is detected
 ``calibrate.hemisphere.resolve_hemispheres``, and each chosen side is compared with the
 truth: the share right among detections whose centre is at least 2 cm off the plane
 (the issue's target, >= 99 %), per height band, and the error of the side-free pose fit
-(``calibrate.hemisphere.fit_scan_pose``, the cut-circle model with the ball's radius). A seed whose choice is refused as ambiguous
-is counted apart.
+(``calibrate.hemisphere.fit_scan_pose``, the cut-circle model with the ball's radius).
+A seed whose choice is refused as ambiguous is counted apart.
 
 Speed: sweeps/s from the log message to the detection on a 64-beam, 2048-column sweep,
 one process with one BLAS thread, in CPU seconds (``time.process_time``: what one core
