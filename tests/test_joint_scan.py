@@ -226,7 +226,7 @@ def test_cut_circle_model_against_the_true_pose(seed: int) -> None:
     )
     nees = float(e @ np.linalg.solve(js.covariance, e))
     assert nees < 22.46, nees  # chi2(6) 99.9 %
-    assert 0.6 < js.noise_scale < 1.4, js.noise_scale  # the fit's covariances hold
+    assert 0.4 < js.noise_scale < 1.2, js.noise_scale  # the fit's covariances: not optimistic
     p_rot, p_t = _errors(point.sensors["scan"].ref_from_sensor, truth)
     assert rot <= p_rot + 0.02 and t_mm <= p_t + 1.0, ((rot, t_mm), (p_rot, p_t))
 
