@@ -20,8 +20,8 @@ true centre at 30 Hz with 2 mm Gaussian noise. Every scan is detected
 ``calibrate.hemisphere.resolve_hemispheres``, and each chosen side is compared with the
 truth: the share right among detections whose centre is at least 2 cm off the plane
 (the issue's target, >= 99 %), per height band, and the error of the side-free pose fit
-(``calibrate.hemisphere.fit_scan_pose``). A seed whose choice is refused as ambiguous
-is counted apart.
+(``calibrate.hemisphere.fit_scan_pose``, the cut-circle model with the ball's radius).
+A seed whose choice is refused as ambiguous is counted apart.
 
 Speed: sweeps/s from the log message to the detection on a 64-beam, 2048-column sweep,
 one process with one BLAS thread, in CPU seconds (``time.process_time``: what one core
@@ -304,7 +304,7 @@ def hemisphere_run(seed: int, duration_s: float = HEMISPHERE_S) -> dict[str, Any
         track.stamps_ns, [(np.round(t_ref * 1e9).astype(np.int64), ref_pts, 1.0)]
     )
     try:
-        chosen, _report, pose = resolve_hemispheres(track, q, found)
+        chosen, _report, pose = resolve_hemispheres(track, q, found, radius_m=SCAN_RADIUS_M)
     except CalibrationError:  # refused as ambiguous: no side chosen, none wrong
         h = np.array(h_true)[found]
         return {"h_m": h, "right": None, "rot_deg": None, "trans_mm": None}

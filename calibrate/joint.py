@@ -45,6 +45,7 @@ import numpy as np
 import numpy.typing as npt
 
 from ballcal.calibrate.errors import CalibrationError
+from ballcal.calibrate.joint_scan import ScanRows, scan_observations, scan_predict
 from ballcal.calibrate.tracks import CentreTrack, associate_points, estimate_time_offset, shifted
 from ballcal.calibrate.transforms import homogeneous, invert, rpy_angles
 
@@ -365,6 +366,8 @@ class _Obs:
     whitener: Array
     is_depth: npt.NDArray[np.bool_]
     cap_gain: Array  # (N,) η of the depth model (0 for cameras and LiDARs)
+    scan: ScanRows | None = None
+    """2D LiDAR rows: centre (x, y, ρ) of the cut circle (``calibrate.joint_scan``)."""
 
 
 def _cluster_knots(
@@ -628,6 +631,7 @@ def _measure(
     r0_m: float,
     with_m: bool,
     cap_gain: Array | float = 0.0,
+    scan: ScanRows | None = None,
 ) -> tuple[Array, Array, Array, Array]:
     """The observation model: (N, 3) true centres ``p`` (sensor frame, m) → (predicted
     detections (N, 3), their Jacobian ∂ĉ/∂p (N, 3, 3) (zeros without ``with_m``), ranges
@@ -635,19 +639,30 @@ def _measure(
 
     Camera: ĉ = k p / ρ (a size-based range scales with the assumed radius, and reads k
     long); depth: ĉ = u (k (‖p‖ − ρ r₀) + r₀ − η (kρ − 1) r₀), η = ``cap_gain``
-    (:data:`DEPTH_CAP_GAIN`).
+    (:data:`DEPTH_CAP_GAIN`); 2D LiDAR (``scan`` rows): the cut circle
+    ĉ = k (p_x, p_y, √((ρ r₀)² − p_z²)) − g m (:func:`calibrate.joint_scan.scan_predict`).
     """
     n = np.linalg.norm(p, axis=1)
     u = p / np.maximum(n, 1e-9)[:, None]
     g = k * (n - rho * r0_m) + r0_m - cap_gain * (k * rho - 1.0) * r0_m
     pred = np.where(is_depth[:, None], u * g[:, None], (k / rho)[:, None] * p)
+    sc = scan.mask if scan is not None and scan.mask.any() else None
     if not with_m:
+        if scan is not None and sc is not None:
+            pred[sc] = scan_predict(
+                p[sc], k[sc], rho * r0_m, False, scan.gain[sc], scan.sigma_m[sc]
+            )[0]
         return pred, np.zeros((p.shape[0], 3, 3)), n, u
     eye = np.eye(3)
     uu = np.einsum("ni,nj->nij", u, u)
     m_dep = (g / np.maximum(n, 1e-9))[:, None, None] * (eye - uu) + k[:, None, None] * uu
     m_cam = (k / rho)[:, None, None] * eye
-    return pred, np.where(is_depth[:, None, None], m_dep, m_cam), n, u
+    m = np.where(is_depth[:, None, None], m_dep, m_cam)
+    if scan is not None and sc is not None:
+        pred[sc], m[sc], _, _ = scan_predict(
+            p[sc], k[sc], rho * r0_m, True, scan.gain[sc], scan.sigma_m[sc]
+        )
+    return pred, m, n, u
 
 
 def _evaluate(
@@ -682,7 +697,7 @@ def _evaluate(
     dep = obs.is_depth
     k = st.kscale[s]
     eta = obs.cap_gain
-    pred, m, n, u = _measure(p, dep, k, st.rho, r0_m, with_jac or all_offset_cols, eta)
+    pred, m, n, u = _measure(p, dep, k, st.rho, r0_m, with_jac or all_offset_cols, eta, obs.scan)
     e = pred - obs.centre_m
     we = np.einsum("nij,nj->ni", obs.whitener, e)
     maha = np.linalg.norm(we, axis=1)
@@ -751,6 +766,9 @@ def _evaluate(
         dh = np.where(
             dep[:, None], -(k * r0_m * (1.0 + eta))[:, None] * u, -(k / st.rho**2)[:, None] * p
         )
+        if obs.scan is not None and obs.scan.mask.any():  # 2D LiDAR: the cut circle's ρ
+            sc, g_s, s_s = obs.scan.mask, obs.scan.gain, obs.scan.sigma_m
+            dh[sc] = r0_m * scan_predict(p[sc], k[sc], st.rho * r0_m, False, g_s[sc], s_s[sc])[2]
         dr = row_scale[:, None] * np.einsum("nij,nj->ni", obs.whitener, dh)
         add(dr[:, :, None], np.full((nobs, 1), lay.radius_col, dtype=np.intp), allm)
     n_rows = 3 * nobs
@@ -859,6 +877,7 @@ def joint_solve(
     detector_radius_m: float | None = None,
     depth_sensors: Sequence[str] = (),
     lidar_sensors: Sequence[str] = (),
+    scan_sensors: Sequence[str] = (),
     initial: Mapping[str, Array] | None = None,
     initial_time_offsets_ns: Mapping[str, int] | None = None,
     focal_px: Mapping[str, float] | None = None,
@@ -877,7 +896,11 @@ def joint_solve(
     model with a depth scale). ``lidar_sensors``: names of the sensors whose centres come
     from a known-radius sphere fit on LiDAR returns: a 3D point, ĉ = p at the rig's radius
     (the range model without a depth scale, so an estimated radius shifts them along the
-    line of sight as it does a depth sensor's). ``initial``: ``ref_from_sensor`` (4, 4)
+    line of sight as it does a depth sensor's). ``scan_sensors``: those of
+    ``lidar_sensors`` that are 2D LiDARs, their tracks one hemisphere hypothesis per
+    detection (the start): their residual is the cut circle's centre and radius against
+    the ball track, which no side enters (:mod:`calibrate.joint_scan`; needs
+    ``detector_radius_m``). ``initial``: ``ref_from_sensor`` (4, 4)
     to start from (e.g. MPW); sensors missing from it are initialised by chaining SPW along a
     maximum spanning tree of the co-visibility graph. ``initial_time_offsets_ns``:
     clock offsets already known (true time = stamp − offset). ``focal_px``: focal
@@ -894,6 +917,7 @@ def joint_solve(
         detector_radius_m=detector_radius_m,
         depth_sensors=depth_sensors,
         lidar_sensors=lidar_sensors,
+        scan_sensors=scan_sensors,
         initial=initial,
         initial_time_offsets_ns=initial_time_offsets_ns,
         focal_px=focal_px,
@@ -914,6 +938,7 @@ def _joint_solve(
     depth_sensors: Sequence[str],
     initial: Mapping[str, Array] | None,
     lidar_sensors: Sequence[str] = (),
+    scan_sensors: Sequence[str] = (),
     initial_time_offsets_ns: Mapping[str, int] | None,
     focal_px: Mapping[str, float] | None,
     pair_fits: Mapping[tuple[str, str], tuple[Array, int, float, Array, Array]] | None,
@@ -952,6 +977,12 @@ def _joint_solve(
         depth_set -= unknown_depth
     # LiDARs: the range model with no scale (k stays 1); a depth sensor named as both is depth
     lidar_set = (set(lidar_sensors) & set(names)) - depth_set
+    scan_set = lidar_set & set(scan_sensors)
+    if scan_set and not radius_known:
+        raise CalibrationError(
+            f"joint: {', '.join(sorted(scan_set))}: a 2D LiDAR needs the radius the detector "
+            "assumed (detector_radius_m)"
+        )
     range_set = depth_set | lidar_set
     offsets0 = {n: int((initial_time_offsets_ns or {}).get(n, 0)) for n in names}
     offsets0[reference] = 0
@@ -1003,11 +1034,12 @@ def _joint_solve(
             f"{', '.join(no_cov)}: no per-detection covariances; isotropic weights "
             "(noise level estimated from the residuals)"
         )
+    cov_all = np.concatenate(cov_l)
     obs = _Obs(
         sensor=np.concatenate(sens_l),
         stamp_ns=np.concatenate(stamp_l),
         centre_m=np.concatenate(cen_l),
-        whitener=_whiteners(np.concatenate(cov_l)),
+        whitener=_whiteners(cov_all),
         is_depth=np.concatenate(dep_l),
         cap_gain=np.concatenate(cap_l),
     )
@@ -1102,6 +1134,10 @@ def _joint_solve(
             f"{opt.max_gap_ns / 1e6:g} ms) left out"
         )
 
+    if scan_set:
+        # 2D LiDARs: from here on, the cut circle (x, y, ρ) instead of a chosen side's centre
+        scan_idx = [names.index(n) for n in scan_set]
+        obs = _with_scan_observations(obs, cov_all, scan_idx, detector_radius_m)
     st = _State(
         knots_m=knots0,
         rot=rot0,
@@ -1130,6 +1166,7 @@ def _joint_solve(
             obs.whitener[sel],
             obs.is_depth[sel],
             obs.cap_gain[sel],
+            None if obs.scan is None else obs.scan.take(sel),
         )
 
         def ev(state: _State, with_jac: bool) -> _Eval:
@@ -1189,6 +1226,7 @@ def _joint_solve(
                     opt.merge_ns,
                     opt.max_gap_ns,
                     float(sigma_s[i]),
+                    scan=None if obs.scan is None else obs.scan.take(mine),
                 )
             if not np.isfinite(costs).any():
                 continue
@@ -1213,6 +1251,7 @@ def _joint_solve(
             detector_radius_m=detector_radius_m,
             depth_sensors=depth_sensors,
             lidar_sensors=lidar_sensors,
+            scan_sensors=scan_sensors,
             initial=None,
             initial_time_offsets_ns=scanned,
             focal_px=focal_px,
@@ -1419,6 +1458,21 @@ def _joint_solve(
     )
 
 
+def _with_scan_observations(obs: _Obs, cov_m2: Array, scan_idx: Sequence[int], r0_m: float) -> _Obs:
+    """``obs`` (covariances ``cov_m2`` (N, 3, 3)) with the rows of the 2D LiDARs
+    ``scan_idx`` as their cut circles (x, y, ρ) and its whiteners
+    (:func:`calibrate.joint_scan.scan_observations`)."""
+    is_scan = np.isin(obs.sensor, np.asarray(scan_idx, dtype=np.intp))
+    centre, whitener = obs.centre_m.copy(), obs.whitener.copy()
+    circles, cov = scan_observations(centre[is_scan], cov_m2[is_scan], r0_m)
+    centre[is_scan] = circles
+    whitener[is_scan] = _whiteners(cov)
+    cov_rows = cov_m2.copy()
+    cov_rows[is_scan] = cov
+    scan = ScanRows.of(is_scan, cov_rows)
+    return _Obs(obs.sensor, obs.stamp_ns, centre, whitener, obs.is_depth, obs.cap_gain, scan)
+
+
 def _initial_track(
     obs: _Obs,
     tau_ns: npt.NDArray[np.int64] | Array,
@@ -1476,16 +1530,18 @@ def _offset_cost(
     merge_ns: int,
     max_gap_ns: int,
     noise_scale: float,
+    scan: ScanRows | None = None,
 ) -> float:
     """Robust cost (Cauchy at 3σ) of one sensor's detections at true times ``tau_ns``
     against a fixed ball track, after refitting its pose (4 Gauss–Newton steps); inf
-    with fewer than 6 detections on the track."""
+    with fewer than 6 detections on the track. ``scan``: a 2D LiDAR's rows (x, y, ρ)."""
     ka, kb, valid = _bracket(tau_ns, knots_ns, merge_ns, max_gap_ns)
     if int(valid.sum()) < 6:
         return float("inf")
     lam, _, _ = _interp_weight(tau_ns, knots_ns, ka, kb)
     x = knots_m[ka] + lam[:, None] * (knots_m[kb] - knots_m[ka])
     x, c, w = x[valid], centre_m[valid], whitener[valid]
+    scan_v = None if scan is None else scan.take(valid)
     cost = float("inf")
     for it in range(5):
         p = (x - trans) @ rot
@@ -1497,6 +1553,7 @@ def _offset_cost(
             r0_m,
             True,
             cap_gain,
+            scan_v,
         )
         r = np.einsum("nij,nj->ni", w, pred - c)
         m2 = np.einsum("ni,ni->n", r, r)

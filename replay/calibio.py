@@ -234,7 +234,9 @@ def _resolve_hemispheres(
         t = tracks[name]
         q, found = ball_track_at(t.stamps_ns, series)
         try:
-            chosen, report, _ = resolve_hemispheres(t, q, found)
+            chosen, report, _ = resolve_hemispheres(
+                t, q, found, radius_m=common.get("detector_radius_m")
+            )
         except CalibrationError as exc:
             notes.append(f"{name}: a 2D LiDAR; not calibrated ({exc})")
             continue
@@ -318,6 +320,7 @@ def calibrate_with_rig(
         "detector_radius_m": float(rig.ball.radius_m),
         "focal_px": focal,
         "lidar_sensors": [s.name for s in rig.sensors if s.modality.is_lidar],
+        "scan_sensors": [s.name for s in rig.sensors if s.modality.value == "lidar2d"],
     }
     tracks, notes = _resolve_hemispheres(tracks, reference, kwargs, common)
     result = calibrate_rig(tracks, reference, **kwargs, **common)
