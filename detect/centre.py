@@ -34,7 +34,7 @@ from ballcal.detect.geometry import (
     pixels_to_rays,
 )
 from ballcal.detect.refine import SMOOTH_SIGMA_PX, Edges, model_edges, sample_rays
-from ballcal.detect.repair import trim_cone
+from ballcal.detect.repair import lts_cone, trim_cone
 from ballcal.detect.silhouette import edge_samples, refit
 from ballcal.schemas.gen import ballcal_pb2 as pb
 
@@ -242,7 +242,8 @@ def edge_model_fit(ctx: FrameContext, fit: Fit) -> Fit:
     if cfg.trim_sigmas > 0:
         # edges next to a holder or clutter sit up to the inlier distance outside the
         # rim: outliers of the robust scale of the model edges
-        trimmed = trim_cone(rays, cone, inl, ctx)
+        # (least trimmed squares: a holder's edges all lie one way, up to a third of them)
+        trimmed = lts_cone(rays, cone, inl, ctx) or trim_cone(rays, cone, inl, ctx)
         if trimmed is not None and trimmed[1].sum() >= cfg.trim_keep * inl.sum():
             cone, inl = trimmed[0], trimmed[1]
     res_all, _alpha = cone_angles(rays, cone.w)

@@ -320,6 +320,13 @@ class DetectConfig:
     )
     trim_floor_px: float = _opt(0.08, "Trim: smallest robust σ (px).")
     trim_keep: float = _opt(0.75, "Trim: fraction of the inliers the trimmed fit must keep.")
+    # --- robust cone fit (holders crossing the rim)
+    lts_fraction: float = _opt(
+        0.6,
+        "Intensity cameras: the silhouette cone is refitted by least trimmed squares on "
+        "this fraction of its inliers (the rest cannot move it: a holder's edges along "
+        "the rim), then on those within `trim_sigmas` of its σ. 1 turns it off.",
+    )
     two_peak_retry: bool = _opt(
         True,
         "Intensity cameras: a model or tracker candidate rejected for too few rays on "

@@ -39,6 +39,7 @@ class RepairConfig:
 
     trim_sigmas: float
     trim_floor_px: float
+    lts_fraction: float
     sigma_floor_px: float
     gap_search_px: float
     min_contrast: float
@@ -375,3 +376,112 @@ def trim_cone(
         inl = keep
     res_px = cone_angles(rays, cone.w)[0][inl] * ctx.f_px
     return cone, inl, float(np.sqrt(np.mean(res_px * res_px)))
+
+
+LTS_SAMPLES = 64
+"""Random 3-ray cones :func:`lts_cone` starts its concentration steps from (besides the
+least-squares fit of all inliers)."""
+LTS_MAX_STEPS = 10
+"""Concentration steps (they converge in 2-5)."""
+
+
+def _lts_consistency(h_frac: float) -> float:
+    """Factor turning the RMS of the ``h_frac`` smallest |residuals| of a normal sample
+    into its σ: the variance of a normal truncated to ±q, q = Φ⁻¹((1 + h) / 2), is
+    σ²·(1 − 2qφ(q)/h)."""
+    from statistics import NormalDist
+
+    nd = NormalDist()
+    q = nd.inv_cdf(0.5 + 0.5 * min(max(h_frac, 0.05), 0.999))
+    return 1.0 / math.sqrt(max(1.0 - 2.0 * q * nd.pdf(q) / h_frac, 1e-6))
+
+
+def _cone_residuals(r: F64, ws: F64) -> F64:
+    """(K, N) angular residuals (rad) of the (N, 3) rays to K cones ``ws`` (K, 3); +inf
+    for a degenerate cone (|w| <= 1)."""
+    nw = np.linalg.norm(ws, axis=1)
+    good = nw > 1.0 + 1e-12
+    safe = np.where(good, nw, 2.0)
+    axes = ws / safe[:, None]
+    res = np.arccos(np.clip(axes @ r.T, -1.0, 1.0)) - np.arccos(1.0 / safe)[:, None]
+    res[~good] = np.inf
+    out: F64 = res
+    return out
+
+
+def lts_cone(
+    rays: F64, cone: ConeFit, inl: npt.NDArray[np.bool_], ctx: FrameContext
+) -> tuple[ConeFit, npt.NDArray[np.bool_], float] | None:
+    """Least-trimmed-squares refit of a silhouette cone (FAST-LTS, Rousseeuw & Van
+    Driessen 2006), for a holder crossing the rim.
+
+    A stick or fingers lying along the silhouette move the edges of the rays they touch
+    by a fraction of a pixel to a pixel, all of one sign, on a contiguous arc: up to a
+    third of the rays, inside the cone's inlier band. Least squares over all inliers
+    then splits the difference (the range comes out up to 3 % short), and a residual
+    trim round that fit cannot tell them apart (their residuals are about the rim's
+    own). LTS fits the cone that minimises the sum of the h = ``lts_fraction`` × N
+    smallest squared residuals, so up to 1 − ``lts_fraction`` of the rays cannot move
+    it: from the least-squares fit and :data:`LTS_SAMPLES` 3-ray cones (``ctx.rng``),
+    each refitted on its h smallest residuals until its subset is stable (the
+    concentration step, all starts at once), the lowest sum wins; then the reweighting
+    step: σ from the winning subset (corrected for the trimming, at least
+    ``trim_floor_px``), the cone refitted on the inliers within ``trim_sigmas`` σ.
+    A holder adds to the ball's silhouette: the edges it moves lie outside the rim. The
+    refit is refused when the inliers it drops lie mostly inside it (their median
+    residual ≤ 0): those are an inner contour's (a shaded ball's lit cap or
+    terminator), and the trimmed fit would be that contour. ``rays``: (N, 3) unit rays,
+    ``inl``: the (N,) current inliers. Returns (cone, inliers, RMS px) or None (too few
+    rays, a degenerate fit, inward outliers)."""
+    cfg = ctx.repair
+    idx = np.flatnonzero(inl)
+    n = idx.size
+    if n < 12 or cfg.lts_fraction >= 1.0 or cfg.trim_sigmas <= 0:
+        return None
+    h = max(int(math.ceil(cfg.lts_fraction * n)), 6)
+    r = rays[idx]
+    pick = np.argpartition(ctx.rng.random((LTS_SAMPLES, n)), 3, axis=1)[:, :3]
+    samples = r[pick]  # (K, 3, 3)
+    ok = np.abs(np.linalg.det(samples)) > 1e-12
+    ws = np.linalg.solve(samples[ok], np.ones((int(ok.sum()), 3, 1)))[:, :, 0]
+    ws = np.concatenate([cone.w[None, :], ws])
+    outer = np.einsum("ni,nj->nij", r, r)  # (N, 3, 3)
+    score = np.full(ws.shape[0], np.inf)
+    for _ in range(LTS_MAX_STEPS):
+        res = _cone_residuals(r, ws)
+        sq = res * res
+        part = np.argpartition(sq, h - 1, axis=1)[:, :h]  # (K, h)
+        new_score = np.take_along_axis(sq, part, axis=1).sum(axis=1)
+        live = np.isfinite(new_score) & (new_score < score - 1e-18)
+        if not live.any():
+            break
+        score = np.where(live, new_score, score)
+        sub = np.zeros(sq.shape, dtype=bool)
+        np.put_along_axis(sub, part, True, axis=1)
+        ata = np.einsum("kn,nij->kij", sub.astype(np.float64), outer)
+        atb = sub.astype(np.float64) @ r
+        solvable = live & (np.abs(np.linalg.det(ata)) > 1e-18)
+        if not solvable.any():
+            break
+        ws[solvable] = np.linalg.solve(ata[solvable], atb[solvable][:, :, None])[:, :, 0]
+    if not np.isfinite(score).any():
+        return None
+    k = int(np.argmin(score))
+    w = ws[k]
+    sigma_px = max(
+        math.sqrt(float(score[k]) / h) * _lts_consistency(h / n) * ctx.f_px, cfg.trim_floor_px
+    )
+    try:
+        res_px = cone_angles(rays, w)[0] * ctx.f_px
+        keep = inl & (np.abs(res_px) <= cfg.trim_sigmas * sigma_px)
+        if keep.sum() < 12:
+            return None
+        fit = fit_cone(rays[keep], sigma_floor_rad=cfg.sigma_floor_px / ctx.f_px)
+        res_px = cone_angles(rays, fit.w)[0] * ctx.f_px
+    except DetectError:
+        return None
+    dropped = res_px[inl & ~keep]
+    if dropped.size and float(np.median(dropped)) <= 0.0:
+        return None  # not a holder's edges: an inner contour (the lit cap, the terminator)
+    kept = res_px[keep]
+    return fit, keep, float(np.sqrt(np.mean(kept * kept)))

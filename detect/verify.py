@@ -25,7 +25,7 @@ from ballcal.detect.coarse import Circle
 from ballcal.detect.context import BALL_LIKE_SOURCES, Fit, FrameContext, Profile, Rejection
 from ballcal.detect.geometry import ConeFit, cone_angles
 from ballcal.detect.refine import Edges, fit_circle
-from ballcal.detect.repair import close_gap, trim_cone
+from ballcal.detect.repair import close_gap, lts_cone, trim_cone
 from ballcal.detect.silhouette import (
     BORDER_MARGIN_PX,
     ConeResult,
@@ -316,28 +316,28 @@ def _rim_fraction(ctx: FrameContext, st: FitState) -> Rejection | None:
 
 def _rms(ctx: FrameContext, st: FitState) -> Rejection | None:
     cfg = ctx.verify
+    ball_like = st.guess.source in BALL_LIKE_SOURCES
+    if not ctx.is_depth and (st.rms <= st.max_rms or (ball_like and st.near_px <= 0)):
+        # a holder (stick, fingers) along the rim moves the edges of the rays it touches
+        # by up to a pixel, all one way: the least-trimmed-squares cone is the rim's.
+        # It may rescue a failing fit of a tracker or model circle only; clutter circles
+        # (Hough's) and circles located by the shading fit (their edges already chosen
+        # near the located circle) get it when their fit passes already: on them it let
+        # wrong circles through
+        robust = lts_cone(st.rays, st.cone, st.inl, ctx)
+        if robust is not None and _keeps(st, *robust, cfg.trim_keep):
+            st.cone, st.inl, st.rms = robust[0], robust[1], robust[2]
+            st.frac = float(robust[1].sum()) / float(max(st.n_use, 1))
+            ctx.emit("repair", "lts", st.guess)
     # (tracker and model candidates only: on Hough's clutter circles it let one through
     # in 50 ball-less mono frames)
-    if (
-        st.rms > st.max_rms
-        and not ctx.is_depth
-        and cfg.trim_sigmas > 0
-        and st.guess.source in BALL_LIKE_SOURCES
-    ):
-        # a holder (stick, fingers) crossing the rim: the rays it touches are off the
-        # cone by a fraction of a pixel; trimmed as outliers of the robust scale
+    if st.rms > st.max_rms and not ctx.is_depth and cfg.trim_sigmas > 0 and ball_like:
         trimmed = trim_cone(st.rays, st.cone, st.inl, ctx)
-        if trimmed is not None:
+        if trimmed is not None and _keeps(st, *trimmed, cfg.trim_keep):
             t_cone, t_inl, t_rms = trimmed
-            t_frac = float(t_inl.sum()) / float(max(st.n_use, 1))
-            if (
-                t_rms <= st.max_rms
-                and t_frac >= st.min_frac
-                and float(t_inl.sum()) / float(st.n2) >= st.min_rim
-                and t_inl.sum() >= cfg.trim_keep * st.inl.sum()
-            ):
-                st.cone, st.inl, st.rms, st.frac = t_cone, t_inl, t_rms, t_frac
-                ctx.emit("repair", "trim", st.guess)
+            st.cone, st.inl, st.rms = t_cone, t_inl, t_rms
+            st.frac = float(t_inl.sum()) / float(max(st.n_use, 1))
+            ctx.emit("repair", "trim", st.guess)
     if st.rms > st.max_rms:
         return Rejection(
             pb.REJECT_POOR_FIT,
@@ -345,6 +345,20 @@ def _rms(ctx: FrameContext, st: FitState) -> Rejection | None:
             retry=retry_allowed(ctx, st),
         )
     return None
+
+
+def _keeps(
+    st: FitState, cone: ConeFit, inl: npt.NDArray[np.bool_], rms: float, keep: float
+) -> bool:
+    """Whether a refitted silhouette (``cone``, ``inl``, ``rms`` px) of ``st`` passes its
+    RMS and ray fractions and keeps ``keep`` of its inliers."""
+    del cone
+    return (
+        rms <= st.max_rms
+        and float(inl.sum()) / float(max(st.n_use, 1)) >= st.min_frac
+        and float(inl.sum()) / float(st.n2) >= st.min_rim
+        and inl.sum() >= keep * st.inl.sum()
+    )
 
 
 def _arc_gap(ctx: FrameContext, st: FitState) -> Rejection | None:
