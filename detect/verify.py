@@ -325,7 +325,13 @@ def _rms(ctx: FrameContext, st: FitState) -> Rejection | None:
         # near the located circle) get it when their fit passes already: on them it let
         # wrong circles through
         robust = lts_cone(st.rays, st.cone, st.inl, ctx)
-        if robust is not None and _keeps(st, *robust, cfg.trim_keep):
+        if (
+            robust is not None
+            and _keeps(st, *robust, cfg.trim_keep)
+            # the rays it drops may not open a gap the arc check would search or reject
+            and arc_gap_deg(st.e2.phi[st.use][robust[1]])
+            <= max(cfg.max_arc_gap_deg, arc_gap_deg(st.e2.phi[st.use][st.inl]))
+        ):
             st.cone, st.inl, st.rms = robust[0], robust[1], robust[2]
             st.frac = float(robust[1].sum()) / float(max(st.n_use, 1))
             ctx.emit("repair", "lts", st.guess)
