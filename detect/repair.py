@@ -39,7 +39,7 @@ class RepairConfig:
 
     trim_sigmas: float
     trim_floor_px: float
-    lts_fraction: float
+    lts_fraction: float | None
     sigma_floor_px: float
     gap_search_px: float
     min_contrast: float
@@ -381,6 +381,10 @@ def trim_cone(
 LTS_SAMPLES = 64
 """Random 3-ray cones :func:`lts_cone` starts its concentration steps from (besides the
 least-squares fit of all inliers)."""
+LTS_MIN_RAYS = 24
+"""Fewest inliers :func:`lts_cone` refits: on fewer, the trimmed subset no longer tells a
+holder's arc from the rim's noise (measured: a 6 px clutter circle of 27 inliers passed
+in a ball-less mono frame)."""
 LTS_MAX_STEPS = 10
 """Concentration steps (they converge in 2-5)."""
 
@@ -436,9 +440,9 @@ def lts_cone(
     cfg = ctx.repair
     idx = np.flatnonzero(inl)
     n = idx.size
-    if n < 12 or cfg.lts_fraction >= 1.0 or cfg.trim_sigmas <= 0:
+    if cfg.lts_fraction is None or n < LTS_MIN_RAYS or cfg.trim_sigmas <= 0:
         return None
-    h = max(int(math.ceil(cfg.lts_fraction * n)), 6)
+    h = max(int(math.ceil(min(cfg.lts_fraction, 1.0) * n)), 6)
     r = rays[idx]
     pick = np.argpartition(ctx.rng.random((LTS_SAMPLES, n)), 3, axis=1)[:, :3]
     samples = r[pick]  # (K, 3, 3)
@@ -447,6 +451,7 @@ def lts_cone(
     ws = np.concatenate([cone.w[None, :], ws])
     outer = np.einsum("ni,nj->nij", r, r)  # (N, 3, 3)
     score = np.full(ws.shape[0], np.inf)
+    best_w = ws.copy()
     for _ in range(LTS_MAX_STEPS):
         res = _cone_residuals(r, ws)
         sq = res * res
@@ -456,6 +461,7 @@ def lts_cone(
         if not live.any():
             break
         score = np.where(live, new_score, score)
+        best_w[live] = ws[live]
         sub = np.zeros(sq.shape, dtype=bool)
         np.put_along_axis(sub, part, True, axis=1)
         ata = np.einsum("kn,nij->kij", sub.astype(np.float64), outer)
@@ -467,7 +473,7 @@ def lts_cone(
     if not np.isfinite(score).any():
         return None
     k = int(np.argmin(score))
-    w = ws[k]
+    w = best_w[k]
     sigma_px = max(
         math.sqrt(float(score[k]) / h) * _lts_consistency(h / n) * ctx.f_px, cfg.trim_floor_px
     )

@@ -208,6 +208,7 @@ class FitState:
     max_gap_deg: float = 360.0
     gap_closed: bool = False
     circle: tuple[float, float, float] = (math.nan, math.nan, math.nan)
+    robust: bool = False
 
     @property
     def n2(self) -> int:
@@ -317,24 +318,12 @@ def _rim_fraction(ctx: FrameContext, st: FitState) -> Rejection | None:
 def _rms(ctx: FrameContext, st: FitState) -> Rejection | None:
     cfg = ctx.verify
     ball_like = st.guess.source in BALL_LIKE_SOURCES
-    if not ctx.is_depth and (st.rms <= st.max_rms or (ball_like and st.near_px <= 0)):
+    if st.rms > st.max_rms and not ctx.is_depth and ball_like and st.near_px <= 0:
         # a holder (stick, fingers) along the rim moves the edges of the rays it touches
         # by up to a pixel, all one way: the least-trimmed-squares cone is the rim's.
-        # It may rescue a failing fit of a tracker or model circle only; clutter circles
-        # (Hough's) and circles located by the shading fit (their edges already chosen
-        # near the located circle) get it when their fit passes already: on them it let
-        # wrong circles through
-        robust = lts_cone(st.rays, st.cone, st.inl, ctx)
-        if (
-            robust is not None
-            and _keeps(st, *robust, cfg.trim_keep)
-            # the rays it drops may not open a gap the arc check would search or reject
-            and arc_gap_deg(st.e2.phi[st.use][robust[1]])
-            <= max(cfg.max_arc_gap_deg, arc_gap_deg(st.e2.phi[st.use][st.inl]))
-        ):
-            st.cone, st.inl, st.rms = robust[0], robust[1], robust[2]
-            st.frac = float(robust[1].sum()) / float(max(st.n_use, 1))
-            ctx.emit("repair", "lts", st.guess)
+        # Tracker and model circles only (on clutter circles and circles located by the
+        # shading fit, whose edges are already chosen near it, it let wrong ones through)
+        robust_fit(ctx, st, "lts")
     # (tracker and model candidates only: on Hough's clutter circles it let one through
     # in 50 ball-less mono frames)
     if st.rms > st.max_rms and not ctx.is_depth and cfg.trim_sigmas > 0 and ball_like:
@@ -351,6 +340,28 @@ def _rms(ctx: FrameContext, st: FitState) -> Rejection | None:
             retry=retry_allowed(ctx, st),
         )
     return None
+
+
+def robust_fit(ctx: FrameContext, st: FitState, name: str) -> bool:
+    """Replace the silhouette's cone by its least-trimmed-squares refit
+    (:func:`detect.repair.lts_cone`) when that passes the RMS and ray fractions, keeps
+    ``trim_keep`` of the inliers and opens no arc gap the arc check would search or
+    reject; reported to the trace as repair ``name``. Returns whether it did."""
+    if st.robust:
+        return False
+    robust = lts_cone(st.rays, st.cone, st.inl, ctx)
+    if (
+        robust is None
+        or not _keeps(st, *robust, ctx.verify.trim_keep)
+        or arc_gap_deg(st.e2.phi[st.use][robust[1]])
+        > max(ctx.verify.max_arc_gap_deg, arc_gap_deg(st.e2.phi[st.use][st.inl]))
+    ):
+        return False
+    st.cone, st.inl, st.rms = robust[0], robust[1], robust[2]
+    st.frac = float(robust[1].sum()) / float(max(st.n_use, 1))
+    st.robust = True
+    ctx.emit("repair", name, st.guess)
+    return True
 
 
 def _keeps(
@@ -523,6 +534,11 @@ def accepted_fit(ctx: FrameContext, st: FitState) -> Fit:
     covariance, the reported circle, and the profile the edge model relocates (none
     when the gap search replaced the pass-2 edges)."""
     radius = ctx.radius_m
+    if not ctx.is_depth and not st.gap_closed:
+        # the centre from the rim alone (a holder's rays left out), on a copy: the checks
+        # and the outer-rim repair judge the whole silhouette
+        st = dataclasses.replace(st)
+        robust_fit(ctx, st, "lts_centre")
     prof = (
         None
         if st.gap_closed

@@ -80,9 +80,11 @@ def test_ball_on_a_stick(lab_rig: Rig, name: str) -> None:
 
 @pytest.mark.parametrize("name", ["rgb", "ir", "depth"])
 def test_ball_in_a_hand(lab_rig: Rig, name: str) -> None:
-    """Fingers over the ball's lower half and along its rim, a palm under it: at least
-    4 of 5 seeds detected, each within 3 % of the range (fingers lying on the silhouette
-    move it by up to a finger's width), the median within 1 %."""
+    """Fingers over the ball's lower half and along its rim, a palm under it: every one
+    of 5 seeds detected (rgb and IR: the fingers' rays left out of the silhouette cone
+    by its least-trimmed-squares refit, ``lts_fraction``; without it an IR seed is
+    rejected), each within 3 % of the range (fingers lying on the silhouette move it by
+    up to a finger's width), the median within 0.5 %."""
     s = _sensor(lab_rig, name)
     errs, found = [], 0
     for seed in range(5):
@@ -101,8 +103,8 @@ def test_ball_in_a_hand(lab_rig: Rig, name: str) -> None:
         e = _err(o, c)
         assert e < 0.03, (seed, e)
         errs.append(e)
-    assert found >= 4
-    assert float(np.median(errs)) < 0.01, errs
+    assert found == 5
+    assert float(np.median(errs)) < 0.005, errs
 
 
 def test_a_holder_alone_is_no_ball(lab_rig: Rig) -> None:

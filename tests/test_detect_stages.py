@@ -200,3 +200,75 @@ def test_candidates_stage_orders_the_tracker_first(lab_rig: Rig) -> None:
     firsts = [e for e in events if e.stage == "candidates"]
     assert firsts[0].name == "track"
     assert [e.candidate for e in events if e.name == "accepted"] == [0]
+
+
+def _silhouette_rays(s: object, c: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray]:
+    """(n, 3) unit rays to the exact silhouette of a sphere of radius R at ``c`` (sensor
+    frame, m) and their angles round the cone's axis (rad)."""
+    from ballcal.detect.geometry import pixels_to_rays
+
+    px = capture.project_points(s, capture.sphere_rim_points(c, R, n))
+    rays = pixels_to_rays(s, px)  # type: ignore[arg-type]
+    a = c / np.linalg.norm(c)
+    e1 = np.cross(a, [0.0, 1.0, 0.0])
+    e1 /= np.linalg.norm(e1)
+    e2 = np.cross(a, e1)
+    return rays, np.arctan2(rays @ e2, rays @ e1)
+
+
+def _move_rays(rays: np.ndarray, c: np.ndarray, off_rad: np.ndarray) -> np.ndarray:
+    """Each ray turned by ``off_rad`` away from the axis towards ``c`` (+: outside the
+    silhouette)."""
+    a = c / np.linalg.norm(c)
+    perp = rays - (rays @ a)[:, None] * a
+    perp /= np.linalg.norm(perp, axis=1)[:, None]
+    theta = np.arccos(np.clip(rays @ a, -1.0, 1.0)) + off_rad
+    out = np.cos(theta)[:, None] * a + np.sin(theta)[:, None] * perp
+    return out / np.linalg.norm(out, axis=1)[:, None]
+
+
+def test_lts_cone_ignores_a_holder_along_the_rim(lab_rig: Rig) -> None:
+    """Exact silhouette rays of a ~3 m ball (IR, ~12 px) with 0.15 px noise, a third of
+    them on one arc moved 0.8-1.2 px outwards (fingers lying along the rim), 8 seeds:
+    least squares over all of them puts the ball > 2 % near; the LTS cone
+    (``repair.lts_cone``) refits at least half of them (it refuses the others: least
+    squares stays), each within 1 % of the true range
+    (the cone fit's own noise here is ~0.25 %), the median within 0.35 %, keeping under
+    10 % of the moved rays; the same arc moved inwards (an inner contour, not a holder)
+    is never refitted further than least squares."""
+    from ballcal.detect.geometry import fit_cone
+
+    s = lab_rig.sensor("ir")
+    errs = []
+    for seed in range(8):
+        rng = np.random.default_rng(seed)
+        c = np.array([0.2, -0.1, 3.0]) + rng.uniform(-0.2, 0.2, 3)
+        rays, phi = _silhouette_rays(s, c, 72)
+        blank = np.zeros((s.height_px, s.width_px), np.uint8)
+        ctx = frame_context(s, blank, R, DetectConfig(), seed, None, None)
+        f = ctx.f_px
+        on_arc = np.mod(phi - rng.uniform(-np.pi, np.pi), 2 * np.pi) < 2 * np.pi / 3
+        moved_px = np.where(on_arc, rng.uniform(0.8, 1.2, phi.size), 0.0)
+        noise_px = rng.normal(0.0, 0.15, phi.size)
+        dist = float(np.linalg.norm(c))
+
+        def range_err(cone: object, d: float = dist) -> float:
+            return float(np.linalg.norm(cone.centre_m(R))) / d - 1.0  # type: ignore[attr-defined]
+
+        inl = np.ones(phi.size, dtype=bool)
+        held = _move_rays(rays, c, (noise_px + moved_px) / f)
+        ls = fit_cone(held)
+        assert range_err(ls) < -0.02, (seed, range_err(ls))
+        out = repair.lts_cone(held, ls, inl, ctx)
+        if out is not None:
+            cone, keep, _rms = out
+            assert abs(range_err(cone)) < 0.01, (seed, range_err(cone))
+            assert keep[on_arc].mean() < 0.1, seed
+            errs.append(abs(range_err(cone)))
+        inward = _move_rays(rays, c, (noise_px - moved_px) / f)
+        ls_in = fit_cone(inward)
+        out_in = repair.lts_cone(inward, ls_in, inl, ctx)
+        if out_in is not None:
+            assert range_err(out_in[0]) <= range_err(ls_in) + 1e-9, seed
+    assert len(errs) >= 4, errs
+    assert float(np.median(errs)) < 0.0035, errs
