@@ -49,8 +49,9 @@ class StageEvent:
     refinement started round ``circle``) or the step that rejected it; ``verify``: the
     check that rejected (see :data:`detect.verify.FIT_CHECKS`) or ``accepted``;
     ``repair``: the repair that changed the fit or produced ``circle`` to refine
-    (``trim``, ``close_gap``, ``outer_circle``, ``outer_rim``, ``shaded``, ``two_peak``,
-    ``second_edge``, ``hint_channel``); ``centre``: ``edge_model``, ``limb``,
+    (``lts``, ``trim``, ``close_gap``, ``outer_circle``, ``outer_rim``, ``shaded``,
+    ``two_peak``, ``second_edge``, ``hint_channel``; ``lts_centre``: the accepted fit's
+    centre refitted); ``centre``: ``edge_model``, ``limb``,
     ``depth_bleed``, ``depth``, or the rejection's step; ``frame``: ``detected`` or
     ``rejected``. ``candidate``: index of the frame's top-level candidate this belongs
     to (-1: none); ``circle``: the circle concerned (image px); ``reason``/``detail``:

@@ -1,7 +1,8 @@
 """Repair stage: what is tried when a candidate's fit fails, or may be an inner contour.
 
-Each repair is named (the trace's ``repair`` events): ``trim`` (a holder crossing the
-rim: the silhouette refitted without the robust outliers, :func:`trim_cone`),
+Each repair is named (the trace's ``repair`` events): ``lts`` and ``lts_centre`` (a
+holder along the rim: the cone refitted by least trimmed squares, :func:`lts_cone`),
+``trim`` (the silhouette refitted without the robust outliers, :func:`trim_cone`),
 ``close_gap`` (a shaded ball's dark side: weaker rim edges searched where the inliers
 leave a gap, :func:`close_gap`), ``outer_circle`` and ``outer_rim`` (the fit found an
 inner shading contour: a circle outside it to refine instead, :func:`outer_circle`,
@@ -442,7 +443,7 @@ def lts_cone(
     n = idx.size
     if cfg.lts_fraction is None or n < LTS_MIN_RAYS or cfg.trim_sigmas <= 0:
         return None
-    h = max(int(math.ceil(min(cfg.lts_fraction, 1.0) * n)), 6)
+    h = max(math.ceil(min(cfg.lts_fraction, 1.0) * n), 6)
     r = rays[idx]
     pick = np.argpartition(ctx.rng.random((LTS_SAMPLES, n)), 3, axis=1)[:, :3]
     samples = r[pick]  # (K, 3, 3)

@@ -511,7 +511,9 @@ FIT_CHECKS: tuple[Check[FitState], ...] = (
   by the shading fit);
 * ``rms``: the RMS residual at most ``max_rms_px`` (``large_max_rms_px`` for large
   circles), ×sqrt(r / 30 px) above 30 px; a tracker or model candidate failing it is
-  first trimmed (repair ``trim``);
+  first refitted by least trimmed squares (repair ``lts``, modalities in
+  ``lts_fraction``, not a circle located by the shading fit), then trimmed (repair
+  ``trim``);
 * ``arc_gap``: the largest gap between inliers at most ``max_arc_gap_deg``
   (``large_max_arc_gap_deg`` for large circles); a gap over ``max_arc_gap_deg`` is first
   searched for weaker rim edges (repair ``close_gap``);
