@@ -105,7 +105,7 @@ def _pm(**values: float) -> PerModality:
 
 _DEFAULT_LARGE_MAX_RMS_PX = _pm(rgb=0.30, mono=0.34)
 _DEFAULT_MAX_TANGENTIAL_GRADIENT = _pm(rgb=0.18, mono=0.18, ir=0.1)
-_DEFAULT_LTS_FRACTION = _pm(rgb=0.5, ir=0.5)
+_DEFAULT_LTS_FRACTION = _pm(ir=0.5)
 _DEFAULT_SHADED_FIT = _pm(mono=11.0)
 _DEFAULT_LIMB_CORRECTION = _pm(mono=14.0)
 _DEFAULT_EDGE_MODEL = _pm(ir=5.5)
@@ -326,9 +326,10 @@ class DetectConfig:
         _DEFAULT_LTS_FRACTION,
         "Modalities whose silhouette cone is refitted by least trimmed squares, with "
         "the fraction of its inliers the fit is on (the rest cannot move it: a holder's "
-        "edges along the rim), then on those within `trim_sigmas` of its σ. Not mono: a "
-        "lit rim's edges lie 0.2-0.3 px inside on its lit side, which the trimmed fit "
-        "takes for a holder. `{}` turns it off.",
+        "edges along the rim), then on those within `trim_sigmas` of its σ. IR only: a "
+        "lit mono rim's edges lie 0.2-0.3 px inside on its lit side, and rgb's JPEG "
+        "chroma gives its rim an outward tail, which the trimmed fit takes for a holder "
+        "(rgb: +0.06 % range at 4-8 m). `{}` turns it off.",
     )
     two_peak_retry: bool = _opt(
         True,
