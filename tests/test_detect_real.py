@@ -82,8 +82,9 @@ def test_ball_on_a_stick(lab_rig: Rig, name: str) -> None:
 def test_ball_in_a_hand(lab_rig: Rig, name: str) -> None:
     """Fingers over the ball's lower half and along its rim, a palm under it: every one
     of 5 seeds detected (IR: the fingers' rays left out of the silhouette cone by its
-    least-trimmed-squares refit, ``lts_fraction``; without it an IR seed is rejected), each within 3 % of the range (fingers lying on the silhouette move it by
-    up to a finger's width), the median within 0.5 %."""
+    least-trimmed-squares refit, ``lts_fraction``; without it an IR seed is rejected),
+    each within 3 % of the range (fingers lying on the silhouette move it by up to a
+    finger's width), the median within 0.5 %."""
     s = _sensor(lab_rig, name)
     errs, found = [], 0
     for seed in range(5):
