@@ -25,7 +25,7 @@ from ballcal.detect.coarse import Circle
 from ballcal.detect.context import BALL_LIKE_SOURCES, Fit, FrameContext, Profile, Rejection
 from ballcal.detect.geometry import ConeFit, cone_angles
 from ballcal.detect.refine import Edges, fit_circle
-from ballcal.detect.repair import close_gap, trim_cone
+from ballcal.detect.repair import close_gap, lts_cone, trim_cone
 from ballcal.detect.silhouette import (
     BORDER_MARGIN_PX,
     ConeResult,
@@ -208,6 +208,7 @@ class FitState:
     max_gap_deg: float = 360.0
     gap_closed: bool = False
     circle: tuple[float, float, float] = (math.nan, math.nan, math.nan)
+    robust: bool = False
 
     @property
     def n2(self) -> int:
@@ -316,28 +317,22 @@ def _rim_fraction(ctx: FrameContext, st: FitState) -> Rejection | None:
 
 def _rms(ctx: FrameContext, st: FitState) -> Rejection | None:
     cfg = ctx.verify
+    ball_like = st.guess.source in BALL_LIKE_SOURCES
+    if st.rms > st.max_rms and not ctx.is_depth and ball_like and st.near_px <= 0:
+        # a holder (stick, fingers) along the rim moves the edges of the rays it touches
+        # by up to a pixel, all one way: the least-trimmed-squares cone is the rim's.
+        # Tracker and model circles only (on clutter circles and circles located by the
+        # shading fit, whose edges are already chosen near it, it let wrong ones through)
+        robust_fit(ctx, st, "lts")
     # (tracker and model candidates only: on Hough's clutter circles it let one through
     # in 50 ball-less mono frames)
-    if (
-        st.rms > st.max_rms
-        and not ctx.is_depth
-        and cfg.trim_sigmas > 0
-        and st.guess.source in BALL_LIKE_SOURCES
-    ):
-        # a holder (stick, fingers) crossing the rim: the rays it touches are off the
-        # cone by a fraction of a pixel; trimmed as outliers of the robust scale
+    if st.rms > st.max_rms and not ctx.is_depth and cfg.trim_sigmas > 0 and ball_like:
         trimmed = trim_cone(st.rays, st.cone, st.inl, ctx)
-        if trimmed is not None:
+        if trimmed is not None and _keeps(st, *trimmed, cfg.trim_keep):
             t_cone, t_inl, t_rms = trimmed
-            t_frac = float(t_inl.sum()) / float(max(st.n_use, 1))
-            if (
-                t_rms <= st.max_rms
-                and t_frac >= st.min_frac
-                and float(t_inl.sum()) / float(st.n2) >= st.min_rim
-                and t_inl.sum() >= cfg.trim_keep * st.inl.sum()
-            ):
-                st.cone, st.inl, st.rms, st.frac = t_cone, t_inl, t_rms, t_frac
-                ctx.emit("repair", "trim", st.guess)
+            st.cone, st.inl, st.rms = t_cone, t_inl, t_rms
+            st.frac = float(t_inl.sum()) / float(max(st.n_use, 1))
+            ctx.emit("repair", "trim", st.guess)
     if st.rms > st.max_rms:
         return Rejection(
             pb.REJECT_POOR_FIT,
@@ -345,6 +340,42 @@ def _rms(ctx: FrameContext, st: FitState) -> Rejection | None:
             retry=retry_allowed(ctx, st),
         )
     return None
+
+
+def robust_fit(ctx: FrameContext, st: FitState, name: str) -> bool:
+    """Replace the silhouette's cone by its least-trimmed-squares refit
+    (:func:`detect.repair.lts_cone`) when that passes the RMS and ray fractions, keeps
+    ``trim_keep`` of the inliers and opens no arc gap the arc check would search or
+    reject; reported to the trace as repair ``name``. Returns whether it did."""
+    if st.robust:
+        return False
+    robust = lts_cone(st.rays, st.cone, st.inl, ctx)
+    if (
+        robust is None
+        or not _keeps(st, *robust, ctx.verify.trim_keep)
+        or arc_gap_deg(st.e2.phi[st.use][robust[1]])
+        > max(ctx.verify.max_arc_gap_deg, arc_gap_deg(st.e2.phi[st.use][st.inl]))
+    ):
+        return False
+    st.cone, st.inl, st.rms = robust[0], robust[1], robust[2]
+    st.frac = float(robust[1].sum()) / float(max(st.n_use, 1))
+    st.robust = True
+    ctx.emit("repair", name, st.guess)
+    return True
+
+
+def _keeps(
+    st: FitState, cone: ConeFit, inl: npt.NDArray[np.bool_], rms: float, keep: float
+) -> bool:
+    """Whether a refitted silhouette (``cone``, ``inl``, ``rms`` px) of ``st`` passes its
+    RMS and ray fractions and keeps ``keep`` of its inliers."""
+    del cone
+    return (
+        rms <= st.max_rms
+        and float(inl.sum()) / float(max(st.n_use, 1)) >= st.min_frac
+        and float(inl.sum()) / float(st.n2) >= st.min_rim
+        and inl.sum() >= keep * st.inl.sum()
+    )
 
 
 def _arc_gap(ctx: FrameContext, st: FitState) -> Rejection | None:
@@ -480,7 +511,9 @@ FIT_CHECKS: tuple[Check[FitState], ...] = (
   by the shading fit);
 * ``rms``: the RMS residual at most ``max_rms_px`` (``large_max_rms_px`` for large
   circles), ×sqrt(r / 30 px) above 30 px; a tracker or model candidate failing it is
-  first trimmed (repair ``trim``);
+  first refitted by least trimmed squares (repair ``lts``, modalities in
+  ``lts_fraction``, not a circle located by the shading fit), then trimmed (repair
+  ``trim``);
 * ``arc_gap``: the largest gap between inliers at most ``max_arc_gap_deg``
   (``large_max_arc_gap_deg`` for large circles); a gap over ``max_arc_gap_deg`` is first
   searched for weaker rim edges (repair ``close_gap``);
@@ -503,6 +536,11 @@ def accepted_fit(ctx: FrameContext, st: FitState) -> Fit:
     covariance, the reported circle, and the profile the edge model relocates (none
     when the gap search replaced the pass-2 edges)."""
     radius = ctx.radius_m
+    if not ctx.is_depth and not st.gap_closed:
+        # the centre from the rim alone (a holder's rays left out), on a copy: the checks
+        # and the outer-rim repair judge the whole silhouette
+        st = dataclasses.replace(st)
+        robust_fit(ctx, st, "lts_centre")
     prof = (
         None
         if st.gap_closed
