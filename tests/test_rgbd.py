@@ -415,23 +415,30 @@ def test_detect_log_gives_one_centre_per_rgbd_frame(sim_log: Path, tmp_path: Pat
 
 
 def test_rgbd_sensor_calibrates_with_its_depth_scale(tmp_path: Path) -> None:
-    """lab4_rgbd with the rgbd sensor's depths 2 % long: the pipeline's joint solve, the
-    depth scale estimated, recovers the scale and the sensor's pose (simulator truth)."""
+    """lab4_rgbd with the rgbd sensor's depths 2 % long (seeds 5-7): the pipeline's joint
+    solve, the depth scale estimated, recovers the scale within its 4σ and the sensor's
+    pose within 3.5× its reported 1σ (the 99 % point of a 3D error), with a median
+    translation error under 5 mm (simulator truth)."""
     from ballcal.replay.evaluate import ground_truth_poses, pose_error
     from ballcal.replay.pipeline import RunOptions, run_pipeline
 
     rig = _rig()
-    log = tmp_path / "sim.mcap"
-    capture.simulate(
-        rig, log, frames=120, seed=5, faults=capture.FaultSpec(depth_scale={"rgbd": 1.02})
-    )
-    res = run_pipeline(log, RunOptions(quiet=True, method="joint", depth_scale="estimate"))
-    assert res.calibration is not None and res.calibration.joint is not None
-    est = res.calibration.joint.sensors["rgbd"]
-    assert est.depth_scale is not None and est.depth_scale_sigma is not None
-    assert abs(est.depth_scale - 1.02) < max(4 * est.depth_scale_sigma, 0.002)
-    err = pose_error(res.estimates["joint"]["rgbd"], ground_truth_poses(log)["rgbd"])
-    assert err.rot_err_deg < 0.1 and err.trans_err_mm < 5.0, err
+    errors_mm = []
+    for seed in (5, 6, 7):
+        log = tmp_path / f"sim{seed}.mcap"
+        capture.simulate(
+            rig, log, frames=120, seed=seed, faults=capture.FaultSpec(depth_scale={"rgbd": 1.02})
+        )
+        res = run_pipeline(log, RunOptions(quiet=True, method="joint", depth_scale="estimate"))
+        assert res.calibration is not None and res.calibration.joint is not None
+        est = res.calibration.joint.sensors["rgbd"]
+        assert est.depth_scale is not None and est.depth_scale_sigma is not None
+        assert abs(est.depth_scale - 1.02) < max(4 * est.depth_scale_sigma, 0.002), seed
+        err = pose_error(res.estimates["joint"]["rgbd"], ground_truth_poses(log)["rgbd"])
+        sigma_mm = float(np.linalg.norm(est.t_sigma_mm))
+        assert err.rot_err_deg < 0.1 and err.trans_err_mm < 3.5 * sigma_mm, (seed, err, sigma_mm)
+        errors_mm.append(err.trans_err_mm)
+    assert float(np.median(errors_mm)) < 5.0, errors_mm
 
 
 def test_rgbd_centres_are_the_same_for_any_worker_count(sim_log: Path, tmp_path: Path) -> None:
