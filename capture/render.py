@@ -293,7 +293,8 @@ def render_frame(
     ``gain``: global lighting factor. ``depth_scale`` (depth only): the values
     written are the true depths x this factor (noise included; a sensor reading
     ``depth_scale`` - 1 long), before the working-range cut-off. ``gain`` above 1
-    overexposes: channels clip at 255 (an orange ball turns yellow-white). ``holder``:
+    overexposes: channels clip at 255 (an orange ball turns yellow-white), after the lens
+    blur and the noise, as on a sensor. ``holder``:
     a stick or a hand attached to the ball (:class:`capture.props.Holder`, its direction
     in the sensor frame), rendered in every modality, also when ``visible`` is False (a
     holder without its ball). ``depth_bleed_px`` (depth only): structured-light edge
@@ -341,8 +342,15 @@ def render_frame(
     import cv2
 
     base = _base_image(sensor, bg)
-    base_u8 = _base_u8(sensor, bg, base)
-    img = base_u8.copy() if gain == 1.0 else cv2.convertScaleAbs(base_u8, alpha=gain)
+    # gain above 1 can push the exposed scene past the sensor's clip level: the image is
+    # then formed in the sensor's order (exposure, lens blur, noise, then clipping and
+    # quantisation, :func:`_expose_clipped`); at gain <= 1 no radiance reaches the clip
+    # (they are <= 1), so quantising first differs from that order by rounding only
+    clipping = gain > 1.0
+    # the float copy is not yet clipped
+    img: npt.NDArray[Any] = (
+        base * np.float32(255.0 * gain) if clipping else _base_u8(sensor, bg, base).copy()
+    )
     if caps:
         _composite_props(sensor, img, base, bg, layers, caps, albedo, light, gain)
     elif layers:
@@ -370,13 +378,44 @@ def render_frame(
             mixed = patch * (1 - cov_m[..., None]) + col_m
         else:
             mixed = patch * (1 - cov_m) + col_m
-        img[sl] = np.clip(mixed * (255.0 * gain) + 0.5, 0, 255).astype(np.uint8)
+        if clipping:
+            img[sl] = mixed * (255.0 * gain)
+        else:
+            img[sl] = np.clip(mixed * (255.0 * gain) + 0.5, 0, 255).astype(np.uint8)
+    if clipping:
+        return _expose_clipped(bg, img, look, rng, noise)
     if noise and look.blur_sigma_px > 0:
         img = cv2.GaussianBlur(img, (0, 0), look.blur_sigma_px)
     if noise and look.noise_std > 0:
         img = cv2.add(img, _int_noise(bg, img.shape, look.noise_std, rng), dtype=cv2.CV_8U)
     result: npt.NDArray[np.uint8] = np.asarray(img, dtype=np.uint8)
     return result
+
+
+def _expose_clipped(
+    bg: Background,
+    irradiance: npt.NDArray[np.float32],
+    look: SensorLook,
+    rng: np.random.Generator,
+    noise: bool,
+) -> npt.NDArray[np.uint8]:
+    """An overexposed frame as a sensor forms it: ``irradiance`` (H, W[, 3]) float32 in
+    grey levels, unclipped (the exposed scene, anti-aliased by pixel coverage), blurred by
+    the lens (``look.blur_sigma_px``), the sensor noise added, then clipped at 255 and
+    rounded: a clipped pixel reads 255 whatever the noise, and a ball brighter than the
+    clip level keeps, outside the clipped disc, the lower part of its blurred edge (its
+    width and shape carry how far above the clip the ball was). The same noise draws as
+    the unclipped path (:func:`_int_noise`). Blooming (charge spilling into neighbouring
+    pixels, CCDs without anti-blooming drains) is not modelled."""
+    import cv2
+
+    img: npt.NDArray[Any] = irradiance
+    if noise and look.blur_sigma_px > 0:
+        img = cv2.GaussianBlur(img, (0, 0), look.blur_sigma_px)
+    if noise and look.noise_std > 0:
+        img = img + _int_noise(bg, img.shape, look.noise_std, rng)
+    out: npt.NDArray[np.uint8] = np.clip(img + 0.5, 0, 255).astype(np.uint8)
+    return out
 
 
 def _base_u8(
@@ -541,7 +580,9 @@ def _composite_props(
         a = np.take_along_axis(a_stack, idx[None], axis=0)[0]
         col = np.take_along_axis(c_stack, idx[None, ..., None], axis=0)[0]
         out = out * (1.0 - a[..., None]) + col
-    res = np.clip(out * (255.0 * gain) + 0.5, 0, 255).astype(np.uint8)
+    res = out * (255.0 * gain)
+    if img.dtype == np.uint8:
+        res = np.clip(res + 0.5, 0, 255).astype(np.uint8)
     img[y0:y1, x0:x1] = res if colour else res[..., 0]
 
 

@@ -79,7 +79,10 @@ def refine_centre(ctx: FrameContext, fit: Fit) -> Fit:
     at least ``limb_correction`` px). Depth fits are returned as they are."""
     if fit.detector_depth:
         return fit
-    fit = edge_model_fit(ctx, fit)
+    from ballcal.detect import clipped as clipped_rims
+
+    clipped = clipped_rims.clipped_edge_fit(ctx, fit)
+    fit = clipped if clipped is not None else edge_model_fit(ctx, fit)
     min_r = ctx.centre.limb_correction
     if min_r is not None and fit.circle.r >= min_r:
         fit = limb_corrected(ctx, fit)

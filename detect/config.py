@@ -340,6 +340,28 @@ class DetectConfig:
         "ray's better of its two strongest edges (texture right behind the ball).",
     )
 
+    # ---- clipped rims (detect/clipped.py, ClipConfig; also edge_model_min_inliers,
+    # sigma_floor_px)
+    clip_blur_px: PerModality = _opt(  # noqa: RUF009 (PerModality is frozen)
+        PerModality({}),
+        "Modalities (with the camera's lens blur σ, px, measured on its unclipped edges) "
+        "whose accepted fit, where its rim is clipped (an overexposed ball), is relocated "
+        "by the clipped-edge model: the blurred step cut at the clip level, whose ramp "
+        "below the clip says how far above it the ball was. Grey images only. `{}` (the "
+        "default): clipped rims keep the gradient peaks or the edge model, which read the "
+        "disc too large.",
+    )
+    clip_margin: float = _opt(
+        6.0,
+        "Clipped-edge model: pixels within this many grey levels of 255 are clipped "
+        "(censored: the model must reach the clip there).",
+    )
+    clip_min_rays: float = _opt(
+        0.5,
+        "Clipped-edge model: the fraction of the rim rays whose inside is clipped for the "
+        "model to replace the fit's silhouette.",
+    )
+
     # ---- rgbd fusion (detect/rgbd.py, RgbdConfig; also depth_inlier_m, depth_sigma_floor_m)
     rgbd_disc_fraction: float = _opt(
         0.6,

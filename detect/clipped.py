@@ -1,0 +1,220 @@
+"""Overexposed rims: the silhouette of a ball brighter than the sensor's clip level.
+
+A sensor blurs the scene (lens and pixel aperture) before it clips: the image of a ball
+whose unclipped brightness L exceeds the clip level C is, across the rim, the blurred step
+``B + (L − B)·Φ((e − s)/σ)`` cut at C. The clip-level crossing lies σ·Φ⁻¹((C − B)/(L − B))
+outside the rim e, further out the brighter the ball: a gradient peak or a plain edge
+model there reads the disc too large (an IR ball of 12–18 px 2–4 % too near). What is
+left below the clip — the lower part of the blurred step, between the background and C —
+still carries e given σ: with the blur known, its width and shape say how far above the
+clip the step would have reached. :func:`clipped_rim` fits that model to the pixels round
+the verified circle (each pixel at its own distance from the centre: round the rim the
+pixel grid samples the edge at every sub-pixel offset), the clipped pixels as censored
+samples (the model must reach C there, nothing more), one L for the whole ball and a
+background and an edge per ray. :func:`clipped_edge_fit` refits the cone on those edges.
+
+The blur σ cannot be taken from the clipped rim itself (against a bright background the
+visible ramp spans a pixel or two, and σ and L trade off): it is the camera's lens blur,
+``clip_blur_px`` per modality, measured on unclipped edges of the same camera. Without it
+(the default) a clipped fit keeps the gradient-peak or edge-model silhouette.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import numpy.typing as npt
+
+from ballcal.detect.config import stage_config
+from ballcal.detect.context import Fit, FrameContext
+from ballcal.detect.errors import DetectError
+from ballcal.detect.geometry import cone_angles, fit_cone, pixels_to_rays
+
+F64 = npt.NDArray[np.float64]
+
+CLIP_LEVEL = 255.0
+"""The clip level of an 8-bit image (grey levels)."""
+
+PIXEL_APERTURE_VAR_PX2 = 1.0 / 12.0
+"""Variance (px²) a square pixel's aperture adds to the lens blur."""
+
+
+@dataclass(frozen=True)
+class ClipConfig:
+    """The clipped-rim options (see :class:`detect.config.DetectConfig`)."""
+
+    clip_blur_px: float | None
+    clip_margin: float
+    clip_min_rays: float
+    edge_model_min_inliers: float
+    sigma_floor_px: float
+
+
+@dataclass(frozen=True)
+class ClippedRim:
+    """Per-ray rims from :func:`clipped_rim`: ``radius_px`` (R,) from the centre (NaN
+    where not located), ``ok`` (R,) located, ``level`` the fitted unclipped brightness L
+    (grey levels), ``clipped`` (R,) rays whose inside is clipped."""
+
+    radius_px: F64
+    ok: npt.NDArray[np.bool_]
+    level: float
+    clipped: npt.NDArray[np.bool_]
+
+
+def _cdf(t: F64) -> F64:
+    from scipy.special import ndtr
+
+    out: F64 = np.asarray(ndtr(t), dtype=np.float64)
+    return out
+
+
+def clipped_rim(
+    image: npt.NDArray[np.float64],
+    cx: float,
+    cy: float,
+    r0: float,
+    n_rays: int,
+    blur_px: float,
+    *,
+    clip_at: float = CLIP_LEVEL - 6.0,
+    inside_px: float = 3.0,
+    outside_px: float = 4.0,
+    e_step_px: float = 0.05,
+) -> ClippedRim:
+    """Locate the rim of a clipped disc round the circle (cx, cy, r0) (image px).
+
+    ``image``: (H, W) grey levels (not smoothed); ``n_rays``: rays at angles 2πk/n_rays,
+    each taking the pixels nearest its angle within r0 − ``inside_px`` … r0 +
+    ``outside_px``; ``blur_px``: the lens blur σ (the pixel aperture's 1/12 px² is
+    added); pixels at or above ``clip_at`` are censored. Model per pixel at distance s
+    from the centre on ray k: ``B_k + (L − B_k)·Φ((e_k − s)/σ)``; L (one for the ball)
+    on a geometric grid, B_k in closed form, e_k on a grid over r0 − ``inside_px`` + 0.5
+    … r0 + 0.5 refined by a parabola, then the 2-D blur's σ²/(2e) added back. A ray is
+    located when its inside is clipped and its minimum is interior.
+    """
+    h, w = image.shape
+    lo, hi = r0 - inside_px, r0 + outside_px
+    x0, x1 = max(math.floor(cx - hi), 0), min(math.ceil(cx + hi) + 1, w)
+    y0, y1 = max(math.floor(cy - hi), 0), min(math.ceil(cy + hi) + 1, h)
+    yy, xx = np.mgrid[y0:y1, x0:x1]
+    dx, dy = xx - cx, yy - cy
+    dist = np.hypot(dx, dy)
+    inside = (dist >= lo) & (dist <= hi)
+    s = dist[inside].astype(np.float64)
+    y = image[y0:y1, x0:x1][inside].astype(np.float64)
+    ang = np.arctan2(dy[inside], dx[inside]) % (2.0 * math.pi)
+    k = np.rint(ang / (2.0 * math.pi / n_rays)).astype(np.intp) % n_rays
+    order = np.argsort(k, kind="stable")
+    k, s, y = k[order], s[order], y[order]
+    counts = np.bincount(k, minlength=n_rays)
+    m = max(int(counts.max()) if counts.size else 0, 1)
+    start = np.concatenate([[0], np.cumsum(counts)[:-1]])
+    col = np.arange(k.size) - start[k]
+    ss = np.full((n_rays, m), np.nan)
+    yv = np.full((n_rays, m), np.nan)
+    ss[k, col] = s
+    yv[k, col] = y
+    have = np.isfinite(ss)
+    cens = have & (yv >= clip_at)
+    free = have & ~cens
+    clipped = np.any(cens & (ss < r0 - 0.5), axis=1) & (np.count_nonzero(free, axis=1) >= 3)
+    sg = math.sqrt(blur_px * blur_px + PIXEL_APERTURE_VAR_PX2)
+    e = np.arange(lo + 0.5, r0 + 0.5 + 0.5 * e_step_px, e_step_px)
+    s3 = np.where(have, ss, 0.0)[:, :, None]
+    phi = _cdf((e[None, None, :] - s3) / sg)  # (R, M, E)
+    q = 1.0 - phi
+    fr = free[:, :, None]
+    ce = cens[:, :, None]
+    y3 = np.where(have, yv, 0.0)[:, :, None]
+    bg = np.where(free & (ss > r0 + 1.5), yv, np.nan)
+    b_med = float(np.nanmedian(bg)) if np.any(np.isfinite(bg)) else 0.0
+    span = max(clip_at - b_med, 1.0)
+    levels = clip_at + span * (np.geomspace(1.02, 12.0, 40) - 1.0)
+    sqq = np.sum(np.where(fr, q * q, 0.0), axis=1)  # (R, E)
+    best_tot, best = math.inf, None
+    keep = max(1, int(0.8 * np.count_nonzero(clipped)))
+    for lv in levels:
+        resid_y = y3 - lv * phi
+        b = np.sum(np.where(fr, q * resid_y, 0.0), axis=1) / np.maximum(sqq, 1e-9)
+        pred = b[:, None, :] * q + lv * phi
+        r_free = np.sum(np.where(fr, (y3 - pred) ** 2, 0.0), axis=1)
+        r_cens = np.sum(np.where(ce, np.minimum(pred - clip_at, 0.0) ** 2, 0.0), axis=1)
+        res = r_free + r_cens  # (R, E)
+        tot = float(np.sum(np.sort(np.min(res[clipped], axis=1))[:keep]))
+        if tot < best_tot:
+            best_tot, best = tot, (float(lv), res)
+    if best is None or not np.any(clipped):
+        nan = np.full(n_rays, np.nan)
+        return ClippedRim(nan, np.zeros(n_rays, bool), math.nan, clipped)
+    level, res = best
+    rows = np.arange(n_rays)
+    j = np.argmin(res, axis=1)
+    interior = (j > 0) & (j < e.size - 1)
+    jc = np.clip(j, 1, e.size - 2)
+    a, bb, c = res[rows, jc - 1], res[rows, jc], res[rows, jc + 1]
+    den = a - 2 * bb + c
+    delta = np.where(den > 1e-12, 0.5 * (a - c) / np.where(den > 1e-12, den, 1.0), 0.0)
+    rad = e[jc] + np.clip(delta, -0.5, 0.5) * e_step_px
+    rad = rad + sg * sg / (2.0 * np.maximum(rad, 1.0))
+    ok = clipped & interior & (level < levels[-1])
+    return ClippedRim(np.where(ok, rad, np.nan), ok, level, clipped)
+
+
+def clipped_edge_fit(ctx: FrameContext, fit: Fit) -> Fit | None:
+    """The verified fit with its silhouette relocated by :func:`clipped_rim`, or None
+    where it does not apply: no ``clip_blur_px`` for the modality, a colour image, or
+    fewer than ``clip_min_rays`` of the rim rays clipped inside. Its cone is refitted
+    from the verified inliers (re-thresholded twice); None too when fewer than 12 rays
+    are located or the cone keeps fewer than ``edge_model_min_inliers`` × the verified
+    inliers."""
+    p = fit.profile
+    cfg = stage_config(ClipConfig, ctx.config, ctx.sensor.modality)
+    if p is None or cfg.clip_blur_px is None or ctx.image.ndim != 2 or ctx.is_depth:
+        return None
+    n_all = p.edges.phi.size
+    cx, cy = p.cx + float(p.offset[0]), p.cy + float(p.offset[1])
+    rim = clipped_rim(
+        np.asarray(ctx.image, dtype=np.float64),
+        cx,
+        cy,
+        p.rr,
+        n_all,
+        cfg.clip_blur_px,
+        clip_at=CLIP_LEVEL - cfg.clip_margin,
+    )
+    use = p.use
+    if np.count_nonzero(rim.clipped[use]) < cfg.clip_min_rays * np.count_nonzero(use):
+        return None
+    ok = rim.ok[use]
+    if np.count_nonzero(ok) < 12:
+        return None
+    phi = p.edges.phi[use]
+    u = np.stack([np.cos(phi[ok]), np.sin(phi[ok])], axis=1)
+    pts = np.array([cx, cy]) + u * rim.radius_px[use][ok][:, None]
+    rays = pixels_to_rays(ctx.sensor, pts)
+    inl = p.inliers[ok]
+    threshold, floor = p.inlier_px / ctx.f_px, cfg.sigma_floor_px / ctx.f_px
+    min_inliers = max(12.0, cfg.edge_model_min_inliers * fit.edges.shape[0])
+    try:
+        for it in range(3):
+            if inl.sum() < min_inliers:
+                return None
+            cone = fit_cone(rays[inl], sigma_floor_rad=floor)
+            if it < 2:
+                inl = np.abs(cone_angles(rays, cone.w)[0]) < threshold
+    except DetectError:
+        return None
+    from ballcal.detect.centre import cone_covariance_m2
+
+    res_px = cone_angles(rays, cone.w)[0][inl] * ctx.f_px
+    return dataclasses.replace(
+        fit,
+        centre_m=cone.centre_m(ctx.radius_m),
+        cov_m2=cone_covariance_m2(cone, ctx.radius_m, p.rr, p.n_rays),
+        rms=float(np.sqrt(np.mean(res_px * res_px))),
+        edges=pts[inl],
+    )
