@@ -24,6 +24,7 @@ from ballcal.detect import (
     silhouette,
     verify,
 )
+from ballcal.detect.clipped import ClipConfig
 from ballcal.detect.coarse import Circle
 from ballcal.detect.config import stage_config
 from ballcal.detect.frame import frame_context
@@ -39,6 +40,7 @@ STAGE_CONFIGS = (
     repair.RepairConfig,
     centre.CentreConfig,
     RgbdConfig,  # the rgbd fusion (detect/rgbd.py)
+    ClipConfig,  # clipped rims (detect/clipped.py)
 )
 
 

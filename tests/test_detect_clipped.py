@@ -1,0 +1,103 @@
+"""Overexposed balls: the simulator forms a clipped frame in a sensor's order, and the
+clipped-edge model (``clip_blur_px``) recovers the rim from what is left below the clip."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from ballcal import capture
+from ballcal.capture.render import LOOKS
+from ballcal.detect import DetectConfig, detect_frame
+from ballcal.detect.clipped import clipped_rim
+from ballcal.schemas import Rig
+from ballcal.schemas.rig import Modality
+
+R = 0.12  # lab4 ball radius, metres
+
+
+def _positions(s: object, rng: np.random.Generator, n: int) -> list[np.ndarray]:
+    """``n`` ball centres (sensor frame, m) 1.5-3.5 m away, the ball well inside the
+    image (the middle half of each axis)."""
+    k = s.camera_matrix  # type: ignore[attr-defined]
+    out = []
+    for _ in range(n):
+        u = rng.uniform(0.25, 0.75) * s.width_px  # type: ignore[attr-defined]
+        v = rng.uniform(0.25, 0.75) * s.height_px  # type: ignore[attr-defined]
+        ray = np.array([(u - k[0, 2]) / k[0, 0], (v - k[1, 2]) / k[1, 1], 1.0])
+        out.append(rng.uniform(1.5, 3.5) * ray / np.linalg.norm(ray))
+    return out
+
+
+def test_overexposed_frame_clips_after_blur_and_noise(lab_rig: Rig) -> None:
+    """A ball 2.2x over the clip level: every pixel inside it reads exactly 255 (the sensor
+    clips after its noise), and outside the clipped disc the image keeps the lower part of
+    the blurred edge - the clip-level crossing lies outside the true rim by about
+    σ·Φ⁻¹(1 - (255 - B)/(L - B)), as the analytic blurred step cut at 255 puts it."""
+    from scipy.special import ndtri
+
+    s = dataclasses.replace(lab_rig.sensor("ir"), working_range_m=(0.5, 9.0))
+    c = np.array([0.05, -0.03, 2.0])
+    img = capture.render_frame(s, c, R, rng=np.random.default_rng(3), gain=2.2)
+    ref = capture.render_frame(s, c, R, rng=np.random.default_rng(3), noise=False)
+    rim = capture.project_points(s, capture.sphere_rim_points(c, R, 360))
+    centre = rim.mean(axis=0)
+    r_true = float(np.mean(np.linalg.norm(rim - centre, axis=1)))
+    yy, xx = np.mgrid[0 : s.height_px, 0 : s.width_px]
+    d = np.hypot(xx - centre[0], yy - centre[1])
+    assert np.all(img[d < r_true - 2.0] == 255)
+    # the clipped disc's radius (where the image first reaches 250, per 1-px ring)
+    rings = [
+        float(np.median(img[(d >= r) & (d < r + 0.5)]))
+        for r in np.arange(r_true - 2, r_true + 4, 0.5)
+    ]
+    radii = np.arange(r_true - 2, r_true + 4, 0.5) + 0.25
+    grown = float(radii[max(i for i, v in enumerate(rings) if v >= 250)]) - r_true
+    b = float(np.median(img[(d > r_true + 4) & (d < r_true + 7)]))
+    lvl = float(np.median(ref[(d > r_true - 1.0) & (d < r_true - 0.5)])) * 2.2
+    sg = float(np.hypot(LOOKS[Modality.IR].blur_sigma_px, np.sqrt(1 / 12)))
+    expect = sg * float(ndtri(1.0 - (250.0 - b) / (lvl - b)))
+    assert 0.3 < expect and abs(grown - expect) < 0.5, (grown, expect)
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_clipped_edge_model_recovers_the_range_of_an_overexposed_ir_ball(
+    lab_rig: Rig, seed: int
+) -> None:
+    """Overexposed IR balls (gain 1.8-2.6, 1.5-3.5 m, the whole ball clipped): with the
+    camera's lens blur (``clip_blur_px``; the simulator's, LOOKS) the median range error
+    over the frames is under 1 % (its worst under 3 %); without it (the default) the
+    clipped disc reads the ball too near, by more than 2 % (median)."""
+    s = dataclasses.replace(lab_rig.sensor("ir"), working_range_m=(0.5, 9.0))
+    rng = np.random.default_rng([seed, 20])
+    on = DetectConfig(clip_blur_px={Modality.IR: LOOKS[Modality.IR].blur_sigma_px})
+    err_on, err_off = [], []
+    for i, c in enumerate(_positions(s, rng, 8)):
+        img = capture.render_frame(s, c, R, rng=rng, gain=float(rng.uniform(1.8, 2.6)))
+        dist = float(np.linalg.norm(c))
+        for cfg, out in ((on, err_on), (DetectConfig(), err_off)):
+            o = detect_frame(s, img, R, detector="hough", seed=i, config=cfg)
+            assert o.detected and o.centre_m is not None, o.detail
+            out.append(100.0 * (float(np.linalg.norm(o.centre_m)) / dist - 1.0))
+    assert np.median(np.abs(err_on)) < 1.0 and np.max(np.abs(err_on)) < 3.0, err_on
+    assert np.median(err_off) < -2.0, err_off
+
+
+def test_clipped_rim_on_an_analytic_disc() -> None:
+    """A disc (r = 15 px) 3x over the clip level, blurred by σ = 0.8 px (plus the pixel
+    aperture), cut at 255: the rim is found within 0.1 px (median over rays) of the
+    truth, where the clip crossing lies ~1.2 px outside it."""
+    from scipy.special import ndtr
+
+    rng = np.random.default_rng(0)
+    yy, xx = np.mgrid[0:64, 0:64]
+    cx, cy, r = 31.3, 32.6, 15.0
+    sg = float(np.hypot(0.8, np.sqrt(1 / 12)))
+    b, lvl = 120.0, 3.0 * 255.0
+    img = b + (lvl - b) * ndtr((r - np.hypot(xx - cx, yy - cy)) / sg)
+    img = np.clip(np.round(img + rng.normal(0, 2.0, img.shape)), 0, 255)
+    rim = clipped_rim(img, cx, cy, r + 1.2, 96, 0.8)
+    assert np.count_nonzero(rim.ok) > 80
+    assert abs(float(np.median(rim.radius_px[rim.ok])) - r) < 0.1
