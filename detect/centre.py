@@ -82,7 +82,12 @@ def refine_centre(ctx: FrameContext, fit: Fit) -> Fit:
     from ballcal.detect import clipped as clipped_rims
 
     clipped = clipped_rims.clipped_edge_fit(ctx, fit)
-    fit = clipped if clipped is not None else edge_model_fit(ctx, fit)
+    if clipped is not None:
+        fit = clipped
+    else:
+        fit = edge_model_fit(ctx, fit)
+        if clipped_rims.rim_clipped(ctx, fit):
+            fit = dataclasses.replace(fit, rim_clipped=True)
     min_r = ctx.centre.limb_correction
     if min_r is not None and fit.circle.r >= min_r:
         fit = limb_corrected(ctx, fit)

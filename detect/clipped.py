@@ -133,7 +133,7 @@ def clipped_rim(
     bg = np.where(free & (ss > r0 + 1.5), yv, np.nan)
     b_med = float(np.nanmedian(bg)) if np.any(np.isfinite(bg)) else 0.0
     span = max(clip_at - b_med, 1.0)
-    levels = clip_at + span * (np.geomspace(1.02, 12.0, 40) - 1.0)
+    levels = b_med + span * np.geomspace(1.02, 40.0, 48)  # L − B over C − B: 1.02-40
     sqq = np.sum(np.where(fr, q * q, 0.0), axis=1)  # (R, E)
     best_tot, best = math.inf, None
     keep = max(1, int(0.8 * np.count_nonzero(clipped)))
@@ -162,6 +162,31 @@ def clipped_rim(
     rad = rad + sg * sg / (2.0 * np.maximum(rad, 1.0))
     ok = clipped & interior & (level < levels[-1])
     return ClippedRim(np.where(ok, rad, np.nan), ok, level, clipped)
+
+
+def rim_clipped(ctx: FrameContext, fit: Fit) -> bool:
+    """Whether ``fit``'s rim is clipped: at least ``clip_min_rays`` of its rim rays read
+    within ``clip_margin`` of 255 (any channel) 1 px inside the circle. Intensity cameras
+    only."""
+    p = fit.profile
+    if p is None or ctx.is_depth:
+        return False
+    import cv2
+
+    cfg = stage_config(ClipConfig, ctx.config, ctx.sensor.modality)
+    phi = p.edges.phi[p.use]
+    if phi.size == 0:
+        return False
+    cx, cy = p.cx + float(p.offset[0]), p.cy + float(p.offset[1])
+    rr = max(p.rr - 1.0, 1.0)
+    xs = (cx + rr * np.cos(phi)).astype(np.float32).reshape(1, -1)
+    ys = (cy + rr * np.sin(phi)).astype(np.float32).reshape(1, -1)
+    img = np.ascontiguousarray(ctx.image)
+    vals = np.asarray(
+        cv2.remap(img, xs, ys, cv2.INTER_NEAREST, borderMode=cv2.BORDER_REPLICATE)
+    ).reshape(phi.size, -1)
+    hit = np.any(vals >= CLIP_LEVEL - cfg.clip_margin, axis=1)
+    return bool(np.count_nonzero(hit) >= cfg.clip_min_rays * phi.size)
 
 
 def clipped_edge_fit(ctx: FrameContext, fit: Fit) -> Fit | None:

@@ -120,6 +120,9 @@ class Fit:
     edges: F64
     detector_depth: bool = False
     seen_fraction: float = 1.0
+    rim_clipped: bool = False
+    """The rim is clipped (an overexposed ball) and was not relocated by the clipped-edge
+    model (:mod:`detect.clipped`): its circle reads the disc too large."""
     profile: Profile | None = None
 
     @property

@@ -78,6 +78,8 @@ class Observation:
     ``elapsed_s``: wall-clock time spent (reported only; no decision depends on it);
     ``refinements``: the work done, in the unit of ``DetectConfig.max_refinements``;
     ``budget_spent``: that budget ran out before every candidate was tried.
+    ``rim_clipped``: a detection whose rim is clipped (an overexposed ball) without the
+    camera's blur to relocate it (``DetectConfig.clip_blur_px``): its range reads short.
     ``other_reasons``: a rejected frame's other candidates' rejections, as
     (``ballcal.RejectReason``, count) pairs, most frequent first (``reason`` and ``detail``
     are those of the candidate most likely to be the ball, see :func:`most_likely_failure`).
@@ -98,6 +100,7 @@ class Observation:
     refinements: int = 0
     budget_spent: bool = False
     other_reasons: tuple[tuple[int, int], ...] = ()
+    rim_clipped: bool = False
 
     def to_proto(self, *, frame_index: int, source_stamp_ns: int, frame_id: str) -> Any:
         """The ``ballcal.BallObservation`` of this observation."""
@@ -610,4 +613,5 @@ class _FrameRun:
             elapsed_s=time.perf_counter() - t0,
             refinements=ctx.refinements,
             budget_spent=self.budget_spent,
+            rim_clipped=best.rim_clipped,
         )

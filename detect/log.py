@@ -88,6 +88,9 @@ class SensorSummary:
     """The most refinements one frame made."""
     budget_spent: int = 0
     """Frames whose work budget ran out before every candidate was tried."""
+    rim_clipped: int = 0
+    """Detections whose rim is clipped without the camera's blur to relocate it
+    (``Observation.rim_clipped``)."""
     rgbd_parts: dict[str, int] = field(default_factory=dict)
     """An rgbd sensor's detections by what the centre is made of (``detect.rgbd.PARTS``)."""
 
@@ -98,6 +101,7 @@ class SensorSummary:
         self.refinements += obs.refinements
         self.max_refinements = max(self.max_refinements, obs.refinements)
         self.budget_spent += int(obs.budget_spent)
+        self.rim_clipped += int(obs.rim_clipped)
         if obs.detected:
             self.detections += 1
             name = detector_name(obs.detector)
@@ -164,6 +168,7 @@ class DetectSummary:
                     "budget_spent": s.budget_spent,
                     "ms_per_frame": round(1e3 * s.busy_s / max(s.frames, 1), 2),
                     **({"rgbd_parts": dict(sorted(s.rgbd_parts.items()))} if s.rgbd_parts else {}),
+                    **({"rim_clipped": s.rim_clipped} if s.rim_clipped else {}),
                 }
                 for name, s in self.sensors.items()
             },
@@ -178,6 +183,13 @@ class DetectSummary:
     def describe(self) -> str:
         """A table for the terminal."""
         lines = [f"WARNING {self.input_warning}"] if self.input_warning else []
+        lines += [
+            f"WARNING sensor {name}: {s.rim_clipped} detections with a clipped rim "
+            "(overexposed ball): their range reads short; set clip_blur_px to the camera's "
+            "lens blur (--detect-config or the rig's detect: block)"
+            for name, s in self.sensors.items()
+            if s.rim_clipped
+        ]
         lines += [
             f"{'sensor':<10} {'frames':>6} {'found':>6} {'ms/frame':>8}  detectors / rejections",
         ]

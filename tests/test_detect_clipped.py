@@ -4,13 +4,14 @@ clipped-edge model (``clip_blur_px``) recovers the rim from what is left below t
 from __future__ import annotations
 
 import dataclasses
+from pathlib import Path
 
 import numpy as np
 import pytest
 
 from ballcal import capture
 from ballcal.capture.render import LOOKS
-from ballcal.detect import DetectConfig, detect_frame
+from ballcal.detect import DetectConfig, detect_frame, detect_log
 from ballcal.detect.clipped import clipped_rim
 from ballcal.schemas import Rig
 from ballcal.schemas.rig import Modality
@@ -59,7 +60,7 @@ def test_overexposed_frame_clips_after_blur_and_noise(lab_rig: Rig) -> None:
     lvl = float(np.median(ref[(d > r_true - 1.0) & (d < r_true - 0.5)])) * 2.2
     sg = float(np.hypot(LOOKS[Modality.IR].blur_sigma_px, np.sqrt(1 / 12)))
     expect = sg * float(ndtri(1.0 - (250.0 - b) / (lvl - b)))
-    assert 0.3 < expect and abs(grown - expect) < 0.5, (grown, expect)
+    assert expect > 0.3 and abs(grown - expect) < 0.5, (grown, expect)
 
 
 @pytest.mark.parametrize("seed", [0, 1, 2])
@@ -69,7 +70,8 @@ def test_clipped_edge_model_recovers_the_range_of_an_overexposed_ir_ball(
     """Overexposed IR balls (gain 1.8-2.6, 1.5-3.5 m, the whole ball clipped): with the
     camera's lens blur (``clip_blur_px``; the simulator's, LOOKS) the median range error
     over the frames is under 1 % (its worst under 3 %); without it (the default) the
-    clipped disc reads the ball too near, by more than 2 % (median)."""
+    clipped disc reads the ball too near, by more than 2 % (median), and each such
+    detection is flagged ``rim_clipped``."""
     s = dataclasses.replace(lab_rig.sensor("ir"), working_range_m=(0.5, 9.0))
     rng = np.random.default_rng([seed, 20])
     on = DetectConfig(clip_blur_px={Modality.IR: LOOKS[Modality.IR].blur_sigma_px})
@@ -80,6 +82,7 @@ def test_clipped_edge_model_recovers_the_range_of_an_overexposed_ir_ball(
         for cfg, out in ((on, err_on), (DetectConfig(), err_off)):
             o = detect_frame(s, img, R, detector="hough", seed=i, config=cfg)
             assert o.detected and o.centre_m is not None, o.detail
+            assert o.rim_clipped is (cfg is not on)  # without the blur: flagged
             out.append(100.0 * (float(np.linalg.norm(o.centre_m)) / dist - 1.0))
     assert np.median(np.abs(err_on)) < 1.0 and np.max(np.abs(err_on)) < 3.0, err_on
     assert np.median(err_off) < -2.0, err_off
@@ -101,3 +104,20 @@ def test_clipped_rim_on_an_analytic_disc() -> None:
     rim = clipped_rim(img, cx, cy, r + 1.2, 96, 0.8)
     assert np.count_nonzero(rim.ok) > 80
     assert abs(float(np.median(rim.radius_px[rim.ok])) - r) < 0.1
+
+
+def test_log_summary_warns_of_clipped_rims(lab_rig: Rig, tmp_path: Path) -> None:
+    """A log whose IR camera overexposes x2.2: detection without ``clip_blur_px`` counts
+    the IR detections with a clipped rim and warns, naming the sensor; the other cameras
+    (nominal exposure) have none; with the blur given none is flagged."""
+    log = tmp_path / "over.mcap"
+    capture.simulate(lab_rig, log, frames=8, seed=2, faults=capture.FaultSpec(exposure={"ir": 2.2}))
+    summary = detect_log(log, tmp_path / "a.centres.mcap", detector="hough", workers=1)
+    ir = summary.sensors["ir"]
+    assert ir.detections >= 4 and ir.rim_clipped == ir.detections, ir
+    assert all(summary.sensors[n].rim_clipped == 0 for n in ("rgb", "mono", "depth"))
+    assert "WARNING sensor ir: " in summary.describe()
+    cfg = DetectConfig(clip_blur_px={Modality.IR: LOOKS[Modality.IR].blur_sigma_px})
+    again = detect_log(log, tmp_path / "b.centres.mcap", detector="hough", config=cfg)
+    assert again.sensors["ir"].rim_clipped == 0
+    assert "WARNING" not in again.describe()
