@@ -71,6 +71,7 @@ class CentreConfig:
     depth_sigma_floor_m: float
     depth_bleed_min_px: float
     depth_max_bleed_px: float
+    depth_min_curvature_sigmas: float
 
 
 def refine_centre(ctx: FrameContext, fit: Fit) -> Fit:
@@ -302,7 +303,39 @@ def depth_sphere(ctx: FrameContext, cx: float, cy: float, rin: float) -> SphereF
         return Rejection(
             pb.REJECT_POOR_FIT, f"{frac:.0%} of depth pixels on the sphere", "depth_sphere"
         )
+    flat = flat_depth(pts[sph.inliers], sph, cfg.depth_min_curvature_sigmas)
+    if flat is not None:
+        return flat
     return sph
+
+
+def flat_depth(pts: F64, sph: SphereFit, min_sigmas: float) -> Rejection | None:
+    """The rejection of a sphere fit that does not explain the depth pixels better than
+    a plane: where the depth noise exceeds the ball's relief (a wall far away, 15 cm of
+    noise at 9 m against a 12 cm ball), any disc of pixels fits a sphere of the right
+    radius as well as a flat patch, so the sphere's centre says nothing. ``pts``: (N, 3)
+    the sphere's inlier pixels (m); the sum of squared distances to their least-squares
+    plane must exceed the sphere's by ``min_sigmas`` × √(2 / N) of it (the spread of a
+    ratio of two such sums under equal fits, to first order); ``min_sigmas`` ≤ 0 turns
+    the test off. None when it passes."""
+    n = pts.shape[0]
+    if min_sigmas <= 0 or n < 8:
+        return None
+    centred = pts - pts.mean(axis=0)
+    normal = np.linalg.svd(centred, full_matrices=False)[2][2]
+    sse_plane = float(np.sum((centred @ normal) ** 2))
+    r = sph.residual_m[sph.inliers]
+    sse_sphere = float(np.sum(r * r))
+    need = 1.0 + min_sigmas * math.sqrt(2.0 / n)
+    if sse_plane > need * sse_sphere:
+        return None
+    return Rejection(
+        pb.REJECT_LOW_CONFIDENCE,
+        f"the depth pixels are as flat as a plane (RMS {math.sqrt(sse_plane / n) * 1e3:.1f} mm "
+        f"from a plane, {math.sqrt(sse_sphere / n) * 1e3:.1f} mm from the sphere): no ball's "
+        "curvature above the depth noise",
+        "depth_curvature",
+    )
 
 
 def bleed_px(ctx: FrameContext, d_sil_m: float, d_depth_m: float) -> float:

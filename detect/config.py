@@ -340,8 +340,8 @@ class DetectConfig:
         "ray's better of its two strongest edges (texture right behind the ball).",
     )
 
-    # ---- clipped rims (detect/clipped.py, ClipConfig; also edge_model_min_inliers,
-    # sigma_floor_px)
+    # ---- real-footage scenes: clipped rims (detect/clipped.py, ClipConfig; also
+    # edge_model_min_inliers, sigma_floor_px) and flat depth (detect/centre.py flat_depth)
     clip_blur_px: PerModality = _opt(  # noqa: RUF009 (PerModality is frozen)
         PerModality({}),
         "Modalities (with the camera's lens blur σ, px, measured on its unclipped edges) "
@@ -355,6 +355,13 @@ class DetectConfig:
         6.0,
         "Clipped-edge model: pixels within this many grey levels of 255 are clipped "
         "(censored: the model must reach the clip there).",
+    )
+    depth_min_curvature_sigmas: float = _opt(
+        3.0,
+        "Depth: the depth pixels must lie farther from their best plane than from the "
+        "fitted sphere (sums of squares) by this many × sqrt(2 / N) of the sphere's (N "
+        "pixels), else `low_confidence`: beyond the range where the depth noise exceeds "
+        "the ball's relief a wall fits the sphere as well. 0 turns it off.",
     )
     clip_min_rays: float = _opt(
         0.5,
