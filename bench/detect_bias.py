@@ -4,8 +4,10 @@ For each seed of a simulated rig (the cache of ``bench/joint_accuracy.py``: simu
 detected once), every sensor's detected centres are compared with the simulator's ball
 centre at the same instants, in the sensor's frame: the mean relative range error (a range
 scale the whole recording shares) and the median bearing error along the image's x and y
-(pixels, at the sensor's focal length). Prints one row per seed × sensor and the median and
-largest magnitudes per modality. These are the biases that no residual reveals
+(pixels, at the sensor's focal length), and for the cameras the mean silhouette radius error
+f·(asin(R/d̂) − asin(R/d)) in pixels (the size-based range's cause: a radius δr px off puts a
+ball of r px δr/r too near). Prints one row per seed × sensor and the median and largest
+magnitudes per modality. These are the biases that no residual reveals
 (``docs/calibration.md``, "Honest uncertainty").
 
     python bench/detect_bias.py [--rig lab4] [--seeds 10] [--frames 200]
@@ -38,6 +40,7 @@ def main() -> None:
 
     print(
         f"{'seed':>4} {'sensor':<10} {'range bias %':>12} {'bearing x px':>12} {'bearing y px':>12}"
+        f" {'radius px':>10}"
     )
     per_modality: dict[str, list[tuple[float, float]]] = {}
     for seed in range(args.seeds):
@@ -62,15 +65,29 @@ def main() -> None:
             f = float(s.camera_matrix[0, 0])
             e = f * (tr.centres_m[:, :2] / tr.centres_m[:, 2:3] - p[:, :2] / p[:, 2:3])
             bx, by = (float(np.median(e[:, k])) for k in (0, 1))
-            print(f"{seed:>4} {name:<10} {100 * range_bias:>+12.3f} {bx:>+12.3f} {by:>+12.3f}")
+            radius = rig.ball.radius_m
+            dr = f * (
+                np.arcsin(radius / np.linalg.norm(tr.centres_m, axis=1)) - np.arcsin(radius / rng)
+            )
+            dr_px = float(np.mean(dr))
+            print(
+                f"{seed:>4} {name:<10} {100 * range_bias:>+12.3f} {bx:>+12.3f} {by:>+12.3f}"
+                f" {dr_px:>+10.4f}"
+            )
             key = s.modality.value
-            per_modality.setdefault(key, []).append((abs(range_bias), max(abs(bx), abs(by))))
-    print(f"\n{'modality':<10} {'|range| % median (max)':>24} {'|bearing| px median (max)':>26}")
+            per_modality.setdefault(key, []).append(
+                (abs(range_bias), max(abs(bx), abs(by)), abs(dr_px))
+            )
+    print(
+        f"\n{'modality':<10} {'|range| % median (max)':>24} {'|bearing| px median (max)':>26}"
+        f" {'|radius| px median (max)':>25}"
+    )
     for key, vals in sorted(per_modality.items()):
         a = np.array(vals)
         print(
             f"{key:<10} {100 * np.median(a[:, 0]):>14.3f} ({100 * a[:, 0].max():.3f})"
             f" {np.median(a[:, 1]):>16.3f} ({a[:, 1].max():.3f})"
+            f" {np.median(a[:, 2]):>15.4f} ({a[:, 2].max():.4f})"
         )
 
 

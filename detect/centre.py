@@ -34,7 +34,13 @@ from ballcal.detect.geometry import (
     pixels_to_normalized,
     pixels_to_rays,
 )
-from ballcal.detect.refine import SMOOTH_SIGMA_PX, Edges, model_edges, sample_rays
+from ballcal.detect.refine import (
+    SMOOTH_SIGMA_PX,
+    Edges,
+    luma_model_edges,
+    model_edges,
+    sample_rays,
+)
 from ballcal.detect.repair import lts_cone, trim_cone
 from ballcal.detect.silhouette import edge_samples, refit
 from ballcal.schemas.gen import ballcal_pb2 as pb
@@ -190,7 +196,8 @@ def edge_model_fit(ctx: FrameContext, fit: Fit) -> Fit:
     radii = np.arange(max(p.rr - w, 1.0), p.rr + w + 1e-9, cfg.edge_model_step_px)
     phi = p.edges.phi[p.use]
     prof = sample_rays(p.win, p.cx, p.cy, phi, radii)
-    m = model_edges(
+    locate = luma_model_edges if prof.shape[-1] == 3 else model_edges
+    m = locate(
         prof,
         radii,
         p.rr,

@@ -636,3 +636,24 @@ def model_edges(
     rad = np.where(ok, rad, np.nan)
     rms = np.sqrt(val / s.size)
     return ModelEdges(radius_px=rad, ok=ok, rms=rms, sigma_px=sg)
+
+
+LUMA_FROM_RGB = np.array([0.299, 0.587, 0.114])
+"""The luma row of the JPEG (JFIF) colour transform, Y = 0.299 R + 0.587 G + 0.114 B."""
+
+
+def luma_model_edges(profiles: F64, radii: F64, r0: float, **kwargs: float | bool) -> ModelEdges:
+    """:func:`model_edges` on the luma of colour profiles ((R, n, 3) RGB samples at
+    ``radii`` (n,) px; the other arguments are :func:`model_edges`').
+
+    JPEG and video codecs store colour as luma at full resolution and chroma at half
+    (4:2:0: 2×2 blocks averaged, interpolated back on decoding). The chroma edge is then
+    blurred about twice as much as the luma edge and displaced by a fraction of a pixel
+    that depends on where the edge falls in the 2×2 grid and on the codec's chroma
+    siting (OpenCV's q90 round trip moves a chroma step by −0.12 … +0.04 px, more along
+    y, never the luma step): a model with one blur for all channels, or chroma fitted
+    alone, reads the rim 0.04-0.07 px out on average. Luma carries the edge exactly; a
+    ray whose luma step is too weak to be located (an orange ball on a grey of its
+    luma) is left out."""
+    y = np.asarray(profiles, dtype=np.float64) @ LUMA_FROM_RGB
+    return model_edges(y, np.asarray(radii, dtype=np.float64), r0, **kwargs)  # type: ignore[arg-type]

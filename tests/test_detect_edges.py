@@ -301,3 +301,85 @@ def test_tangential_gradient_is_zero_on_a_disc_and_analytic_on_a_corner() -> Non
     got = tangential_gradient(sq, edge_pts, 42.0, 42.0)
     assert expected > 0.3
     assert abs(got - expected) < 0.05, (got, expected)
+
+
+# ------------------------------------------------------------ colour (JPEG 4:2:0) profiles
+
+
+def test_colour_edges_located_in_luma_whatever_the_chroma_does() -> None:
+    """A JPEG keeps chroma at half resolution: its edge is blurred about twice as much
+    as luma's and displaced by a fraction of a pixel (where the edge falls in the 2×2
+    grid). Rays whose step lies partly in luma (the shading changes it round the ball)
+    and partly in a wider, shifted chroma edge: one blur σ for the colour-step
+    projection puts the edge off, the luma locator finds it. Profiles by adaptive
+    quadrature of the analytic rim (independent of the locator's table)."""
+    from ballcal.detect.refine import luma_model_edges
+
+    e, sy, sc, shift = 16.3, 0.95, 1.7, 0.1
+    radii = np.arange(e - 4.0, e + 4.01, 0.5)
+    ycc_to_rgb = np.linalg.inv(
+        np.array(
+            [
+                [0.299, 0.587, 0.114],
+                [-0.168736, -0.331264, 0.5],
+                [0.5, -0.418688, -0.081312],
+            ]
+        )
+    )
+    levels = [(150, 140, 25), (120, 160, 30), (90, 150, 10), (170, 150, 0)]
+    rows = []
+    for k, (ay, by, cy) in enumerate(levels):
+        luma = np.array([blurred_profile(s, e, sy, ay, by, cy) for s in radii])
+        ec = e + shift
+        cb = np.array([blurred_profile(s, ec, sc, -60.0 + 5 * k, 0.0, 0.0) for s in radii])
+        cr = np.array([blurred_profile(s, ec, sc, 70.0 - 5 * k, 0.0, 0.0) for s in radii])
+        rows.append(np.stack([luma, cb, cr], axis=1) @ ycc_to_rgb.T)
+    prof = np.array(rows)  # (R, n, 3) RGB
+    luma_fit = luma_model_edges(prof, radii, 16.0, sigma0_px=1.0, curvature=False)
+    one = model_edges(prof, radii, 16.0, sigma0_px=1.0, curvature=False)
+    assert np.all(luma_fit.ok)
+    assert np.max(np.abs(luma_fit.radius_px - e)) < 0.01
+    assert abs(luma_fit.sigma_px - sy) < 0.02
+    # the single-σ colour projection is off on such rays (the test would fail on it)
+    assert np.max(np.abs(one.radius_px[one.ok] - e)) > 0.05
+
+
+def test_rgb_silhouette_radius_unbiased_under_rim_shading() -> None:
+    """Simulated rgb frames (lab4's rgb camera, noise, JPEG q90) of a ball lit from the
+    camera: the rim is darker than the middle, the Lambertian shading rising as
+    √(1 − ρ²) just inside it. The mean silhouette radius error against the true
+    projected outline, f·(asin(R/d̂) − asin(R/d)), stays within 0.03 px on each of three
+    seeds (measured 0.013-0.015 px); the gradient peaks alone (the edge model off) read
+    0.040-0.069 px large: the shading gradient across the rim moves the gradient
+    maximum outwards."""
+    import cv2
+
+    from ballcal.capture.render import render_frame
+    from ballcal.capture.scene import Scene
+    from ballcal.detect import detect_frame
+    from ballcal.replay.presets import resolve_rig
+    from ballcal.schemas import load_rig
+
+    rig = load_rig(resolve_rig("lab4"))
+    s = rig.sensor("rgb")
+    radius = rig.ball.radius_m
+    f = float(s.camera_matrix[0, 0])
+    scene = Scene.default(clutter="moderate")
+    scene.light_dir_ref = np.array([0.0, 0.0, -1.0])  # towards the camera
+    hint = tuple(rig.ball.colour_hint_rgb)
+    for seed in range(3):
+        rng = np.random.default_rng(seed)
+        errs = []
+        for d in (2.5, 3.5, 4.5):
+            for k in range(6):
+                c = np.array([rng.uniform(-0.25, 0.25) * d, rng.uniform(-0.18, 0.18) * d, d])
+                c *= d / np.linalg.norm(c)
+                img = render_frame(s, c, radius, rng=rng, scene=scene)
+                ok, buf = cv2.imencode(".jpg", img[:, :, ::-1], [cv2.IMWRITE_JPEG_QUALITY, 90])
+                assert ok
+                img = cv2.imdecode(buf, cv2.IMREAD_COLOR)[:, :, ::-1].copy()
+                ob = detect_frame(s, img, radius, detector="hough", hint_rgb=hint, seed=k)
+                assert ob.detected and ob.centre_m is not None
+                d_hat = float(np.linalg.norm(ob.centre_m))
+                errs.append(f * (math.asin(radius / d_hat) - math.asin(radius / d)))
+        assert abs(float(np.mean(errs))) < 0.03, (seed, float(np.mean(errs)))
