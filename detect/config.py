@@ -109,7 +109,7 @@ _DEFAULT_MAX_TANGENTIAL_GRADIENT = _pm(rgb=0.18, mono=0.18, ir=0.1)
 _DEFAULT_LTS_FRACTION = _pm(ir=0.5)
 _DEFAULT_SHADED_FIT = _pm(mono=11.0)
 _DEFAULT_LIMB_CORRECTION = _pm(mono=14.0)
-_DEFAULT_EDGE_MODEL = _pm(rgb=5.5, ir=5.5)
+_DEFAULT_EDGE_MODEL = _pm(ir=5.5)
 
 
 @dataclass(frozen=True)

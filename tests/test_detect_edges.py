@@ -347,18 +347,19 @@ def test_colour_edges_located_in_luma_whatever_the_chroma_does() -> None:
 def test_rgb_silhouette_radius_unbiased_under_rim_shading() -> None:
     """Simulated rgb frames (lab4's rgb camera, noise, JPEG q90) of a ball lit from the
     camera: the rim is darker than the middle, the Lambertian shading rising as
-    √(1 − ρ²) just inside it. The mean silhouette radius error against the true
-    projected outline, f·(asin(R/d̂) − asin(R/d)), stays within 0.03 px on each of three
-    seeds (measured 0.013-0.015 px); the gradient peaks alone (the edge model off) read
-    0.040-0.069 px large: the shading gradient across the rim moves the gradient
-    maximum outwards."""
+    √(1 − ρ²) just inside it. With the edge model on for rgb (on the luma) the mean
+    silhouette radius error against the true projected outline,
+    f·(asin(R/d̂) − asin(R/d)), stays within 0.03 px on each of three seeds (measured
+    0.013-0.015 px); the gradient peaks (the default) read 0.040-0.069 px large: the
+    shading gradient across the rim moves the gradient maximum outwards."""
     import cv2
 
     from ballcal.capture.render import render_frame
     from ballcal.capture.scene import Scene
-    from ballcal.detect import detect_frame
+    from ballcal.detect import DetectConfig, detect_frame
+    from ballcal.detect.config import PerModality
     from ballcal.replay.presets import resolve_rig
-    from ballcal.schemas import load_rig
+    from ballcal.schemas import Modality, load_rig
 
     rig = load_rig(resolve_rig("lab4"))
     s = rig.sensor("rgb")
@@ -367,6 +368,7 @@ def test_rgb_silhouette_radius_unbiased_under_rim_shading() -> None:
     scene = Scene.default(clutter="moderate")
     scene.light_dir_ref = np.array([0.0, 0.0, -1.0])  # towards the camera
     hint = tuple(rig.ball.colour_hint_rgb)
+    luma = DetectConfig(edge_model=PerModality({Modality.RGB: 5.5, Modality.IR: 5.5}))
     for seed in range(3):
         rng = np.random.default_rng(seed)
         errs = []
@@ -378,7 +380,9 @@ def test_rgb_silhouette_radius_unbiased_under_rim_shading() -> None:
                 ok, buf = cv2.imencode(".jpg", img[:, :, ::-1], [cv2.IMWRITE_JPEG_QUALITY, 90])
                 assert ok
                 img = cv2.imdecode(buf, cv2.IMREAD_COLOR)[:, :, ::-1].copy()
-                ob = detect_frame(s, img, radius, detector="hough", hint_rgb=hint, seed=k)
+                ob = detect_frame(
+                    s, img, radius, detector="hough", hint_rgb=hint, seed=k, config=luma
+                )
                 assert ob.detected and ob.centre_m is not None
                 d_hat = float(np.linalg.norm(ob.centre_m))
                 errs.append(f * (math.asin(radius / d_hat) - math.asin(radius / d)))
