@@ -651,7 +651,7 @@ def luma_model_edges(profiles: F64, radii: F64, r0: float, **kwargs: float | boo
     blurred about twice as much as the luma edge and displaced by a fraction of a pixel
     that depends on where the edge falls in the 2×2 grid and on the codec's chroma
     siting (OpenCV's q90 round trip moves a chroma step by −0.12 … +0.04 px, more along
-    y, never the luma step): a model with one blur for all channels, or chroma fitted
+    y; the luma step by at most 0.02 px): a model with one blur for all channels, or chroma fitted
     alone, reads the rim 0.04-0.07 px out on average. Luma carries the edge exactly; a
     ray whose luma step is too weak to be located (an orange ball on a grey of its
     luma) is left out."""
