@@ -285,7 +285,7 @@ class DetectConfig:
         _DEFAULT_EDGE_MODEL,
         "Modalities (with the smallest circle radius, px) whose accepted silhouette is "
         "relocated by the per-ray edge model (a limb-darkened rim convolved with a "
-        "Gaussian); others keep the gradient peaks.",
+        "Gaussian; colour images on their luma); others keep the gradient peaks.",
     )
     edge_model_window_px: float = _opt(
         4.0, "Edge model: profile half-length (px) around the circle."
