@@ -106,6 +106,18 @@ class ConeFit:
         return 0.5 * (cov + cov.T)
 
 
+def det3(m: F64) -> F64:
+    """(I,) determinants of (I, 3, 3) matrices, the triple product of their rows (what
+    ``np.linalg.det`` gives to rounding, without its LU factorisation per matrix)."""
+    a, b, c = m[:, 0], m[:, 1], m[:, 2]
+    out: F64 = (
+        a[:, 0] * (b[:, 1] * c[:, 2] - b[:, 2] * c[:, 1])
+        - a[:, 1] * (b[:, 0] * c[:, 2] - b[:, 2] * c[:, 0])
+        + a[:, 2] * (b[:, 0] * c[:, 1] - b[:, 1] * c[:, 0])
+    )
+    return out
+
+
 def solve_cone(rays: F64) -> F64:
     """(3,) least-squares w of rᵢ·w = 1 for (N, 3) unit rays (N ≥ 3)."""
     w, *_ = np.linalg.lstsq(rays, np.ones(rays.shape[0]), rcond=None)
@@ -171,7 +183,7 @@ def ransac_cone(
         idx = np.argpartition(rng.random((iterations, n)), 3, axis=1)[:, :3]
         samples = r[idx]  # (I, 3, 3)
         ones = np.ones((iterations, 3, 1))
-        dets = np.linalg.det(samples)
+        dets = det3(samples)
         ok = np.abs(dets) > 1e-12
         if np.any(ok):
             ws = np.linalg.solve(samples[ok], ones[ok])[:, :, 0]  # (I', 3)

@@ -50,6 +50,17 @@ def smooth(image: npt.NDArray[np.float32], sigma_px: float = SMOOTH_SIGMA_PX) ->
     return np.asarray(cv2.GaussianBlur(image, (k, k), sigma_px), dtype=np.float32)
 
 
+def _channel_norm(d: F32) -> F32:
+    """√(Σ_c d²) over the last axis of (R, n, C) float32: the channels added one at a
+    time, in order (the same sums as ``np.sum(d * d, axis=2)``, without numpy's slow
+    reduction over a short last axis)."""
+    acc = d[:, :, 0] * d[:, :, 0]
+    for c in range(1, d.shape[2]):
+        acc += d[:, :, c] * d[:, :, c]
+    out: F32 = np.sqrt(acc)
+    return out
+
+
 def radial_edges(
     image: F32,
     cx: float,
@@ -90,8 +101,9 @@ def radial_edges(
     if vals.ndim == 2:
         vals = vals[:, :, None]
     d = (vals[:, 2:, :] - vals[:, :-2, :]) / np.float32(2.0 * step_px)
-    mag = np.sqrt(np.sum(d * d, axis=2)) if d.shape[2] > 1 else np.abs(d[:, :, 0])
-    mag = np.nan_to_num(mag, nan=0.0)
+    mag = _channel_norm(d) if d.shape[2] > 1 else np.abs(d[:, :, 0])
+    if not np.isfinite(mag).all():  # (cheaper than nan_to_num on the usual finite profiles)
+        mag = np.nan_to_num(mag, nan=0.0)
     k = np.argmax(mag, axis=1)
     if second_px > 0:
         far = np.abs(np.arange(mag.shape[1])[None, :] - k[:, None]) * step_px > second_px

@@ -26,7 +26,7 @@ import numpy.typing as npt
 from ballcal.detect.coarse import Circle
 from ballcal.detect.context import FrameContext, Rejection
 from ballcal.detect.errors import DetectError
-from ballcal.detect.geometry import ConeFit, cone_angles, fit_cone, pixels_to_rays
+from ballcal.detect.geometry import ConeFit, cone_angles, det3, fit_cone, pixels_to_rays
 from ballcal.detect.refine import Edges, fit_circle, radial_edges, ransac_circle
 from ballcal.detect.silhouette import Silhouette, profile_source, refit, rim_edges
 from ballcal.schemas.gen import ballcal_pb2 as pb
@@ -447,30 +447,37 @@ def lts_cone(
     r = rays[idx]
     pick = np.argpartition(ctx.rng.random((LTS_SAMPLES, n)), 3, axis=1)[:, :3]
     samples = r[pick]  # (K, 3, 3)
-    ok = np.abs(np.linalg.det(samples)) > 1e-12
+    ok = np.abs(det3(samples)) > 1e-12
     ws = np.linalg.solve(samples[ok], np.ones((int(ok.sum()), 3, 1)))[:, :, 0]
     ws = np.concatenate([cone.w[None, :], ws])
     outer = np.einsum("ni,nj->nij", r, r)  # (N, 3, 3)
     score = np.full(ws.shape[0], np.inf)
     best_w = ws.copy()
+    # the starts still improving: a start whose sum did not decrease (or whose subset's
+    # normal matrix is singular) keeps its cone, so its next sum would be the same; each
+    # step works on the improving starts only
+    act = np.arange(ws.shape[0])
     for _ in range(LTS_MAX_STEPS):
-        res = _cone_residuals(r, ws)
+        wa = ws[act]
+        res = _cone_residuals(r, wa)
         sq = res * res
         part = np.argpartition(sq, h - 1, axis=1)[:, :h]  # (K, h)
         new_score = np.take_along_axis(sq, part, axis=1).sum(axis=1)
-        live = np.isfinite(new_score) & (new_score < score - 1e-18)
+        live = np.isfinite(new_score) & (new_score < score[act] - 1e-18)
         if not live.any():
             break
-        score = np.where(live, new_score, score)
-        best_w[live] = ws[live]
-        sub = np.zeros(sq.shape, dtype=bool)
+        act, part = act[live], part[live]
+        score[act] = new_score[live]
+        best_w[act] = wa[live]
+        sub = np.zeros((act.size, n), dtype=bool)
         np.put_along_axis(sub, part, True, axis=1)
         ata = np.einsum("kn,nij->kij", sub.astype(np.float64), outer)
         atb = sub.astype(np.float64) @ r
-        solvable = live & (np.abs(np.linalg.det(ata)) > 1e-18)
+        solvable = np.abs(det3(ata)) > 1e-18
         if not solvable.any():
             break
-        ws[solvable] = np.linalg.solve(ata[solvable], atb[solvable][:, :, None])[:, :, 0]
+        act = act[solvable]
+        ws[act] = np.linalg.solve(ata[solvable], atb[solvable][:, :, None])[:, :, 0]
     if not np.isfinite(score).any():
         return None
     k = int(np.argmin(score))

@@ -587,12 +587,25 @@ def hint_similarity(
     overexposure: a pixel with a clipped channel (>= :data:`CLIP_LEVEL`) is compared
     with the hint's overexposed hues (:func:`clipped_path_hues`) and keeps the better
     of the two; a pixel with all three channels clipped carries no colour and is NaN."""
+    return _hint_similarity(patch, hint_rgb, _channel_max(patch))
+
+
+def _channel_max(patch: npt.NDArray[np.uint8]) -> npt.NDArray[np.uint8]:
+    """(h, w) the largest of the 3 channels of ``patch`` (``patch.max(axis=2)``, without
+    numpy's slow reduction over a short last axis)."""
+    out: npt.NDArray[np.uint8] = np.maximum(np.maximum(patch[..., 0], patch[..., 1]), patch[..., 2])
+    return out
+
+
+def _hint_similarity(
+    patch: npt.NDArray[np.uint8], hint_rgb: tuple[int, int, int], top: npt.NDArray[np.uint8]
+) -> npt.NDArray[np.float64]:
+    """:func:`hint_similarity` given ``top``, the patch's :func:`_channel_max`."""
     import cv2
 
     from ballcal.detect.coarse import hint_channel
 
     sim = hint_channel(patch, hint_rgb).astype(np.float64)
-    top = patch.max(axis=2)
     clipped = top >= CLIP_LEVEL
     if not clipped.any():
         return sim
@@ -603,7 +616,8 @@ def hint_similarity(
     dh = np.minimum(dh, 256 - dh).min(axis=1).astype(np.float64)
     sat = hsv[..., 1][clipped].astype(np.float64) / 255.0
     sim[clipped] = np.maximum(sim[clipped], np.clip(255.0 - 4.0 * dh, 0, 255) * sat)
-    sim[patch.min(axis=2) >= CLIP_LEVEL] = np.nan
+    low = np.minimum(np.minimum(patch[..., 0], patch[..., 1]), patch[..., 2])
+    sim[low >= CLIP_LEVEL] = np.nan
     return sim
 
 
@@ -624,11 +638,12 @@ def colour_matches(ctx: FrameContext, cx: float, cy: float, r: float) -> bool:
     if patch.size == 0:
         return False
     patch = np.ascontiguousarray(patch)
-    sim = hint_similarity(patch, ctx.hint_rgb)
+    top = _channel_max(patch)
+    sim = _hint_similarity(patch, ctx.hint_rgb, top)
     informative = np.isfinite(sim)
     if informative.mean() < 0.25:
         return False
-    unclipped = patch.max(axis=2) < CLIP_LEVEL
+    unclipped = top < CLIP_LEVEL
     if unclipped.mean() >= UNCLIPPED_MIN:
         return float(np.median(sim[unclipped])) >= ctx.verify.min_hint_similarity
     return float(np.median(sim[informative])) >= ctx.verify.min_hint_similarity
