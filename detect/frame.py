@@ -12,6 +12,7 @@ every stage's :class:`~detect.context.StageEvent`. See ``docs/detection.md``.
 from __future__ import annotations
 
 import dataclasses
+import math
 import time
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
@@ -64,6 +65,14 @@ DETECTORS = ("auto", "onnx", "hough")
 OUTER_RIM_SAME = 0.0025
 """A refinement from the outer rim whose ball centre is within this fraction of the
 range of the fit's found the same silhouette: the fit is kept."""
+
+OUTER_CIRCLE_SAME = 0.03
+"""A refinement from an outer circle (repair ``outer_circle``) whose first pass comes
+back to within this fraction of the radius of the circle it started outside (centre
+distance plus radius difference) found the same silhouette: the outer circle was
+clutter round the ball (a floor's or a wall's edges), and the refinement goes on with
+the circle it had instead of repeating it from a larger window. The outer circle is at
+least 8 % larger (:func:`detect.repair.outer_circle`)."""
 
 
 @dataclass(frozen=True)
@@ -235,6 +244,7 @@ def refine_candidate(
     exact_guess: bool = False,
     near_px: float = 0.0,
     narrow: bool = False,
+    outside_of: tuple[float, float, float] | None = None,
 ) -> Fit | Rejection:
     """One refinement of one candidate: silhouette → verify (with repairs) → depth fit,
     round ``guess``; counts as one of the frame's ``max_refinements``.
@@ -244,11 +254,14 @@ def refine_candidate(
     silhouette circle: the first, wide pass is skipped. ``near_px`` > 0: only edge points
     within this distance of the guess circle are fitted (a circle located by the shading
     fit). ``narrow``: each dense profile's edge is the one of its two strongest gradient
-    peaks nearer a circle through them all (the two-peak retry).
+    peaks nearer a circle through them all (the two-peak retry). ``outside_of``: the
+    first-pass circle (cx, cy, r; image px) whose outer circle ``guess`` is (repair
+    ``outer_circle``): a first pass that comes back to it (:data:`OUTER_CIRCLE_SAME`)
+    ends the refinement with the rejection step ``outer_circle_same``.
     """
     ctx.refinements += 1
     ctx.emit("silhouette", "refine", guess)
-    res = _silhouette_and_checks(ctx, guess, grow, exact_guess, near_px, narrow)
+    res = _silhouette_and_checks(ctx, guess, grow, exact_guess, near_px, narrow, outside_of)
     if isinstance(res, Rejection) and res.step not in _VERIFY_STEPS and ctx.trace is not None:
         ctx.emit(_stage_of(res.step), res.step, guess, res)
     return res
@@ -263,7 +276,13 @@ _CENTRE_STEPS = frozenset(("depth_pixels", "depth_sphere", "depth_range"))
 def _stage_of(step: str) -> str:
     if step in _CENTRE_STEPS:
         return "centre"
-    return "repair" if step == "outer_rim" else "silhouette"
+    return "repair" if step in ("outer_rim", "outer_circle_same") else "silhouette"
+
+
+def same_circle(a: tuple[float, float, float], b: tuple[float, float, float]) -> bool:
+    """Whether circles ``a`` and ``b`` (cx, cy, r; px) are one within
+    :data:`OUTER_CIRCLE_SAME` of ``b``'s radius (centre distance plus radius difference)."""
+    return math.hypot(a[0] - b[0], a[1] - b[1]) + abs(a[2] - b[2]) <= OUTER_CIRCLE_SAME * b[2]
 
 
 def _silhouette_and_checks(
@@ -273,6 +292,7 @@ def _silhouette_and_checks(
     exact_guess: bool,
     near_px: float,
     narrow: bool,
+    outside_of: tuple[float, float, float] | None = None,
 ) -> Fit | Rejection:
     w = silhouette.window(ctx, guess)
     if isinstance(w, Rejection):
@@ -284,16 +304,25 @@ def _silhouette_and_checks(
         if isinstance(first, Rejection):
             return first
         cx, cy, rr = first
+        if outside_of is not None and same_circle((cx + w.x0, cy + w.y0, rr), outside_of):
+            return Rejection(
+                pb.REJECT_POOR_FIT,
+                f"the outer circle's first pass came back to r={rr:.1f}px",
+                "outer_circle_same",
+            )
         if grow > 0 and not ctx.is_depth:
             ring = repair.outer_circle(w.win, cx, cy, rr, ctx.rng)
             if ring is not None:  # the profiles found an inner (shading) contour
                 bigger = Circle(ring[0] + w.x0, ring[1] + w.y0, ring[2], guess.score, guess.source)
                 ctx.emit("repair", "outer_circle", bigger)
-                grown = refine_candidate(ctx, bigger, grow=grow - 1)
+                grown = refine_candidate(
+                    ctx, bigger, grow=grow - 1, outside_of=(cx + w.x0, cy + w.y0, rr)
+                )
                 if isinstance(grown, Fit):
                     return grown
                 # the outer circle was clutter round the ball (a box edge, the floor's
-                # pattern): go on with this one (the outer-rim repair still applies)
+                # pattern; its first pass came back to this circle): go on with this one
+                # (the outer-rim repair still applies)
                 grow = min(grow, 1)
     placed = silhouette.place(ctx, w, cx, cy, rr, exact_guess)
     if placed is not None:
