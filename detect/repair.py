@@ -387,7 +387,12 @@ LTS_MIN_RAYS = 24
 holder's arc from the rim's noise (measured: a 6 px clutter circle of 27 inliers passed
 in a ball-less mono frame)."""
 LTS_MAX_STEPS = 10
-"""Concentration steps (they converge in 2-5)."""
+"""Concentration steps at most."""
+LTS_FIRST_STEPS = 2
+"""Concentration steps every start takes; then only the :data:`LTS_KEEP` starts with the
+lowest sums go on (FAST-LTS: the best starts after two steps are the ones that end best)."""
+LTS_KEEP = 10
+"""Starts that go on after :data:`LTS_FIRST_STEPS` steps."""
 
 
 def _lts_consistency(h_frac: float) -> float:
@@ -414,6 +419,21 @@ def _cone_residuals(r: F64, ws: F64) -> F64:
     return out
 
 
+def _smallest(sq: F64, h: int) -> npt.NDArray[np.bool_]:
+    """(K, N) mask of the ``h`` smallest values of each row of ``sq`` (K, N): those up to
+    the row's h-th smallest (one ``np.partition``); rows with ties there, whose mask would
+    hold more than ``h``, by ``np.argpartition``."""
+    kth = np.partition(sq, h - 1, axis=1)[:, h - 1 : h]
+    sub = sq <= kth
+    tied = np.flatnonzero(np.count_nonzero(sub, axis=1) != h)
+    if tied.size:
+        part = np.argpartition(sq[tied], h - 1, axis=1)[:, :h]
+        fix = np.zeros((tied.size, sq.shape[1]), dtype=bool)
+        np.put_along_axis(fix, part, True, axis=1)
+        sub[tied] = fix
+    return sub
+
+
 def lts_cone(
     rays: F64, cone: ConeFit, inl: npt.NDArray[np.bool_], ctx: FrameContext
 ) -> tuple[ConeFit, npt.NDArray[np.bool_], float] | None:
@@ -428,8 +448,10 @@ def lts_cone(
     own). LTS fits the cone that minimises the sum of the h = ``lts_fraction`` × N
     smallest squared residuals, so up to 1 − ``lts_fraction`` of the rays cannot move
     it: from the least-squares fit and :data:`LTS_SAMPLES` 3-ray cones (``ctx.rng``),
-    each refitted on its h smallest residuals until its subset is stable (the
-    concentration step, all starts at once), the lowest sum wins; then the reweighting
+    each refitted on its h smallest residuals (the concentration step, all starts at
+    once): :data:`LTS_FIRST_STEPS` steps for every start, then up to
+    :data:`LTS_MAX_STEPS` in all for the :data:`LTS_KEEP` lowest sums, each until its
+    sum stops decreasing; the lowest sum wins; then the reweighting
     step: σ from the winning subset (corrected for the trimming, at least
     ``trim_floor_px``), the cone refitted on the inliers within ``trim_sigmas`` σ.
     A holder adds to the ball's silhouette: the edges it moves lie outside the rim. The
@@ -457,20 +479,21 @@ def lts_cone(
     # normal matrix is singular) keeps its cone, so its next sum would be the same; each
     # step works on the improving starts only
     act = np.arange(ws.shape[0])
-    for _ in range(LTS_MAX_STEPS):
+    for step in range(LTS_MAX_STEPS):
+        if step == LTS_FIRST_STEPS and act.size > LTS_KEEP:
+            # the lowest sums so far (ties: the earlier start), in start order
+            act = np.sort(act[np.argsort(score[act], kind="stable")[:LTS_KEEP]])
         wa = ws[act]
         res = _cone_residuals(r, wa)
         sq = res * res
-        part = np.argpartition(sq, h - 1, axis=1)[:, :h]  # (K, h)
-        new_score = np.take_along_axis(sq, part, axis=1).sum(axis=1)
+        sub = _smallest(sq, h)  # (K, N): each start's h smallest squared residuals
+        new_score = np.where(sub, sq, 0.0).sum(axis=1)
         live = np.isfinite(new_score) & (new_score < score[act] - 1e-18)
         if not live.any():
             break
-        act, part = act[live], part[live]
+        act, sub = act[live], sub[live]
         score[act] = new_score[live]
         best_w[act] = wa[live]
-        sub = np.zeros((act.size, n), dtype=bool)
-        np.put_along_axis(sub, part, True, axis=1)
         ata = np.einsum("kn,nij->kij", sub.astype(np.float64), outer)
         atb = sub.astype(np.float64) @ r
         solvable = np.abs(det3(ata)) > 1e-18
