@@ -256,17 +256,27 @@ def _sphere_from_three(p: F64, radius_m: float) -> F64 | None:
     return out
 
 
+def _cross(a: F64, b: F64) -> F64:
+    """(N, 3) row-wise cross products of (N, 3) arrays: ``np.cross``'s operations, without
+    its per-call overhead."""
+    out = np.empty(a.shape)
+    out[:, 0] = a[:, 1] * b[:, 2] - a[:, 2] * b[:, 1]
+    out[:, 1] = a[:, 2] * b[:, 0] - a[:, 0] * b[:, 2]
+    out[:, 2] = a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0]
+    return out
+
+
 def _spheres_from_triples(tri: F64, radius_m: float) -> F64:
     """Vectorised :func:`_sphere_from_three` for (I, 3, 3) triples: (I', 3) valid centres."""
     a, b, c = tri[:, 0], tri[:, 1], tri[:, 2]
     ab, ac = b - a, c - a
-    nrm = np.cross(ab, ac)
+    nrm = _cross(ab, ac)
     nn = np.einsum("ij,ij->i", nrm, nrm)
     ok = nn > 1e-18
     nn_safe = np.where(ok, nn, 1.0)
     cc = a + (
-        np.cross(nrm, ab) * np.einsum("ij,ij->i", ac, ac)[:, None]
-        + np.cross(ac, nrm) * np.einsum("ij,ij->i", ab, ab)[:, None]
+        _cross(nrm, ab) * np.einsum("ij,ij->i", ac, ac)[:, None]
+        + _cross(ac, nrm) * np.einsum("ij,ij->i", ab, ab)[:, None]
     ) / (2.0 * nn_safe[:, None])
     rho2 = np.einsum("ij,ij->i", cc - a, cc - a)
     h2 = radius_m * radius_m - rho2

@@ -9,6 +9,7 @@ disc of radius r inwards by σ²/(2r); that bias is added back.
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 
@@ -50,6 +51,17 @@ def smooth(image: npt.NDArray[np.float32], sigma_px: float = SMOOTH_SIGMA_PX) ->
     return np.asarray(cv2.GaussianBlur(image, (k, k), sigma_px), dtype=np.float32)
 
 
+@functools.lru_cache(maxsize=64)
+def _ray_angles(n_rays: int) -> tuple[F64, F64, F64]:
+    """(phi, cos phi, sin phi), each (n_rays,) read-only: ``n_rays`` angles from 0 (rad),
+    evenly spaced round the circle."""
+    phi = np.linspace(0.0, 2.0 * math.pi, n_rays, endpoint=False)
+    out = (phi, np.cos(phi), np.sin(phi))
+    for a in out:
+        a.setflags(write=False)
+    return out
+
+
 def _channel_norm(d: F32) -> F32:
     """√(Σ_c d²) over the last axis of (R, n, C) float32: the channels added one at a
     time, in order (the same sums as ``np.sum(d * d, axis=2)``, without numpy's slow
@@ -89,11 +101,10 @@ def radial_edges(
     """
     import cv2
 
-    phi = np.linspace(0.0, 2.0 * math.pi, n_rays, endpoint=False)
+    phi, cos, sin = _ray_angles(n_rays)
     lo = max(r * r_lo, 1.0)
     hi = max(r * r_hi, lo + 4 * step_px)
     radii = np.arange(lo, hi + step_px, step_px)
-    cos, sin = np.cos(phi), np.sin(phi)
     xs = (cx + cos[:, None] * radii[None, :]).astype(np.float32)
     ys = (cy + sin[:, None] * radii[None, :]).astype(np.float32)
     vals = cv2.remap(image, xs, ys, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
@@ -144,7 +155,9 @@ def radial_edges(
             measured = float(np.median(width[good] ** 2))
             var = float(np.clip(measured, var, 6.25))
     rad = rad + var / (2.0 * np.maximum(rad, 1.0))  # blur moves a curved edge inwards
-    pts = np.stack([cx + cos * rad, cy + sin * rad], axis=1)
+    pts = np.empty((n_rays, 2))
+    pts[:, 0] = cx + cos * rad
+    pts[:, 1] = cy + sin * rad
     valid = interior & (m0 > min_strength)
     return Edges(
         pts_px=pts,
