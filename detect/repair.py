@@ -483,7 +483,7 @@ def lts_cone(
         if step == LTS_FIRST_STEPS and act.size > LTS_KEEP:
             # the lowest sums so far (ties: the earlier start), in start order
             act = np.sort(act[np.argsort(score[act], kind="stable")[:LTS_KEEP]])
-        wa = ws[act]
+        wa: F64 = np.asarray(ws[act], dtype=np.float64)
         res = _cone_residuals(r, wa)
         sq = res * res
         sub = _smallest(sq, h)  # (K, N): each start's h smallest squared residuals
