@@ -271,10 +271,18 @@ def _ray_basis(direction_m: F64) -> F64:
     """(3, 3) orthonormal columns ``[e1, e2, u]`` with ``u`` along ``direction_m``."""
     u = direction_m / max(float(np.linalg.norm(direction_m)), 1e-12)
     a = np.array([1.0, 0.0, 0.0]) if abs(u[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
-    e1 = np.cross(u, a)
+    e1 = _cross3(u, a)
     e1 /= float(np.linalg.norm(e1))
-    e2 = np.cross(u, e1)
+    e2 = _cross3(u, e1)
     return np.stack([e1, e2, u], axis=1)
+
+
+def _cross3(a: F64, b: F64) -> F64:
+    """The cross product of two (3,) vectors (``np.cross``'s operations, without its
+    per-call overhead)."""
+    return np.array(
+        [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]]
+    )
 
 
 @dataclass(frozen=True)

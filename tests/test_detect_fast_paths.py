@@ -19,6 +19,7 @@ from ballcal.detect import TrackState, detect_frame, frame, repair, shipped_mode
 from ballcal.detect.geometry import _cross, det3
 from ballcal.detect.refine import _channel_norm, _ray_angles
 from ballcal.detect.repair import _smallest
+from ballcal.detect.rgbd import _cross3
 from ballcal.detect.verify import _channel_max
 from ballcal.schemas import compressed_image, decode_image, load_rig, rgbd_streams
 
@@ -36,6 +37,7 @@ def test_kernels_give_the_numbers_of_the_numpy_calls_they_replace() -> None:
     assert np.array_equal(_channel_max(patch), patch.max(axis=2))
     a, b = rng.normal(size=(50, 3)), rng.normal(size=(50, 3))
     assert np.array_equal(_cross(a, b), np.cross(a, b))
+    assert all(np.array_equal(_cross3(x, y), np.cross(x, y)) for x, y in zip(a, b, strict=True))
     phi, cos, sin = _ray_angles(48)
     assert np.array_equal(phi, np.linspace(0.0, 2.0 * np.pi, 48, endpoint=False))
     assert np.array_equal(cos, np.cos(phi)) and np.array_equal(sin, np.sin(phi))
