@@ -18,9 +18,10 @@ the colour disc and the fusion). Per sensor also the loop's mean distance (m), t
 image radius (px, truth) and, for ``full auto``, the frames detected and the median /
 largest 3D centre error (mm) against the simulator's truth.
 
-Usage: ``.venv/bin/python bench/detect_speed.py [--frames 60] [--repeat 3] [--clock cpu]
-[--distance-m 2.6 | --radius-px 100]`` (``--clock cpu``: this process's CPU time, for a
-machine other jobs share).
+Usage: ``.venv/bin/python bench/detect_speed.py [--frames 60] [--repeat 3] [--clock
+cpu|wall|both] [--distance-m 2.6 | --radius-px 100]`` (``--clock cpu``: this process's CPU
+time, for a machine other jobs share; ``both``: a CPU-time and a wall-time table, each
+row's rates from the same runs).
 """
 
 from __future__ import annotations
@@ -113,11 +114,20 @@ def rate(
     fn: Callable[[], int], repeat: int, clock: Callable[[], float] = time.perf_counter
 ) -> float:
     """Best frames/s over ``repeat`` runs of ``fn`` (which returns frames processed)."""
-    best = 0.0
+    return rates(fn, repeat, {"clock": clock})["clock"]
+
+
+def rates(
+    fn: Callable[[], int], repeat: int, clocks: dict[str, Callable[[], float]]
+) -> dict[str, float]:
+    """Best frames/s per clock over ``repeat`` runs of ``fn`` (which returns frames
+    processed), every clock read round the same runs."""
+    best = dict.fromkeys(clocks, 0.0)
     for _ in range(repeat):
-        t0 = clock()
+        t0 = {k: c() for k, c in clocks.items()}
         n = fn()
-        best = max(best, n / max(clock() - t0, 1e-9))
+        for k, c in clocks.items():
+            best[k] = max(best[k], n / max(c() - t0[k], 1e-9))
     return best
 
 
@@ -136,9 +146,10 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--repeat", type=int, default=3, help="runs per row, the best kept (default 3)")
     p.add_argument(
         "--clock",
-        choices=sorted(CLOCKS),
+        choices=[*sorted(CLOCKS), "both"],
         default="wall",
-        help="wall-clock time or this process's CPU time (default wall; cpu on a shared machine)",
+        help="wall-clock time or this process's CPU time (default wall; cpu on a shared "
+        "machine; both: a table for each, from the same runs)",
     )
     where = p.add_mutually_exclusive_group()
     where.add_argument(
@@ -156,7 +167,7 @@ def main(argv: list[str] | None = None) -> int:
         "within the sensor's working range (e.g. 100: the large-ball case)",
     )
     args = p.parse_args(argv)
-    clock = CLOCKS[args.clock]
+    clocks = {k: CLOCKS[k] for k in (("cpu", "wall") if args.clock == "both" else (args.clock,))}
     cv2.setNumThreads(1)
     rig = load_rig(REPO / "rigs" / "lab4.yaml")
     rgbd_rig = load_rig(REPO / "rigs" / "lab4_rgbd.yaml")
@@ -164,7 +175,7 @@ def main(argv: list[str] | None = None) -> int:
     hint = rig.ball.colour_hint_rgb
     model_path = default_model_path()
     model = load_model(model_path) if model_path is not None else None
-    rows: dict[str, dict[str, float]] = {}
+    rows: dict[str, dict[str, dict[str, float]]] = {k: {} for k in clocks}
     extra: dict[str, str] = {}
     sensors = [(rig, s) for s in rig.sensors] + [
         (rgbd_rig, s) for s in rgbd_rig.sensors if s.modality is Modality.RGBD
@@ -238,14 +249,16 @@ def main(argv: list[str] | None = None) -> int:
                 found.append(obs.centre_m if obs.detected else None)
             return len(frames)
 
-        r: dict[str, float] = {"decode": rate(decode, args.repeat, clock)}
-        r["hough coarse"] = rate(hough, args.repeat, clock)
+        runs: dict[str, Callable[[], int]] = {"decode": decode, "hough coarse": hough}
         if model is not None:
-            r["onnx coarse"] = rate(onnx, args.repeat, clock)
-        r["full, no tracking"] = rate(lambda: full(track=False), args.repeat, clock)
-        r["full hough"] = rate(full, args.repeat, clock)
+            runs["onnx coarse"] = onnx
+        runs["full, no tracking"] = lambda: full(track=False)
+        runs["full hough"] = full
         if model is not None:
-            r["full auto (onnx)"] = rate(lambda: full(det="auto"), args.repeat, clock)
+            runs["full auto (onnx)"] = lambda: full(det="auto")
+        for name, fn in runs.items():
+            for k, v in rates(fn, args.repeat, clocks).items():
+                rows[k].setdefault(f"{s.name} {s.width_px}x{s.height_px}", {})[name] = v
         rpx = image_radius_px(colour_view, truth, radius)
         err = [
             1e3 * float(np.linalg.norm(c - t))
@@ -253,32 +266,32 @@ def main(argv: list[str] | None = None) -> int:
             if c is not None
         ]
         label = f"{s.name} {s.width_px}x{s.height_px}"
-        rows[label] = r
         extra[label] = (
             f"{dist:6.2f} {rpx.min():4.0f}-{rpx.max():<4.0f} {len(err):>3}/{len(found):<3} "
             + (f"{np.median(err):6.2f} {max(err):6.2f}" if err else f"{'-':>6} {'-':>6}")
         )
-    names = list(next(iter(rows.values())).keys())
     where_text = (
         f"ball {args.distance_m:g} m in front of each sensor on average"
         if args.radius_px is None
         else f"nearest ball {args.radius_px:g} px (within the working range)"
     )
-    print(
-        f"detection speed, frames/s (x = ratio to decode-only), {args.frames} frames, "
-        f"1 thread, {args.clock} clock, {where_text}"
-    )
-    print(
-        f"{'sensor':<16}"
-        + "".join(f"{n:>22}" for n in names)
-        + f"  {'dist m':>6} {'r px':>9} {'found':>7} {'err mm':>6} {'max':>6}"
-    )
-    for sensor, r in rows.items():
-        cells = []
-        for n in names:
-            v = r.get(n)
-            cells.append(f"{v:>12.0f} ({r['decode'] / v:4.1f}x)" if v else f"{'-':>22}")
-        print(f"{sensor:<16}" + "".join(f"{c:>22}" for c in cells) + "  " + extra[sensor])
+    for clock_name, table in rows.items():
+        names = list(next(iter(table.values())).keys())
+        print(
+            f"detection speed, frames/s (x = ratio to decode-only), {args.frames} frames, "
+            f"1 thread, {clock_name} clock, {where_text}"
+        )
+        print(
+            f"{'sensor':<16}"
+            + "".join(f"{n:>22}" for n in names)
+            + f"  {'dist m':>6} {'r px':>9} {'found':>7} {'err mm':>6} {'max':>6}"
+        )
+        for sensor, r in table.items():
+            cells = []
+            for n in names:
+                v = r.get(n)
+                cells.append(f"{v:>12.0f} ({r['decode'] / v:4.1f}x)" if v else f"{'-':>22}")
+            print(f"{sensor:<16}" + "".join(f"{c:>22}" for c in cells) + "  " + extra[sensor])
     if model is None:
         print("(no detect/models/ballnet.onnx: ONNX rows skipped)")
     return 0
