@@ -11,6 +11,7 @@ every stage's :class:`~detect.context.StageEvent`. See ``docs/detection.md``.
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import math
 import time
@@ -67,12 +68,15 @@ OUTER_RIM_SAME = 0.0025
 range of the fit's found the same silhouette: the fit is kept."""
 
 OUTER_CIRCLE_SAME = 0.03
-"""A refinement from an outer circle (repair ``outer_circle``) whose first pass comes
-back to within this fraction of the radius of the circle it started outside (centre
-distance plus radius difference) found the same silhouette: the outer circle was
-clutter round the ball (a floor's or a wall's edges), and the refinement goes on with
-the circle it had instead of repeating it from a larger window. The outer circle is at
-least 8 % larger (:func:`detect.repair.outer_circle`)."""
+"""An outer circle (repair ``outer_circle``) whose first pass comes back to within this
+fraction of the radius of the circle it was found outside (centre distance plus radius
+difference) is clutter round the ball (a floor's or a wall's edges round a large ball):
+the refinement goes on with the circle it had instead of starting again from the outer
+one (which found the same silhouette and the clutter again, at two more refinements'
+cost). The first pass is probed on the window at hand (:func:`_probe_first_pass`), else
+run by the refinement from the outer circle, which then ends (step
+``outer_circle_same``). A real outer rim is at least 8 % larger
+(:func:`detect.repair.outer_circle`)."""
 
 
 @dataclass(frozen=True)
@@ -279,6 +283,36 @@ def _stage_of(step: str) -> str:
     return "repair" if step in ("outer_rim", "outer_circle_same") else "silhouette"
 
 
+PROBE_MARGIN_PX = 6.0
+"""What the first pass reads beyond 1.6 radii of its guess (px): the last profile sample
+(0.5), the bilinear neighbour (1) and the smoothing kernel's half-width (3), rounded up."""
+
+
+def _probe_first_pass(
+    ctx: FrameContext, w: silhouette.Window, guess: Circle
+) -> tuple[float, float, float] | None:
+    """The first pass round ``guess`` (an outer circle) on the window ``w`` at hand, when
+    every pixel it reads is one the window smoothed as a window of its own would (1.6
+    radii plus :data:`PROBE_MARGIN_PX` from each window side that is not the image's):
+    its circle (cx, cy, r; image px), or None (it reaches too far, or found no circle).
+    On a copy of the frame's generator and without the trace: the frame goes on as if it
+    had not run."""
+    s = ctx.sensor
+    reach = 1.6 * guess.r + PROBE_MARGIN_PX
+    if (
+        (w.x0 > 0 and guess.cx - reach < w.x0)
+        or (w.y0 > 0 and guess.cy - reach < w.y0)
+        or (w.x1 < s.width_px and guess.cx + reach > w.x1 - 1)
+        or (w.y1 < s.height_px and guess.cy + reach > w.y1 - 1)
+    ):
+        return None
+    probe = dataclasses.replace(ctx, rng=copy.deepcopy(ctx.rng), trace=None)
+    first = silhouette.first_pass(probe, w, guess)
+    if isinstance(first, Rejection):
+        return None
+    return first[0] + w.x0, first[1] + w.y0, first[2]
+
+
 def same_circle(a: tuple[float, float, float], b: tuple[float, float, float]) -> bool:
     """Whether circles ``a`` and ``b`` (cx, cy, r; px) are one within
     :data:`OUTER_CIRCLE_SAME` of ``b``'s radius (centre distance plus radius difference)."""
@@ -315,9 +349,13 @@ def _silhouette_and_checks(
             if ring is not None:  # the profiles found an inner (shading) contour
                 bigger = Circle(ring[0] + w.x0, ring[1] + w.y0, ring[2], guess.score, guess.source)
                 ctx.emit("repair", "outer_circle", bigger)
-                grown = refine_candidate(
-                    ctx, bigger, grow=grow - 1, outside_of=(cx + w.x0, cy + w.y0, rr)
-                )
+                here = (cx + w.x0, cy + w.y0, rr)
+                probe = _probe_first_pass(ctx, w, bigger)
+                if probe is not None and same_circle(probe, here):
+                    ctx.emit("repair", "outer_circle_same", bigger)
+                    grown: Fit | Rejection | None = None
+                else:
+                    grown = refine_candidate(ctx, bigger, grow=grow - 1, outside_of=here)
                 if isinstance(grown, Fit):
                     return grown
                 # the outer circle was clutter round the ball (a box edge, the floor's

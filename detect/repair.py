@@ -425,8 +425,9 @@ def _smallest(sq: F64, h: int) -> npt.NDArray[np.bool_]:
     hold more than ``h``, by ``np.argpartition``."""
     kth = np.partition(sq, h - 1, axis=1)[:, h - 1 : h]
     sub = sq <= kth
-    tied = np.flatnonzero(np.count_nonzero(sub, axis=1) != h)
-    if tied.size:
+    # every row keeps at least h: exactly h each unless the total says otherwise
+    if np.count_nonzero(sub) != h * sq.shape[0]:
+        tied = np.flatnonzero(np.count_nonzero(sub, axis=1) != h)
         part = np.argpartition(sq[tied], h - 1, axis=1)[:, :h]
         fix = np.zeros((tied.size, sq.shape[1]), dtype=bool)
         np.put_along_axis(fix, part, True, axis=1)

@@ -95,9 +95,10 @@ def test_clutter_round_a_large_ball_costs_no_extra_refinements(
 ) -> None:
     """A 100 px ball (lab4_rgbd's colour stream at 0.63 m) in front of the floor's and the
     walls' edges: the outer-circle repair finds a circle of clutter ~30 % larger, whose
-    refinement comes back to the ball and finds the clutter circle again. Ended after its
-    first pass (the fast path) the frame costs one refinement and a first pass instead of
-    three refinements; the centres stay within 0.03 % of the range of the slow path's
+    refinement comes back to the ball and finds the clutter circle again. Probed by a
+    first pass on the window at hand and not refined (the fast path), the frame costs one
+    refinement instead of three; the centres stay within 0.03 % of the range of the slow
+    path's
     (measured: at most 0.0075 %), and both within 0.1 % of the truth (at most 0.06 %)."""
     rig = load_rig(REPO / "rigs" / "lab4_rgbd.yaml")
     view = rgbd_streams(rig.sensor("rgbd"))[0]
@@ -106,9 +107,9 @@ def test_clutter_round_a_large_ball_costs_no_extra_refinements(
     fast, fast_work = _detect(view, frames, rig.ball.colour_hint_rgb)
     monkeypatch.setattr(frame, "OUTER_CIRCLE_SAME", -1.0)  # the slow path: never the same
     slow, slow_work = _detect(view, frames, rig.ball.colour_hint_rgb)
-    # the repair happened in at least 2 frames: 3 refinements each on the slow path, 2 on
-    # the fast one (the second ends after its first pass)
-    assert slow_work - fast_work >= 2, (slow_work, fast_work)
+    # the repair happened in at least 2 frames: 3 refinements each on the slow path, 1 on
+    # the fast one
+    assert slow_work - fast_work >= 4, (slow_work, fast_work)
     assert np.isfinite(fast).all() and np.isfinite(slow).all()
     dist = np.linalg.norm(truth, axis=1)
     assert np.all(np.linalg.norm(fast - slow, axis=1) < 3e-4 * dist)
