@@ -11,7 +11,9 @@ every stage's :class:`~detect.context.StageEvent`. See ``docs/detection.md``.
 
 from __future__ import annotations
 
+import copy
 import dataclasses
+import math
 import time
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
@@ -64,6 +66,17 @@ DETECTORS = ("auto", "onnx", "hough")
 OUTER_RIM_SAME = 0.0025
 """A refinement from the outer rim whose ball centre is within this fraction of the
 range of the fit's found the same silhouette: the fit is kept."""
+
+OUTER_CIRCLE_SAME = 0.03
+"""An outer circle (repair ``outer_circle``) whose first pass comes back to within this
+fraction of the radius of the circle it was found outside (centre distance plus radius
+difference) is clutter round the ball (a floor's or a wall's edges round a large ball):
+the refinement goes on with the circle it had instead of starting again from the outer
+one (which found the same silhouette and the clutter again, at two more refinements'
+cost). The first pass is probed on the window at hand (:func:`_probe_first_pass`), else
+run by the refinement from the outer circle, which then ends (step
+``outer_circle_same``). A real outer rim is at least 8 % larger
+(:func:`detect.repair.outer_circle`)."""
 
 
 @dataclass(frozen=True)
@@ -238,6 +251,7 @@ def refine_candidate(
     exact_guess: bool = False,
     near_px: float = 0.0,
     narrow: bool = False,
+    outside_of: tuple[float, float, float] | None = None,
 ) -> Fit | Rejection:
     """One refinement of one candidate: silhouette → verify (with repairs) → depth fit,
     round ``guess``; counts as one of the frame's ``max_refinements``.
@@ -247,11 +261,14 @@ def refine_candidate(
     silhouette circle: the first, wide pass is skipped. ``near_px`` > 0: only edge points
     within this distance of the guess circle are fitted (a circle located by the shading
     fit). ``narrow``: each dense profile's edge is the one of its two strongest gradient
-    peaks nearer a circle through them all (the two-peak retry).
+    peaks nearer a circle through them all (the two-peak retry). ``outside_of``: the
+    first-pass circle (cx, cy, r; image px) whose outer circle ``guess`` is (repair
+    ``outer_circle``): a first pass that comes back to it (:data:`OUTER_CIRCLE_SAME`)
+    ends the refinement with the rejection step ``outer_circle_same``.
     """
     ctx.refinements += 1
     ctx.emit("silhouette", "refine", guess)
-    res = _silhouette_and_checks(ctx, guess, grow, exact_guess, near_px, narrow)
+    res = _silhouette_and_checks(ctx, guess, grow, exact_guess, near_px, narrow, outside_of)
     if isinstance(res, Rejection) and res.step not in _VERIFY_STEPS and ctx.trace is not None:
         ctx.emit(_stage_of(res.step), res.step, guess, res)
     return res
@@ -266,7 +283,43 @@ _CENTRE_STEPS = frozenset(("depth_pixels", "depth_sphere", "depth_range"))
 def _stage_of(step: str) -> str:
     if step in _CENTRE_STEPS:
         return "centre"
-    return "repair" if step == "outer_rim" else "silhouette"
+    return "repair" if step in ("outer_rim", "outer_circle_same") else "silhouette"
+
+
+PROBE_MARGIN_PX = 6.0
+"""What the first pass reads beyond 1.6 radii of its guess (px): the last profile sample
+(0.5), the bilinear neighbour (1) and the smoothing kernel's half-width (3), rounded up."""
+
+
+def _probe_first_pass(
+    ctx: FrameContext, w: silhouette.Window, guess: Circle
+) -> tuple[float, float, float] | None:
+    """The first pass round ``guess`` (an outer circle) on the window ``w`` at hand, when
+    every pixel it reads is one the window smoothed as a window of its own would (1.6
+    radii plus :data:`PROBE_MARGIN_PX` from each window side that is not the image's):
+    its circle (cx, cy, r; image px), or None (it reaches too far, or found no circle).
+    On a copy of the frame's generator and without the trace: the frame goes on as if it
+    had not run."""
+    s = ctx.sensor
+    reach = 1.6 * guess.r + PROBE_MARGIN_PX
+    if (
+        (w.x0 > 0 and guess.cx - reach < w.x0)
+        or (w.y0 > 0 and guess.cy - reach < w.y0)
+        or (w.x1 < s.width_px and guess.cx + reach > w.x1 - 1)
+        or (w.y1 < s.height_px and guess.cy + reach > w.y1 - 1)
+    ):
+        return None
+    probe = dataclasses.replace(ctx, rng=copy.deepcopy(ctx.rng), trace=None)
+    first = silhouette.first_pass(probe, w, guess)
+    if isinstance(first, Rejection):
+        return None
+    return first[0] + w.x0, first[1] + w.y0, first[2]
+
+
+def same_circle(a: tuple[float, float, float], b: tuple[float, float, float]) -> bool:
+    """Whether circles ``a`` and ``b`` (cx, cy, r; px) are one within
+    :data:`OUTER_CIRCLE_SAME` of ``b``'s radius (centre distance plus radius difference)."""
+    return math.hypot(a[0] - b[0], a[1] - b[1]) + abs(a[2] - b[2]) <= OUTER_CIRCLE_SAME * b[2]
 
 
 def _silhouette_and_checks(
@@ -276,6 +329,7 @@ def _silhouette_and_checks(
     exact_guess: bool,
     near_px: float,
     narrow: bool,
+    outside_of: tuple[float, float, float] | None = None,
 ) -> Fit | Rejection:
     w = silhouette.window(ctx, guess)
     if isinstance(w, Rejection):
@@ -287,16 +341,29 @@ def _silhouette_and_checks(
         if isinstance(first, Rejection):
             return first
         cx, cy, rr = first
+        if outside_of is not None and same_circle((cx + w.x0, cy + w.y0, rr), outside_of):
+            return Rejection(
+                pb.REJECT_POOR_FIT,
+                f"the outer circle's first pass came back to r={rr:.1f}px",
+                "outer_circle_same",
+            )
         if grow > 0 and not ctx.is_depth:
             ring = repair.outer_circle(w.win, cx, cy, rr, ctx.rng)
             if ring is not None:  # the profiles found an inner (shading) contour
                 bigger = Circle(ring[0] + w.x0, ring[1] + w.y0, ring[2], guess.score, guess.source)
                 ctx.emit("repair", "outer_circle", bigger)
-                grown = refine_candidate(ctx, bigger, grow=grow - 1)
+                here = (cx + w.x0, cy + w.y0, rr)
+                probe = _probe_first_pass(ctx, w, bigger)
+                if probe is not None and same_circle(probe, here):
+                    ctx.emit("repair", "outer_circle_same", bigger)
+                    grown: Fit | Rejection | None = None
+                else:
+                    grown = refine_candidate(ctx, bigger, grow=grow - 1, outside_of=here)
                 if isinstance(grown, Fit):
                     return grown
                 # the outer circle was clutter round the ball (a box edge, the floor's
-                # pattern): go on with this one (the outer-rim repair still applies)
+                # pattern; its first pass came back to this circle): go on with this one
+                # (the outer-rim repair still applies)
                 grow = min(grow, 1)
     placed = silhouette.place(ctx, w, cx, cy, rr, exact_guess)
     if placed is not None:

@@ -26,7 +26,7 @@ import numpy.typing as npt
 from ballcal.detect.coarse import Circle
 from ballcal.detect.context import FrameContext, Rejection
 from ballcal.detect.errors import DetectError
-from ballcal.detect.geometry import ConeFit, cone_angles, fit_cone, pixels_to_rays
+from ballcal.detect.geometry import ConeFit, cone_angles, det3, fit_cone, pixels_to_rays
 from ballcal.detect.refine import Edges, fit_circle, radial_edges, ransac_circle
 from ballcal.detect.silhouette import Silhouette, profile_source, refit, rim_edges
 from ballcal.schemas.gen import ballcal_pb2 as pb
@@ -387,7 +387,12 @@ LTS_MIN_RAYS = 24
 holder's arc from the rim's noise (measured: a 6 px clutter circle of 27 inliers passed
 in a ball-less mono frame)."""
 LTS_MAX_STEPS = 10
-"""Concentration steps (they converge in 2-5)."""
+"""Concentration steps at most."""
+LTS_FIRST_STEPS = 2
+"""Concentration steps every start takes; then only the :data:`LTS_KEEP` starts with the
+lowest sums go on (FAST-LTS: the best starts after two steps are the ones that end best)."""
+LTS_KEEP = 10
+"""Starts that go on after :data:`LTS_FIRST_STEPS` steps."""
 
 
 def _lts_consistency(h_frac: float) -> float:
@@ -414,6 +419,22 @@ def _cone_residuals(r: F64, ws: F64) -> F64:
     return out
 
 
+def _smallest(sq: F64, h: int) -> npt.NDArray[np.bool_]:
+    """(K, N) mask of the ``h`` smallest values of each row of ``sq`` (K, N): those up to
+    the row's h-th smallest (one ``np.partition``); rows with ties there, whose mask would
+    hold more than ``h``, by ``np.argpartition``."""
+    kth = np.partition(sq, h - 1, axis=1)[:, h - 1 : h]
+    sub = sq <= kth
+    # every row keeps at least h: exactly h each unless the total says otherwise
+    if np.count_nonzero(sub) != h * sq.shape[0]:
+        tied = np.flatnonzero(np.count_nonzero(sub, axis=1) != h)
+        part = np.argpartition(sq[tied], h - 1, axis=1)[:, :h]
+        fix = np.zeros((tied.size, sq.shape[1]), dtype=bool)
+        np.put_along_axis(fix, part, True, axis=1)
+        sub[tied] = fix
+    return sub
+
+
 def lts_cone(
     rays: F64, cone: ConeFit, inl: npt.NDArray[np.bool_], ctx: FrameContext
 ) -> tuple[ConeFit, npt.NDArray[np.bool_], float] | None:
@@ -428,8 +449,10 @@ def lts_cone(
     own). LTS fits the cone that minimises the sum of the h = ``lts_fraction`` × N
     smallest squared residuals, so up to 1 − ``lts_fraction`` of the rays cannot move
     it: from the least-squares fit and :data:`LTS_SAMPLES` 3-ray cones (``ctx.rng``),
-    each refitted on its h smallest residuals until its subset is stable (the
-    concentration step, all starts at once), the lowest sum wins; then the reweighting
+    each refitted on its h smallest residuals (the concentration step, all starts at
+    once): :data:`LTS_FIRST_STEPS` steps for every start, then up to
+    :data:`LTS_MAX_STEPS` in all for the :data:`LTS_KEEP` lowest sums, each until its
+    sum stops decreasing; the lowest sum wins; then the reweighting
     step: σ from the winning subset (corrected for the trimming, at least
     ``trim_floor_px``), the cone refitted on the inliers within ``trim_sigmas`` σ.
     A holder adds to the ball's silhouette: the edges it moves lie outside the rim. The
@@ -447,30 +470,38 @@ def lts_cone(
     r = rays[idx]
     pick = np.argpartition(ctx.rng.random((LTS_SAMPLES, n)), 3, axis=1)[:, :3]
     samples = r[pick]  # (K, 3, 3)
-    ok = np.abs(np.linalg.det(samples)) > 1e-12
+    ok = np.abs(det3(samples)) > 1e-12
     ws = np.linalg.solve(samples[ok], np.ones((int(ok.sum()), 3, 1)))[:, :, 0]
     ws = np.concatenate([cone.w[None, :], ws])
     outer = np.einsum("ni,nj->nij", r, r)  # (N, 3, 3)
     score = np.full(ws.shape[0], np.inf)
     best_w = ws.copy()
-    for _ in range(LTS_MAX_STEPS):
-        res = _cone_residuals(r, ws)
+    # the starts still improving: a start whose sum did not decrease (or whose subset's
+    # normal matrix is singular) keeps its cone, so its next sum would be the same; each
+    # step works on the improving starts only
+    act = np.arange(ws.shape[0])
+    for step in range(LTS_MAX_STEPS):
+        if step == LTS_FIRST_STEPS and act.size > LTS_KEEP:
+            # the lowest sums so far (ties: the earlier start), in start order
+            act = np.sort(act[np.argsort(score[act], kind="stable")[:LTS_KEEP]])
+        wa: F64 = np.asarray(ws[act], dtype=np.float64)
+        res = _cone_residuals(r, wa)
         sq = res * res
-        part = np.argpartition(sq, h - 1, axis=1)[:, :h]  # (K, h)
-        new_score = np.take_along_axis(sq, part, axis=1).sum(axis=1)
-        live = np.isfinite(new_score) & (new_score < score - 1e-18)
+        sub = _smallest(sq, h)  # (K, N): each start's h smallest squared residuals
+        new_score = np.where(sub, sq, 0.0).sum(axis=1)
+        live = np.isfinite(new_score) & (new_score < score[act] - 1e-18)
         if not live.any():
             break
-        score = np.where(live, new_score, score)
-        best_w[live] = ws[live]
-        sub = np.zeros(sq.shape, dtype=bool)
-        np.put_along_axis(sub, part, True, axis=1)
+        act, sub = act[live], sub[live]
+        score[act] = new_score[live]
+        best_w[act] = wa[live]
         ata = np.einsum("kn,nij->kij", sub.astype(np.float64), outer)
         atb = sub.astype(np.float64) @ r
-        solvable = live & (np.abs(np.linalg.det(ata)) > 1e-18)
+        solvable = np.abs(det3(ata)) > 1e-18
         if not solvable.any():
             break
-        ws[solvable] = np.linalg.solve(ata[solvable], atb[solvable][:, :, None])[:, :, 0]
+        act = act[solvable]
+        ws[act] = np.linalg.solve(ata[solvable], atb[solvable][:, :, None])[:, :, 0]
     if not np.isfinite(score).any():
         return None
     k = int(np.argmin(score))
