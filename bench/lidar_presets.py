@@ -52,20 +52,53 @@ CHI2_6_MEDIAN = 5.348120627447116
 CHI2_6_95 = 12.591587243743977
 
 
-def _centres(rig_name: str, seed: int, frames: int, folder: Path) -> tuple[Path, Path]:
-    """(capture log, centres log) of one seed, simulated and detected unless present."""
-    from ballcal.capture import simulate
+def _centres(
+    rig_name: str, seed: int, frames: int, folder: Path, max_height_m: float | None = None
+) -> tuple[Path, Path]:
+    """(capture log, centres log) of one seed, simulated and detected unless present;
+    ``max_height_m``: the walk kept within it of the dividing plane(s)
+    (``capture.trajectory.walk``)."""
+    from ballcal.capture import Scene, simulate
+    from ballcal.capture.trajectory import walk
     from ballcal.detect import detect_log
     from ballcal.replay.presets import resolve_rig
     from ballcal.schemas import load_rig
 
-    log = folder / f"{rig_name}-{frames}-{seed}.mcap"
-    centres = folder / f"{rig_name}-{frames}-{seed}.centres.mcap"
+    tag = f"{rig_name}-{frames}-{seed}" + ("" if max_height_m is None else f"-h{max_height_m:g}")
+    log = folder / f"{tag}.mcap"
+    centres = folder / f"{tag}.centres.mcap"
     if not (log.exists() and centres.exists()):
         rig = load_rig(resolve_rig(rig_name))
-        simulate(rig, log, frames=frames, seed=seed)
+        traj: Any = "walk"
+        if max_height_m is not None:  # the walk simulate() makes, thinner
+            floor = float(Scene.for_rig(rig, seed=seed).room_hi_m[1])
+            rate = max(s.frame_rate_hz for s in rig.sensors if s.modality.is_camera)
+            traj = walk(rig, frames / rate, seed=seed, floor_y_m=floor, max_height_m=max_height_m)
+        simulate(rig, log, frames=frames, seed=seed, trajectory=traj)
         detect_log(log, centres, detector="auto", workers=1)
     return log, centres
+
+
+def coverage(centres: Any, pose: np.ndarray, cov6: np.ndarray, is_scan: bool) -> dict[str, Any]:
+    """A sensor's detections' 1σ spread (m) along its own axes (a 2D LiDAR's z is 0: its
+    scan plane) and median range, and the joint solve's worst 1σ in its own axes:
+    translation (mm) and rotation (deg), with the axis (0, 1, 2) each is worst along."""
+    rot = pose[:3, :3]
+    out: dict[str, Any] = {
+        "n": len(centres),
+        "spread_m": [float(v) for v in centres.std(axis=0)],
+        "range_m": float(np.median(np.linalg.norm(centres, axis=1))),
+    }
+    if is_scan:
+        out["spread_m"][2] = 0.0
+    for key, block, scale in (
+        ("t_mm", cov6[:3, :3], 1e3),
+        ("rot_deg", cov6[3:, 3:], 180 / math.pi),
+    ):
+        w, v = np.linalg.eigh(rot.T @ block @ rot)
+        out[f"sigma_{key}"] = scale * math.sqrt(max(float(w[-1]), 0.0))
+        out[f"sigma_{key}_axis"] = int(np.argmax(np.abs(v[:, -1])))
+    return out
 
 
 def _normalised(est: np.ndarray, true: np.ndarray, cov6: np.ndarray) -> tuple[float, float]:
@@ -162,10 +195,16 @@ def _bias_lines(rig_name: str, pooled: dict[str, list[dict[str, np.ndarray]]]) -
 
 
 def run_rig(
-    rig_name: str, seeds: int, frames: int, cache: Path | None, detections: bool = False
+    rig_name: str,
+    seeds: int,
+    frames: int,
+    cache: Path | None,
+    detections: bool = False,
+    max_height_m: float | None = None,
 ) -> dict[str, Any]:
     """Every seed's joint errors per sensor of one preset (and, with ``detections``,
     the LiDAR detection bias lines under ``bias``)."""
+    from ballcal.replay.centres import load_centres
     from ballcal.replay.evaluate import ground_truth_poses, pose_error
     from ballcal.replay.pipeline import RunOptions, calibrate_centres
     from ballcal.replay.presets import resolve_rig
@@ -178,7 +217,8 @@ def run_rig(
         folder = cache if cache is not None else Path(tmp)
         folder.mkdir(parents=True, exist_ok=True)
         for seed in range(seeds):
-            log, centres = _centres(rig_name, seed, frames, folder)
+            log, centres = _centres(rig_name, seed, frames, folder, max_height_m)
+            tracks = load_centres(centres)
             if detections:
                 for name, part in detection_errors(log, centres).items():
                     pooled.setdefault(name, []).append(part)
@@ -205,6 +245,12 @@ def run_rig(
                             "rot_sigma_deg": math.degrees(
                                 math.sqrt(max(np.linalg.eigvalsh(js.covariance[3:, 3:])[-1], 0))
                             ),
+                            "coverage": coverage(
+                                tracks[name].centres_m,
+                                truth[name],
+                                js.covariance,
+                                rig.sensor(name).modality.value == "lidar2d",
+                            ),
                         }
                     )
                 row["sensors"][name] = entry
@@ -216,6 +262,7 @@ def run_rig(
     return {
         "rig": rig_name,
         "frames": frames,
+        "max_height_m": max_height_m,
         "modality": modality,
         "seeds": per_seed,
         "bias": bias,
@@ -250,6 +297,7 @@ def summarise(res: dict[str, Any]) -> list[dict[str, Any]]:
                 "nees6_mean": float(np.mean(nees)) if nees.size else None,
                 "nees6_over_95": int(np.sum(nees > CHI2_6_95)),
                 "nees6": [float(v) for v in nees],
+                "coverage": [r["coverage"] for r in ok if "coverage" in r],
                 "per_seed": [
                     None
                     if r.get("uncalibrated")
@@ -264,7 +312,13 @@ def summarise(res: dict[str, Any]) -> list[dict[str, Any]]:
 def table(res: dict[str, Any], summary: list[dict[str, Any]]) -> str:
     n = len(res["seeds"])
     lines = [
-        f"{res['rig']}: joint-solve error over {n} seeds x {res['frames']} frames "
+        f"{res['rig']}: joint-solve error over {n} seeds x {res['frames']} frames"
+        + (
+            ""
+            if res.get("max_height_m") is None
+            else f" (walk within {res['max_height_m']:g} m of the dividing plane)"
+        )
+        + " "
         "(median / worst); met = seeds within the target; NEES: e' Sigma^-1 e of the "
         f"6 pose errors, median (chi2_6: {CHI2_6_MEDIAN:.2f}) and how many above the chi2_6 "
         f"95 % point {CHI2_6_95:.1f} (expected 5 %)",
@@ -283,6 +337,33 @@ def table(res: dict[str, Any], summary: list[dict[str, Any]]) -> str:
             f"{tgt:>10} | {s['met']}/{s['seeds']} | {s['unreliable']:>5} | {nees:>8} | "
             f"{s['nees6_over_95']:>4}"
         )
+    lines.append(
+        "coverage: the detections' 1 sigma spread along the sensor's own axes (m; LiDARs x "
+        "forward, y left, z up; cameras x right, y down, z forward; a 2D LiDAR's in its plane) "
+        "and the joint solve's worst 1 sigma (sensor axes; the axis it is worst along), "
+        "median over the seeds (worst)"
+    )
+    lines.append(
+        f"{'sensor':<13}| {'detections':>10} | {'spread x / y / z m':>18} | {'range m':>7} | "
+        f"{'1 sigma t mm':>16} | {'1 sigma rot deg':>18}"
+    )
+    axes = "xyz"
+    for s in summary:
+        cov = s["coverage"]
+        if not cov:
+            continue
+        spread = np.median([c["spread_m"] for c in cov], axis=0)
+        st = [c["sigma_t_mm"] for c in cov]
+        sr = [c["sigma_rot_deg"] for c in cov]
+        ax_t = axes[int(np.bincount([c["sigma_t_mm_axis"] for c in cov], minlength=3).argmax())]
+        ax_r = axes[int(np.bincount([c["sigma_rot_deg_axis"] for c in cov], minlength=3).argmax())]
+        lines.append(
+            f"{s['sensor']:<13}| {np.median([c['n'] for c in cov]):>10.0f} | "
+            f"{spread[0]:4.2f} / {spread[1]:4.2f} / {spread[2]:4.2f}    | "
+            f"{np.median([c['range_m'] for c in cov]):7.1f} | "
+            f"{np.median(st):5.2f} ({max(st):5.2f}) {ax_t} | "
+            f"{np.median(sr):6.3f} ({max(sr):6.3f}) {ax_r}"
+        )
     lines.append("per seed (rot deg / t mm, U = marked unreliable, - = not calibrated):")
     for s in summary:
         cells = [
@@ -297,12 +378,25 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--rig", action="append", help="preset (repeatable; default: car and figure1)")
     ap.add_argument("--seeds", type=int, default=5, help="seeds 0..N-1 per rig (default 5)")
-    ap.add_argument("--frames", type=int, default=200, help="frames per seed (default 200)")
+    ap.add_argument(
+        "--frames",
+        type=int,
+        default=None,
+        help="frames per seed (default: the demo's, ballcal.replay.commands.demo.default_frames)",
+    )
     ap.add_argument(
         "--cache-dir", type=Path, default=None, help="keep and reuse the logs here (default: none)"
     )
     ap.add_argument(
         "--detections", action="store_true", help="also the LiDAR detections' biases vs truth"
+    )
+    ap.add_argument(
+        "--max-height",
+        type=float,
+        default=None,
+        help="keep the walk within this many metres of its dividing plane (the 2D LiDARs' "
+        "scan plane, else the middle of the 3D LiDARs' view), to see what height spread is "
+        "worth (default: the whole view)",
     )
     ap.add_argument("--json", action="store_true", help="print JSON instead of tables")
     args = ap.parse_args(argv)
@@ -310,7 +404,14 @@ def main(argv: list[str] | None = None) -> int:
     t0 = time.monotonic()
     docs = []
     for name in rigs:
-        res = run_rig(name, args.seeds, args.frames, args.cache_dir, args.detections)
+        frames = args.frames
+        if frames is None:
+            from ballcal.replay.commands.demo import default_frames
+            from ballcal.replay.presets import resolve_rig
+            from ballcal.schemas import load_rig
+
+            frames = default_frames(load_rig(resolve_rig(name)))
+        res = run_rig(name, args.seeds, frames, args.cache_dir, args.detections, args.max_height)
         summ = summarise(res)
         docs.append({"result": res, "summary": summ})
         if not args.json:

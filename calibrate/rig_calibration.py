@@ -30,6 +30,7 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
+from ballcal.calibrate.coverage import precision_warnings
 from ballcal.calibrate.errors import CalibrationError
 from ballcal.calibrate.joint import (
     JointResult,
@@ -855,6 +856,14 @@ def _joint_stage(
             unreliable=js.unreliable,
         )
     warnings.extend(result.warnings)
+    warnings.extend(
+        precision_warnings(
+            result,
+            tracks,
+            lidar_sensors=set(lidar_sensors),
+            scan_sensors=set(scan_sensors),
+        )
+    )
     return result
 
 

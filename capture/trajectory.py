@@ -34,6 +34,7 @@ import numpy.typing as npt
 from ballcal.capture.camera import (
     project_points,
     ray_grid,
+    ref_from_sensor_matrix,
     sensor_from_ref_matrix,
     sphere_rim_points,
 )
@@ -42,6 +43,17 @@ from ballcal.schemas.rig import Rig, SensorSpec
 
 F64 = npt.NDArray[np.float64]
 TRAJECTORIES = ("walk", "grid", "sweep")
+LIDAR_MIN_BEAMS = 4
+"""A walk through a rig with 3D LiDARs keeps the ball where each puts at least this many
+beams across it (:func:`beams_on_ball`), where the points seen so allow."""
+WALK_STEP_M = (0.3, 2.0)
+"""A LiDAR rig's walk moves this far (m) from one waypoint to the next, where it can."""
+WALK_SCAN_BAND = 3.0
+"""... and, with 2D LiDARs, keeps its waypoints within this many ball radii of a scan
+plane (and at least half a radius from it, on its other side each time)."""
+WALK_NEAR_SHARE = 0.6
+"""... within the nearest share of the points it may use (by the distance to the
+farthest LiDAR)."""
 
 
 @dataclass(frozen=True)
@@ -211,13 +223,19 @@ def walk(
     seed: int = 0,
     speed_m_s: float = 0.6,
     floor_y_m: float | None = None,
+    max_height_m: float | None = None,
 ) -> Trajectory:
-    """A smooth random walk through the common view lasting ``duration_s``."""
+    """A smooth random walk through the common view lasting ``duration_s``.
+    ``max_height_m``: a rig with LiDARs keeps its waypoints within this distance of the
+    dividing plane(s) (default: the whole view; a thin walk is for measuring what
+    height spread is worth)."""
     rng = np.random.default_rng([seed, 3])
     good = _good_points(rig, rng, floor_y_m)
     if not visibility_matrix(rig, good, margin_px=2.0).any(axis=0).all():
         # a camera sees none of the best-seen points: no common view, sweep the union
         return sweep(rig, duration_s, seed=seed, speed_m_s=speed_m_s, floor_y_m=floor_y_m)
+    if any(s.modality.is_lidar for s in rig.sensors):
+        return _lidar_walk(rig, good, duration_s, rng, speed_m_s, max_height_m)
     centre = np.median(good, axis=0)
     start = good[np.argmin(np.linalg.norm(good - centre, axis=1))]
     knots = [start]
@@ -240,6 +258,92 @@ def walk(
             cross = np.flatnonzero(other & (d > 0.3) & (d < 2.0))
             if cross.size:
                 band = cross
+        cand = rng.choice(band, size=min(40, band.size), replace=False)
+        prev = np.array(knots)
+        spread = np.min(np.linalg.norm(good[cand][:, None, :] - prev[None], axis=2), axis=1)
+        nxt = good[cand[int(np.argmax(spread))]]
+        times.append(times[-1] + float(np.linalg.norm(nxt - cur)) / speed_m_s)
+        knots.append(nxt)
+    return Trajectory("walk", np.array(times), np.array(knots), smooth=True)
+
+
+def beams_on_ball(sensor: SensorSpec, centres_ref_m: F64, radius_m: float) -> npt.NDArray[np.int64]:
+    """(N,) how many of a 3D LiDAR's beams cross a ball of ``radius_m`` at each centre
+    (N, 3; reference frame) well inside its silhouette (within 0.8 of its angular
+    radius of the centre's elevation); 0 where the centre is outside the LiDAR's range."""
+    spec = sensor.lidar
+    if spec is None or sensor.modality.value != "lidar3d":
+        raise CaptureError(f"sensor {sensor.name}: a {sensor.modality.value} is not a 3D LiDAR")
+    m = sensor_from_ref_matrix(sensor)
+    c = np.asarray(centres_ref_m, dtype=np.float64).reshape(-1, 3) @ m[:3, :3].T + m[:3, 3]
+    dist = np.linalg.norm(c, axis=1)
+    el = np.arcsin(np.clip(c[:, 2] / np.maximum(dist, 1e-9), -1.0, 1.0))
+    half = 0.8 * np.arcsin(np.clip(radius_m / np.maximum(dist, 1e-9), 0.0, 1.0))
+    beams = np.deg2rad(np.asarray(spec.elevations_deg, dtype=np.float64))
+    n = (np.abs(beams[None, :] - el[:, None]) < half[:, None]).sum(axis=1)
+    in_range = (dist > radius_m + spec.min_range_m) & (dist < spec.max_range_m)
+    return np.asarray(np.where(in_range, n, 0), dtype=np.int64)
+
+
+def _lidar_walk(
+    rig: Rig,
+    good: F64,
+    duration_s: float,
+    rng: np.random.Generator,
+    speed_m_s: float,
+    max_height_m: float | None,
+) -> Trajectory:
+    """The walk of a rig with LiDARs (see :func:`walk`)."""
+    r = rig.ball.radius_m
+    lidars3d = [s for s in rig.sensors if s.modality.value == "lidar3d"]
+    if lidars3d:  # where every 3D LiDAR puts LIDAR_MIN_BEAMS beams on the ball
+        beams = np.stack([beams_on_ball(s, good, r) for s in lidars3d], axis=1)
+        seen = (beams >= LIDAR_MIN_BEAMS).sum(axis=1)
+        keep = good[seen == seen.max()]
+        if len(keep) >= 30:
+            good = keep
+    # the nearer part of the view: a LiDAR's pose at its origin is the ball's positions
+    # extrapolated back over their range, with detections whose noise grows with it
+    lidar_at = np.array(
+        [ref_from_sensor_matrix(s)[:3, 3] for s in rig.sensors if s.modality.is_lidar]
+    )
+    reach = np.linalg.norm(good[:, None, :] - lidar_at[None], axis=2).max(axis=1)
+    near_view = good[reach <= np.quantile(reach, WALK_NEAR_SHARE)]
+    if len(near_view) >= 30:
+        good = near_view
+    planes = scan_planes(rig)
+    band_h = WALK_SCAN_BAND * r  # near a scan plane: its scanner sees the ball only there
+    if not planes:  # one level plane through the middle of the view: the LiDARs' up
+        band_h = math.inf
+        up = np.sum([ref_from_sensor_matrix(s)[:3, 2] for s in lidars3d], axis=0)
+        up = up / max(float(np.linalg.norm(up)), 1e-12)
+        planes = [(up, float(np.median(good @ up)))]
+    if max_height_m is not None:
+        near = np.all([np.abs(good @ n - o) < max_height_m for n, o in planes], axis=0)
+        if near.sum() < 30:
+            raise CaptureError(
+                f"rig {rig.name}: walk within {max_height_m} m of the dividing plane: only "
+                f"{int(near.sum())} of the points the walk may use are that near it"
+            )
+        good = good[near]
+    centre = np.median(good, axis=0)
+    start = good[np.argmin(np.linalg.norm(good - centre, axis=1))]
+    knots = [start]
+    times = [0.0]
+    turn = 0
+    while times[-1] < duration_s + 1.0:
+        cur = knots[-1]
+        normal, offset = planes[turn % len(planes)]
+        turn += 1
+        d = np.linalg.norm(good - cur, axis=1)
+        h = good @ normal - offset
+        h_cur = float(cur @ normal - offset)
+        other = (np.sign(h) != np.sign(h_cur)) & (np.abs(h) > 0.5 * r) & (np.abs(h) < band_h)
+        band = np.flatnonzero(other & (d > WALK_STEP_M[0]) & (d < WALK_STEP_M[1]))
+        if band.size == 0:
+            band = np.flatnonzero(other)
+        if band.size == 0:
+            band = np.argsort(d)[-max(1, len(d) // 4) :]
         cand = rng.choice(band, size=min(40, band.size), replace=False)
         prev = np.array(knots)
         spread = np.min(np.linalg.norm(good[cand][:, None, :] - prev[None], axis=2), axis=1)

@@ -14,6 +14,18 @@ from ballcal.replay.cli import EXIT_OK
 from ballcal.replay.cliopts import add_rrd, json_to_stdout, write_json
 from ballcal.replay.paths import positive_int
 
+DEMO_FRAMES = 200
+"""Frames the demo simulates by default (6.7 s of a 30 Hz camera)."""
+LIDAR_DEMO_FRAMES = 400
+"""... of a rig with a LiDAR (13.3 s: 133 sweeps of a 10 Hz LiDAR; docs/lidar.md, moving
+the ball, says why)."""
+
+
+def default_frames(rig: Any) -> int:
+    """The demo's frame count for ``rig`` (:data:`DEMO_FRAMES`, or
+    :data:`LIDAR_DEMO_FRAMES` when it has a LiDAR)."""
+    return LIDAR_DEMO_FRAMES if any(s.modality.is_lidar for s in rig.sensors) else DEMO_FRAMES
+
 
 def _demo(args: argparse.Namespace) -> int:
     from ballcal.capture import simulate
@@ -26,6 +38,8 @@ def _demo(args: argparse.Namespace) -> int:
 
     rig_path = resolve_rig(args.rig)
     rig = load_rig(rig_path)
+    if args.frames is None:
+        args.frames = default_frames(rig)
     quiet = args.quiet or json_to_stdout(args.json)
     t_start = time.monotonic()
     timings: dict[str, float] = {}
@@ -112,7 +126,11 @@ def register(sub: Any) -> None:
     )
     p.add_argument("--rig", default="lab4", help="rig preset name or rig YAML (default: lab4)")
     p.add_argument(
-        "--frames", type=positive_int, default=200, help="simulated frames (default 200)"
+        "--frames",
+        type=positive_int,
+        default=None,
+        help=f"simulated frames (default {DEMO_FRAMES}, {LIDAR_DEMO_FRAMES} for a rig with a "
+        "LiDAR)",
     )
     p.add_argument("--seed", type=int, default=0, help="simulator seed (default 0)")
     add_rrd(p, "Rerun recording to write (default demo.rrd)", default="demo.rrd")

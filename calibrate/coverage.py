@@ -1,0 +1,92 @@
+"""Whether the ball's walk determined each sensor's pose to ballcal's accuracy goals.
+
+The joint solve marks a pose *unreliable* when 3σ of its covariance exceeds 20 mm or
+0.5° (:data:`calibrate.joint.RELIABLE_SIGMAS`). A pose well inside that can still miss
+the accuracy goals (cameras, depth cameras and 3D LiDARs 5 mm / 0.1°, 2D LiDARs 10 mm /
+0.3°) when the ball spread little along one of the sensor's axes: a 3D LiDAR seeing
+the ball 6 m ahead over a thin band of heights determines its pitch, and so its height
+at the reference, worst. :func:`precision_warnings` says so, naming the sensor, its 1σ
+and the axis it is worst along, and the spread of the ball's detections in its view
+along each of its axes, so that a weak walk is never silent.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Collection, Mapping
+
+import numpy as np
+import numpy.typing as npt
+
+from ballcal.calibrate.joint import JointResult
+from ballcal.calibrate.tracks import CentreTrack
+
+F64 = npt.NDArray[np.float64]
+
+PRECISION_SIGMAS = 2.0
+"""A pose whose 1σ times this exceeds its goal (below) gets a precision warning."""
+PRECISION_GOAL = (0.005, 0.1)
+"""(translation m, rotation deg) a camera's, depth camera's or 3D LiDAR's pose should be
+within."""
+SCAN_PRECISION_GOAL = (0.010, 0.3)
+"""... a 2D LiDAR's (its scan plane shows a slab of the ball's path)."""
+
+LIDAR_AXES = ("x (forward)", "y (left)", "z (up)")
+CAMERA_AXES = ("x (right)", "y (down)", "z (forward)")
+
+
+def _worst(cov3: F64) -> tuple[float, F64]:
+    """(largest 1σ, its unit direction) of a 3x3 covariance."""
+    w, v = np.linalg.eigh(0.5 * (cov3 + cov3.T))
+    return math.sqrt(max(float(w[-1]), 0.0)), np.asarray(v[:, -1], dtype=np.float64)
+
+
+def precision_warnings(
+    joint: JointResult,
+    tracks: Mapping[str, CentreTrack],
+    *,
+    lidar_sensors: Collection[str] = (),
+    scan_sensors: Collection[str] = (),
+) -> list[str]:
+    """One warning per solved sensor (not the reference, not one already marked
+    unreliable) whose pose misses its goal at :data:`PRECISION_SIGMAS` σ of the joint
+    solve's covariance: its 1σ (mm, deg) and the sensor axis each is worst along, the
+    1σ spread (m) of its detections along its own axes (a 2D LiDAR's in its scan plane)
+    and their median range. ``lidar_sensors``/``scan_sensors``: the 3D/2D LiDARs (their
+    axes are x forward, y left, z up; a camera's x right, y down, z forward)."""
+    out: list[str] = []
+    for name, js in joint.sensors.items():
+        if name == joint.reference or js.unreliable is not None or name not in tracks:
+            continue
+        is_scan = name in scan_sensors
+        goal_t, goal_rot = SCAN_PRECISION_GOAL if is_scan else PRECISION_GOAL
+        rot = js.ref_from_sensor[:3, :3]
+        cov_t = rot.T @ js.covariance[:3, :3] @ rot  # in the sensor's own axes
+        cov_r = rot.T @ js.covariance[3:, 3:] @ rot
+        sd_t, dir_t = _worst(cov_t)
+        sd_r, dir_r = _worst(cov_r)
+        sd_r_deg = math.degrees(sd_r)
+        k = PRECISION_SIGMAS
+        if k * sd_t <= goal_t and k * sd_r_deg <= goal_rot:
+            continue
+        axes = LIDAR_AXES if (is_scan or name in lidar_sensors) else CAMERA_AXES
+        c = tracks[name].centres_m
+        spread = c.std(axis=0)
+        used = [0, 1] if is_scan else [0, 1, 2]
+        thin = min(used, key=lambda a: float(spread[a]))
+        spread_txt = " / ".join(f"{spread[a]:.2f}" for a in used)
+        along = " / ".join(axes[a].split(" ")[0] for a in used)
+        advice = (
+            "cross its scan plane at more places, well spread over it"
+            if is_scan
+            else f"move the ball over a wider range along its {axes[thin]} in its view"
+        )
+        out.append(
+            f"{name}: pose may miss {1e3 * goal_t:g} mm / {goal_rot:g} deg ({k:g} sigma "
+            f"{k * 1e3 * sd_t:.1f} mm mostly along its {axes[int(np.argmax(np.abs(dir_t)))]}, "
+            f"{k * sd_r_deg:.3f} deg mostly about its {axes[int(np.argmax(np.abs(dir_r)))]}): "
+            f"its {len(c)} detections spread {spread_txt} m (1 sigma) along its {along}, at a "
+            f"median range of {float(np.median(np.linalg.norm(c, axis=1))):.1f} m; "
+            f"{advice}, or for longer"
+        )
+    return out
