@@ -1,7 +1,7 @@
 """LiDAR presets end to end: ``ballcal demo --rig car|figure1`` over several seeds.
 
-For each rig and seed the preset is simulated (``capture.simulate``, 200 frames by
-default, as the demo), detected (``detect.detect_log``) and calibrated with the demo's
+For each rig and seed the preset is simulated (``capture.simulate``, the demo's frame
+count by default: 400 for these LiDAR rigs), detected (``detect.detect_log``) and calibrated with the demo's
 defaults (``replay.pipeline.calibrate_centres``: SPW, MPW, MPW-refine, the joint solve).
 Per sensor it prints the joint solve's rotation (deg) and translation (mm) error
 against the simulator's truth, median and worst over the seeds, against the issue's
@@ -10,6 +10,12 @@ sensor was marked unreliable; and how honest the joint solve's 6x6 pose covarian
 the normalised error ``e' Sigma^-1 e`` of ``e = (t_est - t_true, log(R_est R_true'))``
 (chi-square with 6 degrees of freedom if the covariance is right: mean 6, median 5.35)
 and the translation error over its 1 sigma along the error's direction.
+
+Under it, the coverage of each sensor: its detections' 1 sigma spread along its own
+axes and median range, and the joint solve's worst 1 sigma of translation and rotation
+in its own axes (what a walk's spread and range are worth). ``--max-height M`` keeps
+the walk within M of its dividing plane, ``--near-share F`` walks the nearest share F
+of the view (1: all of it), for measuring that.
 
 With ``--detections``, also each LiDAR's detections against the simulator's ball
 (``/ground_truth/ball`` interpolated at each detection's stamp, mapped into the sensor
@@ -23,6 +29,7 @@ right); a 2D LiDAR's in ``(x, y, rho)`` against the true ``(p_x, p_y, sqrt(R^2 -
     .venv/bin/python bench/lidar_presets.py --rig car --seeds 10 --json
     .venv/bin/python bench/lidar_presets.py --cache-dir /tmp/lp   # keep the detected logs
     .venv/bin/python bench/lidar_presets.py --rig car --detections  # detection biases too
+    .venv/bin/python bench/lidar_presets.py --rig car --frames 200 --near-share 1
 
 ``--cache-dir`` keeps each seed's simulated and detected logs and reuses them (the
 calibration alone is rerun), for work on the calibration; without it they are written
@@ -53,27 +60,39 @@ CHI2_6_95 = 12.591587243743977
 
 
 def _centres(
-    rig_name: str, seed: int, frames: int, folder: Path, max_height_m: float | None = None
+    rig_name: str,
+    seed: int,
+    frames: int,
+    folder: Path,
+    max_height_m: float | None = None,
+    near_share: float | None = None,
 ) -> tuple[Path, Path]:
     """(capture log, centres log) of one seed, simulated and detected unless present;
-    ``max_height_m``: the walk kept within it of the dividing plane(s)
-    (``capture.trajectory.walk``)."""
+    ``max_height_m``: the walk kept within it of the dividing plane(s); ``near_share``:
+    the share of the view it walks (``capture.trajectory.walk``)."""
     from ballcal.capture import Scene, simulate
     from ballcal.capture.trajectory import walk
     from ballcal.detect import detect_log
     from ballcal.replay.presets import resolve_rig
     from ballcal.schemas import load_rig
 
-    tag = f"{rig_name}-{frames}-{seed}" + ("" if max_height_m is None else f"-h{max_height_m:g}")
+    tag = (
+        f"{rig_name}-{frames}-{seed}"
+        + ("" if max_height_m is None else f"-h{max_height_m:g}")
+        + ("" if near_share is None else f"-n{near_share:g}")
+    )
     log = folder / f"{tag}.mcap"
     centres = folder / f"{tag}.centres.mcap"
     if not (log.exists() and centres.exists()):
         rig = load_rig(resolve_rig(rig_name))
         traj: Any = "walk"
-        if max_height_m is not None:  # the walk simulate() makes, thinner
+        if max_height_m is not None or near_share is not None:  # simulate()'s walk, changed
             floor = float(Scene.for_rig(rig, seed=seed).room_hi_m[1])
             rate = max(s.frame_rate_hz for s in rig.sensors if s.modality.is_camera)
-            traj = walk(rig, frames / rate, seed=seed, floor_y_m=floor, max_height_m=max_height_m)
+            kw: dict[str, Any] = {"max_height_m": max_height_m}
+            if near_share is not None:
+                kw["near_share"] = near_share
+            traj = walk(rig, frames / rate, seed=seed, floor_y_m=floor, **kw)
         simulate(rig, log, frames=frames, seed=seed, trajectory=traj)
         detect_log(log, centres, detector="auto", workers=1)
     return log, centres
@@ -201,6 +220,7 @@ def run_rig(
     cache: Path | None,
     detections: bool = False,
     max_height_m: float | None = None,
+    near_share: float | None = None,
 ) -> dict[str, Any]:
     """Every seed's joint errors per sensor of one preset (and, with ``detections``,
     the LiDAR detection bias lines under ``bias``)."""
@@ -217,7 +237,7 @@ def run_rig(
         folder = cache if cache is not None else Path(tmp)
         folder.mkdir(parents=True, exist_ok=True)
         for seed in range(seeds):
-            log, centres = _centres(rig_name, seed, frames, folder, max_height_m)
+            log, centres = _centres(rig_name, seed, frames, folder, max_height_m, near_share)
             tracks = load_centres(centres)
             if detections:
                 for name, part in detection_errors(log, centres).items():
@@ -263,6 +283,7 @@ def run_rig(
         "rig": rig_name,
         "frames": frames,
         "max_height_m": max_height_m,
+        "near_share": near_share,
         "modality": modality,
         "seeds": per_seed,
         "bias": bias,
@@ -317,6 +338,11 @@ def table(res: dict[str, Any], summary: list[dict[str, Any]]) -> str:
             ""
             if res.get("max_height_m") is None
             else f" (walk within {res['max_height_m']:g} m of the dividing plane)"
+        )
+        + (
+            ""
+            if res.get("near_share") is None
+            else f" (walk over the nearest {res['near_share']:g} of the view)"
         )
         + " "
         "(median / worst); met = seeds within the target; NEES: e' Sigma^-1 e of the "
@@ -398,6 +424,13 @@ def main(argv: list[str] | None = None) -> int:
         "scan plane, else the middle of the 3D LiDARs' view), to see what height spread is "
         "worth (default: the whole view)",
     )
+    ap.add_argument(
+        "--near-share",
+        type=float,
+        default=None,
+        help="walk the nearest share of the view (1: all of it; default: the walk's own, "
+        "capture.trajectory.WALK_NEAR_SHARE)",
+    )
     ap.add_argument("--json", action="store_true", help="print JSON instead of tables")
     args = ap.parse_args(argv)
     rigs = args.rig or ["car", "figure1"]
@@ -411,7 +444,15 @@ def main(argv: list[str] | None = None) -> int:
             from ballcal.schemas import load_rig
 
             frames = default_frames(load_rig(resolve_rig(name)))
-        res = run_rig(name, args.seeds, frames, args.cache_dir, args.detections, args.max_height)
+        res = run_rig(
+            name,
+            args.seeds,
+            frames,
+            args.cache_dir,
+            args.detections,
+            args.max_height,
+            args.near_share,
+        )
         summ = summarise(res)
         docs.append({"result": res, "summary": summ})
         if not args.json:

@@ -1,13 +1,18 @@
-"""Whether the ball's walk determined each sensor's pose to ballcal's accuracy goals.
+"""Whether the ball's walk determined each LiDAR's pose to ballcal's accuracy goals.
 
 The joint solve marks a pose *unreliable* when 3σ of its covariance exceeds 20 mm or
-0.5° (:data:`calibrate.joint.RELIABLE_SIGMAS`). A pose well inside that can still miss
-the accuracy goals (cameras, depth cameras and 3D LiDARs 5 mm / 0.1°, 2D LiDARs 10 mm /
-0.3°) when the ball spread little along one of the sensor's axes: a 3D LiDAR seeing
-the ball 6 m ahead over a thin band of heights determines its pitch, and so its height
-at the reference, worst. :func:`precision_warnings` says so, naming the sensor, its 1σ
-and the axis it is worst along, and the spread of the ball's detections in its view
-along each of its axes, so that a weak walk is never silent.
+0.5° (:data:`calibrate.joint.RELIABLE_SIGMAS`). A LiDAR's pose well inside that can still
+miss the accuracy goals (3D LiDARs 5 mm / 0.1°, 2D LiDARs 10 mm / 0.3°) when the ball
+spread little along one of its axes or stayed far: a 3D LiDAR seeing the ball 6 m ahead
+over a thin band of heights determines its pitch, and so its height at the reference,
+worst. :func:`precision_warnings` says so, naming the sensor, its 2σ and the axis it is
+worst along, and the spread of the ball's detections in its view along each of its
+axes, so that a weak walk is never silent.
+
+Only LiDARs: their joint covariances are honest on the presets (normalised pose errors
+near χ²₆, ``bench/lidar_presets.py``), while the cameras' are conservative by about 2× in
+σ (their normalised errors' medians 1.4–3.0 against χ²₆'s 5.35), so a camera whose 2σ
+reads 6 mm is within 1 mm in fact and a warning would cry wolf.
 """
 
 from __future__ import annotations
@@ -26,13 +31,11 @@ F64 = npt.NDArray[np.float64]
 PRECISION_SIGMAS = 2.0
 """A pose whose 1σ times this exceeds its goal (below) gets a precision warning."""
 PRECISION_GOAL = (0.005, 0.1)
-"""(translation m, rotation deg) a camera's, depth camera's or 3D LiDAR's pose should be
-within."""
+"""(translation m, rotation deg) a 3D LiDAR's pose should be within."""
 SCAN_PRECISION_GOAL = (0.010, 0.3)
 """... a 2D LiDAR's (its scan plane shows a slab of the ball's path)."""
 
 LIDAR_AXES = ("x (forward)", "y (left)", "z (up)")
-CAMERA_AXES = ("x (right)", "y (down)", "z (forward)")
 
 
 def _worst(cov3: F64) -> tuple[float, F64]:
@@ -48,14 +51,15 @@ def precision_warnings(
     lidar_sensors: Collection[str] = (),
     scan_sensors: Collection[str] = (),
 ) -> list[str]:
-    """One warning per solved sensor (not the reference, not one already marked
-    unreliable) whose pose misses its goal at :data:`PRECISION_SIGMAS` σ of the joint
-    solve's covariance: its 1σ (mm, deg) and the sensor axis each is worst along, the
-    1σ spread (m) of its detections along its own axes (a 2D LiDAR's in its scan plane)
-    and their median range. ``lidar_sensors``/``scan_sensors``: the 3D/2D LiDARs (their
-    axes are x forward, y left, z up; a camera's x right, y down, z forward)."""
+    """One warning per solved LiDAR (``lidar_sensors``: 3D, ``scan_sensors``: 2D; not one
+    already marked unreliable) whose pose misses its goal at :data:`PRECISION_SIGMAS` σ
+    of the joint solve's covariance: that many σ (mm, deg) and the sensor axis each is
+    worst along (x forward, y left, z up), the 1σ spread (m) of its detections along its
+    own axes (a 2D LiDAR's in its scan plane) and their median range."""
     out: list[str] = []
     for name, js in joint.sensors.items():
+        if name not in lidar_sensors and name not in scan_sensors:
+            continue
         if name == joint.reference or js.unreliable is not None or name not in tracks:
             continue
         is_scan = name in scan_sensors
@@ -69,7 +73,7 @@ def precision_warnings(
         k = PRECISION_SIGMAS
         if k * sd_t <= goal_t and k * sd_r_deg <= goal_rot:
             continue
-        axes = LIDAR_AXES if (is_scan or name in lidar_sensors) else CAMERA_AXES
+        axes = LIDAR_AXES
         c = tracks[name].centres_m
         spread = c.std(axis=0)
         used = [0, 1] if is_scan else [0, 1, 2]

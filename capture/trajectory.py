@@ -2,11 +2,14 @@
 
 * ``walk``: a person walking the ball through the volume: a smooth (C2 cubic
   spline) path through well-spread random waypoints, each seen whole by as many
-  sensors as the rig allows, at a configurable speed. With 2D LiDARs in the rig
-  each waypoint is on the other side of a scan plane (taking the planes in turn)
-  from the last one, between 0.5 and 3 ball radii from it, so that the ball crosses
-  every plane again and again at well-spread places, as someone calibrating a
-  planar scanner would carry it (:func:`scan_planes`). On a rig without a view
+  sensors as the rig allows, at a configurable speed. A rig with LiDARs is walked
+  as its field instructions say (docs/lidar.md, moving the ball): where every 3D
+  LiDAR puts at least :data:`LIDAR_MIN_BEAMS` beams on the ball, in the nearer
+  :data:`WALK_NEAR_SHARE` of that view, each waypoint on the other side of a
+  dividing plane from the last: a 2D LiDAR's scan plane (taking the planes in turn),
+  0.5 to 3 ball radii from it, so that the ball crosses every plane again and again
+  at well-spread places (:func:`scan_planes`), else a level plane through the middle
+  of the view (strokes up and down). On a rig without a view
   common to every camera (some camera sees none of the reference-view points that
   the most sensors see, e.g. a row of cameras along a corridor), the walk is a
   ``sweep`` instead, so that every camera gets the ball.
@@ -224,8 +227,10 @@ def walk(
     speed_m_s: float = 0.6,
     floor_y_m: float | None = None,
     max_height_m: float | None = None,
+    near_share: float = WALK_NEAR_SHARE,
 ) -> Trajectory:
     """A smooth random walk through the common view lasting ``duration_s``.
+    ``near_share``: a rig with LiDARs walks the nearest share of the view (1: all of it).
     ``max_height_m``: a rig with LiDARs keeps its waypoints within this distance of the
     dividing plane(s) (default: the whole view; a thin walk is for measuring what
     height spread is worth)."""
@@ -235,7 +240,7 @@ def walk(
         # a camera sees none of the best-seen points: no common view, sweep the union
         return sweep(rig, duration_s, seed=seed, speed_m_s=speed_m_s, floor_y_m=floor_y_m)
     if any(s.modality.is_lidar for s in rig.sensors):
-        return _lidar_walk(rig, good, duration_s, rng, speed_m_s, max_height_m)
+        return _lidar_walk(rig, good, duration_s, rng, speed_m_s, max_height_m, near_share)
     centre = np.median(good, axis=0)
     start = good[np.argmin(np.linalg.norm(good - centre, axis=1))]
     knots = [start]
@@ -292,6 +297,7 @@ def _lidar_walk(
     rng: np.random.Generator,
     speed_m_s: float,
     max_height_m: float | None,
+    near_share: float,
 ) -> Trajectory:
     """The walk of a rig with LiDARs (see :func:`walk`)."""
     r = rig.ball.radius_m
@@ -308,7 +314,7 @@ def _lidar_walk(
         [ref_from_sensor_matrix(s)[:3, 3] for s in rig.sensors if s.modality.is_lidar]
     )
     reach = np.linalg.norm(good[:, None, :] - lidar_at[None], axis=2).max(axis=1)
-    near_view = good[reach <= np.quantile(reach, WALK_NEAR_SHARE)]
+    near_view = good[reach <= np.quantile(reach, min(max(near_share, 0.0), 1.0))]
     if len(near_view) >= 30:
         good = near_view
     planes = scan_planes(rig)
