@@ -5,7 +5,7 @@ The joint solve marks a pose *unreliable* when 3σ of its covariance exceeds 20 
 miss the accuracy goals (3D LiDARs 5 mm / 0.1°, 2D LiDARs 10 mm / 0.3°) when the ball
 spread little along one of its axes or stayed far: a 3D LiDAR seeing the ball 6 m ahead
 over a thin band of heights determines its pitch, and so its height at the reference,
-worst. :func:`precision_warnings` says so, naming the sensor, its 2σ and the axis it is
+worst. :func:`precision_warnings` says so, naming the sensor, its 1σ and the axis it is
 worst along, and the spread of the ball's detections in its view along each of its
 axes, so that a weak walk is never silent.
 
@@ -28,8 +28,11 @@ from ballcal.calibrate.tracks import CentreTrack
 
 F64 = npt.NDArray[np.float64]
 
-PRECISION_SIGMAS = 2.0
-"""A pose whose 1σ times this exceeds its goal (below) gets a precision warning."""
+PRECISION_SIGMAS = 1.0
+"""A pose whose 1σ times this exceeds its goal (below) gets a precision warning. At 1σ: the
+joint covariance of a 3D LiDAR's pose on the presets is 3-5 mm even where the pose is
+within 3 mm (it carries the cameras' conservative ball track), so 2σ would warn about
+every car walk; at 1σ it warns where the walk leaves the pose short of the goal."""
 PRECISION_GOAL = (0.005, 0.1)
 """(translation m, rotation deg) a 3D LiDAR's pose should be within."""
 SCAN_PRECISION_GOAL = (0.010, 0.3)
@@ -51,16 +54,16 @@ def precision_warnings(
     lidar_sensors: Collection[str] = (),
     scan_sensors: Collection[str] = (),
 ) -> list[str]:
-    """One warning per solved LiDAR (``lidar_sensors``: 3D, ``scan_sensors``: 2D; not one
-    already marked unreliable) whose pose misses its goal at :data:`PRECISION_SIGMAS` σ
-    of the joint solve's covariance: that many σ (mm, deg) and the sensor axis each is
+    """One warning per solved LiDAR (``lidar_sensors``: 3D, ``scan_sensors``: 2D; one
+    marked unreliable too, the axes and spread being the reason) whose pose misses its goal at :data:`PRECISION_SIGMAS` σ
+    of the joint solve's covariance: its 1σ (mm, deg) and the sensor axis each is
     worst along (x forward, y left, z up), the 1σ spread (m) of its detections along its
     own axes (a 2D LiDAR's in its scan plane) and their median range."""
     out: list[str] = []
     for name, js in joint.sensors.items():
         if name not in lidar_sensors and name not in scan_sensors:
             continue
-        if name == joint.reference or js.unreliable is not None or name not in tracks:
+        if name == joint.reference or name not in tracks:
             continue
         is_scan = name in scan_sensors
         goal_t, goal_rot = SCAN_PRECISION_GOAL if is_scan else PRECISION_GOAL
@@ -86,11 +89,11 @@ def precision_warnings(
             else f"move the ball over a wider range along its {axes[thin]} in its view"
         )
         out.append(
-            f"{name}: pose may miss {1e3 * goal_t:g} mm / {goal_rot:g} deg ({k:g} sigma "
-            f"{k * 1e3 * sd_t:.1f} mm mostly along its {axes[int(np.argmax(np.abs(dir_t)))]}, "
-            f"{k * sd_r_deg:.3f} deg mostly about its {axes[int(np.argmax(np.abs(dir_r)))]}): "
+            f"{name}: pose short of {1e3 * goal_t:g} mm / {goal_rot:g} deg (1 sigma "
+            f"{1e3 * sd_t:.1f} mm, mostly along its {axes[int(np.argmax(np.abs(dir_t)))]}, and "
+            f"{sd_r_deg:.3f} deg, mostly about its {axes[int(np.argmax(np.abs(dir_r)))]}): "
             f"its {len(c)} detections spread {spread_txt} m (1 sigma) along its {along}, at a "
             f"median range of {float(np.median(np.linalg.norm(c, axis=1))):.1f} m; "
-            f"{advice}, or for longer"
+            f"{advice}, nearer, or for longer"
         )
     return out

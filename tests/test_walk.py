@@ -98,16 +98,81 @@ def test_car_walk_calibrates_the_roof_lidar_within_the_goal(seed: int, tmp_path:
     for name in ("left", "right", "thermal", "roof"):
         err = pose_error(calib.sensors[name].final, truth[name])
         assert err.trans_err_mm <= 5.0 and err.rot_err_deg <= 0.1, (name, err)
-    assert not [w for w in calib.warnings if w.startswith("roof: pose may miss")]
+    assert not [w for w in calib.warnings if w.startswith("roof: pose short of")]
 
 
-def test_a_thin_walk_is_not_silent(tmp_path: Path) -> None:
-    """A short (200-frame) car walk kept within 0.3 m of the scan plane (the ball
-    0.15-0.3 m above or below it at every waypoint): the roof's pose is warned about,
-    naming it, its height (z, up) as the worst-determined axis and the ball's spread
-    along its axes."""
-    calib, _ = _calibrate("car", tmp_path, 0, frames=200, max_height_m=0.3)
-    roof = [w for w in calib.warnings if w.startswith("roof: pose may miss 5 mm / 0.1 deg")]
-    assert len(roof) == 1, calib.warnings
-    assert "mostly along its z (up)" in roof[0]
-    assert "along its x / y / z" in roof[0] and "wider range along its z (up)" in roof[0]
+@pytest.mark.parametrize("seed", range(3))
+def test_a_short_walk_is_never_silently_wrong(seed: int, tmp_path: Path) -> None:
+    """The car preset over 100 frames (3.3 s, 33 LiDAR sweeps): every sensor whose pose
+    misses its goal against the simulator's truth (cameras and the 3D LiDAR 5 mm /
+    0.1 deg, 2D LiDARs 10 mm / 0.3 deg) is marked unreliable or named in a "pose short
+    of" warning, and every sensor left uncalibrated is named in a warning."""
+    from ballcal.replay.evaluate import pose_error
+
+    calib, truth = _calibrate("car", tmp_path, seed, frames=100)
+    rig = load_rig(RIGS / "car.yaml")
+    for s in rig.sensors:
+        if s.name == rig.reference:
+            continue
+        named = [w for w in calib.warnings if w.startswith(f"{s.name}: ")]
+        if s.name not in calib.sensors:
+            assert named, (s.name, calib.warnings)
+            continue
+        sc = calib.sensors[s.name]
+        err = pose_error(sc.final, truth[s.name])
+        goal_mm, goal_deg = (10.0, 0.3) if s.modality.value == "lidar2d" else (5.0, 0.1)
+        if err.trans_err_mm > goal_mm or err.rot_err_deg > goal_deg:
+            short = [w for w in named if w.startswith(f"{s.name}: pose short of")]
+            assert sc.unreliable is not None or short, (s.name, err, calib.warnings)
+
+
+def _lidar_tracks(
+    seed: int, centre_m: tuple[float, float, float], amplitude_m: tuple[float, float, float], n: int
+) -> tuple[dict[str, Any], Any]:
+    """A reference (2 mm noise) and a level 3D LiDAR (4 mm) seeing the ball on a
+    Lissajous curve about ``centre_m`` with ``amplitude_m`` (reference frame: x right,
+    y down, z forward), 10 Hz, with their covariances: (tracks, the LiDAR's true
+    ref_from_sensor)."""
+    from scipy.spatial.transform import Rotation
+
+    from ballcal.calibrate import CentreTrack
+    from ballcal.calibrate.synthetic import lissajous_m
+
+    lid = np.eye(4)
+    lid[:3, :3] = Rotation.from_quat([0.5, -0.5, 0.5, 0.5]).as_matrix()
+    lid[:3, 3] = [0.1, -0.5, -0.4]
+    rng = np.random.default_rng(seed)
+    stamps = np.arange(n, dtype=np.int64) * 100_000_000 + 1_000_000_000
+    ball = lissajous_m(stamps * 1e-9, centre_m, amplitude_m)
+    tracks = {}
+    for name, pose, sigma in (("ref", np.eye(4), 0.002), ("lid", lid, 0.004)):
+        c = (ball - pose[:3, 3]) @ pose[:3, :3] + rng.normal(0.0, sigma, (n, 3))
+        cov = np.broadcast_to(sigma**2 * np.eye(3), (n, 3, 3)).copy()
+        tracks[name] = CentreTrack(name, stamps, c, cov)
+    return tracks, lid
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_a_weak_walk_is_named_with_its_thin_axis(seed: int) -> None:
+    """80 detections 5 m away spread 0.2-0.4 m across and 3 cm up and down: the LiDAR's
+    pose is warned about (the joint solve's 1 sigma above 5 mm), naming it, its up axis
+    as the thinnest spread and the axis its translation is worst along, and the error
+    is within 4 sigma of that covariance; the same LiDAR over a well-spread walk 2.5 m
+    away gets no such warning and is within 5 mm of the truth."""
+    from ballcal.calibrate import calibrate_rig
+
+    tracks, lid = _lidar_tracks(seed, (0.0, 0.0, 5.0), (0.5, 0.04, 0.3), 80)
+    res = calibrate_rig(tracks, "ref", lidar_sensors=["lid"])
+    warned = [w for w in res.warnings if w.startswith("lid: pose short of 5 mm / 0.1 deg")]
+    assert len(warned) == 1, res.warnings
+    assert "mm, mostly along its z (up)" in warned[0]
+    assert "along its x / y / z" in warned[0] and "wider range along its z (up)" in warned[0]
+    assert res.joint is not None
+    err_m = res.sensors["lid"].final[:3, 3] - lid[:3, 3]
+    cov = res.joint.sensors["lid"].covariance[:3, :3]
+    assert float(np.sqrt(err_m @ np.linalg.solve(cov, err_m))) < 4.0
+
+    tracks, lid = _lidar_tracks(seed, (0.0, 0.0, 2.5), (0.9, 0.6, 0.7), 150)
+    res = calibrate_rig(tracks, "ref", lidar_sensors=["lid"])
+    assert not [w for w in res.warnings if w.startswith("lid: pose short of")]
+    assert 1e3 * np.linalg.norm(res.sensors["lid"].final[:3, 3] - lid[:3, 3]) < 5.0
