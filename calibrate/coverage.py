@@ -55,10 +55,11 @@ def precision_warnings(
     scan_sensors: Collection[str] = (),
 ) -> list[str]:
     """One warning per solved LiDAR (``lidar_sensors``: 3D, ``scan_sensors``: 2D; one
-    marked unreliable too, the axes and spread being the reason) whose pose misses its goal at :data:`PRECISION_SIGMAS` σ
-    of the joint solve's covariance: its 1σ (mm, deg) and the sensor axis each is
-    worst along (x forward, y left, z up), the 1σ spread (m) of its detections along its
-    own axes (a 2D LiDAR's in its scan plane) and their median range."""
+    marked unreliable too, the axes and spread being the reason) whose pose misses its
+    goal at :data:`PRECISION_SIGMAS` σ of the joint solve's covariance: its 1σ (mm, deg)
+    and the sensor axis each is worst along (x forward, y left, z up), the 1σ spread (m)
+    of its detections along its own axes (a 2D LiDAR's in its scan plane) and their
+    median range."""
     out: list[str] = []
     for name, js in joint.sensors.items():
         if name not in lidar_sensors and name not in scan_sensors:
