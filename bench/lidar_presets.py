@@ -3,13 +3,14 @@
 For each rig and seed the preset is simulated (``capture.simulate``, the demo's frame
 count by default: 400 for these LiDAR rigs), detected (``detect.detect_log``) and
 calibrated with the demo's defaults (``replay.pipeline.calibrate_centres``: SPW, MPW,
-MPW-refine, the joint solve). Per sensor it prints the joint solve's rotation (deg)
-and translation (mm) error against the simulator's truth, median and worst over the
-seeds, against the issue's target (cameras and 3D LiDARs 0.1 deg / 5 mm, 2D LiDARs 0.3 deg / 10 mm); how often the
-sensor was marked unreliable; and how honest the joint solve's 6x6 pose covariance is:
-the normalised error ``e' Sigma^-1 e`` of ``e = (t_est - t_true, log(R_est R_true'))``
-(chi-square with 6 degrees of freedom if the covariance is right: mean 6, median 5.35)
-and the translation error over its 1 sigma along the error's direction.
+MPW-refine, the joint solve). Per sensor it prints the joint solve's rotation (deg) and
+translation (mm) error against the simulator's truth, median and worst over the seeds,
+against the issue's target (cameras and 3D LiDARs 0.1 deg / 5 mm, 2D LiDARs 0.3 deg / 10
+mm); how often the sensor was marked unreliable; and how honest the joint solve's 6x6
+pose covariance is: the normalised error ``e' Sigma^-1 e`` of ``e = (t_est - t_true,
+log(R_est R_true'))`` (chi-square with 6 degrees of freedom if the covariance is right:
+mean 6, median 5.35) and the translation error over its 1 sigma along the error's
+direction.
 
 Under it, the coverage of each sensor: its detections' 1 sigma spread along its own
 axes and median range, and the joint solve's worst 1 sigma of translation and rotation

@@ -301,12 +301,27 @@ def _lidar_walk(
 ) -> Trajectory:
     """The walk of a rig with LiDARs (see :func:`walk`)."""
     r = rig.ball.radius_m
+    planes = scan_planes(rig)
+    band_h = WALK_SCAN_BAND * r  # near a scan plane: its scanner sees the ball only there
+
+    def usable(pts: F64) -> bool:
+        """Enough points to walk, on both sides of every scan plane within the band."""
+        if len(pts) < 30:
+            return False
+        for normal, offset in planes:
+            h = pts @ normal - offset
+            band = (np.abs(h) > 0.5 * r) & (np.abs(h) < band_h)
+            if min(int((band & (h > 0)).sum()), int((band & (h < 0)).sum())) < 10:
+                return False
+        return True
+
+    # each narrowing is kept only where the 2D LiDARs' planes can still be crossed
     lidars3d = [s for s in rig.sensors if s.modality.value == "lidar3d"]
     if lidars3d:  # where every 3D LiDAR puts LIDAR_MIN_BEAMS beams on the ball
         beams = np.stack([beams_on_ball(s, good, r) for s in lidars3d], axis=1)
         seen = (beams >= LIDAR_MIN_BEAMS).sum(axis=1)
         keep = good[seen == seen.max()]
-        if len(keep) >= 30:
+        if usable(keep):
             good = keep
     # the nearer part of the view: a LiDAR's pose at its origin is the ball's positions
     # extrapolated back over their range, with detections whose noise grows with it
@@ -315,10 +330,8 @@ def _lidar_walk(
     )
     reach = np.linalg.norm(good[:, None, :] - lidar_at[None], axis=2).max(axis=1)
     near_view = good[reach <= np.quantile(reach, min(max(near_share, 0.0), 1.0))]
-    if len(near_view) >= 30:
+    if usable(near_view):
         good = near_view
-    planes = scan_planes(rig)
-    band_h = WALK_SCAN_BAND * r  # near a scan plane: its scanner sees the ball only there
     if not planes:  # one level plane through the middle of the view: the LiDARs' up
         band_h = math.inf
         up = np.sum([ref_from_sensor_matrix(s)[:3, 2] for s in lidars3d], axis=0)
