@@ -55,8 +55,8 @@ WALK_SCAN_BAND = 3.0
 """... and, with 2D LiDARs, keeps its waypoints within this many ball radii of a scan
 plane (and at least half a radius from it, on its other side each time)."""
 WALK_NEAR_SHARE = 0.6
-"""... within the nearest share of the points it may use (by the distance to the
-farthest LiDAR)."""
+"""... and, with 3D LiDARs, within the nearest share of the points it may use (by the
+distance to the farthest LiDAR)."""
 
 
 @dataclass(frozen=True)
@@ -323,15 +323,17 @@ def _lidar_walk(
         keep = good[seen == seen.max()]
         if usable(keep):
             good = keep
-    # the nearer part of the view: a LiDAR's pose at its origin is the ball's positions
-    # extrapolated back over their range, with detections whose noise grows with it
-    lidar_at = np.array(
-        [ref_from_sensor_matrix(s)[:3, 3] for s in rig.sensors if s.modality.is_lidar]
-    )
-    reach = np.linalg.norm(good[:, None, :] - lidar_at[None], axis=2).max(axis=1)
-    near_view = good[reach <= np.quantile(reach, min(max(near_share, 0.0), 1.0))]
-    if usable(near_view):
-        good = near_view
+    # the nearer part of the view, for 3D LiDARs: such a pose at its origin is the ball's
+    # positions extrapolated back over their range, with detections whose noise grows
+    # with it (a 2D LiDAR's needs crossings spread over its plane: the whole view)
+    if lidars3d:
+        lidar_at = np.array(
+            [ref_from_sensor_matrix(s)[:3, 3] for s in rig.sensors if s.modality.is_lidar]
+        )
+        reach = np.linalg.norm(good[:, None, :] - lidar_at[None], axis=2).max(axis=1)
+        near_view = good[reach <= np.quantile(reach, min(max(near_share, 0.0), 1.0))]
+        if usable(near_view):
+            good = near_view
     if not planes:  # one level plane through the middle of the view: the LiDARs' up
         band_h = math.inf
         up = np.sum([ref_from_sensor_matrix(s)[:3, 2] for s in lidars3d], axis=0)
