@@ -5,7 +5,7 @@
   sensors as the rig allows, at a configurable speed. A rig with LiDARs is walked
   as its field instructions say (docs/lidar.md, moving the ball): where every 3D
   LiDAR puts at least :data:`LIDAR_MIN_BEAMS` beams on the ball, in the nearer
-  :data:`WALK_NEAR_SHARE` of that view, each waypoint on the other side of a
+  :data:`WALK_NEAR_SHARE` of that view (with a 3D LiDAR), each waypoint on the other side of a
   dividing plane from the last: a 2D LiDAR's scan plane (taking the planes in turn),
   0.5 to 3 ball radii from it, so that the ball crosses every plane again and again
   at well-spread places (:func:`scan_planes`), else a level plane through the middle
@@ -230,7 +230,7 @@ def walk(
     near_share: float = WALK_NEAR_SHARE,
 ) -> Trajectory:
     """A smooth random walk through the common view lasting ``duration_s``.
-    ``near_share``: a rig with LiDARs walks the nearest share of the view (1: all of it).
+    ``near_share``: a rig with a 3D LiDAR walks the nearest share of the view (1: all).
     ``max_height_m``: a rig with LiDARs keeps its waypoints within this distance of the
     dividing plane(s) (default: the whole view; a thin walk is for measuring what
     height spread is worth)."""
