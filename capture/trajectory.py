@@ -2,11 +2,14 @@
 
 * ``walk``: a person walking the ball through the volume: a smooth (C2 cubic
   spline) path through well-spread random waypoints, each seen whole by as many
-  sensors as the rig allows, at a configurable speed. With 2D LiDARs in the rig
-  each waypoint is on the other side of a scan plane (taking the planes in turn)
-  from the last one, between 0.5 and 3 ball radii from it, so that the ball crosses
-  every plane again and again at well-spread places, as someone calibrating a
-  planar scanner would carry it (:func:`scan_planes`). On a rig without a view
+  sensors as the rig allows, at a configurable speed. A rig with LiDARs is walked
+  as its field instructions say (docs/lidar.md, moving the ball): where every 3D
+  LiDAR puts at least :data:`LIDAR_MIN_BEAMS` beams on the ball, in the nearer
+  :data:`WALK_NEAR_SHARE` of that view (with a 3D LiDAR), each waypoint on the other side of a
+  dividing plane from the last: a 2D LiDAR's scan plane (taking the planes in turn),
+  0.5 to 3 ball radii from it, so that the ball crosses every plane again and again
+  at well-spread places (:func:`scan_planes`), else a level plane through the middle
+  of the view (strokes up and down). On a rig without a view
   common to every camera (some camera sees none of the reference-view points that
   the most sensors see, e.g. a row of cameras along a corridor), the walk is a
   ``sweep`` instead, so that every camera gets the ball.
@@ -34,6 +37,7 @@ import numpy.typing as npt
 from ballcal.capture.camera import (
     project_points,
     ray_grid,
+    ref_from_sensor_matrix,
     sensor_from_ref_matrix,
     sphere_rim_points,
 )
@@ -42,6 +46,17 @@ from ballcal.schemas.rig import Rig, SensorSpec
 
 F64 = npt.NDArray[np.float64]
 TRAJECTORIES = ("walk", "grid", "sweep")
+LIDAR_MIN_BEAMS = 4
+"""A walk through a rig with 3D LiDARs keeps the ball where each puts at least this many
+beams across it (:func:`beams_on_ball`), where the points seen so allow."""
+WALK_STEP_M = (0.3, 2.0)
+"""A LiDAR rig's walk moves this far (m) from one waypoint to the next, where it can."""
+WALK_SCAN_BAND = 3.0
+"""... and, with 2D LiDARs, keeps its waypoints within this many ball radii of a scan
+plane (and at least half a radius from it, on its other side each time)."""
+WALK_NEAR_SHARE = 0.6
+"""... and, with 3D LiDARs, within the nearest share of the points it may use (by the
+distance to the farthest LiDAR)."""
 
 
 @dataclass(frozen=True)
@@ -211,13 +226,21 @@ def walk(
     seed: int = 0,
     speed_m_s: float = 0.6,
     floor_y_m: float | None = None,
+    max_height_m: float | None = None,
+    near_share: float = WALK_NEAR_SHARE,
 ) -> Trajectory:
-    """A smooth random walk through the common view lasting ``duration_s``."""
+    """A smooth random walk through the common view lasting ``duration_s``.
+    ``near_share``: a rig with a 3D LiDAR walks the nearest share of the view (1: all).
+    ``max_height_m``: a rig with LiDARs keeps its waypoints within this distance of the
+    dividing plane(s) (default: the whole view; a thin walk is for measuring what
+    height spread is worth)."""
     rng = np.random.default_rng([seed, 3])
     good = _good_points(rig, rng, floor_y_m)
     if not visibility_matrix(rig, good, margin_px=2.0).any(axis=0).all():
         # a camera sees none of the best-seen points: no common view, sweep the union
         return sweep(rig, duration_s, seed=seed, speed_m_s=speed_m_s, floor_y_m=floor_y_m)
+    if any(s.modality.is_lidar for s in rig.sensors):
+        return _lidar_walk(rig, good, duration_s, rng, speed_m_s, max_height_m, near_share)
     centre = np.median(good, axis=0)
     start = good[np.argmin(np.linalg.norm(good - centre, axis=1))]
     knots = [start]
@@ -240,6 +263,108 @@ def walk(
             cross = np.flatnonzero(other & (d > 0.3) & (d < 2.0))
             if cross.size:
                 band = cross
+        cand = rng.choice(band, size=min(40, band.size), replace=False)
+        prev = np.array(knots)
+        spread = np.min(np.linalg.norm(good[cand][:, None, :] - prev[None], axis=2), axis=1)
+        nxt = good[cand[int(np.argmax(spread))]]
+        times.append(times[-1] + float(np.linalg.norm(nxt - cur)) / speed_m_s)
+        knots.append(nxt)
+    return Trajectory("walk", np.array(times), np.array(knots), smooth=True)
+
+
+def beams_on_ball(sensor: SensorSpec, centres_ref_m: F64, radius_m: float) -> npt.NDArray[np.int64]:
+    """(N,) how many of a 3D LiDAR's beams cross a ball of ``radius_m`` at each centre
+    (N, 3; reference frame) well inside its silhouette (within 0.8 of its angular
+    radius of the centre's elevation); 0 where the centre is outside the LiDAR's range."""
+    spec = sensor.lidar
+    if spec is None or sensor.modality.value != "lidar3d":
+        raise CaptureError(f"sensor {sensor.name}: a {sensor.modality.value} is not a 3D LiDAR")
+    m = sensor_from_ref_matrix(sensor)
+    c = np.asarray(centres_ref_m, dtype=np.float64).reshape(-1, 3) @ m[:3, :3].T + m[:3, 3]
+    dist = np.linalg.norm(c, axis=1)
+    el = np.arcsin(np.clip(c[:, 2] / np.maximum(dist, 1e-9), -1.0, 1.0))
+    half = 0.8 * np.arcsin(np.clip(radius_m / np.maximum(dist, 1e-9), 0.0, 1.0))
+    beams = np.deg2rad(np.asarray(spec.elevations_deg, dtype=np.float64))
+    n = (np.abs(beams[None, :] - el[:, None]) < half[:, None]).sum(axis=1)
+    in_range = (dist > radius_m + spec.min_range_m) & (dist < spec.max_range_m)
+    return np.asarray(np.where(in_range, n, 0), dtype=np.int64)
+
+
+def _lidar_walk(
+    rig: Rig,
+    good: F64,
+    duration_s: float,
+    rng: np.random.Generator,
+    speed_m_s: float,
+    max_height_m: float | None,
+    near_share: float,
+) -> Trajectory:
+    """The walk of a rig with LiDARs (see :func:`walk`)."""
+    r = rig.ball.radius_m
+    planes = scan_planes(rig)
+    band_h = WALK_SCAN_BAND * r  # near a scan plane: its scanner sees the ball only there
+
+    def usable(pts: F64) -> bool:
+        """Enough points to walk, on both sides of every scan plane within the band."""
+        if len(pts) < 30:
+            return False
+        for normal, offset in planes:
+            h = pts @ normal - offset
+            band = (np.abs(h) > 0.5 * r) & (np.abs(h) < band_h)
+            if min(int((band & (h > 0)).sum()), int((band & (h < 0)).sum())) < 10:
+                return False
+        return True
+
+    # each narrowing is kept only where the 2D LiDARs' planes can still be crossed
+    lidars3d = [s for s in rig.sensors if s.modality.value == "lidar3d"]
+    if lidars3d:  # where every 3D LiDAR puts LIDAR_MIN_BEAMS beams on the ball
+        beams = np.stack([beams_on_ball(s, good, r) for s in lidars3d], axis=1)
+        seen = (beams >= LIDAR_MIN_BEAMS).sum(axis=1)
+        keep = good[seen == seen.max()]
+        if usable(keep):
+            good = keep
+    # the nearer part of the view, for 3D LiDARs: such a pose at its origin is the ball's
+    # positions extrapolated back over their range, with detections whose noise grows
+    # with it (a 2D LiDAR's needs crossings spread over its plane: the whole view)
+    if lidars3d:
+        lidar_at = np.array(
+            [ref_from_sensor_matrix(s)[:3, 3] for s in rig.sensors if s.modality.is_lidar]
+        )
+        reach = np.linalg.norm(good[:, None, :] - lidar_at[None], axis=2).max(axis=1)
+        near_view = good[reach <= np.quantile(reach, min(max(near_share, 0.0), 1.0))]
+        if usable(near_view):
+            good = near_view
+    if not planes:  # one level plane through the middle of the view: the LiDARs' up
+        band_h = math.inf
+        up = np.sum([ref_from_sensor_matrix(s)[:3, 2] for s in lidars3d], axis=0)
+        up = up / max(float(np.linalg.norm(up)), 1e-12)
+        planes = [(up, float(np.median(good @ up)))]
+    if max_height_m is not None:
+        near = np.all([np.abs(good @ n - o) < max_height_m for n, o in planes], axis=0)
+        if near.sum() < 30:
+            raise CaptureError(
+                f"rig {rig.name}: walk within {max_height_m} m of the dividing plane: only "
+                f"{int(near.sum())} of the points the walk may use are that near it"
+            )
+        good = good[near]
+    centre = np.median(good, axis=0)
+    start = good[np.argmin(np.linalg.norm(good - centre, axis=1))]
+    knots = [start]
+    times = [0.0]
+    turn = 0
+    while times[-1] < duration_s + 1.0:
+        cur = knots[-1]
+        normal, offset = planes[turn % len(planes)]
+        turn += 1
+        d = np.linalg.norm(good - cur, axis=1)
+        h = good @ normal - offset
+        h_cur = float(cur @ normal - offset)
+        other = (np.sign(h) != np.sign(h_cur)) & (np.abs(h) > 0.5 * r) & (np.abs(h) < band_h)
+        band = np.flatnonzero(other & (d > WALK_STEP_M[0]) & (d < WALK_STEP_M[1]))
+        if band.size == 0:
+            band = np.flatnonzero(other)
+        if band.size == 0:
+            band = np.argsort(d)[-max(1, len(d) // 4) :]
         cand = rng.choice(band, size=min(40, band.size), replace=False)
         prev = np.array(knots)
         spread = np.min(np.linalg.norm(good[cand][:, None, :] - prev[None], axis=2), axis=1)
