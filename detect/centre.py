@@ -144,10 +144,14 @@ def limb_corrected(ctx: FrameContext, fit: Fit) -> Fit:
     shift = limb_shift(p.edges, p.win, p.cx, p.cy)
     pts = p.edges.pts_px[p.use] + shift[p.use] + p.offset
     rays = pixels_to_rays(ctx.sensor, pts)
+    # a holder's arc stays out of the refit
+    sub = np.ones(rays.shape[0], dtype=bool) if p.holder is None else ~p.holder
     try:
-        cone, inl = refit(ctx, rays, p.inliers, p.inlier_px / ctx.f_px)
+        cone, inl_sub = refit(ctx, rays[sub], p.inliers[sub], p.inlier_px / ctx.f_px)
     except DetectError:
         return fit
+    inl = np.zeros(rays.shape[0], dtype=bool)
+    inl[sub] = inl_sub
     res_px = cone_angles(rays, cone.w)[0][inl] * ctx.f_px
     return dataclasses.replace(
         fit,
@@ -199,7 +203,11 @@ def edge_model_fit(ctx: FrameContext, fit: Fit) -> Fit:
         ramp=cfg.edge_model_ramp,
     )
     ok = m.ok & np.isfinite(m.radius_px)
-    if np.count_nonzero(ok) < max(12, cfg.edge_model_min_rays * phi.size):
+    n_rim = phi.size
+    if p.holder is not None:  # a holder's arcs stay out of the refit
+        ok &= ~p.holder
+        n_rim -= int(np.count_nonzero(p.holder))
+    if np.count_nonzero(ok) < max(12, cfg.edge_model_min_rays * n_rim):
         return fit
     # the profiles were smoothed with SMOOTH_SIGMA_PX: a narrower fitted blur is no edge
     if m.sigma_px < SMOOTH_SIGMA_PX:
@@ -225,7 +233,7 @@ def edge_model_fit(ctx: FrameContext, fit: Fit) -> Fit:
         outside = prof[:, (radii >= p.rr + 1.5) & (radii <= p.rr + 3.0)].mean(axis=1)
         step = np.linalg.norm(inside - outside, axis=-1)
         ok &= step >= cfg.min_edge_strength * float(np.median(step[ok]))
-        if np.count_nonzero(ok) < max(12, cfg.edge_model_min_rays * phi.size):
+        if np.count_nonzero(ok) < max(12, cfg.edge_model_min_rays * n_rim):
             return fit
     u = np.stack([np.cos(phi[ok]), np.sin(phi[ok])], axis=1)
     pts = np.array([p.cx, p.cy]) + u * m.radius_px[ok][:, None] + p.offset

@@ -110,6 +110,7 @@ _DEFAULT_LTS_FRACTION = _pm(ir=0.5)
 _DEFAULT_SHADED_FIT = _pm(mono=11.0)
 _DEFAULT_LIMB_CORRECTION = _pm(mono=14.0)
 _DEFAULT_EDGE_MODEL = _pm(ir=5.5)
+_DEFAULT_HOLDER_ARC = _pm(rgb=4.0, ir=6.0)
 
 
 @dataclass(frozen=True)
@@ -332,6 +333,18 @@ class DetectConfig:
         "lit mono rim's edges lie 0.2-0.3 px inside on its lit side, and rgb's JPEG "
         "chroma gives its rim an outward tail, which the trimmed fit takes for a holder "
         "(rgb: +0.06 % range at 4-8 m). `{}` turns it off.",
+    )
+    # --- holder arc (a holder crossing the rim: detect.repair.holder_cone)
+    holder_arc: PerModality = _opt(  # noqa: RUF009 (PerModality is frozen)
+        _DEFAULT_HOLDER_ARC,
+        "Modalities whose silhouette is tested for a holder's arc, with the test's "
+        "threshold z: an arc of neighbouring rays whose mean residual against the cone "
+        "fitted to the other rays is more than z standard errors off (a stick, fingers "
+        "or a palm beside or in front of the rim) is left out of the cone. `{}` turns "
+        "it off.",
+    )
+    holder_arc_max_fraction: float = _opt(
+        0.5, "Holder arc: the largest fraction of the silhouette's inliers it may leave out."
     )
     two_peak_retry: bool = _opt(
         True,

@@ -89,8 +89,9 @@ class Profile:
     """What :func:`detect.centre.edge_model_fit` needs to relocate a verified fit's
     silhouette: the smoothed window, the pass-2 centre (window px) and radius, the pass-2
     edges, the rim-like ones used and the verified cone's inliers among those, the
-    window's offset in the image (px), the cone's inlier threshold (px) and the pass-2
-    ray count."""
+    window's offset in the image (px), the cone's inlier threshold (px), the pass-2
+    ray count and the points on a holder's arc (:func:`detect.repair.holder_cone`; left
+    out of every refit), if one was found."""
 
     win: npt.NDArray[np.float32]
     cx: float
@@ -102,6 +103,7 @@ class Profile:
     offset: F64
     inlier_px: float
     n_rays: int
+    holder: npt.NDArray[np.bool_] | None = None
 
 
 @dataclass

@@ -52,6 +52,8 @@ class RepairConfig:
     shaded_min_shading: float
     shaded_max_per_frame: int
     two_peak_retry: bool
+    holder_arc: float | None
+    holder_arc_max_fraction: float
 
 
 def two_peak_circles(cx: float, cy: float, r: float, guess: Circle) -> list[Circle]:
@@ -492,3 +494,139 @@ def lts_cone(
         return None  # not a holder's edges: an inner contour (the lit cap, the terminator)
     kept = res_px[keep]
     return fit, keep, float(np.sqrt(np.mean(kept * kept)))
+
+
+# --------------------------------------------------------------------------- holder arc
+
+HOLDER_ARC_WIDTHS = (1.0 / 12.0, 1.0 / 8.0, 1.0 / 6.0, 0.25, 1.0 / 3.0, 0.45)
+"""Arc widths, as fractions of the inliers, :func:`holder_arc` tests."""
+HOLDER_MIN_RAYS = 4
+"""Fewest rays in a tested arc."""
+HOLDER_MAX_ARCS = 2
+"""Holder arcs :func:`holder_cone` leaves out at most (a palm and fingers on either side)."""
+HOLDER_INWARD_MIN_PX = 0.5
+"""An arc inside the cone fitted to the rest (a holder in front of the rim, its edge
+inside the ball's outline) is left out only when its mean residual is further inside
+than this (px): a lit Lambertian rim's gradient peaks lie up to 0.2-0.3 px inside it on
+its lit side (the limb shift, ``detect.centre.limb_table``), an arc a holder's
+test cannot tell from one."""
+HOLDER_CORRELATION_PX = 2.5
+"""Length along the rim (px) over which neighbouring rays' edge errors are correlated
+(the smoothing, the profiles' interpolation, JPEG blocks share pixels): a mean over
+rays spaced s px apart has the variance of one over s / this as many."""
+
+
+def holder_arc(
+    rays: F64,
+    phi: F64,
+    inl: npt.NDArray[np.bool_],
+    spacing_px: float,
+    ctx: FrameContext,
+) -> tuple[npt.NDArray[np.bool_], float, float] | None:
+    """The inliers' arc furthest off the cone fitted to the rest of them (a
+    leave-arc-out test): (mask over the points, its z, its mean residual in px) or
+    None.
+
+    A holder attached to the ball (a stick, fingers, the palm) moves the edges of a
+    contiguous arc of the rim, outwards where it lies beside the rim, inwards where it
+    hides the rim from in front. A least-squares cone through every ray absorbs most of
+    such a displacement into its centre and radius, so the arc's residuals against it
+    are a fraction of the displacement. Here every arc of consecutive inliers (in angle,
+    wrapping round; widths :data:`HOLDER_ARC_WIDTHS` of them, at least
+    :data:`HOLDER_MIN_RAYS`) is compared with the cone fitted by least squares to the
+    other inliers (all at once: the complement's normal equations are the total's minus
+    the arc's, from cumulative sums): its mean residual m over its standard error,
+    z = m / (σ·sqrt(ρ/k + ρ·ḡᵀ(A_cᵀA_c)⁻¹ḡ)) — σ the complement's RMS residual (px), k
+    the arc's rays, ρ = max(1, :data:`HOLDER_CORRELATION_PX` / ``spacing_px``) the
+    rays' correlation, ḡ the arc's mean ray and A_c the complement's rays (the second
+    term: how well the complement's cone predicts the arc). The arc of the largest |z|
+    is returned."""
+    idx = np.flatnonzero(inl)
+    idx = idx[np.argsort(phi[idx], kind="stable")]
+    n = idx.size
+    if n < 24:
+        return None
+    r = rays[idx]
+    outer = np.einsum("ni,nj->nij", r, r)
+    zeros33 = np.zeros((1, 3, 3))
+    c_a = np.concatenate([zeros33, np.cumsum(np.concatenate([outer, outer]), axis=0)])
+    c_b = np.concatenate([np.zeros((1, 3)), np.cumsum(np.concatenate([r, r]), axis=0)])
+    tot_a, tot_b = outer.sum(axis=0), r.sum(axis=0)
+    widths = sorted({max(HOLDER_MIN_RAYS, round(f * n)) for f in HOLDER_ARC_WIDTHS})
+    widths = [k for k in widths if k <= n - 12]
+    if not widths:
+        return None
+    st = np.tile(np.arange(n), len(widths))
+    wd = np.repeat(np.array(widths), n)
+    arc_a = c_a[st + wd] - c_a[st]
+    arc_b = c_b[st + wd] - c_b[st]
+    ata = tot_a[None] - arc_a
+    atb = tot_b[None] - arc_b
+    ok = np.abs(np.linalg.det(ata)) > 1e-18
+    inv = np.zeros_like(ata)
+    inv[ok] = np.linalg.inv(ata[ok])
+    ws = np.einsum("kij,kj->ki", inv, atb)
+    ws[~ok] = 0.0
+    res = _cone_residuals(r, ws) * ctx.f_px  # (K, n), +inf for a degenerate cone
+    finite = ok & np.isfinite(res).all(axis=1)
+    res = np.where(np.isfinite(res), res, 0.0)
+    in_arc = ((np.arange(n)[None, :] - st[:, None]) % n) < wd[:, None]
+    mean_arc = (res * in_arc).sum(axis=1) / wd
+    rest = ~in_arc
+    dof = np.maximum(rest.sum(axis=1) - 3, 1)
+    sigma = np.sqrt((res * res * rest).sum(axis=1) / dof)
+    sigma = np.maximum(sigma, ctx.repair.trim_floor_px)
+    rho = max(1.0, HOLDER_CORRELATION_PX / max(spacing_px, 1e-9))
+    g = arc_b / wd[:, None]
+    pred = np.einsum("ki,kij,kj->k", g, inv, g)
+    se = sigma * np.sqrt(rho / wd + rho * np.maximum(pred, 0.0))
+    z = np.where(finite, mean_arc / se, 0.0)
+    best = int(np.argmax(np.abs(z)))
+    if not finite[best]:
+        return None
+    mask = np.zeros(rays.shape[0], dtype=bool)
+    mask[idx[in_arc[best]]] = True
+    return mask, float(z[best]), float(mean_arc[best])
+
+
+def holder_cone(
+    rays: F64,
+    phi: F64,
+    cone: ConeFit,
+    inl: npt.NDArray[np.bool_],
+    spacing_px: float,
+    ctx: FrameContext,
+) -> tuple[ConeFit, npt.NDArray[np.bool_], float, npt.NDArray[np.bool_]] | None:
+    """The silhouette cone without a holder's arcs (:func:`holder_arc`), or None.
+
+    The arc of the largest |z| is left out while |z| exceeds the modality's
+    ``holder_arc`` threshold (up to :data:`HOLDER_MAX_ARCS` arcs, each tested on the
+    inliers left), then the cone is refitted by least squares on the rest: outward arcs
+    (a holder beside the rim) and inward ones (a holder in front of it, its edge inside
+    the ball's outline) alike. Refused (None) when no arc passes the
+    threshold or the arcs would leave out more than ``holder_arc_max_fraction`` of the
+    inliers. ``rays``: (N, 3) unit rays, ``phi``: (N,) their angles round the circle
+    (rad), ``inl``: the current inliers, ``spacing_px``: the rays' spacing along the
+    rim. Returns (cone, inliers, RMS px, the arcs' points)."""
+    del cone
+    cfg = ctx.repair
+    z0 = cfg.holder_arc
+    if z0 is None or inl.sum() < 24:
+        return None
+    arc = np.zeros(phi.size, dtype=bool)
+    for _ in range(HOLDER_MAX_ARCS):
+        found = holder_arc(rays, phi, inl & ~arc, spacing_px, ctx)
+        if found is None or abs(found[1]) < z0:
+            break
+        if found[2] < 0.0 and -found[2] < HOLDER_INWARD_MIN_PX:
+            break  # as far inside as a lit rim's gradient peaks: no evidence of a holder
+        arc |= found[0]
+    keep = inl & ~arc
+    if not arc.any() or keep.sum() < (1.0 - cfg.holder_arc_max_fraction) * inl.sum():
+        return None
+    try:
+        fit = fit_cone(rays[keep], sigma_floor_rad=cfg.sigma_floor_px / ctx.f_px)
+    except DetectError:
+        return None
+    kept = cone_angles(rays, fit.w)[0][keep] * ctx.f_px
+    return fit, keep, float(np.sqrt(np.mean(kept * kept))), arc

@@ -25,7 +25,7 @@ from ballcal.detect.coarse import Circle
 from ballcal.detect.context import BALL_LIKE_SOURCES, Fit, FrameContext, Profile, Rejection
 from ballcal.detect.geometry import ConeFit, cone_angles
 from ballcal.detect.refine import Edges, fit_circle
-from ballcal.detect.repair import close_gap, lts_cone, trim_cone
+from ballcal.detect.repair import close_gap, holder_cone, lts_cone, trim_cone
 from ballcal.detect.silhouette import (
     BORDER_MARGIN_PX,
     ConeResult,
@@ -209,6 +209,7 @@ class FitState:
     gap_closed: bool = False
     circle: tuple[float, float, float] = (math.nan, math.nan, math.nan)
     robust: bool = False
+    holder: npt.NDArray[np.bool_] | None = None
 
     @property
     def n2(self) -> int:
@@ -319,6 +320,9 @@ def _rms(ctx: FrameContext, st: FitState) -> Rejection | None:
     cfg = ctx.verify
     ball_like = st.guess.source in BALL_LIKE_SOURCES
     if st.rms > st.max_rms and not ctx.is_depth and ball_like and st.near_px <= 0:
+        # a holder's arc (stick, fingers, palm): its rays left out of the cone
+        holder_fit(ctx, st, "holder_arc", rms_passes=False)
+    if st.rms > st.max_rms and not ctx.is_depth and ball_like and st.near_px <= 0:
         # a holder (stick, fingers) along the rim moves the edges of the rays it touches
         # by up to a pixel, all one way: the least-trimmed-squares cone is the rim's.
         # Tracker and model circles only (on clutter circles and circles located by the
@@ -360,6 +364,35 @@ def robust_fit(ctx: FrameContext, st: FitState, name: str) -> bool:
     st.cone, st.inl, st.rms = robust[0], robust[1], robust[2]
     st.frac = float(robust[1].sum()) / float(max(st.n_use, 1))
     st.robust = True
+    ctx.emit("repair", name, st.guess)
+    return True
+
+
+def holder_fit(ctx: FrameContext, st: FitState, name: str, *, rms_passes: bool) -> bool:
+    """Replace the silhouette's cone by its refit without a holder's arcs
+    (:func:`detect.repair.holder_cone`) when that passes the ray fractions (and the RMS
+    bound, ``rms_passes``) and opens no arc gap the arc check would search or reject;
+    the arcs' points are kept on ``st.holder`` (the centre stage leaves them out too);
+    reported to the trace as repair ``name``. Returns whether it did."""
+    if ctx.is_depth or st.holder is not None or ctx.repair.holder_arc is None:
+        return False
+    phi = st.e2.phi[st.ray_index]
+    spacing_px = 2.0 * math.pi * st.rr / max(st.n2, 1)
+    found = holder_cone(st.rays, phi, st.cone, st.inl, spacing_px, ctx)
+    if (
+        found is None
+        or not _keeps(
+            st,
+            found[0],
+            found[1],
+            found[2] if rms_passes else 0.0,
+            1.0 - ctx.repair.holder_arc_max_fraction,
+        )
+        or arc_gap_deg(phi[found[1]]) > max(ctx.verify.max_arc_gap_deg, arc_gap_deg(phi[st.inl]))
+    ):
+        return False
+    st.cone, st.inl, st.rms, st.holder = found[0], found[1], found[2], found[3]
+    st.frac = float(found[1].sum()) / float(max(st.n_use, 1))
     ctx.emit("repair", name, st.guess)
     return True
 
@@ -540,12 +573,23 @@ def accepted_fit(ctx: FrameContext, st: FitState) -> Fit:
         # the centre from the rim alone (a holder's rays left out), on a copy: the checks
         # and the outer-rim repair judge the whole silhouette
         st = dataclasses.replace(st)
+        holder_fit(ctx, st, "holder_centre", rms_passes=True)
         robust_fit(ctx, st, "lts_centre")
     prof = (
         None
         if st.gap_closed
         else Profile(
-            st.w.win, st.cx, st.cy, st.rr, st.e2, st.use, st.inl, st.w.offset, st.inlier_px, st.n2
+            st.w.win,
+            st.cx,
+            st.cy,
+            st.rr,
+            st.e2,
+            st.use,
+            st.inl,
+            st.w.offset,
+            st.inlier_px,
+            st.n2,
+            st.holder,
         )
     )
     ex, ey, er = st.circle

@@ -107,6 +107,40 @@ def test_ball_in_a_hand(lab_rig: Rig, name: str) -> None:
     assert float(np.median(errs)) < 0.005, errs
 
 
+def test_hand_holder_arc_keeps_the_range(lab_rig: Rig) -> None:
+    """rgb, a hand holding the ball at 1.5-3.5 m (palm and fingers in front of or beside
+    the lower rim), 16 positions: every one detected, the median absolute range error
+    within 0.2 % of the range; with the holder-arc test off (``holder_arc={}``: least
+    squares over the palm's and fingers' edges) it is over 0.2 %, or a position is
+    missed."""
+    from ballcal.detect import PerModality
+
+    s = _sensor(lab_rig, "rgb")
+    off = DetectConfig(holder_arc=PerModality({}))
+    errs, errs_off, missed_off = [], [], 0
+    for seed in range(16):
+        rng = np.random.default_rng([seed, 21])
+        c = _centre(
+            s,
+            rng.uniform(0.3, 0.7) * s.width_px,
+            rng.uniform(0.3, 0.6) * s.height_px,
+            rng.uniform(1.5, 3.5),
+        )
+        img = capture.render_frame(s, c, R, rng=rng, holder=_holder(s, "hand", c, seed))
+        img = _jpeg(s, img)
+        d = float(np.linalg.norm(c))
+        o = _detect(s, img, seed)
+        assert o.detected, (seed, o.detail)  # type: ignore[attr-defined]
+        errs.append(abs(float(np.linalg.norm(o.centre_m)) / d - 1.0))  # type: ignore[attr-defined]
+        o_off = _detect(s, img, seed, config=off)
+        if o_off.detected:  # type: ignore[attr-defined]
+            errs_off.append(abs(float(np.linalg.norm(o_off.centre_m)) / d - 1.0))  # type: ignore[attr-defined]
+        else:
+            missed_off += 1
+    assert float(np.median(errs)) < 0.002, errs
+    assert missed_off > 0 or float(np.median(errs_off)) > 0.002, errs_off
+
+
 def test_a_holder_alone_is_no_ball(lab_rig: Rig) -> None:
     """The stick and the hand without their ball: no detection in any modality."""
     for name in ("rgb", "mono", "ir", "depth"):

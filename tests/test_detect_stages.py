@@ -229,6 +229,51 @@ def _move_rays(rays: np.ndarray, c: np.ndarray, off_rad: np.ndarray) -> np.ndarr
     return out / np.linalg.norm(out, axis=1)[:, None]
 
 
+def test_holder_cone_leaves_out_a_holder_arc(lab_rig: Rig) -> None:
+    """Exact silhouette rays of a ~2.5 m rgb ball (~25 px, 120 rays) with 0.15 px noise,
+    a third of them on one arc moved inside the inlier band — 0.3-0.5 px outwards (2-3 σ:
+    a palm or fingers beside the rim) or 0.6-0.8 px inwards (a holder in front of it),
+    8 seeds each: least squares over all of them is > 0.3 % off in range; the
+    leave-arc-out test (``repair.holder_cone``) finds the arc on every seed, keeps none of
+    the moved rays and puts the range within 0.2 % of the truth. On the same rims without
+    a holder, and with the arc 0.2-0.3 px inwards (where a lit rim's gradient peaks lie),
+    it leaves nothing out."""
+    from ballcal.detect.geometry import fit_cone
+
+    s = lab_rig.sensor("rgb")
+    blank = np.zeros((s.height_px, s.width_px, 3), np.uint8)
+    for lo, hi in ((0.3, 0.5), (-0.8, -0.6)):
+        for seed in range(8):
+            rng = np.random.default_rng([seed, 20])
+            c = np.array([0.2, -0.1, 2.5]) + rng.uniform(-0.2, 0.2, 3)
+            n = 120
+            rays, phi = _silhouette_rays(s, c, n)
+            ctx = frame_context(s, blank, R, DetectConfig(), seed, None, None)
+            f = ctx.f_px
+            spacing_px = 2 * np.pi * (f * R / float(np.linalg.norm(c))) / n
+            on_arc = np.mod(phi - rng.uniform(-np.pi, np.pi), 2 * np.pi) < 2 * np.pi / 3
+            moved_px = np.where(on_arc, rng.uniform(lo, hi, n), 0.0)
+            noise_px = rng.normal(0.0, 0.15, n)
+            dist = float(np.linalg.norm(c))
+
+            def range_err(cone: object, d: float = dist) -> float:
+                return float(np.linalg.norm(cone.centre_m(R))) / d - 1.0  # type: ignore[attr-defined]
+
+            inl = np.ones(n, dtype=bool)
+            held = _move_rays(rays, c, (noise_px + moved_px) / f)
+            ls = fit_cone(held)
+            assert abs(range_err(ls)) > 0.003, (lo, seed, range_err(ls))
+            out = repair.holder_cone(held, phi, ls, inl, spacing_px, ctx)
+            assert out is not None, (lo, seed)
+            cone, keep, _rms, arc = out
+            assert abs(range_err(cone)) < 0.002, (lo, seed, range_err(cone))
+            assert not keep[on_arc].any() and not (keep & arc).any(), (lo, seed)
+            clean = _move_rays(rays, c, noise_px / f)
+            assert repair.holder_cone(clean, phi, fit_cone(clean), inl, spacing_px, ctx) is None
+            lit = _move_rays(rays, c, (noise_px - np.where(on_arc, 0.25, 0.0)) / f)
+            assert repair.holder_cone(lit, phi, fit_cone(lit), inl, spacing_px, ctx) is None
+
+
 def test_lts_cone_ignores_a_holder_along_the_rim(lab_rig: Rig) -> None:
     """Exact silhouette rays of a ~3 m ball (IR, ~12 px) with 0.15 px noise, a third of
     them on one arc moved 0.8-1.2 px outwards (fingers lying along the rim), 8 seeds:
