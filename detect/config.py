@@ -339,9 +339,11 @@ class DetectConfig:
         _DEFAULT_HOLDER_ARC,
         "Modalities whose silhouette is tested for a holder's arc, with the test's "
         "threshold z: an arc of neighbouring rays whose mean residual against the cone "
-        "fitted to the other rays is more than z standard errors off (a stick, fingers "
-        "or a palm beside or in front of the rim) is left out of the cone. `{}` turns "
-        "it off.",
+        "fitted to the other rays is more than z standard errors off — outside (a stick, "
+        "fingers or a palm beside the rim), or over 0.5 px inside (in front of it) — is "
+        "left out of the cone and of the centre stage's refits (repairs `holder_arc`, "
+        "`holder_centre`). Not mono: with it the stick and hand rows lost a frame each. "
+        "`{}` turns it off.",
     )
     holder_arc_max_fraction: float = _opt(
         0.5, "Holder arc: the largest fraction of the silhouette's inliers it may leave out."
