@@ -516,6 +516,32 @@ HOLDER_CORRELATION_PX = 2.5
 rays spaced s px apart has the variance of one over s / this as many."""
 
 
+def _inv3(m: F64) -> tuple[F64, F64]:
+    """Inverses (K, 3, 3) and determinants (K,) of K 3×3 matrices by their adjugates
+    (a zero determinant gives a zero inverse)."""
+    c00 = m[:, 1, 1] * m[:, 2, 2] - m[:, 1, 2] * m[:, 2, 1]
+    c01 = m[:, 1, 2] * m[:, 2, 0] - m[:, 1, 0] * m[:, 2, 2]
+    c02 = m[:, 1, 0] * m[:, 2, 1] - m[:, 1, 1] * m[:, 2, 0]
+    c10 = m[:, 0, 2] * m[:, 2, 1] - m[:, 0, 1] * m[:, 2, 2]
+    c11 = m[:, 0, 0] * m[:, 2, 2] - m[:, 0, 2] * m[:, 2, 0]
+    c12 = m[:, 0, 1] * m[:, 2, 0] - m[:, 0, 0] * m[:, 2, 1]
+    c20 = m[:, 0, 1] * m[:, 1, 2] - m[:, 0, 2] * m[:, 1, 1]
+    c21 = m[:, 0, 2] * m[:, 1, 0] - m[:, 0, 0] * m[:, 1, 2]
+    c22 = m[:, 0, 0] * m[:, 1, 1] - m[:, 0, 1] * m[:, 1, 0]
+    det = m[:, 0, 0] * c00 + m[:, 0, 1] * c01 + m[:, 0, 2] * c02
+    adj = np.stack(
+        [
+            np.stack([c00, c10, c20], axis=1),
+            np.stack([c01, c11, c21], axis=1),
+            np.stack([c02, c12, c22], axis=1),
+        ],
+        axis=1,
+    )
+    safe = np.where(np.abs(det) > 1e-300, det, np.inf)
+    inv: F64 = adj / safe[:, None, None]
+    return inv, det
+
+
 def holder_arc(
     rays: F64,
     phi: F64,
@@ -535,7 +561,9 @@ def holder_arc(
     wrapping round; widths :data:`HOLDER_ARC_WIDTHS` of them, at least
     :data:`HOLDER_MIN_RAYS`) is compared with the cone fitted by least squares to the
     other inliers (all at once: the complement's normal equations are the total's minus
-    the arc's, from cumulative sums): its mean residual m over its standard error,
+    the arc's, from cumulative sums, and so are the arc's mean and the complement's sum
+    of squares of the algebraic residuals rᵢ·w − 1, ≈ −|w| sin α × the angular one): its
+    mean residual m over its standard error,
     z = m / (σ·sqrt(ρ/k + ρ·ḡᵀ(A_cᵀA_c)⁻¹ḡ)) — σ the complement's RMS residual (px), k
     the arc's rays, ρ = max(1, :data:`HOLDER_CORRELATION_PX` / ``spacing_px``) the
     rays' correlation, ḡ the arc's mean ray and A_c the complement's rays (the second
@@ -562,30 +590,30 @@ def holder_arc(
     arc_b = c_b[st + wd] - c_b[st]
     ata = tot_a[None] - arc_a
     atb = tot_b[None] - arc_b
-    ok = np.abs(np.linalg.det(ata)) > 1e-18
-    inv = np.zeros_like(ata)
-    inv[ok] = np.linalg.inv(ata[ok])
-    ws = np.einsum("kij,kj->ki", inv, atb)
-    ws[~ok] = 0.0
-    res = _cone_residuals(r, ws) * ctx.f_px  # (K, n), +inf for a degenerate cone
-    finite = ok & np.isfinite(res).all(axis=1)
-    res = np.where(np.isfinite(res), res, 0.0)
-    in_arc = ((np.arange(n)[None, :] - st[:, None]) % n) < wd[:, None]
-    mean_arc = (res * in_arc).sum(axis=1) / wd
-    rest = ~in_arc
-    dof = np.maximum(rest.sum(axis=1) - 3, 1)
-    sigma = np.sqrt((res * res * rest).sum(axis=1) / dof)
+    inv, det = _inv3(ata)
+    ok = np.abs(det) > 1e-18
+    ws = (inv * atb[:, None, :]).sum(axis=2)
+    # in the algebraic residuals e = r·w - 1 of each complement's cone (closed form from
+    # the sums: no per-ray work): a ray δ outside the cone has e ≈ -δ·sqrt(|w|² - 1)
+    scale = np.sqrt(np.maximum(np.einsum("ki,ki->k", ws, ws) - 1.0, 0.0))
+    ok &= scale > 1e-12
+    scale = np.where(ok, scale, 1.0)
+    n_c = n - wd
+    sse = np.maximum(n_c - np.einsum("ki,ki->k", ws, atb), 0.0)  # at the LS solution
+    mean_arc = -(np.einsum("ki,ki->k", ws, arc_b) - wd) / wd / scale * ctx.f_px
+    sigma = np.sqrt(sse / np.maximum(n_c - 3, 1)) / scale * ctx.f_px
     sigma = np.maximum(sigma, ctx.repair.trim_floor_px)
     rho = max(1.0, HOLDER_CORRELATION_PX / max(spacing_px, 1e-9))
     g = arc_b / wd[:, None]
-    pred = np.einsum("ki,kij,kj->k", g, inv, g)
+    pred = ((g[:, :, None] * inv).sum(axis=1) * g).sum(axis=1)
     se = sigma * np.sqrt(rho / wd + rho * np.maximum(pred, 0.0))
-    z = np.where(finite, mean_arc / se, 0.0)
+    z = np.where(ok, mean_arc / se, 0.0)
     best = int(np.argmax(np.abs(z)))
-    if not finite[best]:
+    if not ok[best]:
         return None
+    in_arc = ((np.arange(n) - st[best]) % n) < wd[best]
     mask = np.zeros(rays.shape[0], dtype=bool)
-    mask[idx[in_arc[best]]] = True
+    mask[idx[in_arc]] = True
     return mask, float(z[best]), float(mean_arc[best])
 
 
