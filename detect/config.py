@@ -110,7 +110,7 @@ _DEFAULT_LTS_FRACTION = _pm(ir=0.5)
 _DEFAULT_SHADED_FIT = _pm(mono=11.0)
 _DEFAULT_LIMB_CORRECTION = _pm(mono=14.0)
 _DEFAULT_EDGE_MODEL = _pm(ir=5.5)
-_DEFAULT_HOLDER_ARC = _pm(rgb=4.0, ir=6.0)
+_DEFAULT_HOLDER_ARC = _pm(ir=6.0)
 
 
 @dataclass(frozen=True)
@@ -342,8 +342,11 @@ class DetectConfig:
         "fitted to the other rays is more than z standard errors off — outside (a stick, "
         "fingers or a palm beside the rim), or over 0.5 px inside (in front of it) — is "
         "left out of the cone and of the centre stage's refits (repairs `holder_arc`, "
-        "`holder_centre`). Not mono: with it the stick and hand rows lost a frame each. "
-        "`{}` turns it off.",
+        "`holder_centre`). IR only: on rgb (z 4) the hand row's median range error "
+        "goes 0.252 → 0.216 %, but the chroma-dominated dark side of a clean ball reads "
+        "as such an arc (worst plain frame 0.59 → 0.98 %; lab4 mono worst 0.224 → "
+        "0.239°); on mono (z 5) the stick and hand rows lost a frame each. `{}` turns "
+        "it off.",
     )
     holder_arc_max_fraction: float = _opt(
         0.5, "Holder arc: the largest fraction of the silhouette's inliers it may leave out."

@@ -16,7 +16,7 @@ from ballcal.detect import DetectConfig, detect_frame, shipped_model
 from ballcal.schemas import Rig
 from ballcal.schemas.gen import ballcal_pb2 as pb
 from ballcal.schemas.messages import compressed_image, decode_image
-from ballcal.schemas.rig import SensorSpec
+from ballcal.schemas.rig import Modality, SensorSpec
 
 R = 0.12
 HINT = (255, 110, 0)
@@ -108,14 +108,15 @@ def test_ball_in_a_hand(lab_rig: Rig, name: str) -> None:
 
 
 def test_hand_holder_arc_keeps_the_range(lab_rig: Rig) -> None:
-    """rgb, a hand holding the ball at 1.5-3.5 m (palm and fingers in front of or beside
+    """rgb with the holder-arc test on (``holder_arc={rgb: 4}``; off by default, see the
+    option), a hand holding the ball at 1.5-3.5 m (palm and fingers in front of or beside
     the lower rim), 16 positions: every one detected, the median absolute range error
-    within 0.2 % of the range; with the holder-arc test off (``holder_arc={}``: least
-    squares over the palm's and fingers' edges) it is over 0.2 %, or a position is
-    missed."""
+    within 0.2 % of the range; with the test off (``holder_arc={}``: least squares over
+    the palm's and fingers' edges) it is over 0.2 %, or a position is missed."""
     from ballcal.detect import PerModality
 
     s = _sensor(lab_rig, "rgb")
+    on = DetectConfig(holder_arc=PerModality({Modality.RGB: 4.0}))
     off = DetectConfig(holder_arc=PerModality({}))
     errs, errs_off, missed_off = [], [], 0
     for seed in range(16):
@@ -129,7 +130,7 @@ def test_hand_holder_arc_keeps_the_range(lab_rig: Rig) -> None:
         img = capture.render_frame(s, c, R, rng=rng, holder=_holder(s, "hand", c, seed))
         img = _jpeg(s, img)
         d = float(np.linalg.norm(c))
-        o = _detect(s, img, seed)
+        o = _detect(s, img, seed, config=on)
         assert o.detected, (seed, o.detail)  # type: ignore[attr-defined]
         errs.append(abs(float(np.linalg.norm(o.centre_m)) / d - 1.0))  # type: ignore[attr-defined]
         o_off = _detect(s, img, seed, config=off)

@@ -237,18 +237,19 @@ def test_holder_cone_leaves_out_a_holder_arc(lab_rig: Rig) -> None:
     leave-arc-out test (``repair.holder_cone``) finds the arc on every seed, keeps none of
     the moved rays and puts the range within 0.2 % of the truth. On the same rims without
     a holder, and with the arc 0.2-0.3 px inwards (where a lit rim's gradient peaks lie),
-    it leaves nothing out."""
+    it leaves nothing out (rgb at the test's threshold z = 4: ``holder_arc`` on for rgb)."""
     from ballcal.detect.geometry import fit_cone
 
     s = lab_rig.sensor("rgb")
     blank = np.zeros((s.height_px, s.width_px, 3), np.uint8)
+    on = DetectConfig(holder_arc=PerModality({Modality.RGB: 4.0}))
     for lo, hi in ((0.3, 0.5), (-0.8, -0.6)):
         for seed in range(8):
             rng = np.random.default_rng([seed, 20])
             c = np.array([0.2, -0.1, 2.5]) + rng.uniform(-0.2, 0.2, 3)
             n = 120
             rays, phi = _silhouette_rays(s, c, n)
-            ctx = frame_context(s, blank, R, DetectConfig(), seed, None, None)
+            ctx = frame_context(s, blank, R, on, seed, None, None)
             f = ctx.f_px
             spacing_px = 2 * np.pi * (f * R / float(np.linalg.norm(c))) / n
             on_arc = np.mod(phi - rng.uniform(-np.pi, np.pi), 2 * np.pi) < 2 * np.pi / 3
