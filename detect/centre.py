@@ -29,10 +29,10 @@ from ballcal.detect.geometry import (
     combine_estimates,
     cone_angles,
     disc_lattice,
-    fit_cone,
     fit_sphere_known_radius,
     pixels_to_normalized,
     pixels_to_rays,
+    refit_cone,
 )
 from ballcal.detect.refine import (
     SMOOTH_SIGMA_PX,
@@ -256,18 +256,16 @@ def edge_model_fit(ctx: FrameContext, fit: Fit) -> Fit:
     rays = pixels_to_rays(s, pts)
     # no new RANSAC: start from the verified cone's inliers, re-threshold twice; the
     # last fit is on the last inlier set
-    inl = p.inliers[ok]
-    threshold, floor = p.inlier_px / ctx.f_px, cfg.sigma_floor_px / ctx.f_px
-    min_inliers = max(12.0, cfg.edge_model_min_inliers * fit.edges.shape[0])
-    try:
-        for it in range(3):
-            if inl.sum() < min_inliers:
-                return fit
-            cone = fit_cone(rays[inl], sigma_floor_rad=floor)
-            if it < 2:
-                inl = np.abs(cone_angles(rays, cone.w)[0]) < threshold
-    except DetectError:
+    refit = refit_cone(
+        rays,
+        p.inliers[ok],
+        threshold_rad=p.inlier_px / ctx.f_px,
+        sigma_floor_rad=cfg.sigma_floor_px / ctx.f_px,
+        min_inliers=max(12.0, cfg.edge_model_min_inliers * fit.edges.shape[0]),
+    )
+    if refit is None:
         return fit
+    cone, inl = refit
     if cfg.trim_sigmas > 0:
         # edges next to a holder or clutter sit up to the inlier distance outside the
         # rim: outliers of the robust scale of the model edges

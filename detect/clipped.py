@@ -30,8 +30,7 @@ import numpy.typing as npt
 
 from ballcal.detect.config import stage_config
 from ballcal.detect.context import Fit, FrameContext
-from ballcal.detect.errors import DetectError
-from ballcal.detect.geometry import cone_angles, fit_cone, pixels_to_rays
+from ballcal.detect.geometry import cone_angles, pixels_to_rays, refit_cone
 
 F64 = npt.NDArray[np.float64]
 
@@ -221,18 +220,16 @@ def clipped_edge_fit(ctx: FrameContext, fit: Fit) -> Fit | None:
     u = np.stack([np.cos(phi[ok]), np.sin(phi[ok])], axis=1)
     pts = np.array([cx, cy]) + u * rim.radius_px[use][ok][:, None]
     rays = pixels_to_rays(ctx.sensor, pts)
-    inl = p.inliers[ok]
-    threshold, floor = p.inlier_px / ctx.f_px, cfg.sigma_floor_px / ctx.f_px
-    min_inliers = max(12.0, cfg.edge_model_min_inliers * fit.edges.shape[0])
-    try:
-        for it in range(3):
-            if inl.sum() < min_inliers:
-                return None
-            cone = fit_cone(rays[inl], sigma_floor_rad=floor)
-            if it < 2:
-                inl = np.abs(cone_angles(rays, cone.w)[0]) < threshold
-    except DetectError:
+    refit = refit_cone(
+        rays,
+        p.inliers[ok],
+        threshold_rad=p.inlier_px / ctx.f_px,
+        sigma_floor_rad=cfg.sigma_floor_px / ctx.f_px,
+        min_inliers=max(12.0, cfg.edge_model_min_inliers * fit.edges.shape[0]),
+    )
+    if refit is None:
         return None
+    cone, inl = refit
     from ballcal.detect.centre import cone_covariance_m2
 
     res_px = cone_angles(rays, cone.w)[0][inl] * ctx.f_px

@@ -160,6 +160,33 @@ def fit_cone(rays: F64, *, sigma_floor_rad: float = 0.0) -> ConeFit:
     return ConeFit(w=w, axis=w / nw, half_angle_rad=alpha, residual_rad=res, cov_w=cov_w)
 
 
+def refit_cone(
+    rays: F64,
+    inliers: npt.NDArray[np.bool_],
+    *,
+    threshold_rad: float,
+    sigma_floor_rad: float,
+    min_inliers: float,
+) -> tuple[ConeFit, npt.NDArray[np.bool_]] | None:
+    """Refit a cone from a verified cone's (N,) inliers on new (N, 3) unit rays, no RANSAC.
+
+    The inliers are re-thresholded twice at ``threshold_rad`` (radians) about each fit; the
+    last fit is on the last inlier set, which is returned with it. None when fewer than
+    ``min_inliers`` rays remain or the rays do not form a cone.
+    """
+    inl = inliers
+    try:
+        for it in range(3):
+            if inl.sum() < min_inliers:
+                return None
+            cone = fit_cone(rays[inl], sigma_floor_rad=sigma_floor_rad)
+            if it < 2:
+                inl = np.abs(cone_angles(rays, cone.w)[0]) < threshold_rad
+    except DetectError:
+        return None
+    return cone, inl
+
+
 def ransac_cone(
     rays: F64,
     *,
