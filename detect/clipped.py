@@ -31,6 +31,7 @@ import numpy.typing as npt
 from ballcal.detect.config import stage_config
 from ballcal.detect.context import Fit, FrameContext
 from ballcal.detect.geometry import cone_angles, pixels_to_rays, refit_cone
+from ballcal.detect.refine import parabola_min
 
 F64 = npt.NDArray[np.float64]
 
@@ -150,14 +151,7 @@ def clipped_rim(
         nan = np.full(n_rays, np.nan)
         return ClippedRim(nan, np.zeros(n_rays, bool), math.nan, clipped)
     level, res = best
-    rows = np.arange(n_rays)
-    j = np.argmin(res, axis=1)
-    interior = (j > 0) & (j < e.size - 1)
-    jc = np.clip(j, 1, e.size - 2)
-    a, bb, c = res[rows, jc - 1], res[rows, jc], res[rows, jc + 1]
-    den = a - 2 * bb + c
-    delta = np.where(den > 1e-12, 0.5 * (a - c) / np.where(den > 1e-12, den, 1.0), 0.0)
-    rad = e[jc] + np.clip(delta, -0.5, 0.5) * e_step_px
+    rad, _value, interior = parabola_min(res, e)
     rad = rad + sg * sg / (2.0 * np.maximum(rad, 1.0))
     ok = clipped & interior & (level < levels[-1])
     return ClippedRim(np.where(ok, rad, np.nan), ok, level, clipped)

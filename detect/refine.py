@@ -510,7 +510,7 @@ def _residuals_rim(y: F64, s: F64, e: F64, sg: F64) -> F64:
     return out
 
 
-def _parabola_min(res: F64, e: F64) -> tuple[F64, F64, npt.NDArray[np.bool_]]:
+def parabola_min(res: F64, e: F64) -> tuple[F64, F64, npt.NDArray[np.bool_]]:
     """Per-row minimum of res (R, E) over the grid e (E,), refined by a parabola:
     (location (R,), value (R,), interior (R,))."""
     rows = np.arange(res.shape[0])
@@ -646,7 +646,7 @@ def model_edges(
     # the fine grid (the residual is not quite a parabola in e over a coarse step) spans
     # the coarse minima of the σ rays, which go round the ball, with a margin
     near = min(sig, key=lambda v: abs(v - sg))
-    loc_s, _v, ok_s = _parabola_min(cache[near][1], e)
+    loc_s, _v, ok_s = parabola_min(cache[near][1], e)
     if np.any(ok_s):
         lo = max(float(np.min(loc_s[ok_s])) - 3 * e_step_px, float(e[0]))
         hi = min(float(np.max(loc_s[ok_s])) + 3 * e_step_px, float(e[-1]))
@@ -654,7 +654,7 @@ def model_edges(
         lo, hi = float(e[0]), float(e[-1])
     ef = np.arange(lo, hi + 0.5 * fine_step_px, fine_step_px)
     res_f = residuals(y, ef, [sg])
-    loc, val, ok = _parabola_min(res_f, ef)
+    loc, val, ok = parabola_min(res_f, ef)
     rad = loc
     if curvature:
         rad = rad + sg * sg / (2.0 * np.maximum(rad, 1.0))
