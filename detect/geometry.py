@@ -357,6 +357,19 @@ def _ray_residuals(
     near surface of the sphere (``centre``, ``radius_m``) along their own rays: (N,)
     measured − predicted range (m), (N, 3) their Jacobian in the centre, and (N,) whether
     the ray meets the sphere (residual and Jacobian 0 where it does not)."""
+    ray, h, hv, ok = _ray_terms(p, s_m, v, centre, radius_m)
+    jac = np.where(ok[:, None], h / np.where(ok, hv, -1.0)[:, None], 0.0)
+    # d(s_hit)/dc = h / (h·v); the residual s − s_hit has the opposite sign
+    return ray, -jac, ok
+
+
+def _ray_terms(
+    p: F64, s_m: F64, v: F64, centre: F64, radius_m: float
+) -> tuple[F64, F64, F64, npt.NDArray[np.bool_]]:
+    """:func:`_ray_residuals` before its Jacobian: the (N,) range residuals, the (N, 3)
+    vectors ``h`` from the centre to each ray's surface point, their (N,) projections
+    ``h·v`` on the rays and the (N,) mask of rays that meet the near surface; the Jacobian
+    of the rows in the mask is ``h / −(h·v)`` (:func:`_ray_jacobian`)."""
     b = v @ centre
     disc = b * b - (float(centre @ centre) - radius_m * radius_m)
     hits = disc > (1e-3 * radius_m) ** 2
@@ -364,9 +377,30 @@ def _ray_residuals(
     h = s_hit[:, None] * v - centre[None, :]  # centre -> surface point, |h| = R
     hv = np.einsum("ni,ni->n", h, v)  # < 0 on the near surface
     ok = hits & (hv < -1e-3 * radius_m)
-    jac = np.where(ok[:, None], h / np.where(ok, hv, -1.0)[:, None], 0.0)
-    # d(s_hit)/dc = h / (h·v); the residual s − s_hit has the opposite sign
-    return np.where(ok, s_m - s_hit, 0.0), -jac, ok
+    return np.where(ok, s_m - s_hit, 0.0), h, hv, ok
+
+
+def _ray_jacobian(h: F64, hv: F64, use: npt.NDArray[np.bool_]) -> F64:
+    """(K, 3) the rows ``use`` of :func:`_ray_residuals`'s Jacobian from
+    :func:`_ray_terms`' ``h`` and ``hv`` (the same numbers: x / −y is −(x / y))."""
+    out: F64 = h[use] / -hv[use][:, None]
+    return out
+
+
+def _median(x: F64) -> float:
+    """``np.median`` of a finite (N,) array, N ≥ 1 (the same number: the middle order
+    statistic, or the mean of the two middle ones), without its per-call overhead."""
+    n = x.shape[0]
+    k = n // 2
+    if n % 2:
+        return float(np.partition(x, k)[k])
+    part = np.partition(x, (k - 1, k))
+    return float((part[k - 1] + part[k]) / 2.0)
+
+
+def _mad(x: F64) -> float:
+    """The median absolute deviation of a finite (N,) array from its median."""
+    return _median(np.abs(x - _median(x)))
 
 
 def fit_sphere_known_radius(
@@ -383,14 +417,16 @@ def fit_sphere_known_radius(
     RANSAC over 3-point samples (the centre behind the visible surface, i.e. farther from
     the camera, is chosen: this resolves the two-solution ambiguity), then Gauss-Newton
     least squares of Σ(|pᵢ − c| − R)² on the inliers. Raises ``DetectError`` when fewer
-    than 6 points are given.
+    than 6 points are given (or points that are not finite).
     """
     p = np.asarray(points_m, dtype=np.float64).reshape(-1, 3)
     n = p.shape[0]
     if n < 6:
         raise DetectError(f"sphere fit needs at least 6 depth points, got {n}")
+    if not np.isfinite(p).all():
+        raise DetectError("sphere fit: depth points must be finite")
     # first guess: the median point pushed back by R along its ray
-    med = np.median(p, axis=0)
+    med = np.array([_median(p[:, 0]), _median(p[:, 1]), _median(p[:, 2])])
     best = med + radius_m * med / max(float(np.linalg.norm(med)), 1e-9)
     # |‖p − c‖ − R| < t  ⇔  (R − t)² < ‖p − c‖² < (R + t)², with ‖p − c‖² = ‖p‖² + ‖c‖² − 2 p·c:
     # the hypotheses are scored by one (I, 3) × (3, N) product, no (I, N, 3) differences
@@ -413,9 +449,8 @@ def fit_sphere_known_radius(
     centre = best.copy()
     res0 = np.linalg.norm(p - centre, axis=1) - radius_m
     mask = np.abs(res0) < threshold_m
-    if mask.sum() >= 6:  # adapt the inlier band to the measured noise (depth noise grows as z²)
-        mad = float(np.median(np.abs(res0[mask] - np.median(res0[mask]))))
-        band = max(threshold_m, 3.5 * 1.4826 * mad)
+    if np.count_nonzero(mask) >= 6:  # adapt the inlier band to the measured noise (depth noise grows as z²)
+        band = max(threshold_m, 3.5 * 1.4826 * _mad(res0[mask]))
         mask = np.abs(res0) < band
     # Gauss-Newton on the range along each pixel's ray (the direction of depth noise):
     # the surface distance |p - c| - R of a point displaced along a ray tilted by θ from
@@ -426,41 +461,46 @@ def fit_sphere_known_radius(
     s_m = np.linalg.norm(p, axis=1)
     v = p / np.maximum(s_m, 1e-12)[:, None]
     jtj = np.eye(3)
+    # the residuals at the current centre (each is evaluated once: the last round's, at
+    # the centre the fit ends on, are the final ones)
+    terms = _ray_terms(p, s_m, v, centre, radius_m)
     for _round in range(4):  # refit, then re-derive the inlier band about the new centre
         for _ in range(10):
-            ray, jac, hits = _ray_residuals(p, s_m, v, centre, radius_m)
+            ray, h, hv, hits = terms
             use = mask & hits
-            if use.sum() < 4:
+            if np.count_nonzero(use) < 4:
                 break
-            jtj = jac[use].T @ jac[use]
+            # the Jacobian's rows twice, as two arrays: a product of one array with its own
+            # transpose takes another BLAS kernel (syrk), whose sums may differ in the last bit
+            jtj = _ray_jacobian(h, hv, use).T @ _ray_jacobian(h, hv, use)
             try:
-                step = np.linalg.solve(jtj, -(jac[use].T @ ray[use]))
+                step = np.linalg.solve(jtj, -(_ray_jacobian(h, hv, use).T @ ray[use]))
             except np.linalg.LinAlgError:
                 break
             centre = centre + step
+            terms = _ray_terms(p, s_m, v, centre, radius_m)
             if float(np.linalg.norm(step)) < 1e-9:
                 break
-        ray, _jac, hits = _ray_residuals(p, s_m, v, centre, radius_m)
+        ray, h, hv, hits = terms
         use = mask & hits
-        if use.sum() < 6:
+        if np.count_nonzero(use) < 6:
             break
-        mad = float(np.median(np.abs(ray[use] - np.median(ray[use]))))
-        new_mask = hits & (np.abs(ray) < max(threshold_m, 3.5 * 1.4826 * mad))
-        if new_mask.sum() < 6 or np.array_equal(new_mask, mask):
+        new_mask = hits & (np.abs(ray) < max(threshold_m, 3.5 * 1.4826 * _mad(ray[use])))
+        if np.count_nonzero(new_mask) < 6 or np.array_equal(new_mask, mask):
             break
         mask = new_mask
-    ray, jac, hits = _ray_residuals(p, s_m, v, centre, radius_m)
+    ray, h, hv, hits = terms
     use = mask & hits
-    if use.sum() >= 4:
-        jtj = jac[use].T @ jac[use]
+    n_use = int(np.count_nonzero(use))
+    if n_use >= 4:
+        jtj = _ray_jacobian(h, hv, use).T @ _ray_jacobian(h, hv, use)
     res = np.linalg.norm(p - centre, axis=1) - radius_m
-    ri = ray[use] if use.sum() >= 4 else res
+    ri = ray[use] if n_use >= 4 else res
     # the reported inliers: within the band of the surface distance (as RANSAC's), which a
     # wrong radius does not inflate near the rim as the range along a grazing ray does
-    inl = mask if mask.sum() >= 4 else np.ones(n, dtype=bool)
-    if inl.sum() >= 6:
-        mad_s = float(np.median(np.abs(res[inl] - np.median(res[inl]))))
-        inl = np.abs(res) < max(threshold_m, 3.5 * 1.4826 * mad_s)
+    inl = mask if np.count_nonzero(mask) >= 4 else np.ones(n, dtype=bool)
+    if np.count_nonzero(inl) >= 6:
+        inl = np.abs(res) < max(threshold_m, 3.5 * 1.4826 * _mad(res[inl]))
     dof = max(int(ri.size) - 3, 1)
     sigma = max(math.sqrt(float(ri @ ri) / dof), sigma_floor_m)
     try:

@@ -151,7 +151,11 @@ class RgbdConfig:
 def rgbd_options(config: DetectConfig | None) -> RgbdConfig:
     """The :class:`RgbdConfig` view of ``config`` (default: the defaults); ``DetectError``
     for an option out of range."""
-    return stage_config(RgbdConfig, config or DetectConfig(), Modality.RGBD)
+    return stage_config(RgbdConfig, config or _DEFAULT_CONFIG, Modality.RGBD)
+
+
+_DEFAULT_CONFIG = DetectConfig()
+"""The defaults, built once (:func:`detect.config.stage_config` keeps its views on it)."""
 
 
 @dataclass
@@ -236,16 +240,22 @@ def depth_on_disc(
     # shrunk to disc_fraction): bounded cost, the same pixels for the same circle
     disc_px = math.pi * (cfg.rgbd_disc_fraction * float(circle.r)) ** 2
     step = lattice_step(disc_px, cfg.rgbd_max_points)
-    gx, gy = np.meshgrid(lattice_nodes(x0, x1, step), lattice_nodes(y0, y1, step))
-    z = depth_to_m(depth_image[gy.ravel(), gx.ravel()]).astype(np.float64)
-    px = np.stack([gx.ravel(), gy.ravel()], axis=1).astype(np.float64)
+    nx, ny = lattice_nodes(x0, x1, step), lattice_nodes(y0, y1, step)
+    gx, gy = np.tile(nx, ny.size), np.repeat(ny, nx.size)  # the box's nodes, row-major
+    px = np.empty((gx.size, 2))
+    px[:, 0], px[:, 1] = gx, gy
     xy = pixels_to_normalized(sensor, px)
     cos_ray = (xy @ axis[:2] + axis[2]) / np.sqrt(1.0 + np.einsum("ij,ij->i", xy, xy))
-    idx = np.flatnonzero((cos_ray >= cos_max) & np.isfinite(z))
-    if idx.size < cfg.rgbd_min_points:
-        return f"only {idx.size} valid depth pixels inside the colour circle"
-    zz = z[idx]
-    pts = np.concatenate([xy[idx] * zz[:, None], zz[:, None]], axis=1)
+    sel = np.flatnonzero(cos_ray >= cos_max)  # the depth is read on the selection only
+    z = depth_to_m(depth_image[gy[sel], gx[sel]]).astype(np.float64)
+    valid = np.isfinite(z)
+    n_valid = int(np.count_nonzero(valid))
+    if n_valid < cfg.rgbd_min_points:
+        return f"only {n_valid} valid depth pixels inside the colour circle"
+    zz = z[valid]
+    pts = np.empty((n_valid, 3))
+    pts[:, :2] = xy[sel[valid]] * zz[:, None]
+    pts[:, 2] = zz
     sph: SphereFit = fit_sphere_known_radius(
         pts,
         radius_m,
@@ -253,7 +263,7 @@ def depth_on_disc(
         threshold_m=cfg.depth_inlier_m,
         sigma_floor_m=cfg.depth_sigma_floor_m,
     )
-    frac = float(sph.inliers.mean())
+    frac = float(np.count_nonzero(sph.inliers)) / n_valid
     if frac < cfg.rgbd_min_inlier_fraction:
         return f"{frac:.0%} of the depth pixels inside the colour circle on the sphere"
     if not (np.all(np.isfinite(sph.centre_m)) and np.all(np.isfinite(sph.cov_m2))):
@@ -262,7 +272,7 @@ def depth_on_disc(
         centre_m=sph.centre_m,
         covariance_m2=sph.cov_m2,
         rms_m=sph.rms_m,
-        points=int(idx.size),
+        points=n_valid,
         inlier_fraction=frac,
     )
 
