@@ -449,7 +449,8 @@ def fit_sphere_known_radius(
     centre = best.copy()
     res0 = np.linalg.norm(p - centre, axis=1) - radius_m
     mask = np.abs(res0) < threshold_m
-    if np.count_nonzero(mask) >= 6:  # adapt the inlier band to the measured noise (depth noise grows as z²)
+    # adapt the inlier band to the measured noise (depth noise grows as z²)
+    if np.count_nonzero(mask) >= 6:
         band = max(threshold_m, 3.5 * 1.4826 * _mad(res0[mask]))
         mask = np.abs(res0) < band
     # Gauss-Newton on the range along each pixel's ray (the direction of depth noise):
