@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 import numpy.typing as npt
@@ -387,20 +388,23 @@ def _ray_jacobian(h: F64, hv: F64, use: npt.NDArray[np.bool_]) -> F64:
     return out
 
 
-def _median(x: F64) -> float:
-    """``np.median`` of a finite (N,) array, N ≥ 1 (the same number: the middle order
-    statistic, or the mean of the two middle ones), without its per-call overhead."""
+def median(x: npt.NDArray[Any]) -> float:
+    """``float(np.median(x))`` of a 1-D array, the same number (the middle order statistic,
+    or the mean of the two middle ones in the array's dtype; NaN when it holds one), without
+    that call's per-call overhead (~15 µs: the detector takes ~10 medians a frame)."""
     n = x.shape[0]
+    if n == 0:
+        return float(np.median(x))  # NaN, with numpy's warning
     k = n // 2
-    if n % 2:
-        return float(np.partition(x, k)[k])
-    part = np.partition(x, (k - 1, k))
-    return float((part[k - 1] + part[k]) / 2.0)
+    part = np.partition(x, (k, n - 1) if n % 2 else (k - 1, k, n - 1))
+    if np.isnan(part[-1]):  # NaN sorts last
+        return math.nan
+    return float(part[k]) if n % 2 else float((part[k - 1] + part[k]) / 2.0)
 
 
 def _mad(x: F64) -> float:
-    """The median absolute deviation of a finite (N,) array from its median."""
-    return _median(np.abs(x - _median(x)))
+    """The median absolute deviation of an (N,) array from its median."""
+    return median(np.abs(x - median(x)))
 
 
 def fit_sphere_known_radius(
@@ -417,16 +421,14 @@ def fit_sphere_known_radius(
     RANSAC over 3-point samples (the centre behind the visible surface, i.e. farther from
     the camera, is chosen: this resolves the two-solution ambiguity), then Gauss-Newton
     least squares of Σ(|pᵢ − c| − R)² on the inliers. Raises ``DetectError`` when fewer
-    than 6 points are given (or points that are not finite).
+    than 6 points are given.
     """
     p = np.asarray(points_m, dtype=np.float64).reshape(-1, 3)
     n = p.shape[0]
     if n < 6:
         raise DetectError(f"sphere fit needs at least 6 depth points, got {n}")
-    if not np.isfinite(p).all():
-        raise DetectError("sphere fit: depth points must be finite")
     # first guess: the median point pushed back by R along its ray
-    med = np.array([_median(p[:, 0]), _median(p[:, 1]), _median(p[:, 2])])
+    med = np.array([median(p[:, 0]), median(p[:, 1]), median(p[:, 2])])
     best = med + radius_m * med / max(float(np.linalg.norm(med)), 1e-9)
     # |‖p − c‖ − R| < t  ⇔  (R − t)² < ‖p − c‖² < (R + t)², with ‖p − c‖² = ‖p‖² + ‖c‖² − 2 p·c:
     # the hypotheses are scored by one (I, 3) × (3, N) product, no (I, N, 3) differences

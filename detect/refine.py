@@ -16,6 +16,8 @@ from dataclasses import dataclass
 import numpy as np
 import numpy.typing as npt
 
+from ballcal.detect.geometry import median
+
 F32 = npt.NDArray[np.float32]
 F64 = npt.NDArray[np.float64]
 
@@ -43,11 +45,18 @@ class Edges:
     blur_px: float = SMOOTH_SIGMA_PX
 
 
-def smooth(image: npt.NDArray[np.float32], sigma_px: float = SMOOTH_SIGMA_PX) -> F32:
-    """Gaussian-smoothed float32 copy (any channel count)."""
+def smooth(
+    image: npt.NDArray[np.float32], sigma_px: float = SMOOTH_SIGMA_PX, *, in_place: bool = False
+) -> F32:
+    """Gaussian-smoothed float32 copy (any channel count); ``in_place``: ``image`` (C-
+    contiguous float32) smoothed in place and returned (the same numbers, without a second
+    array of its size)."""
     import cv2
 
     k = max(3, int(2 * math.ceil(3 * sigma_px) + 1))
+    if in_place:
+        cv2.GaussianBlur(image, (k, k), sigma_px, dst=image)
+        return image
     return np.asarray(cv2.GaussianBlur(image, (k, k), sigma_px), dtype=np.float32)
 
 
@@ -123,7 +132,7 @@ def radial_edges(
     rows = np.arange(n_rays)
     m0 = mag[rows, k]
     interior = (k > 0) & (k < mag.shape[1] - 1)
-    kc = np.clip(k, 1, mag.shape[1] - 2)
+    kc = np.minimum(np.maximum(k, 1), mag.shape[1] - 2)  # np.clip's numbers (integers)
     a = mag[rows, kc - 1].astype(np.float64)
     b = mag[rows, kc].astype(np.float64)
     c = mag[rows, kc + 1].astype(np.float64)
@@ -137,7 +146,7 @@ def radial_edges(
         # per-ray width of the gradient peak (Gaussian σ from a log-parabola through the
         # peak and ±1 px): a silhouette step is about as wide as the blur, shading is wider
         h = max(round(1.0 / step_px), 1)
-        km, kp = np.clip(kc - h, 0, mag.shape[1] - 1), np.clip(kc + h, 0, mag.shape[1] - 1)
+        km, kp = np.maximum(kc - h, 0), np.minimum(kc + h, mag.shape[1] - 1)  # kc in range
         ok = interior & (kc - h >= 0) & (kc + h < mag.shape[1])
         m_c = mag[rows, kc].astype(np.float64)
         m_m = mag[rows, km].astype(np.float64)
@@ -152,7 +161,7 @@ def radial_edges(
         width = np.full(n_rays, np.inf)
         width[good] = np.sqrt((h * step_px) ** 2 / curv[good])
         if np.count_nonzero(good) >= 8:
-            measured = float(np.median(width[good] ** 2))
+            measured = median(width[good] ** 2)
             var = float(np.clip(measured, var, 6.25))
     rad = rad + var / (2.0 * np.maximum(rad, 1.0))  # blur moves a curved edge inwards
     pts = np.empty((n_rays, 2))

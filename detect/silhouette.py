@@ -93,14 +93,15 @@ class ConeResult:
 
 
 def profile_source(sensor: SensorSpec, image: npt.NDArray[Any]) -> npt.NDArray[np.float32]:
-    """float32 copy of (a window of) the image the radial profiles are read from; depth in
-    millimetres with invalid pixels set to the far end of the range."""
+    """float32 copy (a new C-contiguous array) of (a window of) the image the radial
+    profiles are read from; depth in millimetres with invalid pixels set to the far end of
+    the range."""
     if sensor.modality is Modality.DEPTH:
         z = depth_to_m(image)
         far = np.float32(sensor.working_range_m[1] * 1.25)
         z = np.where(np.isfinite(z), np.minimum(z, far), far)
-        return np.asarray(z * np.float32(1000.0), dtype=np.float32)  # millimetres
-    return np.ascontiguousarray(image, dtype=np.float32)
+        return np.ascontiguousarray(z * np.float32(1000.0), dtype=np.float32)  # millimetres
+    return image.astype(np.float32, order="C")  # always a copy
 
 
 def sample(img: npt.NDArray[np.float32], xs: F64, ys: F64) -> npt.NDArray[np.float32]:
@@ -226,7 +227,8 @@ def window(ctx: FrameContext, guess: Circle) -> Window | Rejection:
     x1, y1 = min(int(guess.cx + pad) + 1, w), min(int(guess.cy + pad) + 1, h)
     if x1 - x0 < 6 or y1 - y0 < 6:
         return Rejection(pb.REJECT_NOT_FOUND, "circle guess outside the image", "window")
-    win = smooth(profile_source(s, ctx.image[y0:y1, x0:x1]))
+    # profile_source makes a new array (uint8 or depth converted): smoothed in place
+    win = smooth(profile_source(s, ctx.image[y0:y1, x0:x1]), in_place=True)
     return Window(win, x0, y0, x1, y1, pad)
 
 

@@ -23,7 +23,7 @@ import numpy.typing as npt
 from ballcal.detect.centre import cone_covariance_m2
 from ballcal.detect.coarse import Circle
 from ballcal.detect.context import BALL_LIKE_SOURCES, Fit, FrameContext, Profile, Rejection
-from ballcal.detect.geometry import ConeFit, cone_angles
+from ballcal.detect.geometry import ConeFit, cone_angles, median
 from ballcal.detect.refine import Edges, fit_circle
 from ballcal.detect.repair import close_gap, holder_cone, lts_cone, trim_cone
 from ballcal.detect.silhouette import (
@@ -143,7 +143,7 @@ def measure_disc(ctx: FrameContext, w: Window, cx: float, cy: float, rr: float, 
     per_ray = np.linalg.norm(inner - outer, axis=1)
     blind = (inner.min(axis=1) >= CLIP_LEVEL) & (outer.min(axis=1) >= CLIP_LEVEL)
     seen = ~blind if not ctx.is_depth and blind.any() and not blind.all() else np.ones_like(blind)
-    contrast = float(np.median(per_ray[seen]))
+    contrast = median(per_ray[seen])
     contrasted = float(np.mean(per_ray[seen] > ctx.verify.min_contrast))
     return Disc(contrast, contrasted)
 
@@ -689,8 +689,8 @@ def colour_matches(ctx: FrameContext, cx: float, cy: float, r: float) -> bool:
         return False
     unclipped = top < CLIP_LEVEL
     if unclipped.mean() >= UNCLIPPED_MIN:
-        return float(np.median(sim[unclipped])) >= ctx.verify.min_hint_similarity
-    return float(np.median(sim[informative])) >= ctx.verify.min_hint_similarity
+        return median(sim[unclipped]) >= ctx.verify.min_hint_similarity
+    return median(sim[informative]) >= ctx.verify.min_hint_similarity
 
 
 UNCLIPPED_MIN = 0.2
@@ -713,4 +713,4 @@ def tangential_gradient(win: npt.NDArray[np.float32], pts: F64, cx: float, cy: f
     ux, uy = u[:, :1], u[:, 1:]
     e_rad = np.sum((gx * ux + gy * uy) ** 2, axis=1)
     e_tan = np.sum((gy * ux - gx * uy) ** 2, axis=1)
-    return float(np.median(np.sqrt(e_tan / np.maximum(e_rad + e_tan, 1e-12))))
+    return median(np.sqrt(e_tan / np.maximum(e_rad + e_tan, 1e-12)))

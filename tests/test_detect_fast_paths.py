@@ -1,5 +1,6 @@
 """The detector's fast paths against the slower code they replace: kernels that give the
-same numbers as the numpy calls they stand for, and the two work savings that change which
+same numbers as the numpy calls they stand for (and the depth sphere fit and the rgbd depth
+part the numbers of the code they replaced, bit for bit), and the two work savings that change which
 work is done — an outer circle that is clutter round a large ball ends its refinement
 (``detect.frame.OUTER_CIRCLE_SAME``), and the LTS cone refit carries on only its best
 starts after two concentration steps (``detect.repair.LTS_KEEP``) — each within a stated
@@ -8,6 +9,7 @@ measured by ``bench/detect_speed.py`` (docs/detection.md)."""
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 from typing import Any
 
@@ -15,13 +17,36 @@ import numpy as np
 import pytest
 
 from ballcal import capture
-from ballcal.detect import TrackState, detect_frame, frame, repair, shipped_model
-from ballcal.detect.geometry import _cross, det3
-from ballcal.detect.refine import _channel_norm, _ray_angles
+from ballcal.detect import (
+    RgbdTrack,
+    TrackState,
+    detect_frame,
+    detect_rgbd_frame,
+    frame,
+    geometry,
+    repair,
+    rgbd,
+    shipped_model,
+)
+from ballcal.detect.coarse import depth_to_m
+from ballcal.detect.geometry import (
+    _cross,
+    _ray_jacobian,
+    _ray_residuals,
+    _ray_terms,
+    _spheres_from_triples,
+    det3,
+    lattice_nodes,
+    lattice_step,
+    median,
+    pixels_to_normalized,
+)
+from ballcal.detect.refine import _channel_norm, _ray_angles, smooth
 from ballcal.detect.repair import _smallest
 from ballcal.detect.rgbd import _cross3
+from ballcal.detect.silhouette import profile_source
 from ballcal.detect.verify import _channel_max
-from ballcal.schemas import compressed_image, decode_image, load_rig, rgbd_streams
+from ballcal.schemas import compressed_image, decode_image, load_rig, raw_image, rgbd_streams
 
 REPO = Path(__file__).resolve().parent.parent
 R = 0.12  # lab4 ball radius, metres
@@ -56,6 +81,179 @@ def test_kernels_give_the_numbers_of_the_numpy_calls_they_replace() -> None:
         ref = np.zeros_like(mask)
         np.put_along_axis(ref, part, True, axis=1)
         assert np.array_equal(mask[rows], ref[rows])
+    for n in (1, 2, 3, 4, 7, 160, 781, 800):
+        x = rng.normal(size=n)
+        assert median(x) == float(np.median(x))  # odd and even sizes
+        assert median(x.astype(np.float32)) == float(np.median(x.astype(np.float32)))
+        x[n // 2] = np.nan
+        assert np.isnan(median(x)) and np.isnan(np.median(x))
+    ties = np.array([3.0, 1.0, 3.0, 3.0, 2.0, 1.0])
+    assert median(ties) == float(np.median(ties))
+    p = rng.normal([0.1, -0.05, 1.5], 0.05, size=(300, 3))
+    s_m = np.linalg.norm(p, axis=1)
+    v = p / s_m[:, None]
+    centre = np.array([0.1, -0.05, 1.62])
+    ray, jac, ok = _ray_residuals(p, s_m, v, centre, R)
+    ray2, h_m, hv, ok2 = _ray_terms(p, s_m, v, centre, R)
+    assert 0 < ok.sum() < ok.size  # rays that meet the sphere and rays that do not
+    assert np.array_equal(ray, ray2) and np.array_equal(ok, ok2)
+    assert np.array_equal(_ray_jacobian(h_m, hv, ok), jac[ok])
+
+
+def test_in_place_smoothing_gives_the_numbers_of_a_copy() -> None:
+    """The working window is smoothed in place (``smooth(..., in_place=True)``): the same
+    numbers as the smoothed copy, for colour, grey and depth windows of any size, and
+    ``profile_source`` always hands a new array (never the image it was given)."""
+    rng = np.random.default_rng(1)
+    rig = load_rig(REPO / "rigs" / "lab4.yaml")
+    for shape in ((456, 456, 3), (37, 91, 3), (120, 77), (6, 6)):
+        img = rng.integers(0, 256, size=shape, dtype=np.uint8)
+        name = "rgb" if len(shape) == 3 else "mono"
+        src = profile_source(rig.sensor(name), img)
+        copy = smooth(src)
+        out = smooth(src, in_place=True)
+        assert out is src and np.array_equal(out, copy)
+    depth = rng.integers(0, 4000, size=(64, 80)).astype(np.uint16)
+    src = profile_source(rig.sensor("depth"), depth)
+    copy = smooth(src)
+    assert np.array_equal(smooth(src, in_place=True), copy)
+    f32 = rng.random((20, 30)).astype(np.float32)
+    again = profile_source(rig.sensor("mono"), f32)
+    assert again is not f32 and np.array_equal(again, f32)
+
+
+def _sphere_fit_before(p: np.ndarray, radius_m: float, rng: np.random.Generator, **kw: Any) -> Any:
+    """``fit_sphere_known_radius`` as it was before its fast path (np.median, every ray
+    residual evaluated where it is used): the slow path the fast one must reproduce."""
+    threshold_m, sigma_floor_m = kw["threshold_m"], kw["sigma_floor_m"]
+    n = p.shape[0]
+    med = np.median(p, axis=0)
+    best = med + radius_m * med / max(float(np.linalg.norm(med)), 1e-9)
+    lo2, hi2 = (radius_m - threshold_m) ** 2, (radius_m + threshold_m) ** 2
+    pp = np.einsum("ij,ij->i", p, p)
+
+    def counts(c: np.ndarray) -> np.ndarray:
+        d2 = pp[None, :] + np.einsum("ij,ij->i", c, c)[:, None] - 2.0 * (c @ p.T)
+        out: np.ndarray = np.count_nonzero((d2 > lo2) & (d2 < hi2), axis=1)
+        return out
+
+    best_count = int(counts(best[None, :])[0])
+    cands = _spheres_from_triples(p[rng.integers(0, n, size=(48, 3))], radius_m)
+    cnt = counts(cands)
+    if cnt[int(np.argmax(cnt))] > best_count:
+        best = cands[int(np.argmax(cnt))]
+    centre = best.copy()
+    res0 = np.linalg.norm(p - centre, axis=1) - radius_m
+    mask = np.abs(res0) < threshold_m
+    if mask.sum() >= 6:
+        mad = float(np.median(np.abs(res0[mask] - np.median(res0[mask]))))
+        mask = np.abs(res0) < max(threshold_m, 3.5 * 1.4826 * mad)
+    s_m = np.linalg.norm(p, axis=1)
+    v = p / np.maximum(s_m, 1e-12)[:, None]
+    for _round in range(4):
+        for _ in range(10):
+            ray, jac, hits = _ray_residuals(p, s_m, v, centre, radius_m)
+            use = mask & hits
+            jtj = jac[use].T @ jac[use]
+            step = np.linalg.solve(jtj, -(jac[use].T @ ray[use]))
+            centre = centre + step
+            if float(np.linalg.norm(step)) < 1e-9:
+                break
+        ray, _jac, hits = _ray_residuals(p, s_m, v, centre, radius_m)
+        use = mask & hits
+        mad = float(np.median(np.abs(ray[use] - np.median(ray[use]))))
+        new_mask = hits & (np.abs(ray) < max(threshold_m, 3.5 * 1.4826 * mad))
+        if new_mask.sum() < 6 or np.array_equal(new_mask, mask):
+            break
+        mask = new_mask
+    ray, jac, hits = _ray_residuals(p, s_m, v, centre, radius_m)
+    use = mask & hits
+    jtj = jac[use].T @ jac[use]
+    res = np.linalg.norm(p - centre, axis=1) - radius_m
+    mad_s = float(np.median(np.abs(res[mask] - np.median(res[mask]))))
+    inl = np.abs(res) < max(threshold_m, 3.5 * 1.4826 * mad_s)
+    ri = ray[use]
+    sigma = max(math.sqrt(float(ri @ ri) / max(ri.size - 3, 1)), sigma_floor_m)
+    cov = sigma**2 * np.linalg.inv(jtj)
+    return centre, res, inl, 0.5 * (cov + cov.T)
+
+
+def _disc_points_before(sensor: Any, depth: Any, circle: Any, cc: Any, cfg: Any) -> np.ndarray:
+    """The depth part's points as ``depth_on_disc`` selected them before its fast path
+    (the depth read on every node of the box)."""
+    h, w = depth.shape
+    dist = float(np.linalg.norm(cc))
+    axis = cc / dist
+    cos_max = math.cos(cfg.rgbd_disc_fraction * math.asin(R / dist))
+    rbox = 1.1 * float(circle.r) + 2.0
+    x0, y0 = max(math.floor(circle.cx - rbox), 0), max(math.floor(circle.cy - rbox), 0)
+    x1 = min(math.ceil(circle.cx + rbox) + 1, w)
+    y1 = min(math.ceil(circle.cy + rbox) + 1, h)
+    step = lattice_step(math.pi * (cfg.rgbd_disc_fraction * float(circle.r)) ** 2, 800)
+    gx, gy = np.meshgrid(lattice_nodes(x0, x1, step), lattice_nodes(y0, y1, step))
+    z = depth_to_m(depth[gy.ravel(), gx.ravel()]).astype(np.float64)
+    px = np.stack([gx.ravel(), gy.ravel()], axis=1).astype(np.float64)
+    xy = pixels_to_normalized(sensor, px)
+    cos_ray = (xy @ axis[:2] + axis[2]) / np.sqrt(1.0 + np.einsum("ij,ij->i", xy, xy))
+    idx = np.flatnonzero((cos_ray >= cos_max) & np.isfinite(z))
+    zz = z[idx]
+    out: np.ndarray = np.concatenate([xy[idx] * zz[:, None], zz[:, None]], axis=1)
+    return out
+
+
+@pytest.mark.parametrize("dist_m", [0.63, 1.3, 3.2])
+def test_rgbd_depth_part_gives_the_numbers_of_the_code_it_replaced(
+    dist_m: float, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """lab4_rgbd's camera, 83-101 px balls (the ~800-node lattice), 40-48 px and 16-19 px
+    balls (every pixel of the disc), 3 seeds of noise: the depth part's pixels (read on
+    the selected lattice nodes only) and its sphere fit (each ray residual evaluated once,
+    np.median's numbers without its overhead) give the points and the centre, residuals,
+    inliers and covariance of the code before it, bit for bit, and the fused centre lies
+    within 0.05 % of the range of the truth (measured at 0.63 m: at most 0.03 %)."""
+    rig = load_rig(REPO / "rigs" / "lab4_rgbd.yaml")
+    s = rig.sensor("rgbd")
+    colour_view, depth_view = rgbd_streams(s)
+    cfg = rgbd.rgbd_options(None)
+    seen: list[tuple[Any, Any]] = []
+    fit = geometry.fit_sphere_known_radius
+
+    def spy(pts: np.ndarray, radius_m: float, *, rng: np.random.Generator, **kw: Any) -> Any:
+        state = rng.bit_generator.state
+        out = fit(pts, radius_m, rng=rng, **kw)
+        again = np.random.default_rng()
+        again.bit_generator.state = state
+        seen.append((pts, out))
+        before = _sphere_fit_before(pts, radius_m, again, **kw)
+        assert np.array_equal(out.centre_m, before[0]) and np.array_equal(out.residual_m, before[1])
+        assert np.array_equal(out.inliers, before[2]) and np.array_equal(out.cov_m2, before[3])
+        return out
+
+    monkeypatch.setattr(rgbd, "fit_sphere_known_radius", spy)
+    k = dist_m / 2.6
+    for seed in (0, 1, 2):
+        rng = np.random.default_rng(seed)
+        state = RgbdTrack()
+        for i in range(3):
+            t = i / 30.0
+            c = k * np.array([0.5 * np.sin(0.9 * t), 0.25 * np.cos(1.3 * t), 2.6])
+            colour = capture.render_frame(colour_view, c, R, rng=rng, clutter="moderate")
+            depth = capture.render_frame(depth_view, c, R, rng=rng, clutter="moderate")
+            colour = decode_image(compressed_image(colour, colour_view.frame_id, i))
+            depth = decode_image(raw_image(depth, depth_view.frame_id, i))
+            seen.clear()
+            det = detect_rgbd_frame(
+                s, colour, depth, R, state=state, model=shipped_model(),
+                hint_rgb=rig.ball.colour_hint_rgb, seed=i,
+            )  # fmt: skip
+            assert det.part == "fused" and len(seen) == 1, det.observation.detail
+            circle, cc = det.colour.circle, det.colour.centre_m
+            assert np.array_equal(
+                seen[0][0], _disc_points_before(depth_view, depth, circle, cc, cfg)
+            )
+            assert det.observation.centre_m is not None
+            err = np.linalg.norm(det.observation.centre_m - c)
+            assert err < 5e-4 * np.linalg.norm(c)
 
 
 def _frames(rig_name: str, name: str, dist_m: float, seed: int, n: int) -> list[tuple[Any, Any]]:
