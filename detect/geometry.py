@@ -119,6 +119,22 @@ def det3(m: F64) -> F64:
     return out
 
 
+def three_smallest(u: F64) -> npt.NDArray[np.intp]:
+    """(I, 3) the column indices of the three smallest values of each row of (I, N)
+    ``u`` (N ≥ 3; overwritten), smallest first: the set that
+    ``np.argpartition(u, 3, axis=1)[:, :3]`` holds for distinct values, by three row-wise
+    minima instead of a partial sort of every row (RANSAC's 3-point samples: the same
+    samples; only the order of a sample's points, which changes a hypothesis by rounding,
+    may differ from argpartition's)."""
+    rows = np.arange(u.shape[0])
+    out = np.empty((u.shape[0], 3), dtype=np.intp)
+    for j in range(3):
+        k = np.argmin(u, axis=1)
+        out[:, j] = k
+        u[rows, k] = np.inf
+    return out
+
+
 def solve_cone(rays: F64) -> F64:
     """(3,) least-squares w of rᵢ·w = 1 for (N, 3) unit rays (N ≥ 3)."""
     w, *_ = np.linalg.lstsq(rays, np.ones(rays.shape[0]), rcond=None)
@@ -208,7 +224,7 @@ def ransac_cone(
     best_mask = np.ones(n, dtype=bool)
     best_count = -1
     if n > 6:
-        idx = np.argpartition(rng.random((iterations, n)), 3, axis=1)[:, :3]
+        idx = three_smallest(rng.random((iterations, n)))
         samples = r[idx]  # (I, 3, 3)
         ones = np.ones((iterations, 3, 1))
         dets = det3(samples)

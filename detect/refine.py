@@ -16,7 +16,7 @@ from dataclasses import dataclass
 import numpy as np
 import numpy.typing as npt
 
-from ballcal.detect.geometry import median
+from ballcal.detect.geometry import median, three_smallest
 
 F32 = npt.NDArray[np.float32]
 F64 = npt.NDArray[np.float64]
@@ -202,7 +202,7 @@ def ransac_circle(
         return (math.nan, math.nan, math.nan), np.zeros(n, dtype=bool)
     best_mask = np.ones(n, dtype=bool)
     if n > 5:
-        idx = np.argpartition(rng.random((iterations, n)), 3, axis=1)[:, :3]
+        idx = three_smallest(rng.random((iterations, n)))
         p = pts[idx]  # (I, 3, 2)
         ax, ay = p[:, 0, 0], p[:, 0, 1]
         bx, by = p[:, 1, 0], p[:, 1, 1]

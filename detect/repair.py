@@ -26,7 +26,14 @@ import numpy.typing as npt
 from ballcal.detect.coarse import Circle
 from ballcal.detect.context import FrameContext, Rejection
 from ballcal.detect.errors import DetectError
-from ballcal.detect.geometry import ConeFit, cone_angles, det3, fit_cone, pixels_to_rays
+from ballcal.detect.geometry import (
+    ConeFit,
+    cone_angles,
+    det3,
+    fit_cone,
+    pixels_to_rays,
+    three_smallest,
+)
 from ballcal.detect.refine import Edges, fit_circle, radial_edges, ransac_circle
 from ballcal.detect.silhouette import Silhouette, profile_source, refit, rim_edges
 from ballcal.schemas.gen import ballcal_pb2 as pb
@@ -470,7 +477,7 @@ def lts_cone(
         return None
     h = max(math.ceil(min(cfg.lts_fraction, 1.0) * n), 6)
     r = rays[idx]
-    pick = np.argpartition(ctx.rng.random((LTS_SAMPLES, n)), 3, axis=1)[:, :3]
+    pick = three_smallest(ctx.rng.random((LTS_SAMPLES, n)))
     samples = r[pick]  # (K, 3, 3)
     ok = np.abs(det3(samples)) > 1e-12
     ws = np.linalg.solve(samples[ok], np.ones((int(ok.sum()), 3, 1)))[:, :, 0]

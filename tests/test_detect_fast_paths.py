@@ -24,6 +24,7 @@ from ballcal.detect import (
     detect_rgbd_frame,
     frame,
     geometry,
+    refine,
     repair,
     rgbd,
     shipped_model,
@@ -40,6 +41,7 @@ from ballcal.detect.geometry import (
     lattice_step,
     median,
     pixels_to_normalized,
+    three_smallest,
 )
 from ballcal.detect.refine import _channel_norm, _ray_angles, smooth
 from ballcal.detect.repair import _smallest
@@ -98,6 +100,58 @@ def test_kernels_give_the_numbers_of_the_numpy_calls_they_replace() -> None:
     assert 0 < ok.sum() < ok.size  # rays that meet the sphere and rays that do not
     assert np.array_equal(ray, ray2) and np.array_equal(ok, ok2)
     assert np.array_equal(_ray_jacobian(h_m, hv, ok), jac[ok])
+    u = rng.random((48, 157))
+    part = np.argpartition(u, 3, axis=1)[:, :3]
+    three = three_smallest(u.copy())
+    assert np.array_equal(np.sort(three, axis=1), np.sort(part, axis=1))  # the same samples
+    vals = np.take_along_axis(u, three, axis=1)
+    assert np.all(np.diff(vals, axis=1) > 0)  # smallest first
+
+
+def _slow_ransac(monkeypatch: pytest.MonkeyPatch) -> None:
+    """The RANSAC samples by argpartition, as before their fast path."""
+
+    def three(u: np.ndarray) -> np.ndarray:
+        out: np.ndarray = np.argpartition(u, 3, axis=1)[:, :3]
+        return out
+
+    for mod in (geometry, refine, repair):
+        monkeypatch.setattr(mod, "three_smallest", three)
+
+
+@pytest.mark.parametrize(
+    ("rig_name", "name", "dist_m"), [("lab4", "ir", 1.3), ("lab4", "rgb", 0.8)]
+)
+def test_ransac_samples_by_minima_give_the_centres_of_argpartition(
+    rig_name: str, name: str, dist_m: float, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """RANSAC's 3-point samples taken as three row-wise minima (``three_smallest``: the
+    same samples as argpartition, their points possibly in another order) change the
+    hypotheses by rounding only: the circle, cone and LTS fits end on the same inliers,
+    and the frames' observations are the same bits as with argpartition (lab4's IR camera at
+    1.3 m, where every accepted cone is refitted by LTS, and its rgb camera's 67-82 px
+    balls; 2 seeds)."""
+    rig = load_rig(REPO / "rigs" / f"{rig_name}.yaml")
+    view = rig.sensor(name)
+    hint = rig.ball.colour_hint_rgb if name == "rgb" else None
+    for seed in (0, 1):
+        frames = _frames(rig_name, name, dist_m, seed, 4)
+        state, fast = TrackState(), []
+        for i, (_c, img) in enumerate(frames):
+            obs = detect_frame(
+                view, img, R, state=state, model=shipped_model(), hint_rgb=hint, seed=i
+            )
+            fast.append(obs.to_proto(frame_index=i, source_stamp_ns=0, frame_id="f"))
+        with monkeypatch.context() as m:
+            _slow_ransac(m)
+            state, slow = TrackState(), []
+            for i, (_c, img) in enumerate(frames):
+                obs = detect_frame(
+                    view, img, R, state=state, model=shipped_model(), hint_rgb=hint, seed=i
+                )
+                slow.append(obs.to_proto(frame_index=i, source_stamp_ns=0, frame_id="f"))
+        assert all(a.detected for a in fast)
+        assert [a.SerializeToString() for a in fast] == [b.SerializeToString() for b in slow]
 
 
 def test_in_place_smoothing_gives_the_numbers_of_a_copy() -> None:
