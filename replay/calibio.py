@@ -198,31 +198,40 @@ def load_calibration(path: Path) -> tuple[str, dict[str, dict[str, Matrix]]]:
     return reference, out
 
 
+def _refusal(name: str, reason: str) -> str:
+    """The one warning of a 2D LiDAR left out: its name, then the reason (without the
+    sensor's name a ``CalibrationError`` about it starts with)."""
+    prefix = f"{name}: "
+    reason = reason[len(prefix) :] if reason.startswith(prefix) else reason
+    return f"{name}: a 2D LiDAR, not calibrated: {reason}"
+
+
 def _resolve_hemispheres(
     tracks: Mapping[str, Any],
     reference: str,
     kwargs: Mapping[str, Any],
     common: Mapping[str, Any],
-) -> tuple[dict[str, Any], list[str]]:
+) -> tuple[dict[str, Any], list[str], list[str]]:
     """2D LiDAR tracks (both hemisphere hypotheses) → one hypothesis per detection, chosen
     against the ball track of the other sensors calibrated first
     (:func:`calibrate.hemisphere.resolve_hemispheres`); a 2D LiDAR that cannot be
-    resolved is left out, with a note naming it and why."""
+    resolved is left out, with one note naming it and why. Returns ``(tracks, notes,
+    the 2D LiDARs left out)``."""
     from ballcal.calibrate import CalibrationError, calibrate_rig
     from ballcal.calibrate.hemisphere import ball_track_at, resolve_hemispheres
 
     ambiguous = [n for n, t in tracks.items() if t.alt_centres_m is not None and n != reference]
     if not ambiguous:
-        return dict(tracks), []
+        return dict(tracks), [], []
     others = {n: t for n, t in tracks.items() if n not in ambiguous}
     out = dict(others)
     notes: list[str] = []
+    refused: list[str] = []
     try:
         base = calibrate_rig(others, reference, **kwargs, **common)
     except CalibrationError as exc:
-        return out, [
-            f"{n}: a 2D LiDAR; not calibrated (the other sensors: {exc})" for n in ambiguous
-        ]
+        why = f"the other sensors, whose ball track chooses its hemisphere, failed ({exc})"
+        return out, [_refusal(n, why) for n in ambiguous], list(ambiguous)
     series = []
     for name, t in others.items():
         pose = np.eye(4) if name == reference else base.sensors[name].final
@@ -238,11 +247,12 @@ def _resolve_hemispheres(
                 t, q, found, radius_m=common.get("detector_radius_m")
             )
         except CalibrationError as exc:
-            notes.append(f"{name}: a 2D LiDAR; not calibrated ({exc})")
+            notes.append(_refusal(name, str(exc)))
+            refused.append(name)
             continue
         out[name] = chosen
         notes.append(report.describe())
-    return out, notes
+    return out, notes, refused
 
 
 def _rgbd_cap_gains(rig: Any) -> dict[str, float]:
@@ -322,21 +332,23 @@ def calibrate_with_rig(
         "lidar_sensors": [s.name for s in rig.sensors if s.modality.is_lidar],
         "scan_sensors": [s.name for s in rig.sensors if s.modality.value == "lidar2d"],
     }
-    tracks, notes = _resolve_hemispheres(tracks, reference, kwargs, common)
+    detected = set(tracks)
+    tracks, notes, refused = _resolve_hemispheres(tracks, reference, kwargs, common)
     result = calibrate_rig(tracks, reference, **kwargs, **common)
     if notes:
         from dataclasses import replace
 
         result = replace(result, warnings=[*result.warnings, *notes])
-    # a rig sensor without a single detection is named, not silently absent
-    missing = [s.name for s in rig.sensors if s.name not in tracks and s.name != reference]
-    if not missing and not input_warnings:
+    # a rig sensor without a single detection is named, not silently absent (a 2D LiDAR
+    # left out above has its note already)
+    missing = [s.name for s in rig.sensors if s.name not in detected and s.name != reference]
+    if not missing and not refused and not input_warnings:
         return result
     from dataclasses import replace
 
     return replace(
         result,
-        uncalibrated=[*result.uncalibrated, *missing],
+        uncalibrated=[*result.uncalibrated, *refused, *missing],
         warnings=[
             *input_warnings,
             *result.warnings,

@@ -156,3 +156,45 @@ def test_a_walk_crosses_every_scan_plane() -> None:
         assert np.all((np.abs(h[1:]) > 0.5 * r) & (np.abs(h[1:]) < 3 * r))
         t = np.linspace(0, 6.7, 400)
         assert (np.abs(traj.position(t) @ normal - offset) < r).mean() > 0.2
+
+
+def test_a_refused_2d_lidar_gets_one_warning_naming_it_and_why() -> None:
+    """The car rig's front and left cameras see the ball; corner_left's detections all
+    lie on its x axis (ambiguous, as above) and corner_right has none: calibrating with
+    the rig leaves both out, corner_left with one warning that names it and the
+    ambiguity (not also "without detections"), corner_right with its own."""
+    from dataclasses import replace
+    from pathlib import Path
+
+    from ballcal.capture.camera import ref_from_sensor_matrix
+    from ballcal.replay.calibio import calibrate_with_rig
+    from ballcal.schemas import load_rig
+
+    rig = load_rig(Path(__file__).resolve().parents[1] / "rigs" / "car.yaml")
+    rng = np.random.default_rng(5)
+    n = 60
+    scan_pose = ref_from_sensor_matrix(rig.sensor("corner_left"))
+    centre_s = np.c_[rng.uniform(2, 5, n), np.zeros(n), rng.uniform(-0.28, 0.28, n)]
+    ball_ref = centre_s @ scan_pose[:3, :3].T + scan_pose[:3, 3]
+    stamps = np.arange(n, dtype=np.int64) * 1_000_000_000 + 1_000_000_000
+    scan = _track(centre_s, 0.002, rng, stamps_ns=stamps)
+    tracks = {"corner_left": replace(scan, sensor="corner_left")}
+    for name in ("front", "left"):  # the ball held still around each scan
+        pose = ref_from_sensor_matrix(rig.sensor(name))
+        c = (np.repeat(ball_ref, 2, axis=0) - pose[:3, 3]) @ pose[:3, :3]
+        cam_stamps = np.repeat(stamps, 2) + np.tile([-20_000_000, 20_000_000], n)
+        tracks[name] = CentreTrack(
+            name,
+            cam_stamps,
+            c + rng.normal(0, 0.001, c.shape),
+            np.tile(np.eye(3) * 1e-6, (2 * n, 1, 1)),
+        )
+    calib = calibrate_with_rig(tracks, rig, "front", {})
+    assert "corner_left" in calib.uncalibrated and "corner_right" in calib.uncalibrated
+    left = [w for w in calib.warnings if "corner_left" in w]
+    assert len(left) == 1, left
+    assert left[0].startswith("corner_left: a 2D LiDAR, not calibrated: the hemisphere is ambig")
+    assert "\n" not in left[0]
+    right = [w for w in calib.warnings if "corner_right" in w]
+    assert len(right) == 1 and "without detections in the centres log" in right[0], right
+    assert "left" in calib.sensors
