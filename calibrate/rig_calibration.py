@@ -862,6 +862,7 @@ def _joint_stage(
             tracks,
             lidar_sensors=set(lidar_sensors),
             scan_sensors=set(scan_sensors),
+            radius_m=detector_radius_m,
         )
     )
     return result

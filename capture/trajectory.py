@@ -7,8 +7,9 @@
   LiDAR puts at least :data:`LIDAR_MIN_BEAMS` beams on the ball, in the nearer
   :data:`WALK_NEAR_SHARE` of that view (with a 3D LiDAR), each waypoint on the other side of a
   dividing plane from the last: a 2D LiDAR's scan plane (taking the planes in turn),
-  0.5 to 3 ball radii from it, so that the ball crosses every plane again and again
-  at well-spread places (:func:`scan_planes`), else a level plane through the middle
+  0.5 to :data:`WALK_SCAN_BAND` ball radii from it, so that the ball crosses every
+  plane again and again at well-spread places and stays near it, where its scanner sees
+  it (:func:`scan_planes`), else a level plane through the middle
   of the view (strokes up and down). On a rig without a view
   common to every camera (some camera sees none of the reference-view points that
   the most sensors see, e.g. a row of cameras along a corridor), the walk is a
@@ -51,9 +52,14 @@ LIDAR_MIN_BEAMS = 4
 beams across it (:func:`beams_on_ball`), where the points seen so allow."""
 WALK_STEP_M = (0.3, 2.0)
 """A LiDAR rig's walk moves this far (m) from one waypoint to the next, where it can."""
-WALK_SCAN_BAND = 3.0
+WALK_SCAN_BAND = 1.2
 """... and, with 2D LiDARs, keeps its waypoints within this many ball radii of a scan
-plane (and at least half a radius from it, on its other side each time)."""
+plane (and at least half a radius from it, on its other side each time). A scanner sees
+the ball only within one radius of its plane, and its heights best near the ball's poles
+(a cut circle's radius changes fastest with the height there, ``dρ/dh = −h/ρ``): turning
+just past one radius keeps the ball in view on most scans, at every height of the cut,
+where 3 radii left it out of view on almost half of them, and its pose's 1σ out of the
+plane at 2-5 mm (docs/lidar.md, moving the ball)."""
 WALK_NEAR_SHARE = 0.6
 """... and, with 3D LiDARs, within the nearest share of the points it may use (by the
 distance to the farthest LiDAR)."""

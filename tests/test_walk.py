@@ -176,3 +176,102 @@ def test_a_weak_walk_is_named_with_its_thin_axis(seed: int) -> None:
     res = calibrate_rig(tracks, "ref", lidar_sensors=["lid"])
     assert not [w for w in res.warnings if w.startswith("lid: pose short of")]
     assert 1e3 * np.linalg.norm(res.sensors["lid"].final[:3, 3] - lid[:3, 3]) < 5.0
+
+
+def _scan_tracks(
+    seed: int, centre_m: tuple[float, float], amplitude_m: tuple[float, float, float], n: int
+) -> tuple[dict[str, Any], Any]:
+    """A reference seeing the ball (2 mm noise) and the car preset's ``corner_left`` 2D
+    LiDAR scanning it at 25 Hz, the scans simulated (``capture.lidar.simulate_sweep``,
+    noise, dropouts and mixed returns) and detected (``detect.lidar2d.detect_scan``), the
+    true hemisphere taken (as ``resolve_hemispheres`` chooses it): in the scanner's
+    frame the ball wanders about ``centre_m`` (x, y) by ``amplitude_m`` (x, y, and the
+    height z, crossing the plane every 1.4 s). Returns (tracks, the scanner's true
+    ref_from_sensor)."""
+    from ballcal.calibrate import CentreTrack
+    from ballcal.capture.camera import ref_from_sensor_matrix
+    from ballcal.capture.lidar import simulate_sweep
+    from ballcal.detect.lidar2d import detect_scan
+
+    rig = load_rig(RIGS / "car.yaml")
+    sensor = rig.sensor("corner_left")
+    assert sensor.lidar is not None
+    pose = ref_from_sensor_matrix(sensor)
+    r = rig.ball.radius_m
+    rng = np.random.default_rng(seed)
+    phase = rng.uniform(0, 2 * np.pi, 3)
+    t_s = np.arange(n) / sensor.frame_rate_hz
+    path = np.c_[
+        centre_m[0] + amplitude_m[0] * np.sin(0.41 * t_s + phase[0]),
+        centre_m[1] + amplitude_m[1] * np.sin(0.67 * t_s + phase[1]),
+        amplitude_m[2] * np.sin(2.3 * t_s + phase[2]),
+    ]
+    ball_ref = path @ pose[:3, :3].T + pose[:3, 3]
+    stamps = np.round(t_s * 1e9).astype(np.int64) + 1_000_000_000
+    none = np.full(sensor.lidar.columns, np.nan)
+    cen, cov, st = [], [], []
+    for i in range(n):
+        sweep = simulate_sweep(sensor, None, ball_ref[i], r, rng)
+        det = detect_scan(
+            sensor, sensor.lidar.azimuths_rad, sweep.ranges_m[0], int(stamps[i]), none, r
+        )
+        o = det.observation
+        if not o.detected or o.centre_m is None or det.alt_centre_m is None:
+            continue
+        above = path[i, 2] >= 0
+        cen.append(o.centre_m if above else det.alt_centre_m)
+        cov.append(o.covariance_m2 if above else det.alt_covariance_m2)
+        st.append(stamps[i])
+    ref = ball_ref + rng.normal(0, 0.002, ball_ref.shape)
+    tracks = {
+        "ref": CentreTrack("ref", stamps, ref, np.tile(np.eye(3) * 4e-6, (n, 1, 1))),
+        "scan": CentreTrack("scan", np.asarray(st), np.asarray(cen), np.asarray(cov)),
+    }
+    return tracks, pose
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_a_2d_lidar_short_of_its_goal_is_named_with_its_heights(seed: int) -> None:
+    """A 2D LiDAR crossed by the ball 3.5 m ahead for 6 s (150 scans): the joint solve's
+    1 sigma is below the 2D goal (10 mm / 0.3 deg) but 2 sigma above it, and one
+    warning names it, its out-of-plane weakness and how many of its detections were off
+    the ball's equator; its error is within 4 sigma of that covariance. The same scanner
+    crossed 3 m ahead for 12 s with the crossings spread over 2 m: no warning, and
+    within the goal."""
+    from ballcal.calibrate import calibrate_rig
+    from ballcal.calibrate.coverage import SCAN_PRECISION_GOAL, SCAN_PRECISION_SIGMAS
+
+    common: dict[str, Any] = {
+        "lidar_sensors": ["scan"],
+        "scan_sensors": ["scan"],
+        "detector_radius_m": 0.3,
+    }
+    tracks, pose = _scan_tracks(seed, (3.5, 0.0), (0.6, 0.8, 0.27), 150)
+    res = calibrate_rig(tracks, "ref", **common)
+    assert res.joint is not None
+    js = res.joint.sensors["scan"]
+    cov_t = pose[:3, :3].T @ js.covariance[:3, :3] @ pose[:3, :3]
+    sd_t = float(np.sqrt(np.linalg.eigvalsh(cov_t)[-1]))
+    sd_r = float(np.degrees(np.sqrt(np.linalg.eigvalsh(js.covariance[3:, 3:])[-1])))
+    assert sd_t < SCAN_PRECISION_GOAL[0] and sd_r < SCAN_PRECISION_GOAL[1], (sd_t, sd_r)
+    assert SCAN_PRECISION_SIGMAS * sd_t > SCAN_PRECISION_GOAL[0] or (
+        SCAN_PRECISION_SIGMAS * sd_r > SCAN_PRECISION_GOAL[1]
+    ), (sd_t, sd_r)
+    warned = [w for w in res.warnings if w.startswith("scan: pose short of 10 mm / 0.3 deg")]
+    assert len(warned) == 1, res.warnings
+    assert "at 2 sigma" in warned[0] and "in its scan plane" in warned[0]
+    n_off = int(np.sum(np.abs(tracks["scan"].centres_m[:, 2]) > 0.15))
+    assert f", {n_off} of them more than 0.5 ball radius off its plane" in warned[0]
+    assert "turning within one radius above and below it" in warned[0]
+    err_m = res.sensors["scan"].final[:3, 3] - pose[:3, 3]
+    cov = js.covariance[:3, :3]
+    assert float(np.sqrt(err_m @ np.linalg.solve(cov, err_m))) < 4.0
+
+    tracks, pose = _scan_tracks(seed, (3.0, 0.0), (0.8, 1.0, 0.27), 300)
+    res = calibrate_rig(tracks, "ref", **common)
+    assert res.joint is not None and "scan" in res.joint.sensors
+    assert not [w for w in res.warnings if w.startswith("scan: pose short of")], res.warnings
+    from ballcal.replay.evaluate import pose_error
+
+    err = pose_error(res.sensors["scan"].final, pose)
+    assert err.trans_err_mm <= 10.0 and err.rot_err_deg <= 0.3, err
