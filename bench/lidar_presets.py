@@ -14,7 +14,8 @@ direction.
 
 Under it, the coverage of each sensor: its detections' 1 sigma spread along its own
 axes and median range, and the joint solve's worst 1 sigma of translation and rotation
-in its own axes (what a walk's spread and range are worth). ``--max-height M`` keeps
+in its own axes (what a walk's spread and range are worth), and for 2D LiDARs what the
+walk gave each (:func:`scan_geometry`: crossings, heights, range). ``--max-height M`` keeps
 the walk within M of its dividing plane, ``--near-share F`` walks the nearest share F
 of the view (1: all of it), for measuring that.
 
@@ -31,6 +32,7 @@ right); a 2D LiDAR's in ``(x, y, rho)`` against the true ``(p_x, p_y, sqrt(R^2 -
     .venv/bin/python bench/lidar_presets.py --cache-dir /tmp/lp   # keep the detected logs
     .venv/bin/python bench/lidar_presets.py --rig car --detections  # detection biases too
     .venv/bin/python bench/lidar_presets.py --rig car --frames 200 --near-share 1
+    .venv/bin/python bench/lidar_presets.py --rig car --seeds 3 --scan-band 3  # a wider walk
 
 ``--cache-dir`` keeps each seed's simulated and detected logs and reuses them (the
 calibration alone is rerun), for work on the calibration; without it they are written
@@ -67,10 +69,12 @@ def _centres(
     folder: Path,
     max_height_m: float | None = None,
     near_share: float | None = None,
+    scan_band: float | None = None,
 ) -> tuple[Path, Path]:
     """(capture log, centres log) of one seed, simulated and detected unless present;
     ``max_height_m``: the walk kept within it of the dividing plane(s); ``near_share``:
-    the share of the view it walks (``capture.trajectory.walk``)."""
+    the share of the view it walks; ``scan_band``: how far (ball radii) it turns from
+    the 2D LiDARs' scan planes (``capture.trajectory.walk``)."""
     from ballcal.capture import Scene, simulate
     from ballcal.capture.trajectory import walk
     from ballcal.detect import detect_log
@@ -81,18 +85,21 @@ def _centres(
         f"{rig_name}-{frames}-{seed}"
         + ("" if max_height_m is None else f"-h{max_height_m:g}")
         + ("" if near_share is None else f"-n{near_share:g}")
+        + ("" if scan_band is None else f"-b{scan_band:g}")
     )
     log = folder / f"{tag}.mcap"
     centres = folder / f"{tag}.centres.mcap"
     if not (log.exists() and centres.exists()):
         rig = load_rig(resolve_rig(rig_name))
         traj: Any = "walk"
-        if max_height_m is not None or near_share is not None:  # simulate()'s walk, changed
+        if max_height_m is not None or near_share is not None or scan_band is not None:
             floor = float(Scene.for_rig(rig, seed=seed).room_hi_m[1])
             rate = max(s.frame_rate_hz for s in rig.sensors if s.modality.is_camera)
             kw: dict[str, Any] = {"max_height_m": max_height_m}
             if near_share is not None:
                 kw["near_share"] = near_share
+            if scan_band is not None:
+                kw["scan_band"] = scan_band
             traj = walk(rig, frames / rate, seed=seed, floor_y_m=floor, **kw)
         simulate(rig, log, frames=frames, seed=seed, trajectory=traj)
         detect_log(log, centres, detector="auto", workers=1)
@@ -183,6 +190,88 @@ def detection_errors(log: Path, centres: Path) -> dict[str, dict[str, np.ndarray
     return out
 
 
+def scan_geometry(log: Path, centres: Path) -> dict[str, dict[str, Any]]:
+    """Per 2D LiDAR of a simulated log, what its pose is determined from: the scans
+    over the capture and those with a detection, how often the ball crossed its plane
+    (sign changes of its true height, sampled at the scan rate), its detections by true
+    height over the ball's radius (below 0.5: near the equator, where the cut circle's
+    radius says little about the height; 0.5-0.8; 0.8 and over: near a pole) and their
+    median range in the plane (m)."""
+    from ballcal.capture.camera import ref_from_sensor_matrix
+    from ballcal.replay.centres import load_centres
+    from ballcal.schemas import open_log, topics
+
+    reader = open_log(log)
+    rig = reader.require_rig()
+    gt = sorted(
+        (int(m.message.stamp_ns), tuple(m.message.centre_ref_m))
+        for m in reader.messages(topics=[topics.GROUND_TRUTH_BALL])
+    )
+    gt_t = np.array([g[0] for g in gt], dtype=np.float64)
+    gt_p = np.array([g[1] for g in gt])
+    tracks = load_centres(centres)
+    r = float(rig.ball.radius_m)
+    out: dict[str, dict[str, Any]] = {}
+    for s in rig.sensors:
+        if s.modality.value != "lidar2d":
+            continue
+        pose = ref_from_sensor_matrix(s)
+
+        def height(t: np.ndarray, pose: np.ndarray = pose) -> np.ndarray:
+            ball = np.stack([np.interp(t, gt_t, gt_p[:, k]) for k in range(3)], axis=1)
+            return np.asarray((ball - pose[:3, 3]) @ pose[:3, :3], dtype=np.float64)
+
+        t_scan = np.arange(gt_t[0], gt_t[-1], 1e9 / s.frame_rate_hz)
+        z = height(t_scan)[:, 2]
+        entry: dict[str, Any] = {
+            "scans": int(t_scan.size),
+            "crossings": int(np.sum(np.sign(z[1:]) != np.sign(z[:-1]))),
+            "detections": 0,
+            "bands": [0, 0, 0],
+            "range_m": float("nan"),
+        }
+        if s.name in tracks:
+            p = height(tracks[s.name].stamps_ns.astype(np.float64))
+            a = np.abs(p[:, 2]) / r
+            entry["detections"] = len(p)
+            entry["bands"] = [int(np.sum(a < 0.5)), int(np.sum((a >= 0.5) & (a < 0.8)))]
+            entry["bands"].append(int(np.sum(a >= 0.8)))
+            entry["range_m"] = float(np.median(np.hypot(p[:, 0], p[:, 1])))
+        out[s.name] = entry
+    return out
+
+
+def _scan_lines(res: dict[str, Any], summary: list[dict[str, Any]]) -> list[str]:
+    """The 2D LiDARs' crossings table (:func:`scan_geometry`), medians over the seeds."""
+    names = [n for n, m in res["modality"].items() if m == "lidar2d"]
+    if not names:
+        return []
+    lines = [
+        "2D LiDARs: what the walk gave each, median over the seeds (worst): scans with a "
+        "detection of all scans, crossings of its plane, detections by true height / ball "
+        "radius (< 0.5 near the equator | 0.5-0.8 | >= 0.8 near a pole), their median "
+        "range in the plane, and the joint solve's worst 1 sigma (mm)",
+        f"{'sensor':<13}| {'detected':>10} | crossings | {'<0.5 | 0.5-0.8 | >=0.8':>22} | "
+        f"range m | 1 sigma t mm",
+    ]
+    sig = {s["sensor"]: [c["sigma_t_mm"] for c in s["coverage"]] for s in summary}
+    for name in names:
+        geo = [s["scan_geometry"][name] for s in res["seeds"] if name in s["scan_geometry"]]
+        if not geo:
+            continue
+        bands = np.median([g["bands"] for g in geo], axis=0)
+        st = sig.get(name) or [float("nan")]
+        lines.append(
+            f"{name:<13}| {np.median([g['detections'] for g in geo]):>4.0f} / "
+            f"{np.median([g['scans'] for g in geo]):<3.0f} | "
+            f"{np.median([g['crossings'] for g in geo]):>9.0f} | "
+            f"{bands[0]:>4.0f} | {bands[1]:>7.0f} | {bands[2]:>5.0f}  | "
+            f"{np.median([g['range_m'] for g in geo]):7.2f} | "
+            f"{np.median(st):5.2f} ({max(st):5.2f})"
+        )
+    return lines
+
+
 def _bias_lines(rig_name: str, pooled: dict[str, list[dict[str, np.ndarray]]]) -> list[str]:
     lines = [
         f"{rig_name}: LiDAR detections against the simulator's ball, pooled over the seeds "
@@ -222,6 +311,7 @@ def run_rig(
     detections: bool = False,
     max_height_m: float | None = None,
     near_share: float | None = None,
+    scan_band: float | None = None,
 ) -> dict[str, Any]:
     """Every seed's joint errors per sensor of one preset (and, with ``detections``,
     the LiDAR detection bias lines under ``bias``)."""
@@ -238,14 +328,21 @@ def run_rig(
         folder = cache if cache is not None else Path(tmp)
         folder.mkdir(parents=True, exist_ok=True)
         for seed in range(seeds):
-            log, centres = _centres(rig_name, seed, frames, folder, max_height_m, near_share)
+            log, centres = _centres(
+                rig_name, seed, frames, folder, max_height_m, near_share, scan_band
+            )
             tracks = load_centres(centres)
             if detections:
                 for name, part in detection_errors(log, centres).items():
                     pooled.setdefault(name, []).append(part)
             calib = calibrate_centres(centres, rig, RunOptions(quiet=True))
             truth = ground_truth_poses(log)
-            row: dict[str, Any] = {"seed": seed, "sensors": {}, "warnings": list(calib.warnings)}
+            row: dict[str, Any] = {
+                "seed": seed,
+                "sensors": {},
+                "warnings": list(calib.warnings),
+                "scan_geometry": scan_geometry(log, centres),
+            }
             for name, sc in calib.sensors.items():
                 est = sc.final
                 err = pose_error(est, truth[name])
@@ -285,6 +382,7 @@ def run_rig(
         "frames": frames,
         "max_height_m": max_height_m,
         "near_share": near_share,
+        "scan_band": scan_band,
         "modality": modality,
         "seeds": per_seed,
         "bias": bias,
@@ -344,6 +442,11 @@ def table(res: dict[str, Any], summary: list[dict[str, Any]]) -> str:
             ""
             if res.get("near_share") is None
             else f" (walk over the nearest {res['near_share']:g} of the view)"
+        )
+        + (
+            ""
+            if res.get("scan_band") is None
+            else f" (walk turning within {res['scan_band']:g} ball radii of the scan planes)"
         )
         + " "
         "(median / worst); met = seeds within the target; NEES: e' Sigma^-1 e of the "
@@ -432,6 +535,13 @@ def main(argv: list[str] | None = None) -> int:
         help="walk the nearest share of the view (1: all of it; default: the walk's own, "
         "capture.trajectory.WALK_NEAR_SHARE)",
     )
+    ap.add_argument(
+        "--scan-band",
+        type=float,
+        default=None,
+        help="turn the walk within this many ball radii of the 2D LiDARs' scan planes "
+        "(default: the walk's own, capture.trajectory.WALK_SCAN_BAND)",
+    )
     ap.add_argument("--json", action="store_true", help="print JSON instead of tables")
     args = ap.parse_args(argv)
     rigs = args.rig or ["car", "figure1"]
@@ -453,11 +563,14 @@ def main(argv: list[str] | None = None) -> int:
             args.detections,
             args.max_height,
             args.near_share,
+            args.scan_band,
         )
         summ = summarise(res)
         docs.append({"result": res, "summary": summ})
         if not args.json:
             print(table(res, summ), flush=True)
+            if scan := _scan_lines(res, summ):
+                print("\n".join(scan))
             if res["bias"]:
                 print("\n".join(res["bias"]))
             print()

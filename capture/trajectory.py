@@ -234,9 +234,11 @@ def walk(
     floor_y_m: float | None = None,
     max_height_m: float | None = None,
     near_share: float = WALK_NEAR_SHARE,
+    scan_band: float = WALK_SCAN_BAND,
 ) -> Trajectory:
     """A smooth random walk through the common view lasting ``duration_s``.
     ``near_share``: a rig with a 3D LiDAR walks the nearest share of the view (1: all).
+    ``scan_band``: a rig with 2D LiDARs turns within this many ball radii of a scan plane.
     ``max_height_m``: a rig with LiDARs keeps its waypoints within this distance of the
     dividing plane(s) (default: the whole view; a thin walk is for measuring what
     height spread is worth)."""
@@ -246,7 +248,9 @@ def walk(
         # a camera sees none of the best-seen points: no common view, sweep the union
         return sweep(rig, duration_s, seed=seed, speed_m_s=speed_m_s, floor_y_m=floor_y_m)
     if any(s.modality.is_lidar for s in rig.sensors):
-        return _lidar_walk(rig, good, duration_s, rng, speed_m_s, max_height_m, near_share)
+        return _lidar_walk(
+            rig, good, duration_s, rng, speed_m_s, max_height_m, near_share, scan_band
+        )
     centre = np.median(good, axis=0)
     start = good[np.argmin(np.linalg.norm(good - centre, axis=1))]
     knots = [start]
@@ -304,11 +308,12 @@ def _lidar_walk(
     speed_m_s: float,
     max_height_m: float | None,
     near_share: float,
+    scan_band: float = WALK_SCAN_BAND,
 ) -> Trajectory:
     """The walk of a rig with LiDARs (see :func:`walk`)."""
     r = rig.ball.radius_m
     planes = scan_planes(rig)
-    band_h = WALK_SCAN_BAND * r  # near a scan plane: its scanner sees the ball only there
+    band_h = scan_band * r  # near a scan plane: its scanner sees the ball only there
 
     def usable(pts: F64) -> bool:
         """Enough points to walk, on both sides of every scan plane within the band."""
