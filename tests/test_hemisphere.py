@@ -135,9 +135,13 @@ def test_crossings_along_one_line_are_refused_as_ambiguous(radius_m: float | Non
 
 
 def test_a_walk_crosses_every_scan_plane() -> None:
+    """The car walk's waypoints alternate sides of the scan planes within
+    WALK_SCAN_BAND radii; the ball is within one radius of the plane (seen by the
+    scanners) at least 75 % of the time, and 0.5-1 radius off it (where a cut circle's
+    radius tells the height) at least 35 %."""
     from pathlib import Path
 
-    from ballcal.capture.trajectory import scan_planes, walk
+    from ballcal.capture.trajectory import WALK_SCAN_BAND, scan_planes, walk
     from ballcal.schemas import load_rig
 
     rig = load_rig(Path(__file__).resolve().parents[1] / "rigs" / "car.yaml")
@@ -153,9 +157,11 @@ def test_a_walk_crosses_every_scan_plane() -> None:
         h = traj.points_ref_m @ normal - offset
         # every waypoint after the first is on the other side of a plane, near it
         assert np.all(np.sign(h[1:]) != np.sign(h[:-1]))
-        assert np.all((np.abs(h[1:]) > 0.5 * r) & (np.abs(h[1:]) < 3 * r))
+        assert np.all((np.abs(h[1:]) > 0.5 * r) & (np.abs(h[1:]) < WALK_SCAN_BAND * r))
         t = np.linspace(0, 6.7, 400)
-        assert (np.abs(traj.position(t) @ normal - offset) < r).mean() > 0.2
+        a = np.abs(traj.position(t) @ normal - offset) / r
+        assert (a < 1).mean() > 0.75, (a < 1).mean()
+        assert ((a > 0.5) & (a < 1)).mean() > 0.35, ((a > 0.5) & (a < 1)).mean()
 
 
 def test_a_refused_2d_lidar_gets_one_warning_naming_it_and_why() -> None:
