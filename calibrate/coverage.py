@@ -43,11 +43,10 @@ joint covariance of a 3D LiDAR's pose on the presets is 3-5 mm even where the po
 within 3 mm (it carries the cameras' conservative ball track), so 2σ would warn about
 every car walk; at 1σ it warns where the walk leaves the pose short of the goal."""
 SCAN_PRECISION_SIGMAS = 2.0
-"""... a 2D LiDAR's at this many: its covariance carries no conservative camera track
-(its detections' are about right, χ²/3 0.6-0.8, and its normalised pose errors' medians
-3.5-4.6 against χ²₆'s 5.35 on the ``car`` preset), so a 1σ of half the goal is a pose
-that misses the goal one time in twenty (a 1σ of 5.2 mm gave a 12.2 mm error on one
-seed), while the presets' walk leaves 1σ well below that."""
+"""... a 2D LiDAR's at this many: its covariance is honest (normalised pose errors near
+χ²₆ on the ``car`` preset, ``bench/lidar_presets.py``), so a pose whose 1σ is half the
+goal misses the goal about one time in twenty, and the presets' walk leaves its 1σ near
+2 mm, well inside a 2σ warning."""
 OFF_EQUATOR = 0.5
 """A 2D detection whose centre is more than this many ball radii off the scan plane cuts
 the ball away from its equator, where its radius tells the height."""

@@ -57,9 +57,10 @@ WALK_SCAN_BAND = 1.2
 plane (and at least half a radius from it, on its other side each time). A scanner sees
 the ball only within one radius of its plane, and its heights best near the ball's poles
 (a cut circle's radius changes fastest with the height there, ``dρ/dh = −h/ρ``): turning
-just past one radius keeps the ball in view on most scans, at every height of the cut,
-where 3 radii left it out of view on almost half of them, and its pose's 1σ out of the
-plane at 2-5 mm (docs/lidar.md, moving the ball)."""
+just past one radius keeps the ball in view on most scans, at every height of the cut;
+turning within 3 radii leaves it out of view on almost half of them and the scanner's
+1σ out of its plane 2-3 times larger (``bench/lidar_presets.py --scan-band 3``;
+docs/lidar.md, moving the ball)."""
 WALK_NEAR_SHARE = 0.6
 """... and, with 3D LiDARs, within the nearest share of the points it may use (by the
 distance to the farthest LiDAR)."""
