@@ -7,8 +7,9 @@
   LiDAR puts at least :data:`LIDAR_MIN_BEAMS` beams on the ball, in the nearer
   :data:`WALK_NEAR_SHARE` of that view (with a 3D LiDAR), each waypoint on the other side of a
   dividing plane from the last: a 2D LiDAR's scan plane (taking the planes in turn),
-  0.5 to 3 ball radii from it, so that the ball crosses every plane again and again
-  at well-spread places (:func:`scan_planes`), else a level plane through the middle
+  0.5 to :data:`WALK_SCAN_BAND` ball radii from it, so that the ball crosses every
+  plane again and again at well-spread places and stays near it, where its scanner sees
+  it (:func:`scan_planes`), else a level plane through the middle
   of the view (strokes up and down). On a rig without a view
   common to every camera (some camera sees none of the reference-view points that
   the most sensors see, e.g. a row of cameras along a corridor), the walk is a
@@ -51,9 +52,15 @@ LIDAR_MIN_BEAMS = 4
 beams across it (:func:`beams_on_ball`), where the points seen so allow."""
 WALK_STEP_M = (0.3, 2.0)
 """A LiDAR rig's walk moves this far (m) from one waypoint to the next, where it can."""
-WALK_SCAN_BAND = 3.0
+WALK_SCAN_BAND = 1.2
 """... and, with 2D LiDARs, keeps its waypoints within this many ball radii of a scan
-plane (and at least half a radius from it, on its other side each time)."""
+plane (and at least half a radius from it, on its other side each time). A scanner sees
+the ball only within one radius of its plane, and its heights best near the ball's poles
+(a cut circle's radius changes fastest with the height there, ``dρ/dh = −h/ρ``): turning
+just past one radius keeps the ball in view on most scans, at every height of the cut;
+turning within 3 radii leaves it out of view on almost half of them and the scanner's
+1σ out of its plane 2-3 times larger (``bench/lidar_presets.py --scan-band 3``;
+docs/lidar.md, moving the ball)."""
 WALK_NEAR_SHARE = 0.6
 """... and, with 3D LiDARs, within the nearest share of the points it may use (by the
 distance to the farthest LiDAR)."""
@@ -228,9 +235,11 @@ def walk(
     floor_y_m: float | None = None,
     max_height_m: float | None = None,
     near_share: float = WALK_NEAR_SHARE,
+    scan_band: float = WALK_SCAN_BAND,
 ) -> Trajectory:
     """A smooth random walk through the common view lasting ``duration_s``.
     ``near_share``: a rig with a 3D LiDAR walks the nearest share of the view (1: all).
+    ``scan_band``: a rig with 2D LiDARs turns within this many ball radii of a scan plane.
     ``max_height_m``: a rig with LiDARs keeps its waypoints within this distance of the
     dividing plane(s) (default: the whole view; a thin walk is for measuring what
     height spread is worth)."""
@@ -240,7 +249,9 @@ def walk(
         # a camera sees none of the best-seen points: no common view, sweep the union
         return sweep(rig, duration_s, seed=seed, speed_m_s=speed_m_s, floor_y_m=floor_y_m)
     if any(s.modality.is_lidar for s in rig.sensors):
-        return _lidar_walk(rig, good, duration_s, rng, speed_m_s, max_height_m, near_share)
+        return _lidar_walk(
+            rig, good, duration_s, rng, speed_m_s, max_height_m, near_share, scan_band
+        )
     centre = np.median(good, axis=0)
     start = good[np.argmin(np.linalg.norm(good - centre, axis=1))]
     knots = [start]
@@ -298,11 +309,12 @@ def _lidar_walk(
     speed_m_s: float,
     max_height_m: float | None,
     near_share: float,
+    scan_band: float = WALK_SCAN_BAND,
 ) -> Trajectory:
     """The walk of a rig with LiDARs (see :func:`walk`)."""
     r = rig.ball.radius_m
     planes = scan_planes(rig)
-    band_h = WALK_SCAN_BAND * r  # near a scan plane: its scanner sees the ball only there
+    band_h = scan_band * r  # near a scan plane: its scanner sees the ball only there
 
     def usable(pts: F64) -> bool:
         """Enough points to walk, on both sides of every scan plane within the band."""
