@@ -21,7 +21,7 @@ import numpy as np
 import numpy.typing as npt
 
 from ballcal.detect.coarse import depth_to_m
-from ballcal.detect.context import Fit, FrameContext, Rejection
+from ballcal.detect.context import Fit, FrameContext, Profile, Rejection
 from ballcal.detect.errors import DetectError
 from ballcal.detect.geometry import (
     ConeFit,
@@ -35,11 +35,17 @@ from ballcal.detect.geometry import (
     refit_cone,
 )
 from ballcal.detect.refine import (
+    LUMA_FROM_RGB,
+    SHADING_RHO,
     SMOOTH_SIGMA_PX,
     Edges,
+    ModelEdges,
+    RimShading,
+    fit_rim_shading,
     luma_model_edges,
     model_edges,
     sample_rays,
+    shaded_model_edges,
 )
 from ballcal.detect.repair import lts_cone, trim_cone
 from ballcal.detect.silhouette import edge_samples, refit
@@ -63,6 +69,7 @@ class CentreConfig:
     edge_model_window_px: float
     edge_model_search_px: float
     edge_model_ramp: bool
+    edge_model_shading: float | None
     edge_model_step_px: float
     edge_model_min_rays: float
     edge_model_min_inliers: float
@@ -82,21 +89,26 @@ class CentreConfig:
 
 def refine_centre(ctx: FrameContext, fit: Fit) -> Fit:
     """The accepted intensity-camera fit with the modality's sub-pixel corrections: the
-    edge model (circles of at least ``edge_model`` px), then the limb shift (circles of
-    at least ``limb_correction`` px). Depth fits are returned as they are."""
+    clipped-rim model, else the shaded or the per-ray edge model (circles of at least
+    ``edge_model_shading`` / ``edge_model`` px); where none of them relocated the
+    silhouette, the limb shift of its gradient peaks (circles of at least
+    ``limb_correction`` px). Depth fits are returned as they are."""
     if fit.detector_depth:
         return fit
     from ballcal.detect import clipped as clipped_rims
 
     clipped = clipped_rims.clipped_edge_fit(ctx, fit)
+    relocated = clipped is not None
     if clipped is not None:
         fit = clipped
     else:
-        fit = edge_model_fit(ctx, fit)
+        modelled = edge_model_fit(ctx, fit)
+        relocated = modelled is not fit
+        fit = modelled
         if clipped_rims.rim_clipped(ctx, fit):
             fit = dataclasses.replace(fit, rim_clipped=True)
     min_r = ctx.centre.limb_correction
-    if min_r is not None and fit.circle.r >= min_r:
+    if min_r is not None and fit.circle.r >= min_r and not relocated:
         fit = limb_corrected(ctx, fit)
     return fit
 
@@ -189,6 +201,55 @@ def cone_covariance_m2(cone: ConeFit, radius_m: float, r_px: float, n_rays: int)
     return cone.centre_covariance_m2(radius_m) * max(1.0, EDGE_CORRELATION_PX / spacing_px)
 
 
+def rim_shading(ctx: FrameContext, p: Profile, phi: F64) -> RimShading | None:
+    """The ball's :class:`detect.refine.RimShading` fitted to the smoothed window inside
+    the pass-2 circle (radii ``SHADING_RHO`` of it, at most 2.5 blur σ inside the rim;
+    colour on its luma) on the rays ``phi`` (R,) rad, or None where that leaves less than
+    0.15 radii (a small ball: its rim profiles reach the centre)."""
+    rho_hi = min(SHADING_RHO[1], 1.0 - 2.5 * p.edges.blur_px / max(p.rr, 1.0))
+    if rho_hi - SHADING_RHO[0] < 0.15:
+        return None
+    rho = np.linspace(SHADING_RHO[0], rho_hi, 8)
+    vals = sample_rays(p.win, p.cx, p.cy, phi, rho * p.rr)
+    grey = vals @ LUMA_FROM_RGB if vals.shape[-1] == 3 else vals[:, :, 0]
+    return fit_rim_shading(grey, rho, phi)
+
+
+def _locate_edges(
+    ctx: FrameContext, p: Profile, phi: F64, prof: F64, radii: F64
+) -> ModelEdges | None:
+    """Per-ray edges of the rim profiles ``prof`` (R, n, C) at ``radii`` (n,) px on the
+    rays ``phi`` (R,): for circles of at least ``edge_model_shading`` px the shaded model
+    (:func:`detect.refine.shaded_model_edges`, the shading from :func:`rim_shading`),
+    else (no shading fit, or a smaller circle) for those of at least ``edge_model`` px
+    :func:`detect.refine.model_edges` (colour on its luma); None when neither applies."""
+    cfg = ctx.centre
+    if cfg.edge_model_shading is not None and p.rr >= cfg.edge_model_shading:
+        shading = rim_shading(ctx, p, phi)
+        if shading is not None:
+            grey = prof @ LUMA_FROM_RGB if prof.shape[-1] == 3 else prof[:, :, 0]
+            return shaded_model_edges(
+                grey,
+                radii,
+                p.rr,
+                phi,
+                shading,
+                sigma0_px=p.edges.blur_px,
+                search_px=cfg.edge_model_search_px,
+            )
+    if cfg.edge_model is None or p.rr < cfg.edge_model:
+        return None
+    locate = luma_model_edges if prof.shape[-1] == 3 else model_edges
+    return locate(
+        prof,
+        radii,
+        p.rr,
+        sigma0_px=p.edges.blur_px,
+        search_px=cfg.edge_model_search_px,
+        ramp=cfg.edge_model_ramp,
+    )
+
+
 def edge_model_fit(ctx: FrameContext, fit: Fit) -> Fit:
     """The verified fit with its silhouette relocated by the edge model.
 
@@ -202,22 +263,17 @@ def edge_model_fit(ctx: FrameContext, fit: Fit) -> Fit:
     ``edge_model_min_inliers`` × the verified one's.
     """
     p, cfg, s = fit.profile, ctx.centre, ctx.sensor
-    min_r = cfg.edge_model
-    if p is None or min_r is None or p.rr < min_r:
+    if p is None or not any(
+        r is not None and p.rr >= r for r in (cfg.edge_model, cfg.edge_model_shading)
+    ):
         return fit
     w = cfg.edge_model_window_px
     radii = np.arange(max(p.rr - w, 1.0), p.rr + w + 1e-9, cfg.edge_model_step_px)
     phi = p.edges.phi[p.use]
     prof = sample_rays(p.win, p.cx, p.cy, phi, radii)
-    locate = luma_model_edges if prof.shape[-1] == 3 else model_edges
-    m = locate(
-        prof,
-        radii,
-        p.rr,
-        sigma0_px=p.edges.blur_px,
-        search_px=cfg.edge_model_search_px,
-        ramp=cfg.edge_model_ramp,
-    )
+    m = _locate_edges(ctx, p, phi, prof, radii)
+    if m is None:
+        return fit
     ok = m.ok & np.isfinite(m.radius_px)
     n_rim = phi.size
     if p.holder is not None:  # a holder's arcs stay out of the refit

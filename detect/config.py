@@ -110,6 +110,7 @@ _DEFAULT_LTS_FRACTION = _pm(ir=0.5)
 _DEFAULT_SHADED_FIT = _pm(mono=11.0)
 _DEFAULT_LIMB_CORRECTION = _pm(mono=14.0)
 _DEFAULT_EDGE_MODEL = _pm(ir=5.5)
+_DEFAULT_EDGE_MODEL_SHADING = _pm(rgb=8.0, mono=8.0)
 _DEFAULT_HOLDER_ARC = _pm(ir=6.0)
 
 
@@ -295,6 +296,13 @@ class DetectConfig:
         1.5, "Edge model: candidate edges within ± this (px) of the circle."
     )
     edge_model_ramp: bool = _opt(False, "Edge model: add a linear inside term.")
+    edge_model_shading: PerModality = _opt(  # noqa: RUF009 (PerModality is frozen)
+        _DEFAULT_EDGE_MODEL_SHADING,
+        "Modalities (with the smallest circle radius, px) whose accepted silhouette is "
+        "relocated by the shaded edge model: the inside of every rim profile shaded by "
+        "one Lambertian fit over the whole ball (one light, one albedo; colour on its "
+        "luma), each ray's own levels inside and outside; before `edge_model`.",
+    )
     edge_model_step_px: float = _opt(0.5, "Edge model: profile sample spacing (px).")
     edge_model_min_rays: float = _opt(
         0.5, "Edge model: fraction of the rim rays that must be located."

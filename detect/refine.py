@@ -682,3 +682,236 @@ def luma_model_edges(profiles: F64, radii: F64, r0: float, **kwargs: float | boo
     luma) is left out."""
     y = np.asarray(profiles, dtype=np.float64) @ LUMA_FROM_RGB
     return model_edges(y, np.asarray(radii, dtype=np.float64), r0, **kwargs)  # type: ignore[arg-type]
+
+
+# --------------------------------------------------------------------------- shaded rim
+
+
+@dataclass(frozen=True)
+class RimShading:
+    """The shading of a matte sphere lit by one distant light, fitted over the whole ball.
+
+    In the orthographic limit a point of the disc at radius ρ (in units of the rim's) and
+    angle φ has the normal (ρ cos φ, ρ sin φ, √(1 − ρ²)) (image x, y; towards the camera),
+    so its brightness is
+
+        I(ρ, φ) = ambient + gain · max(0, ρ·(lx cos φ + ly sin φ) + lz·√(1 − ρ²))
+
+    with ``light`` = (lx, ly, lz) the unit direction towards the light (image x, y, towards
+    the camera). One light and one albedo for every ray: a limb-darkened emitter is the
+    light at the camera (lz = 1), a flat disc ``gain`` 0. ``rms``: RMS residual of the fit
+    (grey levels).
+    """
+
+    ambient: float
+    gain: float
+    light: tuple[float, float, float]
+    rms: float
+
+    def lambert(self, rho: F64, phi: F64) -> F64:
+        """max(0, n · L) at radii ``rho`` (rim = 1) and angles ``phi`` (rad), broadcast."""
+        lx, ly, lz = self.light
+        a = lx * np.cos(phi) + ly * np.sin(phi)
+        out: F64 = np.maximum(0.0, rho * a + lz * np.sqrt(np.clip(1.0 - rho * rho, 0.0, None)))
+        return out
+
+
+SHADING_RHO = (0.5, 0.92)
+"""Radii (in rim radii) inside the ball whose samples fit :class:`RimShading` (inside the
+specular highlight of a light near the camera's side, outside the blurred rim)."""
+
+
+def fit_rim_shading(samples: F64, rho: F64, phi: F64) -> RimShading | None:
+    """:class:`RimShading` fitted to ``samples`` (R, m) grey levels at radii ``rho`` (m,)
+    (rim = 1) on rays at angles ``phi`` (R,) rad.
+
+    (ambient, gain) are linear, the light's azimuth and elevation are searched on a grid
+    (10°, elevations −30° … 90°), then refined by three rounds of a 3 × 3 grid of halving
+    steps, the fit reweighted (Huber, 1.345 robust σ) after the first: a highlight or an
+    occluder's pixels weigh less. ``None`` with fewer than 24 finite samples.
+    """
+    y = np.asarray(samples, dtype=np.float64)
+    rr = np.broadcast_to(np.asarray(rho, dtype=np.float64)[None, :], y.shape)
+    pp = np.broadcast_to(np.asarray(phi, dtype=np.float64)[:, None], y.shape)
+    ok = np.isfinite(y)
+    if np.count_nonzero(ok) < 24:
+        return None
+    yv, rv, pv = y[ok], rr[ok], pp[ok]
+    cos_p, sin_p = np.cos(pv), np.sin(pv)
+    sq = np.sqrt(np.clip(1.0 - rv * rv, 0.0, None))
+    w = np.ones_like(yv)
+
+    def solve(az: F64, el: F64) -> tuple[F64, F64, F64]:
+        """(cost, ambient, gain) for each (az, el) pair (K,), gain ≥ 0."""
+        ce = np.cos(el)[:, None]
+        lam = np.maximum(
+            0.0,
+            rv[None, :] * ce * (np.cos(az)[:, None] * cos_p + np.sin(az)[:, None] * sin_p)
+            + np.sin(el)[:, None] * sq[None, :],
+        )
+        sw = w.sum()
+        m_l = (lam * w).sum(axis=1) / sw
+        m_y = float((yv * w).sum() / sw)
+        dl = lam - m_l[:, None]
+        var_l = (dl * dl * w).sum(axis=1)
+        cov = (dl * (yv - m_y) * w).sum(axis=1)
+        gain = np.where(var_l > 1e-12, cov / np.maximum(var_l, 1e-12), 0.0)
+        gain = np.maximum(gain, 0.0)
+        amb = m_y - gain * m_l
+        res = yv[None, :] - amb[:, None] - gain[:, None] * lam
+        cost: F64 = (res * res * w).sum(axis=1)
+        return cost, amb, gain
+
+    az_g, el_g = np.meshgrid(
+        np.deg2rad(np.arange(-180.0, 180.0, 10.0)), np.deg2rad(np.arange(-30.0, 90.1, 10.0))
+    )
+    az_v, el_v = az_g.ravel(), el_g.ravel()
+    cost, _amb, _gain = solve(az_v, el_v)
+    k = int(np.argmin(cost))
+    az, el = float(az_v[k]), float(el_v[k])
+    step = math.radians(5.0)
+    for it in range(4):
+        if it == 1:  # Huber weights from the first fit's residuals
+            _c, a1, g1 = solve(np.array([az]), np.array([el]))
+            lx = math.cos(el) * math.cos(az)
+            ly = math.cos(el) * math.sin(az)
+            res = (
+                yv
+                - a1[0]
+                - g1[0] * np.maximum(0.0, rv * (lx * cos_p + ly * sin_p) + math.sin(el) * sq)
+            )
+            scale = max(1.4826 * float(np.median(np.abs(res - np.median(res)))), 1e-6)
+            ar = np.abs(res) / (1.345 * scale)
+            w = np.where(ar > 1.0, 1.0 / np.maximum(ar, 1e-12), 1.0)
+        da, de = np.meshgrid(np.arange(-1, 2) * step, np.arange(-1, 2) * step)
+        az_c = az + da.ravel()
+        el_c = np.clip(el + de.ravel(), -0.5 * math.pi, 0.5 * math.pi)
+        cost, _amb, _gain = solve(az_c, el_c)
+        k = int(np.argmin(cost))
+        az, el = float(az_c[k]), float(el_c[k])
+        step *= 0.5
+    cost, amb, gain = solve(np.array([az]), np.array([el]))
+    ce = math.cos(el)
+    return RimShading(
+        ambient=float(amb[0]),
+        gain=float(gain[0]),
+        light=(ce * math.cos(az), ce * math.sin(az), math.sin(el)),
+        rms=float(math.sqrt(cost[0] / max(float(w.sum()), 1.0))),
+    )
+
+
+_SHADE_STEP_PX = 0.04
+"""Step (px) of the fine grid on which a ray's shading inside the rim is blurred."""
+
+
+def shaded_model_edges(
+    profiles: F64,
+    radii: F64,
+    r0: float,
+    phi: F64,
+    shading: RimShading,
+    *,
+    sigma0_px: float = 1.0,
+    sigma_widths: tuple[float, ...] = (0.15, 0.03),
+    search_px: float = 1.5,
+    e_step_px: float = 0.1,
+    fine_step_px: float = 0.05,
+    curvature: bool = True,
+    sigma_rays: int = 40,
+) -> ModelEdges:
+    """Locate the edge on each radial profile with the whole ball's shading known.
+
+    ``profiles``: (R, n) grey levels at ``radii`` (n,) px from the circle's centre on rays
+    at angles ``phi`` (R,) rad; ``r0``: the expected edge radius (px); ``shading``: the
+    ball's :class:`RimShading` (:func:`fit_rim_shading`). The unblurred profile of ray φ
+    with its edge at e is the background level B outside (s > e) and, inside,
+    A + S(s), S(s) = gain·(λ(s/e, φ) − λ(1, φ)), λ = max(0, n · L) (the shading relative
+    to its value at the rim, so S is continuous at e): A and B are each ray's own, the
+    shape S is the one fitted over all rays. Blurred by a Gaussian of σ (S on a fine grid
+    of ``_SHADE_STEP_PX``, the step Φ((s − e)/σ) exact), ‖(I − P_e)(y − blur S)‖² with P_e
+    the projection on (1, Φ) is each candidate's residual. σ (shared), the candidate grid,
+    the fine search, the parabolic refinement and ``curvature`` are :func:`model_edges`'.
+    """
+    y = np.asarray(profiles, dtype=np.float64)
+    s = np.asarray(radii, dtype=np.float64)
+    phi = np.asarray(phi, dtype=np.float64)
+    n_rays = y.shape[0]
+    e = r0 + np.arange(-search_px, search_px + 0.5 * e_step_px, e_step_px)
+    e = e[e > 1.0]
+    h = _SHADE_STEP_PX
+    lx, ly, lz = shading.light
+    a_ray = lx * np.cos(phi) + ly * np.sin(phi)  # (R,) the light's component along each ray
+    lam_rim = np.maximum(a_ray, 0.0)  # λ at the rim
+
+    def residuals(rows: npt.NDArray[np.intp], ev: F64, sg: float) -> F64:
+        """(len(rows), E) residuals of the profiles ``rows`` for candidate edges ``ev``."""
+        u = np.arange(float(s[0]) - 5.0 * sg, float(ev[-1]) + h, h)  # fine grid, px
+        ker = np.exp(-0.5 * ((s[:, None] - u[None, :]) / sg) ** 2) * (
+            h / (sg * math.sqrt(2 * math.pi))
+        )
+        ker[:, 0] *= 0.5  # trapezoid ends
+        ker[:, -1] *= 0.5
+        yy = y[rows]  # (R', n)
+        rho = u[None, :] / ev[:, None]  # (E, F)
+        inside = rho < 1.0
+        sq = lz * np.sqrt(np.where(inside, 1.0 - rho * rho, 0.0))
+        shape = a_ray[rows][:, None, None] * rho[None, :, :]
+        shape += sq[None, :, :]
+        np.maximum(shape, 0.0, out=shape)
+        shape -= lam_rim[rows][:, None, None]
+        shape *= np.where(inside, shading.gain, 0.0)[None, :, :]  # (R', E, F)
+        t = _matmul(shape.reshape(-1, u.size), ker.T).reshape(rows.size, ev.size, s.size)
+        z = yy[:, None, :] - t  # (R', E, n)
+        step = _cdf((s[None, :] - ev[:, None]) / sg)  # (E, n)
+        step = step - step.mean(axis=1)[:, None]
+        step /= np.maximum(np.linalg.norm(step, axis=1), 1e-12)[:, None]
+        zc = z - z.mean(axis=2)[:, :, None]
+        proj = np.einsum("ren,en->re", zc, step)
+        out: F64 = np.einsum("ren,ren->re", zc, zc) - proj * proj
+        return out
+
+    sub = np.unique(np.linspace(0, n_rays - 1, min(n_rays, sigma_rays)).round().astype(int))
+    keep = max(1, int(0.8 * sub.size))
+    cache: dict[float, tuple[float, F64]] = {}
+
+    def total(v: float) -> float:
+        """The total residual of the best 80 % of the σ rays at blur σ = v."""
+        if v not in cache:
+            res = residuals(sub, e, v)
+            cache[v] = (float(np.sum(np.sort(np.min(res, axis=1))[:keep])), res)
+        return cache[v][0]
+
+    sg = float(sigma0_px)
+    sig = [sg]
+    j = 1
+    t: list[float] = []
+    for w in sigma_widths:
+        for _ in range(4):
+            sig = [sg * (1.0 - w), sg, sg * (1.0 + w)]
+            t = [total(v) for v in sig]
+            j = int(np.argmin(t))
+            if j == 1 or sig[0] < 0.3:
+                break
+            sg = sig[j]
+        if j == 1:
+            c2 = (t[0] - 2.0 * t[1] + t[2]) / (2.0 * w * w)
+            if c2 > 0:
+                c1 = (t[2] - t[0]) / (2.0 * w) - 2.0 * c2
+                sg = float(np.clip(-c1 / (2 * c2), 1.0 - w, 1.0 + w)) * sg
+    near = min(sig, key=lambda v: abs(v - sg))
+    total(near)  # (no σ search: the start's)
+    loc_s, _v, ok_s = parabola_min(cache[near][1], e)
+    if np.any(ok_s):
+        lo = max(float(np.min(loc_s[ok_s])) - 3 * e_step_px, float(e[0]))
+        hi = min(float(np.max(loc_s[ok_s])) + 3 * e_step_px, float(e[-1]))
+    else:
+        lo, hi = float(e[0]), float(e[-1])
+    ef = np.arange(lo, hi + 0.5 * fine_step_px, fine_step_px)
+    res_f = residuals(np.arange(n_rays), ef, sg)
+    loc, val, ok = parabola_min(res_f, ef)
+    rad = loc
+    if curvature:
+        rad = rad + sg * sg / (2.0 * np.maximum(rad, 1.0))
+    rad = np.where(ok, rad, np.nan)
+    rms = np.sqrt(val / s.size)
+    return ModelEdges(radius_px=rad, ok=ok, rms=rms, sigma_px=sg)
