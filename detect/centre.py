@@ -53,6 +53,9 @@ from ballcal.schemas.gen import ballcal_pb2 as pb
 
 F64 = npt.NDArray[np.float64]
 
+SHADING_RAYS = 48
+"""At most this many rays (spread round the ball) sample the inside for the shading fit."""
+
 EDGE_CORRELATION_PX = 2.5
 """Length along the silhouette over which edge errors are correlated (covariance scaling)."""
 
@@ -210,9 +213,11 @@ def rim_shading(ctx: FrameContext, p: Profile, phi: F64) -> RimShading | None:
     if rho_hi - SHADING_RHO[0] < 0.15:
         return None
     rho = np.linspace(SHADING_RHO[0], rho_hi, 8)
-    vals = sample_rays(p.win, p.cx, p.cy, phi, rho * p.rr)
+    # at most SHADING_RAYS rays spread round the ball: the shading is smooth in φ
+    sub = np.unique(np.linspace(0, phi.size - 1, min(phi.size, SHADING_RAYS)).round().astype(int))
+    vals = sample_rays(p.win, p.cx, p.cy, phi[sub], rho * p.rr)
     grey = vals @ LUMA_FROM_RGB if vals.shape[-1] == 3 else vals[:, :, 0]
-    return fit_rim_shading(grey, rho, phi)
+    return fit_rim_shading(grey, rho, phi[sub])
 
 
 def _locate_edges(

@@ -726,9 +726,10 @@ def fit_rim_shading(samples: F64, rho: F64, phi: F64) -> RimShading | None:
     (rim = 1) on rays at angles ``phi`` (R,) rad.
 
     (ambient, gain) are linear, the light's azimuth and elevation are searched on a grid
-    (10°, elevations −30° … 90°), then refined by three rounds of a 3 × 3 grid of halving
-    steps, the fit reweighted (Huber, 1.345 robust σ) after the first: a highlight or an
-    occluder's pixels weigh less. ``None`` with fewer than 24 finite samples.
+    (20°, elevations −30° … 90°), then refined by five rounds of a 3 × 3 grid of halving
+    steps from 10°, the fit reweighted (Huber, 1.345 robust σ) after the first: a
+    highlight or an occluder's pixels weigh less. ``None`` with fewer than 24 finite
+    samples.
     """
     y = np.asarray(samples, dtype=np.float64)
     rr = np.broadcast_to(np.asarray(rho, dtype=np.float64)[None, :], y.shape)
@@ -763,14 +764,14 @@ def fit_rim_shading(samples: F64, rho: F64, phi: F64) -> RimShading | None:
         return cost, amb, gain
 
     az_g, el_g = np.meshgrid(
-        np.deg2rad(np.arange(-180.0, 180.0, 10.0)), np.deg2rad(np.arange(-30.0, 90.1, 10.0))
+        np.deg2rad(np.arange(-180.0, 180.0, 20.0)), np.deg2rad(np.arange(-30.0, 90.1, 20.0))
     )
     az_v, el_v = az_g.ravel(), el_g.ravel()
     cost, _amb, _gain = solve(az_v, el_v)
     k = int(np.argmin(cost))
     az, el = float(az_v[k]), float(el_v[k])
-    step = math.radians(5.0)
-    for it in range(4):
+    step = math.radians(10.0)
+    for it in range(5):
         if it == 1:  # Huber weights from the first fit's residuals
             _c, a1, g1 = solve(np.array([az]), np.array([el]))
             lx = math.cos(el) * math.cos(az)
@@ -800,7 +801,7 @@ def fit_rim_shading(samples: F64, rho: F64, phi: F64) -> RimShading | None:
     )
 
 
-_SHADE_STEP_PX = 0.04
+_SHADE_STEP_PX = 0.08
 """Step (px) of the fine grid on which a ray's shading inside the rim is blurred."""
 
 
@@ -843,15 +844,13 @@ def shaded_model_edges(
     a_ray = lx * np.cos(phi) + ly * np.sin(phi)  # (R,) the light's component along each ray
     lam_rim = np.maximum(a_ray, 0.0)  # λ at the rim
 
-    def residuals(rows: npt.NDArray[np.intp], ev: F64, sg: float) -> F64:
-        """(len(rows), E) residuals of the profiles ``rows`` for candidate edges ``ev``."""
-        u = np.arange(float(s[0]) - 5.0 * sg, float(ev[-1]) + h, h)  # fine grid, px
-        ker = np.exp(-0.5 * ((s[:, None] - u[None, :]) / sg) ** 2) * (
-            h / (sg * math.sqrt(2 * math.pi))
-        )
-        ker[:, 0] *= 0.5  # trapezoid ends
-        ker[:, -1] *= 0.5
-        yy = y[rows]  # (R', n)
+    # the fine grid: from 6 σ0 inside the first sample (the blur's reach over the σ the
+    # search can reach) to the outermost candidate edge (S is 0 outside the edge)
+    u = np.arange(float(s[0]) - 6.0 * sigma0_px, float(e[-1]) + h, h)
+
+    def shapes(rows: npt.NDArray[np.intp], ev: F64) -> F64:
+        """(len(rows), E, F) the unblurred S of the rays ``rows`` for each candidate
+        edge of ``ev`` on the fine grid (0 outside the edge)."""
         rho = u[None, :] / ev[:, None]  # (E, F)
         inside = rho < 1.0
         sq = lz * np.sqrt(np.where(inside, 1.0 - rho * rho, 0.0))
@@ -859,9 +858,18 @@ def shaded_model_edges(
         shape += sq[None, :, :]
         np.maximum(shape, 0.0, out=shape)
         shape -= lam_rim[rows][:, None, None]
-        shape *= np.where(inside, shading.gain, 0.0)[None, :, :]  # (R', E, F)
+        shape *= np.where(inside, shading.gain, 0.0)[None, :, :]
+        return shape
+
+    def residuals(rows: npt.NDArray[np.intp], shape: F64, ev: F64, sg: float) -> F64:
+        """(len(rows), E) residuals of the profiles ``rows`` (their ``shapes``) for the
+        candidate edges ``ev`` at blur σ = ``sg``."""
+        ker = np.exp(-0.5 * ((s[:, None] - u[None, :]) / sg) ** 2)
+        ker *= h / (sg * math.sqrt(2 * math.pi))
+        ker[:, 0] *= 0.5  # trapezoid ends
+        ker[:, -1] *= 0.5
         t = _matmul(shape.reshape(-1, u.size), ker.T).reshape(rows.size, ev.size, s.size)
-        z = yy[:, None, :] - t  # (R', E, n)
+        z = y[rows][:, None, :] - t  # (R', E, n)
         step = _cdf((s[None, :] - ev[:, None]) / sg)  # (E, n)
         step = step - step.mean(axis=1)[:, None]
         step /= np.maximum(np.linalg.norm(step, axis=1), 1e-12)[:, None]
@@ -873,11 +881,12 @@ def shaded_model_edges(
     sub = np.unique(np.linspace(0, n_rays - 1, min(n_rays, sigma_rays)).round().astype(int))
     keep = max(1, int(0.8 * sub.size))
     cache: dict[float, tuple[float, F64]] = {}
+    sub_shape = shapes(sub, e)
 
     def total(v: float) -> float:
         """The total residual of the best 80 % of the σ rays at blur σ = v."""
         if v not in cache:
-            res = residuals(sub, e, v)
+            res = residuals(sub, sub_shape, e, v)
             cache[v] = (float(np.sum(np.sort(np.min(res, axis=1))[:keep])), res)
         return cache[v][0]
 
@@ -907,7 +916,8 @@ def shaded_model_edges(
     else:
         lo, hi = float(e[0]), float(e[-1])
     ef = np.arange(lo, hi + 0.5 * fine_step_px, fine_step_px)
-    res_f = residuals(np.arange(n_rays), ef, sg)
+    every = np.arange(n_rays)
+    res_f = residuals(every, shapes(every, ef), ef, sg)
     loc, val, ok = parabola_min(res_f, ef)
     rad = loc
     if curvature:

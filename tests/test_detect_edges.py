@@ -368,7 +368,10 @@ def test_rgb_silhouette_radius_unbiased_under_rim_shading() -> None:
     scene = Scene.default(clutter="moderate")
     scene.light_dir_ref = np.array([0.0, 0.0, -1.0])  # towards the camera
     hint = tuple(rig.ball.colour_hint_rgb)
-    luma = DetectConfig(edge_model=PerModality({Modality.RGB: 5.5, Modality.IR: 5.5}))
+    luma = DetectConfig(
+        edge_model=PerModality({Modality.RGB: 5.5, Modality.IR: 5.5}),
+        edge_model_shading=PerModality(),
+    )
     for seed in range(3):
         rng = np.random.default_rng(seed)
         errs = []
