@@ -11,6 +11,7 @@ magnitudes per modality. These are the biases that no residual reveals
 (``docs/calibration.md``, "Honest uncertainty").
 
     python bench/detect_bias.py [--rig lab4] [--seeds 10] [--frames 200]
+        [--cache DIR --detect-config FILE]
 """
 
 from __future__ import annotations
@@ -33,6 +34,11 @@ def main() -> None:
     ap.add_argument("--seeds", type=int, default=10, help="seeds (default 10)")
     ap.add_argument("--frames", type=int, default=200, help="frames per log (default 200)")
     ap.add_argument("--cache", default=str(REPO / "bench" / ".cache" / "joint"))
+    ap.add_argument(
+        "--detect-config",
+        default=None,
+        help="detect options YAML (default: the detector's defaults); its own --cache",
+    )
     args = ap.parse_args()
     from ballcal.replay.centres import load_centres
     from ballcal.replay.evaluate import ground_truth_poses
@@ -44,7 +50,7 @@ def main() -> None:
     )
     per_modality: dict[str, list[tuple[float, float]]] = {}
     for seed in range(args.seeds):
-        log = _centres(args.rig, "clean", seed, args.frames, Path(args.cache))
+        log = _centres(args.rig, "clean", seed, args.frames, Path(args.cache), args.detect_config)
         rig = open_log(log).require_rig()
         gt = [
             (m.message.stamp_ns, np.array(m.message.centre_ref_m))

@@ -24,6 +24,8 @@ Speed (``--speed``): the joint solve on synthetic tracks (4 sensors × 300 insta
     python bench/joint_accuracy.py --rigs lab4,atlascar2,ring8,corridor5 --scenarios clean
     python bench/joint_accuracy.py --scenarios radius,depth,clock --seeds 5
     python bench/joint_accuracy.py --speed-only
+    python bench/joint_accuracy.py --detect-config bench/detect-shaded.yaml \
+        --cache bench/.cache/joint-shaded                           # another detector
 """
 
 from __future__ import annotations
@@ -65,8 +67,17 @@ SCENARIOS: dict[str, dict[str, Any]] = {
 Z_BANDS = (1.0, 2.0, 3.0)
 
 
-def _centres(rig_name: str, scenario: str, seed: int, frames: int, cache: Path) -> Path:
-    """Simulate + detect once per (rig, scenario, seed, frames); returns the log path."""
+def _centres(
+    rig_name: str,
+    scenario: str,
+    seed: int,
+    frames: int,
+    cache: Path,
+    detect_config: str | None = None,
+) -> Path:
+    """Simulate + detect once per (rig, scenario, seed, frames); returns the log path.
+    ``detect_config``: a detect options YAML file for the detection (the cache does not
+    record it: give such a run its own cache)."""
     from ballcal.capture import FaultSpec, simulate
     from ballcal.replay.pipeline import RunOptions, run_pipeline
     from ballcal.replay.presets import resolve_rig
@@ -84,7 +95,10 @@ def _centres(rig_name: str, scenario: str, seed: int, frames: int, cache: Path) 
         tmp.replace(log)
     centres = d / "sim.centres.mcap"
     if not centres.exists():
-        run_pipeline(log, RunOptions(quiet=True, method="spw"))
+        from ballcal.detect import load_detect_config
+
+        cfg = load_detect_config(detect_config) if detect_config else None
+        run_pipeline(log, RunOptions(quiet=True, method="spw", detect_config=cfg))
     return log
 
 
@@ -108,7 +122,7 @@ def run_accuracy(args: argparse.Namespace) -> dict[str, Any]:
     for rig_name in args.rigs.split(","):
         for scenario in args.scenarios.split(","):
             for seed in range(args.seeds):
-                log = _centres(rig_name, scenario, seed, args.frames, cache)
+                log = _centres(rig_name, scenario, seed, args.frames, cache, args.detect_config)
                 centres = log.with_name("sim.centres.mcap")
                 rig = open_log(centres).require_rig()
                 truth = ground_truth_poses(log)
@@ -266,6 +280,12 @@ def main() -> int:
         "--cache",
         default=str(REPO / "bench" / ".cache" / "joint"),
         help="simulated logs and centres are kept here and reused",
+    )
+    parser.add_argument(
+        "--detect-config",
+        default=None,
+        help="detect options YAML for the detection (default: the detector's defaults); "
+        "the cache does not record it, so give it its own --cache",
     )
     parser.add_argument("--speed", action="store_true", help="also time the solve")
     parser.add_argument("--speed-only", action="store_true")

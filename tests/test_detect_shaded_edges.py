@@ -164,19 +164,21 @@ def _render_errors(config: Any, seeds: range) -> list[tuple[float, float, float]
 
 def test_mono_silhouette_under_directional_light_against_simulator_truth() -> None:
     """Simulated mono frames lit from above and from the side (shading across the lit
-    rim, the walls behind it about as bright): with the default (shaded) edge model the
-    mean radius error against the true outline, f·(asin(R/d̂) − asin(R/d)), is within
-    0.02 px on each of three seeds (measured −0.012…+0.012) and the centre is pulled
-    towards the dark side by less than 0.045 px on average (measured 0.001-0.032); the
-    gradient peaks with the limb shift (``edge_model_shading: {}``, the detector before
-    it) fail both on every seed (−0.028…−0.040 px, 0.055-0.078 px)."""
+    rim, the walls behind it about as bright): with the shaded edge model
+    (``edge_model_shading: {mono: 8}``) the mean radius error against the true outline,
+    f·(asin(R/d̂) − asin(R/d)), is within 0.02 px on each of three seeds (measured
+    −0.012…+0.012) and the centre is pulled towards the dark side by less than 0.045 px
+    on average (measured 0.001-0.032); the default gradient peaks with the limb shift
+    fail both on every seed (−0.028…−0.040 px, 0.055-0.078 px)."""
     from ballcal.detect import DetectConfig
     from ballcal.detect.config import PerModality
+    from ballcal.schemas import Modality
 
     def good(mean_dr: float, along: float) -> bool:
         return abs(mean_dr) < 0.02 and along > -0.045
 
-    new = _render_errors(None, range(3))
+    shaded = DetectConfig(edge_model_shading=PerModality({Modality.MONO: 8.0}))
+    new = _render_errors(shaded, range(3))
     assert all(good(m, a) for m, a, _med in new), new
-    old = _render_errors(DetectConfig(edge_model_shading=PerModality()), range(3))
+    old = _render_errors(None, range(3))
     assert not any(good(m, a) for m, a, _med in old), old
