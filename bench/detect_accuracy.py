@@ -566,6 +566,40 @@ def rim_visible_in(s: Any, img: Any, c: Any) -> float:
     return float(360.0 - 2.0 * min(longest, int(phi.size)))
 
 
+def seed_config(s: Any, frames: list[Any], model: Any, cfg: Any, clip_pass: int) -> Any:
+    """The config one simulated log of a grey camera is detected with, as ``ballcal
+    detect`` does: the camera's lens blur for the clipped-edge model estimated by a first
+    pass over the log's frames (:func:`detect.clipped.sensor_clip_blur_px`, at most
+    ``clip_pass`` clipped balls), where the config gives none; ``cfg`` as it is
+    otherwise."""
+    from ballcal.detect.clipped import sensor_clip_blur_px
+    from ballcal.schemas.rig import Modality
+
+    base = cfg or DetectConfig()
+    mod = Modality(s.modality)
+    if clip_pass <= 0 or mod not in (Modality.MONO, Modality.IR):
+        return cfg
+    if base.clip_blur_px.get(mod) is not None or not base.clip_estimate_blur:
+        return cfg
+    sigma, _n = sensor_clip_blur_px(
+        s,
+        [(i, img) for i, _c, _p, img in frames],
+        R,
+        model=model,
+        config=base,
+        max_balls=clip_pass,
+    )
+    import os
+
+    if os.environ.get("CLIPDBG"):
+        print("sigma", s.name, sigma, _n)
+    if sigma is None:
+        return cfg
+    values = dict(base.clip_blur_px)
+    values[mod] = sigma
+    return dataclasses.replace(base, clip_blur_px=PerModality(values))
+
+
 def class_rows(rig: Any, args: Any, classes: list[str], model: Any, cfg: Any) -> list[str]:
     """``--classes``: one row per class and sensor (see the module docstring)."""
     seeds = list(range(args.seed, args.seed + args.seeds))
@@ -596,13 +630,24 @@ def class_rows(rig: Any, args: Any, classes: list[str], model: Any, cfg: Any) ->
             mm: list[float] = []
             for seed in seeds:
                 rng = np.random.default_rng([seed, CLASSES.index(cls), s.width_px])
+                frames = []
                 for i in range(args.frames + max(args.frames // 2, 1)):
                     c = class_centre(s, cls, rng, scene)
-                    ball = i < args.frames
                     params = class_params(s, cls, c, rng)
-                    img = class_render(s, c, rng, scene, params, visible=ball)
+                    img = class_render(s, c, rng, scene, params, visible=i < args.frames)
+                    frames.append((i, c, params, img))
+                cfg_seed = seed_config(s, frames, model, cfg, args.clip_pass)
+                for i, c, params, img in frames:
+                    ball = i < args.frames
                     o = detect_frame(
-                        s, img, R, detector="auto", model=model, hint_rgb=hint, seed=i, config=cfg
+                        s,
+                        img,
+                        R,
+                        detector="auto",
+                        model=model,
+                        hint_rgb=hint,
+                        seed=i,
+                        config=cfg_seed,
                     )
                     if not ball:
                         n_empty += 1
@@ -706,6 +751,15 @@ def main(argv: list[str] | None = None) -> int:
         default=None,
         metavar="MOD[:PX],...",
         help="DetectConfig.limb_correction as modality[:min-radius] pairs, e.g. mono:14",
+    )
+    p.add_argument(
+        "--clip-pass",
+        type=int,
+        default=16,
+        metavar="N",
+        help="--classes: per simulated log and grey camera, estimate the lens blur of the "
+        "clipped-edge model by a first pass over the log's frames (at most N clipped balls), "
+        "as ballcal detect does; 0: each frame estimates its own",
     )
     p.add_argument(
         "--set",

@@ -369,6 +369,13 @@ class DetectConfig:
         "default): clipped rims keep the gradient peaks or the edge model, which read the "
         "disc too large.",
     )
+    clip_estimate_blur: bool = _opt(
+        True,
+        "Clipped-edge model on the grey-image modalities without a `clip_blur_px`: the "
+        "blur σ is estimated with the rim, jointly over the ball's clipped rays (the σ "
+        "whose clipped-step fit has the least residual). False: such rims keep the "
+        "gradient peaks or the edge model and are flagged `rim_clipped`.",
+    )
     clip_margin: float = _opt(
         6.0,
         "Clipped-edge model: pixels within this many grey levels of 255 are clipped "

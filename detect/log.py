@@ -185,8 +185,9 @@ class DetectSummary:
         lines = [f"WARNING {self.input_warning}"] if self.input_warning else []
         lines += [
             f"WARNING sensor {name}: {s.rim_clipped} detections with a clipped rim "
-            "(overexposed ball): their range reads short; set clip_blur_px to the camera's "
-            "lens blur (--detect-config or the rig's detect: block)"
+            "(overexposed ball) located without the camera's lens blur: their range is "
+            "uncertain by a few percent; set clip_blur_px to the camera's lens blur "
+            "(--detect-config or the rig's detect: block)"
             for name, s in self.sensors.items()
             if s.rim_clipped
         ]

@@ -12,7 +12,8 @@ import pytest
 from ballcal import capture
 from ballcal.capture.render import LOOKS
 from ballcal.detect import DetectConfig, detect_frame, detect_log
-from ballcal.detect.clipped import clipped_rim
+from ballcal.detect.clipped import blur_residuals, clipped_rim, estimate_clip_blur_px
+from ballcal.detect.refine import fit_circle
 from ballcal.schemas import Rig
 from ballcal.schemas.rig import Modality
 
@@ -67,25 +68,56 @@ def test_overexposed_frame_clips_after_blur_and_noise(lab_rig: Rig) -> None:
 def test_clipped_edge_model_recovers_the_range_of_an_overexposed_ir_ball(
     lab_rig: Rig, seed: int
 ) -> None:
-    """Overexposed IR balls (gain 1.8-2.6, 1.5-3.5 m, the whole ball clipped): with the
-    camera's lens blur (``clip_blur_px``; the simulator's, LOOKS) the median range error
-    over the frames is under 1 % (its worst under 3 %); without it (the default) the
-    clipped disc reads the ball too near, by more than 2 % (median), and each such
-    detection is flagged ``rim_clipped``."""
+    """Overexposed IR balls (gain 1.8-2.6, 1.5-3.5 m, the whole ball clipped), against
+    the simulator's truth: with the camera's lens blur (``clip_blur_px``; the
+    simulator's, LOOKS) the median range error over the frames is under 1 % (its worst
+    under 3 %), unflagged; with the clipped-edge model off (``clip_estimate_blur``
+    False) the clipped disc reads the ball too near, by more than 2 % (median); by
+    default (the blur estimated with each rim) the median absolute range error is under
+    0.6 × the model-off one, and both are flagged ``rim_clipped`` (the range is
+    uncertain)."""
     s = dataclasses.replace(lab_rig.sensor("ir"), working_range_m=(0.5, 9.0))
     rng = np.random.default_rng([seed, 20])
     on = DetectConfig(clip_blur_px={Modality.IR: LOOKS[Modality.IR].blur_sigma_px})
-    err_on, err_off = [], []
+    off = DetectConfig(clip_estimate_blur=False)
+    est = DetectConfig()
+    errs: dict[int, list[float]] = {id(on): [], id(off): [], id(est): []}
     for i, c in enumerate(_positions(s, rng, 8)):
         img = capture.render_frame(s, c, R, rng=rng, gain=float(rng.uniform(1.8, 2.6)))
         dist = float(np.linalg.norm(c))
-        for cfg, out in ((on, err_on), (DetectConfig(), err_off)):
+        for cfg in (on, off, est):
             o = detect_frame(s, img, R, detector="hough", seed=i, config=cfg)
             assert o.detected and o.centre_m is not None, o.detail
-            assert o.rim_clipped is (cfg is not on)  # without the blur: flagged
-            out.append(100.0 * (float(np.linalg.norm(o.centre_m)) / dist - 1.0))
+            assert o.rim_clipped is (cfg is not on)  # without the given blur: flagged
+            errs[id(cfg)].append(100.0 * (float(np.linalg.norm(o.centre_m)) / dist - 1.0))
+    err_on, err_off, err_est = errs[id(on)], errs[id(off)], errs[id(est)]
     assert np.median(np.abs(err_on)) < 1.0 and np.max(np.abs(err_on)) < 3.0, err_on
     assert np.median(err_off) < -2.0, err_off
+    assert np.median(np.abs(err_est)) < 0.6 * np.median(np.abs(err_off)), (err_est, err_off)
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_pooled_blur_estimate_on_rims_located_at_the_truth(lab_rig: Rig, seed: int) -> None:
+    """The lens blur is identified by the clipped rims of several frames together, not
+    by one: on 8 overexposed IR balls (the window round the simulator's true circle) the
+    joint estimate (:func:`estimate_clip_blur_px`) lies within 0.06 px of the
+    simulator's 0.8 px, while the single frames' estimates spread over more than
+    0.15 px."""
+    s = dataclasses.replace(lab_rig.sensor("ir"), working_range_m=(0.5, 9.0))
+    rng = np.random.default_rng([seed, 21])
+    curves = []
+    for c in _positions(s, rng, 8):
+        img = capture.render_frame(s, c, R, rng=rng, gain=float(rng.uniform(1.8, 2.6)))
+        cx, cy, r = fit_circle(capture.project_points(s, capture.sphere_rim_points(c, R, 180)))
+        curve = blur_residuals(img, cx, cy, r)
+        assert curve is not None
+        curves.append(curve)
+    truth = LOOKS[Modality.IR].blur_sigma_px
+    pooled = estimate_clip_blur_px(curves)
+    assert pooled is not None and abs(pooled - truth) < 0.06, pooled
+    single = [estimate_clip_blur_px([c]) for c in curves]
+    single_f = [v for v in single if v is not None]
+    assert len(single_f) < len(single) or np.ptp(single_f) > 0.15, single
 
 
 def test_clipped_rim_on_an_analytic_disc() -> None:
