@@ -77,8 +77,15 @@ detections ≥ 5 % off plus detections on ball-less frames, over all frames; ``|
 med`` / ``p95`` / ``max``: the absolute range error of the correct detections, % of the
 range; ``med mm``: their median 3D error.
 
-``--set FIELD=VALUE`` (repeatable) overrides a numeric ``DetectConfig`` field (a
-per-modality one as ``MOD:X,MOD:X``) and
+``--clip-pass N`` (``--classes``, default 0): per simulated log (class, sensor, seed)
+and grey camera without a ``clip_blur_px``, the lens blur of the clipped-edge model is
+estimated jointly over the first N clipped balls of the log's frames
+(:func:`detect.clipped.sensor_clip_blur_px`) and the log detected with it, instead of
+each frame estimating its own; it measures whether the blur is identified by many
+clipped rims together.
+
+``--set FIELD=VALUE`` (repeatable) overrides a numeric or boolean (``true`` /
+``false``) ``DetectConfig`` field (a per-modality one as ``MOD:X,MOD:X``) and
 ``--edge-model ir:5.5,mono:5.5`` its ``edge_model``, to measure a change of threshold
 without editing the code.
 
@@ -567,11 +574,11 @@ def rim_visible_in(s: Any, img: Any, c: Any) -> float:
 
 
 def seed_config(s: Any, frames: list[Any], model: Any, cfg: Any, clip_pass: int) -> Any:
-    """The config one simulated log of a grey camera is detected with, as ``ballcal
-    detect`` does: the camera's lens blur for the clipped-edge model estimated by a first
-    pass over the log's frames (:func:`detect.clipped.sensor_clip_blur_px`, at most
+    """The config one simulated log of a grey camera is detected with under
+    ``--clip-pass``: the camera's lens blur for the clipped-edge model estimated by a
+    first pass over the log's frames (:func:`detect.clipped.sensor_clip_blur_px`, at most
     ``clip_pass`` clipped balls), where the config gives none; ``cfg`` as it is
-    otherwise."""
+    otherwise (``clip_pass`` 0, other modalities, no estimate)."""
     from ballcal.detect.clipped import sensor_clip_blur_px
     from ballcal.schemas.rig import Modality
 
@@ -755,11 +762,11 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument(
         "--clip-pass",
         type=int,
-        default=16,
+        default=0,
         metavar="N",
         help="--classes: per simulated log and grey camera, estimate the lens blur of the "
-        "clipped-edge model by a first pass over the log's frames (at most N clipped balls), "
-        "as ballcal detect does; 0: each frame estimates its own",
+        "clipped-edge model jointly over the log's first N clipped balls; 0 (default): each "
+        "frame estimates its own, as ballcal detect does",
     )
     p.add_argument(
         "--set",
@@ -829,7 +836,12 @@ def main(argv: list[str] | None = None) -> int:
         if isinstance(current, PerModality):
             options[key] = modality_map(value, "--set")
             continue
-        if isinstance(current, bool) or not isinstance(current, (int, float)):
+        if isinstance(current, bool):
+            if value not in ("true", "false"):
+                p.error(f"--set {item!r}: expected FIELD=true or FIELD=false")
+            options[key] = value == "true"
+            continue
+        if not isinstance(current, (int, float)):
             p.error(f"--set {item!r}: expected FIELD=NUMBER with a numeric DetectConfig field")
         try:
             options[key] = type(current)(float(value))

@@ -362,19 +362,20 @@ class DetectConfig:
     # edge_model_min_inliers, sigma_floor_px) and flat depth (detect/centre.py flat_depth)
     clip_blur_px: PerModality = _opt(  # noqa: RUF009 (PerModality is frozen)
         PerModality({}),
-        "Modalities (with the camera's lens blur σ, px, measured on its unclipped edges) "
-        "whose accepted fit, where its rim is clipped (an overexposed ball), is relocated "
-        "by the clipped-edge model: the blurred step cut at the clip level, whose ramp "
-        "below the clip says how far above it the ball was. Grey images only. `{}` (the "
-        "default): clipped rims keep the gradient peaks or the edge model, which read the "
-        "disc too large.",
+        "Modalities with the camera's lens blur σ (px, measured on its unclipped edges) "
+        "for the clipped-edge model, which relocates an accepted fit whose rim is clipped "
+        "(an overexposed ball): the blurred step cut at the clip level, whose ramp below "
+        "the clip says how far above it the ball was. Grey images only. A modality not "
+        "named has its blur estimated with each rim (`clip_estimate_blur`).",
     )
     clip_estimate_blur: bool = _opt(
         True,
         "Clipped-edge model on the grey-image modalities without a `clip_blur_px`: the "
         "blur σ is estimated with the rim, jointly over the ball's clipped rays (the σ "
-        "whose clipped-step fit has the least residual). False: such rims keep the "
-        "gradient peaks or the edge model and are flagged `rim_clipped`.",
+        "whose clipped-step fit has the least residual; weakly identified: the range "
+        "stays uncertain by a few percent and the detection is flagged `rim_clipped`). "
+        "False: such rims keep the gradient peaks or the edge model (the range reads "
+        "3-5 % short), flagged too.",
     )
     clip_margin: float = _opt(
         6.0,

@@ -92,7 +92,8 @@ class Observation:
     ``refinements``: the work done, in the unit of ``DetectConfig.max_refinements``;
     ``budget_spent``: that budget ran out before every candidate was tried.
     ``rim_clipped``: a detection whose rim is clipped (an overexposed ball) without the
-    camera's blur to relocate it (``DetectConfig.clip_blur_px``): its range reads short.
+    camera's blur given (``DetectConfig.clip_blur_px``): located with a blur estimated
+    from the rim itself, or on the gradient peaks, its range is uncertain by a few %.
     ``other_reasons``: a rejected frame's other candidates' rejections, as
     (``ballcal.RejectReason``, count) pairs, most frequent first (``reason`` and ``detail``
     are those of the candidate most likely to be the ball, see :func:`most_likely_failure`).
