@@ -596,10 +596,6 @@ def seed_config(s: Any, frames: list[Any], model: Any, cfg: Any, clip_pass: int)
         config=base,
         max_balls=clip_pass,
     )
-    import os
-
-    if os.environ.get("CLIPDBG"):
-        print("sigma", s.name, sigma, _n)
     if sigma is None:
         return cfg
     values = dict(base.clip_blur_px)

@@ -219,7 +219,7 @@ def clipped_rim(
         return ClippedRim(nan, np.zeros(n_rays, bool), math.nan, smp.clipped, math.nan)
     if blur_px is not None:
         sg = math.sqrt(blur_px * blur_px + PIXEL_APERTURE_VAR_PX2)
-    else:  # searched on a coarser grid of edges and levels (a tenth of the work)
+    else:  # searched on a coarser grid of edges and levels (a quarter of the work)
         coarse = _rim_samples(
             np.asarray(image, dtype=np.float64),
             cx,
@@ -229,8 +229,8 @@ def clipped_rim(
             clip_at=clip_at,
             inside_px=inside_px,
             outside_px=outside_px,
-            e_step_px=4.0 * e_step_px,
-            n_levels=16,
+            e_step_px=2.0 * e_step_px,
+            n_levels=24,
         )
         sg = _estimate_sigma(coarse)
     _tot, level, res = _fit_level(smp, sg)

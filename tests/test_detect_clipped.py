@@ -153,3 +153,18 @@ def test_log_summary_warns_of_clipped_rims(lab_rig: Rig, tmp_path: Path) -> None
     again = detect_log(log, tmp_path / "b.centres.mcap", detector="hough", config=cfg)
     assert again.sensors["ir"].rim_clipped == 0
     assert "WARNING" not in again.describe()
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_overexposed_frames_without_the_ball_give_no_detection(lab_rig: Rig, seed: int) -> None:
+    """The false detections of the overexposed IR class are clipped balls read too near,
+    not other contours: the same room at the same exposures (gain 1.8-2.6) without the
+    ball gives no detection (the blown-out scene's own contours pass no check)."""
+    s = dataclasses.replace(lab_rig.sensor("ir"), working_range_m=(0.5, 9.0))
+    rng = np.random.default_rng([seed, 22])
+    for i, c in enumerate(_positions(s, rng, 4)):
+        img = capture.render_frame(
+            s, c, R, rng=rng, gain=float(rng.uniform(1.8, 2.6)), visible=False
+        )
+        o = detect_frame(s, img, R, detector="hough", seed=i)
+        assert not o.detected, o.circle
