@@ -77,12 +77,12 @@ detections ≥ 5 % off plus detections on ball-less frames, over all frames; ``|
 med`` / ``p95`` / ``max``: the absolute range error of the correct detections, % of the
 range; ``med mm``: their median 3D error.
 
-``--clip-pass N`` (``--classes``, default 0): per simulated log (class, sensor, seed)
+``--clip-pass N`` (``--classes``, default 16): per simulated log (class, sensor, seed)
 and grey camera without a ``clip_blur_px``, the lens blur of the clipped-edge model is
 estimated jointly over the first N clipped balls of the log's frames
-(:func:`detect.clipped.sensor_clip_blur_px`) and the log detected with it, instead of
-each frame estimating its own; it measures whether the blur is identified by many
-clipped rims together.
+(:func:`detect.clipped.sensor_clip_blur_px`) and the log detected with it, as ``ballcal
+detect``'s first pass does (:func:`detect.log.estimate_clip_blurs`); 0: each frame
+estimates its own (``detect_frame`` alone).
 
 ``--set FIELD=VALUE`` (repeatable) overrides a numeric or boolean (``true`` /
 ``false``) ``DetectConfig`` field (a per-modality one as ``MOD:X,MOD:X``) and
@@ -578,7 +578,8 @@ def seed_config(s: Any, frames: list[Any], model: Any, cfg: Any, clip_pass: int)
     ``--clip-pass``: the camera's lens blur for the clipped-edge model estimated by a
     first pass over the log's frames (:func:`detect.clipped.sensor_clip_blur_px`, at most
     ``clip_pass`` clipped balls), where the config gives none; ``cfg`` as it is
-    otherwise (``clip_pass`` 0, other modalities, no estimate)."""
+    otherwise (``clip_pass`` 0, other modalities, no estimate). As ``ballcal detect``'s
+    first pass, which reads the log's first 256 frames (these logs have fewer)."""
     from ballcal.detect.clipped import sensor_clip_blur_px
     from ballcal.schemas.rig import Modality
 
@@ -600,7 +601,7 @@ def seed_config(s: Any, frames: list[Any], model: Any, cfg: Any, clip_pass: int)
         return cfg
     values = dict(base.clip_blur_px)
     values[mod] = sigma
-    return dataclasses.replace(base, clip_blur_px=PerModality(values))
+    return dataclasses.replace(base, clip_blur_px=PerModality(values), clip_blur_estimated=True)
 
 
 def class_rows(rig: Any, args: Any, classes: list[str], model: Any, cfg: Any) -> list[str]:
@@ -758,11 +759,11 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument(
         "--clip-pass",
         type=int,
-        default=0,
+        default=16,
         metavar="N",
         help="--classes: per simulated log and grey camera, estimate the lens blur of the "
-        "clipped-edge model jointly over the log's first N clipped balls; 0 (default): each "
-        "frame estimates its own, as ballcal detect does",
+        "clipped-edge model jointly over the log's first N clipped balls, as ballcal detect "
+        "does (16); 0: each frame estimates its own, as detect_frame alone does",
     )
     p.add_argument(
         "--set",

@@ -51,6 +51,7 @@ class ClipConfig:
 
     clip_blur_px: float | None
     clip_estimate_blur: bool
+    clip_blur_estimated: bool
     clip_margin: float
     clip_min_rays: float
     edge_model_min_inliers: float
@@ -427,5 +428,5 @@ def clipped_edge_fit(ctx: FrameContext, fit: Fit) -> Fit | None:
         cov_m2=cone_covariance_m2(cone, ctx.radius_m, p.rr, p.n_rays),
         rms=float(np.sqrt(np.mean(res_px * res_px))),
         edges=pts[inl],
-        rim_clipped=cfg.clip_blur_px is None,
+        rim_clipped=cfg.clip_blur_px is None or cfg.clip_blur_estimated,
     )

@@ -371,11 +371,19 @@ class DetectConfig:
     clip_estimate_blur: bool = _opt(
         True,
         "Clipped-edge model on the grey-image modalities without a `clip_blur_px`: the "
-        "blur σ is estimated with the rim, jointly over the ball's clipped rays (the σ "
-        "whose clipped-step fit has the least residual; weakly identified: the range "
-        "stays uncertain by a few percent and the detection is flagged `rim_clipped`). "
-        "False: such rims keep the gradient peaks or the edge model (the range reads "
-        "3-5 % short), flagged too.",
+        "blur σ is estimated — by `ballcal detect` jointly over the first clipped balls "
+        "of the sensor's log (a first pass), by a frame alone otherwise — as the σ whose "
+        "clipped-step fit has the least residual (weakly identified: the range stays "
+        "uncertain by a few percent and the detection is flagged `rim_clipped`). False: "
+        "such rims keep the gradient peaks or the edge model (the range reads 3-5 % "
+        "short), flagged too.",
+    )
+    clip_blur_estimated: bool = _opt(
+        False,
+        "The `clip_blur_px` values were estimated, not measured: detections located with "
+        "them are flagged `rim_clipped` like those with a blur estimated per frame. "
+        "`ballcal detect` sets it in a sensor's `detect:` block with the blur its first "
+        "pass estimated.",
     )
     clip_margin: float = _opt(
         6.0,

@@ -25,6 +25,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from ballcal.detect.config import config_overrides, sensor_config
 from ballcal.detect.errors import DetectError
 from ballcal.detect.frame import (
@@ -93,6 +95,9 @@ class SensorSummary:
     (``Observation.rim_clipped``)."""
     rgbd_parts: dict[str, int] = field(default_factory=dict)
     """An rgbd sensor's detections by what the centre is made of (``detect.rgbd.PARTS``)."""
+    clip_blur_px: float | None = None
+    """The lens blur (px) the first pass estimated for the clipped-edge model
+    (:func:`estimate_clip_blurs`), if it did."""
 
     def add(self, obs: Observation) -> None:
         """Count one observation."""
@@ -169,6 +174,7 @@ class DetectSummary:
                     "ms_per_frame": round(1e3 * s.busy_s / max(s.frames, 1), 2),
                     **({"rgbd_parts": dict(sorted(s.rgbd_parts.items()))} if s.rgbd_parts else {}),
                     **({"rim_clipped": s.rim_clipped} if s.rim_clipped else {}),
+                    **({"clip_blur_px": s.clip_blur_px} if s.clip_blur_px is not None else {}),
                 }
                 for name, s in self.sensors.items()
             },
@@ -185,9 +191,14 @@ class DetectSummary:
         lines = [f"WARNING {self.input_warning}"] if self.input_warning else []
         lines += [
             f"WARNING sensor {name}: {s.rim_clipped} detections with a clipped rim "
-            "(overexposed ball) located without the camera's lens blur: their range is "
-            "uncertain by a few percent; set clip_blur_px to the camera's lens blur "
-            "(--detect-config or the rig's detect: block)"
+            "(overexposed ball) located without the camera's lens blur"
+            + (
+                f" (estimated from the log: {s.clip_blur_px:g} px)"
+                if s.clip_blur_px is not None
+                else ""
+            )
+            + ": their range is uncertain by a few percent; set clip_blur_px to the "
+            "camera's lens blur (--detect-config or the rig's detect: block)"
             for name, s in self.sensors.items()
             if s.rim_clipped
         ]
@@ -403,6 +414,82 @@ def default_model_path() -> Path | None:
     return DEFAULT_MODEL if DEFAULT_MODEL.is_file() else None
 
 
+CLIP_PASS_FRAMES = 256
+"""The first pass of :func:`estimate_clip_blurs` reads at most this many frames of a
+camera from the log's start."""
+
+
+def estimate_clip_blurs(
+    reader: Any,
+    rig: Rig,
+    cams: Iterable[SensorSpec],
+    *,
+    detector: str,
+    model_path: str | None,
+    providers: Any,
+    config: DetectConfig | None,
+) -> tuple[Rig, dict[str, float]]:
+    """The rig with each grey camera's lens blur for the clipped-edge model estimated
+    from the log, where neither ``config`` nor the sensor's ``detect:`` block gives one
+    (``clip_blur_px``) and ``clip_estimate_blur`` is on: a first pass over the camera's
+    first :data:`CLIP_PASS_FRAMES` frames from the log's start (those with a pixel within
+    ``clip_margin`` of 255, at most 4 × :data:`detect.clipped.PREPASS_FRAMES`, are
+    detected), the joint fit of one blur over its first
+    :data:`detect.clipped.PREPASS_FRAMES` clipped balls
+    (:func:`detect.clipped.sensor_clip_blur_px`), written into the sensor's ``detect:``
+    block. The same log gives the same rig whatever reads it (:func:`detect_log`, each
+    of :mod:`detect.shards`' processes). Also returns {sensor: blur px} of the estimates."""
+    from ballcal.detect.clipped import CLIP_LEVEL, PREPASS_FRAMES, sensor_clip_blur_px
+
+    todo: list[SensorSpec] = []
+    for s in cams:
+        if s.modality not in (Modality.MONO, Modality.IR):
+            continue
+        eff = sensor_config(config, s) or DetectConfig()
+        if eff.clip_blur_px.get(s.modality) is None and eff.clip_estimate_blur:
+            todo.append(s)
+    if not todo:
+        return rig, {}
+    found: dict[str, float] = {}
+    for s in todo:
+        cfg = sensor_config(config, s) or DetectConfig()
+        hot = CLIP_LEVEL - cfg.clip_margin
+        frames: list[tuple[int, Any]] = []
+        for i, m in enumerate(reader.messages(topics=[s.topics.image])):
+            if i >= CLIP_PASS_FRAMES or len(frames) >= 4 * PREPASS_FRAMES:
+                break
+            try:
+                image = _decode_item(m.schema_name, m.message.SerializeToString())
+            except (SchemaError, KeyError, ValueError):
+                continue
+            if np.asarray(image).ndim == 2 and np.any(np.asarray(image) >= hot):
+                frames.append((i, image))  # only a frame with a clipped pixel can have a ball
+        if not frames:
+            continue
+        model = None
+        if model_path is not None:
+            from ballcal.detect.onnx_model import load_model
+
+            model = load_model(model_path, providers=providers)
+        sigma, _n = sensor_clip_blur_px(
+            s, frames, rig.ball.radius_m, detector=detector, model=model, config=cfg
+        )
+        if sigma is not None:
+            found[s.name] = round(sigma, 4)
+    if not found:
+        return rig, {}
+    sensors = [
+        dataclasses.replace(
+            s,
+            detect={**dict(s.detect), "clip_blur_px": found[s.name], "clip_blur_estimated": True},
+        )
+        if s.name in found
+        else s
+        for s in rig.sensors
+    ]
+    return dataclasses.replace(rig, sensors=tuple(sensors)), found
+
+
 def detect_log(
     log_path: str | Path,
     out_path: str | Path | None = None,
@@ -473,6 +560,16 @@ def detect_log(
     cams = [s for s in rig.sensors if s.modality.is_camera and (wanted is None or s.name in wanted)]
     for s in cams:  # a bad detect: block in the rig fails here, in one line, not per frame
         sensor_config(config, s)
+    rig, clip_blurs = estimate_clip_blurs(
+        reader,
+        rig,
+        cams,
+        detector=detector,
+        model_path=None if model is None else str(model),
+        providers=providers,
+        config=config,
+    )
+    cams = [rig.sensor(s.name) for s in cams]
     lidars = [
         s
         for s in rig.sensors
@@ -511,6 +608,8 @@ def detect_log(
         radius_source="rig" if radius_m is None else "override",
         input_warning="" if reader.recovery is None else reader.recovery.describe(src),
     )
+    for name, sigma in clip_blurs.items():
+        summary.sensors[name].clip_blur_px = sigma
     init_args = (dump_rig(rig), detector, None if model is None else str(model), providers, config)
     owned = executor is None
     pool: Executor | _InlineExecutor

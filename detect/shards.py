@@ -53,6 +53,7 @@ from ballcal.detect.log import (
     check_radius,
     default_model_path,
     detect_log,
+    estimate_clip_blurs,
 )
 from ballcal.schemas import dump_rig, open_log
 from ballcal.schemas.rig import Modality
@@ -283,7 +284,12 @@ def detect_shard(
     if radius_m is not None:
         radius_m = check_radius(radius_m)
         rig = dataclasses.replace(rig, ball=dataclasses.replace(rig.ball, radius_m=radius_m))
-    _init_worker(dump_rig(rig), detector, _model_for(detector, model_path), providers, config)
+    model = _model_for(detector, model_path)
+    cams = [s for s in rig.sensors if s.modality.is_camera]
+    rig, _blurs = estimate_clip_blurs(
+        reader, rig, cams, detector=detector, model_path=model, providers=providers, config=config
+    )  # the same first pass as detect_log's, from the log's start: the same rig
+    _init_worker(dump_rig(rig), detector, model, providers, config)
     by_topic = {s.topics.image: s.name for s in rig.sensors if s.modality.is_camera}
     wanted = {(b.sensor, b.first_index): b for b in shard.batches}
     counters = {name: shard.first_index.get(name, 0) for name in by_topic.values()}

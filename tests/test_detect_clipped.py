@@ -168,3 +168,59 @@ def test_overexposed_frames_without_the_ball_give_no_detection(lab_rig: Rig, see
         )
         o = detect_frame(s, img, R, detector="hough", seed=i)
         assert not o.detected, o.circle
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_blur_estimated_over_a_log_beats_the_gradient_peaks(lab_rig: Rig, seed: int) -> None:
+    """The first pass of ``ballcal detect`` (:func:`sensor_clip_blur_px`: one blur for
+    the first clipped balls of a log) on 12 overexposed IR frames, against the
+    simulator's truth: the blur lies within 0.3 px of the simulator's 0.8 px (it reads
+    low: the estimate is weakly identified) and the frames detected with it have a median
+    absolute range error under 0.8 × the gradient peaks' (the clipped-edge model off)."""
+    from ballcal.detect.clipped import sensor_clip_blur_px
+
+    s = dataclasses.replace(lab_rig.sensor("ir"), working_range_m=(0.5, 9.0))
+    rng = np.random.default_rng([seed, 23])
+    frames, truth = [], []
+    for i, c in enumerate(_positions(s, rng, 12)):
+        frames.append(
+            (i, capture.render_frame(s, c, R, rng=rng, gain=float(rng.uniform(1.8, 2.6))))
+        )
+        truth.append(float(np.linalg.norm(c)))
+    sigma, n = sensor_clip_blur_px(s, frames, R, detector="hough")
+    assert sigma is not None and n >= 10 and abs(sigma - LOOKS[Modality.IR].blur_sigma_px) < 0.3
+    pooled = DetectConfig(clip_blur_px={Modality.IR: sigma}, clip_blur_estimated=True)
+    off = DetectConfig(clip_estimate_blur=False)
+    err: dict[int, list[float]] = {id(pooled): [], id(off): []}
+    for (i, img), dist in zip(frames, truth, strict=True):
+        for cfg in (pooled, off):
+            o = detect_frame(s, img, R, detector="hough", seed=i, config=cfg)
+            assert o.detected and o.centre_m is not None and o.rim_clipped, o.detail
+            err[id(cfg)].append(abs(100.0 * (float(np.linalg.norm(o.centre_m)) / dist - 1.0)))
+    assert np.median(err[id(pooled)]) < 0.8 * np.median(err[id(off)]), err
+
+
+def test_log_first_pass_is_the_same_for_any_worker_count(lab_rig: Rig, tmp_path: Path) -> None:
+    """``detect_log`` estimates the overexposed IR camera's blur once from the log's
+    start and writes it into the centres log's rig (the sensor's ``detect:`` block) and
+    summary; 1 and 2 workers give the same centres log."""
+    from ballcal.schemas import open_log
+    from tests.conftest import centres_log_content
+
+    log = tmp_path / "over.mcap"
+    capture.simulate(
+        lab_rig, log, frames=40, seed=4, faults=capture.FaultSpec(exposure={"ir": 2.2})
+    )
+    one = detect_log(log, tmp_path / "one.centres.mcap", detector="hough", workers=1)
+    two = detect_log(log, tmp_path / "two.centres.mcap", detector="hough", workers=2)
+    sigma = one.sensors["ir"].clip_blur_px
+    assert sigma is not None and 0.3 < sigma < 1.2, sigma
+    assert all(one.sensors[n].clip_blur_px is None for n in ("rgb", "mono", "depth"))
+    assert one.sensors["ir"].rim_clipped == one.sensors["ir"].detections > 0
+    assert f"estimated from the log: {sigma:g} px" in one.describe()
+    rig = open_log(tmp_path / "one.centres.mcap").require_rig()
+    assert rig.sensor("ir").detect["clip_blur_px"] == sigma
+    assert two.sensors["ir"].clip_blur_px == sigma
+    assert centres_log_content(tmp_path / "one.centres.mcap") == centres_log_content(
+        tmp_path / "two.centres.mcap"
+    )
