@@ -77,8 +77,15 @@ detections ≥ 5 % off plus detections on ball-less frames, over all frames; ``|
 med`` / ``p95`` / ``max``: the absolute range error of the correct detections, % of the
 range; ``med mm``: their median 3D error.
 
-``--set FIELD=VALUE`` (repeatable) overrides a numeric ``DetectConfig`` field (a
-per-modality one as ``MOD:X,MOD:X``) and
+``--clip-pass N`` (``--classes``, default 16): per simulated log (class, sensor, seed)
+and grey camera without a ``clip_blur_px``, the lens blur of the clipped-edge model is
+estimated jointly over the first N clipped balls of the log's frames
+(:func:`detect.clipped.sensor_clip_blur_px`) and the log detected with it, as ``ballcal
+detect``'s first pass does (:func:`detect.log.estimate_clip_blurs`); 0: each frame
+estimates its own (``detect_frame`` alone).
+
+``--set FIELD=VALUE`` (repeatable) overrides a numeric or boolean (``true`` /
+``false``) ``DetectConfig`` field (a per-modality one as ``MOD:X,MOD:X``) and
 ``--edge-model ir:5.5,mono:5.5`` its ``edge_model``, to measure a change of threshold
 without editing the code.
 
@@ -566,6 +573,37 @@ def rim_visible_in(s: Any, img: Any, c: Any) -> float:
     return float(360.0 - 2.0 * min(longest, int(phi.size)))
 
 
+def seed_config(s: Any, frames: list[Any], model: Any, cfg: Any, clip_pass: int) -> Any:
+    """The config one simulated log of a grey camera is detected with under
+    ``--clip-pass``: the camera's lens blur for the clipped-edge model estimated by a
+    first pass over the log's frames (:func:`detect.clipped.sensor_clip_blur_px`, at most
+    ``clip_pass`` clipped balls), where the config gives none; ``cfg`` as it is
+    otherwise (``clip_pass`` 0, other modalities, no estimate). As ``ballcal detect``'s
+    first pass, which reads the log's first 256 frames (these logs have fewer)."""
+    from ballcal.detect.clipped import sensor_clip_blur_px
+    from ballcal.schemas.rig import Modality
+
+    base = cfg or DetectConfig()
+    mod = Modality(s.modality)
+    if clip_pass <= 0 or mod not in (Modality.MONO, Modality.IR):
+        return cfg
+    if base.clip_blur_px.get(mod) is not None or not base.clip_estimate_blur:
+        return cfg
+    sigma, _n = sensor_clip_blur_px(
+        s,
+        [(i, img) for i, _c, _p, img in frames],
+        R,
+        model=model,
+        config=base,
+        max_balls=clip_pass,
+    )
+    if sigma is None:
+        return cfg
+    values = dict(base.clip_blur_px)
+    values[mod] = sigma
+    return dataclasses.replace(base, clip_blur_px=PerModality(values), clip_blur_estimated=True)
+
+
 def class_rows(rig: Any, args: Any, classes: list[str], model: Any, cfg: Any) -> list[str]:
     """``--classes``: one row per class and sensor (see the module docstring)."""
     seeds = list(range(args.seed, args.seed + args.seeds))
@@ -596,13 +634,24 @@ def class_rows(rig: Any, args: Any, classes: list[str], model: Any, cfg: Any) ->
             mm: list[float] = []
             for seed in seeds:
                 rng = np.random.default_rng([seed, CLASSES.index(cls), s.width_px])
+                frames = []
                 for i in range(args.frames + max(args.frames // 2, 1)):
                     c = class_centre(s, cls, rng, scene)
-                    ball = i < args.frames
                     params = class_params(s, cls, c, rng)
-                    img = class_render(s, c, rng, scene, params, visible=ball)
+                    img = class_render(s, c, rng, scene, params, visible=i < args.frames)
+                    frames.append((i, c, params, img))
+                cfg_seed = seed_config(s, frames, model, cfg, args.clip_pass)
+                for i, c, params, img in frames:
+                    ball = i < args.frames
                     o = detect_frame(
-                        s, img, R, detector="auto", model=model, hint_rgb=hint, seed=i, config=cfg
+                        s,
+                        img,
+                        R,
+                        detector="auto",
+                        model=model,
+                        hint_rgb=hint,
+                        seed=i,
+                        config=cfg_seed,
                     )
                     if not ball:
                         n_empty += 1
@@ -708,6 +757,15 @@ def main(argv: list[str] | None = None) -> int:
         help="DetectConfig.limb_correction as modality[:min-radius] pairs, e.g. mono:14",
     )
     p.add_argument(
+        "--clip-pass",
+        type=int,
+        default=16,
+        metavar="N",
+        help="--classes: per simulated log and grey camera, estimate the lens blur of the "
+        "clipped-edge model jointly over the log's first N clipped balls, as ballcal detect "
+        "does (16); 0: each frame estimates its own, as detect_frame alone does",
+    )
+    p.add_argument(
         "--set",
         action="append",
         default=[],
@@ -775,7 +833,12 @@ def main(argv: list[str] | None = None) -> int:
         if isinstance(current, PerModality):
             options[key] = modality_map(value, "--set")
             continue
-        if isinstance(current, bool) or not isinstance(current, (int, float)):
+        if isinstance(current, bool):
+            if value not in ("true", "false"):
+                p.error(f"--set {item!r}: expected FIELD=true or FIELD=false")
+            options[key] = value == "true"
+            continue
+        if not isinstance(current, (int, float)):
             p.error(f"--set {item!r}: expected FIELD=NUMBER with a numeric DetectConfig field")
         try:
             options[key] = type(current)(float(value))
