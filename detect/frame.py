@@ -313,7 +313,7 @@ def _probe_first_pass(
     first = silhouette.first_pass(probe, w, guess)
     if isinstance(first, Rejection):
         return None
-    return first[0] + w.x0, first[1] + w.y0, first[2]
+    return first.cx + w.x0, first.cy + w.y0, first.r
 
 
 def same_circle(a: tuple[float, float, float], b: tuple[float, float, float]) -> bool:
@@ -340,7 +340,12 @@ def _silhouette_and_checks(
         first = silhouette.first_pass(ctx, w, guess)
         if isinstance(first, Rejection):
             return first
-        cx, cy, rr = first
+        cx, cy, rr = first.cx, first.cy, first.r
+        # the first pass needed each ray's innermost edge (texture behind the ball): the
+        # dense pass picks its edges so too, and no circle outside it is the rim
+        narrow = narrow or first.inner
+        if first.inner:
+            grow = 0
         if outside_of is not None and same_circle((cx + w.x0, cy + w.y0, rr), outside_of):
             return Rejection(
                 pb.REJECT_POOR_FIT,
@@ -525,6 +530,13 @@ def detect_frame(
     return run.observation(state, t0)
 
 
+def _rank(fit: Fit) -> tuple[bool, float]:
+    """How an accepted fit ranks against the frame's others: a tracker or model circle
+    that passed every check before a Hough or disc-filter one (a filter response, e.g. a
+    circle in a texture behind the ball), then the better fit."""
+    return fit.circle.source in BALL_LIKE_SOURCES, fit.quality
+
+
 class _FrameRun:
     """One frame's search over its candidates: the best fit so far, the rejections, the
     shading fit's queue, the budget."""
@@ -571,7 +583,7 @@ class _FrameRun:
             ctx.emit("candidates", c.source, c)
             res = refine_candidate(ctx, c)
             if isinstance(res, Fit):
-                if self.best is None or res.quality > self.best.quality:
+                if self.best is None or _rank(res) > _rank(self.best):
                     self.best, self.best_det = res, det
                 found = True
                 if res.quality > 0.9:

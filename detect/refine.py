@@ -87,6 +87,7 @@ def radial_edges(
     min_strength: float = 0.0,
     measure_blur: bool = False,
     second_px: float = 0.0,
+    inner_share: float = 0.0,
 ) -> Edges:
     """Edge points on ``n_rays`` radial profiles from (cx, cy), radii r·[r_lo, r_hi].
 
@@ -98,6 +99,10 @@ def radial_edges(
     anti-aliasing add to the smoothing).
     ``second_px``: when > 0, each ray's second edge instead: its strongest gradient peak
     more than ``second_px`` from the strongest one.
+    ``inner_share``: when > 0, each ray's innermost gradient peak (a local maximum) of at
+    least this share of the median over the rays of their strongest peaks (the ray's
+    strongest where none is): the occluding rim is the first edge outwards from a disc's
+    smooth inside, texture behind the ball lies beyond it.
     """
     import cv2
 
@@ -120,6 +125,12 @@ def radial_edges(
         far = np.abs(np.arange(mag.shape[1])[None, :] - k[:, None]) * step_px > second_px
         mag = np.where(far, mag, 0.0).astype(mag.dtype)
         k = np.argmax(mag, axis=1)
+    if inner_share > 0:
+        level = inner_share * float(np.median(mag[np.arange(n_rays), k]))
+        mid = mag[:, 1:-1]
+        peak = (mid >= mag[:, :-2]) & (mid > mag[:, 2:]) & (mid >= level) & (mid > 0)
+        has = peak.any(axis=1)
+        k = np.where(has, np.argmax(peak, axis=1) + 1, k)
     rows = np.arange(n_rays)
     m0 = mag[rows, k]
     interior = (k > 0) & (k < mag.shape[1] - 1)

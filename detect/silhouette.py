@@ -256,6 +256,32 @@ def _second_edge_circle(
     return circle, int(np.unique(ray[m]).size)
 
 
+def _inner_edge_circle(
+    ctx: FrameContext, w: Window, guess: Circle
+) -> tuple[tuple[float, float, float], int]:
+    """The first pass's circle on each ray's innermost significant edge
+    (:func:`detect.refine.radial_edges` ``inner_share`` :data:`INNER_EDGE_SHARE`), RANSAC
+    on its own generator: ((cx, cy, r) in window px, rays on it)."""
+    r = guess.r
+    e = radial_edges(
+        w.win,
+        guess.cx - w.x0,
+        guess.cy - w.y0,
+        r,
+        n_rays=48,
+        r_lo=0.45,
+        r_hi=1.6,
+        inner_share=INNER_EDGE_SHARE,
+    )
+    pts = e.pts_px[e.valid]
+    if pts.shape[0] < 12:
+        return (math.nan, math.nan, math.nan), 0
+    circle, m = ransac_circle(
+        pts, threshold_px=max(1.0, 0.06 * r), rng=np.random.default_rng([ctx.refinements, 3])
+    )
+    return circle, int(m.sum())
+
+
 def _hint_circle(
     ctx: FrameContext, w: Window, guess: Circle
 ) -> tuple[tuple[float, float, float], int] | None:
@@ -279,12 +305,23 @@ def _hint_circle(
     return None
 
 
-def first_pass(
-    ctx: FrameContext, w: Window, guess: Circle
-) -> tuple[float, float, float] | Rejection:
+@dataclass(frozen=True)
+class FirstPass:
+    """The first pass's circle (window px) and whether it is the circle through each
+    ray's innermost significant edge (repair ``inner_edge``: texture right behind the
+    ball; the dense pass then picks its edges the same way, ``narrow``)."""
+
+    cx: float
+    cy: float
+    r: float
+    inner: bool = False
+
+
+def first_pass(ctx: FrameContext, w: Window, guess: Circle) -> FirstPass | Rejection:
     """The wide first pass: 48 rays over 0.45-1.6 r, a RANSAC circle (window px) with at
     least ``min_circle_rays`` of them on it; when none has, the second-edge circle, then
-    (tracker and model candidates) the colour hint's channel."""
+    the circle through each ray's innermost significant edge, then (tracker and model
+    candidates) the colour hint's channel."""
     cfg = ctx.silhouette
     r = guess.r
     e1 = radial_edges(w.win, guess.cx - w.x0, guess.cy - w.y0, r, n_rays=48, r_lo=0.45, r_hi=1.6)
@@ -303,6 +340,15 @@ def first_pass(
         (cx, cy, rr), on_circle = _second_edge_circle(ctx, w, guess, e1)
         if not failed():
             ctx.emit("repair", "second_edge", Circle(cx + w.x0, cy + w.y0, rr, guess.score))
+    inner = False
+    if failed():
+        # texture right behind the ball: its edges are stronger than the rim on most
+        # rays, but lie outside it; the rim is the first edge outwards from the smooth
+        # inside of the disc
+        (cx, cy, rr), on_circle = _inner_edge_circle(ctx, w, guess)
+        if not failed():
+            inner = True
+            ctx.emit("repair", "inner_edge", Circle(cx + w.x0, cy + w.y0, rr, guess.score))
     if failed() and guess.source in BALL_LIKE_SOURCES:
         hinted = _hint_circle(ctx, w, guess)
         if hinted is not None:
@@ -312,7 +358,7 @@ def first_pass(
         return Rejection(
             pb.REJECT_NOT_FOUND, f"no circle on the profiles ({on_circle}/48)", "first_pass"
         )
-    return cx, cy, rr
+    return FirstPass(cx, cy, rr, inner)
 
 
 def place(
@@ -339,23 +385,20 @@ def place(
 def two_peak_edges(
     ctx: FrameContext, win: npt.NDArray[np.float32], cx: float, cy: float, r: float, e2: Edges
 ) -> Edges:
-    """Each ray's strongest or second-strongest gradient peak (more than 2 px apart),
-    whichever is nearer the circle that RANSAC fits through all of them (400 samples;
-    the rim is a circle through most rays, a texture's edges are lines)."""
-    e2b = radial_edges(
-        win,
-        cx,
-        cy,
-        r,
-        n_rays=e2.phi.size,
-        r_lo=0.8,
-        r_hi=1.2,
-        step_px=0.25,
-        measure_blur=True,
-        second_px=2.0,
+    """Each ray's strongest gradient peak, its second-strongest (more than 2 px away) or
+    its innermost significant one (:data:`INNER_EDGE_SHARE`), whichever is nearest the
+    circle that RANSAC fits through all of them (400 samples; the rim is a circle through
+    most rays, a texture's edges are lines; behind the ball's smooth inside, the rim is
+    the first edge outwards)."""
+    kw: dict[str, Any] = dict(
+        n_rays=e2.phi.size, r_lo=0.8, r_hi=1.2, step_px=0.25, measure_blur=True
     )
-    ok1, ok2 = e2.valid, e2b.valid
-    pts = np.concatenate([e2.pts_px[ok1], e2b.pts_px[ok2]])
+    sets = [
+        e2,
+        radial_edges(win, cx, cy, r, second_px=2.0, **kw),
+        radial_edges(win, cx, cy, r, inner_share=INNER_EDGE_SHARE, **kw),
+    ]
+    pts = np.concatenate([e.pts_px[e.valid] for e in sets])
     if pts.shape[0] < 12:
         return e2
     (gx, gy, gr), _m = ransac_circle(
@@ -366,20 +409,34 @@ def two_peak_edges(
     )
     if not math.isfinite(gr):
         return e2
-    d1 = np.abs(np.hypot(e2.pts_px[:, 0] - gx, e2.pts_px[:, 1] - gy) - gr)
-    d2 = np.abs(np.hypot(e2b.pts_px[:, 0] - gx, e2b.pts_px[:, 1] - gy) - gr)
-    second = ok2 & (~ok1 | (d2 < d1))
+    dist = np.stack(
+        [
+            np.where(
+                e.valid, np.abs(np.hypot(e.pts_px[:, 0] - gx, e.pts_px[:, 1] - gy) - gr), np.inf
+            )
+            for e in sets
+        ]
+    )
+    pick = np.argmin(dist, axis=0)  # ties: the strongest, then the second
+    rows = np.arange(e2.phi.size)
     width = None
-    if e2.width_px is not None and e2b.width_px is not None:
-        width = np.where(second, e2b.width_px, e2.width_px)
+    if all(e.width_px is not None for e in sets):
+        width = np.stack([e.width_px for e in sets])[pick, rows]  # type: ignore[misc]
     return Edges(
-        pts_px=np.where(second[:, None], e2b.pts_px, e2.pts_px),
-        strength=np.where(second, e2b.strength, e2.strength),
-        valid=ok1 | ok2,
+        pts_px=np.stack([e.pts_px for e in sets])[pick, rows],
+        strength=np.stack([e.strength for e in sets])[pick, rows],
+        valid=np.any(np.stack([e.valid for e in sets]), axis=0),
         phi=e2.phi,
         width_px=width,
         blur_px=e2.blur_px,
     )
+
+
+INNER_EDGE_SHARE = 0.25
+"""The two-peak retry's third choice per ray: its innermost gradient peak of at least
+this share of the median of the rays' strongest peaks (``detect.refine.radial_edges``
+``inner_share``): a ball's inside is smooth (its shading's gradients are a few grey
+levels per px, the rim's tens), and texture behind it lies outside its rim."""
 
 
 def profiles(

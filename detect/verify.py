@@ -515,6 +515,41 @@ def _colour(ctx: FrameContext, st: FitState) -> Rejection | None:
     return None
 
 
+HINT_RIM_STEP = 30.0
+"""``colour_rim``: a ray's hue similarity to the colour hint (0-255) must drop by more
+than this from 0.55 r inside the circle to 1.35 r outside it."""
+HINT_RIM_MIN_RAYS = 0.9
+"""``colour_rim``: the fraction of rays that must show that drop (balls in front of
+textured, plain, overexposed and hand-held scenes: 0.97-1.0; the end of an elongated
+blob of the ball's colour, its outline a circle over 230 degrees: 0.77)."""
+HINT_RIM_RAYS = 96
+"""``colour_rim``: rays sampled round the circle."""
+
+
+def _colour_rim(ctx: FrameContext, st: FitState) -> Rejection | None:
+    if ctx.hint_rgb is None:
+        return None
+    from ballcal.detect.coarse import hint_channel
+
+    phi = np.linspace(0.0, 2.0 * math.pi, HINT_RIM_RAYS, endpoint=False)
+    cos, sin = np.cos(phi), np.sin(phi)
+    ex, ey, er = st.circle
+    cx, cy = ex - st.w.x0, ey - st.w.y0
+    xs = np.concatenate([cx + 0.55 * er * cos, cx + 1.35 * er * cos])
+    ys = np.concatenate([cy + 0.55 * er * sin, cy + 1.35 * er * sin])
+    rgb = np.clip(np.round(sample(st.w.win, xs, ys)), 0, 255).astype(np.uint8)
+    sim = hint_channel(rgb.reshape(1, -1, 3), ctx.hint_rgb).astype(np.float64).ravel()
+    drop = sim[:HINT_RIM_RAYS] - sim[HINT_RIM_RAYS:]
+    share = float(np.mean(drop > HINT_RIM_STEP))
+    if share < HINT_RIM_MIN_RAYS:
+        return Rejection(
+            pb.REJECT_LOW_CONFIDENCE,
+            f"the ball's colour does not end at the silhouette on {1.0 - share:.0%} of "
+            "the rays (an object of its colour continues beyond it)",
+        )
+    return None
+
+
 def _working_range(ctx: FrameContext, st: FitState) -> Rejection | None:
     dist = float(np.linalg.norm(st.cone.centre_m(ctx.radius_m)))
     near, far = ctx.sensor.working_range_m
@@ -534,6 +569,7 @@ FIT_CHECKS: tuple[Check[FitState], ...] = (
     Check("border", _border),
     Check("radial_gradient", _radial_gradient),
     Check("colour", _colour),
+    Check("colour_rim", _colour_rim),
     Check("working_range", _working_range),
 )
 """In order (each ``poor_fit`` unless said otherwise):
@@ -556,6 +592,12 @@ FIT_CHECKS: tuple[Check[FitState], ...] = (
   ``max_tangential_gradient`` (in the colour hint's channel too, for tracker and model
   candidates);
 * ``colour``: rgb with a colour hint: the disc has the ball's hue, overexposure-aware
+  (``low_confidence``);
+* ``colour_rim``: rgb with a colour hint: the hue similarity drops from inside the
+  circle (0.55 r) to outside it (1.35 r) on at least :data:`HINT_RIM_MIN_RAYS` of the
+  rays: a ball's colour ends at its silhouette all round, on its dark side too (hue does
+  not depend on brightness); a circle fitted to part of the outline of a larger object
+  of the ball's colour (an ellipse's end) has that colour beyond its rim
   (``low_confidence``);
 * ``working_range``: the cone's centre within 0.5 × near to 1.5 × far of the sensor's
   working range (``radius_inconsistent``).

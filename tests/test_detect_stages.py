@@ -85,7 +85,7 @@ def test_silhouette_stage_alone_finds_the_rendered_ball(lab_rig: Rig, name: str)
         assert isinstance(w, silhouette.Window)
         first = silhouette.first_pass(ctx, w, guess)
         assert not isinstance(first, context.Rejection), first
-        cx, cy, rr = first
+        cx, cy, rr = first.cx, first.cy, first.r
         assert abs(rr - guess.r) < 0.1 * guess.r
         assert silhouette.place(ctx, w, cx, cy, rr, False) is None
         e2 = silhouette.profiles(ctx, w, cx, cy, rr, narrow=False)
