@@ -252,6 +252,7 @@ def refine_candidate(
     near_px: float = 0.0,
     narrow: bool = False,
     outside_of: tuple[float, float, float] | None = None,
+    inner: bool = False,
 ) -> Fit | Rejection:
     """One refinement of one candidate: silhouette → verify (with repairs) → depth fit,
     round ``guess``; counts as one of the frame's ``max_refinements``.
@@ -264,11 +265,15 @@ def refine_candidate(
     peaks nearer a circle through them all (the two-peak retry). ``outside_of``: the
     first-pass circle (cx, cy, r; image px) whose outer circle ``guess`` is (repair
     ``outer_circle``): a first pass that comes back to it (:data:`OUTER_CIRCLE_SAME`)
-    ends the refinement with the rejection step ``outer_circle_same``.
+    ends the refinement with the rejection step ``outer_circle_same``. ``inner``: each
+    dense profile's edge is its innermost significant one (repair ``inner_rim``; no
+    retries).
     """
     ctx.refinements += 1
     ctx.emit("silhouette", "refine", guess)
-    res = _silhouette_and_checks(ctx, guess, grow, exact_guess, near_px, narrow, outside_of)
+    res = _silhouette_and_checks(
+        ctx, guess, grow, exact_guess, near_px, narrow or inner, outside_of, inner
+    )
     if isinstance(res, Rejection) and res.step not in _VERIFY_STEPS and ctx.trace is not None:
         ctx.emit(_stage_of(res.step), res.step, guess, res)
     return res
@@ -285,6 +290,12 @@ def _stage_of(step: str) -> str:
         return "centre"
     return "repair" if step in ("outer_rim", "outer_circle_same") else "silhouette"
 
+
+INNER_RIM_SHARE = 0.2
+"""An accepted intensity-camera fit with at least this share of its inliers having an
+edge as strong just inside them (:func:`detect.verify.inner_step_share`) is refined again
+on each ray's innermost significant edge (repair ``inner_rim``); a smaller circle that
+passes every check replaces it."""
 
 PROBE_MARGIN_PX = 6.0
 """What the first pass reads beyond 1.6 radii of its guess (px): the last profile sample
@@ -330,6 +341,7 @@ def _silhouette_and_checks(
     near_px: float,
     narrow: bool,
     outside_of: tuple[float, float, float] | None = None,
+    inner: bool = False,
 ) -> Fit | Rejection:
     w = silhouette.window(ctx, guess)
     if isinstance(w, Rejection):
@@ -373,7 +385,7 @@ def _silhouette_and_checks(
     placed = silhouette.place(ctx, w, cx, cy, rr, exact_guess)
     if placed is not None:
         return placed
-    e2 = silhouette.profiles(ctx, w, cx, cy, rr, narrow=narrow)
+    e2 = silhouette.profiles(ctx, w, cx, cy, rr, narrow=narrow, inner=inner)
     disc = verify.measure_disc(ctx, w, cx, cy, rr, e2)
     rej = verify.run_checks(ctx, verify.DISC_CHECKS, disc, guess)
     if rej is not None:
@@ -390,6 +402,13 @@ def _silhouette_and_checks(
     fit = verify.accepted_fit(ctx, st)
     if ctx.is_depth:
         return centre.depth_fit(ctx, fit)
+    if not narrow and verify.inner_step_share(st) >= INNER_RIM_SHARE:
+        # edges as strong as the fitted ones just inside it: the fit may be texture right
+        # outside the rim; the rim is the first edge outwards from the ball's smooth inside
+        ctx.emit("repair", "inner_rim", fit.circle)
+        res = refine_candidate(ctx, fit.circle, grow=0, exact_guess=True, inner=True)
+        if isinstance(res, Fit) and res.circle.r < fit.circle.r:
+            return res
     if grow > 0 and ctx.repair.outer_rim_px > 0:
         rim = repair.outer_rim(ctx, w.win, w.offset, st.e2, st.silhouette(), guess)
         if rim is not None:  # the fit is an inner (shading) contour: the rim is outside

@@ -440,11 +440,19 @@ levels per px, the rim's tens), and texture behind it lies outside its rim."""
 
 
 def profiles(
-    ctx: FrameContext, w: Window, cx: float, cy: float, rr: float, *, narrow: bool
+    ctx: FrameContext,
+    w: Window,
+    cx: float,
+    cy: float,
+    rr: float,
+    *,
+    narrow: bool,
+    inner: bool = False,
 ) -> Edges:
     """The dense second pass round the first pass's circle (window px): 2πr / 1.2 rays
     (48-160) over 0.8-1.2 r at ¼ px steps; ``narrow``: each ray's better of its two
-    strongest edges (:func:`two_peak_edges`)."""
+    strongest edges (:func:`two_peak_edges`); ``inner``: each ray's innermost
+    significant edge instead (:data:`INNER_EDGE_SHARE`; repair ``inner_rim``)."""
     n2 = int(np.clip(2.0 * math.pi * rr / 1.2, 48, 160))
     e2 = radial_edges(
         w.win,
@@ -456,8 +464,9 @@ def profiles(
         r_hi=1.2,
         step_px=0.25,
         measure_blur=not ctx.is_depth,
+        inner_share=INNER_EDGE_SHARE if inner else 0.0,
     )
-    if narrow:
+    if narrow and not inner:
         e2 = two_peak_edges(ctx, w.win, cx, cy, rr, e2)
     return e2
 

@@ -756,3 +756,44 @@ def tangential_gradient(win: npt.NDArray[np.float32], pts: F64, cx: float, cy: f
     e_rad = np.sum((gx * ux + gy * uy) ** 2, axis=1)
     e_tan = np.sum((gy * ux - gx * uy) ** 2, axis=1)
     return float(np.median(np.sqrt(e_tan / np.maximum(e_rad + e_tan, 1e-12))))
+
+
+INNER_STEP_FROM_PX = 1.25
+""":func:`inner_step_share`: a gradient peak inside an inlier edge counts from this far
+inside it (px; nearer, it would be the edge's own blurred flank) ..."""
+INNER_STEP_TO_PX = 5.0
+"""... up to this far inside it (px): texture right behind the ball reaches 1-8 px
+beyond its rim."""
+INNER_STEP_SHARE = 0.5
+""":func:`inner_step_share`: a peak of at least this share of the edge's own gradient is
+an edge inside the silhouette."""
+
+
+def inner_step_share(st: FitState) -> float:
+    """The fraction of the silhouette's inliers with a separate gradient peak (a local
+    maximum of the gradient magnitude along the ray, summed over channels) of at least
+    :data:`INNER_STEP_SHARE` of the edge's own, :data:`INNER_STEP_FROM_PX` to
+    :data:`INNER_STEP_TO_PX` inside it. A ball's inside is smooth, so on its rim there
+    is rarely one (0-0.19 of the inliers of the correct fits of the plain, stick,
+    textured and large-border classes; up to 0.27 where a hand's fingers lie in front of
+    the rim); a circle through texture edges just outside the rim has the rim inside it
+    (0.25-0.36)."""
+    pts = st.pts_px[st.inl] - st.w.offset
+    if pts.shape[0] == 0:
+        return 0.0
+    ex, ey, _er = st.circle
+    d = pts - np.array([ex - st.w.x0, ey - st.w.y0])
+    u = d / np.maximum(np.hypot(d[:, 0], d[:, 1]), 1e-9)[:, None]
+    step = 0.25
+    offs = np.arange(-INNER_STEP_TO_PX - step, 0.5 + step, step)  # along the ray, px
+    xs = pts[:, :1] + u[:, :1] * offs[None, :]
+    ys = pts[:, 1:] + u[:, 1:] * offs[None, :]
+    v = sample(st.w.win, xs.ravel(), ys.ravel()).reshape(xs.shape[0], offs.size, -1)
+    g = np.sqrt(np.sum((v[:, 2:] - v[:, :-2]) ** 2, axis=2)) / (2.0 * step)
+    o = offs[1:-1]
+    own = g[:, int(np.argmin(np.abs(o)))]
+    mid = g[:, 1:-1]
+    peak = (mid >= g[:, :-2]) & (mid > g[:, 2:])
+    band = (o[1:-1] <= -INNER_STEP_FROM_PX) & (o[1:-1] >= -INNER_STEP_TO_PX)
+    strong = peak & band[None, :] & (mid >= INNER_STEP_SHARE * own[:, None])
+    return float(np.mean(strong.any(axis=1)))
