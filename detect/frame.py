@@ -405,9 +405,14 @@ def _silhouette_and_checks(
     if not narrow and verify.inner_step_share(st) >= INNER_RIM_SHARE:
         # edges as strong as the fitted ones just inside it: the fit may be texture right
         # outside the rim; the rim is the first edge outwards from the ball's smooth inside
+        # (on a copy of the frame's generator: a fit it does not replace goes on as if
+        # it had not run)
         ctx.emit("repair", "inner_rim", fit.circle)
-        res = refine_candidate(ctx, fit.circle, grow=0, exact_guess=True, inner=True)
+        probe = dataclasses.replace(ctx, rng=copy.deepcopy(ctx.rng))
+        res = refine_candidate(probe, fit.circle, grow=0, exact_guess=True, inner=True)
+        ctx.refinements = probe.refinements
         if isinstance(res, Fit) and res.circle.r < fit.circle.r:
+            ctx.rng = probe.rng
             return res
     if grow > 0 and ctx.repair.outer_rim_px > 0:
         rim = repair.outer_rim(ctx, w.win, w.offset, st.e2, st.silhouette(), guess)
@@ -550,10 +555,20 @@ def detect_frame(
 
 
 def _rank(fit: Fit) -> tuple[bool, float]:
-    """How an accepted fit ranks against the frame's others: a tracker or model circle
-    that passed every check before a Hough or disc-filter one (a filter response, e.g. a
-    circle in a texture behind the ball), then the better fit."""
+    """How an accepted fit ranks against the frame's fits of other objects: a tracker or
+    model circle that passed every check before a Hough or disc-filter one (a filter
+    response, e.g. a circle in a texture behind the ball), then the better fit."""
     return fit.circle.source in BALL_LIKE_SOURCES, fit.quality
+
+
+def better_fit(new: Fit, best: Fit) -> bool:
+    """Whether the accepted fit ``new`` replaces the frame's ``best``: of the same object
+    (each circle's centre inside the other) the better fit (:attr:`Fit.quality`), of
+    another the higher :func:`_rank`."""
+    a, b = new.circle, best.circle
+    if math.hypot(a.cx - b.cx, a.cy - b.cy) < min(a.r, b.r):
+        return new.quality > best.quality
+    return _rank(new) > _rank(best)
 
 
 class _FrameRun:
@@ -602,7 +617,7 @@ class _FrameRun:
             ctx.emit("candidates", c.source, c)
             res = refine_candidate(ctx, c)
             if isinstance(res, Fit):
-                if self.best is None or _rank(res) > _rank(self.best):
+                if self.best is None or better_fit(res, self.best):
                     self.best, self.best_det = res, det
                 found = True
                 if res.quality > 0.9:
