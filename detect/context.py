@@ -50,7 +50,8 @@ class StageEvent:
     check that rejected (see :data:`detect.verify.FIT_CHECKS`) or ``accepted``;
     ``repair``: the repair that changed the fit or produced ``circle`` to refine
     (``lts``, ``trim``, ``close_gap``, ``outer_circle``, ``outer_rim``, ``shaded``,
-    ``two_peak``, ``second_edge``, ``hint_channel``; ``lts_centre``: the accepted fit's
+    ``two_peak``, ``second_edge``, ``inner_edge``, ``hint_channel``, ``inner_rim``;
+    ``lts_centre``: the accepted fit's
     centre refitted); ``centre``: ``edge_model``, ``limb``,
     ``depth_bleed``, ``depth``, or the rejection's step; ``frame``: ``detected`` or
     ``rejected``. ``candidate``: index of the frame's top-level candidate this belongs

@@ -266,14 +266,13 @@ def refine_candidate(
     first-pass circle (cx, cy, r; image px) whose outer circle ``guess`` is (repair
     ``outer_circle``): a first pass that comes back to it (:data:`OUTER_CIRCLE_SAME`)
     ends the refinement with the rejection step ``outer_circle_same``. ``inner``: each
-    dense profile's edge is its innermost significant one (repair ``inner_rim``; no
-    retries).
+    dense profile's edge is its innermost significant one (repair ``inner_rim``; with
+    ``narrow``: the best of its strongest, second and innermost, repair ``inner_peak``);
+    no retries follow either.
     """
     ctx.refinements += 1
     ctx.emit("silhouette", "refine", guess)
-    res = _silhouette_and_checks(
-        ctx, guess, grow, exact_guess, near_px, narrow or inner, outside_of, inner
-    )
+    res = _silhouette_and_checks(ctx, guess, grow, exact_guess, near_px, narrow, outside_of, inner)
     if isinstance(res, Rejection) and res.step not in _VERIFY_STEPS and ctx.trace is not None:
         ctx.emit(_stage_of(res.step), res.step, guess, res)
     return res
@@ -353,11 +352,18 @@ def _silhouette_and_checks(
         if isinstance(first, Rejection):
             return first
         cx, cy, rr = first.cx, first.cy, first.r
-        # the first pass needed each ray's innermost edge (texture behind the ball): the
-        # dense pass picks its edges so too, and no circle outside it is the rim
-        narrow = narrow or first.inner
         if first.inner:
-            grow = 0
+            # the first pass needed each ray's innermost edge (texture behind the ball):
+            # the dense pass picks each ray's edge as the inner-peak retry does, no circle
+            # outside it is the rim; on a copy of the frame's generator, so that a
+            # candidate it does not make a fit leaves the frame's other fits as they were
+            circle = Circle(cx + w.x0, cy + w.y0, rr, guess.score, guess.source)
+            probe = dataclasses.replace(ctx, rng=copy.deepcopy(ctx.rng))
+            res = _silhouette_and_checks(probe, circle, 0, True, near_px, True, None, True)
+            ctx.refinements = probe.refinements
+            if isinstance(res, Fit):
+                ctx.rng = probe.rng
+            return res
         if outside_of is not None and same_circle((cx + w.x0, cy + w.y0, rr), outside_of):
             return Rejection(
                 pb.REJECT_POOR_FIT,
@@ -393,7 +399,9 @@ def _silhouette_and_checks(
     cone = silhouette.cone(ctx, w, cx, cy, rr, e2, near_px)
     if isinstance(cone, Rejection):
         return cone
-    st = verify.start_fit(ctx, w, guess, cx, cy, rr, disc, cone, near_px=near_px, narrow=narrow)
+    st = verify.start_fit(
+        ctx, w, guess, cx, cy, rr, disc, cone, near_px=near_px, narrow=narrow or inner
+    )
     rej = verify.run_checks(ctx, verify.FIT_CHECKS, st, guess)
     if rej is not None:
         if rej.retry and st.may_retry:
@@ -402,7 +410,7 @@ def _silhouette_and_checks(
     fit = verify.accepted_fit(ctx, st)
     if ctx.is_depth:
         return centre.depth_fit(ctx, fit)
-    if not narrow and verify.inner_step_share(st) >= INNER_RIM_SHARE:
+    if not (narrow or inner) and verify.inner_step_share(st) >= INNER_RIM_SHARE:
         # edges as strong as the fitted ones just inside it: the fit may be texture right
         # outside the rim; the rim is the first edge outwards from the ball's smooth inside
         # (on a copy of the frame's generator: a fit it does not replace goes on as if
@@ -652,31 +660,32 @@ class _FrameRun:
 
     def two_peak_retries(self, state: TrackState | None) -> None:
         """Texture behind the ball: the model's and tracker's candidates that failed on
-        their rays on the cone or RMS, refined on their two strongest edges."""
+        their rays on the cone or RMS, refined on each ray's better of its two strongest
+        edges (repair ``two_peak``), then, when none of them passes, each again on the
+        best of its strongest, second and innermost significant edges (repair
+        ``inner_peak``: both strongest edges can be the texture's)."""
         ctx = self.ctx
         retries = sorted(ctx.retries, key=lambda q: -q[3].score)[: self.cfg.max_candidates]
-        for cx, cy, r, guess, index in retries:
-            if self.best is not None:
-                break
-            if self.out_of_budget():
-                break
-            ctx.candidate = index
-            again: Fit | None = None
-            for c in repair.two_peak_circles(cx, cy, r, guess):
-                if ctx.refinements >= self.cfg.max_refinements:
-                    break
-                ctx.emit("repair", "two_peak", c)
-                res = refine_candidate(ctx, c, grow=1, exact_guess=True, narrow=True)
-                if isinstance(res, Fit):
-                    again = res
-                    break
-            if again is not None:
-                self.best = again
-                self.best_det = (
-                    pb.DETECTOR_ONNX
-                    if guess.source == "onnx"
-                    else (state.detector if state is not None else pb.DETECTOR_ONNX)
-                )
+        for inner in (False, True):
+            for cx, cy, r, guess, index in retries:
+                if self.best is not None or self.out_of_budget():
+                    return
+                ctx.candidate = index
+                for c in repair.two_peak_circles(cx, cy, r, guess):
+                    if ctx.refinements >= self.cfg.max_refinements:
+                        break
+                    ctx.emit("repair", "inner_peak" if inner else "two_peak", c)
+                    res = refine_candidate(
+                        ctx, c, grow=1, exact_guess=True, narrow=True, inner=inner
+                    )
+                    if isinstance(res, Fit):
+                        self.best = res
+                        self.best_det = (
+                            pb.DETECTOR_ONNX
+                            if guess.source == "onnx"
+                            else (state.detector if state is not None else pb.DETECTOR_ONNX)
+                        )
+                        break
 
     def observation(self, state: TrackState | None, t0: float) -> Observation:
         ctx, cfg, best = self.ctx, self.cfg, self.best

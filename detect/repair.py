@@ -10,7 +10,9 @@ inner shading contour: a circle outside it to refine instead, :func:`outer_circl
 circle located by the shading of a matte sphere, :func:`shaded_circle`), ``two_peak``
 (texture right behind the ball: the candidate refined again on each ray's better of its
 two strongest edges, :func:`two_peak_circles`). The silhouette stage's own fallbacks
-(``second_edge``, ``hint_channel``) are in :mod:`detect.silhouette`. A repair returns a
+(``second_edge``, ``inner_edge``, ``hint_channel``) are in :mod:`detect.silhouette`,
+``inner_rim`` (a fit through texture just outside the rim: refined on each ray's
+innermost edge) in :func:`detect.frame.refine_candidate`. A repair returns a
 changed silhouette or a circle to refine; :func:`detect.frame.detect_frame` refines it
 and every check applies again.
 """
@@ -58,7 +60,8 @@ class RepairConfig:
 
 def two_peak_circles(cx: float, cy: float, r: float, guess: Circle) -> list[Circle]:
     """The circles a failed tracker or model candidate is refined again round on each
-    ray's better of its two strongest edges (:func:`detect.silhouette.two_peak_edges`):
+    ray's strongest, second-strongest or innermost significant edge, whichever is
+    nearest a circle through them all (:func:`detect.silhouette.two_peak_edges`):
     the coarse guess and, if it differs by over 10 % of the radius, the first pass's
     circle (cx, cy, r; image px). Texture right behind the ball (a checkerboard, a
     striped shirt) has edges stronger than the rim just outside it: each ray's strongest

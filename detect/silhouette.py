@@ -2,9 +2,11 @@
 
 A working window round the guess (smoothed, depth in millimetres), a wide first pass of
 48 radial profiles and a RANSAC 2D circle through their edges (when that fails: each
-ray's two strongest edges for a large model candidate, then the colour hint's channel),
-a dense second pass of up to 160 profiles round that circle (optionally each ray's
-better of its two strongest edges), the rim-like edge points among them, and a RANSAC +
+ray's two strongest edges for a large model candidate, then each ray's innermost
+significant edge, then the colour hint's channel), a dense second pass of up to 160
+profiles round that circle (optionally each ray's better of its two strongest edges,
+its innermost significant one, or the best of the three), the rim-like edge points
+among them, and a RANSAC +
 least-squares cone through their rays. The checks on the result are
 :mod:`detect.verify`'s.
 """
@@ -385,11 +387,65 @@ def place(
 def two_peak_edges(
     ctx: FrameContext, win: npt.NDArray[np.float32], cx: float, cy: float, r: float, e2: Edges
 ) -> Edges:
+    """Each ray's strongest or second-strongest gradient peak (more than 2 px apart),
+    whichever is nearer the circle that RANSAC fits through all of them (400 samples;
+    the rim is a circle through most rays, a texture's edges are lines)."""
+    e2b = radial_edges(
+        win,
+        cx,
+        cy,
+        r,
+        n_rays=e2.phi.size,
+        r_lo=0.8,
+        r_hi=1.2,
+        step_px=0.25,
+        measure_blur=True,
+        second_px=2.0,
+    )
+    ok1, ok2 = e2.valid, e2b.valid
+    pts = np.concatenate([e2.pts_px[ok1], e2b.pts_px[ok2]])
+    if pts.shape[0] < 12:
+        return e2
+    (gx, gy, gr), _m = ransac_circle(
+        pts,
+        threshold_px=max(0.8, 0.03 * r),
+        rng=np.random.default_rng([ctx.refinements, 2]),
+        iterations=400,
+    )
+    if not math.isfinite(gr):
+        return e2
+    d1 = np.abs(np.hypot(e2.pts_px[:, 0] - gx, e2.pts_px[:, 1] - gy) - gr)
+    d2 = np.abs(np.hypot(e2b.pts_px[:, 0] - gx, e2b.pts_px[:, 1] - gy) - gr)
+    second = ok2 & (~ok1 | (d2 < d1))
+    width = None
+    if e2.width_px is not None and e2b.width_px is not None:
+        width = np.where(second, e2b.width_px, e2.width_px)
+    return Edges(
+        pts_px=np.where(second[:, None], e2b.pts_px, e2.pts_px),
+        strength=np.where(second, e2b.strength, e2.strength),
+        valid=ok1 | ok2,
+        phi=e2.phi,
+        width_px=width,
+        blur_px=e2.blur_px,
+    )
+
+
+INNER_EDGE_SHARE = 0.25
+"""Each ray's innermost significant edge (the first pass's ``inner_edge``, the retries'
+``inner_peak`` and ``inner_rim``): its innermost gradient peak of at least this share of
+the median of the rays' strongest peaks (``detect.refine.radial_edges``
+``inner_share``): a ball's inside is smooth (its shading's gradients are a few grey
+levels per px, the rim's tens), and texture behind it lies outside its rim."""
+
+
+def inner_peak_edges(
+    ctx: FrameContext, win: npt.NDArray[np.float32], cx: float, cy: float, r: float, e2: Edges
+) -> Edges:
     """Each ray's strongest gradient peak, its second-strongest (more than 2 px away) or
     its innermost significant one (:data:`INNER_EDGE_SHARE`), whichever is nearest the
     circle that RANSAC fits through all of them (400 samples; the rim is a circle through
     most rays, a texture's edges are lines; behind the ball's smooth inside, the rim is
-    the first edge outwards)."""
+    the first edge outwards, and both strongest peaks can be the texture's)."""
     kw: dict[str, Any] = dict(
         n_rays=e2.phi.size, r_lo=0.8, r_hi=1.2, step_px=0.25, measure_blur=True
     )
@@ -420,8 +476,9 @@ def two_peak_edges(
     pick = np.argmin(dist, axis=0)  # ties: the strongest, then the second
     rows = np.arange(e2.phi.size)
     width = None
-    if all(e.width_px is not None for e in sets):
-        width = np.stack([e.width_px for e in sets])[pick, rows]  # type: ignore[misc]
+    widths = [e.width_px for e in sets]
+    if all(wd is not None for wd in widths):
+        width = np.stack(widths)[pick, rows]  # type: ignore[arg-type]
     return Edges(
         pts_px=np.stack([e.pts_px for e in sets])[pick, rows],
         strength=np.stack([e.strength for e in sets])[pick, rows],
@@ -430,13 +487,6 @@ def two_peak_edges(
         width_px=width,
         blur_px=e2.blur_px,
     )
-
-
-INNER_EDGE_SHARE = 0.25
-"""The two-peak retry's third choice per ray: its innermost gradient peak of at least
-this share of the median of the rays' strongest peaks (``detect.refine.radial_edges``
-``inner_share``): a ball's inside is smooth (its shading's gradients are a few grey
-levels per px, the rim's tens), and texture behind it lies outside its rim."""
 
 
 def profiles(
@@ -451,8 +501,10 @@ def profiles(
 ) -> Edges:
     """The dense second pass round the first pass's circle (window px): 2πr / 1.2 rays
     (48-160) over 0.8-1.2 r at ¼ px steps; ``narrow``: each ray's better of its two
-    strongest edges (:func:`two_peak_edges`); ``inner``: each ray's innermost
-    significant edge instead (:data:`INNER_EDGE_SHARE`; repair ``inner_rim``)."""
+    strongest edges (:func:`two_peak_edges`; repair ``two_peak``); ``inner``: each
+    ray's innermost significant edge instead (:data:`INNER_EDGE_SHARE`; repair
+    ``inner_rim``); both: the best of its strongest, second and innermost edges
+    (:func:`inner_peak_edges`; repairs ``inner_peak``, ``inner_edge``)."""
     n2 = int(np.clip(2.0 * math.pi * rr / 1.2, 48, 160))
     e2 = radial_edges(
         w.win,
@@ -464,9 +516,11 @@ def profiles(
         r_hi=1.2,
         step_px=0.25,
         measure_blur=not ctx.is_depth,
-        inner_share=INNER_EDGE_SHARE if inner else 0.0,
+        inner_share=INNER_EDGE_SHARE if inner and not narrow else 0.0,
     )
-    if narrow and not inner:
+    if narrow and inner:
+        e2 = inner_peak_edges(ctx, w.win, cx, cy, rr, e2)
+    elif narrow:
         e2 = two_peak_edges(ctx, w.win, cx, cy, rr, e2)
     return e2
 

@@ -120,6 +120,7 @@ def test_checks_name_their_rejection(lab_rig: Rig) -> None:
         "border",
         "radial_gradient",
         "colour",
+        "colour_rim",
         "working_range",
     ]
     assert [ch.name for ch in verify.DISC_CHECKS] == ["contrast", "contrasted_rays"]
