@@ -159,12 +159,12 @@ def test_a_holder_alone_is_no_ball(lab_rig: Rig) -> None:
 
 def test_texture_right_behind_the_ball(lab_rig: Rig) -> None:
     """rgb in front of checkerboards, stripes and people (``backdrop="textured"``):
-    their edges outside the rim are stronger than it on many rays. At least 7 of 8
-    positions detected within 1 % of the range; without the two-peak retry at least
-    two fewer (the strongest edge per ray is the texture's)."""
+    their edges outside the rim are stronger than it on many rays. Every one of 8
+    positions detected within 1 % of the range (the retries on each ray's other edges:
+    ``tests/test_detect_texture.py``)."""
     s = _sensor(lab_rig, "rgb")
     scene = capture.Scene.default(backdrop="textured")
-    found = found_without = 0
+    found = 0
     for seed in range(8):
         rng = np.random.default_rng([seed, 8])
         while True:
@@ -186,10 +186,7 @@ def test_texture_right_behind_the_ball(lab_rig: Rig) -> None:
         if o.detected:  # type: ignore[attr-defined]
             assert _err(o, c) < 0.01, seed
             found += 1
-        off = _detect(s, img, seed, config=DetectConfig(two_peak_retry=False))
-        found_without += int(off.detected)  # type: ignore[attr-defined]
-    assert found >= 7
-    assert found_without <= found - 2
+    assert found == 8
 
 
 def test_overexposed_ball_keeps_its_colour() -> None:

@@ -84,13 +84,29 @@ TEXTURE_OUTSIDE = {
 @pytest.mark.parametrize("name", ["mono", "rgb"])
 def test_two_peak_retry_takes_the_innermost_edge(lab_rig: Rig, name: str) -> None:
     """The model's candidate on a ball whose rim is weaker than the texture right
-    outside it (its rays' cone fails ``rim_fraction``) is detected by the two-peak
-    retry, whose edge per ray may be the innermost significant one
-    (``detect.silhouette.INNER_EDGE_SHARE``): every position and draw within 0.5 % of
-    the range (with only each ray's two strongest edges, none is detected)."""
+    outside it (its rays' cone fails ``rim_fraction``) is detected by the retries, the
+    last of which may take each ray's innermost significant edge
+    (``detect.silhouette.INNER_EDGE_SHARE``, repair ``inner_peak``): every position and
+    draw within 0.5 % of the range; without the retries (``two_peak_retry=False``) at
+    least a quarter of them is missed."""
     s = _sensor(lab_rig, name)
     errs = _errors(s, TEXTURE_OUTSIDE[name])
     assert max(errs) < 0.005, errs
+    missed = 0
+    for c in TEXTURE_OUTSIDE[name]:
+        for draw in range(DRAWS):
+            hint = HINT if s.modality == "rgb" else None
+            o = detect_frame(
+                s,
+                _frame(s, c, draw),
+                R,
+                model=shipped_model(),
+                hint_rgb=hint,
+                seed=draw,
+                config=DetectConfig(two_peak_retry=False),
+            )
+            missed += int(not o.detected)
+    assert missed >= 0.25 * len(TEXTURE_OUTSIDE[name]) * DRAWS, missed
 
 
 # balls at 2.3-3.8 m whose fitted silhouette took stripe edges 1.5-3 px outside the rim
