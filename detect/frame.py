@@ -294,7 +294,13 @@ INNER_RIM_SHARE = 0.2
 """An accepted intensity-camera fit with at least this share of its inliers having an
 edge as strong just inside them (:func:`detect.verify.inner_step_share`) is refined again
 on each ray's innermost significant edge (repair ``inner_rim``); a smaller circle that
-passes every check replaces it."""
+passes every check with :data:`INNER_RIM_GAIN` × the fit's inliers replaces it."""
+INNER_RIM_GAIN = 1.25
+"""The inner-rim refit replaces a fit only with at least this many times its inliers:
+where the fit took texture edges outside the rim on part of it, the rim's circle is on
+many more rays (1.8-2.5× on the textured class's such fits); where a hand's fingers lie
+in front of the rim, the innermost edges follow them and the refit is on no more rays
+(0.84-1.07×) and would read the ball 1-3 % far."""
 
 PROBE_MARGIN_PX = 6.0
 """What the first pass reads beyond 1.6 radii of its guess (px): the last profile sample
@@ -419,7 +425,11 @@ def _silhouette_and_checks(
         probe = dataclasses.replace(ctx, rng=copy.deepcopy(ctx.rng))
         res = refine_candidate(probe, fit.circle, grow=0, exact_guess=True, inner=True)
         ctx.refinements = probe.refinements
-        if isinstance(res, Fit) and res.circle.r < fit.circle.r:
+        if (
+            isinstance(res, Fit)
+            and res.circle.r < fit.circle.r
+            and res.edges.shape[0] >= INNER_RIM_GAIN * fit.edges.shape[0]
+        ):
             ctx.rng = probe.rng
             return res
     if grow > 0 and ctx.repair.outer_rim_px > 0:

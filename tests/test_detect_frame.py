@@ -427,7 +427,9 @@ def test_large_ball_against_a_wall_of_its_brightness_is_found(lab_rig: Rig) -> N
     edge, posters, the checkerboard), so no circle fitted the strongest edges and the
     frame was lost. Each ray's second edge joining the first pass (circles ≥
     ``second_edge_min_radius_px``) finds it: every noise draw detected within 0.5 % of
-    the range (truth: the rendered centre), against at most 2 of 6 without."""
+    the range (truth: the rendered centre); without it the next fallback, each ray's
+    innermost significant edge (repair ``inner_edge``: the clutter lies outside the
+    rim), finds every draw too."""
     import math
 
     c = np.array([-0.158, 0.174, 0.975])
@@ -437,11 +439,10 @@ def test_large_ball_against_a_wall_of_its_brightness_is_found(lab_rig: Rig) -> N
         assert now.detected and now.centre_m is not None, (seed, now.detail)
         assert float(np.linalg.norm(now.centre_m - c)) < 0.005 * float(np.linalg.norm(c))
     off = DetectConfig(second_edge_min_radius_px=math.inf)
-    before = sum(
-        int(detect_frame(s, img, R, model=model, seed=seed, config=off).detected)
-        for seed, img in enumerate(imgs)
-    )
-    assert before <= 2
+    for seed, img in enumerate(imgs):
+        inner = detect_frame(s, img, R, model=model, seed=seed, config=off)
+        assert inner.detected and inner.centre_m is not None, (seed, inner.detail)
+        assert float(np.linalg.norm(inner.centre_m - c)) < 0.005 * float(np.linalg.norm(c))
 
 
 def test_ball_whose_dark_side_is_the_floor_is_located_by_its_shading(lab_rig: Rig) -> None:
