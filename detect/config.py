@@ -355,7 +355,8 @@ class DetectConfig:
         True,
         "Intensity cameras: a model or tracker candidate rejected for too few rays on "
         "the cone or its RMS is tried again, once every other stage has failed, on each "
-        "ray's better of its two strongest edges (texture right behind the ball).",
+        "ray's better of its two strongest edges, then on the best of those and its "
+        "innermost significant edge (texture right behind the ball).",
     )
 
     # ---- real-footage scenes: clipped rims (detect/clipped.py, ClipConfig; also

@@ -364,11 +364,11 @@ def _silhouette_and_checks(
             # outside it is the rim; on a copy of the frame's generator, so that a
             # candidate it does not make a fit leaves the frame's other fits as they were
             circle = Circle(cx + w.x0, cy + w.y0, rr, guess.score, guess.source)
-            probe = dataclasses.replace(ctx, rng=copy.deepcopy(ctx.rng))
-            res = _silhouette_and_checks(probe, circle, 0, True, near_px, True, None, True)
-            ctx.refinements = probe.refinements
+            sub = dataclasses.replace(ctx, rng=copy.deepcopy(ctx.rng))
+            res = _silhouette_and_checks(sub, circle, 0, True, near_px, True, None, True)
+            ctx.refinements = sub.refinements
             if isinstance(res, Fit):
-                ctx.rng = probe.rng
+                ctx.rng = sub.rng
             return res
         if outside_of is not None and same_circle((cx + w.x0, cy + w.y0, rr), outside_of):
             return Rejection(
@@ -422,15 +422,15 @@ def _silhouette_and_checks(
         # (on a copy of the frame's generator: a fit it does not replace goes on as if
         # it had not run)
         ctx.emit("repair", "inner_rim", fit.circle)
-        probe = dataclasses.replace(ctx, rng=copy.deepcopy(ctx.rng))
-        res = refine_candidate(probe, fit.circle, grow=0, exact_guess=True, inner=True)
-        ctx.refinements = probe.refinements
+        sub = dataclasses.replace(ctx, rng=copy.deepcopy(ctx.rng))
+        res = refine_candidate(sub, fit.circle, grow=0, exact_guess=True, inner=True)
+        ctx.refinements = sub.refinements
         if (
             isinstance(res, Fit)
             and res.circle.r < fit.circle.r
             and res.edges.shape[0] >= INNER_RIM_GAIN * fit.edges.shape[0]
         ):
-            ctx.rng = probe.rng
+            ctx.rng = sub.rng
             return res
     if grow > 0 and ctx.repair.outer_rim_px > 0:
         rim = repair.outer_rim(ctx, w.win, w.offset, st.e2, st.silhouette(), guess)
