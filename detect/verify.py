@@ -527,7 +527,9 @@ HINT_RIM_RAYS = 96
 
 
 def _colour_rim(ctx: FrameContext, st: FitState) -> Rejection | None:
-    if ctx.hint_rgb is None:
+    # Hough and disc-filter circles only: their outline is all the evidence there is;
+    # a tracker or model circle can be the ball in front of a poster of its colour
+    if ctx.hint_rgb is None or st.guess.source in BALL_LIKE_SOURCES:
         return None
     from ballcal.detect.coarse import hint_channel
 
@@ -593,11 +595,13 @@ FIT_CHECKS: tuple[Check[FitState], ...] = (
   candidates);
 * ``colour``: rgb with a colour hint: the disc has the ball's hue, overexposure-aware
   (``low_confidence``);
-* ``colour_rim``: rgb with a colour hint: the hue similarity drops from inside the
-  circle (0.55 r) to outside it (1.35 r) on at least :data:`HINT_RIM_MIN_RAYS` of the
-  rays: a ball's colour ends at its silhouette all round, on its dark side too (hue does
-  not depend on brightness); a circle fitted to part of the outline of a larger object
-  of the ball's colour (an ellipse's end) has that colour beyond its rim
+* ``colour_rim``: rgb with a colour hint, Hough and disc-filter candidates (a tracker
+  or model circle can be the ball in front of a poster of its colour): the hue
+  similarity drops from inside the circle (0.55 r) to outside it (1.35 r) on at least
+  :data:`HINT_RIM_MIN_RAYS` of the rays: a ball's colour ends at its silhouette all
+  round, on its dark side too (hue does not depend on brightness); a circle fitted to
+  part of the outline of a larger object of the ball's colour (an ellipse's end) has
+  that colour beyond its rim
   (``low_confidence``);
 * ``working_range``: the cone's centre within 0.5 × near to 1.5 × far of the sensor's
   working range (``radius_inconsistent``).
