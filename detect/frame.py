@@ -253,6 +253,7 @@ def refine_candidate(
     near_px: float = 0.0,
     narrow: bool = False,
     outside_of: tuple[float, float, float] | None = None,
+    inner: bool = False,
 ) -> Fit | Rejection:
     """One refinement of one candidate: silhouette → verify (with repairs) → depth fit,
     round ``guess``; counts as one of the frame's ``max_refinements``.
@@ -265,11 +266,14 @@ def refine_candidate(
     peaks nearer a circle through them all (the two-peak retry). ``outside_of``: the
     first-pass circle (cx, cy, r; image px) whose outer circle ``guess`` is (repair
     ``outer_circle``): a first pass that comes back to it (:data:`OUTER_CIRCLE_SAME`)
-    ends the refinement with the rejection step ``outer_circle_same``.
+    ends the refinement with the rejection step ``outer_circle_same``. ``inner``: each
+    dense profile's edge is its innermost significant one (repair ``inner_rim``; with
+    ``narrow``: the best of its strongest, second and innermost, repair ``inner_peak``);
+    no retries follow either.
     """
     ctx.refinements += 1
     ctx.emit("silhouette", "refine", guess)
-    res = _silhouette_and_checks(ctx, guess, grow, exact_guess, near_px, narrow, outside_of)
+    res = _silhouette_and_checks(ctx, guess, grow, exact_guess, near_px, narrow, outside_of, inner)
     if isinstance(res, Rejection) and res.step not in _VERIFY_STEPS and ctx.trace is not None:
         ctx.emit(_stage_of(res.step), res.step, guess, res)
     return res
@@ -286,6 +290,18 @@ def _stage_of(step: str) -> str:
         return "centre"
     return "repair" if step in ("outer_rim", "outer_circle_same") else "silhouette"
 
+
+INNER_RIM_SHARE = 0.2
+"""An accepted intensity-camera fit with at least this share of its inliers having an
+edge as strong just inside them (:func:`detect.verify.inner_step_share`) is refined again
+on each ray's innermost significant edge (repair ``inner_rim``); a smaller circle that
+passes every check with :data:`INNER_RIM_GAIN` × the fit's inliers replaces it."""
+INNER_RIM_GAIN = 1.25
+"""The inner-rim refit replaces a fit only with at least this many times its inliers:
+where the fit took texture edges outside the rim on part of it, the rim's circle is on
+many more rays (1.8-2.5× on the textured class's such fits); where a hand's fingers lie
+in front of the rim, the innermost edges follow them and the refit is on no more rays
+(0.84-1.07×) and would read the ball 1-3 % far."""
 
 PROBE_MARGIN_PX = 6.0
 """What the first pass reads beyond 1.6 radii of its guess (px): the last profile sample
@@ -314,7 +330,7 @@ def _probe_first_pass(
     first = silhouette.first_pass(probe, w, guess)
     if isinstance(first, Rejection):
         return None
-    return first[0] + w.x0, first[1] + w.y0, first[2]
+    return first.cx + w.x0, first.cy + w.y0, first.r
 
 
 def same_circle(a: tuple[float, float, float], b: tuple[float, float, float]) -> bool:
@@ -331,6 +347,7 @@ def _silhouette_and_checks(
     near_px: float,
     narrow: bool,
     outside_of: tuple[float, float, float] | None = None,
+    inner: bool = False,
 ) -> Fit | Rejection:
     w = silhouette.window(ctx, guess)
     if isinstance(w, Rejection):
@@ -341,7 +358,19 @@ def _silhouette_and_checks(
         first = silhouette.first_pass(ctx, w, guess)
         if isinstance(first, Rejection):
             return first
-        cx, cy, rr = first
+        cx, cy, rr = first.cx, first.cy, first.r
+        if first.inner:
+            # the first pass needed each ray's innermost edge (texture behind the ball):
+            # the dense pass picks each ray's edge as the inner-peak retry does, no circle
+            # outside it is the rim; on a copy of the frame's generator, so that a
+            # candidate it does not make a fit leaves the frame's other fits as they were
+            circle = Circle(cx + w.x0, cy + w.y0, rr, guess.score, guess.source)
+            sub = dataclasses.replace(ctx, rng=copy.deepcopy(ctx.rng))
+            res = _silhouette_and_checks(sub, circle, 0, True, near_px, True, None, True)
+            ctx.refinements = sub.refinements
+            if isinstance(res, Fit):
+                ctx.rng = sub.rng
+            return res
         if outside_of is not None and same_circle((cx + w.x0, cy + w.y0, rr), outside_of):
             return Rejection(
                 pb.REJECT_POOR_FIT,
@@ -369,7 +398,7 @@ def _silhouette_and_checks(
     placed = silhouette.place(ctx, w, cx, cy, rr, exact_guess)
     if placed is not None:
         return placed
-    e2 = silhouette.profiles(ctx, w, cx, cy, rr, narrow=narrow)
+    e2 = silhouette.profiles(ctx, w, cx, cy, rr, narrow=narrow, inner=inner)
     disc = verify.measure_disc(ctx, w, cx, cy, rr, e2)
     rej = verify.run_checks(ctx, verify.DISC_CHECKS, disc, guess)
     if rej is not None:
@@ -377,7 +406,9 @@ def _silhouette_and_checks(
     cone = silhouette.cone(ctx, w, cx, cy, rr, e2, near_px)
     if isinstance(cone, Rejection):
         return cone
-    st = verify.start_fit(ctx, w, guess, cx, cy, rr, disc, cone, near_px=near_px, narrow=narrow)
+    st = verify.start_fit(
+        ctx, w, guess, cx, cy, rr, disc, cone, near_px=near_px, narrow=narrow or inner
+    )
     rej = verify.run_checks(ctx, verify.FIT_CHECKS, st, guess)
     if rej is not None:
         if rej.retry and st.may_retry:
@@ -386,6 +417,22 @@ def _silhouette_and_checks(
     fit = verify.accepted_fit(ctx, st)
     if ctx.is_depth:
         return centre.depth_fit(ctx, fit)
+    if not (narrow or inner) and verify.inner_step_share(st) >= INNER_RIM_SHARE:
+        # edges as strong as the fitted ones just inside it: the fit may be texture right
+        # outside the rim; the rim is the first edge outwards from the ball's smooth inside
+        # (on a copy of the frame's generator: a fit it does not replace goes on as if
+        # it had not run)
+        ctx.emit("repair", "inner_rim", fit.circle)
+        sub = dataclasses.replace(ctx, rng=copy.deepcopy(ctx.rng))
+        res = refine_candidate(sub, fit.circle, grow=0, exact_guess=True, inner=True)
+        ctx.refinements = sub.refinements
+        if (
+            isinstance(res, Fit)
+            and res.circle.r < fit.circle.r
+            and res.edges.shape[0] >= INNER_RIM_GAIN * fit.edges.shape[0]
+        ):
+            ctx.rng = sub.rng
+            return res
     if grow > 0 and ctx.repair.outer_rim_px > 0:
         rim = repair.outer_rim(ctx, w.win, w.offset, st.e2, st.silhouette(), guess)
         if rim is not None:  # the fit is an inner (shading) contour: the rim is outside
@@ -526,6 +573,23 @@ def detect_frame(
     return run.observation(state, t0)
 
 
+def _rank(fit: Fit) -> tuple[bool, float]:
+    """How an accepted fit ranks against the frame's fits of other objects: a tracker or
+    model circle that passed every check before a Hough or disc-filter one (a filter
+    response, e.g. a circle in a texture behind the ball), then the better fit."""
+    return fit.circle.source in BALL_LIKE_SOURCES, fit.quality
+
+
+def better_fit(new: Fit, best: Fit) -> bool:
+    """Whether the accepted fit ``new`` replaces the frame's ``best``: of the same object
+    (each circle's centre inside the other) the better fit (:attr:`Fit.quality`), of
+    another the higher :func:`_rank`."""
+    a, b = new.circle, best.circle
+    if math.hypot(a.cx - b.cx, a.cy - b.cy) < min(a.r, b.r):
+        return new.quality > best.quality
+    return _rank(new) > _rank(best)
+
+
 class _FrameRun:
     """One frame's search over its candidates: the best fit so far, the rejections, the
     shading fit's queue, the budget."""
@@ -572,7 +636,7 @@ class _FrameRun:
             ctx.emit("candidates", c.source, c)
             res = refine_candidate(ctx, c)
             if isinstance(res, Fit):
-                if self.best is None or res.quality > self.best.quality:
+                if self.best is None or better_fit(res, self.best):
                     self.best, self.best_det = res, det
                 found = True
                 if res.quality > 0.9:
@@ -607,31 +671,32 @@ class _FrameRun:
 
     def two_peak_retries(self, state: TrackState | None) -> None:
         """Texture behind the ball: the model's and tracker's candidates that failed on
-        their rays on the cone or RMS, refined on their two strongest edges."""
+        their rays on the cone or RMS, refined on each ray's better of its two strongest
+        edges (repair ``two_peak``), then, when none of them passes, each again on the
+        best of its strongest, second and innermost significant edges (repair
+        ``inner_peak``: both strongest edges can be the texture's)."""
         ctx = self.ctx
         retries = sorted(ctx.retries, key=lambda q: -q[3].score)[: self.cfg.max_candidates]
-        for cx, cy, r, guess, index in retries:
-            if self.best is not None:
-                break
-            if self.out_of_budget():
-                break
-            ctx.candidate = index
-            again: Fit | None = None
-            for c in repair.two_peak_circles(cx, cy, r, guess):
-                if ctx.refinements >= self.cfg.max_refinements:
-                    break
-                ctx.emit("repair", "two_peak", c)
-                res = refine_candidate(ctx, c, grow=1, exact_guess=True, narrow=True)
-                if isinstance(res, Fit):
-                    again = res
-                    break
-            if again is not None:
-                self.best = again
-                self.best_det = (
-                    pb.DETECTOR_ONNX
-                    if guess.source == "onnx"
-                    else (state.detector if state is not None else pb.DETECTOR_ONNX)
-                )
+        for inner in (False, True):
+            for cx, cy, r, guess, index in retries:
+                if self.best is not None or self.out_of_budget():
+                    return
+                ctx.candidate = index
+                for c in repair.two_peak_circles(cx, cy, r, guess):
+                    if ctx.refinements >= self.cfg.max_refinements:
+                        break
+                    ctx.emit("repair", "inner_peak" if inner else "two_peak", c)
+                    res = refine_candidate(
+                        ctx, c, grow=1, exact_guess=True, narrow=True, inner=inner
+                    )
+                    if isinstance(res, Fit):
+                        self.best = res
+                        self.best_det = (
+                            pb.DETECTOR_ONNX
+                            if guess.source == "onnx"
+                            else (state.detector if state is not None else pb.DETECTOR_ONNX)
+                        )
+                        break
 
     def observation(self, state: TrackState | None, t0: float) -> Observation:
         ctx, cfg, best = self.ctx, self.cfg, self.best

@@ -515,6 +515,43 @@ def _colour(ctx: FrameContext, st: FitState) -> Rejection | None:
     return None
 
 
+HINT_RIM_STEP = 30.0
+"""``colour_rim``: a ray's hue similarity to the colour hint (0-255) must drop by more
+than this from 0.55 r inside the circle to 1.35 r outside it."""
+HINT_RIM_MIN_RAYS = 0.9
+"""``colour_rim``: the fraction of rays that must show that drop (balls in front of
+textured, plain, overexposed and hand-held scenes: 0.97-1.0; the end of an elongated
+blob of the ball's colour, its outline a circle over 230 degrees: 0.77)."""
+HINT_RIM_RAYS = 96
+"""``colour_rim``: rays sampled round the circle."""
+
+
+def _colour_rim(ctx: FrameContext, st: FitState) -> Rejection | None:
+    # Hough and disc-filter circles only: their outline is all the evidence there is;
+    # a tracker or model circle can be the ball in front of a poster of its colour
+    if ctx.hint_rgb is None or st.guess.source in BALL_LIKE_SOURCES:
+        return None
+    from ballcal.detect.coarse import hint_channel
+
+    phi = np.linspace(0.0, 2.0 * math.pi, HINT_RIM_RAYS, endpoint=False)
+    cos, sin = np.cos(phi), np.sin(phi)
+    ex, ey, er = st.circle
+    cx, cy = ex - st.w.x0, ey - st.w.y0
+    xs = np.concatenate([cx + 0.55 * er * cos, cx + 1.35 * er * cos])
+    ys = np.concatenate([cy + 0.55 * er * sin, cy + 1.35 * er * sin])
+    rgb = np.clip(np.round(sample(st.w.win, xs, ys)), 0, 255).astype(np.uint8)
+    sim = hint_channel(rgb.reshape(1, -1, 3), ctx.hint_rgb).astype(np.float64).ravel()
+    drop = sim[:HINT_RIM_RAYS] - sim[HINT_RIM_RAYS:]
+    share = float(np.mean(drop > HINT_RIM_STEP))
+    if share < HINT_RIM_MIN_RAYS:
+        return Rejection(
+            pb.REJECT_LOW_CONFIDENCE,
+            f"the ball's colour does not end at the silhouette on {1.0 - share:.0%} of "
+            "the rays (an object of its colour continues beyond it)",
+        )
+    return None
+
+
 def _working_range(ctx: FrameContext, st: FitState) -> Rejection | None:
     dist = float(np.linalg.norm(st.cone.centre_m(ctx.radius_m)))
     near, far = ctx.sensor.working_range_m
@@ -534,6 +571,7 @@ FIT_CHECKS: tuple[Check[FitState], ...] = (
     Check("border", _border),
     Check("radial_gradient", _radial_gradient),
     Check("colour", _colour),
+    Check("colour_rim", _colour_rim),
     Check("working_range", _working_range),
 )
 """In order (each ``poor_fit`` unless said otherwise):
@@ -556,6 +594,14 @@ FIT_CHECKS: tuple[Check[FitState], ...] = (
   ``max_tangential_gradient`` (in the colour hint's channel too, for tracker and model
   candidates);
 * ``colour``: rgb with a colour hint: the disc has the ball's hue, overexposure-aware
+  (``low_confidence``);
+* ``colour_rim``: rgb with a colour hint, Hough and disc-filter candidates (a tracker
+  or model circle can be the ball in front of a poster of its colour): the hue
+  similarity drops from inside the circle (0.55 r) to outside it (1.35 r) on at least
+  :data:`HINT_RIM_MIN_RAYS` of the rays: a ball's colour ends at its silhouette all
+  round, on its dark side too (hue does not depend on brightness); a circle fitted to
+  part of the outline of a larger object of the ball's colour (an ellipse's end) has
+  that colour beyond its rim
   (``low_confidence``);
 * ``working_range``: the cone's centre within 0.5 × near to 1.5 × far of the sensor's
   working range (``radius_inconsistent``).
@@ -714,3 +760,44 @@ def tangential_gradient(win: npt.NDArray[np.float32], pts: F64, cx: float, cy: f
     e_rad = np.sum((gx * ux + gy * uy) ** 2, axis=1)
     e_tan = np.sum((gy * ux - gx * uy) ** 2, axis=1)
     return median(np.sqrt(e_tan / np.maximum(e_rad + e_tan, 1e-12)))
+
+
+INNER_STEP_FROM_PX = 1.25
+""":func:`inner_step_share`: a gradient peak inside an inlier edge counts from this far
+inside it (px; nearer, it would be the edge's own blurred flank) ..."""
+INNER_STEP_TO_PX = 5.0
+"""... up to this far inside it (px): texture right behind the ball reaches 1-8 px
+beyond its rim."""
+INNER_STEP_SHARE = 0.5
+""":func:`inner_step_share`: a peak of at least this share of the edge's own gradient is
+an edge inside the silhouette."""
+
+
+def inner_step_share(st: FitState) -> float:
+    """The fraction of the silhouette's inliers with a separate gradient peak (a local
+    maximum of the gradient magnitude along the ray, summed over channels) of at least
+    :data:`INNER_STEP_SHARE` of the edge's own, :data:`INNER_STEP_FROM_PX` to
+    :data:`INNER_STEP_TO_PX` inside it. A ball's inside is smooth, so on its rim there
+    is rarely one (0-0.19 of the inliers of the correct fits of the plain, stick,
+    textured and large-border classes; up to 0.27 where a hand's fingers lie in front of
+    the rim); a circle through texture edges just outside the rim has the rim inside it
+    (0.25-0.36)."""
+    pts = st.pts_px[st.inl] - st.w.offset
+    if pts.shape[0] == 0:
+        return 0.0
+    ex, ey, _er = st.circle
+    d = pts - np.array([ex - st.w.x0, ey - st.w.y0])
+    u = d / np.maximum(np.hypot(d[:, 0], d[:, 1]), 1e-9)[:, None]
+    step = 0.25
+    offs = np.arange(-INNER_STEP_TO_PX - step, 0.5 + step, step)  # along the ray, px
+    xs = pts[:, :1] + u[:, :1] * offs[None, :]
+    ys = pts[:, 1:] + u[:, 1:] * offs[None, :]
+    v = sample(st.w.win, xs.ravel(), ys.ravel()).reshape(xs.shape[0], offs.size, -1)
+    g = np.sqrt(np.sum((v[:, 2:] - v[:, :-2]) ** 2, axis=2)) / (2.0 * step)
+    o = offs[1:-1]
+    own = g[:, int(np.argmin(np.abs(o)))]
+    mid = g[:, 1:-1]
+    peak = (mid >= g[:, :-2]) & (mid > g[:, 2:])
+    band = (o[1:-1] <= -INNER_STEP_FROM_PX) & (o[1:-1] >= -INNER_STEP_TO_PX)
+    strong = peak & band[None, :] & (mid >= INNER_STEP_SHARE * own[:, None])
+    return float(np.mean(strong.any(axis=1)))
